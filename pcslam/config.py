@@ -1,0 +1,207 @@
+"""Configuration: one pydantic model per stage, nested in :class:`PcslamConfig`.
+
+Every field has a default that runs out of the box; a YAML file overrides any subset.
+Classes take explicit keyword arguments and offer ``from_config`` to unpack these models,
+so tests can build them without a file.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from pcslam import ConfigError
+from pcslam.io.atomic import write_text
+
+
+class _Model(BaseModel):
+    # A misspelt key is an error, not a silently ignored default.
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class WorldConfig(_Model):
+    """Which interior to drive through, and the route."""
+
+    name: str = Field(
+        "office",
+        description="a bundled world (meshes/NAME.yaml), a generator in the registry, "
+        "a world spec YAML or a mesh file (OBJ, PLY, STL, GLB/GLTF, OFF)",
+    )
+    params: dict[str, Any] = Field(default_factory=dict, description="generator parameters")
+    seed: int | None = Field(None, description="generator seed; default: the top-level seed")
+    up: Literal["y", "z"] = Field("z", description="up axis of a mesh file")
+    scale: float = Field(1.0, gt=0, description="factor from mesh units to metres")
+    start: tuple[float, float, float] | None = Field(
+        None, description="start pose x, y (m), theta (rad); default: the world's"
+    )
+    route: list[tuple[float, float]] | None = Field(
+        None, description="waypoints x, y (m); default: the world's closed loop"
+    )
+
+
+class RobotConfig(_Model):
+    """Differential-drive base and its waypoint follower (pure pursuit)."""
+
+    wheel_radius: float = Field(0.1, gt=0, description="nominal wheel radius, m")
+    track_width: float = Field(0.5, gt=0, description="nominal distance between wheels, m")
+    max_speed: float = Field(0.7, gt=0, description="m/s")
+    max_accel: float = Field(0.5, gt=0, description="m/s^2")
+    max_turn_rate: float = Field(1.0, gt=0, description="rad/s")
+    max_turn_accel: float = Field(3.0, gt=0, description="rad/s^2")
+    lookahead: float = Field(0.7, gt=0, description="pure-pursuit look-ahead distance, m")
+    goal_tolerance: float = Field(0.15, gt=0, description="distance that reaches the end, m")
+
+
+class WheelOdometryConfig(_Model):
+    """Wheel encoders and their errors.
+
+    Systematic: the true wheels differ from the nominal ones the odometry assumes.
+    Non-systematic: each wheel slips with variance ``slip_sigma^2 |d| +
+    turn_slip_sigma^2 |dtheta|`` over a step of wheel travel ``d`` and turn ``dtheta``.
+    """
+
+    ticks_per_rev: int = Field(16384, gt=0, description="encoder ticks per wheel turn")
+    left_radius_error: float = Field(0.0045, description="true/nominal - 1, left wheel")
+    right_radius_error: float = Field(0.005, description="true/nominal - 1, right wheel")
+    track_error: float = Field(0.005, description="true/nominal - 1, track width")
+    slip_sigma: float = Field(0.01, ge=0, description="per-wheel slip, m per sqrt(m)")
+    turn_slip_sigma: float = Field(0.005, ge=0, description="per-wheel slip, m per sqrt(rad)")
+
+
+class LaserConfig(_Model):
+    """A 2D scanning laser; defaults are a Hokuyo UTM-30LX."""
+
+    frame_id: str = "laser_h"
+    fov_deg: float = Field(270.0, gt=0, le=360)
+    resolution_deg: float = Field(0.25, gt=0)
+    range_min: float = Field(0.1, ge=0)
+    range_max: float = Field(30.0, gt=0)
+    rate_hz: float = Field(40.0, gt=0)
+    noise_sigma: float = Field(0.01, ge=0, description="range noise at 0 m, m")
+    noise_sigma_per_m: float = Field(0.0005, ge=0, description="added range noise per metre")
+    dropout_prob: float = Field(0.002, ge=0, le=1, description="chance a beam returns nothing")
+    xyz: tuple[float, float, float] = Field((0.25, 0.0, 0.3), description="mount in base, m")
+    rpy_deg: tuple[float, float, float] = Field((0.0, 0.0, 0.0), description="mount, degrees")
+
+    @model_validator(mode="after")
+    def _ranges(self) -> LaserConfig:
+        if self.range_min >= self.range_max:
+            raise ValueError("range_min must be below range_max")
+        return self
+
+    @property
+    def n_beams(self) -> int:
+        return int(math.floor(self.fov_deg / self.resolution_deg + 1e-9)) + 1
+
+
+def _vertical_default() -> LaserConfig:
+    # Scan plane across the driving direction (base y-z): beam 0 points up, +90 deg left,
+    # the 90 deg blind sector points down into the robot.
+    return LaserConfig(frame_id="laser_v", xyz=(0.0, 0.0, 0.8), rpy_deg=(0.0, -90.0, 0.0))
+
+
+class LasersConfig(_Model):
+    horizontal: LaserConfig = Field(default_factory=LaserConfig)
+    vertical: LaserConfig = Field(default_factory=_vertical_default)
+
+
+class SimulateConfig(_Model):
+    """Driving the route and recording."""
+
+    duration: float | None = Field(
+        None, gt=0, description="robot seconds to record; default: until the route is done"
+    )
+    laps: int = Field(1, ge=1, description="times to drive the closed route")
+    max_duration: float = Field(3600.0, gt=0, description="give up after this long, s")
+    vertical: bool = Field(True, description="record the vertical scanner")
+
+
+class DatasetConfig(_Model):
+    """Topic and frame names of a dataset (any bag with LaserScan + Odometry)."""
+
+    scan_horizontal: str = "/scan/horizontal"
+    scan_vertical: str = "/scan/vertical"
+    odom: str = "/odom"
+    ground_truth: str = "/ground_truth"
+    tf_static: str = "/tf_static"
+    odom_frame: str = "odom"
+    world_frame: str = "world"
+    base_frame: str = "base_link"
+
+
+class PcslamConfig(_Model):
+    """Everything a run needs. ``seed`` drives every random draw."""
+
+    seed: int = 0
+    world: WorldConfig = Field(default_factory=WorldConfig)
+    robot: RobotConfig = Field(default_factory=RobotConfig)
+    wheels: WheelOdometryConfig = Field(default_factory=WheelOdometryConfig)
+    lasers: LasersConfig = Field(default_factory=LasersConfig)
+    simulate: SimulateConfig = Field(default_factory=SimulateConfig)
+    dataset: DatasetConfig = Field(default_factory=DatasetConfig)
+
+    @property
+    def world_seed(self) -> int:
+        return self.seed if self.world.seed is None else self.world.seed
+
+
+def _format_validation(exc: ValidationError, source: str) -> str:
+    lines = [f"{source}: invalid configuration:"]
+    for err in exc.errors():
+        where = ".".join(str(p) for p in err["loc"]) or "(top level)"
+        lines.append(f"  {where}: {err['msg']}")
+    lines.append("Run `pcslam config dump` to see every field with its default.")
+    return "\n".join(lines)
+
+
+def config_from_dict(data: dict[str, Any] | None, source: str = "config") -> PcslamConfig:
+    """Validate a plain dict into a :class:`PcslamConfig`, raising :class:`ConfigError`."""
+    try:
+        return PcslamConfig.model_validate(data or {})
+    except ValidationError as exc:
+        raise ConfigError(_format_validation(exc, source)) from None
+
+
+def load_config(path: str | Path | None) -> PcslamConfig:
+    """Read a YAML config file (any subset of fields); ``None`` gives the defaults."""
+    if path is None:
+        return PcslamConfig()
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"{path}: config file not found. Write one with `pcslam config dump`.")
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except (yaml.YAMLError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{path}: not valid YAML ({exc}).") from None
+    if data is not None and not isinstance(data, dict):
+        raise ConfigError(f"{path}: expected a mapping of sections at the top level.")
+    return config_from_dict(data, str(path))
+
+
+def override(cfg: PcslamConfig, **sections: dict[str, Any]) -> PcslamConfig:
+    """Return ``cfg`` with fields of the named sections replaced (validated again).
+
+    Example: ``override(cfg, world={"name": "mine"}, simulate={"duration": 60})``.
+    Top-level scalars go in as ``override(cfg, top={"seed": 3})``.
+    """
+    data = cfg.model_dump(mode="json")
+    for section, values in sections.items():
+        if section == "top":
+            data.update(values)
+        else:
+            data.setdefault(section, {}).update(values)
+    return config_from_dict(data, "command-line options")
+
+
+def dump_config(cfg: PcslamConfig) -> str:
+    """The full config as YAML text (every field, defaults included)."""
+    return yaml.safe_dump(cfg.model_dump(mode="json"), sort_keys=False)
+
+
+def save_config(cfg: PcslamConfig, path: str | Path) -> Path:
+    """Write the full config to ``path`` atomically."""
+    return write_text(path, dump_config(cfg))

@@ -1,0 +1,74 @@
+"""SE(2) poses as ``(x, y, theta)`` arrays (metres, radians). numpy only.
+
+All functions broadcast over leading dimensions: a pose is ``(..., 3)``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def wrap_angle(a):
+    """Wrap angles to (-pi, pi]. The one angle-wrapping helper of pcslam.
+
+    Parameters
+    ----------
+    a : float or ndarray, rad
+
+    Returns
+    -------
+    float or ndarray, rad, in (-pi, pi]
+    """
+    w = np.mod(np.asarray(a, dtype=float) + np.pi, 2.0 * np.pi) - np.pi
+    # mod maps +pi to -pi; the convention here keeps +pi and excludes -pi.
+    w = np.where(w <= -np.pi, w + 2.0 * np.pi, w)
+    return float(w) if np.ndim(w) == 0 else w
+
+
+def compose(a, b):
+    """Return ``a ⊕ b``: pose ``b`` (given in frame ``a``) expressed in a's parent frame.
+
+    Parameters
+    ----------
+    a, b : (..., 3) float, (m, m, rad)
+    """
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    c, s = np.cos(a[..., 2]), np.sin(a[..., 2])
+    x = a[..., 0] + c * b[..., 0] - s * b[..., 1]
+    y = a[..., 1] + s * b[..., 0] + c * b[..., 1]
+    th = wrap_angle(a[..., 2] + b[..., 2])
+    return np.stack([x, y, np.asarray(th)], axis=-1)
+
+
+def inverse(a):
+    """Return ``⊖a``, the inverse pose, shape ``(..., 3)``."""
+    a = np.asarray(a, dtype=float)
+    c, s = np.cos(a[..., 2]), np.sin(a[..., 2])
+    x = -c * a[..., 0] - s * a[..., 1]
+    y = s * a[..., 0] - c * a[..., 1]
+    return np.stack([x, y, np.asarray(wrap_angle(-a[..., 2]))], axis=-1)
+
+
+def relative(a, b):
+    """Return ``⊖a ⊕ b``: pose ``b`` seen from pose ``a`` (the odometry increment a→b)."""
+    return compose(inverse(a), b)
+
+
+def transform_points(pose, points):
+    """Map 2D points from the frame of ``pose`` into its parent frame.
+
+    Parameters
+    ----------
+    pose : (3,) float
+    points : (n, 2) float, m
+
+    Returns
+    -------
+    (n, 2) float, m
+    """
+    pose = np.asarray(pose, dtype=float)
+    points = np.asarray(points, dtype=float)
+    c, s = np.cos(pose[2]), np.sin(pose[2])
+    rot = np.array([[c, -s], [s, c]])
+    return points @ rot.T + pose[:2]
