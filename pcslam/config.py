@@ -68,8 +68,8 @@ class WheelOdometryConfig(_Model):
     left_radius_error: float = Field(0.0045, description="true/nominal - 1, left wheel")
     right_radius_error: float = Field(0.005, description="true/nominal - 1, right wheel")
     track_error: float = Field(0.005, description="true/nominal - 1, track width")
-    slip_sigma: float = Field(0.01, ge=0, description="per-wheel slip, m per sqrt(m)")
-    turn_slip_sigma: float = Field(0.005, ge=0, description="per-wheel slip, m per sqrt(rad)")
+    slip_sigma: float = Field(0.002, ge=0, description="per-wheel slip, m per sqrt(m)")
+    turn_slip_sigma: float = Field(0.002, ge=0, description="per-wheel slip, m per sqrt(rad)")
 
 
 class LaserConfig(_Model):

@@ -95,7 +95,7 @@ class Frame:
     stamp : float, s — the horizontal scan's stamp.
     scan_h : Scan — the horizontal scan.
     scan_v : Scan or None — the vertical scan taken at the same time, if any.
-    odom : OdomSample — wheel odometry at ``stamp`` (the latest reading not after it).
+    odom : OdomSample — wheel odometry at ``stamp`` (interpolated between readings).
     truth : OdomSample or None — ground-truth pose at ``stamp``, when the dataset has it.
     """
 

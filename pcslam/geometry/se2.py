@@ -5,6 +5,8 @@ All functions broadcast over leading dimensions: a pose is ``(..., 3)``.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 
@@ -23,6 +25,15 @@ def wrap_angle(a):
     # mod maps +pi to -pi; the convention here keeps +pi and excludes -pi.
     w = np.where(w <= -np.pi, w + 2.0 * np.pi, w)
     return float(w) if np.ndim(w) == 0 else w
+
+
+def wrap_scalar(a: float) -> float:
+    """:func:`wrap_angle` for one Python float, for per-step loops (same result)."""
+    w = math.fmod(a + math.pi, 2.0 * math.pi)
+    if w < 0.0:
+        w += 2.0 * math.pi
+    w -= math.pi
+    return w + 2.0 * math.pi if w <= -math.pi else w
 
 
 def compose(a, b):

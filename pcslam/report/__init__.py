@@ -1,1 +1,1 @@
-"""pcslam.report"""
+"""Figures and run reports."""

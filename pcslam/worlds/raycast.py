@@ -35,6 +35,20 @@ class RayCaster:
         """Build from a ``trimesh.Trimesh`` (or anything with ``vertices``/``faces``)."""
         return cls(np.asarray(mesh.vertices), np.asarray(mesh.faces))
 
+    def cast_rays(self, rays: np.ndarray) -> np.ndarray:
+        """Distances only, for many rays at once (the laser's hot path).
+
+        Parameters
+        ----------
+        rays : (k, 6) float32 — origin and unit direction per ray.
+
+        Returns
+        -------
+        (k,) float32, m — distance to the first hit, ``inf`` for a miss.
+        """
+        rays = np.ascontiguousarray(rays, dtype=np.float32)
+        return self._scene.cast_rays(self._o3c.Tensor.from_numpy(rays))["t_hit"].numpy()
+
     def cast(
         self, origins: np.ndarray, directions: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -44,3 +44,15 @@ class World:
         """Length of the polyline start → waypoints, m."""
         pts = np.vstack([self.start[None, :2], self.route])
         return float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum())
+
+    def section(self, z: float) -> np.ndarray:
+        """The mesh cut by the horizontal plane at height ``z``: what a planar laser sees.
+
+        Returns
+        -------
+        (m, 2, 2) float, m — line segments ``(x, y)``.
+        """
+        segs = trimesh.intersections.mesh_plane(
+            self.mesh, plane_normal=[0.0, 0.0, 1.0], plane_origin=[0.0, 0.0, float(z)]
+        )
+        return np.asarray(segs, dtype=float).reshape(-1, 2, 3)[:, :, :2]

@@ -1,0 +1,281 @@
+"""A differential-drive robot following waypoints with pure pursuit.
+
+The robot is driven on its true pose (the controller is not what is being tested); the
+motion is a sequence of constant ``(v, omega)`` steps, i.e. exact circular arcs, so the
+true pose is known in closed form at any instant — each laser beam's time included.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from pcslam import PcslamError
+from pcslam.config import RobotConfig
+from pcslam.geometry.se2 import wrap_angle, wrap_scalar
+
+
+def arc_step(poses: np.ndarray, v: np.ndarray, w: np.ndarray, tau: np.ndarray) -> np.ndarray:
+    """Poses after driving ``(v, w)`` for ``tau`` seconds from ``poses`` (exact arcs).
+
+    Parameters
+    ----------
+    poses : (..., 3) float
+    v, w : (...,) float, m/s and rad/s
+    tau : (...,) float, s
+
+    Returns
+    -------
+    (..., 3) float
+    """
+    half = np.asarray(0.5 * w * tau, dtype=float)
+    # sin(h)/h, exact at h = 0 (straight driving); the same formula as _arc.
+    sinc = np.ones_like(half)
+    np.divide(np.sin(half), half, out=sinc, where=half != 0.0)
+    dist = v * tau * sinc
+    mid = poses[..., 2] + half
+    return np.stack(
+        [
+            poses[..., 0] + dist * np.cos(mid),
+            poses[..., 1] + dist * np.sin(mid),
+            wrap_angle(poses[..., 2] + w * tau),
+        ],
+        axis=-1,
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class Trajectory:
+    """The true motion: constant controls over steps of ``dt``.
+
+    Attributes
+    ----------
+    dt : float, s — step length.
+    poses : (k + 1, 3) float — true poses at ``t = i * dt``.
+    controls : (k, 2) float — ``(v, omega)`` held over step ``i``.
+    finished : bool — the route's end was reached (not cut by a duration).
+    """
+
+    dt: float
+    poses: np.ndarray
+    controls: np.ndarray
+    finished: bool = True
+
+    @property
+    def n_steps(self) -> int:
+        return int(self.controls.shape[0])
+
+    @property
+    def duration(self) -> float:
+        return self.n_steps * self.dt
+
+    def length(self) -> float:
+        """Distance driven, m."""
+        return float(np.sum(np.abs(self.controls[:, 0])) * self.dt)
+
+    def sweep_poses(self, steps: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+        """Poses at ``steps * dt + offsets``: one row per step, one column per offset.
+
+        The fast path of :meth:`poses_at` for laser sweeps, each of which lies inside one
+        step (offsets in ``[0, dt)``).
+
+        Parameters
+        ----------
+        steps : (k,) int — step indices.
+        offsets : (n,) float, s — times after each step's start.
+
+        Returns
+        -------
+        (k, n, 3) float
+        """
+        steps = np.asarray(steps, dtype=np.int64)
+        p = self.poses[steps][:, None, :]
+        u = self.controls[steps]
+        return arc_step(p, u[:, 0:1], u[:, 1:2], np.asarray(offsets, dtype=float)[None, :])
+
+    def poses_at(self, times: np.ndarray) -> np.ndarray:
+        """True poses at arbitrary times in ``[0, duration]`` (exact, not interpolated).
+
+        Parameters
+        ----------
+        times : (...,) float, s — from the start of the drive.
+
+        Returns
+        -------
+        (..., 3) float
+        """
+        times = np.asarray(times, dtype=float)
+        idx = np.clip(np.floor(times / self.dt).astype(np.int64), 0, self.n_steps - 1)
+        tau = times - idx * self.dt
+        return arc_step(self.poses[idx], self.controls[idx, 0], self.controls[idx, 1], tau)
+
+
+class PurePursuit:
+    """Pure-pursuit waypoint follower with speed, acceleration and turn-rate limits.
+
+    Parameters
+    ----------
+    max_speed : m/s; max_accel : m/s^2; max_turn_rate : rad/s; max_turn_accel : rad/s^2.
+    lookahead : m — distance ahead along the path that the robot steers toward.
+    goal_tolerance : m — distance to the path's end that counts as arrived.
+    """
+
+    def __init__(
+        self,
+        *,
+        max_speed: float = 0.7,
+        max_accel: float = 0.5,
+        max_turn_rate: float = 1.0,
+        max_turn_accel: float = 3.0,
+        lookahead: float = 0.7,
+        goal_tolerance: float = 0.15,
+    ) -> None:
+        self.max_speed = max_speed
+        self.max_accel = max_accel
+        self.max_turn_rate = max_turn_rate
+        self.max_turn_accel = max_turn_accel
+        self.lookahead = lookahead
+        self.goal_tolerance = goal_tolerance
+
+    @classmethod
+    def from_config(cls, cfg: RobotConfig) -> PurePursuit:
+        return cls(
+            max_speed=cfg.max_speed,
+            max_accel=cfg.max_accel,
+            max_turn_rate=cfg.max_turn_rate,
+            max_turn_accel=cfg.max_turn_accel,
+            lookahead=cfg.lookahead,
+            goal_tolerance=cfg.goal_tolerance,
+        )
+
+    def drive(
+        self,
+        start: np.ndarray,
+        route: np.ndarray,
+        *,
+        dt: float,
+        laps: int = 1,
+        duration: float | None = None,
+        max_duration: float = 3600.0,
+    ) -> Trajectory:
+        """Drive from ``start`` through the waypoints.
+
+        Parameters
+        ----------
+        start : (3,) float — start pose.
+        route : (k, 2) float, m — waypoints. A closed route (ending at the start) is
+            driven ``laps`` times, or as often as ``duration`` needs.
+        dt : float, s — control and integration step.
+        duration : float, s — stop after this long (``None``: at the route's end).
+        max_duration : float, s — an error if the end is not reached by then.
+        """
+        start = np.asarray(start, dtype=float)
+        route = np.asarray(route, dtype=float).reshape(-1, 2)
+        if route.shape[0] == 0:
+            raise PcslamError("the route has no waypoints: give world.route in the config.")
+        closed = np.linalg.norm(route[-1] - start[:2]) < max(self.goal_tolerance, 0.5)
+        if duration is not None and closed:
+            per_lap = _polyline_length(np.vstack([start[:2], route]))
+            laps = max(laps, int(math.ceil(duration * self.max_speed / max(per_lap, 1e-6))) + 1)
+        path = np.vstack([start[None, :2]] + [route] * (laps if closed else 1))
+        seg = np.diff(path, axis=0)
+        seg_len = np.linalg.norm(seg, axis=1)
+        keep = seg_len > 1e-9
+        path = np.vstack([path[:1], path[1:][keep]])
+        seg, seg_len = seg[keep], seg_len[keep]
+        cum = np.concatenate([[0.0], np.cumsum(seg_len)])
+        total = cum[-1]
+
+        # Plain lists: the loop below runs per step, where numpy's call overhead dominates.
+        path_l, seg_l = path.tolist(), seg.tolist()
+        seg_len_l, cum_l, n_seg = seg_len.tolist(), cum.tolist(), len(seg)
+
+        def point_at(s: float) -> tuple[float, float]:
+            s = min(max(s, 0.0), total)
+            i = min(bisect.bisect_right(cum_l, s) - 1, n_seg - 1)
+            f = (s - cum_l[i]) / seg_len_l[i]
+            return path_l[i][0] + seg_l[i][0] * f, path_l[i][1] + seg_l[i][1] * f
+
+        limit = duration if duration is not None else max_duration
+        n_max = int(math.ceil(limit / dt - 1e-9))
+        poses = [start.copy()]
+        controls = []
+        x, y, th = (float(c) for c in start)
+        v = w = 0.0
+        progress = 0.0
+        finished = False
+        for _ in range(n_max):
+            # Progress: the closest path point in a window ahead, so a loop that passes
+            # its own start does not jump laps.
+            hi = min(progress + 2.0 * self.lookahead, total)
+            best_d, best_s = math.inf, progress
+            i = bisect.bisect_right(cum_l, progress) - 1
+            while i < n_seg and cum_l[i] <= hi:
+                i = max(i, 0)
+                px, py = path_l[i]
+                sx, sy = seg_l[i]
+                u = ((x - px) * sx + (y - py) * sy) / seg_len_l[i]
+                sc = min(max(cum_l[i] + min(max(u, 0.0), seg_len_l[i]), progress), hi)
+                f = (sc - cum_l[i]) / seg_len_l[i]
+                d = math.hypot(px + sx * f - x, py + sy * f - y)
+                if d < best_d:
+                    best_d, best_s = d, sc
+                i += 1
+            progress = best_s
+            remaining = total - progress
+            if remaining < self.goal_tolerance and abs(v) < 0.05:
+                finished = True
+                break
+            target = point_at(progress + self.lookahead)
+            dx, dy = target[0] - x, target[1] - y
+            c, s = math.cos(th), math.sin(th)
+            lx, ly = c * dx + s * dy, -s * dx + c * dy
+            dist = math.hypot(lx, ly)
+            alpha = math.atan2(ly, lx)
+            if dist < 1e-6:
+                v_des, w_des = 0.0, 0.0
+            elif abs(alpha) > math.radians(60):
+                v_des, w_des = 0.0, math.copysign(self.max_turn_rate, alpha)
+            else:
+                kappa = 2.0 * math.sin(alpha) / max(dist, 1e-6)
+                v_des = self.max_speed
+                if abs(kappa) > 1e-9:
+                    v_des = min(v_des, self.max_turn_rate / abs(kappa))
+                # Brake so as to stop at the path's end, not overshoot it.
+                v_des = min(v_des, math.sqrt(2.0 * self.max_accel * max(remaining - 0.05, 0.0)))
+                w_des = v_des * kappa
+            dv, dw = self.max_accel * dt, self.max_turn_accel * dt
+            v = min(max(v_des, v - dv), v + dv)
+            w_des = min(max(w_des, -self.max_turn_rate), self.max_turn_rate)
+            w = min(max(w_des, w - dw), w + dw)
+            x, y, th = _arc(x, y, th, v, w, dt)
+            poses.append((x, y, th))
+            controls.append((v, w))
+        else:
+            if duration is None:
+                raise PcslamError(
+                    f"the robot did not reach the route's end within {max_duration:g} s "
+                    f"({progress:.1f} of {total:.1f} m done): the route may be blocked or too "
+                    "long; raise simulate.max_duration or check world.route."
+                )
+        if not controls:
+            raise PcslamError("the route is empty: the start is already at its end.")
+        return Trajectory(
+            dt=dt, poses=np.array(poses), controls=np.array(controls), finished=finished
+        )
+
+
+def _arc(x: float, y: float, th: float, v: float, w: float, tau: float):
+    """Scalar :func:`arc_step`, for the control loop."""
+    half = 0.5 * w * tau
+    sinc = math.sin(half) / half if half != 0.0 else 1.0
+    dist = v * tau * sinc
+    mid = th + half
+    return x + dist * math.cos(mid), y + dist * math.sin(mid), wrap_scalar(th + w * tau)
+
+
+def _polyline_length(points: np.ndarray) -> float:
+    return float(np.linalg.norm(np.diff(points, axis=0), axis=1).sum())

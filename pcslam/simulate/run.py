@@ -1,0 +1,208 @@
+"""Simulating a run: drive the route, fire both lasers, count the wheel ticks."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+import pcslam
+from pcslam import ConfigError, WorldError
+from pcslam.config import PcslamConfig
+from pcslam.geometry.se2 import wrap_angle
+from pcslam.sensors.laser2d import Laser2D
+from pcslam.sensors.odometry import OdometryTrack, WheelOdometry
+from pcslam.simulate.robot import PurePursuit, Trajectory
+from pcslam.types import Frame, OdomSample, stamp_from_ns
+from pcslam.worlds.raycast import RayCaster
+from pcslam.worlds.world import World
+
+#: Scans ray-cast per batch: large enough to amortise Open3D's call, small enough to
+#: report progress often.
+CHUNK = 200
+
+
+@dataclass(frozen=True, eq=False)
+class SimulatedRun:
+    """Everything the simulator produced.
+
+    Attributes
+    ----------
+    world : World
+    trajectory : Trajectory — the true motion.
+    stamps : (k,) float, s — frame (scan) time stamps.
+    base_z : (k + 1,) float, m — floor contact height of the base at each step.
+    odometry : OdometryTrack — wheel odometry at the step boundaries.
+    frames : list of Frame — one per horizontal scan, with truth.
+    extrinsics : dict frame id -> (4, 4) base_T_sensor.
+    metadata : dict — world source, seed and config, to go with the recording.
+    """
+
+    world: World
+    trajectory: Trajectory
+    stamps: np.ndarray
+    base_z: np.ndarray
+    odometry: OdometryTrack
+    frames: list[Frame]
+    extrinsics: dict[str, np.ndarray]
+    metadata: dict[str, Any] = field(default_factory=dict)
+
+    def summary(self) -> dict[str, Any]:
+        """Plain figures for the command line and ``summary.json``."""
+        end_err = self.odometry.poses[-1] - self.trajectory.poses[-1]
+        n_h = sum(int(f.scan_h.valid.sum()) for f in self.frames)
+        n_beams = sum(f.scan_h.ranges.size for f in self.frames)
+        return {
+            "world": self.world.name,
+            "seed": self.metadata.get("seed"),
+            "frames": len(self.frames),
+            "duration_s": round(float(self.trajectory.duration), 3),
+            "distance_m": round(self.trajectory.length(), 3),
+            "route_finished": bool(self.trajectory.finished),
+            "odometry_end_error_m": round(float(np.hypot(end_err[0], end_err[1])), 4),
+            "odometry_end_heading_error_deg": round(math.degrees(wrap_angle(float(end_err[2]))), 3),
+            "horizontal_valid_fraction": round(n_h / max(n_beams, 1), 4),
+        }
+
+
+def floor_heights(caster: RayCaster, poses: np.ndarray, z0: float) -> np.ndarray:
+    """Height of the floor under each planar pose (terrain contact), m.
+
+    Parameters
+    ----------
+    poses : (k, 3) float
+    z0 : float, m — floor height at the start; rays start 1 m above it.
+    """
+    origins = np.column_stack([poses[:, 0], poses[:, 1], np.full(len(poses), z0 + 1.0)])
+    down = np.tile([0.0, 0.0, -1.0], (len(poses), 1))
+    t, _, _ = caster.cast(origins, down)
+    if not np.all(np.isfinite(t)):
+        i = int(np.flatnonzero(~np.isfinite(t))[0])
+        raise WorldError(
+            f"the robot left the floor at ({poses[i, 0]:.2f}, {poses[i, 1]:.2f}) m: "
+            "the route leaves the mesh; move the waypoints (world.route) inside the floor."
+        )
+    return z0 + 1.0 - t
+
+
+def simulate(
+    world: World,
+    cfg: PcslamConfig,
+    *,
+    progress: Callable[[int, int], None] | None = None,
+) -> SimulatedRun:
+    """Drive ``world``'s route and record both lasers and the wheel odometry.
+
+    Parameters
+    ----------
+    world : World — validated world with start and route.
+    cfg : PcslamConfig — robot, wheels, lasers, simulate sections and the seed.
+    progress : callable ``(done, total)`` called as scans are cast.
+
+    Returns
+    -------
+    SimulatedRun
+    """
+    lh_cfg, lv_cfg = cfg.lasers.horizontal, cfg.lasers.vertical
+    if cfg.simulate.vertical and lv_cfg.rate_hz != lh_cfg.rate_hz:
+        raise ConfigError(
+            "lasers.vertical.rate_hz must equal lasers.horizontal.rate_hz: the simulator "
+            "fires both scanners on the same clock."
+        )
+    if lh_cfg.frame_id == lv_cfg.frame_id:
+        raise ConfigError("lasers.horizontal.frame_id and lasers.vertical.frame_id must differ.")
+    rng_odom, rng_h, rng_v = np.random.default_rng(cfg.seed).spawn(3)
+    dt_ns = round(1e9 / lh_cfg.rate_hz)
+    dt = dt_ns / 1e9
+
+    traj = PurePursuit.from_config(cfg.robot).drive(
+        world.start,
+        world.route,
+        dt=dt,
+        laps=cfg.simulate.laps,
+        duration=cfg.simulate.duration,
+        max_duration=cfg.simulate.max_duration,
+    )
+    caster = RayCaster.from_mesh(world.mesh)
+    base_z = floor_heights(caster, traj.poses, world.floor_z)
+
+    wheels = WheelOdometry.from_config(cfg.robot, cfg.wheels)
+    odo = wheels.simulate(traj.poses, rng_odom)
+    # What the odometry publishes as twist: the measured wheel speeds of the last step.
+    twist = np.zeros((traj.n_steps + 1, 2))
+    d_meas = np.diff(odo.ticks, axis=0) * (2 * np.pi * wheels.wheel_radius / wheels.ticks_per_rev)
+    twist[1:, 0] = d_meas.mean(axis=1) / dt
+    twist[1:, 1] = (d_meas[:, 1] - d_meas[:, 0]) / wheels.track_width / dt
+    odo = OdometryTrack(poses=odo.poses, covariance=odo.covariance, twist=twist, ticks=odo.ticks)
+
+    lasers = [(Laser2D.from_config(lh_cfg), rng_h)]
+    if cfg.simulate.vertical:
+        lasers.append((Laser2D.from_config(lv_cfg), rng_v))
+
+    n = traj.n_steps  # one sweep starts at every step boundary but the last
+    stamps = np.array([stamp_from_ns(k * dt_ns) for k in range(n)])
+    ranges = [np.empty((n, laser.n_beams), dtype=np.float32) for laser, _ in lasers]
+    for laser, _ in lasers:
+        if laser.beam_offsets[-1] >= dt:
+            raise ConfigError(
+                f"laser {laser.frame_id}: a sweep lasts longer than the time between sweeps; "
+                "check its rate_hz, fov_deg and resolution_deg."
+            )
+    for lo in range(0, n, CHUNK):
+        hi = min(lo + CHUNK, n)
+        cache: dict[bytes, np.ndarray] = {}
+        for j, (laser, rng) in enumerate(lasers):
+            # Both scanners usually fire on the same beam clock: interpolate poses once.
+            key = laser.beam_offsets.tobytes()
+            if key not in cache:
+                cache[key] = traj.sweep_poses(np.arange(lo, hi), laser.beam_offsets)
+            r, _ = laser.measure(caster, cache[key], base_z[lo:hi], rng)
+            ranges[j][lo:hi] = r
+        if progress is not None:
+            progress(hi, n)
+
+    frames = []
+    for k in range(n):
+        scans = [
+            laser.make_scan(float(stamps[k]), ranges[j][k]) for j, (laser, _) in enumerate(lasers)
+        ]
+        frames.append(
+            Frame(
+                stamp=float(stamps[k]),
+                scan_h=scans[0],
+                scan_v=scans[1] if len(scans) > 1 else None,
+                odom=OdomSample(
+                    stamp=float(stamps[k]),
+                    pose=odo.poses[k].copy(),
+                    covariance=odo.covariance[k].copy(),
+                    twist=odo.twist[k].copy(),
+                    z=float(base_z[k]),
+                ),
+                truth=OdomSample(
+                    stamp=float(stamps[k]),
+                    pose=traj.poses[k].copy(),
+                    twist=traj.controls[max(k - 1, 0)].copy() if k else np.zeros(2),
+                    z=float(base_z[k]),
+                ),
+            )
+        )
+    extrinsics = {laser.frame_id: laser.base_T_sensor.copy() for laser, _ in lasers}
+    metadata = {
+        "pcslam_version": pcslam.__version__,
+        "world": {"name": world.name, **world.source},
+        "seed": cfg.seed,
+        "config": cfg.model_dump(mode="json"),
+    }
+    return SimulatedRun(
+        world=world,
+        trajectory=traj,
+        stamps=stamps,
+        base_z=base_z,
+        odometry=odo,
+        frames=frames,
+        extrinsics=extrinsics,
+        metadata=metadata,
+    )
