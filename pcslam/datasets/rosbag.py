@@ -1,0 +1,845 @@
+"""ROS bags: write a run as a ROS 2 bag (MCAP storage), read any ROS 1 / ROS 2 bag as Frames.
+
+Layout of a bag written here (see DESIGN.md, "Files"):
+
+- ``sensor_msgs/msg/LaserScan`` on ``cfg.scan_horizontal`` and ``cfg.scan_vertical``;
+- ``nav_msgs/msg/Odometry`` on ``cfg.odom`` (wheels, in ``cfg.odom_frame``) and on
+  ``cfg.ground_truth`` (in ``cfg.world_frame``) when the run has ground truth;
+- ``tf2_msgs/msg/TFMessage`` on ``cfg.tf_static``: one message with ``base_T_laser`` per
+  scanner, offered with transient-local durability like a real ``/tf_static``;
+- ``pcslam.yaml`` next to ``metadata.yaml``: the producer's metadata (world spec, seed,
+  config), also stored as the bag's ``custom_data["pcslam"]``.
+
+Message log times are the header stamps. LaserScan and Odometry are serialized to CDR by
+hand (numpy/struct): rosbags' generic serializer costs ~20-40 us a message, which alone
+would exceed the writing budget of a simulated run (~29k messages in about a second).
+The hand serializers are checked byte for byte against rosbags' in the tests; reading
+has the matching fast path and falls back to rosbags for anything else (ROS 1,
+big-endian CDR).
+"""
+
+from __future__ import annotations
+
+import bisect
+import contextlib
+import math
+import os
+import struct
+from collections import deque
+from collections.abc import Callable, Iterable, Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+from rosbags.highlevel import AnyReader, AnyReaderError
+from rosbags.interfaces import (
+    Qos,
+    QosDurability,
+    QosHistory,
+    QosLiveliness,
+    QosReliability,
+    QosTime,
+)
+from rosbags.rosbag1 import ReaderError as Reader1Error
+from rosbags.rosbag2 import ReaderError as Reader2Error
+from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
+from rosbags.serde import SerdeError
+from rosbags.typesys import Stores, TypesysError, get_typestore
+
+from pcslam import DatasetError
+from pcslam.config import DatasetConfig
+from pcslam.datasets.protocol import DatasetInfo
+from pcslam.geometry import wrap_angle, yaw_from_quaternion
+from pcslam.geometry.se3 import quaternion_from_matrix
+from pcslam.io.atomic import atomic_path
+from pcslam.types import Frame, OdomSample, Scan, ns_from_stamp, stamp_from_ns
+
+__all__ = [
+    "BagDataset",
+    "METADATA_FILE",
+    "cdr_laserscan",
+    "cdr_odometry",
+    "read_metadata",
+    "write_bag",
+]
+
+LASERSCAN = "sensor_msgs/msg/LaserScan"
+ODOMETRY = "nav_msgs/msg/Odometry"
+TFMESSAGE = "tf2_msgs/msg/TFMessage"
+
+#: Sidecar file with the producer's metadata, inside the bag folder.
+METADATA_FILE = "pcslam.yaml"
+_CUSTOM_KEY = "pcslam"
+
+#: rosbag2 metadata version: 8 is read by Humble-era tools and by Jazzy alike.
+_BAG_VERSION = 8
+
+_CDR_LE = b"\x00\x01\x00\x00"
+# Odometry pose covariance rows/cols of (x, y, yaw) in the 6x6 (x, y, z, roll, pitch, yaw).
+_COV_IDX = np.array([0, 1, 5])
+# Variance given to the axes a planar robot does not estimate (z, roll, pitch): tiny but
+# nonzero, so the 6x6 stays positive definite for consumers that invert it.
+_TINY_VAR = 1e-9
+
+# rosbag2's "infinite" duration, as `ros2 bag record` writes it for default QoS.
+_QOS_INF = QosTime(9223372036, 854775807)
+_TF_STATIC_QOS = Qos(
+    QosHistory.KEEP_LAST,
+    1,
+    QosReliability.RELIABLE,
+    QosDurability.TRANSIENT_LOCAL,
+    _QOS_INF,
+    _QOS_INF,
+    QosLiveliness.AUTOMATIC,
+    _QOS_INF,
+    False,
+)
+
+_READ_ERRORS = (
+    AnyReaderError,
+    Reader1Error,
+    Reader2Error,
+    SerdeError,
+    TypesysError,
+    OSError,
+    # A foreign or damaged file can trip rosbags' parsers in ways it does not wrap.
+    struct.error,
+    ValueError,
+    KeyError,
+    IndexError,
+    TypeError,
+    AssertionError,
+    UnicodeDecodeError,
+)
+
+_typestore = None
+
+
+def _ros2_typestore():
+    global _typestore
+    if _typestore is None:
+        _typestore = get_typestore(Stores.ROS2_HUMBLE)
+    return _typestore
+
+
+# --------------------------------------------------------------------------------------
+# CDR (little endian) by hand
+# --------------------------------------------------------------------------------------
+
+_U32 = struct.Struct("<I")
+_STAMP = struct.Struct("<iI")
+_SCAN_FIELDS = struct.Struct("<7fI")
+_ZERO_U32 = _U32.pack(0)
+_string_cache: dict[str, bytes] = {}
+
+
+def _cdr_string(s: str) -> bytes:
+    """Length-prefixed, NUL-terminated CDR string (padding is the caller's)."""
+    b = _string_cache.get(s)
+    if b is None:
+        raw = s.encode("utf-8") + b"\x00"
+        b = _string_cache[s] = _U32.pack(len(raw)) + raw
+    return b
+
+
+def _pad(offset: int, align: int) -> bytes:
+    return b"\x00" * (-offset % align)
+
+
+def _split_ns(ns: int) -> tuple[int, int]:
+    sec, nsec = divmod(int(ns), 1_000_000_000)
+    return sec, nsec
+
+
+def cdr_laserscan(scan: Scan) -> bytes:
+    """Serialize a scan as a ``sensor_msgs/msg/LaserScan`` in little-endian CDR.
+
+    Byte-identical to rosbags' ``serialize_cdr``. ``angle_max`` is
+    ``angle_min + (n - 1) * angle_increment``; ``intensities`` is empty.
+
+    Parameters
+    ----------
+    scan : Scan — ``ranges`` (n,) are stored as float32 (m), the angles (rad) and times
+        (s) as float32, the stamp as integer ns.
+
+    Returns
+    -------
+    bytes — the serialized message, starting with the CDR header ``00 01 00 00``.
+    """
+    ranges = np.ascontiguousarray(scan.ranges, dtype="<f4")
+    n = ranges.size
+    # Alignment counts from the end of the 4-byte CDR header.
+    head = _STAMP.pack(*_split_ns(ns_from_stamp(scan.stamp))) + _cdr_string(scan.frame_id)
+    angle_max = scan.angle_min + (n - 1) * scan.angle_increment if n else scan.angle_min
+    return b"".join(
+        (
+            _CDR_LE,
+            head,
+            _pad(len(head), 4),
+            _SCAN_FIELDS.pack(
+                scan.angle_min,
+                angle_max,
+                scan.angle_increment,
+                scan.time_increment,
+                scan.scan_time,
+                scan.range_min,
+                scan.range_max,
+                n,
+            ),
+            ranges.tobytes(),
+            _ZERO_U32,
+        )
+    )
+
+
+# Odometry body = 85 float64: pose (7), pose covariance (36), twist (6), twist covariance
+# (36). A template with the tiny variances in place saves work per message.
+_BODY_TEMPLATE = np.zeros(85)
+_BODY_TEMPLATE[[7 + 14, 7 + 21, 7 + 28]] = _TINY_VAR
+_BODY_COV = 7 + (6 * _COV_IDX[:, None] + _COV_IDX[None, :]).ravel()
+
+
+def cdr_odometry(sample: OdomSample, frame_id: str, child_frame_id: str) -> bytes:
+    """Serialize an odometry sample as a ``nav_msgs/msg/Odometry`` in little-endian CDR.
+
+    Byte-identical to rosbags' ``serialize_cdr``.
+
+    Parameters
+    ----------
+    sample : OdomSample — pose ``(x, y, theta)`` (m, rad) at height ``z`` (m); its (3, 3)
+        covariance goes to rows/cols 0, 1, 5 of the 6x6 pose covariance, the other
+        diagonal entries get a tiny variance; twist ``(v, omega)`` becomes ``linear.x``
+        and ``angular.z`` (m/s, rad/s), with zero twist covariance.
+    frame_id : the pose's frame (``odom`` or ``world``).
+    child_frame_id : the robot's base frame.
+
+    Returns
+    -------
+    bytes
+    """
+    head = _STAMP.pack(*_split_ns(ns_from_stamp(sample.stamp))) + _cdr_string(frame_id)
+    head += _pad(len(head), 4) + _cdr_string(child_frame_id)
+    x, y, th = sample.pose
+    # As pcslam.geometry.quaternion_from_yaw, in scalar math: this runs per message.
+    half = 0.5 * float(th)
+    body = _BODY_TEMPLATE.copy()
+    body[:7] = (x, y, sample.z, 0.0, 0.0, math.sin(half), math.cos(half))
+    body[_BODY_COV] = np.asarray(sample.covariance, dtype=float).ravel()
+    body[43] = sample.twist[0]
+    body[48] = sample.twist[1]
+    return b"".join((_CDR_LE, head, _pad(len(head), 8), body.astype("<f8", copy=False).tobytes()))
+
+
+def _tf_message(extrinsics: dict[str, np.ndarray], parent: str, ns: int) -> bytes:
+    ts = _ros2_typestore()
+    t = ts.types
+    sec, nsec = _split_ns(ns)
+    transforms = []
+    for child, m in extrinsics.items():
+        q = quaternion_from_matrix(m[:3, :3])
+        transforms.append(
+            t["geometry_msgs/msg/TransformStamped"](
+                header=t["std_msgs/msg/Header"](
+                    stamp=t["builtin_interfaces/msg/Time"](sec=sec, nanosec=nsec),
+                    frame_id=parent,
+                ),
+                child_frame_id=child,
+                transform=t["geometry_msgs/msg/Transform"](
+                    translation=t["geometry_msgs/msg/Vector3"](
+                        x=float(m[0, 3]), y=float(m[1, 3]), z=float(m[2, 3])
+                    ),
+                    rotation=t["geometry_msgs/msg/Quaternion"](
+                        x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])
+                    ),
+                ),
+            )
+        )
+    msg = t[TFMESSAGE](transforms=transforms)
+    return bytes(ts.serialize_cdr(msg, TFMESSAGE))
+
+
+# --------------------------------------------------------------------------------------
+# Writing
+# --------------------------------------------------------------------------------------
+
+
+def _dump_metadata(metadata: dict, where: Path) -> str:
+    try:
+        return yaml.safe_dump(metadata, sort_keys=False)
+    except yaml.YAMLError as exc:
+        raise DatasetError(
+            f"{where}: metadata is not plain YAML data ({exc}). Pass dicts, lists, str, "
+            "int, float and bool only (e.g. cfg.model_dump(mode='json'))."
+        ) from None
+
+
+def _check_extrinsics(extrinsics: dict[str, np.ndarray], where: Path) -> dict[str, np.ndarray]:
+    out = {}
+    for frame_id, m in extrinsics.items():
+        m = np.asarray(m, dtype=float)
+        if m.shape != (4, 4) or not np.all(np.isfinite(m)):
+            raise DatasetError(
+                f"{where}: extrinsic {frame_id!r} must be a finite 4x4 matrix, got shape {m.shape}."
+            )
+        out[str(frame_id)] = m
+    return out
+
+
+def write_bag(
+    path: str | os.PathLike,
+    frames: Iterable[Frame],
+    *,
+    extrinsics: dict[str, np.ndarray],
+    cfg: DatasetConfig,
+    metadata: dict | None = None,
+    total: int | None = None,
+    progress: Callable[[int], Any] | None = None,
+) -> Path:
+    """Write frames as a ROS 2 bag (MCAP storage), atomically.
+
+    The bag is a folder ``path`` holding ``metadata.yaml``, ``<name>.mcap`` and, with
+    ``metadata``, ``pcslam.yaml``. It is produced under a temporary name and renamed into
+    place, so an exception (also one raised by ``frames``) leaves no folder at ``path``
+    (an existing one is kept), and a complete bag replaces it.
+
+    Parameters
+    ----------
+    path : the bag folder to create (replaced if it exists).
+    frames : the run, in time order. Vertical scans and ground truth are optional per frame;
+        their topics exist only if some frame has them.
+    extrinsics : sensor frame id -> (4, 4) ``base_T_sensor`` (m), written to
+        ``cfg.tf_static`` at the first frame's stamp.
+    cfg : topic and frame names.
+    metadata : plain YAML data stored with the bag (world spec, seed, config).
+    total : number of frames expected, if known; only used to call ``progress`` about
+        200 times instead of once per frame.
+    progress : called as ``progress(n_done)`` with the number of frames written.
+
+    Returns
+    -------
+    Path — ``path``.
+
+    Raises
+    ------
+    DatasetError
+        Bad metadata or extrinsics, or the bag cannot be written.
+    """
+    final = Path(path)
+    meta_text = _dump_metadata(metadata, final) if metadata is not None else None
+    ext = _check_extrinsics(extrinsics, final)
+    try:
+        with atomic_path(final) as tmp:
+            tmp.mkdir()
+            # rosbags names the storage file after the bag folder; writing into a subfolder
+            # of the final name and moving its files up gives `<name>/<name>.mcap`, with
+            # consistent metadata, instead of a file named after the temporary folder.
+            inner = tmp / final.name
+            writer = Writer(inner, version=_BAG_VERSION, storage_plugin=StoragePlugin.MCAP)
+            if meta_text is not None:
+                writer.set_custom_data(_CUSTOM_KEY, meta_text)
+            with writer:
+                _write_frames(writer, frames, ext, cfg, total, progress)
+            for child in inner.iterdir():
+                os.replace(child, tmp / child.name)
+            inner.rmdir()
+            if meta_text is not None:
+                (tmp / METADATA_FILE).write_text(meta_text, encoding="utf-8")
+    except WriterError as exc:
+        raise DatasetError(f"{final}: cannot write bag: {exc}") from None
+    except OSError as exc:
+        raise DatasetError(f"{final}: cannot write bag: {exc.strerror or exc}") from exc
+    return final
+
+
+def _write_frames(writer, frames, ext, cfg, total, progress) -> int:
+    ts = _ros2_typestore()
+    conns: dict[tuple[str, str], Any] = {}
+
+    def conn(topic: str, msgtype: str, qos=()):
+        c = conns.get((topic, msgtype))
+        if c is None:
+            c = conns[topic, msgtype] = writer.add_connection(
+                topic, msgtype, typestore=ts, offered_qos_profiles=list(qos)
+            )
+        return c
+
+    every = max(1, total // 200) if total else 1
+    n = 0
+    for frame in frames:
+        if n == 0 and ext:
+            ns0 = ns_from_stamp(frame.stamp)
+            writer.write(
+                conn(cfg.tf_static, TFMESSAGE, [_TF_STATIC_QOS]),
+                ns0,
+                _tf_message(ext, cfg.base_frame, ns0),
+            )
+        h = frame.scan_h
+        writer.write(conn(cfg.scan_horizontal, LASERSCAN), ns_from_stamp(h.stamp), cdr_laserscan(h))
+        v = frame.scan_v
+        if v is not None:
+            writer.write(
+                conn(cfg.scan_vertical, LASERSCAN), ns_from_stamp(v.stamp), cdr_laserscan(v)
+            )
+        o = frame.odom
+        writer.write(
+            conn(cfg.odom, ODOMETRY),
+            ns_from_stamp(o.stamp),
+            cdr_odometry(o, cfg.odom_frame, cfg.base_frame),
+        )
+        g = frame.truth
+        if g is not None:
+            writer.write(
+                conn(cfg.ground_truth, ODOMETRY),
+                ns_from_stamp(g.stamp),
+                cdr_odometry(g, cfg.world_frame, cfg.base_frame),
+            )
+        n += 1
+        if progress is not None and n % every == 0:
+            progress(n)
+    if progress is not None and n % every != 0:
+        progress(n)
+    return n
+
+
+# --------------------------------------------------------------------------------------
+# Reading
+# --------------------------------------------------------------------------------------
+
+
+def _scan_from_cdr(raw: bytes | memoryview) -> Scan:
+    """Fast path: a little-endian CDR LaserScan (the inverse of :func:`cdr_laserscan`)."""
+    sec, nsec = _STAMP.unpack_from(raw, 4)
+    (slen,) = _U32.unpack_from(raw, 12)
+    frame_id = bytes(raw[16 : 16 + slen - 1]).decode("utf-8")
+    rel = 12 + slen
+    rel += -rel % 4
+    amin, _amax, ainc, tinc, stime, rmin, rmax, n = _SCAN_FIELDS.unpack_from(raw, 4 + rel)
+    start = 4 + rel + _SCAN_FIELDS.size
+    ranges = np.frombuffer(raw, dtype="<f4", count=n, offset=start).astype(np.float32)
+    return Scan(
+        stamp=stamp_from_ns(sec * 1_000_000_000 + nsec),
+        ranges=ranges,
+        angle_min=amin,
+        angle_increment=ainc,
+        time_increment=tinc,
+        scan_time=stime,
+        range_min=rmin,
+        range_max=rmax,
+        frame_id=frame_id,
+    )
+
+
+def _f32(x) -> float:
+    return float(np.float32(x))
+
+
+def _scan_from_msg(msg) -> Scan:
+    st = msg.header.stamp
+    return Scan(
+        stamp=stamp_from_ns(st.sec * 1_000_000_000 + st.nanosec),
+        ranges=np.asarray(msg.ranges, dtype=np.float32).copy(),
+        angle_min=_f32(msg.angle_min),
+        angle_increment=_f32(msg.angle_increment),
+        time_increment=_f32(msg.time_increment),
+        scan_time=_f32(msg.scan_time),
+        range_min=_f32(msg.range_min),
+        range_max=_f32(msg.range_max),
+        frame_id=msg.header.frame_id,
+    )
+
+
+_ODOM_BODY = struct.Struct("<85d")
+
+
+def _odom_from_cdr(raw: bytes | memoryview) -> tuple[int, np.ndarray]:
+    """Fast path: ``(stamp ns, (85,) float64 body)`` of a little-endian CDR Odometry."""
+    sec, nsec = _STAMP.unpack_from(raw, 4)
+    (slen,) = _U32.unpack_from(raw, 12)
+    rel = 12 + slen
+    rel += -rel % 4
+    (clen,) = _U32.unpack_from(raw, 4 + rel)
+    rel += 4 + clen
+    rel += -rel % 8
+    return sec * 1_000_000_000 + nsec, np.frombuffer(raw, "<f8", 85, 4 + rel)
+
+
+def _odom_from_msg(msg) -> tuple[int, np.ndarray]:
+    st = msg.header.stamp
+    p, t = msg.pose, msg.twist
+    body = np.zeros(85)
+    body[:3] = (p.pose.position.x, p.pose.position.y, p.pose.position.z)
+    o = p.pose.orientation
+    body[3:7] = (o.x, o.y, o.z, o.w)
+    body[7:43] = np.asarray(p.covariance, dtype=float).ravel()
+    body[43:46] = (t.twist.linear.x, t.twist.linear.y, t.twist.linear.z)
+    body[46:49] = (t.twist.angular.x, t.twist.angular.y, t.twist.angular.z)
+    return st.sec * 1_000_000_000 + st.nanosec, body
+
+
+class _Track:
+    """A pose stream (wheel odometry or ground truth), sampled at arbitrary stamps."""
+
+    def __init__(self, stamps_ns: list[int], bodies: list[np.ndarray]):
+        order = np.argsort(np.asarray(stamps_ns, dtype=np.int64), kind="stable")
+        b = np.array(bodies, dtype=float).reshape(-1, 85)[order]
+        self.ns = np.asarray(stamps_ns, dtype=np.int64)[order]
+        self.xy = b[:, 0:2]
+        self.z = b[:, 2]
+        self.yaw = yaw_from_quaternion(b[:, 3:7])
+        self.cov = b[:, 7:43].reshape(-1, 6, 6)[:, _COV_IDX][:, :, _COV_IDX]
+        self.twist = b[:, [43, 48]]
+
+    def __len__(self) -> int:
+        return self.ns.size
+
+    def sample(self, ns: int) -> OdomSample | None:
+        """The sample at ``ns``: exact if a reading has that stamp, else interpolated
+        between the bracketing readings; ``None`` outside the recorded span."""
+        i = int(np.searchsorted(self.ns, ns, side="right")) - 1
+        if i < 0:
+            return None
+        stamp = stamp_from_ns(ns)
+        if self.ns[i] == ns:
+            return OdomSample(
+                stamp=stamp,
+                pose=np.array([self.xy[i, 0], self.xy[i, 1], self.yaw[i]]),
+                covariance=self.cov[i].copy(),
+                twist=self.twist[i].copy(),
+                z=float(self.z[i]),
+            )
+        if i + 1 >= self.ns.size:
+            return None
+        j = i + 1
+        f = (ns - int(self.ns[i])) / (int(self.ns[j]) - int(self.ns[i]))
+        xy = self.xy[i] + f * (self.xy[j] - self.xy[i])
+        yaw = wrap_angle(self.yaw[i] + f * wrap_angle(self.yaw[j] - self.yaw[i]))
+        return OdomSample(
+            stamp=stamp,
+            pose=np.array([xy[0], xy[1], yaw]),
+            # A convex combination of covariances stays a covariance.
+            covariance=(1 - f) * self.cov[i] + f * self.cov[j],
+            twist=(1 - f) * self.twist[i] + f * self.twist[j],
+            z=float((1 - f) * self.z[i] + f * self.z[j]),
+        )
+
+
+def _matrix_from_quaternion(q) -> np.ndarray:
+    x, y, z, w = (float(v) for v in q)
+    n = x * x + y * y + z * z + w * w
+    s = 2.0 / n if n > 0 else 0.0
+    return np.array(
+        [
+            [1 - s * (y * y + z * z), s * (x * y - z * w), s * (x * z + y * w)],
+            [s * (x * y + z * w), 1 - s * (x * x + z * z), s * (y * z - x * w)],
+            [s * (x * z - y * w), s * (y * z + x * w), 1 - s * (x * x + y * y)],
+        ]
+    )
+
+
+def _describe(exc: BaseException) -> str:
+    text = str(exc)
+    # One line: rosbags quotes YAML parser errors with their multi-line context.
+    text = " ".join(text.split()).rstrip(".") or type(exc).__name__
+    return text
+
+
+def read_metadata(path: str | os.PathLike) -> dict | None:
+    """The producer's metadata stored with a bag, or ``None`` if it has none.
+
+    Looks for the ``pcslam.yaml`` sidecar in the bag folder (or next to a ``.mcap`` /
+    ``.db3`` file inside one), then for ``custom_data["pcslam"]`` in ``metadata.yaml``.
+
+    Raises
+    ------
+    DatasetError
+        The path does not exist or the sidecar is not valid YAML.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise DatasetError(f"{path}: no such file or folder.")
+    folder = path if path.is_dir() else path.parent
+    if not path.is_dir() and not (folder / "metadata.yaml").is_file():
+        return None
+    sidecar = folder / METADATA_FILE
+    if sidecar.is_file():
+        return _load_yaml_mapping(sidecar.read_text(encoding="utf-8"), sidecar)
+    meta = folder / "metadata.yaml"
+    if meta.is_file():
+        try:
+            info = yaml.safe_load(meta.read_text(encoding="utf-8"))
+            text = info["rosbag2_bagfile_information"]["custom_data"][_CUSTOM_KEY]
+        except (yaml.YAMLError, UnicodeDecodeError, KeyError, TypeError):
+            return None
+        return _load_yaml_mapping(text, meta)
+    return None
+
+
+def _load_yaml_mapping(text: str, where: Path) -> dict:
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise DatasetError(f"{where}: metadata is not valid YAML ({exc}).") from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise DatasetError(f"{where}: metadata should be a mapping, got {type(data).__name__}.")
+    return data
+
+
+class BagDataset:
+    """A ROS 1 or ROS 2 bag with LaserScan + Odometry topics, as a :class:`Dataset`.
+
+    Opening reads the bag's summary and ``/tf_static``; :meth:`frames` streams the scans.
+
+    Parameters
+    ----------
+    path : a ROS 2 bag folder, a ``.mcap`` / ``.db3`` file or a ROS 1 ``.bag`` file.
+    cfg : topic and frame names (``dataset.*`` in the config).
+
+    Raises
+    ------
+    DatasetError
+        The path does not exist; the file is not a bag, or truncated or corrupt; the bag is
+        empty; the horizontal-scan or odometry topic is missing (the message lists the
+        LaserScan and Odometry topics the bag has).
+    """
+
+    def __init__(self, path: str | os.PathLike, cfg: DatasetConfig | None = None):
+        self.path = Path(path)
+        self.cfg = cfg if cfg is not None else DatasetConfig()
+        if not self.path.exists():
+            raise DatasetError(f"{self.path}: no such file or folder.")
+        with self._reader() as reader:
+            self._info = self._summarize(reader)
+
+    # -- opening -----------------------------------------------------------------------
+
+    @contextlib.contextmanager
+    def _reader(self) -> Iterator[AnyReader]:
+        try:
+            reader = AnyReader([self.path])
+            reader.open()
+        except FileNotFoundError as exc:
+            raise DatasetError(f"{self.path}: not a readable bag ({_describe(exc)}).") from None
+        except _READ_ERRORS as exc:
+            raise DatasetError(
+                f"{self.path}: not a readable bag, or truncated or corrupt ({_describe(exc)})."
+            ) from None
+        try:
+            yield reader
+        except _READ_ERRORS as exc:
+            raise DatasetError(
+                f"{self.path}: the bag is truncated or corrupt ({_describe(exc)})."
+            ) from None
+        finally:
+            with contextlib.suppress(Exception):
+                reader.close()
+
+    def _summarize(self, reader: AnyReader) -> DatasetInfo:
+        cfg = self.cfg
+        topics = reader.topics
+        types = {name: (t.msgtype or "?") for name, t in topics.items()}
+        counts = {name: int(t.msgcount) for name, t in topics.items()}
+        if reader.message_count == 0:
+            raise DatasetError(f"{self.path}: the bag is empty (no messages).")
+        for topic, msgtype, key in (
+            (cfg.scan_horizontal, LASERSCAN, "dataset.scan_horizontal"),
+            (cfg.odom, ODOMETRY, "dataset.odom"),
+        ):
+            if topic not in topics:
+                raise DatasetError(self._missing(topic, key, types, counts))
+            if types[topic] != msgtype:
+                raise DatasetError(
+                    f"{self.path}: topic {topic} has type {types[topic]}, expected {msgtype}. "
+                    f"{self._available(types, counts)}"
+                )
+            if counts[topic] == 0:
+                raise DatasetError(f"{self.path}: the bag has no messages on {topic}.")
+        self._has_vertical = types.get(cfg.scan_vertical) == LASERSCAN and bool(
+            counts.get(cfg.scan_vertical)
+        )
+        self._has_truth = types.get(cfg.ground_truth) == ODOMETRY and bool(
+            counts.get(cfg.ground_truth)
+        )
+        extrinsics = self._read_tf_static(reader, types)
+        start_ns, end_ns = reader.start_time, reader.end_time - 1
+        try:
+            metadata = read_metadata(self.path)
+        except DatasetError:
+            metadata = None
+        is2 = getattr(reader, "is2", True)
+        return DatasetInfo(
+            path=self.path,
+            format="rosbag2" if is2 else "rosbag1",
+            topics=types,
+            counts=counts,
+            start=stamp_from_ns(start_ns),
+            end=stamp_from_ns(end_ns),
+            duration=stamp_from_ns(end_ns - start_ns),
+            n_scans=counts[cfg.scan_horizontal],
+            has_truth=self._has_truth,
+            has_vertical=self._has_vertical,
+            extrinsics=extrinsics,
+            metadata=metadata,
+        )
+
+    def _available(self, types: dict[str, str], counts: dict[str, int]) -> str:
+        def listing(msgtype: str) -> str:
+            names = [f"{t} ({counts[t]} msgs)" for t, m in sorted(types.items()) if m == msgtype]
+            return ", ".join(names) if names else "none"
+
+        return (
+            f"The bag has LaserScan topics: {listing(LASERSCAN)}; "
+            f"Odometry topics: {listing(ODOMETRY)}."
+        )
+
+    def _missing(self, topic, key, types, counts) -> str:
+        return (
+            f"{self.path}: no topic {topic} (config key {key}). "
+            f"{self._available(types, counts)} Set dataset.scan_horizontal / dataset.odom "
+            "to the bag's topic names."
+        )
+
+    def _read_tf_static(self, reader: AnyReader, types: dict[str, str]) -> dict[str, np.ndarray]:
+        topic = self.cfg.tf_static
+        if types.get(topic) != TFMESSAGE:
+            return {}
+        edges: dict[str, tuple[str, np.ndarray]] = {}
+        conns = [c for c in reader.connections if c.topic == topic]
+        for conn, _, raw in reader.messages(connections=conns):
+            msg = reader.deserialize(raw, conn.msgtype)
+            for tf in msg.transforms:
+                tr, rot = tf.transform.translation, tf.transform.rotation
+                m = np.eye(4)
+                m[:3, :3] = _matrix_from_quaternion((rot.x, rot.y, rot.z, rot.w))
+                m[:3, 3] = (tr.x, tr.y, tr.z)
+                edges[tf.child_frame_id.lstrip("/")] = (tf.header.frame_id.lstrip("/"), m)
+        # Real robots often chain base -> mount -> laser; compose every chain to the base.
+        base = self.cfg.base_frame.lstrip("/")
+        out: dict[str, np.ndarray] = {}
+        for child in edges:
+            m, node, seen = np.eye(4), child, set()
+            while node in edges and node not in seen and node != base:
+                seen.add(node)
+                parent, pm = edges[node]
+                m = pm @ m
+                node = parent
+            if node == base:
+                out[child] = m
+        return out
+
+    # -- the protocol --------------------------------------------------------------------
+
+    @property
+    def info(self) -> DatasetInfo:
+        """Counts per topic, time span, topics, has_truth / has_vertical, extrinsics,
+        metadata."""
+        return self._info
+
+    def __repr__(self) -> str:
+        return f"BagDataset({str(self.path)!r}, {self._info.n_scans} scans)"
+
+    def frames(self) -> Iterator[Frame]:
+        """Yield time-ordered frames, one per horizontal scan.
+
+        ``odom`` (and ``truth``) is the reading at the scan stamp: the exact sample when
+        the stamps coincide, otherwise x, y and the wrapped yaw (and covariance, twist, z)
+        interpolated linearly between the bracketing readings. Scans outside the span of
+        the odometry are skipped; outside the span of ground truth, ``truth`` is None.
+        ``scan_v`` is the unused vertical scan nearest to the horizontal one within half a
+        scan period (``scan_time``, or the mean horizontal interval), else None.
+
+        Raises
+        ------
+        DatasetError
+            The bag turns out to be corrupt while reading.
+        """
+        cfg = self.cfg
+        with self._reader() as reader:
+            odom = self._read_track(reader, cfg.odom)
+            truth = self._read_track(reader, cfg.ground_truth) if self._has_truth else None
+            topics = {cfg.scan_horizontal}
+            if self._has_vertical:
+                topics.add(cfg.scan_vertical)
+            conns = [c for c in reader.connections if c.topic in topics]
+            n = max(self._info.n_scans - 1, 1)
+            fallback_half = max(int(ns_from_stamp(self._info.duration) / n) // 2, 1)
+
+            pending: list[tuple[int, int, Scan]] = []  # (stamp ns, seq, scan), sorted
+            vbuf: deque[tuple[int, Scan]] = deque()
+            latest_v = None
+            seq = 0
+            for conn, _, raw in reader.messages(connections=conns):
+                scan = self._decode_scan(reader, conn, raw)
+                ns = ns_from_stamp(scan.stamp)
+                if conn.topic == cfg.scan_horizontal:
+                    bisect.insort(pending, (ns, seq, scan))
+                    seq += 1
+                else:
+                    vbuf.append((ns, scan))
+                    latest_v = ns if latest_v is None else max(latest_v, ns)
+                # A horizontal scan is settled once vertical scans beyond its pairing
+                # window have arrived (or there is no vertical scanner).
+                while pending:
+                    h_ns, _, h = pending[0]
+                    half = self._half(h, fallback_half)
+                    if self._has_vertical and (latest_v is None or latest_v <= h_ns + half):
+                        break
+                    pending.pop(0)
+                    frame = self._frame(h, h_ns, half, vbuf, odom, truth)
+                    if frame is not None:
+                        yield frame
+            for h_ns, _, h in pending:
+                frame = self._frame(h, h_ns, self._half(h, fallback_half), vbuf, odom, truth)
+                if frame is not None:
+                    yield frame
+
+    def __iter__(self) -> Iterator[Frame]:
+        return self.frames()
+
+    # -- helpers -------------------------------------------------------------------------
+
+    @staticmethod
+    def _half(scan: Scan, fallback_ns: int) -> int:
+        return ns_from_stamp(scan.scan_time) // 2 if scan.scan_time > 0 else fallback_ns
+
+    @staticmethod
+    def _frame(h, h_ns, half, vbuf, odom, truth) -> Frame | None:
+        while vbuf and vbuf[0][0] < h_ns - half:
+            vbuf.popleft()
+        best, best_dt = None, None
+        for k, (v_ns, _) in enumerate(vbuf):
+            dt = abs(v_ns - h_ns)
+            if dt <= half and (best_dt is None or dt < best_dt):
+                best, best_dt = k, dt
+        scan_v = None
+        if best is not None:
+            scan_v = vbuf[best][1]
+            del vbuf[best]
+        o = odom.sample(h_ns)
+        if o is None:
+            return None
+        g = truth.sample(h_ns) if truth is not None else None
+        return Frame(stamp=h.stamp, scan_h=h, scan_v=scan_v, odom=o, truth=g)
+
+    @staticmethod
+    def _fast(reader: AnyReader, raw) -> bool:
+        return getattr(reader, "is2", True) and bytes(raw[:2]) == b"\x00\x01"
+
+    def _decode_scan(self, reader: AnyReader, conn, raw) -> Scan:
+        if self._fast(reader, raw):
+            return _scan_from_cdr(raw)
+        return _scan_from_msg(reader.deserialize(raw, conn.msgtype))
+
+    def _read_track(self, reader: AnyReader, topic: str) -> _Track:
+        conns = [c for c in reader.connections if c.topic == topic]
+        stamps, bodies = [], []
+        for conn, _, raw in reader.messages(connections=conns):
+            if self._fast(reader, raw):
+                ns, body = _odom_from_cdr(raw)
+            else:
+                ns, body = _odom_from_msg(reader.deserialize(raw, conn.msgtype))
+            stamps.append(ns)
+            bodies.append(body)
+        return _Track(stamps, bodies)
