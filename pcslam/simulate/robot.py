@@ -80,7 +80,10 @@ class Trajectory:
         """Poses at ``steps * dt + offsets``: one row per step, one column per offset.
 
         The fast path of :meth:`poses_at` for laser sweeps, each of which lies inside one
-        step (offsets in ``[0, dt)``).
+        step (offsets in ``[0, dt)``). Same arcs, but the trigonometry of each beam's small
+        turn is a short Taylor series around the step's start (exact to ~1e-15 for the
+        turns a sweep spans), because per-element float64 ``sin``/``cos`` would dominate
+        the simulator's time.
 
         Parameters
         ----------
@@ -92,9 +95,27 @@ class Trajectory:
         (k, n, 3) float
         """
         steps = np.asarray(steps, dtype=np.int64)
-        p = self.poses[steps][:, None, :]
+        p = self.poses[steps]
         u = self.controls[steps]
-        return arc_step(p, u[:, 0:1], u[:, 1:2], np.asarray(offsets, dtype=float)[None, :])
+        tau = np.asarray(offsets, dtype=float)[None, :]
+        half = (0.5 * u[:, 1:2]) * tau  # (k, n): half the turn since the step began
+        if np.abs(half).max(initial=0.0) > 0.05:
+            return arc_step(p[:, None, :], u[:, 0:1], u[:, 1:2], tau)
+        h2 = half * half
+        sinc = 1.0 - h2 / 6.0 * (1.0 - h2 / 20.0 * (1.0 - h2 / 42.0))
+        sin_h = half * sinc
+        cos_h = 1.0 - h2 / 2.0 * (1.0 - h2 / 12.0 * (1.0 - h2 / 30.0))
+        c0, s0 = np.cos(p[:, 2:3]), np.sin(p[:, 2:3])
+        dist = (u[:, 0:1] * tau) * sinc
+        out = np.empty(half.shape + (3,))
+        out[..., 0] = p[:, 0:1] + dist * (c0 * cos_h - s0 * sin_h)
+        out[..., 1] = p[:, 1:2] + dist * (s0 * cos_h + c0 * sin_h)
+        th = p[:, 2:3] + 2.0 * half
+        # |2 * half| < 0.1, so one conditional shift wraps to (-pi, pi].
+        th[th > np.pi] -= 2.0 * np.pi
+        th[th <= -np.pi] += 2.0 * np.pi
+        out[..., 2] = th
+        return out
 
     def poses_at(self, times: np.ndarray) -> np.ndarray:
         """True poses at arbitrary times in ``[0, duration]`` (exact, not interpolated).

@@ -1,1 +1,51 @@
-"""pcslam.worlds"""
+"""Interiors to drive through: procedural generators, bundled meshes, loading, validation.
+
+``WORLDS`` is the explicit registry of generators, each ``NAME(seed=0, **params) -> World``
+and deterministic for a seed. :func:`get_world` resolves a :class:`~pcslam.config.WorldConfig`
+name (a spec YAML, a mesh file, a bundled world under ``meshes/`` or a generator) into a
+validated :class:`World`.
+"""
+
+from pcslam.worlds.corridor import corridor_loop
+from pcslam.worlds.hall import random_hall
+from pcslam.worlds.loading import (
+    bundled_dir,
+    get_world,
+    list_worlds,
+    load_mesh,
+    load_world_spec,
+)
+from pcslam.worlds.mine import mine
+from pcslam.worlds.office import office
+from pcslam.worlds.validate import validate_world
+from pcslam.worlds.world import World
+
+WORLDS = {
+    "office": office,
+    "corridor_loop": corridor_loop,
+    "mine": mine,
+    "random": random_hall,
+}
+
+DESCRIPTIONS = {
+    "office": "30 x 20 m office floor: corridor ring, rooms with doors, pillared hall (126 m)",
+    "corridor_loop": "80 x 12 m plain corridor ring, 2 m wide: degenerate for scan matching",
+    "mine": "room-and-pillar mine: 4 x 3 rough rock pillars, 4.5 m drifts (175 m loop)",
+    "random": "20 x 20 m hall with 15 random boxes and cylinders around a rounded loop",
+}
+
+__all__ = [
+    "DESCRIPTIONS",
+    "WORLDS",
+    "World",
+    "bundled_dir",
+    "corridor_loop",
+    "get_world",
+    "list_worlds",
+    "load_mesh",
+    "load_world_spec",
+    "mine",
+    "office",
+    "random_hall",
+    "validate_world",
+]

@@ -1,0 +1,330 @@
+"""The ``pcslam`` command: a thin shell over the library.
+
+It loads, calls and saves; the one place a :class:`~pcslam.PcslamError` becomes a message
+on stderr and exit code 1.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime as _dt
+import os
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.markup import escape
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.table import Table
+
+from pcslam import PcslamError, __version__
+
+app = typer.Typer(
+    name="pcslam",
+    help=(
+        "3D point-cloud SLAM from a horizontal and a vertical 2D laser.\n\n"
+        "Examples:\n\n"
+        "  pcslam worlds\n\n"
+        "  pcslam world show office -o office.png\n\n"
+        "  pcslam simulate office -o run.mcap --duration 60\n\n"
+        "  pcslam run office -o runs/office\n\n"
+        "  pcslam config dump -o my.yaml   # edit, then: pcslam run --config my.yaml"
+    ),
+    no_args_is_help=True,
+    add_completion=False,
+    rich_markup_mode=None,
+    context_settings={"help_option_names": ["-h", "--help"]},
+)
+world_app = typer.Typer(help="Look at a world: picture, mesh export.", no_args_is_help=True)
+config_app = typer.Typer(help="Configuration files.", no_args_is_help=True)
+app.add_typer(world_app, name="world")
+app.add_typer(config_app, name="config")
+
+err = Console(stderr=True)
+out = Console()
+
+ConfigOpt = Annotated[
+    Path | None,
+    typer.Option("--config", "-c", help="YAML config (any subset of `pcslam config dump`)."),
+]
+SeedOpt = Annotated[int | None, typer.Option("--seed", help="seed of every random draw.")]
+WorldArg = Annotated[
+    str | None,
+    typer.Argument(
+        help="bundled world, generator (see `pcslam worlds`), world spec YAML or mesh file; "
+        "default: the config's world (office)."
+    ),
+]
+UpOpt = Annotated[str | None, typer.Option("--up", help="up axis of a mesh file: y or z.")]
+ScaleOpt = Annotated[float | None, typer.Option("--scale", help="mesh units to metres.")]
+
+
+def _config(path: Path | None, *, world=None, seed=None, up=None, scale=None, sim=None):
+    from pcslam.config import load_config, override
+
+    cfg = load_config(path)
+    w = {}
+    if world is not None:
+        w["name"] = world
+    if up is not None:
+        w["up"] = up
+    if scale is not None:
+        w["scale"] = scale
+    sections = {}
+    if w:
+        sections["world"] = w
+    if seed is not None:
+        sections["top"] = {"seed": seed}
+    if sim:
+        sections["simulate"] = sim
+    return override(cfg, **sections) if sections else cfg
+
+
+@contextlib.contextmanager
+def _progress():
+    """A rich progress bar per pipeline step; yields the callback the library takes."""
+    bars = Progress(
+        TextColumn("{task.description:>10}"),
+        BarColumn(),
+        TextColumn("{task.completed}/{task.total}"),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        console=err,
+        transient=False,
+        disable=not err.is_terminal and os.environ.get("PCSLAM_PROGRESS") != "1",
+    )
+    tasks: dict[str, int] = {}
+
+    def update(step: str, done: int, total: int) -> None:
+        if step not in tasks:
+            tasks[step] = bars.add_task(step, total=total)
+        bars.update(tasks[step], completed=done, total=total)
+
+    with bars:
+        yield update
+
+
+def _print_summary(summary: dict) -> None:
+    table = Table(show_header=False, box=None)
+    for k, v in summary.items():
+        if k != "files":
+            table.add_row(k, str(v))
+    out.print(table)
+
+
+@app.command("worlds")
+def worlds_cmd() -> None:
+    """List the bundled worlds and the procedural generators.
+
+    Example: pcslam worlds
+    """
+    from pcslam.worlds import list_worlds
+
+    table = Table("name", "kind", "description")
+    for name, kind, desc in list_worlds():
+        table.add_row(name, kind, desc)
+    out.print(table)
+
+
+@world_app.command("show")
+def world_show(
+    name: WorldArg = None,
+    output: Annotated[Path, typer.Option("-o", "--output", help="PNG to write.")] = Path(
+        "world.png"
+    ),
+    config: ConfigOpt = None,
+    seed: SeedOpt = None,
+    up: UpOpt = None,
+    scale: ScaleOpt = None,
+) -> None:
+    """Top-down picture of a world: walls and obstacles at laser height, route, start.
+
+    Example: pcslam world show mine -o mine.png
+    """
+    from pcslam.report.figures import plot_topdown, save_figure
+    from pcslam.worlds import get_world
+
+    cfg = _config(config, world=name, seed=seed, up=up, scale=scale)
+    world = get_world(cfg.world, cfg.world_seed)
+    save_figure(plot_topdown(world, height=cfg.lasers.horizontal.xyz[2]), output)
+    out.print(
+        f"{world.name}: {len(world.mesh.faces)} faces, route {world.route_length():.1f} m "
+        f"-> {output}"
+    )
+
+
+@world_app.command("export")
+def world_export(
+    name: WorldArg = None,
+    output: Annotated[
+        Path, typer.Option("-o", "--output", help="mesh file: .ply .obj .glb .stl .off")
+    ] = Path("world.ply"),
+    config: ConfigOpt = None,
+    seed: SeedOpt = None,
+    up: UpOpt = None,
+    scale: ScaleOpt = None,
+) -> None:
+    """Write a world's mesh (z up, metres) to a file.
+
+    Example: pcslam world export office -o office.glb
+    """
+    from pcslam.io.atomic import atomic_path
+    from pcslam.worlds import get_world
+
+    suffix = output.suffix.lower().lstrip(".")
+    if suffix not in {"ply", "obj", "glb", "gltf", "stl", "off"}:
+        raise PcslamError(f"{output}: unknown mesh format; use .ply, .obj, .glb, .stl or .off.")
+    cfg = _config(config, world=name, seed=seed, up=up, scale=scale)
+    world = get_world(cfg.world, cfg.world_seed)
+    with atomic_path(output) as tmp:
+        world.mesh.export(tmp, file_type=suffix)
+    out.print(f"{world.name}: {len(world.mesh.faces)} faces -> {output}")
+
+
+@app.command("simulate")
+def simulate_cmd(
+    world: WorldArg = None,
+    output: Annotated[
+        Path, typer.Option("-o", "--output", help="bag folder to write (ROS 2, MCAP).")
+    ] = Path("run.mcap"),
+    duration: Annotated[
+        float | None, typer.Option("--duration", help="robot seconds; default: the whole route.")
+    ] = None,
+    config: ConfigOpt = None,
+    seed: SeedOpt = None,
+    up: UpOpt = None,
+    scale: ScaleOpt = None,
+) -> None:
+    """Drive a world's route and record the lasers and odometry as a ROS 2 bag.
+
+    Examples:
+
+      pcslam simulate office -o run.mcap
+
+      pcslam simulate mine -o mine.mcap --seed 3 --duration 120
+
+      pcslam simulate my_building.obj --up y --config route.yaml -o run.mcap
+    """
+    from pcslam.pipeline import record, simulate_world
+
+    sim = {"duration": duration} if duration is not None else None
+    cfg = _config(config, world=world, seed=seed, up=up, scale=scale, sim=sim)
+    with _progress() as cb:
+        run = simulate_world(cfg, cb)
+        bag = record(run, cfg, output, cb)
+    _print_summary(run.summary())
+    out.print(f"bag -> {bag}")
+
+
+@app.command("run")
+def run_cmd(
+    world: WorldArg = None,
+    output: Annotated[
+        Path | None,
+        typer.Option("-o", "--output", help="run folder; default runs/<timestamp>/"),
+    ] = None,
+    duration: Annotated[
+        float | None, typer.Option("--duration", help="robot seconds; default: the whole route.")
+    ] = None,
+    config: ConfigOpt = None,
+    seed: SeedOpt = None,
+    up: UpOpt = None,
+    scale: ScaleOpt = None,
+) -> None:
+    """Run the pipeline on a world (for now: simulate, record, summary, picture).
+
+    With no -o the run goes to runs/<timestamp>/ and runs/latest points at it.
+
+    Examples:
+
+      pcslam run                      # the bundled office world
+
+      pcslam run mine -o runs/mine --seed 2
+    """
+    from pcslam.pipeline import run
+
+    sim = {"duration": duration} if duration is not None else None
+    cfg = _config(config, world=world, seed=seed, up=up, scale=scale, sim=sim)
+    link = None
+    if output is None:
+        stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+        output = Path("runs") / stamp
+        link = Path("runs") / "latest"
+    with _progress() as cb:
+        result = run(cfg, output, cb)
+    if link is not None:
+        tmp = link.with_name(".latest.tmp")
+        with contextlib.suppress(FileNotFoundError):
+            tmp.unlink()
+        tmp.symlink_to(output.name)
+        os.replace(tmp, link)
+    _print_summary(result.summary)
+    out.print(f"run folder -> {result.out}")
+    for role, path in result.files.items():
+        out.print(f"  {role:>13}: {path}")
+
+
+@config_app.command("dump")
+def config_dump(
+    output: Annotated[
+        Path | None, typer.Option("-o", "--output", help="file to write; default: stdout.")
+    ] = None,
+    config: ConfigOpt = None,
+) -> None:
+    """Print (or write) the full configuration with every default filled in.
+
+    Example: pcslam config dump -o my.yaml
+    """
+    from pcslam.config import dump_config, save_config
+
+    cfg = _config(config)
+    if output is None:
+        sys.stdout.write(dump_config(cfg))
+    else:
+        save_config(cfg, output)
+        out.print(f"config -> {output}")
+
+
+def _version(value: bool) -> None:
+    if value:
+        out.print(f"pcslam {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    version: Annotated[
+        bool, typer.Option("--version", callback=_version, is_eager=True, help="show version")
+    ] = False,
+) -> None:
+    pass
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point: run the app, map errors to exit codes (1 for a PcslamError).
+
+    Usage errors and ``--help`` are handled by the command parser in standalone mode
+    (exit 2 and 0); a :class:`PcslamError` from the library becomes a one-paragraph
+    message on stderr and exit code 1, never a traceback.
+    """
+    command = typer.main.get_command(app)
+    try:
+        command.main(args=argv, prog_name="pcslam", standalone_mode=True)
+    except SystemExit as exc:
+        code = exc.code
+        return code if isinstance(code, int) else (0 if code is None else 1)
+    except PcslamError as exc:
+        err.print(f"[bold red]error:[/] {escape(str(exc))}", highlight=False)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
+
+
+def entry() -> None:
+    """Console-script entry: exit with :func:`main`'s code."""
+    sys.exit(main())
