@@ -120,17 +120,19 @@ class Laser2D:
         rot, trans = self.base_T_sensor[:3, :3], self.base_T_sensor[:3, 3]
         a = self.angles
         d_base = np.column_stack([np.cos(a), np.sin(a), np.zeros_like(a)]) @ rot.T  # (n, 3)
-        # Open3D casts float32 rays, so the heading's trigonometry is done in float32
-        # too (~5x faster than float64 here, and no precision is lost that survives).
-        th = base_poses[..., 2].astype(np.float32)
-        c, s = np.cos(th).astype(float), np.sin(th).astype(float)
-        out = np.empty(base_poses.shape[:-1] + (6,), dtype=np.float32)
-        out[..., 0] = base_poses[..., 0] + c * trans[0] - s * trans[1]
-        out[..., 1] = base_poses[..., 1] + s * trans[0] + c * trans[1]
+        # Open3D casts float32 rays, so the rays are built in float32 from the start
+        # (float64 trigonometry per beam would cost more than the ray casting saves).
+        f32 = np.float32
+        th = base_poses[..., 2].astype(f32)
+        c, s = np.cos(th), np.sin(th)
+        d = d_base.astype(f32)
+        out = np.empty(base_poses.shape[:-1] + (6,), dtype=f32)
+        out[..., 0] = base_poses[..., 0] + (c * f32(trans[0]) - s * f32(trans[1]))
+        out[..., 1] = base_poses[..., 1] + (s * f32(trans[0]) + c * f32(trans[1]))
         out[..., 2] = np.asarray(base_z, dtype=float).reshape(-1, 1) + trans[2]
-        out[..., 3] = c * d_base[:, 0] - s * d_base[:, 1]
-        out[..., 4] = s * d_base[:, 0] + c * d_base[:, 1]
-        out[..., 5] = d_base[:, 2]
+        out[..., 3] = c * d[:, 0] - s * d[:, 1]
+        out[..., 4] = s * d[:, 0] + c * d[:, 1]
+        out[..., 5] = d[:, 2]
         return out
 
     def measure(

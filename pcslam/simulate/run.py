@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from concurrent.futures import ThreadPoolExecutor
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -151,18 +152,30 @@ def simulate(
                 f"laser {laser.frame_id}: a sweep lasts longer than the time between sweeps; "
                 "check its rate_hz, fov_deg and resolution_deg."
             )
-    for lo in range(0, n, CHUNK):
-        hi = min(lo + CHUNK, n)
+    # Each chunk of sweeps draws its noise from its own child generator, so the result
+    # is the same whatever order the worker threads finish in. Open3D releases the GIL
+    # while casting, so one chunk's numpy work overlaps another's ray casting.
+    chunks = [(lo, min(lo + CHUNK, n)) for lo in range(0, n, CHUNK)]
+    chunk_rngs = [rng.spawn(len(chunks)) for _, rng in lasers]
+
+    def sweep(i: int) -> int:
+        lo, hi = chunks[i]
         cache: dict[bytes, np.ndarray] = {}
-        for j, (laser, rng) in enumerate(lasers):
+        for j, (laser, _) in enumerate(lasers):
             # Both scanners usually fire on the same beam clock: interpolate poses once.
             key = laser.beam_offsets.tobytes()
             if key not in cache:
                 cache[key] = traj.sweep_poses(np.arange(lo, hi), laser.beam_offsets)
-            r, _ = laser.measure(caster, cache[key], base_z[lo:hi], rng)
+            r, _ = laser.measure(caster, cache[key], base_z[lo:hi], chunk_rngs[j][i])
             ranges[j][lo:hi] = r
-        if progress is not None:
-            progress(hi, n)
+        return hi
+
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        done = 0
+        for hi in pool.map(sweep, range(len(chunks))):
+            done = max(done, hi)
+            if progress is not None:
+                progress(done, n)
 
     frames = []
     for k in range(n):
