@@ -133,6 +133,54 @@ class DatasetConfig(_Model):
     base_frame: str = "base_link"
 
 
+class FeaturesConfig(_Model):
+    """Landmark extraction from the scans (defaults for a 30 m / 0.25 deg scanner)."""
+
+    # RANSAC lines, the classic algorithm: N trials, S samples within D degrees,
+    # X metres to count as on the line, C readings of consensus.
+    ransac_trials: int = Field(400, ge=1, description="N: trials per scan")
+    ransac_samples: int = Field(8, ge=2, description="S: readings sampled around the seed")
+    ransac_window_deg: float = Field(5.0, gt=0, description="D: sampling window, degrees")
+    ransac_tolerance: float = Field(0.03, gt=0, description="X: distance to the line, m")
+    ransac_consensus: int = Field(40, ge=3, description="C: readings to accept a line")
+    line_max_gap: float = Field(0.5, gt=0, description="split a line's readings at gaps, m")
+    line_min_length: float = Field(0.8, gt=0, description="shortest segment kept, m")
+    line_max_range: float = Field(20.0, gt=0, description="ignore readings beyond, m")
+    pillars: bool = Field(True, description="detect round pillars as point landmarks")
+    pillar_radius_min: float = Field(0.05, gt=0, description="m")
+    pillar_radius_max: float = Field(0.6, gt=0, description="m")
+    planes: bool = Field(True, description="plane landmarks from the vertical scanner")
+    plane_window: int = Field(40, ge=2, description="vertical scans per plane window")
+    plane_tolerance: float = Field(0.03, gt=0, description="m")
+    plane_min_points: int = Field(200, ge=3)
+
+
+class SlamConfig(_Model):
+    """The EKF-SLAM stage: motion noise, gates, landmark life cycle."""
+
+    odometry: Literal["wheels"] = Field("wheels", description="control input source")
+    # Motion noise per step, the classic odometry model: variances grow with the
+    # distance and the turn of each increment.
+    alpha_trans: float = Field(0.02, ge=0, description="translation sigma per metre driven")
+    alpha_rot: float = Field(0.02, ge=0, description="rotation sigma per radian turned")
+    alpha_trans_rot: float = Field(0.002, ge=0, description="rotation sigma per metre, rad/m")
+    alpha_floor: float = Field(1e-4, ge=0, description="sigma floor per step (m, rad)")
+    association: Literal["nn", "jcbb", "known"] = Field(
+        "nn",
+        description="nn / jcbb, or 'known': ground-truth identities (an ablation; needs "
+        "the world's true features and the dataset's ground truth)",
+    )
+    gate_associate: float = Field(0.99, gt=0, lt=1, description="chi2 quantile to match")
+    gate_new: float = Field(0.9999, gt=0, lt=1, description="chi2 quantile beyond which new")
+    promote_after: int = Field(3, ge=1, description="N sightings before a landmark enters")
+    tentative_drop_after: int = Field(10, ge=1, description="frames unseen before dropping")
+    divergence_steps: int = Field(20, ge=1, description="K: gate failures in a row to log")
+    update_every: int = Field(1, ge=1, description="use landmarks every k-th frame")
+    line_sigma_floor: tuple[float, float] = Field(
+        (0.005, 0.002), description="floor on line observation sigma (rho m, alpha rad)"
+    )
+
+
 class PcslamConfig(_Model):
     """Everything a run needs. ``seed`` drives every random draw."""
 
@@ -143,6 +191,8 @@ class PcslamConfig(_Model):
     lasers: LasersConfig = Field(default_factory=LasersConfig)
     simulate: SimulateConfig = Field(default_factory=SimulateConfig)
     dataset: DatasetConfig = Field(default_factory=DatasetConfig)
+    features: FeaturesConfig = Field(default_factory=FeaturesConfig)
+    slam: SlamConfig = Field(default_factory=SlamConfig)
 
     @property
     def world_seed(self) -> int:
