@@ -1,0 +1,651 @@
+"""The EKF-SLAM filter: state = robot pose ``(x, y, theta)`` + landmark blocks.
+
+Costs, with ``n`` the length of the state vector:
+
+- :meth:`EKFSLAM.predict` changes only the robot rows and columns of ``P``: O(n).
+- :meth:`EKFSLAM.update` is the Joseph-form update written with the sparse ``H`` (only the
+  robot and the observed landmark's columns are non-zero): O(n² m), no n×n inverse and no
+  n×n by n×n product.
+- :meth:`EKFSLAM.augment` fills the new landmark's cross-covariances: O(n), amortised,
+  because the state and covariance live in preallocated arrays that double when full.
+
+The filter never raises on bad numbers: a non-positive-definite innovation covariance, a
+non-finite observation or a run of gated-out steps is recorded as a :class:`FilterEvent`
+and logged as a warning, and the offending update is skipped.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, NamedTuple
+
+import numpy as np
+
+from pcslam.ekf.layout import ROBOT_DIM, EKFError, StateLayout
+from pcslam.ekf.models import MeasurementModel, motion, motion_jacobians
+from pcslam.geometry.se2 import wrap_scalar
+
+if TYPE_CHECKING:
+    from collections.abc import Sequence
+
+__all__ = [
+    "DivergenceMonitor",
+    "EKFSLAM",
+    "FilterEvent",
+    "Innovation",
+    "UpdateResult",
+]
+
+logger = logging.getLogger(__name__)
+
+#: Above this state size the rank-2m covariance update runs in row strips, which keeps
+#: the temporaries small and the transposed writes in cache.
+_STRIP = 64
+
+
+@dataclass(frozen=True)
+class FilterEvent:
+    """Something the filter could not do or noticed going wrong.
+
+    Attributes
+    ----------
+    step : int — the filter's step counter (number of predicts so far).
+    kind : str — ``"divergence"``, ``"numerical"`` or ``"bad_input"``.
+    message : str — what happened, for a log or a report.
+    """
+
+    step: int
+    kind: str
+    message: str
+
+
+class DivergenceMonitor:
+    """Flag a filter whose observations keep falling outside the validation gate.
+
+    A step in which observations were made but none passed the gate extends a streak; a
+    step with at least one accepted observation ends it (steps without observations leave
+    it as it is). When a streak reaches ``steps`` an event is recorded and a warning logged,
+    once per streak: the estimate has probably diverged (or the map is wrong) and what comes
+    out next should not be trusted silently.
+
+    Parameters
+    ----------
+    steps : int
+        K, the number of gated-out steps in a row that counts as divergence.
+    """
+
+    def __init__(self, steps: int = 20) -> None:
+        if steps < 1:
+            raise EKFError(f"divergence steps must be >= 1, got {steps}")
+        self.steps = int(steps)
+        self.streak = 0
+        self.events: list[FilterEvent] = []
+
+    @classmethod
+    def from_config(cls, cfg) -> DivergenceMonitor:
+        """From a :class:`pcslam.config.SlamConfig` (``divergence_steps``)."""
+        return cls(steps=cfg.divergence_steps)
+
+    @property
+    def diverged(self) -> bool:
+        """Whether the current streak of gated-out steps has reached ``steps``."""
+        return self.streak >= self.steps
+
+    def record(self, step: int, kind: str, message: str) -> FilterEvent:
+        """Append an event and log it as a warning."""
+        event = FilterEvent(int(step), kind, message)
+        self.events.append(event)
+        logger.warning("EKF step %d: %s", event.step, message)
+        return event
+
+    def observe(self, step: int, n_observed: int, n_accepted: int) -> FilterEvent | None:
+        """Account one step's gating outcome; return the event if one was recorded now.
+
+        Parameters
+        ----------
+        step : int
+        n_observed : int — observations that were tested against the map.
+        n_accepted : int — how many of them passed the association gate.
+        """
+        if n_observed <= 0:
+            return None
+        if n_accepted > 0:
+            self.streak = 0
+            return None
+        self.streak += 1
+        if self.streak == self.steps:
+            return self.record(
+                step,
+                "divergence",
+                f"no observation passed the gate for {self.steps} steps in a row "
+                f"({n_observed} this step): the estimate has probably diverged",
+            )
+        return None
+
+
+class Innovation(NamedTuple):
+    """Innovation of one observation (no state change).
+
+    Attributes
+    ----------
+    nu : (m,) float — ``z - h(x)``, angle wrapped.
+    S : (m, m) float — ``H P Hᵀ + R``.
+    H_r : (m, 3) float — Jacobian w.r.t. the robot pose.
+    H_l : (m, m) float — Jacobian w.r.t. the landmark.
+    """
+
+    nu: np.ndarray
+    S: np.ndarray
+    H_r: np.ndarray
+    H_l: np.ndarray
+
+    @property
+    def d2(self) -> float:
+        """Squared Mahalanobis distance ``nuᵀ S⁻¹ nu`` (inf if S is not invertible)."""
+        return mahalanobis2(self.nu, self.S)
+
+
+class UpdateResult(NamedTuple):
+    """What an update did, for gating statistics and NIS tests.
+
+    Attributes
+    ----------
+    nu : (m,) float — innovation (stacked for a batch).
+    S : (m, m) float — innovation covariance.
+    nis : float — normalised innovation squared ``nuᵀ S⁻¹ nu``; nan if not applied.
+    K_robot : (3, m) float — the robot rows of the Kalman gain.
+    applied : bool — False when the update was skipped (an event says why).
+    """
+
+    nu: np.ndarray
+    S: np.ndarray
+    nis: float
+    K_robot: np.ndarray
+    applied: bool = True
+
+
+def spd_inverse(S: np.ndarray) -> np.ndarray | None:
+    """Inverse of a small symmetric positive definite ``(m, m)`` matrix; None if it is not.
+
+    ``S`` is an innovation covariance (m = 2 or 3), never an n×n matrix. The 2×2 case is in
+    closed form because it runs for every observation of every frame.
+    """
+    if S.shape == (2, 2):
+        a, b, c = float(S[0, 0]), float(S[0, 1]), float(S[1, 1])
+        det = a * c - b * b
+        # Sylvester's criterion; the relative floor rejects numerically singular S.
+        if not (a > 0.0 and det > 1e-14 * a * c):
+            return None
+        return np.array([[c, -b], [-b, a]]) / det
+    try:
+        chol = np.linalg.cholesky(S)
+    except np.linalg.LinAlgError:
+        return None
+    l_inv = np.linalg.inv(chol)
+    return l_inv.T @ l_inv
+
+
+def mahalanobis2(nu, S) -> float:
+    """``nuᵀ S⁻¹ nu`` via a Cholesky factor; ``inf`` if ``S`` is not positive definite."""
+    s_inv = spd_inverse(np.asarray(S, dtype=float))
+    if s_inv is None:
+        return float("inf")
+    return float(nu @ s_inv @ nu)
+
+
+class EKFSLAM:
+    """Extended Kalman Filter SLAM over a planar robot pose and 2-D landmarks.
+
+    Parameters
+    ----------
+    initial_pose : (3,) float, (m, m, rad)
+    initial_cov : (3, 3) float, (m², rad²)
+    capacity : int
+        Initial length of the preallocated state (grown by doubling).
+    divergence_steps : int
+        K of the :class:`DivergenceMonitor`.
+
+    Attributes
+    ----------
+    layout : StateLayout — landmark id -> rows of the state.
+    step : int — number of :meth:`predict` calls so far.
+    monitor : DivergenceMonitor — gating streaks and every recorded event.
+
+    Examples
+    --------
+    >>> from pcslam.ekf import EKFSLAM, PointModel
+    >>> f = EKFSLAM([0, 0, 0], np.eye(3) * 1e-4)
+    >>> model = PointModel()
+    >>> lm = f.augment([5.0, 0.1], np.diag([0.01, 0.001]), model)
+    >>> f.predict([0.1, 0, 0], np.eye(3) * 1e-4)
+    >>> result = f.update(lm, [4.9, 0.1], np.diag([0.01, 0.001]), model)
+    """
+
+    def __init__(
+        self, initial_pose, initial_cov, *, capacity: int = 64, divergence_steps: int = 20
+    ) -> None:
+        pose = np.asarray(initial_pose, dtype=float).reshape(-1)
+        cov = np.asarray(initial_cov, dtype=float)
+        if pose.shape != (3,) or cov.shape != (3, 3):
+            raise EKFError(
+                f"initial pose must be (3,) and covariance (3, 3), got {pose.shape} and {cov.shape}"
+            )
+        cap = max(int(capacity), ROBOT_DIM)
+        self._x = np.zeros(cap)
+        self._P = np.zeros((cap, cap))
+        self._x[:3] = pose
+        self._x[2] = wrap_scalar(float(pose[2]))
+        self._P[:3, :3] = 0.5 * (cov + cov.T)
+        self.layout = StateLayout()
+        self.step = 0
+        self.monitor = DivergenceMonitor(divergence_steps)
+        self._idx_cache: dict[int, np.ndarray] = {}
+
+    # ------------------------------------------------------------------ accessors
+
+    @property
+    def size(self) -> int:
+        """Length ``n`` of the state vector."""
+        return self.layout.size
+
+    @property
+    def capacity(self) -> int:
+        """Length of the preallocated state (>= :attr:`size`)."""
+        return self._x.shape[0]
+
+    @property
+    def x(self) -> np.ndarray:
+        """The state vector, ``(n,)``, a read-only view."""
+        v = self._x[: self.size]
+        v.flags.writeable = False
+        return v
+
+    @property
+    def P(self) -> np.ndarray:
+        """The state covariance, ``(n, n)``, a read-only view."""
+        n = self.size
+        v = self._P[:n, :n]
+        v.flags.writeable = False
+        return v
+
+    @property
+    def pose(self) -> np.ndarray:
+        """Robot pose ``(3,)``: m, m, rad (a copy)."""
+        return self._x[:3].copy()
+
+    @property
+    def pose_cov(self) -> np.ndarray:
+        """Robot pose covariance ``(3, 3)`` (a copy)."""
+        return self._P[:3, :3].copy()
+
+    def landmark(self, lm_id: int) -> tuple[np.ndarray, np.ndarray]:
+        """Mean ``(m,)`` and covariance ``(m, m)`` of one landmark (copies)."""
+        sl = self.layout.slice_of(lm_id)
+        return self._x[sl].copy(), self._P[sl, sl].copy()
+
+    @property
+    def landmark_ids(self) -> list[int]:
+        return self.layout.ids
+
+    @property
+    def n_landmarks(self) -> int:
+        return self.layout.n_landmarks
+
+    @property
+    def events(self) -> list[FilterEvent]:
+        """Every event recorded so far (divergence, numerical trouble, bad input)."""
+        return self.monitor.events
+
+    def record_gating(self, n_observed: int, n_accepted: int) -> FilterEvent | None:
+        """Tell the divergence monitor how this step's observations fared at the gate."""
+        return self.monitor.observe(self.step, n_observed, n_accepted)
+
+    # ------------------------------------------------------------------ predict
+
+    def predict(self, u, Q) -> None:
+        """Propagate the robot pose by an odometry increment.
+
+        ``P_rr <- F P_rr Fᵀ + G Q Gᵀ`` and ``P_rl <- F P_rl``; landmarks do not move. O(n).
+
+        Parameters
+        ----------
+        u : (3,) float, (m, m, rad) — increment in the robot frame (see
+            :func:`pcslam.ekf.models.motion`).
+        Q : (3, 3) float — covariance of ``u`` in the same frame (see
+            :func:`pcslam.ekf.models.motion_noise`).
+        """
+        u = np.asarray(u, dtype=float).reshape(-1)
+        Q = np.asarray(Q, dtype=float)
+        if u.shape != (3,) or Q.shape != (3, 3):
+            raise EKFError(f"predict needs u (3,) and Q (3, 3), got {u.shape} and {Q.shape}")
+        self.step += 1
+        if not math.isfinite(float(u.sum()) + float(Q.sum())):
+            self.monitor.record(self.step, "bad_input", "non-finite odometry; predict skipped")
+            return
+        n = self.size
+        P = self._P
+        F, G = motion_jacobians(self._x[:3], u)
+        self._x[:3] = motion(self._x[:3], u)
+        prr = F @ P[:3, :3] @ F.T + G @ Q @ G.T
+        P[:3, :3] = 0.5 * (prr + prr.T)
+        if n > ROBOT_DIM:
+            prl = F @ P[:3, 3:n]
+            P[:3, 3:n] = prl
+            P[3:n, :3] = prl.T
+
+    # ------------------------------------------------------------------ update
+
+    def _check(self, lm_id: int, z, R, model: MeasurementModel):
+        block = self.layout.block(lm_id)
+        if block.kind != model.kind or block.dim != model.dim:
+            raise EKFError(
+                f"landmark {lm_id} is a {block.kind!r} of dim {block.dim}; "
+                f"it cannot be observed with {model!r}"
+            )
+        z = np.asarray(z, dtype=float).reshape(-1)
+        R = np.asarray(R, dtype=float)
+        m = block.dim
+        if z.shape != (m,) or R.shape != (m, m):
+            raise EKFError(
+                f"observation of landmark {lm_id} must be z ({m},) and R ({m}, {m}), "
+                f"got {z.shape} and {R.shape}"
+            )
+        return block, z, R
+
+    def innovation(self, lm_id: int, z, R, model: MeasurementModel) -> Innovation:
+        """Innovation of observing landmark ``lm_id`` as ``z``; the state is not changed.
+
+        Costs O(m²): only the robot and landmark blocks of ``P`` are read.
+
+        Parameters
+        ----------
+        lm_id : int
+        z : (m,) float — the observation (units of the model).
+        R : (m, m) float — its covariance.
+        model : MeasurementModel — of the landmark's kind.
+
+        Returns
+        -------
+        Innovation ``(nu, S, H_r, H_l)``; ``.d2`` is the squared Mahalanobis distance.
+        """
+        return self._innovation(*self._check(lm_id, z, R, model), model)
+
+    def _innovation(self, block, z, R, model: MeasurementModel) -> Innovation:
+        sl = block.slice
+        P = self._P
+        z_hat, h_r, h_l = model.linearize(self._x[:3], self._x[sl])
+        nu = model.residual(z, z_hat)
+        cross = h_r @ P[:3, sl] @ h_l.T
+        S = h_r @ P[:3, :3] @ h_r.T + cross + cross.T + h_l @ P[sl, sl] @ h_l.T + R
+        return Innovation(nu, 0.5 * (S + S.T), h_r, h_l)
+
+    def update(self, lm_id: int, z, R, model: MeasurementModel) -> UpdateResult:
+        """Joseph-form EKF update with one observation of landmark ``lm_id``.
+
+        ``P' = (I - K H) P (I - K H)ᵀ + K R Kᵀ`` expanded with the sparse ``H`` (robot and
+        landmark columns only) into ``P - K (P Hᵀ)ᵀ - (P Hᵀ) Kᵀ + K S Kᵀ``, a symmetric
+        rank-2m correction: O(n² m), exactly symmetric.
+
+        Parameters
+        ----------
+        lm_id : int
+        z : (m,) float
+        R : (m, m) float
+        model : MeasurementModel
+
+        Returns
+        -------
+        UpdateResult ``(nu, S, nis, K_robot, applied)``.
+        """
+        block, z, R = self._check(lm_id, z, R, model)
+        z_hat, h_r, h_l = model.linearize(self._x[:3], self._x[block.slice])
+        nu = model.residual(z, z_hat)
+        idx = self._robot_and(block)
+        H = np.concatenate([h_r, h_l], axis=1)
+        result = self._joseph(idx, H, nu, None, z, R)
+        if result.applied:
+            self._canonical(block, model)
+        return result
+
+    def update_batch(
+        self,
+        ids: Sequence[int],
+        zs: Sequence,
+        Rs: Sequence,
+        models: Sequence[MeasurementModel] | MeasurementModel,
+    ) -> UpdateResult:
+        """One Joseph-form update with several observations stacked (O(n² M), M rows).
+
+        The observations are linearised at the same prior state, so the result equals
+        sequential updates exactly for linear models and to first order otherwise. A
+        landmark may appear more than once.
+
+        Parameters
+        ----------
+        ids : sequence of int, length k
+        zs : sequence of (m_i,) float
+        Rs : sequence of (m_i, m_i) float — observations are independent of each other.
+        models : a MeasurementModel per observation, or one for all.
+
+        Returns
+        -------
+        UpdateResult with the stacked ``nu`` (M,), ``S`` (M, M) and ``K_robot`` (3, M).
+        """
+        k = len(ids)
+        if isinstance(models, MeasurementModel):
+            models = [models] * k
+        if not (len(zs) == len(Rs) == len(models) == k):
+            raise EKFError("update_batch needs as many observations, covariances and models as ids")
+        if k == 0:
+            return UpdateResult(np.zeros(0), np.zeros((0, 0)), 0.0, np.zeros((3, 0)), False)
+        checked = [
+            self._check(i, z, R, mod) for i, z, R, mod in zip(ids, zs, Rs, models, strict=True)
+        ]
+        cols: dict[int, int] = {}
+        width = ROBOT_DIM
+        for block, _, _ in checked:
+            if block.lm_id not in cols:
+                cols[block.lm_id] = width
+                width += block.dim
+        rows = sum(block.dim for block, _, _ in checked)
+        H = np.zeros((rows, width))
+        nu = np.zeros(rows)
+        R_all = np.zeros((rows, rows))
+        r = 0
+        pose = self._x[:3]
+        for (block, z, R), model in zip(checked, models, strict=True):
+            m = block.dim
+            z_hat, h_r, h_l = model.linearize(pose, self._x[block.slice])
+            nu[r : r + m] = model.residual(z, z_hat)
+            H[r : r + m, :3] = h_r
+            c = cols[block.lm_id]
+            H[r : r + m, c : c + m] += h_l
+            R_all[r : r + m, r : r + m] = R
+            r += m
+        idx = self.layout.indices(cols, robot=True)
+        S = H @ self._P[np.ix_(idx, idx)] @ H.T + R_all
+        result = self._joseph(
+            idx, H, nu, 0.5 * (S + S.T), np.concatenate([c[1] for c in checked]), R_all
+        )
+        if result.applied:
+            seen = set()
+            for (block, _, _), model in zip(checked, models, strict=True):
+                if block.lm_id not in seen:
+                    seen.add(block.lm_id)
+                    self._canonical(block, model)
+        return result
+
+    def _robot_and(self, block) -> np.ndarray:
+        """State rows ``[0, 1, 2, block...]`` (cached: blocks never move)."""
+        idx = self._idx_cache.get(block.lm_id)
+        if idx is None:
+            idx = np.concatenate([np.arange(ROBOT_DIM), np.arange(block.start, block.stop)])
+            self._idx_cache[block.lm_id] = idx
+        return idx
+
+    def _joseph(self, idx, H, nu, S, z, R) -> UpdateResult:
+        """Apply the update with sparse ``H`` (m × len(idx)) acting on state rows ``idx``.
+
+        ``S`` may be None: it is then formed from ``P Hᵀ`` (which the update needs anyway).
+        """
+        m = nu.shape[0]
+        n = self.size
+        P = self._P[:n, :n]
+        pht = P[:, idx] @ H.T  # P Hᵀ, (n, m): only the observed columns of P take part
+        if S is None:
+            S = H @ pht[idx] + R
+            S = 0.5 * (S + S.T)
+        if not math.isfinite(float(z.sum()) + float(R.sum())):
+            self.monitor.record(self.step, "bad_input", "non-finite observation; update skipped")
+            return UpdateResult(nu, S, float("nan"), np.zeros((3, m)), False)
+        s_inv = spd_inverse(S)
+        if s_inv is None:
+            self.monitor.record(
+                self.step,
+                "numerical",
+                "innovation covariance is not positive definite; update skipped "
+                "(check R and the state covariance)",
+            )
+            return UpdateResult(nu, S, float("nan"), np.zeros((3, m)), False)
+        gain = pht @ s_inv  # K = P Hᵀ S⁻¹, (n, m)
+        nis = float(nu @ s_inv @ nu)
+        self._x[:n] += gain @ nu
+        self._x[2] = wrap_scalar(float(self._x[2]))
+        # Joseph: P - K PHtᵀ - PHt Kᵀ + K S Kᵀ = P + K Bᵀ + B Kᵀ with B = K S / 2 - PHt.
+        self._add_sym_rank(P, gain, 0.5 * (gain @ S) - pht)
+        if not (P[0, 0] >= 0.0 and P[1, 1] >= 0.0 and P[2, 2] >= 0.0):
+            self.monitor.record(
+                self.step, "numerical", "robot pose variance became negative or NaN"
+            )
+        return UpdateResult(nu, S, nis, gain[:3].copy(), True)
+
+    @staticmethod
+    def _add_sym_rank(P: np.ndarray, A: np.ndarray, B: np.ndarray) -> None:
+        """``P += A Bᵀ + B Aᵀ`` in place, keeping ``P`` exactly symmetric.
+
+        Mirrored entries receive bit-identical increments, so a symmetric ``P`` stays
+        symmetric without a separate (transposing) symmetrisation pass.
+        """
+        n = P.shape[0]
+        if n <= _STRIP:
+            U = A @ B.T
+            U += U.T
+            P += U
+            return
+        ab = np.hstack([A, B])
+        ba = np.hstack([B, A])
+        for i in range(0, n, _STRIP):
+            j = min(i + _STRIP, n)
+            V = A[i:j] @ B[i:j].T
+            V += V.T
+            P[i:j, i:j] += V
+            if j < n:
+                U = ab[i:j] @ ba[j:].T  # (A Bᵀ + B Aᵀ)[i:j, j:]
+                P[i:j, j:] += U
+                P[j:, i:j] += U.T
+
+    def _canonical(self, block, model: MeasurementModel) -> None:
+        sl = block.slice
+        lm, J = model.canonical(self._x[sl])
+        self._x[sl] = lm
+        if J is not None:
+            # A chart change of the landmark (e.g. a line's rho sign): rotate its rows and
+            # columns of P by J. O(n m).
+            n = self.size
+            rows = J @ self._P[sl, :n]
+            self._P[sl, :n] = rows
+            self._P[:n, sl] = rows.T
+            blk = J @ self._P[sl, sl] @ J.T
+            self._P[sl, sl] = 0.5 * (blk + blk.T)
+
+    # ------------------------------------------------------------------ augment
+
+    def reserve(self, size: int) -> None:
+        """Make room for a state of length ``size`` (doubling), so later augments do not copy."""
+        cap = self._x.shape[0]
+        if size <= cap:
+            return
+        while cap < size:
+            cap *= 2
+        n = self.size
+        x = np.zeros(cap)
+        x[:n] = self._x[:n]
+        P = np.zeros((cap, cap))
+        P[:n, :n] = self._P[:n, :n]
+        self._x, self._P = x, P
+
+    def augment(self, z, R, model: MeasurementModel, lm_id: int | None = None) -> int:
+        """Add a landmark from its first observation (the inverse observation model).
+
+        ``l = g(x_r, z)``, ``P_l,all = G_r P_r,all`` and ``P_ll = G_r P_rr G_rᵀ + G_z R G_zᵀ``:
+        O(n), amortised over the doubling of the arrays.
+
+        Parameters
+        ----------
+        z : (m,) float — observation from the current pose.
+        R : (m, m) float — its covariance.
+        model : MeasurementModel — gives the kind, the inverse and its Jacobians.
+        lm_id : int, optional — id to use (default: the next free one).
+
+        Returns
+        -------
+        int, the new landmark's id.
+        """
+        z = np.asarray(z, dtype=float).reshape(-1)
+        R = np.asarray(R, dtype=float)
+        m = model.dim
+        if z.shape != (m,) or R.shape != (m, m):
+            raise EKFError(f"augment needs z ({m},) and R ({m}, {m}), got {z.shape}, {R.shape}")
+        lm, g_r, g_z = model.inverse_linearize(self._x[:3], z)
+        lm, J = model.canonical(lm)
+        if J is not None:
+            g_r, g_z = J @ g_r, J @ g_z
+        n = self.size
+        self.reserve(n + m)
+        new_id = self.layout.add(model.kind, m, lm_id)
+        P = self._P
+        cross = g_r @ P[:3, :n]  # (m, n)
+        P[n : n + m, :n] = cross
+        P[:n, n : n + m] = cross.T
+        pll = cross[:, :3] @ g_r.T + g_z @ R @ g_z.T
+        P[n : n + m, n : n + m] = 0.5 * (pll + pll.T)
+        self._x[n : n + m] = lm
+        return new_id
+
+    def add_landmark(self, mean, cov, kind: str, lm_id: int | None = None) -> int:
+        """Add a landmark with a given mean and covariance, uncorrelated with the rest.
+
+        For a prior map (surveyed landmarks) and for tests.
+
+        Parameters
+        ----------
+        mean : (m,) float
+        cov : (m, m) float
+        kind : str — ``"line"`` or ``"point"``.
+        lm_id : int, optional
+
+        Returns
+        -------
+        int, the new landmark's id.
+        """
+        mean = np.asarray(mean, dtype=float).reshape(-1)
+        cov = np.asarray(cov, dtype=float)
+        m = mean.shape[0]
+        if cov.shape != (m, m):
+            raise EKFError(f"landmark covariance must be ({m}, {m}), got {cov.shape}")
+        n = self.size
+        self.reserve(n + m)
+        new_id = self.layout.add(kind, m, lm_id)
+        self._P[n : n + m, : n + m] = 0.0
+        self._P[:n, n : n + m] = 0.0
+        self._P[n : n + m, n : n + m] = 0.5 * (cov + cov.T)
+        self._x[n : n + m] = mean
+        return new_id
+
+    def __repr__(self) -> str:
+        return (
+            f"EKFSLAM(pose={np.array2string(self._x[:3], precision=3)}, "
+            f"n_landmarks={self.n_landmarks}, size={self.size}, step={self.step})"
+        )

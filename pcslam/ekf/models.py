@@ -1,0 +1,324 @@
+"""Motion and measurement models of the planar EKF-SLAM, with their Jacobians.
+
+Conventions (shared with :mod:`pcslam.features`):
+
+- The robot pose is ``(x, y, theta)`` in the world (m, m, rad). A sensor sits at a fixed
+  ``mount = (mx, my, mphi)`` in the robot frame; its pose is ``robot ⊕ mount``.
+- **Lines** are stored in the world in Hessian normal form ``(rho, alpha)``: the points
+  ``p`` with ``p · (cos alpha, sin alpha) = rho``, ``rho >= 0``, ``alpha`` in (-pi, pi].
+  They are observed in the sensor frame as ``(rho_s, alpha_s)`` with ``rho_s >= 0``.
+- **Points** (round pillars) are stored as their centre ``(x, y)`` and observed as
+  ``(range, bearing)`` from the sensor origin, bearing measured from the sensor's x axis.
+
+Every measurement model offers ``h``, ``jacobians``, ``linearize`` (both at once),
+``inverse`` (observation -> landmark, for augmenting), ``inverse_jacobians``,
+``residual`` (difference with the angle wrapped) and ``canonical`` (bring a state block
+back to its conventional range after an update).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from pcslam.geometry.se2 import wrap_scalar
+
+__all__ = [
+    "LineModel",
+    "MeasurementModel",
+    "PointModel",
+    "motion",
+    "motion_jacobians",
+    "motion_noise",
+    "sensor_pose",
+]
+
+
+# --------------------------------------------------------------------------- motion
+
+
+def motion(pose, u) -> np.ndarray:
+    """Apply an odometry increment: ``pose ⊕ u``.
+
+    Parameters
+    ----------
+    pose : (3,) float, (m, m, rad)
+        Robot pose in the world.
+    u : (3,) float, (m, m, rad)
+        Increment ``(dx, dy, dtheta)`` in the robot frame at ``pose``.
+
+    Returns
+    -------
+    (3,) float, the new pose, theta wrapped to (-pi, pi].
+    """
+    # Scalar arithmetic: this runs once per frame in the filter loop; it equals
+    # ``pcslam.geometry.se2.compose(pose, u)`` (tested).
+    x, y, th = float(pose[0]), float(pose[1]), float(pose[2])
+    dx, dy = float(u[0]), float(u[1])
+    c, s = math.cos(th), math.sin(th)
+    return np.array([x + c * dx - s * dy, y + s * dx + c * dy, wrap_scalar(th + float(u[2]))])
+
+
+def motion_jacobians(pose, u) -> tuple[np.ndarray, np.ndarray]:
+    """Jacobians of :func:`motion` with respect to the pose and the increment.
+
+    Returns
+    -------
+    F_x : (3, 3) float
+        ``d(pose ⊕ u) / d pose``.
+    F_u : (3, 3) float
+        ``d(pose ⊕ u) / d u``: the rotation of the increment into the world.
+    """
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    dx, dy = float(u[0]), float(u[1])
+    f_x = np.array([[1.0, 0.0, -s * dx - c * dy], [0.0, 1.0, c * dx - s * dy], [0.0, 0.0, 1.0]])
+    f_u = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return f_x, f_u
+
+
+def motion_noise(
+    u, alpha_trans: float, alpha_rot: float, alpha_trans_rot: float, floor: float
+) -> np.ndarray:
+    """Covariance of an odometry increment, in the robot frame at the start of the step.
+
+    The classic odometry error model with standard deviations that grow linearly with the
+    motion of the step (``d = |(dx, dy)|``, ``dtheta`` the turn)::
+
+        sigma_xy    = alpha_trans * d + floor                          (m, each axis)
+        sigma_theta = alpha_rot * |dtheta| + alpha_trans_rot * d + floor   (rad)
+
+    ``x`` and ``y`` get the same sigma (isotropic in the plane) and errors are independent.
+    The floor keeps ``Q`` positive definite when the robot stands still. Map into the
+    world with ``F_u`` of :func:`motion_jacobians`: ``F_u Q F_uᵀ``.
+
+    Parameters
+    ----------
+    u : (3,) float, (m, m, rad)
+    alpha_trans : float, m/m
+    alpha_rot : float, rad/rad
+    alpha_trans_rot : float, rad/m
+    floor : float, m and rad
+
+    Returns
+    -------
+    Q : (3, 3) float, diagonal, (m², m², rad²)
+    """
+    d = math.hypot(float(u[0]), float(u[1]))
+    s_xy = alpha_trans * d + floor
+    s_th = alpha_rot * abs(float(u[2])) + alpha_trans_rot * d + floor
+    return np.diag([s_xy * s_xy, s_xy * s_xy, s_th * s_th])
+
+
+# --------------------------------------------------------------------------- sensors
+
+
+def sensor_pose(robot, mount) -> tuple[float, float, float, np.ndarray]:
+    """Sensor pose ``robot ⊕ mount`` and its Jacobian with respect to the robot pose.
+
+    Returns
+    -------
+    xs, ys, ths : float, (m, m, rad); ``ths`` is not wrapped (callers wrap their output).
+    J : (3, 3) float, ``d(xs, ys, ths) / d(x, y, theta)``.
+    """
+    xs, ys, ths, ox, oy = _sensor(robot, mount)
+    return xs, ys, ths, np.array([[1.0, 0.0, -oy], [0.0, 1.0, ox], [0.0, 0.0, 1.0]])
+
+
+def _sensor(robot, mount) -> tuple[float, float, float, float, float]:
+    """Sensor pose and the mount offset ``(ox, oy)`` rotated into the world.
+
+    ``d(xs, ys, ths)/d(x, y, theta) = [[1, 0, -oy], [0, 1, ox], [0, 0, 1]]``, so a Jacobian
+    ``A`` w.r.t. the sensor pose becomes ``A[:, 2] += -oy A[:, 0] + ox A[:, 1]`` w.r.t. the
+    robot pose, without a matrix product.
+    """
+    x, y, th = float(robot[0]), float(robot[1]), float(robot[2])
+    mx, my, mphi = mount
+    c, s = math.cos(th), math.sin(th)
+    ox, oy = c * mx - s * my, s * mx + c * my
+    return x + ox, y + oy, th + mphi, ox, oy
+
+
+class MeasurementModel:
+    """Base of the measurement models: a landmark kind, its dim and the sensor mount.
+
+    Parameters
+    ----------
+    mount : (3,) float, (m, m, rad)
+        Sensor pose in the robot frame.
+    """
+
+    kind: str = ""
+    dim: int = 2
+
+    def __init__(self, mount=(0.0, 0.0, 0.0)) -> None:
+        mount = tuple(float(v) for v in mount)
+        if len(mount) != 3:
+            raise ValueError(f"mount must be (mx, my, mphi), got {mount!r}")
+        self.mount = mount
+
+    def linearize(self, robot, lm) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Predicted observation and Jacobians: ``(z_hat (m,), H_r (m, 3), H_l (m, m))``."""
+        raise NotImplementedError
+
+    def inverse_linearize(self, robot, z) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Landmark from an observation and Jacobians: ``(lm (m,), G_r (m, 3), G_z (m, m))``."""
+        raise NotImplementedError
+
+    def h(self, robot, lm) -> np.ndarray:
+        """Predicted observation ``z_hat``, shape ``(m,)``, of landmark ``lm`` from ``robot``."""
+        return self.linearize(robot, lm)[0]
+
+    def jacobians(self, robot, lm) -> tuple[np.ndarray, np.ndarray]:
+        """``(H_r (m, 3), H_l (m, m))``: derivatives of :meth:`h` w.r.t. robot and landmark."""
+        _, h_r, h_l = self.linearize(robot, lm)
+        return h_r, h_l
+
+    def inverse(self, robot, z) -> np.ndarray:
+        """World landmark ``(m,)`` that would produce observation ``z`` from ``robot``."""
+        return self.inverse_linearize(robot, z)[0]
+
+    def inverse_jacobians(self, robot, z) -> tuple[np.ndarray, np.ndarray]:
+        """``(G_r (m, 3), G_z (m, m))``: derivatives of :meth:`inverse` w.r.t. robot and z."""
+        _, g_r, g_z = self.inverse_linearize(robot, z)
+        return g_r, g_z
+
+    def residual(self, a, b) -> np.ndarray:
+        """``a - b`` with the angle component wrapped to (-pi, pi]; shape ``(m,)``."""
+        raise NotImplementedError
+
+    def landmark_residual(self, a, b) -> np.ndarray:
+        """Difference of two landmarks (world representation), shape ``(m,)``."""
+        return np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
+
+    def canonical(self, lm) -> tuple[np.ndarray, np.ndarray | None]:
+        """Bring a landmark back to its conventional range.
+
+        Returns
+        -------
+        lm : (m,) float
+        J : (m, m) float or None
+            Jacobian of the change (None: identity), to apply to the covariance rows.
+        """
+        return np.asarray(lm, dtype=float), None
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(mount={self.mount})"
+
+
+class LineModel(MeasurementModel):
+    """Wall lines: world ``(rho, alpha)`` observed as sensor-frame ``(rho_s, alpha_s)``.
+
+    With the sensor pose ``(xs, ys, ths)``::
+
+        rho_s   = rho - (xs cos alpha + ys sin alpha)
+        alpha_s = alpha - ths
+
+    and when ``rho_s < 0`` (the sensor is on the other side of the line than the world
+    origin) the observation is flipped to ``(-rho_s, alpha_s + pi)``, which negates the
+    ``rho`` row of the Jacobians. Units: m and rad.
+    """
+
+    kind = "line"
+    dim = 2
+
+    def linearize(self, robot, lm):
+        xs, ys, ths, ox, oy = _sensor(robot, self.mount)
+        rw, aw = float(lm[0]), float(lm[1])
+        c, s = math.cos(aw), math.sin(aw)
+        rho = rw - (xs * c + ys * s)
+        alpha = aw - ths
+        sign = 1.0
+        if rho < 0.0:
+            rho, alpha, sign = -rho, alpha + math.pi, -1.0
+        # d rho/d(xs, ys, ths) = (-c, -s, 0), d alpha/d(...) = (0, 0, -1), chained to the robot.
+        h_r = np.array([[-sign * c, -sign * s, sign * (c * oy - s * ox)], [0.0, 0.0, -1.0]])
+        h_l = np.array([[sign, sign * (xs * s - ys * c)], [0.0, 1.0]])
+        return np.array([rho, wrap_scalar(alpha)]), h_r, h_l
+
+    def inverse_linearize(self, robot, z):
+        xs, ys, ths, ox, oy = _sensor(robot, self.mount)
+        rho_s, alpha_s = float(z[0]), float(z[1])
+        aw = alpha_s + ths
+        c, s = math.cos(aw), math.sin(aw)
+        rw = rho_s + xs * c + ys * s
+        t = -xs * s + ys * c  # d rho_w / d alpha_w
+        # World lines keep a signed rho: forcing rho >= 0 would make the state jump by pi
+        # in alpha whenever a line passes near the world origin, which the linearised
+        # update cannot follow (it broke the covariance). Both signs are the same line.
+        g_r = np.array([[c, s, t - c * oy + s * ox], [0.0, 0.0, 1.0]])
+        g_z = np.array([[1.0, t], [0.0, 1.0]])
+        return np.array([rw, wrap_scalar(aw)]), g_r, g_z
+
+    def residual(self, a, b):
+        """``a - b`` for lines, angle wrapped.
+
+        When the normals differ by more than pi/2 the two are the same line in opposite
+        charts (a line through or near the sensor or origin), so ``a`` is compared in its
+        flipped form ``(-rho, alpha + pi)``: the residual stays small and continuous across
+        the flip instead of jumping by pi.
+        """
+        d_alpha = wrap_scalar(float(a[1]) - float(b[1]))
+        if abs(d_alpha) <= 0.5 * math.pi:
+            return np.array([float(a[0]) - float(b[0]), d_alpha])
+        return np.array(
+            [-float(a[0]) - float(b[0]), wrap_scalar(float(a[1]) + math.pi - float(b[1]))]
+        )
+
+    def landmark_residual(self, a, b):
+        # World lines use the same (rho, alpha) chart as observations.
+        return self.residual(a, b)
+
+    def canonical(self, lm):
+        # Only the angle is wrapped; rho keeps its sign (see inverse_linearize).
+        return np.array([float(lm[0]), wrap_scalar(float(lm[1]))]), None
+
+    @staticmethod
+    def hessian_form(lm, cov=None):
+        """The line with ``rho >= 0`` (for output), and its covariance in that chart."""
+        rho, alpha = float(lm[0]), float(lm[1])
+        if rho >= 0.0:
+            return np.array([rho, wrap_scalar(alpha)]), cov
+        J = np.diag([-1.0, 1.0])
+        return np.array([-rho, wrap_scalar(alpha + math.pi)]), (
+            None if cov is None else J @ np.asarray(cov) @ J.T
+        )
+
+
+class PointModel(MeasurementModel):
+    """Point landmarks (pillar centres) ``(x, y)`` observed as ``(range, bearing)``.
+
+    With the sensor pose ``(xs, ys, ths)`` and ``(dx, dy) = (x - xs, y - ys)``::
+
+        range   = sqrt(dx² + dy²)
+        bearing = atan2(dy, dx) - ths        (wrapped)
+
+    Units: m and rad. Singular at range 0 (a landmark at the sensor origin).
+    """
+
+    kind = "point"
+    dim = 2
+
+    def linearize(self, robot, lm):
+        xs, ys, ths, ox, oy = _sensor(robot, self.mount)
+        dx, dy = float(lm[0]) - xs, float(lm[1]) - ys
+        q = dx * dx + dy * dy
+        r = math.sqrt(q)
+        a, b, e, f = dx / r, dy / r, -dy / q, dx / q
+        h_l = np.array([[a, b], [e, f]])
+        # The sensor-pose Jacobian is [-h_l | (0, -1)]; chain the mount lever arm.
+        h_r = np.array([[-a, -b, a * oy - b * ox], [-e, -f, e * oy - f * ox - 1.0]])
+        z = np.array([r, wrap_scalar(math.atan2(dy, dx) - ths)])
+        return z, h_r, h_l
+
+    def inverse_linearize(self, robot, z):
+        xs, ys, ths, ox, oy = _sensor(robot, self.mount)
+        r, b = float(z[0]), float(z[1])
+        phi = ths + b
+        c, s = math.cos(phi), math.sin(phi)
+        g_r = np.array([[1.0, 0.0, -r * s - oy], [0.0, 1.0, r * c + ox]])
+        g_z = np.array([[c, -r * s], [s, r * c]])
+        return np.array([xs + r * c, ys + r * s]), g_r, g_z
+
+    def residual(self, a, b):
+        return np.array([float(a[0]) - float(b[0]), wrap_scalar(float(a[1]) - float(b[1]))])

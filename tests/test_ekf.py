@@ -1,0 +1,556 @@
+"""EKF-SLAM: Jacobians, Joseph update, augmentation, consistency (NEES), association."""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+
+import numpy as np
+import pytest
+
+from pcslam.ekf import (
+    EKFSLAM,
+    DivergenceMonitor,
+    EKFError,
+    LineModel,
+    MeasurementModel,
+    PointModel,
+    StateLayout,
+    TentativeList,
+    chi2_gate,
+    jcbb,
+    joint_mahalanobis,
+    motion,
+    motion_jacobians,
+    motion_noise,
+    nearest_neighbour,
+    sensor_pose,
+)
+from pcslam.geometry.se2 import compose, wrap_angle
+
+MOUNT = (0.25, -0.1, 0.3)
+
+
+def numeric_jacobian(f, x, diff=None, eps=1e-6):
+    """Central differences of ``f`` at ``x``; ``diff(a, b)`` wraps angles."""
+    x = np.asarray(x, dtype=float)
+    diff = diff or (lambda a, b: np.asarray(a) - np.asarray(b))
+    cols = []
+    for k in range(x.size):
+        e = np.zeros_like(x)
+        e[k] = eps
+        cols.append(diff(f(x + e), f(x - e)) / (2 * eps))
+    return np.stack(cols, axis=1)
+
+
+def pose_diff(a, b):
+    d = np.asarray(a) - np.asarray(b)
+    d[2] = wrap_angle(d[2])
+    return d
+
+
+# --------------------------------------------------------------------------- layout
+
+
+def test_layout_slices_and_indices():
+    layout = StateLayout()
+    a = layout.add("line", 2)
+    b = layout.add("point", 2, lm_id=10)
+    c = layout.add("point", 2)
+    assert (a, b, c) == (0, 10, 11)
+    assert layout.slice_of(10) == slice(5, 7)
+    assert layout.size == 9 and layout.n_landmarks == 3
+    assert layout.contains(11) and not layout.contains(3)
+    np.testing.assert_array_equal(layout.indices([11, 0], robot=True), [0, 1, 2, 7, 8, 3, 4])
+    with pytest.raises(EKFError):
+        layout.add("point", 2, lm_id=10)
+    with pytest.raises(EKFError):
+        layout.slice_of(99)
+
+
+# --------------------------------------------------------------------------- models
+
+
+def test_motion_jacobians_match_finite_differences():
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        pose = rng.uniform([-5, -5, -np.pi], [5, 5, np.pi])
+        u = rng.uniform([-0.5, -0.2, -0.5], [0.5, 0.2, 0.5])
+        f_x, f_u = motion_jacobians(pose, u)
+        np.testing.assert_allclose(motion(pose, u), compose(pose, u))
+        np.testing.assert_allclose(
+            f_x, numeric_jacobian(lambda p, u=u: motion(p, u), pose, pose_diff), atol=1e-8
+        )
+        np.testing.assert_allclose(
+            f_u, numeric_jacobian(lambda v, p=pose: motion(p, v), u, pose_diff), atol=1e-8
+        )
+
+
+def test_motion_noise_model():
+    q = motion_noise([0.3, 0.4, -0.2], 0.1, 0.2, 0.01, 1e-3)
+    s_xy = 0.1 * 0.5 + 1e-3
+    s_th = 0.2 * 0.2 + 0.01 * 0.5 + 1e-3
+    np.testing.assert_allclose(q, np.diag([s_xy**2, s_xy**2, s_th**2]))
+    assert np.all(np.diag(motion_noise([0, 0, 0], 0.1, 0.1, 0.1, 1e-3)) > 0)
+
+
+def test_sensor_pose_is_robot_compose_mount():
+    robot = np.array([1.0, -2.0, 2.5])
+    xs, ys, ths, jac = sensor_pose(robot, MOUNT)
+    np.testing.assert_allclose([xs, ys, wrap_angle(ths)], compose(robot, MOUNT))
+    num = numeric_jacobian(lambda r: np.array(sensor_pose(r, MOUNT)[:3]), robot)
+    np.testing.assert_allclose(jac, num, atol=1e-8)
+
+
+def _check_model_jacobians(model, robot, lm):
+    h_r, h_l = model.jacobians(robot, lm)
+    num_r = numeric_jacobian(lambda r: model.h(r, lm), robot, model.residual)
+    num_l = numeric_jacobian(lambda v: model.h(robot, v), lm, model.residual)
+    np.testing.assert_allclose(h_r, num_r, atol=1e-7)
+    np.testing.assert_allclose(h_l, num_l, atol=1e-7)
+    z = model.h(robot, lm)
+    g_r, g_z = model.inverse_jacobians(robot, z)
+    inv_r = numeric_jacobian(lambda r: model.inverse(r, z), robot, model.landmark_residual)
+    inv_z = numeric_jacobian(lambda v: model.inverse(robot, v), z, model.landmark_residual)
+    np.testing.assert_allclose(g_r, inv_r, atol=1e-7)
+    np.testing.assert_allclose(g_z, inv_z, atol=1e-7)
+    # The inverse model inverts the observation model.
+    np.testing.assert_allclose(model.landmark_residual(model.inverse(robot, z), lm), 0, atol=1e-9)
+    return z
+
+
+@pytest.mark.parametrize("mount", [(0.0, 0.0, 0.0), MOUNT])
+def test_point_model_jacobians(mount):
+    model = PointModel(mount)
+    rng = np.random.default_rng(2)
+    for _ in range(20):
+        robot = rng.uniform([-3, -3, -np.pi], [3, 3, np.pi])
+        lm = rng.uniform(-8, 8, 2)
+        z = _check_model_jacobians(model, robot, lm)
+        xs, ys, ths, _ = sensor_pose(robot, mount)
+        assert z[0] == pytest.approx(math.hypot(lm[0] - xs, lm[1] - ys))
+        assert z[1] == pytest.approx(wrap_angle(math.atan2(lm[1] - ys, lm[0] - xs) - ths))
+
+
+@pytest.mark.parametrize("mount", [(0.0, 0.0, 0.0), MOUNT])
+def test_line_model_jacobians_both_sides(mount):
+    model = LineModel(mount)
+    rng = np.random.default_rng(3)
+    flipped = 0
+    for _ in range(40):
+        robot = rng.uniform([-4, -4, -np.pi], [4, 4, np.pi])
+        lm = np.array([rng.uniform(0.5, 3.0), rng.uniform(-np.pi, np.pi)])
+        xs, ys, ths, _ = sensor_pose(robot, mount)
+        raw = lm[0] - (xs * math.cos(lm[1]) + ys * math.sin(lm[1]))
+        if abs(raw) < 0.05:
+            continue  # the flip itself is not differentiable
+        flipped += raw < 0
+        z = _check_model_jacobians(model, robot, lm)
+        assert z[0] >= 0 and -np.pi < z[1] <= np.pi
+        assert z[0] == pytest.approx(abs(raw))
+    assert 5 < flipped < 35, "both sides of the line (the rho flip) must be exercised"
+
+
+def test_line_inverse_keeps_a_signed_rho_and_reports_hessian_form():
+    model = LineModel()
+    # Sensor at (3, 0) facing +x sees a wall 1 m behind the origin side: x = 2.
+    robot = np.array([3.0, 0.0, 0.0])
+    lm = model.inverse(robot, [1.0, np.pi])
+    np.testing.assert_allclose(np.abs(lm[0]), 2.0, atol=1e-12)
+    # Sensor at (-3, 0) sees the wall x = -2 ahead: world rho is -2 in the state (no jump
+    # of alpha by pi near the origin), and +2 / pi in Hessian normal form.
+    robot = np.array([-3.0, 0.0, 0.0])
+    lm = model.inverse(robot, [1.0, 0.0])
+    np.testing.assert_allclose(lm, [-2.0, 0.0], atol=1e-12)
+    cov = np.array([[4e-4, 1e-5], [1e-5, 1e-6]])
+    hf, hcov = LineModel.hessian_form(lm, cov)
+    np.testing.assert_allclose(hf, [2.0, np.pi], atol=1e-12)
+    assert np.all(np.linalg.eigvalsh(hcov) > 0) and hcov[0, 1] == -cov[0, 1]
+    # predicting it back gives the observation
+    np.testing.assert_allclose(model.h(robot, lm), [1.0, 0.0], atol=1e-12)
+    _check_model_jacobians(model, robot, lm)
+
+
+def test_line_residual_is_continuous_across_charts():
+    model = LineModel()
+    r = model.residual([0.01, np.pi / 2], [0.02, -np.pi / 2 + 0.01])
+    np.testing.assert_allclose(r, [-0.03, -0.01], atol=1e-12)
+    r = model.residual([1.0, np.pi - 0.01], [1.0, -np.pi + 0.01])
+    np.testing.assert_allclose(r, [0.0, -0.02], atol=1e-12)
+
+
+# --------------------------------------------------------------------------- filter
+
+
+def random_filter(n_points: int, n_lines: int, seed: int) -> EKFSLAM:
+    """A filter with a dense, correlated covariance built by driving and augmenting."""
+    rng = np.random.default_rng(seed)
+    f = EKFSLAM([0.5, -0.3, 0.2], np.diag([0.01, 0.02, 0.003]), capacity=8)
+    point, line = PointModel(MOUNT), LineModel(MOUNT)
+    kinds = [point] * n_points + [line] * n_lines
+    rng.shuffle(kinds)
+    for model in kinds:
+        u = rng.uniform([0, -0.05, -0.1], [0.3, 0.05, 0.1])
+        f.predict(u, motion_noise(u, 0.05, 0.05, 0.01, 1e-3))
+        if model is point:
+            z = [rng.uniform(1, 6), rng.uniform(-1.5, 1.5)]
+            R = np.diag([0.02, 0.001])
+        else:
+            z = [rng.uniform(1, 5), rng.uniform(-np.pi, np.pi)]
+            R = np.diag([0.01, 0.002])
+        f.augment(z, R, model)
+    return f
+
+
+def dense_h(f: EKFSLAM, lm_id, model):
+    h_r, h_l = model.jacobians(f.pose, f.landmark(lm_id)[0])
+    H = np.zeros((model.dim, f.size))
+    H[:, :3] = h_r
+    H[:, f.layout.slice_of(lm_id)] = h_l
+    return H
+
+
+@pytest.mark.parametrize("n_points, n_lines", [(6, 4), (40, 40)])
+def test_joseph_update_equals_dense_textbook(n_points, n_lines):
+    f = random_filter(n_points, n_lines, seed=n_points)
+    rng = np.random.default_rng(7)
+    for lm_id in rng.choice(f.landmark_ids, 5, replace=False):
+        model = PointModel(MOUNT) if f.layout.kind_of(lm_id) == "point" else LineModel(MOUNT)
+        x0, P0 = f.x.copy(), f.P.copy()
+        z_hat = model.h(f.pose, f.landmark(lm_id)[0])
+        z = z_hat + rng.normal(0, 0.02, 2)
+        R = np.diag([0.01, 0.002])
+        H = dense_h(f, lm_id, model)
+        S = H @ P0 @ H.T + R
+        K = P0 @ H.T @ np.linalg.inv(S)
+        nu = model.residual(z, z_hat)
+        I_KH = np.eye(f.size) - K @ H
+        P_dense = I_KH @ P0 @ I_KH.T + K @ R @ K.T
+        x_dense = x0 + K @ nu
+        res = f.update(lm_id, z, R, model)
+        assert res.applied
+        np.testing.assert_allclose(res.S, S, atol=1e-12)
+        np.testing.assert_allclose(res.K_robot, K[:3], atol=1e-10)
+        assert res.nis == pytest.approx(nu @ np.linalg.solve(S, nu), rel=1e-9)
+        np.testing.assert_allclose(f.P, P_dense, atol=1e-10)
+        np.testing.assert_allclose(pose_diff(f.x[:3], x_dense[:3]), 0, atol=1e-10)
+        np.testing.assert_allclose(f.x[3:], x_dense[3:], atol=1e-10)
+        assert np.array_equal(f.P, f.P.T), "P must stay exactly symmetric"
+
+
+class LinearOffsetModel(MeasurementModel):
+    """Test-only linear model: a point landmark observed as its world offset from the robot."""
+
+    kind = "point"
+    dim = 2
+
+    def linearize(self, robot, lm):
+        h_r = np.array([[-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+        return np.asarray(lm, dtype=float) - robot[:2], h_r, np.eye(2)
+
+    def inverse_linearize(self, robot, z):
+        g_r = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+        return np.asarray(z, dtype=float) + robot[:2], g_r, np.eye(2)
+
+    def residual(self, a, b):
+        return np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
+
+
+def test_update_batch_equals_sequential():
+    rng = np.random.default_rng(11)
+    # Linear model: batch and sequential updates are the same Kalman update.
+    lin = LinearOffsetModel()
+    base = random_filter(8, 0, seed=5)
+    ids = list(base.landmark_ids[:4])
+    zs = [base.landmark(i)[0] - base.pose[:2] + rng.normal(0, 0.1, 2) for i in ids]
+    Rs = [np.diag(rng.uniform(0.005, 0.05, 2)) for _ in ids]
+    seq, bat = _copy_filter(base), _copy_filter(base)
+    for i, z, R in zip(ids, zs, Rs, strict=True):
+        seq.update(i, z, R, lin)
+    res = bat.update_batch(ids, zs, Rs, lin)
+    assert res.applied and res.nu.shape == (8,) and res.K_robot.shape == (3, 8)
+    np.testing.assert_allclose(bat.x, seq.x, atol=1e-10)
+    np.testing.assert_allclose(bat.P, seq.P, atol=1e-10)
+    # Nonlinear range-bearing with tiny noise: equal up to linearisation (second order).
+    model = PointModel(MOUNT)
+    zs = [model.h(base.pose, base.landmark(i)[0]) + rng.normal(0, [1e-3, 1e-4]) for i in ids]
+    Rs = [np.diag([1e-4, 1e-6])] * len(ids)
+    seq, bat = _copy_filter(base), _copy_filter(base)
+    for i, z, R in zip(ids, zs, Rs, strict=True):
+        seq.update(i, z, R, model)
+    bat.update_batch(ids, zs, Rs, [model] * len(ids))
+    change = np.abs(seq.x - base.x).max()
+    assert np.abs(bat.x - seq.x).max() < 0.05 * change
+    assert np.abs(bat.P - seq.P).max() < 0.01 * np.abs(seq.P - base.P).max()
+
+
+def _copy_filter(f: EKFSLAM) -> EKFSLAM:
+    g = EKFSLAM(f.pose, f.pose_cov, capacity=f.capacity)
+    for lm_id in f.landmark_ids:
+        g.add_landmark(*f.landmark(lm_id), f.layout.kind_of(lm_id), lm_id=lm_id)
+    g._P[: f.size, : f.size] = f.P  # the cross-covariances too
+    return g
+
+
+def test_covariance_stays_symmetric_psd_over_1e5_steps():
+    rng = np.random.default_rng(0)
+    model = PointModel()
+    f = EKFSLAM([0, 0, 0], np.diag([1e-4, 1e-4, 1e-5]))
+    landmarks = np.array([[3.0, 0.0], [0.0, 3.0], [-3.0, 0.0], [0.0, -3.0], [2.0, 2.0]])
+    R = np.diag([0.01**2, 0.005**2])
+    for lm in landmarks:
+        f.augment(model.h(f.pose, lm), R, model)
+    u = np.array([0.05, 0.0, 0.02])
+    Q = motion_noise(u, 0.05, 0.05, 0.01, 1e-4)
+    n_lm = len(landmarks)
+    t0 = time.perf_counter()
+    worst = 0.0
+    noise = rng.normal(0, [0.01, 0.005], (100_000, 2))
+    for k in range(100_000):
+        f.predict(u, Q)
+        lm_id = k % n_lm
+        f.update(lm_id, model.h(f.pose, landmarks[lm_id]) + noise[k], R, model)
+        if k % 10_000 == 0:
+            eig = np.linalg.eigvalsh(f.P)
+            worst = min(worst, eig[0] / eig[-1])
+    elapsed = time.perf_counter() - t0
+    assert np.array_equal(f.P, f.P.T)
+    eig = np.linalg.eigvalsh(f.P)
+    assert eig[0] >= -1e-9 * eig[-1] and worst >= -1e-9
+    assert not f.events
+    assert elapsed < 30, f"1e5 steps took {elapsed:.1f} s"
+
+
+def test_augment_matches_dense_augmentation():
+    f = random_filter(5, 5, seed=3)
+    for model, z in [(PointModel(MOUNT), [4.0, 0.3]), (LineModel(MOUNT), [2.0, -2.5])]:
+        x0, P0, n = f.x.copy(), f.P.copy(), f.size
+        R = np.diag([0.02, 0.003])
+        lm, g_r, g_z = model.inverse_linearize(f.pose, z)
+        lm_id = f.augment(z, R, model)
+        # Dense: y = [x; g(x_r, z)] with Jacobian Y = [[I, 0], [G_r 0...]], plus G_z R G_zᵀ.
+        Y = np.zeros((n + 2, n))
+        Y[:n, :n] = np.eye(n)
+        Y[n:, :3] = g_r
+        Gz = np.zeros((n + 2, 2))
+        Gz[n:] = g_z
+        P_dense = Y @ P0 @ Y.T + Gz @ R @ Gz.T
+        np.testing.assert_allclose(f.P, P_dense, atol=1e-14)
+        np.testing.assert_allclose(f.x[:n], x0)
+        np.testing.assert_allclose(f.landmark(lm_id)[0], lm)
+        assert np.array_equal(f.P, f.P.T)
+
+
+def test_capacity_doubles_and_keeps_contents():
+    f = EKFSLAM([0, 0, 0], np.eye(3) * 0.01, capacity=4)
+    model = PointModel()
+    caps = set()
+    for k in range(40):
+        f.augment([2.0 + 0.1 * k, 0.05 * k], np.eye(2) * 0.01, model)
+        caps.add(f.capacity)
+    assert f.size == 83 and caps <= {4, 8, 16, 32, 64, 128}
+    mean, cov = f.landmark(0)
+    np.testing.assert_allclose(mean, [2.0, 0.0])
+    assert cov[0, 0] > 0.01
+
+
+def test_bad_numbers_are_recorded_not_raised(caplog):
+    f = EKFSLAM([0, 0, 0], np.eye(3) * 1e-3)
+    model = PointModel()
+    lm = f.augment([3.0, 0.0], np.eye(2) * 1e-3, model)
+    x0 = f.x.copy()
+    with caplog.at_level(logging.WARNING, logger="pcslam.ekf.filter"):
+        res = f.update(lm, [3.0, 0.0], -np.eye(2), model)  # S not positive definite
+        res2 = f.update(lm, [np.nan, 0.0], np.eye(2) * 1e-3, model)
+    assert not res.applied and not res2.applied
+    np.testing.assert_array_equal(f.x, x0)
+    assert [e.kind for e in f.events] == ["numerical", "bad_input"]
+    assert len(caplog.records) == 2
+    with pytest.raises(EKFError):
+        f.update(lm, [3.0, 0.0], np.eye(2), LineModel())  # kind mismatch is a caller bug
+
+
+# --------------------------------------------------------------------------- consistency
+
+
+def test_nees_of_simulated_point_world_is_consistent():
+    """Robot on a circle among 20 pillars, known association, 50 Monte-Carlo runs."""
+    rng_map = np.random.default_rng(100)
+    landmarks = rng_map.uniform(-7, 7, (20, 2))
+    model = PointModel(MOUNT)
+    sigma = np.array([0.01, 0.002])  # range m, bearing rad: a laser pillar detector
+    R = np.diag(sigma**2)
+    radius, n_steps, n_runs, max_range = 4.0, 120, 50, 5.0
+    step_len = 2 * np.pi * radius / 100
+    u_true = np.array([step_len, 0.0, step_len / radius])
+    alphas = (0.02, 0.02, 0.002, 1e-4)  # the SlamConfig defaults
+    Q = motion_noise(u_true, *alphas)
+    nees = np.zeros((n_runs, n_steps))
+    for run in range(n_runs):
+        rng = np.random.default_rng(run)
+        truth = np.array([0.0, -radius, 0.0])
+        f = EKFSLAM(truth, np.diag([1e-8, 1e-8, 1e-10]))
+        ids: dict[int, int] = {}
+        for k in range(n_steps):
+            truth = compose(truth, u_true)
+            u = u_true + rng.multivariate_normal(np.zeros(3), Q)
+            f.predict(u, motion_noise(u, *alphas))
+            seen, zs, new = [], [], []
+            for j, lm in enumerate(landmarks):
+                z_true = model.h(truth, lm)
+                if z_true[0] > max_range:
+                    continue
+                z = z_true + rng.normal(0, sigma)
+                if j in ids:
+                    seen.append(ids[j])
+                    zs.append(z)
+                else:
+                    new.append((j, z))
+            if seen:
+                f.update_batch(seen, zs, [R] * len(seen), model)
+            for j, z in new:
+                ids[j] = f.augment(z, R, model)
+            e = pose_diff(truth, f.pose)
+            nees[run, k] = e @ np.linalg.solve(f.pose_cov, e)
+    mean_nees = nees.mean(axis=0)
+    from scipy.stats import chi2
+
+    lo, hi = chi2.ppf([0.025, 0.975], 3 * n_runs) / n_runs
+    inside = np.mean((mean_nees >= lo) & (mean_nees <= hi))
+    assert inside >= 0.9, f"NEES inside the 95% band for {inside:.0%} of steps"
+
+
+# --------------------------------------------------------------------------- association
+
+
+def test_chi2_gate():
+    assert chi2_gate(0.99, 2) == pytest.approx(9.21, abs=0.005)
+    assert chi2_gate(0.95, 3) == pytest.approx(7.815, abs=0.001)
+    with pytest.raises(EKFError):
+        chi2_gate(9.21, 2)
+
+
+def two_close_landmarks():
+    """Two pillars 1 m apart; the pose estimate is 0.7 m off in y (with a large y sigma)."""
+    model = PointModel()
+    truth = np.array([0.0, 0.0, 0.0])
+    f = EKFSLAM([0.0, 0.7, 0.0], np.diag([0.01, 1.0, 1e-4]))
+    a = f.add_landmark([5.0, 0.0], np.eye(2) * 0.05**2, "point")
+    b = f.add_landmark([5.0, 1.0], np.eye(2) * 0.05**2, "point")
+    R = np.diag([0.05**2, 0.005**2])
+    obs = [
+        (model.h(truth, [5.0, 0.0]), R, model),  # really landmark a
+        (model.h(truth, [5.0, 1.0]), R, model),  # really landmark b
+    ]
+    return f, obs, a, b
+
+
+def test_nearest_neighbour_swaps_and_jcbb_does_not():
+    f, obs, a, b = two_close_landmarks()
+    nn = nearest_neighbour(f, obs, [a, b])
+    assert [d.lm_id for d in nn] == [b, a], "NN should fall for the biased pose"
+    assert all(d.matched for d in nn)
+    jc = jcbb(f, obs, [a, b])
+    assert [d.lm_id for d in jc] == [a, b]
+    assert joint_mahalanobis(f, obs, [(0, a), (1, b)]) < chi2_gate(0.99, 4)
+    assert joint_mahalanobis(f, obs, [(0, b), (1, a)]) > chi2_gate(0.99, 4)
+
+
+def test_nearest_neighbour_new_ambiguous_and_conflicts():
+    model = PointModel()
+    f = EKFSLAM([0, 0, 0], np.eye(3) * 1e-6)
+    a = f.add_landmark([5.0, 0.0], np.eye(2) * 1e-4, "point")
+    R = np.diag([0.01**2, 0.002**2])
+    z_a = model.h(f.pose, [5.0, 0.0])
+    obs = [
+        (z_a, R, model),  # exactly a
+        (z_a + [0.015, 0.0], R, model),  # also close to a: loses the conflict
+        (z_a + [0.1, 0.0], R, model),  # far: a new landmark
+        (z_a + [0.05, 0.0], R, model),  # between the gates
+    ]
+    d = nearest_neighbour(f, obs, [a], gate_assoc=0.99, gate_new=0.9999)
+    assert d[0].kind == "match" and d[0].lm_id == a
+    assert d[1].kind == "ambiguous"
+    assert d[2].kind == "new" and d[2].d2 > chi2_gate(0.9999, 2)
+    assert d[3].kind == "ambiguous" and chi2_gate(0.99, 2) < d[3].d2 < chi2_gate(0.9999, 2)
+
+
+def test_jcbb_scan_of_ten_is_fast_and_correct():
+    rng = np.random.default_rng(4)
+    model = PointModel()
+    f = EKFSLAM([0.0, 0.0, 0.0], np.diag([0.04, 0.04, 0.002]))
+    # Pillars on a tight grid, so that many pairings are individually compatible.
+    pts = np.array([[3 + 0.6 * (k % 5), -0.6 + 0.6 * (k // 5)] for k in range(10)])
+    ids = [f.add_landmark(p, np.eye(2) * 0.02**2, "point") for p in pts]
+    truth = np.array([0.15, -0.1, 0.03])
+    R = np.diag([0.02**2, 0.004**2])
+    order = rng.permutation(10)
+    obs = [(model.h(truth, pts[j]) + rng.normal(0, [0.02, 0.004]), R, model) for j in order]
+    t0 = time.perf_counter()
+    decisions = jcbb(f, obs, ids)
+    elapsed = time.perf_counter() - t0
+    assert [d.lm_id for d in decisions] == [ids[j] for j in order]
+    assert elapsed < 2.0
+
+
+# --------------------------------------------------------------------------- tentatives
+
+
+def test_tentative_promotion_after_n_and_drop_after_m():
+    model = PointModel()
+    pose, pose_cov = np.zeros(3), np.eye(3) * 1e-6
+    R = np.diag([0.02**2, 0.003**2])
+    tl = TentativeList(promote_after=3, drop_after=4, gate=0.99)
+    z_a, z_b = np.array([4.0, 0.5]), np.array([3.0, -1.0])
+    assert tl.step(pose, pose_cov, [(z_a, R, model), (z_b, R, model)]) == []
+    assert len(tl) == 2
+    assert tl.step(pose, pose_cov, [(z_a + [0.01, 0.0], R, model)]) == []
+    promoted = tl.step(pose, pose_cov, [(z_a + [0.02, 0.001], R, model)])
+    assert len(promoted) == 1 and promoted[0].sightings == 3
+    np.testing.assert_allclose(promoted[0].z, z_a + [0.02, 0.001])  # the latest sighting
+    assert len(tl) == 1  # b remains, seen once at frame 1
+    assert tl.step(pose, pose_cov, []) == [] and len(tl) == 1  # frame 4: 3 unseen
+    tl.step(pose, pose_cov, [])  # frame 5: 4 frames unseen -> dropped
+    assert len(tl) == 0 and tl.n_dropped == 1 and tl.n_promoted == 1
+
+
+def test_tentative_gate_separates_distinct_landmarks():
+    model = PointModel()
+    R = np.diag([0.02**2, 0.003**2])
+    tl = TentativeList(promote_after=2, drop_after=5)
+    tl.step(np.zeros(3), np.eye(3) * 1e-6, [([4.0, 0.5], R, model)])
+    # 0.5 m away: a different landmark, so no promotion and a second tentative.
+    assert tl.step(np.zeros(3), np.eye(3) * 1e-6, [([4.5, 0.5], R, model)]) == []
+    assert len(tl) == 2
+
+
+def test_divergence_event_after_k_gated_out_steps(caplog):
+    model = PointModel()
+    f = EKFSLAM([0, 0, 0], np.eye(3) * 1e-6, divergence_steps=5)
+    a = f.add_landmark([5.0, 0.0], np.eye(2) * 1e-4, "point")
+    R = np.diag([0.01**2, 0.002**2])
+    far = [(np.array([7.0, 1.0]), R, model)]  # far outside any gate
+    with caplog.at_level(logging.WARNING, logger="pcslam.ekf.filter"):
+        for _ in range(4):
+            f.predict([0, 0, 0], np.eye(3) * 1e-8)
+            d = nearest_neighbour(f, far, [a])
+            assert f.record_gating(len(far), sum(x.matched for x in d)) is None
+        assert not f.events
+        f.predict([0, 0, 0], np.eye(3) * 1e-8)
+        event = f.record_gating(1, 0)
+    assert event is not None and event.kind == "divergence" and event.step == 5
+    assert f.events == [event] and f.monitor.diverged
+    assert any("diverged" in r.getMessage() for r in caplog.records)
+    f.record_gating(1, 0)
+    assert len(f.events) == 1  # once per streak
+    f.record_gating(1, 1)
+    assert not f.monitor.diverged
+
+
+def test_divergence_monitor_resets_on_success():
+    m = DivergenceMonitor(3)
+    for step in range(10):
+        m.observe(step, 2, 0 if step % 3 else 1)  # two failures, then a success
+    m.observe(10, 0, 0)  # no observations: the streak neither grows nor resets
+    assert m.events == [] and m.streak == 0
