@@ -153,6 +153,19 @@ class FeaturesConfig(_Model):
     plane_window: int = Field(40, ge=2, description="vertical scans per plane window")
     plane_tolerance: float = Field(0.03, gt=0, description="m")
     plane_min_points: int = Field(200, ge=3)
+    range_sigma: tuple[float, float] = Field(
+        (0.01, 0.0005), description="range noise sigma for fit covariances: m, and m per m"
+    )
+    ransac_batch: int = Field(16, ge=1, description="RANSAC trials scored together")
+    ransac_confidence: float = Field(
+        0.999, gt=0, le=1, description="stop early when no line is likely left; 1: N trials"
+    )
+    pillar_min_points: int = Field(6, ge=4, description="readings on an arc to fit a pillar")
+    pillar_max_rms: float = Field(2.0, gt=0, description="circle fit RMS limit, in sigmas")
+    pillar_cluster_gap: float = Field(0.15, gt=0, description="split clusters at jumps, m")
+    plane_max: int = Field(6, ge=1, description="most planes per window")
+    plane_iterations: int = Field(1000, ge=1, description="RANSAC iterations per plane")
+    plane_level_tol_deg: float = Field(5.0, gt=0, description="wall/floor tilt limit, deg")
 
 
 class SlamConfig(_Model):

@@ -30,6 +30,8 @@ class Scan:
     scan_time : float, s — time between sweeps.
     range_min, range_max : float, m.
     frame_id : str — the sensor frame (``laser_h``, ``laser_v``).
+    bearings : (n,) float or None, rad — per-beam bearings that replace the uniform grid
+        (set by deskewing, which moves each echo to where the sensor was at ``stamp``).
     """
 
     stamp: float
@@ -41,10 +43,13 @@ class Scan:
     range_min: float
     range_max: float
     frame_id: str
+    bearings: np.ndarray | None = None
 
     @property
     def angles(self) -> np.ndarray:
         """(n,) float, rad — bearing of each beam in the sensor frame."""
+        if self.bearings is not None:
+            return self.bearings
         return self.angle_min + self.angle_increment * np.arange(self.ranges.size)
 
     @property

@@ -1,0 +1,348 @@
+"""Wall lines from a 2D scan: the RANSAC of the EKF-SLAM tutorial (Riisgaard & Blas).
+
+While unassociated readings remain, there are more of them than the consensus ``C`` and
+fewer than ``N`` trials have run: pick a random unassociated reading, sample ``S`` readings
+within ``D`` degrees of it, fit a least-squares line, count the unassociated readings within
+``X`` metres of it; above the consensus, refit on all of them, keep the line and remove its
+readings. Trials run in small vectorised batches on the same set of unassociated readings;
+of a batch the trial with the largest consensus wins (so long walls come out first and a
+seed straddling a corner rarely does), and the whole batch counts against ``N``.
+
+A kept line's readings are split at gaps wider than ``max_gap``; each piece with enough
+readings and length is its own :class:`LineObservation` (two collinear walls on either side
+of a door are two observations of the same line).
+
+Line fits are weighted total least squares (orthogonal regression) with each reading's
+range noise ``sigma = s0 + s1 * r``; the ``(rho, alpha)`` covariance is the first-order
+propagation of those range variances through the fit (the normal equations' implicit
+function), inflated by the residuals' chi-square when the wall is rougher than the noise.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from pcslam.config import FeaturesConfig
+from pcslam.features.landmarks import LineObservation
+from pcslam.geometry import wrap_scalar
+from pcslam.types import Scan
+
+__all__ = ["LineExtractor", "extract_lines", "fit_line", "line_covariance", "scan_readings"]
+
+
+def scan_readings(
+    scan: Scan, max_range: float | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The usable readings of a scan, in beam order.
+
+    Parameters
+    ----------
+    scan : Scan
+    max_range : float, m, optional — drop readings beyond (in addition to ``range_max``).
+
+    Returns
+    -------
+    index : (k,) int — beam indices of the usable readings (increasing).
+    ranges : (k,) float, m
+    bearings : (k,) float, rad
+    """
+    r = np.asarray(scan.ranges, dtype=float)
+    # NaN and +-inf fail isfinite; comparisons with NaN are False, so the mask is safe.
+    with np.errstate(invalid="ignore"):
+        ok = np.isfinite(r) & (r >= scan.range_min) & (r <= scan.range_max)
+        if max_range is not None:
+            ok &= r <= max_range
+    index = np.flatnonzero(ok)
+    return index, r[index], scan.angles[index]
+
+
+def fit_line(x: np.ndarray, y: np.ndarray, w: np.ndarray | None = None) -> tuple[float, float]:
+    """Weighted total-least-squares line through points.
+
+    Parameters
+    ----------
+    x, y : (n,) float, m — point coordinates, ``n >= 2``.
+    w : (n,) float, optional — weights (``1 / sigma^2``); equal weights by default.
+
+    Returns
+    -------
+    rho : float, m, ``>= 0``
+    alpha : float, rad, in (-pi, pi] — the line ``x cos(alpha) + y sin(alpha) = rho``
+        minimising the weighted sum of squared orthogonal distances.
+    """
+    if w is None:
+        w = np.ones_like(x)
+    # Raw weighted moments in few calls (this runs for every kept line); centring them
+    # afterwards is accurate to ~1e-12 m^2 for scan-sized coordinates.
+    wx, wy = w * x, w * y
+    sw, sx, sy = w.sum(), wx.sum(), wy.sum()
+    xm, ym = sx / sw, sy / sw
+    sxx = wx @ x - sx * xm
+    syy = wy @ y - sy * ym
+    sxy = wx @ y - sx * ym
+    alpha = 0.5 * math.atan2(-2.0 * sxy, syy - sxx)
+    rho = xm * math.cos(alpha) + ym * math.sin(alpha)
+    if rho < 0.0:
+        rho, alpha = -rho, alpha + math.pi
+    return float(rho), wrap_scalar(alpha)
+
+
+def line_covariance(
+    ranges: np.ndarray,
+    bearings: np.ndarray,
+    sigma: np.ndarray,
+    rho: float,
+    alpha: float,
+    *,
+    inflate: bool = True,
+) -> np.ndarray:
+    """Covariance of a weighted TLS line fit from the range noise of its readings.
+
+    The fit (weights ``1 / sigma^2``) solves ``g(rho, alpha; r) = 0`` (its normal
+    equations); to first order ``d(rho, alpha) = -H^-1 (dg/dr) dr`` with ``H`` the Hessian
+    of the weighted squared residuals, so ``cov = H^-1 B diag(sigma^2) B^T H^-1`` with
+    ``B = dg/dr``. This is exact to first order for any geometry, including readings seen
+    at grazing incidence, where a range error moves a point mostly along the line.
+
+    Parameters
+    ----------
+    ranges, bearings : (n,) float, m and rad — the readings of the fit.
+    sigma : (n,) float, m — range noise standard deviation of each reading.
+    rho, alpha : float — the fitted line.
+    inflate : bool — scale by the residuals' reduced chi-square when above 1, so a wall
+        rougher than the range noise (rock, clutter) gets an honest, larger covariance.
+
+    Returns
+    -------
+    (2, 2) float — covariance over ``(rho, alpha)``.
+    """
+    n = ranges.size
+    var = sigma * sigma
+    w = 1.0 / var
+    delta = bearings - alpha
+    cd, sd = np.cos(delta), np.sin(delta)
+    d = ranges * cd - rho  # signed orthogonal residual
+    t = ranges * sd  # coordinate along the line
+    h00, h01, h11 = w.sum(), -(w @ t), w @ (t * t - d * (d + rho))
+    b = np.stack([-w * cd, w * (cd * t + d * sd)])  # (2, n): dg/dr
+    m = (b * var) @ b.T
+    det = h00 * h11 - h01 * h01
+    hinv = np.array([[h11, -h01], [-h01, h00]]) / det
+    cov = hinv @ m @ hinv
+    if inflate and n > 2:
+        # Expected orthogonal variance of a reading is (sigma cos delta)^2; summing before
+        # dividing keeps grazing readings (cos delta ~ 0) from dominating the ratio.
+        expected = var @ (cd * cd)
+        chi2 = (d @ d) / max(expected, 1e-30) * n / (n - 2)
+        cov *= max(1.0, chi2)
+    return 0.5 * (cov + cov.T)
+
+
+def _batch_fit(xs: np.ndarray, ys: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Unweighted TLS lines through each row of ``(b, s)`` samples: ``(cos, sin, rho)``."""
+    k = xs.shape[1]
+    xm, ym = xs.sum(axis=1) / k, ys.sum(axis=1) / k
+    dx, dy = xs - xm[:, None], ys - ym[:, None]
+    sxx, syy, sxy = (dx * dx).sum(1), (dy * dy).sum(1), (dx * dy).sum(1)
+    alpha = 0.5 * np.arctan2(-2.0 * sxy, syy - sxx)
+    c, s = np.cos(alpha), np.sin(alpha)
+    return c, s, xm * c + ym * s
+
+
+def extract_lines(
+    scan: Scan,
+    *,
+    rng: np.random.Generator,
+    trials: int = 400,
+    samples: int = 8,
+    window_deg: float = 5.0,
+    tolerance: float = 0.03,
+    consensus: int = 40,
+    max_gap: float = 0.5,
+    min_length: float = 0.8,
+    max_range: float = 20.0,
+    range_sigma: tuple[float, float] = (0.01, 0.0005),
+    batch: int = 16,
+    confidence: float = 0.999,
+) -> list[LineObservation]:
+    """Extract wall lines from a 2D scan with the tutorial's RANSAC.
+
+    Parameters
+    ----------
+    scan : Scan — one sweep; invalid readings (``+-inf``, NaN, outside the range limits)
+        and readings beyond ``max_range`` are ignored.
+    rng : numpy Generator — every random draw; same generator state, same lines.
+    trials : int — N, the most trials per scan.
+    samples : int — S, readings sampled around a seed (the seed included).
+    window_deg : float, deg — D, sampling window either side of the seed's bearing.
+    tolerance : float, m — X, orthogonal distance that counts a reading on a line.
+    consensus : int — C, a line needs more readings than this (and each piece at least as
+        many).
+    max_gap : float, m — split a line's readings where neighbours are farther apart.
+    min_length : float, m — shortest piece kept.
+    max_range : float, m — ignore readings beyond.
+    range_sigma : (2,) float — range noise ``sigma = s0 + s1 * r`` (m, m per m).
+    batch : int — trials drawn and scored together (vectorised); the best one is kept.
+    confidence : float — stop before ``N`` trials once the failures since the last line
+        make it this unlikely that a line of ``C`` readings is still hidden among the
+        unassociated ones (adaptive RANSAC termination, assuming a seed on such a line
+        yields its consensus half the time). Readings of clutter then cost a few batches,
+        not all ``N`` trials; ``1.0`` gives the classic fixed budget.
+
+    Returns
+    -------
+    list of LineObservation — in the sensor frame, in the order found.
+    """
+    index, r, theta = scan_readings(scan, max_range)
+    m = r.size
+    if m <= consensus or m < max(samples, 2):
+        return []
+    x, y = r * np.cos(theta), r * np.sin(theta)
+    sigma = range_sigma[0] + range_sigma[1] * r
+    weight = 1.0 / (sigma * sigma)
+    window = math.radians(window_deg)
+    free = np.ones(m, dtype=bool)
+    lines: list[LineObservation] = []
+    done = 0
+    failed = 0  # trials since the last kept line
+    log_miss = math.log1p(-confidence) if confidence < 1.0 else -math.inf
+    while done < trials:
+        fidx = np.flatnonzero(free)
+        nf = fidx.size
+        if nf <= consensus or nf < samples:
+            break
+        if failed and failed * math.log1p(-0.5 * (consensus + 1) / nf) < log_miss:
+            break
+        b = min(batch, trials - done)
+        done += b
+        failed += b
+        th_f = theta[fidx]
+        seeds = rng.integers(nf, size=b)
+        lo = np.searchsorted(th_f, th_f[seeds] - window, side="left")
+        hi = np.searchsorted(th_f, th_f[seeds] + window, side="right")
+        count = hi - lo
+        wmax = int(count.max())
+        if wmax < samples:
+            continue
+        # S distinct readings per trial from its window: the S smallest of random keys,
+        # with keys beyond the window's end pushed out of reach.
+        keys = rng.random((b, wmax))
+        keys[np.arange(wmax)[None, :] >= count[:, None]] = 2.0
+        pick = np.argpartition(keys, samples - 1, axis=1)[:, :samples]
+        pos = fidx[np.minimum(lo[:, None] + pick, nf - 1)]
+        c, s, rho = _batch_fit(x[pos], y[pos])
+        fx, fy = x[fidx], y[fidx]
+        inl = np.abs(fx[None, :] * c[:, None] + fy[None, :] * s[:, None] - rho[:, None])
+        inl = inl <= tolerance
+        votes = inl.sum(axis=1)
+        votes[count < samples] = 0
+        best = int(np.argmax(votes))
+        if votes[best] <= consensus:
+            continue
+        failed = 0
+        members = fidx[inl[best]]
+        rho1, alpha1 = fit_line(x[members], y[members], weight[members])
+        res = np.abs(fx * math.cos(alpha1) + fy * math.sin(alpha1) - rho1)
+        members = fidx[res <= tolerance]
+        free[members] = False
+        # The pieces are fitted on the readings within 3 sigma too, where that is tighter
+        # than X: a stray reading of a crossing wall then cannot tilt a piece.
+        core = members[res[res <= tolerance] <= np.minimum(tolerance, 3.0 * sigma[members])]
+        lines.extend(
+            _pieces(
+                core, x, y, r, theta, sigma, weight,
+                consensus=consensus, max_gap=max_gap, min_length=min_length,
+            )
+        )  # fmt: skip
+    return lines
+
+
+def _pieces(
+    core: np.ndarray,
+    x: np.ndarray,
+    y: np.ndarray,
+    r: np.ndarray,
+    theta: np.ndarray,
+    sigma: np.ndarray,
+    weight: np.ndarray,
+    *,
+    consensus: int,
+    max_gap: float,
+    min_length: float,
+) -> list[LineObservation]:
+    """Split a line's readings (in bearing order) at gaps and fit each piece."""
+    if core.size < consensus:
+        return []
+    # Readings of a line not through the sensor are ordered along it by bearing, so a gap
+    # is a jump between neighbours in this order.
+    jump = np.hypot(np.diff(x[core]), np.diff(y[core])) > max_gap
+    cuts = np.flatnonzero(jump) + 1
+    out = []
+    for piece in np.split(core, cuts):
+        if piece.size < consensus:
+            continue
+        px, py = x[piece], y[piece]
+        rho, alpha = fit_line(px, py, weight[piece])
+        nrm = np.array([math.cos(alpha), math.sin(alpha)])
+        ends = np.array([[px[0], py[0]], [px[-1], py[-1]]])
+        ends = ends - (ends @ nrm - rho)[:, None] * nrm[None, :]
+        if np.linalg.norm(ends[1] - ends[0]) < min_length:
+            continue
+        cov = line_covariance(r[piece], theta[piece], sigma[piece], rho, alpha)
+        out.append(LineObservation(rho, alpha, cov, ends, piece.size))
+    return out
+
+
+class LineExtractor:
+    """RANSAC wall-line extraction with fixed parameters; see :func:`extract_lines`."""
+
+    def __init__(
+        self,
+        *,
+        trials: int = 400,
+        samples: int = 8,
+        window_deg: float = 5.0,
+        tolerance: float = 0.03,
+        consensus: int = 40,
+        max_gap: float = 0.5,
+        min_length: float = 0.8,
+        max_range: float = 20.0,
+        range_sigma: tuple[float, float] = (0.01, 0.0005),
+        batch: int = 16,
+        confidence: float = 0.999,
+    ) -> None:
+        self.params = dict(
+            trials=trials,
+            samples=samples,
+            window_deg=window_deg,
+            tolerance=tolerance,
+            consensus=consensus,
+            max_gap=max_gap,
+            min_length=min_length,
+            max_range=max_range,
+            range_sigma=tuple(range_sigma),
+            batch=batch,
+            confidence=confidence,
+        )
+
+    @classmethod
+    def from_config(cls, cfg: FeaturesConfig) -> LineExtractor:
+        return cls(
+            trials=cfg.ransac_trials,
+            samples=cfg.ransac_samples,
+            window_deg=cfg.ransac_window_deg,
+            tolerance=cfg.ransac_tolerance,
+            consensus=cfg.ransac_consensus,
+            max_gap=cfg.line_max_gap,
+            min_length=cfg.line_min_length,
+            max_range=cfg.line_max_range,
+            range_sigma=cfg.range_sigma,
+            batch=cfg.ransac_batch,
+            confidence=cfg.ransac_confidence,
+        )
+
+    def extract(self, scan: Scan, rng: np.random.Generator) -> list[LineObservation]:
+        """Lines of one scan; see :func:`extract_lines`."""
+        return extract_lines(scan, rng=rng, **self.params)

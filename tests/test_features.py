@@ -1,0 +1,376 @@
+"""Feature extraction: RANSAC lines, pillars and planes against analytic geometry."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import trimesh
+from conftest import ROOM, box_room_mesh
+
+from pcslam.config import FeaturesConfig, PcslamConfig
+from pcslam.features import (
+    LineExtractor,
+    PillarDetector,
+    PlaneExtractor,
+    detect_pillars,
+    extract_lines,
+    line_covariance,
+    segment_planes,
+    wall_plane_to_line,
+)
+from pcslam.geometry import wrap_angle
+from pcslam.sensors.laser2d import Laser2D
+from pcslam.types import Scan
+from pcslam.worlds.build import concatenate, cylinder
+from pcslam.worlds.raycast import RayCaster
+
+CFG = PcslamConfig()
+FEAT = FeaturesConfig()
+LASER = Laser2D.from_config(CFG.lasers.horizontal)
+HX, HY = ROOM[0] / 2, ROOM[1] / 2
+#: The box room's walls as world lines n . p = d.
+WALLS = {
+    "east": ((1.0, 0.0), HX),
+    "west": ((-1.0, 0.0), HX),
+    "north": ((0.0, 1.0), HY),
+    "south": ((0.0, -1.0), HY),
+}
+POSES = [
+    np.array([0.0, 0.0, 0.0]),
+    np.array([1.0, -0.5, 0.3]),
+    np.array([-3.0, 1.5, -2.0]),
+    np.array([3.5, -2.0, 2.6]),
+]
+
+
+@pytest.fixture(scope="module")
+def room_caster() -> RayCaster:
+    return RayCaster.from_mesh(box_room_mesh())
+
+
+def simulate(caster: RayCaster, pose: np.ndarray, k: int, rng) -> tuple[np.ndarray, np.ndarray]:
+    """``k`` scans from a standing base pose: noisy ranges (k, n) and noiseless ones."""
+    return LASER.measure(caster, np.broadcast_to(pose, (k, LASER.n_beams, 3)), 0.0, rng)
+
+
+def sensor_pose(base: np.ndarray) -> np.ndarray:
+    """(x, y, theta) of the horizontal laser in the world for a base pose."""
+    tx, ty = LASER.base_T_sensor[:2, 3]
+    c, s = math.cos(base[2]), math.sin(base[2])
+    yaw = base[2] + math.atan2(LASER.base_T_sensor[1, 0], LASER.base_T_sensor[0, 0])
+    return np.array([base[0] + c * tx - s * ty, base[1] + s * tx + c * ty, yaw])
+
+
+def line_in_sensor(normal, d, sensor) -> tuple[float, float]:
+    """(rho, alpha) of the world line ``normal . p = d`` seen from a sensor pose."""
+    nw = np.asarray(normal, dtype=float)
+    rho = d - nw @ sensor[:2]
+    c, s = math.cos(sensor[2]), math.sin(sensor[2])
+    ns = np.array([c * nw[0] + s * nw[1], -s * nw[0] + c * nw[1]])
+    if rho < 0:
+        rho, ns = -rho, -ns
+    return float(rho), float(math.atan2(ns[1], ns[0]))
+
+
+def wall_beams(true_ranges: np.ndarray, sensor: np.ndarray) -> dict[str, int]:
+    """Beams of one noiseless sweep ending on each wall (within the line range limit)."""
+    a = LASER.angles + sensor[2]
+    ok = np.isfinite(true_ranges) & (true_ranges <= FEAT.line_max_range)
+    px = sensor[0] + true_ranges * np.cos(a)
+    py = sensor[1] + true_ranges * np.sin(a)
+    out = {}
+    for name, (n, d) in WALLS.items():
+        on = ok & (np.abs(n[0] * px + n[1] * py - d) < 1e-3)
+        # Corners belong to both walls; they are a beam or two, far below the consensus.
+        out[name] = int(on.sum())
+    return out
+
+
+def make_scan(ranges: np.ndarray, angle_min: float = LASER.angle_min) -> Scan:
+    return Scan(
+        stamp=0.0,
+        ranges=np.asarray(ranges, dtype=np.float32),
+        angle_min=angle_min,
+        angle_increment=LASER.angle_increment,
+        time_increment=0.0,
+        scan_time=LASER.scan_time,
+        range_min=LASER.range_min,
+        range_max=LASER.range_max,
+        frame_id="laser_h",
+    )
+
+
+def match(obs, truth: dict[str, tuple[float, float]]) -> tuple[str, float, float]:
+    """The true wall nearest an observed line: (name, rho error m, alpha error rad)."""
+    best = None
+    for name, (rho, alpha) in truth.items():
+        err = (obs.rho - rho, float(wrap_angle(obs.alpha - alpha)))
+        score = abs(err[0]) + abs(err[1])
+        if best is None or score < best[0]:
+            best = (score, name, *err)
+    return best[1], best[2], best[3]
+
+
+# ----------------------------------------------------------------------------- lines
+
+
+def test_ransac_recovers_box_room_walls(room_caster):
+    extractor = LineExtractor.from_config(FEAT)
+    rng = np.random.default_rng(1)
+    for pose in POSES:
+        ranges, true = simulate(room_caster, pose, 5, rng)
+        sensor = sensor_pose(pose)
+        truth = {k: line_in_sensor(n, d, sensor) for k, (n, d) in WALLS.items()}
+        beams = wall_beams(true[0], sensor)
+        must = {k for k, b in beams.items() if b >= 2 * FEAT.ransac_consensus}
+        may = {k for k, b in beams.items() if b > FEAT.ransac_consensus}
+        assert must, "the test poses should see walls"
+        for i in range(ranges.shape[0]):
+            lines = extractor.extract(LASER.make_scan(0.0, ranges[i]), rng)
+            names = []
+            for obs in lines:
+                name, drho, dalpha = match(obs, truth)
+                assert abs(drho) < 0.01, (pose, name, drho)
+                assert abs(dalpha) < math.radians(0.5), (pose, name, dalpha)
+                assert obs.rho >= 0 and -math.pi < obs.alpha <= math.pi
+                names.append(name)
+            # Each visible wall once (no gaps in this room), nothing else.
+            assert len(names) == len(set(names)), (pose, names)
+            assert must <= set(names) <= may, (pose, names, beams)
+
+
+def test_line_endpoints_lie_on_the_wall(room_caster):
+    pose = POSES[1]
+    ranges, _ = simulate(room_caster, pose, 1, np.random.default_rng(2))
+    sensor = sensor_pose(pose)
+    c, s = math.cos(sensor[2]), math.sin(sensor[2])
+    lines = extract_lines(LASER.make_scan(0.0, ranges[0]), rng=np.random.default_rng(0))
+    assert lines
+    for obs in lines:
+        world = sensor[:2] + obs.endpoints @ np.array([[c, s], [-s, c]])
+        # Each end point is on a wall and inside the room (projection of a reading).
+        assert np.all(np.abs(world[:, 0]) <= HX + 0.02) and np.all(np.abs(world[:, 1]) <= HY + 0.02)
+        nrm = np.array([math.cos(obs.alpha), math.sin(obs.alpha)])
+        np.testing.assert_allclose(obs.endpoints @ nrm, obs.rho, atol=1e-9)
+        assert obs.length >= FEAT.line_min_length
+
+
+def test_line_covariance_matches_empirical_spread(room_caster):
+    pose = POSES[1]
+    k = 200
+    ranges, _ = simulate(room_caster, pose, k, np.random.default_rng(3))
+    sensor = sensor_pose(pose)
+    truth = {name: line_in_sensor(n, d, sensor) for name, (n, d) in WALLS.items()}
+    extractor = LineExtractor.from_config(FEAT)
+    rng = np.random.default_rng(4)
+    seen: dict[str, list] = {}
+    for i in range(k):
+        for obs in extractor.extract(LASER.make_scan(0.0, ranges[i]), rng):
+            seen.setdefault(match(obs, truth)[0], []).append(obs)
+    checked = 0
+    for name, obs_list in seen.items():
+        if len(obs_list) < 0.9 * k:
+            continue
+        z = np.array([[o.rho, o.alpha] for o in obs_list])
+        z[:, 1] = truth[name][1] + wrap_angle(z[:, 1] - truth[name][1])
+        emp = np.var(z, axis=0, ddof=1)
+        rep = np.mean([np.diag(o.cov) for o in obs_list], axis=0)
+        # Sample variances of ~200 draws scatter by ~10 %; 30 % is a real mismatch.
+        np.testing.assert_allclose(emp, rep, rtol=0.3, err_msg=name)
+        checked += 1
+    assert checked >= 2
+
+
+def test_line_covariance_is_data_driven():
+    sigma_model = (0.01, 0.0005)
+
+    def wall_cov(distance: float, n: int) -> np.ndarray:
+        # n readings of the same 2 m of the wall x = distance.
+        theta = np.arctan2(np.linspace(-1.0, 1.0, n), distance)
+        r = distance / np.cos(theta)
+        sig = sigma_model[0] + sigma_model[1] * r
+        return line_covariance(r, theta, sig, distance, 0.0, inflate=False)
+
+    near, far = wall_cov(2.0, 200), wall_cov(8.0, 200)
+    few, many = wall_cov(4.0, 50), wall_cov(4.0, 400)
+    assert near[0, 0] < far[0, 0] and near[1, 1] < far[1, 1]
+    assert many[0, 0] < few[0, 0] and many[1, 1] < few[1, 1]
+    # More readings of equal noise: variance about inversely proportional to their number.
+    assert few[0, 0] / many[0, 0] == pytest.approx(8.0, rel=0.1)
+    for cov in (near, far, few, many):
+        assert np.all(np.linalg.eigvalsh(cov) > 0)
+
+
+def test_ransac_is_deterministic_for_a_seed(room_caster):
+    ranges, _ = simulate(room_caster, POSES[2], 1, np.random.default_rng(5))
+    scan = LASER.make_scan(0.0, ranges[0])
+    a = extract_lines(scan, rng=np.random.default_rng(7))
+    b = extract_lines(scan, rng=np.random.default_rng(7))
+    assert len(a) == len(b) > 0
+    for x, y in zip(a, b, strict=True):
+        assert (x.rho, x.alpha, x.n_points) == (y.rho, y.alpha, y.n_points)
+        np.testing.assert_array_equal(x.cov, y.cov)
+
+
+def test_collinear_walls_split_at_a_door():
+    # The wall x = 3 m seen over +-40 deg with a 1 m doorway in it (no echoes there).
+    angles = LASER.angles
+    r = np.full(angles.shape, np.inf)
+    front = np.abs(angles) < math.radians(40)
+    r[front] = 3.0 / np.cos(angles[front])
+    y = r * np.sin(angles)
+    r[np.abs(y - 0.5) < 0.5] = np.inf
+    lines = extract_lines(make_scan(r), rng=np.random.default_rng(0), consensus=40)
+    assert len(lines) == 2
+    for obs in lines:
+        assert obs.rho == pytest.approx(3.0, abs=1e-6)
+        assert obs.alpha == pytest.approx(0.0, abs=1e-6)
+    ys = sorted(tuple(sorted(o.endpoints[:, 1])) for o in lines)
+    assert ys[0][1] <= 0.0 + 1e-2 and ys[1][0] >= 1.0 - 1e-2
+
+
+@pytest.mark.parametrize("fill", [np.inf, -np.inf, np.nan, None])
+def test_invalid_scans_give_nothing(fill):
+    ranges = np.zeros(0) if fill is None else np.full(LASER.n_beams, fill)
+    scan = make_scan(ranges)
+    assert extract_lines(scan, rng=np.random.default_rng(0)) == []
+    assert detect_pillars(scan) == []
+    assert LineExtractor.from_config(FEAT).extract(scan, np.random.default_rng(0)) == []
+
+
+def test_lines_ignore_readings_beyond_max_range():
+    angles = LASER.angles
+    r = np.full(angles.shape, np.inf)
+    front = np.abs(angles) < math.radians(30)
+    r[front] = 12.0 / np.cos(angles[front])
+    assert extract_lines(make_scan(r), rng=np.random.default_rng(0), max_range=10.0) == []
+    assert len(extract_lines(make_scan(r), rng=np.random.default_rng(0), max_range=20.0)) == 1
+
+
+# --------------------------------------------------------------------------- pillars
+
+PILLAR = (2.0, 1.0, 0.25)
+
+
+def test_pillar_found_at_its_centre():
+    mesh = concatenate([box_room_mesh(), cylinder(*PILLAR, 0.0, 3.0, sections=96)])
+    caster = RayCaster.from_mesh(mesh)
+    detector = PillarDetector.from_config(FEAT)
+    rng = np.random.default_rng(8)
+    for pose in (POSES[0], POSES[1], np.array([-0.5, -2.0, 1.0]), POSES[3]):
+        sensor = sensor_pose(pose)
+        ranges, _ = simulate(caster, pose, 3, rng)
+        c, s = math.cos(sensor[2]), math.sin(sensor[2])
+        for i in range(ranges.shape[0]):
+            found = detector.detect(LASER.make_scan(0.0, ranges[i]))
+            assert len(found) == 1, (pose, found)
+            p = found[0]
+            xy = sensor[:2] + np.array([[c, -s], [s, c]]) @ p.xy
+            assert np.hypot(*(xy - PILLAR[:2])) < 0.02, (pose, xy)
+            assert abs(p.radius - PILLAR[2]) < 0.02
+            # Range to the centre is known to mm-cm, bearing to a fraction of a degree.
+            assert 0 < p.cov[0, 0] < 0.02**2 and 0 < p.cov[1, 1] < math.radians(0.5) ** 2
+
+
+def test_no_pillar_on_walls_or_box_corners():
+    box = trimesh.creation.box((0.6, 0.6, 2.0))
+    tf = trimesh.transformations.rotation_matrix(math.pi / 4, [0, 0, 1])
+    tf[:3, 3] = [-2.0, -1.0, 1.0]
+    box.apply_transform(tf)
+    small = trimesh.creation.box((0.4, 0.4, 2.0))
+    small.apply_translation([1.5, 1.5, 1.0])
+    caster = RayCaster.from_mesh(concatenate([box_room_mesh(), box, small]))
+    detector = PillarDetector.from_config(FEAT)
+    rng = np.random.default_rng(9)
+    for pose in POSES + [np.array([-0.5, -2.0, 1.0])]:
+        ranges, _ = simulate(caster, pose, 5, rng)
+        for i in range(ranges.shape[0]):
+            assert detector.detect(LASER.make_scan(0.0, ranges[i])) == [], pose
+
+
+# ---------------------------------------------------------------------------- planes
+
+
+def room_window(rng, yaw: float = 0.3, noise: float = 0.005):
+    """Points of floor, ceiling and two walls, in a frame turned by ``yaw`` from the room.
+
+    Returns the points (n, 3) and the true planes {kind-or-wall-name: (normal, d)} in that
+    frame, normals pointing into the room.
+    """
+    h = ROOM[2]
+    u = rng.uniform(-1, 1, (3000, 2))
+    floor = np.c_[3 * u[:, 0], 2 * u[:, 1], np.zeros(3000)]
+    ceil = np.c_[3 * u[:, 0], 2 * u[:, 1], np.full(3000, h)]
+    v = rng.uniform(0, 1, (1500, 2))
+    east = np.c_[np.full(1500, HX), -2 + 4 * v[:, 0], h * v[:, 1]]
+    south = np.c_[-3 + 6 * v[:, 0], np.full(1500, -HY), h * v[:, 1]]
+    pts = np.vstack([floor, ceil, east, south])
+    pts += noise * rng.standard_normal(pts.shape)
+    c, s = math.cos(yaw), math.sin(yaw)
+    rot = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])  # room -> frame
+    origin = np.array([0.7, -0.4, 0.0])
+    frame_pts = (pts - origin) @ rot  # rot^T (p - origin)
+    true_room = {
+        "floor": ((0, 0, 1.0), 0.0),
+        "ceiling": ((0, 0, -1.0), -h),
+        "east": ((-1.0, 0, 0), -HX),
+        "south": ((0, 1.0, 0), -HY),
+    }
+    truth = {}
+    for k, (n, d) in true_room.items():
+        n = np.asarray(n)
+        truth[k] = (rot.T @ n, d - n @ origin)
+    return frame_pts, truth
+
+
+def test_planes_of_an_analytic_room():
+    pts, truth = room_window(np.random.default_rng(10))
+    planes = segment_planes(pts, tolerance=0.03, min_points=200, seed=3)
+    assert sorted(p.kind for p in planes) == ["ceiling", "floor", "wall", "wall"]
+    used = set()
+    for p in planes:
+        name = min(truth, key=lambda k: np.linalg.norm(p.normal - truth[k][0]))
+        n, d = truth[name]
+        assert name not in used
+        used.add(name)
+        assert p.kind == name or (p.kind == "wall" and name in ("east", "south"))
+        angle = math.degrees(math.acos(min(1.0, float(p.normal @ n))))
+        assert angle < 1.0, (name, angle)
+        assert abs(p.d - d) < 0.01, (name, p.d, d)
+        assert p.n_points >= 1400
+        assert np.all(np.linalg.eigvalsh(p.cov) > 0)
+        if p.kind == "wall":
+            line = wall_plane_to_line(p)
+            rho, alpha = line_in_sensor(n[:2] / np.linalg.norm(n[:2]), d, np.zeros(3))
+            assert line.rho == pytest.approx(rho, abs=0.01)
+            assert abs(wrap_angle(line.alpha - alpha)) < math.radians(1.0)
+            assert np.all(np.linalg.eigvalsh(line.cov) > 0)
+
+
+def test_planes_deterministic_and_config():
+    pts, _ = room_window(np.random.default_rng(11))
+    ext = PlaneExtractor.from_config(FEAT)
+    a = ext.extract(pts, rng=np.random.default_rng(1))
+    b = ext.extract(pts, rng=np.random.default_rng(1))
+    assert len(a) == len(b) == 4
+    for x, y in zip(a, b, strict=True):
+        np.testing.assert_array_equal(x.normal, y.normal)
+        assert x.d == y.d and x.kind == y.kind
+    assert segment_planes(np.zeros((0, 3)), tolerance=0.03, min_points=10) == []
+    assert segment_planes(np.full((500, 3), np.nan), tolerance=0.03, min_points=10) == []
+
+
+def test_wall_line_covariance_follows_the_plane():
+    # A wall seen through a sparse, noisy window has a larger line covariance.
+    rng = np.random.default_rng(12)
+    dense, _ = room_window(rng, noise=0.005)
+    sparse, _ = room_window(rng, noise=0.02)
+    lines = []
+    for pts in (dense, sparse):
+        walls = [p for p in segment_planes(pts, tolerance=0.08, min_points=200) if p.kind == "wall"]
+        assert walls
+        lines.append(min((wall_plane_to_line(p) for p in walls), key=lambda ln: ln.rho))
+    assert lines[0].cov[0, 0] < lines[1].cov[0, 0]
+    assert lines[0].cov[1, 1] < lines[1].cov[1, 1]
