@@ -266,6 +266,45 @@ def run_cmd(
         out.print(f"  {role:>13}: {path}")
 
 
+@app.command("slam")
+def slam_cmd(
+    dataset: Annotated[Path, typer.Argument(help="a bag (ROS 2 folder/.mcap/.db3 or ROS 1 .bag).")],
+    output: Annotated[Path, typer.Option("-o", "--output", help="folder for the results.")] = Path(
+        "slam_out"
+    ),
+    odometry: Annotated[
+        str, typer.Option("--odometry", help="control input: wheels (icp/fused: next release).")
+    ] = "wheels",
+    association: Annotated[
+        str | None,
+        typer.Option("--association", help="nn | jcbb | known (ground truth: an ablation)."),
+    ] = None,
+    config: ConfigOpt = None,
+    seed: SeedOpt = None,
+) -> None:
+    """EKF-SLAM on a dataset: trajectory (TUM, KITTI), landmarks.json, per-step log.
+
+    Examples:
+
+      pcslam slam run.mcap -o out/
+
+      pcslam slam run.mcap -o out_jcbb/ --association jcbb
+    """
+    from pcslam.pipeline import run_slam
+
+    slam = {"odometry": odometry}
+    if association is not None:
+        slam["association"] = association
+    from pcslam.config import override
+
+    cfg = override(_config(config, seed=seed), slam=slam)
+    with _progress() as cb:
+        result, files = run_slam(cfg, dataset, output, cb)
+    _print_summary(result.summary)
+    for role, path in files.items():
+        out.print(f"  {role:>11}: {path}")
+
+
 @config_app.command("dump")
 def config_dump(
     output: Annotated[

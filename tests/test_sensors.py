@@ -9,9 +9,10 @@ from conftest import ROOM, box_room_mesh
 
 from pcslam import SensorError
 from pcslam.config import LasersConfig
+from pcslam.geometry.se2 import arc as arc_step
 from pcslam.sensors.laser2d import Laser2D
 from pcslam.sensors.odometry import WheelOdometry
-from pcslam.simulate.robot import Trajectory, arc_step
+from pcslam.simulate.robot import Trajectory
 from pcslam.worlds.raycast import RayCaster
 
 

@@ -83,3 +83,33 @@ def transform_points(pose, points):
     c, s = np.cos(pose[2]), np.sin(pose[2])
     rot = np.array([[c, -s], [s, c]])
     return points @ rot.T + pose[:2]
+
+
+def arc(poses: np.ndarray, v: np.ndarray, w: np.ndarray, tau: np.ndarray) -> np.ndarray:
+    """Poses after driving ``(v, w)`` for ``tau`` seconds from ``poses`` (exact arcs).
+
+    Parameters
+    ----------
+    poses : (..., 3) float
+    v, w : (...,) float, m/s and rad/s
+    tau : (...,) float, s
+
+    Returns
+    -------
+    (..., 3) float
+    """
+    half = np.asarray(0.5 * w * tau, dtype=float)
+    # sin(h)/h, exact at h = 0 (straight driving); the same formula as the scalar
+    # step of simulate.robot's control loop.
+    sinc = np.ones_like(half)
+    np.divide(np.sin(half), half, out=sinc, where=half != 0.0)
+    dist = v * tau * sinc
+    mid = poses[..., 2] + half
+    return np.stack(
+        [
+            poses[..., 0] + dist * np.cos(mid),
+            poses[..., 1] + dist * np.sin(mid),
+            wrap_angle(poses[..., 2] + w * tau),
+        ],
+        axis=-1,
+    )

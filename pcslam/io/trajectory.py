@@ -61,3 +61,17 @@ def read_tum(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
         raise PcslamError(f"{path}: no poses in the file.")
     a = np.array(rows)
     return a[:, 0], np.column_stack([a[:, 1], a[:, 2], yaw_from_quaternion(a[:, 4:8])])
+
+
+def write_kitti(path: str | Path, poses: np.ndarray, z=0.0) -> Path:
+    """Write planar poses as KITTI rows (the 3x4 ``[R | t]`` of each pose), atomically."""
+    from pcslam.geometry.se3 import se3_from_pose2
+
+    poses = np.asarray(poses, dtype=float)
+    zz = np.broadcast_to(np.asarray(z, dtype=float), poses.shape[:1])
+    m = se3_from_pose2(poses)
+    m[:, 2, 3] = zz
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        np.savetxt(tmp, m[:, :3, :].reshape(-1, 12), fmt="%.17g")
+    return path

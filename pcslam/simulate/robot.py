@@ -15,36 +15,7 @@ import numpy as np
 
 from pcslam import PcslamError
 from pcslam.config import RobotConfig
-from pcslam.geometry.se2 import wrap_angle, wrap_scalar
-
-
-def arc_step(poses: np.ndarray, v: np.ndarray, w: np.ndarray, tau: np.ndarray) -> np.ndarray:
-    """Poses after driving ``(v, w)`` for ``tau`` seconds from ``poses`` (exact arcs).
-
-    Parameters
-    ----------
-    poses : (..., 3) float
-    v, w : (...,) float, m/s and rad/s
-    tau : (...,) float, s
-
-    Returns
-    -------
-    (..., 3) float
-    """
-    half = np.asarray(0.5 * w * tau, dtype=float)
-    # sin(h)/h, exact at h = 0 (straight driving); the same formula as _arc.
-    sinc = np.ones_like(half)
-    np.divide(np.sin(half), half, out=sinc, where=half != 0.0)
-    dist = v * tau * sinc
-    mid = poses[..., 2] + half
-    return np.stack(
-        [
-            poses[..., 0] + dist * np.cos(mid),
-            poses[..., 1] + dist * np.sin(mid),
-            wrap_angle(poses[..., 2] + w * tau),
-        ],
-        axis=-1,
-    )
+from pcslam.geometry.se2 import arc, wrap_scalar
 
 
 @dataclass(frozen=True, eq=False)
@@ -100,7 +71,7 @@ class Trajectory:
         tau = np.asarray(offsets, dtype=float)[None, :]
         half = (0.5 * u[:, 1:2]) * tau  # (k, n): half the turn since the step began
         if np.abs(half).max(initial=0.0) > 0.05:
-            return arc_step(p[:, None, :], u[:, 0:1], u[:, 1:2], tau)
+            return arc(p[:, None, :], u[:, 0:1], u[:, 1:2], tau)
         h2 = half * half
         sinc = 1.0 - h2 / 6.0 * (1.0 - h2 / 20.0 * (1.0 - h2 / 42.0))
         sin_h = half * sinc
@@ -131,7 +102,7 @@ class Trajectory:
         times = np.asarray(times, dtype=float)
         idx = np.clip(np.floor(times / self.dt).astype(np.int64), 0, self.n_steps - 1)
         tau = times - idx * self.dt
-        return arc_step(self.poses[idx], self.controls[idx, 0], self.controls[idx, 1], tau)
+        return arc(self.poses[idx], self.controls[idx, 0], self.controls[idx, 1], tau)
 
 
 class PurePursuit:
@@ -290,7 +261,7 @@ class PurePursuit:
 
 
 def _arc(x: float, y: float, th: float, v: float, w: float, tau: float):
-    """Scalar :func:`arc_step`, for the control loop."""
+    """Scalar :func:`pcslam.geometry.se2.arc`, for the control loop."""
     half = 0.5 * w * tau
     sinc = math.sin(half) / half if half != 0.0 else 1.0
     dist = v * tau * sinc

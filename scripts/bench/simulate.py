@@ -79,7 +79,10 @@ def main() -> None:
     rows = [
         ("machine", f"{platform.machine()}, {os.cpu_count()} cores, {platform.python_version()}"),
         ("world", f"{world.name} ({len(world.mesh.faces)} faces)"),
-        ("robot time", f"{robot_s:.1f} s, {run.trajectory.length():.1f} m, {len(run.frames)} frames"),
+        (
+            "robot time",
+            f"{robot_s:.1f} s, {run.trajectory.length():.1f} m, {len(run.frames)} frames",
+        ),
         ("rays", f"{n_rays / 1e6:.2f} M (2 lasers x 1081 beams x 40 Hz)"),
         ("open3d import", f"{t_import:.2f} s (once per process)"),
         ("world load", f"{t_world:.2f} s"),

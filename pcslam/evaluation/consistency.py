@@ -1,0 +1,58 @@
+"""Filter consistency: normalised estimation error squared (NEES) and its chi-square band."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.stats import chi2
+
+from pcslam.geometry.se2 import wrap_angle
+
+
+def nees(truth: np.ndarray, estimate: np.ndarray, cov: np.ndarray) -> np.ndarray:
+    """NEES of planar poses: ``eᵀ P⁻¹ e`` per step, heading error wrapped.
+
+    Parameters
+    ----------
+    truth, estimate : (k, 3) float
+    cov : (k, 3, 3) float — the estimate's covariance.
+
+    Returns
+    -------
+    (k,) float
+    """
+    e = np.asarray(estimate, dtype=float) - np.asarray(truth, dtype=float)
+    e[:, 2] = wrap_angle(e[:, 2])
+    sol = np.linalg.solve(cov, e[:, :, None])[:, :, 0]
+    return np.einsum("ij,ij->i", e, sol)
+
+
+def chi2_band(dof: int, runs: int, confidence: float = 0.95) -> tuple[float, float]:
+    """Two-sided band for the NEES averaged over ``runs`` Monte-Carlo runs.
+
+    ``runs * mean NEES`` is chi-square with ``runs * dof`` degrees of freedom, so the band
+    of the average is that quantile pair divided by ``runs`` (Bar-Shalom).
+    """
+    lo = (1 - confidence) / 2
+    return (
+        float(chi2.ppf(lo, runs * dof) / runs),
+        float(chi2.ppf(1 - lo, runs * dof) / runs),
+    )
+
+
+def nees_fraction_inside(
+    nees_runs: np.ndarray, dof: int = 3, confidence: float = 0.95
+) -> tuple[float, tuple[float, float]]:
+    """Share of steps whose NEES averaged over runs lies inside the chi-square band.
+
+    Parameters
+    ----------
+    nees_runs : (runs, k) float — NEES per run and step.
+
+    Returns
+    -------
+    fraction inside, and the band ``(low, high)``.
+    """
+    nees_runs = np.atleast_2d(nees_runs)
+    avg = nees_runs.mean(axis=0)
+    lo, hi = chi2_band(dof, nees_runs.shape[0], confidence)
+    return float(np.mean((avg >= lo) & (avg <= hi))), (lo, hi)

@@ -1,0 +1,413 @@
+"""The SLAM stage: frames in, a trajectory and a landmark map out.
+
+Per frame: predict the EKF with the wheel-odometry increment, extract wall lines (RANSAC)
+and round pillars from the horizontal scan, associate them to the map through the χ²
+gate (nearest neighbour or JCBB), update, and feed the rest to the tentative list, which
+promotes a landmark into the filter after N sightings. Ground truth is never used unless
+``slam.association: known`` asks for it (an ablation).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pcslam import PcslamError
+from pcslam.config import PcslamConfig, SlamConfig
+from pcslam.ekf import EKFSLAM, LineModel, PointModel, TentativeList, jcbb, nearest_neighbour
+from pcslam.ekf.models import motion_noise
+from pcslam.features.deskew import deskew_scan
+from pcslam.features.pillars import PillarDetector
+from pcslam.features.ransac import LineExtractor
+from pcslam.geometry.lines import line_in_frame
+from pcslam.geometry.se2 import compose, relative, wrap_angle
+from pcslam.io.atomic import atomic_path, write_text
+from pcslam.io.trajectory import write_kitti, write_tum
+from pcslam.types import Frame
+
+log = logging.getLogger(__name__)
+
+#: Lines seen from closer than this are skipped: at rho ~ 0 (driving through a doorway
+#: in the wall's line) the normal's direction is ill-defined.
+MIN_LINE_RHO = 0.3
+#: An odometry increment beyond these is a jump (a reset, a glitch), not motion.
+JUMP_TRANSLATION = 1.0  # m per frame
+JUMP_ROTATION = 0.7  # rad per frame
+
+
+def mount_2d(base_T_sensor: np.ndarray, frame_id: str = "laser") -> np.ndarray:
+    """Planar mount ``(x, y, yaw)`` of a level 2D laser from its 4x4 extrinsic."""
+    m = np.asarray(base_T_sensor, dtype=float)
+    if abs(m[2, 2]) < 0.999 or m[2, 2] < 0:
+        raise PcslamError(
+            f"laser {frame_id} is not mounted level (its scan plane is tilted): the "
+            "horizontal scanner must scan the x-y plane of the base."
+        )
+    return np.array([m[0, 3], m[1, 3], math.atan2(m[1, 0], m[0, 0])])
+
+
+@dataclass
+class SlamResult:
+    """What the SLAM stage produced.
+
+    Attributes
+    ----------
+    stamps : (k,) float, s
+    poses : (k, 3) float — estimated robot poses.
+    covs : (k, 3, 3) float — their covariances.
+    odometry : (k, 3) float — the dead-reckoned wheel poses of the dataset.
+    truth : (k, 3) float or None — ground truth, when the dataset had it.
+    z : (k,) float, m — base height (from the odometry).
+    landmarks : list of dict — the final map (id, type, params, covariance, times_seen).
+    log : dict of arrays — per-step records for the report.
+    events : list of dict — divergence and input events.
+    """
+
+    stamps: np.ndarray
+    poses: np.ndarray
+    covs: np.ndarray
+    odometry: np.ndarray
+    truth: np.ndarray | None
+    z: np.ndarray
+    landmarks: list[dict[str, Any]]
+    log: dict[str, np.ndarray]
+    events: list[dict[str, Any]] = field(default_factory=list)
+    summary: dict[str, Any] = field(default_factory=dict)
+
+
+class EkfSlam:
+    """The per-frame loop joining feature extraction, association and the EKF.
+
+    Parameters
+    ----------
+    cfg : SlamConfig
+    lines : LineExtractor
+    pillars : PillarDetector or None
+    mount : (3,) float — horizontal laser's planar mount in the base frame.
+    seed : int — seed of RANSAC's draws.
+    truth_lines : (l, 2) float or None — true world lines, only for ``association: known``.
+    truth_points : (p, 2) float or None — true pillar centres, likewise.
+    """
+
+    def __init__(
+        self,
+        *,
+        cfg: SlamConfig,
+        lines: LineExtractor,
+        pillars: PillarDetector | None,
+        mount: np.ndarray,
+        seed: int = 0,
+        truth_lines: np.ndarray | None = None,
+        truth_points: np.ndarray | None = None,
+    ) -> None:
+        self.cfg = cfg
+        self.lines = lines
+        self.pillars = pillars
+        self.mount = np.asarray(mount, dtype=float)
+        self.rng = np.random.default_rng(seed)
+        self.line_model = LineModel(mount=tuple(self.mount))
+        self.point_model = PointModel(mount=tuple(self.mount))
+        self.truth_lines = truth_lines
+        self.truth_points = truth_points
+        if cfg.association == "known" and truth_lines is None:
+            raise PcslamError(
+                "slam.association is 'known' but no true landmarks were given: known "
+                "association needs a simulated world (its true walls and pillars)."
+            )
+        floor = np.asarray(cfg.line_sigma_floor, dtype=float)
+        self._line_floor = np.diag(floor**2)
+        self._point_floor = np.diag([0.01**2, np.radians(0.2) ** 2])
+        self._known: dict[tuple[str, int], int] = {}
+
+    @classmethod
+    def from_config(
+        cls,
+        cfg: PcslamConfig,
+        extrinsics: dict[str, np.ndarray],
+        *,
+        truth_lines: np.ndarray | None = None,
+        truth_points: np.ndarray | None = None,
+    ) -> EkfSlam:
+        frame_id = cfg.lasers.horizontal.frame_id
+        if frame_id in extrinsics:
+            mount = mount_2d(extrinsics[frame_id], frame_id)
+        else:
+            log.warning(
+                "no extrinsic for %s in the dataset; assuming it sits at the base", frame_id
+            )
+            mount = np.zeros(3)
+        return cls(
+            cfg=cfg.slam,
+            lines=LineExtractor.from_config(cfg.features),
+            pillars=PillarDetector.from_config(cfg.features) if cfg.features.pillars else None,
+            mount=mount,
+            seed=cfg.seed,
+            truth_lines=truth_lines,
+            truth_points=truth_points,
+        )
+
+    # ------------------------------------------------------------------ observations
+
+    def observe(
+        self, frame: Frame, twist: tuple[float, float] = (0.0, 0.0)
+    ) -> list[tuple[np.ndarray, np.ndarray, Any]]:
+        """Landmark observations ``(z, R, model)`` of one frame's horizontal scan.
+
+        ``twist`` ``(v, w)`` is the base's motion during the sweep, to deskew it.
+        """
+        obs = []
+        scan = deskew_scan(frame.scan_h, twist[0], twist[1], self.mount)
+        for line in self.lines.extract(scan, self.rng):
+            if line.rho < MIN_LINE_RHO:
+                continue
+            obs.append((line.z, line.cov + self._line_floor, self.line_model))
+        if self.pillars is not None:
+            for p in self.pillars.detect(scan):
+                obs.append((p.z, p.cov + self._point_floor, self.point_model))
+        return obs
+
+    def _known_decisions(self, filt: EKFSLAM, obs, truth_pose) -> list[tuple[int, int | None]]:
+        """Ground-truth identities (the ablation): (observation index, true id or None)."""
+        out = []
+        sensor = compose(truth_pose, self.mount)
+        for i, (z, _, model) in enumerate(obs):
+            if model is self.line_model:
+                best, best_d = None, math.inf
+                for j, (rho, alpha) in enumerate(self.truth_lines):
+                    r, a = line_in_frame(rho, alpha, sensor)
+                    d = abs(r - z[0]) / 0.05 + abs(wrap_angle(a - z[1])) / np.radians(2.0)
+                    if d < best_d:
+                        best, best_d = j, d
+                out.append((i, ("line", best) if best_d < 2.0 else None))
+            else:
+                pts = self.truth_points if self.truth_points is not None else np.zeros((0, 2))
+                xy = compose(sensor, [z[0] * np.cos(z[1]), z[0] * np.sin(z[1]), 0.0])[:2]
+                d = np.hypot(*(pts - xy).T) if len(pts) else np.array([])
+                j = int(np.argmin(d)) if d.size else -1
+                out.append((i, ("point", j) if d.size and d[j] < 0.2 else None))
+        return out
+
+    # ------------------------------------------------------------------ the loop
+
+    def run(
+        self,
+        frames: Iterable[Frame],
+        *,
+        total: int | None = None,
+        progress: Callable[[int, int], None] | None = None,
+    ) -> SlamResult:
+        """Run the filter over a sequence of frames (time-ordered)."""
+        cfg = self.cfg
+        filt: EKFSLAM | None = None
+        tentative = TentativeList.from_config(cfg)
+        assoc = jcbb if cfg.association == "jcbb" else nearest_neighbour
+        stamps, poses, covs, odo, truth, zs = [], [], [], [], [], []
+        rec: dict[str, list] = {
+            k: []
+            for k in (
+                "n_landmarks",
+                "n_observed",
+                "n_matched",
+                "n_new",
+                "n_ambiguous",
+                "nis",
+                "nis_dof",
+                "correction",
+                "gain_robot",
+            )
+        }
+        times_seen: dict[int, int] = {}
+        events: list[dict[str, Any]] = []
+        prev: Frame | None = None
+        for k, frame in enumerate(frames):
+            if filt is None:
+                filt = EKFSLAM(
+                    frame.odom.pose,
+                    np.diag([1e-6, 1e-6, 1e-8]),
+                    divergence_steps=cfg.divergence_steps,
+                )
+            else:
+                if not frame.stamp > prev.stamp:
+                    raise PcslamError(
+                        f"frame {k}: time stamp {frame.stamp:.9f} s is not after the previous "
+                        f"one ({prev.stamp:.9f} s): the dataset's scans are out of order."
+                    )
+                u = relative(prev.odom.pose, frame.odom.pose)
+                q = motion_noise(
+                    u, cfg.alpha_trans, cfg.alpha_rot, cfg.alpha_trans_rot, cfg.alpha_floor
+                )
+                if not np.all(np.isfinite(u)):
+                    events.append({"step": k, "kind": "odometry", "message": "non-finite odometry"})
+                    u = np.zeros(3)
+                elif np.hypot(u[0], u[1]) > JUMP_TRANSLATION or abs(u[2]) > JUMP_ROTATION:
+                    # A jump is not motion: keep the estimate, widen its uncertainty, and
+                    # let the landmarks relocate the robot.
+                    events.append(
+                        {
+                            "step": k,
+                            "kind": "odometry",
+                            "message": f"odometry jump of {np.hypot(u[0], u[1]):.2f} m / "
+                            f"{np.degrees(u[2]):.1f} deg ignored",
+                        }
+                    )
+                    log.warning("frame %d: %s", k, events[-1]["message"])
+                    u = np.zeros(3)
+                    q = np.diag([0.5**2, 0.5**2, np.radians(20) ** 2])
+                filt.predict(u, q)
+            n_obs = n_match = n_new = n_amb = 0
+            nis = 0.0
+            dof = 0
+            corr = np.zeros(3)
+            gain = 0.0
+            if k % cfg.update_every == 0:
+                # Constant velocity over the sweep: the latest odometry increment.
+                twist = (0.0, 0.0)
+                if prev is not None and frame.stamp > prev.stamp:
+                    dt = frame.stamp - prev.stamp
+                    twist = (float(np.hypot(u[0], u[1])) * np.sign(u[0]) / dt, float(u[2]) / dt)
+                obs = self.observe(frame, twist)
+                n_obs = len(obs)
+                before = filt.pose.copy()
+                unmatched = []
+                if cfg.association == "known":
+                    pairs = self._known_decisions(filt, obs, frame.truth.pose)
+                    for i, key in pairs:
+                        if key is None:
+                            n_amb += 1
+                            continue
+                        z, R, model = obs[i]
+                        if key in self._known:
+                            res = filt.update(self._known[key], z, R, model)
+                            n_match += 1
+                            nis += res.nis
+                            dof += model.dim
+                            gain = max(gain, float(np.linalg.norm(res.K_robot)))
+                            times_seen[self._known[key]] += 1
+                        else:
+                            self._known[key] = filt.augment(z, R, model)
+                            times_seen[self._known[key]] = 1
+                            n_new += 1
+                else:
+                    decisions = assoc(
+                        filt, obs, filt.landmark_ids, cfg.gate_associate, cfg.gate_new
+                    )
+                    for d in decisions:
+                        z, R, model = obs[d.obs]
+                        if d.kind == "match":
+                            res = filt.update(d.lm_id, z, R, model)
+                            if res.applied:
+                                n_match += 1
+                                nis += res.nis
+                                dof += model.dim
+                                gain = max(gain, float(np.linalg.norm(res.K_robot)))
+                                times_seen[d.lm_id] = times_seen.get(d.lm_id, 0) + 1
+                        elif d.kind == "new":
+                            unmatched.append(obs[d.obs])
+                            n_new += 1
+                        else:
+                            n_amb += 1
+                    for p in tentative.step(filt.pose, filt.pose_cov, unmatched):
+                        lm_id = filt.augment(p.z, p.R, p.model)
+                        times_seen[lm_id] = p.sightings
+                    # Only matches count as accepted: a diverged filter sees everything as new.
+                    filt.record_gating(n_obs - n_amb, n_match)
+                corr = filt.pose - before
+                corr[2] = wrap_angle(corr[2])
+            stamps.append(frame.stamp)
+            poses.append(filt.pose.copy())
+            covs.append(filt.pose_cov.copy())
+            odo.append(np.asarray(frame.odom.pose, dtype=float))
+            truth.append(None if frame.truth is None else np.asarray(frame.truth.pose))
+            zs.append(frame.odom.z)
+            for key, val in (
+                ("n_landmarks", filt.n_landmarks),
+                ("n_observed", n_obs),
+                ("n_matched", n_match),
+                ("n_new", n_new),
+                ("n_ambiguous", n_amb),
+                ("nis", nis),
+                ("nis_dof", dof),
+                ("correction", corr),
+                ("gain_robot", gain),
+            ):
+                rec[key].append(val)
+            prev = frame
+            if progress is not None and (k % 50 == 0):
+                progress(k + 1, total or 0)
+        if filt is None:
+            raise PcslamError("the dataset yielded no frames: nothing to run SLAM on.")
+        if progress is not None:
+            progress(len(stamps), total or len(stamps))
+        for ev in filt.events:
+            events.append({"step": ev.step, "kind": ev.kind, "message": ev.message})
+        has_truth = all(t is not None for t in truth)
+        landmarks = []
+        for lm_id in filt.landmark_ids:
+            mean, cov = filt.landmark(lm_id)
+            kind = filt.layout.kind_of(lm_id)
+            if kind == "line":
+                mean, cov = LineModel.hessian_form(mean, cov)
+            params = (
+                {"rho": float(mean[0]), "alpha": float(mean[1])}
+                if kind == "line"
+                else {"x": float(mean[0]), "y": float(mean[1])}
+            )
+            landmarks.append(
+                {
+                    "id": int(lm_id),
+                    "type": kind,
+                    "params": params,
+                    "covariance": np.asarray(cov).tolist(),
+                    "times_seen": int(times_seen.get(lm_id, 0)),
+                }
+            )
+        return SlamResult(
+            stamps=np.asarray(stamps),
+            poses=np.asarray(poses),
+            covs=np.asarray(covs),
+            odometry=np.asarray(odo),
+            truth=np.asarray(truth, dtype=float) if has_truth else None,
+            z=np.asarray(zs),
+            landmarks=landmarks,
+            log={k: np.asarray(v) for k, v in rec.items()},
+            events=events,
+        )
+
+
+def save_slam(result: SlamResult, out: str | Path, cfg: PcslamConfig) -> dict[str, Path]:
+    """Write a SLAM result's files into ``out``; every write atomic.
+
+    Returns the paths by role: trajectory (TUM), kitti, landmarks, log, events.
+    """
+    from pcslam.config import save_config
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    files = {"config": save_config(cfg, out / "config.yaml")}
+    files["trajectory"] = write_tum(out / "trajectory.tum", result.stamps, result.poses, result.z)
+    files["kitti"] = write_kitti(out / "trajectory.kitti", result.poses, result.z)
+    files["landmarks"] = write_text(
+        out / "landmarks.json", json.dumps({"landmarks": result.landmarks}, indent=1) + "\n"
+    )
+    arrays = {f"log_{k}": v for k, v in result.log.items()}
+    arrays.update(
+        stamps=result.stamps, poses=result.poses, covs=result.covs, odometry=result.odometry
+    )
+    if result.truth is not None:
+        arrays["truth"] = result.truth
+    path = out / "slam_log.npz"
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as fh:
+            np.savez_compressed(fh, **arrays)
+    files["log"] = path
+    files["events"] = write_text(
+        out / "events.json", json.dumps({"events": result.events}, indent=1) + "\n"
+    )
+    return files

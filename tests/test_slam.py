@@ -1,0 +1,114 @@
+"""The SLAM stage on simulated runs: accuracy against truth, and bad input."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from pcslam import PcslamError
+from pcslam.config import PcslamConfig, override
+from pcslam.evaluation import ate
+from pcslam.geometry.lines import unique_lines
+from pcslam.geometry.se2 import wrap_angle
+from pcslam.pipeline import slam_frames
+from pcslam.simulate import simulate
+
+
+@pytest.fixture(scope="module")
+def room_run():
+    import conftest
+
+    world = conftest.World(
+        name="box_room",
+        mesh=conftest.box_room_mesh(),
+        start=np.array([-3.0, -1.5, 0.0]),
+        route=np.array([[3.0, -1.5], [3.0, 1.5], [-3.0, 1.5], [-3.0, -1.5]]),
+    )
+    cfg = override(PcslamConfig(), simulate={"laps": 2})
+    return world, cfg, simulate(world, cfg)
+
+
+def test_slam_beats_dead_reckoning_and_maps_the_walls(room_run):
+    world, cfg, run = room_run
+    res = slam_frames(cfg, run.frames, run.extrinsics)
+    est, dr = ate(res.truth, res.poses), ate(res.truth, res.odometry)
+    assert est["rmse"] < dr["rmse"] / 3
+    assert est["rmse"] < 0.05
+    lines = [lm for lm in res.landmarks if lm["type"] == "line"]
+    truth = unique_lines(world.section(0.3))
+    # every landmark is one of the four walls, and no wall is mapped twice
+    matched = []
+    for lm in lines:
+        rho, alpha = lm["params"]["rho"], lm["params"]["alpha"]
+        d = np.abs(truth[:, 0] - rho) + np.abs(wrap_angle(truth[:, 1] - alpha))
+        j = int(np.argmin(d))
+        assert abs(truth[j, 0] - rho) < 0.05 and abs(wrap_angle(truth[j, 1] - alpha)) < 0.02
+        matched.append(j)
+    assert sorted(matched) == list(range(len(truth)))
+    for lm in res.landmarks:
+        assert np.all(np.linalg.eigvalsh(np.asarray(lm["covariance"])) > 0)
+
+
+def _replace_scans(frames, fn):
+    return [dataclasses.replace(f, scan_h=fn(f)) for f in frames]
+
+
+def test_bad_scans_keep_the_filter_alive(room_run):
+    _, cfg, run = room_run
+    frames = run.frames[:400]
+
+    def garbage(f):
+        k = int(round(f.stamp / 0.025))
+        r = f.scan_h.ranges.copy()
+        if 50 <= k < 100:
+            r[:] = np.nan
+        elif 100 <= k < 150:
+            r[:] = np.inf
+        elif 150 <= k < 200:
+            r = r[:0]
+        return dataclasses.replace(f.scan_h, ranges=r)
+
+    res = slam_frames(cfg, _replace_scans(frames, garbage), run.extrinsics)
+    assert np.all(np.isfinite(res.poses)) and np.all(np.isfinite(res.covs))
+    # no landmarks while blind: the covariance grows, then shrinks again once walls return
+    sig = res.covs[:, 0, 0]
+    assert sig[199] > sig[49]
+    assert sig[-1] < sig[199]
+    assert res.log["n_observed"][60:200].sum() == 0
+    assert ate(res.truth, res.poses)["rmse"] < 0.1
+
+
+def test_odometry_jump_is_survived(room_run):
+    _, cfg, run = room_run
+    frames = run.frames[:600]
+    jumped = []
+    for k, f in enumerate(frames):
+        if k >= 300:
+            pose = f.odom.pose + np.array([3.0, -2.0, 0.0])
+            f = dataclasses.replace(f, odom=dataclasses.replace(f.odom, pose=pose))
+        jumped.append(f)
+    res = slam_frames(cfg, jumped, run.extrinsics)
+    assert any(e["kind"] == "odometry" for e in res.events)
+    err = np.hypot(*(res.poses[-50:, :2] - res.truth[-50:, :2]).T)
+    assert err.max() < 0.2  # the estimate did not follow the 3.6 m jump
+
+
+def test_out_of_order_time_stamps_are_a_clear_error(room_run):
+    _, cfg, run = room_run
+    frames = list(run.frames[:20])
+    frames[10], frames[11] = frames[11], frames[10]
+    with pytest.raises(PcslamError, match="out of order"):
+        slam_frames(cfg, frames, run.extrinsics)
+
+
+def test_no_frames_is_a_clear_error(room_run):
+    _, cfg, run = room_run
+    with pytest.raises(PcslamError, match="no frames"):
+        slam_frames(cfg, [], run.extrinsics)
+
+
+def test_same_seed_same_result(room_run):
+    _, cfg, run = room_run
+    a = slam_frames(cfg, run.frames[:300], run.extrinsics)
+    b = slam_frames(cfg, run.frames[:300], run.extrinsics)
+    assert np.array_equal(a.poses, b.poses) and np.array_equal(a.covs, b.covs)
