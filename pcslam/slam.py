@@ -68,6 +68,8 @@ class SlamResult:
     landmarks : list of dict — the final map (id, type, params, covariance, times_seen).
     log : dict of arrays — per-step records for the report.
     events : list of dict — divergence and input events.
+    sightings : (s, 6) float — every matched observation: frame index, landmark id, and
+        its extent in the sensor frame (line end points, or a point twice) ``x0 y0 x1 y1``.
     """
 
     stamps: np.ndarray
@@ -79,6 +81,7 @@ class SlamResult:
     landmarks: list[dict[str, Any]]
     log: dict[str, np.ndarray]
     events: list[dict[str, Any]] = field(default_factory=list)
+    sightings: np.ndarray = field(default_factory=lambda: np.zeros((0, 6)))
     summary: dict[str, Any] = field(default_factory=dict)
 
 
@@ -163,14 +166,19 @@ class EkfSlam:
         ``twist`` ``(v, w)`` is the base's motion during the sweep, to deskew it.
         """
         obs = []
+        extents = []
         scan = deskew_scan(frame.scan_h, twist[0], twist[1], self.mount)
         for line in self.lines.extract(scan, self.rng):
             if line.rho < MIN_LINE_RHO:
                 continue
             obs.append((line.z, line.cov + self._line_floor, self.line_model))
+            extents.append(np.asarray(line.endpoints, dtype=float))
         if self.pillars is not None:
             for p in self.pillars.detect(scan):
                 obs.append((p.z, p.cov + self._point_floor, self.point_model))
+                extents.append(np.vstack([p.xy, p.xy]))
+        # Where each observation lay in the sensor frame, for the map's provenance.
+        self.last_extents = extents
         return obs
 
     def _known_decisions(self, filt: EKFSLAM, obs, truth_pose) -> list[tuple[int, int | None]]:
@@ -224,6 +232,7 @@ class EkfSlam:
             )
         }
         times_seen: dict[int, int] = {}
+        sightings: list[tuple[int, int, np.ndarray]] = []
         events: list[dict[str, Any]] = []
         prev: Frame | None = None
         for k, frame in enumerate(frames):
@@ -302,6 +311,7 @@ class EkfSlam:
                         z, R, model = obs[d.obs]
                         if d.kind == "match":
                             res = filt.update(d.lm_id, z, R, model)
+                            sightings.append((k, d.lm_id, self.last_extents[d.obs]))
                             if res.applied:
                                 n_match += 1
                                 nis += res.nis
@@ -378,6 +388,9 @@ class EkfSlam:
             landmarks=landmarks,
             log={k: np.asarray(v) for k, v in rec.items()},
             events=events,
+            sightings=np.array(
+                [[f, lm, *ext.ravel()] for f, lm, ext in sightings], dtype=float
+            ).reshape(-1, 6),
         )
 
 
@@ -400,6 +413,7 @@ def save_slam(result: SlamResult, out: str | Path, cfg: PcslamConfig) -> dict[st
     arrays.update(
         stamps=result.stamps, poses=result.poses, covs=result.covs, odometry=result.odometry
     )
+    arrays["sightings"] = result.sightings
     if result.truth is not None:
         arrays["truth"] = result.truth
     path = out / "slam_log.npz"

@@ -90,6 +90,32 @@ class Decision:
         return self.kind == "match"
 
 
+#: Coarse pre-gate (measurement units: m and rad). A pair this far apart in the
+#: measurement space cannot pass a chi-square gate unless the filter has already lost
+#: the robot by metres, so its full innovation (the costly part: a few hundred per
+#: frame) is not computed and its distance counts as infinite.
+PREGATE = (1.0, 0.35)
+
+
+def _predict_all(filt: EKFSLAM, model: MeasurementModel, ids: list[int]) -> np.ndarray:
+    """Predicted measurements ``(C, 2)`` of landmarks of one kind, vectorised."""
+    x = filt.x
+    means = np.array([x[filt.layout.slice_of(i)] for i in ids]).reshape(-1, 2)
+    r = x[:3]
+    mx, my, mphi = model.mount
+    c, s = math.cos(r[2]), math.sin(r[2])
+    xs, ys, ths = r[0] + c * mx - s * my, r[1] + s * mx + c * my, r[2] + mphi
+    if model.kind == "line":
+        rho = means[:, 0] - (xs * np.cos(means[:, 1]) + ys * np.sin(means[:, 1]))
+        alpha = means[:, 1] - ths
+        flip = rho < 0
+        rho = np.abs(rho)
+        alpha = np.where(flip, alpha + math.pi, alpha)
+        return np.column_stack([rho, alpha])
+    dx, dy = means[:, 0] - xs, means[:, 1] - ys
+    return np.column_stack([np.hypot(dx, dy), np.arctan2(dy, dx) - ths])
+
+
 def _individual(
     filt: EKFSLAM, observations: Sequence[Observation], candidate_ids: Sequence[int]
 ) -> tuple[np.ndarray, dict[tuple[int, int], Innovation]]:
@@ -98,12 +124,25 @@ def _individual(
     d2 = np.full((len(observations), len(cands)), np.inf)
     innovations: dict[tuple[int, int], Innovation] = {}
     layout = filt.layout
+    kinds = np.array([layout.kind_of(i) for i in cands])
+    predicted: dict[str, tuple[np.ndarray, np.ndarray]] = {}
     for i, (z, R, model) in enumerate(observations):
-        for j, lm_id in enumerate(cands):
-            if layout.kind_of(lm_id) != model.kind:
-                continue
-            inn = filt.innovation(lm_id, z, R, model)
-            innovations[i, j] = inn
+        if model.dim == 2 and model.kind in ("line", "point"):
+            if model.kind not in predicted:
+                cols = np.flatnonzero(kinds == model.kind)
+                predicted[model.kind] = (
+                    cols,
+                    _predict_all(filt, model, [cands[j] for j in cols]),
+                )
+            cols, zhat = predicted[model.kind]
+            dz = np.abs(np.asarray(z, dtype=float) - zhat)
+            dz[:, 1] = np.abs((dz[:, 1] + math.pi) % (2 * math.pi) - math.pi)
+            near = cols[(dz[:, 0] < PREGATE[0]) & (dz[:, 1] < PREGATE[1])]
+        else:
+            near = [j for j, lm_id in enumerate(cands) if kinds[j] == model.kind]
+        for j in near:
+            inn = filt.innovation(cands[j], z, R, model)
+            innovations[i, int(j)] = inn
             d2[i, j] = inn.d2
     return d2, innovations
 
