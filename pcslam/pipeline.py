@@ -24,7 +24,7 @@ from pcslam.io.atomic import write_text
 from pcslam.io.trajectory import write_tum
 from pcslam.report.figures import plot_topdown, save_figure
 from pcslam.simulate import SimulatedRun, simulate
-from pcslam.slam import EkfSlam, SlamResult, save_slam
+from pcslam.slam import EkfSlam, SlamResult, landmark_geometry, save_slam
 from pcslam.worlds import get_world
 
 #: ``progress(step, done, total)``: a step name and how far it is.
@@ -135,7 +135,8 @@ def run(cfg: PcslamConfig, out: str | Path, progress: Progress | None = None) ->
 
     Returns
     -------
-    RunResult — ``files`` has keys config, bag, ground_truth, odometry, summary, topdown.
+    RunResult — ``files`` has keys config, bag, ground_truth, odometry, trajectory,
+    kitti, landmarks, log, events, summary, topdown.
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -152,13 +153,33 @@ def run(cfg: PcslamConfig, out: str | Path, progress: Progress | None = None) ->
     result.files["odometry"] = write_tum(
         out / "odometry.tum", sim.stamps, odo.poses[:n], sim.base_z[:n]
     )
+
+    # SLAM reads the recorded bag, exactly as it would a real robot's.
+    ds = open_dataset(result.files["bag"], cfg.dataset)
+    slam = slam_frames(
+        cfg,
+        ds.frames(),
+        ds.info.extrinsics,
+        world=sim.world,
+        total=ds.info.n_scans,
+        progress=progress,
+    )
+    result.files.update(save_slam(slam, out, cfg))
+    segs, pts = landmark_geometry(slam, ds.info.extrinsics, cfg)
     fig = plot_topdown(
         sim.world,
         height=cfg.lasers.horizontal.xyz[2],
-        paths={"ground truth": traj.poses[:, :2], "wheel odometry": odo.poses[:, :2]},
+        paths={
+            "ground truth": traj.poses[:, :2],
+            "wheel odometry": odo.poses[:, :2],
+            "EKF-SLAM": slam.poses[:, :2],
+        },
+        landmark_lines=segs,
+        landmark_points=pts,
     )
     result.files["topdown"] = save_figure(fig, out / "figures" / "topdown.png")
     result.summary = sim.summary()
+    result.summary.update(slam_summary(slam))
     result.summary["files"] = {k: str(v.relative_to(out)) for k, v in result.files.items()}
     result.files["summary"] = write_text(
         out / "summary.json", json.dumps(result.summary, indent=2) + "\n"

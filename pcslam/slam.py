@@ -425,3 +425,44 @@ def save_slam(result: SlamResult, out: str | Path, cfg: PcslamConfig) -> dict[st
         out / "events.json", json.dumps({"events": result.events}, indent=1) + "\n"
     )
     return files
+
+
+def landmark_geometry(
+    result: SlamResult, extrinsics: dict[str, np.ndarray], cfg: PcslamConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """Drawable map: each line landmark as the segment its sightings covered, and points.
+
+    The sightings' end points are placed with the estimated poses and projected onto the
+    landmark's line, so a wall is drawn as far as it was seen.
+
+    Returns
+    -------
+    segments : (l, 2, 2) float, m;  points : (p, 2) float, m.
+    """
+    frame_id = cfg.lasers.horizontal.frame_id
+    mount = mount_2d(extrinsics[frame_id], frame_id) if frame_id in extrinsics else np.zeros(3)
+    sight = result.sightings
+    segs, pts = [], []
+    for lm in result.landmarks:
+        if lm["type"] == "point":
+            pts.append((lm["params"]["x"], lm["params"]["y"]))
+            continue
+        rho, alpha = lm["params"]["rho"], lm["params"]["alpha"]
+        rows = sight[sight[:, 1] == lm["id"]]
+        if not len(rows):
+            continue
+        sensor = compose(result.poses[rows[:, 0].astype(int)], mount)
+        ends = np.vstack(
+            [
+                compose(
+                    sensor, np.column_stack([rows[:, 2 + 2 * e : 4 + 2 * e], np.zeros(len(rows))])
+                )
+                for e in (0, 1)
+            ]
+        )[:, :2]
+        n = np.array([np.cos(alpha), np.sin(alpha)])
+        d = np.array([-n[1], n[0]])
+        t = ends @ d
+        foot = rho * n
+        segs.append((foot + t.min() * d, foot + t.max() * d))
+    return np.array(segs, dtype=float).reshape(-1, 2, 2), np.array(pts, dtype=float).reshape(-1, 2)

@@ -20,6 +20,8 @@ def plot_topdown(
     *,
     height: float = 0.3,
     paths: dict[str, np.ndarray] | None = None,
+    landmark_lines: np.ndarray | None = None,
+    landmark_points: np.ndarray | None = None,
     title: str | None = None,
 ):
     """Top-down picture of a world: its walls and obstacles cut at ``height``, the route,
@@ -30,6 +32,8 @@ def plot_topdown(
     world : World
     height : float, m — cut height above the floor (the horizontal laser's).
     paths : mapping label -> (k, 2+) float, m — trajectories to draw (x, y columns).
+    landmark_lines : (l, 2, 2) float, m — estimated wall segments to overlay.
+    landmark_points : (p, 2) float, m — estimated point landmarks.
 
     Returns
     -------
@@ -51,6 +55,26 @@ def plot_topdown(
     for label, p in (paths or {}).items():
         p = np.asarray(p)
         ax.plot(p[:, 0], p[:, 1], "-", lw=1.2, color=next(colors), label=label)
+    if landmark_lines is not None and len(landmark_lines):
+        ax.add_collection(
+            LineCollection(
+                landmark_lines,
+                colors="tab:orange",
+                linewidths=2.5,
+                alpha=0.7,
+                label="line landmarks",
+            )
+        )
+    if landmark_points is not None and len(landmark_points):
+        ax.plot(
+            landmark_points[:, 0],
+            landmark_points[:, 1],
+            "x",
+            color="tab:orange",
+            ms=8,
+            mew=2,
+            label="point landmarks",
+        )
     x, y, th = world.start
     ax.annotate(
         "",
