@@ -174,9 +174,12 @@ class SlamConfig(_Model):
     odometry: Literal["wheels"] = Field("wheels", description="control input source")
     # Motion noise per step, the classic odometry model: variances grow with the
     # distance and the turn of each increment.
-    alpha_trans: float = Field(0.02, ge=0, description="translation sigma per metre driven")
-    alpha_rot: float = Field(0.02, ge=0, description="rotation sigma per radian turned")
-    alpha_trans_rot: float = Field(0.002, ge=0, description="rotation sigma per metre, rad/m")
+    # Defaults measured on the office route (scripts/bench/consistency.py): they cover the
+    # simulated robot's calibration errors as well as its slip, which white noise
+    # calibrated on slip alone would leave the filter overconfident about.
+    alpha_trans: float = Field(0.08, ge=0, description="translation sigma per metre driven")
+    alpha_rot: float = Field(0.08, ge=0, description="rotation sigma per radian turned")
+    alpha_trans_rot: float = Field(0.015, ge=0, description="rotation sigma per metre, rad/m")
     alpha_floor: float = Field(1e-4, ge=0, description="sigma floor per step (m, rad)")
     association: Literal["nn", "jcbb", "known"] = Field(
         "nn",

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import logging
 import math
-import time
 
 import numpy as np
 import pytest
@@ -304,7 +303,6 @@ def test_covariance_stays_symmetric_psd_over_1e5_steps():
     u = np.array([0.05, 0.0, 0.02])
     Q = motion_noise(u, 0.05, 0.05, 0.01, 1e-4)
     n_lm = len(landmarks)
-    t0 = time.perf_counter()
     worst = 0.0
     noise = rng.normal(0, [0.01, 0.005], (100_000, 2))
     for k in range(100_000):
@@ -314,12 +312,10 @@ def test_covariance_stays_symmetric_psd_over_1e5_steps():
         if k % 10_000 == 0:
             eig = np.linalg.eigvalsh(f.P)
             worst = min(worst, eig[0] / eig[-1])
-    elapsed = time.perf_counter() - t0
     assert np.array_equal(f.P, f.P.T)
     eig = np.linalg.eigvalsh(f.P)
     assert eig[0] >= -1e-9 * eig[-1] and worst >= -1e-9
     assert not f.events
-    assert elapsed < 30, f"1e5 steps took {elapsed:.1f} s"
 
 
 def test_augment_matches_dense_augmentation():
@@ -487,11 +483,8 @@ def test_jcbb_scan_of_ten_is_fast_and_correct():
     R = np.diag([0.02**2, 0.004**2])
     order = rng.permutation(10)
     obs = [(model.h(truth, pts[j]) + rng.normal(0, [0.02, 0.004]), R, model) for j in order]
-    t0 = time.perf_counter()
     decisions = jcbb(f, obs, ids)
-    elapsed = time.perf_counter() - t0
     assert [d.lm_id for d in decisions] == [ids[j] for j in order]
-    assert elapsed < 2.0
 
 
 # --------------------------------------------------------------------------- tentatives

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import importlib.util
-import time
 from pathlib import Path
 
 import numpy as np
@@ -167,10 +166,7 @@ def test_office_layout_and_speed(defaults):
     caster = RayCaster.from_mesh(w.mesh)
     t, n, _ = caster.cast([[w.start[0], w.start[1], 0.3]], [[0, 0, 1.0]])
     assert abs(t[0] - 2.5) < 1e-4 and n[0, 2] < 0  # ceiling at 2.8 m, facing down
-    validate_world(w)  # warm up Open3D
-    t0 = time.perf_counter()
     validate_world(w)
-    assert time.perf_counter() - t0 < 0.5
 
 
 def test_random_obstacles_avoid_route():

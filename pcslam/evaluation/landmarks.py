@@ -196,6 +196,11 @@ def merged_landmarks(
     within ``point_tol``. Sightings that fit no true feature are counted as unassigned,
     not as merges.
 
+    A landmark whose sightings are nearest to two or more true features is a *merge* when
+    no single true feature lies within tolerance of all of them; when one does (two
+    parallel surfaces a centimetre or two apart, which a line landmark cannot tell apart)
+    it is a *near merge*, reported separately.
+
     Parameters
     ----------
     sightings : (s, 6) float — ``frame, landmark id, x0, y0, x1, y1``, the extent in the
@@ -214,9 +219,11 @@ def merged_landmarks(
     dict with
         ``merged``: number of landmarks fed by two or more true features;
         ``lines`` / ``points``: ``landmarks`` (distinct ids sighted), ``sightings``,
-        ``unassigned`` (sightings on no true feature), ``merged``;
+        ``unassigned`` (sightings on no true feature), ``merged``, ``near_merged``;
         ``merges``: one dict per merged landmark — ``id``, ``type``, ``sources``
-        ``{true index: sightings}``, ``frames`` (first frame of each source);
+        ``{true index: sightings}`` (index into the distinct true lines, or the pillars),
+        ``frames`` (first frame of each source);
+        ``near_merges``: likewise, plus ``common``: the true features fitting all sightings;
         ``assignment``: (s,) int, the true index of each sighting (-1 unassigned);
         ``max_residual_m``: the largest end-point distance of an assigned line sighting
         to its true line (how tight ``line_tol`` is).
@@ -243,12 +250,15 @@ def merged_landmarks(
     is_point = np.hypot(*(ext[:, 1] - ext[:, 0]).T) < 1e-9
 
     assign = np.full(len(s), -1, dtype=int)
+    # (s, l + p): which true features each sighting is within tolerance of
+    compatible = np.zeros((len(s), len(lines) + len(pts)), dtype=bool)
     max_res = 0.0
     if len(lines):
         normals = np.column_stack([np.cos(lines[:, 1]), np.sin(lines[:, 1])])
         # (s, 2, l): distance of each end point to each true line
         dist = np.abs(world_ext @ normals.T - lines[:, 0])
         worst = dist.max(axis=1)
+        compatible[:, : len(lines)] = ~is_point[:, None] & (worst < line_tol)
         j = np.argmin(worst, axis=1)
         ok = ~is_point & (worst[np.arange(len(s)), j] < line_tol)
         assign[ok] = j[ok]
@@ -256,33 +266,47 @@ def merged_landmarks(
             max_res = float(worst[np.arange(len(s)), j][ok].max())
     if len(pts) and is_point.any():
         d = np.hypot(*(world_ext[:, 0, None, :] - pts[None]).transpose(2, 0, 1))
+        compatible[:, len(lines) :] = is_point[:, None] & (d < point_tol)
         j = np.argmin(d, axis=1)
         ok = is_point & (d[np.arange(len(s)), j] < point_tol)
         assign[ok] = j[ok]
 
-    out: dict[str, Any] = {"merges": [], "assignment": assign, "max_residual_m": max_res}
-    for kind, mask in (("line", ~is_point), ("point", is_point)):
+    out: dict[str, Any] = {
+        "merges": [],
+        "near_merges": [],
+        "assignment": assign,
+        "max_residual_m": max_res,
+    }
+    for kind, mask, off in (("line", ~is_point, 0), ("point", is_point, len(lines))):
         ids = np.unique(s[mask, 1]).astype(int)
-        n_merged = 0
+        n_merged = n_near = 0
         for lm in ids:
             sel = mask & (s[:, 1] == lm) & (assign >= 0)
             src, cnt = np.unique(assign[sel], return_counts=True)
-            if len(src) >= 2:
+            if len(src) < 2:
+                continue
+            # Nearest features differ; if one true feature still fits every sighting, the
+            # features are too close to tell apart (a near merge), not a merge.
+            common = np.flatnonzero(compatible[sel].all(axis=0))
+            entry = {
+                "id": int(lm),
+                "type": kind,
+                "sources": {int(a): int(c) for a, c in zip(src, cnt, strict=True)},
+                "frames": {int(a): int(frames[sel][assign[sel] == a].min()) for a in src},
+            }
+            if len(common):
+                entry["common"] = [int(c) - off for c in common]
+                out["near_merges"].append(entry)
+                n_near += 1
+            else:
+                out["merges"].append(entry)
                 n_merged += 1
-                first = {int(a): int(frames[sel][assign[sel] == a].min()) for a in src}
-                out["merges"].append(
-                    {
-                        "id": int(lm),
-                        "type": kind,
-                        "sources": {int(a): int(c) for a, c in zip(src, cnt, strict=True)},
-                        "frames": first,
-                    }
-                )
         out[kind + "s"] = {
             "landmarks": len(ids),
             "sightings": int(mask.sum()),
             "unassigned": int((mask & (assign < 0)).sum()),
             "merged": n_merged,
+            "near_merged": n_near,
         }
     out["merged"] = len(out["merges"])
     return out
