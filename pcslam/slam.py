@@ -25,6 +25,7 @@ from pcslam.ekf import EKFSLAM, LineModel, PointModel, TentativeList, jcbb, near
 from pcslam.ekf.models import motion_noise
 from pcslam.features.deskew import deskew_scan
 from pcslam.features.pillars import PillarDetector
+from pcslam.features.planes import PlaneExtractor, wall_plane_to_line
 from pcslam.features.ransac import LineExtractor
 from pcslam.geometry.lines import line_in_frame
 from pcslam.geometry.se2 import compose, relative, wrap_angle
@@ -68,6 +69,8 @@ class SlamResult:
     landmarks : list of dict — the final map (id, type, params, covariance, times_seen).
     log : dict of arrays — per-step records for the report.
     events : list of dict — divergence and input events.
+    planes : dict — planes from the vertical scanner: how many were segmented, how many
+        wall planes updated a wall line, and the floor/ceiling planes (base frame).
     sightings : (s, 6) float — every matched observation: frame index, landmark id, and
         its extent in the sensor frame (line end points, or a point twice) ``x0 y0 x1 y1``.
     """
@@ -82,6 +85,7 @@ class SlamResult:
     log: dict[str, np.ndarray]
     events: list[dict[str, Any]] = field(default_factory=list)
     sightings: np.ndarray = field(default_factory=lambda: np.zeros((0, 6)))
+    planes: dict[str, Any] = field(default_factory=dict)
     summary: dict[str, Any] = field(default_factory=dict)
 
 
@@ -109,8 +113,16 @@ class EkfSlam:
         seed: int = 0,
         truth_lines: np.ndarray | None = None,
         truth_points: np.ndarray | None = None,
+        planes: PlaneExtractor | None = None,
+        vertical_mount: np.ndarray | None = None,
+        plane_window: int = 40,
     ) -> None:
         self.cfg = cfg
+        self.planes = planes if vertical_mount is not None else None
+        self.vertical_mount = None if vertical_mount is None else np.asarray(vertical_mount)
+        self.plane_window = int(plane_window)
+        # Lines from wall planes are in the base frame: a line model with no mount.
+        self.base_line_model = LineModel(mount=(0.0, 0.0, 0.0))
         self.lines = lines
         self.pillars = pillars
         self.mount = np.asarray(mount, dtype=float)
@@ -138,6 +150,8 @@ class EkfSlam:
         truth_lines: np.ndarray | None = None,
         truth_points: np.ndarray | None = None,
     ) -> EkfSlam:
+        v_id = cfg.lasers.vertical.frame_id
+        vertical = extrinsics.get(v_id) if cfg.features.planes else None
         frame_id = cfg.lasers.horizontal.frame_id
         if frame_id in extrinsics:
             mount = mount_2d(extrinsics[frame_id], frame_id)
@@ -154,9 +168,67 @@ class EkfSlam:
             seed=cfg.seed,
             truth_lines=truth_lines,
             truth_points=truth_points,
+            planes=PlaneExtractor.from_config(cfg.features) if vertical is not None else None,
+            vertical_mount=vertical,
+            plane_window=cfg.features.plane_window,
         )
 
     # ------------------------------------------------------------------ observations
+
+    def vertical_points(self, frame: Frame, pose: np.ndarray, step: int = 4) -> np.ndarray:
+        """Every ``step``-th echo of the vertical scan, in the world, placed by ``pose``.
+
+        Returns
+        -------
+        (k, 3) float, m
+        """
+        scan = frame.scan_v
+        if scan is None:
+            return np.zeros((0, 3))
+        r = np.asarray(scan.ranges, dtype=float)[::step]
+        a = scan.angles[::step]
+        with np.errstate(invalid="ignore"):
+            ok = np.isfinite(r) & (r >= scan.range_min) & (r <= scan.range_max)
+        local = np.column_stack([r[ok] * np.cos(a[ok]), r[ok] * np.sin(a[ok]), np.zeros(ok.sum())])
+        m = self.vertical_mount
+        base = local @ m[:3, :3].T + m[:3, 3]
+        c, s_ = np.cos(pose[2]), np.sin(pose[2])
+        world = np.column_stack(
+            [
+                pose[0] + c * base[:, 0] - s_ * base[:, 1],
+                pose[1] + s_ * base[:, 0] + c * base[:, 1],
+                base[:, 2] + frame.odom.z,
+            ]
+        )
+        return world
+
+    def plane_observations(self, window: list[np.ndarray], pose: np.ndarray):
+        """Wall lines ``(z, R, model)`` in the base frame from a window of vertical scans.
+
+        The window's points (placed by the estimated poses) are brought into the current
+        base frame and segmented into planes; each vertical wall plane is a further
+        observation of a wall line the horizontal scanner maps (one landmark, two
+        sensors). Floor and ceiling planes are returned separately, for the map.
+        """
+        pts = np.vstack(window)
+        if len(pts) < 3:
+            return [], []
+        c, s_ = np.cos(pose[2]), np.sin(pose[2])
+        dx, dy = pts[:, 0] - pose[0], pts[:, 1] - pose[1]
+        local = np.column_stack([c * dx + s_ * dy, -s_ * dx + c * dy, pts[:, 2]])
+        planes = self.planes.extract(local, self.rng, viewpoint=np.array([0.0, 0.0, 1.0]))
+        obs, level = [], []
+        for plane in planes:
+            if plane.kind != "wall":
+                level.append(plane)
+                continue
+            line = wall_plane_to_line(plane)
+            if line.rho < MIN_LINE_RHO:
+                continue
+            # The window's poses are estimates too: a plane fitted to them is not better
+            # than the wall lines the horizontal scans give from the same stretch.
+            obs.append((line.z, 4.0 * line.cov + self._line_floor, self.base_line_model))
+        return obs, level
 
     def observe(
         self, frame: Frame, twist: tuple[float, float] = (0.0, 0.0)
@@ -233,6 +305,9 @@ class EkfSlam:
         }
         times_seen: dict[int, int] = {}
         sightings: list[tuple[int, int, np.ndarray]] = []
+        window: list[np.ndarray] = []
+        floor_ceiling: list[dict[str, Any]] = []
+        n_planes = n_plane_updates = 0
         events: list[dict[str, Any]] = []
         prev: Frame | None = None
         for k, frame in enumerate(frames):
@@ -328,6 +403,26 @@ class EkfSlam:
                         times_seen[lm_id] = p.sightings
                     # Only matches count as accepted: a diverged filter sees everything as new.
                     filt.record_gating(n_obs - n_amb, n_match)
+                if self.planes is not None:
+                    window.append(self.vertical_points(frame, filt.pose))
+                    if len(window) >= self.plane_window:
+                        p_obs, level = self.plane_observations(window, filt.pose)
+                        window.clear()
+                        n_planes += len(p_obs) + len(level)
+                        floor_ceiling.extend(
+                            {"step": k, "kind": pl.kind, "normal": pl.normal.tolist(), "d": pl.d}
+                            for pl in level
+                        )
+                        lines_only = [
+                            i for i in filt.landmark_ids if filt.layout.kind_of(i) == "line"
+                        ]
+                        for d in nearest_neighbour(
+                            filt, p_obs, lines_only, cfg.gate_associate, cfg.gate_new
+                        ):
+                            if d.kind == "match":
+                                z, R, model = p_obs[d.obs]
+                                if filt.update(d.lm_id, z, R, model).applied:
+                                    n_plane_updates += 1
                 corr = filt.pose - before
                 corr[2] = wrap_angle(corr[2])
             stamps.append(frame.stamp)
@@ -388,6 +483,11 @@ class EkfSlam:
             landmarks=landmarks,
             log={k: np.asarray(v) for k, v in rec.items()},
             events=events,
+            planes={
+                "segmented": n_planes,
+                "wall_updates": n_plane_updates,
+                "floor_ceiling": floor_ceiling,
+            },
             sightings=np.array(
                 [[f, lm, *ext.ravel()] for f, lm, ext in sightings], dtype=float
             ).reshape(-1, 6),
