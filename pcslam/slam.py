@@ -54,6 +54,58 @@ def mount_2d(base_T_sensor: np.ndarray, frame_id: str = "laser") -> np.ndarray:
     return np.array([m[0, 3], m[1, 3], math.atan2(m[1, 0], m[0, 0])])
 
 
+def fuse_collinear(lines, gate: float = 0.99) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Fuse the pieces of one wall seen in one scan into one observation.
+
+    RANSAC returns a wall broken by a doorway as several segments of the same line. Fed
+    to the filter separately they would each start a landmark — one wall mapped twice.
+    Pieces whose ``(rho, alpha)`` agree within the chi-square ``gate`` (2 DoF) are fused
+    by their information (they are fits to disjoint readings, so independent).
+
+    Parameters
+    ----------
+    lines : list of LineObservation (sensor frame).
+
+    Returns
+    -------
+    list of ``(z (2,), cov (2, 2), extent (2, 2))`` — the extent spans all pieces' ends.
+    """
+    from scipy.stats import chi2
+
+    thr = float(chi2.ppf(gate, 2))
+    groups: list[list[int]] = []
+    for i, a in enumerate(lines):
+        for g in groups:
+            b = lines[g[0]]
+            r = np.array([a.rho - b.rho, wrap_angle(a.alpha - b.alpha)])
+            if r @ np.linalg.solve(a.cov + b.cov, r) < thr:
+                g.append(i)
+                break
+        else:
+            groups.append([i])
+    out = []
+    for g in groups:
+        ref = lines[g[0]].z
+        info = np.zeros((2, 2))
+        vec = np.zeros(2)
+        pts = []
+        for i in g:
+            z = lines[i].z.copy()
+            z[1] = ref[1] + wrap_angle(z[1] - ref[1])  # same branch of the angle
+            w = np.linalg.inv(lines[i].cov)
+            info += w
+            vec += w @ z
+            pts.append(np.asarray(lines[i].endpoints, dtype=float))
+        cov = np.linalg.inv(info)
+        z = cov @ vec
+        z[1] = wrap_angle(z[1])
+        pts = np.vstack(pts)
+        d = np.array([-np.sin(z[1]), np.cos(z[1])])  # along the line
+        t = pts @ d
+        out.append((z, 0.5 * (cov + cov.T), pts[[int(np.argmin(t)), int(np.argmax(t))]]))
+    return out
+
+
 @dataclass
 class SlamResult:
     """What the SLAM stage produced.
@@ -240,11 +292,10 @@ class EkfSlam:
         obs = []
         extents = []
         scan = deskew_scan(frame.scan_h, twist[0], twist[1], self.mount)
-        for line in self.lines.extract(scan, self.rng):
-            if line.rho < MIN_LINE_RHO:
-                continue
-            obs.append((line.z, line.cov + self._line_floor, self.line_model))
-            extents.append(np.asarray(line.endpoints, dtype=float))
+        lines = [ln for ln in self.lines.extract(scan, self.rng) if ln.rho >= MIN_LINE_RHO]
+        for z, cov, ends in fuse_collinear(lines, self.cfg.gate_associate):
+            obs.append((z, cov + self._line_floor, self.line_model))
+            extents.append(ends)
         if self.pillars is not None:
             for p in self.pillars.detect(scan):
                 obs.append((p.z, p.cov + self._point_floor, self.point_model))

@@ -60,6 +60,11 @@ def test_perturbed_duplicate_and_spurious_landmarks_are_scored():
     assert points["rmse_m"] == pytest.approx(0.04)
 
 
+def test_a_world_without_pillars_makes_every_point_spurious():
+    out = map_error([_point(0, 1.0, 1.0)], TRUE_LINES, np.zeros((0, 3)))
+    assert out["points"]["spurious"] == 1 and np.isnan(out["points"]["rmse_m"])
+
+
 def test_a_line_near_the_origin_matches_in_either_hessian_form():
     # rho ~ 0: (0.01, a) and (0.01, a + pi) are the same wall 2 cm apart, not 180 deg.
     out = map_error([_line(0, 0.01, np.pi / 3 + np.pi)], np.array([[0.01, np.pi / 3]]))

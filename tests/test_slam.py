@@ -47,6 +47,15 @@ def test_slam_beats_dead_reckoning_and_maps_the_walls(room_run):
     assert sorted(matched) == list(range(len(truth)))
     for lm in res.landmarks:
         assert np.all(np.linalg.eigvalsh(np.asarray(lm["covariance"])) > 0)
+    # the vertical scanner's wall planes updated the same wall landmarks, and its floor
+    # and ceiling planes are where the room has them
+    assert res.planes["wall_updates"] > 0
+    level = res.planes["floor_ceiling"]
+    floors = [p for p in level if p["kind"] == "floor"]
+    ceilings = [p for p in level if p["kind"] == "ceiling"]
+    assert floors and ceilings
+    assert all(abs(p["d"]) < 0.02 and p["normal"][2] > 0.999 for p in floors)
+    assert all(abs(p["d"] + 3.0) < 0.02 and p["normal"][2] < -0.999 for p in ceilings)
 
 
 def _replace_scans(frames, fn):

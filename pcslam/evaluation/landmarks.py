@@ -42,6 +42,14 @@ def _line_delta(rho: float, alpha: float, true_lines: np.ndarray) -> tuple[np.nd
     return drho, np.atleast_1d(dalpha)
 
 
+def _as_points(points: np.ndarray | None) -> np.ndarray:
+    """(p, 2) pillar centres from None, (p, 2) or (p, 3) with radii (p may be 0)."""
+    if points is None or np.size(points) == 0:
+        return np.zeros((0, 2))
+    points = np.asarray(points, dtype=float)
+    return points.reshape(len(points), -1)[:, :2]
+
+
 def _rmse(v: list[float]) -> float:
     return float(np.sqrt(np.mean(np.square(v)))) if v else float("nan")
 
@@ -101,11 +109,7 @@ def map_error(
         ``dalpha_deg`` or ``dx_m``, ``dy_m``, ``dist_m``).
     """
     true_lines = np.asarray(true_lines, dtype=float).reshape(-1, 2)
-    true_points = (
-        np.zeros((0, 2))
-        if true_points is None
-        else np.asarray(true_points, dtype=float).reshape(len(true_points), -1)[:, :2]
-    )
+    true_points = _as_points(true_points)
     rows: list[dict[str, Any]] = []
     for lm in landmarks:
         row: dict[str, Any] = {
@@ -231,11 +235,7 @@ def merged_landmarks(
     s = np.asarray(sightings, dtype=float).reshape(-1, 6)
     true_poses = np.asarray(true_poses, dtype=float).reshape(-1, 3)
     lines = _as_lines(true_walls)
-    pts = (
-        np.zeros((0, 2))
-        if true_points is None
-        else np.asarray(true_points, dtype=float).reshape(len(true_points), -1)[:, :2]
-    )
+    pts = _as_points(true_points)
     frames = s[:, 0].astype(int)
     if len(s) and (frames.min() < 0 or frames.max() >= len(true_poses)):
         raise ValueError(
