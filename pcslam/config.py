@@ -164,7 +164,7 @@ class FeaturesConfig(_Model):
     pillar_max_rms: float = Field(2.0, gt=0, description="circle fit RMS limit, in sigmas")
     pillar_cluster_gap: float = Field(0.15, gt=0, description="split clusters at jumps, m")
     plane_max: int = Field(6, ge=1, description="most planes per window")
-    plane_iterations: int = Field(1000, ge=1, description="RANSAC iterations per plane")
+    plane_iterations: int = Field(300, ge=1, description="RANSAC iterations per plane")
     plane_level_tol_deg: float = Field(5.0, gt=0, description="wall/floor tilt limit, deg")
 
 

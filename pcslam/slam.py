@@ -9,6 +9,7 @@ promotes a landmark into the filter after N sightings. Ground truth is never use
 
 from __future__ import annotations
 
+import functools
 import json
 import logging
 import math
@@ -28,7 +29,7 @@ from pcslam.features.pillars import PillarDetector
 from pcslam.features.planes import PlaneExtractor, wall_plane_to_line
 from pcslam.features.ransac import LineExtractor
 from pcslam.geometry.lines import line_in_frame
-from pcslam.geometry.se2 import compose, relative, wrap_angle
+from pcslam.geometry.se2 import compose, relative, wrap_angle, wrap_scalar
 from pcslam.io.atomic import atomic_path, write_text
 from pcslam.io.trajectory import write_kitti, write_tum
 from pcslam.types import Frame
@@ -54,6 +55,18 @@ def mount_2d(base_T_sensor: np.ndarray, frame_id: str = "laser") -> np.ndarray:
     return np.array([m[0, 3], m[1, 3], math.atan2(m[1, 0], m[0, 0])])
 
 
+@functools.cache
+def _chi2_2dof(gate: float) -> float:
+    from scipy.stats import chi2
+
+    return float(chi2.ppf(gate, 2))
+
+
+def _inv2(m: np.ndarray) -> np.ndarray:
+    det = m[0, 0] * m[1, 1] - m[0, 1] * m[1, 0]
+    return np.array([[m[1, 1], -m[0, 1]], [-m[1, 0], m[0, 0]]]) / det
+
+
 def fuse_collinear(lines, gate: float = 0.99) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """Fuse the pieces of one wall seen in one scan into one observation.
 
@@ -70,38 +83,37 @@ def fuse_collinear(lines, gate: float = 0.99) -> list[tuple[np.ndarray, np.ndarr
     -------
     list of ``(z (2,), cov (2, 2), extent (2, 2))`` — the extent spans all pieces' ends.
     """
-    from scipy.stats import chi2
-
-    thr = float(chi2.ppf(gate, 2))
+    thr = _chi2_2dof(gate)
     groups: list[list[int]] = []
     for i, a in enumerate(lines):
         for g in groups:
             b = lines[g[0]]
-            r = np.array([a.rho - b.rho, wrap_angle(a.alpha - b.alpha)])
-            if r @ np.linalg.solve(a.cov + b.cov, r) < thr:
+            r = np.array([a.rho - b.rho, wrap_scalar(a.alpha - b.alpha)])
+            if r @ _inv2(a.cov + b.cov) @ r < thr:
                 g.append(i)
                 break
         else:
             groups.append([i])
     out = []
     for g in groups:
-        ref = lines[g[0]].z
+        if len(g) == 1:
+            ln = lines[g[0]]
+            out.append((ln.z, np.array(ln.cov), np.array(ln.endpoints)))
+            continue
+        ref = lines[g[0]].alpha
         info = np.zeros((2, 2))
         vec = np.zeros(2)
-        pts = []
         for i in g:
-            z = lines[i].z.copy()
-            z[1] = ref[1] + wrap_angle(z[1] - ref[1])  # same branch of the angle
-            w = np.linalg.inv(lines[i].cov)
+            # the same branch of the angle for every piece
+            z = np.array([lines[i].rho, ref + wrap_scalar(lines[i].alpha - ref)])
+            w = _inv2(lines[i].cov)
             info += w
             vec += w @ z
-            pts.append(np.asarray(lines[i].endpoints, dtype=float))
-        cov = np.linalg.inv(info)
+        cov = _inv2(info)
         z = cov @ vec
-        z[1] = wrap_angle(z[1])
-        pts = np.vstack(pts)
-        d = np.array([-np.sin(z[1]), np.cos(z[1])])  # along the line
-        t = pts @ d
+        z[1] = wrap_scalar(z[1])
+        pts = np.vstack([lines[i].endpoints for i in g])
+        t = pts @ np.array([-np.sin(z[1]), np.cos(z[1])])  # position along the line
         out.append((z, 0.5 * (cov + cov.T), pts[[int(np.argmin(t)), int(np.argmax(t))]]))
     return out
 
@@ -119,7 +131,9 @@ class SlamResult:
     truth : (k, 3) float or None — ground truth, when the dataset had it.
     z : (k,) float, m — base height (from the odometry).
     landmarks : list of dict — the final map (id, type, params, covariance, times_seen).
-    log : dict of arrays — per-step records for the report.
+    log : dict of arrays — per-step records for the report (landmark counts, association
+        decisions, NIS, the correction applied to the pose and the robot gain), and
+        ``innovations`` (m, 5): frame, landmark id, innovation (2), NIS of each update.
     events : list of dict — divergence and input events.
     planes : dict — planes from the vertical scanner: how many were segmented, how many
         wall planes updated a wall line, and the floor/ceiling planes (base frame).
@@ -227,7 +241,7 @@ class EkfSlam:
 
     # ------------------------------------------------------------------ observations
 
-    def vertical_points(self, frame: Frame, pose: np.ndarray, step: int = 4) -> np.ndarray:
+    def vertical_points(self, frame: Frame, pose: np.ndarray, step: int = 6) -> np.ndarray:
         """Every ``step``-th echo of the vertical scan, in the world, placed by ``pose``.
 
         Returns
@@ -357,6 +371,7 @@ class EkfSlam:
         times_seen: dict[int, int] = {}
         sightings: list[tuple[int, int, np.ndarray]] = []
         window: list[np.ndarray] = []
+        innovations: list[tuple[float, ...]] = []
         floor_ceiling: list[dict[str, Any]] = []
         n_planes = n_plane_updates = 0
         events: list[dict[str, Any]] = []
@@ -439,6 +454,7 @@ class EkfSlam:
                             res = filt.update(d.lm_id, z, R, model)
                             sightings.append((k, d.lm_id, self.last_extents[d.obs]))
                             if res.applied:
+                                innovations.append((k, d.lm_id, *res.nu[:2], res.nis))
                                 n_match += 1
                                 nis += res.nis
                                 dof += model.dim
@@ -532,7 +548,10 @@ class EkfSlam:
             truth=np.asarray(truth, dtype=float) if has_truth else None,
             z=np.asarray(zs),
             landmarks=landmarks,
-            log={k: np.asarray(v) for k, v in rec.items()},
+            log={
+                **{k: np.asarray(v) for k, v in rec.items()},
+                "innovations": np.array(innovations, dtype=float).reshape(-1, 5),
+            },
             events=events,
             planes={
                 "segmented": n_planes,

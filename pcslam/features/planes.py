@@ -1,8 +1,10 @@
 """Planes (walls, floor, ceiling) from a window of 3D points, as plane landmarks.
 
 The caller places a window of vertical-scan points by the estimated poses; this module
-only sees the point set. Open3D's RANSAC ``segment_plane`` finds the largest plane, which
-is refitted by total least squares on its inliers and removed; this repeats on the rest.
+only sees the point set. A seeded three-point RANSAC (numpy: Open3D's ``segment_plane``
+samples on several threads and is not reproducible for a seed) finds the largest plane,
+which is refitted by total least squares on its inliers and removed; this repeats on the
+rest.
 Each plane is classified by its normal (walls vertical, floor and ceiling level) and
 oriented toward the side it was seen from.
 """
@@ -13,7 +15,6 @@ import math
 
 import numpy as np
 
-from pcslam._open3d import open3d
 from pcslam.config import FeaturesConfig
 from pcslam.features.landmarks import LineObservation, PlaneObservation, plane_tangent_basis
 from pcslam.geometry import wrap_scalar
@@ -76,6 +77,48 @@ def _flipped_cov(cov: np.ndarray, normal: np.ndarray) -> np.ndarray:
     return m @ cov @ m.T
 
 
+def ransac_plane(
+    points: np.ndarray, tolerance: float, iterations: int, rng: np.random.Generator
+) -> np.ndarray:
+    """Inlier indices of the best three-point plane (RANSAC), vectorised and seeded.
+
+    Open3D's ``segment_plane`` draws its samples on several threads, so the same seed can
+    give a different plane from run to run; this one is reproducible, which keeps the
+    same config and seed giving the same map.
+
+    Parameters
+    ----------
+    points : (n, 3) float, m
+    tolerance : float, m — inlier distance.
+    iterations : int — three-point samples tried.
+
+    Returns
+    -------
+    (k,) int — indices of the winning plane's inliers.
+    """
+    n = points.shape[0]
+    # Score candidates on a subsample: the winner is then rescored on every point.
+    probe = points if n <= 2000 else points[rng.choice(n, 2000, replace=False)]
+    best_count, best = -1, None
+    for lo in range(0, int(iterations), 100):
+        k = min(100, int(iterations) - lo)
+        tri = points[rng.integers(0, n, size=(k, 3))]
+        normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        norm = np.linalg.norm(normal, axis=1)
+        ok = norm > 1e-9
+        if not ok.any():
+            continue
+        normal = normal[ok] / norm[ok, None]
+        d = np.einsum("ij,ij->i", normal, tri[ok, 0])
+        counts = (np.abs(probe @ normal.T - d) <= tolerance).sum(axis=0)
+        j = int(np.argmax(counts))
+        if counts[j] > best_count:
+            best_count, best = int(counts[j]), (normal[j], d[j])
+    if best is None:
+        return np.zeros(0, dtype=np.int64)
+    return np.flatnonzero(np.abs(points @ best[0] - best[1]) <= tolerance)
+
+
 def segment_planes(
     points: np.ndarray,
     *,
@@ -98,9 +141,9 @@ def segment_planes(
     tolerance : float, m — RANSAC inlier distance.
     min_points : int — fewest inliers of a plane; also stops when fewer points remain.
     max_planes : int — most planes returned.
-    seed : int, optional — seeds Open3D's RANSAC (``open3d.utility.random.seed``).
-    rng : numpy Generator, optional — draws the seed when ``seed`` is not given; with
-        neither, the seed is 0, so the result is always reproducible.
+    seed : int, optional — seeds the RANSAC when ``rng`` is not given.
+    rng : numpy Generator, optional — every random draw; with neither, the seed is 0, so
+        the result is always reproducible.
     iterations : int — RANSAC iterations per plane.
     level_tol_deg : float, deg — a wall's normal is within this of horizontal, a floor's
         or ceiling's within this of vertical; planes between (ramps, clutter) are removed
@@ -119,10 +162,8 @@ def segment_planes(
     pts = pts[np.all(np.isfinite(pts), axis=1)]
     if pts.shape[0] < max(min_points, 4):
         return []
-    if seed is None:
-        seed = int(rng.integers(2**31 - 1)) if rng is not None else 0
-    o3d = open3d()
-    o3d.utility.random.seed(int(seed))
+    if rng is None:
+        rng = np.random.default_rng(0 if seed is None else int(seed))
     vp = pts.mean(axis=0) if viewpoint is None else np.asarray(viewpoint, dtype=float)
     sin_tol = math.sin(math.radians(level_tol_deg))
     cos_tol = math.cos(math.radians(level_tol_deg))
@@ -132,11 +173,7 @@ def segment_planes(
     for _ in range(3 * max_planes):
         if len(out) >= max_planes or rest.shape[0] < max(min_points, 4):
             break
-        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(rest))
-        _, idx = pcd.segment_plane(
-            distance_threshold=float(tolerance), ransac_n=3, num_iterations=int(iterations)
-        )
-        idx = np.asarray(idx, dtype=np.int64)
+        idx = ransac_plane(rest, tolerance, iterations, rng)
         if idx.size < min_points:
             break
         # Refit by least squares, regather the inliers of the refined plane and refit once
