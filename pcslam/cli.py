@@ -30,6 +30,7 @@ app = typer.Typer(
         "  pcslam world show office -o office.png\n\n"
         "  pcslam simulate office -o run.mcap --duration 60\n\n"
         "  pcslam run office -o runs/office\n\n"
+        "  pcslam slam run.mcap -o out/\n\n"
         "  pcslam config dump -o my.yaml   # edit, then: pcslam run --config my.yaml"
     ),
     no_args_is_help=True,
@@ -233,7 +234,7 @@ def run_cmd(
     up: UpOpt = None,
     scale: ScaleOpt = None,
 ) -> None:
-    """Run the pipeline on a world (for now: simulate, record, summary, picture).
+    """Run the pipeline on a world: simulate, record the bag, EKF-SLAM on it, picture.
 
     With no -o the run goes to runs/<timestamp>/ and runs/latest points at it.
 

@@ -117,3 +117,36 @@ def test_run_writes_the_run_folder(tmp_path):
 @pytest.mark.parametrize("argv", [["simulate", "--duration", "-3"], ["run", "--seed", "x"]])
 def test_bad_options_exit_nonzero(argv, capsys):
     assert main(argv) != 0
+
+
+def test_slam_command_writes_its_files(tmp_path):
+    bag = tmp_path / "run.mcap"
+    assert main(["simulate", "random", "-o", str(bag), "--duration", "4"]) == 0
+    out = tmp_path / "slam"
+    assert main(["slam", str(bag), "-o", str(out)]) == 0
+    for name in (
+        "trajectory.tum",
+        "trajectory.kitti",
+        "landmarks.json",
+        "slam_log.npz",
+        "config.yaml",
+        "events.json",
+    ):
+        assert (out / name).is_file(), name
+    from pcslam.io import read_tum
+
+    stamps, poses = read_tum(out / "trajectory.tum")
+    assert stamps.size == 160
+    kitti = np.loadtxt(out / "trajectory.kitti")
+    assert kitti.shape == (160, 12)
+    assert np.allclose(kitti[:, 3], poses[:, 0]) and np.allclose(kitti[:, 7], poses[:, 1])
+    lms = json.loads((out / "landmarks.json").read_text())["landmarks"]
+    assert lms and {"id", "type", "params", "covariance", "times_seen"} <= set(lms[0])
+    with np.load(out / "slam_log.npz", allow_pickle=False) as log:
+        assert log["poses"].shape == (160, 3) and log["covs"].shape == (160, 3, 3)
+
+
+def test_slam_on_a_missing_bag_exits_1(tmp_path, capsys):
+    assert main(["slam", str(tmp_path / "nope.mcap"), "-o", str(tmp_path / "o")]) == 1
+    err = capsys.readouterr().err
+    assert "nope.mcap" in err and "Traceback" not in err
