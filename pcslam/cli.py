@@ -31,6 +31,7 @@ app = typer.Typer(
         "  pcslam simulate office -o run.mcap --duration 60\n\n"
         "  pcslam run office -o runs/office\n\n"
         "  pcslam slam run.mcap -o out/\n\n"
+        "  pcslam evaluate out/ --reference run.mcap\n\n"
         "  pcslam config dump -o my.yaml   # edit, then: pcslam run --config my.yaml"
     ),
     no_args_is_help=True,
@@ -304,6 +305,79 @@ def slam_cmd(
     _print_summary(result.summary)
     for role, path in files.items():
         out.print(f"  {role:>11}: {path}")
+
+
+def _fmt(value, digits: int = 4) -> str:
+    if value is None:
+        return "-"
+    return f"{value:.{digits}f}" if isinstance(value, float) else str(value)
+
+
+def _print_metrics(metrics: dict) -> None:
+    ref = metrics["reference"]
+    out.print(
+        f"reference: {ref['source']} ({ref['matched']} of {ref['poses']} poses matched, "
+        f"path {_fmt(ref['path_length_m'], 1)} m)"
+    )
+    sources = [s for s in ("slam", "dead_reckoning") if s in metrics]
+    table = Table("metric", *[s.replace("_", " ") for s in sources])
+    rows = [("ATE rmse (m)", "ate", "rmse"), ("ATE mean (m)", "ate", "mean")]
+    rows += [("ATE max (m)", "ate", "max"), ("ATE heading rmse (deg)", "ate", "rot_rmse_deg")]
+    rows += [("ATE aligned rmse (m)", "ate_aligned", "rmse")]
+    for key in ("rpe_1m", "rpe_10m"):
+        d = key[4:]
+        rows += [
+            (f"RPE {d} rmse (m)", key, "rmse"),
+            (f"RPE {d} heading rmse (deg)", key, "rot_rmse_deg"),
+        ]
+        rows += [(f"RPE {d} drift (%)", key, "drift_pct"), (f"RPE {d} pairs", key, "pairs")]
+    for label, group, key in rows:
+        table.add_row(label, *[_fmt(metrics[s].get(group, {}).get(key)) for s in sources])
+    for label, group, key in (
+        ("NEES mean (3 dof)", "nees", "mean"),
+        ("NEES inside 95% band (%)", "nees", "inside_pct"),
+        ("NIS mean (2 dof)", "nis", "mean"),
+        ("NIS inside 95% band (%)", "nis", "inside_pct"),
+    ):
+        if group in metrics["slam"]:
+            vals = [_fmt(metrics["slam"][group].get(key), 2)] + [""] * (len(sources) - 1)
+            table.add_row(label, *vals)
+    out.print(table)
+
+
+@app.command("evaluate")
+def evaluate_cmd(
+    run: Annotated[Path, typer.Argument(help="a SLAM output folder (with trajectory.tum).")],
+    reference: Annotated[
+        Path | None,
+        typer.Option(
+            "--reference",
+            "-r",
+            help="ground truth: the dataset (bag) or a TUM file; default: the truth in "
+            "slam_log.npz.",
+        ),
+    ] = None,
+    max_dt: Annotated[
+        float, typer.Option("--max-dt", min=0.0, help="time-matching tolerance, s.")
+    ] = 0.01,
+) -> None:
+    """Score a run: ATE, RPE per 1 m and 10 m, NEES/NIS; writes OUT/metrics.json.
+
+    Examples:
+
+      pcslam evaluate out/
+
+      pcslam evaluate out/ --reference run.mcap
+    """
+    import json
+
+    from pcslam.evaluation.report import evaluate_run
+    from pcslam.io.atomic import write_text
+
+    metrics = evaluate_run(run, reference, max_dt=max_dt)
+    path = write_text(run / "metrics.json", json.dumps(metrics, indent=1) + "\n")
+    _print_metrics(metrics)
+    out.print(f"metrics -> {path}")
 
 
 @config_app.command("dump")

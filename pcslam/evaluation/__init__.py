@@ -1,19 +1,23 @@
-"""Scores against ground truth: trajectories (ATE), filter consistency (NEES/NIS), and the
-landmark map (map error, association merges).
+"""Scores against ground truth: trajectories (ATE, RPE), filter consistency (NEES/NIS), and
+the landmark map (map error, association merges).
 
-numpy and scipy only.
+numpy and scipy only; :mod:`pcslam.evaluation.report` is the file-reading side (a run
+folder and its reference in, the metrics dict out) and is imported on its own.
 """
 
 from pcslam.evaluation.consistency import chi2_band, nees, nees_fraction_inside
 from pcslam.evaluation.landmarks import map_error, merged_landmarks
-from pcslam.evaluation.trajectory import ate, umeyama_2d
+from pcslam.evaluation.trajectory import associate, ate, path_length, rpe, umeyama_2d
 
 __all__ = [
+    "associate",
     "ate",
     "chi2_band",
     "map_error",
     "merged_landmarks",
     "nees",
     "nees_fraction_inside",
+    "path_length",
+    "rpe",
     "umeyama_2d",
 ]

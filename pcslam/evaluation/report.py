@@ -1,0 +1,218 @@
+"""The metrics of a run folder: its trajectory (and filter log) scored against a reference.
+
+This is the file-reading side of :mod:`pcslam.evaluation`: it reads ``OUT/trajectory.tum``,
+``OUT/slam_log.npz`` and the reference (a dataset's ground truth, a TUM file, or the truth
+saved in the log) and hands plain arrays to the numpy-only functions of
+:mod:`pcslam.evaluation.trajectory` and :mod:`pcslam.evaluation.consistency`. The dataset
+reader is imported only when a dataset is the reference.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pcslam import PcslamError
+from pcslam.evaluation.consistency import chi2_band, nees
+from pcslam.evaluation.trajectory import associate, ate, path_length, rpe
+from pcslam.io.trajectory import read_tum
+
+#: RPE spacings reported, m of travelled reference path.
+RPE_DELTAS = (1.0, 10.0)
+#: Suffixes read as TUM trajectory files; anything else is opened as a dataset.
+TUM_SUFFIXES = (".tum", ".txt")
+
+
+def _reference_from_dataset(path: Path, out_dir: Path) -> tuple[np.ndarray, np.ndarray]:
+    """Ground-truth stamps ``(k,)`` and poses ``(k, 3)`` of a dataset's frames."""
+    from pcslam.config import DatasetConfig, load_config
+    from pcslam.datasets import open_dataset
+
+    # The run's own config names the topics it read; fall back to the defaults.
+    cfg_file = out_dir / "config.yaml"
+    cfg = load_config(cfg_file).dataset if cfg_file.is_file() else DatasetConfig()
+    ds = open_dataset(path, cfg)
+    if not ds.info.has_truth:
+        raise PcslamError(
+            f"{path}: the dataset has no ground-truth topic ({cfg.ground_truth!r}), so it "
+            "cannot be the reference; pass a TUM file of the true poses as --reference."
+        )
+    stamps, poses = [], []
+    for frame in ds.frames():
+        if frame.truth is not None:
+            stamps.append(frame.stamp)
+            poses.append(np.asarray(frame.truth.pose, dtype=float)[:3])
+    if not stamps:
+        raise PcslamError(f"{path}: no frame of the dataset carries a ground-truth pose.")
+    return np.array(stamps), np.array(poses)
+
+
+def _clean(value: Any) -> Any:
+    """JSON-ready: numpy scalars to Python, NaN / inf to None."""
+    if isinstance(value, dict):
+        return {k: _clean(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_clean(v) for v in value]
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, float | np.floating):
+        v = float(value)
+        return v if math.isfinite(v) else None
+    return value
+
+
+def _trajectory_metrics(reference: np.ndarray, estimate: np.ndarray) -> dict[str, Any]:
+    out: dict[str, Any] = {
+        "ate": ate(reference, estimate),
+        "ate_aligned": ate(reference, estimate, align=True),
+    }
+    for d in RPE_DELTAS:
+        out[f"rpe_{d:g}m"] = rpe(reference, estimate, delta=d, unit="m")
+    return out
+
+
+def _nees_metrics(
+    reference: np.ndarray, estimate: np.ndarray, covs: np.ndarray, confidence: float = 0.95
+) -> dict[str, Any]:
+    """Single-run NEES (3 dof) over the steps whose covariance is positive definite."""
+    eig = np.linalg.eigvalsh(0.5 * (covs + np.swapaxes(covs, 1, 2)))
+    ok = np.all(np.isfinite(covs), axis=(1, 2)) & (eig.min(axis=1) > 0)
+    lo, hi = chi2_band(3, 1, confidence)
+    out: dict[str, Any] = {
+        "dof": 3,
+        "confidence": confidence,
+        "band": [lo, hi],
+        "steps": int(ok.sum()),
+        "skipped": int((~ok).sum()),
+    }
+    if not ok.any():
+        return {**out, "mean": float("nan"), "inside_pct": float("nan")}
+    e = nees(reference[ok], estimate[ok], covs[ok])
+    out["mean"] = float(e.mean())
+    out["median"] = float(np.median(e))
+    out["inside_pct"] = float(100 * np.mean((e >= lo) & (e <= hi)))
+    out["above_pct"] = float(100 * np.mean(e > hi))
+    return out
+
+
+def _nis_metrics(innovations: np.ndarray, confidence: float = 0.95) -> dict[str, Any]:
+    """NIS of the landmark updates (2 dof each), from the log's ``innovations``."""
+    lo, hi = chi2_band(2, 1, confidence)
+    nis = np.asarray(innovations, dtype=float).reshape(-1, 5)[:, 4]
+    out: dict[str, Any] = {"dof": 2, "confidence": confidence, "band": [lo, hi]}
+    out["updates"] = int(nis.size)
+    if not nis.size:
+        return {**out, "mean": float("nan"), "inside_pct": float("nan")}
+    out["mean"] = float(nis.mean())
+    out["inside_pct"] = float(100 * np.mean((nis >= lo) & (nis <= hi)))
+    return out
+
+
+def evaluate_run(
+    out_dir: str | Path,
+    reference: str | Path | None = None,
+    *,
+    max_dt: float = 0.01,
+) -> dict[str, Any]:
+    """Score a SLAM run folder against a reference trajectory.
+
+    Parameters
+    ----------
+    out_dir : the folder ``pcslam slam`` wrote: ``trajectory.tum`` (required) and
+        ``slam_log.npz`` (optional: covariances, dead-reckoned odometry, ground truth).
+    reference : a dataset (bag folder, ``.mcap``, ``.db3``, ``.bag``: its ground-truth
+        poses), a TUM file (``.tum`` / ``.txt``), or None for the truth saved in
+        ``slam_log.npz``.
+    max_dt : float, s — largest time difference when matching the estimate's stamps to an
+        external reference's (as evo's ``--t_max_diff``).
+
+    Returns
+    -------
+    dict (JSON-ready: NaN written as None) with
+        ``run``, ``reference`` (``source``, ``poses``, ``matched``, ``max_dt``,
+        ``path_length_m`` of the matched reference);
+        ``slam``: ``ate``, ``ate_aligned`` (SE(2) Umeyama), ``rpe_1m``, ``rpe_10m`` (see
+        :func:`~pcslam.evaluation.trajectory.ate` and
+        :func:`~pcslam.evaluation.trajectory.rpe`), and when the log has covariances
+        ``nees`` (single run, 3 dof: ``mean``, ``inside_pct`` of the 95 % chi-square
+        band) and ``nis`` (landmark updates, 2 dof);
+        ``dead_reckoning``: the same trajectory figures for the wheel odometry, when the
+        log has it.
+
+    Raises
+    ------
+    PcslamError
+        No ``trajectory.tum`` in ``out_dir``; no reference (none given and no truth in the
+        log); a reference that cannot be read or shares no time stamps with the run.
+    """
+    out_dir = Path(out_dir)
+    traj = out_dir / "trajectory.tum"
+    if not out_dir.is_dir():
+        raise PcslamError(f"{out_dir}: no such run folder.")
+    if not traj.is_file():
+        raise PcslamError(
+            f"{out_dir}: no trajectory.tum in the folder; evaluate the output folder of "
+            "`pcslam slam DATASET -o OUT` or `pcslam run`."
+        )
+    stamps, poses = read_tum(traj)
+    log: dict[str, np.ndarray] = {}
+    log_file = out_dir / "slam_log.npz"
+    if log_file.is_file():
+        with np.load(log_file) as npz:
+            log = {k: npz[k] for k in npz.files}
+        if "stamps" in log and len(log["stamps"]) != len(stamps):
+            raise PcslamError(
+                f"{log_file}: {len(log['stamps'])} steps but trajectory.tum has "
+                f"{len(stamps)} poses; the two files are from different runs."
+            )
+
+    if reference is None:
+        if "truth" not in log:
+            why = "its slam_log.npz has no ground truth" if log else "it has no slam_log.npz"
+            raise PcslamError(
+                f"{out_dir}: no reference trajectory: {why}. Pass --reference with the "
+                "dataset (run.mcap) or a TUM file of the true poses."
+            )
+        ref_stamps, ref_poses = stamps, np.asarray(log["truth"], dtype=float)
+        source = f"{log_file.name} (truth)"
+        idx_est = idx_ref = np.arange(len(stamps))
+    else:
+        ref_path = Path(reference)
+        if not ref_path.exists():
+            raise PcslamError(f"{ref_path}: reference not found.")
+        if ref_path.is_file() and ref_path.suffix.lower() in TUM_SUFFIXES:
+            ref_stamps, ref_poses = read_tum(ref_path)
+        else:
+            ref_stamps, ref_poses = _reference_from_dataset(ref_path, out_dir)
+        source = str(ref_path)
+        idx_est, idx_ref = associate(stamps, ref_stamps, max_dt)
+        if len(idx_est) < 2:
+            raise PcslamError(
+                f"{ref_path}: only {len(idx_est)} of the run's {len(stamps)} time stamps "
+                f"have a reference pose within {max_dt} s; is it the dataset of this run?"
+            )
+
+    ref = ref_poses[idx_ref]
+    result: dict[str, Any] = {
+        "run": str(out_dir),
+        "reference": {
+            "source": source,
+            "poses": len(ref_stamps),
+            "matched": len(idx_est),
+            "max_dt": max_dt,
+            "path_length_m": float(path_length(ref)[-1]),
+        },
+        "slam": _trajectory_metrics(ref, poses[idx_est]),
+    }
+    if "covs" in log:
+        covs = np.asarray(log["covs"], dtype=float)[idx_est]
+        result["slam"]["nees"] = _nees_metrics(ref, poses[idx_est], covs)
+    if "log_innovations" in log:
+        result["slam"]["nis"] = _nis_metrics(log["log_innovations"])
+    if "odometry" in log:
+        odom = np.asarray(log["odometry"], dtype=float)[idx_est]
+        result["dead_reckoning"] = _trajectory_metrics(ref, odom)
+    return _clean(result)
