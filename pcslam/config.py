@@ -197,6 +197,46 @@ class SlamConfig(_Model):
     )
 
 
+class IcpConfig(_Model):
+    """Scan-matching odometry: KISS-ICP on the horizontal scans as planar points (z = 0).
+
+    Defaults measured on the office route for a 30 m / 0.25 deg / 40 Hz scanner
+    (scripts/bench/icp_tuning.py), not KISS-ICP's 3D-lidar defaults.
+    """
+
+    voxel_size: float = Field(0.1, gt=0, description="local-map voxel, m")
+    map_voxel_factor: float = Field(0.5, gt=0, description="map points: voxel x this, m")
+    source_voxel_factor: float = Field(
+        0.5, gt=0, description="registered points: voxel x this (KISS-ICP: 1.5), m"
+    )
+    max_points_per_voxel: int = Field(20, ge=1)
+    min_range: float = Field(0.1, ge=0, description="m")
+    max_range: float = Field(30.0, gt=0, description="m")
+    threshold: float | None = Field(
+        0.1, gt=0, description="fixed correspondence kernel sigma, m; None: KISS adaptive"
+    )
+    initial_threshold: float = Field(0.5, gt=0, description="adaptive threshold start, m")
+    min_motion_th: float = Field(0.01, ge=0, description="adaptive threshold: motion, m")
+    max_iterations: int = Field(500, ge=1)
+    convergence: float = Field(1e-4, gt=0, description="ICP stops below this update")
+    threads: int = Field(1, ge=0, description="KISS-ICP threads; 1 keeps runs bitwise equal")
+    deskew: Literal["stamp", "kiss", "off"] = Field(
+        "stamp",
+        description="stamp: every beam moved to the scan stamp by the predicted motion; "
+        "kiss: KISS-ICP's own (to the end of the sweep, over a whole frame period)",
+    )
+    initial_guess: Literal["wheels", "constant_velocity"] = Field(
+        "wheels", description="ICP start when a wheel increment is given"
+    )
+    normal_neighbours: int = Field(6, ge=3, description="map points per local line fit")
+    min_correspondences: int = Field(30, ge=3, description="fewer: increment not ok")
+    cov_scale: float = Field(1.0, gt=0, description="factor on the Hessian covariance")
+    sigma_floor: float = Field(0.005, ge=0, description="residual sigma floor, m")
+    failed_sigma: tuple[float, float] = Field(
+        (10.0, 3.0), description="sigma of a failed increment: m, rad"
+    )
+
+
 class PcslamConfig(_Model):
     """Everything a run needs. ``seed`` drives every random draw."""
 
@@ -209,6 +249,7 @@ class PcslamConfig(_Model):
     dataset: DatasetConfig = Field(default_factory=DatasetConfig)
     features: FeaturesConfig = Field(default_factory=FeaturesConfig)
     slam: SlamConfig = Field(default_factory=SlamConfig)
+    icp: IcpConfig = Field(default_factory=IcpConfig)
 
     @property
     def world_seed(self) -> int:
