@@ -209,11 +209,11 @@ class IcpConfig(_Model):
     source_voxel_factor: float = Field(
         0.5, gt=0, description="registered points: voxel x this (KISS-ICP: 1.5), m"
     )
-    max_points_per_voxel: int = Field(20, ge=1)
+    max_points_per_voxel: int = Field(3, ge=1, description="KISS-ICP: 20")
     min_range: float = Field(0.1, ge=0, description="m")
     max_range: float = Field(30.0, gt=0, description="m")
     threshold: float | None = Field(
-        0.1, gt=0, description="fixed correspondence kernel sigma, m; None: KISS adaptive"
+        0.3, gt=0, description="fixed correspondence kernel sigma, m; None: KISS adaptive"
     )
     initial_threshold: float = Field(0.5, gt=0, description="adaptive threshold start, m")
     min_motion_th: float = Field(0.01, ge=0, description="adaptive threshold: motion, m")
@@ -229,8 +229,11 @@ class IcpConfig(_Model):
         "wheels", description="ICP start when a wheel increment is given"
     )
     normal_neighbours: int = Field(6, ge=3, description="map points per local line fit")
+    cov_tree_every: int = Field(5, ge=1, description="rebuild the map k-d tree every n scans")
     min_correspondences: int = Field(30, ge=3, description="fewer: increment not ok")
-    cov_scale: float = Field(1.0, gt=0, description="factor on the Hessian covariance")
+    cov_scale: float = Field(
+        13.0, gt=0, description="factor on the Hessian covariance (office NEES 39 / 3)"
+    )
     sigma_floor: float = Field(0.005, ge=0, description="residual sigma floor, m")
     failed_sigma: tuple[float, float] = Field(
         (10.0, 3.0), description="sigma of a failed increment: m, rad"

@@ -1,0 +1,452 @@
+"""Scan-matching odometry: KISS-ICP on planar scans, with a covariance per increment.
+
+Each horizontal scan becomes 3D points with z = 0 in the *base* frame (the planar laser
+mount applied), so the registered poses and their increments are the base's. The
+registration step is KISS-ICP's own (``KissICP``'s preprocessor, voxel hash map, adaptive
+threshold and point-to-point ICP), driven here step by step rather than through
+``KissICP.register_frame`` for three reasons:
+
+- ``register_frame`` always starts ICP from its constant-velocity guess; here the wheel
+  increment can be the initial guess instead (``initial_guess="wheels"``).
+- Its deskewing normalises the per-point time stamps to [0, 1] (min to max) and moves every
+  point to the *last* point's time by the whole previous frame increment, i.e. it assumes
+  a sweep lasts one frame period and references the pose to the end of the sweep. A
+  270 deg Hokuyo sweeps 18.75 of its 25 ms, and the filter wants poses at the scan stamp
+  (the first beam): ``deskew="stamp"`` moves each beam by the wheel increment over its
+  own time since the stamp (without a wheel increment the scan is not deskewed: the
+  ICP's own last increment would feed its error back through the map).
+  ``deskew="kiss"`` keeps KISS-ICP's behaviour for comparison.
+- Its source is voxelised at 1.5 x the voxel size and the map at 0.5 x, tuned for 3D
+  lidars with 10^5 points; a 1,081-beam planar scan wants denser sources (the factors are
+  options, measured in ``scripts/bench/icp_tuning.py``).
+
+The covariance of each increment is the inverse Gauss-Newton Hessian of point-to-line
+residuals at the solution (registered points against lines fitted to their nearest
+local-map points), scaled by the residual variance: along a featureless corridor the
+lines all run along the axis, the Hessian loses that direction and the variance grows.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from pcslam.types import Scan
+
+_STATUS_OK = "ok"
+
+
+@dataclass(frozen=True, eq=False)
+class IcpIncrement:
+    """One scan-matching increment.
+
+    Attributes
+    ----------
+    delta : (3,) float — ``(dx, dy, dtheta)``, the base's motion since the previous scan,
+        in the previous base frame (m, m, rad).
+    cov : (3, 3) float — covariance of ``delta``.
+    n_correspondences : int — registered points with a map line within the gate.
+    rms : float, m — RMS point-to-line residual of those points (nan when none).
+    inlier_fraction : float — ``n_correspondences`` over the registered points.
+    status : str — ``"ok"``; ``"first"`` (no map yet); ``"too_few_points"`` (empty or
+        almost empty scan); ``"too_few_correspondences"``. When not ok, ``delta`` is the
+        initial guess (wheels or constant velocity) and ``cov`` is large.
+    guess : (3,) float — the initial guess ICP started from.
+    """
+
+    delta: np.ndarray
+    cov: np.ndarray
+    n_correspondences: int
+    rms: float
+    inlier_fraction: float
+    status: str
+    guess: np.ndarray
+
+    @property
+    def ok(self) -> bool:
+        return self.status == _STATUS_OK
+
+
+# --- planar helpers (4x4 <-> (x, y, theta), SE(2) exp/log) ---------------------------------
+
+
+def _mat(pose) -> np.ndarray:
+    x, y, th = (float(v) for v in pose)
+    c, s = math.cos(th), math.sin(th)
+    m = np.eye(4)
+    m[0, 0], m[0, 1], m[1, 0], m[1, 1] = c, -s, s, c
+    m[0, 3], m[1, 3] = x, y
+    return m
+
+
+def _vec(m: np.ndarray) -> np.ndarray:
+    return np.array([m[0, 3], m[1, 3], math.atan2(m[1, 0], m[0, 0])])
+
+
+def _se2_log(pose) -> np.ndarray:
+    """Twist ``(u, v, w)`` whose exponential is ``pose`` (constant-velocity motion)."""
+    x, y, th = (float(v) for v in pose)
+    if abs(th) < 1e-9:
+        return np.array([x, y, th])
+    a = math.sin(th) / th
+    b = (1.0 - math.cos(th)) / th
+    det = a * a + b * b
+    return np.array([(a * x + b * y) / det, (-b * x + a * y) / det, th])
+
+
+def _se2_exp_points(twist: np.ndarray, frac: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """Points ``pts`` (n, 2) mapped by ``exp(frac_i * twist)``, each by its own fraction."""
+    u, v, w = twist
+    th = frac * w
+    small = np.abs(th) < 1e-9
+    safe = np.where(small, 1.0, th)
+    a = np.where(small, 1.0, np.sin(safe) / safe)
+    b = np.where(small, 0.0, (1.0 - np.cos(safe)) / safe)
+    tx = frac * (a * u - b * v)
+    ty = frac * (b * u + a * v)
+    c, s = np.cos(th), np.sin(th)
+    return np.column_stack([c * pts[:, 0] - s * pts[:, 1] + tx, s * pts[:, 0] + c * pts[:, 1] + ty])
+
+
+def _compose(a, b) -> np.ndarray:
+    c, s = math.cos(a[2]), math.sin(a[2])
+    th = math.remainder(a[2] + b[2], 2.0 * math.pi)
+    return np.array([a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], th])
+
+
+class IcpOdometry:
+    """KISS-ICP scan matching on a planar laser, one increment per scan.
+
+    Parameters
+    ----------
+    mount : (3,) float — the laser's planar pose ``(x, y, yaw)`` in the base frame.
+    voxel_size : float, m — local-map voxel.
+    map_voxel_factor, source_voxel_factor : float — the scan is voxelised at
+        ``voxel_size * map_voxel_factor`` for the map and ``voxel_size *
+        source_voxel_factor`` for registration (KISS-ICP: 0.5 and 1.5).
+    max_points_per_voxel : int
+    min_range, max_range : float, m — echoes kept (and map radius).
+    threshold : float or None, m — fixed kernel sigma (correspondences within 3 sigma);
+        None uses KISS-ICP's adaptive threshold (``initial_threshold``, ``min_motion_th``).
+    max_iterations, convergence : ICP stopping rule.
+    threads : int — KISS-ICP threads (0: all); 1 gives bitwise-repeatable increments.
+    deskew : "stamp", "kiss" or "off" — see the module docstring.
+    initial_guess : "wheels" or "constant_velocity" — the ICP start when :meth:`step`
+        is given a wheel increment (without one, always constant velocity).
+    normal_neighbours : int — map points per line fitted for the covariance (all within
+        the correspondence gate).
+    cov_tree_every : int — rebuild the covariance's k-d tree of the map every so many scans.
+    min_correspondences : int — fewer makes the increment not ok.
+    cov_scale : float — factor on the Hessian covariance (correlated residuals and
+        map errors make the raw one optimistic; measured in the tuning bench).
+    sigma_floor : float, m — lower bound of the residual sigma.
+    failed_sigma : (float, float) — sigma (m, rad) of a not-ok increment.
+    """
+
+    def __init__(
+        self,
+        *,
+        mount=(0.0, 0.0, 0.0),
+        voxel_size: float = 0.1,
+        map_voxel_factor: float = 0.5,
+        source_voxel_factor: float = 0.5,
+        max_points_per_voxel: int = 3,
+        min_range: float = 0.1,
+        max_range: float = 30.0,
+        threshold: float | None = 0.3,
+        initial_threshold: float = 0.5,
+        min_motion_th: float = 0.01,
+        max_iterations: int = 500,
+        convergence: float = 1e-4,
+        threads: int = 1,
+        deskew: str = "stamp",
+        initial_guess: str = "wheels",
+        normal_neighbours: int = 6,
+        cov_tree_every: int = 5,
+        min_correspondences: int = 30,
+        cov_scale: float = 13.0,
+        sigma_floor: float = 0.005,
+        failed_sigma=(10.0, 3.0),
+    ) -> None:
+        from kiss_icp.config import KISSConfig
+        from kiss_icp.kiss_icp import KissICP
+        from kiss_icp.voxelization import voxel_down_sample
+
+        if deskew not in ("stamp", "kiss", "off"):
+            raise ValueError(f"deskew must be 'stamp', 'kiss' or 'off', not {deskew!r}")
+        if initial_guess not in ("wheels", "constant_velocity"):
+            raise ValueError(
+                f"initial_guess must be 'wheels' or 'constant_velocity', not {initial_guess!r}"
+            )
+        self.mount = np.asarray(mount, dtype=float).reshape(3)
+        self.voxel_size = float(voxel_size)
+        self.map_voxel = self.voxel_size * float(map_voxel_factor)
+        self.source_voxel = self.voxel_size * float(source_voxel_factor)
+        self.threshold = threshold
+        self.deskew = deskew
+        self.initial_guess = initial_guess
+        self.normal_neighbours = int(normal_neighbours)
+        self.cov_tree_every = int(cov_tree_every)
+        self.min_correspondences = int(min_correspondences)
+        self.cov_scale = float(cov_scale)
+        self.sigma_floor = float(sigma_floor)
+        self.failed_cov = np.diag(
+            [failed_sigma[0] ** 2, failed_sigma[0] ** 2, failed_sigma[1] ** 2]
+        ).astype(float)
+        cfg = KISSConfig()
+        cfg.data.max_range = float(max_range)
+        cfg.data.min_range = float(min_range)
+        cfg.data.deskew = deskew == "kiss"
+        cfg.mapping.voxel_size = self.voxel_size
+        cfg.mapping.max_points_per_voxel = int(max_points_per_voxel)
+        cfg.registration.max_num_iterations = int(max_iterations)
+        cfg.registration.convergence_criterion = float(convergence)
+        cfg.registration.max_num_threads = int(threads)
+        cfg.adaptive_threshold.fixed_threshold = None if threshold is None else float(threshold)
+        cfg.adaptive_threshold.initial_threshold = float(initial_threshold)
+        cfg.adaptive_threshold.min_motion_th = float(min_motion_th)
+        # KissICP holds the stages (preprocessor, registration, map, threshold); step()
+        # runs its register_frame sequence with a choice of initial guess.
+        self._kiss = KissICP(cfg)
+        self._voxel_down_sample = voxel_down_sample
+        self.reset()
+
+    @classmethod
+    def from_config(cls, cfg, mount=(0.0, 0.0, 0.0)) -> IcpOdometry:
+        """Build from an :class:`~pcslam.config.IcpConfig` and the laser's planar mount."""
+        return cls(mount=mount, **cfg.model_dump())
+
+    def reset(self) -> None:
+        """Forget the map and the motion: the next scan starts a new odometry."""
+        self._kiss.local_map.clear()
+        self.pose = np.zeros(3)
+        self.last_delta = np.zeros(3)
+        self._last_stamp: float | None = None
+        self._last_dt: float | None = None
+        self._tree = None
+        self._tree_age = 0
+        self._map_xy = np.zeros((0, 2))
+
+    @property
+    def local_map_points(self) -> np.ndarray:
+        """(m, 3) float, m — the local map in the odometry frame (z = 0)."""
+        return self._kiss.local_map.point_cloud()
+
+    # -------------------------------------------------------------------------------------
+
+    def scan_points(self, scan: Scan) -> tuple[np.ndarray, np.ndarray]:
+        """Valid echoes in the base frame and their time since the scan stamp.
+
+        Returns
+        -------
+        points : (k, 2) float, m
+        tau : (k,) float, s
+        """
+        ok = scan.valid
+        r = scan.ranges[ok].astype(float)
+        a = scan.angles[ok]
+        c, s = math.cos(self.mount[2]), math.sin(self.mount[2])
+        px, py = r * np.cos(a), r * np.sin(a)
+        pts = np.column_stack([c * px - s * py + self.mount[0], s * px + c * py + self.mount[1]])
+        tau = scan.time_increment * np.flatnonzero(ok)
+        return pts, tau
+
+    def step(self, scan: Scan, wheel_increment=None) -> IcpIncrement:
+        """Register ``scan`` against the local map and return the base increment.
+
+        Parameters
+        ----------
+        scan : Scan — a horizontal scan (``bearings``, if set, mean it is deskewed
+            already and this step does not deskew again).
+        wheel_increment : (3,) float or None — the wheel odometry increment since the
+            previous scan (previous base frame), the initial guess when
+            ``initial_guess="wheels"``.
+
+        Returns
+        -------
+        IcpIncrement — never raises on a bad scan; such increments are flagged not ok.
+        """
+        dt = None if self._last_stamp is None else float(scan.stamp) - self._last_stamp
+        if dt is None or dt <= 0.0:
+            dt = float(scan.scan_time) if scan.scan_time > 0 else 1.0
+        cv = self.last_delta
+        if self._last_dt and self._last_dt > 0 and abs(dt - self._last_dt) > 1e-9:
+            cv = _se2_scale(cv, dt / self._last_dt)
+        wheel = None if wheel_increment is None else np.asarray(wheel_increment, float).ravel()
+        guess = wheel if (wheel is not None and self.initial_guess == "wheels") else cv
+        first = self._last_stamp is None
+        self._last_stamp = float(scan.stamp)
+        self._last_dt = dt
+
+        pts, tau = self.scan_points(scan)
+        # Deskewing by the ICP's own previous increment feeds its error back through the
+        # map along weakly constrained directions (measured in the office: 1 m over 6.5 m
+        # at a 0.3 m kernel); only an independent motion (the wheels) deskews.
+        if self.deskew == "stamp" and wheel is not None and scan.bearings is None and len(pts):
+            pts = _se2_exp_points(_se2_log(wheel), tau / dt, pts)
+        frame = np.column_stack([pts, np.zeros(pts.shape[0])])
+        kiss = self._kiss
+        if self.deskew == "kiss" and frame.shape[0]:
+            frame = kiss.preprocessor.preprocess(frame, tau, _mat(self.last_delta))
+        else:
+            frame = kiss.preprocessor.preprocess(frame, np.empty(0), np.eye(4))
+        if frame.shape[0] < self.min_correspondences:
+            return self._failed(guess, "too_few_points")
+
+        map_pts = self._voxel_down_sample(frame, self.map_voxel)
+        source = self._voxel_down_sample(map_pts, self.source_voxel)
+        if first or kiss.local_map.empty():
+            kiss.local_map.update(map_pts, _mat(self.pose))
+            self.last_delta = np.zeros(3)
+            return IcpIncrement(
+                delta=np.zeros(3),
+                cov=self.failed_cov.copy(),
+                n_correspondences=0,
+                rms=float("nan"),
+                inlier_fraction=0.0,
+                status="first",
+                guess=np.asarray(guess, float).copy(),
+            )
+
+        sigma = kiss.adaptive_threshold.get_threshold()
+        init = _mat(_compose(self.pose, guess))
+        new = kiss.registration.align_points_to_map(
+            points=source,
+            voxel_map=kiss.local_map,
+            initial_guess=init,
+            max_correspondance_distance=3.0 * sigma,
+            kernel=sigma,
+        )
+        # Planar by construction: drop the numerical roll, pitch and z of the 6-DoF ICP.
+        new_pose = _vec(new)
+        cov_body, n_corr, rms = self._covariance(source[:, :2], new_pose, 3.0 * sigma)
+        if n_corr < self.min_correspondences:
+            return self._failed(guess, "too_few_correspondences", n_corr, rms, source.shape[0])
+
+        new_mat = _mat(new_pose)
+        kiss.adaptive_threshold.update_model_deviation(np.linalg.inv(init) @ new_mat)
+        kiss.local_map.update(map_pts, new_mat)
+        delta = _relative(self.pose, new_pose)
+        self.pose = new_pose
+        self.last_delta = delta
+        # delta (+) e for a small body-frame error e of the new pose.
+        c, s = math.cos(delta[2]), math.sin(delta[2])
+        j = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        cov = j @ cov_body @ j.T
+        return IcpIncrement(
+            delta=delta,
+            cov=0.5 * (cov + cov.T),
+            n_correspondences=n_corr,
+            rms=rms,
+            inlier_fraction=n_corr / max(source.shape[0], 1),
+            status=_STATUS_OK,
+            guess=np.asarray(guess, float).copy(),
+        )
+
+    # -------------------------------------------------------------------------------------
+
+    def _failed(self, guess, status, n_corr=0, rms=float("nan"), n_source=0) -> IcpIncrement:
+        # No usable registration: dead-reckon the odometry with the guess, keep the map.
+        guess = np.asarray(guess, float).copy()
+        self.pose = _compose(self.pose, guess)
+        self.last_delta = guess
+        return IcpIncrement(
+            delta=guess.copy(),
+            cov=self.failed_cov.copy(),
+            n_correspondences=int(n_corr),
+            rms=float(rms),
+            inlier_fraction=n_corr / max(n_source, 1),
+            status=status,
+            guess=guess,
+        )
+
+    def _covariance(self, source: np.ndarray, pose: np.ndarray, gate: float):
+        """Body-frame covariance of ``pose`` from point-to-line residuals at the solution.
+
+        Parameters
+        ----------
+        source : (n, 2) float, m — registered points in the base frame.
+        pose : (3,) float — their solved pose in the map frame.
+        gate : float, m — correspondence distance.
+
+        Returns
+        -------
+        cov : (3, 3) float; n : int correspondences; rms : float, m
+        """
+        # The map grows by a few points per scan: a tree a few scans old finds the same
+        # lines for all but the newest points, at a fraction of the cost of a rebuild.
+        if self._tree is None or self._tree_age >= self.cov_tree_every:
+            self._map_xy = np.ascontiguousarray(self._kiss.local_map.point_cloud()[:, :2])
+            self._tree = cKDTree(self._map_xy, balanced_tree=False, compact_nodes=False)
+            self._tree_age = 0
+        self._tree_age += 1
+        map_xy = self._map_xy
+        k = min(self.normal_neighbours, map_xy.shape[0])
+        if k < 3:
+            return self.failed_cov.copy(), 0, float("nan")
+        c, s = math.cos(pose[2]), math.sin(pose[2])
+        rot = np.array([[c, -s], [s, c]])
+        world = source @ rot.T + pose[:2]
+        # Line neighbours may lie beyond a tight correspondence gate (map points are a
+        # map voxel apart); the nearest one must be within it.
+        radius = max(gate, 3.0 * self.voxel_size)
+        dist, idx = self._tree.query(world, k=k, distance_upper_bound=radius)
+        keep = np.isfinite(dist[:, -1]) & (dist[:, 0] < gate)
+        if keep.sum() < 3:
+            return self.failed_cov.copy(), int(keep.sum()), float("nan")
+        nb = map_xy[idx[keep]]  # (m, k, 2)
+        centre = nb.mean(axis=1)
+        d = nb - centre[:, None, :]
+        sxx = np.einsum("mk,mk->m", d[..., 0], d[..., 0])
+        syy = np.einsum("mk,mk->m", d[..., 1], d[..., 1])
+        sxy = np.einsum("mk,mk->m", d[..., 0], d[..., 1])
+        # Normal = the minor axis of the neighbours' scatter (closed form for 2x2).
+        phi = 0.5 * np.arctan2(2.0 * sxy, sxx - syy) + 0.5 * np.pi
+        normal = np.column_stack([np.cos(phi), np.sin(phi)])
+        resid = np.einsum("md,md->m", world[keep] - centre, normal)
+        in_gate = np.abs(resid) < gate
+        m = int(in_gate.sum())
+        if m < 3:
+            return self.failed_cov.copy(), m, float("nan")
+        resid = resid[in_gate]
+        n_body = normal[in_gate] @ rot  # R^T n, row-wise
+        p = source[keep][in_gate]
+        jac = np.column_stack(
+            [n_body[:, 0], n_body[:, 1], n_body[:, 1] * p[:, 0] - n_body[:, 0] * p[:, 1]]
+        )
+        hess = jac.T @ jac
+        rms = float(np.sqrt(np.mean(resid**2)))
+        var = max(float(resid @ resid) / max(m - 3, 1), self.sigma_floor**2)
+        w, v = np.linalg.eigh(hess)
+        w = np.maximum(w, max(float(w[-1]), 1e-12) * 1e-12)
+        cov = self.cov_scale * var * (v / w) @ v.T
+        # Never more uncertain than a failed match.
+        cov = _cap(cov, self.failed_cov)
+        return cov, m, rms
+
+
+def _relative(a, b) -> np.ndarray:
+    c, s = math.cos(a[2]), math.sin(a[2])
+    dx, dy = b[0] - a[0], b[1] - a[1]
+    return np.array([c * dx + s * dy, -s * dx + c * dy, math.remainder(b[2] - a[2], 2 * math.pi)])
+
+
+def _se2_scale(delta, f: float) -> np.ndarray:
+    """The constant-velocity increment over ``f`` times the time of ``delta``."""
+    return _exp_pose(_se2_log(delta) * f)
+
+
+def _exp_pose(twist) -> np.ndarray:
+    xy = _se2_exp_points(np.asarray(twist, float), np.ones(1), np.zeros((1, 2)))[0]
+    return np.array([xy[0], xy[1], math.remainder(float(twist[2]), 2 * math.pi)])
+
+
+def _cap(cov: np.ndarray, cap: np.ndarray) -> np.ndarray:
+    """Scale down directions of ``cov`` whose variance exceeds the diagonal ``cap``."""
+    d = np.sqrt(np.diag(cov))
+    lim = np.sqrt(np.diag(cap))
+    f = np.minimum(1.0, lim / np.maximum(d, 1e-300))
+    return cov * np.outer(f, f)
