@@ -25,6 +25,9 @@ def main() -> None:
         "--association", nargs="+", default=["known", "nn"], choices=["known", "nn", "jcbb"]
     )
     parser.add_argument(
+        "--save", default=None, help="write the averaged NEES curves to this .npz file"
+    )
+    parser.add_argument(
         "--set",
         nargs="*",
         default=[],
@@ -51,6 +54,7 @@ def main() -> None:
     base = override(PcslamConfig(), **sections)
     world = get_world(base.world, base.world_seed)
     print(f"world {world.name}, {args.runs} runs, overrides {args.set or 'none'}")
+    curves = {}
     for assoc in args.association:
         cfg0 = override(base, slam={"association": assoc})
         runs, ates = [], []
@@ -65,12 +69,20 @@ def main() -> None:
         arr = np.array([r[:k] for r in runs])
         frac, (lo, hi) = nees_fraction_inside(arr, dof=3)
         avg = arr.mean(axis=0)
+        curves[assoc] = avg
+        # The first seconds start on the true pose with a tiny covariance: their NEES is
+        # near zero by construction, so the share after 10 s is printed too.
+        late = avg[400:]
+        frac_late = float(np.mean((late >= lo) & (late <= hi))) if late.size else float("nan")
         print(
             f"{assoc:>6}: inside 95% band [{lo:.2f}, {hi:.2f}] for {100 * frac:.1f}% of "
             f"{k} steps; mean of avg NEES {avg.mean():.2f}, median {np.median(avg):.2f}; "
             f"below band {100 * np.mean(avg < lo):.1f}%, above {100 * np.mean(avg > hi):.1f}%; "
-            f"ATE RMSE mean {np.mean(ates):.4f} m; {time.perf_counter() - t0:.0f} s"
+            f"ATE RMSE mean {np.mean(ates):.4f} m; after 10 s: {100 * frac_late:.1f}% inside; "
+            f"{time.perf_counter() - t0:.0f} s"
         )
+    if args.save:
+        np.savez_compressed(args.save, **curves)
 
 
 if __name__ == "__main__":
