@@ -632,7 +632,18 @@ def landmark_geometry(
         )[:, :2]
         n = np.array([np.cos(alpha), np.sin(alpha)])
         d = np.array([-n[1], n[0]])
-        t = ends @ d
+        t = (ends @ d).reshape(2, -1)
+        lo, hi = np.minimum(t[0], t[1]), np.maximum(t[0], t[1])
         foot = rho * n
-        segs.append((foot + t.min() * d, foot + t.max() * d))
+        # One line landmark can be several collinear walls (rooms either side of a
+        # corridor): draw the stretches its sightings covered, not their hull.
+        order = np.argsort(lo)
+        start, stop = lo[order[0]], hi[order[0]]
+        for i in order[1:]:
+            if lo[i] > stop + 0.3:
+                segs.append((foot + start * d, foot + stop * d))
+                start, stop = lo[i], hi[i]
+            else:
+                stop = max(stop, hi[i])
+        segs.append((foot + start * d, foot + stop * d))
     return np.array(segs, dtype=float).reshape(-1, 2, 2), np.array(pts, dtype=float).reshape(-1, 2)
