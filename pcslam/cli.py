@@ -275,7 +275,7 @@ def slam_cmd(
         "slam_out"
     ),
     odometry: Annotated[
-        str, typer.Option("--odometry", help="control input: wheels (icp/fused: next release).")
+        str, typer.Option("--odometry", help="control input: wheels | icp | fused.")
     ] = "wheels",
     association: Annotated[
         str | None,

@@ -171,7 +171,11 @@ class FeaturesConfig(_Model):
 class SlamConfig(_Model):
     """The EKF-SLAM stage: motion noise, gates, landmark life cycle."""
 
-    odometry: Literal["wheels"] = Field("wheels", description="control input source")
+    odometry: Literal["wheels", "icp", "fused"] = Field(
+        "wheels",
+        description="control input: wheel odometry, KISS-ICP scan matching, or the two "
+        "fused by their covariances (information-weighted)",
+    )
     # Motion noise per step, the classic odometry model: variances grow with the
     # distance and the turn of each increment.
     # Defaults measured on the office route (scripts/bench/consistency.py): they cover the

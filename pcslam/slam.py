@@ -32,6 +32,7 @@ from pcslam.geometry.lines import line_in_frame
 from pcslam.geometry.se2 import compose, relative, wrap_angle, wrap_scalar
 from pcslam.io.atomic import atomic_path, write_text
 from pcslam.io.trajectory import write_kitti, write_tum
+from pcslam.odometry.icp import IcpOdometry
 from pcslam.types import Frame
 
 log = logging.getLogger(__name__)
@@ -182,8 +183,15 @@ class EkfSlam:
         planes: PlaneExtractor | None = None,
         vertical_mount: np.ndarray | None = None,
         plane_window: int = 40,
+        icp: IcpOdometry | None = None,
     ) -> None:
         self.cfg = cfg
+        self.icp = icp
+        if cfg.odometry in ("icp", "fused") and icp is None:
+            raise PcslamError(
+                f"slam.odometry is '{cfg.odometry}' but no scan matcher was given: build "
+                "EkfSlam with from_config, or pass icp=IcpOdometry(...)."
+            )
         self.planes = planes if vertical_mount is not None else None
         self.vertical_mount = None if vertical_mount is None else np.asarray(vertical_mount)
         self.plane_window = int(plane_window)
@@ -237,6 +245,11 @@ class EkfSlam:
             planes=PlaneExtractor.from_config(cfg.features) if vertical is not None else None,
             vertical_mount=vertical,
             plane_window=cfg.features.plane_window,
+            icp=(
+                IcpOdometry.from_config(cfg.icp, mount=tuple(mount))
+                if cfg.slam.odometry in ("icp", "fused")
+                else None
+            ),
         )
 
     # ------------------------------------------------------------------ observations
@@ -339,6 +352,35 @@ class EkfSlam:
                 out.append((i, ("point", j) if d.size and d[j] < 0.2 else None))
         return out
 
+    # ------------------------------------------------------------------ odometry
+
+    def _scan_matching(self, frame: Frame, u: np.ndarray, q: np.ndarray, k: int, events):
+        """The control input from scan matching alone or fused with the wheels.
+
+        Fused: the information-weighted average of the two increments,
+        ``Q = (Q_w^-1 + Q_s^-1)^-1``, ``u = Q (Q_w^-1 u_w + Q_s^-1 u_s)`` — along a
+        featureless corridor the scan's variance is large on the corridor axis and the
+        wheels dominate there, across it the scan does. Returns the input, its
+        covariance and the scan's weight per axis (x, y, theta) for the log.
+        """
+        inc = self.icp.step(frame.scan_h, u)
+        if not inc.ok:
+            events.append(
+                {"step": k, "kind": "icp", "message": f"scan matching failed ({inc.status})"}
+            )
+            return u, q, np.zeros(3)
+        if self.cfg.odometry == "icp":
+            return np.asarray(inc.delta, dtype=float), np.asarray(inc.cov), np.ones(3)
+        w_wheels = np.linalg.inv(q)
+        w_scan = np.linalg.inv(np.asarray(inc.cov))
+        cov = np.linalg.inv(w_wheels + w_scan)
+        d = np.asarray(inc.delta, dtype=float) - u
+        d[2] = wrap_scalar(float(d[2]))
+        fused = u + cov @ (w_scan @ d)  # = cov (Ww u + Ws delta), angle-safe
+        fused[2] = wrap_scalar(float(fused[2]))
+        weight = np.clip(np.diag(cov @ w_scan), 0.0, 1.0)
+        return fused, 0.5 * (cov + cov.T), weight
+
     # ------------------------------------------------------------------ the loop
 
     def run(
@@ -366,6 +408,7 @@ class EkfSlam:
                 "nis_dof",
                 "correction",
                 "gain_robot",
+                "scan_weight",
             )
         }
         times_seen: dict[int, int] = {}
@@ -377,7 +420,10 @@ class EkfSlam:
         events: list[dict[str, Any]] = []
         prev: Frame | None = None
         for k, frame in enumerate(frames):
+            scan_weight = np.zeros(3)
             if filt is None:
+                if self.icp is not None:
+                    self.icp.step(frame.scan_h)  # the first scan starts the ICP's map
                 filt = EKFSLAM(
                     frame.odom.pose,
                     np.diag([1e-6, 1e-6, 1e-8]),
@@ -410,6 +456,8 @@ class EkfSlam:
                     log.warning("frame %d: %s", k, events[-1]["message"])
                     u = np.zeros(3)
                     q = np.diag([0.5**2, 0.5**2, np.radians(20) ** 2])
+                if self.icp is not None:
+                    u, q, scan_weight = self._scan_matching(frame, u, q, k, events)
                 filt.predict(u, q)
             n_obs = n_match = n_new = n_amb = 0
             nis = 0.0
@@ -508,6 +556,7 @@ class EkfSlam:
                 ("nis_dof", dof),
                 ("correction", corr),
                 ("gain_robot", gain),
+                ("scan_weight", scan_weight),
             ):
                 rec[key].append(val)
             prev = frame

@@ -121,3 +121,22 @@ def test_same_seed_same_result(room_run):
     a = slam_frames(cfg, run.frames[:300], run.extrinsics)
     b = slam_frames(cfg, run.frames[:300], run.extrinsics)
     assert np.array_equal(a.poses, b.poses) and np.array_equal(a.covs, b.covs)
+
+
+def test_fused_odometry_trusts_wheels_along_a_featureless_corridor():
+    from pcslam.worlds import get_world
+
+    cfg = override(
+        PcslamConfig(),
+        world={"name": "corridor_loop"},
+        simulate={"duration": 8},
+        slam={"odometry": "fused"},
+    )
+    world = get_world(cfg.world, 0)
+    run = simulate(world, cfg)
+    res = slam_frames(cfg, run.frames, run.extrinsics)
+    w = res.log["scan_weight"][40:]  # driving straight along the corridor (robot x)
+    assert w.shape[1] == 3
+    along, across = w[:, 0].mean(), w[:, 1].mean()
+    assert along < 0.1 and across > 3 * along
+    assert np.all(np.isfinite(res.poses))
