@@ -33,7 +33,7 @@ from pcslam.geometry.se2 import compose, relative, wrap_angle, wrap_scalar
 from pcslam.io.atomic import atomic_path, write_text
 from pcslam.io.trajectory import write_kitti, write_tum
 from pcslam.odometry.icp import IcpOdometry
-from pcslam.types import Frame
+from pcslam.types import Frame, Scan
 
 log = logging.getLogger(__name__)
 
@@ -309,16 +309,19 @@ class EkfSlam:
             obs.append((line.z, 4.0 * line.cov + self._line_floor, self.base_line_model))
         return obs, level
 
-    def observe(
-        self, frame: Frame, twist: tuple[float, float] = (0.0, 0.0)
-    ) -> list[tuple[np.ndarray, np.ndarray, Any]]:
-        """Landmark observations ``(z, R, model)`` of one frame's horizontal scan.
+    def deskewed(self, frame: Frame, u: np.ndarray | None, dt: float) -> Scan:
+        """The frame's horizontal scan deskewed with the wheel increment ``u`` over ``dt``
+        (constant velocity over the sweep); the one deskew both the features and the
+        scan matcher use."""
+        if u is None or dt <= 0:
+            return frame.scan_h
+        v = math.copysign(math.hypot(u[0], u[1]), u[0]) / dt
+        return deskew_scan(frame.scan_h, v, float(u[2]) / dt, self.mount)
 
-        ``twist`` ``(v, w)`` is the base's motion during the sweep, to deskew it.
-        """
+    def observe(self, scan: Scan) -> list[tuple[np.ndarray, np.ndarray, Any]]:
+        """Landmark observations ``(z, R, model)`` of a (deskewed) horizontal scan."""
         obs = []
         extents = []
-        scan = deskew_scan(frame.scan_h, twist[0], twist[1], self.mount)
         lines = [ln for ln in self.lines.extract(scan, self.rng) if ln.rho >= MIN_LINE_RHO]
         for z, cov, ends in fuse_collinear(lines, self.cfg.gate_associate):
             obs.append((z, cov + self._line_floor, self.line_model))
@@ -354,7 +357,7 @@ class EkfSlam:
 
     # ------------------------------------------------------------------ odometry
 
-    def _scan_matching(self, frame: Frame, u: np.ndarray, q: np.ndarray, k: int, events):
+    def _scan_matching(self, scan: Scan, u: np.ndarray, q: np.ndarray, k: int, events):
         """The control input from scan matching alone or fused with the wheels.
 
         Fused: the information-weighted average of the two increments,
@@ -363,7 +366,7 @@ class EkfSlam:
         wheels dominate there, across it the scan does. Returns the input, its
         covariance and the scan's weight per axis (x, y, theta) for the log.
         """
-        inc = self.icp.step(frame.scan_h, u)
+        inc = self.icp.step(scan, u)
         if not inc.ok:
             events.append(
                 {"step": k, "kind": "icp", "message": f"scan matching failed ({inc.status})"}
@@ -421,6 +424,7 @@ class EkfSlam:
         prev: Frame | None = None
         for k, frame in enumerate(frames):
             scan_weight = np.zeros(3)
+            scan = frame.scan_h
             if filt is None:
                 if self.icp is not None:
                     self.icp.step(frame.scan_h)  # the first scan starts the ICP's map
@@ -456,8 +460,9 @@ class EkfSlam:
                     log.warning("frame %d: %s", k, events[-1]["message"])
                     u = np.zeros(3)
                     q = np.diag([0.5**2, 0.5**2, np.radians(20) ** 2])
+                scan = self.deskewed(frame, u, frame.stamp - prev.stamp)
                 if self.icp is not None:
-                    u, q, scan_weight = self._scan_matching(frame, u, q, k, events)
+                    u, q, scan_weight = self._scan_matching(scan, u, q, k, events)
                 filt.predict(u, q)
             n_obs = n_match = n_new = n_amb = 0
             nis = 0.0
@@ -465,12 +470,7 @@ class EkfSlam:
             corr = np.zeros(3)
             gain = 0.0
             if k % cfg.update_every == 0:
-                # Constant velocity over the sweep: the latest odometry increment.
-                twist = (0.0, 0.0)
-                if prev is not None and frame.stamp > prev.stamp:
-                    dt = frame.stamp - prev.stamp
-                    twist = (float(np.hypot(u[0], u[1])) * np.sign(u[0]) / dt, float(u[2]) / dt)
-                obs = self.observe(frame, twist)
+                obs = self.observe(scan)
                 n_obs = len(obs)
                 before = filt.pose.copy()
                 unmatched = []

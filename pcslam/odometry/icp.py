@@ -34,6 +34,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from pcslam.features.deskew import deskew_scan
+from pcslam.geometry.se2 import compose, relative
 from pcslam.types import Scan
 
 _STATUS_OK = "ok"
@@ -109,12 +111,6 @@ def _se2_exp_points(twist: np.ndarray, frac: np.ndarray, pts: np.ndarray) -> np.
     ty = frac * (b * u + a * v)
     c, s = np.cos(th), np.sin(th)
     return np.column_stack([c * pts[:, 0] - s * pts[:, 1] + tx, s * pts[:, 0] + c * pts[:, 1] + ty])
-
-
-def _compose(a, b) -> np.ndarray:
-    c, s = math.cos(a[2]), math.sin(a[2])
-    th = math.remainder(a[2] + b[2], 2.0 * math.pi)
-    return np.array([a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], th])
 
 
 class IcpOdometry:
@@ -281,12 +277,13 @@ class IcpOdometry:
         self._last_stamp = float(scan.stamp)
         self._last_dt = dt
 
-        pts, tau = self.scan_points(scan)
         # Deskewing by the ICP's own previous increment feeds its error back through the
         # map along weakly constrained directions (measured in the office: 1 m over 6.5 m
         # at a 0.3 m kernel); only an independent motion (the wheels) deskews.
-        if self.deskew == "stamp" and wheel is not None and scan.bearings is None and len(pts):
-            pts = _se2_exp_points(_se2_log(wheel), tau / dt, pts)
+        if self.deskew == "stamp" and wheel is not None and scan.bearings is None:
+            v = math.copysign(math.hypot(wheel[0], wheel[1]), wheel[0]) / dt
+            scan = deskew_scan(scan, v, float(wheel[2]) / dt, self.mount)
+        pts, tau = self.scan_points(scan)
         frame = np.column_stack([pts, np.zeros(pts.shape[0])])
         kiss = self._kiss
         if self.deskew == "kiss" and frame.shape[0]:
@@ -312,7 +309,7 @@ class IcpOdometry:
             )
 
         sigma = kiss.adaptive_threshold.get_threshold()
-        init = _mat(_compose(self.pose, guess))
+        init = _mat(compose(self.pose, guess))
         new = kiss.registration.align_points_to_map(
             points=source,
             voxel_map=kiss.local_map,
@@ -329,7 +326,7 @@ class IcpOdometry:
         new_mat = _mat(new_pose)
         kiss.adaptive_threshold.update_model_deviation(np.linalg.inv(init) @ new_mat)
         kiss.local_map.update(map_pts, new_mat)
-        delta = _relative(self.pose, new_pose)
+        delta = relative(self.pose, new_pose)
         self.pose = new_pose
         self.last_delta = delta
         # delta (+) e for a small body-frame error e of the new pose.
@@ -351,7 +348,7 @@ class IcpOdometry:
     def _failed(self, guess, status, n_corr=0, rms=float("nan"), n_source=0) -> IcpIncrement:
         # No usable registration: dead-reckon the odometry with the guess, keep the map.
         guess = np.asarray(guess, float).copy()
-        self.pose = _compose(self.pose, guess)
+        self.pose = compose(self.pose, guess)
         self.last_delta = guess
         return IcpIncrement(
             delta=guess.copy(),
@@ -426,12 +423,6 @@ class IcpOdometry:
         # Never more uncertain than a failed match.
         cov = _cap(cov, self.failed_cov)
         return cov, m, rms
-
-
-def _relative(a, b) -> np.ndarray:
-    c, s = math.cos(a[2]), math.sin(a[2])
-    dx, dy = b[0] - a[0], b[1] - a[1]
-    return np.array([c * dx + s * dy, -s * dx + c * dy, math.remainder(b[2] - a[2], 2 * math.pi)])
 
 
 def _se2_scale(delta, f: float) -> np.ndarray:

@@ -110,7 +110,9 @@ class WheelOdometry:
         """
         return self.slip_sigma**2 * np.abs(d_wheel) + self.turn_slip_sigma**2 * np.abs(d_theta)
 
-    def simulate(self, true_poses: np.ndarray, rng: np.random.Generator) -> OdometryTrack:
+    def simulate(
+        self, true_poses: np.ndarray, rng: np.random.Generator, dt: float | None = None
+    ) -> OdometryTrack:
         """Run the encoders along a true trajectory sampled at step boundaries.
 
         Parameters
@@ -118,6 +120,7 @@ class WheelOdometry:
         true_poses : (k + 1, 3) float — true base poses; between samples the robot moves
             on a circular arc (constant wheel speeds), as the simulator drives it.
         rng : Generator for the slip noise.
+        dt : float, s — step length; gives the published twist (zeros without it).
 
         Returns
         -------
@@ -143,10 +146,14 @@ class WheelOdometry:
         ticks = np.vstack([np.zeros((1, 2), dtype=np.int64), np.floor(turns * self.ticks_per_rev)])
         ticks = ticks.astype(np.int64)
         d_meas = np.diff(ticks, axis=0) * (2 * np.pi * self.wheel_radius / self.ticks_per_rev)
-        return self.integrate(true_poses[0], d_meas, ticks)
+        return self.integrate(true_poses[0], d_meas, ticks, dt)
 
     def integrate(
-        self, start: np.ndarray, d_wheels: np.ndarray, ticks: np.ndarray | None = None
+        self,
+        start: np.ndarray,
+        d_wheels: np.ndarray,
+        ticks: np.ndarray | None = None,
+        dt: float | None = None,
     ) -> OdometryTrack:
         """Dead-reckon from measured wheel increments (left, right), with covariance.
 
@@ -154,6 +161,7 @@ class WheelOdometry:
         ----------
         start : (3,) float — initial pose.
         d_wheels : (k, 2) float, m — measured left/right wheel travel per step.
+        dt : float, s — step length, for the twist (the measured wheel speeds).
         """
         b = self.track_width
         k = d_wheels.shape[0]
@@ -198,6 +206,9 @@ class WheelOdometry:
             poses[i + 1] = (x, y, th)
             cov[i + 1] = ((p00, p01, p02), (p01, p11, p12), (p02, p12, p22))
         twist = np.zeros((k + 1, 2))
+        if dt:
+            twist[1:, 0] = d_s / dt
+            twist[1:, 1] = d_th / dt
         if ticks is None:
             ticks = np.zeros((k + 1, 2), dtype=np.int64)
         return OdometryTrack(poses=poses, covariance=cov, twist=twist, ticks=ticks)

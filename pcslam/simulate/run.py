@@ -131,13 +131,7 @@ def simulate(
     base_z = floor_heights(caster, traj.poses, world.floor_z)
 
     wheels = WheelOdometry.from_config(cfg.robot, cfg.wheels)
-    odo = wheels.simulate(traj.poses, rng_odom)
-    # What the odometry publishes as twist: the measured wheel speeds of the last step.
-    twist = np.zeros((traj.n_steps + 1, 2))
-    d_meas = np.diff(odo.ticks, axis=0) * (2 * np.pi * wheels.wheel_radius / wheels.ticks_per_rev)
-    twist[1:, 0] = d_meas.mean(axis=1) / dt
-    twist[1:, 1] = (d_meas[:, 1] - d_meas[:, 0]) / wheels.track_width / dt
-    odo = OdometryTrack(poses=odo.poses, covariance=odo.covariance, twist=twist, ticks=odo.ticks)
+    odo = wheels.simulate(traj.poses, rng_odom, dt)
 
     lasers = [(Laser2D.from_config(lh_cfg), rng_h)]
     if cfg.simulate.vertical:
