@@ -244,6 +244,39 @@ class IcpConfig(_Model):
     )
 
 
+class MappingConfig(_Model):
+    """Registered cloud and occupancy grid (``pcslam.mapping``)."""
+
+    voxel_size: float = Field(0.02, gt=0, description="cloud voxel-downsampling size, m")
+    horizontal: bool = Field(True, description="add the horizontal scanner's points")
+    poses: Literal["online", "relocalised", "best"] = Field(
+        "best",
+        description="poses that place the scans: the filter's online estimate, a second "
+        "pass against the final landmark map, or whichever scores better",
+    )
+    grid_resolution: float = Field(0.05, gt=0, description="occupancy cell size, m")
+    grid_margin: float = Field(1.0, ge=0, description="grid border around the hits, m")
+    log_odds_hit: float = Field(0.85, gt=0, description="log-odds added at an echo")
+    log_odds_miss: float = Field(0.4, gt=0, description="log-odds removed along a beam")
+    log_odds_clamp: float = Field(10.0, gt=0, description="|log-odds| limit")
+    max_range: float | None = Field(
+        None, gt=0, description="ignore echoes beyond this for the grid, m (default: all)"
+    )
+    occupied_thresh: float = Field(0.65, gt=0, lt=1, description="map.yaml occupied_thresh")
+    free_thresh: float = Field(0.196, gt=0, lt=1, description="map.yaml free_thresh")
+
+
+class MeshingConfig(_Model):
+    """Surface reconstruction of the registered cloud (``pcslam.meshing``)."""
+
+    method: Literal["poisson", "ball_pivoting", "alpha", "tsdf"] = Field(
+        "poisson", description="surface reconstruction method"
+    )
+    min_component_triangles: int = Field(
+        50, ge=0, description="clean-up: drop connected pieces smaller than this"
+    )
+
+
 class PcslamConfig(_Model):
     """Everything a run needs. ``seed`` drives every random draw."""
 
@@ -257,6 +290,8 @@ class PcslamConfig(_Model):
     features: FeaturesConfig = Field(default_factory=FeaturesConfig)
     slam: SlamConfig = Field(default_factory=SlamConfig)
     icp: IcpConfig = Field(default_factory=IcpConfig)
+    mapping: MappingConfig = Field(default_factory=MappingConfig)
+    meshing: MeshingConfig = Field(default_factory=MeshingConfig)
 
     @property
     def world_seed(self) -> int:
