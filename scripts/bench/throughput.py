@@ -1,0 +1,103 @@
+"""Throughput: the whole pcslam fused SLAM against KISS-ICP alone on the same scans.
+
+Simulates and records one run (default: office, 60 s, seed 0), reads its frames back into
+memory, then times in this one process, on those same frames: KISS-ICP alone
+(``KissICP.register_frame``, settings in ``scripts/bench/_peers.py``, 1 thread), pcslam's
+ICP adapter alone (``pcslam.odometry.IcpOdometry.step`` with the wheel increment, as the
+fused SLAM calls it) and the whole pcslam SLAM (``pcslam.pipeline.slam_frames``) with
+``slam.odometry: fused`` — and ``wheels`` with ``--wheels``. Bag reading and simulation are
+not counted. Each method runs ``--repeat`` times; the fastest run is reported (the machine
+is shared: the minimum is the least disturbed figure).
+
+Printed per method: ms per scan (mean over the run), the ratio to KISS-ICP alone and the
+real-time factor (robot seconds / wall seconds; 40 Hz scans: 25 ms of robot time each).
+Issue 4's target: pcslam fused >= 10x real time and <= 1.5x KISS-ICP's time.
+
+examples:
+    python scripts/bench/throughput.py
+    python scripts/bench/throughput.py --world office --duration 180 --repeat 3 --wheels
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import _peers  # noqa: E402  (the benches' shared runners, next to this file)
+
+HEADER = "| method | ms / scan | × KISS-ICP time | × real time |"
+
+
+def _pcslam_icp_alone(rec) -> float:
+    """Wall seconds of pcslam's ICP adapter over the run, as the fused SLAM drives it."""
+    from pcslam.geometry.se2 import relative
+    from pcslam.odometry import IcpOdometry
+
+    icp = IcpOdometry.from_config(rec.cfg.icp, mount=tuple(rec.mount))
+    frames = rec.frames
+    t0 = time.perf_counter()
+    for i, f in enumerate(frames):
+        icp.step(f.scan_h, relative(frames[i - 1].odom.pose, f.odom.pose) if i else None)
+    return time.perf_counter() - t0
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(
+        description=__doc__.splitlines()[0],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="\n".join(__doc__.splitlines()[2:]),
+    )
+    ap.add_argument("--world", default="office")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--duration", type=float, default=60.0, help="robot seconds (default 60)")
+    ap.add_argument("--repeat", type=int, default=1, help="runs per method; the fastest counts")
+    ap.add_argument("--wheels", action="store_true", help="also time pcslam wheels+landmarks")
+    args = ap.parse_args()
+
+    with tempfile.TemporaryDirectory(prefix="pcslam-throughput-") as tmp:
+        rec = _peers.record_run(args.world, args.seed, args.duration, Path(tmp))
+    n, secs = len(rec.frames), rec.robot_seconds
+    _peers.log(f"{args.world} seed {args.seed}: {n} scans, {secs:.0f} s of robot time")
+
+    scans = _peers.prepare_scans(rec.frames)  # KISS-ICP's input, built outside the timing
+    runs = {
+        "KISS-ICP alone (register_frame)": lambda: _peers.run_kiss_icp(rec, scans).wall_s,
+        "pcslam ICP adapter alone (IcpOdometry.step)": lambda: _pcslam_icp_alone(rec),
+        "pcslam fused (whole SLAM)": lambda: _peers.run_pcslam(rec, "fused").wall_s,
+    }
+    if args.wheels:
+        runs["pcslam wheels (whole SLAM)"] = lambda: _peers.run_pcslam(rec, "wheels").wall_s
+    wall = {}
+    for name, fn in runs.items():
+        times = []
+        for i in range(max(args.repeat, 1)):
+            times.append(fn())
+            _peers.log(f"{name}, run {i + 1}: {1e3 * times[-1] / n:.2f} ms/scan")
+        wall[name] = min(times)
+
+    kiss = wall["KISS-ICP alone (register_frame)"]
+    print(
+        f"{args.world}, seed {args.seed}, {secs:g} s ({n} scans at "
+        f"{n / secs:.0f} Hz), fastest of {max(args.repeat, 1)}. Commit {_peers.commit()}; "
+        f"{_peers.machine()}.\n"
+    )
+    print(HEADER)
+    print("|" + "---|" * (HEADER.count("|") - 1))
+    for name, w in wall.items():
+        print(f"| {name} | {1e3 * w / n:.2f} | {w / kiss:.2f} | {secs / w:.1f}× |")
+    fused = wall["pcslam fused (whole SLAM)"]
+    ok_rt = secs / fused >= 10.0
+    ok_ratio = fused / kiss <= 1.5
+    print(
+        f"\nTarget (issue 4): pcslam fused >= 10× real time: {secs / fused:.1f}× "
+        f"({'met' if ok_rt else 'not met'}); <= 1.5× KISS-ICP alone: {fused / kiss:.2f}× "
+        f"({'met' if ok_ratio else 'not met'})."
+    )
+
+
+if __name__ == "__main__":
+    main()
