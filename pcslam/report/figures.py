@@ -1,8 +1,17 @@
-"""Figures: matplotlib only, no screen needed (Agg backend)."""
+"""Figures of a run: matplotlib only, no screen needed (Agg backend).
+
+Each ``plot_*`` function takes plain arrays and returns a :class:`matplotlib.figure.Figure`;
+:func:`build_figures` makes every figure a :class:`~pcslam.slam.SlamResult` (and whatever
+else is at hand: the world, the occupancy grid, the mesh) allows. Figures without ground
+truth are made where they can be (the map, the occupancy grid, the scan weight, NIS).
+"""
 
 from __future__ import annotations
 
+import math
+from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -10,51 +19,260 @@ matplotlib.use("Agg")
 
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-from matplotlib.collections import LineCollection  # noqa: E402
+from matplotlib.collections import LineCollection, PatchCollection  # noqa: E402
+from matplotlib.patches import Ellipse, Polygon  # noqa: E402
 
+from pcslam.evaluation.consistency import chi2_band, nees  # noqa: E402
+from pcslam.geometry.se2 import wrap_angle  # noqa: E402
 from pcslam.io.atomic import atomic_path  # noqa: E402
+
+#: PNG metadata that makes identical figures byte-identical files (no software version).
+PNG_METADATA = {"Software": None}
+
+#: Titles of the figures :func:`build_figures` makes, by name (the report's captions).
+FIGURE_TITLES = {
+    "position_error": "Position error over time",
+    "error_bands": "Pose errors inside their ±3σ bands",
+    "nees": "NEES with its χ² band",
+    "scan_weight": "Weight of scan matching vs wheel odometry",
+    "nis": "NIS of the landmark updates",
+    "topdown": "Top-down map",
+    "occupancy": "Occupancy grid",
+    "mesh_error": "Mesh coloured by its distance to the world",
+}
+
+_PATH_COLORS = ("tab:green", "tab:red", "tab:purple", "tab:orange", "tab:cyan")
+
+
+# ---------------------------------------------------------------------- geometry helpers
+
+
+def covariance_ellipse(cov: np.ndarray, n_sigma: float = 3.0) -> tuple[float, float, float]:
+    """Axes of the ``n_sigma`` ellipse of a 2x2 covariance.
+
+    Parameters
+    ----------
+    cov : (2, 2) float, m²
+    n_sigma : float — Mahalanobis radius of the ellipse.
+
+    Returns
+    -------
+    width, height : float, m — full axis lengths; angle : float, degrees — of the width axis.
+    """
+    cov = 0.5 * (np.asarray(cov, dtype=float) + np.asarray(cov, dtype=float).T)
+    vals, vecs = np.linalg.eigh(cov)
+    vals = np.clip(vals, 0.0, None)
+    angle = math.degrees(math.atan2(vecs[1, 1], vecs[0, 1]))
+    return 2 * n_sigma * math.sqrt(vals[1]), 2 * n_sigma * math.sqrt(vals[0]), angle
+
+
+def line_band(
+    rho: float,
+    alpha: float,
+    cov: np.ndarray,
+    t0: float,
+    t1: float,
+    n_sigma: float = 3.0,
+    scale: float = 1.0,
+    n: int = 16,
+) -> np.ndarray:
+    """Polygon of a line landmark's ``n_sigma`` band between two positions along it.
+
+    A point at position ``t`` along the line (from its foot ``rho n``) is displaced across
+    the line by ``d rho - t d alpha`` when the line moves by ``(d rho, d alpha)``, so the
+    band's half-width there is ``n_sigma * sqrt([1, -t] cov [1, -t]ᵀ)`` — narrowest at the
+    line's foot, widening with distance from it.
+
+    Parameters
+    ----------
+    rho, alpha : float, m and rad — the line in Hessian normal form.
+    cov : (2, 2) float — covariance of ``(rho, alpha)``.
+    t0, t1 : float, m — ends of the stretch along the line.
+    scale : float — exaggeration of the half-width (1 = true size).
+    n : int — samples along the stretch.
+
+    Returns
+    -------
+    (2 n, 2) float, m — the polygon's corners.
+    """
+    nrm = np.array([math.cos(alpha), math.sin(alpha)])
+    dirn = np.array([-nrm[1], nrm[0]])
+    t = np.linspace(t0, t1, n)
+    j = np.column_stack([np.ones(n), -t])
+    var = np.einsum("ij,jk,ik->i", j, np.asarray(cov, dtype=float), j)
+    half = scale * n_sigma * np.sqrt(np.clip(var, 0.0, None))
+    centre = rho * nrm + t[:, None] * dirn
+    return np.vstack([centre + half[:, None] * nrm, (centre - half[:, None] * nrm)[::-1]])
+
+
+def _segment_landmark(seg: np.ndarray, lines: list[dict]) -> dict | None:
+    """The line landmark a drawn segment lies on (segments are built on their line)."""
+    mid = seg.mean(axis=0)
+    u = seg[1] - seg[0]
+    u = u / max(np.linalg.norm(u), 1e-12)
+    best, best_d = None, 0.05
+    for lm in lines:
+        a = lm["params"]["alpha"]
+        nrm = np.array([math.cos(a), math.sin(a)])
+        d = abs(mid @ nrm - lm["params"]["rho"]) + abs(u @ nrm)
+        if d < best_d:
+            best, best_d = lm, d
+    return best
+
+
+def _clip_line(rho: float, alpha: float, lo: np.ndarray, hi: np.ndarray):
+    """Positions ``(t0, t1)`` along a line where it crosses the box ``[lo, hi]``, or None."""
+    nrm = np.array([math.cos(alpha), math.sin(alpha)])
+    dirn = np.array([-nrm[1], nrm[0]])
+    foot = rho * nrm
+    t0, t1 = -np.inf, np.inf
+    for k in range(2):
+        if abs(dirn[k]) < 1e-12:
+            if not lo[k] <= foot[k] <= hi[k]:
+                return None
+            continue
+        a, b = (lo[k] - foot[k]) / dirn[k], (hi[k] - foot[k]) / dirn[k]
+        t0, t1 = max(t0, min(a, b)), min(t1, max(a, b))
+    return (t0, t1) if t1 > t0 else None
+
+
+def auto_sigma_scale(sizes: np.ndarray, span: float, visible: float = 0.004) -> float:
+    """Power-of-ten exaggeration that makes typical uncertainty drawings visible.
+
+    Parameters
+    ----------
+    sizes : (n,) float, m — typical ``n_sigma`` half-widths of what is drawn.
+    span : float, m — extent of the map.
+    visible : float — the median size should reach this share of ``span``.
+
+    Returns
+    -------
+    float — 1, 10 or 100 (never more: beyond that the picture would mislead).
+    """
+    sizes = np.asarray(sizes, dtype=float)
+    sizes = sizes[np.isfinite(sizes) & (sizes > 0)]
+    if not len(sizes) or span <= 0:
+        return 1.0
+    need = visible * span / float(np.median(sizes))
+    if need <= 1.0:
+        return 1.0
+    return float(min(100.0, 10.0 ** math.ceil(math.log10(need))))
+
+
+def _sigma_label(n_sigma: float, scale: float) -> str:
+    return f"{n_sigma:g}σ" + (f" (×{scale:g})" if scale != 1 else "")
+
+
+# ---------------------------------------------------------------------- the map
 
 
 def plot_topdown(
-    world,
+    world=None,
     *,
     height: float = 0.3,
     paths: dict[str, np.ndarray] | None = None,
     landmark_lines: np.ndarray | None = None,
     landmark_points: np.ndarray | None = None,
     title: str | None = None,
+    landmarks: list[dict[str, Any]] | None = None,
+    n_sigma: float = 3.0,
+    sigma_scale: float = 1.0,
+    pose_ellipses: tuple[np.ndarray, np.ndarray] | None = None,
+    pose_sigma_scale: float | None = None,
 ):
-    """Top-down picture of a world: its walls and obstacles cut at ``height``, the route,
-    the start pose, and any paths.
+    """Top-down picture: the world's walls and obstacles cut at ``height``, its route and
+    start pose, any paths, and the estimated landmark map with its uncertainty.
 
     Parameters
     ----------
-    world : World
+    world : World or None — without it only the estimates are drawn.
     height : float, m — cut height above the floor (the horizontal laser's).
     paths : mapping label -> (k, 2+) float, m — trajectories to draw (x, y columns).
     landmark_lines : (l, 2, 2) float, m — estimated wall segments to overlay.
     landmark_points : (p, 2) float, m — estimated point landmarks.
+    landmarks : list of dict or None — the landmark map (``SlamResult.landmarks``: type,
+        params, covariance). Given, each line gets its ``n_sigma`` band (along the
+        segments of ``landmark_lines`` that lie on it, or across the whole picture when
+        no segments are given) and each point its ``n_sigma`` ellipse.
+    n_sigma : float — size of the bands and ellipses.
+    sigma_scale : float — exaggeration of the bands and ellipses (the legend says so).
+    pose_ellipses : ((m, 3), (m, 3, 3)) or None — poses and their covariances whose
+        position ellipses to draw.
+    pose_sigma_scale : float or None — exaggeration of the pose ellipses; default
+        ``sigma_scale``.
 
     Returns
     -------
     matplotlib.figure.Figure
     """
-    segs = world.section(world.floor_z + height)
-    lo, hi = world.bounds[0, :2], world.bounds[1, :2]
+    drawn: list[np.ndarray] = []
+    for p in (paths or {}).values():
+        drawn.append(np.asarray(p, dtype=float)[:, :2])
+    if landmark_lines is not None and len(landmark_lines):
+        drawn.append(np.asarray(landmark_lines, dtype=float).reshape(-1, 2))
+    if landmark_points is not None and len(landmark_points):
+        drawn.append(np.asarray(landmark_points, dtype=float).reshape(-1, 2))
+    if world is not None:
+        lo, hi = world.bounds[0, :2].astype(float), world.bounds[1, :2].astype(float)
+    elif drawn:
+        allp = np.vstack(drawn)
+        allp = allp[np.all(np.isfinite(allp), axis=1)]
+        lo, hi = (allp.min(axis=0), allp.max(axis=0)) if len(allp) else (np.zeros(2), np.ones(2))
+        lo, hi = lo - 0.5, hi + 0.5
+    else:
+        lo, hi = np.zeros(2), np.ones(2)
     span = np.maximum(hi - lo, 1.0)
     width = 10.0
     fig, ax = plt.subplots(figsize=(width, max(3.0, min(14.0, width * span[1] / span[0]))))
-    ax.add_collection(LineCollection(segs, colors="0.15", linewidths=1.0, label="walls"))
-    if len(world.pillars):
-        for x, y, r in world.pillars:
-            ax.add_patch(plt.Circle((x, y), r, fill=False, color="tab:brown", lw=1.0))
-    route = np.vstack([world.start[None, :2], world.route])
-    ax.plot(route[:, 0], route[:, 1], "--", color="tab:blue", lw=1.0, label="route")
-    ax.plot(world.route[:, 0], world.route[:, 1], ".", color="tab:blue", ms=5)
-    colors = iter(["tab:green", "tab:red", "tab:purple", "tab:orange", "tab:cyan"])
+    if world is not None:
+        segs = world.section(world.floor_z + height)
+        ax.add_collection(LineCollection(segs, colors="0.15", linewidths=1.0, label="walls"))
+        if len(world.pillars):
+            for x, y, r in world.pillars:
+                ax.add_patch(plt.Circle((x, y), r, fill=False, color="tab:brown", lw=1.0))
+        route = np.vstack([world.start[None, :2], world.route])
+        ax.plot(route[:, 0], route[:, 1], "--", color="tab:blue", lw=1.0, label="route")
+        ax.plot(world.route[:, 0], world.route[:, 1], ".", color="tab:blue", ms=5)
+    colors = iter(_PATH_COLORS * 4)
     for label, p in (paths or {}).items():
         p = np.asarray(p)
         ax.plot(p[:, 0], p[:, 1], "-", lw=1.2, color=next(colors), label=label)
+    slabel = _sigma_label(n_sigma, sigma_scale)
+    lm_lines = [lm for lm in landmarks or [] if lm["type"] == "line"]
+    lm_points = [lm for lm in landmarks or [] if lm["type"] == "point"]
+    bands = []
+    if lm_lines and landmark_lines is not None and len(landmark_lines):
+        for seg in np.asarray(landmark_lines, dtype=float):
+            lm = _segment_landmark(seg, lm_lines)
+            if lm is None:
+                continue
+            rho, alpha = lm["params"]["rho"], lm["params"]["alpha"]
+            dirn = np.array([-math.sin(alpha), math.cos(alpha)])
+            t = seg @ dirn
+            bands.append(
+                line_band(rho, alpha, lm["covariance"], t.min(), t.max(), n_sigma, sigma_scale)
+            )
+    elif lm_lines:
+        for lm in lm_lines:
+            rho, alpha = lm["params"]["rho"], lm["params"]["alpha"]
+            ts = _clip_line(rho, alpha, lo, hi)
+            if ts is None:
+                continue
+            band = line_band(rho, alpha, lm["covariance"], *ts, n_sigma, sigma_scale)
+            bands.append(band)
+            k = len(band) // 2
+            mid = 0.5 * (band[:k] + band[::-1][:k])
+            ax.plot(mid[:, 0], mid[:, 1], "-", color="tab:orange", lw=0.8, alpha=0.7)
+    if bands:
+        ax.add_collection(
+            PatchCollection(
+                [Polygon(b, closed=True) for b in bands],
+                facecolor="tab:orange",
+                edgecolor="none",
+                alpha=0.35,
+                label=f"line {slabel} band",
+            )
+        )
     if landmark_lines is not None and len(landmark_lines):
         ax.add_collection(
             LineCollection(
@@ -65,6 +283,8 @@ def plot_topdown(
                 label="line landmarks",
             )
         )
+    if landmark_points is None and lm_points:
+        landmark_points = np.array([[lm["params"]["x"], lm["params"]["y"]] for lm in lm_points])
     if landmark_points is not None and len(landmark_points):
         ax.plot(
             landmark_points[:, 0],
@@ -75,33 +295,693 @@ def plot_topdown(
             mew=2,
             label="point landmarks",
         )
-    x, y, th = world.start
-    ax.annotate(
-        "",
-        xy=(x + 0.8 * np.cos(th), y + 0.8 * np.sin(th)),
-        xytext=(x, y),
-        arrowprops={"arrowstyle": "->", "color": "tab:red", "lw": 2},
-    )
-    ax.plot([x], [y], "o", color="tab:red", ms=6, label="start")
+    ellipses = []
+    for lm in lm_points:
+        w, h, ang = covariance_ellipse(np.asarray(lm["covariance"])[:2, :2], n_sigma)
+        xy = (lm["params"]["x"], lm["params"]["y"])
+        ellipses.append(Ellipse(xy, sigma_scale * w, sigma_scale * h, angle=ang))
+    if ellipses:
+        ax.add_collection(
+            PatchCollection(
+                ellipses,
+                facecolor="none",
+                edgecolor="tab:orange",
+                linewidth=1.2,
+                label=f"point {slabel} ellipse",
+            )
+        )
+    if pose_ellipses is not None and len(pose_ellipses[0]):
+        ps, cs = (np.asarray(a, dtype=float) for a in pose_ellipses)
+        pscale = sigma_scale if pose_sigma_scale is None else pose_sigma_scale
+        pe = []
+        for p, c in zip(ps, cs, strict=True):
+            w, h, ang = covariance_ellipse(c[:2, :2], n_sigma)
+            pe.append(Ellipse(tuple(p[:2]), pscale * w, pscale * h, angle=ang))
+        ax.add_collection(
+            PatchCollection(
+                pe,
+                facecolor="none",
+                edgecolor="tab:purple",
+                linewidth=0.8,
+                alpha=0.8,
+                label=f"pose {_sigma_label(n_sigma, pscale)} ellipse",
+            )
+        )
+    if world is not None:
+        x, y, th = world.start
+        ax.annotate(
+            "",
+            xy=(x + 0.8 * np.cos(th), y + 0.8 * np.sin(th)),
+            xytext=(x, y),
+            arrowprops={"arrowstyle": "->", "color": "tab:red", "lw": 2},
+        )
+        ax.plot([x], [y], "o", color="tab:red", ms=6, label="start")
     ax.set_aspect("equal")
     pad = 0.03 * span
     ax.set_xlim(lo[0] - pad[0], hi[0] + pad[0])
     ax.set_ylim(lo[1] - pad[1], hi[1] + pad[1])
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
-    ax.set_title(
-        title or f"{world.name}: top view at {height:g} m, route {world.route_length():.0f} m"
-    )
+    if title is None:
+        title = (
+            f"{world.name}: top view at {height:g} m, route {world.route_length():.0f} m"
+            if world is not None
+            else "estimated map, top view"
+        )
+    ax.set_title(title)
     ax.legend(loc="upper right", fontsize=8, framealpha=0.8)
     ax.grid(True, lw=0.3, alpha=0.5)
     fig.tight_layout()
     return fig
 
 
+# ---------------------------------------------------------------------- trajectories
+
+
+def _time(stamps: np.ndarray) -> np.ndarray:
+    stamps = np.asarray(stamps, dtype=float)
+    return stamps - stamps[0] if len(stamps) else stamps
+
+
+def position_errors(truth: np.ndarray, estimate: np.ndarray) -> np.ndarray:
+    """Position error per step, ``(k,)`` m, of ``(k, 2+)`` poses against ``(k, 2+)`` truth."""
+    d = np.asarray(estimate, dtype=float)[:, :2] - np.asarray(truth, dtype=float)[:, :2]
+    return np.hypot(d[:, 0], d[:, 1])
+
+
+def plot_position_error(stamps: np.ndarray, truth: np.ndarray, estimates: Mapping[str, np.ndarray]):
+    """Position error over time of several estimates of the same path.
+
+    Parameters
+    ----------
+    stamps : (k,) float, s
+    truth : (k, 2+) float, m — true poses at ``stamps``.
+    estimates : mapping label -> (k, 2+) float, m — e.g. EKF-SLAM, dead reckoning, scan
+        matching, each at ``stamps``.
+
+    Returns
+    -------
+    matplotlib.figure.Figure — one line per estimate, labelled with its RMSE.
+    """
+    t = _time(stamps)
+    fig, ax = plt.subplots(figsize=(10, 4))
+    colors = iter(_PATH_COLORS[1:] + _PATH_COLORS[:1])
+    for label, est in estimates.items():
+        e = position_errors(truth, est)
+        rmse = float(np.sqrt(np.mean(e**2))) if len(e) else float("nan")
+        ax.plot(t, e, lw=1.0, color=next(colors), label=f"{label} (RMSE {rmse:.3f} m)")
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("position error [m]")
+    ax.set_title(FIGURE_TITLES["position_error"])
+    ax.set_ylim(bottom=0)
+    ax.legend(loc="upper left", fontsize=8)
+    ax.grid(True, lw=0.3, alpha=0.5)
+    fig.tight_layout()
+    return fig
+
+
+def pose_errors(truth: np.ndarray, poses: np.ndarray) -> np.ndarray:
+    """Per-axis error ``poses - truth``, ``(k, 3)`` (m, m, rad), the heading wrapped."""
+    e = np.asarray(poses, dtype=float)[:, :3] - np.asarray(truth, dtype=float)[:, :3]
+    e[:, 2] = wrap_angle(e[:, 2])
+    return e
+
+
+def plot_error_bands(
+    stamps: np.ndarray,
+    truth: np.ndarray,
+    poses: np.ndarray,
+    covs: np.ndarray,
+    *,
+    n_sigma: float = 3.0,
+):
+    """x, y and θ errors of the estimate inside their ``±n_sigma`` bands.
+
+    Parameters
+    ----------
+    stamps : (k,) float, s
+    truth, poses : (k, 3) float — true and estimated poses (m, m, rad).
+    covs : (k, 3, 3) float — the estimate's covariances.
+    n_sigma : float
+
+    Returns
+    -------
+    matplotlib.figure.Figure — three axes (x [m], y [m], θ [deg]); on each the line
+    labelled ``"error"`` is ``poses - truth`` (θ wrapped, in degrees) and the shaded band
+    is ``±n_sigma`` standard deviations from ``covs``.
+    """
+    t = _time(stamps)
+    e = pose_errors(truth, poses)
+    sd = np.sqrt(np.clip(np.diagonal(np.asarray(covs, dtype=float), axis1=1, axis2=2), 0, None))
+    fig, axes = plt.subplots(3, 1, figsize=(10, 7), sharex=True)
+    names = (("x", "m", 1.0), ("y", "m", 1.0), ("θ", "deg", 180.0 / math.pi))
+    for i, (ax, (name, unit, f)) in enumerate(zip(axes, names, strict=True)):
+        b = n_sigma * sd[:, i] * f
+        ax.fill_between(t, -b, b, color="tab:blue", alpha=0.2, lw=0, label=f"±{n_sigma:g}σ")
+        ax.plot(t, e[:, i] * f, color="tab:purple", lw=0.9, label="error")
+        inside = float(np.mean(np.abs(e[:, i] * f) <= b)) if len(b) else float("nan")
+        ax.set_ylabel(f"{name} error [{unit}]")
+        ax.text(
+            0.01,
+            0.95,
+            f"{100 * inside:.1f} % inside",
+            transform=ax.transAxes,
+            va="top",
+            fontsize=8,
+        )
+        ax.grid(True, lw=0.3, alpha=0.5)
+    axes[0].legend(loc="upper right", fontsize=8)
+    axes[0].set_title(FIGURE_TITLES["error_bands"].replace("3", f"{n_sigma:g}"))
+    axes[-1].set_xlabel("time [s]")
+    fig.tight_layout()
+    return fig
+
+
+def plot_nees(
+    stamps: np.ndarray,
+    values: np.ndarray,
+    *,
+    dof: int = 3,
+    confidence: float = 0.95,
+):
+    """NEES over time with the ``confidence`` χ² band of a single run.
+
+    Parameters
+    ----------
+    stamps : (k,) float, s
+    values : (k,) float — NEES per step (:func:`pcslam.evaluation.nees`).
+    dof : int — degrees of freedom of the error (3 for a planar pose).
+    confidence : float — two-sided probability of the band.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    t = _time(stamps)
+    values = np.asarray(values, dtype=float)
+    lo, hi = chi2_band(dof, 1, confidence)
+    ok = np.isfinite(values)
+    inside = float(np.mean((values[ok] >= lo) & (values[ok] <= hi))) if ok.any() else float("nan")
+    fig, ax = plt.subplots(figsize=(10, 4))
+    ax.axhspan(lo, hi, color="tab:green", alpha=0.15, lw=0, label=f"{100 * confidence:g} % band")
+    ax.axhline(dof, color="tab:green", lw=0.8, ls="--", label=f"expected ({dof})")
+    ax.plot(t, np.clip(values, 1e-3, None), color="tab:purple", lw=0.8, label="NEES")
+    ax.set_yscale("log")
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel(f"NEES ({dof} dof)")
+    ax.set_title(
+        f"{FIGURE_TITLES['nees']}: {100 * inside:.1f} % of steps inside, "
+        f"mean {np.nanmean(values):.2f}"
+    )
+    ax.legend(loc="upper right", fontsize=8)
+    ax.grid(True, lw=0.3, alpha=0.5)
+    fig.tight_layout()
+    return fig
+
+
+def plot_nis(
+    values: np.ndarray,
+    *,
+    dof: int = 2,
+    confidence: float = 0.95,
+    times: np.ndarray | None = None,
+):
+    """NIS of the landmark updates: histogram against the χ² density, and over time.
+
+    Parameters
+    ----------
+    values : (m,) float — NIS of each update (``log['innovations'][:, 4]``).
+    dof : int — the innovation's dimension (2 for lines and points).
+    confidence : float — two-sided probability of the band.
+    times : (m,) float, s or None — when each update happened; given, a second panel
+        shows the NIS over time with the band.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    from scipy.stats import chi2
+
+    values = np.asarray(values, dtype=float)
+    values = values[np.isfinite(values)]
+    lo, hi = chi2_band(dof, 1, confidence)
+    ncols = 2 if times is not None else 1
+    fig, axes = plt.subplots(1, ncols, figsize=(10 if ncols == 2 else 6, 4), squeeze=False)
+    ax = axes[0, 0]
+    top = max(float(chi2.ppf(0.999, dof)), float(np.quantile(values, 0.99)) if len(values) else 1)
+    bins = np.linspace(0.0, top, 50)
+    inside = float(np.mean((values >= lo) & (values <= hi))) if len(values) else float("nan")
+    ax.hist(np.clip(values, 0, top), bins=bins, density=True, color="tab:purple", alpha=0.6)
+    x = np.linspace(1e-3, top, 200)
+    ax.plot(x, chi2.pdf(x, dof), color="tab:green", lw=1.5, label=f"χ²({dof}) density")
+    ax.axvline(hi, color="tab:green", ls="--", lw=0.8, label=f"{100 * confidence:g} % band")
+    ax.axvline(lo, color="tab:green", ls="--", lw=0.8)
+    ax.set_xlabel(f"NIS ({dof} dof)")
+    ax.set_ylabel("density")
+    ax.set_title(f"{len(values)} updates, mean {np.mean(values) if len(values) else np.nan:.2f}")
+    ax.legend(fontsize=8)
+    if times is not None:
+        ax = axes[0, 1]
+        times = np.asarray(times, dtype=float)
+        ax.axhspan(lo, hi, color="tab:green", alpha=0.15, lw=0)
+        ax.plot(times, np.asarray(values, dtype=float), ".", ms=1.5, color="tab:purple")
+        ax.set_yscale("log")
+        ax.set_xlabel("time [s]")
+        ax.set_ylabel("NIS")
+        ax.set_title(f"{100 * inside:.1f} % inside the band")
+        ax.grid(True, lw=0.3, alpha=0.5)
+    fig.suptitle(FIGURE_TITLES["nis"])
+    fig.tight_layout()
+    return fig
+
+
+def plot_scan_weight(stamps: np.ndarray, weight: np.ndarray):
+    """Weight of scan matching against wheel odometry in the fused motion input, per axis.
+
+    Parameters
+    ----------
+    stamps : (k,) float, s
+    weight : (k, 3) float in [0, 1] — the scan's share of the fused increment per axis
+        (x, y, θ; ``log['scan_weight']``); the wheels' share is ``1 - weight``.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    t = _time(stamps)
+    w = np.asarray(weight, dtype=float).reshape(len(t), -1)
+    fig, axes = plt.subplots(w.shape[1], 1, figsize=(10, 6), sharex=True, squeeze=False)
+    names = ("x", "y", "θ")
+    for i, ax in enumerate(axes[:, 0]):
+        ax.fill_between(t, 0, w[:, i], color="tab:cyan", alpha=0.5, lw=0, step="post")
+        ax.fill_between(t, w[:, i], 1, color="tab:red", alpha=0.25, lw=0, step="post")
+        ax.plot(t, w[:, i], color="tab:blue", lw=0.6, drawstyle="steps-post")
+        ax.set_ylim(0, 1)
+        ax.set_ylabel(f"{names[i] if i < 3 else i}: scan share")
+        ax.text(
+            0.01, 0.9, f"mean {np.mean(w[:, i]):.2f}", transform=ax.transAxes, fontsize=8, va="top"
+        )
+    axes[0, 0].set_title(f"{FIGURE_TITLES['scan_weight']} (blue: scan, red: wheels)")
+    axes[-1, 0].set_xlabel("time [s]")
+    fig.tight_layout()
+    return fig
+
+
+# ---------------------------------------------------------------------- maps
+
+
+def plot_occupancy(
+    probability: np.ndarray,
+    resolution: float,
+    origin,
+    *,
+    paths: dict[str, np.ndarray] | None = None,
+    title: str | None = None,
+):
+    """An occupancy grid: occupied black, free white, unknown grey.
+
+    Parameters
+    ----------
+    probability : (h, w) float in [0, 1] — occupancy probability; NaN or negative means
+        unknown. Cell ``[i, j]`` covers ``x = origin_x + [j, j+1] * resolution``,
+        ``y = origin_y + [i, i+1] * resolution`` (row 0 at the bottom, as ROS map_server's
+        origin is the lower-left corner).
+    resolution : float, m per cell.
+    origin : (2,) or (3,) float — world position of the grid's lower-left corner (a yaw,
+        if given, must be 0).
+    paths : mapping label -> (k, 2+) float, m — trajectories to overlay.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    p = np.array(probability, dtype=float)
+    p[~np.isfinite(p) | (p < 0)] = 0.5
+    ox, oy = float(origin[0]), float(origin[1])
+    h, w = p.shape
+    extent = (ox, ox + w * resolution, oy, oy + h * resolution)
+    span = max(extent[1] - extent[0], 1e-6), max(extent[3] - extent[2], 1e-6)
+    fig, ax = plt.subplots(figsize=(10, max(3.0, min(14.0, 10 * span[1] / span[0]))))
+    im = ax.imshow(
+        p,
+        origin="lower",
+        extent=extent,
+        cmap="gray_r",
+        vmin=0.0,
+        vmax=1.0,
+        interpolation="nearest",
+    )
+    colors = iter(_PATH_COLORS * 4)
+    for label, path in (paths or {}).items():
+        path = np.asarray(path, dtype=float)
+        ax.plot(path[:, 0], path[:, 1], "-", lw=1.0, color=next(colors), label=label)
+    if paths:
+        ax.legend(loc="upper right", fontsize=8, framealpha=0.8)
+    fig.colorbar(im, ax=ax, shrink=0.7, label="occupancy probability")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title(title or f"{FIGURE_TITLES['occupancy']} ({w}×{h} cells of {resolution:g} m)")
+    fig.tight_layout()
+    return fig
+
+
+def decimate_mesh(
+    vertices: np.ndarray,
+    triangles: np.ndarray,
+    values: np.ndarray,
+    max_triangles: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Vertex-clustering decimation to at most ``max_triangles`` triangles (for drawing).
+
+    Vertices are merged per cubic cell (the mean position and mean value of each cell's
+    vertices); triangles that collapse are dropped and duplicates removed. The cell size
+    starts where a surface of the mesh's area would have about ``max_triangles`` triangles
+    and grows until the budget is met. Deterministic.
+
+    Parameters
+    ----------
+    vertices : (v, 3) float, m;  triangles : (t, 3) int;  values : (v,) float.
+    max_triangles : int
+
+    Returns
+    -------
+    vertices (v', 3), triangles (t', 3), values (v',) — unchanged if already small enough.
+    """
+    v = np.asarray(vertices, dtype=float)
+    f = np.asarray(triangles, dtype=np.int64)
+    val = np.asarray(values, dtype=float)
+    if len(f) <= max_triangles:
+        return v, f, val
+    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    area = 0.5 * float(np.linalg.norm(np.cross(b - a, c - a), axis=1).sum())
+    cell = max(math.sqrt(2.0 * area / max_triangles), 1e-9)
+    lo = v.min(axis=0)
+    for _ in range(30):
+        keys = np.floor((v - lo) / cell).astype(np.int64)
+        _, inv = np.unique(keys, axis=0, return_inverse=True)
+        inv = inv.ravel()
+        n = int(inv.max()) + 1
+        cnt = np.bincount(inv, minlength=n).astype(float)
+        nv = np.column_stack([np.bincount(inv, v[:, k], minlength=n) for k in range(3)])
+        nv /= cnt[:, None]
+        nval = np.bincount(inv, np.nan_to_num(val), minlength=n) / cnt
+        nf = inv[f]
+        keep = (nf[:, 0] != nf[:, 1]) & (nf[:, 1] != nf[:, 2]) & (nf[:, 0] != nf[:, 2])
+        nf = nf[keep]
+        _, first = np.unique(np.sort(nf, axis=1), axis=0, return_index=True)
+        nf = nf[np.sort(first)]
+        if len(nf) <= max_triangles:
+            return nv, nf, nval
+        cell *= 1.25
+    return nv, nf, nval
+
+
+def plot_mesh_error(
+    vertices: np.ndarray,
+    triangles: np.ndarray,
+    errors: np.ndarray,
+    *,
+    max_triangles: int = 40_000,
+    z_clip: float | None = None,
+    vmax: float | None = None,
+    elev: float = 55.0,
+    azim: float = -60.0,
+    title: str | None = None,
+):
+    """A rendered view of a mesh coloured by per-vertex error, with a colour bar in cm.
+
+    Parameters
+    ----------
+    vertices : (v, 3) float, m;  triangles : (t, 3) int.
+    errors : (v,) float, m — e.g. each vertex's distance to the world mesh.
+    max_triangles : int — drawing budget; larger meshes are decimated by vertex
+        clustering (:func:`decimate_mesh`) — matplotlib's 3D drawing is slow beyond it.
+    z_clip : float or None, m — drop triangles entirely above this height (a ceiling
+        hides an interior from above).
+    vmax : float or None, m — top of the colour scale; default the 95th percentile.
+    elev, azim : float, degrees — the view direction.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    from matplotlib import colors as mcolors
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    v = np.asarray(vertices, dtype=float)
+    f = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
+    err = np.asarray(errors, dtype=float).ravel()
+    if err.shape[0] != v.shape[0]:
+        raise ValueError(f"errors has {err.shape[0]} values for {v.shape[0]} vertices")
+    n_in = len(f)
+    if z_clip is not None:
+        f = f[~np.all(v[f, 2] > z_clip, axis=1)]
+    used = np.unique(f)
+    remap = np.full(len(v), -1, dtype=np.int64)
+    remap[used] = np.arange(len(used))
+    v, err, f = v[used], err[used], remap[f]
+    v, f, err = decimate_mesh(v, f, err, max_triangles)
+    finite = err[np.isfinite(err)]
+    if vmax is None:
+        vmax = float(np.quantile(finite, 0.95)) if len(finite) else 1.0
+    vmax = max(vmax, 1e-6)
+    norm = mcolors.Normalize(vmin=0.0, vmax=100.0 * vmax)
+    cmap = plt.get_cmap("viridis")
+    face_err = np.nanmean(err[f], axis=1) if len(f) else np.zeros(0)
+    fig = plt.figure(figsize=(10, 7))
+    ax = fig.add_subplot(projection="3d")
+    if len(f):
+        coll = Poly3DCollection(
+            v[f], facecolors=cmap(norm(100.0 * face_err)), edgecolors="none", linewidths=0
+        )
+        ax.add_collection3d(coll)
+        lo, hi = v.min(axis=0), v.max(axis=0)
+        ax.set_xlim(lo[0], hi[0])
+        ax.set_ylim(lo[1], hi[1])
+        ax.set_zlim(lo[2], hi[2])
+        ax.set_box_aspect(np.maximum(hi - lo, 1e-3))
+    ax.view_init(elev=elev, azim=azim)
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_zlabel("z [m]")
+    sm = plt.cm.ScalarMappable(norm=norm, cmap=cmap)
+    fig.colorbar(sm, ax=ax, shrink=0.6, extend="max", label="error [cm]")
+    stats = (
+        f"mean {100 * np.mean(finite):.1f} cm, median {100 * np.median(finite):.1f} cm"
+        if len(finite)
+        else "no finite errors"
+    )
+    ax.set_title(
+        title
+        or f"{FIGURE_TITLES['mesh_error']}: {stats} ({n_in} triangles, {len(f)} drawn"
+        + (f", above z = {z_clip:.2f} m cut away)" if z_clip is not None else ")")
+    )
+    fig.tight_layout()
+    return fig
+
+
+def vertex_errors(vertices: np.ndarray, world_mesh) -> np.ndarray:
+    """Distance of each vertex to a reference mesh, ``(v,)`` m (Open3D ray-casting scene).
+
+    Parameters
+    ----------
+    vertices : (v, 3) float, m
+    world_mesh : trimesh.Trimesh (or anything with ``vertices`` and ``faces``).
+    """
+    from pcslam._open3d import open3d
+
+    o3d = open3d()
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(
+        o3d.core.Tensor(np.asarray(world_mesh.vertices, dtype=np.float32)),
+        o3d.core.Tensor(np.asarray(world_mesh.faces, dtype=np.uint32)),
+    )
+    q = o3d.core.Tensor(np.asarray(vertices, dtype=np.float32))
+    return scene.compute_distance(q).numpy().astype(float)
+
+
+# ---------------------------------------------------------------------- a run's figures
+
+
+def _get(obj, *names):
+    """First present attribute or key of ``obj`` among ``names`` (None if none)."""
+    for name in names:
+        if isinstance(obj, Mapping) and name in obj:
+            return obj[name]
+        if hasattr(obj, name):
+            return getattr(obj, name)
+    return None
+
+
+def _unpack_occupancy(occ) -> tuple[np.ndarray, float, np.ndarray]:
+    if isinstance(occ, tuple | list):
+        prob, res, origin = occ
+    else:
+        prob = _get(occ, "probability", "prob", "probabilities")
+        res = _get(occ, "resolution")
+        origin = _get(occ, "origin")
+        if prob is None or res is None or origin is None:
+            raise ValueError(
+                "occupancy must be (probability, resolution, origin) or have those attributes/keys"
+            )
+    return np.asarray(prob, dtype=float), float(res), np.asarray(origin, dtype=float)
+
+
+def _unpack_mesh(mesh):
+    if isinstance(mesh, tuple | list):
+        v, f, *rest = mesh
+        err = rest[0] if rest else None
+    else:
+        v = _get(mesh, "vertices")
+        f = _get(mesh, "triangles", "faces")
+        err = _get(mesh, "errors", "vertex_errors", "error")
+        if v is None or f is None:
+            raise ValueError("mesh must be (vertices, triangles[, errors]) or have those")
+    return np.asarray(v, dtype=float), np.asarray(f, dtype=np.int64), err
+
+
+def build_figures(
+    slam,
+    *,
+    world=None,
+    occupancy=None,
+    mesh=None,
+    extrinsics: dict[str, np.ndarray] | None = None,
+    cfg=None,
+    scan_matching: np.ndarray | None = None,
+    height: float | None = None,
+    n_sigma: float = 3.0,
+    sigma_scale: float | None = None,
+    mesh_max_triangles: int = 40_000,
+) -> dict[str, Any]:
+    """Every figure the inputs allow, by name (see :data:`FIGURE_TITLES`).
+
+    Parameters
+    ----------
+    slam : SlamResult
+    world : World or None — draws the true walls on the map; scores the mesh when the
+        mesh comes without errors.
+    occupancy : ``(probability (h, w), resolution m, origin (2|3,))`` or an object / dict
+        with those fields, or None.
+    mesh : ``(vertices (v, 3), triangles (t, 3)[, errors (v,) m])`` or an object / dict
+        with ``vertices``, ``triangles`` (or ``faces``) and ``errors``, or None. Without
+        errors and without a world the mesh is not drawn.
+    extrinsics : sensor frame -> (4, 4) base_T_sensor — places the sightings that give
+        each wall's drawn extent (the horizontal laser is taken at the base without it).
+    cfg : PcslamConfig or None — the run's config (laser frame names and height).
+    scan_matching : (k, 3) float or None — an ICP-only path at ``slam.stamps``.
+    height : float or None, m — section height for the true walls; default the
+        horizontal laser's mounting height.
+    n_sigma : float — size of the bands and ellipses.
+    sigma_scale : float or None — exaggeration of the map's uncertainty drawings;
+        default :func:`auto_sigma_scale` (1, 10 or 100, stated in the legend).
+    mesh_max_triangles : int — drawing budget of the mesh view.
+
+    Returns
+    -------
+    dict name -> Figure: ``position_error``, ``error_bands`` and ``nees`` when the result
+    has ground truth; ``scan_weight`` when scan matching fed the motion input; ``nis``
+    when there were updates; ``topdown`` always; ``occupancy`` and ``mesh_error`` when
+    given. The caller closes them (:func:`pcslam.report.write_report` does).
+    """
+    from pcslam.config import PcslamConfig
+    from pcslam.slam import landmark_geometry
+
+    cfg = cfg if cfg is not None else PcslamConfig()
+    if height is None:
+        height = float(cfg.lasers.horizontal.xyz[2])
+    figs: dict[str, Any] = {}
+    try:
+        stamps = np.asarray(slam.stamps, dtype=float)
+        truth = slam.truth
+        if truth is not None:
+            est = {"EKF-SLAM": slam.poses, "dead reckoning": slam.odometry}
+            if scan_matching is not None:
+                est["scan matching"] = scan_matching
+            figs["position_error"] = plot_position_error(stamps, truth, est)
+            figs["error_bands"] = plot_error_bands(
+                stamps, truth, slam.poses, slam.covs, n_sigma=n_sigma
+            )
+            figs["nees"] = plot_nees(stamps, nees(truth, slam.poses, slam.covs))
+        weight = np.asarray(slam.log.get("scan_weight", np.zeros((0, 3))), dtype=float)
+        if weight.size and len(weight) == len(stamps) and np.any(weight != 0):
+            figs["scan_weight"] = plot_scan_weight(stamps, weight)
+        inn = np.asarray(slam.log.get("innovations", np.zeros((0, 5))), dtype=float)
+        if len(inn):
+            frames = inn[:, 0].astype(int)
+            figs["nis"] = plot_nis(inn[:, 4], dof=2, times=_time(stamps)[frames])
+
+        segs, pts = landmark_geometry(slam, extrinsics or {}, cfg)
+        paths = {}
+        if truth is not None:
+            paths["ground truth"] = truth
+        paths["wheel odometry"] = slam.odometry
+        paths["EKF-SLAM"] = slam.poses
+        if scan_matching is not None:
+            paths["scan matching"] = scan_matching
+        every = max(1, len(stamps) // 25)
+        pick = np.arange(0, len(stamps), every)
+        if world is not None:
+            span = float(np.max(world.bounds[1, :2] - world.bounds[0, :2]))
+        else:
+            xy = np.asarray(slam.poses, dtype=float)[:, :2]
+            span = float(np.max(np.ptp(xy, axis=0))) if len(xy) else 1.0
+        covs = np.asarray(slam.covs, dtype=float)[pick]
+        pose_scale = sigma_scale
+        if sigma_scale is None:
+            sizes = [
+                n_sigma * math.sqrt(max(float(np.asarray(lm["covariance"])[0, 0]), 0.0))
+                for lm in slam.landmarks
+            ]
+            sigma_scale = auto_sigma_scale(np.array(sizes), span)
+            pose_scale = auto_sigma_scale(
+                n_sigma * np.sqrt(np.clip(covs[:, [0, 1], [0, 1]].max(axis=1), 0, None)), span
+            )
+        figs["topdown"] = plot_topdown(
+            world,
+            height=height,
+            paths=paths,
+            landmark_lines=segs,
+            landmark_points=pts,
+            landmarks=slam.landmarks,
+            n_sigma=n_sigma,
+            sigma_scale=sigma_scale,
+            pose_ellipses=(np.asarray(slam.poses)[pick], covs),
+            pose_sigma_scale=pose_scale,
+        )
+        if occupancy is not None:
+            prob, res, origin = _unpack_occupancy(occupancy)
+            figs["occupancy"] = plot_occupancy(prob, res, origin, paths={"EKF-SLAM": slam.poses})
+        if mesh is not None:
+            v, f, err = _unpack_mesh(mesh)
+            if err is None and world is not None:
+                err = vertex_errors(v, world.mesh)
+            if err is not None:
+                zc = None
+                if len(v):
+                    z0, z1 = float(np.min(v[:, 2])), float(np.max(v[:, 2]))
+                    zc = z0 + 0.85 * (z1 - z0) if z1 - z0 > 1.0 else None
+                figs["mesh_error"] = plot_mesh_error(
+                    v, f, np.asarray(err, dtype=float), z_clip=zc, max_triangles=mesh_max_triangles
+                )
+    except BaseException:
+        for fig in figs.values():
+            plt.close(fig)
+        raise
+    return figs
+
+
 def save_figure(fig, path: str | Path, dpi: int = 120) -> Path:
-    """Save a figure atomically (PNG unless the suffix says otherwise) and close it."""
+    """Save a figure atomically (PNG unless the suffix says otherwise) and close it.
+
+    PNGs carry no software-version metadata, so the same figure gives the same bytes.
+    """
     path = Path(path)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=dpi, format=path.suffix.lstrip(".") or "png")
-    plt.close(fig)
+    fmt = path.suffix.lstrip(".").lower() or "png"
+    try:
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, dpi=dpi, format=fmt, metadata=PNG_METADATA if fmt == "png" else None)
+    finally:
+        plt.close(fig)
     return path
