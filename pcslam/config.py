@@ -131,6 +131,38 @@ class DatasetConfig(_Model):
     odom_frame: str = "odom"
     world_frame: str = "world"
     base_frame: str = "base_link"
+    # CARMEN text logs (.log, .log.gz, .clf): which laser and which odometry to use.
+    carmen_laser: Literal["front", "rear"] = Field(
+        "front", description="CARMEN: FLASER (front) or RLASER (rear) lines as the scans"
+    )
+    carmen_odometry: Literal["laser", "odom"] = Field(
+        "laser",
+        description="CARMEN: the odometry pose logged on each laser line, or the ODOM "
+        "lines interpolated to the scan stamps",
+    )
+    carmen_fov_deg: float = Field(
+        180.0, gt=0, le=360, description="CARMEN: field of view of FLASER/RLASER, deg"
+    )
+    carmen_max_range: float = Field(
+        80.0,
+        gt=0,
+        description="CARMEN: readings at or beyond are 'no echo' (+inf), m, unless the "
+        "log's robot_front_laser_max / robot_rear_laser_max says otherwise",
+    )
+    # A seeded drift applied to any dataset's odometry: the simulator's wheel-error model
+    # run along the dataset's odometry as if it were the true motion.
+    corrupt_odometry: bool = Field(False, description="corrupt the odometry with a drift")
+    corrupt_scale_error: float = Field(
+        0.02, gt=-0.5, lt=0.5, description="odometry distance / true distance - 1"
+    )
+    corrupt_heading_bias_deg_per_m: float = Field(
+        1.0, description="heading drift while driving, deg per m (positive: to the left)"
+    )
+    corrupt_slip_sigma: float = Field(0.002, ge=0, description="per-wheel slip, m/sqrt(m)")
+    corrupt_turn_slip_sigma: float = Field(
+        0.002, ge=0, description="per-wheel slip when turning, m/sqrt(rad)"
+    )
+    corrupt_seed: int | None = Field(None, description="drift seed; default: the run's seed")
 
 
 class FeaturesConfig(_Model):

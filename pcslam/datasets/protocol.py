@@ -29,7 +29,7 @@ class DatasetInfo:
     Attributes
     ----------
     path : Path — the file or folder the dataset was opened from.
-    format : str — ``"rosbag2"``, ``"rosbag1"`` (later also ``"carmen"``).
+    format : str — ``"rosbag2"``, ``"rosbag1"`` or ``"carmen"``.
     topics : dict[str, str] — topic (or log record kind) -> message type.
     counts : dict[str, int] — topic -> number of messages.
     start, end : float, s — stamps of the first and the last message.
@@ -70,14 +70,19 @@ class Dataset(Protocol):
         ...
 
 
-def open_dataset(path: str | Path, cfg: DatasetConfig | None = None) -> Dataset:
+def open_dataset(
+    path: str | Path, cfg: DatasetConfig | None = None, *, seed: int | None = None
+) -> Dataset:
     """Open a recording by what the path is.
 
     Parameters
     ----------
-    path : a ROS 2 bag folder (with ``metadata.yaml``), a ``.mcap`` or ``.db3`` file, or a
-        ROS 1 ``.bag`` file.
-    cfg : topic and frame names; default :class:`~pcslam.config.DatasetConfig`.
+    path : a ROS 2 bag folder (with ``metadata.yaml``), a ``.mcap`` or ``.db3`` file, a
+        ROS 1 ``.bag`` file, or a CARMEN log (``.log``, ``.log.gz``, ``.clf``).
+    cfg : topic and frame names; default :class:`~pcslam.config.DatasetConfig`. With
+        ``cfg.corrupt_odometry`` the dataset comes wrapped in
+        :func:`~pcslam.datasets.corrupt.corrupt_odometry` (the drift of ``cfg.corrupt_*``).
+    seed : the run's seed, for the odometry drift when ``cfg.corrupt_seed`` is None.
 
     Returns
     -------
@@ -88,11 +93,20 @@ def open_dataset(path: str | Path, cfg: DatasetConfig | None = None) -> Dataset:
     DatasetError
         The path does not exist, is of an unknown kind, or cannot be read.
     """
+    cfg = cfg if cfg is not None else DatasetConfig()
+    ds = _open(Path(path), cfg)
+    if cfg.corrupt_odometry:
+        from pcslam.datasets.corrupt import corrupt_from_config
+
+        ds = corrupt_from_config(ds, cfg, seed=seed)
+    return ds
+
+
+def _open(path: Path, cfg: DatasetConfig) -> Dataset:
     # Deferred so that importing the protocol does not pull in rosbags.
+    from pcslam.datasets.carmen import CarmenDataset, is_carmen_path
     from pcslam.datasets.rosbag import BagDataset
 
-    path = Path(path)
-    cfg = cfg if cfg is not None else DatasetConfig()
     if not path.exists():
         raise DatasetError(f"{path}: no such file or folder.")
     if path.is_dir():
@@ -103,7 +117,10 @@ def open_dataset(path: str | Path, cfg: DatasetConfig | None = None) -> Dataset:
         raise DatasetError(f"{path}: a folder without metadata.yaml is not a ROS 2 bag.{hint}")
     if path.suffix.lower() in BAG_SUFFIXES:
         return BagDataset(path, cfg)
+    if is_carmen_path(path):
+        return CarmenDataset(path, cfg)
     raise DatasetError(
         f"{path}: unknown dataset kind {path.suffix or '(no suffix)'!r}. Expected a ROS 2 "
-        "bag folder (with metadata.yaml), a .mcap or .db3 file, or a ROS 1 .bag file."
+        "bag folder (with metadata.yaml), a .mcap or .db3 file, a ROS 1 .bag file, or a "
+        "CARMEN log (.log, .log.gz, .clf)."
     )

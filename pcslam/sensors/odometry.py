@@ -100,6 +100,59 @@ class WheelOdometry:
             turn_slip_sigma=wheels.turn_slip_sigma,
         )
 
+    @classmethod
+    def from_drift(
+        cls,
+        *,
+        scale_error: float = 0.0,
+        heading_bias: float = 0.0,
+        slip_sigma: float = 0.0,
+        turn_slip_sigma: float = 0.0,
+        wheel_radius: float = 0.1,
+        track_width: float = 0.5,
+        ticks_per_rev: int = 16384,
+    ) -> WheelOdometry:
+        """Odometry whose calibration errors give a wanted drift while driving straight.
+
+        The systematic errors are set on the wheel radii: a wheel of true radius
+        ``r (1 + e)`` that the odometry takes for ``r`` reports ``1 / (1 + e)`` of its
+        travel. With left/right reporting factors ``m_l, m_r``, a straight metre reads as
+        ``(m_l + m_r) / 2`` m and turns the heading by ``(m_r - m_l) / b`` rad, so
+
+        ``m_l = 1 + scale_error - heading_bias * b / 2``,
+        ``m_r = 1 + scale_error + heading_bias * b / 2``.
+
+        Parameters
+        ----------
+        scale_error : float — reported distance / true distance - 1 (0.02: 2 % long).
+        heading_bias : float, rad/m — heading drift per metre driven (positive: left).
+        slip_sigma, turn_slip_sigma : float — the slip noise, as in the constructor.
+        wheel_radius, track_width : float, m;  ticks_per_rev : int.
+
+        Raises
+        ------
+        SensorError
+            The drift needs a radius error outside (-0.5, 0.5).
+        """
+        half = 0.5 * heading_bias * track_width
+        errors = []
+        for m in (1.0 + scale_error - half, 1.0 + scale_error + half):
+            if m <= 0:
+                raise SensorError(
+                    f"wheel odometry: scale_error={scale_error} with heading_bias="
+                    f"{heading_bias} rad/m makes a wheel report no travel; use smaller errors."
+                )
+            errors.append(1.0 / m - 1.0)
+        return cls(
+            wheel_radius=wheel_radius,
+            track_width=track_width,
+            ticks_per_rev=ticks_per_rev,
+            left_radius_error=errors[0],
+            right_radius_error=errors[1],
+            slip_sigma=slip_sigma,
+            turn_slip_sigma=turn_slip_sigma,
+        )
+
     def wheel_variance(self, d_wheel: np.ndarray, d_theta: np.ndarray) -> np.ndarray:
         """Slip variance of a wheel increment, m^2.
 
@@ -120,7 +173,8 @@ class WheelOdometry:
         true_poses : (k + 1, 3) float — true base poses; between samples the robot moves
             on a circular arc (constant wheel speeds), as the simulator drives it.
         rng : Generator for the slip noise.
-        dt : float, s — step length; gives the published twist (zeros without it).
+        dt : float or (k,) float, s — step length(s); gives the published twist (zeros
+            without it).
 
         Returns
         -------
@@ -161,7 +215,8 @@ class WheelOdometry:
         ----------
         start : (3,) float — initial pose.
         d_wheels : (k, 2) float, m — measured left/right wheel travel per step.
-        dt : float, s — step length, for the twist (the measured wheel speeds).
+        dt : float or (k,) float, s — step length(s), for the twist (the measured wheel
+            speeds); zeros without it.
         """
         b = self.track_width
         k = d_wheels.shape[0]
@@ -175,10 +230,10 @@ class WheelOdometry:
         # would dominate. P is symmetric; its six entries are carried by hand.
         x, y, th = (float(v) for v in start)
         p00 = p01 = p02 = p11 = p12 = p22 = 0.0
-        for i, (ds, dt, q_l, q_r) in enumerate(
+        for i, (ds, dth, q_l, q_r) in enumerate(
             zip(d_s.tolist(), d_th.tolist(), var[:, 0].tolist(), var[:, 1].tolist(), strict=True)
         ):
-            mid = th + 0.5 * dt
+            mid = th + 0.5 * dth
             c, s = math.cos(mid), math.sin(mid)
             # F = [[1, 0, fa], [0, 1, fb], [0, 0, 1]]: Jacobian of the midpoint update.
             fa, fb = -ds * s, ds * c
@@ -202,13 +257,17 @@ class WheelOdometry:
                 p22 += q * gt * gt
             x += ds * c
             y += ds * s
-            th = wrap_scalar(th + dt)
+            th = wrap_scalar(th + dth)
             poses[i + 1] = (x, y, th)
             cov[i + 1] = ((p00, p01, p02), (p01, p11, p12), (p02, p12, p22))
         twist = np.zeros((k + 1, 2))
-        if dt:
-            twist[1:, 0] = d_s / dt
-            twist[1:, 1] = d_th / dt
+        if dt is not None:
+            # The loop above used to reuse the name ``dt`` for the heading increment, so the
+            # twist was divided by the last turn instead of the step length.
+            step = np.broadcast_to(np.asarray(dt, dtype=float), (k,))
+            with np.errstate(divide="ignore", invalid="ignore"):
+                twist[1:, 0] = np.where(step > 0, d_s / step, 0.0)
+                twist[1:, 1] = np.where(step > 0, d_th / step, 0.0)
         if ticks is None:
             ticks = np.zeros((k + 1, 2), dtype=np.int64)
         return OdometryTrack(poses=poses, covariance=cov, twist=twist, ticks=ticks)

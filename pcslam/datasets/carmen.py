@@ -1,0 +1,437 @@
+"""CARMEN text logs (``.log``, ``.log.gz``, ``.clf``): the classic 2D SLAM benchmark format.
+
+One record per line, the keyword first::
+
+    PARAM name value [ipc_ts host logger_ts]
+    ODOM x y theta tv rv accel ipc_ts host logger_ts
+    FLASER n r_1 .. r_n x y theta odom_x odom_y odom_theta ipc_ts host logger_ts
+    RLASER (as FLASER, the rear laser)
+
+Other records (``NEFF``, ``SYNC``, ``TRUEPOS``, ...) are counted and ignored; ``#`` lines
+are comments. A laser line's ``x y theta`` is the pose the logger (or a SLAM program that
+rewrote the log, like GMapping for the "corrected" logs) gave the robot at the scan; its
+``odom_*`` triple is the odometry pose at the scan. The ``n`` readings span the laser's
+field of view (``dataset.carmen_fov_deg``, 180 deg) evenly from ``-fov / 2``
+counter-clockwise; readings at the laser's maximum (``robot_front_laser_max``, e.g. 81.91 m
+from a SICK LMS) mean "no echo" and become ``+inf``.
+
+Real logs have quirks, which the reader tolerates and counts in :attr:`CarmenDataset.skipped`
+(and logs): ODOM lines stamped 0 (or with any stamp not after the previous ODOM) that
+repeat the pose of the scan before them; laser lines whose stamp does not increase; a last
+line cut short by an interrupted logger. Any other malformed line is a
+:class:`~pcslam.DatasetError` naming the file and line.
+"""
+
+from __future__ import annotations
+
+import gzip
+import io
+import logging
+import math
+import os
+import zlib
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from pcslam import DatasetError
+from pcslam.config import DatasetConfig
+from pcslam.datasets.protocol import DatasetInfo
+from pcslam.geometry import matrix_from_xyz_rpy, wrap_angle
+from pcslam.types import Frame, OdomSample, Scan
+
+__all__ = ["CARMEN_SUFFIXES", "CarmenDataset", "is_carmen_path"]
+
+log = logging.getLogger(__name__)
+
+#: File name endings :func:`~pcslam.datasets.open_dataset` hands to the CARMEN reader.
+CARMEN_SUFFIXES = (".log", ".log.gz", ".clf", ".clf.gz")
+
+#: The frame id given to the scans (and their extrinsic), whichever laser they come from.
+SCAN_FRAME = "laser_h"
+
+# Fields after the readings of a laser line: x y theta odom_x odom_y odom_theta ts host lts.
+_LASER_TAIL = 9
+# Fields after the keyword of an ODOM line.
+_ODOM_FIELDS = 9
+_LASERS = {"FLASER": "front", "RLASER": "rear"}
+_KNOWN = ("PARAM", "ODOM", "FLASER", "RLASER")
+
+
+def is_carmen_path(path: str | os.PathLike) -> bool:
+    """Whether a file name ends like a CARMEN log (case-insensitive)."""
+    name = Path(path).name.lower()
+    return any(name.endswith(s) for s in CARMEN_SUFFIXES)
+
+
+@dataclass
+class _Laser:
+    """The parsed laser lines of one laser, in file order (stamps increasing)."""
+
+    stamps: np.ndarray  # (k,) s
+    ranges: np.ndarray  # (k, n) float32, m, as logged
+    poses: np.ndarray  # (k, 3) the line's x y theta
+    odom: np.ndarray  # (k, 3) the line's odom_x odom_y odom_theta
+    lines: np.ndarray  # (k,) int, 1-based line numbers
+
+
+class CarmenDataset:
+    """A CARMEN log as a :class:`~pcslam.datasets.Dataset`: one frame per laser line.
+
+    The whole log is parsed when the dataset is opened (a 20k-line log takes about a
+    second); :meth:`frames` then builds the frames from memory.
+
+    Parameters
+    ----------
+    path : a CARMEN text log, plain or gzip-compressed (detected from the content).
+    cfg : which laser (``carmen_laser``) and which odometry (``carmen_odometry``) to use,
+        the field of view and the no-echo range; default :class:`DatasetConfig`.
+
+    Attributes
+    ----------
+    params : dict[str, str] — the log's PARAM lines, name -> value (the last one wins).
+    skipped : dict[str, int] — records dropped as a quirk, by reason.
+    ignored : dict[str, int] — records of kinds the reader does not use, by keyword.
+
+    Raises
+    ------
+    DatasetError
+        The file does not exist or is not readable; a line is malformed (the message names
+        the file and the line number); the log has no lines of the chosen laser; with
+        ``carmen_odometry: odom``, it has no usable ODOM lines.
+    """
+
+    def __init__(self, path: str | os.PathLike, cfg: DatasetConfig | None = None) -> None:
+        self.path = Path(path)
+        self.cfg = cfg if cfg is not None else DatasetConfig()
+        if not self.path.is_file():
+            raise DatasetError(f"{self.path}: no such file.")
+        self.params: dict[str, str] = {}
+        self.skipped: dict[str, int] = {}
+        self.ignored: dict[str, int] = {}
+        self._counts: dict[str, int] = {}
+        self._parse()
+        self._info = self._summarize()
+
+    # -- parsing -----------------------------------------------------------------------
+
+    def _open_text(self) -> io.TextIOBase:
+        with open(self.path, "rb") as fh:
+            magic = fh.read(2)
+        if magic == b"\x1f\x8b":
+            return io.TextIOWrapper(gzip.open(self.path, "rb"), encoding="utf-8", errors="replace")
+        return open(self.path, encoding="utf-8", errors="replace")  # noqa: SIM115
+
+    def _bad(self, lineno: int, what: str) -> DatasetError:
+        return DatasetError(
+            f"{self.path}:{lineno}: {what}. Fix or delete that line (CARMEN format: "
+            "'FLASER n r1..rn x y theta odom_x odom_y odom_theta ts host logger_ts', "
+            "'ODOM x y theta tv rv accel ts host logger_ts', 'PARAM name value ...')."
+        )
+
+    def _skip(self, reason: str) -> None:
+        self.skipped[reason] = self.skipped.get(reason, 0) + 1
+
+    def _parse(self) -> None:
+        lasers: dict[str, dict[str, list]] = {
+            k: {"stamps": [], "ranges": [], "poses": [], "odom": [], "lines": []} for k in _LASERS
+        }
+        odom_stamps: list[float] = []
+        odom_rows: list[tuple[float, ...]] = []
+        try:
+            with self._open_text() as fh:
+                lines = fh.read().split("\n")
+        except (OSError, EOFError, zlib.error, gzip.BadGzipFile) as exc:
+            raise DatasetError(
+                f"{self.path}: cannot read the log ({exc}); is it a complete CARMEN log?"
+            ) from None
+        # A file that ends with a newline splits into a last empty string.
+        unterminated = bool(lines) and lines[-1] != ""
+        last = len(lines)
+        for lineno, text in enumerate(lines, start=1):
+            tok = text.split()
+            if not tok or tok[0].startswith("#"):
+                continue
+            kind = tok[0]
+            self._counts[kind] = self._counts.get(kind, 0) + 1
+            if kind not in _KNOWN:
+                self.ignored[kind] = self.ignored.get(kind, 0) + 1
+                continue
+            try:
+                if kind == "PARAM":
+                    if len(tok) < 3:
+                        raise ValueError("a PARAM line needs a name and a value")
+                    self.params[tok[1]] = tok[2]
+                elif kind == "ODOM":
+                    row = self._odom_line(tok)
+                    stamp = row[6]
+                    if odom_stamps and not stamp > odom_stamps[-1]:
+                        # Corrected logs repeat the scan's pose in an ODOM line stamped 0
+                        # (or, near the end of FR079, with a stale stamp).
+                        self._skip("odom_stamp_zero" if stamp == 0 else "odom_stamp_not_after")
+                        continue
+                    odom_stamps.append(stamp)
+                    odom_rows.append(row)
+                else:
+                    n, ranges, tail = self._laser_line(tok)
+                    store = lasers[kind]
+                    stamp = tail[6]
+                    if store["stamps"] and not stamp > store["stamps"][-1]:
+                        self._skip(f"{kind.lower()}_stamp_not_after")
+                        continue
+                    if store["ranges"] and n != store["ranges"][0].size:
+                        raise ValueError(
+                            f"{n} readings where the first {kind} line had "
+                            f"{store['ranges'][0].size}"
+                        )
+                    store["stamps"].append(stamp)
+                    store["ranges"].append(ranges)
+                    store["poses"].append(tail[0:3])
+                    store["odom"].append(tail[3:6])
+                    store["lines"].append(lineno)
+            except ValueError as exc:
+                if unterminated and lineno == last:
+                    self._counts[kind] -= 1
+                    self._skip("truncated_last_line")
+                    continue
+                raise self._bad(lineno, f"malformed {kind} line ({exc})") from None
+        for reason, count in sorted(self.skipped.items()):
+            log.info("%s: skipped %d records (%s)", self.path, count, reason)
+        if self.ignored:
+            log.info(
+                "%s: ignored %s",
+                self.path,
+                ", ".join(f"{n} {k}" for k, n in sorted(self.ignored.items())),
+            )
+        self._lasers = {
+            kind: _Laser(
+                stamps=np.asarray(d["stamps"], dtype=float),
+                ranges=(
+                    np.vstack(d["ranges"]).astype(np.float32)
+                    if d["ranges"]
+                    else np.zeros((0, 0), np.float32)
+                ),
+                poses=np.asarray(d["poses"], dtype=float).reshape(-1, 3),
+                odom=np.asarray(d["odom"], dtype=float).reshape(-1, 3),
+                lines=np.asarray(d["lines"], dtype=int),
+            )
+            for kind, d in lasers.items()
+        }
+        rows = np.asarray(odom_rows, dtype=float).reshape(-1, 7)
+        self._odom_stamps = rows[:, 6].copy()
+        self._odom_poses = rows[:, 0:3].copy()
+        self._odom_twist = rows[:, 3:5].copy()
+
+    @staticmethod
+    def _floats(tokens: list[str]) -> list[float]:
+        vals = [float(t) for t in tokens]
+        if not all(math.isfinite(v) for v in vals):
+            raise ValueError("a number is not finite")
+        return vals
+
+    def _odom_line(self, tok: list[str]) -> tuple[float, ...]:
+        if len(tok) != 1 + _ODOM_FIELDS:
+            raise ValueError(f"{len(tok) - 1} fields after ODOM, expected {_ODOM_FIELDS}")
+        x, y, th, tv, rv, _accel, ts = self._floats(tok[1:8])
+        return (x, y, th, tv, rv, 0.0, ts)
+
+    def _laser_line(self, tok: list[str]) -> tuple[int, np.ndarray, list[float]]:
+        if len(tok) < 2:
+            raise ValueError("no reading count")
+        n = int(tok[1])
+        if n <= 0:
+            raise ValueError(f"reading count {n}")
+        expected = 2 + n + _LASER_TAIL
+        if len(tok) != expected:
+            raise ValueError(f"{len(tok)} fields, expected {expected} for {n} readings")
+        ranges = np.array(tok[2 : 2 + n], dtype=float)
+        if not np.all(np.isfinite(ranges)):
+            raise ValueError("a reading is not finite")
+        tail = self._floats(tok[2 + n : 2 + n + 7])
+        return n, ranges, tail
+
+    # -- description -------------------------------------------------------------------
+
+    @property
+    def laser_kind(self) -> str:
+        """``"FLASER"`` or ``"RLASER"``: the lines the scans come from."""
+        return "RLASER" if self.cfg.carmen_laser == "rear" else "FLASER"
+
+    def _param(self, name: str) -> float | None:
+        value = self.params.get(name)
+        if value is None:
+            return None
+        try:
+            out = float(value)
+        except ValueError:
+            log.warning("%s: PARAM %s=%r is not a number; ignored", self.path, name, value)
+            return None
+        return out if math.isfinite(out) else None
+
+    def laser_mount(self) -> np.ndarray:
+        """``base_T_sensor`` (4, 4) of the chosen laser from the log's offset PARAMs.
+
+        ``robot_{front,rear}laser_offset`` (forward, m), ``..._side_offset`` (left, m) and
+        ``..._angular_offset`` (rad); the rear laser looks backwards. Missing: zero.
+        """
+        side = "front" if self.cfg.carmen_laser == "front" else "rear"
+        fwd = self._param(f"robot_{side}laser_offset") or 0.0
+        left = self._param(f"robot_{side}laser_side_offset") or 0.0
+        yaw = self._param(f"robot_{side}laser_angular_offset") or 0.0
+        if side == "rear":
+            yaw += math.pi
+        return matrix_from_xyz_rpy((fwd, left, 0.0), (0.0, 0.0, wrap_angle(yaw)))
+
+    @property
+    def range_max(self) -> float:
+        """m — readings at or beyond are 'no echo' (``+inf``)."""
+        side = "front" if self.cfg.carmen_laser == "front" else "rear"
+        value = self._param(f"robot_{side}_laser_max")
+        return value if value is not None and value > 0 else self.cfg.carmen_max_range
+
+    def _summarize(self) -> DatasetInfo:
+        kind = self.laser_kind
+        laser = self._lasers[kind]
+        if laser.stamps.size == 0:
+            other = "RLASER" if kind == "FLASER" else "FLASER"
+            hint = (
+                f" It has {self._lasers[other].stamps.size} {other} lines: set "
+                f"dataset.carmen_laser to {_LASERS[other]!r}."
+                if self._lasers[other].stamps.size
+                else ""
+            )
+            raise DatasetError(f"{self.path}: no {kind} lines, nothing to scan.{hint}")
+        if self.cfg.carmen_odometry == "odom" and self._odom_stamps.size < 2:
+            raise DatasetError(
+                f"{self.path}: dataset.carmen_odometry is 'odom' but the log has "
+                f"{self._odom_stamps.size} usable ODOM lines; use 'laser' (the odometry "
+                "logged on each laser line)."
+            )
+        stamps = [laser.stamps]
+        if self._odom_stamps.size:
+            stamps.append(self._odom_stamps)
+        allst = np.concatenate(stamps)
+        start, end = float(allst.min()), float(allst.max())
+        topics = {k: f"carmen/{k}" for k in self._counts}
+        self._keep = self._usable(laser)
+        return DatasetInfo(
+            path=self.path,
+            format="carmen",
+            topics=topics,
+            counts=dict(self._counts),
+            start=start,
+            end=end,
+            duration=end - start,
+            n_scans=int(self._keep.sum()),
+            has_truth=False,
+            has_vertical=False,
+            extrinsics={SCAN_FRAME: self.laser_mount()},
+            metadata={
+                "carmen": {
+                    "params": dict(self.params),
+                    "laser": kind,
+                    "odometry": self.cfg.carmen_odometry,
+                    "skipped": dict(self.skipped),
+                    "ignored": dict(self.ignored),
+                }
+            },
+        )
+
+    def _usable(self, laser: _Laser) -> np.ndarray:
+        keep = np.ones(laser.stamps.size, dtype=bool)
+        if self.cfg.carmen_odometry == "odom":
+            keep = (laser.stamps >= self._odom_stamps[0]) & (laser.stamps <= self._odom_stamps[-1])
+            if (~keep).any():
+                self.skipped["scan_outside_odometry"] = int((~keep).sum())
+                log.info(
+                    "%s: skipped %d scans outside the span of the ODOM lines",
+                    self.path,
+                    int((~keep).sum()),
+                )
+        return keep
+
+    # -- the protocol --------------------------------------------------------------------
+
+    @property
+    def info(self) -> DatasetInfo:
+        """Line counts by record kind, time span, extrinsics; ``format`` is ``"carmen"``."""
+        return self._info
+
+    def __repr__(self) -> str:
+        return f"CarmenDataset({str(self.path)!r}, {self._info.n_scans} scans)"
+
+    def __iter__(self) -> Iterator[Frame]:
+        return self.frames()
+
+    def frames(self) -> Iterator[Frame]:
+        """Yield one frame per laser line, in time order.
+
+        ``scan_h`` holds the readings (``+inf`` at and beyond :attr:`range_max`),
+        ``scan_v`` and ``truth`` are None. ``odom`` is the laser line's odometry triple
+        (``carmen_odometry: laser``) or the ODOM lines interpolated to the scan stamp
+        (``odom``), with zero covariance (CARMEN logs none) and the ODOM lines' ``tv, rv``
+        as twist.
+        """
+        laser = self._lasers[self.laser_kind]
+        n = laser.ranges.shape[1]
+        fov = math.radians(self.cfg.carmen_fov_deg)
+        increment = fov / (n - 1) if n > 1 else 0.0
+        rmax = self.range_max
+        dts = np.diff(laser.stamps)
+        scan_time = float(np.median(dts)) if dts.size else 0.0
+        idx = np.flatnonzero(self._keep)
+        ranges = laser.ranges.copy()
+        ranges[ranges >= rmax] = np.inf
+        ranges[ranges <= 0] = -np.inf
+        if self.cfg.carmen_odometry == "odom":
+            odom = self._interpolate(laser.stamps[idx])
+        else:
+            odom = laser.odom[idx]
+        twist = self._twist(laser.stamps[idx])
+        for j, i in enumerate(idx.tolist()):
+            stamp = float(laser.stamps[i])
+            scan = Scan(
+                stamp=stamp,
+                ranges=ranges[i],
+                angle_min=-0.5 * fov,
+                angle_increment=increment,
+                time_increment=0.0,
+                scan_time=scan_time,
+                range_min=0.0,
+                range_max=rmax,
+                frame_id=SCAN_FRAME,
+            )
+            sample = OdomSample(stamp=stamp, pose=odom[j].copy(), twist=twist[j].copy())
+            yield Frame(stamp=stamp, scan_h=scan, scan_v=None, odom=sample, truth=None)
+
+    def reference(self) -> tuple[np.ndarray, np.ndarray]:
+        """The laser lines' poses as a reference trajectory (not ground truth).
+
+        For a corrected log these are the poses the SLAM program that rewrote it found.
+
+        Returns
+        -------
+        stamps : (k,) float, s — the frames' stamps.
+        poses : (k, 3) float — ``(x, y, theta)``, m and rad, one per frame.
+        """
+        laser = self._lasers[self.laser_kind]
+        idx = np.flatnonzero(self._keep)
+        return laser.stamps[idx].copy(), laser.poses[idx].copy()
+
+    def _interpolate(self, stamps: np.ndarray) -> np.ndarray:
+        t, p = self._odom_stamps, self._odom_poses
+        j = np.clip(np.searchsorted(t, stamps, side="right"), 1, t.size - 1)
+        i = j - 1
+        f = np.clip((stamps - t[i]) / (t[j] - t[i]), 0.0, 1.0)[:, None]
+        xy = (1 - f) * p[i, :2] + f * p[j, :2]
+        yaw = wrap_angle(p[i, 2] + f[:, 0] * wrap_angle(p[j, 2] - p[i, 2]))
+        return np.column_stack([xy, yaw])
+
+    def _twist(self, stamps: np.ndarray) -> np.ndarray:
+        t = self._odom_stamps
+        if t.size == 0:
+            return np.zeros((stamps.size, 2))
+        k = np.clip(np.searchsorted(t, stamps, side="right") - 1, 0, t.size - 1)
+        return self._odom_twist[k]
