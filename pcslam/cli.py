@@ -85,7 +85,7 @@ def _config(path: Path | None, *, world=None, seed=None, up=None, scale=None, si
 
 
 @contextlib.contextmanager
-def _progress():
+def progress_bars():
     """A rich progress bar per pipeline step; yields the callback the library takes."""
     bars = Progress(
         TextColumn("{task.description:>10}"),
@@ -213,7 +213,7 @@ def simulate_cmd(
 
     sim = {"duration": duration} if duration is not None else None
     cfg = _config(config, world=world, seed=seed, up=up, scale=scale, sim=sim)
-    with _progress() as cb:
+    with progress_bars() as cb:
         run = simulate_world(cfg, cb)
         bag = record(run, cfg, output, cb)
     _print_summary(run.summary())
@@ -254,7 +254,7 @@ def run_cmd(
         stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
         output = Path("runs") / stamp
         link = Path("runs") / "latest"
-    with _progress() as cb:
+    with progress_bars() as cb:
         result = run(cfg, output, cb)
     if link is not None:
         tmp = link.with_name(".latest.tmp")
@@ -262,6 +262,11 @@ def run_cmd(
             tmp.unlink()
         tmp.symlink_to(output.name)
         os.replace(tmp, link)
+    print_run(result)
+
+
+def print_run(result) -> None:
+    """Print a :class:`~pcslam.pipeline.RunResult`: its summary and its files by role."""
     _print_summary(result.summary)
     out.print(f"run folder -> {result.out}")
     for role, path in result.files.items():
@@ -300,7 +305,7 @@ def slam_cmd(
     from pcslam.config import override
 
     cfg = override(_config(config, seed=seed), slam=slam)
-    with _progress() as cb:
+    with progress_bars() as cb:
         result, files = run_slam(cfg, dataset, output, cb)
     _print_summary(result.summary)
     for role, path in files.items():
