@@ -678,8 +678,14 @@ def decimate_mesh(
     cell = max(math.sqrt(2.0 * area / max_triangles), 1e-9)
     lo = v.min(axis=0)
     for _ in range(30):
-        keys = np.floor((v - lo) / cell).astype(np.int64)
-        _, inv = np.unique(keys, axis=0, return_inverse=True)
+        cells = np.floor((v - lo) / cell).astype(np.int64)
+        dims = cells.max(axis=0) + 1
+        # one integer per cell: a 1-D unique is much faster than a row-wise one
+        if float(np.prod(dims.astype(float))) < 2.0**62:
+            keys = (cells[:, 0] * dims[1] + cells[:, 1]) * dims[2] + cells[:, 2]
+            _, inv = np.unique(keys, return_inverse=True)
+        else:
+            _, inv = np.unique(cells, axis=0, return_inverse=True)
         inv = inv.ravel()
         n = int(inv.max()) + 1
         cnt = np.bincount(inv, minlength=n).astype(float)
@@ -689,7 +695,11 @@ def decimate_mesh(
         nf = inv[f]
         keep = (nf[:, 0] != nf[:, 1]) & (nf[:, 1] != nf[:, 2]) & (nf[:, 0] != nf[:, 2])
         nf = nf[keep]
-        _, first = np.unique(np.sort(nf, axis=1), axis=0, return_index=True)
+        sf = np.sort(nf, axis=1)
+        if float(n) ** 3 < 2.0**62:
+            _, first = np.unique((sf[:, 0] * n + sf[:, 1]) * n + sf[:, 2], return_index=True)
+        else:
+            _, first = np.unique(sf, axis=0, return_index=True)
         nf = nf[np.sort(first)]
         if len(nf) <= max_triangles:
             return nv, nf, nval
@@ -697,16 +707,33 @@ def decimate_mesh(
     return nv, nf, nval
 
 
+def _facing_side(v: np.ndarray, f: np.ndarray, normals: np.ndarray) -> float:
+    """+1 if the floor's triangles face up (normals into an interior), -1 if down, 0 if
+    the floor cannot tell (no floor, or mixed winding)."""
+    z = v[f, 2].mean(axis=1)
+    z0, z1 = float(z.min()), float(z.max())
+    area = np.linalg.norm(normals, axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        nz = normals[:, 2] / area
+    floor = (z <= z0 + 0.1 * max(z1 - z0, 1e-9)) & (np.abs(nz) > 0.9)
+    total = float(area[floor].sum())
+    if total <= 0:
+        return 0.0
+    up = float(area[floor & (nz > 0)].sum()) / total
+    return 1.0 if up > 0.8 else (-1.0 if up < 0.2 else 0.0)
+
+
 def plot_mesh_error(
     vertices: np.ndarray,
     triangles: np.ndarray,
     errors: np.ndarray,
     *,
-    max_triangles: int = 40_000,
+    max_triangles: int = 30_000,
     z_clip: float | None = None,
     vmax: float | None = None,
     elev: float = 55.0,
     azim: float = -60.0,
+    cull_backfaces: bool | None = None,
     title: str | None = None,
 ):
     """A rendered view of a mesh coloured by per-vertex error, with a colour bar in cm.
@@ -721,6 +748,10 @@ def plot_mesh_error(
         hides an interior from above).
     vmax : float or None, m — top of the colour scale; default the 95th percentile.
     elev, azim : float, degrees — the view direction.
+    cull_backfaces : bool or None — drop triangles facing away from the viewer, so the
+        near walls of an interior do not hide it (a cut-away "doll's house" view). None:
+        cull when the triangles' winding is consistent enough to tell which side is the
+        inside (from the floor's normals), else draw everything.
 
     Returns
     -------
@@ -742,6 +773,15 @@ def plot_mesh_error(
     remap[used] = np.arange(len(used))
     v, err, f = v[used], err[used], remap[f]
     v, f, err = decimate_mesh(v, f, err, max_triangles)
+    if len(f):
+        normals = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+        side = _facing_side(v, f, normals) if cull_backfaces is None else float(cull_backfaces)
+        if side:
+            el, az = math.radians(elev), math.radians(azim)
+            eye = np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
+            # only clearly back-facing triangles: a few on the floor flip when clustered
+            cos = side * (normals @ eye) / np.maximum(np.linalg.norm(normals, axis=1), 1e-12)
+            f = f[cos >= -0.3]
     finite = err[np.isfinite(err)]
     if vmax is None:
         vmax = float(np.quantile(finite, 0.95)) if len(finite) else 1.0
@@ -772,11 +812,10 @@ def plot_mesh_error(
         if len(finite)
         else "no finite errors"
     )
-    ax.set_title(
-        title
-        or f"{FIGURE_TITLES['mesh_error']}: {stats} ({n_in} triangles, {len(f)} drawn"
-        + (f", above z = {z_clip:.2f} m cut away)" if z_clip is not None else ")")
+    note = f"{n_in} triangles, {len(f)} drawn" + (
+        f", cut above z = {z_clip:.2f} m" if z_clip is not None else ""
     )
+    ax.set_title(title or f"{FIGURE_TITLES['mesh_error']}\n{stats} ({note})", fontsize=10)
     fig.tight_layout()
     return fig
 
@@ -853,7 +892,7 @@ def build_figures(
     height: float | None = None,
     n_sigma: float = 3.0,
     sigma_scale: float | None = None,
-    mesh_max_triangles: int = 40_000,
+    mesh_max_triangles: int = 30_000,
 ) -> dict[str, Any]:
     """Every figure the inputs allow, by name (see :data:`FIGURE_TITLES`).
 

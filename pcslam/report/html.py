@@ -190,6 +190,7 @@ def write_report(
     Path of ``report.html``.
     """
     import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
 
     out_dir = Path(out_dir)
     figs: Mapping[str, Any] = {}
@@ -203,7 +204,8 @@ def write_report(
             images[safe] = figure_png(fig, dpi)
     finally:
         for fig in figs.values():
-            plt.close(fig)
+            if isinstance(fig, Figure):
+                plt.close(fig)
     page = render_html(
         title=title,
         metrics=metrics,
