@@ -42,6 +42,26 @@ FIGURE_TITLES = {
 }
 
 _PATH_COLORS = ("tab:green", "tab:red", "tab:purple", "tab:orange", "tab:cyan")
+#: One colour per kind of path in every figure.
+_NAMED_COLORS = {
+    "ground truth": "tab:green",
+    "truth": "tab:green",
+    "wheel odometry": "tab:red",
+    "dead reckoning": "tab:red",
+    "odometry": "tab:red",
+    "ekf-slam": "tab:purple",
+    "ekf": "tab:purple",
+    "scan matching": "tab:orange",
+    "icp": "tab:orange",
+}
+
+
+def _path_colors(labels) -> list[str]:
+    """Colours for paths: the named kinds keep their colour, the rest take free ones."""
+    labels = [str(lb) for lb in labels]
+    named = [_NAMED_COLORS.get(lb.lower()) for lb in labels]
+    free = iter([c for c in _PATH_COLORS + ("tab:olive", "tab:pink", "tab:gray") if c not in named])
+    return [c if c is not None else next(free, "0.4") for c in named]
 
 
 # ---------------------------------------------------------------------- geometry helpers
@@ -233,10 +253,10 @@ def plot_topdown(
         route = np.vstack([world.start[None, :2], world.route])
         ax.plot(route[:, 0], route[:, 1], "--", color="tab:blue", lw=1.0, label="route")
         ax.plot(world.route[:, 0], world.route[:, 1], ".", color="tab:blue", ms=5)
-    colors = iter(_PATH_COLORS * 4)
-    for label, p in (paths or {}).items():
+    paths = paths or {}
+    for (label, p), color in zip(paths.items(), _path_colors(paths), strict=True):
         p = np.asarray(p)
-        ax.plot(p[:, 0], p[:, 1], "-", lw=1.2, color=next(colors), label=label)
+        ax.plot(p[:, 0], p[:, 1], "-", lw=1.2, color=color, label=label)
     slabel = _sigma_label(n_sigma, sigma_scale)
     lm_lines = [lm for lm in landmarks or [] if lm["type"] == "line"]
     lm_points = [lm for lm in landmarks or [] if lm["type"] == "point"]
@@ -385,11 +405,10 @@ def plot_position_error(stamps: np.ndarray, truth: np.ndarray, estimates: Mappin
     """
     t = _time(stamps)
     fig, ax = plt.subplots(figsize=(10, 4))
-    colors = iter(_PATH_COLORS[1:] + _PATH_COLORS[:1])
-    for label, est in estimates.items():
+    for (label, est), color in zip(estimates.items(), _path_colors(estimates), strict=True):
         e = position_errors(truth, est)
         rmse = float(np.sqrt(np.mean(e**2))) if len(e) else float("nan")
-        ax.plot(t, e, lw=1.0, color=next(colors), label=f"{label} (RMSE {rmse:.3f} m)")
+        ax.plot(t, e, lw=1.0, color=color, label=f"{label} (RMSE {rmse:.3f} m)")
     ax.set_xlabel("time [s]")
     ax.set_ylabel("position error [m]")
     ax.set_title(FIGURE_TITLES["position_error"])
@@ -631,10 +650,10 @@ def plot_occupancy(
         vmax=1.0,
         interpolation="nearest",
     )
-    colors = iter(_PATH_COLORS * 4)
-    for label, path in (paths or {}).items():
+    paths = paths or {}
+    for (label, path), color in zip(paths.items(), _path_colors(paths), strict=True):
         path = np.asarray(path, dtype=float)
-        ax.plot(path[:, 0], path[:, 1], "-", lw=1.0, color=next(colors), label=label)
+        ax.plot(path[:, 0], path[:, 1], "-", lw=1.0, color=color, label=label)
     if paths:
         ax.legend(loc="upper right", fontsize=8, framealpha=0.8)
     fig.colorbar(im, ax=ax, shrink=0.7, label="occupancy probability")
@@ -728,7 +747,7 @@ def plot_mesh_error(
     triangles: np.ndarray,
     errors: np.ndarray,
     *,
-    max_triangles: int = 30_000,
+    max_triangles: int = 50_000,
     z_clip: float | None = None,
     vmax: float | None = None,
     elev: float = 55.0,
@@ -801,6 +820,8 @@ def plot_mesh_error(
         ax.set_ylim(lo[1], hi[1])
         ax.set_zlim(lo[2], hi[2])
         ax.set_box_aspect(np.maximum(hi - lo, 1e-3))
+        # the height is small beside the floor plan: two ticks stay readable
+        ax.set_zticks([round(float(lo[2]), 1), round(float(hi[2]), 1)])
     ax.view_init(elev=elev, azim=azim)
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
@@ -880,6 +901,16 @@ def _unpack_mesh(mesh):
     return np.asarray(v, dtype=float), np.asarray(f, dtype=np.int64), err
 
 
+def _nees_or_nan(truth: np.ndarray, poses: np.ndarray, covs: np.ndarray) -> np.ndarray:
+    """NEES per step, NaN where the covariance is not positive definite."""
+    covs = np.asarray(covs, dtype=float)
+    ok = np.linalg.eigvalsh(0.5 * (covs + np.swapaxes(covs, 1, 2))).min(axis=1) > 0
+    out = np.full(len(covs), np.nan)
+    if ok.any():
+        out[ok] = nees(np.asarray(truth)[ok], np.asarray(poses)[ok], covs[ok])
+    return out
+
+
 def build_figures(
     slam,
     *,
@@ -892,7 +923,7 @@ def build_figures(
     height: float | None = None,
     n_sigma: float = 3.0,
     sigma_scale: float | None = None,
-    mesh_max_triangles: int = 30_000,
+    mesh_max_triangles: int = 50_000,
 ) -> dict[str, Any]:
     """Every figure the inputs allow, by name (see :data:`FIGURE_TITLES`).
 
@@ -942,7 +973,7 @@ def build_figures(
             figs["error_bands"] = plot_error_bands(
                 stamps, truth, slam.poses, slam.covs, n_sigma=n_sigma
             )
-            figs["nees"] = plot_nees(stamps, nees(truth, slam.poses, slam.covs))
+            figs["nees"] = plot_nees(stamps, _nees_or_nan(truth, slam.poses, slam.covs))
         weight = np.asarray(slam.log.get("scan_weight", np.zeros((0, 3))), dtype=float)
         if weight.size and len(weight) == len(stamps) and np.any(weight != 0):
             figs["scan_weight"] = plot_scan_weight(stamps, weight)
