@@ -31,16 +31,16 @@ from pathlib import Path
 
 import numpy as np
 
-#: KISS-ICP set for a 30 m, 0.25 deg, 40 Hz planar scanner on an indoor robot (the rest
-#: is KISS-ICP's default): voxel 0.1 m (its max_range / 100 = 0.3 m leaves a few points
-#: per wall metre once it voxelises the source at 1.5 voxels), min range 0.1 m, and the
-#: adaptive threshold started at 0.5 m with a 1 cm motion floor (its 2 m / 10 cm are
-#: for cars: a robot moving 2 cm per scan would keep the 2 m start for good).
-#: ``max_num_threads=1`` for repeatable runs and the same budget as pcslam's adapter.
+#: KISS-ICP for a 30 m, 0.25 deg, 40 Hz planar scanner (the rest is KISS-ICP's default,
+#: adaptive threshold and deskewing included): max range 30 m, min range 0.1 m, voxel
+#: 0.05 m (its max_range / 100 = 0.3 m drifts 0.9 m in the office's first minute) and one
+#: point per voxel (its 20 stacks a wall's points in a thin strip of each voxel; 1 halved
+#: the drift again). Chosen by the best ATE of a 13-setting sweep on the first 60 s of
+#: office and mine, seed 0 — the peer's best, tuned on the evaluation data itself.
+#: ``max_num_threads=1``: repeatable runs and the same budget as pcslam's adapter.
 KISS_ICP_SETTINGS = {
     "data": {"max_range": 30.0, "min_range": 0.1, "deskew": True},
-    "mapping": {"voxel_size": 0.1, "max_points_per_voxel": 20},
-    "adaptive_threshold": {"initial_threshold": 0.5, "min_motion_th": 0.01},
+    "mapping": {"voxel_size": 0.05, "max_points_per_voxel": 1},
     "registration": {"max_num_threads": 1},
 }
 

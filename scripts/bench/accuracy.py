@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import shutil
 import sys
 import tempfile
 import time
@@ -96,7 +97,7 @@ def bench(world: str, seed: int, duration, methods, folder: Path) -> list[dict]:
             f"  {name}: ATE {_f(sc['ate'])} m (aligned {_f(sc['ate_aligned'])}), "
             f"RPE {_f(sc['rpe10_pct'], 2)} %, {track.wall_s:.1f} s {rows[-1]['note']}"
         )
-    Path(rec.bag).unlink(missing_ok=True)
+    shutil.rmtree(rec.bag, ignore_errors=True)  # a bag is a folder
     return rows
 
 
