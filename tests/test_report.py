@@ -102,7 +102,15 @@ def test_figures_with_and_without_truth(short_run):
     log["scan_weight"] = np.tile([0.2, 0.5, 0.8], (len(res.stamps), 1))
     blind = dataclasses.replace(res, truth=None, log=log)
     mesh = world.mesh.subdivide()
-    occ = (np.full((30, 50), 0.5), 0.2, np.array([-5.0, -3.0]))
+
+    class Grid:  # the shape of an occupancy grid: probabilities() and its placement
+        resolution = 0.2
+        origin = np.array([-5.0, -3.0, 0.0])
+
+        def probabilities(self):
+            return np.full((30, 50), 0.5)
+
+    occ = Grid()
     figs = build_figures(
         blind, occupancy=occ, mesh=(mesh.vertices, mesh.faces, np.zeros(len(mesh.vertices)))
     )

@@ -827,7 +827,7 @@ def plot_mesh_error(
     ax.set_ylabel("y [m]")
     ax.set_zlabel("z [m]")
     sm = plt.cm.ScalarMappable(norm=norm, cmap=cmap)
-    fig.colorbar(sm, ax=ax, shrink=0.6, extend="max", label="error [cm]")
+    fig.colorbar(sm, ax=ax, shrink=0.6, pad=0.08, extend="max", label="error [cm]")
     stats = (
         f"mean {100 * np.mean(finite):.1f} cm, median {100 * np.median(finite):.1f} cm"
         if len(finite)
@@ -865,12 +865,14 @@ def vertex_errors(vertices: np.ndarray, world_mesh) -> np.ndarray:
 
 
 def _get(obj, *names):
-    """First present attribute or key of ``obj`` among ``names`` (None if none)."""
+    """First present attribute or key of ``obj`` among ``names`` (None if none); a method
+    (``OccupancyGrid.probabilities()``) is called."""
     for name in names:
         if isinstance(obj, Mapping) and name in obj:
             return obj[name]
         if hasattr(obj, name):
-            return getattr(obj, name)
+            value = getattr(obj, name)
+            return value() if callable(value) else value
     return None
 
 
@@ -932,8 +934,9 @@ def build_figures(
     slam : SlamResult
     world : World or None — draws the true walls on the map; scores the mesh when the
         mesh comes without errors.
-    occupancy : ``(probability (h, w), resolution m, origin (2|3,))`` or an object / dict
-        with those fields, or None.
+    occupancy : ``(probability (h, w), resolution m, origin (2|3,))``, or an object / dict
+        with ``probability`` (or ``probabilities``, attribute or method), ``resolution``
+        and ``origin`` — a :class:`pcslam.mapping.OccupancyGrid` — or None.
     mesh : ``(vertices (v, 3), triangles (t, 3)[, errors (v,) m])`` or an object / dict
         with ``vertices``, ``triangles`` (or ``faces``) and ``errors``, or None. Without
         errors and without a world the mesh is not drawn.
