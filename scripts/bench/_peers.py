@@ -53,6 +53,10 @@ KISS_SLAM_SETTINGS = {
 }
 
 METHODS = ("dead reckoning", "KISS-ICP", "KISS-SLAM", "pcslam wheels", "pcslam fused")
+#: On request only: KISS-ICP out of the box for a 30 m sensor (voxel = max_range / 100,
+#: 20 points per voxel), to show what the settings above are worth.
+EXTRA_METHODS = ("KISS-ICP defaults",)
+KISS_ICP_DEFAULTS = {"data": {"max_range": 30.0}, "registration": {"max_num_threads": 1}}
 
 
 @dataclass
@@ -178,14 +182,17 @@ def laser_track_to_base(laser: list, mount: np.ndarray, start: np.ndarray) -> np
 # ------------------------------------------------------------------------- methods
 
 
-def kiss_icp_config():
-    """KISS-ICP's own config object with :data:`KISS_ICP_SETTINGS` applied."""
+def kiss_icp_config(settings: dict | None = None):
+    """KISS-ICP's own config object with ``settings`` (default :data:`KISS_ICP_SETTINGS`)
+    applied, and its loader's rule for an unset voxel (max_range / 100)."""
     from kiss_icp.config import KISSConfig
 
     cfg = KISSConfig()
-    for section, values in KISS_ICP_SETTINGS.items():
+    for section, values in (KISS_ICP_SETTINGS if settings is None else settings).items():
         for key, val in values.items():
             setattr(getattr(cfg, section), key, val)
+    if cfg.mapping.voxel_size is None:
+        cfg.mapping.voxel_size = float(cfg.data.max_range / 100.0)
     return cfg
 
 
@@ -204,13 +211,13 @@ def run_dead_reckoning(rec: Recording) -> Track:
     return Track(poses, truth, time.perf_counter() - t0)
 
 
-def run_kiss_icp(rec: Recording, scans=None) -> Track:
+def run_kiss_icp(rec: Recording, scans=None, settings: dict | None = None) -> Track:
     """KISS-ICP alone: ``register_frame`` on every scan, its own initial guess."""
     from kiss_icp.kiss_icp import KissICP
 
     scans = prepare_scans(rec.frames) if scans is None else scans
     t0 = time.perf_counter()
-    kiss = KissICP(kiss_icp_config())
+    kiss = KissICP(kiss_icp_config(settings))
     laser = []
     for pts, tau in scans:
         kiss.register_frame(pts, tau)
@@ -311,11 +318,13 @@ def run_method(name: str, rec: Recording, scans=None) -> Track:
         return run_dead_reckoning(rec)
     if name == "KISS-ICP":
         return run_kiss_icp(rec, scans)
+    if name == "KISS-ICP defaults":
+        return run_kiss_icp(rec, scans, KISS_ICP_DEFAULTS)
     if name == "KISS-SLAM":
         return run_kiss_slam(rec, scans)
     if name.startswith("pcslam "):
         return run_pcslam(rec, name.split()[1])
-    raise ValueError(f"unknown method {name!r}; one of {METHODS}")
+    raise ValueError(f"unknown method {name!r}; one of {METHODS + EXTRA_METHODS}")
 
 
 def score(track: Track) -> dict[str, float]:

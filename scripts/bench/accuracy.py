@@ -153,8 +153,8 @@ def main() -> None:
         "--methods",
         nargs="+",
         default=list(_peers.METHODS),
-        choices=list(_peers.METHODS),
-        help="default: all",
+        choices=list(_peers.METHODS + _peers.EXTRA_METHODS),
+        help="default: all but 'KISS-ICP defaults' (KISS-ICP out of the box, on request)",
     )
     ap.add_argument("--out", type=Path, default=None, help="also write the tables here (.md)")
     args = ap.parse_args()
