@@ -175,6 +175,12 @@ class FeaturesConfig(_Model):
     ransac_window_deg: float = Field(5.0, gt=0, description="D: sampling window, degrees")
     ransac_tolerance: float = Field(0.03, gt=0, description="X: distance to the line, m")
     ransac_consensus: int = Field(40, ge=3, description="C: readings to accept a line")
+    ransac_consensus_resolution_deg: float | None = Field(
+        0.25,
+        gt=0,
+        description="beam spacing C is meant for, deg: a scan with another spacing needs "
+        "C x this / its spacing readings (the same arc of wall); None: C readings always",
+    )
     line_max_gap: float = Field(0.5, gt=0, description="split a line's readings at gaps, m")
     line_min_length: float = Field(0.8, gt=0, description="shortest segment kept, m")
     line_max_range: float = Field(20.0, gt=0, description="ignore readings beyond, m")
