@@ -11,9 +11,11 @@ Columns: ATE RMSE unaligned (every method starts from the known start pose: the 
 own frame, identity at the first scan, is placed there through the laser mount) and
 SE(2)-aligned (Umeyama over the whole run, as ``evo_ape -a``: the figure for a method whose
 frame is arbitrary), RPE per 10 m (mean translation error per pair 10 m apart, % of the
-distance), wall time of the method alone (simulation and bag reading not counted) and its
-real-time factor. The peers' poses refer to each sweep's last beam and are scored against
-the ground truth interpolated there. All figures come from ``pcslam.evaluation``.
+distance), wall and CPU time of the method alone (simulation and bag reading not
+counted; CPU = this process's, the better figure on a shared machine) and its real-time
+factor (robot seconds / wall seconds). The peers' poses refer to each sweep's last beam
+and are scored against the ground truth interpolated there. All figures come from
+``pcslam.evaluation``.
 
 examples:
     python scripts/bench/accuracy.py --duration 60 --seeds 0 --worlds office
@@ -40,7 +42,7 @@ import _peers  # noqa: E402  (the benches' shared runners, next to this file)
 WORLDS = ["office", "corridor_loop", "mine", "random"]
 HEADER = (
     "| world | seed | method | frames | ATE RMSE m | ATE RMSE SE(2)-aligned m "
-    "| RPE / 10 m % | wall s | × real time | note |"
+    "| RPE / 10 m % | wall s | CPU s | × real time | note |"
 )
 SUMMARY = (
     "| world | method | runs | ATE RMSE m (mean) | aligned m (mean) | RPE / 10 m % (mean) "
@@ -79,7 +81,9 @@ def bench(world: str, seed: int, duration, methods, folder: Path) -> list[dict]:
     scans = _peers.prepare_scans(rec.frames)
     rows = []
     for name in methods:
+        cpu0 = time.process_time()
         track = _peers.run_method(name, rec, scans)
+        cpu = time.process_time() - cpu0
         sc = _peers.score(track)
         rows.append(
             {
@@ -89,6 +93,7 @@ def bench(world: str, seed: int, duration, methods, folder: Path) -> list[dict]:
                 "frames": len(rec.frames),
                 **sc,
                 "wall_s": track.wall_s,
+                "cpu_s": cpu,
                 "rtf": secs / track.wall_s if track.wall_s > 0 else math.nan,
                 "note": _note(track),
             }
@@ -112,6 +117,7 @@ def row_md(r: dict) -> str:
         _f(r["ate_aligned"]),
         _f(r["rpe10_pct"], 2),
         _f(r["wall_s"], 1) if r["wall_s"] >= 0.05 else "< 0.1",
+        _f(r["cpu_s"], 1) if r["cpu_s"] >= 0.05 else "< 0.1",
         "–" if r["method"] == "dead reckoning" else f"{rtf:.1f}×",
         r["note"],
     ]

@@ -9,9 +9,11 @@ fused SLAM calls it) and the whole pcslam SLAM (``pcslam.pipeline.slam_frames``)
 not counted. Each method runs ``--repeat`` times; the fastest run is reported (the machine
 is shared: the minimum is the least disturbed figure).
 
-Printed per method: ms per scan (mean over the run), the ratio to KISS-ICP alone and the
-real-time factor (robot seconds / wall seconds; 40 Hz scans: 25 ms of robot time each).
-Issue 4's target: pcslam fused >= 10x real time and <= 1.5x KISS-ICP's time.
+Printed per method: wall and CPU (this process's) ms per scan, the CPU ratio to KISS-ICP
+alone and the real-time factors (robot seconds / wall or CPU seconds; 40 Hz scans: 25 ms
+of robot time each). Everything timed is single-threaded, so on a shared, loaded machine
+CPU time is the figure an idle machine's wall clock would show; the targets are judged on
+it. Issue 4's target: pcslam fused >= 10x real time and <= 1.5x KISS-ICP's time.
 
 examples:
     python scripts/bench/throughput.py
@@ -21,6 +23,7 @@ examples:
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import tempfile
 import time
@@ -29,7 +32,10 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _peers  # noqa: E402  (the benches' shared runners, next to this file)
 
-HEADER = "| method | ms / scan | × KISS-ICP time | × real time |"
+HEADER = (
+    "| method | wall ms / scan | CPU ms / scan | × KISS-ICP (CPU) | × real time (wall) "
+    "| × real time (CPU) |"
+)
 
 
 def _pcslam_icp_alone(rec) -> float:
@@ -71,15 +77,20 @@ def main() -> None:
     }
     if args.wheels:
         runs["pcslam wheels (whole SLAM)"] = lambda: _peers.run_pcslam(rec, "wheels").wall_s
-    wall = {}
+    wall, cpu = {}, {}
     for name, fn in runs.items():
-        times = []
+        times, cpus = [], []
         for i in range(max(args.repeat, 1)):
+            c0 = time.process_time()
             times.append(fn())
-            _peers.log(f"{name}, run {i + 1}: {1e3 * times[-1] / n:.2f} ms/scan")
-        wall[name] = min(times)
+            cpus.append(time.process_time() - c0)
+            _peers.log(
+                f"{name}, run {i + 1}: {1e3 * times[-1] / n:.2f} ms/scan wall, "
+                f"{1e3 * cpus[-1] / n:.2f} CPU"
+            )
+        wall[name], cpu[name] = min(times), min(cpus)
 
-    kiss = wall["KISS-ICP alone (register_frame)"]
+    kiss = cpu["KISS-ICP alone (register_frame)"]
     print(
         f"{args.world}, seed {args.seed}, {secs:g} s ({n} scans at "
         f"{n / secs:.0f} Hz), fastest of {max(args.repeat, 1)}. Commit {_peers.commit()}; "
@@ -88,14 +99,19 @@ def main() -> None:
     print(HEADER)
     print("|" + "---|" * (HEADER.count("|") - 1))
     for name, w in wall.items():
-        print(f"| {name} | {1e3 * w / n:.2f} | {w / kiss:.2f} | {secs / w:.1f}× |")
-    fused = wall["pcslam fused (whole SLAM)"]
+        c = cpu[name]
+        print(
+            f"| {name} | {1e3 * w / n:.2f} | {1e3 * c / n:.2f} | {c / kiss:.2f} "
+            f"| {secs / w:.1f}× | {secs / c:.1f}× |"
+        )
+    fused = cpu["pcslam fused (whole SLAM)"]
     ok_rt = secs / fused >= 10.0
     ok_ratio = fused / kiss <= 1.5
     print(
-        f"\nTarget (issue 4): pcslam fused >= 10× real time: {secs / fused:.1f}× "
+        f"\nTarget (issue 4), on CPU time: pcslam fused >= 10× real time: {secs / fused:.1f}× "
         f"({'met' if ok_rt else 'not met'}); <= 1.5× KISS-ICP alone: {fused / kiss:.2f}× "
-        f"({'met' if ok_ratio else 'not met'})."
+        f"({'met' if ok_ratio else 'not met'}). Load average at the end: "
+        f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores."
     )
 
 
