@@ -250,26 +250,27 @@ def test_inconsistent_inputs_are_errors(arc_run):
 
 # ---------------------------------------------------------------- the occupancy grid
 
+#: Scanner and turn rate (rad/s) of the square-room grids.
 SCANNERS = {
-    "hokuyo 270/0.25": LaserConfig(),
-    "sick 180/1": LaserConfig(fov_deg=180.0, resolution_deg=1.0, rate_hz=5.0),
+    "hokuyo 270/0.25": (LaserConfig(), 3.0),
+    "sick 180/1": (LaserConfig(fov_deg=180.0, resolution_deg=1.0, rate_hz=5.0), 1.0),
 }
 
 
-def in_place(t):
-    """Standing at (0.4, -0.3), turning at 0.6 rad/s."""
+def in_place(t, w=0.6):
+    """Standing at (0.4, -0.3), turning at ``w`` rad/s."""
     t = np.asarray(t, dtype=float)
-    return arc(np.broadcast_to([0.4, -0.3, 0.0], t.shape + (3,)), 0 * t, 0.6 + 0 * t, t)
+    return arc(np.broadcast_to([0.4, -0.3, 0.0], t.shape + (3,)), 0 * t, w + 0 * t, t)
 
 
 @pytest.fixture(scope="module", params=list(SCANNERS))
 def room_grid(request, caster):
-    laser = Laser2D.from_config(SCANNERS[request.param])
-    rate = SCANNERS[request.param].rate_hz
+    cfg, w = SCANNERS[request.param]
+    laser = Laser2D.from_config(cfg)
     # a little over a full turn, so every direction is seen
-    n = int(np.ceil(1.2 * 2 * np.pi / 0.6 * rate))
+    n = int(np.ceil(1.2 * 2 * np.pi / w * cfg.rate_hz))
     frames, poses, stamps, ext = make_frames(
-        caster, in_place, n, lasers=[laser], rate=rate, blind_last=True
+        caster, lambda t: in_place(t, w), n, lasers=[laser], rate=cfg.rate_hz, blind_last=True
     )
     grid = build_occupancy(frames, poses, ext, resolution=0.05, margin=0.5)
     return grid, (frames, poses, stamps, ext)
@@ -344,6 +345,8 @@ def test_log_odds_are_clamped_and_no_return_does_not_clear(caster):
     frames, poses, stamps, ext = make_frames(caster, in_place, 10, lasers=[laser])
     grid = build_occupancy(frames, poses, ext, log_odds_clamp=2.0)
     assert grid.log_odds.max() <= 2.0 and grid.log_odds.min() >= -2.0
+    p = grid.probabilities(unknown=np.nan)
+    assert np.array_equal(np.isnan(p), grid.unknown()) and grid.unknown().any()
     # all beams dropped: nothing known without clear_no_return, free space with it
     dropped = [
         dataclasses.replace(f, scan_h=dataclasses.replace(f.scan_h, ranges=np.full(1081, np.inf)))

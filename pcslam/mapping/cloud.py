@@ -29,9 +29,10 @@ if TYPE_CHECKING:
 #: Sensor ids of :attr:`RegisteredCloud.sensor`.
 HORIZONTAL, VERTICAL = 0, 1
 
-#: Frames placed together: large enough for numpy to stream, small enough (~0.5 M beams)
-#: to keep the working arrays at a few tens of MB.
-CHUNK_FRAMES = 256
+#: Frames placed together: enough beams (~70 k per sensor at 1,081 beams) for numpy's
+#: per-call overhead to vanish, few enough for the working arrays to stay in cache
+#: (measured on the office route: 64 beats 32 and 256).
+CHUNK_FRAMES = 64
 
 #: Voxel indices are packed into one int64 key: 21 bits per axis.
 _KEY_BITS = 21

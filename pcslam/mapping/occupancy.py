@@ -8,11 +8,12 @@ the echo). Beams are placed by the pose at their firing time, with the same
 Near the sensor a fine scanner's beams are far denser than the cells (0.25° beams are a
 cell apart only at 11 m for 5 cm cells), so tracing all of them there would update each
 cell many times per scan and cost most of the time. Beams are therefore thinned near the
-sensor in powers of two: beam ``i`` with ``2**k`` the largest power of two dividing it
-starts tracing where beams ``2**(k+1)`` apart come closer than half a cell to each other.
-Every cell a full scan crosses is still crossed by about one to two beams per scan —
-the classic inverse sensor model's "one update per cell per scan" — and each beam still
-traces its whole far part.
+sensor in powers of two: beam ``i``, with ``2**k`` the largest power of two dividing it,
+starts tracing at the distance where beams ``2**(k+1)`` apart are one cell apart (closer
+in, the beams of the coarser levels alone are less than a cell apart). Every cell a full
+scan crosses is still crossed by about one beam per scan — the classic inverse sensor
+model's "one update per cell per scan" — and each beam still traces its whole far part.
+On the office route this cuts the samples to a third (21 k instead of 61 k per scan).
 
 Beams without an echo (``+inf``) do not clear free space by default: a dropout or a dark
 or glass surface also returns nothing, and clearing to the maximum range through a wall
@@ -89,9 +90,18 @@ class OccupancyGrid:
         x0, y0 = float(self.origin[0]), float(self.origin[1])
         return (x0, y0, x0 + w * self.resolution, y0 + h * self.resolution)
 
-    def probabilities(self) -> np.ndarray:
-        """(h, w) float64 — occupancy probability ``1 / (1 + exp(-l))``; 0.5 unknown."""
-        return 1.0 / (1.0 + np.exp(-self.log_odds.astype(float)))
+    def probabilities(self, unknown: float = 0.5) -> np.ndarray:
+        """(h, w) float64 — occupancy probability ``1 / (1 + exp(-l))``.
+
+        Parameters
+        ----------
+        unknown : float — value of never-updated cells (0.5 is "no information"; NaN
+            marks them for plotting).
+        """
+        p = 1.0 / (1.0 + np.exp(-self.log_odds.astype(float)))
+        if unknown != 0.5:
+            p[self.log_odds == 0] = unknown
+        return p
 
     def occupied(self, thresh: float = 0.65) -> np.ndarray:
         """(h, w) bool — probability above ``thresh``."""
