@@ -248,6 +248,9 @@ def kiss_slam_config():
 def run_kiss_slam(rec: Recording, scans=None) -> Track:
     """KISS-SLAM as its own pipeline runs it: ``process_scan`` per scan, then the closing
     node and ``fine_grained_optimization`` over every scan's pose."""
+    from pcslam._open3d import open3d
+
+    open3d()  # kiss_slam imports Open3D, which needs pcslam's libusb preload
     try:
         from kiss_slam.slam import KissSLAM
     except ImportError as exc:  # the bench extra
