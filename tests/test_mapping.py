@@ -238,6 +238,20 @@ def test_observed_surface_is_on_the_mesh(caster, noisy_run):
     assert len(only) == sum(int(f.scan_v.valid.sum()) for f in frames)
 
 
+def test_scans_may_change_frame_id(arc_run):
+    frames, poses, stamps, ext = arc_run
+    renamed = [
+        dataclasses.replace(f, scan_v=dataclasses.replace(f.scan_v, frame_id="laser_v2"))
+        if k % 2
+        else f
+        for k, f in enumerate(frames)
+    ]
+    both = {**ext, "laser_v2": ext["laser_v"]}
+    a = register_scans(frames, poses, stamps, ext, horizontal=False)
+    b = register_scans(renamed, poses, stamps, both, horizontal=False)
+    assert np.array_equal(a.points, b.points)
+
+
 def test_inconsistent_inputs_are_errors(arc_run):
     frames, poses, stamps, ext = arc_run
     with pytest.raises(MappingError, match="20 frames but 19 poses|more frames than poses"):

@@ -219,27 +219,25 @@ class Beams:
 
 
 class _AngleCache:
-    """cos/sin of a scan's bearing grid, computed once per distinct grid."""
+    """A scan's per-beam constants — cos/sin of the bearing, firing time after the
+    stamp, beam index — computed once per distinct beam grid."""
 
     def __init__(self) -> None:
-        self._grids: dict[tuple[float, float, int], tuple[np.ndarray, np.ndarray]] = {}
+        self._grids: dict[tuple[float, float, float, int], tuple[np.ndarray, ...]] = {}
 
-    def get(self, scan: Scan) -> tuple[np.ndarray, np.ndarray]:
+    def get(self, scan: Scan) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``cos, sin, offset (s), index`` of each beam."""
+        n = int(scan.ranges.size)
         if scan.bearings is not None:
+            # A deskewed scan (per-beam bearings) shows every echo as seen at its stamp.
             a = np.asarray(scan.bearings, dtype=float)
-            return np.cos(a), np.sin(a)
-        key = (float(scan.angle_min), float(scan.angle_increment), int(scan.ranges.size))
+            return np.cos(a), np.sin(a), np.zeros(n), np.arange(n, dtype=np.int32)
+        key = (float(scan.angle_min), float(scan.angle_increment), float(scan.time_increment), n)
         if key not in self._grids:
             a = scan.angles
-            self._grids[key] = (np.cos(a), np.sin(a))
+            offsets = scan.time_increment * np.arange(n)
+            self._grids[key] = (np.cos(a), np.sin(a), offsets, np.arange(n, dtype=np.int32))
         return self._grids[key]
-
-
-def _beam_times(scan: Scan) -> np.ndarray:
-    # A deskewed scan (per-beam bearings) already shows every echo as seen at its stamp.
-    if scan.bearings is not None:
-        return np.full(scan.ranges.size, float(scan.stamp))
-    return scan.beam_times
 
 
 def _extrinsic(extrinsics: dict[str, np.ndarray], frame_id: str) -> np.ndarray:
@@ -348,71 +346,74 @@ def iter_beams(
 
 
 def _place(parts, interp, extrinsics, mounts, cache, valid_only) -> Beams:
-    ranges, cos, sin, times, counts, per_scan, index = [], [], [], [], [], [], []
+    ranges, cos, sin, offsets, index, counts, per_scan = [], [], [], [], [], [], []
     for k, scan, zk in parts:
-        r = np.asarray(scan.ranges, dtype=float)
-        c, s = cache.get(scan)
-        t = _beam_times(scan)
-        idx = np.arange(r.size, dtype=np.int32)
-        if valid_only:
-            with np.errstate(invalid="ignore"):
-                ok = np.isfinite(r) & (r >= scan.range_min) & (r <= scan.range_max)
-            r, c, s, t, idx = r[ok], c[ok], s[ok], t[ok], idx[ok]
-        index.append(idx)
+        c, s, off, idx = cache.get(scan)
         if scan.frame_id not in mounts:
             mounts[scan.frame_id] = _extrinsic(extrinsics, scan.frame_id)
-        ranges.append(r)
+        ranges.append(scan.ranges)
         cos.append(c)
         sin.append(s)
-        times.append(t)
-        counts.append(r.size)
+        offsets.append(off)
+        index.append(idx)
+        counts.append(c.size)
         per_scan.append(
-            (k, zk, scan.range_min, scan.range_max, scan.angle_increment, scan.frame_id)
+            (
+                k,
+                zk,
+                scan.range_min,
+                scan.range_max,
+                scan.angle_increment,
+                scan.stamp,
+                scan.frame_id,
+            )
         )
-    counts = np.asarray(counts)
-    r = np.concatenate(ranges)
+    info = np.array([p[:6] for p in per_scan], dtype=float)
+    scan_of = np.repeat(np.arange(len(per_scan)), counts)
+    r = np.concatenate(ranges).astype(float)
+    rmin, rmax = info[scan_of, 2], info[scan_of, 3]
+    with np.errstate(invalid="ignore"):
+        valid = np.isfinite(r) & (r >= rmin) & (r <= rmax)
     c = np.concatenate(cos)
     s = np.concatenate(sin)
-    ids = {fid for *_, fid in per_scan}
+    times = np.concatenate(offsets)
+    idx = np.concatenate(index)
+    if valid_only:
+        r, c, s, times, idx, scan_of = (v[valid] for v in (r, c, s, times, idx, scan_of))
+        rmin, rmax = rmin[valid], rmax[valid]
+        valid = np.ones(r.size, dtype=bool)
+    times += info[scan_of, 5]
+    ids = {p[-1] for p in per_scan}
     # Direction and origin in the base frame: R @ (cos a, sin a, 0) and t; one mount per
     # chunk as a rule, a column per beam otherwise.
     if len(ids) == 1:
         m = mounts[ids.pop()]
         col0, col1, o_b = m[:3, 0], m[:3, 1], m[:3, 3]
     else:
-        ms = np.array([mounts[fid] for *_, fid in per_scan])
-        col0 = np.repeat(ms[:, :3, 0], counts, axis=0)
-        col1 = np.repeat(ms[:, :3, 1], counts, axis=0)
-        o_b = np.repeat(ms[:, :3, 3], counts, axis=0)
+        ms = np.array([mounts[p[-1]] for p in per_scan])[scan_of]
+        col0, col1, o_b = ms[:, :3, 0], ms[:, :3, 1], ms[:, :3, 3]
     d_b = [c * col0[..., i] + s * col1[..., i] for i in range(3)]
     o = [o_b[..., i] for i in range(3)]
-    x, y, ct, st, _ = interp.heading_terms(np.concatenate(times))
-    info = np.array([p[:5] for p in per_scan], dtype=float)
+    x, y, ct, st, _ = interp.heading_terms(times)
     n = r.size
     origins = np.empty((n, 3))
     origins[:, 0] = x + ct * o[0] - st * o[1]
     origins[:, 1] = y + st * o[0] + ct * o[1]
-    origins[:, 2] = np.repeat(info[:, 1], counts) + o[2]
+    origins[:, 2] = info[scan_of, 1] + o[2]
     directions = np.empty((n, 3))
     directions[:, 0] = ct * d_b[0] - st * d_b[1]
     directions[:, 1] = st * d_b[0] + ct * d_b[1]
     directions[:, 2] = d_b[2]
-    rmin, rmax = np.repeat(info[:, 2], counts), np.repeat(info[:, 3], counts)
-    if valid_only:
-        valid = np.ones(n, dtype=bool)
-    else:
-        with np.errstate(invalid="ignore"):
-            valid = np.isfinite(r) & (r >= rmin) & (r <= rmax)
     return Beams(
-        frame=np.repeat(info[:, 0].astype(np.int32), counts),
+        frame=info[scan_of, 0].astype(np.int32),
         ranges=r,
         valid=valid,
         origins=origins,
         directions=directions,
         range_min=rmin,
         range_max=rmax,
-        index=np.concatenate(index),
-        increment=np.repeat(info[:, 4], counts),
+        index=idx,
+        increment=info[scan_of, 4],
     )
 
 
