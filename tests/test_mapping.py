@@ -125,6 +125,8 @@ def test_interpolation_clamps_outside_the_stamps():
     assert np.allclose(got, poses[[0, 0, 1, 1]])
     with pytest.raises(MappingError, match="non-decreasing"):
         PoseInterpolator([2.0, 1.0], poses)
+    one = PoseInterpolator([1.0], poses[1:])
+    assert np.array_equal(one(np.array([0.0, 3.0])), poses[[1, 1]])
 
 
 # ---------------------------------------------------------------- the registered cloud
@@ -236,6 +238,9 @@ def test_observed_surface_is_on_the_mesh(caster, noisy_run):
     assert len(truth) >= n_valid
     only = truth_hits(caster, poses, stamps, frames, ext, echoes_only=True, vertical=True)
     assert len(only) == sum(int(f.scan_v.valid.sum()) for f in frames)
+    # a mesh (or a World with one) works as well as a ready caster
+    again = truth_hits(box_room_mesh(), poses, stamps, frames, ext, echoes_only=True)
+    assert np.array_equal(again.points, only.points)
 
 
 def test_scans_may_change_frame_id(arc_run):

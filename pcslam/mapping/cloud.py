@@ -652,7 +652,9 @@ def register_scans(
 
     Returns
     -------
-    RegisteredCloud — ordered by frame then sensor without a voxel size, by voxel with.
+    RegisteredCloud — without a voxel size, in chunks of :data:`CHUNK_FRAMES` frames,
+    horizontal before vertical within a chunk, by frame within a sensor; with one,
+    ordered by voxel.
 
     Raises
     ------
