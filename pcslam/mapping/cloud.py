@@ -530,10 +530,12 @@ class VoxelAccumulator:
         return (idx[:, 0] << (2 * _KEY_BITS)) | (idx[:, 1] << _KEY_BITS) | idx[:, 2]
 
     @staticmethod
-    def _reduce(keys, sums, first):
+    def _reduce(keys, sums, first, runs: bool = False):
+        """Sum entries of equal key. ``runs``: ``keys`` is a concatenation of sorted
+        runs, which a stable (merging) sort orders in O(n log runs)."""
         if keys.size == 0:
             return keys, sums, first
-        order = np.argsort(keys)
+        order = np.argsort(keys, kind="stable" if runs else None)
         ks = keys[order]
         head = np.empty(ks.size, dtype=bool)
         head[0] = True
@@ -584,6 +586,7 @@ class VoxelAccumulator:
             np.concatenate([p[0] for p in parts]),
             np.concatenate([p[1] for p in parts], axis=1),
             np.concatenate([p[2] for p in parts]),
+            runs=True,
         )
 
     def __len__(self) -> int:
