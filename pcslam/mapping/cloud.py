@@ -3,8 +3,8 @@
 Each beam is placed by the planar pose *at its own firing time*: the poses given at the
 frame stamps are interpolated along the SE(2) geodesic (constant body twist between two
 stamps, which is exactly how a differential-drive base moves over a short interval). A
-sweep of 1,081 beams lasts 27 ms at 40 Hz; turning at 1 rad/s, placing a whole sweep at
-its stamp would smear a wall 10 m away by 27 cm.
+270° sweep lasts 19 ms at 40 Hz; turning at 1 rad/s, placing a whole sweep at its stamp
+would smear a wall 10 m away by 19 cm.
 
 The office route yields ~15 M echoes. Frames are streamed in chunks, and with a voxel size
 each chunk is reduced to per-voxel sums at once, so memory follows the size of the output
