@@ -1,0 +1,120 @@
+"""Mesh files: PLY, OBJ, GLB and STL, chosen by the file's suffix, written atomically."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from pcslam import PcslamError
+from pcslam.io.atomic import atomic_path
+
+__all__ = ["MESH_FORMATS", "MeshFileError", "read_mesh", "write_mesh"]
+
+#: suffix -> trimesh file type. PLY (binary), GLB and STL store float32 positions (a
+#: micrometre at building scale), OBJ 17 significant digits; STL keeps no shared vertices
+#: and no colours.
+MESH_FORMATS: dict[str, str] = {".ply": "ply", ".obj": "obj", ".glb": "glb", ".stl": "stl"}
+
+
+class MeshFileError(PcslamError):
+    """A mesh file cannot be written or read."""
+
+
+def _file_type(path: Path) -> str:
+    kind = MESH_FORMATS.get(path.suffix.lower())
+    if kind is None:
+        raise MeshFileError(
+            f"{path}: unknown mesh format {path.suffix or '(no suffix)'!r}; name the file "
+            f"with one of {', '.join(MESH_FORMATS)}."
+        )
+    return kind
+
+
+def _colors(vertex_colors, n: int) -> np.ndarray | None:
+    if vertex_colors is None:
+        return None
+    c = np.asarray(vertex_colors)
+    if c.ndim != 2 or c.shape[0] != n or c.shape[1] not in (3, 4):
+        raise MeshFileError(
+            f"vertex_colors must be (v, 3) or (v, 4) for {n} vertices, got {c.shape}."
+        )
+    if np.issubdtype(c.dtype, np.floating):
+        c = np.round(np.clip(c, 0.0, 1.0) * 255.0)
+    c = c.astype(np.uint8)
+    if c.shape[1] == 3:
+        c = np.column_stack([c, np.full(n, 255, dtype=np.uint8)])
+    return c
+
+
+def write_mesh(
+    path: str | Path,
+    vertices: np.ndarray,
+    triangles: np.ndarray,
+    *,
+    vertex_colors: np.ndarray | None = None,
+) -> Path:
+    """Write a triangle mesh; the format follows the suffix (.ply, .obj, .glb, .stl).
+
+    The file is produced under a temporary name and renamed, so a failed write leaves
+    no file under ``path``.
+
+    Parameters
+    ----------
+    path : file to write.
+    vertices : (v, 3) float, m
+    triangles : (t, 3) int
+    vertex_colors : (v, 3|4) uint8, or float in [0, 1]; optional (not kept by STL).
+
+    Returns
+    -------
+    Path — ``path``.
+    """
+    import trimesh
+
+    path = Path(path)
+    kind = _file_type(path)
+    v = np.asarray(vertices, dtype=np.float64)
+    t = np.asarray(triangles, dtype=np.int64)
+    if v.ndim != 2 or v.shape[1] != 3 or t.ndim != 2 or t.shape[1] != 3:
+        raise MeshFileError(
+            f"{path}: need vertices (v, 3) and triangles (t, 3), got {v.shape} and {t.shape}."
+        )
+    if t.size and (t.min() < 0 or t.max() >= len(v)):
+        raise MeshFileError(f"{path}: triangle indices out of range for {len(v)} vertices.")
+    mesh = trimesh.Trimesh(
+        vertices=v, faces=t, vertex_colors=_colors(vertex_colors, len(v)), process=False
+    )
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as fh:
+            if kind == "obj":
+                # Positions and faces only: OBJ's per-corner normals would let readers
+                # split vertices, and 17 digits keep the float64 positions exact.
+                data = trimesh.exchange.obj.export_obj(
+                    mesh,
+                    include_normals=False,
+                    include_texture=False,
+                    include_color=vertex_colors is not None,
+                    digits=17,
+                )
+                fh.write(data.encode("utf-8"))
+            else:
+                mesh.export(file_obj=fh, file_type=kind)
+    return path
+
+
+def read_mesh(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
+    """Read a mesh file's vertices ``(v, 3) float64`` and triangles ``(t, 3) int64``.
+
+    Any format trimesh reads; a scene's geometries are concatenated.
+    """
+    import trimesh
+
+    path = Path(path)
+    if not path.is_file():
+        raise MeshFileError(f"{path}: mesh file not found.")
+    try:
+        mesh = trimesh.load(path, force="mesh", process=False)
+    except Exception as exc:  # trimesh raises many kinds on a bad file
+        raise MeshFileError(f"{path}: cannot read as a mesh ({exc}).") from None
+    return np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64)

@@ -1,0 +1,161 @@
+"""Surface meshes from the registered cloud: Poisson, ball pivoting, alpha shapes and a
+ray-based TSDF, each followed by the same clean-up.
+
+The input is plain arrays: echoes ``points (n, 3)`` in the world frame and the sensor
+``origins (n, 3)`` each was measured from (normals are turned toward them, the TSDF
+integrates along the beams they define, the clean-up winds triangles to face them).
+
+>>> mesh = reconstruct(points, origins, method="tsdf", voxel_size=0.03)
+>>> mesh.info["edge_manifold"]
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from pcslam.meshing.alpha import alpha_shape
+from pcslam.meshing.ball_pivoting import ball_pivoting
+from pcslam.meshing.cleanup import clean_mesh, edge_report
+from pcslam.meshing.mesh import MeshingError, SurfaceMesh
+from pcslam.meshing.normals import as_cloud
+from pcslam.meshing.poisson import poisson
+from pcslam.meshing.tsdf import tsdf
+
+__all__ = [
+    "METHODS",
+    "Mesher",
+    "MeshingError",
+    "SurfaceMesh",
+    "clean_mesh",
+    "edge_report",
+    "reconstruct",
+]
+
+#: ``name -> function(points, origins, **options) -> (vertices, triangles, info)``.
+METHODS: dict[str, Callable[..., tuple[np.ndarray, np.ndarray, dict[str, Any]]]] = {
+    "poisson": poisson,
+    "ball_pivoting": ball_pivoting,
+    "alpha": alpha_shape,
+    "tsdf": tsdf,
+}
+
+#: How the clean-up winds each method's triangles: a consistently wound output is flipped
+#: piece by piece; the alpha shape's winding follows the Delaunay cells, not the sensor.
+_ORIENT = {"poisson": "component", "ball_pivoting": "component", "alpha": "triangle"}
+
+
+def reconstruct(
+    points: np.ndarray,
+    origins: np.ndarray,
+    *,
+    method: str = "tsdf",
+    cleanup: bool = True,
+    min_component_triangles: int = 50,
+    make_manifold: bool = True,
+    **options: Any,
+) -> SurfaceMesh:
+    """Triangulate a registered cloud.
+
+    Parameters
+    ----------
+    points : (n, 3) float, m — echoes in the world frame.
+    origins : (n, 3) float, m — the sensor origin of each echo.
+    method : a key of :data:`METHODS`.
+    cleanup : run :func:`~pcslam.meshing.cleanup.clean_mesh` on the result.
+    min_component_triangles : clean-up: drop connected pieces smaller than this.
+    make_manifold : clean-up: keep at most two triangles on an edge.
+    **options : passed to the method (e.g. ``voxel_size``, ``depth``).
+
+    Returns
+    -------
+    SurfaceMesh — ``info`` holds the method, its options, ``seconds``, the method's own
+    figures and the clean-up report (``edge_manifold`` etc.).
+    """
+    if method not in METHODS:
+        raise MeshingError(
+            f"unknown meshing method {method!r}; choose one of {', '.join(METHODS)}."
+        )
+    p, o = as_cloud(points, origins)
+    start = time.perf_counter()
+    try:
+        v, t, info = METHODS[method](p, o, **options)
+    except TypeError as exc:
+        raise MeshingError(f"meshing method {method!r}: bad option ({exc}).") from None
+    info = {"method": method, "options": dict(options), **info, "input_points": len(p)}
+    if cleanup:
+        v, t, normals, report = clean_mesh(
+            v,
+            t,
+            points=p,
+            origins=o,
+            min_component_triangles=min_component_triangles,
+            make_manifold=make_manifold,
+            orient=_ORIENT.get(method, "component"),
+        )
+        info.update(report)
+    else:
+        from pcslam.meshing.cleanup import vertex_normals
+
+        normals = vertex_normals(v, t)
+        info.update(edge_report(t))
+    info["seconds"] = time.perf_counter() - start
+    if not len(t):
+        raise MeshingError(
+            f"meshing method {method!r} made no surface from {len(p)} points; check the "
+            "cloud (too sparse for the voxel size?) or try another method."
+        )
+    return SurfaceMesh(vertices=v, triangles=t, vertex_normals=normals, info=info)
+
+
+class Mesher:
+    """The meshing stage: a method and its options, applied to registered clouds.
+
+    Parameters
+    ----------
+    method : a key of :data:`METHODS`.
+    min_component_triangles : clean-up threshold.
+    options : method options (see each method's function).
+    """
+
+    def __init__(
+        self,
+        *,
+        method: str = "tsdf",
+        min_component_triangles: int = 50,
+        options: dict[str, Any] | None = None,
+    ) -> None:
+        if method not in METHODS:
+            raise MeshingError(
+                f"unknown meshing method {method!r}; choose one of {', '.join(METHODS)}."
+            )
+        self.method = method
+        self.min_component_triangles = int(min_component_triangles)
+        self.options = dict(options or {})
+
+    @classmethod
+    def from_config(cls, cfg) -> Mesher:
+        """From a :class:`pcslam.config.MeshingConfig`."""
+        return cls(
+            method=cfg.method,
+            min_component_triangles=cfg.min_component_triangles,
+            options=method_options(cfg),
+        )
+
+    def __call__(self, points: np.ndarray, origins: np.ndarray) -> SurfaceMesh:
+        """Triangulate ``points (n, 3)`` seen from ``origins (n, 3)``; see :func:`reconstruct`."""
+        return reconstruct(
+            points,
+            origins,
+            method=self.method,
+            min_component_triangles=self.min_component_triangles,
+            **self.options,
+        )
+
+
+def method_options(cfg) -> dict[str, Any]:
+    """The options of ``cfg.method`` taken from a :class:`~pcslam.config.MeshingConfig`."""
+    return {}
