@@ -29,7 +29,14 @@ from pcslam.features.landmarks import LineObservation
 from pcslam.geometry import wrap_scalar
 from pcslam.types import Scan
 
-__all__ = ["LineExtractor", "extract_lines", "fit_line", "line_covariance", "scan_readings"]
+__all__ = [
+    "LineExtractor",
+    "extract_lines",
+    "fit_line",
+    "line_covariance",
+    "scaled_consensus",
+    "scan_readings",
+]
 
 
 def scan_readings(
@@ -166,6 +173,7 @@ def extract_lines(
     range_sigma: tuple[float, float] = (0.01, 0.0005),
     batch: int = 16,
     confidence: float = 0.999,
+    consensus_resolution_deg: float | None = None,
 ) -> list[LineObservation]:
     """Extract wall lines from a 2D scan with the tutorial's RANSAC.
 
@@ -190,11 +198,17 @@ def extract_lines(
         unassociated ones (adaptive RANSAC termination, assuming a seed on such a line
         yields its consensus half the time). Readings of clutter then cost a few batches,
         not all ``N`` trials; ``1.0`` gives the classic fixed budget.
+    consensus_resolution_deg : float, deg, optional — the beam spacing ``consensus`` is
+        meant for. A scan with another spacing needs ``consensus * this / spacing``
+        readings instead (the same arc of wall), but never fewer than ``2 * samples``:
+        a 0.5 deg scanner sees a wall with half the readings of a 0.25 deg one. None:
+        ``consensus`` readings whatever the scan.
 
     Returns
     -------
     list of LineObservation — in the sensor frame, in the order found.
     """
+    consensus = scaled_consensus(consensus, scan, consensus_resolution_deg, samples)
     index, r, theta = scan_readings(scan, max_range)
     m = r.size
     if m <= consensus or m < max(samples, 2):
@@ -259,6 +273,20 @@ def extract_lines(
     return lines
 
 
+def scaled_consensus(
+    consensus: int, scan: Scan, resolution_deg: float | None, samples: int = 2
+) -> int:
+    """The consensus for a scan's beam spacing; see ``consensus_resolution_deg`` of
+    :func:`extract_lines`. Unchanged when the spacing is the reference one."""
+    step = abs(float(scan.angle_increment))
+    if resolution_deg is None or step <= 0:
+        return consensus
+    ratio = resolution_deg / math.degrees(step)
+    if abs(ratio - 1.0) < 1e-6:
+        return consensus
+    return max(round(consensus * ratio), 2 * samples, 3)
+
+
 def _pieces(
     core: np.ndarray,
     x: np.ndarray,
@@ -312,6 +340,7 @@ class LineExtractor:
         range_sigma: tuple[float, float] = (0.01, 0.0005),
         batch: int = 16,
         confidence: float = 0.999,
+        consensus_resolution_deg: float | None = None,
     ) -> None:
         self.params = dict(
             trials=trials,
@@ -325,6 +354,7 @@ class LineExtractor:
             range_sigma=tuple(range_sigma),
             batch=batch,
             confidence=confidence,
+            consensus_resolution_deg=consensus_resolution_deg,
         )
 
     @classmethod
@@ -341,6 +371,7 @@ class LineExtractor:
             range_sigma=cfg.range_sigma,
             batch=cfg.ransac_batch,
             confidence=cfg.ransac_confidence,
+            consensus_resolution_deg=cfg.ransac_consensus_resolution_deg,
         )
 
     def extract(self, scan: Scan, rng: np.random.Generator) -> list[LineObservation]:

@@ -1,0 +1,134 @@
+"""Real-log benchmark: EKF-SLAM on a CARMEN log with corrupted odometry, against its reference.
+
+Opens the log (default: the Freiburg 079 log of the shared data folder), corrupts its
+odometry with the seeded drift of ``dataset.corrupt_*`` (default 2 % of distance, 1 deg/m,
+wheel slip), runs SLAM once per odometry mode and prints a markdown table: frames, wall
+seconds and scans per second of the SLAM loop, RPE over 1 m and 10 m windows (translation
+RMSE and heading RMSE) and ATE after an SE(2) alignment, all against the log's FLASER poses
+(GMapping's corrected path: a reference, not ground truth), with the corrupted odometry
+itself as the first row. When ``pcslam.mapping.occupancy`` and
+``pcslam.evaluation.maps`` exist, the agreement of the occupancy grids built from the
+estimated and from the reference poses is added (5 cm cells, one-cell tolerance).
+
+    python scripts/bench/carmen.py [--log PATH] [--config configs/carmen.yaml]
+                                   [--modes wheels fused icp] [--scans N] [--seed 0]
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import time
+from pathlib import Path
+
+import numpy as np
+
+FR079 = (
+    Path(__file__).resolve().parents[3] / "shared" / "data" / "carmen" / "fr079-corrected.log.gz"
+)
+PRESET = Path(__file__).resolve().parents[2] / "configs" / "carmen.yaml"
+
+HEADER = (
+    "| input | frames | s | scans/s | RPE 1 m | RPE 1 m deg | RPE 10 m | RPE 10 m deg "
+    "| ATE aligned m | occupancy agreement |"
+)
+
+
+def figures(reference: np.ndarray, poses: np.ndarray) -> dict[str, float]:
+    """RPE (1 m, 10 m) and aligned ATE of ``poses`` against ``reference`` (both (k, 3))."""
+    from pcslam.evaluation.trajectory import ate, rpe
+
+    out = {}
+    for delta in (1.0, 10.0):
+        r = rpe(reference, poses, delta=delta)
+        out[f"rpe{delta:g}"] = r["rmse"]
+        out[f"rot{delta:g}"] = r["rot_rmse_deg"]
+    out["ate"] = ate(reference, poses, align=True)["rmse"]
+    return out
+
+
+def occupancy_agreement(frames, extrinsics, poses, reference, cfg) -> float | None:
+    """Share of the occupied cells of the grid from ``poses`` that have an occupied cell
+    of the grid from ``reference`` within one cell (5 cm cells by default).
+
+    Uses ``pcslam.evaluation.maps.occupancy_agreement`` when it exists, else the same
+    definition here (a provisional stand-in); None while ``pcslam.mapping`` is missing.
+    """
+    try:
+        from pcslam.mapping.occupancy import build_occupancy
+    except ImportError:
+        return None
+    res = cfg.mapping.grid_resolution
+    ref = build_occupancy(frames, reference, extrinsics, resolution=res)
+    est = build_occupancy(frames, poses, extrinsics, resolution=res, bounds=ref.bounds)
+    try:
+        from pcslam.evaluation.maps import occupancy_agreement as agree
+    except ImportError:
+        from scipy.ndimage import binary_dilation
+
+        a, b = est.occupied(), ref.occupied()
+        near = binary_dilation(b, structure=np.ones((3, 3), dtype=bool))
+        return float((a & near).sum() / max(a.sum(), 1))
+    result = agree(est, ref)
+    return float(result["agreement"] if isinstance(result, dict) else result)
+
+
+def row(name: str, n: int, seconds: float | None, fig: dict, agree: float | None) -> str:
+    speed = f"{n / seconds:.1f}" if seconds else "–"
+    secs = f"{seconds:.0f}" if seconds else "–"
+    occ = f"{100 * agree:.1f} %" if agree is not None else "–"
+    return (
+        f"| {name} | {n} | {secs} | {speed} | {fig['rpe1']:.3f} | {fig['rot1']:.2f} "
+        f"| {fig['rpe10']:.3f} | {fig['rot10']:.2f} | {fig['ate']:.3f} | {occ} |"
+    )
+
+
+def main() -> None:
+    from pcslam.config import load_config, override
+    from pcslam.datasets import open_dataset
+    from pcslam.pipeline import slam_frames
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--log", type=Path, default=FR079)
+    ap.add_argument("--config", type=Path, default=PRESET if PRESET.is_file() else None)
+    ap.add_argument("--modes", nargs="+", default=["wheels", "fused", "icp"])
+    ap.add_argument("--scans", type=int, default=None, help="first N scans (default: all)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--occupancy", action="store_true", help="also compare occupancy grids")
+    args = ap.parse_args()
+
+    cfg = override(
+        load_config(args.config), dataset={"corrupt_odometry": True}, top={"seed": args.seed}
+    )
+    ds = open_dataset(args.log, cfg.dataset, seed=cfg.seed)
+    n = args.scans or ds.info.n_scans
+    _, reference = ds.reference()
+    reference = reference[:n]
+    _, odometry, _ = ds.odometry()
+    print(f"{args.log.name}: {n} scans, config {args.config}, seed {cfg.seed}, drift "
+          f"{ds.info.metadata['corrupt_odometry']}")  # fmt: skip
+    print(HEADER)
+    print("|" + "---|" * (HEADER.count("|") - 1))
+    frames = list(itertools.islice(ds.frames(), n)) if args.occupancy else None
+    odo_agree = (
+        occupancy_agreement(frames, ds.info.extrinsics, odometry[:n], reference, cfg)
+        if args.occupancy
+        else None
+    )
+    print(row("corrupted odometry", n, None, figures(reference, odometry[:n]), odo_agree))
+    for mode in args.modes:
+        mcfg = override(cfg, slam={"odometry": mode})
+        t0 = time.perf_counter()
+        res = slam_frames(mcfg, itertools.islice(ds.frames(), n), ds.info.extrinsics, total=n)
+        seconds = time.perf_counter() - t0
+        agree = (
+            occupancy_agreement(frames, ds.info.extrinsics, res.poses, reference, mcfg)
+            if args.occupancy
+            else None
+        )
+        fig = figures(reference, res.poses)
+        print(row(f"pcslam ({mode})", len(res.poses), seconds, fig, agree), flush=True)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,372 @@
+"""CARMEN logs (parsing, quirks, errors), seeded odometry drift, and SLAM on the FR079 log."""
+
+from __future__ import annotations
+
+import gzip
+import itertools
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pcslam import DatasetError
+from pcslam.config import DatasetConfig
+from pcslam.datasets import CarmenDataset, Dataset, corrupt_odometry, open_dataset
+from pcslam.datasets.corrupt import CorruptedOdometry
+from pcslam.datasets.protocol import DatasetInfo
+from pcslam.evaluation.trajectory import path_length
+from pcslam.geometry import wrap_angle
+from pcslam.types import Frame, OdomSample, Scan
+
+REPO = Path(__file__).resolve().parents[1]
+FR079 = REPO.parent / "shared" / "data" / "carmen" / "fr079-corrected.log.gz"
+
+N_BEAMS = 5
+
+
+def laser_line(kind: str, ranges, pose, odom, stamp: float) -> str:
+    nums = " ".join(f"{v:g}" for v in (*ranges, *pose, *odom))
+    return f"{kind} {len(ranges)} {nums} {stamp:.6f} host {stamp:.6f}"
+
+
+def odom_line(pose, stamp: float, tv: float = 0.0, rv: float = 0.0) -> str:
+    x, y, th = pose
+    return f"ODOM {x:g} {y:g} {th:g} {tv:g} {rv:g} 0 {stamp:.6f} host {stamp:.6f}"
+
+
+def synthetic_log() -> str:
+    """Every line kind and every quirk of the FR079 log, in a few lines."""
+    lines = [
+        "# message formats defined: PARAM SYNC ODOM FLASER RLASER",
+        "PARAM robot_frontlaser_offset 0.1 0.0 host 0.0",
+        "PARAM robot_frontlaser_side_offset 0.02 0.0 host 0.0",
+        "PARAM robot_rearlaser_offset -0.2 0.0 host 0.0",
+        "PARAM robot_front_laser_max 50.0 0.0 host 0.0",
+        "PARAM robot_use_laser on 0.0 host 0.0",
+        "",
+        odom_line((0.0, 0.0, 0.0), 0.5, tv=0.2),
+    ]
+    for k in range(4):
+        t = 1.0 + k
+        pose = (0.1 * k, 0.0, 0.05 * k)
+        ranges = [1.0 + k, 2.0, 50.0, 81.91, 3.0]
+        lines.append(odom_line((0.1 * k + 0.01, 0.0, 0.05 * k), t, tv=0.1, rv=0.05))
+        lines.append(laser_line("FLASER", ranges, pose, pose, t))
+        # Corrected logs repeat the scan's pose in an ODOM line stamped 0.
+        lines.append(odom_line(pose, 0.0))
+        lines.append(f"NEFF {10 - k}")
+        lines.append(laser_line("RLASER", [4.0] * N_BEAMS, pose, pose, t + 0.1))
+    lines.append(odom_line((0.3, 0.0, 0.15), 2.5))  # a stale stamp, as near FR079's end
+    lines.append(laser_line("FLASER", [1.0] * N_BEAMS, (9, 9, 0), (9, 9, 0), 4.0))  # repeat
+    lines.append("SYNC 4.5 host 4.5")
+    lines.append(odom_line((0.4, 0.0, 0.2), 5.0))
+    return "\n".join(lines) + "\n"
+
+
+@pytest.fixture(params=["plain", "gzip"])
+def log_path(request, tmp_path) -> Path:
+    text = synthetic_log()
+    if request.param == "gzip":
+        path = tmp_path / "tiny.log.gz"
+        path.write_bytes(gzip.compress(text.encode()))
+    else:
+        path = tmp_path / "tiny.log"
+        path.write_text(text)
+    return path
+
+
+def test_every_line_kind_and_quirk(log_path):
+    ds = open_dataset(log_path)
+    assert isinstance(ds, CarmenDataset) and isinstance(ds, Dataset)
+    info = ds.info
+    assert info.format == "carmen" and info.n_scans == 4
+    assert not info.has_truth and not info.has_vertical
+    assert info.counts == {"PARAM": 5, "ODOM": 11, "FLASER": 5, "NEFF": 4, "RLASER": 4, "SYNC": 1}
+    assert ds.ignored == {"NEFF": 4, "SYNC": 1}
+    assert ds.skipped == {
+        "odom_stamp_zero": 4,
+        "odom_stamp_not_after": 1,
+        "flaser_stamp_not_after": 1,
+    }
+    assert ds.params["robot_use_laser"] == "on"
+    np.testing.assert_allclose(info.extrinsics["laser_h"][:3, 3], [0.1, 0.02, 0.0])
+    np.testing.assert_allclose(info.extrinsics["laser_h"][:3, :3], np.eye(3))
+    assert info.start == 0.5 and info.end == 5.0
+
+    frames = list(ds.frames())
+    assert [f.stamp for f in frames] == [1.0, 2.0, 3.0, 4.0]
+    assert all(isinstance(f, Frame) and f.scan_v is None and f.truth is None for f in frames)
+    scan = frames[1].scan_h
+    np.testing.assert_allclose(scan.angles[[0, -1]], [-math.pi / 2, math.pi / 2])
+    # 50.0 is the laser's maximum (no echo), as is the SICK's 81.91.
+    np.testing.assert_array_equal(scan.ranges, np.float32([2.0, 2.0, np.inf, np.inf, 3.0]))
+    assert scan.valid.sum() == 3 and scan.range_max == 50.0 and scan.frame_id == "laser_h"
+    np.testing.assert_allclose(frames[2].odom.pose, [0.2, 0.0, 0.1])
+    np.testing.assert_allclose(frames[2].odom.twist, [0.1, 0.05])
+    stamps, poses = ds.reference()
+    np.testing.assert_array_equal(stamps, [1.0, 2.0, 3.0, 4.0])
+    np.testing.assert_allclose(poses[:, 0], [0.0, 0.1, 0.2, 0.3])
+    # frames() can be called again
+    assert len(list(ds.frames())) == 4
+
+
+def test_odom_lines_and_rear_laser(tmp_path):
+    path = tmp_path / "tiny.clf"
+    path.write_text(synthetic_log())
+    ds = open_dataset(path, DatasetConfig(carmen_odometry="odom"))
+    frames = list(ds.frames())
+    # The ODOM line at the scan's stamp (0.01 m ahead of the laser line's pose).
+    np.testing.assert_allclose(frames[1].odom.pose, [0.11, 0.0, 0.05])
+    rear = CarmenDataset(path, DatasetConfig(carmen_laser="rear"))
+    assert rear.info.n_scans == 4 and rear.laser_kind == "RLASER"
+    m = rear.info.extrinsics["laser_h"]
+    np.testing.assert_allclose(m[:3, 3], [-0.2, 0.0, 0.0])
+    np.testing.assert_allclose(m[0, 0], -1.0, atol=1e-12)  # looks backwards
+    # No robot_rear_laser_max in the log: the configured no-echo range.
+    assert rear.range_max == DatasetConfig().carmen_max_range
+
+
+@pytest.mark.parametrize(
+    ("line", "what"),
+    [
+        ("FLASER 5 1 2 3 0 0 0 0 0 7.0 host 7.0", "fields, expected"),
+        ("FLASER x 1 2 3", "malformed FLASER"),
+        ("ODOM 0 0 0 0 0 7.0 host 7.0", "fields after ODOM"),
+        ("ODOM 0 0 nan 0 0 0 7.0 host 7.0", "not finite"),
+        ("PARAM lonely", "needs a name and a value"),
+        (laser_line("FLASER", [1.0] * 3, (0, 0, 0), (0, 0, 0), 9.0), "3 readings"),
+    ],
+)
+def test_bad_line_names_file_and_line(tmp_path, line, what):
+    text = synthetic_log().splitlines()
+    lineno = 12  # after the first FLASER line
+    text.insert(lineno - 1, line)
+    path = tmp_path / "bad.log"
+    path.write_text("\n".join(text) + "\n")
+    with pytest.raises(DatasetError, match=rf"bad\.log:{lineno}: .*{what}.*Fix or delete"):
+        CarmenDataset(path)
+
+
+def test_cut_last_line_is_skipped_and_counted(tmp_path):
+    path = tmp_path / "cut.log"
+    path.write_text(synthetic_log() + "FLASER 5 1.0 2.0")  # the logger was interrupted
+    ds = CarmenDataset(path)
+    assert ds.skipped["truncated_last_line"] == 1 and ds.info.n_scans == 4
+
+
+def test_unreadable_logs(tmp_path):
+    empty = tmp_path / "empty.log"
+    empty.write_text("PARAM a 1\n")
+    with pytest.raises(DatasetError, match="no FLASER lines"):
+        open_dataset(empty)
+    rear_only = tmp_path / "rear.log"
+    rear_only.write_text(laser_line("RLASER", [1.0] * 3, (0, 0, 0), (0, 0, 0), 1.0) + "\n")
+    with pytest.raises(DatasetError, match="carmen_laser to 'rear'"):
+        open_dataset(rear_only)
+    with pytest.raises(DatasetError, match="no such file"):
+        CarmenDataset(tmp_path / "missing.log")
+    broken = tmp_path / "broken.log.gz"
+    broken.write_bytes(gzip.compress(synthetic_log().encode())[:60])
+    with pytest.raises(DatasetError, match="cannot read the log"):
+        open_dataset(broken)
+    with pytest.raises(DatasetError, match="no usable ODOM|usable ODOM lines"):
+        CarmenDataset(rear_only, DatasetConfig(carmen_odometry="odom", carmen_laser="rear"))
+
+
+# --------------------------------------------------------------------------------------
+# odometry drift
+# --------------------------------------------------------------------------------------
+
+
+class ListDataset:
+    """Frames from a pose list: a minimal dataset."""
+
+    def __init__(self, poses: np.ndarray, dt: float = 0.25) -> None:
+        self.poses = np.asarray(poses, dtype=float)
+        self.dt = dt
+        scan = Scan(0.0, np.ones(3, np.float32), -1.0, 1.0, 0.0, dt, 0.1, 10.0, "laser_h")
+        self.scan = scan
+        self._info = DatasetInfo(
+            path=Path("list"),
+            format="list",
+            topics={},
+            counts={},
+            start=0.0,
+            end=dt * (len(poses) - 1),
+            duration=dt * (len(poses) - 1),
+            n_scans=len(poses),
+            has_truth=False,
+            has_vertical=False,
+        )
+
+    @property
+    def info(self) -> DatasetInfo:
+        return self._info
+
+    def frames(self):
+        for k, p in enumerate(self.poses):
+            t = k * self.dt
+            yield Frame(t, self.scan, None, OdomSample(t, p.copy()), None)
+
+
+def straight(n: int = 1001, step: float = 0.1) -> np.ndarray:
+    return np.column_stack([step * np.arange(n), np.zeros(n), np.zeros(n)])
+
+
+def test_drift_recovered_from_the_corrupted_path():
+    ds = ListDataset(straight())  # 100 m straight ahead
+    bad = corrupt_odometry(ds, scale_error=0.02, heading_bias_deg_per_m=1.0, slip_sigma=0.0,
+                           turn_slip_sigma=0.0, seed=0)  # fmt: skip
+    stamps, poses, covs = bad.odometry()
+    assert stamps.size == 1001
+    length = path_length(poses)[-1]
+    assert length / 100.0 == pytest.approx(1.02, abs=1e-3)
+    # The heading turns by 1 deg per metre driven (per true metre: the wheels' bias).
+    turned = np.degrees(np.unwrap(poses[:, 2]))
+    assert turned[-1] == pytest.approx(100.0, rel=0.01)
+    np.testing.assert_allclose(poses[0], [0.0, 0.0, 0.0])
+    frames = list(bad.frames())
+    np.testing.assert_allclose(frames[-1].odom.pose, poses[-1])
+    np.testing.assert_allclose(frames[500].odom.covariance, covs[500])
+    assert frames[10].odom.twist[0] == pytest.approx(0.1 * 1.02 / 0.25, rel=1e-3)
+    assert bad.info.metadata["corrupt_odometry"]["scale_error"] == 0.02
+
+
+def test_drift_is_seeded_and_zero_drift_is_the_identity():
+    rng = np.random.default_rng(3)
+    turns = np.cumsum(rng.normal(0.0, 0.05, 400))
+    steps = np.column_stack([0.1 * np.cos(turns), 0.1 * np.sin(turns)])
+    poses = np.column_stack([np.cumsum(steps, axis=0), wrap_angle(turns)])
+    poses[::7, 1] += 0.01  # sideways jitter, as in a corrected log
+    ds = ListDataset(poses)
+    a = corrupt_odometry(ds, seed=5).odometry()[1]
+    b = corrupt_odometry(ds, seed=5).odometry()[1]
+    c = corrupt_odometry(ds, seed=6).odometry()[1]
+    np.testing.assert_array_equal(a, b)
+    assert np.abs(a - c).max() > 1e-4
+    none = corrupt_odometry(
+        ds, scale_error=0, heading_bias_deg_per_m=0, slip_sigma=0, turn_slip_sigma=0
+    )
+    np.testing.assert_allclose(none.odometry()[1], poses, atol=1e-9)
+    # Slip noise shows in the reported covariance, which grows with the distance.
+    covs = corrupt_odometry(ds, seed=5).odometry()[2]
+    assert covs[0].max() == 0.0 and covs[-1][0, 0] > covs[100][0, 0] > 0
+
+
+def test_open_dataset_corrupts_when_configured(log_path):
+    cfg = DatasetConfig(corrupt_odometry=True, corrupt_slip_sigma=0.0, corrupt_turn_slip_sigma=0.0)
+    ds = open_dataset(log_path, cfg, seed=4)
+    assert isinstance(ds, CorruptedOdometry) and ds.seed == 4
+    assert ds.info.format == "carmen" and ds.skipped["odom_stamp_zero"] == 4
+    assert ds.info.metadata["corrupt_odometry"]["seed"] == 4
+    frames = list(ds.frames())
+    clean = list(CarmenDataset(log_path).frames())
+    assert [f.stamp for f in frames] == [f.stamp for f in clean]
+    assert frames[0].scan_h is not None
+    moved = np.hypot(*(frames[-1].odom.pose - frames[0].odom.pose)[:2])
+    assert moved > np.hypot(*(clean[-1].odom.pose - clean[0].odom.pose)[:2])
+    ref = ds.reference()  # the wrapped dataset's extras stay reachable
+    assert ref[1].shape == (4, 3)
+    cfg_seed = DatasetConfig(corrupt_odometry=True, corrupt_seed=9)
+    assert open_dataset(log_path, cfg_seed, seed=4).seed == 9
+
+
+# --------------------------------------------------------------------------------------
+# the real Freiburg 079 log
+# --------------------------------------------------------------------------------------
+
+needs_fr079 = pytest.mark.skipif(
+    not FR079.is_file(), reason=f"{FR079} absent (the shared real-data folder)"
+)
+
+
+@needs_fr079
+def test_fr079_log_is_read_whole():
+    ds = open_dataset(FR079)
+    info = ds.info
+    assert info.n_scans == 4791 and info.counts["ODOM"] == 9725
+    assert ds.skipped == {"odom_stamp_zero": 4772, "odom_stamp_not_after": 19}
+    assert ds.ignored == {"NEFF": 4791}
+    np.testing.assert_allclose(info.extrinsics["laser_h"][:3, 3], [-0.04, 0.0, 0.0])
+    first = next(iter(ds.frames()))
+    assert first.scan_h.ranges.size == 360 and first.scan_h.range_max == pytest.approx(80.99)
+    stamps, poses = ds.reference()
+    assert np.all(np.diff(stamps) > 0)
+    assert path_length(poses)[-1] == pytest.approx(422.5, abs=1.0)
+
+
+def run_fr079(n_scans: int | None):
+    """SLAM with the CARMEN preset on FR079's first ``n_scans`` (all: None), odometry
+    corrupted by the default drift (2 % of distance, 1 deg/m, slip); RPE/ATE figures."""
+    from pcslam.config import load_config, override
+    from pcslam.evaluation.trajectory import ate, rpe
+    from pcslam.pipeline import slam_frames
+
+    cfg = override(
+        load_config(REPO / "configs" / "carmen.yaml"), dataset={"corrupt_odometry": True}
+    )
+    ds = open_dataset(FR079, cfg.dataset, seed=cfg.seed)
+    n = n_scans or ds.info.n_scans
+    _, reference = ds.reference()
+    reference = reference[:n]
+    res = slam_frames(cfg, itertools.islice(ds.frames(), n), ds.info.extrinsics, total=n)
+    assert res.poses.shape == (n, 3)
+    figs = {}
+    for name, poses in (("slam", res.poses), ("odometry", res.odometry)):
+        for delta in (1.0, 10.0):
+            figs[name, delta] = rpe(reference, poses, delta=delta)
+        figs[name, "ate"] = ate(reference, poses, align=True)["rmse"]
+    return ds, res, figs
+
+
+#: An estimate that matched the true path exactly would still score about this RPE over
+#: 1 m against FR079's reference: GMapping's poses jitter by ~1.2 cm per scan (robust
+#: sigma of the sideways steps a differential drive cannot make, 16 mm per step / sqrt 2),
+#: which alone gives 2.2 cm RPE over 1 m. The corrupted odometry is built from those very
+#: poses, so it shares the jitter and scores 2.3 cm: 1 m is at the reference's floor.
+REFERENCE_FLOOR_1M = 0.022
+
+
+@pytest.fixture(scope="module")
+def fr079_first():
+    if not FR079.is_file():
+        pytest.skip(f"{FR079} absent (the shared real-data folder)")
+    return run_fr079(1000)[2]
+
+
+@pytest.fixture(scope="module")
+def fr079_whole():
+    if not FR079.is_file():
+        pytest.skip(f"{FR079} absent (the shared real-data folder)")
+    return run_fr079(None)[2]
+
+
+def check_fr079(figs) -> None:
+    slam, odo = figs["slam", 10.0], figs["odometry", 10.0]
+    assert slam["rmse"] < 0.5 * odo["rmse"], (slam["rmse"], odo["rmse"])
+    for delta in (1.0, 10.0):
+        slam, odo = figs["slam", delta], figs["odometry", delta]
+        assert slam["rot_rmse_deg"] < odo["rot_rmse_deg"], (delta, slam, odo)
+    # Over 1 m the translation stays within 1.5x the floor the reference itself sets.
+    assert figs["slam", 1.0]["rmse"] < 1.5 * REFERENCE_FLOOR_1M
+    assert figs["slam", "ate"] < 0.1 * figs["odometry", "ate"]
+
+
+def test_fr079_slam_beats_corrupted_odometry_first_scans(fr079_first):
+    check_fr079(fr079_first)
+
+
+@pytest.mark.slow
+def test_fr079_slam_beats_corrupted_odometry_whole_log(fr079_whole):
+    check_fr079(fr079_whole)
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(
+    reason="over 1 m the translation RPE is at the reference's own noise floor "
+    "(REFERENCE_FLOOR_1M), which the corrupted odometry shares with the reference",
+    strict=False,
+)
+def test_fr079_rpe_1m_translation_below_corrupted_odometry(fr079_whole):
+    assert fr079_whole["slam", 1.0]["rmse"] < fr079_whole["odometry", 1.0]["rmse"]
