@@ -22,7 +22,17 @@ import numpy as np
 
 from pcslam import PcslamError
 from pcslam.config import PcslamConfig, SlamConfig
-from pcslam.ekf import EKFSLAM, LineModel, PointModel, TentativeList, jcbb, nearest_neighbour
+from pcslam.ekf import (
+    EKFSLAM,
+    EKFError,
+    LineModel,
+    PointModel,
+    TentativeList,
+    UpdateResult,
+    jcbb,
+    nearest_neighbour,
+)
+from pcslam.ekf.filter import spd_inverse
 from pcslam.ekf.models import motion_noise
 from pcslam.features.deskew import deskew_scan
 from pcslam.features.pillars import PillarDetector
@@ -117,6 +127,53 @@ def fuse_collinear(lines, gate: float = 0.99) -> list[tuple[np.ndarray, np.ndarr
         t = pts @ np.array([-np.sin(z[1]), np.cos(z[1])])  # position along the line
         out.append((z, 0.5 * (cov + cov.T), pts[[int(np.argmin(t)), int(np.argmax(t))]]))
     return out
+
+
+class FixedMapFilter(EKFSLAM):
+    """An EKF over the robot pose alone, against a fixed landmark map.
+
+    The landmarks sit in the state with their covariances and no correlation with the
+    robot, and :meth:`update` never changes them: the pose is corrected with the gain of
+    its own block, ``K = P_rr H_rᵀ S⁻¹``, where ``S = H_r P_rr H_rᵀ + H_l C H_lᵀ + R``
+    carries the map's uncertainty ``C`` into the gates and the update (the landmarks are
+    "considered", not estimated). Because the robot-landmark block of ``P`` stays zero,
+    :meth:`~pcslam.ekf.EKFSLAM.innovation` and the association functions see exactly
+    that ``S``. O(1) per update.
+
+    Used by :func:`relocalise`: the final map already holds the information of every
+    scan of the run, so updating it again with the same scans would count each of them
+    twice and make both map and poses overconfident.
+    """
+
+    def update(self, lm_id: int, z, R, model) -> UpdateResult:
+        """Pose-only Joseph update with one observation of the fixed landmark ``lm_id``."""
+        inn = self.innovation(lm_id, z, R, model)
+        h_r, h_l = inn.H_r, inn.H_l
+        m = inn.nu.shape[0]
+        z = np.asarray(z, dtype=float)
+        if not (np.all(np.isfinite(z)) and np.all(np.isfinite(R))):
+            self.monitor.record(self.step, "bad_input", "non-finite observation; update skipped")
+            return UpdateResult(inn.nu, inn.S, float("nan"), np.zeros((3, m)), False)
+        s_inv = spd_inverse(inn.S)
+        if s_inv is None:
+            self.monitor.record(
+                self.step, "numerical", "innovation covariance is not positive definite"
+            )
+            return UpdateResult(inn.nu, inn.S, float("nan"), np.zeros((3, m)), False)
+        sl = self.layout.slice_of(lm_id)
+        p_rr = self._P[:3, :3]
+        gain = p_rr @ h_r.T @ s_inv
+        self._x[:3] += gain @ inn.nu
+        self._x[2] = wrap_scalar(float(self._x[2]))
+        a = np.eye(3) - gain @ h_r
+        r_map = h_l @ self._P[sl, sl] @ h_l.T + np.asarray(R, dtype=float)
+        p_new = a @ p_rr @ a.T + gain @ r_map @ gain.T
+        self._P[:3, :3] = 0.5 * (p_new + p_new.T)
+        return UpdateResult(inn.nu, inn.S, float(inn.nu @ s_inv @ inn.nu), gain, True)
+
+    def augment(self, z, R, model, lm_id: int | None = None) -> int:
+        """Not allowed: the map is fixed."""
+        raise EKFError("a fixed-map filter takes no new landmarks")
 
 
 @dataclass
@@ -392,9 +449,25 @@ class EkfSlam:
         *,
         total: int | None = None,
         progress: Callable[[int, int], None] | None = None,
+        fixed_map: list[dict[str, Any]] | None = None,
     ) -> SlamResult:
-        """Run the filter over a sequence of frames (time-ordered)."""
+        """Run the filter over a sequence of frames (time-ordered).
+
+        Parameters
+        ----------
+        frames : iterable of Frame
+        total : int, optional — number of frames, for ``progress``.
+        progress : callable ``(done, total)``, optional
+        fixed_map : list of dict, optional — landmarks in the form of
+            :attr:`SlamResult.landmarks`. When given, the filter localises against them
+            (a :class:`FixedMapFilter`): they are never updated and no landmark is added.
+        """
         cfg = self.cfg
+        if fixed_map is not None and cfg.association == "known":
+            raise PcslamError(
+                "localising against a fixed map needs association 'nn' or 'jcbb' (the "
+                "map's ids are not the world's)."
+            )
         filt: EKFSLAM | None = None
         tentative = TentativeList.from_config(cfg)
         assoc = jcbb if cfg.association == "jcbb" else nearest_neighbour
@@ -428,11 +501,18 @@ class EkfSlam:
             if filt is None:
                 if self.icp is not None:
                     self.icp.step(frame.scan_h)  # the first scan starts the ICP's map
-                filt = EKFSLAM(
+                filt = (EKFSLAM if fixed_map is None else FixedMapFilter)(
                     frame.odom.pose,
                     np.diag([1e-6, 1e-6, 1e-8]),
                     divergence_steps=cfg.divergence_steps,
                 )
+                for lm in fixed_map or ():
+                    par = lm["params"]
+                    mean = (
+                        (par["rho"], par["alpha"]) if lm["type"] == "line" else (par["x"], par["y"])
+                    )
+                    filt.add_landmark(mean, np.asarray(lm["covariance"]), lm["type"], int(lm["id"]))
+                    times_seen[int(lm["id"])] = 0
             else:
                 if not frame.stamp > prev.stamp:
                     raise PcslamError(
@@ -513,9 +593,10 @@ class EkfSlam:
                             n_new += 1
                         else:
                             n_amb += 1
-                    for p in tentative.step(filt.pose, filt.pose_cov, unmatched):
-                        lm_id = filt.augment(p.z, p.R, p.model)
-                        times_seen[lm_id] = p.sightings
+                    if fixed_map is None:
+                        for p in tentative.step(filt.pose, filt.pose_cov, unmatched):
+                            lm_id = filt.augment(p.z, p.R, p.model)
+                            times_seen[lm_id] = p.sightings
                     # Only matches count as accepted: a diverged filter sees everything as new.
                     filt.record_gating(n_obs - n_amb, n_match)
                 if self.planes is not None:
@@ -611,6 +692,58 @@ class EkfSlam:
                 [[f, lm, *ext.ravel()] for f, lm, ext in sightings], dtype=float
             ).reshape(-1, 6),
         )
+
+
+def relocalise(
+    cfg: PcslamConfig,
+    frames: Iterable[Frame],
+    extrinsics: dict[str, np.ndarray],
+    result: SlamResult,
+    *,
+    total: int | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> np.ndarray:
+    """Re-estimate every pose of a run against its final landmark map (a second pass).
+
+    The online filter never revises its past poses: the first stretch of a route was
+    placed while the map was young and uncertain. This pass runs the same deskewing,
+    feature extraction, odometry (``slam.odometry``) and association over the frames
+    again, from the same start pose, with the map of ``result`` fixed (see
+    :class:`FixedMapFilter`: landmarks keep their final means and covariances and are not
+    updated, no landmark is added). Ground truth is never used: ``association: known``
+    falls back to nearest neighbour.
+
+    Parameters
+    ----------
+    cfg : PcslamConfig — the configuration of the run that produced ``result``.
+    frames : iterable of Frame — the same frames, in the same order.
+    extrinsics : dict of (4, 4) float — sensor frames in the base frame.
+    result : SlamResult — the online run; its ``landmarks`` are the map.
+    total : int, optional — number of frames, for ``progress``.
+    progress : callable ``(done, total)``, optional
+
+    Returns
+    -------
+    (k, 3) float — relocalised poses ``(x, y, theta)`` (m, m, rad), one per frame, at
+    the stamps ``result.stamps``.
+
+    Raises
+    ------
+    PcslamError
+        When the frames are not those of ``result`` (other count or stamps).
+    """
+    if cfg.slam.association == "known":
+        cfg = cfg.model_copy(update={"slam": cfg.slam.model_copy(update={"association": "nn"})})
+    slam = EkfSlam.from_config(cfg, extrinsics)
+    second = slam.run(frames, total=total, progress=progress, fixed_map=result.landmarks)
+    if second.stamps.shape != result.stamps.shape or not np.array_equal(
+        second.stamps, result.stamps
+    ):
+        raise PcslamError(
+            f"relocalise got {second.stamps.size} frames whose stamps differ from the "
+            f"{result.stamps.size} of the SLAM result: pass the frames the result came from."
+        )
+    return second.poses
 
 
 def save_slam(result: SlamResult, out: str | Path, cfg: PcslamConfig) -> dict[str, Path]:

@@ -140,3 +140,43 @@ def test_fused_odometry_trusts_wheels_along_a_featureless_corridor():
     along, across = w[:, 0].mean(), w[:, 1].mean()
     assert along < 0.1 and across > 3 * along
     assert np.all(np.isfinite(res.poses))
+
+
+def test_relocalised_poses_not_worse_where_the_online_map_was_young():
+    from pcslam.slam import relocalise
+    from pcslam.worlds import get_world
+
+    # The office's smallest corridor loop, driven past its start: the last stretch sees
+    # the first landmarks again, so the final map knows them better than the filter did
+    # when it drove by them first.
+    cfg = override(
+        PcslamConfig(),
+        world={
+            "name": "office",
+            "route": [[10.15, 4.15], [10.15, 15.85], [4.15, 15.85], [4.15, 4.15], [12.0, 4.15]],
+        },
+        simulate={"vertical": False},
+        features={"planes": False},
+    )
+    run = simulate(get_world(cfg.world, cfg.world_seed), cfg)
+    res = slam_frames(cfg, run.frames, run.extrinsics)
+    poses = relocalise(cfg, run.frames, run.extrinsics, res)
+    assert poses.shape == res.poses.shape == (len(run.frames), 3)
+    assert np.all(np.isfinite(poses))
+
+    def rmse(est, a, b):
+        return float(np.sqrt(np.mean(np.sum((est[a:b, :2] - res.truth[a:b, :2]) ** 2, axis=1))))
+
+    k = len(run.frames)
+    first = k // 3
+    online, again = rmse(res.poses, 0, first), rmse(poses, 0, first)
+    assert again <= online
+    # and no worse over the whole route
+    assert rmse(poses, 0, k) <= rmse(res.poses, 0, k)
+    # Same inputs, same poses (the pass is causal: a prefix of the frames gives a prefix).
+    head = dataclasses.replace(res, stamps=res.stamps[:100])
+    np.testing.assert_array_equal(
+        poses[:100], relocalise(cfg, run.frames[:100], run.extrinsics, head)
+    )
+    with pytest.raises(PcslamError, match="stamps"):
+        relocalise(cfg, run.frames[:50], run.extrinsics, head)
