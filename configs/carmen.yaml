@@ -6,9 +6,9 @@ features:
   pillars: false          # legs of people and chairs look like thin pillars
 slam:
   odometry: fused         # wheels + scan matching, information-weighted
-  alpha_trans: 0.02       # m per m: the drift is a few % of distance, not the 8 % default
+  alpha_trans: 0.015      # m per m: the drift is a few % of distance, not the 8 % default
   alpha_rot: 0.05         # rad per rad turned
   alpha_trans_rot: 0.02   # rad per m: ~1 deg/m heading drift
-  line_sigma_floor: [0.02, 0.01]  # real walls are cluttered: no sub-cm, sub-0.5 deg lines
+  line_sigma_floor: [0.03, 0.015]  # cluttered real walls: no line better than 3 cm / 0.9 deg
 icp:
-  cov_scale: 3.0
+  cov_scale: 1.5         # scan matching is trusted more than on the simulated office
