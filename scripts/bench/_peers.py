@@ -346,7 +346,7 @@ def score(track: Track) -> dict[str, float]:
 
 
 def commit() -> str:
-    """Short HEAD commit, with ``+dirty`` when pcslam/ has uncommitted edits."""
+    """Short HEAD commit, with ``+dirty(...)`` when pcslam/ has uncommitted edits."""
     import subprocess
 
     root = Path(__file__).resolve().parents[2]
@@ -359,7 +359,15 @@ def commit() -> str:
         return out.stdout.strip()
 
     head = git("rev-parse", "--short", "HEAD") or "unknown"
-    return head + ("+dirty" if git("status", "--porcelain", "--", "pcslam") else "")
+    if not git("status", "--porcelain", "--", "pcslam"):
+        return head
+    # Others edit the shared tree: name the uncommitted state of pcslam/ by its diff.
+    import hashlib
+
+    diff = git("diff", "HEAD", "--", "pcslam") + git(
+        "ls-files", "--others", "--exclude-standard", "--", "pcslam"
+    )
+    return f"{head}+dirty(pcslam diff {hashlib.sha1(diff.encode()).hexdigest()[:8]})"
 
 
 def machine() -> str:
