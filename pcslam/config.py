@@ -313,6 +313,36 @@ class MeshingConfig(_Model):
     min_component_triangles: int = Field(
         50, ge=0, description="clean-up: drop connected pieces smaller than this"
     )
+    voxel_size: float = Field(
+        0.04,
+        gt=0,
+        description="TSDF voxel; Poisson's finest octree cell; ball pivoting thins the "
+        "cloud to one point per voxel first, m",
+    )
+    truncation: float | None = Field(
+        None, gt=0, description="TSDF band half-width, m (default: 3 voxels)"
+    )
+    min_weight: float = Field(
+        0.3, ge=0, description="TSDF: voxels with less total observation weight are unseen"
+    )
+    poisson_depth: int | None = Field(
+        None, ge=1, le=16, description="Poisson octree depth (default: from voxel_size)"
+    )
+    density_quantile: float = Field(
+        0.02, ge=0, lt=1, description="Poisson: drop vertices below this density quantile"
+    )
+    trim_distance: float | None = Field(
+        None,
+        gt=0,
+        description="Poisson: drop triangles this far from the cloud, m "
+        "(default: two octree cells)",
+    )
+    alpha: float | None = Field(
+        None, gt=0, description="alpha-shape radius, m (default: 2.5 x point spacing)"
+    )
+    alpha_voxel_size: float = Field(
+        0.05, gt=0, description="alpha shape: thin the cloud to one point per voxel, m"
+    )
 
 
 class PcslamConfig(_Model):

@@ -9,13 +9,14 @@ import trimesh
 from pcslam import PcslamError
 from pcslam.config import MeshingConfig
 from pcslam.evaluation.mesh import mesh_metrics, point_mesh_distance, sample_surface
-from pcslam.meshing import METHODS, Mesher, SurfaceMesh, reconstruct
+from pcslam.meshing import METHODS, Mesher, SurfaceMesh, method_options, reconstruct
 from pcslam.meshing.cleanup import (
     clean_mesh,
     edge_report,
     orient_towards_origins,
     remove_non_manifold_edges,
 )
+from pcslam.meshing.normals import estimate_normals
 from pcslam.meshing.tsdf import integrate
 from tests.conftest import box_room_mesh
 
@@ -182,6 +183,31 @@ def test_facade_errors_and_config(room_scans):
     mesher = Mesher.from_config(MeshingConfig())
     assert mesher.method in METHODS
     assert set(METHODS) == {"poisson", "ball_pivoting", "alpha", "tsdf"}
+
+
+@pytest.mark.parametrize("method", ["poisson", "ball_pivoting", "alpha", "tsdf"])
+def test_config_options_reach_the_method(method, room_scans):
+    cfg = MeshingConfig(method=method, voxel_size=0.1, alpha_voxel_size=0.1)
+    opts = method_options(cfg)
+    assert opts["voxel_size"] == 0.1
+    mesher = Mesher.from_config(cfg)
+    assert mesher.method == method and mesher.options == opts
+    if method == "tsdf":
+        points, origins, _ = room_scans
+        mesh = mesher(points, origins)
+        assert mesh.info["voxel_size_m"] == 0.1 and mesh.info["method"] == "tsdf"
+
+
+def test_grid_normals_face_the_sensor(room_scans):
+    points, origins, _ = room_scans
+    n = estimate_normals(points, origins, cell=0.25)
+    np.testing.assert_allclose(np.linalg.norm(n, axis=1), 1.0)
+    assert np.all(np.einsum("ij,ij->i", n, origins - points) >= 0)
+    # Away from the room's edges the fit is the wall's own normal.
+    gaps = np.abs(np.concatenate([points - LO, HI - points], axis=1))
+    inner = np.sort(gaps, axis=1)[:, 1] > 0.3
+    agree = np.einsum("ij,ij->i", n[inner], _inward_normal(points[inner]))
+    assert np.mean(agree > 0.99) > 0.95
 
 
 def test_sampled_sphere_poisson_normals_point_to_origin():

@@ -32,6 +32,7 @@ __all__ = [
     "SurfaceMesh",
     "clean_mesh",
     "edge_report",
+    "method_options",
     "reconstruct",
 ]
 
@@ -45,7 +46,14 @@ METHODS: dict[str, Callable[..., tuple[np.ndarray, np.ndarray, dict[str, Any]]]]
 
 #: How the clean-up winds each method's triangles: a consistently wound output is flipped
 #: piece by piece; the alpha shape's winding follows the Delaunay cells, not the sensor.
-_ORIENT = {"poisson": "component", "ball_pivoting": "component", "alpha": "triangle"}
+#: Marching cubes winds the TSDF's triangles toward positive (free, sensor-side) values
+#: already.
+_ORIENT = {
+    "poisson": "component",
+    "ball_pivoting": "component",
+    "alpha": "triangle",
+    "tsdf": "none",
+}
 
 
 def reconstruct(
@@ -156,6 +164,34 @@ class Mesher:
         )
 
 
-def method_options(cfg) -> dict[str, Any]:
-    """The options of ``cfg.method`` taken from a :class:`~pcslam.config.MeshingConfig`."""
-    return {}
+def method_options(cfg, method: str | None = None) -> dict[str, Any]:
+    """The options of ``method`` (default ``cfg.method``) from a ``MeshingConfig``.
+
+    Parameters
+    ----------
+    cfg : :class:`pcslam.config.MeshingConfig`
+    method : a key of :data:`METHODS`, or None for ``cfg.method``.
+
+    Returns
+    -------
+    dict — keyword arguments for the method's function.
+    """
+    method = cfg.method if method is None else method
+    if method == "tsdf":
+        return {
+            "voxel_size": cfg.voxel_size,
+            "truncation": cfg.truncation,
+            "min_weight": cfg.min_weight,
+        }
+    if method == "poisson":
+        return {
+            "voxel_size": cfg.voxel_size,
+            "depth": cfg.poisson_depth,
+            "density_quantile": cfg.density_quantile,
+            "trim_distance": cfg.trim_distance,
+        }
+    if method == "ball_pivoting":
+        return {"voxel_size": cfg.voxel_size}
+    if method == "alpha":
+        return {"voxel_size": cfg.alpha_voxel_size, "alpha": cfg.alpha}
+    raise MeshingError(f"unknown meshing method {method!r}; choose one of {', '.join(METHODS)}.")

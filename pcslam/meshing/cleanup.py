@@ -44,6 +44,15 @@ def unique_rows(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     m = len(rows)
     if m == 0:
         return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    lo = rows.min(axis=0)
+    span = (rows.max(axis=0) - lo + 1).astype(object)  # Python ints: no overflow
+    if np.prod(span) < 2**62:
+        # The rows fit one int64 key (mixed radix): one argsort instead of a lexsort.
+        key = np.zeros(m, dtype=np.int64)
+        for j in range(rows.shape[1]):
+            key = key * int(span[j]) + (rows[:, j] - lo[j])
+        _, first, inverse = np.unique(key, return_index=True, return_inverse=True)
+        return first, inverse.ravel()
     # Stable sort on the columns (last key first) plus the index: ties keep input order.
     order = np.lexsort((np.arange(m),) + tuple(rows[:, j] for j in reversed(range(rows.shape[1]))))
     s = rows[order]
@@ -249,6 +258,7 @@ def orient_towards_origins(
     origins: np.ndarray,
     *,
     per_triangle: bool = False,
+    max_points: int = 200_000,
 ) -> tuple[np.ndarray, int]:
     """Wind triangles so their normals face the sensor that saw them.
 
@@ -264,6 +274,7 @@ def orient_towards_origins(
     points : (n, 3) float, m — the cloud the mesh came from.
     origins : (n, 3) float, m — each point's sensor origin.
     per_triangle : bool
+    max_points : int — vote with at most this many evenly spread cloud points.
 
     Returns
     -------
@@ -274,6 +285,10 @@ def orient_towards_origins(
         return triangles, 0
     normal, area = face_normals(vertices, triangles)
     centroid = vertices[triangles].mean(axis=1)
+    if len(points) > max_points:
+        # A vote needs the nearest sensor roughly, not exactly: a spread-out subset.
+        keep = np.linspace(0, len(points) - 1, max_points).astype(np.int64)
+        points, origins = points[keep], origins[keep]
     _, nearest = cKDTree(points).query(centroid, k=1)
     facing = np.einsum("ij,ij->i", normal, origins[nearest] - centroid)
     if per_triangle:

@@ -51,27 +51,70 @@ def o3d_cloud(points: np.ndarray, normals: np.ndarray | None = None):
     return pcd
 
 
+def _cell_planes(points: np.ndarray, cell: float, shift: float):
+    # Plane fit per grid cell from per-cell moment sums: normal (smallest eigenvector),
+    # flatness (smallest eigenvalue over the trace; 0 for a perfect plane) per point.
+    ijk = np.floor((points - points.min(axis=0)) / cell + shift).astype(np.int64)
+    dims = ijk.max(axis=0) + 1
+    key = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
+    _, inv, count = np.unique(key, return_inverse=True, return_counts=True)
+    inv = inv.ravel()
+    centre = np.column_stack([np.bincount(inv, points[:, j]) for j in range(3)]) / count[:, None]
+    local = points - centre[inv]  # centred per cell: no cancellation in the moments
+    cov = np.empty((len(count), 3, 3))
+    for a in range(3):
+        for b in range(a, 3):
+            cov[:, a, b] = cov[:, b, a] = np.bincount(inv, local[:, a] * local[:, b])
+    w, vec = np.linalg.eigh(cov)
+    flat = w[:, 0] / np.maximum(w.sum(axis=1), 1e-30)
+    flat[count < 5] = np.inf  # too few points to say
+    return vec[:, :, 0][inv], flat[inv]
+
+
 def estimate_normals(
-    points: np.ndarray, origins: np.ndarray, *, neighbours: int = 20
+    points: np.ndarray,
+    origins: np.ndarray,
+    *,
+    neighbours: int = 20,
+    cell: float | None = None,
 ) -> np.ndarray:
     """Unit normals by local plane fits, turned to face each point's sensor origin.
 
     A plane fit leaves the sign open; the sensor saw the surface from its origin, so the
     normal is flipped wherever ``dot(n, origin - p) < 0``.
 
+    Two fits: the ``neighbours`` nearest points of each point (Open3D), or, when
+    ``cell`` is given, all points of the grid cell a point falls in, on two grids offset
+    by half a cell, each point taking the flatter of its two cells (a cell across a
+    corner is not flat; the shifted one usually is). The grid fit is a few bincounts and
+    one batched 3x3 eigensolve, several times faster than the neighbour search on
+    millions of points.
+
     Parameters
     ----------
     points, origins : (n, 3) float, m
-    neighbours : int — points per plane fit.
+    neighbours : int — points per nearest-neighbour fit.
+    cell : float or None, m — grid cell of the grid fit.
 
     Returns
     -------
     (n, 3) float
     """
-    o3d = open3d()
-    pcd = o3d_cloud(points)
-    pcd.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(knn=int(neighbours)))
-    n = np.asarray(pcd.normals).copy()
+    if cell is None:
+        o3d = open3d()
+        pcd = o3d_cloud(points)
+        pcd.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(knn=int(neighbours)))
+        n = np.asarray(pcd.normals).copy()
+    else:
+        n, flat = _cell_planes(points, cell, 0.0)
+        n2, flat2 = _cell_planes(points, cell, 0.5)
+        use2 = flat2 < flat
+        n[use2] = n2[use2]
+        # No cell had enough points: the beam direction is the best guess left.
+        lost = ~np.isfinite(np.minimum(flat, flat2))
+        if lost.any():
+            ray = origins[lost] - points[lost]
+            n[lost] = ray / np.maximum(np.linalg.norm(ray, axis=1, keepdims=True), 1e-12)
     flip = np.einsum("ij,ij->i", n, origins - points) < 0
     n[flip] *= -1.0
     return n

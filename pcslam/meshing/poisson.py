@@ -41,7 +41,8 @@ def poisson(
     ----------
     points, origins : (n, 3) float, m — echoes and their sensor origins (normals are
         turned to face the origins).
-    voxel_size : float, m — finest octree cell wanted; sets ``depth`` when it is None.
+    voxel_size : float, m — finest octree cell wanted (to within a factor sqrt(2)); sets
+        ``depth`` when it is None.
     depth : int or None — octree depth (cells of ``extent * scale / 2**depth``).
     scale, point_weight, samples_per_node : PoissonRecon's parameters (bounding-cube
         scale, screening weight, samples per leaf).
@@ -62,7 +63,8 @@ def poisson(
         raise MeshingError(f"density_quantile must be in [0, 1), got {density_quantile}.")
     extent = float(np.max(p.max(axis=0) - p.min(axis=0))) * scale
     if depth is None:
-        depth = max(1, math.ceil(math.log2(max(extent / voxel_size, 2.0))))
+        # The nearest power of two: the finest cell within a factor sqrt(2) of voxel_size.
+        depth = max(1, round(math.log2(max(extent / voxel_size, 2.0))))
     cell = extent / 2**depth
     normals = estimate_normals(p, o, neighbours=normal_neighbours)
     o3d = open3d()

@@ -129,21 +129,27 @@ def integrate(
     shape = tuple(int(s) for s in np.ceil((points.max(axis=0) + margin - origin) / voxel_size) + 1)
     _, ny, nz = shape
 
+    steps32 = steps.astype(np.float32)
+    inv_voxel = np.float32(1.0 / voxel_size)
     parts = []
     per_chunk = max(1, _SAMPLES_PER_CHUNK // len(steps))
     for lo in range(0, len(points), per_chunk):
         sl = slice(lo, lo + per_chunk)
-        p, uu, nn, rr = points[sl], u[sl], n[sl], rng[sl]
-        x = p[:, None, :] + steps[None, :, None] * uu[:, None, :]
-        ijk = np.floor((x - origin) / voxel_size).astype(np.int64)
-        centre = origin + (ijk + 0.5) * voxel_size
+        # float32 relative to the grid corner: micrometres at building scale, half the
+        # memory traffic of float64.
+        p = (points[sl] - origin).astype(np.float32)
+        uu, nn = u[sl].astype(np.float32), n[sl].astype(np.float32)
+        rr = rng[sl]
+        x = p[:, None, :] + steps32[None, :, None] * uu[:, None, :]
+        ijk = np.floor(x * inv_voxel).astype(np.int64)
+        centre = (ijk.astype(np.float32) + np.float32(0.5)) * np.float32(voxel_size)
         sdf = np.einsum("mkj,mj->mk", centre - p[:, None, :], nn)
         key = (ijk[..., 0] * ny + ijk[..., 1]) * nz + ijk[..., 2]
         keep = (np.abs(sdf) <= truncation) & (rr[:, None] + steps[None, :] > 0)
         # A straight beam meets a (convex) voxel in one run of samples: keep one per run.
         keep[:, 1:] &= key[:, 1:] != key[:, :-1]
         w = np.broadcast_to(cos[sl, None], sdf.shape)[keep]
-        parts.append(_reduce(key[keep], w, w * sdf[keep]))
+        parts.append(_reduce(key[keep], w.astype(np.float64), (w * sdf[keep]).astype(np.float64)))
     if not parts:
         raise MeshingError("no beams to integrate: every point sits on its own origin.")
     keys, wsum, wdsum = _reduce(
@@ -267,6 +273,7 @@ def tsdf(
     truncation: float | None = None,
     plane_sdf: bool = True,
     normal_neighbours: int = 20,
+    normal_cell: float | None = None,
     min_weight: float = 0.3,
     max_jump: float = 2.0,
     slab: int = 64,
@@ -279,7 +286,9 @@ def tsdf(
     voxel_size : float, m
     truncation : float or None, m — band half-width; None: three voxels.
     plane_sdf : bool — signed distance to the local plane fit (True) or along the beam.
-    normal_neighbours : int — points per normal fit (``plane_sdf``).
+    normal_neighbours : int — points per nearest-neighbour normal fit (``plane_sdf``).
+    normal_cell : float or None, m — fit normals per grid cell of this size instead
+        (much faster on millions of points); None: four voxels.
     min_weight, max_jump, slab : see :func:`extract_surface`.
 
     Returns
@@ -290,7 +299,12 @@ def tsdf(
     """
     p, o = as_cloud(points, origins)
     trunc = 3.0 * voxel_size if truncation is None else float(truncation)
-    normals = estimate_normals(p, o, neighbours=normal_neighbours) if plane_sdf else None
+    cell = 4.0 * voxel_size if normal_cell is None else normal_cell
+    normals = None
+    if plane_sdf:
+        normals = estimate_normals(
+            p, o, neighbours=normal_neighbours, cell=cell if cell > 0 else None
+        )
     vol = integrate(p, o, normals, voxel_size=voxel_size, truncation=trunc)
     v, t, info = extract_surface(vol, min_weight=min_weight, max_jump=max_jump, slab=slab)
     info.update(voxel_size_m=float(voxel_size), truncation_m=trunc, plane_sdf=plane_sdf)
