@@ -214,6 +214,13 @@ class SlamConfig(_Model):
         description="control input: wheel odometry, KISS-ICP scan matching, or the two "
         "fused by their covariances (information-weighted)",
     )
+    icp_gate: float = Field(
+        0.9999,
+        gt=0,
+        lt=1,
+        description="fused: chi2 quantile (3 DoF) of the scan increment's distance from "
+        "the wheels' beyond which the scan match counts as failed",
+    )
     # Motion noise per step, the classic odometry model: variances grow with the
     # distance and the turn of each increment.
     # Defaults measured on the office route (scripts/bench/consistency.py): they cover the
@@ -270,11 +277,32 @@ class IcpConfig(_Model):
     initial_guess: Literal["wheels", "constant_velocity"] = Field(
         "wheels", description="ICP start when a wheel increment is given"
     )
+    registration: Literal["point_to_line", "point_to_point"] = Field(
+        "point_to_line",
+        description="point_to_line: Gauss-Newton on point-to-line residuals from the guess "
+        "(no pull along walls); point_to_point: KISS-ICP's own registration",
+    )
+    line_iterations: int = Field(10, ge=1, description="point-to-line Gauss-Newton iterations")
+    line_prior_sigma: tuple[float, float] = Field(
+        (0.05, 0.05), description="weak prior on the change from the guess: m, rad"
+    )
+    line_max_flatness: float = Field(
+        0.1, gt=0, le=1, description="minor / major scatter of a neighbourhood to be a line"
+    )
     normal_neighbours: int = Field(6, ge=3, description="map points per local line fit")
+    cov_neighbours: int = Field(
+        20, ge=3, description="map points per line fit for the covariance (wider: truer normals)"
+    )
     cov_tree_every: int = Field(5, ge=1, description="rebuild the map k-d tree every n scans")
     min_correspondences: int = Field(30, ge=3, description="fewer: increment not ok")
     cov_scale: float = Field(
-        13.0, gt=0, description="factor on the Hessian covariance (office NEES 39 / 3)"
+        0.3,
+        gt=0,
+        description="factor on the Hessian covariance given to the filter (errors summed "
+        "over 1 s: consecutive increments' errors cancel in part)",
+    )
+    step_cov_scale: float = Field(
+        13.0, gt=0, description="factor for one increment's own error (office NEES 39 / 3)"
     )
     sigma_floor: float = Field(0.005, ge=0, description="residual sigma floor, m")
     failed_sigma: tuple[float, float] = Field(
@@ -287,10 +315,13 @@ class MappingConfig(_Model):
 
     voxel_size: float = Field(0.02, gt=0, description="cloud voxel-downsampling size, m")
     horizontal: bool = Field(True, description="add the horizontal scanner's points")
-    poses: Literal["online", "relocalised", "best"] = Field(
-        "best",
-        description="poses that place the scans: the filter's online estimate, a second "
-        "pass against the final landmark map, or whichever scores better",
+    poses: Literal["online", "relocalised"] = Field(
+        "relocalised",
+        description="poses that place the scans: the filter's online estimate, or a second "
+        "pass against the final landmark map (the better by measurement, see README)",
+    )
+    score_both: bool = Field(
+        True, description="with ground truth, also build and score the other pose set's cloud"
     )
     grid_resolution: float = Field(0.05, gt=0, description="occupancy cell size, m")
     grid_margin: float = Field(1.0, ge=0, description="grid border around the hits, m")

@@ -42,6 +42,7 @@ from pcslam.geometry.lines import line_in_frame
 from pcslam.geometry.se2 import compose, relative, wrap_angle, wrap_scalar
 from pcslam.io.atomic import atomic_path, write_text
 from pcslam.io.trajectory import write_kitti, write_tum
+from pcslam.odometry.fusion import fuse_increments
 from pcslam.odometry.icp import IcpOdometry
 from pcslam.types import Frame, Scan
 
@@ -67,10 +68,14 @@ def mount_2d(base_T_sensor: np.ndarray, frame_id: str = "laser") -> np.ndarray:
 
 
 @functools.cache
-def _chi2_2dof(gate: float) -> float:
+def _chi2(gate: float, dof: int) -> float:
     from scipy.stats import chi2
 
-    return float(chi2.ppf(gate, 2))
+    return float(chi2.ppf(gate, dof))
+
+
+def _chi2_2dof(gate: float) -> float:
+    return _chi2(gate, 2)
 
 
 def _inv2(m: np.ndarray) -> np.ndarray:
@@ -417,11 +422,20 @@ class EkfSlam:
     def _scan_matching(self, scan: Scan, u: np.ndarray, q: np.ndarray, k: int, events):
         """The control input from scan matching alone or fused with the wheels.
 
-        Fused: the information-weighted average of the two increments,
-        ``Q = (Q_w^-1 + Q_s^-1)^-1``, ``u = Q (Q_w^-1 u_w + Q_s^-1 u_s)`` — along a
-        featureless corridor the scan's variance is large on the corridor axis and the
-        wheels dominate there, across it the scan does. Returns the input, its
-        covariance and the scan's weight per axis (x, y, theta) for the log.
+        Fused: the information-weighted average of the two increments (both in the
+        previous base frame), ``Q = (Q_w^-1 + Q_s^-1)^-1``, ``u = Q (Q_w^-1 u_w + Q_s^-1
+        u_s)`` — along a featureless corridor the scan's variance is large on the
+        corridor axis and the wheels dominate there, across it the scan does. A scan
+        increment that is not ok, or that the wheels' contradict beyond the
+        ``icp_gate`` chi-square quantile of ``(u_s - u_w)ᵀ (S_s + Q_w)^-1 (u_s - u_w)``
+        (3 DoF, ``S_s`` the scan's one-step covariance), is a failed match: the wheels
+        alone drive that step (an event says so).
+
+        Returns
+        -------
+        u : (3,) float — the control input; q : (3, 3) float — its covariance;
+        weight : (3,) float — the scan's weight per axis (x, y, theta of the base), the
+        diagonal of ``Q Q_s^-1`` (0: wheels only, 1: scan only), for the log.
         """
         inc = self.icp.step(scan, u)
         if not inc.ok:
@@ -431,15 +445,22 @@ class EkfSlam:
             return u, q, np.zeros(3)
         if self.cfg.odometry == "icp":
             return np.asarray(inc.delta, dtype=float), np.asarray(inc.cov), np.ones(3)
-        w_wheels = np.linalg.inv(q)
-        w_scan = np.linalg.inv(np.asarray(inc.cov))
-        cov = np.linalg.inv(w_wheels + w_scan)
-        d = np.asarray(inc.delta, dtype=float) - u
-        d[2] = wrap_scalar(float(d[2]))
-        fused = u + cov @ (w_scan @ d)  # = cov (Ww u + Ws delta), angle-safe
-        fused[2] = wrap_scalar(float(fused[2]))
-        weight = np.clip(np.diag(cov @ w_scan), 0.0, 1.0)
-        return fused, 0.5 * (cov + cov.T), weight
+        # The check compares this one step's errors (the scan's step covariance), not the
+        # drift-rate covariance the filter integrates.
+        step = inc.cov if inc.step_cov is None else inc.step_cov
+        check = fuse_increments(u, q, inc.delta, step)
+        if check.d2 > _chi2(self.cfg.icp_gate, 3):
+            events.append(
+                {
+                    "step": k,
+                    "kind": "icp",
+                    "message": f"scan matching disagrees with the wheels (d2 {check.d2:.0f} "
+                    "on 3 DoF); wheels used",
+                }
+            )
+            return u, q, np.zeros(3)
+        fused = fuse_increments(u, q, inc.delta, inc.cov)
+        return fused.delta, fused.cov, fused.weight
 
     # ------------------------------------------------------------------ the loop
 

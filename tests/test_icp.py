@@ -140,3 +140,49 @@ def test_first_scan_has_no_increment():
     inc = _icp(mount).step(frames[0].scan_h)
     assert inc.status == "first" and not inc.ok
     np.testing.assert_array_equal(inc.delta, np.zeros(3))
+
+
+def test_corridor_increments_not_pulled_to_standing_still_and_weak_along_the_axis():
+    # Point-to-point ICP against a map made of the same beam pattern was pulled towards
+    # "no motion" along a plain corridor (1.2 of 1.7 cm per scan); point-to-line
+    # residuals say nothing along the walls, so the increment keeps the guess there and
+    # its covariance is far larger along the axis than across it.
+    frames, mount = _run("corridor_loop", 6.0)
+    icp = _icp(mount)
+    err, true, ratio = [], [], []
+    for i, f in enumerate(frames):
+        wheel = relative(frames[i - 1].odom.pose, f.odom.pose) if i else None
+        inc = icp.step(f.scan_h, wheel)
+        if i < 40 or not inc.ok:  # the first second accelerates and turns onto the axis
+            continue
+        t = relative(frames[i - 1].truth.pose, f.truth.pose)
+        err.append(inc.delta[0] - t[0])
+        true.append(t[0])
+        ratio.append(inc.cov[0, 0] / inc.cov[1, 1])
+    assert len(err) > 150
+    assert abs(np.mean(err)) < 0.3 * np.mean(true)  # point-to-point: 0.7
+    assert np.median(ratio) > 1000.0
+
+
+def test_fused_increment_lies_between_the_two_and_nearer_the_surer_per_axis():
+    from pcslam.odometry import fuse_increments
+
+    wheels = np.array([0.020, 0.000, 0.010])
+    scan = np.array([0.010, 0.004, 0.012])
+    # wheels sure along x, the scan sure across (y) and in heading: a corridor
+    q_w = np.diag([0.001, 0.004, 0.002]) ** 2
+    q_s = np.diag([0.05, 0.0005, 0.0005]) ** 2
+    f = fuse_increments(wheels, q_w, scan, q_s)
+    lo, hi = np.minimum(wheels, scan), np.maximum(wheels, scan)
+    assert np.all(f.delta >= lo) and np.all(f.delta <= hi)
+    assert abs(f.delta[0] - wheels[0]) < abs(f.delta[0] - scan[0])
+    assert abs(f.delta[1] - scan[1]) < abs(f.delta[1] - wheels[1])
+    assert abs(f.delta[2] - scan[2]) < abs(f.delta[2] - wheels[2])
+    assert f.weight[0] < 0.01 and f.weight[1] > 0.9 and f.weight[2] > 0.9
+    # more certain than either source, on every axis
+    assert np.all(np.diag(f.cov) < np.minimum(np.diag(q_w), np.diag(q_s)))
+    # the two agree within their covariances here
+    assert f.d2 < 11.34  # chi2(3) 99 %
+    # angles either side of pi average across it, not through zero
+    g = fuse_increments([0, 0, np.pi - 0.01], np.eye(3), [0, 0, -np.pi + 0.01], np.eye(3))
+    assert abs(abs(g.delta[2]) - np.pi) < 1e-9

@@ -57,6 +57,8 @@ class IcpIncrement:
         almost empty scan); ``"too_few_correspondences"``. When not ok, ``delta`` is the
         initial guess (wheels or constant velocity) and ``cov`` is large.
     guess : (3,) float — the initial guess ICP started from.
+    step_cov : (3, 3) float — the covariance of this one increment's error alone (see
+        ``step_cov_scale``), for checking it against another estimate of the same step.
     """
 
     delta: np.ndarray
@@ -66,6 +68,7 @@ class IcpIncrement:
     inlier_fraction: float
     status: str
     guess: np.ndarray
+    step_cov: np.ndarray | None = None
 
     @property
     def ok(self) -> bool:
@@ -136,8 +139,14 @@ class IcpOdometry:
         the correspondence gate).
     cov_tree_every : int — rebuild the covariance's k-d tree of the map every so many scans.
     min_correspondences : int — fewer makes the increment not ok.
-    cov_scale : float — factor on the Hessian covariance (correlated residuals and
-        map errors make the raw one optimistic; measured in the tuning bench).
+    cov_scale : float — factor on the Hessian covariance for the filter. The increments'
+        errors are mostly the registration's error against the local map, which the next
+        increment takes back (consecutive errors are anti-correlated), so over a second
+        they add up to far less than independent per-step errors would: the factor is
+        measured on the error summed over 40 scans (``scripts/bench/icp_tuning.py``).
+    step_cov_scale : float — factor for :attr:`IcpIncrement.step_cov`, the error of one
+        increment alone (correlated residuals and map errors make the raw Hessian
+        optimistic per step).
     sigma_floor : float, m — lower bound of the residual sigma.
     failed_sigma : (float, float) — sigma (m, rad) of a not-ok increment.
     """
@@ -160,10 +169,16 @@ class IcpOdometry:
         threads: int = 1,
         deskew: str = "stamp",
         initial_guess: str = "wheels",
+        registration: str = "point_to_line",
+        line_iterations: int = 10,
+        line_prior_sigma=(0.05, 0.05),
+        line_max_flatness: float = 0.1,
         normal_neighbours: int = 6,
+        cov_neighbours: int = 20,
         cov_tree_every: int = 5,
         min_correspondences: int = 30,
-        cov_scale: float = 13.0,
+        cov_scale: float = 0.3,
+        step_cov_scale: float = 13.0,
         sigma_floor: float = 0.005,
         failed_sigma=(10.0, 3.0),
     ) -> None:
@@ -177,6 +192,17 @@ class IcpOdometry:
             raise ValueError(
                 f"initial_guess must be 'wheels' or 'constant_velocity', not {initial_guess!r}"
             )
+        if registration not in ("point_to_line", "point_to_point"):
+            raise ValueError(
+                f"registration must be 'point_to_line' or 'point_to_point', not {registration!r}"
+            )
+        self.registration = registration
+        self.line_iterations = int(line_iterations)
+        self._line_prior = np.array(
+            [line_prior_sigma[0] ** -2, line_prior_sigma[0] ** -2, line_prior_sigma[1] ** -2]
+        )
+        self.line_max_flatness = float(line_max_flatness)
+        self.convergence = float(convergence)
         self.mount = np.asarray(mount, dtype=float).reshape(3)
         self.voxel_size = float(voxel_size)
         self.map_voxel = self.voxel_size * float(map_voxel_factor)
@@ -185,9 +211,11 @@ class IcpOdometry:
         self.deskew = deskew
         self.initial_guess = initial_guess
         self.normal_neighbours = int(normal_neighbours)
+        self.cov_neighbours = int(cov_neighbours)
         self.cov_tree_every = int(cov_tree_every)
         self.min_correspondences = int(min_correspondences)
         self.cov_scale = float(cov_scale)
+        self.step_cov_scale = float(step_cov_scale)
         self.sigma_floor = float(sigma_floor)
         self.failed_cov = np.diag(
             [failed_sigma[0] ** 2, failed_sigma[0] ** 2, failed_sigma[1] ** 2]
@@ -306,19 +334,25 @@ class IcpOdometry:
                 inlier_fraction=0.0,
                 status="first",
                 guess=np.asarray(guess, float).copy(),
+                step_cov=self.failed_cov.copy(),
             )
 
         sigma = kiss.adaptive_threshold.get_threshold()
-        init = _mat(compose(self.pose, guess))
-        new = kiss.registration.align_points_to_map(
-            points=source,
-            voxel_map=kiss.local_map,
-            initial_guess=init,
-            max_correspondance_distance=3.0 * sigma,
-            kernel=sigma,
-        )
-        # Planar by construction: drop the numerical roll, pitch and z of the 6-DoF ICP.
-        new_pose = _vec(new)
+        start = compose(self.pose, guess)
+        init = _mat(start)
+        self._refresh_tree()
+        if self.registration == "point_to_line":
+            new_pose = self._align_lines(source[:, :2], start, 3.0 * sigma, sigma)
+        else:
+            new = kiss.registration.align_points_to_map(
+                points=source,
+                voxel_map=kiss.local_map,
+                initial_guess=init,
+                max_correspondance_distance=3.0 * sigma,
+                kernel=sigma,
+            )
+            # Planar by construction: drop the numerical roll, pitch and z of the 6-DoF ICP.
+            new_pose = _vec(new)
         cov_body, n_corr, rms = self._covariance(source[:, :2], new_pose, 3.0 * sigma)
         if n_corr < self.min_correspondences:
             return self._failed(guess, "too_few_correspondences", n_corr, rms, source.shape[0])
@@ -332,15 +366,17 @@ class IcpOdometry:
         # delta (+) e for a small body-frame error e of the new pose.
         c, s = math.cos(delta[2]), math.sin(delta[2])
         j = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-        cov = j @ cov_body @ j.T
+        raw = j @ cov_body @ j.T
+        raw = 0.5 * (raw + raw.T)
         return IcpIncrement(
             delta=delta,
-            cov=0.5 * (cov + cov.T),
+            cov=_cap(self.cov_scale * raw, self.failed_cov),
             n_correspondences=n_corr,
             rms=rms,
             inlier_fraction=n_corr / max(source.shape[0], 1),
             status=_STATUS_OK,
             guess=np.asarray(guess, float).copy(),
+            step_cov=_cap(self.step_cov_scale * raw, self.failed_cov),
         )
 
     # -------------------------------------------------------------------------------------
@@ -358,7 +394,101 @@ class IcpOdometry:
             inlier_fraction=n_corr / max(n_source, 1),
             status=status,
             guess=guess,
+            step_cov=self.failed_cov.copy(),
         )
+
+    def _refresh_tree(self) -> None:
+        # The map grows by a few points per scan: a tree a few scans old finds the same
+        # lines for all but the newest points, at a fraction of the cost of a rebuild.
+        if self._tree is None or self._tree_age >= self.cov_tree_every:
+            self._map_xy = np.ascontiguousarray(self._kiss.local_map.point_cloud()[:, :2])
+            self._tree = cKDTree(self._map_xy, balanced_tree=False, compact_nodes=False)
+            self._tree_age = 0
+        self._tree_age += 1
+
+    def _lines(self, source: np.ndarray, pose: np.ndarray, gate: float, k: int):
+        """Point-to-line correspondences of ``source`` placed at ``pose``.
+
+        Each registered point is matched to a line fitted to its nearest map points (the
+        minor axis of their scatter is the normal); neighbourhoods that are not line-like
+        (a corner, a clutter of points: minor over major scatter above
+        ``line_max_flatness``) give no correspondence.
+
+        Returns
+        -------
+        jac : (m, 3) float — d residual / d body-frame pose perturbation ``(x, y, theta)``.
+        resid : (m,) float, m — signed point-to-line distances (all within ``gate``).
+        """
+        map_xy = self._map_xy
+        k = min(k, map_xy.shape[0])
+        if k < 3:
+            return np.zeros((0, 3)), np.zeros(0)
+        c, s = math.cos(pose[2]), math.sin(pose[2])
+        rot = np.array([[c, -s], [s, c]])
+        world = source @ rot.T + pose[:2]
+        # Line neighbours may lie beyond a tight correspondence gate (map points are a
+        # map voxel apart); the nearest one must be within it.
+        radius = max(gate, 3.0 * self.voxel_size)
+        dist, idx = self._tree.query(world, k=k, distance_upper_bound=radius)
+        keep = np.isfinite(dist[:, -1]) & (dist[:, 0] < gate)
+        if keep.sum() < 3:
+            return np.zeros((0, 3)), np.zeros(0)
+        nb = map_xy[idx[keep]]  # (m, k, 2)
+        centre = nb.mean(axis=1)
+        d = nb - centre[:, None, :]
+        sxx = np.einsum("mk,mk->m", d[..., 0], d[..., 0])
+        syy = np.einsum("mk,mk->m", d[..., 1], d[..., 1])
+        sxy = np.einsum("mk,mk->m", d[..., 0], d[..., 1])
+        # Eigenvalues of the 2x2 scatter, and the normal = its minor axis (closed form).
+        half_tr = 0.5 * (sxx + syy)
+        root = np.sqrt(np.maximum(0.25 * (sxx - syy) ** 2 + sxy**2, 0.0))
+        flat = (half_tr - root) <= self.line_max_flatness * (half_tr + root)
+        phi = 0.5 * np.arctan2(2.0 * sxy, sxx - syy) + 0.5 * np.pi
+        normal = np.column_stack([np.cos(phi), np.sin(phi)])
+        resid = np.einsum("md,md->m", world[keep] - centre, normal)
+        ok = flat & (np.abs(resid) < gate)
+        resid = resid[ok]
+        n_body = normal[ok] @ rot  # R^T n, row-wise
+        p = source[keep][ok]
+        jac = np.column_stack(
+            [n_body[:, 0], n_body[:, 1], n_body[:, 1] * p[:, 0] - n_body[:, 0] * p[:, 1]]
+        )
+        return jac, resid
+
+    def _align_lines(
+        self, source: np.ndarray, start: np.ndarray, gate: float, kernel: float
+    ) -> np.ndarray:
+        """Point-to-line Gauss-Newton from ``start`` (the guess placed on the odometry).
+
+        Point-to-point ICP against a map built from the same beam pattern is pulled
+        towards "no motion" along a corridor (1.2 of 1.7 cm per scan measured on
+        corridor_loop); point-to-line residuals carry no information along the walls, so
+        the solution stays at the guess there and the covariance says so. A weak prior on
+        the change from ``start`` (``line_prior_sigma``, far below any real constraint)
+        keeps the steps bounded in such directions. Residuals are weighted by a
+        Geman-McClure kernel of scale ``kernel`` (as KISS-ICP's).
+
+        Returns
+        -------
+        (3,) float — the registered pose in the odometry frame.
+        """
+        pose = np.asarray(start, dtype=float).copy()
+        var0 = max(self.sigma_floor, 0.01) ** 2
+        for _ in range(self.line_iterations):
+            jac, resid = self._lines(source, pose, gate, self.normal_neighbours)
+            if resid.size < 3:
+                break
+            w = (kernel * kernel / (kernel * kernel + resid * resid)) ** 2
+            jw = jac * w[:, None]
+            # The prior is on the total change from the start, in residual-variance units.
+            off = relative(start, pose)
+            hess = jw.T @ jac + var0 * np.diag(self._line_prior)
+            grad = jw.T @ resid + var0 * self._line_prior * off
+            step = -np.linalg.solve(hess, grad)
+            pose = compose(pose, step)
+            if np.all(np.abs(step) < self.convergence):
+                break
+        return pose
 
     def _covariance(self, source: np.ndarray, pose: np.ndarray, gate: float):
         """Body-frame covariance of ``pose`` from point-to-line residuals at the solution.
@@ -373,56 +503,20 @@ class IcpOdometry:
         -------
         cov : (3, 3) float; n : int correspondences; rms : float, m
         """
-        # The map grows by a few points per scan: a tree a few scans old finds the same
-        # lines for all but the newest points, at a fraction of the cost of a rebuild.
-        if self._tree is None or self._tree_age >= self.cov_tree_every:
-            self._map_xy = np.ascontiguousarray(self._kiss.local_map.point_cloud()[:, :2])
-            self._tree = cKDTree(self._map_xy, balanced_tree=False, compact_nodes=False)
-            self._tree_age = 0
-        self._tree_age += 1
-        map_xy = self._map_xy
-        k = min(self.normal_neighbours, map_xy.shape[0])
-        if k < 3:
-            return self.failed_cov.copy(), 0, float("nan")
-        c, s = math.cos(pose[2]), math.sin(pose[2])
-        rot = np.array([[c, -s], [s, c]])
-        world = source @ rot.T + pose[:2]
-        # Line neighbours may lie beyond a tight correspondence gate (map points are a
-        # map voxel apart); the nearest one must be within it.
-        radius = max(gate, 3.0 * self.voxel_size)
-        dist, idx = self._tree.query(world, k=k, distance_upper_bound=radius)
-        keep = np.isfinite(dist[:, -1]) & (dist[:, 0] < gate)
-        if keep.sum() < 3:
-            return self.failed_cov.copy(), int(keep.sum()), float("nan")
-        nb = map_xy[idx[keep]]  # (m, k, 2)
-        centre = nb.mean(axis=1)
-        d = nb - centre[:, None, :]
-        sxx = np.einsum("mk,mk->m", d[..., 0], d[..., 0])
-        syy = np.einsum("mk,mk->m", d[..., 1], d[..., 1])
-        sxy = np.einsum("mk,mk->m", d[..., 0], d[..., 1])
-        # Normal = the minor axis of the neighbours' scatter (closed form for 2x2).
-        phi = 0.5 * np.arctan2(2.0 * sxy, sxx - syy) + 0.5 * np.pi
-        normal = np.column_stack([np.cos(phi), np.sin(phi)])
-        resid = np.einsum("md,md->m", world[keep] - centre, normal)
-        in_gate = np.abs(resid) < gate
-        m = int(in_gate.sum())
+        # Lines fitted to wider neighbourhoods than the registration's: a few points'
+        # normals scatter by several degrees, and along a corridor that scatter alone
+        # would claim information along the walls that no wall gives.
+        jac, resid = self._lines(source, pose, gate, self.cov_neighbours)
+        m = int(resid.size)
         if m < 3:
             return self.failed_cov.copy(), m, float("nan")
-        resid = resid[in_gate]
-        n_body = normal[in_gate] @ rot  # R^T n, row-wise
-        p = source[keep][in_gate]
-        jac = np.column_stack(
-            [n_body[:, 0], n_body[:, 1], n_body[:, 1] * p[:, 0] - n_body[:, 0] * p[:, 1]]
-        )
         hess = jac.T @ jac
         rms = float(np.sqrt(np.mean(resid**2)))
         var = max(float(resid @ resid) / max(m - 3, 1), self.sigma_floor**2)
         w, v = np.linalg.eigh(hess)
         w = np.maximum(w, max(float(w[-1]), 1e-12) * 1e-12)
-        cov = self.cov_scale * var * (v / w) @ v.T
-        # Never more uncertain than a failed match.
-        cov = _cap(cov, self.failed_cov)
-        return cov, m, rms
+        # Unscaled: the scales (and the cap at a failed match's) are applied by step().
+        return var * (v / w) @ v.T, m, rms
 
 
 def _se2_scale(delta, f: float) -> np.ndarray:

@@ -4,9 +4,12 @@ Simulates one run (default: office, 60 s, horizontal scanner only), then integra
 scan-matching increments of each configuration from the true start pose and prints one
 markdown row per configuration: ms per scan (mean and 95th percentile, ICP step only),
 end / max / RMS position error against the ground truth, end error as a percentage of the
-distance driven, end heading error, the mean NEES of the increments against the true
-increments (3 for a consistent 3-DoF covariance), and the fraction of increments ok. The
-first row is the wheel odometry (dead reckoning) on the same run.
+distance driven, end heading error, the mean NEES of single increments against the true
+increments with their one-step covariance ``step_cov`` (3 for a consistent 3-DoF
+covariance), the mean NEES of the error summed over 40 increments (1 s) against the
+summed filter covariances ``cov`` (what ``cov_scale`` is set by: consecutive errors
+cancel in part, so this is the rate at which the error really grows), and the fraction of
+increments ok. The first row is the wheel odometry (dead reckoning) on the same run.
 
     python scripts/bench/icp_tuning.py [--world office] [--duration 60] [--seed 0]
                                        [--sweep voxel source points threshold guess deskew]
@@ -22,8 +25,10 @@ import numpy as np
 
 HEADER = (
     "| setting | ms/scan | p95 ms | end err m | max err m | RMSE m | drift % | yaw end deg "
-    "| NEES | ok % |"
+    "| NEES step | NEES 1 s | ok % |"
 )
+#: Increments per window of the summed-error NEES (1 s at 40 Hz).
+WINDOW = 40
 
 #: One-factor-at-a-time sweeps around the defaults.
 SWEEPS = {
@@ -33,6 +38,9 @@ SWEEPS = {
     "threshold": [{"threshold": t} for t in (0.03, 0.1, 0.3, 0.5, 1.0)]
     + [{"threshold": None, "initial_threshold": 0.5, "min_motion_th": 0.01}, {"threshold": None}],
     "guess": [{"initial_guess": "constant_velocity"}, {"initial_guess": "wheels"}],
+    "registration": [{"registration": r} for r in ("point_to_line", "point_to_point")],
+    "neighbours": [{"normal_neighbours": n} for n in (4, 6, 12)]
+    + [{"cov_neighbours": n} for n in (6, 12, 20, 40)],
     "deskew": [{"deskew": d} for d in ("stamp", "kiss", "off")],
     "combo": [
         {"threshold": 0.3, "initial_guess": "constant_velocity"},
@@ -57,7 +65,7 @@ SWEEPS = {
 }
 
 
-def _row(name: str, ms: np.ndarray, path: np.ndarray, truth: np.ndarray, nees, ok) -> str:
+def _row(name: str, ms: np.ndarray, path: np.ndarray, truth: np.ndarray, nees, nees_w, ok) -> str:
     from pcslam.geometry.se2 import wrap_angle
 
     dist = float(np.sum(np.hypot(*np.diff(truth[:, :2], axis=0).T)))
@@ -65,16 +73,19 @@ def _row(name: str, ms: np.ndarray, path: np.ndarray, truth: np.ndarray, nees, o
     yaw = math.degrees(wrap_angle(float(path[-1, 2] - truth[-1, 2])))
     ms_s = f"{ms.mean():.2f} | {np.percentile(ms, 95):.2f}" if ms.size else "- | -"
     nees_s = f"{np.mean(nees):.1f}" if len(nees) else "-"
+    nees_w_s = f"{np.mean(nees_w):.2f}" if len(nees_w) else "-"
     return (
         f"| {name} | {ms_s} | {err[-1]:.3f} | {err.max():.3f} | {np.sqrt(np.mean(err**2)):.3f} "
-        f"| {100 * err[-1] / max(dist, 1e-9):.2f} | {yaw:.3f} | {nees_s} | {100 * ok:.1f} |"
+        f"| {100 * err[-1] / max(dist, 1e-9):.2f} | {yaw:.3f} | {nees_s} | {nees_w_s} "
+        f"| {100 * ok:.1f} |"
     )
 
 
 def run_icp(frames, mount, settings: dict):
     """Integrate the ICP increments of one configuration from the true start pose.
 
-    Returns (ms per scan, path (k, 3), NEES per ok increment, ok fraction).
+    Returns (ms per scan, path (k, 3), NEES per ok increment, NEES per 40-increment
+    window of ok increments, ok fraction).
     """
     from pcslam.config import IcpConfig
     from pcslam.geometry.se2 import compose, relative, wrap_angle
@@ -84,6 +95,7 @@ def run_icp(frames, mount, settings: dict):
     icp = IcpOdometry.from_config(cfg, mount=mount)
     pose = frames[0].truth.pose.copy()
     path, ms, nees, n_ok = [pose], [], [], 0
+    errs, covs = [], []
     for i, f in enumerate(frames):
         wheel = relative(frames[i - 1].odom.pose, f.odom.pose) if i else None
         t0 = time.perf_counter()
@@ -96,8 +108,16 @@ def run_icp(frames, mount, settings: dict):
             if inc.ok:
                 e = inc.delta - relative(frames[i - 1].truth.pose, f.truth.pose)
                 e[2] = wrap_angle(e[2])
-                nees.append(float(e @ np.linalg.solve(inc.cov, e)))
-    return np.array(ms), np.array(path), nees, n_ok / max(len(frames) - 1, 1)
+                step = inc.cov if inc.step_cov is None else inc.step_cov
+                nees.append(float(e @ np.linalg.solve(step, e)))
+                errs.append(e)
+                covs.append(inc.cov)
+    # Summed errors of consecutive increments (first order: small increments).
+    nees_w = []
+    for j in range(0, len(errs) - WINDOW + 1, WINDOW):
+        e = np.sum(errs[j : j + WINDOW], axis=0)
+        nees_w.append(float(e @ np.linalg.solve(np.sum(covs[j : j + WINDOW], axis=0), e)))
+    return np.array(ms), np.array(path), nees, nees_w, n_ok / max(len(frames) - 1, 1)
 
 
 def main() -> None:
@@ -129,12 +149,12 @@ def main() -> None:
     print(HEADER)
     print("|" + "---|" * (HEADER.count("|") - 1))
     dead = compose(truth[0], relative(odom[0], odom))
-    print(_row("wheels (dead reckoning)", np.array([]), dead, truth, [], 1))
+    print(_row("wheels (dead reckoning)", np.array([]), dead, truth, [], [], 1))
     for sweep in args.sweep:
         for settings in SWEEPS[sweep]:
             name = f"{sweep}: " + ", ".join(f"{k}={v}" for k, v in settings.items())
-            ms, path, nees, ok = run_icp(frames, mount, settings)
-            print(_row(name, ms, path, truth, nees, ok), flush=True)
+            ms, path, nees, nees_w, ok = run_icp(frames, mount, settings)
+            print(_row(name, ms, path, truth, nees, nees_w, ok), flush=True)
 
 
 if __name__ == "__main__":
