@@ -338,8 +338,11 @@ class MappingConfig(_Model):
 class MeshingConfig(_Model):
     """Surface reconstruction of the registered cloud (``pcslam.meshing``)."""
 
+    # Default measured on the office (scripts/bench/meshing.py): the TSDF meets every
+    # surface target in ~15 CPU s on 3.3 M points; Poisson scores a little higher but
+    # takes ~9x as long.
     method: Literal["poisson", "ball_pivoting", "alpha", "tsdf"] = Field(
-        "poisson", description="surface reconstruction method"
+        "tsdf", description="surface reconstruction method"
     )
     min_component_triangles: int = Field(
         50, ge=0, description="clean-up: drop connected pieces smaller than this"

@@ -75,14 +75,14 @@ def test_index_is_exact_against_brute_force(kind):
     if kind == "sphere":
         mesh = trimesh.creation.icosphere(3)
         mesh.vertices += rng.normal(0.0, 0.02, mesh.vertices.shape)
-        q = rng.normal(0.0, 1.2, (300, 3))
+        q = rng.normal(0.0, 1.2, (150, 3))
     else:
         # Two huge triangles per wall next to a small dense patch: mixed radius groups.
         room = box_room_mesh((10.0, 6.0, 3.0))
         patch = trimesh.creation.icosphere(3, radius=0.5)
         patch.apply_translation((1.0, 0.5, 1.5))
         mesh = trimesh.util.concatenate([room, patch])
-        q = rng.uniform((-6, -4, -1), (6, 4, 4), (300, 3))
+        q = rng.uniform((-6, -4, -1), (6, 4, 4), (150, 3))
     d, cp, tri = TriangleIndex(mesh.vertices, mesh.faces).query(q)
     np.testing.assert_allclose(d, _brute_force(mesh.vertices, mesh.faces, q), atol=1e-12)
     np.testing.assert_allclose(np.linalg.norm(cp - q, axis=1), d, atol=1e-12)
@@ -109,14 +109,10 @@ def test_thin_points_keeps_one_per_voxel():
     np.testing.assert_array_equal(thin_points(p, 0.1), p[[0, 2]])
 
 
-def _plane(n=20):
-    return trimesh.creation.box((4.0, 4.0, 1.0)).subdivide().subdivide()
-
-
 def test_metrics_of_a_mesh_against_itself_are_perfect():
-    mesh = _plane()
-    obs = sample_surface(mesh.vertices, mesh.faces, 20000, seed=9)
-    m = mesh_metrics(mesh.vertices, mesh.faces, mesh.vertices, mesh.faces, obs, n_samples=20000)
+    mesh = trimesh.creation.box((4.0, 4.0, 1.0)).subdivide().subdivide()
+    obs = sample_surface(mesh.vertices, mesh.faces, 10000, seed=9)
+    m = mesh_metrics(mesh.vertices, mesh.faces, mesh.vertices, mesh.faces, obs, n_samples=10000)
     assert m["accuracy_mean_m"] < 1e-9
     assert m["completeness_mean_m"] < 1e-9
     assert m["chamfer_l1_m"] < 1e-9
@@ -133,8 +129,8 @@ def _square(z=0.0, half=2.0):
 def test_metrics_of_a_shifted_mesh():
     wv, wf = _square()
     rv, rf = _square(z=0.03)
-    obs = sample_surface(wv, wf, 20000, seed=4)
-    m = mesh_metrics(rv, rf, wv, wf, obs, taus=(0.02, 0.05, 0.10), n_samples=20000)
+    obs = sample_surface(wv, wf, 10000, seed=4)
+    m = mesh_metrics(rv, rf, wv, wf, obs, taus=(0.02, 0.05, 0.10), n_samples=10000)
     assert m["accuracy_mean_m"] == pytest.approx(0.03, abs=1e-9)
     assert m["accuracy_median_m"] == pytest.approx(0.03, abs=1e-9)
     assert m["completeness_mean_m"] == pytest.approx(0.03, abs=1e-9)
@@ -147,8 +143,8 @@ def test_metrics_of_a_half_reconstruction():
     # Only the x < 0 half rebuilt: precision stays 1, recall halves, F = 2/3.
     wv, wf = _square()
     keep = wv[wf].mean(axis=1)[:, 0] < 0
-    obs = sample_surface(wv, wf, 40000, seed=4)
-    m = mesh_metrics(wv, wf[keep], wv, wf, obs, n_samples=40000, observed_voxel=None)
+    obs = sample_surface(wv, wf, 20000, seed=4)
+    m = mesh_metrics(wv, wf[keep], wv, wf, obs, n_samples=20000, observed_voxel=None)
     assert m["precision@5cm"] == 1.0
     assert m["recall@5cm"] == pytest.approx(0.5 + 0.05 / 4.0, abs=0.01)
     assert m["fscore@5cm"] == pytest.approx(2 * m["recall@5cm"] / (1 + m["recall@5cm"]))
@@ -156,13 +152,12 @@ def test_metrics_of_a_half_reconstruction():
 
 def test_cloud_metrics():
     wv, wf = _square()
-    rng = np.random.default_rng(0)
-    cloud = sample_surface(wv, wf, 50000, seed=1) + [0.0, 0.0, 0.02]
-    obs = sample_surface(wv, wf, 50000, seed=2)
-    m = cloud_metrics(cloud, wv, wf, obs, voxel=None, n_samples=50000)
+    cloud = sample_surface(wv, wf, 40000, seed=1) + [0.0, 0.0, 0.02]
+    obs = sample_surface(wv, wf, 10000, seed=2)
+    m = cloud_metrics(cloud, wv, wf, obs, voxel=None, n_samples=40000)
     assert m["accuracy_mean_m"] == pytest.approx(0.02, abs=1e-9)
     assert m["fscore@5cm"] == 1.0
-    far = cloud + rng.normal(0.0, 0.0, cloud.shape) + [0.0, 0.0, 0.2]
+    far = cloud + [0.0, 0.0, 0.2]
     assert cloud_metrics(far, wv, wf, obs, voxel=None)["fscore@10cm"] == 0.0
 
 

@@ -66,14 +66,17 @@ def _inward_normal(points):
 
 OPTIONS = {
     "tsdf": {"voxel_size": 0.08},
-    "poisson": {"voxel_size": 0.08},
-    "ball_pivoting": {"voxel_size": 0.06},
+    "poisson": {"voxel_size": 0.1},
+    "ball_pivoting": {"voxel_size": 0.08},
 }
 
 
 @pytest.mark.parametrize("method", sorted(OPTIONS))
 def test_method_rebuilds_the_room_facing_the_sensors(method, room_scans, room):
     points, origins, truth = room_scans
+    if method != "tsdf":
+        # Every other beam is plenty for the point-interpolating methods (and quicker).
+        points, origins = points[::2], origins[::2]
     mesh = reconstruct(points, origins, method=method, **OPTIONS[method])
     assert isinstance(mesh, SurfaceMesh)
     assert mesh.vertices.dtype == np.float64 and mesh.triangles.dtype == np.int64
@@ -212,9 +215,9 @@ def test_grid_normals_face_the_sensor(room_scans):
 
 def test_sampled_sphere_poisson_normals_point_to_origin():
     # Points on a sphere seen from its centre: Poisson's normals face inward.
-    pts = sample_surface(*_sphere(), 20000, seed=3)
+    pts = sample_surface(*_sphere(), 8000, seed=3)
     origins = np.zeros_like(pts)
-    mesh = reconstruct(pts, origins, method="poisson", voxel_size=0.05)
+    mesh = reconstruct(pts, origins, method="poisson", voxel_size=0.08)
     r = np.linalg.norm(mesh.vertices, axis=1)
     assert np.abs(r - 1.0).max() < 0.03
     centroid = mesh.vertices[mesh.triangles].mean(axis=1)

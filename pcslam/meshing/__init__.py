@@ -11,6 +11,7 @@ integrates along the beams they define, the clean-up winds triangles to face the
 
 from __future__ import annotations
 
+import inspect
 import time
 from collections.abc import Callable
 from typing import Any
@@ -88,11 +89,16 @@ def reconstruct(
             f"unknown meshing method {method!r}; choose one of {', '.join(METHODS)}."
         )
     p, o = as_cloud(points, origins)
-    start = time.perf_counter()
+    fn = METHODS[method]
     try:
-        v, t, info = METHODS[method](p, o, **options)
+        inspect.signature(fn).bind(p, o, **options)
     except TypeError as exc:
-        raise MeshingError(f"meshing method {method!r}: bad option ({exc}).") from None
+        known = [k for k in inspect.signature(fn).parameters if k not in ("points", "origins")]
+        raise MeshingError(
+            f"meshing method {method!r}: bad option ({exc}); it takes {', '.join(known)}."
+        ) from None
+    start = time.perf_counter()
+    v, t, info = fn(p, o, **options)
     info = {"method": method, "options": dict(options), **info, "input_points": len(p)}
     if cleanup:
         v, t, normals, report = clean_mesh(
