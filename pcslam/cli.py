@@ -220,6 +220,54 @@ def simulate_cmd(
     out.print(f"bag -> {bag}")
 
 
+OdometryOpt = Annotated[
+    str | None,
+    typer.Option("--odometry", help="motion input: wheels | icp | fused; default: the config's."),
+]
+CorruptOpt = Annotated[
+    bool,
+    typer.Option(
+        "--corrupt-odometry",
+        help="drift the dataset's odometry by the seeded model of the config's "
+        "dataset.corrupt_* fields (default ~2 % of distance, ~1 deg/m): turns a log with "
+        "corrected poses into a test of SLAM.",
+    ),
+]
+
+
+def _slam_overrides(cfg, *, odometry=None, association=None, corrupt=False):
+    from pcslam.config import override
+
+    slam = {}
+    if odometry is not None:
+        slam["odometry"] = odometry
+    if association is not None:
+        slam["association"] = association
+    sections = {}
+    if slam:
+        sections["slam"] = slam
+    if corrupt:
+        sections["dataset"] = {"corrupt_odometry": True}
+    return override(cfg, **sections) if sections else cfg
+
+
+def _run_folder(output: Path | None) -> tuple[Path, Path | None]:
+    if output is not None:
+        return output, None
+    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    return Path("runs") / stamp, Path("runs") / "latest"
+
+
+def _link_latest(link: Path | None, target: Path) -> None:
+    if link is None:
+        return
+    tmp = link.with_name(".latest.tmp")
+    with contextlib.suppress(FileNotFoundError):
+        tmp.unlink()
+    tmp.symlink_to(target.name)
+    os.replace(tmp, link)
+
+
 @app.command("run")
 def run_cmd(
     world: WorldArg = None,
@@ -227,41 +275,58 @@ def run_cmd(
         Path | None,
         typer.Option("-o", "--output", help="run folder; default runs/<timestamp>/"),
     ] = None,
+    dataset: Annotated[
+        Path | None,
+        typer.Option(
+            "--dataset",
+            "-d",
+            help="run on a recorded dataset instead of simulating: a bag (ROS 2 folder, "
+            ".mcap, .db3, ROS 1 .bag) or a CARMEN log (.log, .log.gz, .clf).",
+        ),
+    ] = None,
     duration: Annotated[
         float | None, typer.Option("--duration", help="robot seconds; default: the whole route.")
     ] = None,
+    odometry: OdometryOpt = None,
+    corrupt_odometry: CorruptOpt = False,
     config: ConfigOpt = None,
     seed: SeedOpt = None,
     up: UpOpt = None,
     scale: ScaleOpt = None,
 ) -> None:
-    """Run the pipeline on a world: simulate, record the bag, EKF-SLAM on it, picture.
+    """The whole pipeline: simulate -> slam -> map -> mesh -> evaluate -> export -> report.
 
-    With no -o the run goes to runs/<timestamp>/ and runs/latest points at it.
+    Writes config.yaml, run.mcap (the simulated bag), trajectory.tum/.kitti,
+    landmarks.json/.csv, cloud.ply/.pcd/.las, mesh.ply/.obj/.glb/.stl, map.pgm + map.yaml,
+    metrics.json, figures/ and report.html. With no -o the run goes to runs/<timestamp>/
+    and runs/latest points at it.
 
     Examples:
 
       pcslam run                      # the bundled office world
 
       pcslam run mine -o runs/mine --seed 2
+
+      pcslam run --dataset run.mcap -o runs/replay
+
+      pcslam run --dataset fr079-corrected.log.gz --corrupt-odometry -o runs/fr079
     """
     from pcslam.pipeline import run
 
+    if dataset is not None and (world is not None or duration is not None):
+        raise PcslamError(
+            "give either a WORLD to simulate or --dataset to replay, not both "
+            "(--duration applies to simulation only)."
+        )
+    if dataset is not None and not dataset.exists():
+        raise PcslamError(f"{dataset}: dataset not found.")
     sim = {"duration": duration} if duration is not None else None
     cfg = _config(config, world=world, seed=seed, up=up, scale=scale, sim=sim)
-    link = None
-    if output is None:
-        stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
-        output = Path("runs") / stamp
-        link = Path("runs") / "latest"
+    cfg = _slam_overrides(cfg, odometry=odometry, corrupt=corrupt_odometry)
+    output, link = _run_folder(output)
     with progress_bars() as cb:
-        result = run(cfg, output, cb)
-    if link is not None:
-        tmp = link.with_name(".latest.tmp")
-        with contextlib.suppress(FileNotFoundError):
-            tmp.unlink()
-        tmp.symlink_to(output.name)
-        os.replace(tmp, link)
+        result = run(cfg, output, cb, dataset=dataset)
+    _link_latest(link, output)
     print_run(result)
 
 
@@ -270,22 +335,58 @@ def print_run(result) -> None:
     _print_summary(result.summary)
     out.print(f"run folder -> {result.out}")
     for role, path in result.files.items():
-        out.print(f"  {role:>13}: {path}")
+        out.print(f"  {role:>22}: {path}")
+
+
+@app.command("mesh")
+def mesh_cmd(
+    run_dir: Annotated[Path, typer.Argument(help="a run folder (with cloud.ply).")],
+    method: Annotated[
+        str | None,
+        typer.Option("--method", "-m", help="poisson | ball_pivoting | alpha | tsdf."),
+    ] = None,
+    output: Annotated[
+        Path | None,
+        typer.Option(
+            "-o", "--output", help="mesh file (.ply .obj .glb .stl); default: the run's mesh.*"
+        ),
+    ] = None,
+    config: ConfigOpt = None,
+) -> None:
+    """Re-mesh an existing run's registered cloud with another method or options.
+
+    The run's own config.yaml is the base; --config overrides it (e.g. a meshing section),
+    --method the method. Without -o the run's mesh.* files and metrics are replaced.
+
+    Examples:
+
+      pcslam mesh runs/latest --method tsdf
+
+      pcslam mesh runs/office --method ball_pivoting -o office_bpa.ply
+    """
+    from pcslam.pipeline import remesh
+
+    result = remesh(run_dir, method=method, config=config, output=output)
+    _print_summary(result.summary)
+    for role, path in result.files.items():
+        out.print(f"  {role:>10}: {path}")
 
 
 @app.command("slam")
 def slam_cmd(
-    dataset: Annotated[Path, typer.Argument(help="a bag (ROS 2 folder/.mcap/.db3 or ROS 1 .bag).")],
+    dataset: Annotated[
+        Path,
+        typer.Argument(help="a bag (ROS 2 folder/.mcap/.db3, ROS 1 .bag) or a CARMEN log."),
+    ],
     output: Annotated[Path, typer.Option("-o", "--output", help="folder for the results.")] = Path(
         "slam_out"
     ),
-    odometry: Annotated[
-        str, typer.Option("--odometry", help="control input: wheels | icp | fused.")
-    ] = "wheels",
+    odometry: OdometryOpt = None,
     association: Annotated[
         str | None,
         typer.Option("--association", help="nn | jcbb | known (ground truth: an ablation)."),
     ] = None,
+    corrupt_odometry: CorruptOpt = False,
     config: ConfigOpt = None,
     seed: SeedOpt = None,
 ) -> None:
@@ -296,15 +397,17 @@ def slam_cmd(
       pcslam slam run.mcap -o out/
 
       pcslam slam run.mcap -o out_jcbb/ --association jcbb
+
+      pcslam slam fr079-corrected.log.gz --corrupt-odometry -o out_fr079/
     """
     from pcslam.pipeline import run_slam
 
-    slam = {"odometry": odometry}
-    if association is not None:
-        slam["association"] = association
-    from pcslam.config import override
-
-    cfg = override(_config(config, seed=seed), slam=slam)
+    cfg = _slam_overrides(
+        _config(config, seed=seed),
+        odometry=odometry,
+        association=association,
+        corrupt=corrupt_odometry,
+    )
     with progress_bars() as cb:
         result, files = run_slam(cfg, dataset, output, cb)
     _print_summary(result.summary)

@@ -379,6 +379,18 @@ class MeshingConfig(_Model):
     )
 
 
+class EvaluationConfig(_Model):
+    """Scoring the cloud and the mesh against the world (``pcslam.evaluation.mesh``)."""
+
+    samples: int = Field(
+        50_000, ge=1000, description="points sampled on each reconstruction to score it"
+    )
+    taus: tuple[float, ...] = Field((0.05, 0.10), description="F-score thresholds, m")
+    view_triangles: int = Field(
+        50_000, ge=100, description="triangles of the report's error-coloured mesh view"
+    )
+
+
 class PcslamConfig(_Model):
     """Everything a run needs. ``seed`` drives every random draw."""
 
@@ -394,6 +406,7 @@ class PcslamConfig(_Model):
     icp: IcpConfig = Field(default_factory=IcpConfig)
     mapping: MappingConfig = Field(default_factory=MappingConfig)
     meshing: MeshingConfig = Field(default_factory=MeshingConfig)
+    evaluation: EvaluationConfig = Field(default_factory=EvaluationConfig)
 
     @property
     def world_seed(self) -> int:

@@ -1,13 +1,17 @@
 """``run(config) -> RunResult``: the named steps of a run, in order.
 
-For now a run is: load the world, simulate the route, record the bag, and write the
-summary, trajectories and a top-down picture. Later stages (slam, map, mesh, evaluate,
-export, report) append their steps here.
+simulate (for a world) -> record the bag -> slam (on the bag, as on a real robot's) ->
+map (registered cloud, occupancy grid) -> mesh -> evaluate -> export -> report.
+Each step is a function here taking plain data, so each can run alone; ``run`` calls them
+in order and writes one folder. Ground truth is optional after ``simulate``: a dataset
+without it gets every product, and the metrics that need truth are left out.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,12 +23,12 @@ from pcslam import PcslamError
 from pcslam.config import PcslamConfig, WorldConfig, save_config
 from pcslam.datasets import open_dataset, write_bag
 from pcslam.evaluation import ate, nees
+from pcslam.evaluation.report import evaluate_run
 from pcslam.geometry.lines import unique_lines
 from pcslam.io.atomic import write_text
 from pcslam.io.trajectory import write_tum
-from pcslam.report.figures import plot_topdown, save_figure
 from pcslam.simulate import SimulatedRun, simulate
-from pcslam.slam import EkfSlam, SlamResult, landmark_geometry, save_slam
+from pcslam.slam import EkfSlam, SlamResult, save_slam
 from pcslam.worlds import get_world
 
 #: ``progress(step, done, total)``: a step name and how far it is.
@@ -109,79 +113,543 @@ def slam_summary(result: SlamResult) -> dict[str, Any]:
 
 
 def run_slam(cfg: PcslamConfig, dataset: str | Path, out: str | Path, progress=None):
-    """``pcslam slam``: open a dataset, run SLAM, write the results into ``out``."""
-    ds = open_dataset(dataset, cfg.dataset)
+    """``pcslam slam``: open a dataset, run SLAM, write the results into ``out``.
+
+    A dataset with a reference trajectory (a CARMEN log's laser poses) also gets
+    ``reference.tum`` beside the estimate, for ``pcslam evaluate OUT -r OUT/reference.tum``.
+    """
+    ds = open_run_dataset(cfg, dataset)
     world = None
     if cfg.slam.association == "known":
-        meta = ds.info.metadata or {}
-        name = (meta.get("world") or {}).get("name")
-        if name is None:
+        world = dataset_world(ds, cfg)
+        if world is None:
             raise PcslamError(
                 f"{dataset}: no world recorded with this dataset, so 'known' association "
                 "cannot look up the true landmarks; use --association nn or jcbb."
             )
-        wseed = (meta.get("world") or {}).get("seed", cfg.world_seed)
-        world = get_world(WorldConfig(name=name), wseed if wseed is not None else 0)
     result = slam_frames(
         cfg, ds.frames(), ds.info.extrinsics, world=world, total=ds.info.n_scans, progress=progress
     )
     files = save_slam(result, out, cfg)
+    if result.truth is None and hasattr(ds, "reference"):
+        ref_stamps, ref_poses = ds.reference()
+        files["reference"] = write_tum(Path(out) / "reference.tum", ref_stamps, ref_poses)
     result.summary = slam_summary(result)
     return result, files
 
 
-def run(cfg: PcslamConfig, out: str | Path, progress: Progress | None = None) -> RunResult:
-    """Run the pipeline into the folder ``out``.
+def open_run_dataset(cfg: PcslamConfig, path: str | Path):
+    """Open a dataset (bag or CARMEN log) with the configured odometry corruption."""
+    ds = open_dataset(path, cfg.dataset)
+    if cfg.dataset.corrupt_odometry:
+        from pcslam.datasets.corrupt import corrupt_from_config
+
+        ds = corrupt_from_config(ds, cfg.dataset, seed=cfg.seed)
+    return ds
+
+
+def dataset_world(ds, cfg: PcslamConfig):
+    """The simulated world a dataset was recorded in (from its metadata), or None."""
+    meta = ds.info.metadata or {}
+    spec = meta.get("world") or {}
+    name = spec.get("name")
+    if name is None:
+        return None
+    seed = spec.get("seed", cfg.world_seed)
+    try:
+        return get_world(WorldConfig(name=name), seed if seed is not None else 0)
+    except PcslamError:
+        return None
+
+
+@dataclass
+class MapProducts:
+    """What the mapping step made.
+
+    Attributes
+    ----------
+    cloud : RegisteredCloud — the cloud placed by ``poses`` (voxel-downsampled).
+    poses : (k, 3) float — the poses that placed it (``choice``).
+    choice : str — ``"online"`` or ``"relocalised"``.
+    candidates : dict name -> (k, 3) float — every pose set that was computed.
+    clouds : dict name -> RegisteredCloud — the cloud of each candidate that was built.
+    occupancy : OccupancyGrid — from the horizontal scans placed by ``poses``.
+    observed : RegisteredCloud or None — the observed true surface (noise-free hits from
+        the true poses), when the dataset has truth and the world is known.
+    """
+
+    cloud: Any
+    poses: np.ndarray
+    choice: str
+    candidates: dict[str, np.ndarray]
+    clouds: dict[str, Any]
+    occupancy: Any
+    observed: Any = None
+
+
+def build_map(
+    cfg: PcslamConfig,
+    ds,
+    slam: SlamResult,
+    *,
+    world=None,
+    progress: Progress | None = None,
+) -> MapProducts:
+    """The mapping step: relocalise (if configured), register the cloud(s), build the grid.
+
+    With ground truth and a known world and ``mapping.score_both``, both pose sets are
+    registered so the evaluation can score both; the configured one is the product.
+    """
+    from pcslam.mapping import register_from_config, truth_hits
+    from pcslam.mapping.occupancy import occupancy_from_config
+    from pcslam.slam import relocalise
+
+    mcfg = cfg.mapping
+    ext = ds.info.extrinsics
+    have_truth = slam.truth is not None and world is not None
+    wanted = {mcfg.poses}
+    if have_truth and mcfg.score_both:
+        wanted |= {"online", "relocalised"}
+    candidates = {"online": slam.poses}
+    if "relocalised" in wanted:
+        cb = None if progress is None else (lambda d, t: progress("relocalise", d, t))
+        candidates["relocalised"] = relocalise(
+            cfg, ds.frames(), ext, slam, total=ds.info.n_scans, progress=cb
+        )
+    clouds = {}
+    for name in sorted(wanted):
+        if progress is not None:
+            progress(f"cloud {name[:5]}", 0, 1)
+        clouds[name] = register_from_config(
+            mcfg, ds.frames(), candidates[name], slam.stamps, ext, z=slam.z
+        )
+        if progress is not None:
+            progress(f"cloud {name[:5]}", 1, 1)
+    observed = None
+    if have_truth:
+        observed = truth_hits(
+            world,
+            slam.truth,
+            slam.stamps,
+            ds.frames(),
+            ext,
+            z=slam.z,
+            horizontal=mcfg.horizontal,
+            vertical=True,
+            voxel_size=mcfg.voxel_size,
+        )
+    poses = candidates[mcfg.poses]
+    if progress is not None:
+        progress("occupancy", 0, 1)
+    grid = occupancy_from_config(mcfg, ds.frames(), poses, ext, stamps=slam.stamps)
+    if progress is not None:
+        progress("occupancy", 1, 1)
+    return MapProducts(
+        cloud=clouds[mcfg.poses],
+        poses=poses,
+        choice=mcfg.poses,
+        candidates=candidates,
+        clouds=clouds,
+        occupancy=grid,
+        observed=observed,
+    )
+
+
+def build_mesh(cfg: PcslamConfig, cloud, progress: Progress | None = None):
+    """The meshing step: the configured method on a registered cloud -> SurfaceMesh."""
+    if progress is not None:
+        progress("mesh", 0, 1)
+    mesh = mesher_from(cfg)(cloud.points, cloud.origins)
+    if progress is not None:
+        progress("mesh", 1, 1)
+    return mesh
+
+
+def evaluate_products(
+    cfg: PcslamConfig,
+    out: Path,
+    slam: SlamResult,
+    maps: MapProducts | None,
+    mesh,
+    *,
+    world=None,
+    reference: Path | None = None,
+) -> dict[str, Any]:
+    """The evaluation step: every metric the available truth allows.
+
+    Trajectory (against the truth in the log, or ``reference``), landmark map, both
+    clouds and the mesh (against ``world`` and the observed true surface).
+    """
+    from pcslam.evaluation.landmarks import map_error
+    from pcslam.evaluation.mesh import cloud_metrics, mesh_metrics
+
+    ecfg = cfg.evaluation
+    metrics: dict[str, Any] = {}
+    if slam.truth is not None or reference is not None:
+        metrics["trajectory"] = evaluate_run(out, reference)
+    if world is not None:
+        wv, wt = _world_arrays(world)
+        lines, points = truth_features(world)
+        metrics["landmarks"] = map_error(slam.landmarks, lines, points)
+        if maps is not None and maps.observed is not None:
+            obs = maps.observed.points
+            opts = {"taus": ecfg.taus, "n_samples": ecfg.samples, "seed": cfg.seed}
+            metrics["cloud"] = {
+                name: cloud_metrics(c.points, wv, wt, obs, **opts)
+                for name, c in sorted(maps.clouds.items())
+            }
+            metrics["cloud"]["used"] = maps.choice
+            if mesh is not None:
+                metrics["mesh"] = mesh_metrics(mesh.vertices, mesh.triangles, wv, wt, obs, **opts)
+    if mesh is not None:
+        info = mesh.info
+        metrics.setdefault("mesh", {}).update(
+            method=info.get("method"),
+            vertices=mesh.n_vertices,
+            triangles=mesh.n_triangles,
+            seconds=round(float(info.get("seconds", 0.0)), 2),
+            edge_manifold=info.get("edge_manifold"),
+        )
+    if maps is not None and "relocalised" in maps.candidates and slam.truth is not None:
+        metrics["relocalised_ate"] = ate(slam.truth, maps.candidates["relocalised"])
+    return metrics
+
+
+def _world_arrays(world) -> tuple[np.ndarray, np.ndarray]:
+    return (
+        np.asarray(world.mesh.vertices, dtype=float),
+        np.asarray(world.mesh.faces, dtype=np.int64),
+    )
+
+
+def mesh_view(mesh, world, max_triangles: int):
+    """The mesh as the report draws it: decimated, each vertex coloured by its exact
+    distance to the world mesh. ``(vertices, triangles, errors)``, or None without a world.
+    """
+    if mesh is None or world is None:
+        return None
+    from pcslam.evaluation.mesh import point_mesh_distance
+    from pcslam.report.figures import decimate_mesh
+
+    v, f, _ = decimate_mesh(mesh.vertices, mesh.triangles, np.zeros(mesh.n_vertices), max_triangles)
+    return v, f, point_mesh_distance(v, *_world_arrays(world))
+
+
+def export_products(
+    out: Path, slam: SlamResult, maps: MapProducts | None, mesh, cfg: PcslamConfig
+) -> dict[str, Path]:
+    """The export step: cloud (PLY, PCD, LAS), mesh (PLY, OBJ, GLB, STL), ROS map, CSV."""
+    from pcslam.io.cloud import write_registered_cloud
+    from pcslam.io.landmarks import write_landmarks_csv
+    from pcslam.io.mesh import write_mesh
+    from pcslam.io.rosmap import write_ros_map
+
+    files: dict[str, Path] = {}
+    files["landmarks_csv"] = write_landmarks_csv(out / "landmarks.csv", slam.landmarks)
+    if maps is not None:
+        for ext in ("ply", "pcd", "las"):
+            files[f"cloud_{ext}"] = write_registered_cloud(out / f"cloud.{ext}", maps.cloud)
+        pgm, yml = write_ros_map(
+            out / "map.pgm",
+            maps.occupancy,
+            occupied_thresh=cfg.mapping.occupied_thresh,
+            free_thresh=cfg.mapping.free_thresh,
+        )
+        files["map_pgm"], files["map_yaml"] = pgm, yml
+        if maps.choice == "relocalised":
+            files["trajectory_relocalised"] = write_tum(
+                out / "trajectory_relocalised.tum", slam.stamps, maps.poses, slam.z
+            )
+    if mesh is not None:
+        for ext in ("ply", "obj", "glb", "stl"):
+            files[f"mesh_{ext}"] = write_mesh(out / f"mesh.{ext}", mesh.vertices, mesh.triangles)
+    return files
+
+
+def write_run_report(
+    out: Path,
+    cfg: PcslamConfig,
+    slam: SlamResult,
+    metrics: dict[str, Any],
+    *,
+    title: str,
+    world=None,
+    maps: MapProducts | None = None,
+    mesh=None,
+    extrinsics: dict | None = None,
+) -> Path:
+    """The report step: figures (PNGs in ``figures/``) and one self-contained report.html."""
+    from pcslam.config import dump_config
+    from pcslam.report.figures import build_figures
+    from pcslam.report.html import write_report
+
+    view = mesh_view(mesh, world, cfg.evaluation.view_triangles)
+    return write_report(
+        out,
+        title=title,
+        metrics=metrics,
+        config_text=dump_config(cfg),
+        figures=lambda: build_figures(
+            slam,
+            world=world,
+            occupancy=None if maps is None else maps.occupancy,
+            mesh=view,
+            extrinsics=extrinsics,
+            cfg=cfg,
+        ),
+    )
+
+
+def run(
+    cfg: PcslamConfig,
+    out: str | Path,
+    progress: Progress | None = None,
+    *,
+    dataset: str | Path | None = None,
+) -> RunResult:
+    """Run the whole pipeline into the folder ``out``.
+
+    Parameters
+    ----------
+    cfg : PcslamConfig
+    out : the run folder (created).
+    progress : ``progress(step, done, total)`` or None.
+    dataset : a recorded dataset (bag, CARMEN log) to run on instead of simulating the
+        configured world. A simulated bag of ours brings its world (for scoring); any
+        other dataset is mapped without truth, and a reference trajectory it carries
+        (CARMEN laser poses) is scored as such.
 
     Returns
     -------
-    RunResult — ``files`` has keys config, bag, ground_truth, odometry, trajectory,
-    kitti, landmarks, log, events, summary, topdown.
+    RunResult — ``files`` by role (config, bag, trajectories, landmarks, log, events,
+    cloud_*, mesh_*, map_*, metrics, report, summary ...), ``summary`` the headline figures.
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     result = RunResult(out=out)
     result.files["config"] = save_config(cfg, out / "config.yaml")
 
-    sim = simulate_world(cfg, progress)
-    result.files["bag"] = record(sim, cfg, out / "run.mcap", progress)
-    traj, odo = sim.trajectory, sim.odometry
-    n = len(sim.frames)
-    result.files["ground_truth"] = write_tum(
-        out / "ground_truth.tum", sim.stamps, traj.poses[:n], sim.base_z[:n]
-    )
-    result.files["odometry"] = write_tum(
-        out / "odometry.tum", sim.stamps, odo.poses[:n], sim.base_z[:n]
-    )
+    timings: dict[str, float] = {}
+    clock = _Clock(timings, progress)
+    sim = None
+    summary: dict[str, Any] = {"dataset": str(dataset)}
+    if dataset is None:
+        with clock("simulate", report=False):
+            sim = simulate_world(cfg, progress)
+        with clock("record", report=False):
+            result.files["bag"] = record(sim, cfg, out / "run.mcap", progress)
+        n = len(sim.frames)
+        result.files["ground_truth"] = write_tum(
+            out / "ground_truth.tum", sim.stamps, sim.trajectory.poses[:n], sim.base_z[:n]
+        )
+        result.files["odometry"] = write_tum(
+            out / "odometry.tum", sim.stamps, sim.odometry.poses[:n], sim.base_z[:n]
+        )
+        dataset = result.files["bag"]
+        summary = sim.summary()
+        del sim.frames[:]  # SLAM reads the bag, exactly as it would a real robot's.
 
-    # SLAM reads the recorded bag, exactly as it would a real robot's.
-    ds = open_dataset(result.files["bag"], cfg.dataset)
-    slam = slam_frames(
-        cfg,
-        ds.frames(),
-        ds.info.extrinsics,
-        world=sim.world,
-        total=ds.info.n_scans,
-        progress=progress,
-    )
+    ds = open_run_dataset(cfg, dataset)
+    world = sim.world if sim is not None else dataset_world(ds, cfg)
+    with clock("slam", report=False):
+        slam = slam_frames(
+            cfg,
+            ds.frames(),
+            ds.info.extrinsics,
+            world=world,
+            total=ds.info.n_scans,
+            progress=progress,
+        )
     result.files.update(save_slam(slam, out, cfg))
-    segs, pts = landmark_geometry(slam, ds.info.extrinsics, cfg)
-    fig = plot_topdown(
-        sim.world,
-        height=cfg.lasers.horizontal.xyz[2],
-        paths={
-            "ground truth": traj.poses[:, :2],
-            "wheel odometry": odo.poses[:, :2],
-            "EKF-SLAM": slam.poses[:, :2],
-        },
-        landmark_lines=segs,
-        landmark_points=pts,
+
+    reference = None
+    if slam.truth is None and hasattr(ds, "reference"):
+        ref_stamps, ref_poses = ds.reference()
+        reference = write_tum(out / "reference.tum", ref_stamps, ref_poses)
+        result.files["reference"] = reference
+
+    with clock("map", report=False):
+        maps = build_map(cfg, ds, slam, world=world, progress=progress)
+    mesh = None
+    if len(maps.cloud) and ds.info.has_vertical:
+        with clock("mesh", report=False):
+            mesh = build_mesh(cfg, maps.cloud, progress)
+    scored_world = world if slam.truth is not None else None
+    with clock("evaluate"):
+        metrics = evaluate_products(
+            cfg, out, slam, maps, mesh, world=scored_world, reference=reference
+        )
+    with clock("export"):
+        result.files.update(export_products(out, slam, maps, mesh, cfg))
+    result.files["metrics"] = write_text(
+        out / "metrics.json", json.dumps(metrics, indent=1, default=_json_default) + "\n"
     )
-    result.files["topdown"] = save_figure(fig, out / "figures" / "topdown.png")
-    result.summary = sim.summary()
+    result.summary = summary
     result.summary.update(slam_summary(slam))
+    result.summary.update(_headline(metrics))
+    name = sim.world.name if sim is not None else Path(dataset).name
+    with clock("report"):
+        result.files["report"] = write_run_report(
+            out,
+            cfg,
+            slam,
+            metrics,
+            title=f"pcslam run: {name}",
+            world=scored_world,
+            maps=maps,
+            mesh=mesh,
+            extrinsics=ds.info.extrinsics,
+        )
+    result.summary["seconds"] = {k: round(v, 2) for k, v in timings.items()}
     result.summary["files"] = {k: str(v.relative_to(out)) for k, v in result.files.items()}
     result.files["summary"] = write_text(
-        out / "summary.json", json.dumps(result.summary, indent=2) + "\n"
+        out / "summary.json", json.dumps(result.summary, indent=2, default=_json_default) + "\n"
     )
     return result
+
+
+class _Clock:
+    """Times the named steps of a run into ``timings``; reports the untracked ones as a
+    one-tick progress step (the tracked ones report their own progress)."""
+
+    def __init__(self, timings: dict[str, float], progress: Progress | None) -> None:
+        self.timings, self.progress = timings, progress
+
+    @contextlib.contextmanager
+    def __call__(self, step: str, *, report: bool = True):
+        if report and self.progress is not None:
+            self.progress(step, 0, 1)
+        start = time.perf_counter()
+        yield
+        self.timings[step] = self.timings.get(step, 0.0) + time.perf_counter() - start
+        if report and self.progress is not None:
+            self.progress(step, 1, 1)
+
+
+def _headline(metrics: dict[str, Any]) -> dict[str, Any]:
+    """The figures a person looks at first, flat, for the command line."""
+    h: dict[str, Any] = {}
+    traj = metrics.get("trajectory", {})
+    if "slam" in traj and "rpe_10m" in traj["slam"] and "ate" not in h:
+        h["rpe_10m_rmse_m"] = traj["slam"]["rpe_10m"].get("rmse")
+    mesh = metrics.get("mesh", {})
+    for key in ("accuracy_mean_m", "completeness@5cm", "fscore@5cm", "fscore@10cm"):
+        if key in mesh:
+            h[f"mesh_{key}"] = round(float(mesh[key]), 4)
+    if "triangles" in mesh:
+        h["mesh_triangles"] = mesh["triangles"]
+    return h
+
+
+def _json_default(value):
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, np.floating):
+        v = float(value)
+        return v if np.isfinite(v) else None
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, Path):
+        return str(value)
+    raise TypeError(f"not JSON serialisable: {type(value).__name__}")
+
+
+def remesh(
+    run_dir: str | Path,
+    *,
+    method: str | None = None,
+    config: str | Path | None = None,
+    output: str | Path | None = None,
+) -> RunResult:
+    """``pcslam mesh``: re-mesh a run folder's registered cloud with other options.
+
+    Parameters
+    ----------
+    run_dir : a folder ``pcslam run`` wrote (``config.yaml``, ``cloud.ply``).
+    method : meshing method overriding the config's.
+    config : YAML whose sections override the run's own config (e.g. ``meshing:``).
+    output : one mesh file to write; default: replace the run's ``mesh.*`` files and
+        the mesh scores in ``metrics.json`` (scored again when the run was simulated).
+    """
+    import yaml
+
+    from pcslam.config import load_config, override
+    from pcslam.io.cloud import read_cloud
+    from pcslam.io.mesh import write_mesh
+
+    run_dir = Path(run_dir)
+    cloud_file = run_dir / "cloud.ply"
+    if not cloud_file.is_file():
+        raise PcslamError(
+            f"{run_dir}: no cloud.ply in the folder; re-mesh the folder of a `pcslam run`."
+        )
+    cfg = load_config(run_dir / "config.yaml")
+    if config is not None:
+        load_config(config)  # validated (and its errors reported) as a whole first
+        data = yaml.safe_load(Path(config).read_text(encoding="utf-8")) or {}
+        cfg = override(cfg, **{k: v for k, v in data.items() if isinstance(v, dict)})
+    if method is not None:
+        cfg = override(cfg, meshing={"method": method})
+    cloud = read_cloud(cloud_file)
+    if cloud.get("origins") is None:
+        raise PcslamError(
+            f"{cloud_file}: the cloud has no sensor origins (origin_x/y/z); it was not "
+            "written by pcslam, so it cannot be re-meshed here."
+        )
+    mesh = mesher_from(cfg)(cloud["points"], cloud["origins"])
+    result = RunResult(out=run_dir)
+    result.summary = {
+        "method": cfg.meshing.method,
+        "vertices": mesh.n_vertices,
+        "triangles": mesh.n_triangles,
+        "seconds": round(float(mesh.info.get("seconds", 0.0)), 2),
+        "edge_manifold": mesh.info.get("edge_manifold"),
+    }
+    if output is not None:
+        result.files["mesh"] = write_mesh(output, mesh.vertices, mesh.triangles)
+        return result
+    for ext in ("ply", "obj", "glb", "stl"):
+        result.files[f"mesh_{ext}"] = write_mesh(
+            run_dir / f"mesh.{ext}", mesh.vertices, mesh.triangles
+        )
+    scores = _rescore_mesh(run_dir, cfg, mesh)
+    metrics_file = run_dir / "metrics.json"
+    metrics = json.loads(metrics_file.read_text()) if metrics_file.is_file() else {}
+    metrics["mesh"] = {**scores, **result.summary}
+    result.summary.update({k: round(float(v), 4) for k, v in scores.items() if "@" in k})
+    result.files["metrics"] = write_text(
+        metrics_file, json.dumps(metrics, indent=1, default=_json_default) + "\n"
+    )
+    return result
+
+
+def mesher_from(cfg: PcslamConfig):
+    """The configured meshing stage (:class:`pcslam.meshing.Mesher`)."""
+    from pcslam.meshing import Mesher
+
+    return Mesher.from_config(cfg.meshing)
+
+
+def _rescore_mesh(run_dir: Path, cfg: PcslamConfig, mesh) -> dict[str, Any]:
+    """Mesh scores for a simulated run folder (its bag has truth and names its world)."""
+    from pcslam.evaluation.mesh import mesh_metrics
+    from pcslam.mapping import truth_hits
+
+    bag = run_dir / "run.mcap"
+    if not bag.exists():
+        return {}
+    ds = open_dataset(bag, cfg.dataset)
+    world = dataset_world(ds, cfg)
+    if world is None or not ds.info.has_truth:
+        return {}
+    frames = list(ds.frames())
+    stamps = np.array([f.stamp for f in frames])
+    truth = np.array([f.truth.pose[:3] for f in frames])
+    z = np.array([f.truth.z for f in frames])
+    obs = truth_hits(
+        world, truth, stamps, frames, ds.info.extrinsics, z=z,
+        horizontal=cfg.mapping.horizontal, vertical=True, voxel_size=cfg.mapping.voxel_size,
+    )  # fmt: skip
+    wv = np.asarray(world.mesh.vertices, dtype=float)
+    wt = np.asarray(world.mesh.faces, dtype=np.int64)
+    return mesh_metrics(mesh.vertices, mesh.triangles, wv, wt, obs.points, seed=cfg.seed)

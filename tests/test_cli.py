@@ -94,26 +94,6 @@ def test_simulate_writes_a_readable_bag(tmp_path):
     assert not any(p.name.endswith(".tmp") for p in tmp_path.iterdir())
 
 
-def test_run_writes_the_run_folder(tmp_path):
-    out = tmp_path / "run1"
-    assert main(["run", "random", "-o", str(out), "--duration", "2"]) == 0
-    for name in (
-        "config.yaml",
-        "run.mcap",
-        "ground_truth.tum",
-        "odometry.tum",
-        "summary.json",
-        "figures/topdown.png",
-    ):
-        assert (out / name).exists(), name
-    summary = json.loads((out / "summary.json").read_text())
-    assert summary["frames"] == 80
-    from pcslam.io import read_tum
-
-    stamps, poses = read_tum(out / "ground_truth.tum")
-    assert stamps.size == 80 and np.all(np.diff(stamps) > 0)
-
-
 @pytest.mark.parametrize("argv", [["simulate", "--duration", "-3"], ["run", "--seed", "x"]])
 def test_bad_options_exit_nonzero(argv, capsys):
     assert main(argv) != 0

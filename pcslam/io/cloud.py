@@ -257,3 +257,83 @@ def _write_las(tmp: Path, pts, *, origins, colors, normals, sensor, compress) ->
 
 
 __all__ = ["CLOUD_FORMATS", "ExportError", "write_cloud", "write_registered_cloud"]
+
+
+#: PLY property types -> numpy little-endian dtypes (binary_little_endian files).
+_PLY_DTYPES = {
+    "double": "<f8", "float64": "<f8", "float": "<f4", "float32": "<f4",
+    "uchar": "u1", "uint8": "u1", "char": "i1", "int8": "i1", "ushort": "<u2",
+    "uint16": "<u2", "short": "<i2", "int16": "<i2", "uint": "<u4", "uint32": "<u4",
+    "int": "<i4", "int32": "<i4",
+}  # fmt: skip
+
+
+def read_cloud(path: str | os.PathLike) -> dict[str, np.ndarray | None]:
+    """Read a binary little-endian PLY cloud with its pcslam fields (as written here).
+
+    Other readers (Open3D, CloudCompare) drop the sensor origins; re-meshing needs them.
+
+    Parameters
+    ----------
+    path : a ``.ply`` file with one ``vertex`` element (``x y z`` and optionally
+        ``origin_x origin_y origin_z``, ``sensor``, normals, colours).
+
+    Returns
+    -------
+    dict — ``points (n, 3)`` float, ``origins (n, 3)`` float or None, ``sensor (n,)``
+    uint8 or None.
+
+    Raises
+    ------
+    ExportError — not a binary little-endian PLY with a vertex element and x, y, z.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ExportError(f"{path}: cloud file not found.")
+    with open(path, "rb") as fh:
+        if fh.readline().strip() != b"ply":
+            raise ExportError(f"{path}: not a PLY file (no 'ply' magic line).")
+        fields: list[tuple[str, str]] = []
+        n = None
+        fmt = None
+        element = None
+        while True:
+            line = fh.readline()
+            if not line:
+                raise ExportError(f"{path}: PLY header has no end_header line.")
+            words = line.decode("ascii", errors="replace").split()
+            if not words or words[0] in ("comment", "obj_info"):
+                continue
+            if words[0] == "end_header":
+                break
+            if words[0] == "format":
+                fmt = words[1]
+            elif words[0] == "element":
+                element = words[1]
+                if element == "vertex":
+                    n = int(words[2])
+                elif n is not None:
+                    raise ExportError(f"{path}: only a single vertex element is supported.")
+            elif words[0] == "property" and element == "vertex":
+                if words[1] == "list" or words[1] not in _PLY_DTYPES:
+                    raise ExportError(f"{path}: unsupported vertex property {' '.join(words)}.")
+                fields.append((words[2], _PLY_DTYPES[words[1]]))
+        if fmt != "binary_little_endian":
+            raise ExportError(
+                f"{path}: PLY format {fmt!r}; read_cloud reads the binary little-endian "
+                "clouds pcslam writes (convert others with Open3D)."
+            )
+        names = [f[0] for f in fields]
+        if n is None or not {"x", "y", "z"} <= set(names):
+            raise ExportError(f"{path}: PLY has no vertex element with x, y, z.")
+        dtype = np.dtype(fields)
+        data = fh.read(n * dtype.itemsize)
+    if len(data) < n * dtype.itemsize:
+        raise ExportError(f"{path}: file is truncated ({len(data)} of {n * dtype.itemsize} bytes).")
+    rec = np.frombuffer(data, dtype=dtype, count=n)
+    points = np.column_stack([rec["x"], rec["y"], rec["z"]]).astype(float)
+    origins = None
+    if {"origin_x", "origin_y", "origin_z"} <= set(names):
+        origins = np.column_stack([rec["origin_x"], rec["origin_y"], rec["origin_z"]]).astype(float)
+    sensor = np.array(rec["sensor"], dtype=np.uint8) if "sensor" in names else None
+    return {"points": points, "origins": origins, "sensor": sensor}

@@ -1,0 +1,123 @@
+"""The whole chain on a short simulated run: every product present, readable and right."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from pcslam.cli import main
+
+#: Coarser than the defaults so the whole chain runs in seconds; the defaults are
+#: measured by scripts/bench/ (meshing.py, the demos).
+LIGHT = """
+mapping: {voxel_size: 0.05}
+meshing: {voxel_size: 0.06}
+evaluation: {samples: 5000, view_triangles: 2000}
+"""
+
+
+@pytest.fixture(scope="module")
+def light_config(tmp_path_factory):
+    path = tmp_path_factory.mktemp("cfg") / "light.yaml"
+    path.write_text(LIGHT)
+    return path
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory, light_config):
+    out = tmp_path_factory.mktemp("pipeline") / "run"
+    args = ["run", "random", "-o", str(out), "--duration", "4", "--seed", "1"]
+    assert main([*args, "--config", str(light_config)]) == 0
+    return out
+
+
+def test_run_folder_has_every_product(run_dir):
+    for name in (
+        "config.yaml", "run.mcap", "ground_truth.tum", "odometry.tum", "trajectory.tum",
+        "trajectory.kitti", "landmarks.json", "landmarks.csv", "cloud.ply", "cloud.pcd",
+        "cloud.las", "mesh.ply", "mesh.obj", "mesh.glb", "mesh.stl", "map.pgm", "map.yaml",
+        "metrics.json", "report.html", "summary.json", "figures/topdown.png",
+        "figures/occupancy.png", "figures/mesh_error.png",
+    ):  # fmt: skip
+        assert (run_dir / name).exists(), name
+    assert not list(run_dir.rglob("*.tmp*")), "temporary files left behind"
+
+
+def test_cloud_lies_on_the_world_and_mesh_is_scored(run_dir):
+    """The registered cloud sits on the true surfaces; the mesh scores are those of a good
+    reconstruction of what was seen (4 s of a drive with a near-exact pose)."""
+    metrics = json.loads((run_dir / "metrics.json").read_text())
+    cloud = metrics["cloud"][metrics["cloud"]["used"]]
+    assert cloud["accuracy_median_m"] < 0.02
+    mesh = metrics["mesh"]
+    assert mesh["triangles"] > 1000
+    assert mesh["accuracy_mean_m"] < 0.03
+    assert mesh["fscore@10cm"] > 0.9
+    traj = metrics["trajectory"]
+    assert traj["slam"]["ate"]["rmse"] < 0.05
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["frames"] == 160
+    from pcslam.io import read_tum
+
+    stamps, _ = read_tum(run_dir / "ground_truth.tum")
+    assert stamps.size == 160 and np.all(np.diff(stamps) > 0)
+
+
+def test_exports_agree_with_each_other(run_dir):
+    import trimesh
+
+    from pcslam._open3d import open3d
+
+    o3d = open3d()
+    ply = np.asarray(o3d.io.read_point_cloud(str(run_dir / "cloud.ply")).points)
+    pcd = np.asarray(o3d.io.read_point_cloud(str(run_dir / "cloud.pcd")).points)
+    assert len(ply) == len(pcd) > 1000
+    assert np.allclose(ply, pcd, atol=1e-4)
+    meshes = [trimesh.load(run_dir / f"mesh.{e}", force="mesh") for e in ("ply", "obj", "glb")]
+    assert len({len(m.faces) for m in meshes}) == 1
+    assert np.allclose(meshes[0].bounds, meshes[1].bounds, atol=1e-5)
+
+
+def test_replaying_the_bag_gives_the_same_trajectory(run_dir, tmp_path, light_config):
+    """`pcslam run --dataset` on the run's own bag: same config + seed, same estimate."""
+    out = tmp_path / "replay"
+    args = ["run", "--dataset", str(run_dir / "run.mcap"), "-o", str(out), "--seed", "1"]
+    args += ["--config", str(light_config)]
+    assert main(args) == 0
+    a = (run_dir / "trajectory.tum").read_text()
+    b = (out / "trajectory.tum").read_text()
+    assert a == b
+    # The bag names its world, so the replay is scored against it too.
+    assert "mesh" in json.loads((out / "metrics.json").read_text())
+
+
+def test_remesh_with_another_method(run_dir, tmp_path):
+    target = tmp_path / "tsdf.ply"
+    assert main(["mesh", str(run_dir), "--method", "tsdf", "-o", str(target)]) == 0
+    import trimesh
+
+    m = trimesh.load(target, force="mesh")
+    assert len(m.faces) > 500
+
+
+def test_run_with_world_and_dataset_is_refused(run_dir, capsys):
+    assert main(["run", "office", "--dataset", str(run_dir / "run.mcap")]) == 1
+    assert "not both" in capsys.readouterr().err
+
+
+def test_cloud_ply_reads_back_with_origins(tmp_path):
+    from pcslam import PcslamError
+    from pcslam.io.cloud import read_cloud, write_cloud
+
+    rng = np.random.default_rng(0)
+    pts, org = rng.normal(size=(50, 3)), rng.normal(size=(50, 3))
+    sensor = rng.integers(0, 2, 50)
+    write_cloud(tmp_path / "c.ply", pts, origins=org, sensor=sensor)
+    back = read_cloud(tmp_path / "c.ply")
+    assert np.array_equal(back["points"], pts) and np.array_equal(back["origins"], org)
+    assert np.array_equal(back["sensor"], sensor)
+    (tmp_path / "bad.ply").write_bytes(b"ply\nformat ascii 1.0\nend_header\n")
+    with pytest.raises(PcslamError, match="binary little-endian"):
+        read_cloud(tmp_path / "bad.ply")
