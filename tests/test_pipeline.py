@@ -121,3 +121,29 @@ def test_cloud_ply_reads_back_with_origins(tmp_path):
     (tmp_path / "bad.ply").write_bytes(b"ply\nformat ascii 1.0\nend_header\n")
     with pytest.raises(PcslamError, match="binary little-endian"):
         read_cloud(tmp_path / "bad.ply")
+
+
+def test_scan_to_mesh_script_meshes_the_bag_without_truth(run_dir, tmp_path, light_config):
+    """scripts/scan_to_mesh.py: the mesh it makes from the bag alone lies on the world."""
+    import importlib.util
+    from pathlib import Path
+
+    import trimesh
+
+    from pcslam.config import WorldConfig
+    from pcslam.evaluation.mesh import point_mesh_distance
+    from pcslam.worlds import get_world
+
+    script = Path(__file__).resolve().parents[1] / "scripts" / "scan_to_mesh.py"
+    spec = importlib.util.spec_from_file_location("scan_to_mesh", script)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    target = tmp_path / "m.ply"
+    args = [str(run_dir / "run.mcap"), "-o", str(target), "-c", str(light_config)]
+    assert mod.main([*args, "--seed", "1", "--cloud", str(tmp_path / "c.las")]) == 0
+    mesh = trimesh.load(target, force="mesh")
+    world = get_world(WorldConfig(name="random"), 1)
+    d = point_mesh_distance(np.asarray(mesh.vertices), world.mesh.vertices, world.mesh.faces)
+    assert len(mesh.faces) > 500 and np.median(d) < 0.03
+    assert (tmp_path / "c.las").is_file()
+    assert mod.main([str(tmp_path / "missing.mcap"), "-o", str(target)]) == 1
