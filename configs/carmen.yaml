@@ -11,4 +11,7 @@ slam:
   alpha_trans_rot: 0.02   # rad per m: ~1 deg/m heading drift
   line_sigma_floor: [0.03, 0.015]  # cluttered real walls: no line better than 3 cm / 0.9 deg
 icp:
-  cov_scale: 1.5         # scan matching is trusted more than on the simulated office
+  # Cluttered real walls: accept rougher local line fits, and fewer of them, before a
+  # scan match counts as failed (with the defaults ~60 % of FR079's matches fail).
+  line_max_flatness: 0.3
+  min_correspondences: 15
