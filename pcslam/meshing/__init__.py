@@ -5,7 +5,7 @@ The input is plain arrays: echoes ``points (n, 3)`` in the world frame and the s
 ``origins (n, 3)`` each was measured from (normals are turned toward them, the TSDF
 integrates along the beams they define, the clean-up winds triangles to face them).
 
->>> mesh = reconstruct(points, origins, method="tsdf", voxel_size=0.03)
+>>> mesh = reconstruct(points, origins, method="tsdf", voxel_size=0.04)
 >>> mesh.info["edge_manifold"]
 """
 

@@ -22,7 +22,7 @@ def ball_pivoting(
     points: np.ndarray,
     origins: np.ndarray,
     *,
-    voxel_size: float | None = 0.03,
+    voxel_size: float | None = 0.04,
     radii_factors: tuple[float, ...] = (1.5, 3.0, 6.0),
     normal_neighbours: int = 20,
 ) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:

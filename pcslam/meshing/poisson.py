@@ -25,7 +25,7 @@ def poisson(
     points: np.ndarray,
     origins: np.ndarray,
     *,
-    voxel_size: float = 0.03,
+    voxel_size: float = 0.04,
     depth: int | None = None,
     scale: float = 1.1,
     point_weight: float = 4.0,

@@ -269,7 +269,7 @@ def tsdf(
     points: np.ndarray,
     origins: np.ndarray,
     *,
-    voxel_size: float = 0.03,
+    voxel_size: float = 0.04,
     truncation: float | None = None,
     plane_sdf: bool = True,
     normal_neighbours: int = 20,
