@@ -209,8 +209,10 @@ class FeaturesConfig(_Model):
 class SlamConfig(_Model):
     """The EKF-SLAM stage: motion noise, gates, landmark life cycle."""
 
+    # Fused by default: it beat wheels on office (full route: 0.013 vs 0.019 m ATE) and
+    # corridor_loop (90 s: 0.050 vs 0.106 m), scripts/bench/fusion.py.
     odometry: Literal["wheels", "icp", "fused"] = Field(
-        "wheels",
+        "fused",
         description="control input: wheel odometry, KISS-ICP scan matching, or the two "
         "fused by their covariances (information-weighted)",
     )
