@@ -30,7 +30,12 @@ def short_run():
         start=np.array([-3.0, -1.5, 0.0]),
         route=np.array([[-1.5, -1.5], [-1.5, -0.5]]),
     )
-    cfg = override(PcslamConfig(), simulate={"laps": 1}, features={"planes": False})
+    cfg = override(
+        PcslamConfig(),
+        simulate={"laps": 1},
+        features={"planes": False},
+        slam={"odometry": "wheels"},
+    )
     run = simulate(world, cfg)
     res = slam_frames(cfg, run.frames[:80], run.extrinsics)
     return world, cfg, run, res
