@@ -182,6 +182,20 @@ class FixedMapFilter(EKFSLAM):
 
 
 @dataclass
+class FrameInputs:
+    """What one frame gave the filter, independent of the estimate: the motion input
+    (after scan matching) and the horizontal scan's observations. Kept in memory by a run
+    so that :func:`relocalise` replays them instead of matching and extracting again
+    (the same inputs, so the same result, at a fraction of the cost)."""
+
+    u: np.ndarray | None
+    q: np.ndarray | None
+    scan_weight: np.ndarray
+    obs: list | None
+    extents: list | None
+
+
+@dataclass
 class SlamResult:
     """What the SLAM stage produced.
 
@@ -202,6 +216,8 @@ class SlamResult:
         wall planes updated a wall line, and the floor/ceiling planes (base frame).
     sightings : (s, 6) float — every matched observation: frame index, landmark id, and
         its extent in the sensor frame (line end points, or a point twice) ``x0 y0 x1 y1``.
+    inputs : list of FrameInputs or None — per-frame motion inputs and observations, in
+        memory only (not saved), for :func:`relocalise`.
     """
 
     stamps: np.ndarray
@@ -216,6 +232,7 @@ class SlamResult:
     sightings: np.ndarray = field(default_factory=lambda: np.zeros((0, 6)))
     planes: dict[str, Any] = field(default_factory=dict)
     summary: dict[str, Any] = field(default_factory=dict)
+    inputs: list[FrameInputs] | None = field(default=None, repr=False)
 
 
 class EkfSlam:
@@ -471,6 +488,7 @@ class EkfSlam:
         total: int | None = None,
         progress: Callable[[int, int], None] | None = None,
         fixed_map: list[dict[str, Any]] | None = None,
+        replay: list[FrameInputs] | None = None,
     ) -> SlamResult:
         """Run the filter over a sequence of frames (time-ordered).
 
@@ -482,6 +500,9 @@ class EkfSlam:
         fixed_map : list of dict, optional — landmarks in the form of
             :attr:`SlamResult.landmarks`. When given, the filter localises against them
             (a :class:`FixedMapFilter`): they are never updated and no landmark is added.
+        replay : list of FrameInputs, optional — a previous run's :attr:`SlamResult.inputs`
+            over the same frames: its motion inputs and observations are used instead of
+            scan matching and feature extraction again.
         """
         cfg = self.cfg
         if fixed_map is not None and cfg.association == "known":
@@ -515,12 +536,21 @@ class EkfSlam:
         floor_ceiling: list[dict[str, Any]] = []
         n_planes = n_plane_updates = 0
         events: list[dict[str, Any]] = []
+        inputs: list[FrameInputs] = []
         prev: Frame | None = None
         for k, frame in enumerate(frames):
+            cached = None
+            if replay is not None:
+                if k >= len(replay):
+                    raise PcslamError(
+                        f"replay has {len(replay)} frames but the dataset has more: replay "
+                        "the inputs of a run over the same frames."
+                    )
+                cached = replay[k]
             scan_weight = np.zeros(3)
             scan = frame.scan_h
             if filt is None:
-                if self.icp is not None:
+                if self.icp is not None and cached is None:
                     self.icp.step(frame.scan_h)  # the first scan starts the ICP's map
                 filt = (EKFSLAM if fixed_map is None else FixedMapFilter)(
                     frame.odom.pose,
@@ -561,17 +591,25 @@ class EkfSlam:
                     log.warning("frame %d: %s", k, events[-1]["message"])
                     u = np.zeros(3)
                     q = np.diag([0.5**2, 0.5**2, np.radians(20) ** 2])
-                scan = self.deskewed(frame, u, frame.stamp - prev.stamp)
-                if self.icp is not None:
-                    u, q, scan_weight = self._scan_matching(scan, u, q, k, events)
+                if cached is not None:
+                    u, q, scan_weight = cached.u, cached.q, cached.scan_weight
+                else:
+                    scan = self.deskewed(frame, u, frame.stamp - prev.stamp)
+                    if self.icp is not None:
+                        u, q, scan_weight = self._scan_matching(scan, u, q, k, events)
                 filt.predict(u, q)
             n_obs = n_match = n_new = n_amb = 0
             nis = 0.0
             dof = 0
             corr = np.zeros(3)
             gain = 0.0
+            obs = extents = None
             if k % cfg.update_every == 0:
-                obs = self.observe(scan)
+                if cached is not None:
+                    obs, self.last_extents = cached.obs, cached.extents
+                else:
+                    obs = self.observe(scan)
+                extents = self.last_extents
                 n_obs = len(obs)
                 before = filt.pose.copy()
                 unmatched = []
@@ -642,6 +680,15 @@ class EkfSlam:
                                     n_plane_updates += 1
                 corr = filt.pose - before
                 corr[2] = wrap_angle(corr[2])
+            inputs.append(
+                FrameInputs(
+                    u=None if k == 0 else u,
+                    q=None if k == 0 else q,
+                    scan_weight=scan_weight,
+                    obs=obs,
+                    extents=extents,
+                )
+            )
             stamps.append(frame.stamp)
             poses.append(filt.pose.copy())
             covs.append(filt.pose_cov.copy())
@@ -712,6 +759,7 @@ class EkfSlam:
             sightings=np.array(
                 [[f, lm, *ext.ravel()] for f, lm, ext in sightings], dtype=float
             ).reshape(-1, 6),
+            inputs=inputs,
         )
 
 
@@ -729,7 +777,9 @@ def relocalise(
     The online filter never revises its past poses: the first stretch of a route was
     placed while the map was young and uncertain. This pass runs the same deskewing,
     feature extraction, odometry (``slam.odometry``) and association over the frames
-    again, from the same start pose, with the map of ``result`` fixed (see
+    again (replaying the motion inputs and observations the online run kept in
+    :attr:`SlamResult.inputs`, when it has them: the same inputs, without matching and
+    extracting twice), from the same start pose, with the map of ``result`` fixed (see
     :class:`FixedMapFilter`: landmarks keep their final means and covariances and are not
     updated, no landmark is added). Ground truth is never used: ``association: known``
     falls back to nearest neighbour.
@@ -756,7 +806,10 @@ def relocalise(
     if cfg.slam.association == "known":
         cfg = cfg.model_copy(update={"slam": cfg.slam.model_copy(update={"association": "nn"})})
     slam = EkfSlam.from_config(cfg, extrinsics)
-    second = slam.run(frames, total=total, progress=progress, fixed_map=result.landmarks)
+    replay = result.inputs if result.inputs and len(result.inputs) == result.stamps.size else None
+    second = slam.run(
+        frames, total=total, progress=progress, fixed_map=result.landmarks, replay=replay
+    )
     if second.stamps.shape != result.stamps.shape or not np.array_equal(
         second.stamps, result.stamps
     ):

@@ -174,6 +174,9 @@ def test_relocalised_poses_not_worse_where_the_online_map_was_young():
     # and no worse over the whole route
     assert rmse(poses, 0, k) <= rmse(res.poses, 0, k)
     # Same inputs, same poses (the pass is causal: a prefix of the frames gives a prefix).
+    # The full pass replayed the online run's kept inputs; the prefix has none that fit,
+    # so it matches and extracts again: replaying changes nothing but the cost.
+    assert res.inputs is not None and len(res.inputs) == k
     head = dataclasses.replace(res, stamps=res.stamps[:100])
     np.testing.assert_array_equal(
         poses[:100], relocalise(cfg, run.frames[:100], run.extrinsics, head)
