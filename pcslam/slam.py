@@ -279,7 +279,9 @@ class EkfSlam:
         self.lines = lines
         self.pillars = pillars
         self.mount = np.asarray(mount, dtype=float)
-        self.rng = np.random.default_rng(seed)
+        # Separate streams for the scan's lines and the vertical planes: the lines of a
+        # frame are then the same whether or not the planes drew first (replay relies on it).
+        self.rng, self.plane_rng = np.random.default_rng(seed).spawn(2)
         self.line_model = LineModel(mount=tuple(self.mount))
         self.point_model = PointModel(mount=tuple(self.mount))
         self.truth_lines = truth_lines
@@ -374,7 +376,7 @@ class EkfSlam:
         c, s_ = np.cos(pose[2]), np.sin(pose[2])
         dx, dy = pts[:, 0] - pose[0], pts[:, 1] - pose[1]
         local = np.column_stack([c * dx + s_ * dy, -s_ * dx + c * dy, pts[:, 2]])
-        planes = self.planes.extract(local, self.rng, viewpoint=np.array([0.0, 0.0, 1.0]))
+        planes = self.planes.extract(local, self.plane_rng, viewpoint=np.array([0.0, 0.0, 1.0]))
         obs, level = [], []
         for plane in planes:
             if plane.kind != "wall":

@@ -142,6 +142,7 @@ def test_fused_odometry_trusts_wheels_along_a_featureless_corridor():
     assert np.all(np.isfinite(res.poses))
 
 
+@pytest.mark.slow
 def test_relocalised_poses_not_worse_where_the_online_map_was_young():
     from pcslam.slam import relocalise
     from pcslam.worlds import get_world
@@ -183,3 +184,21 @@ def test_relocalised_poses_not_worse_where_the_online_map_was_young():
     )
     with pytest.raises(PcslamError, match="stamps"):
         relocalise(cfg, run.frames[:50], run.extrinsics, head)
+
+
+def test_relocalise_replays_the_online_inputs_exactly(room_run):
+    """The second pass replays the online run's motion inputs and observations; matching
+    and extracting again instead gives bit-identical poses (the default suite's
+    relocalisation test; the accuracy one is slow)."""
+    from pcslam.slam import relocalise
+
+    world, cfg, run = room_run
+    frames = run.frames[:200]
+    res = slam_frames(cfg, frames, run.extrinsics)
+    assert res.inputs is not None and len(res.inputs) == len(frames)
+    replayed = relocalise(cfg, frames, run.extrinsics, res)
+    again = relocalise(cfg, frames, run.extrinsics, dataclasses.replace(res, inputs=None))
+    np.testing.assert_array_equal(replayed, again)
+    assert replayed.shape == res.poses.shape and np.all(np.isfinite(replayed))
+    # against the map it built, the pass stays on the true path
+    assert ate(res.truth, replayed)["rmse"] < 0.05
