@@ -338,6 +338,41 @@ def print_run(result) -> None:
         out.print(f"  {role:>22}: {path}")
 
 
+def demo_main(argv: list[str] | None, *, doc: str, world: dict, output: Path, example: str) -> int:
+    """The demo scripts' shared body: parse ``-o/--seed/--duration/--config``, run the
+    whole pipeline on ``world`` (``WorldConfig`` fields), print the run. Returns the exit
+    code (1 with a one-line message for a :class:`~pcslam.PcslamError`)."""
+    import argparse
+
+    from pcslam.config import load_config, override
+    from pcslam.pipeline import run
+
+    ap = argparse.ArgumentParser(
+        description=doc.split("\n\n")[0],
+        epilog=f"example: {example}",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    ap.add_argument("-o", "--output", type=Path, default=output)
+    ap.add_argument("--seed", type=int, default=0, help="seed of every random draw")
+    ap.add_argument("--duration", type=float, default=None, help="robot seconds (default: all)")
+    ap.add_argument("-c", "--config", type=Path, default=None, help="YAML config overrides")
+    args = ap.parse_args(argv)
+    try:
+        cfg = override(
+            load_config(args.config),
+            top={"seed": args.seed},
+            world=world,
+            simulate={"duration": args.duration},
+        )
+        with progress_bars() as cb:
+            result = run(cfg, args.output, cb)
+    except PcslamError as exc:
+        err.print(f"[bold red]error:[/] {escape(str(exc))}", highlight=False)
+        return 1
+    print_run(result)
+    return 0
+
+
 @app.command("mesh")
 def mesh_cmd(
     run_dir: Annotated[Path, typer.Argument(help="a run folder (with cloud.ply).")],

@@ -147,3 +147,26 @@ def test_scan_to_mesh_script_meshes_the_bag_without_truth(run_dir, tmp_path, lig
     assert len(mesh.faces) > 500 and np.median(d) < 0.03
     assert (tmp_path / "c.las").is_file()
     assert mod.main([str(tmp_path / "missing.mcap"), "-o", str(target)]) == 1
+
+
+def test_mine_demo_drives_at_least_250_m_and_ends_with_a_report(tmp_path, light_config):
+    """scripts/demo_mine.py: its route is the >= 250 m drive the issue asks for; a few
+    seconds of it run the whole chain to a report."""
+    import importlib.util
+    from pathlib import Path
+
+    from pcslam.config import load_config
+    from pcslam.worlds import get_world
+
+    script = Path(__file__).resolve().parents[1] / "scripts" / "demo_mine.py"
+    spec = importlib.util.spec_from_file_location("demo_mine", script)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    out = tmp_path / "mine"
+    args = ["-o", str(out), "--duration", "2", "-c", str(light_config)]
+    assert mod.main(args) == 0
+    assert (out / "report.html").is_file() and (out / "mesh.ply").is_file()
+    cfg = load_config(out / "config.yaml")
+    world = get_world(cfg.world, cfg.world_seed)
+    assert world.route_length() >= 250.0
+    assert np.allclose(world.route[-1], world.start[:2])  # a closed loop
