@@ -15,6 +15,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -23,7 +24,7 @@ from pcslam import PcslamError
 from pcslam.config import PcslamConfig, WorldConfig, save_config
 from pcslam.datasets import open_dataset, write_bag
 from pcslam.evaluation import ate, nees
-from pcslam.evaluation.report import evaluate_run
+from pcslam.evaluation.report import evaluate_run, json_ready
 from pcslam.geometry.lines import unique_lines
 from pcslam.io.atomic import write_text
 from pcslam.io.trajectory import write_tum
@@ -33,6 +34,16 @@ from pcslam.worlds import get_world
 
 #: ``progress(step, done, total)``: a step name and how far it is.
 Progress = Callable[[str, int, int], None]
+
+
+@contextlib.contextmanager
+def _ticked(progress: Progress | None, step: str):
+    """Report a step without progress of its own as one tick: 0/1 on entry, 1/1 on exit."""
+    if progress is not None:
+        progress(step, 0, 1)
+    yield
+    if progress is not None:
+        progress(step, 1, 1)
 
 
 @dataclass
@@ -118,7 +129,7 @@ def run_slam(cfg: PcslamConfig, dataset: str | Path, out: str | Path, progress=N
     A dataset with a reference trajectory (a CARMEN log's laser poses) also gets
     ``reference.tum`` beside the estimate, for ``pcslam evaluate OUT -r OUT/reference.tum``.
     """
-    ds = open_run_dataset(cfg, dataset)
+    ds = open_dataset(dataset, cfg.dataset, seed=cfg.seed)
     world = None
     if cfg.slam.association == "known":
         world = dataset_world(ds, cfg)
@@ -136,16 +147,6 @@ def run_slam(cfg: PcslamConfig, dataset: str | Path, out: str | Path, progress=N
         files["reference"] = write_tum(Path(out) / "reference.tum", ref_stamps, ref_poses)
     result.summary = slam_summary(result)
     return result, files
-
-
-def open_run_dataset(cfg: PcslamConfig, path: str | Path):
-    """Open a dataset (bag or CARMEN log) with the configured odometry corruption."""
-    ds = open_dataset(path, cfg.dataset)
-    if cfg.dataset.corrupt_odometry:
-        from pcslam.datasets.corrupt import corrupt_from_config
-
-        ds = corrupt_from_config(ds, cfg.dataset, seed=cfg.seed)
-    return ds
 
 
 def dataset_world(ds, cfg: PcslamConfig):
@@ -199,12 +200,16 @@ def build_map(
 
     With ground truth and a known world and ``mapping.score_both``, both pose sets are
     registered so the evaluation can score both; the configured one is the product.
+    The dataset is read once here (up to five passes use its frames: relocalisation,
+    the clouds, the observed surface, the grid), so its frames are held in memory
+    (~60 MB for the office route).
     """
-    from pcslam.mapping import register_from_config, truth_hits
+    from pcslam.mapping import register_from_config
     from pcslam.mapping.occupancy import occupancy_from_config
     from pcslam.slam import relocalise
 
     mcfg = cfg.mapping
+    frames = list(ds.frames())
     ext = ds.info.extrinsics
     have_truth = slam.truth is not None and world is not None
     wanted = {mcfg.poses}
@@ -214,36 +219,20 @@ def build_map(
     if "relocalised" in wanted:
         cb = None if progress is None else (lambda d, t: progress("relocalise", d, t))
         candidates["relocalised"] = relocalise(
-            cfg, ds.frames(), ext, slam, total=ds.info.n_scans, progress=cb
+            cfg, frames, ext, slam, total=len(frames), progress=cb
         )
     clouds = {}
     for name in sorted(wanted):
-        if progress is not None:
-            progress(f"cloud {name[:5]}", 0, 1)
-        clouds[name] = register_from_config(
-            mcfg, ds.frames(), candidates[name], slam.stamps, ext, z=slam.z
-        )
-        if progress is not None:
-            progress(f"cloud {name[:5]}", 1, 1)
+        with _ticked(progress, f"cloud {name[:5]}"):
+            clouds[name] = register_from_config(
+                mcfg, frames, candidates[name], slam.stamps, ext, z=slam.z
+            )
     observed = None
     if have_truth:
-        observed = truth_hits(
-            world,
-            slam.truth,
-            slam.stamps,
-            ds.frames(),
-            ext,
-            z=slam.z,
-            horizontal=mcfg.horizontal,
-            vertical=True,
-            voxel_size=mcfg.voxel_size,
-        )
+        observed = observed_surface(cfg, world, frames, slam.truth, slam.stamps, slam.z, ext)
     poses = candidates[mcfg.poses]
-    if progress is not None:
-        progress("occupancy", 0, 1)
-    grid = occupancy_from_config(mcfg, ds.frames(), poses, ext, stamps=slam.stamps)
-    if progress is not None:
-        progress("occupancy", 1, 1)
+    with _ticked(progress, "occupancy"):
+        grid = occupancy_from_config(mcfg, frames, poses, ext, stamps=slam.stamps)
     return MapProducts(
         cloud=clouds[mcfg.poses],
         poses=poses,
@@ -255,14 +244,30 @@ def build_map(
     )
 
 
+def observed_surface(cfg: PcslamConfig, world, frames, truth, stamps, z, extrinsics):
+    """The observed true surface the cloud and mesh are scored against: the frames' beams
+    cast noise-free on the world from the true poses (``mapping`` scanners and voxel)."""
+    from pcslam.mapping import truth_hits
+
+    return truth_hits(
+        world,
+        truth,
+        stamps,
+        frames,
+        extrinsics,
+        z=z,
+        horizontal=cfg.mapping.horizontal,
+        vertical=True,
+        voxel_size=cfg.mapping.voxel_size,
+    )
+
+
 def build_mesh(cfg: PcslamConfig, cloud, progress: Progress | None = None):
     """The meshing step: the configured method on a registered cloud -> SurfaceMesh."""
-    if progress is not None:
-        progress("mesh", 0, 1)
-    mesh = mesher_from(cfg)(cloud.points, cloud.origins)
-    if progress is not None:
-        progress("mesh", 1, 1)
-    return mesh
+    from pcslam.meshing import Mesher
+
+    with _ticked(progress, "mesh"):
+        return Mesher.from_config(cfg.meshing)(cloud.points, cloud.origins)
 
 
 def evaluate_products(
@@ -449,7 +454,7 @@ def run(
         summary = sim.summary()
         del sim.frames[:]  # SLAM reads the bag, exactly as it would a real robot's.
 
-    ds = open_run_dataset(cfg, dataset)
+    ds = open_dataset(dataset, cfg.dataset, seed=cfg.seed)
     world = sim.world if sim is not None else dataset_world(ds, cfg)
     with clock("slam", report=False):
         slam = slam_frames(
@@ -482,7 +487,7 @@ def run(
     with clock("export"):
         result.files.update(export_products(out, slam, maps, mesh, cfg))
     result.files["metrics"] = write_text(
-        out / "metrics.json", json.dumps(metrics, indent=1, default=_json_default) + "\n"
+        out / "metrics.json", json.dumps(json_ready(metrics), indent=1) + "\n"
     )
     result.summary = summary
     result.summary.update(slam_summary(slam))
@@ -503,7 +508,7 @@ def run(
     result.summary["seconds"] = {k: round(v, 2) for k, v in timings.items()}
     result.summary["files"] = {k: str(v.relative_to(out)) for k, v in result.files.items()}
     result.files["summary"] = write_text(
-        out / "summary.json", json.dumps(result.summary, indent=2, default=_json_default) + "\n"
+        out / "summary.json", json.dumps(json_ready(result.summary), indent=2) + "\n"
     )
     return result
 
@@ -517,20 +522,17 @@ class _Clock:
 
     @contextlib.contextmanager
     def __call__(self, step: str, *, report: bool = True):
-        if report and self.progress is not None:
-            self.progress(step, 0, 1)
         start = time.perf_counter()
-        yield
+        with _ticked(self.progress if report else None, step):
+            yield
         self.timings[step] = self.timings.get(step, 0.0) + time.perf_counter() - start
-        if report and self.progress is not None:
-            self.progress(step, 1, 1)
 
 
 def _headline(metrics: dict[str, Any]) -> dict[str, Any]:
     """The figures a person looks at first, flat, for the command line."""
     h: dict[str, Any] = {}
     traj = metrics.get("trajectory", {})
-    if "slam" in traj and "rpe_10m" in traj["slam"] and "ate" not in h:
+    if "rpe_10m" in traj.get("slam", {}):
         h["rpe_10m_rmse_m"] = traj["slam"]["rpe_10m"].get("rmse")
     mesh = metrics.get("mesh", {})
     for key in ("accuracy_mean_m", "completeness@5cm", "fscore@5cm", "fscore@10cm"):
@@ -539,19 +541,6 @@ def _headline(metrics: dict[str, Any]) -> dict[str, Any]:
     if "triangles" in mesh:
         h["mesh_triangles"] = mesh["triangles"]
     return h
-
-
-def _json_default(value):
-    if isinstance(value, np.integer):
-        return int(value)
-    if isinstance(value, np.floating):
-        v = float(value)
-        return v if np.isfinite(v) else None
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, Path):
-        return str(value)
-    raise TypeError(f"not JSON serialisable: {type(value).__name__}")
 
 
 def remesh(
@@ -596,7 +585,7 @@ def remesh(
             f"{cloud_file}: the cloud has no sensor origins (origin_x/y/z); it was not "
             "written by pcslam, so it cannot be re-meshed here."
         )
-    mesh = mesher_from(cfg)(cloud["points"], cloud["origins"])
+    mesh = build_mesh(cfg, SimpleNamespace(points=cloud["points"], origins=cloud["origins"]))
     result = RunResult(out=run_dir)
     result.summary = {
         "method": cfg.meshing.method,
@@ -618,22 +607,14 @@ def remesh(
     metrics["mesh"] = {**scores, **result.summary}
     result.summary.update({k: round(float(v), 4) for k, v in scores.items() if "@" in k})
     result.files["metrics"] = write_text(
-        metrics_file, json.dumps(metrics, indent=1, default=_json_default) + "\n"
+        metrics_file, json.dumps(json_ready(metrics), indent=1) + "\n"
     )
     return result
-
-
-def mesher_from(cfg: PcslamConfig):
-    """The configured meshing stage (:class:`pcslam.meshing.Mesher`)."""
-    from pcslam.meshing import Mesher
-
-    return Mesher.from_config(cfg.meshing)
 
 
 def _rescore_mesh(run_dir: Path, cfg: PcslamConfig, mesh) -> dict[str, Any]:
     """Mesh scores for a simulated run folder (its bag has truth and names its world)."""
     from pcslam.evaluation.mesh import mesh_metrics
-    from pcslam.mapping import truth_hits
 
     bag = run_dir / "run.mcap"
     if not bag.exists():
@@ -646,10 +627,7 @@ def _rescore_mesh(run_dir: Path, cfg: PcslamConfig, mesh) -> dict[str, Any]:
     stamps = np.array([f.stamp for f in frames])
     truth = np.array([f.truth.pose[:3] for f in frames])
     z = np.array([f.truth.z for f in frames])
-    obs = truth_hits(
-        world, truth, stamps, frames, ds.info.extrinsics, z=z,
-        horizontal=cfg.mapping.horizontal, vertical=True, voxel_size=cfg.mapping.voxel_size,
-    )  # fmt: skip
-    wv = np.asarray(world.mesh.vertices, dtype=float)
-    wt = np.asarray(world.mesh.faces, dtype=np.int64)
-    return mesh_metrics(mesh.vertices, mesh.triangles, wv, wt, obs.points, seed=cfg.seed)
+    obs = observed_surface(cfg, world, frames, truth, stamps, z, ds.info.extrinsics)
+    wv, wt = _world_arrays(world)
+    opts = {"taus": cfg.evaluation.taus, "n_samples": cfg.evaluation.samples, "seed": cfg.seed}
+    return mesh_metrics(mesh.vertices, mesh.triangles, wv, wt, obs.points, **opts)

@@ -25,10 +25,11 @@ from pathlib import Path
 from pcslam import PcslamError
 from pcslam.cli import progress_bars
 from pcslam.config import load_config, override
+from pcslam.datasets import open_dataset
 from pcslam.io.cloud import write_registered_cloud
 from pcslam.io.mesh import write_mesh
 from pcslam.io.trajectory import write_tum
-from pcslam.pipeline import build_map, build_mesh, open_run_dataset, slam_frames
+from pcslam.pipeline import build_map, build_mesh, slam_frames
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -60,7 +61,7 @@ def main(argv: list[str] | None = None) -> int:
             sections["top"] = {"seed": args.seed}
         cfg = override(cfg, **sections) if sections else cfg
         with progress_bars() as cb:
-            ds = open_run_dataset(cfg, args.dataset)
+            ds = open_dataset(args.dataset, cfg.dataset, seed=cfg.seed)
             if not ds.info.has_vertical:
                 raise PcslamError(
                     f"{args.dataset}: no vertical scanner topic ({cfg.dataset.scan_vertical!r}); "

@@ -170,3 +170,25 @@ def test_mine_demo_drives_at_least_250_m_and_ends_with_a_report(tmp_path, light_
     world = get_world(cfg.world, cfg.world_seed)
     assert world.route_length() >= 250.0
     assert np.allclose(world.route[-1], world.start[:2])  # a closed loop
+
+
+def test_corrupt_odometry_drifts_the_dataset_once(run_dir, tmp_path):
+    """`pcslam slam --corrupt-odometry` sees the drift model applied once, exactly as
+    open_dataset with the corruption switched on gives it."""
+    from pcslam.config import PcslamConfig, override
+    from pcslam.datasets import open_dataset
+    from pcslam.pipeline import run_slam
+
+    cfg = override(
+        PcslamConfig(),
+        top={"seed": 1},
+        dataset={"corrupt_odometry": True},
+        slam={"odometry": "wheels"},
+        features={"planes": False},
+    )
+    bag = run_dir / "run.mcap"
+    expected = np.array([f.odom.pose for f in open_dataset(bag, cfg.dataset, seed=1).frames()])
+    result, _ = run_slam(cfg, bag, tmp_path / "slam")
+    np.testing.assert_array_equal(result.odometry, expected)
+    plain = np.array([f.odom.pose for f in open_dataset(bag).frames()])
+    assert not np.allclose(result.odometry, plain)

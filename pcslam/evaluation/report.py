@@ -50,14 +50,21 @@ def _reference_from_dataset(path: Path, out_dir: Path) -> tuple[np.ndarray, np.n
     return np.array(stamps), np.array(poses)
 
 
-def _clean(value: Any) -> Any:
-    """JSON-ready: numpy scalars to Python, NaN / inf to None."""
+def json_ready(value: Any) -> Any:
+    """JSON-ready: numpy scalars, booleans and arrays to Python, NaN / inf to None, paths
+    to strings (nested dicts and lists too)."""
     if isinstance(value, dict):
-        return {k: _clean(v) for k, v in value.items()}
+        return {k: json_ready(v) for k, v in value.items()}
     if isinstance(value, list | tuple):
-        return [_clean(v) for v in value]
+        return [json_ready(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return json_ready(value.tolist())
+    if isinstance(value, bool | np.bool_):
+        return bool(value)
     if isinstance(value, np.integer):
         return int(value)
+    if isinstance(value, Path):
+        return str(value)
     if isinstance(value, float | np.floating):
         v = float(value)
         return v if math.isfinite(v) else None
@@ -215,4 +222,4 @@ def evaluate_run(
     if "odometry" in log:
         odom = np.asarray(log["odometry"], dtype=float)[idx_est]
         result["dead_reckoning"] = _trajectory_metrics(ref, odom)
-    return _clean(result)
+    return json_ready(result)

@@ -842,23 +842,21 @@ def plot_mesh_error(
 
 
 def vertex_errors(vertices: np.ndarray, world_mesh) -> np.ndarray:
-    """Distance of each vertex to a reference mesh, ``(v,)`` m (Open3D ray-casting scene).
+    """Distance of each vertex to a reference mesh, ``(v,)`` m — the evaluation's exact
+    point-to-mesh distance (:func:`pcslam.evaluation.mesh.point_mesh_distance`).
 
     Parameters
     ----------
     vertices : (v, 3) float, m
     world_mesh : trimesh.Trimesh (or anything with ``vertices`` and ``faces``).
     """
-    from pcslam._open3d import open3d
+    from pcslam.evaluation.mesh import point_mesh_distance
 
-    o3d = open3d()
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(
-        o3d.core.Tensor(np.asarray(world_mesh.vertices, dtype=np.float32)),
-        o3d.core.Tensor(np.asarray(world_mesh.faces, dtype=np.uint32)),
+    return point_mesh_distance(
+        np.asarray(vertices, dtype=float),
+        np.asarray(world_mesh.vertices, dtype=float),
+        np.asarray(world_mesh.faces, dtype=np.int64),
     )
-    q = o3d.core.Tensor(np.asarray(vertices, dtype=np.float32))
-    return scene.compute_distance(q).numpy().astype(float)
 
 
 # ---------------------------------------------------------------------- a run's figures
