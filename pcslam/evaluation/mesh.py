@@ -21,6 +21,7 @@ numpy and scipy only.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -41,6 +42,12 @@ __all__ = [
 
 #: Candidate point-triangle pairs evaluated per batch (memory: ~40 floats each).
 _PAIRS_PER_BATCH = 1 << 21
+#: Meshes of at most this many triangles are searched by cells of the query points.
+_CELL_SEARCH_TRIANGLES = 20_000
+#: Levels of the query-point octree (each halves the cell) and the candidate count at
+#: which a cell solves its points.
+_CELL_LEVELS = 12
+_CELL_LEAF = 8
 
 
 class MeshEvaluationError(PcslamError):
@@ -184,9 +191,26 @@ class TriangleIndex:
         self._radius = radius
         floor = max(float(radius.max()) * 1e-6, 1e-12)
         level = np.floor(np.log2(np.maximum(radius, floor) / floor)).astype(np.int64)
+        # Small meshes (a world of walls and floors: few, large triangles) are searched
+        # by cells of query points instead (see _query_cells); big ones by the groups.
         self._groups: list[tuple[cKDTree, np.ndarray, float]] = []
-        for lv in np.unique(level):
-            ids = np.flatnonzero(level == lv)
+        if len(t) <= _CELL_SEARCH_TRIANGLES:
+            return
+        # A group of few triangles costs a tree query per chunk all the same: fold groups
+        # smaller than a share of the mesh into the next larger radius (its bound holds,
+        # being the larger).
+        levels = np.unique(level)
+        minimum = max(1, len(t) // 50)
+        kept: list[np.ndarray] = []
+        carry = np.zeros(0, dtype=np.int64)
+        for i, lv in enumerate(levels):
+            ids = np.concatenate([carry, np.flatnonzero(level == lv)])
+            if ids.size < minimum and i + 1 < len(levels):
+                carry = ids
+                continue
+            carry = np.zeros(0, dtype=np.int64)
+            kept.append(np.sort(ids))
+        for ids in kept:
             self._groups.append((cKDTree(centroids[ids]), ids, float(radius[ids].max())))
         # Biggest groups first: they most often hold the nearest triangle.
         self._groups.sort(key=lambda g: -len(g[1]))
@@ -217,15 +241,96 @@ class TriangleIndex:
         best = np.full(n, np.inf)
         best_tri = np.zeros(n, dtype=np.int64)
         chunk = max(1024, _PAIRS_PER_BATCH // 16)
+        search = self._query_chunk if self._groups else self._query_cells
         for lo in range(0, n, chunk):
             hi = min(lo + chunk, n)
-            d, t = self._query_chunk(p[lo:hi])
+            d, t = search(p[lo:hi])
             best[lo:hi], best_tri[lo:hi] = d, t
         closest = np.empty((n, 3))
         for lo in range(0, n, _PAIRS_PER_BATCH):
             hi = min(lo + _PAIRS_PER_BATCH, n)
             _, closest[lo:hi] = self._exact(p[lo:hi], best_tri[lo:hi])
         return best, closest, best_tri
+
+    def _query_cells(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        # Octree of the query points, coarse to fine. For a cell of centre c and half
+        # diagonal r, any point p in it has |d(p, T) - d(c, T)| <= r for every triangle T
+        # (distance to a set is 1-Lipschitz), so the nearest triangle of every p in the
+        # cell is among those with d(c, T) - r <= min_T d(c, T) + r. Each cell inherits
+        # its parent's candidates and prunes them; a cell with few candidates left (or at
+        # the finest level) solves its points exactly against them.
+        m = len(q)
+        best = np.full(m, np.inf)
+        best_tri = np.zeros(m, dtype=np.int64)
+        if m == 0:
+            return best, best_tri
+        lo = q.min(axis=0)
+        extent = float((q.max(axis=0) - lo).max())
+        size = max(extent, 1e-6) / 2.0
+        n_tri = len(self.triangles)
+        # Candidates per parent cell, as CSR: one root cell holding every triangle.
+        start = np.zeros(1, dtype=np.int64)
+        count = np.array([n_tri], dtype=np.int64)
+        cand = np.arange(n_tri, dtype=np.int64)
+        active = np.arange(m)
+        parent = np.zeros(m, dtype=np.int64)
+        for level in range(_CELL_LEVELS):
+            last = level == _CELL_LEVELS - 1
+            ijk = np.floor((q[active] - lo) / size).astype(np.int64)
+            dims = ijk.max(axis=0) + 1
+            key = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
+            _, first, inv = np.unique(key, return_index=True, return_inverse=True)
+            inv = inv.ravel()
+            cell_parent = parent[first]
+            centre = lo + (ijk[first] + 0.5) * size
+            radius = 0.5 * math.sqrt(3.0) * size
+            # Every cell's pairs: its parent's candidates.
+            n_cells = len(first)
+            cnt = count[cell_parent]
+            pair_cell = np.repeat(np.arange(n_cells), cnt)
+            offs = np.cumsum(cnt) - cnt
+            pos = np.arange(int(cnt.sum())) - np.repeat(offs, cnt)
+            pair_tri = cand[np.repeat(start[cell_parent], cnt) + pos]
+            d = self._distances(centre, pair_cell, pair_tri)
+            upper = np.minimum.reduceat(d, offs) + radius
+            keep = d - radius <= upper[pair_cell] * (1.0 + 1e-9) + 1e-12
+            pair_cell, pair_tri = pair_cell[keep], pair_tri[keep]
+            count = np.bincount(pair_cell, minlength=n_cells)
+            start = np.cumsum(count) - count
+            cand = pair_tri
+            done = count <= _CELL_LEAF
+            if last:
+                done[:] = True
+            solve = done[inv]
+            if solve.any():
+                rows = active[solve]
+                cells = inv[solve]
+                c = count[cells]
+                pair_row = np.repeat(np.arange(rows.size), c)
+                offs_r = np.cumsum(c) - c
+                pos = np.arange(int(c.sum())) - np.repeat(offs_r, c)
+                tri = cand[np.repeat(start[cells], c) + pos]
+                dd = self._distances(q[rows], pair_row, tri)
+                dmin = np.minimum.reduceat(dd, offs_r)
+                # The first candidate (lowest triangle index) at the minimum.
+                at = np.flatnonzero(dd == dmin[pair_row])
+                head = np.ones(at.size, dtype=bool)
+                head[1:] = pair_row[at[1:]] != pair_row[at[:-1]]
+                best[rows] = dmin
+                best_tri[rows] = tri[at[head]]
+            active, parent = active[~solve], inv[~solve]
+            if active.size == 0:
+                break
+            size *= 0.5
+        return best, best_tri
+
+    def _distances(self, x: np.ndarray, row: np.ndarray, tri: np.ndarray) -> np.ndarray:
+        """Exact distance of ``x[row[i]]`` to triangle ``tri[i]``, in batches."""
+        out = np.empty(row.size)
+        for lo in range(0, row.size, _PAIRS_PER_BATCH):
+            sl = slice(lo, lo + _PAIRS_PER_BATCH)
+            out[sl] = self._exact(x[row[sl]], tri[sl])[0]
+        return out
 
     def _consider(self, q, rows, tri, lower, best, best_tri) -> None:
         # rows: (m,) query rows; tri: (m, k) candidate triangles of each; lower: (m, k)
