@@ -80,3 +80,20 @@ def test_failed_write_leaves_no_file(tmp_path, shape, monkeypatch):
     assert final.read_bytes() == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["mesh.ply"]
     assert mesh_io.MESH_FORMATS[".ply"] == "ply"
+
+
+@pytest.mark.parametrize("top", [0, 9, 10, 99, 100, 123_456_789, 2**31 + 5])
+def test_obj_face_text_is_printf_d(top):
+    # The OBJ writer builds its face lines from digit arrays; the text must be "%d".
+    rows = np.random.default_rng(top).integers(0, top + 1, (300, 3))
+    rows[0] = [0, top, 10]
+    want = "".join(f"f {a:d} {b:d} {c:d}\n" for a, b, c in rows.tolist()).encode()
+    assert mesh_io._int_rows(b"f", rows) == want
+
+
+def test_obj_positions_read_back_exactly(tmp_path):
+    v = np.random.default_rng(2).normal(0.0, 30.0, (500, 3))
+    f = np.arange(498)[:, None] + np.arange(3)[None, :]
+    rv, rf = read_mesh(write_mesh(tmp_path / "m.obj", v, f))
+    np.testing.assert_array_equal(rv, v)
+    np.testing.assert_array_equal(rf, f)

@@ -12,8 +12,8 @@ from pcslam.io.atomic import atomic_path
 __all__ = ["MESH_FORMATS", "MeshFileError", "read_mesh", "write_mesh"]
 
 #: suffix -> trimesh file type. PLY (binary), GLB and STL store float32 positions (a
-#: micrometre at building scale), OBJ 17 significant digits; STL keeps no shared vertices
-#: and no colours.
+#: micrometre at building scale), OBJ the shortest decimals that read back exactly; STL
+#: keeps no shared vertices and no colours.
 MESH_FORMATS: dict[str, str] = {".ply": "ply", ".obj": "obj", ".glb": "glb", ".stl": "stl"}
 
 
@@ -45,6 +45,48 @@ def _colors(vertex_colors, n: int) -> np.ndarray | None:
     if c.shape[1] == 3:
         c = np.column_stack([c, np.full(n, 255, dtype=np.uint8)])
     return c
+
+
+def _int_rows(prefix: bytes, rows: np.ndarray) -> bytes:
+    """``prefix`` and the non-negative integers of each row, space-separated, one line a
+    row: the text of ``"%d"`` per value, built from digit arrays at numpy speed."""
+    rows = np.asarray(rows, dtype=np.int64)
+    n, k = rows.shape
+    if n == 0:
+        return b""
+    top = int(rows.max())
+    width = max(1, len(str(top)))
+    x = rows.astype(np.int32 if top < 2**31 else np.int64)
+    # cell[i, j]: a space, then the digits of rows[i, j] right-aligned in ``width``.
+    cell = np.empty((n, k, width + 1), dtype=np.uint8)
+    cell[:, :, 0] = ord(" ")
+    for w in range(width, 0, -1):
+        cell[:, :, w] = x % 10
+        x //= 10
+    cell[:, :, 1:] += ord("0")
+    # Digits of each value: 1 + the powers of ten it reaches.
+    length = np.ones((n, k), dtype=np.int8)
+    for e in range(1, width):
+        length += rows >= 10**e
+    keep = np.empty((n, k, width + 1), dtype=bool)
+    keep[:, :, 0] = True
+    keep[:, :, 1:] = np.arange(width, 0, -1, dtype=np.int8) <= length[:, :, None]
+    line = np.empty((n, len(prefix) + k * (width + 1) + 1), dtype=np.uint8)
+    line[:, : len(prefix)] = np.frombuffer(prefix, dtype=np.uint8)
+    line[:, len(prefix) : -1] = cell.reshape(n, -1)
+    line[:, -1] = ord("\n")
+    mask = np.ones(line.shape, dtype=bool)
+    mask[:, len(prefix) : -1] = keep.reshape(n, -1)
+    return line[mask].tobytes()
+
+
+def _write_obj(fh, vertices: np.ndarray, triangles: np.ndarray) -> None:
+    """Positions and faces only: OBJ's per-corner normals would let readers split
+    vertices. Positions are written as the shortest decimal that reads back to the same
+    float64 (Python's ``repr``), so they are exact; faces are 1-based."""
+    fh.write(b"# pcslam\n")
+    fh.write("".join(map("v {!r} {!r} {!r}\n".format, *vertices.T.tolist())).encode("ascii"))
+    fh.write(_int_rows(b"f", triangles + 1))
 
 
 def write_mesh(
@@ -87,14 +129,16 @@ def write_mesh(
     )
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as fh:
-            if kind == "obj":
+            if kind == "obj" and vertex_colors is None:
+                _write_obj(fh, v, t)
+            elif kind == "obj":
                 # Positions and faces only: OBJ's per-corner normals would let readers
                 # split vertices, and 17 digits keep the float64 positions exact.
                 data = trimesh.exchange.obj.export_obj(
                     mesh,
                     include_normals=False,
                     include_texture=False,
-                    include_color=vertex_colors is not None,
+                    include_color=True,
                     digits=17,
                 )
                 fh.write(data.encode("utf-8"))
