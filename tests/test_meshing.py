@@ -227,3 +227,22 @@ def test_sampled_sphere_poisson_normals_point_to_origin():
 def _sphere():
     s = trimesh.creation.icosphere(4)
     return np.asarray(s.vertices), np.asarray(s.faces)
+
+
+@pytest.mark.parametrize("spread", [50, 10**12])
+def test_key_grouping_matches_unique(spread):
+    # Dense keys (a voxel-ordered chunk) take the bincount path, sparse ones np.unique:
+    # both must give np.unique's groups and bit-identical sums.
+    from pcslam.meshing._keys import group, group_sums
+
+    rng = np.random.default_rng(spread % 97)
+    keys = rng.integers(0, spread, 20_000) + 7
+    w = rng.normal(size=keys.size)
+    uniq, inv, counts = np.unique(keys, return_inverse=True, return_counts=True)
+    g_uniq, g_inv, g_counts = group(keys)
+    np.testing.assert_array_equal(g_uniq, uniq)
+    np.testing.assert_array_equal(g_inv, inv.ravel())
+    np.testing.assert_array_equal(g_counts, counts)
+    s_uniq, s_w = group_sums(keys, w)
+    np.testing.assert_array_equal(s_uniq, uniq)
+    np.testing.assert_array_equal(s_w, np.bincount(inv.ravel(), w))

@@ -6,6 +6,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from pcslam._open3d import open3d
+from pcslam.meshing._keys import group
 from pcslam.meshing.mesh import MeshingError
 
 __all__ = ["as_cloud", "estimate_normals", "mean_spacing", "o3d_cloud", "voxel_thin"]
@@ -57,8 +58,7 @@ def _cell_planes(points: np.ndarray, cell: float, shift: float):
     ijk = np.floor((points - points.min(axis=0)) / cell + shift).astype(np.int64)
     dims = ijk.max(axis=0) + 1
     key = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
-    _, inv, count = np.unique(key, return_inverse=True, return_counts=True)
-    inv = inv.ravel()
+    _, inv, count = group(key)
     centre = np.column_stack([np.bincount(inv, points[:, j]) for j in range(3)]) / count[:, None]
     local = points - centre[inv]  # centred per cell: no cancellation in the moments
     cov = np.empty((len(count), 3, 3))

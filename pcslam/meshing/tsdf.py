@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from pcslam.meshing._keys import group_sums
 from pcslam.meshing.cleanup import merge_vertices
 from pcslam.meshing.mesh import MeshingError
 from pcslam.meshing.normals import as_cloud, estimate_normals
@@ -75,9 +76,8 @@ class TsdfVolume:
 
 
 def _reduce(keys: np.ndarray, w: np.ndarray, wd: np.ndarray):
-    uniq, inv = np.unique(keys, return_inverse=True)
-    inv = inv.ravel()
-    return uniq, np.bincount(inv, w, minlength=len(uniq)), np.bincount(inv, wd, len(uniq))
+    # A chunk of a cloud ordered by voxel spans few x layers: usually no sort needed.
+    return group_sums(keys, w, wd)
 
 
 def integrate(
@@ -140,11 +140,22 @@ def integrate(
         p = (points[sl] - origin).astype(np.float32)
         uu, nn = u[sl].astype(np.float32), n[sl].astype(np.float32)
         rr = rng[sl]
-        x = p[:, None, :] + steps32[None, :, None] * uu[:, None, :]
-        ijk = np.floor(x * inv_voxel).astype(np.int64)
-        centre = (ijk.astype(np.float32) + np.float32(0.5)) * np.float32(voxel_size)
-        sdf = np.einsum("mkj,mj->mk", centre - p[:, None, :], nn)
-        key = (ijk[..., 0] * ny + ijk[..., 1]) * nz + ijk[..., 2]
+        # Axis by axis on (m, steps) arrays: contiguous broadcasting, several times
+        # faster than one (m, steps, 3) expression.
+        key = np.zeros((len(p), len(steps)), dtype=np.int64)
+        sdf = np.zeros((len(p), len(steps)), dtype=np.float32)
+        for j, stride in enumerate((ny * nz, nz, 1)):
+            pj = p[:, j, None]
+            x = pj + steps32[None, :] * uu[:, j, None]
+            x *= inv_voxel
+            np.floor(x, out=x)
+            key += x.astype(np.int64) * stride
+            # voxel centre minus the echo, along this axis
+            x += np.float32(0.5)
+            x *= np.float32(voxel_size)
+            x -= pj
+            x *= nn[:, j, None]
+            sdf += x
         keep = (np.abs(sdf) <= truncation) & (rr[:, None] + steps[None, :] > 0)
         # A straight beam meets a (convex) voxel in one run of samples: keep one per run.
         keep[:, 1:] &= key[:, 1:] != key[:, :-1]
