@@ -50,6 +50,12 @@ _CELL_LEVELS = 12
 _CELL_LEAF = 8
 
 
+def _tree(points: np.ndarray) -> cKDTree:
+    """A k-d tree built for a few queries: sliding-midpoint splits without shrinking the
+    node boxes build 2.5x faster on millions of points; the answers are the same."""
+    return cKDTree(points, balanced_tree=False, compact_nodes=False)
+
+
 class MeshEvaluationError(PcslamError):
     """A mesh or point set given to the evaluation is unusable."""
 
@@ -211,7 +217,7 @@ class TriangleIndex:
             carry = np.zeros(0, dtype=np.int64)
             kept.append(np.sort(ids))
         for ids in kept:
-            self._groups.append((cKDTree(centroids[ids]), ids, float(radius[ids].max())))
+            self._groups.append((_tree(centroids[ids]), ids, float(radius[ids].max())))
         # Biggest groups first: they most often hold the nearest triangle.
         self._groups.sort(key=lambda g: -len(g[1]))
 
@@ -576,5 +582,5 @@ def cloud_metrics(
     samples = _subsample(thin_points(cloud, voxel), n_samples, rng_cloud)
     obs = _subsample(obs, n_samples, rng_obs)
     acc = world.query(samples)[0]
-    comp = cKDTree(cloud).query(obs, k=1)[0]
+    comp = _tree(cloud).query(obs, k=1)[0]
     return _scores(acc, comp, taus)
