@@ -735,7 +735,12 @@ def truth_hits(
         vertical=vertical,
         valid_only=echoes_only,
     ):
-        t, _, _ = caster.cast(beams.origins, beams.directions)
+        # Distances only (no hit normals or face ids to convert), float32 rays as the
+        # caster takes them.
+        rays = np.empty((len(beams.origins), 6), dtype=np.float32)
+        rays[:, :3] = beams.origins
+        rays[:, 3:] = beams.directions
+        t = caster.cast_rays(rays).astype(np.float64)
         ok = np.isfinite(t) & (t >= beams.range_min) & (t <= beams.range_max)
         pts = beams.origins[ok] + t[ok, None] * beams.directions[ok]
         out.add(pts, beams.origins[ok], sensor, beams.frame[ok])
