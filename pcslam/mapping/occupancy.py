@@ -184,12 +184,21 @@ class _Canvas:
         """Add ``weight`` once per entry at canvas cells ``(ix, iy)`` (whole-numbered
         floats, relative to the canvas); cells outside the canvas are dropped."""
         h, w = self.grid.shape
-        ok = (ix >= 0) & (ix < w) & (iy >= 0) & (iy < h)
-        if not ok.all():
-            ix, iy = ix[ok], iy[ok]
         if ix.size == 0:
             return
-        flat = iy.astype(np.int64) * w + ix.astype(np.int64)
+        # Four reductions say whether all are inside (the rule for a grown canvas) more
+        # cheaply than a mask over every sample.
+        if not (ix.min() >= 0 and ix.max() < w and iy.min() >= 0 and iy.max() < h):
+            ok = (ix >= 0) & (ix < w) & (iy >= 0) & (iy < h)
+            ix, iy = ix[ok], iy[ok]
+            if ix.size == 0:
+                return
+        if h * w < 2**31:
+            flat = iy.astype(np.int32)
+            flat *= np.int32(w)
+            flat += ix.astype(np.int32)
+        else:
+            flat = iy.astype(np.int64) * w + ix.astype(np.int64)
         # Count on the window the chunk touches, not the whole grid.
         f0 = int(flat.min())
         flat -= f0
