@@ -69,15 +69,20 @@ def _brute_force(vertices, faces, q):
     return out
 
 
-@pytest.mark.parametrize("search", ["cells", "groups"])
+@pytest.mark.parametrize("search", ["cells", "groups", "fallback"])
 @pytest.mark.parametrize("kind", ["sphere", "room"])
 def test_index_is_exact_against_brute_force(kind, search, monkeypatch):
-    # Small meshes are searched by cells of the query points, big ones by radius groups
-    # of centroid trees: both paths on the same meshes.
+    # Small meshes are searched by cells of the query points, big ones (or a chunk whose
+    # cells would hold too many candidates) by radius groups of centroid trees: every
+    # path on the same meshes.
     import pcslam.evaluation.mesh as evaluation_mesh
 
     if search == "groups":
         monkeypatch.setattr(evaluation_mesh, "_CELL_SEARCH_TRIANGLES", 0)
+    else:
+        monkeypatch.setattr(evaluation_mesh, "_CELL_SEARCH_TRIANGLES", 10**6)
+    if search == "fallback":
+        monkeypatch.setattr(evaluation_mesh, "_CELL_MAX_PAIRS", 100)
     rng = np.random.default_rng(5)
     if kind == "sphere":
         mesh = trimesh.creation.icosphere(3)

@@ -42,8 +42,12 @@ __all__ = [
 
 #: Candidate point-triangle pairs evaluated per batch (memory: ~40 floats each).
 _PAIRS_PER_BATCH = 1 << 21
-#: Meshes of at most this many triangles are searched by cells of the query points.
-_CELL_SEARCH_TRIANGLES = 20_000
+#: Meshes of at most this many triangles are searched by cells of the query points
+#: (the office world: 1.7k, 8x faster than the groups; the mine's 47k are best left to
+#: the groups); a chunk whose cells would pair up more than _CELL_MAX_PAIRS candidates
+#: at one level goes to the groups too.
+_CELL_SEARCH_TRIANGLES = 5_000
+_CELL_MAX_PAIRS = 1 << 23
 #: Levels of the query-point octree (each halves the cell) and the candidate count at
 #: which a cell solves its points.
 _CELL_LEVELS = 12
@@ -197,16 +201,25 @@ class TriangleIndex:
         self._radius = radius
         floor = max(float(radius.max()) * 1e-6, 1e-12)
         level = np.floor(np.log2(np.maximum(radius, floor) / floor)).astype(np.int64)
+        self._centroids = centroids
+        self._level = level
         # Small meshes (a world of walls and floors: few, large triangles) are searched
-        # by cells of query points instead (see _query_cells); big ones by the groups.
+        # by cells of query points (see _query_cells); big ones by the groups, built on
+        # first use.
         self._groups: list[tuple[cKDTree, np.ndarray, float]] = []
-        if len(t) <= _CELL_SEARCH_TRIANGLES:
+        self._use_cells = len(t) <= _CELL_SEARCH_TRIANGLES
+        if not self._use_cells:
+            self._build_groups()
+
+    def _build_groups(self) -> None:
+        if self._groups:
             return
+        level, radius, centroids = self._level, self._radius, self._centroids
         # A group of few triangles costs a tree query per chunk all the same: fold groups
         # smaller than a share of the mesh into the next larger radius (its bound holds,
         # being the larger).
         levels = np.unique(level)
-        minimum = max(1, len(t) // 50)
+        minimum = max(1, len(level) // 50)
         kept: list[np.ndarray] = []
         carry = np.zeros(0, dtype=np.int64)
         for i, lv in enumerate(levels):
@@ -247,24 +260,27 @@ class TriangleIndex:
         best = np.full(n, np.inf)
         best_tri = np.zeros(n, dtype=np.int64)
         chunk = max(1024, _PAIRS_PER_BATCH // 16)
-        search = self._query_chunk if self._groups else self._query_cells
         for lo in range(0, n, chunk):
             hi = min(lo + chunk, n)
-            d, t = search(p[lo:hi])
-            best[lo:hi], best_tri[lo:hi] = d, t
+            found = self._query_cells(p[lo:hi]) if self._use_cells else None
+            if found is None:
+                self._build_groups()
+                found = self._query_chunk(p[lo:hi])
+            best[lo:hi], best_tri[lo:hi] = found
         closest = np.empty((n, 3))
         for lo in range(0, n, _PAIRS_PER_BATCH):
             hi = min(lo + _PAIRS_PER_BATCH, n)
             _, closest[lo:hi] = self._exact(p[lo:hi], best_tri[lo:hi])
         return best, closest, best_tri
 
-    def _query_cells(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _query_cells(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
         # Octree of the query points, coarse to fine. For a cell of centre c and half
         # diagonal r, any point p in it has |d(p, T) - d(c, T)| <= r for every triangle T
         # (distance to a set is 1-Lipschitz), so the nearest triangle of every p in the
         # cell is among those with d(c, T) - r <= min_T d(c, T) + r. Each cell inherits
         # its parent's candidates and prunes them; a cell with few candidates left (or at
-        # the finest level) solves its points exactly against them.
+        # the finest level) solves its points exactly against them. None when a level
+        # would pair up more than _CELL_MAX_PAIRS candidates.
         m = len(q)
         best = np.full(m, np.inf)
         best_tri = np.zeros(m, dtype=np.int64)
@@ -293,6 +309,8 @@ class TriangleIndex:
             # Every cell's pairs: its parent's candidates.
             n_cells = len(first)
             cnt = count[cell_parent]
+            if int(cnt.sum()) > _CELL_MAX_PAIRS:
+                return None
             pair_cell = np.repeat(np.arange(n_cells), cnt)
             offs = np.cumsum(cnt) - cnt
             pos = np.arange(int(cnt.sum())) - np.repeat(offs, cnt)
