@@ -242,7 +242,13 @@ class SlamConfig(_Model):
     promote_after: int = Field(3, ge=1, description="N sightings before a landmark enters")
     tentative_drop_after: int = Field(10, ge=1, description="frames unseen before dropping")
     divergence_steps: int = Field(20, ge=1, description="K: gate failures in a row to log")
-    update_every: int = Field(1, ge=1, description="use landmarks every k-th frame")
+    step_every: int = Field(
+        1,
+        ge=1,
+        description="filter step (scan matching, prediction, landmarks) every k-th frame; "
+        "the frames between get the last estimate moved by the wheels",
+    )
+    update_every: int = Field(1, ge=1, description="use landmarks every k-th filter step")
     line_sigma_floor: tuple[float, float] = Field(
         (0.005, 0.002), description="floor on line observation sigma (rho m, alpha rad)"
     )

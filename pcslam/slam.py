@@ -33,7 +33,7 @@ from pcslam.ekf import (
     nearest_neighbour,
 )
 from pcslam.ekf.filter import spd_inverse
-from pcslam.ekf.models import motion_noise
+from pcslam.ekf.models import motion, motion_jacobians, motion_noise
 from pcslam.features.deskew import deskew_scan
 from pcslam.features.pillars import PillarDetector
 from pcslam.features.planes import PlaneExtractor, wall_plane_to_line
@@ -208,9 +208,11 @@ class SlamResult:
     truth : (k, 3) float or None — ground truth, when the dataset had it.
     z : (k,) float, m — base height (from the odometry).
     landmarks : list of dict — the final map (id, type, params, covariance, times_seen).
-    log : dict of arrays — per-step records for the report (landmark counts, association
-        decisions, NIS, the correction applied to the pose and the robot gain), and
-        ``innovations`` (m, 5): frame, landmark id, innovation (2), NIS of each update.
+    log : dict of arrays — per-frame records for the report (landmark counts, association
+        decisions, NIS, the correction applied to the pose and the robot gain, the scan
+        matching's weight, ``filter_step``: whether the filter stepped at that frame, see
+        ``slam.step_every``), and ``innovations`` (m, 5): frame, landmark id, innovation
+        (2), NIS of each update.
     events : list of dict — divergence and input events.
     planes : dict — planes from the vertical scanner: how many were segmented, how many
         wall planes updated a wall line, and the floor/ceiling planes (base frame).
@@ -237,6 +239,11 @@ class SlamResult:
 
 class EkfSlam:
     """The per-frame loop joining feature extraction, association and the EKF.
+
+    The filter steps (scan matching, prediction, landmark updates every
+    ``update_every``-th step) every ``step_every``-th frame; a frame between steps gets
+    the last estimate moved by the wheel odometry since it, with the predicted
+    covariance, and its wheel increment is compounded into the next step's motion input.
 
     Parameters
     ----------
@@ -438,7 +445,9 @@ class EkfSlam:
 
     # ------------------------------------------------------------------ odometry
 
-    def _scan_matching(self, scan: Scan, u: np.ndarray, q: np.ndarray, k: int, events):
+    def _scan_matching(
+        self, scan: Scan, u: np.ndarray, q: np.ndarray, k: int, events, span: int = 1
+    ):
         """The control input from scan matching alone or fused with the wheels.
 
         Fused: the information-weighted average of the two increments (both in the
@@ -455,6 +464,12 @@ class EkfSlam:
         u : (3,) float — the control input; q : (3, 3) float — its covariance;
         weight : (3,) float — the scan's weight per axis (x, y, theta of the base), the
         diagonal of ``Q Q_s^-1`` (0: wheels only, 1: scan only), for the log.
+
+        ``span`` is the number of frames the increment spans (``slam.step_every``). The
+        scan's drift-rate covariance ``Q_s`` is calibrated per frame (its errors summed
+        over a second of frames, see ``icp.cov_scale``), so an increment over ``span``
+        frames carries ``span`` times it, as the compounded wheel increments do: the
+        balance between the two stays the one measured at every frame.
         """
         inc = self.icp.step(scan, u)
         if not inc.ok:
@@ -462,8 +477,9 @@ class EkfSlam:
                 {"step": k, "kind": "icp", "message": f"scan matching failed ({inc.status})"}
             )
             return u, q, np.zeros(3)
+        cov = span * np.asarray(inc.cov)
         if self.cfg.odometry == "icp":
-            return np.asarray(inc.delta, dtype=float), np.asarray(inc.cov), np.ones(3)
+            return np.asarray(inc.delta, dtype=float), cov, np.ones(3)
         # The check compares this one step's errors (the scan's step covariance), not the
         # drift-rate covariance the filter integrates.
         step = inc.cov if inc.step_cov is None else inc.step_cov
@@ -478,7 +494,7 @@ class EkfSlam:
                 }
             )
             return u, q, np.zeros(3)
-        fused = fuse_increments(u, q, inc.delta, inc.cov)
+        fused = fuse_increments(u, q, inc.delta, cov)
         return fused.delta, fused.cov, fused.weight
 
     # ------------------------------------------------------------------ the loop
@@ -529,6 +545,7 @@ class EkfSlam:
                 "correction",
                 "gain_robot",
                 "scan_weight",
+                "filter_step",
             )
         }
         times_seen: dict[int, int] = {}
@@ -540,6 +557,11 @@ class EkfSlam:
         events: list[dict[str, Any]] = []
         inputs: list[FrameInputs] = []
         prev: Frame | None = None
+        # Between filter steps (every ``step_every`` frames) the wheel increments are
+        # compounded, with their covariance, into one motion input for the next step.
+        acc_u = acc_q = None
+        n_steps = 0
+        span = 1  # frames since the last filter step
         for k, frame in enumerate(frames):
             cached = None
             if replay is not None:
@@ -593,20 +615,59 @@ class EkfSlam:
                     log.warning("frame %d: %s", k, events[-1]["message"])
                     u = np.zeros(3)
                     q = np.diag([0.5**2, 0.5**2, np.radians(20) ** 2])
+                # The frame's own increment deskews its scan; the filter step's input is
+                # the motion since the last step.
+                u_frame = u
+                if acc_u is not None:
+                    f_x, f_u = motion_jacobians(acc_u, u)
+                    u, q = motion(acc_u, u), f_x @ acc_q @ f_x.T + f_u @ q @ f_u.T
+                if k % cfg.step_every != 0:
+                    span += 1
+                    # Not a filter step: the pose is the last estimate moved by the wheels
+                    # (predicted, with its covariance), the filter is left as it is.
+                    acc_u, acc_q = u, q
+                    f_x, f_u = motion_jacobians(filt.pose, u)
+                    p_cov = f_x @ filt.pose_cov @ f_x.T + f_u @ q @ f_u.T
+                    inputs.append(FrameInputs(None, None, np.zeros(3), None, None))
+                    stamps.append(frame.stamp)
+                    poses.append(motion(filt.pose, u))
+                    covs.append(0.5 * (p_cov + p_cov.T))
+                    odo.append(np.asarray(frame.odom.pose, dtype=float))
+                    truth.append(None if frame.truth is None else np.asarray(frame.truth.pose))
+                    zs.append(frame.odom.z)
+                    if self.planes is not None:
+                        window.append(self.vertical_points(frame, poses[-1]))
+                    idle = {key: 0 for key in rec} | {
+                        "n_landmarks": filt.n_landmarks,
+                        "nis": 0.0,
+                        "correction": np.zeros(3),
+                        "gain_robot": 0.0,
+                        "scan_weight": np.zeros(3),
+                        "filter_step": False,
+                    }
+                    for key, val in idle.items():
+                        rec[key].append(val)
+                    prev = frame
+                    if progress is not None and (k % 50 == 0):
+                        progress(k + 1, total or 0)
+                    continue
+                acc_u = acc_q = None
                 if cached is not None:
                     u, q, scan_weight = cached.u, cached.q, cached.scan_weight
                 else:
-                    scan = self.deskewed(frame, u, frame.stamp - prev.stamp)
+                    scan = self.deskewed(frame, u_frame, frame.stamp - prev.stamp)
                     if self.icp is not None:
-                        u, q, scan_weight = self._scan_matching(scan, u, q, k, events)
+                        u, q, scan_weight = self._scan_matching(scan, u, q, k, events, span)
+                span = 1
                 filt.predict(u, q)
+                n_steps += 1
             n_obs = n_match = n_new = n_amb = 0
             nis = 0.0
             dof = 0
             corr = np.zeros(3)
             gain = 0.0
             obs = extents = None
-            if k % cfg.update_every == 0:
+            if n_steps % cfg.update_every == 0:
                 if cached is not None:
                     obs, self.last_extents = cached.obs, cached.extents
                 else:
@@ -708,6 +769,7 @@ class EkfSlam:
                 ("correction", corr),
                 ("gain_robot", gain),
                 ("scan_weight", scan_weight),
+                ("filter_step", True),
             ):
                 rec[key].append(val)
             prev = frame
@@ -719,6 +781,14 @@ class EkfSlam:
             progress(len(stamps), total or len(stamps))
         for ev in filt.events:
             events.append({"step": ev.step, "kind": ev.kind, "message": ev.message})
+        # A frame between filter steps moved under the next step's motion input: its scan
+        # weight is that step's (none after the last step).
+        weight = np.zeros(3)
+        for i in range(len(stamps) - 1, -1, -1):
+            if rec["filter_step"][i]:
+                weight = rec["scan_weight"][i]
+            else:
+                rec["scan_weight"][i] = weight
         has_truth = all(t is not None for t in truth)
         landmarks = []
         for lm_id in filt.landmark_ids:

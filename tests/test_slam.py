@@ -202,3 +202,30 @@ def test_relocalise_replays_the_online_inputs_exactly(room_run):
     assert replayed.shape == res.poses.shape and np.all(np.isfinite(replayed))
     # against the map it built, the pass stays on the true path
     assert ate(res.truth, replayed)["rmse"] < 0.05
+
+
+def test_frames_between_filter_steps_are_predicted_by_the_wheels(room_run):
+    """slam.step_every = 2: the filter steps at every other frame; the frames between get
+    the last estimate moved by the wheel increment since it, with a grown covariance."""
+    from pcslam.ekf.models import motion
+    from pcslam.geometry.se2 import relative
+
+    _, cfg, run = room_run
+    frames = run.frames[:400]
+    cfg2 = override(cfg, slam={"step_every": 2})
+    res = slam_frames(cfg2, frames, run.extrinsics)
+    assert res.poses.shape == (len(frames), 3)
+    stepped = np.asarray(res.log["filter_step"], dtype=bool)
+    assert stepped[0] and stepped[2] and not stepped[1] and stepped.sum() == len(frames) // 2
+    for k in np.flatnonzero(~stepped)[:50]:
+        u = relative(frames[k - 1].odom.pose, frames[k].odom.pose)
+        np.testing.assert_allclose(res.poses[k], motion(res.poses[k - 1], u), atol=1e-12)
+        grown = res.covs[k] - res.covs[k - 1]
+        assert np.linalg.eigvalsh(0.5 * (grown + grown.T)).min() > -1e-15
+    full = slam_frames(cfg, frames, run.extrinsics)
+    est, dr = ate(res.truth, res.poses)["rmse"], ate(res.truth, res.odometry)["rmse"]
+    assert est < 0.05 and est < dr / 3
+    assert est < 3 * ate(full.truth, full.poses)["rmse"] + 0.01
+    # the skipped frames' scan weight is that of the step whose input covered them
+    w = np.asarray(res.log["scan_weight"])
+    np.testing.assert_array_equal(w[1:-1:2], w[2::2][: len(w[1:-1:2])])

@@ -5,9 +5,12 @@ memory, then times in this one process, on those same frames: KISS-ICP alone
 (``KissICP.register_frame``, settings in ``scripts/bench/_peers.py``, 1 thread), pcslam's
 ICP adapter alone (``pcslam.odometry.IcpOdometry.step`` with the wheel increment, as the
 fused SLAM calls it) and the whole pcslam SLAM (``pcslam.pipeline.slam_frames``) with
-``slam.odometry: fused`` — and ``wheels`` with ``--wheels``. Bag reading and simulation are
-not counted. Each method runs ``--repeat`` times; the fastest run is reported (the machine
-is shared: the minimum is the least disturbed figure).
+``slam.odometry: fused`` at each ``--step-every`` (the filter, scan matching included,
+steps every k-th scan; the default config's value is marked) — and ``wheels`` with
+``--wheels``. Each SLAM row also gives its ATE against the truth, the price of its
+speed. Bag reading and simulation are not counted. Each method runs ``--repeat`` times;
+the fastest run is reported (the machine is shared: the minimum is the least disturbed
+figure).
 
 Printed per method: wall and CPU (this process's) ms per scan, the CPU ratio to KISS-ICP
 alone and the real-time factors (robot seconds / wall or CPU seconds; 40 Hz scans: 25 ms
@@ -18,11 +21,13 @@ it. Issue 4's target: pcslam fused >= 10x real time and <= 1.5x KISS-ICP's time.
 examples:
     python scripts/bench/throughput.py
     python scripts/bench/throughput.py --world office --duration 180 --repeat 3 --wheels
+    python scripts/bench/throughput.py --step-every 1 2 4
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import sys
 import tempfile
@@ -34,7 +39,7 @@ import _peers  # noqa: E402  (the benches' shared runners, next to this file)
 
 HEADER = (
     "| method | wall ms / scan | CPU ms / scan | × KISS-ICP (CPU) | × real time (wall) "
-    "| × real time (CPU) |"
+    "| × real time (CPU) | ATE RMSE m |"
 )
 
 
@@ -62,6 +67,13 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=60.0, help="robot seconds (default 60)")
     ap.add_argument("--repeat", type=int, default=1, help="runs per method; the fastest counts")
     ap.add_argument("--wheels", action="store_true", help="also time pcslam wheels+landmarks")
+    ap.add_argument(
+        "--step-every",
+        type=int,
+        nargs="+",
+        default=None,
+        help="slam.step_every values to time (default: the config's)",
+    )
     args = ap.parse_args()
 
     with tempfile.TemporaryDirectory(prefix="pcslam-throughput-") as tmp:
@@ -69,14 +81,35 @@ def main() -> None:
     n, secs = len(rec.frames), rec.robot_seconds
     _peers.log(f"{args.world} seed {args.seed}: {n} scans, {secs:.0f} s of robot time")
 
+    from pcslam.config import override
+
+    default_step = rec.cfg.slam.step_every
+    steps = args.step_every or [default_step]
     scans = _peers.prepare_scans(rec.frames)  # KISS-ICP's input, built outside the timing
+    tracks: dict[str, object] = {}
+
+    def slam(name: str, odometry: str, step: int):
+        def fn() -> float:
+            stepped = dataclasses.replace(rec, cfg=override(rec.cfg, slam={"step_every": step}))
+            track = _peers.run_pcslam(stepped, odometry)
+            tracks[name] = track
+            return track.wall_s
+
+        return fn
+
     runs = {
         "KISS-ICP alone (register_frame)": lambda: _peers.run_kiss_icp(rec, scans).wall_s,
         "pcslam ICP adapter alone (IcpOdometry.step)": lambda: _pcslam_icp_alone(rec),
-        "pcslam fused (whole SLAM)": lambda: _peers.run_pcslam(rec, "fused").wall_s,
     }
+    fused_name = {}
+    for step in steps:
+        mark = " (default)" if step == default_step else ""
+        name = f"pcslam fused (whole SLAM, step_every {step}{mark})"
+        runs[name] = slam(name, "fused", step)
+        fused_name[step] = name
     if args.wheels:
-        runs["pcslam wheels (whole SLAM)"] = lambda: _peers.run_pcslam(rec, "wheels").wall_s
+        name = f"pcslam wheels (whole SLAM, step_every {default_step})"
+        runs[name] = slam(name, "wheels", default_step)
     wall, cpu = {}, {}
     for name, fn in runs.items():
         times, cpus = [], []
@@ -100,11 +133,12 @@ def main() -> None:
     print("|" + "---|" * (HEADER.count("|") - 1))
     for name, w in wall.items():
         c = cpu[name]
+        err = f"{_peers.score(tracks[name])['ate']:.4f}" if name in tracks else "–"
         print(
             f"| {name} | {1e3 * w / n:.2f} | {1e3 * c / n:.2f} | {c / kiss:.2f} "
-            f"| {secs / w:.1f}× | {secs / c:.1f}× |"
+            f"| {secs / w:.1f}× | {secs / c:.1f}× | {err} |"
         )
-    fused = cpu["pcslam fused (whole SLAM)"]
+    fused = cpu[fused_name.get(default_step, fused_name[steps[0]])]
     ok_rt = secs / fused >= 10.0
     ok_ratio = fused / kiss <= 1.5
     print(
