@@ -249,6 +249,17 @@ class SlamConfig(_Model):
         "the frames between get the last estimate moved by the wheels",
     )
     update_every: int = Field(1, ge=1, description="use landmarks every k-th filter step")
+    # Serial by default: on the office (60 s, 2400 frames, a shared 2-core machine) the
+    # worker (13.5 ms CPU / frame: front end + transfer + its start) and the filter
+    # (5.2 ms) took 18.8 ms wall against 17.3 serially: the processes shared one core's
+    # worth. Bit-identical either way; faster only where a second core is free.
+    workers: int = Field(
+        1,
+        ge=1,
+        description="processes for the SLAM stage: 1 runs serially; 2 runs scan matching "
+        "and feature extraction in a worker process ahead of the filter, 3 or more in two "
+        "(one each); the result is the same",
+    )
     line_sigma_floor: tuple[float, float] = Field(
         (0.005, 0.002), description="floor on line observation sigma (rho m, alpha rad)"
     )

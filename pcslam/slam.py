@@ -56,6 +56,27 @@ JUMP_TRANSLATION = 1.0  # m per frame
 JUMP_ROTATION = 0.7  # rad per frame
 
 
+def wheel_increment(
+    cfg: SlamConfig, prev_pose, pose
+) -> tuple[np.ndarray, np.ndarray, str | None, bool]:
+    """A frame's wheel increment ``u`` and its motion noise ``q``, with the jump handling.
+
+    Returns ``(u, q, note, jump)``: a non-finite increment is zero motion, a jump (beyond
+    ``JUMP_TRANSLATION`` / ``JUMP_ROTATION``) is zero motion with a wide covariance;
+    ``note`` says which (None: neither), ``jump`` whether it was a jump.
+    """
+    u = relative(prev_pose, pose)
+    q = motion_noise(u, cfg.alpha_trans, cfg.alpha_rot, cfg.alpha_trans_rot, cfg.alpha_floor)
+    if not np.all(np.isfinite(u)):
+        return np.zeros(3), q, "non-finite odometry", False
+    if np.hypot(u[0], u[1]) > JUMP_TRANSLATION or abs(u[2]) > JUMP_ROTATION:
+        # A jump is not motion: keep the estimate, widen its uncertainty, and let the
+        # landmarks relocate the robot.
+        note = f"odometry jump of {np.hypot(u[0], u[1]):.2f} m / {np.degrees(u[2]):.1f} deg ignored"
+        return np.zeros(3), np.diag([0.5**2, 0.5**2, np.radians(20) ** 2]), note, True
+    return u, q, None, False
+
+
 def mount_2d(base_T_sensor: np.ndarray, frame_id: str = "laser") -> np.ndarray:
     """Planar mount ``(x, y, yaw)`` of a level 2D laser from its 4x4 extrinsic."""
     m = np.asarray(base_T_sensor, dtype=float)
@@ -302,6 +323,9 @@ class EkfSlam:
         self._line_floor = np.diag(floor**2)
         self._point_floor = np.diag([0.01**2, np.radians(0.2) ** 2])
         self._known: dict[tuple[str, int], int] = {}
+        # How to build a fresh scan matcher like ``icp`` (a KISS-ICP object does not
+        # pickle): what a front-end worker process (``slam.workers``) needs.
+        self.icp_factory: Callable[[], IcpOdometry] | None = None
 
     @classmethod
     def from_config(
@@ -322,7 +346,7 @@ class EkfSlam:
                 "no extrinsic for %s in the dataset; assuming it sits at the base", frame_id
             )
             mount = np.zeros(3)
-        return cls(
+        slam = cls(
             cfg=cfg.slam,
             lines=LineExtractor.from_config(cfg.features),
             pillars=PillarDetector.from_config(cfg.features) if cfg.features.pillars else None,
@@ -339,6 +363,11 @@ class EkfSlam:
                 else None
             ),
         )
+        if slam.icp is not None:
+            slam.icp_factory = functools.partial(
+                IcpOdometry.from_config, cfg.icp, mount=tuple(mount)
+            )
+        return slam
 
     # ------------------------------------------------------------------ observations
 
@@ -521,7 +550,28 @@ class EkfSlam:
         replay : list of FrameInputs, optional — a previous run's :attr:`SlamResult.inputs`
             over the same frames: its motion inputs and observations are used instead of
             scan matching and feature extraction again.
+
+        With ``slam.workers`` > 1 (and no ``replay``) the scan matching and the feature
+        extraction run in worker processes ahead of the filter
+        (:class:`pcslam.frontend.ParallelFrontEnd`), with the same result.
         """
+        kw = dict(total=total, progress=progress, fixed_map=fixed_map, replay=replay)
+        if replay is None and self.cfg.workers > 1:
+            if self.icp is not None and self.icp_factory is None:
+                log.warning(
+                    "slam.workers is %d but the scan matcher was given ready-made (no "
+                    "icp_factory to build one in a worker): running serially",
+                    self.cfg.workers,
+                )
+            else:
+                from pcslam.frontend import ParallelFrontEnd
+
+                with ParallelFrontEnd(self, self.cfg.workers) as front:
+                    return self._run(front.feed(frames), **kw, front=front)
+        return self._run(frames, **kw)
+
+    def _run(self, frames, *, total, progress, fixed_map, replay, front=None) -> SlamResult:
+        """:meth:`run`; with ``front``, the front end comes from its workers."""
         cfg = self.cfg
         if fixed_map is not None and cfg.association == "known":
             raise PcslamError(
@@ -573,8 +623,11 @@ class EkfSlam:
                 cached = replay[k]
             scan_weight = np.zeros(3)
             scan = frame.scan_h
+            ext = None  # this frame's front end from the workers
             if filt is None:
-                if self.icp is not None and cached is None:
+                if front is not None:
+                    ext = front.result(k)
+                elif self.icp is not None and cached is None:
                     self.icp.step(frame.scan_h)  # the first scan starts the ICP's map
                 filt = (EKFSLAM if fixed_map is None else FixedMapFilter)(
                     frame.odom.pose,
@@ -594,27 +647,11 @@ class EkfSlam:
                         f"frame {k}: time stamp {frame.stamp:.9f} s is not after the previous "
                         f"one ({prev.stamp:.9f} s): the dataset's scans are out of order."
                     )
-                u = relative(prev.odom.pose, frame.odom.pose)
-                q = motion_noise(
-                    u, cfg.alpha_trans, cfg.alpha_rot, cfg.alpha_trans_rot, cfg.alpha_floor
-                )
-                if not np.all(np.isfinite(u)):
-                    events.append({"step": k, "kind": "odometry", "message": "non-finite odometry"})
-                    u = np.zeros(3)
-                elif np.hypot(u[0], u[1]) > JUMP_TRANSLATION or abs(u[2]) > JUMP_ROTATION:
-                    # A jump is not motion: keep the estimate, widen its uncertainty, and
-                    # let the landmarks relocate the robot.
-                    events.append(
-                        {
-                            "step": k,
-                            "kind": "odometry",
-                            "message": f"odometry jump of {np.hypot(u[0], u[1]):.2f} m / "
-                            f"{np.degrees(u[2]):.1f} deg ignored",
-                        }
-                    )
-                    log.warning("frame %d: %s", k, events[-1]["message"])
-                    u = np.zeros(3)
-                    q = np.diag([0.5**2, 0.5**2, np.radians(20) ** 2])
+                u, q, note, jump = wheel_increment(cfg, prev.odom.pose, frame.odom.pose)
+                if note is not None:
+                    events.append({"step": k, "kind": "odometry", "message": note})
+                    if jump:
+                        log.warning("frame %d: %s", k, note)
                 # The frame's own increment deskews its scan; the filter step's input is
                 # the motion since the last step.
                 u_frame = u
@@ -654,6 +691,11 @@ class EkfSlam:
                 acc_u = acc_q = None
                 if cached is not None:
                     u, q, scan_weight = cached.u, cached.q, cached.scan_weight
+                elif front is not None:
+                    ext = front.result(k)
+                    if "u" in ext:
+                        u, q, scan_weight = ext["u"], ext["q"], ext["scan_weight"]
+                        events.extend(ext["events"])
                 else:
                     scan = self.deskewed(frame, u_frame, frame.stamp - prev.stamp)
                     if self.icp is not None:
@@ -670,6 +712,10 @@ class EkfSlam:
             if n_steps % cfg.update_every == 0:
                 if cached is not None:
                     obs, self.last_extents = cached.obs, cached.extents
+                elif ext is not None:
+                    models = (self.line_model, self.point_model)
+                    obs = [(z, R, models[tag]) for z, R, tag in ext["obs"]]
+                    self.last_extents = ext["extents"]
                 else:
                     obs = self.observe(scan)
                 extents = self.last_extents

@@ -229,3 +229,75 @@ def test_frames_between_filter_steps_are_predicted_by_the_wheels(room_run):
     # the skipped frames' scan weight is that of the step whose input covered them
     w = np.asarray(res.log["scan_weight"])
     np.testing.assert_array_equal(w[1:-1:2], w[2::2][: len(w[1:-1:2])])
+
+
+def _assert_same_result(a, b):
+    assert np.array_equal(a.stamps, b.stamps)
+    assert np.array_equal(a.poses, b.poses) and np.array_equal(a.covs, b.covs)
+    assert a.log.keys() == b.log.keys()
+    for key in a.log:
+        assert np.array_equal(a.log[key], b.log[key]), key
+    assert a.landmarks == b.landmarks
+    assert a.events == b.events
+    assert np.array_equal(a.sightings, b.sightings)
+    assert a.planes == b.planes
+
+
+def test_parallel_front_end_is_bit_identical(room_run):
+    import multiprocessing
+
+    _, cfg, run = room_run
+    frames = []
+    for k, f in enumerate(run.frames[:300]):
+        if k >= 200:  # an odometry jump: the workers must handle it as the filter does
+            pose = f.odom.pose + np.array([2.0, 0.0, 0.0])
+            f = dataclasses.replace(f, odom=dataclasses.replace(f.odom, pose=pose))
+        frames.append(f)
+    serial = slam_frames(cfg, frames, run.extrinsics)
+    done = []
+    par = slam_frames(
+        override(cfg, slam={"workers": 2}),
+        iter(frames),  # consumed lazily
+        run.extrinsics,
+        total=len(frames),
+        progress=lambda stage, d, t: done.append(d),
+    )
+    assert any(e["kind"] == "odometry" for e in par.events)
+    _assert_same_result(serial, par)
+    assert done and done[-1] == len(frames)
+    assert not multiprocessing.active_children()
+    # the kept inputs replay the same way
+    from pcslam.slam import relocalise
+
+    assert np.array_equal(
+        relocalise(cfg, frames, run.extrinsics, serial),
+        relocalise(cfg, frames, run.extrinsics, par),
+    )
+
+
+def test_parallel_front_end_on_a_corridor_with_fused_odometry_and_skipped_steps():
+    from pcslam.worlds import get_world
+
+    cfg = override(
+        PcslamConfig(),
+        world={"name": "corridor_loop"},
+        simulate={"duration": 6},
+        slam={"odometry": "fused", "step_every": 2, "update_every": 2},
+    )
+    run = simulate(get_world(cfg.world, 0), cfg)
+    serial = slam_frames(cfg, run.frames, run.extrinsics)
+    # two workers: scan matching in one, features in the other
+    par = slam_frames(override(cfg, slam={"workers": 3}), run.frames, run.extrinsics)
+    _assert_same_result(serial, par)
+    assert par.log["filter_step"].sum() < len(run.frames)
+
+
+def test_parallel_front_end_worker_failure_is_a_clear_error(room_run):
+    import multiprocessing
+
+    _, cfg, run = room_run
+    frames = list(run.frames[:30])
+    frames[5] = dataclasses.replace(frames[5], scan_h=None)  # the worker chokes on it
+    with pytest.raises(PcslamError, match="front-end worker"):
+        slam_frames(override(cfg, slam={"workers": 2}), frames, run.extrinsics)
+    assert not multiprocessing.active_children()

@@ -1,0 +1,233 @@
+"""The SLAM stage's front end (scan matching, feature extraction) in worker processes.
+
+Scan matching and the horizontal scan's features depend on the frames only, never on the
+filter's estimate: the ICP's initial guess is the wheel increment and its map is its own,
+RANSAC draws from a stream only the features use, in frame order, and the pillars are
+deterministic. So they can run ahead of the EKF in other processes (``slam.workers``):
+:func:`front_end` replays the serial loop's bookkeeping (which frames the filter steps
+at, ``step_every``; which steps use landmarks, ``update_every``; the wheel increments
+with their jump handling, compounded between steps; the deskew), the workers run it on
+the frames the main process sends them, at most ``depth`` frames ahead of the filter, and
+the main process's loop takes their results in frame order. Same code, same inputs, same
+floating point: the run is bit-identical to the serial one.
+
+Workers are started with the ``spawn`` context (a fresh interpreter: no inherited
+threads or locks from Open3D / KISS-ICP); a worker that raises, or dies, surfaces as a
+:class:`~pcslam.PcslamError` in the main process, and the workers are stopped on every
+exit path.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import queue
+import traceback
+from collections import deque
+from collections.abc import Iterable, Iterator
+from typing import TYPE_CHECKING, Any
+
+from pcslam import PcslamError
+
+if TYPE_CHECKING:
+    from pcslam.slam import EkfSlam
+    from pcslam.types import Frame
+
+#: Seconds between checks that a worker still lives while waiting for its result.
+POLL_S = 0.5
+#: Seconds without any result from a live worker before giving up on it.
+STALL_S = 600.0
+#: Frames at most in flight (sent to the workers, not yet taken by the filter).
+DEPTH = 64
+#: Attributes of EkfSlam a worker does not need (or cannot be pickled).
+_NOT_SENT = ("icp", "planes", "icp_factory", "plane_rng", "last_extents")
+
+
+def front_end(
+    slam: EkfSlam, frames: Iterable[Frame], *, icp: bool = True, features: bool = True
+) -> Iterator[tuple[int, dict[str, Any]]]:
+    """The front end of :meth:`EkfSlam.run`, frame by frame, without the filter.
+
+    Yields ``(k, out)`` for every frame the filter steps at (the first, then every
+    ``step_every``-th): with ``icp``, ``u``, ``q``, ``scan_weight`` and the scan
+    matching's ``events`` (when the slam has a scan matcher); with ``features``, at the
+    steps that use landmarks, ``obs`` as ``(z, R, tag)`` (tag 0: line, 1: point) and
+    their ``extents``.
+    """
+    from pcslam.ekf.models import motion, motion_jacobians
+    from pcslam.slam import wheel_increment
+
+    cfg = slam.cfg
+    matcher = slam.icp if icp else None
+    prev = None
+    acc_u = acc_q = None
+    n_steps = 0
+    span = 1
+    for k, frame in enumerate(frames):
+        out: dict[str, Any] = {}
+        scan = frame.scan_h
+        if prev is None:
+            if matcher is not None:
+                matcher.step(frame.scan_h)
+        else:
+            u, q, _, _ = wheel_increment(cfg, prev.odom.pose, frame.odom.pose)
+            u_frame = u
+            if acc_u is not None:
+                f_x, f_u = motion_jacobians(acc_u, u)
+                u, q = motion(acc_u, u), f_x @ acc_q @ f_x.T + f_u @ q @ f_u.T
+            if k % cfg.step_every != 0:
+                span += 1
+                acc_u, acc_q = u, q
+                prev = frame
+                continue
+            acc_u = acc_q = None
+            scan = slam.deskewed(frame, u_frame, frame.stamp - prev.stamp)
+            if matcher is not None:
+                events: list[dict[str, Any]] = []
+                u, q, weight = slam._scan_matching(scan, u, q, k, events, span)
+                out.update(u=u, q=q, scan_weight=weight, events=events)
+            span = 1
+            n_steps += 1
+        if features and n_steps % cfg.update_every == 0:
+            obs = slam.observe(scan)
+            out["obs"] = [(z, R, 0 if m is slam.line_model else 1) for z, R, m in obs]
+            out["extents"] = slam.last_extents
+        prev = frame
+        yield k, out
+
+
+def _worker(role: str, state: dict, icp_factory, inq, outq) -> None:
+    """A worker process: :func:`front_end` on the frames from ``inq`` (``None`` ends)."""
+    try:
+        from pcslam.slam import EkfSlam
+
+        slam = EkfSlam.__new__(EkfSlam)
+        slam.__dict__.update(state)
+        slam.icp = icp_factory() if (role != "features" and icp_factory is not None) else None
+
+        def frames():
+            while (item := inq.get()) is not None:
+                yield item
+
+        for k, out in front_end(slam, frames(), icp=role != "features", features=role != "icp"):
+            outq.put(("ok", k, out))
+    except BaseException as exc:  # noqa: BLE001 — everything goes back to the main process
+        outq.put(("error", -1, f"{type(exc).__name__}: {exc}\n{traceback.format_exc()}"))
+
+
+class ParallelFrontEnd:
+    """Worker processes running :func:`front_end` ahead of the main process's filter.
+
+    ``workers`` counts the processes of the SLAM stage, the main one included: 2 is one
+    front-end worker (scan matching and features), 3 or more two (one for each). A
+    slam without a scan matcher gets one worker, for the features.
+
+    Use as a context manager; :meth:`feed` wraps the frames (consumed lazily, at most
+    ``depth`` ahead of the filter) and :meth:`result` gives the next stepped frame's
+    front end.
+    """
+
+    def __init__(self, slam: EkfSlam, workers: int, *, depth: int = DEPTH) -> None:
+        if slam.icp is None:
+            roles: tuple[str, ...] = ("features",)
+        elif workers >= 3:
+            roles = ("icp", "features")
+        else:
+            roles = ("both",)
+        self.depth = max(1, int(depth))
+        state = {k: v for k, v in vars(slam).items() if k not in _NOT_SENT}
+        ctx = mp.get_context("spawn")
+        self._procs: list[tuple[str, Any, Any, Any]] = []
+        try:
+            for role in roles:
+                inq, outq = ctx.Queue(), ctx.Queue()
+                proc = ctx.Process(
+                    target=_worker,
+                    args=(role, state, getattr(slam, "icp_factory", None), inq, outq),
+                    name=f"pcslam-frontend-{role}",
+                    daemon=True,
+                )
+                proc.start()
+                self._procs.append((role, proc, inq, outq))
+        except BaseException:
+            self.close(abort=True)
+            raise
+        self._closed = False
+
+    def __enter__(self) -> ParallelFrontEnd:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        self.close(abort=exc_type is not None)
+
+    def feed(self, frames: Iterable[Frame]) -> Iterator[Frame]:
+        """The frames, each sent to the workers up to ``depth`` frames before it is
+        yielded (only what the front end reads: the stamp, odometry and horizontal scan)."""
+        import dataclasses
+
+        buf: deque = deque()
+        for frame in frames:
+            slim = dataclasses.replace(frame, scan_v=None, truth=None)
+            for _, _, inq, _ in self._procs:
+                inq.put(slim)
+            buf.append(frame)
+            if len(buf) >= self.depth:
+                yield buf.popleft()
+        while buf:
+            yield buf.popleft()
+
+    def result(self, k: int) -> dict[str, Any]:
+        """Frame ``k``'s front end (a frame the filter steps at), from every worker."""
+        out: dict[str, Any] = {}
+        for role, proc, _, outq in self._procs:
+            waited = 0.0
+            while True:
+                try:
+                    kind, got, payload = outq.get(timeout=POLL_S)
+                    break
+                except queue.Empty:
+                    waited += POLL_S
+                    if not proc.is_alive():
+                        raise PcslamError(
+                            f"frame {k}: the SLAM front-end worker ({role}) died (exit code "
+                            f"{proc.exitcode}) without a result; run with slam.workers: 1 "
+                            "to see the error in this process."
+                        ) from None
+                    if waited > STALL_S:
+                        raise PcslamError(
+                            f"frame {k}: no result from the SLAM front-end worker ({role}) "
+                            f"in {STALL_S:.0f} s."
+                        ) from None
+            if kind == "error":
+                raise PcslamError(
+                    f"frame {k}: the SLAM front-end worker ({role}) failed: {payload}"
+                )
+            if got != k:
+                raise PcslamError(
+                    f"the SLAM front-end worker ({role}) gave frame {got} where frame {k} "
+                    "was expected (out of step with the filter)."
+                )
+            out.update(payload)
+        return out
+
+    def close(self, abort: bool = False) -> None:
+        """Stop the workers: an end marker and a short wait, then terminate."""
+        if getattr(self, "_closed", False):
+            return
+        self._closed = True
+        for _, proc, inq, _ in self._procs:
+            if not abort and proc.is_alive():
+                try:
+                    inq.put(None)
+                except (OSError, ValueError):
+                    pass
+        for _, proc, inq, outq in self._procs:
+            proc.join(timeout=0.2 if abort else 5.0)
+            if proc.is_alive():
+                proc.terminate()
+                proc.join(timeout=5.0)
+            if proc.is_alive():
+                proc.kill()
+                proc.join(timeout=5.0)
+            for q in (inq, outq):
+                q.cancel_join_thread()
+                q.close()
