@@ -238,6 +238,30 @@ def test_joseph_update_equals_dense_textbook(n_points, n_lines):
         assert np.array_equal(f.P, f.P.T), "P must stay exactly symmetric"
 
 
+def test_gate_distances_equal_each_innovation():
+    """The association's vectorised gating distances are each pair's innovation d2: lines
+    on both sides of the sensor and in both charts, points all around."""
+    f = random_filter(12, 12, seed=3)
+    rng = np.random.default_rng(11)
+    for model in (PointModel(MOUNT), LineModel(MOUNT)):
+        ids = [i for i in f.landmark_ids if f.layout.kind_of(i) == model.kind]
+        for _ in range(20):
+            lm = f.landmark(ids[rng.integers(len(ids))])[0]
+            z = model.h(f.pose, lm) + rng.normal(0, [0.3, 0.5])
+            if model.kind == "line" and rng.random() < 0.5:
+                z = np.array([-z[0], wrap_angle(z[1] + np.pi)])  # the other chart
+            R = np.diag(rng.uniform([1e-4, 1e-5], [0.05, 0.01]))
+            got = f.gate_distances(ids, z, R, model)
+            want = np.array([f.innovation(i, z, R, model).d2 for i in ids])
+            np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12)
+            zh, hr, hl = model.linearize_many(f.pose, [f.landmark(i)[0] for i in ids])
+            for j, i in enumerate(ids):
+                z1, hr1, hl1 = model.linearize(f.pose, f.landmark(i)[0])
+                np.testing.assert_allclose(zh[j], z1, atol=1e-12)
+                np.testing.assert_allclose(hr[j], hr1, atol=1e-12)
+                np.testing.assert_allclose(hl[j], hl1, atol=1e-12)
+
+
 class LinearOffsetModel(MeasurementModel):
     """Test-only linear model: a point landmark observed as its world offset from the robot."""
 

@@ -117,9 +117,14 @@ def _predict_all(filt: EKFSLAM, model: MeasurementModel, ids: list[int]) -> np.n
 
 
 def _individual(
-    filt: EKFSLAM, observations: Sequence[Observation], candidate_ids: Sequence[int]
+    filt: EKFSLAM,
+    observations: Sequence[Observation],
+    candidate_ids: Sequence[int],
+    innovations_needed: bool = True,
 ) -> tuple[np.ndarray, dict[tuple[int, int], Innovation]]:
-    """Squared distances ``(M, C)`` (inf across kinds) and the innovations of each pair."""
+    """Squared distances ``(M, C)`` (inf across kinds) and the innovations of each pair
+    (only with ``innovations_needed``; without, the distances of 2-D line and point
+    observations come from :meth:`EKFSLAM.gate_distances`, vectorised over the pairs)."""
     cands = list(candidate_ids)
     d2 = np.full((len(observations), len(cands)), np.inf)
     innovations: dict[tuple[int, int], Innovation] = {}
@@ -138,6 +143,9 @@ def _individual(
             dz = np.abs(np.asarray(z, dtype=float) - zhat)
             dz[:, 1] = np.abs((dz[:, 1] + math.pi) % (2 * math.pi) - math.pi)
             near = cols[(dz[:, 0] < PREGATE[0]) & (dz[:, 1] < PREGATE[1])]
+            if not innovations_needed:
+                d2[i, near] = filt.gate_distances([cands[j] for j in near], z, R, model)
+                continue
         else:
             near = [j for j, lm_id in enumerate(cands) if kinds[j] == model.kind]
         for j in near:
@@ -177,7 +185,7 @@ def nearest_neighbour(
     -------
     list of Decision, one per observation, in order.
     """
-    d2, _ = _individual(filt, observations, candidate_ids)
+    d2, _ = _individual(filt, observations, candidate_ids, innovations_needed=False)
     cands = list(candidate_ids)
     pairs = []
     for i, (_, _, model) in enumerate(observations):

@@ -372,6 +372,47 @@ class EKFSLAM:
         """
         return self._innovation(*self._check(lm_id, z, R, model), model)
 
+    def gate_distances(self, lm_ids, z, R, model: MeasurementModel) -> np.ndarray:
+        """``innovation(i, z, R, model).d2`` for every landmark ``i`` of ``lm_ids`` at once.
+
+        The association's gating distances (vectorised over the candidates, the same
+        ``S`` as :meth:`innovation`; inf where ``S`` is not positive definite). The
+        landmarks must be of the model's kind; 2-dimensional models only. O(C).
+
+        Returns
+        -------
+        (C,) float
+        """
+        ids = list(lm_ids)
+        if not ids:
+            return np.zeros(0)
+        if model.dim != 2:
+            raise EKFError(f"gate_distances needs a 2-D model, got {model!r}")
+        starts = np.array([self.layout.block(i).start for i in ids])
+        rows = starts[:, None] + np.arange(2)  # (C, 2)
+        x, P = self._x, self._P
+        z_hat, h_r, h_l = model.linearize_many(x[:3], x[rows])
+        nu = model.residual_many(np.asarray(z, dtype=float), z_hat)
+        p_rl = np.moveaxis(P[:3][:, rows], 0, 1)  # (C, 3, 2)
+        p_ll = P[rows[:, :, None], rows[:, None, :]]  # (C, 2, 2)
+        cross = np.einsum("cij,cjk,clk->cil", h_r, p_rl, h_l)
+        S = (
+            np.einsum("cij,jk,clk->cil", h_r, P[:3, :3], h_r)
+            + cross
+            + np.swapaxes(cross, 1, 2)
+            + np.einsum("cij,cjk,clk->cil", h_l, p_ll, h_l)
+            + np.asarray(R, dtype=float)
+        )
+        a, c = S[:, 0, 0], S[:, 1, 1]
+        b = 0.5 * (S[:, 0, 1] + S[:, 1, 0])
+        det = a * c - b * b
+        # The positive-definiteness test of spd_inverse, row by row.
+        ok = (a > 0.0) & (det > 1e-14 * a * c)
+        n0, n1 = nu[:, 0], nu[:, 1]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            d2 = (c * n0 * n0 - 2.0 * b * n0 * n1 + a * n1 * n1) / det
+        return np.where(ok, d2, np.inf)
+
     def _innovation(self, block, z, R, model: MeasurementModel) -> Innovation:
         sl = block.slice
         P = self._P

@@ -22,7 +22,7 @@ import math
 
 import numpy as np
 
-from pcslam.geometry.se2 import wrap_scalar
+from pcslam.geometry.se2 import wrap_angle, wrap_scalar
 
 __all__ = [
     "LineModel",
@@ -165,6 +165,19 @@ class MeasurementModel:
         """Landmark from an observation and Jacobians: ``(lm (m,), G_r (m, 3), G_z (m, m))``."""
         raise NotImplementedError
 
+    def linearize_many(self, robot, lms) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`linearize` for ``(C, m)`` landmarks at once:
+        ``(z_hat (C, m), H_r (C, m, 3), H_l (C, m, m))``."""
+        out = [self.linearize(robot, lm) for lm in np.asarray(lms, dtype=float)]
+        m = self.dim
+        if not out:
+            return np.zeros((0, m)), np.zeros((0, m, 3)), np.zeros((0, m, m))
+        return tuple(np.array(part) for part in zip(*out, strict=True))
+
+    def residual_many(self, z, z_hat) -> np.ndarray:
+        """:meth:`residual` of one observation ``z`` against ``(C, m)`` predictions."""
+        return np.array([self.residual(z, zh) for zh in np.asarray(z_hat, dtype=float)])
+
     def h(self, robot, lm) -> np.ndarray:
         """Predicted observation ``z_hat``, shape ``(m,)``, of landmark ``lm`` from ``robot``."""
         return self.linearize(robot, lm)[0]
@@ -235,6 +248,35 @@ class LineModel(MeasurementModel):
         h_r = np.array([[-sign * c, -sign * s, sign * (c * oy - s * ox)], [0.0, 0.0, -1.0]])
         h_l = np.array([[sign, sign * (xs * s - ys * c)], [0.0, 1.0]])
         return np.array([rho, wrap_scalar(alpha)]), h_r, h_l
+
+    def linearize_many(self, robot, lms):
+        xs, ys, ths, ox, oy = _sensor(robot, self.mount)
+        lms = np.asarray(lms, dtype=float).reshape(-1, 2)
+        c, s = np.cos(lms[:, 1]), np.sin(lms[:, 1])
+        rho = lms[:, 0] - (xs * c + ys * s)
+        alpha = lms[:, 1] - ths
+        sign = np.where(rho < 0.0, -1.0, 1.0)
+        alpha = np.where(rho < 0.0, alpha + math.pi, alpha)
+        rho = sign * rho
+        n = lms.shape[0]
+        h_r = np.zeros((n, 2, 3))
+        h_r[:, 0, 0], h_r[:, 0, 1] = -sign * c, -sign * s
+        h_r[:, 0, 2] = sign * (c * oy - s * ox)
+        h_r[:, 1, 2] = -1.0
+        h_l = np.zeros((n, 2, 2))
+        h_l[:, 0, 0], h_l[:, 0, 1] = sign, sign * (xs * s - ys * c)
+        h_l[:, 1, 1] = 1.0
+        return np.column_stack([rho, wrap_angle(alpha)]), h_r, h_l
+
+    def residual_many(self, z, z_hat):
+        z_hat = np.asarray(z_hat, dtype=float).reshape(-1, 2)
+        z0, z1 = float(z[0]), float(z[1])
+        d_alpha = wrap_angle(z1 - z_hat[:, 1])
+        same = np.abs(d_alpha) <= 0.5 * math.pi
+        flipped = wrap_angle(z1 + math.pi - z_hat[:, 1])
+        return np.column_stack(
+            [np.where(same, z0 - z_hat[:, 0], -z0 - z_hat[:, 0]), np.where(same, d_alpha, flipped)]
+        )
 
     def inverse_linearize(self, robot, z):
         xs, ys, ths, ox, oy = _sensor(robot, self.mount)
@@ -310,6 +352,27 @@ class PointModel(MeasurementModel):
         h_r = np.array([[-a, -b, a * oy - b * ox], [-e, -f, e * oy - f * ox - 1.0]])
         z = np.array([r, wrap_scalar(math.atan2(dy, dx) - ths)])
         return z, h_r, h_l
+
+    def linearize_many(self, robot, lms):
+        xs, ys, ths, ox, oy = _sensor(robot, self.mount)
+        lms = np.asarray(lms, dtype=float).reshape(-1, 2)
+        dx, dy = lms[:, 0] - xs, lms[:, 1] - ys
+        q = dx * dx + dy * dy
+        r = np.sqrt(q)
+        a, b, e, f = dx / r, dy / r, -dy / q, dx / q
+        h_l = np.stack([np.stack([a, b], -1), np.stack([e, f], -1)], axis=1)
+        h_r = np.stack(
+            [
+                np.stack([-a, -b, a * oy - b * ox], -1),
+                np.stack([-e, -f, e * oy - f * ox - 1.0], -1),
+            ],
+            axis=1,
+        )
+        return np.column_stack([r, wrap_angle(np.arctan2(dy, dx) - ths)]), h_r, h_l
+
+    def residual_many(self, z, z_hat):
+        z_hat = np.asarray(z_hat, dtype=float).reshape(-1, 2)
+        return np.column_stack([float(z[0]) - z_hat[:, 0], wrap_angle(float(z[1]) - z_hat[:, 1])])
 
     def inverse_linearize(self, robot, z):
         xs, ys, ths, ox, oy = _sensor(robot, self.mount)
