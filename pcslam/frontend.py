@@ -53,7 +53,7 @@ def front_end(
     steps that use landmarks, ``obs`` as ``(z, R, tag)`` (tag 0: line, 1: point) and
     their ``extents``.
     """
-    from pcslam.ekf.models import motion, motion_jacobians
+    from pcslam.ekf.models import compound
     from pcslam.slam import wheel_increment
 
     cfg = slam.cfg
@@ -72,8 +72,7 @@ def front_end(
             u, q, _, _ = wheel_increment(cfg, prev.odom.pose, frame.odom.pose)
             u_frame = u
             if acc_u is not None:
-                f_x, f_u = motion_jacobians(acc_u, u)
-                u, q = motion(acc_u, u), f_x @ acc_q @ f_x.T + f_u @ q @ f_u.T
+                u, q = compound(acc_u, acc_q, u, q)
             if k % cfg.step_every != 0:
                 span += 1
                 acc_u, acc_q = u, q

@@ -33,7 +33,7 @@ from pcslam.ekf import (
     nearest_neighbour,
 )
 from pcslam.ekf.filter import spd_inverse
-from pcslam.ekf.models import motion, motion_jacobians, motion_noise
+from pcslam.ekf.models import compound, motion, motion_jacobians, motion_noise
 from pcslam.features.deskew import deskew_scan
 from pcslam.features.pillars import PillarDetector
 from pcslam.features.planes import PlaneExtractor, wall_plane_to_line
@@ -656,8 +656,7 @@ class EkfSlam:
                 # the motion since the last step.
                 u_frame = u
                 if acc_u is not None:
-                    f_x, f_u = motion_jacobians(acc_u, u)
-                    u, q = motion(acc_u, u), f_x @ acc_q @ f_x.T + f_u @ q @ f_u.T
+                    u, q = compound(acc_u, acc_q, u, q)
                 if k % cfg.step_every != 0:
                     span += 1
                     # Not a filter step: the pose is the last estimate moved by the wheels

@@ -77,6 +77,13 @@ def motion_jacobians(pose, u) -> tuple[np.ndarray, np.ndarray]:
     return f_x, f_u
 
 
+def compound(u1, q1, u2, q2) -> tuple[np.ndarray, np.ndarray]:
+    """Two successive increments as one: ``u1 ⊕ u2`` and its covariance
+    ``F_x Q1 F_xᵀ + F_u Q2 F_uᵀ`` (independent errors; both in their own start frames)."""
+    f_x, f_u = motion_jacobians(u1, u2)
+    return motion(u1, u2), f_x @ q1 @ f_x.T + f_u @ q2 @ f_u.T
+
+
 def motion_noise(
     u, alpha_trans: float, alpha_rot: float, alpha_trans_rot: float, floor: float
 ) -> np.ndarray:
