@@ -262,6 +262,26 @@ def test_gate_distances_equal_each_innovation():
                 np.testing.assert_allclose(hl[j], hl1, atol=1e-12)
 
 
+def test_nearest_neighbour_same_decisions_batched_or_pair_by_pair(monkeypatch):
+    from pcslam.ekf import association
+
+    f = random_filter(10, 10, seed=5)
+    rng = np.random.default_rng(2)
+    obs = []
+    for lm_id in rng.choice(f.landmark_ids, 8, replace=False):
+        model = PointModel(MOUNT) if f.layout.kind_of(lm_id) == "point" else LineModel(MOUNT)
+        z = model.h(f.pose, f.landmark(lm_id)[0]) + rng.normal(0, [0.02, 0.01])
+        obs.append((z, np.diag([0.01, 0.002]), model))
+    results = []
+    for threshold in (1, 10**9):
+        monkeypatch.setattr(association, "BATCH_GATE_MIN", threshold)
+        results.append(nearest_neighbour(f, obs, f.landmark_ids))
+    (a, b) = results
+    assert [(d.kind, d.lm_id) for d in a] == [(d.kind, d.lm_id) for d in b]
+    np.testing.assert_allclose([d.d2 for d in a], [d.d2 for d in b], rtol=1e-9)
+    assert sum(d.kind == "match" for d in a) >= 6
+
+
 class LinearOffsetModel(MeasurementModel):
     """Test-only linear model: a point landmark observed as its world offset from the robot."""
 

@@ -96,6 +96,12 @@ class Decision:
 #: frame) is not computed and its distance counts as infinite.
 PREGATE = (1.0, 0.35)
 
+#: Candidates past the pre-gate from which their gating distances are computed in one
+#: vectorised call (:meth:`EKFSLAM.gate_distances`) instead of pair by pair: below it the
+#: fixed cost of the batch is more than the pairs' (measured on the office, where an
+#: observation has 2-3 candidates; the mine's rock walls give ~200).
+BATCH_GATE_MIN = 8
+
 
 def _predict_all(filt: EKFSLAM, model: MeasurementModel, ids: list[int]) -> np.ndarray:
     """Predicted measurements ``(C, 2)`` of landmarks of one kind, vectorised."""
@@ -123,8 +129,9 @@ def _individual(
     innovations_needed: bool = True,
 ) -> tuple[np.ndarray, dict[tuple[int, int], Innovation]]:
     """Squared distances ``(M, C)`` (inf across kinds) and the innovations of each pair
-    (only with ``innovations_needed``; without, the distances of 2-D line and point
-    observations come from :meth:`EKFSLAM.gate_distances`, vectorised over the pairs)."""
+    (only with ``innovations_needed``; without, the distances of a 2-D line or point
+    observation with at least ``BATCH_GATE_MIN`` candidates come from
+    :meth:`EKFSLAM.gate_distances`, vectorised over the pairs)."""
     cands = list(candidate_ids)
     d2 = np.full((len(observations), len(cands)), np.inf)
     innovations: dict[tuple[int, int], Innovation] = {}
@@ -143,7 +150,7 @@ def _individual(
             dz = np.abs(np.asarray(z, dtype=float) - zhat)
             dz[:, 1] = np.abs((dz[:, 1] + math.pi) % (2 * math.pi) - math.pi)
             near = cols[(dz[:, 0] < PREGATE[0]) & (dz[:, 1] < PREGATE[1])]
-            if not innovations_needed:
+            if not innovations_needed and near.size >= BATCH_GATE_MIN:
                 d2[i, near] = filt.gate_distances([cands[j] for j in near], z, R, model)
                 continue
         else:
