@@ -4,9 +4,9 @@ Scan matching and the horizontal scan's features depend on the frames only, neve
 filter's estimate: the ICP's initial guess is the wheel increment and its map is its own,
 RANSAC draws from a stream only the features use, in frame order, and the pillars are
 deterministic. So they can run ahead of the EKF in other processes (``slam.workers``):
-:func:`front_end` replays the serial loop's bookkeeping (which frames the filter steps
-at, ``step_every``; which steps use landmarks, ``update_every``; the wheel increments
-with their jump handling, compounded between steps; the deskew), the workers run it on
+:func:`front_end` follows the serial loop's schedule (:func:`pcslam.slam.schedule`:
+which frames the filter steps at, which steps use landmarks, the wheel increments
+compounded between steps) and its deskew, the workers run it on
 the frames the main process sends them, at most ``depth`` frames ahead of the filter, and
 the main process's loop takes their results in frame order. Same code, same inputs, same
 floating point: the run is bit-identical to the serial one.
@@ -53,45 +53,28 @@ def front_end(
     steps that use landmarks, ``obs`` as ``(z, R, tag)`` (tag 0: line, 1: point) and
     their ``extents``.
     """
-    from pcslam.ekf.models import compound
-    from pcslam.slam import wheel_increment
+    from pcslam.slam import schedule
 
-    cfg = slam.cfg
     matcher = slam.icp if icp else None
-    prev = None
-    acc_u = acc_q = None
-    n_steps = 0
-    span = 1
-    for k, frame in enumerate(frames):
+    for st in schedule(slam.cfg, frames):
         out: dict[str, Any] = {}
-        scan = frame.scan_h
-        if prev is None:
+        scan = st.frame.scan_h
+        if st.prev is None:
             if matcher is not None:
-                matcher.step(frame.scan_h)
+                matcher.step(scan)
+        elif not st.step:
+            continue
         else:
-            u, q, _, _ = wheel_increment(cfg, prev.odom.pose, frame.odom.pose)
-            u_frame = u
-            if acc_u is not None:
-                u, q = compound(acc_u, acc_q, u, q)
-            if k % cfg.step_every != 0:
-                span += 1
-                acc_u, acc_q = u, q
-                prev = frame
-                continue
-            acc_u = acc_q = None
-            scan = slam.deskewed(frame, u_frame, frame.stamp - prev.stamp)
+            scan = slam.deskewed(st.frame, st.u_frame, st.frame.stamp - st.prev.stamp)
             if matcher is not None:
                 events: list[dict[str, Any]] = []
-                u, q, weight = slam._scan_matching(scan, u, q, k, events, span)
+                u, q, weight = slam._scan_matching(scan, st.u, st.q, st.k, events, st.span)
                 out.update(u=u, q=q, scan_weight=weight, events=events)
-            span = 1
-            n_steps += 1
-        if features and n_steps % cfg.update_every == 0:
+        if features and st.landmarks:
             obs = slam.observe(scan)
             out["obs"] = [(z, R, 0 if m is slam.line_model else 1) for z, R, m in obs]
             out["extents"] = slam.last_extents
-        prev = frame
-        yield k, out
+        yield st.k, out
 
 
 def _worker(role: str, state: dict, icp_factory, inq, outq) -> None:

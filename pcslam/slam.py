@@ -13,7 +13,7 @@ import functools
 import json
 import logging
 import math
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -33,7 +33,7 @@ from pcslam.ekf import (
     nearest_neighbour,
 )
 from pcslam.ekf.filter import spd_inverse
-from pcslam.ekf.models import compound, motion, motion_jacobians, motion_noise
+from pcslam.ekf.models import compound, motion_noise
 from pcslam.features.deskew import deskew_scan
 from pcslam.features.pillars import PillarDetector
 from pcslam.features.planes import PlaneExtractor, wall_plane_to_line
@@ -75,6 +75,65 @@ def wheel_increment(
         note = f"odometry jump of {np.hypot(u[0], u[1]):.2f} m / {np.degrees(u[2]):.1f} deg ignored"
         return np.zeros(3), np.diag([0.5**2, 0.5**2, np.radians(20) ** 2]), note, True
     return u, q, None, False
+
+
+@dataclass
+class FrameStep:
+    """Where a frame sits in the filter's schedule (see :func:`schedule`).
+
+    ``u_frame`` is the frame's own wheel increment (it deskews the frame's scan); ``u``,
+    ``q`` the wheel motion since the last filter step, compounded with its covariance
+    (None for the first frame); ``note`` / ``jump`` as :func:`wheel_increment` gives them;
+    ``step`` whether the filter steps here, over ``span`` frames; ``landmarks`` whether
+    that step uses landmarks.
+    """
+
+    k: int
+    frame: Frame
+    prev: Frame | None
+    u_frame: np.ndarray | None
+    u: np.ndarray | None
+    q: np.ndarray | None
+    note: str | None
+    jump: bool
+    step: bool
+    span: int
+    landmarks: bool
+
+
+def schedule(cfg: SlamConfig, frames: Iterable[Frame]) -> Iterator[FrameStep]:
+    """The frames with their place in the filter's schedule: the filter steps at the
+    first frame and every ``step_every``-th, and uses landmarks at every
+    ``update_every``-th step; between steps the wheel increments are compounded. The one
+    schedule of :meth:`EkfSlam.run` and of its front-end workers."""
+    prev: Frame | None = None
+    acc_u = acc_q = None
+    n_steps = 0
+    span = 1  # frames the next step's input spans
+    for k, frame in enumerate(frames):
+        if prev is None:
+            yield FrameStep(k, frame, None, None, None, None, None, False, True, 1, True)
+            prev = frame
+            continue
+        if not frame.stamp > prev.stamp:
+            raise PcslamError(
+                f"frame {k}: time stamp {frame.stamp:.9f} s is not after the previous "
+                f"one ({prev.stamp:.9f} s): the dataset's scans are out of order."
+            )
+        u, q, note, jump = wheel_increment(cfg, prev.odom.pose, frame.odom.pose)
+        u_frame = u
+        if acc_u is not None:
+            u, q = compound(acc_u, acc_q, u, q)
+        step = k % cfg.step_every == 0
+        if step:
+            n_steps += 1
+            acc_u = acc_q = None
+        else:
+            acc_u, acc_q = u, q
+        landmarks = step and n_steps % cfg.update_every == 0
+        yield FrameStep(k, frame, prev, u_frame, u, q, note, jump, step, span, landmarks)
+        span = 1 if step else span + 1
+        prev = frame
 
 
 def mount_2d(base_T_sensor: np.ndarray, frame_id: str = "laser") -> np.ndarray:
@@ -606,13 +665,22 @@ class EkfSlam:
         n_planes = n_plane_updates = 0
         events: list[dict[str, Any]] = []
         inputs: list[FrameInputs] = []
-        prev: Frame | None = None
-        # Between filter steps (every ``step_every`` frames) the wheel increments are
-        # compounded, with their covariance, into one motion input for the next step.
-        acc_u = acc_q = None
-        n_steps = 0
-        span = 1  # frames since the last filter step
-        for k, frame in enumerate(frames):
+
+        def keep(frame: Frame, pose, cov, frame_inputs: FrameInputs, values: dict) -> None:
+            inputs.append(frame_inputs)
+            stamps.append(frame.stamp)
+            poses.append(pose)
+            covs.append(cov)
+            odo.append(np.asarray(frame.odom.pose, dtype=float))
+            truth.append(None if frame.truth is None else np.asarray(frame.truth.pose))
+            zs.append(frame.odom.z)
+            for key in rec:
+                rec[key].append(values[key])
+            if progress is not None and (frame_k := len(stamps) - 1) % 50 == 0:
+                progress(frame_k + 1, total or 0)
+
+        for st in schedule(cfg, frames):
+            k, frame = st.k, st.frame
             cached = None
             if replay is not None:
                 if k >= len(replay):
@@ -623,6 +691,7 @@ class EkfSlam:
                 cached = replay[k]
             scan_weight = np.zeros(3)
             scan = frame.scan_h
+            u = q = None
             ext = None  # this frame's front end from the workers
             if filt is None:
                 if front is not None:
@@ -642,37 +711,14 @@ class EkfSlam:
                     filt.add_landmark(mean, np.asarray(lm["covariance"]), lm["type"], int(lm["id"]))
                     times_seen[int(lm["id"])] = 0
             else:
-                if not frame.stamp > prev.stamp:
-                    raise PcslamError(
-                        f"frame {k}: time stamp {frame.stamp:.9f} s is not after the previous "
-                        f"one ({prev.stamp:.9f} s): the dataset's scans are out of order."
-                    )
-                u, q, note, jump = wheel_increment(cfg, prev.odom.pose, frame.odom.pose)
-                if note is not None:
-                    events.append({"step": k, "kind": "odometry", "message": note})
-                    if jump:
-                        log.warning("frame %d: %s", k, note)
-                # The frame's own increment deskews its scan; the filter step's input is
-                # the motion since the last step.
-                u_frame = u
-                if acc_u is not None:
-                    u, q = compound(acc_u, acc_q, u, q)
-                if k % cfg.step_every != 0:
-                    span += 1
+                if st.note is not None:
+                    events.append({"step": k, "kind": "odometry", "message": st.note})
+                    if st.jump:
+                        log.warning("frame %d: %s", k, st.note)
+                if not st.step:
                     # Not a filter step: the pose is the last estimate moved by the wheels
                     # (predicted, with its covariance), the filter is left as it is.
-                    acc_u, acc_q = u, q
-                    f_x, f_u = motion_jacobians(filt.pose, u)
-                    p_cov = f_x @ filt.pose_cov @ f_x.T + f_u @ q @ f_u.T
-                    inputs.append(FrameInputs(None, None, np.zeros(3), None, None))
-                    stamps.append(frame.stamp)
-                    poses.append(motion(filt.pose, u))
-                    covs.append(0.5 * (p_cov + p_cov.T))
-                    odo.append(np.asarray(frame.odom.pose, dtype=float))
-                    truth.append(None if frame.truth is None else np.asarray(frame.truth.pose))
-                    zs.append(frame.odom.z)
-                    if self.planes is not None:
-                        window.append(self.vertical_points(frame, poses[-1]))
+                    pose, cov = compound(filt.pose, filt.pose_cov, st.u, st.q)
                     idle = {key: 0 for key in rec} | {
                         "n_landmarks": filt.n_landmarks,
                         "nis": 0.0,
@@ -681,13 +727,17 @@ class EkfSlam:
                         "scan_weight": np.zeros(3),
                         "filter_step": False,
                     }
-                    for key, val in idle.items():
-                        rec[key].append(val)
-                    prev = frame
-                    if progress is not None and (k % 50 == 0):
-                        progress(k + 1, total or 0)
+                    keep(
+                        frame,
+                        pose,
+                        0.5 * (cov + cov.T),
+                        FrameInputs(None, None, np.zeros(3), None, None),
+                        idle,
+                    )
+                    if self.planes is not None:
+                        window.append(self.vertical_points(frame, pose))
                     continue
-                acc_u = acc_q = None
+                u, q = st.u, st.q
                 if cached is not None:
                     u, q, scan_weight = cached.u, cached.q, cached.scan_weight
                 elif front is not None:
@@ -696,19 +746,17 @@ class EkfSlam:
                         u, q, scan_weight = ext["u"], ext["q"], ext["scan_weight"]
                         events.extend(ext["events"])
                 else:
-                    scan = self.deskewed(frame, u_frame, frame.stamp - prev.stamp)
+                    scan = self.deskewed(frame, st.u_frame, frame.stamp - st.prev.stamp)
                     if self.icp is not None:
-                        u, q, scan_weight = self._scan_matching(scan, u, q, k, events, span)
-                span = 1
+                        u, q, scan_weight = self._scan_matching(scan, u, q, k, events, st.span)
                 filt.predict(u, q)
-                n_steps += 1
             n_obs = n_match = n_new = n_amb = 0
             nis = 0.0
             dof = 0
             corr = np.zeros(3)
             gain = 0.0
             obs = extents = None
-            if n_steps % cfg.update_every == 0:
+            if st.landmarks:
                 if cached is not None:
                     obs, self.last_extents = cached.obs, cached.extents
                 elif ext is not None:
@@ -788,38 +836,21 @@ class EkfSlam:
                                     n_plane_updates += 1
                 corr = filt.pose - before
                 corr[2] = wrap_angle(corr[2])
-            inputs.append(
-                FrameInputs(
-                    u=None if k == 0 else u,
-                    q=None if k == 0 else q,
-                    scan_weight=scan_weight,
-                    obs=obs,
-                    extents=extents,
-                )
-            )
-            stamps.append(frame.stamp)
-            poses.append(filt.pose.copy())
-            covs.append(filt.pose_cov.copy())
-            odo.append(np.asarray(frame.odom.pose, dtype=float))
-            truth.append(None if frame.truth is None else np.asarray(frame.truth.pose))
-            zs.append(frame.odom.z)
-            for key, val in (
-                ("n_landmarks", filt.n_landmarks),
-                ("n_observed", n_obs),
-                ("n_matched", n_match),
-                ("n_new", n_new),
-                ("n_ambiguous", n_amb),
-                ("nis", nis),
-                ("nis_dof", dof),
-                ("correction", corr),
-                ("gain_robot", gain),
-                ("scan_weight", scan_weight),
-                ("filter_step", True),
-            ):
-                rec[key].append(val)
-            prev = frame
-            if progress is not None and (k % 50 == 0):
-                progress(k + 1, total or 0)
+            values = {
+                "n_landmarks": filt.n_landmarks,
+                "n_observed": n_obs,
+                "n_matched": n_match,
+                "n_new": n_new,
+                "n_ambiguous": n_amb,
+                "nis": nis,
+                "nis_dof": dof,
+                "correction": corr,
+                "gain_robot": gain,
+                "scan_weight": scan_weight,
+                "filter_step": True,
+            }
+            step_inputs = FrameInputs(u=u, q=q, scan_weight=scan_weight, obs=obs, extents=extents)
+            keep(frame, filt.pose.copy(), filt.pose_cov.copy(), step_inputs, values)
         if filt is None:
             raise PcslamError("the dataset yielded no frames: nothing to run SLAM on.")
         if progress is not None:
