@@ -2,27 +2,66 @@
 
 Each run simulates the route with its own seed (slip noise, laser noise, dropouts) and runs
 the EKF-SLAM; the NEES of the pose, averaged over the runs at each step, is compared with
-the two-sided 95 % chi-square band for 3 degrees of freedom and that many runs.
+the two-sided 95 % chi-square band for 3 degrees of freedom and that many runs. The
+position (2 DoF) and heading (1 DoF) parts are printed against their own bands too: they
+tell which part of the covariance is off.
 
     python scripts/bench/consistency.py                       # 30 runs, office, nn and known
     python scripts/bench/consistency.py --runs 10 --duration 60 --association known
+    python scripts/bench/consistency.py --jobs 2              # two runs at a time
 """
 
 from __future__ import annotations
 
 import argparse
+import multiprocessing as mp
 import time
+from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
+#: The parts of the pose whose NEES is printed: name -> state indices.
+PARTS = {"pose": [0, 1, 2], "position": [0, 1], "heading": [2]}
+
+
+def one_run(sections: dict, seed: int) -> tuple[dict[str, np.ndarray], float]:
+    """Simulate and run SLAM for one seed: NEES per step of each of :data:`PARTS`, ATE."""
+    from pcslam.config import PcslamConfig, override
+    from pcslam.evaluation import ate, nees
+    from pcslam.geometry.se2 import wrap_angle
+    from pcslam.pipeline import slam_frames
+    from pcslam.simulate import simulate
+    from pcslam.worlds import get_world
+
+    base = override(PcslamConfig(), **sections)
+    world = get_world(base.world, base.world_seed)
+    cfg = override(base, top={"seed": seed}, world={"seed": base.world_seed})
+    sim = simulate(world, cfg)
+    res = slam_frames(cfg, sim.frames, sim.extrinsics, world=world)
+    truth, poses, covs = (np.asarray(a, dtype=float) for a in (res.truth, res.poses, res.covs))
+    out = {"pose": nees(truth, poses, covs)}
+    e = poses - truth
+    e[:, 2] = wrap_angle(e[:, 2])
+    for name, idx in PARTS.items():
+        if name != "pose":
+            ei = e[:, idx]
+            pi = covs[:, idx][:, :, idx]
+            out[name] = np.einsum("ki,ki->k", ei, np.linalg.solve(pi, ei[:, :, None])[:, :, 0])
+    return out, float(ate(truth, poses)["rmse"])
+
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        description=__doc__.splitlines()[0], formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--world", default="office")
     parser.add_argument("--runs", type=int, default=30)
     parser.add_argument("--duration", type=float, default=None, help="robot s (default: route)")
     parser.add_argument(
         "--association", nargs="+", default=["known", "nn"], choices=["known", "nn", "jcbb"]
+    )
+    parser.add_argument(
+        "--jobs", type=int, default=1, help="runs at a time, in worker processes (default 1)"
     )
     parser.add_argument(
         "--save", default=None, help="write the averaged NEES curves to this .npz file"
@@ -38,11 +77,7 @@ def main() -> None:
 
     import yaml
 
-    from pcslam.config import PcslamConfig, override
-    from pcslam.evaluation import ate, nees, nees_fraction_inside
-    from pcslam.pipeline import slam_frames
-    from pcslam.simulate import simulate
-    from pcslam.worlds import get_world
+    from pcslam.evaluation import chi2_band
 
     sections: dict[str, dict] = {"world": {"name": args.world}}
     if args.duration:
@@ -51,34 +86,37 @@ def main() -> None:
         key, value = item.split("=", 1)
         sec, field = key.split(".", 1)
         sections.setdefault(sec, {})[field] = yaml.safe_load(value)
-    base = override(PcslamConfig(), **sections)
-    world = get_world(base.world, base.world_seed)
-    print(f"world {world.name}, {args.runs} runs, overrides {args.set or 'none'}")
+    print(f"world {args.world}, {args.runs} runs, overrides {args.set or 'none'}")
     curves = {}
     for assoc in args.association:
-        cfg0 = override(base, slam={"association": assoc})
-        runs, ates = [], []
+        run_sections = {**sections, "slam": {**sections.get("slam", {}), "association": assoc}}
         t0 = time.perf_counter()
-        for seed in range(args.runs):
-            cfg = override(cfg0, top={"seed": seed}, world={"seed": base.world_seed})
-            sim = simulate(world, cfg)
-            res = slam_frames(cfg, sim.frames, sim.extrinsics, world=world)
-            runs.append(nees(res.truth, res.poses, res.covs))
-            ates.append(ate(res.truth, res.poses)["rmse"])
-        k = min(len(r) for r in runs)
-        arr = np.array([r[:k] for r in runs])
-        frac, (lo, hi) = nees_fraction_inside(arr, dof=3)
-        avg = arr.mean(axis=0)
-        curves[assoc] = avg
-        # The first seconds start on the true pose with a tiny covariance: their NEES is
-        # near zero by construction, so the share after 10 s is printed too.
-        late = avg[400:]
-        frac_late = float(np.mean((late >= lo) & (late <= hi))) if late.size else float("nan")
+        seeds = range(args.runs)
+        if args.jobs > 1:
+            with ProcessPoolExecutor(args.jobs, mp_context=mp.get_context("spawn")) as ex:
+                results = list(ex.map(one_run, [run_sections] * args.runs, seeds))
+        else:
+            results = [one_run(run_sections, seed) for seed in seeds]
+        k = min(len(r["pose"]) for r, _ in results)
+        ates = [a for _, a in results]
+        for name, idx in PARTS.items():
+            avg = np.mean([r[name][:k] for r, _ in results], axis=0)
+            lo, hi = chi2_band(len(idx), args.runs)
+            inside = (avg >= lo) & (avg <= hi)
+            # The first seconds start on the true pose with a tiny covariance: their NEES
+            # is near zero by construction, so the share after 10 s is printed too.
+            late = inside[400:]
+            line = (
+                f"{assoc:>6} {name:>8} ({len(idx)} DoF): inside 95% band [{lo:.2f}, {hi:.2f}] "
+                f"for {100 * inside.mean():.1f}% of {k} steps (after 10 s "
+                f"{100 * late.mean() if late.size else float('nan'):.1f}%); mean of avg NEES "
+                f"{avg.mean():.2f}, median {np.median(avg):.2f}; below band "
+                f"{100 * np.mean(avg < lo):.1f}%, above {100 * np.mean(avg > hi):.1f}%"
+            )
+            print(line)
+            curves[assoc if name == "pose" else f"{assoc}_{name}"] = avg
         print(
-            f"{assoc:>6}: inside 95% band [{lo:.2f}, {hi:.2f}] for {100 * frac:.1f}% of "
-            f"{k} steps; mean of avg NEES {avg.mean():.2f}, median {np.median(avg):.2f}; "
-            f"below band {100 * np.mean(avg < lo):.1f}%, above {100 * np.mean(avg > hi):.1f}%; "
-            f"ATE RMSE mean {np.mean(ates):.4f} m; after 10 s: {100 * frac_late:.1f}% inside; "
+            f"{assoc:>6}: ATE RMSE mean {np.mean(ates):.4f} m over {args.runs} runs; "
             f"{time.perf_counter() - t0:.0f} s"
         )
     if args.save:
