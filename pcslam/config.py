@@ -261,7 +261,11 @@ class SlamConfig(_Model):
         "(one each); the result is the same",
     )
     line_sigma_floor: tuple[float, float] = Field(
-        (0.005, 0.002), description="floor on line observation sigma (rho m, alpha rad)"
+        (0.0025, 0.001), description="floor on line observation sigma (rho m, alpha rad)"
+    )
+    point_sigma_floor: tuple[float, float] = Field(
+        (0.01, math.radians(0.2)),
+        description="floor on pillar observation sigma (range m, bearing rad)",
     )
 
 
@@ -314,11 +318,14 @@ class IcpConfig(_Model):
     )
     cov_tree_every: int = Field(5, ge=1, description="rebuild the map k-d tree every n scans")
     min_correspondences: int = Field(30, ge=3, description="fewer: increment not ok")
+    # 0.3 matched the error summed over 1 s of increments (consecutive errors cancel in
+    # part) but left the filter under-confident (office, 60 s, 10 runs: mean pose NEES 1.8
+    # of 3); 0.1 with the halved line floor centres it (3.0). See README, Consistency.
     cov_scale: float = Field(
-        0.3,
+        0.1,
         gt=0,
-        description="factor on the Hessian covariance given to the filter (errors summed "
-        "over 1 s: consecutive increments' errors cancel in part)",
+        description="factor on the Hessian covariance given to the filter (calibrated by "
+        "the filter's pose NEES: consecutive increments' errors cancel in part)",
     )
     step_cov_scale: float = Field(
         13.0, gt=0, description="factor for one increment's own error (office NEES 39 / 3)"

@@ -380,7 +380,7 @@ class EkfSlam:
             )
         floor = np.asarray(cfg.line_sigma_floor, dtype=float)
         self._line_floor = np.diag(floor**2)
-        self._point_floor = np.diag([0.01**2, np.radians(0.2) ** 2])
+        self._point_floor = np.diag(np.square(np.asarray(cfg.point_sigma_floor, dtype=float)))
         self._known: dict[tuple[str, int], int] = {}
         # How to build a fresh scan matcher like ``icp`` (a KISS-ICP object does not
         # pickle): what a front-end worker process (``slam.workers``) needs.
