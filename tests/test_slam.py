@@ -301,3 +301,38 @@ def test_parallel_front_end_worker_failure_is_a_clear_error(room_run):
     with pytest.raises(PcslamError, match="front-end worker"):
         slam_frames(override(cfg, slam={"workers": 2}), frames, run.extrinsics)
     assert not multiprocessing.active_children()
+
+
+def test_office_observations_are_calibrated_against_the_true_walls():
+    # What the filter is told about each observation (fit covariance + floor) against what
+    # it is: scans deskewed with the true motion, lines and pillars compared with the true
+    # walls and pillars seen from the true pose. A unit slip in the floor or the fit
+    # covariance moves the mean NEES by orders of magnitude; a calibrated one sits near
+    # its DoF (2), and the floor makes it conservative by a small factor (the same wall is
+    # seen again and again from nearly the same pose: its errors are not independent).
+    from pcslam.geometry.se2 import relative
+    from pcslam.pipeline import truth_features
+    from pcslam.slam import EkfSlam
+    from pcslam.worlds import get_world
+
+    cfg = override(
+        PcslamConfig(), world={"name": "office"}, simulate={"duration": 12.0, "vertical": False}
+    )
+    world = get_world(cfg.world, cfg.world_seed)
+    run = simulate(world, cfg)
+    slam = EkfSlam.from_config(cfg, run.extrinsics)
+    lines, points = truth_features(world)
+    nees = {"line": [], "point": []}
+    for prev, frame in zip(run.frames[:-1:4], run.frames[1::4], strict=True):
+        u = relative(prev.truth.pose, frame.truth.pose)
+        scan = slam.deskewed(frame, u, frame.stamp - prev.stamp)
+        for z, R, model in slam.observe(scan):
+            truths = lines if model is slam.line_model else points
+            res = [model.residual(z, model.linearize(frame.truth.pose, t)[0]) for t in truths]
+            r = min(res, key=lambda v: abs(v[0]) + 5.0 * abs(v[1]))
+            if abs(r[0]) + 5.0 * abs(r[1]) < 0.3:
+                nees[model.kind].append(float(r @ np.linalg.solve(R, r)))
+    assert len(nees["line"]) > 200 and len(nees["point"]) > 10
+    line, point = np.mean(nees["line"]), np.mean(nees["point"])
+    assert 0.25 < line < 2.0, f"line observations' mean NEES {line:.2f} (2 DoF)"
+    assert 0.1 < point < 2.0, f"pillar observations' mean NEES {point:.2f} (2 DoF)"
