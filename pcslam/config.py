@@ -261,7 +261,7 @@ class SlamConfig(_Model):
         "(one each); the result is the same",
     )
     line_sigma_floor: tuple[float, float] = Field(
-        (0.0025, 0.001), description="floor on line observation sigma (rho m, alpha rad)"
+        (0.005, 0.002), description="floor on line observation sigma (rho m, alpha rad)"
     )
     point_sigma_floor: tuple[float, float] = Field(
         (0.01, math.radians(0.2)),
@@ -318,14 +318,15 @@ class IcpConfig(_Model):
     )
     cov_tree_every: int = Field(5, ge=1, description="rebuild the map k-d tree every n scans")
     min_correspondences: int = Field(30, ge=3, description="fewer: increment not ok")
-    # 0.3 matched the error summed over 1 s of increments (consecutive errors cancel in
-    # part) but left the filter under-confident (office, 60 s, 10 runs: mean pose NEES 1.8
-    # of 3); 0.1 with the halved line floor centres it (3.0). See README, Consistency.
+    # 0.1 (with a halved line floor) centred the pose NEES over the office's first 60 s
+    # (mean 3.0 of 3) but not over its whole route (30 runs: mean 7.5, 44 % of steps in the
+    # band) and it lost the corridor to the wheels (60 s: 0.13-0.16 m vs 0.10 m): kept at
+    # the 1 s summed-error calibration. See README, Consistency.
     cov_scale: float = Field(
-        0.1,
+        0.3,
         gt=0,
-        description="factor on the Hessian covariance given to the filter (calibrated by "
-        "the filter's pose NEES: consecutive increments' errors cancel in part)",
+        description="factor on the Hessian covariance given to the filter (errors summed "
+        "over 1 s: consecutive increments' errors cancel in part)",
     )
     step_cov_scale: float = Field(
         13.0, gt=0, description="factor for one increment's own error (office NEES 39 / 3)"

@@ -142,10 +142,8 @@ class IcpOdometry:
     cov_scale : float — factor on the Hessian covariance for the filter. The increments'
         errors are mostly the registration's error against the local map, which the next
         increment takes back (consecutive errors are anti-correlated), so over a second
-        they add up to far less than independent per-step errors would. The factor was
-        first measured on the error summed over 40 scans (0.3,
-        ``scripts/bench/icp_tuning.py``); the default (0.1) is the one that centres the
-        filter's pose NEES (``scripts/bench/consistency.py``).
+        they add up to far less than independent per-step errors would: the factor is
+        measured on the error summed over 40 scans (``scripts/bench/icp_tuning.py``).
     step_cov_scale : float — factor for :attr:`IcpIncrement.step_cov`, the error of one
         increment alone (correlated residuals and map errors make the raw Hessian
         optimistic per step).
@@ -179,7 +177,7 @@ class IcpOdometry:
         cov_neighbours: int = 20,
         cov_tree_every: int = 5,
         min_correspondences: int = 30,
-        cov_scale: float = 0.1,
+        cov_scale: float = 0.3,
         step_cov_scale: float = 13.0,
         sigma_floor: float = 0.005,
         failed_sigma=(10.0, 3.0),
