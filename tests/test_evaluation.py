@@ -277,3 +277,20 @@ def test_cli_evaluate_writes_metrics_json(slam_run, tmp_path, capsys):
     assert not (bare / "metrics.json").exists()
     assert main(["evaluate", str(tmp_path / "nothing")]) == 1
     assert "no such run folder" in " ".join(capsys.readouterr().err.split())
+
+
+def test_nees_of_a_part_uses_the_marginal_covariance():
+    from pcslam.evaluation import nees
+
+    rng = np.random.default_rng(3)
+    truth = rng.normal(size=(5, 3))
+    est = truth + rng.normal(scale=0.1, size=(5, 3))
+    a = rng.normal(size=(5, 3, 3))
+    cov = a @ np.swapaxes(a, 1, 2) + 0.1 * np.eye(3)
+    e = est - truth
+    pos = nees(truth, est, cov, dims=[0, 1])
+    want = [e[i, :2] @ np.linalg.solve(cov[i, :2, :2], e[i, :2]) for i in range(5)]
+    assert np.allclose(pos, want)
+    assert np.allclose(nees(truth, est, cov, dims=[2]), e[:, 2] ** 2 / cov[:, 2, 2])
+    # All three dims is the default.
+    assert np.allclose(nees(truth, est, cov), nees(truth, est, cov, dims=[0, 1, 2]))

@@ -8,13 +8,16 @@ from scipy.stats import chi2
 from pcslam.geometry.se2 import wrap_angle
 
 
-def nees(truth: np.ndarray, estimate: np.ndarray, cov: np.ndarray) -> np.ndarray:
+def nees(truth: np.ndarray, estimate: np.ndarray, cov: np.ndarray, dims=None) -> np.ndarray:
     """NEES of planar poses: ``eᵀ P⁻¹ e`` per step, heading error wrapped.
 
     Parameters
     ----------
     truth, estimate : (k, 3) float
     cov : (k, 3, 3) float — the estimate's covariance.
+    dims : sequence of int, optional — the pose components to score (e.g. ``[0, 1]``
+        for the position, ``[2]`` for the heading, with their marginal covariance);
+        all three by default.
 
     Returns
     -------
@@ -22,6 +25,10 @@ def nees(truth: np.ndarray, estimate: np.ndarray, cov: np.ndarray) -> np.ndarray
     """
     e = np.asarray(estimate, dtype=float) - np.asarray(truth, dtype=float)
     e[:, 2] = wrap_angle(e[:, 2])
+    cov = np.asarray(cov, dtype=float)
+    if dims is not None:
+        idx = list(dims)
+        e, cov = e[:, idx], cov[:, idx][:, :, idx]
     sol = np.linalg.solve(cov, e[:, :, None])[:, :, 0]
     return np.einsum("ij,ij->i", e, sol)
 

@@ -28,7 +28,6 @@ def one_run(sections: dict, seed: int) -> tuple[dict[str, np.ndarray], float]:
     """Simulate and run SLAM for one seed: NEES per step of each of :data:`PARTS`, ATE."""
     from pcslam.config import PcslamConfig, override
     from pcslam.evaluation import ate, nees
-    from pcslam.geometry.se2 import wrap_angle
     from pcslam.pipeline import slam_frames
     from pcslam.simulate import simulate
     from pcslam.worlds import get_world
@@ -38,16 +37,8 @@ def one_run(sections: dict, seed: int) -> tuple[dict[str, np.ndarray], float]:
     cfg = override(base, top={"seed": seed}, world={"seed": base.world_seed})
     sim = simulate(world, cfg)
     res = slam_frames(cfg, sim.frames, sim.extrinsics, world=world)
-    truth, poses, covs = (np.asarray(a, dtype=float) for a in (res.truth, res.poses, res.covs))
-    out = {"pose": nees(truth, poses, covs)}
-    e = poses - truth
-    e[:, 2] = wrap_angle(e[:, 2])
-    for name, idx in PARTS.items():
-        if name != "pose":
-            ei = e[:, idx]
-            pi = covs[:, idx][:, :, idx]
-            out[name] = np.einsum("ki,ki->k", ei, np.linalg.solve(pi, ei[:, :, None])[:, :, 0])
-    return out, float(ate(truth, poses)["rmse"])
+    out = {name: nees(res.truth, res.poses, res.covs, dims) for name, dims in PARTS.items()}
+    return out, float(ate(res.truth, res.poses)["rmse"])
 
 
 def main() -> None:
