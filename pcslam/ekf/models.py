@@ -132,6 +132,15 @@ def sensor_pose(robot, mount) -> tuple[float, float, float, np.ndarray]:
     return xs, ys, ths, np.array([[1.0, 0.0, -oy], [0.0, 1.0, ox], [0.0, 0.0, 1.0]])
 
 
+def _sensors(robots, mount):
+    """:func:`_sensor` for ``(n, 3)`` robot poses: arrays ``xs, ys, ths, ox, oy``."""
+    robots = np.asarray(robots, dtype=float).reshape(-1, 3)
+    mx, my, mphi = mount
+    c, s = np.cos(robots[:, 2]), np.sin(robots[:, 2])
+    ox, oy = c * mx - s * my, s * mx + c * my
+    return robots[:, 0] + ox, robots[:, 1] + oy, robots[:, 2] + mphi, ox, oy
+
+
 def _sensor(robot, mount) -> tuple[float, float, float, float, float]:
     """Sensor pose and the mount offset ``(ox, oy)`` rotated into the world.
 
@@ -184,6 +193,19 @@ class MeasurementModel:
     def residual_many(self, z, z_hat) -> np.ndarray:
         """:meth:`residual` of one observation ``z`` against ``(C, m)`` predictions."""
         return np.array([self.residual(z, zh) for zh in np.asarray(z_hat, dtype=float)])
+
+    def linearize_pairs(self, robots, lms) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`linearize` for ``(n, 3)`` robot poses, each with its own landmark of
+        ``(n, m)``: ``(z_hat (n, m), H_r (n, m, 3), H_l (n, m, m))``."""
+        out = [self.linearize(r, lm) for r, lm in zip(robots, lms, strict=True)]
+        m = self.dim
+        if not out:
+            return np.zeros((0, m)), np.zeros((0, m, 3)), np.zeros((0, m, m))
+        return tuple(np.array(part) for part in zip(*out, strict=True))
+
+    def residual_pairs(self, z, z_hat) -> np.ndarray:
+        """:meth:`residual` row by row of ``(n, m)`` observations and predictions."""
+        return np.array([self.residual(a, b) for a, b in zip(z, z_hat, strict=True)])
 
     def h(self, robot, lm) -> np.ndarray:
         """Predicted observation ``z_hat``, shape ``(m,)``, of landmark ``lm`` from ``robot``."""
@@ -257,33 +279,17 @@ class LineModel(MeasurementModel):
         return np.array([rho, wrap_scalar(alpha)]), h_r, h_l
 
     def linearize_many(self, robot, lms):
-        xs, ys, ths, ox, oy = _sensor(robot, self.mount)
-        lms = np.asarray(lms, dtype=float).reshape(-1, 2)
-        c, s = np.cos(lms[:, 1]), np.sin(lms[:, 1])
-        rho = lms[:, 0] - (xs * c + ys * s)
-        alpha = lms[:, 1] - ths
-        sign = np.where(rho < 0.0, -1.0, 1.0)
-        alpha = np.where(rho < 0.0, alpha + math.pi, alpha)
-        rho = sign * rho
-        n = lms.shape[0]
-        h_r = np.zeros((n, 2, 3))
-        h_r[:, 0, 0], h_r[:, 0, 1] = -sign * c, -sign * s
-        h_r[:, 0, 2] = sign * (c * oy - s * ox)
-        h_r[:, 1, 2] = -1.0
-        h_l = np.zeros((n, 2, 2))
-        h_l[:, 0, 0], h_l[:, 0, 1] = sign, sign * (xs * s - ys * c)
-        h_l[:, 1, 1] = 1.0
-        return np.column_stack([rho, wrap_angle(alpha)]), h_r, h_l
+        return _line_terms(*_sensor(robot, self.mount), lms)
 
     def residual_many(self, z, z_hat):
-        z_hat = np.asarray(z_hat, dtype=float).reshape(-1, 2)
-        z0, z1 = float(z[0]), float(z[1])
-        d_alpha = wrap_angle(z1 - z_hat[:, 1])
-        same = np.abs(d_alpha) <= 0.5 * math.pi
-        flipped = wrap_angle(z1 + math.pi - z_hat[:, 1])
-        return np.column_stack(
-            [np.where(same, z0 - z_hat[:, 0], -z0 - z_hat[:, 0]), np.where(same, d_alpha, flipped)]
-        )
+        return _line_residuals(float(z[0]), float(z[1]), z_hat)
+
+    def linearize_pairs(self, robots, lms):
+        return _line_terms(*_sensors(robots, self.mount), lms)
+
+    def residual_pairs(self, z, z_hat):
+        z = np.asarray(z, dtype=float).reshape(-1, 2)
+        return _line_residuals(z[:, 0], z[:, 1], z_hat)
 
     def inverse_linearize(self, robot, z):
         xs, ys, ths, ox, oy = _sensor(robot, self.mount)
@@ -361,25 +367,19 @@ class PointModel(MeasurementModel):
         return z, h_r, h_l
 
     def linearize_many(self, robot, lms):
-        xs, ys, ths, ox, oy = _sensor(robot, self.mount)
-        lms = np.asarray(lms, dtype=float).reshape(-1, 2)
-        dx, dy = lms[:, 0] - xs, lms[:, 1] - ys
-        q = dx * dx + dy * dy
-        r = np.sqrt(q)
-        a, b, e, f = dx / r, dy / r, -dy / q, dx / q
-        h_l = np.stack([np.stack([a, b], -1), np.stack([e, f], -1)], axis=1)
-        h_r = np.stack(
-            [
-                np.stack([-a, -b, a * oy - b * ox], -1),
-                np.stack([-e, -f, e * oy - f * ox - 1.0], -1),
-            ],
-            axis=1,
-        )
-        return np.column_stack([r, wrap_angle(np.arctan2(dy, dx) - ths)]), h_r, h_l
+        return _point_terms(*_sensor(robot, self.mount), lms)
 
     def residual_many(self, z, z_hat):
         z_hat = np.asarray(z_hat, dtype=float).reshape(-1, 2)
         return np.column_stack([float(z[0]) - z_hat[:, 0], wrap_angle(float(z[1]) - z_hat[:, 1])])
+
+    def linearize_pairs(self, robots, lms):
+        return _point_terms(*_sensors(robots, self.mount), lms)
+
+    def residual_pairs(self, z, z_hat):
+        z = np.asarray(z, dtype=float).reshape(-1, 2)
+        z_hat = np.asarray(z_hat, dtype=float).reshape(-1, 2)
+        return np.column_stack([z[:, 0] - z_hat[:, 0], wrap_angle(z[:, 1] - z_hat[:, 1])])
 
     def inverse_linearize(self, robot, z):
         xs, ys, ths, ox, oy = _sensor(robot, self.mount)
@@ -392,3 +392,54 @@ class PointModel(MeasurementModel):
 
     def residual(self, a, b):
         return np.array([float(a[0]) - float(b[0]), wrap_scalar(float(a[1]) - float(b[1]))])
+
+
+def _line_terms(xs, ys, ths, ox, oy, lms):
+    """Line predictions and Jacobians for landmarks ``lms`` (n, 2) from sensor poses
+    (scalars: one pose for all; arrays of n: a pose each)."""
+    lms = np.asarray(lms, dtype=float).reshape(-1, 2)
+    c, s = np.cos(lms[:, 1]), np.sin(lms[:, 1])
+    rho = lms[:, 0] - (xs * c + ys * s)
+    alpha = lms[:, 1] - ths
+    sign = np.where(rho < 0.0, -1.0, 1.0)
+    alpha = np.where(rho < 0.0, alpha + math.pi, alpha)
+    rho = sign * rho
+    n = lms.shape[0]
+    h_r = np.zeros((n, 2, 3))
+    h_r[:, 0, 0], h_r[:, 0, 1] = -sign * c, -sign * s
+    h_r[:, 0, 2] = sign * (c * oy - s * ox)
+    h_r[:, 1, 2] = -1.0
+    h_l = np.zeros((n, 2, 2))
+    h_l[:, 0, 0], h_l[:, 0, 1] = sign, sign * (xs * s - ys * c)
+    h_l[:, 1, 1] = 1.0
+    return np.column_stack([rho, wrap_angle(alpha)]), h_r, h_l
+
+
+def _line_residuals(z0, z1, z_hat):
+    """Line residuals ``z - z_hat`` (flipped chart where the normals disagree)."""
+    z_hat = np.asarray(z_hat, dtype=float).reshape(-1, 2)
+    d_alpha = wrap_angle(z1 - z_hat[:, 1])
+    same = np.abs(d_alpha) <= 0.5 * math.pi
+    flipped = wrap_angle(z1 + math.pi - z_hat[:, 1])
+    return np.column_stack(
+        [np.where(same, z0 - z_hat[:, 0], -z0 - z_hat[:, 0]), np.where(same, d_alpha, flipped)]
+    )
+
+
+def _point_terms(xs, ys, ths, ox, oy, lms):
+    """Range-bearing predictions and Jacobians for points ``lms`` (n, 2) (see
+    :func:`_line_terms` for the sensor poses)."""
+    lms = np.asarray(lms, dtype=float).reshape(-1, 2)
+    dx, dy = lms[:, 0] - xs, lms[:, 1] - ys
+    q = dx * dx + dy * dy
+    r = np.sqrt(q)
+    a, b, e, f = dx / r, dy / r, -dy / q, dx / q
+    h_l = np.stack([np.stack([a, b], -1), np.stack([e, f], -1)], axis=1)
+    h_r = np.stack(
+        [
+            np.stack([-a, -b, a * oy - b * ox], -1),
+            np.stack([-e, -f, e * oy - f * ox - 1.0], -1),
+        ],
+        axis=1,
+    )
+    return np.column_stack([r, wrap_angle(np.arctan2(dy, dx) - ths)]), h_r, h_l
