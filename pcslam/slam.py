@@ -300,6 +300,9 @@ class SlamResult:
         its extent in the sensor frame (line end points, or a point twice) ``x0 y0 x1 y1``.
     inputs : list of FrameInputs or None — per-frame motion inputs and observations, in
         memory only (not saved), for :func:`relocalise`.
+    matches : (m, 3) int — every association the filter applied: frame index, index of
+        the observation in that frame's ``inputs[frame].obs``, landmark id (for
+        :func:`pcslam.ekf.smoother.smooth_run`).
     """
 
     stamps: np.ndarray
@@ -315,6 +318,7 @@ class SlamResult:
     planes: dict[str, Any] = field(default_factory=dict)
     summary: dict[str, Any] = field(default_factory=dict)
     inputs: list[FrameInputs] | None = field(default=None, repr=False)
+    matches: np.ndarray = field(default_factory=lambda: np.zeros((0, 3), dtype=int))
 
 
 class EkfSlam:
@@ -659,6 +663,7 @@ class EkfSlam:
         }
         times_seen: dict[int, int] = {}
         sightings: list[tuple[int, int, np.ndarray]] = []
+        matches: list[tuple[int, int, int]] = []
         window: list[np.ndarray] = []
         innovations: list[tuple[float, ...]] = []
         floor_ceiling: list[dict[str, Any]] = []
@@ -778,6 +783,8 @@ class EkfSlam:
                         z, R, model = obs[i]
                         if key in self._known:
                             res = filt.update(self._known[key], z, R, model)
+                            if res.applied:
+                                matches.append((k, i, self._known[key]))
                             n_match += 1
                             nis += res.nis
                             dof += model.dim
@@ -797,6 +804,7 @@ class EkfSlam:
                             res = filt.update(d.lm_id, z, R, model)
                             sightings.append((k, d.lm_id, self.last_extents[d.obs]))
                             if res.applied:
+                                matches.append((k, d.obs, d.lm_id))
                                 innovations.append((k, d.lm_id, *res.nu[:2], res.nis))
                                 n_match += 1
                                 nis += res.nis
@@ -908,6 +916,7 @@ class EkfSlam:
                 [[f, lm, *ext.ravel()] for f, lm, ext in sightings], dtype=float
             ).reshape(-1, 6),
             inputs=inputs,
+            matches=np.array(matches, dtype=int).reshape(-1, 3),
         )
 
 

@@ -24,14 +24,22 @@ def box_room_mesh(size=ROOM) -> trimesh.Trimesh:
     return room
 
 
-@pytest.fixture
-def box_room() -> World:
-    """10 x 6 x 3 m empty room, floor at z = 0, with a closed rectangular route."""
-    route = np.array([[3.0, -1.5], [3.0, 1.5], [-3.0, 1.5], [-3.0, -1.5]])
+#: The box room's closed rectangular route (from the start at (-3, -1.5)).
+ROOM_ROUTE = np.array([[3.0, -1.5], [3.0, 1.5], [-3.0, 1.5], [-3.0, -1.5]])
+
+
+def box_room_world(route=ROOM_ROUTE) -> World:
+    """10 x 6 x 3 m empty room, floor at z = 0, starting at (-3, -1.5) along ``route``."""
     return World(
         name="box_room",
         mesh=box_room_mesh(),
         start=np.array([-3.0, -1.5, 0.0]),
-        route=route,
+        route=np.asarray(route, dtype=float),
         source={"generator": "test_box_room"},
     )
+
+
+@pytest.fixture
+def box_room() -> World:
+    """The box room with its closed rectangular route."""
+    return box_room_world()

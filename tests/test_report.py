@@ -24,12 +24,7 @@ def short_run():
     """A few seconds of driving in the box room: a real SlamResult, cheaply."""
     import conftest
 
-    world = conftest.World(
-        name="box_room",
-        mesh=conftest.box_room_mesh(),
-        start=np.array([-3.0, -1.5, 0.0]),
-        route=np.array([[-1.5, -1.5], [-1.5, -0.5]]),
-    )
+    world = conftest.box_room_world(route=[[-1.5, -1.5], [-1.5, -0.5]])
     cfg = override(
         PcslamConfig(),
         simulate={"laps": 1},

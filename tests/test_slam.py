@@ -18,12 +18,7 @@ from pcslam.simulate import simulate
 def room_run():
     import conftest
 
-    world = conftest.World(
-        name="box_room",
-        mesh=conftest.box_room_mesh(),
-        start=np.array([-3.0, -1.5, 0.0]),
-        route=np.array([[3.0, -1.5], [3.0, 1.5], [-3.0, 1.5], [-3.0, -1.5]]),
-    )
+    world = conftest.box_room_world()
     cfg = override(PcslamConfig(), simulate={"laps": 2})
     return world, cfg, simulate(world, cfg)
 

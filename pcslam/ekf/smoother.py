@@ -1,0 +1,325 @@
+"""Batch smoothing of a SLAM run: every pose revised by every observation (GraphSLAM).
+
+The EKF is a filter: a pose is estimated from what was seen *up to* it and never revised,
+so the first stretch of a route keeps the errors of a young map, and a wall re-observed
+at the end of a loop corrects only the current pose. This pass solves the same problem
+over the whole run at once, with the filter's own inputs and decisions:
+
+- one variable per filter step (the robot pose) and per landmark (a line's ``(rho,
+  alpha)``, a point's ``(x, y)``), started from the online estimate;
+- a motion factor per step: the motion input the filter predicted with (wheels, or wheels
+  fused with scan matching) and its covariance;
+- an observation factor per association the filter applied: the observation, its noise
+  and the landmark's measurement model (:mod:`pcslam.ekf.models`), so the factors are
+  exactly the filter's;
+- Gauss-Newton on the sparse normal equations (the first pose held at the known start),
+  with a Cauchy weight on the observation factors: an association the rest of the run
+  contradicts loses its pull instead of bending the path.
+
+Frames that were not filter steps (``slam.step_every``) follow the correction of the
+steps around them. Ground truth is never used. numpy/scipy only.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from scipy import sparse
+from scipy.sparse.linalg import spsolve
+
+from pcslam.ekf.layout import EKFError
+from pcslam.geometry.se2 import compose, inverse, wrap_angle
+
+
+@dataclass
+class SmoothedRun:
+    """What the smoother produced.
+
+    Attributes
+    ----------
+    poses : (k, 3) float — every frame's smoothed pose.
+    landmarks : dict id -> (2,) float — smoothed landmark parameters.
+    iterations : int — Gauss-Newton iterations run.
+    cost : (2,) float — total weighted squared error before and after.
+    downweighted : int — observation factors left with less than half their weight.
+    """
+
+    poses: np.ndarray
+    landmarks: dict[int, np.ndarray]
+    iterations: int
+    cost: tuple[float, float]
+    downweighted: int
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "iterations": self.iterations,
+            "cost_before": round(self.cost[0], 3),
+            "cost_after": round(self.cost[1], 3),
+            "downweighted_observations": self.downweighted,
+        }
+
+
+def _motion_errors(x: np.ndarray, ii, jj, z):
+    """Errors ``z^-1 (x_i^-1 x_j)`` of relative-pose factors and their Jacobians."""
+    xi, xj = x[ii], x[jj]
+    ci, si = np.cos(xi[:, 2]), np.sin(xi[:, 2])
+    cz, sz = np.cos(z[:, 2]), np.sin(z[:, 2])
+    dx, dy = xj[:, 0] - xi[:, 0], xj[:, 1] - xi[:, 1]
+    d = np.column_stack([ci * dx + si * dy, -si * dx + ci * dy])  # R_i^T (t_j - t_i)
+    u = d - z[:, :2]
+    e = np.column_stack(
+        [cz * u[:, 0] + sz * u[:, 1], -sz * u[:, 0] + cz * u[:, 1], xj[:, 2] - xi[:, 2] - z[:, 2]]
+    )
+    e[:, 2] = wrap_angle(e[:, 2])
+    m = len(ii)
+    # A = R_z^T R_i^T: de_xy/dt_j = A, de_xy/dt_i = -A, de_xy/dth_i = R_z^T (d_y, -d_x).
+    ja = np.zeros((m, 3, 3))
+    jb = np.zeros((m, 3, 3))
+    jb[:, 0, 0], jb[:, 0, 1] = cz * ci - sz * si, cz * si + sz * ci
+    jb[:, 1, 0], jb[:, 1, 1] = -sz * ci - cz * si, -sz * si + cz * ci
+    ja[:, :2, :2] = -jb[:, :2, :2]
+    ja[:, 0, 2] = cz * d[:, 1] - sz * d[:, 0]
+    ja[:, 1, 2] = -sz * d[:, 1] - cz * d[:, 0]
+    ja[:, 2, 2] = -1.0
+    jb[:, 2, 2] = 1.0
+    return e, ja, jb
+
+
+def _spd_inverse(cov: np.ndarray, floor: np.ndarray) -> np.ndarray:
+    c = 0.5 * (cov + np.swapaxes(cov, -1, -2)) + floor
+    return np.linalg.inv(c)
+
+
+def smooth(
+    poses: np.ndarray,
+    motions: Sequence[tuple[int, int, np.ndarray, np.ndarray]],
+    observations: Sequence[tuple[int, int, np.ndarray, np.ndarray, Any]],
+    landmarks: dict[int, np.ndarray],
+    *,
+    iterations: int = 20,
+    cauchy: float = 3.0,
+    tolerance: float = 1e-6,
+) -> SmoothedRun:
+    """Solve the run's factor graph.
+
+    Parameters
+    ----------
+    poses : (k, 3) float — the online estimate of every frame (the starting point; frame
+        0 is held fixed).
+    motions : ``(a, b, u, q)`` — the motion input ``u`` (3,) from frame ``a`` to frame
+        ``b`` and its covariance ``q`` (3, 3).
+    observations : ``(frame, landmark id, z, R, model)`` — an applied association: the
+        observation, its noise and the :class:`~pcslam.ekf.models.MeasurementModel`.
+    landmarks : id -> (2,) float — the online landmark estimates.
+    iterations, tolerance : Gauss-Newton limits (largest step component).
+    cauchy : scale, in standard deviations, of the observation factors' Cauchy weight.
+
+    Returns
+    -------
+    SmoothedRun
+    """
+    poses = np.asarray(poses, dtype=float)
+    # Variables: the frames that some factor touches, then the observed landmarks.
+    used = {0}
+    for a, b, _, _ in motions:
+        used.update((a, b))
+    for f, *_ in observations:
+        used.add(f)
+    var_frames = np.array(sorted(used), dtype=int)
+    slot = {int(f): i for i, f in enumerate(var_frames)}
+    lm_ids = sorted({lm for _, lm, *_ in observations})
+    lslot = {lm: i for i, lm in enumerate(lm_ids)}
+    n_p = len(var_frames)
+    x = poses[var_frames].copy()
+    lm = np.array([np.asarray(landmarks[i], float) for i in lm_ids]).reshape(-1, 2)
+    is_line = np.zeros(len(lm_ids), dtype=bool)
+    for _, i, _, _, model in observations:
+        is_line[lslot[i]] = model.kind == "line"
+
+    ma = np.array([slot[a] for a, _, _, _ in motions], dtype=int)
+    mb = np.array([slot[b] for _, b, _, _ in motions], dtype=int)
+    mz = np.array([u for _, _, u, _ in motions], dtype=float).reshape(-1, 3)
+    minfo = _spd_inverse(
+        np.array([q for *_, q in motions], dtype=float).reshape(-1, 3, 3),
+        np.diag([1e-8, 1e-8, 1e-10]),
+    )
+    of = np.array([slot[f] for f, *_ in observations], dtype=int)
+    ol = np.array([lslot[i] for _, i, *_ in observations], dtype=int)
+    oz = np.array([z for _, _, z, _, _ in observations], dtype=float).reshape(-1, 2)
+    oinfo = _spd_inverse(
+        np.array([r for _, _, _, r, _ in observations], dtype=float).reshape(-1, 2, 2),
+        1e-12 * np.eye(2),
+    )
+    by_model: dict[int, list[int]] = {}
+    models: dict[int, Any] = {}
+    for n, (*_, model) in enumerate(observations):
+        by_model.setdefault(id(model), []).append(n)
+        models[id(model)] = model
+    groups = [(np.array(ix, dtype=int), models[key]) for key, ix in by_model.items()]
+    n_var = 3 * n_p + 2 * len(lm_ids)
+
+    def linearise(x, lm):
+        """Error vectors, Jacobian blocks and information of every factor."""
+        rows, cols, vals = [], [], []
+        grad = np.zeros(n_var)
+        cost = 0.0
+        # Motion factors.
+        e, ja, jb = _motion_errors(x, ma, mb, mz)
+        cost += float(np.einsum("mi,mij,mj->", e, minfo, e))
+        idx = np.stack([3 * ma[:, None] + np.arange(3), 3 * mb[:, None] + np.arange(3)], 1)
+        blocks = np.stack([ja, jb], axis=1)
+        h = np.einsum("maki,mkl,mblj->mabij", blocks, minfo, blocks)
+        g = np.einsum("maki,mkl,ml->mai", blocks, minfo, e)
+        rows.append(np.broadcast_to(idx[:, :, None, :, None], h.shape).ravel())
+        cols.append(np.broadcast_to(idx[:, None, :, None, :], h.shape).ravel())
+        vals.append(h.ravel())
+        np.add.at(grad, idx.ravel(), g.ravel())
+        # Observation factors (2-D: lines and points), Cauchy-weighted, a model at a time.
+        weights = np.ones(len(observations))
+        for g, model in groups:
+            p, li = of[g], ol[g]
+            z_hat, h_r, h_l = model.linearize_pairs(x[p], lm[li])
+            r = model.residual_pairs(oz[g], z_hat)  # z - h(x)
+            info = oinfo[g]
+            chi2 = np.einsum("ni,nij,nj->n", r, info, r)
+            w = 1.0 / (1.0 + chi2 / cauchy**2)
+            weights[g] = w
+            cost += float(chi2.sum())
+            wi = info * w[:, None, None]
+            jr, jl = -h_r, -h_l  # d(z - h)/dx
+            pi = 3 * p[:, None] + np.arange(3)
+            lj = 3 * n_p + 2 * li[:, None] + np.arange(2)
+            for ia, ja_ in ((pi, jr), (lj, jl)):
+                for ib, jb_ in ((pi, jr), (lj, jl)):
+                    blk = np.einsum("nki,nkl,nlj->nij", ja_, wi, jb_)
+                    rows.append(np.broadcast_to(ia[:, :, None], blk.shape).ravel())
+                    cols.append(np.broadcast_to(ib[:, None, :], blk.shape).ravel())
+                    vals.append(blk.ravel())
+            np.add.at(grad, pi.ravel(), np.einsum("nki,nkl,nl->ni", jr, wi, r).ravel())
+            np.add.at(grad, lj.ravel(), np.einsum("nki,nkl,nl->ni", jl, wi, r).ravel())
+        hess = sparse.coo_matrix(
+            (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+            shape=(n_var, n_var),
+        ).tocsc()
+        return hess, grad, cost, weights
+
+    cost0 = None
+    n_it = 0
+    for n_it in range(1, iterations + 1):  # noqa: B007 (the count is reported)
+        hess, grad, cost, weights = linearise(x, lm)
+        if cost0 is None:
+            cost0 = cost
+        step = np.zeros(n_var)
+        step[3:] = _solve(hess[3:, 3:], -grad[3:], 3 * n_p - 3)  # frame 0: the known start
+        x = x + step[: 3 * n_p].reshape(n_p, 3)
+        x[:, 2] = wrap_angle(x[:, 2])
+        lm = lm + step[3 * n_p :].reshape(-1, 2)
+        lm[is_line, 1] = wrap_angle(lm[is_line, 1])
+        if np.max(np.abs(step)) < tolerance:
+            break
+    _, _, cost1, weights = linearise(x, lm)
+    out = _spread(poses, var_frames, poses[var_frames], x)
+    return SmoothedRun(
+        poses=out,
+        landmarks={lid: lm[i].copy() for i, lid in enumerate(lm_ids)},
+        iterations=n_it,
+        cost=(float(cost0 or 0.0), float(cost1)),
+        downweighted=int((weights < 0.5).sum()),
+    )
+
+
+def _solve(hess, rhs: np.ndarray, n_pose: int) -> np.ndarray:
+    """Solve the normal equations ``hess @ step = rhs`` of a run: poses first (a chain:
+    block-tridiagonal, so banded), landmarks after.
+
+    The landmarks are eliminated through the Schur complement of the banded pose block
+    (``A^-1 B`` by banded Cholesky), so the cost is linear in the poses; a general sparse
+    LU on the whole matrix took seconds per iteration on a 5,000-frame run (fill-in from
+    landmarks seen by thousands of poses).
+    """
+    from scipy.linalg import cho_factor, cho_solve, solveh_banded
+
+    hess = hess.tocsr()
+    a = hess[:n_pose, :n_pose].tocoo()
+    band = int(np.max(np.abs(a.row - a.col))) if a.nnz else 0
+    if band > 8:  # not a chain (should not happen): the general solver
+        return spsolve(hess.tocsc(), rhs)
+    ab = np.zeros((band + 1, n_pose))
+    low = a.row >= a.col
+    np.add.at(ab, (a.row[low] - a.col[low], a.col[low]), a.data[low])
+    b = hess[:n_pose, n_pose:].toarray()
+    c = hess[n_pose:, n_pose:].toarray()
+    rp, rl = rhs[:n_pose], rhs[n_pose:]
+    if b.shape[1] == 0:
+        return solveh_banded(ab, rp, lower=True)
+    y = solveh_banded(ab, np.column_stack([b, rp]), lower=True)
+    ainv_b, ainv_rp = y[:, :-1], y[:, -1]
+    schur = c - b.T @ ainv_b
+    dl = cho_solve(cho_factor(0.5 * (schur + schur.T)), rl - b.T @ ainv_rp)
+    dp = ainv_rp - ainv_b @ dl
+    return np.concatenate([dp, dl])
+
+
+def _spread(poses: np.ndarray, at: np.ndarray, before: np.ndarray, after: np.ndarray):
+    """Every frame moved by the correction of the solved frames ``at`` around it."""
+    if len(at) == len(poses):
+        out = np.asarray(after, float).copy()
+        out[:, 2] = wrap_angle(out[:, 2])
+        return out
+    corr = compose(after, inverse(before))  # after = corr (+) before, in the world frame
+    idx = np.arange(len(poses))
+    if len(at) == 1:
+        c = np.broadcast_to(corr[0], (len(poses), 3))
+    else:
+        seg = np.clip(np.searchsorted(at, idx, side="right") - 1, 0, len(at) - 2)
+        a, b = at[seg], at[seg + 1]
+        t = np.clip(np.where(b > a, (idx - a) / np.maximum(b - a, 1), 0.0), 0.0, 1.0)[:, None]
+        dc = corr[seg + 1] - corr[seg]
+        dc[:, 2] = wrap_angle(dc[:, 2])
+        c = corr[seg] + t * dc
+    out = compose(c, poses)
+    out[:, 2] = wrap_angle(out[:, 2])
+    return out
+
+
+def smooth_run(result, *, cauchy: float = 3.0, iterations: int = 20) -> SmoothedRun:
+    """Smooth a :class:`~pcslam.slam.SlamResult` with its own inputs and associations.
+
+    Needs ``result.inputs`` (kept in memory by a run) and ``result.matches``.
+
+    Raises
+    ------
+    EKFError — the result carries no inputs (a result read back from files).
+    """
+    if not result.inputs or len(result.inputs) != len(result.poses):
+        raise EKFError(
+            "smoothing needs the run's per-frame inputs, which only a run in memory has: "
+            "run SLAM and smooth in the same process."
+        )
+    motions = []
+    last = 0
+    for k, fi in enumerate(result.inputs):
+        if k == 0 or fi.u is None:
+            continue
+        motions.append((last, k, np.asarray(fi.u, float), np.asarray(fi.q, float)))
+        last = k
+    observations = []
+    for f, obs_i, lm_id in np.asarray(result.matches, dtype=int).reshape(-1, 3):
+        z, r, model = result.inputs[f].obs[obs_i]
+        observations.append((int(f), int(lm_id), np.asarray(z, float), np.asarray(r), model))
+    lms = {}
+    for lm in result.landmarks:
+        par = lm["params"]
+        lms[int(lm["id"])] = (
+            np.array([par["rho"], par["alpha"]])
+            if lm["type"] == "line"
+            else np.array([par["x"], par["y"]])
+        )
+    observations = [o for o in observations if o[1] in lms]
+    return smooth(result.poses, motions, observations, lms, cauchy=cauchy, iterations=iterations)
+
+
+__all__ = ["SmoothedRun", "smooth", "smooth_run"]
