@@ -342,13 +342,16 @@ class MappingConfig(_Model):
 
     voxel_size: float = Field(0.02, gt=0, description="cloud voxel-downsampling size, m")
     horizontal: bool = Field(True, description="add the horizontal scanner's points")
-    poses: Literal["online", "relocalised"] = Field(
+    poses: Literal["online", "relocalised", "smoothed"] = Field(
         "relocalised",
-        description="poses that place the scans: the filter's online estimate, or a second "
-        "pass against the final landmark map (the better by measurement, see README)",
+        description="poses that place the scans: the filter's online estimate, a second "
+        "pass against the final landmark map, or every pose re-solved with every "
+        "observation the filter associated (batch smoothing) (see README)",
     )
     score_both: bool = Field(
-        True, description="with ground truth, also build and score the other pose set's cloud"
+        True,
+        description="with ground truth, also build and score the online and relocalised "
+        "clouds beside the configured one",
     )
     grid_resolution: float = Field(0.05, gt=0, description="occupancy cell size, m")
     grid_margin: float = Field(1.0, ge=0, description="grid border around the hits, m")

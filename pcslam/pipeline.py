@@ -171,7 +171,7 @@ class MapProducts:
     ----------
     cloud : RegisteredCloud — the cloud placed by ``poses`` (voxel-downsampled).
     poses : (k, 3) float — the poses that placed it (``choice``).
-    choice : str — ``"online"`` or ``"relocalised"``.
+    choice : str — ``"online"``, ``"relocalised"`` or ``"smoothed"``.
     candidates : dict name -> (k, 3) float — every pose set that was computed.
     clouds : dict name -> RegisteredCloud — the cloud of each candidate that was built.
     occupancy : OccupancyGrid — from the horizontal scans placed by ``poses``.
@@ -196,10 +196,12 @@ def build_map(
     world=None,
     progress: Progress | None = None,
 ) -> MapProducts:
-    """The mapping step: relocalise (if configured), register the cloud(s), build the grid.
+    """The mapping step: relocalise or smooth (as configured), register the cloud(s), build
+    the grid.
 
-    With ground truth and a known world and ``mapping.score_both``, both pose sets are
-    registered so the evaluation can score both; the configured one is the product.
+    With ground truth and a known world and ``mapping.score_both``, the online and the
+    relocalised pose sets (and the configured one) are registered so the evaluation can
+    score them; the configured one is the product.
     The dataset is read once here (up to five passes use its frames: relocalisation,
     the clouds, the observed surface, the grid), so its frames are held in memory
     (~60 MB for the office route).
@@ -216,6 +218,11 @@ def build_map(
     if have_truth and mcfg.score_both:
         wanted |= {"online", "relocalised"}
     candidates = {"online": slam.poses}
+    if "smoothed" in wanted:
+        from pcslam.ekf.smoother import smooth_run
+
+        with _ticked(progress, "smooth"):
+            candidates["smoothed"] = smooth_run(slam).poses
     if "relocalised" in wanted:
         cb = None if progress is None else (lambda d, t: progress("relocalise", d, t))
         candidates["relocalised"] = relocalise(
@@ -315,8 +322,10 @@ def evaluate_products(
             seconds=round(float(info.get("seconds", 0.0)), 2),
             edge_manifold=info.get("edge_manifold"),
         )
-    if maps is not None and "relocalised" in maps.candidates and slam.truth is not None:
-        metrics["relocalised_ate"] = ate(slam.truth, maps.candidates["relocalised"])
+    if maps is not None and slam.truth is not None:
+        for name in ("relocalised", "smoothed"):
+            if name in maps.candidates:
+                metrics[f"{name}_ate"] = ate(slam.truth, maps.candidates[name])
     return metrics
 
 
@@ -361,10 +370,6 @@ def export_products(
             free_thresh=cfg.mapping.free_thresh,
         )
         files["map_pgm"], files["map_yaml"] = pgm, yml
-        if maps.choice == "relocalised":
-            files["trajectory_relocalised"] = write_tum(
-                out / "trajectory_relocalised.tum", slam.stamps, maps.poses, slam.z
-            )
     if mesh is not None:
         for ext in ("ply", "obj", "glb", "stl"):
             files[f"mesh_{ext}"] = write_mesh(out / f"mesh.{ext}", mesh.vertices, mesh.triangles)
@@ -475,6 +480,10 @@ def run(
 
     with clock("map", report=False):
         maps = build_map(cfg, ds, slam, world=world, progress=progress)
+    if maps.choice != "online":  # the poses that placed the map, scored beside the online
+        result.files[f"trajectory_{maps.choice}"] = write_tum(
+            out / f"trajectory_{maps.choice}.tum", slam.stamps, maps.poses, slam.z
+        )
     mesh = None
     if len(maps.cloud) and ds.info.has_vertical:
         with clock("mesh", report=False):

@@ -147,7 +147,8 @@ def evaluate_run(
         ``nees`` (single run, 3 dof: ``mean``, ``inside_pct`` of the 95 % chi-square
         band) and ``nis`` (landmark updates, 2 dof);
         ``dead_reckoning``: the same trajectory figures for the wheel odometry, when the
-        log has it.
+        log has it; ``relocalised`` / ``smoothed``: the same for the mapping step's
+        ``trajectory_relocalised.tum`` / ``trajectory_smoothed.tum``, when there is one.
 
     Raises
     ------
@@ -222,4 +223,11 @@ def evaluate_run(
     if "odometry" in log:
         odom = np.asarray(log["odometry"], dtype=float)[idx_est]
         result["dead_reckoning"] = _trajectory_metrics(ref, odom)
+    for name in ("relocalised", "smoothed"):
+        # The mapping step's pose set, when it wrote one (same stamps as the run's).
+        other = out_dir / f"trajectory_{name}.tum"
+        if other.is_file():
+            o_stamps, o_poses = read_tum(other)
+            if len(o_stamps) == len(stamps):
+                result[name] = _trajectory_metrics(ref, o_poses[idx_est])
     return json_ready(result)
