@@ -11,7 +11,16 @@ slam:
   alpha_trans_rot: 0.02   # rad per m: ~1 deg/m heading drift
   line_sigma_floor: [0.03, 0.015]  # cluttered real walls: no line better than 3 cm / 0.9 deg
 icp:
-  # Cluttered real walls: accept rougher local line fits, and fewer of them, before a
-  # scan match counts as failed (with the defaults ~60 % of FR079's matches fail).
+  # KISS-ICP's own point-to-point registration: on FR079 the point-to-line Gauss-Newton
+  # (the default, made for the simulator's clean walls) gave ATE 0.57 m against 0.23 m
+  # (seed 0), and occupancy agreement 48 % against 75 %.
+  registration: point_to_point
+  # Cluttered real walls: accept rougher local line fits (for the covariance), and few of
+  # them, before a scan match counts as failed. With 15 a doorway at the end of the log
+  # failed a dozen matches in a row and the heading drifted 8 deg (ATE 0.23 -> 0.16 m).
   line_max_flatness: 0.3
-  min_correspondences: 15
+  min_correspondences: 8
+mapping:
+  # The whole run re-solved with every association the filter made (pcslam.ekf.smoother):
+  # RPE over 1 m 2.7 -> 1.7 cm, over 10 m 11.6 -> 8.8 cm on FR079 (seed 0).
+  poses: smoothed

@@ -300,6 +300,7 @@ def run_fr079(n_scans: int | None):
     """SLAM with the CARMEN preset on FR079's first ``n_scans`` (all: None), odometry
     corrupted by the default drift (2 % of distance, 1 deg/m, slip); RPE/ATE figures."""
     from pcslam.config import load_config, override
+    from pcslam.ekf.smoother import smooth_run
     from pcslam.evaluation.trajectory import ate, rpe
     from pcslam.pipeline import slam_frames
 
@@ -313,18 +314,19 @@ def run_fr079(n_scans: int | None):
     res = slam_frames(cfg, itertools.islice(ds.frames(), n), ds.info.extrinsics, total=n)
     assert res.poses.shape == (n, 3)
     figs = {}
-    for name, poses in (("slam", res.poses), ("odometry", res.odometry)):
+    smoothed = smooth_run(res).poses
+    for name, poses in (("slam", res.poses), ("smoothed", smoothed), ("odometry", res.odometry)):
         for delta in (1.0, 10.0):
             figs[name, delta] = rpe(reference, poses, delta=delta)
         figs[name, "ate"] = ate(reference, poses, align=True)["rmse"]
     return ds, res, figs
 
 
-#: An estimate that matched the true path exactly would still score about this RPE over
-#: 1 m against FR079's reference: GMapping's poses jitter by ~1.2 cm per scan (robust
-#: sigma of the sideways steps a differential drive cannot make, 16 mm per step / sqrt 2),
-#: which alone gives 2.2 cm RPE over 1 m. The corrupted odometry is built from those very
-#: poses, so it shares the jitter and scores 2.3 cm: 1 m is at the reference's floor.
+#: The scale of FR079's reference noise over 1 m: GMapping's poses jitter by ~1.2 cm per
+#: scan (robust sigma of the sideways steps a differential drive cannot make), which was
+#: estimated to give ~2.2 cm RPE over 1 m. The corrupted odometry is built from those very
+#: poses, so it shares the jitter and scores 2.3 cm. (The smoothed run scores 1.7-1.8 cm,
+#: so the estimate is an upper bound: the online filter's 2.6-2.7 cm is not all floor.)
 REFERENCE_FLOOR_1M = 0.022
 
 
@@ -351,6 +353,12 @@ def check_fr079(figs) -> None:
     # Over 1 m the translation stays within 1.5x the floor the reference itself sets.
     assert figs["slam", 1.0]["rmse"] < 1.5 * REFERENCE_FLOOR_1M
     assert figs["slam", "ate"] < 0.1 * figs["odometry", "ate"]
+    # The smoothed run (every pose revised by every association: the preset's map poses)
+    # beats the corrupted odometry over both windows, in translation and heading.
+    for delta in (1.0, 10.0):
+        sm, odo = figs["smoothed", delta], figs["odometry", delta]
+        assert sm["rmse"] < odo["rmse"], (delta, sm, odo)
+        assert sm["rot_rmse_deg"] < odo["rot_rmse_deg"], (delta, sm, odo)
 
 
 def test_fr079_slam_beats_corrupted_odometry_first_scans(fr079_first):
@@ -364,9 +372,10 @@ def test_fr079_slam_beats_corrupted_odometry_whole_log(fr079_whole):
 
 @pytest.mark.slow
 @pytest.mark.xfail(
-    reason="over 1 m the translation RPE is at the reference's own noise floor "
-    "(REFERENCE_FLOOR_1M), which the corrupted odometry shares with the reference",
+    reason="the online filter's 1 m translation RPE sits at the reference's own noise "
+    "floor (REFERENCE_FLOOR_1M), which the corrupted odometry shares; the smoothed run "
+    "beats it (check_fr079)",
     strict=False,
 )
-def test_fr079_rpe_1m_translation_below_corrupted_odometry(fr079_whole):
+def test_fr079_online_rpe_1m_translation_below_corrupted_odometry(fr079_whole):
     assert fr079_whole["slam", 1.0]["rmse"] < fr079_whole["odometry", 1.0]["rmse"]

@@ -4,11 +4,12 @@ Opens the log (default: the Freiburg 079 log of the shared data folder), corrupt
 odometry with the seeded drift of ``dataset.corrupt_*`` (default 2 % of distance, 1 deg/m,
 wheel slip), runs SLAM once per odometry mode and prints a markdown table: frames, wall
 seconds and scans per second of the SLAM loop, RPE over 1 m and 10 m windows (translation
-RMSE and heading RMSE) and ATE after an SE(2) alignment, all against the log's FLASER poses
-(GMapping's corrected path: a reference, not ground truth), with the corrupted odometry
-itself as the first row. When ``pcslam.mapping.occupancy`` and
-``pcslam.evaluation.maps`` exist, the agreement of the occupancy grids built from the
-estimated and from the reference poses is added (5 cm cells, one-cell tolerance).
+RMSE and heading RMSE) and ATE after an SE(2) alignment, each also for the run smoothed
+afterwards (``pcslam.ekf.smoother``; its seconds include the SLAM's), all against the
+log's FLASER poses (GMapping's corrected path: a reference, not ground truth), with the
+corrupted odometry itself as the first row. With ``--occupancy``, the agreement of the
+occupancy grids built from the estimated and from the reference poses is added (5 cm
+cells, one-cell tolerance).
 
     python scripts/bench/carmen.py [--log PATH] [--config configs/carmen.yaml]
                                    [--modes wheels fused icp] [--scans N] [--seed 0]
@@ -86,6 +87,7 @@ def row(name: str, n: int, seconds: float | None, fig: dict, agree: float | None
 def main() -> None:
     from pcslam.config import load_config, override
     from pcslam.datasets import open_dataset
+    from pcslam.ekf.smoother import smooth_run
     from pcslam.pipeline import slam_frames
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -128,6 +130,18 @@ def main() -> None:
         )
         fig = figures(reference, res.poses)
         print(row(f"pcslam ({mode})", len(res.poses), seconds, fig, agree), flush=True)
+        # The batch smoother over the same run (its inputs and associations): the poses
+        # the mapping step places the scans with under mapping.poses: smoothed.
+        t0 = time.perf_counter()
+        smoothed = smooth_run(res).poses
+        s_seconds = seconds + time.perf_counter() - t0
+        agree = (
+            occupancy_agreement(frames, ds.info.extrinsics, smoothed, reference, mcfg)
+            if args.occupancy
+            else None
+        )
+        fig = figures(reference, smoothed)
+        print(row(f"pcslam ({mode}) smoothed", len(smoothed), s_seconds, fig, agree), flush=True)
 
 
 if __name__ == "__main__":
