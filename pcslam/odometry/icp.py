@@ -35,6 +35,11 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from pcslam.features.deskew import deskew_scan
+from pcslam.geometry.registration import (
+    align_point_to_line,
+    point_to_line_terms,
+    residual_covariance,
+)
 from pcslam.geometry.se2 import compose, relative
 from pcslam.types import Scan
 
@@ -407,53 +412,20 @@ class IcpOdometry:
         self._tree_age += 1
 
     def _lines(self, source: np.ndarray, pose: np.ndarray, gate: float, k: int):
-        """Point-to-line correspondences of ``source`` placed at ``pose``.
-
-        Each registered point is matched to a line fitted to its nearest map points (the
-        minor axis of their scatter is the normal); neighbourhoods that are not line-like
-        (a corner, a clutter of points: minor over major scatter above
-        ``line_max_flatness``) give no correspondence.
-
-        Returns
-        -------
-        jac : (m, 3) float — d residual / d body-frame pose perturbation ``(x, y, theta)``.
-        resid : (m,) float, m — signed point-to-line distances (all within ``gate``).
-        """
-        map_xy = self._map_xy
-        k = min(k, map_xy.shape[0])
-        if k < 3:
-            return np.zeros((0, 3)), np.zeros(0)
-        c, s = math.cos(pose[2]), math.sin(pose[2])
-        rot = np.array([[c, -s], [s, c]])
-        world = source @ rot.T + pose[:2]
-        # Line neighbours may lie beyond a tight correspondence gate (map points are a
-        # map voxel apart); the nearest one must be within it.
-        radius = max(gate, 3.0 * self.voxel_size)
-        dist, idx = self._tree.query(world, k=k, distance_upper_bound=radius)
-        keep = np.isfinite(dist[:, -1]) & (dist[:, 0] < gate)
-        if keep.sum() < 3:
-            return np.zeros((0, 3)), np.zeros(0)
-        nb = map_xy[idx[keep]]  # (m, k, 2)
-        centre = nb.mean(axis=1)
-        d = nb - centre[:, None, :]
-        sxx = np.einsum("mk,mk->m", d[..., 0], d[..., 0])
-        syy = np.einsum("mk,mk->m", d[..., 1], d[..., 1])
-        sxy = np.einsum("mk,mk->m", d[..., 0], d[..., 1])
-        # Eigenvalues of the 2x2 scatter, and the normal = its minor axis (closed form).
-        half_tr = 0.5 * (sxx + syy)
-        root = np.sqrt(np.maximum(0.25 * (sxx - syy) ** 2 + sxy**2, 0.0))
-        flat = (half_tr - root) <= self.line_max_flatness * (half_tr + root)
-        phi = 0.5 * np.arctan2(2.0 * sxy, sxx - syy) + 0.5 * np.pi
-        normal = np.column_stack([np.cos(phi), np.sin(phi)])
-        resid = np.einsum("md,md->m", world[keep] - centre, normal)
-        ok = flat & (np.abs(resid) < gate)
-        resid = resid[ok]
-        n_body = normal[ok] @ rot  # R^T n, row-wise
-        p = source[keep][ok]
-        jac = np.column_stack(
-            [n_body[:, 0], n_body[:, 1], n_body[:, 1] * p[:, 0] - n_body[:, 0] * p[:, 1]]
+        """Point-to-line terms of ``source`` at ``pose`` against the local map (see
+        :func:`pcslam.geometry.registration.point_to_line_terms`). Line neighbours may
+        lie beyond a tight correspondence gate (map points are a map voxel apart); the
+        nearest one must be within it."""
+        return point_to_line_terms(
+            source,
+            pose,
+            self._map_xy,
+            self._tree,
+            gate=gate,
+            k=k,
+            radius=max(gate, 3.0 * self.voxel_size),
+            max_flatness=self.line_max_flatness,
         )
-        return jac, resid
 
     def _align_lines(
         self, source: np.ndarray, start: np.ndarray, gate: float, kernel: float
@@ -465,30 +437,27 @@ class IcpOdometry:
         corridor_loop); point-to-line residuals carry no information along the walls, so
         the solution stays at the guess there and the covariance says so. A weak prior on
         the change from ``start`` (``line_prior_sigma``, far below any real constraint)
-        keeps the steps bounded in such directions. Residuals are weighted by a
-        Geman-McClure kernel of scale ``kernel`` (as KISS-ICP's).
+        keeps the steps bounded in such directions.
 
         Returns
         -------
         (3,) float — the registered pose in the odometry frame.
         """
-        pose = np.asarray(start, dtype=float).copy()
-        var0 = max(self.sigma_floor, 0.01) ** 2
-        for _ in range(self.line_iterations):
-            jac, resid = self._lines(source, pose, gate, self.normal_neighbours)
-            if resid.size < 3:
-                break
-            w = (kernel * kernel / (kernel * kernel + resid * resid)) ** 2
-            jw = jac * w[:, None]
-            # The prior is on the total change from the start, in residual-variance units.
-            off = relative(start, pose)
-            hess = jw.T @ jac + var0 * np.diag(self._line_prior)
-            grad = jw.T @ resid + var0 * self._line_prior * off
-            step = -np.linalg.solve(hess, grad)
-            pose = compose(pose, step)
-            if np.all(np.abs(step) < self.convergence):
-                break
-        return pose
+        return align_point_to_line(
+            source,
+            start,
+            self._map_xy,
+            self._tree,
+            gate=gate,
+            kernel=kernel,
+            iterations=self.line_iterations,
+            k=self.normal_neighbours,
+            radius=max(gate, 3.0 * self.voxel_size),
+            max_flatness=self.line_max_flatness,
+            prior_information=self._line_prior,
+            prior_variance=max(self.sigma_floor, 0.01) ** 2,
+            convergence=self.convergence,
+        )
 
     def _covariance(self, source: np.ndarray, pose: np.ndarray, gate: float):
         """Body-frame covariance of ``pose`` from point-to-line residuals at the solution.
@@ -507,16 +476,11 @@ class IcpOdometry:
         # normals scatter by several degrees, and along a corridor that scatter alone
         # would claim information along the walls that no wall gives.
         jac, resid = self._lines(source, pose, gate, self.cov_neighbours)
-        m = int(resid.size)
-        if m < 3:
-            return self.failed_cov.copy(), m, float("nan")
-        hess = jac.T @ jac
-        rms = float(np.sqrt(np.mean(resid**2)))
-        var = max(float(resid @ resid) / max(m - 3, 1), self.sigma_floor**2)
-        w, v = np.linalg.eigh(hess)
-        w = np.maximum(w, max(float(w[-1]), 1e-12) * 1e-12)
+        cov, rms = residual_covariance(jac, resid, self.sigma_floor)
+        if cov is None:
+            return self.failed_cov.copy(), int(resid.size), rms
         # Unscaled: the scales (and the cap at a failed match's) are applied by step().
-        return var * (v / w) @ v.T, m, rms
+        return cov, int(resid.size), rms
 
 
 def _se2_scale(delta, f: float) -> np.ndarray:

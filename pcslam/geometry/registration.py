@@ -1,0 +1,154 @@
+"""Planar point-to-line registration: Gauss-Newton on distances to locally fitted lines.
+
+The one implementation behind the scan-matching odometry (a scan against KISS-ICP's
+local map, :mod:`pcslam.odometry.icp`) and the loop closures of the pose graph (a
+submap against another, :mod:`pcslam.mapping.posegraph`). numpy/scipy only.
+
+Each source point, placed by the current pose, is matched to a line fitted to its
+nearest target points (the minor axis of their scatter is the normal). Neighbourhoods
+that are not line-like (a corner, clutter: minor over major scatter above
+``max_flatness``) give no correspondence. Residuals carry no information along a wall,
+so along a featureless corridor the solution stays where it started and the Hessian's
+inverse says so.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from pcslam.geometry.se2 import compose, relative
+
+
+def point_to_line_terms(
+    source: np.ndarray,
+    pose: np.ndarray,
+    target: np.ndarray,
+    tree: cKDTree,
+    *,
+    gate: float,
+    k: int,
+    radius: float,
+    max_flatness: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Point-to-line correspondences of ``source`` placed at ``pose``.
+
+    Parameters
+    ----------
+    source : (n, 2) float, m — points in the moving frame.
+    pose : (3,) float — the moving frame in the target's frame.
+    target : (m, 2) float, m — the points lines are fitted to; ``tree`` is their k-d tree.
+    gate : float, m — the nearest target point and the residual must be within it.
+    k : int — target points per line fit.
+    radius : float, m — all ``k`` neighbours within it (they may lie beyond ``gate``).
+    max_flatness : float — minor over major scatter of a line-like neighbourhood.
+
+    Returns
+    -------
+    jac : (c, 3) float — d residual / d body-frame pose perturbation ``(x, y, theta)``.
+    resid : (c,) float, m — signed point-to-line distances (all within ``gate``).
+    """
+    k = min(k, target.shape[0])
+    if k < 3:
+        return np.zeros((0, 3)), np.zeros(0)
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    rot = np.array([[c, -s], [s, c]])
+    world = source @ rot.T + pose[:2]
+    dist, idx = tree.query(world, k=k, distance_upper_bound=radius)
+    keep = np.isfinite(dist[:, -1]) & (dist[:, 0] < gate)
+    if keep.sum() < 3:
+        return np.zeros((0, 3)), np.zeros(0)
+    nb = target[idx[keep]]  # (c, k, 2)
+    centre = nb.mean(axis=1)
+    d = nb - centre[:, None, :]
+    sxx = np.einsum("mk,mk->m", d[..., 0], d[..., 0])
+    syy = np.einsum("mk,mk->m", d[..., 1], d[..., 1])
+    sxy = np.einsum("mk,mk->m", d[..., 0], d[..., 1])
+    # Eigenvalues of the 2x2 scatter, and the normal = its minor axis (closed form).
+    half_tr = 0.5 * (sxx + syy)
+    root = np.sqrt(np.maximum(0.25 * (sxx - syy) ** 2 + sxy**2, 0.0))
+    flat = (half_tr - root) <= max_flatness * (half_tr + root)
+    phi = 0.5 * np.arctan2(2.0 * sxy, sxx - syy) + 0.5 * np.pi
+    normal = np.column_stack([np.cos(phi), np.sin(phi)])
+    resid = np.einsum("md,md->m", world[keep] - centre, normal)
+    ok = flat & (np.abs(resid) < gate)
+    resid = resid[ok]
+    n_body = normal[ok] @ rot  # R^T n, row-wise
+    p = source[keep][ok]
+    jac = np.column_stack(
+        [n_body[:, 0], n_body[:, 1], n_body[:, 1] * p[:, 0] - n_body[:, 0] * p[:, 1]]
+    )
+    return jac, resid
+
+
+def align_point_to_line(
+    source: np.ndarray,
+    start: np.ndarray,
+    target: np.ndarray,
+    tree: cKDTree,
+    *,
+    gate: float,
+    kernel: float,
+    iterations: int,
+    k: int,
+    radius: float,
+    max_flatness: float,
+    prior_information: np.ndarray,
+    prior_variance: float,
+    convergence: float,
+) -> np.ndarray:
+    """Point-to-line Gauss-Newton from ``start``.
+
+    Residuals are weighted by a Geman-McClure kernel of scale ``kernel`` (as KISS-ICP's).
+    A weak prior on the change from ``start`` (``prior_information``, the inverse
+    variances of ``(x, y, theta)``, in units of ``prior_variance``, the residual variance)
+    keeps the steps bounded in directions no line constrains.
+
+    Returns
+    -------
+    (3,) float — the solved pose of the moving frame in the target's frame.
+    """
+    pose = np.asarray(start, dtype=float).copy()
+    prior = np.asarray(prior_information, dtype=float)
+    for _ in range(iterations):
+        jac, resid = point_to_line_terms(
+            source, pose, target, tree, gate=gate, k=k, radius=radius, max_flatness=max_flatness
+        )
+        if resid.size < 3:
+            break
+        w = (kernel * kernel / (kernel * kernel + resid * resid)) ** 2
+        jw = jac * w[:, None]
+        # The prior is on the total change from the start, in residual-variance units.
+        off = relative(start, pose)
+        hess = jw.T @ jac + prior_variance * np.diag(prior)
+        grad = jw.T @ resid + prior_variance * prior * off
+        step = -np.linalg.solve(hess, grad)
+        pose = compose(pose, step)
+        if np.all(np.abs(step) < convergence):
+            break
+    return pose
+
+
+def residual_covariance(
+    jac: np.ndarray, resid: np.ndarray, sigma_floor: float
+) -> tuple[np.ndarray | None, float]:
+    """Body-frame pose covariance from point-to-line terms at the solution.
+
+    The inverse Gauss-Newton Hessian scaled by the residual variance (at least
+    ``sigma_floor`` squared); a direction no line constrains gets a huge variance.
+
+    Returns
+    -------
+    cov : (3, 3) float, or None with fewer than 3 residuals; rms : float, m
+    """
+    m = int(resid.size)
+    if m < 3:
+        return None, float("nan")
+    hess = jac.T @ jac
+    rms = float(np.sqrt(np.mean(resid**2)))
+    var = max(float(resid @ resid) / max(m - 3, 1), sigma_floor**2)
+    w, v = np.linalg.eigh(hess)
+    w = np.maximum(w, max(float(w[-1]), 1e-12) * 1e-12)
+    return var * (v / w) @ v.T, rms
