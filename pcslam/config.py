@@ -365,6 +365,64 @@ class MappingConfig(_Model):
     free_thresh: float = Field(0.196, gt=0, lt=1, description="map.yaml free_thresh")
 
 
+class LoopsConfig(_Model):
+    """Loop closures for the smoother (``pcslam.mapping.loops``; used with
+    ``mapping.poses: smoothed`` when ``enabled``).
+
+    Keyframes along the path, each with a submap of the horizontal scans around it;
+    keyframes the path brings close again after a long stretch are matched submap to
+    submap (point-to-line), and each match becomes a relative-pose factor of the
+    smoother. Measured on the FR079 log (scripts/bench/carmen.py).
+    """
+
+    enabled: bool = Field(False, description="find loop closures for the smoother")
+    rounds: int = Field(
+        2, ge=1, description="find and smooth again from the smoothed path, this many times"
+    )
+    keyframe_distance: float = Field(0.5, gt=0, description="travel between keyframes, m")
+    keyframe_angle: float = Field(0.35, gt=0, description="or turn between keyframes, rad")
+    submap_travel: float = Field(
+        1.5, gt=0, description="a keyframe's submap: scans within this travel of it, m"
+    )
+    voxel_size: float = Field(0.05, gt=0, description="submap voxel, m")
+    source_voxel_size: float = Field(
+        0.1, gt=0, description="the matched (source) submap thinned further, m"
+    )
+    search_radius: float = Field(
+        4.0, gt=0, description="candidates: keyframes this close on the path, m"
+    )
+    min_separation: float = Field(
+        8.0, gt=0, description="candidates: at least this much travel apart, m"
+    )
+    candidates: int = Field(1, ge=1, description="candidates tried per keyframe")
+    max_heading_difference: float = Field(
+        math.radians(90.0),
+        gt=0,
+        description="candidates: headings at most this far apart, rad (a 180 deg scanner "
+        "sees little of a place from the other way)",
+    )
+    gates: tuple[float, ...] = Field(
+        (1.5, 0.8, 0.4, 0.2, 0.1), description="correspondence gates of the rounds, m"
+    )
+    iterations: int = Field(10, ge=1, description="Gauss-Newton iterations per round")
+    neighbours: int = Field(8, ge=3, description="target points per line fit")
+    max_flatness: float = Field(0.3, gt=0, le=1, description="minor / major line scatter")
+    inlier_distance: float = Field(0.05, gt=0, description="a matched point's residual, m")
+    min_inliers: int = Field(80, ge=3, description="fewer inliers: no loop closure")
+    min_inlier_fraction: float = Field(
+        0.2, gt=0, le=1, description="inliers over the source submap's points"
+    )
+    max_correction: tuple[float, float] = Field(
+        (1.5, 0.35), description="a closure may move the guess at most this far: m, rad"
+    )
+    cov_scale: float = Field(
+        10.0,
+        gt=0,
+        description="factor on a closure's Hessian covariance (a submap's residuals are "
+        "not independent)",
+    )
+
+
 class MeshingConfig(_Model):
     """Surface reconstruction of the registered cloud (``pcslam.meshing``)."""
 
@@ -435,6 +493,7 @@ class PcslamConfig(_Model):
     slam: SlamConfig = Field(default_factory=SlamConfig)
     icp: IcpConfig = Field(default_factory=IcpConfig)
     mapping: MappingConfig = Field(default_factory=MappingConfig)
+    loops: LoopsConfig = Field(default_factory=LoopsConfig)
     meshing: MeshingConfig = Field(default_factory=MeshingConfig)
     evaluation: EvaluationConfig = Field(default_factory=EvaluationConfig)
 

@@ -219,10 +219,8 @@ def build_map(
         wanted |= {"online", "relocalised"}
     candidates = {"online": slam.poses}
     if "smoothed" in wanted:
-        from pcslam.ekf.smoother import smooth_run
-
         with _ticked(progress, "smooth"):
-            candidates["smoothed"] = smooth_run(slam).poses
+            candidates["smoothed"] = smoothed_poses(cfg, frames, ext, slam)
     if "relocalised" in wanted:
         cb = None if progress is None else (lambda d, t: progress("relocalise", d, t))
         candidates["relocalised"] = relocalise(
@@ -249,6 +247,26 @@ def build_map(
         occupancy=grid,
         observed=observed,
     )
+
+
+def smoothed_poses(cfg: PcslamConfig, frames, extrinsics, slam: SlamResult) -> np.ndarray:
+    """The run smoothed (:func:`pcslam.ekf.smoother.smooth_run`), with the scans' loop
+    closures (:func:`pcslam.mapping.loops.find_loops`, found again from each smoothed
+    path ``loops.rounds`` times) when ``loops.enabled``."""
+    from pcslam.ekf.smoother import smooth_run
+
+    if not cfg.loops.enabled:
+        return smooth_run(slam).poses
+    from pcslam.mapping.loops import find_loops
+    from pcslam.slam import mount_2d
+
+    fid = cfg.lasers.horizontal.frame_id
+    mount = mount_2d(extrinsics[fid], fid) if fid in extrinsics else np.zeros(3)
+    poses = slam.poses
+    for _ in range(cfg.loops.rounds):
+        found = find_loops(frames, poses, slam.stamps, mount, cfg.loops)
+        poses = smooth_run(slam, loops=found.factors).poses
+    return poses
 
 
 def observed_surface(cfg: PcslamConfig, world, frames, truth, stamps, z, extrinsics):

@@ -143,7 +143,7 @@ def room_slam():
     for k in (1, 2):
         kcfg = override(cfg, slam={"step_every": k})
         out[k] = slam_frames(kcfg, run.frames, run.extrinsics)
-    return world, out
+    return world, out, run
 
 
 @pytest.mark.parametrize("step_every", [1, 2])
@@ -152,7 +152,7 @@ def test_smoothing_a_slam_run_uses_every_applied_association(room_slam, step_eve
     from pcslam.evaluation import ate
     from pcslam.geometry.lines import unique_lines
 
-    world, results = room_slam
+    world, results, _ = room_slam
     res = results[step_every]
     assert len(res.matches) == int(res.log["n_matched"].sum()) > 100
     out = smooth_run(res)
@@ -179,6 +179,49 @@ def test_smoothing_needs_the_runs_inputs(room_slam):
     from pcslam import PcslamError
     from pcslam.ekf.smoother import smooth_run
 
-    res = dataclasses.replace(room_slam[1][1], inputs=None)
+    res = dataclasses.replace(room_slam[1][1], inputs=None)  # (world, results, run)
     with pytest.raises(PcslamError, match="per-frame inputs"):
         smooth_run(res)
+
+
+def test_loop_closures_pull_a_drifting_chain_back():
+    truth = loop_path(400)  # twice round: frame i and i + 200 are one place
+    q = np.diag([1e-4, 1e-4, 1e-4])
+    motions = [
+        (k - 1, k, relative(truth[k - 1], truth[k]) + np.array([0.0, 0.0, 0.003]), q)
+        for k in range(1, len(truth))
+    ]
+    start = [truth[0]]
+    for _, _, u, _ in motions:
+        start.append(compose(start[-1], u))
+    start = np.array(start)
+    loops = [
+        (i, i + 200, relative(truth[i], truth[i + 200]), np.diag([1e-4, 1e-4, 1e-6]))
+        for i in range(0, 200, 10)
+    ]
+    # One loop closure that is wrong by a metre: the kernel must not follow it.
+    bad = relative(truth[50], truth[250]) + np.array([1.0, 0.0, 0.0])
+    loops.append((50, 250, bad, np.diag([1e-4, 1e-4, 1e-6])))
+    out = smooth(start, motions, [], {}, loops=loops)
+    d0, _ = pose_error(start, truth)
+    d1, _ = pose_error(out.poses, truth)
+    # Without landmarks the first lap keeps its drift shape; the second is tied to it.
+    assert d1[200:].max() < 0.25 * d0[200:].max()
+    assert out.downweighted_loops >= 1
+
+
+def test_loop_closures_found_in_the_room_match_the_true_motion(room_slam):
+    from pcslam.config import LoopsConfig
+    from pcslam.mapping.loops import find_loops
+    from pcslam.slam import mount_2d
+
+    _, results, run = room_slam
+    res = results[1]
+    mount = mount_2d(run.extrinsics["laser_h"], "laser_h")
+    found = find_loops(run.frames, res.poses, res.stamps, mount, LoopsConfig())
+    assert len(found.factors) >= 10
+    for a, b, z, cov in found.factors:
+        true = relative(res.truth[a], res.truth[b])
+        err = relative(true, z)
+        assert np.hypot(err[0], err[1]) < 0.03 and abs(err[2]) < np.radians(1.0)
+        assert np.all(np.linalg.eigvalsh(cov) > 0)

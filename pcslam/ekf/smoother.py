@@ -28,7 +28,6 @@ from typing import Any
 
 import numpy as np
 from scipy import sparse
-from scipy.sparse.linalg import spsolve
 
 from pcslam.ekf.layout import EKFError
 from pcslam.geometry.se2 import compose, inverse, wrap_angle
@@ -45,6 +44,7 @@ class SmoothedRun:
     iterations : int — Gauss-Newton iterations run.
     cost : (2,) float — total weighted squared error before and after.
     downweighted : int — observation factors left with less than half their weight.
+    downweighted_loops : int — loop closures left with less than half their weight.
     """
 
     poses: np.ndarray
@@ -52,6 +52,7 @@ class SmoothedRun:
     iterations: int
     cost: tuple[float, float]
     downweighted: int
+    downweighted_loops: int = 0
 
     def summary(self) -> dict[str, Any]:
         return {
@@ -59,6 +60,7 @@ class SmoothedRun:
             "cost_before": round(self.cost[0], 3),
             "cost_after": round(self.cost[1], 3),
             "downweighted_observations": self.downweighted,
+            "downweighted_loops": self.downweighted_loops,
         }
 
 
@@ -99,6 +101,7 @@ def smooth(
     observations: Sequence[tuple[int, int, np.ndarray, np.ndarray, Any]],
     landmarks: dict[int, np.ndarray],
     *,
+    loops: Sequence[tuple[int, int, np.ndarray, np.ndarray]] = (),
     iterations: int = 20,
     cauchy: float = 3.0,
     tolerance: float = 1e-6,
@@ -114,6 +117,8 @@ def smooth(
     observations : ``(frame, landmark id, z, R, model)`` — an applied association: the
         observation, its noise and the :class:`~pcslam.ekf.models.MeasurementModel`.
     landmarks : id -> (2,) float — the online landmark estimates.
+    loops : ``(a, b, z, cov)`` — loop closures: frame ``b`` seen from frame ``a`` (as
+        :mod:`pcslam.mapping.loops` measures them), Cauchy-weighted like observations.
     iterations, tolerance : Gauss-Newton limits (largest step component).
     cauchy : scale, in standard deviations, of the observation factors' Cauchy weight.
 
@@ -124,7 +129,7 @@ def smooth(
     poses = np.asarray(poses, dtype=float)
     # Variables: the frames that some factor touches, then the observed landmarks.
     used = {0}
-    for a, b, _, _ in motions:
+    for a, b, _, _ in (*motions, *loops):
         used.update((a, b))
     for f, *_ in observations:
         used.add(f)
@@ -139,13 +144,16 @@ def smooth(
     for _, i, _, _, model in observations:
         is_line[lslot[i]] = model.kind == "line"
 
-    ma = np.array([slot[a] for a, _, _, _ in motions], dtype=int)
-    mb = np.array([slot[b] for _, b, _, _ in motions], dtype=int)
-    mz = np.array([u for _, _, u, _ in motions], dtype=float).reshape(-1, 3)
+    # Relative-pose factors: the motion inputs, then the loop closures (robust).
+    rel = [*motions, *loops]
+    ma = np.array([slot[a] for a, _, _, _ in rel], dtype=int)
+    mb = np.array([slot[b] for _, b, _, _ in rel], dtype=int)
+    mz = np.array([u for _, _, u, _ in rel], dtype=float).reshape(-1, 3)
     minfo = _spd_inverse(
-        np.array([q for *_, q in motions], dtype=float).reshape(-1, 3, 3),
+        np.array([q for *_, q in rel], dtype=float).reshape(-1, 3, 3),
         np.diag([1e-8, 1e-8, 1e-10]),
     )
+    is_loop = np.arange(len(rel)) >= len(motions)
     of = np.array([slot[f] for f, *_ in observations], dtype=int)
     ol = np.array([lslot[i] for _, i, *_ in observations], dtype=int)
     oz = np.array([z for _, _, z, _, _ in observations], dtype=float).reshape(-1, 2)
@@ -166,13 +174,16 @@ def smooth(
         rows, cols, vals = [], [], []
         grad = np.zeros(n_var)
         cost = 0.0
-        # Motion factors.
+        # Relative-pose factors (motion inputs; loop closures Cauchy-weighted).
         e, ja, jb = _motion_errors(x, ma, mb, mz)
-        cost += float(np.einsum("mi,mij,mj->", e, minfo, e))
+        chi2 = np.einsum("mi,mij,mj->m", e, minfo, e)
+        cost += float(chi2.sum())
+        rel_w = np.where(is_loop, 1.0 / (1.0 + chi2 / cauchy**2), 1.0)
+        winfo = minfo * rel_w[:, None, None]
         idx = np.stack([3 * ma[:, None] + np.arange(3), 3 * mb[:, None] + np.arange(3)], 1)
         blocks = np.stack([ja, jb], axis=1)
-        h = np.einsum("maki,mkl,mblj->mabij", blocks, minfo, blocks)
-        g = np.einsum("maki,mkl,ml->mai", blocks, minfo, e)
+        h = np.einsum("maki,mkl,mblj->mabij", blocks, winfo, blocks)
+        g = np.einsum("maki,mkl,ml->mai", blocks, winfo, e)
         rows.append(np.broadcast_to(idx[:, :, None, :, None], h.shape).ravel())
         cols.append(np.broadcast_to(idx[:, None, :, None, :], h.shape).ravel())
         vals.append(h.ravel())
@@ -204,12 +215,12 @@ def smooth(
             (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
             shape=(n_var, n_var),
         ).tocsc()
-        return hess, grad, cost, weights
+        return hess, grad, cost, (weights, rel_w[is_loop])
 
     cost0 = None
     n_it = 0
     for n_it in range(1, iterations + 1):  # noqa: B007 (the count is reported)
-        hess, grad, cost, weights = linearise(x, lm)
+        hess, grad, cost, _ = linearise(x, lm)
         if cost0 is None:
             cost0 = cost
         step = np.zeros(n_var)
@@ -220,7 +231,7 @@ def smooth(
         lm[is_line, 1] = wrap_angle(lm[is_line, 1])
         if np.max(np.abs(step)) < tolerance:
             break
-    _, _, cost1, weights = linearise(x, lm)
+    _, _, cost1, (weights, loop_w) = linearise(x, lm)
     out = _spread(poses, var_frames, poses[var_frames], x)
     return SmoothedRun(
         poses=out,
@@ -228,34 +239,39 @@ def smooth(
         iterations=n_it,
         cost=(float(cost0 or 0.0), float(cost1)),
         downweighted=int((weights < 0.5).sum()),
+        downweighted_loops=int((loop_w < 0.5).sum()),
     )
 
 
 def _solve(hess, rhs: np.ndarray, n_pose: int) -> np.ndarray:
-    """Solve the normal equations ``hess @ step = rhs`` of a run: poses first (a chain:
-    block-tridiagonal, so banded), landmarks after.
+    """Solve the normal equations ``hess @ step = rhs`` of a run: poses first, landmarks
+    after.
 
-    The landmarks are eliminated through the Schur complement of the banded pose block
-    (``A^-1 B`` by banded Cholesky), so the cost is linear in the poses; a general sparse
-    LU on the whole matrix took seconds per iteration on a 5,000-frame run (fill-in from
-    landmarks seen by thousands of poses).
+    The landmarks are eliminated through the Schur complement of the pose block ``A``
+    (``A^-1 B`` for the landmark columns ``B``), so the cost stays linear in the poses: a
+    general sparse LU of the whole matrix took seconds per iteration on a 5,000-frame run
+    (fill-in from landmarks seen by thousands of poses). A chain of motion factors makes
+    ``A`` banded (banded Cholesky); loop closures add entries off the band (sparse LU).
     """
     from scipy.linalg import cho_factor, cho_solve, solveh_banded
+    from scipy.sparse.linalg import splu
 
     hess = hess.tocsr()
     a = hess[:n_pose, :n_pose].tocoo()
     band = int(np.max(np.abs(a.row - a.col))) if a.nnz else 0
-    if band > 8:  # not a chain (should not happen): the general solver
-        return spsolve(hess.tocsc(), rhs)
-    ab = np.zeros((band + 1, n_pose))
-    low = a.row >= a.col
-    np.add.at(ab, (a.row[low] - a.col[low], a.col[low]), a.data[low])
     b = hess[:n_pose, n_pose:].toarray()
     c = hess[n_pose:, n_pose:].toarray()
     rp, rl = rhs[:n_pose], rhs[n_pose:]
+    rhs_a = np.column_stack([b, rp])
+    if band <= 8:
+        ab = np.zeros((band + 1, n_pose))
+        low = a.row >= a.col
+        np.add.at(ab, (a.row[low] - a.col[low], a.col[low]), a.data[low])
+        y = solveh_banded(ab, rhs_a, lower=True)
+    else:
+        y = splu(a.tocsc()).solve(rhs_a)
     if b.shape[1] == 0:
-        return solveh_banded(ab, rp, lower=True)
-    y = solveh_banded(ab, np.column_stack([b, rp]), lower=True)
+        return y[:, -1]
     ainv_b, ainv_rp = y[:, :-1], y[:, -1]
     schur = c - b.T @ ainv_b
     dl = cho_solve(cho_factor(0.5 * (schur + schur.T)), rl - b.T @ ainv_rp)
@@ -285,10 +301,13 @@ def _spread(poses: np.ndarray, at: np.ndarray, before: np.ndarray, after: np.nda
     return out
 
 
-def smooth_run(result, *, cauchy: float = 3.0, iterations: int = 20) -> SmoothedRun:
+def smooth_run(
+    result, *, loops: Sequence = (), cauchy: float = 3.0, iterations: int = 20
+) -> SmoothedRun:
     """Smooth a :class:`~pcslam.slam.SlamResult` with its own inputs and associations.
 
-    Needs ``result.inputs`` (kept in memory by a run) and ``result.matches``.
+    Needs ``result.inputs`` (kept in memory by a run) and ``result.matches``; ``loops``
+    are extra relative-pose factors (see :func:`smooth`).
 
     Raises
     ------
@@ -319,7 +338,15 @@ def smooth_run(result, *, cauchy: float = 3.0, iterations: int = 20) -> Smoothed
             else np.array([par["x"], par["y"]])
         )
     observations = [o for o in observations if o[1] in lms]
-    return smooth(result.poses, motions, observations, lms, cauchy=cauchy, iterations=iterations)
+    return smooth(
+        result.poses,
+        motions,
+        observations,
+        lms,
+        loops=loops,
+        cauchy=cauchy,
+        iterations=iterations,
+    )
 
 
 __all__ = ["SmoothedRun", "smooth", "smooth_run"]
