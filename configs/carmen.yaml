@@ -24,3 +24,8 @@ mapping:
   # The whole run re-solved with every association the filter made (pcslam.ekf.smoother):
   # RPE over 1 m 2.7 -> 1.7 cm, over 10 m 11.6 -> 8.8 cm on FR079 (seed 0).
   poses: smoothed
+loops:
+  # ... and with loop closures matched between the scans of revisited places (two
+  # rounds): occupancy agreement on FR079 80.1 % (seed 0, as without) and 71.8 % (seed 2,
+  # 61.2 % without), at ~3 min more for the whole log.
+  enabled: true

@@ -353,8 +353,9 @@ def check_fr079(figs) -> None:
     # Over 1 m the translation stays within 1.5x the floor the reference itself sets.
     assert figs["slam", 1.0]["rmse"] < 1.5 * REFERENCE_FLOOR_1M
     assert figs["slam", "ate"] < 0.1 * figs["odometry", "ate"]
-    # The smoothed run (every pose revised by every association: the preset's map poses)
-    # beats the corrupted odometry over both windows, in translation and heading.
+    # The smoothed run (every pose revised by every association; the preset's map poses
+    # add loop closures to it) beats the corrupted odometry over both windows, in
+    # translation and heading.
     for delta in (1.0, 10.0):
         sm, odo = figs["smoothed", delta], figs["odometry", delta]
         assert sm["rmse"] < odo["rmse"], (delta, sm, odo)

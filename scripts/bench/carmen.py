@@ -5,7 +5,8 @@ odometry with the seeded drift of ``dataset.corrupt_*`` (default 2 % of distance
 wheel slip), runs SLAM once per odometry mode and prints a markdown table: frames, wall
 seconds and scans per second of the SLAM loop, RPE over 1 m and 10 m windows (translation
 RMSE and heading RMSE) and ATE after an SE(2) alignment, each also for the run smoothed
-afterwards (``pcslam.ekf.smoother``; its seconds include the SLAM's), all against the
+afterwards (``pcslam.ekf.smoother``, with the scans' loop closures when the config's
+``loops.enabled``; its seconds include the SLAM's), all against the
 log's FLASER poses (GMapping's corrected path: a reference, not ground truth), with the
 corrupted odometry itself as the first row. With ``--occupancy``, the agreement of the
 occupancy grids built from the estimated and from the reference poses is added (5 cm
@@ -87,8 +88,7 @@ def row(name: str, n: int, seconds: float | None, fig: dict, agree: float | None
 def main() -> None:
     from pcslam.config import load_config, override
     from pcslam.datasets import open_dataset
-    from pcslam.ekf.smoother import smooth_run
-    from pcslam.pipeline import slam_frames
+    from pcslam.pipeline import slam_frames, smoothed_poses
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--log", type=Path, default=FR079)
@@ -130,10 +130,12 @@ def main() -> None:
         )
         fig = figures(reference, res.poses)
         print(row(f"pcslam ({mode})", len(res.poses), seconds, fig, agree), flush=True)
-        # The batch smoother over the same run (its inputs and associations): the poses
-        # the mapping step places the scans with under mapping.poses: smoothed.
+        # The batch smoother over the same run (its inputs and associations, and the
+        # scans' loop closures when loops.enabled): the poses the mapping step places
+        # the scans with under mapping.poses: smoothed.
         t0 = time.perf_counter()
-        smoothed = smooth_run(res).poses
+        listed = frames if frames is not None else list(itertools.islice(ds.frames(), n))
+        smoothed = smoothed_poses(mcfg, listed, ds.info.extrinsics, res)
         s_seconds = seconds + time.perf_counter() - t0
         agree = (
             occupancy_agreement(frames, ds.info.extrinsics, smoothed, reference, mcfg)
@@ -141,7 +143,8 @@ def main() -> None:
             else None
         )
         fig = figures(reference, smoothed)
-        print(row(f"pcslam ({mode}) smoothed", len(smoothed), s_seconds, fig, agree), flush=True)
+        label = "smoothed + loops" if mcfg.loops.enabled else "smoothed"
+        print(row(f"pcslam ({mode}) {label}", len(smoothed), s_seconds, fig, agree), flush=True)
 
 
 if __name__ == "__main__":
