@@ -421,6 +421,13 @@ class LoopsConfig(_Model):
         description="factor on a closure's Hessian covariance (a submap's residuals are "
         "not independent)",
     )
+    cauchy: float = Field(
+        10.0,
+        gt=0,
+        description="Cauchy scale of the closures in the smoother, in standard deviations "
+        "(looser than the observations' 3: a closure that corrects a long drift starts "
+        "far from the path)",
+    )
 
 
 class MeshingConfig(_Model):

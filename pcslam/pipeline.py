@@ -265,7 +265,7 @@ def smoothed_poses(cfg: PcslamConfig, frames, extrinsics, slam: SlamResult) -> n
     poses = slam.poses
     for _ in range(cfg.loops.rounds):
         found = find_loops(frames, poses, slam.stamps, mount, cfg.loops)
-        poses = smooth_run(slam, loops=found.factors).poses
+        poses = smooth_run(slam, loops=found.factors, loop_cauchy=cfg.loops.cauchy).poses
     return poses
 
 

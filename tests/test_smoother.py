@@ -184,7 +184,8 @@ def test_smoothing_needs_the_runs_inputs(room_slam):
         smooth_run(res)
 
 
-def test_loop_closures_pull_a_drifting_chain_back():
+@pytest.mark.parametrize("loop_cauchy", [3.0, 10.0])
+def test_loop_closures_pull_a_drifting_chain_back(loop_cauchy):
     truth = loop_path(400)  # twice round: frame i and i + 200 are one place
     q = np.diag([1e-4, 1e-4, 1e-4])
     motions = [
@@ -202,7 +203,7 @@ def test_loop_closures_pull_a_drifting_chain_back():
     # One loop closure that is wrong by a metre: the kernel must not follow it.
     bad = relative(truth[50], truth[250]) + np.array([1.0, 0.0, 0.0])
     loops.append((50, 250, bad, np.diag([1e-4, 1e-4, 1e-6])))
-    out = smooth(start, motions, [], {}, loops=loops)
+    out = smooth(start, motions, [], {}, loops=loops, loop_cauchy=loop_cauchy)
     d0, _ = pose_error(start, truth)
     d1, _ = pose_error(out.poses, truth)
     # Without landmarks the first lap keeps its drift shape; the second is tied to it.

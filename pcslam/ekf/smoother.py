@@ -104,6 +104,7 @@ def smooth(
     loops: Sequence[tuple[int, int, np.ndarray, np.ndarray]] = (),
     iterations: int = 20,
     cauchy: float = 3.0,
+    loop_cauchy: float | None = None,
     tolerance: float = 1e-6,
 ) -> SmoothedRun:
     """Solve the run's factor graph.
@@ -121,6 +122,7 @@ def smooth(
         :mod:`pcslam.mapping.loops` measures them), Cauchy-weighted like observations.
     iterations, tolerance : Gauss-Newton limits (largest step component).
     cauchy : scale, in standard deviations, of the observation factors' Cauchy weight.
+    loop_cauchy : the same for the loop closures (default: ``cauchy``).
 
     Returns
     -------
@@ -154,6 +156,7 @@ def smooth(
         np.diag([1e-8, 1e-8, 1e-10]),
     )
     is_loop = np.arange(len(rel)) >= len(motions)
+    c_loop = cauchy if loop_cauchy is None else loop_cauchy
     of = np.array([slot[f] for f, *_ in observations], dtype=int)
     ol = np.array([lslot[i] for _, i, *_ in observations], dtype=int)
     oz = np.array([z for _, _, z, _, _ in observations], dtype=float).reshape(-1, 2)
@@ -178,7 +181,7 @@ def smooth(
         e, ja, jb = _motion_errors(x, ma, mb, mz)
         chi2 = np.einsum("mi,mij,mj->m", e, minfo, e)
         cost += float(chi2.sum())
-        rel_w = np.where(is_loop, 1.0 / (1.0 + chi2 / cauchy**2), 1.0)
+        rel_w = np.where(is_loop, 1.0 / (1.0 + chi2 / c_loop**2), 1.0)
         winfo = minfo * rel_w[:, None, None]
         idx = np.stack([3 * ma[:, None] + np.arange(3), 3 * mb[:, None] + np.arange(3)], 1)
         blocks = np.stack([ja, jb], axis=1)
@@ -302,7 +305,12 @@ def _spread(poses: np.ndarray, at: np.ndarray, before: np.ndarray, after: np.nda
 
 
 def smooth_run(
-    result, *, loops: Sequence = (), cauchy: float = 3.0, iterations: int = 20
+    result,
+    *,
+    loops: Sequence = (),
+    cauchy: float = 3.0,
+    loop_cauchy: float | None = None,
+    iterations: int = 20,
 ) -> SmoothedRun:
     """Smooth a :class:`~pcslam.slam.SlamResult` with its own inputs and associations.
 
@@ -345,6 +353,7 @@ def smooth_run(
         lms,
         loops=loops,
         cauchy=cauchy,
+        loop_cauchy=loop_cauchy,
         iterations=iterations,
     )
 
