@@ -26,6 +26,6 @@ mapping:
   poses: smoothed
 loops:
   # ... and with loop closures matched between the scans of revisited places (two
-  # rounds): occupancy agreement on FR079 80.1 % (seed 0, as without) and 71.8 % (seed 2,
-  # 61.2 % without), at ~3 min more for the whole log.
+  # rounds, Cauchy 10 sigma): FR079 occupancy agreement 87.2 / 84.6 / 81.3 % on seeds
+  # 0 / 1 / 2 (smoothed without: 80.1 / 63.6 / 61.2 %), ~3 min more on the whole log.
   enabled: true

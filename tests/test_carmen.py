@@ -296,17 +296,23 @@ def test_fr079_log_is_read_whole():
     assert path_length(poses)[-1] == pytest.approx(422.5, abs=1.0)
 
 
+def fr079_config():
+    """The CARMEN preset with the default odometry corruption."""
+    from pcslam.config import load_config, override
+
+    return override(
+        load_config(REPO / "configs" / "carmen.yaml"), dataset={"corrupt_odometry": True}
+    )
+
+
 def run_fr079(n_scans: int | None):
     """SLAM with the CARMEN preset on FR079's first ``n_scans`` (all: None), odometry
     corrupted by the default drift (2 % of distance, 1 deg/m, slip); RPE/ATE figures."""
-    from pcslam.config import load_config, override
     from pcslam.ekf.smoother import smooth_run
     from pcslam.evaluation.trajectory import ate, rpe
     from pcslam.pipeline import slam_frames
 
-    cfg = override(
-        load_config(REPO / "configs" / "carmen.yaml"), dataset={"corrupt_odometry": True}
-    )
+    cfg = fr079_config()
     ds = open_dataset(FR079, cfg.dataset, seed=cfg.seed)
     n = n_scans or ds.info.n_scans
     _, reference = ds.reference()
@@ -338,10 +344,40 @@ def fr079_first():
 
 
 @pytest.fixture(scope="module")
-def fr079_whole():
+def fr079_whole_run():
     if not FR079.is_file():
         pytest.skip(f"{FR079} absent (the shared real-data folder)")
-    return run_fr079(None)[2]
+    return run_fr079(None)
+
+
+@pytest.fixture(scope="module")
+def fr079_whole(fr079_whole_run):
+    return fr079_whole_run[2]
+
+
+@pytest.fixture(scope="module")
+def fr079_agreement(fr079_whole_run):
+    """Occupancy agreement with the reference's grid (5 cm, one cell) of the online path
+    and of the preset's map poses (smoothed, with loop closures)."""
+    from pcslam.evaluation.maps import occupancy_agreement
+    from pcslam.mapping.occupancy import build_occupancy
+    from pcslam.pipeline import smoothed_poses
+
+    ds, res, _ = fr079_whole_run
+    cfg = fr079_config()
+    frames = list(ds.frames())
+    ext = ds.info.extrinsics
+    reference = ds.reference()[1]
+    res_m = cfg.mapping.grid_resolution
+    ref_grid = build_occupancy(frames, reference, ext, resolution=res_m)
+    out = {}
+    for name, poses in (
+        ("online", res.poses),
+        ("mapped", smoothed_poses(cfg, frames, ext, res)),
+    ):
+        grid = build_occupancy(frames, poses, ext, resolution=res_m, bounds=ref_grid.bounds)
+        out[name] = occupancy_agreement(grid, ref_grid)
+    return out
 
 
 def check_fr079(figs) -> None:
@@ -380,3 +416,18 @@ def test_fr079_slam_beats_corrupted_odometry_whole_log(fr079_whole):
 )
 def test_fr079_online_rpe_1m_translation_below_corrupted_odometry(fr079_whole):
     assert fr079_whole["slam", 1.0]["rmse"] < fr079_whole["odometry", 1.0]["rmse"]
+
+
+@pytest.mark.slow
+def test_fr079_map_poses_agree_better_with_the_reference_map(fr079_agreement):
+    assert fr079_agreement["mapped"] > fr079_agreement["online"] + 0.03, fr079_agreement
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(
+    reason="the issue's target; measured 81-87 % over seeds 0-2 with smoothing and loop "
+    "closures (README, Real logs)",
+    strict=False,
+)
+def test_fr079_occupancy_agreement_reaches_90_percent(fr079_agreement):
+    assert fr079_agreement["mapped"] >= 0.9, fr079_agreement
