@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -31,6 +32,8 @@ from pcslam.io.trajectory import write_tum
 from pcslam.simulate import SimulatedRun, simulate
 from pcslam.slam import EkfSlam, SlamResult, save_slam
 from pcslam.worlds import get_world
+
+log = logging.getLogger(__name__)
 
 #: ``progress(step, done, total)``: a step name and how far it is.
 Progress = Callable[[str, int, int], None]
@@ -219,8 +222,7 @@ def build_map(
         wanted |= {"online", "relocalised"}
     candidates = {"online": slam.poses}
     if "smoothed" in wanted:
-        with _ticked(progress, "smooth"):
-            candidates["smoothed"] = smoothed_poses(cfg, frames, ext, slam)
+        candidates["smoothed"] = smoothed_poses(cfg, frames, ext, slam, progress)
     if "relocalised" in wanted:
         cb = None if progress is None else (lambda d, t: progress("relocalise", d, t))
         candidates["relocalised"] = relocalise(
@@ -249,23 +251,32 @@ def build_map(
     )
 
 
-def smoothed_poses(cfg: PcslamConfig, frames, extrinsics, slam: SlamResult) -> np.ndarray:
+def smoothed_poses(
+    cfg: PcslamConfig, frames, extrinsics, slam: SlamResult, progress: Progress | None = None
+) -> np.ndarray:
     """The run smoothed (:func:`pcslam.ekf.smoother.smooth_run`), with the scans' loop
     closures (:func:`pcslam.mapping.loops.find_loops`, found again from each smoothed
-    path ``loops.rounds`` times) when ``loops.enabled``."""
+    path ``loops.rounds`` times) when ``loops.enabled``; what each pass did is logged."""
     from pcslam.ekf.smoother import smooth_run
 
     if not cfg.loops.enabled:
-        return smooth_run(slam).poses
+        with _ticked(progress, "smooth"):
+            out = smooth_run(slam)
+        log.info("smoothed: %s", out.summary())
+        return out.poses
     from pcslam.mapping.loops import find_loops
-    from pcslam.slam import mount_2d
+    from pcslam.slam import horizontal_mount
 
-    fid = cfg.lasers.horizontal.frame_id
-    mount = mount_2d(extrinsics[fid], fid) if fid in extrinsics else np.zeros(3)
+    mount = horizontal_mount(cfg, extrinsics)
     poses = slam.poses
-    for _ in range(cfg.loops.rounds):
-        found = find_loops(frames, poses, slam.stamps, mount, cfg.loops)
-        poses = smooth_run(slam, loops=found.factors, loop_cauchy=cfg.loops.cauchy).poses
+    for r in range(cfg.loops.rounds):
+        step = f"loops {r + 1}/{cfg.loops.rounds}"
+        cb = None if progress is None else (lambda d, t, s=step: progress(s, d, t))
+        found = find_loops(frames, poses, slam.stamps, mount, cfg.loops, progress=cb)
+        with _ticked(progress, f"smooth {r + 1}/{cfg.loops.rounds}"):
+            out = smooth_run(slam, loops=found.factors, loop_cauchy=cfg.loops.cauchy)
+        log.info("%s: %s; smoothed: %s", step, found.summary(), out.summary())
+        poses = out.poses
     return poses
 
 

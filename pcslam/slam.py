@@ -33,8 +33,9 @@ from pcslam.ekf import (
     nearest_neighbour,
 )
 from pcslam.ekf.filter import spd_inverse
+from pcslam.ekf.layout import landmark_mean
 from pcslam.ekf.models import compound, motion_noise
-from pcslam.features.deskew import deskew_scan
+from pcslam.features.deskew import deskew_by_increment
 from pcslam.features.pillars import PillarDetector
 from pcslam.features.planes import PlaneExtractor, wall_plane_to_line
 from pcslam.features.ransac import LineExtractor
@@ -145,6 +146,15 @@ def mount_2d(base_T_sensor: np.ndarray, frame_id: str = "laser") -> np.ndarray:
             "horizontal scanner must scan the x-y plane of the base."
         )
     return np.array([m[0, 3], m[1, 3], math.atan2(m[1, 0], m[0, 0])])
+
+
+def horizontal_mount(cfg: PcslamConfig, extrinsics: dict[str, np.ndarray]) -> np.ndarray:
+    """Planar mount of the configured horizontal laser; the base origin when the dataset
+    gives no extrinsic for it."""
+    frame_id = cfg.lasers.horizontal.frame_id
+    if frame_id in extrinsics:
+        return mount_2d(extrinsics[frame_id], frame_id)
+    return np.zeros(3)
 
 
 @functools.cache
@@ -493,10 +503,7 @@ class EkfSlam:
         """The frame's horizontal scan deskewed with the wheel increment ``u`` over ``dt``
         (constant velocity over the sweep); the one deskew both the features and the
         scan matcher use."""
-        if u is None or dt <= 0:
-            return frame.scan_h
-        v = math.copysign(math.hypot(u[0], u[1]), u[0]) / dt
-        return deskew_scan(frame.scan_h, v, float(u[2]) / dt, self.mount)
+        return deskew_by_increment(frame.scan_h, u, dt, self.mount)
 
     def observe(self, scan: Scan) -> list[tuple[np.ndarray, np.ndarray, Any]]:
         """Landmark observations ``(z, R, model)`` of a (deskewed) horizontal scan."""
@@ -709,11 +716,9 @@ class EkfSlam:
                     divergence_steps=cfg.divergence_steps,
                 )
                 for lm in fixed_map or ():
-                    par = lm["params"]
-                    mean = (
-                        (par["rho"], par["alpha"]) if lm["type"] == "line" else (par["x"], par["y"])
+                    filt.add_landmark(
+                        landmark_mean(lm), np.asarray(lm["covariance"]), lm["type"], int(lm["id"])
                     )
-                    filt.add_landmark(mean, np.asarray(lm["covariance"]), lm["type"], int(lm["id"]))
                     times_seen[int(lm["id"])] = 0
             else:
                 if st.note is not None:
@@ -1022,8 +1027,7 @@ def landmark_geometry(
     -------
     segments : (l, 2, 2) float, m;  points : (p, 2) float, m.
     """
-    frame_id = cfg.lasers.horizontal.frame_id
-    mount = mount_2d(extrinsics[frame_id], frame_id) if frame_id in extrinsics else np.zeros(3)
+    mount = horizontal_mount(cfg, extrinsics)
     sight = result.sightings
     segs, pts = [], []
     for lm in result.landmarks:

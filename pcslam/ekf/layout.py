@@ -19,6 +19,15 @@ ROBOT = slice(0, 3)
 ROBOT_DIM = 3
 
 
+def landmark_mean(lm: dict) -> np.ndarray:
+    """The state vector of a landmark as runs write it (``landmarks.json``): a line's
+    ``(rho, alpha)``, a point's ``(x, y)``."""
+    par = lm["params"]
+    if lm["type"] == "line":
+        return np.array([par["rho"], par["alpha"]], dtype=float)
+    return np.array([par["x"], par["y"]], dtype=float)
+
+
 class EKFError(PcslamError):
     """The EKF was asked something impossible (unknown landmark id, wrong shapes or kind)."""
 

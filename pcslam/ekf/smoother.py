@@ -29,8 +29,8 @@ from typing import Any
 import numpy as np
 from scipy import sparse
 
-from pcslam.ekf.layout import EKFError
-from pcslam.geometry.se2 import compose, inverse, wrap_angle
+from pcslam.ekf.layout import EKFError, landmark_mean
+from pcslam.geometry.se2 import compose, inverse, relative, wrap_angle
 
 
 @dataclass
@@ -66,16 +66,11 @@ class SmoothedRun:
 
 def _motion_errors(x: np.ndarray, ii, jj, z):
     """Errors ``z^-1 (x_i^-1 x_j)`` of relative-pose factors and their Jacobians."""
-    xi, xj = x[ii], x[jj]
+    xi = x[ii]
+    d = relative(xi, x[jj])  # x_j seen from x_i
+    e = relative(z, d)
     ci, si = np.cos(xi[:, 2]), np.sin(xi[:, 2])
     cz, sz = np.cos(z[:, 2]), np.sin(z[:, 2])
-    dx, dy = xj[:, 0] - xi[:, 0], xj[:, 1] - xi[:, 1]
-    d = np.column_stack([ci * dx + si * dy, -si * dx + ci * dy])  # R_i^T (t_j - t_i)
-    u = d - z[:, :2]
-    e = np.column_stack(
-        [cz * u[:, 0] + sz * u[:, 1], -sz * u[:, 0] + cz * u[:, 1], xj[:, 2] - xi[:, 2] - z[:, 2]]
-    )
-    e[:, 2] = wrap_angle(e[:, 2])
     m = len(ii)
     # A = R_z^T R_i^T: de_xy/dt_j = A, de_xy/dt_i = -A, de_xy/dth_i = R_z^T (d_y, -d_x).
     ja = np.zeros((m, 3, 3))
@@ -90,7 +85,9 @@ def _motion_errors(x: np.ndarray, ii, jj, z):
     return e, ja, jb
 
 
-def _spd_inverse(cov: np.ndarray, floor: np.ndarray) -> np.ndarray:
+def _regularised_inverses(cov: np.ndarray, floor: np.ndarray) -> np.ndarray:
+    """Information matrices of a stack of covariances, symmetrised and floored (a batch;
+    :func:`pcslam.ekf.filter.spd_inverse` inverts one innovation and may refuse)."""
     c = 0.5 * (cov + np.swapaxes(cov, -1, -2)) + floor
     return np.linalg.inv(c)
 
@@ -151,7 +148,7 @@ def smooth(
     ma = np.array([slot[a] for a, _, _, _ in rel], dtype=int)
     mb = np.array([slot[b] for _, b, _, _ in rel], dtype=int)
     mz = np.array([u for _, _, u, _ in rel], dtype=float).reshape(-1, 3)
-    minfo = _spd_inverse(
+    minfo = _regularised_inverses(
         np.array([q for *_, q in rel], dtype=float).reshape(-1, 3, 3),
         np.diag([1e-8, 1e-8, 1e-10]),
     )
@@ -160,7 +157,7 @@ def smooth(
     of = np.array([slot[f] for f, *_ in observations], dtype=int)
     ol = np.array([lslot[i] for _, i, *_ in observations], dtype=int)
     oz = np.array([z for _, _, z, _, _ in observations], dtype=float).reshape(-1, 2)
-    oinfo = _spd_inverse(
+    oinfo = _regularised_inverses(
         np.array([r for _, _, _, r, _ in observations], dtype=float).reshape(-1, 2, 2),
         1e-12 * np.eye(2),
     )
@@ -193,14 +190,14 @@ def smooth(
         np.add.at(grad, idx.ravel(), g.ravel())
         # Observation factors (2-D: lines and points), Cauchy-weighted, a model at a time.
         weights = np.ones(len(observations))
-        for g, model in groups:
-            p, li = of[g], ol[g]
+        for ix, model in groups:
+            p, li = of[ix], ol[ix]
             z_hat, h_r, h_l = model.linearize_pairs(x[p], lm[li])
-            r = model.residual_pairs(oz[g], z_hat)  # z - h(x)
-            info = oinfo[g]
+            r = model.residual_pairs(oz[ix], z_hat)  # z - h(x)
+            info = oinfo[ix]
             chi2 = np.einsum("ni,nij,nj->n", r, info, r)
             w = 1.0 / (1.0 + chi2 / cauchy**2)
-            weights[g] = w
+            weights[ix] = w
             cost += float(chi2.sum())
             wi = info * w[:, None, None]
             jr, jl = -h_r, -h_l  # d(z - h)/dx
@@ -251,10 +248,13 @@ def _solve(hess, rhs: np.ndarray, n_pose: int) -> np.ndarray:
     after.
 
     The landmarks are eliminated through the Schur complement of the pose block ``A``
-    (``A^-1 B`` for the landmark columns ``B``), so the cost stays linear in the poses: a
-    general sparse LU of the whole matrix took seconds per iteration on a 5,000-frame run
-    (fill-in from landmarks seen by thousands of poses). A chain of motion factors makes
-    ``A`` banded (banded Cholesky); loop closures add entries off the band (sparse LU).
+    (``A^-1 B`` for the landmark columns ``B``), so the cost stays linear in the poses
+    whatever sees what. Measured on one normal matrix of FR079's first 2,500 frames (81
+    landmarks; a loaded machine): 0.41 s, against 1.6 s for SuperLU on the whole matrix
+    with its default COLAMD ordering and 0.06 s with MMD_AT_PLUS_A; on a synthetic run
+    whose 6 landmarks are seen from all 5,000 poses, 0.03 s against 1.0 s with
+    MMD_AT_PLUS_A. A chain of motion factors makes ``A`` banded (banded Cholesky); loop
+    closures add entries off the band (sparse LU).
     """
     from scipy.linalg import cho_factor, cho_solve, solveh_banded
     from scipy.sparse.linalg import splu
@@ -337,14 +337,7 @@ def smooth_run(
     for f, obs_i, lm_id in np.asarray(result.matches, dtype=int).reshape(-1, 3):
         z, r, model = result.inputs[f].obs[obs_i]
         observations.append((int(f), int(lm_id), np.asarray(z, float), np.asarray(r), model))
-    lms = {}
-    for lm in result.landmarks:
-        par = lm["params"]
-        lms[int(lm["id"])] = (
-            np.array([par["rho"], par["alpha"]])
-            if lm["type"] == "line"
-            else np.array([par["x"], par["y"]])
-        )
+    lms = {int(lm["id"]): landmark_mean(lm) for lm in result.landmarks}
     observations = [o for o in observations if o[1] in lms]
     return smooth(
         result.poses,

@@ -10,11 +10,22 @@ are therefore biased, and the filter's gate rejects them on every turn.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 
 from pcslam.geometry.se2 import arc, compose, inverse
 from pcslam.types import Scan
+
+
+def deskew_by_increment(scan: Scan, u, dt: float, mount=(0.0, 0.0, 0.0)) -> Scan:
+    """:func:`deskew_scan` with the constant twist of the base increment ``u`` (3,) over
+    ``dt`` seconds (forward speed signed by the increment's x); the scan as it is when
+    there is no increment or no time."""
+    if u is None or dt <= 0:
+        return scan
+    v = math.copysign(math.hypot(u[0], u[1]), u[0]) / dt
+    return deskew_scan(scan, v, float(u[2]) / dt, mount)
 
 
 def deskew_scan(scan: Scan, v: float, w: float, mount=(0.0, 0.0, 0.0)) -> Scan:

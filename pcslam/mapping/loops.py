@@ -34,7 +34,8 @@ from scipy.spatial import cKDTree
 
 from pcslam import PcslamError
 from pcslam.evaluation.mesh import thin_points
-from pcslam.features.deskew import deskew_scan
+from pcslam.evaluation.trajectory import path_length
+from pcslam.features.deskew import deskew_by_increment
 from pcslam.geometry.registration import (
     align_point_to_line,
     point_to_line_terms,
@@ -95,24 +96,15 @@ def keyframe_indices(poses: np.ndarray, distance: float, angle: float) -> np.nda
     return np.asarray(keep, dtype=int)
 
 
-def _travel(poses: np.ndarray) -> np.ndarray:
-    step = np.hypot(*np.diff(poses[:, :2], axis=0).T) if len(poses) > 1 else np.zeros(0)
-    return np.concatenate([[0.0], np.cumsum(step)])
-
-
 def _base_points(frames: Sequence[Frame], poses: np.ndarray, stamps, mount) -> list:
     """Each frame's horizontal echoes in its base frame, deskewed by the path's twist."""
     out = []
     n = len(frames)
     for i, frame in enumerate(frames):
-        scan = frame.scan_h
         j = min(i + 1, n - 1)
         h = i if j != i else max(i - 1, 0)
-        dt = float(stamps[j] - stamps[h])
-        if dt > 0:
-            d = relative(poses[h], poses[j])
-            v = math.copysign(math.hypot(d[0], d[1]), d[0]) / dt
-            scan = deskew_scan(scan, v, float(d[2]) / dt, mount)
+        u = relative(poses[h], poses[j])
+        scan = deskew_by_increment(frame.scan_h, u, float(stamps[j] - stamps[h]), mount)
         out.append(transform_points(mount, scan.points()))
     return out
 
@@ -233,7 +225,7 @@ def find_loops(
     rejected = {"few_inliers": 0, "too_far": 0}
     if kf.size < 3:
         return LoopClosures([], kf, 0, rejected)
-    travel = _travel(poses)
+    travel = path_length(poses)
     x0 = poses[kf]
     pts = _base_points(frames, poses, np.asarray(stamps, float), np.asarray(mount, float))
     submaps = _Submaps(pts, poses, kf, travel, cfg)

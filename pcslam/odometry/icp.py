@@ -34,7 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from pcslam.features.deskew import deskew_scan
+from pcslam.features.deskew import deskew_by_increment
 from pcslam.geometry.registration import (
     align_point_to_line,
     point_to_line_terms,
@@ -314,8 +314,7 @@ class IcpOdometry:
         # map along weakly constrained directions (measured in the office: 1 m over 6.5 m
         # at a 0.3 m kernel); only an independent motion (the wheels) deskews.
         if self.deskew == "stamp" and wheel is not None and scan.bearings is None:
-            v = math.copysign(math.hypot(wheel[0], wheel[1]), wheel[0]) / dt
-            scan = deskew_scan(scan, v, float(wheel[2]) / dt, self.mount)
+            scan = deskew_by_increment(scan, wheel, dt, self.mount)
         pts, tau = self.scan_points(scan)
         frame = np.column_stack([pts, np.zeros(pts.shape[0])])
         kiss = self._kiss
