@@ -14,6 +14,7 @@ cells, one-cell tolerance).
 
     python scripts/bench/carmen.py [--log PATH] [--config configs/carmen.yaml]
                                    [--modes wheels fused icp] [--scans N] [--seed 0]
+                                   [--occupancy [--ceiling]]
 """
 
 from __future__ import annotations
@@ -75,6 +76,16 @@ def occupancy_agreement(frames, extrinsics, poses, reference, cfg) -> float | No
     return float(result["agreement"] if isinstance(result, dict) else result)
 
 
+def jittered(reference: np.ndarray, sigma_xy: float, sigma_deg: float, seed: int):
+    """The reference path with smooth random errors: white noise averaged over 50 scans
+    (about 12 s of the log) and scaled to ``sigma_xy`` (m) and ``sigma_deg`` per axis."""
+    rng = np.random.default_rng(seed)
+    kernel = np.ones(50) / np.sqrt(50)  # keeps unit variance
+    noise = rng.normal(size=reference.shape)
+    smooth = np.column_stack([np.convolve(noise[:, i], kernel, mode="same") for i in range(3)])
+    return reference + smooth * np.array([sigma_xy, sigma_xy, np.radians(sigma_deg)])
+
+
 def row(name: str, n: int, seconds: float | None, fig: dict, agree: float | None) -> str:
     speed = f"{n / seconds:.1f}" if seconds else "–"
     secs = f"{seconds:.0f}" if seconds else "–"
@@ -97,6 +108,12 @@ def main() -> None:
     ap.add_argument("--scans", type=int, default=None, help="first N scans (default: all)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--occupancy", action="store_true", help="also compare occupancy grids")
+    ap.add_argument(
+        "--ceiling",
+        action="store_true",
+        help="with --occupancy: also score the reference path with smooth errors of 3 cm / "
+        "0.3 deg and 5 cm / 0.5 deg (what agreement a path that good gets)",
+    )
     args = ap.parse_args()
 
     cfg = override(
@@ -118,6 +135,12 @@ def main() -> None:
         else None
     )
     print(row("corrupted odometry", n, None, figures(reference, odometry[:n]), odo_agree))
+    if args.occupancy and args.ceiling:
+        for sxy, sdeg in ((0.03, 0.3), (0.05, 0.5)):
+            poses = jittered(reference, sxy, sdeg, cfg.seed)
+            agree = occupancy_agreement(frames, ds.info.extrinsics, poses, reference, cfg)
+            name = f"reference + smooth errors {100 * sxy:.0f} cm / {sdeg} deg"
+            print(row(name, n, None, figures(reference, poses), agree), flush=True)
     for mode in args.modes:
         mcfg = override(cfg, slam={"odometry": mode})
         t0 = time.perf_counter()

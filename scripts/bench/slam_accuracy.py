@@ -6,7 +6,10 @@ mapped lines / points, the map error against the world's true walls and pillars 
 alpha and point RMSE of the matched landmarks), association merges (landmarks fed by two
 different true walls, judged with the true poses; in brackets near merges, of parallel
 surfaces too close for any sighting to tell apart), duplicates (a true wall mapped twice),
-spurious landmarks and the SLAM speed in frames per wall second (simulation not counted).
+spurious landmarks and the SLAM speed in frames per wall second (simulation not counted),
+then the ATE of the two after-the-run pose sets the mapping step can place the map with:
+the second pass against the final map (``relocalise``) and the batch smoother
+(``pcslam.ekf.smoother.smooth_run``).
 
     python scripts/bench/slam_accuracy.py [--worlds office random mine] [--seeds 0 1 2]
                                           [--jcbb] [--duration S]
@@ -22,7 +25,7 @@ import numpy as np
 HEADER = (
     "| world | seed | assoc | frames | ATE slam m | ATE dead rec. m | ratio | lines | points "
     "| rho RMSE m | alpha RMSE deg | point RMSE m | merges (near) | duplicates | spurious "
-    "| unassigned | SLAM frames/s |"
+    "| unassigned | SLAM frames/s | ATE relocalised m | ATE smoothed m |"
 )
 
 
@@ -46,9 +49,10 @@ def bench_world(
 
 
 def _row(cfg, world, run) -> str:
+    from pcslam.ekf.smoother import smooth_run
     from pcslam.evaluation import ate, map_error, merged_landmarks
     from pcslam.pipeline import slam_frames, truth_features
-    from pcslam.slam import mount_2d
+    from pcslam.slam import mount_2d, relocalise
 
     t0 = time.perf_counter()
     res = slam_frames(cfg, run.frames, run.extrinsics)
@@ -56,6 +60,8 @@ def _row(cfg, world, run) -> str:
 
     est = ate(res.truth, res.poses)["rmse"]
     dr = ate(res.truth, res.odometry)["rmse"]
+    relocalised = ate(res.truth, relocalise(cfg, run.frames, run.extrinsics, res))["rmse"]
+    smoothed = ate(res.truth, smooth_run(res).poses)["rmse"]
     true_lines, true_points = truth_features(world)
     me = map_error(res.landmarks, true_lines, true_points)
     # Rough rock (the mine) is off its nominal walls by up to its roughness.
@@ -87,6 +93,8 @@ def _row(cfg, world, run) -> str:
         str(ml["spurious"] + mp["spurious"]),
         f"{unassigned} ({100 * unassigned / n_s:.1f} %)",
         f"{len(run.frames) / t_slam:.0f}",
+        f"{relocalised:.4f}",
+        f"{smoothed:.4f}",
     ]
     return "| " + " | ".join(cells) + " |"
 
