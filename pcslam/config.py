@@ -249,16 +249,16 @@ class SlamConfig(_Model):
         "the frames between get the last estimate moved by the wheels",
     )
     update_every: int = Field(1, ge=1, description="use landmarks every k-th filter step")
-    # Serial by default: on the office (60 s, 2400 frames, a shared 2-core machine) the
-    # worker (13.5 ms CPU / frame: front end + transfer + its start) and the filter
-    # (5.2 ms) took 18.8 ms wall against 17.3 serially: the processes shared one core's
-    # worth. Bit-identical either way; faster only where a second core is free.
-    workers: int = Field(
-        1,
-        ge=1,
-        description="processes for the SLAM stage: 1 runs serially; 2 runs scan matching "
-        "and feature extraction in a worker process ahead of the filter, 3 or more in two "
-        "(one each); the result is the same",
+    # "auto": two processes where this one may use two CPUs and the run is long enough
+    # to repay a worker's start (~1.5 s). Office, 60 s, seed 0, idle 2-core machine, BLAS
+    # on one thread: 13.8 ms wall per frame serially, 8.9 ms with the scan matching in a
+    # worker (the two processes then take ~8 and ~7 ms per frame); 200 frames: a tie.
+    workers: int | Literal["auto"] = Field(
+        "auto",
+        description="processes for the SLAM stage: 1 runs serially; 2 runs the scan "
+        "matching in a worker process ahead of the filter, 3 or more the scan matching and "
+        "the feature extraction in one each; 'auto' is 2 on a machine with two or more "
+        "usable CPUs for runs of at least 400 frames, else 1; the result is the same",
     )
     line_sigma_floor: tuple[float, float] = Field(
         (0.005, 0.002), description="floor on line observation sigma (rho m, alpha rad)"

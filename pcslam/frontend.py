@@ -80,8 +80,9 @@ def front_end(
 def _worker(role: str, state: dict, icp_factory, inq, outq) -> None:
     """A worker process: :func:`front_end` on the frames from ``inq`` (``None`` ends)."""
     try:
-        from pcslam.slam import EkfSlam
+        from pcslam.slam import EkfSlam, one_blas_thread
 
+        one_blas_thread()  # for the worker's whole life (see its docstring)
         slam = EkfSlam.__new__(EkfSlam)
         slam.__dict__.update(state)
         slam.icp = icp_factory() if (role != "features" and icp_factory is not None) else None
@@ -114,7 +115,7 @@ class ParallelFrontEnd:
         elif workers >= 3:
             roles = ("icp", "features")
         else:
-            roles = ("both",)
+            roles = ("icp",)
         self.depth = max(1, int(depth))
         state = {k: v for k, v in vars(slam).items() if k not in _NOT_SENT}
         ctx = mp.get_context("spawn")

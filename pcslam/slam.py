@@ -625,18 +625,25 @@ class EkfSlam:
         extraction run in worker processes ahead of the filter
         (:class:`pcslam.frontend.ParallelFrontEnd`), with the same result.
         """
+        with one_blas_thread():
+            return self._run_workers(frames, total, progress, fixed_map, replay)
+
+    def _run_workers(self, frames, total, progress, fixed_map, replay) -> SlamResult:
         kw = dict(total=total, progress=progress, fixed_map=fixed_map, replay=replay)
-        if replay is None and self.cfg.workers > 1:
+        n = total if total is not None or not hasattr(frames, "__len__") else len(frames)
+        workers = slam_workers(self.cfg.workers, n)
+        if replay is None and workers > 1:
             if self.icp is not None and self.icp_factory is None:
-                log.warning(
-                    "slam.workers is %d but the scan matcher was given ready-made (no "
-                    "icp_factory to build one in a worker): running serially",
-                    self.cfg.workers,
-                )
+                if self.cfg.workers != "auto":
+                    log.warning(
+                        "slam.workers is %s but the scan matcher was given ready-made (no "
+                        "icp_factory to build one in a worker): running serially",
+                        self.cfg.workers,
+                    )
             else:
                 from pcslam.frontend import ParallelFrontEnd
 
-                with ParallelFrontEnd(self, self.cfg.workers) as front:
+                with ParallelFrontEnd(self, workers) as front:
                     return self._run(front.feed(frames), **kw, front=front)
         return self._run(frames, **kw)
 
@@ -755,6 +762,9 @@ class EkfSlam:
                     if "u" in ext:
                         u, q, scan_weight = ext["u"], ext["q"], ext["scan_weight"]
                         events.extend(ext["events"])
+                    if st.landmarks and "obs" not in ext:
+                        # The workers match scans only: this process extracts the features.
+                        scan = self.deskewed(frame, st.u_frame, frame.stamp - st.prev.stamp)
                 else:
                     scan = self.deskewed(frame, st.u_frame, frame.stamp - st.prev.stamp)
                     if self.icp is not None:
@@ -769,7 +779,7 @@ class EkfSlam:
             if st.landmarks:
                 if cached is not None:
                     obs, self.last_extents = cached.obs, cached.extents
-                elif ext is not None:
+                elif ext is not None and "obs" in ext:
                     models = (self.line_model, self.point_model)
                     obs = [(z, R, models[tag]) for z, R, tag in ext["obs"]]
                     self.last_extents = ext["extents"]
@@ -923,6 +933,40 @@ class EkfSlam:
             inputs=inputs,
             matches=np.array(matches, dtype=int).reshape(-1, 3),
         )
+
+
+#: Frames a run needs before ``slam.workers: auto`` starts a worker (its start repays).
+AUTO_WORKERS_MIN_FRAMES = 400
+
+
+def slam_workers(setting: int | str, total: int | None) -> int:
+    """The SLAM stage's process count for the ``slam.workers`` setting; ``"auto"``: 2 when
+    this process may use two or more CPUs and the run (``total`` frames, when known) has
+    at least :data:`AUTO_WORKERS_MIN_FRAMES`, else 1."""
+    if setting != "auto":
+        return int(setting)
+    import os
+
+    try:
+        cpus = len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        cpus = os.cpu_count() or 1
+    short = total is not None and 0 < total < AUTO_WORKERS_MIN_FRAMES
+    return 2 if cpus >= 2 and not short else 1
+
+
+def one_blas_thread():
+    """A context in which numpy's and scipy's BLAS run on one thread (threadpoolctl).
+
+    The SLAM stage's matrices are small (a scan's few hundred correspondences, a filter
+    of tens to hundreds of landmarks): OpenBLAS's second thread spins without helping.
+    Measured on the office (60 s, seed 0, idle 2-core machine): 13.7 ms wall and 17.3 ms
+    CPU per frame with the default two threads, 13.8 ms wall and 13.8 ms CPU with one,
+    and the scan-matching worker (``slam.workers: 2``) then has the second core to itself.
+    """
+    from threadpoolctl import threadpool_limits
+
+    return threadpool_limits(limits=1, user_api="blas")
 
 
 def relocalise(

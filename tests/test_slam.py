@@ -248,7 +248,7 @@ def test_parallel_front_end_is_bit_identical(room_run):
             pose = f.odom.pose + np.array([2.0, 0.0, 0.0])
             f = dataclasses.replace(f, odom=dataclasses.replace(f.odom, pose=pose))
         frames.append(f)
-    serial = slam_frames(cfg, frames, run.extrinsics)
+    serial = slam_frames(override(cfg, slam={"workers": 1}), frames, run.extrinsics)
     done = []
     par = slam_frames(
         override(cfg, slam={"workers": 2}),
@@ -270,7 +270,8 @@ def test_parallel_front_end_is_bit_identical(room_run):
     )
 
 
-def test_parallel_front_end_on_a_corridor_with_fused_odometry_and_skipped_steps():
+@pytest.mark.parametrize("workers", [2, 3])
+def test_parallel_front_end_on_a_corridor_with_fused_odometry_and_skipped_steps(workers):
     from pcslam.worlds import get_world
 
     cfg = override(
@@ -280,11 +281,25 @@ def test_parallel_front_end_on_a_corridor_with_fused_odometry_and_skipped_steps(
         slam={"odometry": "fused", "step_every": 2, "update_every": 2},
     )
     run = simulate(get_world(cfg.world, 0), cfg)
-    serial = slam_frames(cfg, run.frames, run.extrinsics)
-    # two workers: scan matching in one, features in the other
-    par = slam_frames(override(cfg, slam={"workers": 3}), run.frames, run.extrinsics)
+    serial = slam_frames(override(cfg, slam={"workers": 1}), run.frames, run.extrinsics)
+    # 2: the scan matching in a worker, the features here; 3: the features in a second one
+    par = slam_frames(override(cfg, slam={"workers": workers}), run.frames, run.extrinsics)
     _assert_same_result(serial, par)
     assert par.log["filter_step"].sum() < len(run.frames)
+
+
+def test_auto_workers_follow_the_cpus_and_the_run_length(monkeypatch):
+    import os
+
+    from pcslam.slam import AUTO_WORKERS_MIN_FRAMES, slam_workers
+
+    assert slam_workers(3, 10) == 3 and slam_workers(1, None) == 1
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1}, raising=False)
+    assert slam_workers("auto", None) == 2
+    assert slam_workers("auto", AUTO_WORKERS_MIN_FRAMES) == 2
+    assert slam_workers("auto", AUTO_WORKERS_MIN_FRAMES - 1) == 1
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0}, raising=False)
+    assert slam_workers("auto", 10_000) == 1
 
 
 def test_parallel_front_end_worker_failure_is_a_clear_error(room_run):
