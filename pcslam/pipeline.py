@@ -14,6 +14,7 @@ import json
 import logging
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import SimpleNamespace
@@ -198,6 +199,7 @@ def build_map(
     *,
     world=None,
     progress: Progress | None = None,
+    frames: list | None = None,
 ) -> MapProducts:
     """The mapping step: relocalise or smooth (as configured), register the cloud(s), build
     the grid.
@@ -205,41 +207,57 @@ def build_map(
     With ground truth and a known world and ``mapping.score_both``, the online and the
     relocalised pose sets (and the configured one) are registered so the evaluation can
     score them; the configured one is the product.
-    The dataset is read once here (up to five passes use its frames: relocalisation,
-    the clouds, the observed surface, the grid), so its frames are held in memory
-    (~60 MB for the office route).
+    The dataset's frames are held in memory (up to five passes use them: relocalisation,
+    the clouds, the observed surface, the grid; ~60 MB for the office route): ``frames``
+    when given (those the SLAM stage read), else the dataset is read here.
     """
     from pcslam.mapping import register_from_config
     from pcslam.mapping.occupancy import occupancy_from_config
     from pcslam.slam import relocalise
 
     mcfg = cfg.mapping
-    frames = list(ds.frames())
+    frames = list(ds.frames()) if frames is None else frames
     ext = ds.info.extrinsics
     have_truth = slam.truth is not None and world is not None
     wanted = {mcfg.poses}
     if have_truth and mcfg.score_both:
         wanted |= {"online", "relocalised"}
     candidates = {"online": slam.poses}
-    if "smoothed" in wanted:
-        candidates["smoothed"] = smoothed_poses(cfg, frames, ext, slam, progress)
-    if "relocalised" in wanted:
-        cb = None if progress is None else (lambda d, t: progress("relocalise", d, t))
-        candidates["relocalised"] = relocalise(
-            cfg, frames, ext, slam, total=len(frames), progress=cb
-        )
-    clouds = {}
-    for name in sorted(wanted):
+
+    def cloud(name: str):
         with _ticked(progress, f"cloud {name[:5]}"):
-            clouds[name] = register_from_config(
-                mcfg, frames, candidates[name], slam.stamps, ext, z=slam.z
+            return register_from_config(mcfg, frames, candidates[name], slam.stamps, ext, z=slam.z)
+
+    # The online poses' cloud and the observed surface need nothing re-estimated here:
+    # they run in a thread beside the relocalisation (or smoothing), whose Python-bound
+    # filter leaves the second core idle while their numpy and Open3D work holds no GIL.
+    # The same functions on the same inputs: the products do not depend on the timing.
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="pcslam-map") as pool:
+        side = pool.submit(cloud, "online") if "online" in wanted else None
+        observed_job = None
+        if have_truth:
+            observed_job = pool.submit(
+                observed_surface, cfg, world, frames, slam.truth, slam.stamps, slam.z, ext
             )
-    observed = None
-    if have_truth:
-        observed = observed_surface(cfg, world, frames, slam.truth, slam.stamps, slam.z, ext)
-    poses = candidates[mcfg.poses]
-    with _ticked(progress, "occupancy"):
-        grid = occupancy_from_config(mcfg, frames, poses, ext, stamps=slam.stamps)
+        if "smoothed" in wanted:
+            candidates["smoothed"] = smoothed_poses(cfg, frames, ext, slam, progress)
+        if "relocalised" in wanted:
+            cb = None if progress is None else (lambda d, t: progress("relocalise", d, t))
+            candidates["relocalised"] = relocalise(
+                cfg, frames, ext, slam, total=len(frames), progress=cb
+            )
+        poses = candidates[mcfg.poses]
+
+        def grid_of():
+            with _ticked(progress, "occupancy"):
+                return occupancy_from_config(mcfg, frames, poses, ext, stamps=slam.stamps)
+
+        grid_job = pool.submit(grid_of)  # after the side jobs, beside the clouds below
+        clouds = {name: cloud(name) for name in sorted(wanted - {"online"})}
+        if side is not None:
+            clouds["online"] = side.result()
+        observed = None if observed_job is None else observed_job.result()
+        grid = grid_job.result()
     return MapProducts(
         cloud=clouds[mcfg.poses],
         poses=poses,
@@ -490,10 +508,17 @@ def run(
 
     ds = open_dataset(dataset, cfg.dataset, seed=cfg.seed)
     world = sim.world if sim is not None else dataset_world(ds, cfg)
+    read: list = []  # the frames as SLAM streams them: the map stage needs them again
+
+    def streamed():
+        for frame in ds.frames():
+            read.append(frame)
+            yield frame
+
     with clock("slam", report=False):
         slam = slam_frames(
             cfg,
-            ds.frames(),
+            streamed(),
             ds.info.extrinsics,
             world=world,
             total=ds.info.n_scans,
@@ -508,7 +533,8 @@ def run(
         result.files["reference"] = reference
 
     with clock("map", report=False):
-        maps = build_map(cfg, ds, slam, world=world, progress=progress)
+        maps = build_map(cfg, ds, slam, world=world, progress=progress, frames=read)
+    read.clear()  # the frames are not needed past the map stage
     if maps.choice != "online":  # the poses that placed the map, scored beside the online
         result.files[f"trajectory_{maps.choice}"] = write_tum(
             out / f"trajectory_{maps.choice}.tum", slam.stamps, maps.poses, slam.z
@@ -522,8 +548,6 @@ def run(
         metrics = evaluate_products(
             cfg, out, slam, maps, mesh, world=scored_world, reference=reference
         )
-    with clock("export"):
-        result.files.update(export_products(out, slam, maps, mesh, cfg))
     result.files["metrics"] = write_text(
         out / "metrics.json", json.dumps(json_ready(metrics), indent=1) + "\n"
     )
@@ -531,18 +555,28 @@ def run(
     result.summary.update(slam_summary(slam))
     result.summary.update(_headline(metrics))
     name = sim.world.name if sim is not None else Path(dataset).name
-    with clock("report"):
-        result.files["report"] = write_run_report(
-            out,
-            cfg,
-            slam,
-            metrics,
-            title=f"pcslam run: {name}",
-            world=scored_world,
-            maps=maps,
-            mesh=mesh,
-            extrinsics=ds.info.extrinsics,
-        )
+    # The exports (file writers in Open3D, laspy, numpy) run in a thread beside the report
+    # (matplotlib, Python-bound); neither reads what the other writes.
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="pcslam-export") as pool:
+
+        def export():
+            with clock("export"):
+                return export_products(out, slam, maps, mesh, cfg)
+
+        exported = pool.submit(export)
+        with clock("report"):
+            result.files["report"] = write_run_report(
+                out,
+                cfg,
+                slam,
+                metrics,
+                title=f"pcslam run: {name}",
+                world=scored_world,
+                maps=maps,
+                mesh=mesh,
+                extrinsics=ds.info.extrinsics,
+            )
+        result.files.update(exported.result())
     result.summary["seconds"] = {k: round(v, 2) for k, v in timings.items()}
     result.summary["files"] = {k: str(v.relative_to(out)) for k, v in result.files.items()}
     result.files["summary"] = write_text(
