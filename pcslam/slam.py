@@ -941,8 +941,9 @@ AUTO_WORKERS_MIN_FRAMES = 400
 
 def slam_workers(setting: int | str, total: int | None) -> int:
     """The SLAM stage's process count for the ``slam.workers`` setting; ``"auto"``: 2 when
-    this process may use two or more CPUs and the run (``total`` frames, when known) has
-    at least :data:`AUTO_WORKERS_MIN_FRAMES`, else 1."""
+    this process may use two or more CPUs, the run (``total`` frames, when known) has at
+    least :data:`AUTO_WORKERS_MIN_FRAMES` and a worker can be started safely
+    (:func:`main_is_guarded`), else 1."""
     if setting != "auto":
         return int(setting)
     import os
@@ -952,7 +953,36 @@ def slam_workers(setting: int | str, total: int | None) -> int:
     except AttributeError:  # not on Linux
         cpus = os.cpu_count() or 1
     short = total is not None and 0 < total < AUTO_WORKERS_MIN_FRAMES
-    return 2 if cpus >= 2 and not short else 1
+    if cpus < 2 or short:
+        return 1
+    if not main_is_guarded():
+        log.info(
+            "slam.workers auto: running serially, because the main script has no "
+            '`if __name__ == "__main__":` guard (a worker process re-imports it)'
+        )
+        return 1
+    return 2
+
+
+def main_is_guarded() -> bool:
+    """Whether a ``spawn`` worker can start without re-running the main script's work.
+
+    A spawned process imports the parent's ``__main__`` module again; a script that does
+    its work at module level would run it again there (and fail to start processes of
+    its own). True for an interactive session (no main file) and for a main file with an
+    ``if __name__ == "__main__":`` guard (the ``pcslam`` command, the scripts, pytest).
+    """
+    import re
+    import sys
+
+    path = getattr(sys.modules.get("__main__"), "__file__", None)
+    if path is None:
+        return True
+    try:
+        text = Path(path).read_text(encoding="utf-8", errors="replace")
+    except OSError:
+        return False
+    return re.search(r"__name__\s*==\s*[\'\"]__main__[\'\"]", text) is not None
 
 
 def one_blas_thread():

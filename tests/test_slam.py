@@ -294,12 +294,34 @@ def test_auto_workers_follow_the_cpus_and_the_run_length(monkeypatch):
     from pcslam.slam import AUTO_WORKERS_MIN_FRAMES, slam_workers
 
     assert slam_workers(3, 10) == 3 and slam_workers(1, None) == 1
+    from pcslam import slam as slam_module
+
     monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1}, raising=False)
+    monkeypatch.setattr(slam_module, "main_is_guarded", lambda: True)
     assert slam_workers("auto", None) == 2
     assert slam_workers("auto", AUTO_WORKERS_MIN_FRAMES) == 2
     assert slam_workers("auto", AUTO_WORKERS_MIN_FRAMES - 1) == 1
     monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0}, raising=False)
     assert slam_workers("auto", 10_000) == 1
+
+
+def test_auto_workers_stay_serial_under_an_unguarded_main_script(monkeypatch, tmp_path):
+    import sys
+    import types
+
+    from pcslam.slam import main_is_guarded
+
+    main = types.ModuleType("__main__")
+    monkeypatch.setitem(sys.modules, "__main__", main)
+    assert main_is_guarded()  # interactive: nothing to re-run
+    script = tmp_path / "run_slam.py"
+    script.write_text("from pcslam.pipeline import slam_frames\nslam_frames(...)\n")
+    main.__file__ = str(script)
+    assert not main_is_guarded()
+    script.write_text("def main(): ...\n\nif __name__ == '__main__':\n    main()\n")
+    assert main_is_guarded()
+    main.__file__ = str(tmp_path / "gone.py")
+    assert not main_is_guarded()
 
 
 def test_parallel_front_end_worker_failure_is_a_clear_error(room_run):

@@ -22,6 +22,24 @@ from scipy.spatial import cKDTree
 from pcslam.geometry.se2 import compose, relative
 
 
+def _scatter_lines(
+    nb: np.ndarray, max_flatness: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Lines through neighbourhoods ``nb`` (c, k, 2): centres (c, 2), unit normals (the
+    scatter's minor axis, closed form; (c, 2)) and whether each is line-like (c,): minor
+    over major scatter at most ``max_flatness``."""
+    centre = nb.mean(axis=1)
+    d = nb - centre[:, None, :]
+    sxx = np.einsum("mk,mk->m", d[..., 0], d[..., 0])
+    syy = np.einsum("mk,mk->m", d[..., 1], d[..., 1])
+    sxy = np.einsum("mk,mk->m", d[..., 0], d[..., 1])
+    half_tr = 0.5 * (sxx + syy)
+    root = np.sqrt(np.maximum(0.25 * (sxx - syy) ** 2 + sxy**2, 0.0))
+    phi = 0.5 * np.arctan2(2.0 * sxy, sxx - syy) + 0.5 * np.pi
+    flat = (half_tr - root) <= max_flatness * (half_tr + root)
+    return centre, np.column_stack([np.cos(phi), np.sin(phi)]), flat
+
+
 def point_to_line_terms(
     source: np.ndarray,
     pose: np.ndarray,
@@ -60,18 +78,7 @@ def point_to_line_terms(
     keep = np.isfinite(dist[:, -1]) & (dist[:, 0] < gate)
     if keep.sum() < 3:
         return np.zeros((0, 3)), np.zeros(0)
-    nb = target[idx[keep]]  # (c, k, 2)
-    centre = nb.mean(axis=1)
-    d = nb - centre[:, None, :]
-    sxx = np.einsum("mk,mk->m", d[..., 0], d[..., 0])
-    syy = np.einsum("mk,mk->m", d[..., 1], d[..., 1])
-    sxy = np.einsum("mk,mk->m", d[..., 0], d[..., 1])
-    # Eigenvalues of the 2x2 scatter, and the normal = its minor axis (closed form).
-    half_tr = 0.5 * (sxx + syy)
-    root = np.sqrt(np.maximum(0.25 * (sxx - syy) ** 2 + sxy**2, 0.0))
-    flat = (half_tr - root) <= max_flatness * (half_tr + root)
-    phi = 0.5 * np.arctan2(2.0 * sxy, sxx - syy) + 0.5 * np.pi
-    normal = np.column_stack([np.cos(phi), np.sin(phi)])
+    centre, normal, flat = _scatter_lines(target[idx[keep]], max_flatness)
     resid = np.einsum("md,md->m", world[keep] - centre, normal)
     ok = flat & (np.abs(resid) < gate)
     resid = resid[ok]
