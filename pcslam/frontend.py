@@ -19,7 +19,6 @@ exit path.
 
 from __future__ import annotations
 
-import multiprocessing as mp
 import queue
 import traceback
 from collections import deque
@@ -27,6 +26,7 @@ from collections.abc import Iterable, Iterator
 from typing import TYPE_CHECKING, Any
 
 from pcslam import PcslamError
+from pcslam.parallel import spawn_context
 
 if TYPE_CHECKING:
     from pcslam.slam import EkfSlam
@@ -118,7 +118,7 @@ class ParallelFrontEnd:
             roles = ("icp",)
         self.depth = max(1, int(depth))
         state = {k: v for k, v in vars(slam).items() if k not in _NOT_SENT}
-        ctx = mp.get_context("spawn")
+        ctx = spawn_context()
         self._procs: list[tuple[str, Any, Any, Any]] = []
         try:
             for role in roles:

@@ -10,6 +10,7 @@ without it gets every product, and the metrics that need truth are left out.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import logging
 import time
@@ -213,7 +214,6 @@ def build_map(
     """
     from pcslam.mapping import register_from_config
     from pcslam.mapping.occupancy import occupancy_from_config
-    from pcslam.slam import relocalise
 
     mcfg = cfg.mapping
     frames = list(ds.frames()) if frames is None else frames
@@ -228,35 +228,33 @@ def build_map(
         with _ticked(progress, f"cloud {name[:5]}"):
             return register_from_config(mcfg, frames, candidates[name], slam.stamps, ext, z=slam.z)
 
-    # The online poses' cloud and the observed surface need nothing re-estimated here:
-    # they run in a thread beside the relocalisation (or smoothing), whose Python-bound
-    # filter leaves the second core idle while their numpy and Open3D work holds no GIL.
-    # The same functions on the same inputs: the products do not depend on the timing.
+    # The relocalisation (a Python-bound filter pass) runs in a worker process where the
+    # machine has a core for it, while this process casts the observed surface and places
+    # the online cloud, which need nothing re-estimated; the grid then runs in a thread
+    # beside the product's cloud. The same functions on the same inputs: the products do
+    # not depend on where they ran.
+    job = None
+    if "relocalised" in wanted:
+        cb = None if progress is None else (lambda d, t: progress("relocalise", d, t))
+        job = _relocalisation(cfg, frames, ext, slam, cb)
+    observed = None
+    if have_truth:
+        with _ticked(progress, "observed surface"):
+            observed = observed_surface(cfg, world, frames, slam.truth, slam.stamps, slam.z, ext)
+    clouds = {"online": cloud("online")} if "online" in wanted else {}
+    if "smoothed" in wanted:
+        candidates["smoothed"] = smoothed_poses(cfg, frames, ext, slam, progress)
+    if job is not None:
+        candidates["relocalised"] = job()
+    poses = candidates[mcfg.poses]
+
+    def grid_of():
+        with _ticked(progress, "occupancy"):
+            return occupancy_from_config(mcfg, frames, poses, ext, stamps=slam.stamps)
+
     with ThreadPoolExecutor(max_workers=1, thread_name_prefix="pcslam-map") as pool:
-        side = pool.submit(cloud, "online") if "online" in wanted else None
-        observed_job = None
-        if have_truth:
-            observed_job = pool.submit(
-                observed_surface, cfg, world, frames, slam.truth, slam.stamps, slam.z, ext
-            )
-        if "smoothed" in wanted:
-            candidates["smoothed"] = smoothed_poses(cfg, frames, ext, slam, progress)
-        if "relocalised" in wanted:
-            cb = None if progress is None else (lambda d, t: progress("relocalise", d, t))
-            candidates["relocalised"] = relocalise(
-                cfg, frames, ext, slam, total=len(frames), progress=cb
-            )
-        poses = candidates[mcfg.poses]
-
-        def grid_of():
-            with _ticked(progress, "occupancy"):
-                return occupancy_from_config(mcfg, frames, poses, ext, stamps=slam.stamps)
-
-        grid_job = pool.submit(grid_of)  # after the side jobs, beside the clouds below
-        clouds = {name: cloud(name) for name in sorted(wanted - {"online"})}
-        if side is not None:
-            clouds["online"] = side.result()
-        observed = None if observed_job is None else observed_job.result()
+        grid_job = pool.submit(grid_of)
+        clouds.update({name: cloud(name) for name in sorted(wanted - set(clouds))})
         grid = grid_job.result()
     return MapProducts(
         cloud=clouds[mcfg.poses],
@@ -267,6 +265,48 @@ def build_map(
         occupancy=grid,
         observed=observed,
     )
+
+
+#: Frames a run needs before its relocalisation goes to a worker process (its start,
+#: ~1 s, and the frames' transfer then cost less than the overlap gains).
+RELOCALISE_WORKER_MIN_FRAMES = 1000
+
+
+def _relocalisation(cfg: PcslamConfig, frames, extrinsics, slam: SlamResult, progress):
+    """Start the relocalisation of ``slam`` (:func:`pcslam.slam.relocalise`); returns a
+    function giving its poses. In a worker process (:class:`pcslam.parallel.ProcessJob`)
+    when ``slam.workers`` allows more than one process (``auto``: a usable second core,
+    a guarded main script, :data:`RELOCALISE_WORKER_MIN_FRAMES` frames), else here when
+    called."""
+    from pcslam.parallel import ProcessJob, can_spawn
+    from pcslam.slam import relocalise
+
+    setting = cfg.slam.workers
+    if setting == "auto":
+        spawn = len(frames) >= RELOCALISE_WORKER_MIN_FRAMES and can_spawn("relocalisation")
+    else:
+        spawn = int(setting) > 1
+    if not spawn:
+        return lambda: relocalise(
+            cfg, frames, extrinsics, slam, total=len(frames), progress=progress
+        )
+    # The worker gets what relocalise reads: the frames without the horizontal scans and
+    # the truth (their replayed inputs stand for the scans), the result's map and inputs.
+    sent = [dataclasses.replace(f, scan_h=None, truth=None) for f in frames]
+    lean = dataclasses.replace(
+        slam, covs=slam.covs[:0], log={}, sightings=slam.sightings[:0], matches=slam.matches[:0]
+    )
+    job = ProcessJob(
+        relocalise,
+        cfg,
+        sent,
+        extrinsics,
+        lean,
+        total=len(frames),
+        progress=progress,
+        name="relocalisation",
+    )
+    return job.result
 
 
 def smoothed_poses(

@@ -29,6 +29,7 @@ from pcslam.ekf import (
     PointModel,
     TentativeList,
     UpdateResult,
+    chi2_gate,
     jcbb,
     nearest_neighbour,
 )
@@ -159,9 +160,7 @@ def horizontal_mount(cfg: PcslamConfig, extrinsics: dict[str, np.ndarray]) -> np
 
 @functools.cache
 def _chi2(gate: float, dof: int) -> float:
-    from scipy.stats import chi2
-
-    return float(chi2.ppf(gate, dof))
+    return chi2_gate(gate, dof)
 
 
 def _chi2_2dof(gate: float) -> float:
@@ -941,48 +940,18 @@ AUTO_WORKERS_MIN_FRAMES = 400
 
 def slam_workers(setting: int | str, total: int | None) -> int:
     """The SLAM stage's process count for the ``slam.workers`` setting; ``"auto"``: 2 when
-    this process may use two or more CPUs, the run (``total`` frames, when known) has at
-    least :data:`AUTO_WORKERS_MIN_FRAMES` and a worker can be started safely
-    (:func:`main_is_guarded`), else 1."""
+    the run (``total`` frames, when known) has at least :data:`AUTO_WORKERS_MIN_FRAMES`
+    and a worker process would run beside this one (:func:`pcslam.parallel.can_spawn`),
+    else 1."""
+    from pcslam.parallel import can_spawn, usable_cpus
+
     if setting != "auto":
         return int(setting)
-    import os
-
-    try:
-        cpus = len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        cpus = os.cpu_count() or 1
-    short = total is not None and 0 < total < AUTO_WORKERS_MIN_FRAMES
-    if cpus < 2 or short:
+    if total is not None and 0 < total < AUTO_WORKERS_MIN_FRAMES:
         return 1
-    if not main_is_guarded():
-        log.info(
-            "slam.workers auto: running serially, because the main script has no "
-            '`if __name__ == "__main__":` guard (a worker process re-imports it)'
-        )
+    if usable_cpus() < 2 or not can_spawn("slam.workers auto"):
         return 1
     return 2
-
-
-def main_is_guarded() -> bool:
-    """Whether a ``spawn`` worker can start without re-running the main script's work.
-
-    A spawned process imports the parent's ``__main__`` module again; a script that does
-    its work at module level would run it again there (and fail to start processes of
-    its own). True for an interactive session (no main file) and for a main file with an
-    ``if __name__ == "__main__":`` guard (the ``pcslam`` command, the scripts, pytest).
-    """
-    import re
-    import sys
-
-    path = getattr(sys.modules.get("__main__"), "__file__", None)
-    if path is None:
-        return True
-    try:
-        text = Path(path).read_text(encoding="utf-8", errors="replace")
-    except OSError:
-        return False
-    return re.search(r"__name__\s*==\s*[\'\"]__main__[\'\"]", text) is not None
 
 
 def one_blas_thread():

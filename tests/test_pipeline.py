@@ -93,6 +93,20 @@ def test_replaying_the_bag_gives_the_same_trajectory(run_dir, tmp_path, light_co
     assert "mesh" in json.loads((out / "metrics.json").read_text())
 
 
+def test_worker_processes_give_the_same_products(run_dir, tmp_path, light_config):
+    """slam.workers: 2 (the scan matching and the relocalisation each in a worker process,
+    the map stage's jobs overlapped): every product as the serial run's, byte for byte."""
+    cfg = tmp_path / "workers.yaml"
+    cfg.write_text(light_config.read_text() + "slam: {workers: 2}\n")
+    serial, par = tmp_path / "serial", tmp_path / "par"
+    for out, c in ((serial, light_config), (par, cfg)):
+        args = ["run", "--dataset", str(run_dir / "run.mcap"), "-o", str(out), "--seed", "1"]
+        assert main([*args, "--config", str(c)]) == 0
+    names = ["trajectory.tum", "trajectory_relocalised.tum", "map.pgm", "cloud.ply", "mesh.ply"]
+    for name in names:
+        assert (serial / name).read_bytes() == (par / name).read_bytes(), name
+
+
 def test_remesh_with_another_method(run_dir, tmp_path):
     target = tmp_path / "tsdf.ply"
     assert main(["mesh", str(run_dir), "--method", "tsdf", "-o", str(target)]) == 0

@@ -294,10 +294,10 @@ def test_auto_workers_follow_the_cpus_and_the_run_length(monkeypatch):
     from pcslam.slam import AUTO_WORKERS_MIN_FRAMES, slam_workers
 
     assert slam_workers(3, 10) == 3 and slam_workers(1, None) == 1
-    from pcslam import slam as slam_module
+    from pcslam import parallel
 
     monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1}, raising=False)
-    monkeypatch.setattr(slam_module, "main_is_guarded", lambda: True)
+    monkeypatch.setattr(parallel, "main_is_guarded", lambda: True)
     assert slam_workers("auto", None) == 2
     assert slam_workers("auto", AUTO_WORKERS_MIN_FRAMES) == 2
     assert slam_workers("auto", AUTO_WORKERS_MIN_FRAMES - 1) == 1
@@ -309,7 +309,7 @@ def test_auto_workers_stay_serial_under_an_unguarded_main_script(monkeypatch, tm
     import sys
     import types
 
-    from pcslam.slam import main_is_guarded
+    from pcslam.parallel import main_is_guarded
 
     main = types.ModuleType("__main__")
     monkeypatch.setitem(sys.modules, "__main__", main)

@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.linalg import solve_triangular
-from scipy.stats import chi2
+from scipy.special import gammaincinv
 
 from pcslam.ekf.layout import EKFError
 from pcslam.ekf.models import MeasurementModel
@@ -64,7 +64,8 @@ def chi2_gate(quantile: float, dof: int) -> float:
     """
     if not 0.0 < quantile < 1.0:
         raise EKFError(f"a gate is a chi2 quantile in (0, 1), got {quantile}")
-    return float(chi2.ppf(quantile, int(dof)))
+    # chi2.ppf(q, k) is 2 * gammaincinv(k / 2, q), without importing scipy.stats (0.7 s).
+    return float(2.0 * gammaincinv(0.5 * int(dof), quantile))
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,42 @@
+"""Work in a worker process: the value comes back, progress reaches the caller, a failure
+or a death is a clear PcslamError, and nothing is left running."""
+
+from __future__ import annotations
+
+import math
+import multiprocessing
+import os
+
+import pytest
+
+from pcslam import PcslamError
+from pcslam.parallel import ProcessJob
+
+
+def _count(n: int, *, scale: float, progress=None) -> list[float]:
+    out = []
+    for i in range(n):
+        out.append(scale * i)
+        if progress is not None:
+            progress(i + 1, n)
+    return out
+
+
+def test_the_value_and_the_progress_come_back():
+    seen = []
+    job = ProcessJob(_count, 5, scale=2.0, progress=lambda d, t: seen.append((d, t)))
+    assert job.result() == [0.0, 2.0, 4.0, 6.0, 8.0]
+    assert seen == [(i, 5) for i in range(1, 6)]
+    assert not multiprocessing.active_children()
+
+
+def test_an_exception_in_the_worker_is_a_pcslam_error():
+    with pytest.raises(PcslamError, match="math domain error"):
+        ProcessJob(math.sqrt, -1.0, name="root").result()
+    assert not multiprocessing.active_children()
+
+
+def test_a_dead_worker_is_a_pcslam_error():
+    with pytest.raises(PcslamError, match="exit code 3"):
+        ProcessJob(os._exit, 3, name="exit").result()
+    assert not multiprocessing.active_children()
