@@ -20,6 +20,9 @@ icp:
   # failed a dozen matches in a row and the heading drifted 8 deg (ATE 0.23 -> 0.16 m).
   line_max_flatness: 0.3
   min_correspondences: 8
+  # A 360-beam scan has few points to spare: the covariance from all of them (the FR079
+  # figures here were measured so; the simulator's 1,081-beam scans use every other).
+  cov_stride: 1
 mapping:
   # The whole run re-solved with every association the filter made (pcslam.ekf.smoother):
   # RPE over 1 m 2.7 -> 1.7 cm, over 10 m 11.6 -> 8.8 cm on FR079 (seed 0).

@@ -317,6 +317,13 @@ class IcpConfig(_Model):
         20, ge=3, description="map points per line fit for the covariance (wider: truer normals)"
     )
     cov_tree_every: int = Field(5, ge=1, description="rebuild the map k-d tree every n scans")
+    # 2 halves the covariance's line fits (the scan matcher 7.6 -> 6.9 ms per scan, office
+    # 60 s) at no measured cost: ATE with 1 / 2, whole office route seeds 0-2: 1.31 / 1.48,
+    # 0.98 / 0.94, 1.01 / 1.11 cm; corridor_loop 90 s seeds 0-1: 4.9 / 3.6, 4.5 / 2.7 cm.
+    # 3 broke the corridor's seed 0 (12.6 cm).
+    cov_stride: int = Field(
+        2, ge=1, description="covariance from every k-th registered point (information x k)"
+    )
     min_correspondences: int = Field(30, ge=3, description="fewer: increment not ok")
     # 0.1 (with a halved line floor) centred the pose NEES over the office's first 60 s
     # (mean 3.0 of 3) but not over its whole route (30 runs: mean 7.5, 44 % of steps in the

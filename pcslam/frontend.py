@@ -43,7 +43,12 @@ _NOT_SENT = ("icp", "planes", "icp_factory", "plane_rng", "last_extents")
 
 
 def front_end(
-    slam: EkfSlam, frames: Iterable[Frame], *, icp: bool = True, features: bool = True
+    slam: EkfSlam,
+    frames: Iterable[Frame],
+    *,
+    icp: bool = True,
+    features: bool = True,
+    send_scan: bool = False,
 ) -> Iterator[tuple[int, dict[str, Any]]]:
     """The front end of :meth:`EkfSlam.run`, frame by frame, without the filter.
 
@@ -51,7 +56,8 @@ def front_end(
     ``step_every``-th): with ``icp``, ``u``, ``q``, ``scan_weight`` and the scan
     matching's ``events`` (when the slam has a scan matcher); with ``features``, at the
     steps that use landmarks, ``obs`` as ``(z, R, tag)`` (tag 0: line, 1: point) and
-    their ``extents``.
+    their ``extents``; with ``send_scan``, at those steps, ``scan``: the deskewed scan
+    (for features extracted elsewhere).
     """
     from pcslam.slam import schedule
 
@@ -70,6 +76,8 @@ def front_end(
                 events: list[dict[str, Any]] = []
                 u, q, weight = slam._scan_matching(scan, st.u, st.q, st.k, events, st.span)
                 out.update(u=u, q=q, scan_weight=weight, events=events)
+            if st.landmarks and send_scan:
+                out["scan"] = scan  # deskewed: the features elsewhere need not do it again
         if features and st.landmarks:
             obs = slam.observe(scan)
             out["obs"] = [(z, R, 0 if m is slam.line_model else 1) for z, R, m in obs]
@@ -91,7 +99,14 @@ def _worker(role: str, state: dict, icp_factory, inq, outq) -> None:
             while (item := inq.get()) is not None:
                 yield item
 
-        for k, out in front_end(slam, frames(), icp=role != "features", features=role != "icp"):
+        runs = front_end(
+            slam,
+            frames(),
+            icp=role != "features",
+            features=role not in ("icp", "icp+scan"),
+            send_scan=role == "icp+scan",
+        )
+        for k, out in runs:
             outq.put(("ok", k, out))
     except BaseException as exc:  # noqa: BLE001 — everything goes back to the main process
         outq.put(("error", -1, f"{type(exc).__name__}: {exc}\n{traceback.format_exc()}"))
@@ -101,8 +116,10 @@ class ParallelFrontEnd:
     """Worker processes running :func:`front_end` ahead of the main process's filter.
 
     ``workers`` counts the processes of the SLAM stage, the main one included: 2 is one
-    front-end worker (scan matching and features), 3 or more two (one for each). A
-    slam without a scan matcher gets one worker, for the features.
+    front-end worker for the scan matching (which sends back the deskewed scans; the
+    main process extracts the features and runs the filter: the two halves cost about
+    the same), 3 or more two (one for the scan matching, one for the features). A slam
+    without a scan matcher gets one worker, for the features.
 
     Use as a context manager; :meth:`feed` wraps the frames (consumed lazily, at most
     ``depth`` ahead of the filter) and :meth:`result` gives the next stepped frame's
@@ -115,7 +132,7 @@ class ParallelFrontEnd:
         elif workers >= 3:
             roles = ("icp", "features")
         else:
-            roles = ("icp",)
+            roles = ("icp+scan",)  # this process extracts the features from its scans
         self.depth = max(1, int(depth))
         state = {k: v for k, v in vars(slam).items() if k not in _NOT_SENT}
         ctx = spawn_context()

@@ -762,8 +762,9 @@ class EkfSlam:
                         u, q, scan_weight = ext["u"], ext["q"], ext["scan_weight"]
                         events.extend(ext["events"])
                     if st.landmarks and "obs" not in ext:
-                        # The workers match scans only: this process extracts the features.
-                        scan = self.deskewed(frame, st.u_frame, frame.stamp - st.prev.stamp)
+                        # The workers match scans only: this process extracts the features
+                        # from the scan they deskewed.
+                        scan = ext["scan"]
                 else:
                     scan = self.deskewed(frame, st.u_frame, frame.stamp - st.prev.stamp)
                     if self.icp is not None:

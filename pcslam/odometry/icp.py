@@ -143,6 +143,8 @@ class IcpOdometry:
     normal_neighbours : int — map points per line fitted for the covariance (all within
         the correspondence gate).
     cov_tree_every : int — rebuild the covariance's k-d tree of the map every so many scans.
+    cov_stride : int — the covariance from every ``cov_stride``-th registered point, its
+        information scaled back up by the same factor (and so the correspondence count).
     min_correspondences : int — fewer makes the increment not ok.
     cov_scale : float — factor on the Hessian covariance for the filter. The increments'
         errors are mostly the registration's error against the local map, which the next
@@ -181,6 +183,7 @@ class IcpOdometry:
         normal_neighbours: int = 6,
         cov_neighbours: int = 20,
         cov_tree_every: int = 5,
+        cov_stride: int = 2,
         min_correspondences: int = 30,
         cov_scale: float = 0.3,
         step_cov_scale: float = 13.0,
@@ -218,6 +221,7 @@ class IcpOdometry:
         self.normal_neighbours = int(normal_neighbours)
         self.cov_neighbours = int(cov_neighbours)
         self.cov_tree_every = int(cov_tree_every)
+        self.cov_stride = int(cov_stride)
         self.min_correspondences = int(min_correspondences)
         self.cov_scale = float(cov_scale)
         self.step_cov_scale = float(step_cov_scale)
@@ -474,12 +478,14 @@ class IcpOdometry:
         # Lines fitted to wider neighbourhoods than the registration's: a few points'
         # normals scatter by several degrees, and along a corridor that scatter alone
         # would claim information along the walls that no wall gives.
-        jac, resid = self._lines(source, pose, gate, self.cov_neighbours)
+        stride = self.cov_stride
+        jac, resid = self._lines(source[::stride], pose, gate, self.cov_neighbours)
+        n = int(resid.size) * stride
         cov, rms = residual_covariance(jac, resid, self.sigma_floor)
         if cov is None:
-            return self.failed_cov.copy(), int(resid.size), rms
+            return self.failed_cov.copy(), n, rms
         # Unscaled: the scales (and the cap at a failed match's) are applied by step().
-        return cov, int(resid.size), rms
+        return cov / stride, n, rms
 
 
 def _se2_scale(delta, f: float) -> np.ndarray:
