@@ -463,6 +463,49 @@ def export_products(
     return files
 
 
+def _timed_export(out, slam, maps, mesh, cfg) -> tuple[dict[str, Path], float]:
+    """:func:`export_products` and its duration, s (a worker process's job)."""
+    start = time.perf_counter()
+    files = export_products(out, slam, maps, mesh, cfg)
+    return files, time.perf_counter() - start
+
+
+#: Frames a run needs before its exports go to a worker process.
+EXPORT_WORKER_MIN_FRAMES = 1000
+
+
+def _start_export(out, slam: SlamResult, maps, mesh, cfg: PcslamConfig):
+    """Start the exports; returns a function giving ``(files, seconds)``.
+
+    They need nothing the evaluation and the report make, and neither of those reads
+    them, so on a long run they go to a worker process (numpy, trimesh and laspy writers:
+    Python-bound in part, so a thread would wait for the report's matplotlib) while this
+    process evaluates and reports; otherwise they run here when the function is called.
+    """
+    from pcslam.parallel import ProcessJob, can_spawn
+
+    setting = cfg.slam.workers
+    if setting == "auto":
+        spawn = slam.stamps.size >= EXPORT_WORKER_MIN_FRAMES and can_spawn("exports")
+    else:
+        spawn = int(setting) > 1
+    if not spawn:
+        return lambda: _timed_export(out, slam, maps, mesh, cfg)
+    # What export_products reads: the map, the landmarks, the mesh.
+    lean_slam = dataclasses.replace(
+        slam,
+        covs=slam.covs[:0],
+        log={},
+        inputs=None,
+        sightings=slam.sightings[:0],
+        matches=slam.matches[:0],
+    )
+    lean_maps = None
+    if maps is not None:
+        lean_maps = dataclasses.replace(maps, candidates={}, clouds={}, observed=None)
+    return ProcessJob(_timed_export, out, lean_slam, lean_maps, mesh, cfg, name="export").result
+
+
 def write_run_report(
     out: Path,
     cfg: PcslamConfig,
@@ -584,6 +627,7 @@ def run(
         with clock("mesh", report=False):
             mesh = build_mesh(cfg, maps.cloud, progress)
     scored_world = world if slam.truth is not None else None
+    exported = _start_export(out, slam, maps, mesh, cfg)
     with clock("evaluate"):
         metrics = evaluate_products(
             cfg, out, slam, maps, mesh, world=scored_world, reference=reference
@@ -595,28 +639,22 @@ def run(
     result.summary.update(slam_summary(slam))
     result.summary.update(_headline(metrics))
     name = sim.world.name if sim is not None else Path(dataset).name
-    # The exports (file writers in Open3D, laspy, numpy) run in a thread beside the report
-    # (matplotlib, Python-bound); neither reads what the other writes.
-    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="pcslam-export") as pool:
-
-        def export():
-            with clock("export"):
-                return export_products(out, slam, maps, mesh, cfg)
-
-        exported = pool.submit(export)
-        with clock("report"):
-            result.files["report"] = write_run_report(
-                out,
-                cfg,
-                slam,
-                metrics,
-                title=f"pcslam run: {name}",
-                world=scored_world,
-                maps=maps,
-                mesh=mesh,
-                extrinsics=ds.info.extrinsics,
-            )
-        result.files.update(exported.result())
+    with clock("report"):
+        result.files["report"] = write_run_report(
+            out,
+            cfg,
+            slam,
+            metrics,
+            title=f"pcslam run: {name}",
+            world=scored_world,
+            maps=maps,
+            mesh=mesh,
+            extrinsics=ds.info.extrinsics,
+        )
+    with clock("export"):  # (the wait for a worker's exports, reported as a step)
+        files, seconds = exported()
+    result.files.update(files)
+    timings["export"] = seconds  # the exports' own time, wherever they ran
     result.summary["seconds"] = {k: round(v, 2) for k, v in timings.items()}
     result.summary["files"] = {k: str(v.relative_to(out)) for k, v in result.files.items()}
     result.files["summary"] = write_text(

@@ -94,15 +94,16 @@ def test_replaying_the_bag_gives_the_same_trajectory(run_dir, tmp_path, light_co
 
 
 def test_worker_processes_give_the_same_products(run_dir, tmp_path, light_config):
-    """slam.workers: 2 (the scan matching and the relocalisation each in a worker process,
-    the map stage's jobs overlapped): every product as the serial run's, byte for byte."""
+    """slam.workers: 2 (the scan matching, the relocalisation and the exports each in a
+    worker process): every product as the serial run's, byte for byte."""
     cfg = tmp_path / "workers.yaml"
     cfg.write_text(light_config.read_text() + "slam: {workers: 2}\n")
     serial, par = tmp_path / "serial", tmp_path / "par"
     for out, c in ((serial, light_config), (par, cfg)):
         args = ["run", "--dataset", str(run_dir / "run.mcap"), "-o", str(out), "--seed", "1"]
         assert main([*args, "--config", str(c)]) == 0
-    names = ["trajectory.tum", "trajectory_relocalised.tum", "map.pgm", "cloud.ply", "mesh.ply"]
+    names = ["trajectory.tum", "trajectory_relocalised.tum", "map.pgm", "landmarks.csv"]
+    names += ["cloud.ply", "cloud.las", "mesh.ply", "mesh.obj"]  # exported by a worker
     for name in names:
         assert (serial / name).read_bytes() == (par / name).read_bytes(), name
 
