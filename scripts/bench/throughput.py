@@ -7,16 +7,19 @@ ICP adapter alone (``pcslam.odometry.IcpOdometry.step`` with the wheel increment
 fused SLAM calls it) and the whole pcslam SLAM (``pcslam.pipeline.slam_frames``) with
 ``slam.odometry: fused`` at each ``--step-every`` (the filter, scan matching included,
 steps every k-th scan; the default config's value is marked) — and ``wheels`` with
-``--wheels``. Each SLAM row also gives its ATE against the truth, the price of its
-speed. Bag reading and simulation are not counted. Each method runs ``--repeat`` times;
-the fastest run is reported (the machine is shared: the minimum is the least disturbed
-figure).
+``--wheels``. These run in this one process (``slam.workers: 1``); a last row runs the
+default step with ``slam.workers: 2`` (the scan matching in a worker process, what the
+default ``auto`` does on two or more CPUs; leave it out with ``--serial-only``). Each
+SLAM row also gives its ATE against the truth, the price of its speed. Bag reading and
+simulation are not counted. Each method runs ``--repeat`` times; the fastest run is
+reported (the machine is shared: the minimum is the least disturbed figure).
 
-Printed per method: wall and CPU (this process's) ms per scan, the CPU ratio to KISS-ICP
-alone and the real-time factors (robot seconds / wall or CPU seconds; 40 Hz scans: 25 ms
-of robot time each). Everything timed is single-threaded, so on a shared, loaded machine
-CPU time is the figure an idle machine's wall clock would show; the targets are judged on
-it. Issue 4's target: pcslam fused >= 10x real time and <= 1.5x KISS-ICP's time.
+Printed per method: wall and CPU ms per scan (this process's and its finished workers'),
+the CPU ratio to KISS-ICP alone and the real-time factors (robot seconds / wall or CPU
+seconds; 40 Hz scans: 25 ms of robot time each). The serial rows are single-threaded
+(numpy's BLAS on one thread), so on a shared, loaded machine their CPU time is the figure
+an idle machine's wall clock would show; the targets are judged on the serial default's
+CPU time. Issue 4's target: pcslam fused >= 10x real time and <= 1.5x KISS-ICP's time.
 
 examples:
     python scripts/bench/throughput.py
@@ -29,6 +32,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
+import resource
 import sys
 import tempfile
 import time
@@ -56,6 +60,12 @@ def _pcslam_icp_alone(rec) -> float:
     return time.perf_counter() - t0
 
 
+def _cpu_seconds() -> float:
+    """CPU seconds of this process and of its finished worker processes."""
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return time.process_time() + kids.ru_utime + kids.ru_stime
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(
         description=__doc__.splitlines()[0],
@@ -74,6 +84,11 @@ def main() -> None:
         default=None,
         help="slam.step_every values to time (default: the config's)",
     )
+    ap.add_argument(
+        "--serial-only",
+        action="store_true",
+        help="leave out the run with the scan matching in a worker process (workers 2)",
+    )
     args = ap.parse_args()
 
     with tempfile.TemporaryDirectory(prefix="pcslam-throughput-") as tmp:
@@ -88,9 +103,10 @@ def main() -> None:
     scans = _peers.prepare_scans(rec.frames)  # KISS-ICP's input, built outside the timing
     tracks: dict[str, object] = {}
 
-    def slam(name: str, odometry: str, step: int):
+    def slam(name: str, odometry: str, step: int, workers: int = 1):
         def fn() -> float:
-            stepped = dataclasses.replace(rec, cfg=override(rec.cfg, slam={"step_every": step}))
+            cfg = override(rec.cfg, slam={"step_every": step, "workers": workers})
+            stepped = dataclasses.replace(rec, cfg=cfg)
             track = _peers.run_pcslam(stepped, odometry)
             tracks[name] = track
             return track.wall_s
@@ -107,6 +123,9 @@ def main() -> None:
         name = f"pcslam fused (whole SLAM, step_every {step}{mark})"
         runs[name] = slam(name, "fused", step)
         fused_name[step] = name
+    if not args.serial_only:
+        name = f"pcslam fused (whole SLAM, step_every {default_step}, workers 2)"
+        runs[name] = slam(name, "fused", default_step, workers=2)
     if args.wheels:
         name = f"pcslam wheels (whole SLAM, step_every {default_step})"
         runs[name] = slam(name, "wheels", default_step)
@@ -114,9 +133,9 @@ def main() -> None:
     for name, fn in runs.items():
         times, cpus = [], []
         for i in range(max(args.repeat, 1)):
-            c0 = time.process_time()
+            c0 = _cpu_seconds()
             times.append(fn())
-            cpus.append(time.process_time() - c0)
+            cpus.append(_cpu_seconds() - c0)
             _peers.log(
                 f"{name}, run {i + 1}: {1e3 * times[-1] / n:.2f} ms/scan wall, "
                 f"{1e3 * cpus[-1] / n:.2f} CPU"
