@@ -63,9 +63,12 @@ def main_is_guarded() -> bool:
 
 
 def can_spawn(why: str = "") -> bool:
-    """True when a worker process would run beside this one: two or more usable CPUs
-    and a guarded main module (logged, with ``why``, when only the guard is missing)."""
+    """True when a worker process would run beside this one: two or more usable CPUs,
+    this process allowed children (not a daemon, as ``multiprocessing.Pool`` workers
+    are) and a guarded main module (logged, with ``why``, when the guard is missing)."""
     if usable_cpus() < 2:
+        return False
+    if mp.current_process().daemon:  # e.g. a multiprocessing.Pool worker: no children
         return False
     if not main_is_guarded():
         log.info(

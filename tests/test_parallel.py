@@ -40,3 +40,16 @@ def test_a_dead_worker_is_a_pcslam_error():
     with pytest.raises(PcslamError, match="exit code 3"):
         ProcessJob(os._exit, 3, name="exit").result()
     assert not multiprocessing.active_children()
+
+
+def _spawn_allowed(_):
+    from pcslam.parallel import can_spawn
+
+    return can_spawn()
+
+
+def test_a_pool_worker_does_not_start_workers_of_its_own():
+    # multiprocessing.Pool workers are daemons, which may not have children: the SLAM
+    # stage must then stay in one process instead of failing.
+    with multiprocessing.get_context("spawn").Pool(1) as pool:
+        assert pool.map(_spawn_allowed, [0]) == [False]
