@@ -80,6 +80,18 @@ def can_spawn(why: str = "") -> bool:
     return True
 
 
+def wants_worker(setting: int | str, frames: int | None, min_frames: int, why: str) -> bool:
+    """Whether a stage hands work to a worker process under the ``slam.workers`` setting:
+    a count above 1 says yes, 1 says no, ``"auto"`` yes when the run (``frames``, when
+    known) has at least ``min_frames`` (a worker's start, ~1 s, must pay) and
+    :func:`can_spawn` (``why`` names the work in its log line)."""
+    if setting != "auto":
+        return int(setting) > 1
+    if frames is not None and 0 < frames < min_frames:
+        return False
+    return can_spawn(why)
+
+
 def spawn_context():
     """The multiprocessing context pcslam's workers start in."""
     return mp.get_context("spawn")

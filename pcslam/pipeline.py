@@ -278,15 +278,11 @@ def _relocalisation(cfg: PcslamConfig, frames, extrinsics, slam: SlamResult, pro
     when ``slam.workers`` allows more than one process (``auto``: a usable second core,
     a guarded main script, :data:`RELOCALISE_WORKER_MIN_FRAMES` frames), else here when
     called."""
-    from pcslam.parallel import ProcessJob, can_spawn
+    from pcslam.parallel import ProcessJob, wants_worker
     from pcslam.slam import relocalise
 
-    setting = cfg.slam.workers
-    if setting == "auto":
-        spawn = len(frames) >= RELOCALISE_WORKER_MIN_FRAMES and can_spawn("relocalisation")
-    else:
-        spawn = int(setting) > 1
-    if not spawn:
+    n = len(frames)
+    if not wants_worker(cfg.slam.workers, n, RELOCALISE_WORKER_MIN_FRAMES, "relocalisation"):
         return lambda: relocalise(
             cfg, frames, extrinsics, slam, total=len(frames), progress=progress
         )
@@ -482,14 +478,9 @@ def _start_export(out, slam: SlamResult, maps, mesh, cfg: PcslamConfig):
     Python-bound in part, so a thread would wait for the report's matplotlib) while this
     process evaluates and reports; otherwise they run here when the function is called.
     """
-    from pcslam.parallel import ProcessJob, can_spawn
+    from pcslam.parallel import ProcessJob, wants_worker
 
-    setting = cfg.slam.workers
-    if setting == "auto":
-        spawn = slam.stamps.size >= EXPORT_WORKER_MIN_FRAMES and can_spawn("exports")
-    else:
-        spawn = int(setting) > 1
-    if not spawn:
+    if not wants_worker(cfg.slam.workers, slam.stamps.size, EXPORT_WORKER_MIN_FRAMES, "exports"):
         return lambda: _timed_export(out, slam, maps, mesh, cfg)
     # What export_products reads: the map, the landmarks, the mesh.
     lean_slam = dataclasses.replace(

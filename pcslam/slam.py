@@ -944,15 +944,11 @@ def slam_workers(setting: int | str, total: int | None) -> int:
     the run (``total`` frames, when known) has at least :data:`AUTO_WORKERS_MIN_FRAMES`
     and a worker process would run beside this one (:func:`pcslam.parallel.can_spawn`),
     else 1."""
-    from pcslam.parallel import can_spawn, usable_cpus
+    from pcslam.parallel import wants_worker
 
     if setting != "auto":
         return int(setting)
-    if total is not None and 0 < total < AUTO_WORKERS_MIN_FRAMES:
-        return 1
-    if usable_cpus() < 2 or not can_spawn("slam.workers auto"):
-        return 1
-    return 2
+    return 2 if wants_worker(setting, total, AUTO_WORKERS_MIN_FRAMES, "slam.workers auto") else 1
 
 
 def one_blas_thread():
