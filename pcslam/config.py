@@ -255,10 +255,12 @@ class SlamConfig(_Model):
     # worker (the two processes then take ~8 and ~7 ms per frame); 200 frames: a tie.
     workers: int | Literal["auto"] = Field(
         "auto",
-        description="processes for the SLAM stage: 1 runs serially; 2 runs the scan "
-        "matching in a worker process ahead of the filter, 3 or more the scan matching and "
+        description="processes: 1 runs everything in this one; 2 runs the scan matching "
+        "in a worker process ahead of the filter (and a run's relocalisation and exports "
+        "in workers beside the map stage and the report), 3 or more the scan matching and "
         "the feature extraction in one each; 'auto' is 2 on a machine with two or more "
-        "usable CPUs for runs of at least 400 frames, else 1; the result is the same",
+        "usable CPUs for runs of at least 400 frames (1,000 for the relocalisation and "
+        "exports), else 1; the results are the same",
     )
     line_sigma_floor: tuple[float, float] = Field(
         (0.005, 0.002), description="floor on line observation sigma (rho m, alpha rad)"
