@@ -26,7 +26,7 @@ from collections.abc import Iterable, Iterator
 from typing import TYPE_CHECKING, Any
 
 from pcslam import PcslamError
-from pcslam.parallel import spawn_context
+from pcslam.parallel import one_blas_thread, spawn_context
 
 if TYPE_CHECKING:
     from pcslam.slam import EkfSlam
@@ -88,7 +88,7 @@ def front_end(
 def _worker(role: str, state: dict, icp_factory, inq, outq) -> None:
     """A worker process: :func:`front_end` on the frames from ``inq`` (``None`` ends)."""
     try:
-        from pcslam.slam import EkfSlam, one_blas_thread
+        from pcslam.slam import EkfSlam
 
         one_blas_thread()  # for the worker's whole life (see its docstring)
         slam = EkfSlam.__new__(EkfSlam)

@@ -92,6 +92,20 @@ def wants_worker(setting: int | str, frames: int | None, min_frames: int, why: s
     return can_spawn(why)
 
 
+def one_blas_thread():
+    """A context in which numpy's and scipy's BLAS run on one thread (threadpoolctl).
+
+    The SLAM stage's matrices are small (a scan's few hundred correspondences, a filter
+    of tens to hundreds of landmarks): OpenBLAS's second thread spins without helping.
+    Measured on the office (60 s, seed 0, idle 2-core machine): 13.7 ms wall and 17.3 ms
+    CPU per frame with the default two threads, 13.8 ms wall and 13.8 ms CPU with one,
+    and the scan-matching worker (``slam.workers: 2``) then has the second core to itself.
+    """
+    from threadpoolctl import threadpool_limits
+
+    return threadpool_limits(limits=1, user_api="blas")
+
+
 def spawn_context():
     """The multiprocessing context pcslam's workers start in."""
     return mp.get_context("spawn")

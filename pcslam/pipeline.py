@@ -267,6 +267,19 @@ def build_map(
     )
 
 
+def _lean_result(slam: SlamResult, *, inputs: bool) -> SlamResult:
+    """``slam`` without its per-frame records (covariances, log, sightings, matches; and
+    its kept inputs unless ``inputs``): what a worker process is sent."""
+    return dataclasses.replace(
+        slam,
+        covs=slam.covs[:0],
+        log={},
+        sightings=slam.sightings[:0],
+        matches=slam.matches[:0],
+        inputs=slam.inputs if inputs else None,
+    )
+
+
 #: Frames a run needs before its relocalisation goes to a worker process (its start,
 #: ~1 s, and the frames' transfer then cost less than the overlap gains).
 RELOCALISE_WORKER_MIN_FRAMES = 1000
@@ -289,9 +302,7 @@ def _relocalisation(cfg: PcslamConfig, frames, extrinsics, slam: SlamResult, pro
     # The worker gets what relocalise reads: the frames without the horizontal scans and
     # the truth (their replayed inputs stand for the scans), the result's map and inputs.
     sent = [dataclasses.replace(f, scan_h=None, truth=None) for f in frames]
-    lean = dataclasses.replace(
-        slam, covs=slam.covs[:0], log={}, sightings=slam.sightings[:0], matches=slam.matches[:0]
-    )
+    lean = _lean_result(slam, inputs=True)
     job = ProcessJob(
         relocalise,
         cfg,
@@ -483,14 +494,7 @@ def _start_export(out, slam: SlamResult, maps, mesh, cfg: PcslamConfig):
     if not wants_worker(cfg.slam.workers, slam.stamps.size, EXPORT_WORKER_MIN_FRAMES, "exports"):
         return lambda: _timed_export(out, slam, maps, mesh, cfg)
     # What export_products reads: the map, the landmarks, the mesh.
-    lean_slam = dataclasses.replace(
-        slam,
-        covs=slam.covs[:0],
-        log={},
-        inputs=None,
-        sightings=slam.sightings[:0],
-        matches=slam.matches[:0],
-    )
+    lean_slam = _lean_result(slam, inputs=False)
     lean_maps = None
     if maps is not None:
         lean_maps = dataclasses.replace(maps, candidates={}, clouds={}, observed=None)

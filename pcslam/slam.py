@@ -158,9 +158,7 @@ def horizontal_mount(cfg: PcslamConfig, extrinsics: dict[str, np.ndarray]) -> np
     return np.zeros(3)
 
 
-@functools.cache
-def _chi2(gate: float, dof: int) -> float:
-    return chi2_gate(gate, dof)
+_chi2 = functools.cache(chi2_gate)  # gates at fixed quantiles, asked for every frame
 
 
 def _chi2_2dof(gate: float) -> float:
@@ -624,6 +622,8 @@ class EkfSlam:
         extraction run in worker processes ahead of the filter
         (:class:`pcslam.frontend.ParallelFrontEnd`), with the same result.
         """
+        from pcslam.parallel import one_blas_thread
+
         with one_blas_thread():
             return self._run_workers(frames, total, progress, fixed_map, replay)
 
@@ -949,20 +949,6 @@ def slam_workers(setting: int | str, total: int | None) -> int:
     if setting != "auto":
         return int(setting)
     return 2 if wants_worker(setting, total, AUTO_WORKERS_MIN_FRAMES, "slam.workers auto") else 1
-
-
-def one_blas_thread():
-    """A context in which numpy's and scipy's BLAS run on one thread (threadpoolctl).
-
-    The SLAM stage's matrices are small (a scan's few hundred correspondences, a filter
-    of tens to hundreds of landmarks): OpenBLAS's second thread spins without helping.
-    Measured on the office (60 s, seed 0, idle 2-core machine): 13.7 ms wall and 17.3 ms
-    CPU per frame with the default two threads, 13.8 ms wall and 13.8 ms CPU with one,
-    and the scan-matching worker (``slam.workers: 2``) then has the second core to itself.
-    """
-    from threadpoolctl import threadpool_limits
-
-    return threadpool_limits(limits=1, user_api="blas")
 
 
 def relocalise(

@@ -43,9 +43,12 @@ def test_a_dead_worker_is_a_pcslam_error():
 
 
 def _spawn_allowed(_):
-    from pcslam.parallel import can_spawn
+    from pcslam import parallel
 
-    return can_spawn()
+    # Two CPUs and a guarded main: only the worker's being a daemon can say no.
+    parallel.usable_cpus = lambda: 2
+    parallel.main_is_guarded = lambda: True
+    return parallel.can_spawn()
 
 
 def test_a_pool_worker_does_not_start_workers_of_its_own():
