@@ -26,7 +26,7 @@ from collections.abc import Iterable, Iterator
 from typing import TYPE_CHECKING, Any
 
 from pcslam import PcslamError
-from pcslam.parallel import one_blas_thread, spawn_context
+from pcslam.parallel import exit_with_parent, one_blas_thread, spawn_context
 
 if TYPE_CHECKING:
     from pcslam.slam import EkfSlam
@@ -87,6 +87,7 @@ def front_end(
 
 def _worker(role: str, state: dict, icp_factory, inq, outq) -> None:
     """A worker process: :func:`front_end` on the frames from ``inq`` (``None`` ends)."""
+    exit_with_parent()
     try:
         from pcslam.slam import EkfSlam
 

@@ -11,13 +11,16 @@ result.
 :class:`ProcessJob` runs one call in a worker process while the caller goes on, forwards
 the worker's progress to the caller's callback from a small thread, and turns a worker's
 exception or death into a :class:`~pcslam.PcslamError`. The SLAM stage's streaming front
-end (:mod:`pcslam.frontend`) uses :func:`spawn_context` and :func:`can_spawn` too.
+end (:mod:`pcslam.frontend`) uses :func:`spawn_context` and :func:`can_spawn` too. Every
+worker ends itself when its parent is gone (:func:`exit_with_parent`): a main process
+killed without clean-up leaves no workers behind, computing or waiting for input.
 """
 
 from __future__ import annotations
 
 import logging
 import multiprocessing as mp
+import multiprocessing.connection
 import os
 import queue
 import re
@@ -111,7 +114,27 @@ def spawn_context():
     return mp.get_context("spawn")
 
 
+def exit_with_parent() -> None:
+    """In a worker process: end this process as soon as its parent process is gone.
+
+    ``daemon`` workers are stopped by their parent's normal exit only; a parent killed by
+    a signal (``kill``, an out-of-memory kill) leaves them running on, or blocked on a
+    queue nobody feeds, for ever. A daemon thread waits on the parent's sentinel and exits
+    the worker (nothing it would still send has a reader). No-op in a main process.
+    """
+    parent = mp.parent_process()
+    if parent is None:
+        return
+
+    def watch() -> None:
+        mp.connection.wait([parent.sentinel])
+        os._exit(1)
+
+    threading.Thread(target=watch, name="pcslam-exit-with-parent", daemon=True).start()
+
+
 def _job_main(inq, outq, with_progress: bool) -> None:
+    exit_with_parent()
     try:
         fn, args, kwargs = inq.get()
         if with_progress:

@@ -56,3 +56,43 @@ def test_a_pool_worker_does_not_start_workers_of_its_own():
     # stage must then stay in one process instead of failing.
     with multiprocessing.get_context("spawn").Pool(1) as pool:
         assert pool.map(_spawn_allowed, [0]) == [False]
+
+
+def _start_a_job_and_die(pids) -> None:
+    # A main process that starts a long job, then is killed without any clean-up.
+    import time
+
+    job = ProcessJob(time.sleep, 600.0, name="orphan")
+    pids.put(job._proc.pid)
+    pids.close()
+    pids.join_thread()  # the pid is sent before the hard exit
+    os._exit(0)
+
+
+def _running(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            state = next(line for line in f if line.startswith("State:"))
+    except (FileNotFoundError, ProcessLookupError):
+        return False
+    return "zombie" not in state and " Z" not in state
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self"), reason="needs /proc")
+def test_a_worker_ends_when_its_parent_is_killed():
+    import time
+
+    ctx = multiprocessing.get_context("spawn")
+    pids = ctx.Queue()
+    parent = ctx.Process(target=_start_a_job_and_die, args=(pids,))
+    parent.start()
+    pid = pids.get(timeout=60)
+    parent.join(timeout=60)
+    assert parent.exitcode == 0
+    deadline = time.monotonic() + 60.0
+    while _running(pid) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    alive = _running(pid)
+    if alive:
+        os.kill(pid, 9)
+    assert not alive, "the job's worker outlived its killed parent"
