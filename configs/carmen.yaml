@@ -29,6 +29,9 @@ mapping:
   poses: smoothed
 loops:
   # ... and with loop closures matched between the scans of revisited places (two
-  # rounds, Cauchy 10 sigma): FR079 occupancy agreement 87.2 / 84.6 / 81.3 % on seeds
+  # rounds, Cauchy 10 sigma): FR079 occupancy agreement 91.3 / 87.7 / 84.1 % on seeds
   # 0 / 1 / 2 (smoothed without: 80.1 / 63.6 / 61.2 %), ~3 min more on the whole log.
   enabled: true
+  # The closures' registration covariance as it is, not 10x (the simulator's default):
+  # 87.2 / 84.6 / 81.3 % with 10, 89.4 / 87.6 / 80.4 % with 3; 40 gave 84.6 % on seed 0.
+  cov_scale: 1.0

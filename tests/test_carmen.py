@@ -425,8 +425,8 @@ def test_fr079_map_poses_agree_better_with_the_reference_map(fr079_agreement):
 
 @pytest.mark.slow
 @pytest.mark.xfail(
-    reason="the issue's target; measured 81-87 % over seeds 0-2 with smoothing and loop "
-    "closures (README, Real logs)",
+    reason="the issue's target; measured 91.3 / 87.7 / 84.1 % over seeds 0-2 with "
+    "smoothing and loop closures (README, Real logs): this seed (0) passes, the others not",
     strict=False,
 )
 def test_fr079_occupancy_agreement_reaches_90_percent(fr079_agreement):
