@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import logging
 import multiprocessing as mp
-import multiprocessing.connection
 import os
 import queue
 import re
@@ -28,6 +27,7 @@ import sys
 import threading
 import traceback
 from collections.abc import Callable
+from multiprocessing.connection import wait
 from pathlib import Path
 from typing import Any
 
@@ -127,7 +127,7 @@ def exit_with_parent() -> None:
         return
 
     def watch() -> None:
-        mp.connection.wait([parent.sentinel])
+        wait([parent.sentinel])
         os._exit(1)
 
     threading.Thread(target=watch, name="pcslam-exit-with-parent", daemon=True).start()

@@ -296,9 +296,7 @@ def _relocalisation(cfg: PcslamConfig, frames, extrinsics, slam: SlamResult, pro
 
     n = len(frames)
     if not wants_worker(cfg.slam.workers, n, RELOCALISE_WORKER_MIN_FRAMES, "relocalisation"):
-        return lambda: relocalise(
-            cfg, frames, extrinsics, slam, total=len(frames), progress=progress
-        )
+        return lambda: relocalise(cfg, frames, extrinsics, slam, total=n, progress=progress)
     # The worker gets what relocalise reads: the frames without the horizontal scans and
     # the truth (their replayed inputs stand for the scans), the result's map and inputs.
     sent = [dataclasses.replace(f, scan_h=None, truth=None) for f in frames]

@@ -70,12 +70,12 @@ def _start_a_job_and_die(pids) -> None:
 
 
 def _running(pid: int) -> bool:
+    # Gone, or a zombie waiting to be reaped ("State:\tZ (zombie)"), is not running.
     try:
         with open(f"/proc/{pid}/status") as f:
-            state = next(line for line in f if line.startswith("State:"))
-    except (FileNotFoundError, ProcessLookupError):
+            return not any(line.startswith("State:") and "zombie" in line for line in f)
+    except (FileNotFoundError, ProcessLookupError):  # gone before or while reading
         return False
-    return "zombie" not in state and " Z" not in state
 
 
 @pytest.mark.skipif(not os.path.isdir("/proc/self"), reason="needs /proc")
