@@ -111,6 +111,25 @@ def test_every_line_kind_and_quirk(log_path):
     assert len(list(ds.frames())) == 4
 
 
+@pytest.mark.parametrize(
+    ("fov", "n", "deg"),
+    [
+        (180, 181, 1.0),
+        (180, 180, 1.0),
+        (180, 361, 0.5),
+        (180, 360, 0.5),
+        (100, 401, 0.25),
+        (100, 400, 0.25),
+        (180, 1, 0.0),
+    ],
+)
+def test_beam_spacing_follows_carmen(fov, n, deg):
+    # CARMEN's laser interface: an even count is the odd one with its last beam ignored.
+    from pcslam.datasets.carmen import beam_increment
+
+    assert np.degrees(beam_increment(math.radians(fov), n)) == pytest.approx(deg)
+
+
 def test_odom_lines_and_rear_laser(tmp_path):
     path = tmp_path / "tiny.clf"
     path.write_text(synthetic_log())
@@ -291,6 +310,9 @@ def test_fr079_log_is_read_whole():
     np.testing.assert_allclose(info.extrinsics["laser_h"][:3, 3], [-0.04, 0.0, 0.0])
     first = next(iter(ds.frames()))
     assert first.scan_h.ranges.size == 360 and first.scan_h.range_max == pytest.approx(80.99)
+    # CARMEN's 360 readings of a 180 deg SICK: 0.5 deg apart from -90 deg, the last
+    # beam (+90 deg) dropped.
+    np.testing.assert_allclose(np.degrees(first.scan_h.angles[[0, 1, -1]]), [-90, -89.5, 89.5])
     stamps, poses = ds.reference()
     assert np.all(np.diff(stamps) > 0)
     assert path_length(poses)[-1] == pytest.approx(422.5, abs=1.0)
@@ -425,8 +447,9 @@ def test_fr079_map_poses_agree_better_with_the_reference_map(fr079_agreement):
 
 @pytest.mark.slow
 @pytest.mark.xfail(
-    reason="the issue's target; measured 91.3 / 87.7 / 84.1 % over seeds 0-2 with "
-    "smoothing and loop closures (README, Real logs): this seed (0) passes, the others not",
+    reason="the issue's target; measured 89.0 / 88.7 / 83.6 % over seeds 0-2 with "
+    "smoothing and loop closures (README, Real logs); after an SE(2) alignment of the two "
+    "maps 93.4 / 91.1 / 93.2 %: the rest is the map's frame, not its shape",
     strict=False,
 )
 def test_fr079_occupancy_agreement_reaches_90_percent(fr079_agreement):

@@ -11,9 +11,13 @@ Other records (``NEFF``, ``SYNC``, ``TRUEPOS``, ...) are counted and ignored; ``
 are comments. A laser line's ``x y theta`` is the pose the logger (or a SLAM program that
 rewrote the log, like GMapping for the "corrected" logs) gave the robot at the scan; its
 ``odom_*`` triple is the odometry pose at the scan. The ``n`` readings span the laser's
-field of view (``dataset.carmen_fov_deg``, 180 deg) evenly from ``-fov / 2``
-counter-clockwise; readings at the laser's maximum (``robot_front_laser_max``, e.g. 81.91 m
-from a SICK LMS) mean "no echo" and become ``+inf``.
+field of view (``dataset.carmen_fov_deg``, 180 deg) counter-clockwise from ``-fov / 2``
+as CARMEN's laser interface lays them out (``carmen_laser_get_angle_increment``): an odd
+count spans the whole field (181 readings: 1 deg apart, both ends included), an even one
+is the odd count with its last beam dropped (360 readings: 0.5 deg apart, the last at
++89.5 deg, not 180/359 deg apart). Readings at the laser's maximum
+(``robot_front_laser_max``, e.g. 81.91 m from a SICK LMS) mean "no echo" and become
+``+inf``.
 
 Real logs have quirks, which the reader tolerates and counts in :attr:`CarmenDataset.skipped`
 (and logs): ODOM lines stamped 0 (or with any stamp not after the previous ODOM) that
@@ -64,6 +68,19 @@ def is_carmen_path(path: str | os.PathLike) -> bool:
     """Whether a file name ends like a CARMEN log (case-insensitive)."""
     name = Path(path).name.lower()
     return any(name.endswith(s) for s in CARMEN_SUFFIXES)
+
+
+def beam_increment(fov: float, n: int) -> float:
+    """The angle between a CARMEN laser line's ``n`` readings over ``fov`` (rad).
+
+    As CARMEN's laser interface has it: an odd ``n`` includes both ends of the field
+    (``fov / (n - 1)``); an even ``n`` is the odd count with the last beam ignored
+    (``fov / n``): 360 readings of a 180 deg SICK are 0.5 deg apart. Taking 360 as
+    ``180 / 359`` deg apart instead stretches every scan by 0.28 % in bearing.
+    """
+    if n < 2:
+        return 0.0
+    return fov / (n - 1) if n % 2 else fov / n
 
 
 @dataclass
@@ -377,7 +394,7 @@ class CarmenDataset:
         laser = self._lasers[self.laser_kind]
         n = laser.ranges.shape[1]
         fov = math.radians(self.cfg.carmen_fov_deg)
-        increment = fov / (n - 1) if n > 1 else 0.0
+        increment = beam_increment(fov, n)
         rmax = self.range_max
         dts = np.diff(laser.stamps)
         scan_time = float(np.median(dts)) if dts.size else 0.0
