@@ -232,6 +232,12 @@ class SlamConfig(_Model):
     alpha_rot: float = Field(0.08, ge=0, description="rotation sigma per radian turned")
     alpha_trans_rot: float = Field(0.015, ge=0, description="rotation sigma per metre, rad/m")
     alpha_floor: float = Field(1e-4, ge=0, description="sigma floor per step (m, rad)")
+    wheel_calibration: bool = Field(
+        False,
+        description="fused: estimate the wheels' distance scale, turn scale and heading "
+        "bias per metre from the scan matches (pcslam.odometry.calibration) and remove "
+        "them from the wheel increments",
+    )
     association: Literal["nn", "jcbb", "known"] = Field(
         "nn",
         description="nn / jcbb, or 'known': ground-truth identities (an ablation; needs "

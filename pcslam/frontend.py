@@ -76,6 +76,8 @@ def front_end(
                 events: list[dict[str, Any]] = []
                 u, q, weight = slam._scan_matching(scan, st.u, st.q, st.k, events, st.span)
                 out.update(u=u, q=q, scan_weight=weight, events=events)
+                if slam.calibration is not None:
+                    out["calibration"] = (slam.calibration.params, slam.calibration.steps)
             if st.landmarks and send_scan:
                 out["scan"] = scan  # deskewed: the features elsewhere need not do it again
         if features and st.landmarks:

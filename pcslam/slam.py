@@ -44,6 +44,7 @@ from pcslam.geometry.lines import line_in_frame
 from pcslam.geometry.se2 import compose, relative, wrap_angle, wrap_scalar
 from pcslam.io.atomic import atomic_path, write_text
 from pcslam.io.trajectory import write_kitti, write_tum
+from pcslam.odometry.calibration import WheelCalibration
 from pcslam.odometry.fusion import fuse_increments
 from pcslam.odometry.icp import IcpOdometry
 from pcslam.types import Frame, Scan
@@ -396,6 +397,13 @@ class EkfSlam:
         # How to build a fresh scan matcher like ``icp`` (a KISS-ICP object does not
         # pickle): what a front-end worker process (``slam.workers``) needs.
         self.icp_factory: Callable[[], IcpOdometry] | None = None
+        self.calibration = self._new_calibration()
+
+    def _new_calibration(self) -> WheelCalibration | None:
+        """A fresh wheel calibration for a run (``slam.wheel_calibration``, fused only)."""
+        if self.cfg.wheel_calibration and self.cfg.odometry == "fused":
+            return WheelCalibration()
+        return None
 
     @classmethod
     def from_config(
@@ -566,7 +574,14 @@ class EkfSlam:
         over a second of frames, see ``icp.cov_scale``), so an increment over ``span``
         frames carries ``span`` times it, as the compounded wheel increments do: the
         balance between the two stays the one measured at every frame.
+
+        With ``slam.wheel_calibration`` the wheel increment first has the biases
+        learned so far removed (:class:`~pcslam.odometry.calibration.WheelCalibration`),
+        and each accepted scan match teaches the calibration with the raw increment.
         """
+        raw = u
+        if self.calibration is not None:
+            u = self.calibration.correct(u)
         inc = self.icp.step(scan, u)
         if not inc.ok:
             events.append(
@@ -591,6 +606,8 @@ class EkfSlam:
             )
             return u, q, np.zeros(3)
         fused = fuse_increments(u, q, inc.delta, cov)
+        if self.calibration is not None:
+            self.calibration.update(raw, q, inc.delta, step)
         return fused.delta, fused.cov, fused.weight
 
     # ------------------------------------------------------------------ the loop
@@ -624,6 +641,7 @@ class EkfSlam:
         """
         from pcslam.parallel import one_blas_thread
 
+        self.calibration = self._new_calibration()  # before a worker gets a copy
         with one_blas_thread():
             return self._run_workers(frames, total, progress, fixed_map, replay)
 
@@ -683,6 +701,7 @@ class EkfSlam:
         n_planes = n_plane_updates = 0
         events: list[dict[str, Any]] = []
         inputs: list[FrameInputs] = []
+        calibration = None  # the wheel calibration's last (params, steps), where it runs
 
         def keep(frame: Frame, pose, cov, frame_inputs: FrameInputs, values: dict) -> None:
             inputs.append(frame_inputs)
@@ -761,6 +780,7 @@ class EkfSlam:
                     if "u" in ext:
                         u, q, scan_weight = ext["u"], ext["q"], ext["scan_weight"]
                         events.extend(ext["events"])
+                        calibration = ext.get("calibration", calibration)
                     if st.landmarks and "obs" not in ext:
                         # The workers match scans only: this process extracts the features
                         # from the scan they deskewed.
@@ -769,6 +789,8 @@ class EkfSlam:
                     scan = self.deskewed(frame, st.u_frame, frame.stamp - st.prev.stamp)
                     if self.icp is not None:
                         u, q, scan_weight = self._scan_matching(scan, u, q, k, events, st.span)
+                        if self.calibration is not None:
+                            calibration = (self.calibration.params, self.calibration.steps)
                 filt.predict(u, q)
             n_obs = n_match = n_new = n_amb = 0
             nis = 0.0
@@ -880,6 +902,15 @@ class EkfSlam:
             progress(len(stamps), total or len(stamps))
         for ev in filt.events:
             events.append({"step": ev.step, "kind": ev.kind, "message": ev.message})
+        if calibration is not None:
+            (scale, turn, bias), used = calibration
+            message = (
+                f"wheel calibration from {used} scan-matched steps: distance scale "
+                f"{100 * scale:+.2f} %, turn scale {100 * turn:+.2f} %, heading bias "
+                f"{math.degrees(bias):+.3f} deg/m (removed from the wheel increments)"
+            )
+            log.info(message)
+            events.append({"step": len(stamps) - 1, "kind": "odometry", "message": message})
         # A frame between filter steps moved under the next step's motion input: its scan
         # weight is that step's (none after the last step).
         weight = np.zeros(3)

@@ -186,3 +186,57 @@ def test_fused_increment_lies_between_the_two_and_nearer_the_surer_per_axis():
     # angles either side of pi average across it, not through zero
     g = fuse_increments([0, 0, np.pi - 0.01], np.eye(3), [0, 0, -np.pi + 0.01], np.eye(3))
     assert abs(abs(g.delta[2]) - np.pi) < 1e-9
+
+
+def _calibration_steps(n, rng, scan_sigma):
+    """True increments of a robot driving and turning, the wheels' with a 2 % scale
+    error, a 3 % turn error and a 1 deg/m heading bias, and scan increments with noise
+    of ``scan_sigma`` (x, y, theta)."""
+    from pcslam.ekf.models import motion_noise
+
+    true = np.column_stack([rng.uniform(0.0, 0.1, n), np.zeros(n), rng.normal(0.0, 0.03, n)])
+    wheels = true.copy()
+    wheels[:, 0] *= 1.02
+    wheels[:, 2] = 1.03 * true[:, 2] + np.radians(1.0) * true[:, 0]
+    scans = true + rng.normal(0.0, 1.0, (n, 3)) * scan_sigma
+    q = [motion_noise(w, 0.015, 0.05, 0.02, 1e-4) for w in wheels]
+    return true, wheels, scans, q
+
+
+def test_wheel_calibration_recovers_the_biases_and_removes_them():
+    from pcslam.odometry.calibration import WheelCalibration
+
+    rng = np.random.default_rng(3)
+    sigma = np.array([0.003, 0.003, np.radians(0.1)])
+    true, wheels, scans, q = _calibration_steps(4000, rng, sigma)
+    cal = WheelCalibration()
+    np.testing.assert_allclose(cal.correct(wheels[0]), wheels[0])  # young: no change
+    for w, s, qw in zip(wheels, scans, q, strict=True):
+        cal.update(w, qw, s, np.diag(sigma**2))
+    scale, turn, bias = cal.params
+    assert scale == pytest.approx(0.02, abs=0.002)
+    assert turn == pytest.approx(0.03, abs=0.005)
+    assert bias == pytest.approx(np.radians(1.0), abs=np.radians(0.1))
+    # Over the route, the corrected wheels drift a tenth as far in heading and distance.
+    fixed = np.array([cal.correct(w) for w in wheels])
+    for axis in (0, 2):
+        raw_err = abs(np.sum(wheels[:, axis] - true[:, axis]))
+        assert abs(np.sum(fixed[:, axis] - true[:, axis])) < 0.1 * raw_err, axis
+
+
+def test_wheel_calibration_learns_no_scale_where_the_scans_are_blind_along_the_axis():
+    from pcslam.odometry.calibration import PRIOR_SIGMA, WheelCalibration
+
+    rng = np.random.default_rng(4)
+    sigma = np.array([0.003, 0.003, np.radians(0.1)])
+    true, wheels, scans, q = _calibration_steps(4000, rng, sigma)
+    # A corridor: the scan match keeps the wheels' guess along the axis, with a large
+    # variance there; across the axis and in heading it still measures.
+    scans[:, 0] = wheels[:, 0]
+    cov = np.diag([10.0**2, sigma[1] ** 2, sigma[2] ** 2])
+    cal = WheelCalibration()
+    for w, s, qw in zip(wheels, scans, q, strict=True):
+        cal.update(w, qw, s, cov)
+    assert abs(cal.params[0]) < 1e-3
+    assert cal.sigma[0] > 0.5 * PRIOR_SIGMA[0]
+    assert cal.params[2] == pytest.approx(np.radians(1.0), abs=np.radians(0.15))

@@ -368,3 +368,38 @@ def test_office_observations_are_calibrated_against_the_true_walls():
     line, point = np.mean(nees["line"]), np.mean(nees["point"])
     assert 0.25 < line < 2.0, f"line observations' mean NEES {line:.2f} (2 DoF)"
     assert 0.1 < point < 2.0, f"pillar observations' mean NEES {point:.2f} (2 DoF)"
+
+
+def test_wheel_calibration_learns_the_simulated_wheels_errors(room_run):
+    """Wheels 3 % long and turning 1 deg per metre (the radii set as from_drift sets them,
+    the track exact, so turns on the spot read 3 % long too): scan matching measures
+    them, and the fused filter, using what it learned, ends nearer the truth than
+    without; serial and worker runs agree."""
+    from pcslam.slam import EkfSlam
+
+    world, cfg, _ = room_run
+    scale, bias = 0.03, np.radians(1.0)
+    half = 0.5 * bias * cfg.robot.track_width
+    # A wheel of true radius r (1 + e) read as r reports 1 / (1 + e) of its travel.
+    left, right = (1.0 / (1.0 + scale - half) - 1.0), (1.0 / (1.0 + scale + half) - 1.0)
+    cfg2 = override(
+        cfg,
+        wheels={"left_radius_error": left, "right_radius_error": right, "track_error": 0.0},
+        slam={"wheel_calibration": True, "workers": 1},
+        simulate={"laps": 1},
+    )
+    run = simulate(world, cfg2)
+    slam = EkfSlam.from_config(cfg2, run.extrinsics)
+    res = slam.run(run.frames)
+    got_scale, got_turn, got_bias = slam.calibration.params
+    assert got_scale == pytest.approx(scale, abs=0.006)
+    assert got_bias == pytest.approx(bias, abs=np.radians(0.3))
+    # Both wheels 3 % long turn 3 % too far on the spot as well.
+    assert got_turn == pytest.approx(scale, abs=0.01)
+    assert any("wheel calibration" in ev["message"] for ev in res.events)
+    plain = slam_frames(
+        override(cfg2, slam={"wheel_calibration": False}), run.frames, run.extrinsics
+    )
+    assert ate(res.truth, res.poses)["rmse"] < ate(plain.truth, plain.poses)["rmse"]
+    par = slam_frames(override(cfg2, slam={"workers": 2}), run.frames, run.extrinsics)
+    np.testing.assert_array_equal(par.poses, res.poses)
