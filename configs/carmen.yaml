@@ -6,6 +6,9 @@ features:
   pillars: false          # legs of people and chairs look like thin pillars
 slam:
   odometry: fused         # wheels + scan matching, information-weighted
+  # Learning the wheels' scale and heading bias from the scan matches (README, Real
+  # logs) gave 84.3 / 76.9 / 84.8 % agreement on seeds 0 / 1 / 2 against 89.0 / 88.7 / 83.6.
+  wheel_calibration: false
   alpha_trans: 0.015      # m per m: the drift is a few % of distance, not the 8 % default
   alpha_rot: 0.05         # rad per rad turned
   alpha_trans_rot: 0.02   # rad per m: ~1 deg/m heading drift
@@ -29,9 +32,12 @@ mapping:
   poses: smoothed
 loops:
   # ... and with loop closures matched between the scans of revisited places (two
-  # rounds, Cauchy 10 sigma): FR079 occupancy agreement 91.3 / 87.7 / 84.1 % on seeds
-  # 0 / 1 / 2 (smoothed without: 80.1 / 63.6 / 61.2 %), ~3 min more on the whole log.
+  # rounds, Cauchy 10 sigma): FR079 occupancy agreement 89.0 / 88.7 / 83.6 % on seeds
+  # 0 / 1 / 2 with the scans' beams 0.5 deg apart (91.3 / 87.7 / 84.1 % when the reader
+  # spread them 180/359 deg apart; smoothed without loops then: 80.1 / 63.6 / 61.2 %),
+  # ~3 min more on the whole log.
   enabled: true
-  # The closures' registration covariance as it is, not 10x (the simulator's default):
-  # 87.2 / 84.6 / 81.3 % with 10, 89.4 / 87.6 / 80.4 % with 3; 40 gave 84.6 % on seed 0.
+  # The closures' registration covariance as it is, not 10x (the simulator's default).
+  # Measured with the earlier beam spacing: 87.2 / 84.6 / 81.3 % with 10,
+  # 89.4 / 87.6 / 80.4 % with 3; 40 gave 84.6 % on seed 0.
   cov_scale: 1.0
