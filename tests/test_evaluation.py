@@ -294,3 +294,20 @@ def test_nees_of_a_part_uses_the_marginal_covariance():
     assert np.allclose(nees(truth, est, cov, dims=[2]), e[:, 2] ** 2 / cov[:, 2, 2])
     # All three dims is the default.
     assert np.allclose(nees(truth, est, cov), nees(truth, est, cov, dims=[0, 1, 2]))
+
+
+def test_umeyama_2d_recovers_a_similarity_and_a_rotation():
+    from pcslam.evaluation.trajectory import umeyama_2d
+
+    rng = np.random.default_rng(5)
+    src = rng.uniform(-10, 10, (50, 2))
+    c, s = np.cos(0.4), np.sin(0.4)
+    rot = np.array([[c, -s], [s, c]])
+    dst = 0.995 * src @ rot.T + [3.0, -1.0]
+    m, t = umeyama_2d(src, dst, with_scale=True)
+    np.testing.assert_allclose(m, 0.995 * rot, atol=1e-12)
+    np.testing.assert_allclose(t, [3.0, -1.0], atol=1e-10)
+    assert np.sqrt(np.linalg.det(m)) == pytest.approx(0.995)
+    # Without the scale: the rotation alone, still right.
+    r, _ = umeyama_2d(src, dst)
+    np.testing.assert_allclose(r, rot, atol=1e-12)

@@ -12,8 +12,11 @@ import numpy as np
 from pcslam.geometry.se2 import relative, wrap_angle
 
 
-def umeyama_2d(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Least-squares rigid transform (no scale) taking ``src`` points onto ``dst``.
+def umeyama_2d(
+    src: np.ndarray, dst: np.ndarray, *, with_scale: bool = False
+) -> tuple[np.ndarray, np.ndarray]:
+    """Least-squares rigid transform (no scale) taking ``src`` points onto ``dst``; with
+    ``with_scale``, the similarity transform (Umeyama's scale, as ``evo_ape -as``).
 
     Parameters
     ----------
@@ -21,13 +24,17 @@ def umeyama_2d(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray
 
     Returns
     -------
-    R : (2, 2) rotation, t : (2,) translation with ``dst ≈ src @ R.T + t``.
+    R : (2, 2) rotation (times the scale ``s`` with ``with_scale``; ``s = sqrt(det R)``),
+    t : (2,) translation with ``dst ≈ src @ R.T + t``.
     """
     mu_s, mu_d = src.mean(axis=0), dst.mean(axis=0)
     cov = (dst - mu_d).T @ (src - mu_s) / len(src)
-    u, _, vt = np.linalg.svd(cov)
+    u, sing, vt = np.linalg.svd(cov)
     d = np.sign(np.linalg.det(u @ vt))
     rot = u @ np.diag([1.0, d]) @ vt
+    if with_scale:
+        var = float(np.mean(np.sum((src - mu_s) ** 2, axis=1)))
+        rot = rot * (float(sing[0] + d * sing[1]) / var if var > 0 else 1.0)
     return rot, mu_d - rot @ mu_s
 
 

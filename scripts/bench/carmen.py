@@ -10,11 +10,12 @@ afterwards (``pcslam.ekf.smoother``, with the scans' loop closures when the conf
 log's FLASER poses (GMapping's corrected path: a reference, not ground truth), with the
 corrupted odometry itself as the first row. With ``--occupancy``, the agreement of the
 occupancy grids built from the estimated and from the reference poses is added (5 cm
-cells, one-cell tolerance).
+cells, one-cell tolerance); with ``--aligned`` also after moving the smoothed path onto the
+reference by SE(2) and by Sim(2) (a diagnostic of frame and scale; the target is unaligned).
 
     python scripts/bench/carmen.py [--log PATH] [--config configs/carmen.yaml]
                                    [--modes wheels fused icp] [--scans N] [--seed 0]
-                                   [--occupancy [--ceiling]]
+                                   [--occupancy [--ceiling] [--aligned]]
 """
 
 from __future__ import annotations
@@ -76,6 +77,19 @@ def occupancy_agreement(frames, extrinsics, poses, reference, cfg) -> float | No
     return float(result["agreement"] if isinstance(result, dict) else result)
 
 
+def aligned(poses: np.ndarray, reference: np.ndarray, with_scale: bool):
+    """``poses`` moved onto ``reference`` by the least-squares SE(2) (or, ``with_scale``,
+    Sim(2)) transform of their positions, and the scale: a diagnostic of how much of a
+    map's disagreement is its frame (and scale) rather than its shape."""
+    from pcslam.evaluation.trajectory import umeyama_2d
+
+    m, t = umeyama_2d(poses[:, :2], reference[:, :2], with_scale=with_scale)
+    out = poses.copy()
+    out[:, :2] = poses[:, :2] @ m.T + t
+    out[:, 2] = poses[:, 2] + np.arctan2(m[1, 0], m[0, 0])
+    return out, float(np.sqrt(np.linalg.det(m)))
+
+
 def jittered(reference: np.ndarray, sigma_xy: float, sigma_deg: float, seed: int):
     """The reference path with smooth random errors: white noise averaged over 50 scans
     (about 12 s of the log) and scaled to ``sigma_xy`` (m) and ``sigma_deg`` per axis."""
@@ -113,6 +127,12 @@ def main() -> None:
         action="store_true",
         help="with --occupancy: also score the reference path with smooth errors of 3 cm / "
         "0.3 deg and 5 cm / 0.5 deg (what agreement a path that good gets)",
+    )
+    ap.add_argument(
+        "--aligned",
+        action="store_true",
+        help="with --occupancy: also the smoothed paths' agreement after aligning them to "
+        "the reference by SE(2) and by Sim(2) (a diagnostic; the target is unaligned)",
     )
     args = ap.parse_args()
 
@@ -168,6 +188,13 @@ def main() -> None:
         fig = figures(reference, smoothed)
         label = "smoothed + loops" if mcfg.loops.enabled else "smoothed"
         print(row(f"pcslam ({mode}) {label}", len(smoothed), s_seconds, fig, agree), flush=True)
+        if args.occupancy and args.aligned:
+            for with_scale, name in ((False, "SE(2)"), (True, "Sim(2)")):
+                moved, scale = aligned(smoothed, reference, with_scale)
+                agree = occupancy_agreement(frames, ds.info.extrinsics, moved, reference, mcfg)
+                tag = f"{label}, {name}-aligned" + (f" (x{scale:.4f})" if with_scale else "")
+                fig = figures(reference, moved)
+                print(row(f"pcslam ({mode}) {tag}", len(moved), None, fig, agree), flush=True)
 
 
 if __name__ == "__main__":
