@@ -370,6 +370,8 @@ def test_office_observations_are_calibrated_against_the_true_walls():
     assert 0.1 < point < 2.0, f"pillar observations' mean NEES {point:.2f} (2 DoF)"
 
 
+@pytest.mark.slow  # three SLAM runs, one with a worker: ~80 s (the estimator's unit
+# tests, in test_icp.py, run in the default suite)
 def test_wheel_calibration_learns_the_simulated_wheels_errors(room_run):
     """Wheels 3 % long and turning 1 deg per metre (the radii set as from_drift sets them,
     the track exact, so turns on the spot read 3 % long too): scan matching measures
