@@ -701,7 +701,7 @@ class EkfSlam:
         n_planes = n_plane_updates = 0
         events: list[dict[str, Any]] = []
         inputs: list[FrameInputs] = []
-        calibration = None  # the wheel calibration's last (params, steps), where it runs
+        calibration = None  # a worker's wheel calibration: its last (params, steps)
 
         def keep(frame: Frame, pose, cov, frame_inputs: FrameInputs, values: dict) -> None:
             inputs.append(frame_inputs)
@@ -789,8 +789,6 @@ class EkfSlam:
                     scan = self.deskewed(frame, st.u_frame, frame.stamp - st.prev.stamp)
                     if self.icp is not None:
                         u, q, scan_weight = self._scan_matching(scan, u, q, k, events, st.span)
-                        if self.calibration is not None:
-                            calibration = (self.calibration.params, self.calibration.steps)
                 filt.predict(u, q)
             n_obs = n_match = n_new = n_amb = 0
             nis = 0.0
@@ -902,6 +900,8 @@ class EkfSlam:
             progress(len(stamps), total or len(stamps))
         for ev in filt.events:
             events.append({"step": ev.step, "kind": ev.kind, "message": ev.message})
+        if front is None and self.calibration is not None:
+            calibration = (self.calibration.params, self.calibration.steps)
         if calibration is not None:
             (scale, turn, bias), used = calibration
             message = (

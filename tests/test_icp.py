@@ -230,9 +230,9 @@ def test_wheel_calibration_learns_no_scale_where_the_scans_are_blind_along_the_a
     rng = np.random.default_rng(4)
     sigma = np.array([0.003, 0.003, np.radians(0.1)])
     true, wheels, scans, q = _calibration_steps(4000, rng, sigma)
-    # A corridor: the scan match keeps the wheels' guess along the axis, with a large
-    # variance there; across the axis and in heading it still measures.
-    scans[:, 0] = wheels[:, 0]
+    # A corridor: the scan match's variance along the axis is large (its travel there,
+    # the true one plus noise, must then not teach the scale); across the axis and in
+    # heading it still measures.
     cov = np.diag([10.0**2, sigma[1] ** 2, sigma[2] ** 2])
     cal = WheelCalibration()
     for w, s, qw in zip(wheels, scans, q, strict=True):

@@ -377,16 +377,21 @@ def test_wheel_calibration_learns_the_simulated_wheels_errors(room_run):
     the track exact, so turns on the spot read 3 % long too): scan matching measures
     them, and the fused filter, using what it learned, ends nearer the truth than
     without; serial and worker runs agree."""
+    from pcslam.sensors.odometry import WheelOdometry
     from pcslam.slam import EkfSlam
 
     world, cfg, _ = room_run
     scale, bias = 0.03, np.radians(1.0)
-    half = 0.5 * bias * cfg.robot.track_width
-    # A wheel of true radius r (1 + e) read as r reports 1 / (1 + e) of its travel.
-    left, right = (1.0 / (1.0 + scale - half) - 1.0), (1.0 / (1.0 + scale + half) - 1.0)
+    drift = WheelOdometry.from_drift(
+        scale_error=scale, heading_bias=bias, track_width=cfg.robot.track_width
+    )
     cfg2 = override(
         cfg,
-        wheels={"left_radius_error": left, "right_radius_error": right, "track_error": 0.0},
+        wheels={
+            "left_radius_error": drift.left_radius_error,
+            "right_radius_error": drift.right_radius_error,
+            "track_error": 0.0,
+        },
         slam={"wheel_calibration": True, "workers": 1},
         simulate={"laps": 1},
     )

@@ -38,6 +38,19 @@ def umeyama_2d(
     return rot, mu_d - rot @ mu_s
 
 
+def align_poses(
+    estimate: np.ndarray, reference: np.ndarray, *, with_scale: bool = False
+) -> tuple[np.ndarray, float]:
+    """``estimate`` (k, 3) moved onto ``reference`` (k, 3) by the least-squares SE(2) fit
+    of their positions (:func:`umeyama_2d`; Sim(2) with ``with_scale``), headings turned
+    with it; and the scale (1 without ``with_scale``)."""
+    m, t = umeyama_2d(estimate[:, :2], reference[:, :2], with_scale=with_scale)
+    out = np.array(estimate, dtype=float, copy=True)
+    out[:, :2] = estimate[:, :2] @ m.T + t
+    out[:, 2] = estimate[:, 2] + np.arctan2(m[1, 0], m[0, 0])
+    return out, float(np.sqrt(np.linalg.det(m)))
+
+
 def ate(reference: np.ndarray, estimate: np.ndarray, *, align: bool = False) -> dict[str, float]:
     """Absolute trajectory error of planar poses matched one to one.
 
@@ -56,12 +69,10 @@ def ate(reference: np.ndarray, estimate: np.ndarray, *, align: bool = False) -> 
     estimate = np.asarray(estimate, dtype=float)
     if reference.shape != estimate.shape or reference.ndim != 2 or reference.shape[1] < 3:
         raise ValueError("reference and estimate must both be (k, 3) with the same k")
+    if align:
+        estimate = align_poses(estimate, reference)[0]
     xy = estimate[:, :2]
     th = estimate[:, 2]
-    if align:
-        rot, t = umeyama_2d(xy, reference[:, :2])
-        xy = xy @ rot.T + t
-        th = th + np.arctan2(rot[1, 0], rot[0, 0])
     e = np.hypot(*(xy - reference[:, :2]).T)
     dth = wrap_angle(th - reference[:, 2])
     return {

@@ -6,7 +6,7 @@ same small angle, a track width off scales every turn. The filter's motion noise
 white, so it cannot represent such a bias, and where the wheels carry weight in the fused
 increment (along a corridor, where scan matching is blind) the bias passes straight into
 the estimate: on FR079, with odometry corrupted by 2 % of distance and 1 deg/m, the
-fused online path came out 1.3 % longer than the reference over 2 m windows.
+fused online path came out 1.2 % longer than the reference over 20-scan windows.
 
 Scan matching measures the same motion without those biases, so the biases can be
 estimated from the two: with ``x`` the forward travel and ``theta`` the turn of one
@@ -44,22 +44,20 @@ class WheelCalibration:
     ----------
     info : (3, 3) float — the information (normal matrix) accumulated, prior included.
     vector : (3,) float — the information vector.
+    params : (3,) float — the current ``(scale, turn, bias)`` (-, -, rad/m), solved
+        again each time a window enters (not at every step).
     steps : int — increments used (whole windows).
     """
 
     def __init__(self) -> None:
         self.info = np.diag(1.0 / PRIOR_SIGMA**2)
         self.vector = np.zeros(3)
+        self.params = np.zeros(3)
         self.steps = 0
         # The window being summed: x_s, theta_s, x_w - x_s, theta_w - theta_s, and the
         # variances of the two differences.
         self._window = np.zeros(6)
         self._count = 0
-
-    @property
-    def params(self) -> np.ndarray:
-        """(3,) float — the current ``(scale, turn, bias)`` (-, -, rad/m)."""
-        return np.linalg.solve(self.info, self.vector)
 
     @property
     def sigma(self) -> np.ndarray:
@@ -103,6 +101,7 @@ class WheelCalibration:
         h_t = np.array([0.0, t_s, x_s])
         self.info += np.outer(h_x, h_x) / var_x + np.outer(h_t, h_t) / var_t
         self.vector += h_x * r_x / var_x + h_t * r_t / var_t
+        self.params = np.linalg.solve(self.info, self.vector)
         self.steps += self._count
         self._window[:] = 0.0
         self._count = 0

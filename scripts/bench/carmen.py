@@ -77,19 +77,6 @@ def occupancy_agreement(frames, extrinsics, poses, reference, cfg) -> float | No
     return float(result["agreement"] if isinstance(result, dict) else result)
 
 
-def aligned(poses: np.ndarray, reference: np.ndarray, with_scale: bool):
-    """``poses`` moved onto ``reference`` by the least-squares SE(2) (or, ``with_scale``,
-    Sim(2)) transform of their positions, and the scale: a diagnostic of how much of a
-    map's disagreement is its frame (and scale) rather than its shape."""
-    from pcslam.evaluation.trajectory import umeyama_2d
-
-    m, t = umeyama_2d(poses[:, :2], reference[:, :2], with_scale=with_scale)
-    out = poses.copy()
-    out[:, :2] = poses[:, :2] @ m.T + t
-    out[:, 2] = poses[:, 2] + np.arctan2(m[1, 0], m[0, 0])
-    return out, float(np.sqrt(np.linalg.det(m)))
-
-
 def jittered(reference: np.ndarray, sigma_xy: float, sigma_deg: float, seed: int):
     """The reference path with smooth random errors: white noise averaged over 50 scans
     (about 12 s of the log) and scaled to ``sigma_xy`` (m) and ``sigma_deg`` per axis."""
@@ -113,6 +100,7 @@ def row(name: str, n: int, seconds: float | None, fig: dict, agree: float | None
 def main() -> None:
     from pcslam.config import load_config, override
     from pcslam.datasets import open_dataset
+    from pcslam.evaluation.trajectory import align_poses
     from pcslam.pipeline import slam_frames, smoothed_poses
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -190,7 +178,7 @@ def main() -> None:
         print(row(f"pcslam ({mode}) {label}", len(smoothed), s_seconds, fig, agree), flush=True)
         if args.occupancy and args.aligned:
             for with_scale, name in ((False, "SE(2)"), (True, "Sim(2)")):
-                moved, scale = aligned(smoothed, reference, with_scale)
+                moved, scale = align_poses(smoothed, reference, with_scale=with_scale)
                 agree = occupancy_agreement(frames, ds.info.extrinsics, moved, reference, mcfg)
                 tag = f"{label}, {name}-aligned" + (f" (x{scale:.4f})" if with_scale else "")
                 fig = figures(reference, moved)
