@@ -531,7 +531,8 @@ class EkfSlam:
         out = []
         sensor = compose(truth_pose, self.mount)
         for i, (z, _, model) in enumerate(obs):
-            if model is self.line_model:
+            # By kind, not identity: replayed observations carry another run's models.
+            if model.kind == "line":
                 best, best_d = None, math.inf
                 for j, (rho, alpha) in enumerate(self.truth_lines):
                     r, a = line_in_frame(rho, alpha, sensor)

@@ -199,6 +199,26 @@ def test_relocalise_replays_the_online_inputs_exactly(room_run):
     assert ate(res.truth, replayed)["rmse"] < 0.05
 
 
+def test_known_association_replays_through_another_filter_exactly(room_run):
+    """Kept inputs carry the models of the run that made them: a second EkfSlam (the
+    consistency study replays so) must still tell its walls from its pillars."""
+    from pcslam.slam import EkfSlam
+
+    world, cfg, run = room_run
+    cfg = override(cfg, slam={"association": "known", "workers": 1})
+    frames = run.frames[:120]
+    lines, points = unique_lines(world.section(0.3)), np.zeros((0, 2))
+
+    def fresh():
+        return EkfSlam.from_config(cfg, run.extrinsics, truth_lines=lines, truth_points=points)
+
+    res = fresh().run(frames)
+    again = fresh().run(frames, replay=res.inputs)
+    assert res.log["n_matched"].sum() > 100
+    np.testing.assert_array_equal(again.log["n_matched"], res.log["n_matched"])
+    np.testing.assert_array_equal(again.poses, res.poses)
+
+
 def test_frames_between_filter_steps_are_predicted_by_the_wheels(room_run):
     """slam.step_every = 2: the filter steps at every other frame; the frames between get
     the last estimate moved by the wheel increment since it, with a grown covariance."""

@@ -55,7 +55,7 @@ def main() -> None:
         "--jobs", type=int, default=1, help="runs at a time, in worker processes (default 1)"
     )
     parser.add_argument(
-        "--save", default=None, help="write the averaged NEES curves to this .npz file"
+        "--save", default=None, help="write the NEES curves (averaged, and per run) to this .npz file"
     )
     parser.add_argument(
         "--set",
@@ -106,6 +106,8 @@ def main() -> None:
             )
             print(line)
             curves[assoc if name == "pose" else f"{assoc}_{name}"] = avg
+            # Per run too: what a change of the covariances' scale would do is read off them.
+            curves[f"{assoc}_{name}_runs"] = np.stack([r[name][:k] for r, _ in results])
         print(
             f"{assoc:>6}: ATE RMSE mean {np.mean(ates):.4f} m over {args.runs} runs; "
             f"{time.perf_counter() - t0:.0f} s"
