@@ -55,7 +55,7 @@ def main() -> None:
         "--jobs", type=int, default=1, help="runs at a time, in worker processes (default 1)"
     )
     parser.add_argument(
-        "--save", default=None, help="write the NEES curves (averaged, and per run) to this .npz file"
+        "--save", default=None, help="write the NEES curves (averaged and per run) to this .npz"
     )
     parser.add_argument(
         "--set",
