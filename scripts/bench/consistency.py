@@ -91,7 +91,8 @@ def main() -> None:
         k = min(len(r["pose"]) for r, _ in results)
         ates = [a for _, a in results]
         for name, idx in PARTS.items():
-            avg = np.mean([r[name][:k] for r, _ in results], axis=0)
+            per_run = np.stack([r[name][:k] for r, _ in results])
+            avg = per_run.mean(axis=0)
             lo, hi = chi2_band(len(idx), args.runs)
             inside = (avg >= lo) & (avg <= hi)
             # The first seconds start on the true pose with a tiny covariance: their NEES
@@ -105,9 +106,12 @@ def main() -> None:
                 f"{100 * np.mean(avg < lo):.1f}%, above {100 * np.mean(avg > hi):.1f}%"
             )
             print(line)
+            # Where along the route it is off: the average per tenth of the steps.
+            tenths = " ".join(f"{c.mean():.1f}" for c in np.array_split(avg, 10))
+            print(f"{assoc:>6} {name:>8} by tenth of the route: {tenths}")
             curves[assoc if name == "pose" else f"{assoc}_{name}"] = avg
             # Per run too: what a change of the covariances' scale would do is read off them.
-            curves[f"{assoc}_{name}_runs"] = np.stack([r[name][:k] for r, _ in results])
+            curves[f"{assoc}_{name}_runs"] = per_run
         print(
             f"{assoc:>6}: ATE RMSE mean {np.mean(ates):.4f} m over {args.runs} runs; "
             f"{time.perf_counter() - t0:.0f} s"
