@@ -11,11 +11,17 @@ log's FLASER poses (GMapping's corrected path: a reference, not ground truth), w
 corrupted odometry itself as the first row. With ``--occupancy``, the agreement of the
 occupancy grids built from the estimated and from the reference poses is added (5 cm
 cells, one-cell tolerance); with ``--aligned`` also after moving the smoothed path onto the
-reference by SE(2) and by Sim(2) (a diagnostic of frame and scale; the target is unaligned).
+reference by SE(2) and by Sim(2) (a diagnostic of frame and scale; the target is unaligned);
+with ``--sharpness`` also, for the reference and each smoothed path, the scale about its
+first pose at which the grid its poses build is sharpest (fewest occupied cells): the
+scale the scans themselves say the path has (1: the path is true to the scans' ranges).
+``--corrupt-scale`` sets the drift's distance error (``dataset.corrupt_scale_error``),
+to see how much of the wheels' scale error reaches the map.
 
     python scripts/bench/carmen.py [--log PATH] [--config configs/carmen.yaml]
                                    [--modes wheels fused icp] [--scans N] [--seed 0]
-                                   [--occupancy [--ceiling] [--aligned]]
+                                   [--occupancy [--ceiling] [--aligned] [--sharpness]]
+                                   [--corrupt-scale 0.02]
 """
 
 from __future__ import annotations
@@ -87,6 +93,40 @@ def jittered(reference: np.ndarray, sigma_xy: float, sigma_deg: float, seed: int
     return reference + smooth * np.array([sigma_xy, sigma_xy, np.radians(sigma_deg)])
 
 
+SCALES = (0.99, 0.995, 1.0, 1.005, 1.01)
+
+
+def sharpest_scale(frames, extrinsics, poses, cfg) -> tuple[float, list[int]]:
+    """The scale about the first pose at which ``poses`` build the sharpest grid.
+
+    Scaling a path about its start moves every scan by a share of its distance from the
+    start but leaves the scans' own size alone, so a path true to the ranges the scans
+    measure builds its sharpest map (fewest occupied cells) at scale 1; a path ``s``
+    times too long builds it at about ``1 / s``. Returns the vertex of a parabola through
+    the fewest count and its two neighbours among :data:`SCALES`, and the counts.
+    """
+    from pcslam.mapping.occupancy import build_occupancy
+
+    poses = np.asarray(poses, dtype=float)
+    counts = []
+    for s in SCALES:
+        moved = poses.copy()
+        moved[:, :2] = poses[0, :2] + s * (poses[:, :2] - poses[0, :2])
+        grid = build_occupancy(frames, moved, extrinsics, resolution=cfg.mapping.grid_resolution)
+        counts.append(int(grid.occupied().sum()))
+    i = int(np.clip(np.argmin(counts), 1, len(SCALES) - 2))
+    a, b, c = counts[i - 1 : i + 2]
+    step = SCALES[i + 1] - SCALES[i]
+    curve = a - 2 * b + c
+    offset = 0.5 * (a - c) / curve if curve > 0 else 0.0
+    return SCALES[i] + float(np.clip(offset, -1.0, 1.0)) * step, counts
+
+
+def sharpness_line(name: str, best: float, counts: list[int]) -> str:
+    cells = ", ".join(f"x{s:g}: {n:,}" for s, n in zip(SCALES, counts, strict=True))
+    return f"  sharpest at x{best:.4f} about the start: {name} (occupied cells {cells})"
+
+
 def row(name: str, n: int, seconds: float | None, fig: dict, agree: float | None) -> str:
     speed = f"{n / seconds:.1f}" if seconds else "–"
     secs = f"{seconds:.0f}" if seconds else "–"
@@ -122,11 +162,24 @@ def main() -> None:
         help="with --occupancy: also the smoothed paths' agreement after aligning them to "
         "the reference by SE(2) and by Sim(2) (a diagnostic; the target is unaligned)",
     )
+    ap.add_argument(
+        "--sharpness",
+        action="store_true",
+        help="with --occupancy: also the scale about the start at which the reference's "
+        "and each smoothed path's grid is sharpest (1: the path is true to the scans)",
+    )
+    ap.add_argument(
+        "--corrupt-scale",
+        type=float,
+        default=None,
+        help="the drift's distance error, e.g. 0.02 (2 %% long; default: the config's)",
+    )
     args = ap.parse_args()
 
-    cfg = override(
-        load_config(args.config), dataset={"corrupt_odometry": True}, top={"seed": args.seed}
-    )
+    drift = {"corrupt_odometry": True}
+    if args.corrupt_scale is not None:
+        drift["corrupt_scale_error"] = args.corrupt_scale
+    cfg = override(load_config(args.config), dataset=drift, top={"seed": args.seed})
     ds = open_dataset(args.log, cfg.dataset, seed=cfg.seed)
     n = args.scans or ds.info.n_scans
     _, reference = ds.reference()
@@ -143,6 +196,11 @@ def main() -> None:
         else None
     )
     print(row("corrupted odometry", n, None, figures(reference, odometry[:n]), odo_agree))
+    notes = []
+    if args.occupancy and args.sharpness:
+        notes.append(
+            sharpness_line("reference", *sharpest_scale(frames, ds.info.extrinsics, reference, cfg))
+        )
     if args.occupancy and args.ceiling:
         for sxy, sdeg in ((0.03, 0.3), (0.05, 0.5)):
             poses = jittered(reference, sxy, sdeg, cfg.seed)
@@ -183,6 +241,11 @@ def main() -> None:
                 tag = f"{label}, {name}-aligned" + (f" (x{scale:.4f})" if with_scale else "")
                 fig = figures(reference, moved)
                 print(row(f"pcslam ({mode}) {tag}", len(moved), None, fig, agree), flush=True)
+        if args.occupancy and args.sharpness:
+            best, counts = sharpest_scale(frames, ds.info.extrinsics, smoothed, mcfg)
+            notes.append(sharpness_line(f"pcslam ({mode}) {label}", best, counts))
+    for line in notes:
+        print(line)
 
 
 if __name__ == "__main__":
