@@ -103,7 +103,8 @@ def sharpest_scale(frames, extrinsics, poses, cfg) -> tuple[float, list[int]]:
     start but leaves the scans' own size alone, so a path true to the ranges the scans
     measure builds its sharpest map (fewest occupied cells) at scale 1; a path ``s``
     times too long builds it at about ``1 / s``. Returns the vertex of a parabola through
-    the fewest count and its two neighbours among :data:`SCALES`, and the counts.
+    the fewest count and its two neighbours among :data:`SCALES` (the end scale itself
+    when the fewest is at an end: the sharpest then lies at or beyond it), and the counts.
     """
     from pcslam.mapping.occupancy import build_occupancy
 
@@ -114,7 +115,9 @@ def sharpest_scale(frames, extrinsics, poses, cfg) -> tuple[float, list[int]]:
         moved[:, :2] = poses[0, :2] + s * (poses[:, :2] - poses[0, :2])
         grid = build_occupancy(frames, moved, extrinsics, resolution=cfg.mapping.grid_resolution)
         counts.append(int(grid.occupied().sum()))
-    i = int(np.clip(np.argmin(counts), 1, len(SCALES) - 2))
+    i = int(np.argmin(counts))
+    if i in (0, len(SCALES) - 1):
+        return SCALES[i], counts
     a, b, c = counts[i - 1 : i + 2]
     step = SCALES[i + 1] - SCALES[i]
     curve = a - 2 * b + c
@@ -124,7 +127,8 @@ def sharpest_scale(frames, extrinsics, poses, cfg) -> tuple[float, list[int]]:
 
 def sharpness_line(name: str, best: float, counts: list[int]) -> str:
     cells = ", ".join(f"x{s:g}: {n:,}" for s, n in zip(SCALES, counts, strict=True))
-    return f"  sharpest at x{best:.4f} about the start: {name} (occupied cells {cells})"
+    at = {SCALES[0]: "<= ", SCALES[-1]: ">= "}.get(best, "")
+    return f"  sharpest at x{at}{best:.4f} about the start: {name} (occupied cells {cells})"
 
 
 def row(name: str, n: int, seconds: float | None, fig: dict, agree: float | None) -> str:
