@@ -6,8 +6,10 @@ features:
   pillars: false          # legs of people and chairs look like thin pillars
 slam:
   odometry: fused         # wheels + scan matching, information-weighted
-  # Learning the wheels' scale and heading bias from the scan matches (README, Real
-  # logs) gave 84.3 / 76.9 / 84.8 % agreement on seeds 0 / 1 / 2 against 89.0 / 88.7 / 83.6.
+  # Learning the wheels' scale and heading bias from the scan matches makes the map true
+  # to its scans' scale, but not better on every seed: agreement 83.5 / 80.1 / 83.3 %
+  # against 92.4 / 89.6 / 87.2 % on seeds 0 / 1 / 2, smoothed RPE 10 m better on seed 0
+  # only (README, Real logs: what sets the agreement, 2026-12-17).
   wheel_calibration: false
   alpha_trans: 0.015      # m per m: the drift is a few % of distance, not the 8 % default
   alpha_rot: 0.05         # rad per rad turned
@@ -32,8 +34,9 @@ mapping:
   poses: smoothed
 loops:
   # ... and with loop closures matched between the scans of revisited places (two
-  # rounds, Cauchy 10 sigma): FR079 occupancy agreement 89.0 / 88.7 / 83.6 % on seeds
-  # 0 / 1 / 2 with the scans' beams 0.5 deg apart (91.3 / 87.7 / 84.1 % when the reader
+  # rounds, Cauchy 10 sigma): FR079 occupancy agreement 92.4 / 89.6 / 87.2 % on seeds
+  # 0 / 1 / 2 re-measured 2026-12-17 (89.0 / 88.7 / 83.6 % the day before, in an earlier
+  # environment) with the scans' beams 0.5 deg apart (91.3 / 87.7 / 84.1 % when the reader
   # spread them 180/359 deg apart; smoothed without loops then: 80.1 / 63.6 / 61.2 %),
   # ~3 min more on the whole log.
   enabled: true

@@ -379,9 +379,11 @@ def fr079_whole(fr079_whole_run):
 
 @pytest.fixture(scope="module")
 def fr079_agreement(fr079_whole_run):
-    """Occupancy agreement with the reference's grid (5 cm, one cell) of the online path
-    and of the preset's map poses (smoothed, with loop closures)."""
+    """Occupancy agreement with the reference's grid (5 cm, one cell) of the online path,
+    of the preset's map poses (smoothed, with loop closures), and of those map poses
+    moved and scaled onto the reference (Sim(2)): the map's shape alone."""
     from pcslam.evaluation.maps import occupancy_agreement
+    from pcslam.evaluation.trajectory import align_poses
     from pcslam.mapping.occupancy import build_occupancy
     from pcslam.pipeline import smoothed_poses
 
@@ -393,9 +395,11 @@ def fr079_agreement(fr079_whole_run):
     res_m = cfg.mapping.grid_resolution
     ref_grid = build_occupancy(frames, reference, ext, resolution=res_m)
     out = {}
+    mapped = smoothed_poses(cfg, frames, ext, res)
     for name, poses in (
         ("online", res.poses),
-        ("mapped", smoothed_poses(cfg, frames, ext, res)),
+        ("mapped", mapped),
+        ("mapped_sim2", align_poses(mapped, reference, with_scale=True)[0]),
     ):
         grid = build_occupancy(frames, poses, ext, resolution=res_m, bounds=ref_grid.bounds)
         out[name] = occupancy_agreement(grid, ref_grid)
@@ -447,10 +451,20 @@ def test_fr079_map_poses_agree_better_with_the_reference_map(fr079_agreement):
 
 @pytest.mark.slow
 @pytest.mark.xfail(
-    reason="the issue's target; measured 89.0 / 88.7 / 83.6 % over seeds 0-2 with "
-    "smoothing and loop closures (README, Real logs); after an SE(2) alignment of the two "
-    "maps 93.4 / 91.1 / 93.2 %: the rest is the map's frame, not its shape",
+    reason="the issue's target, unaligned; measured 92.4 / 89.6 / 87.2 % over seeds 0-2 "
+    "(2026-12-17, README, Real logs). It follows the map's scale: the reference is "
+    "~0.7 % longer than a path true to the scans, and about half of the corrupted "
+    "wheels' 2 % excess reaches the map, so the agreement rises with the wheels' error "
+    "(71.1 / 86.4 / 92.4 % at -2 / 0 / +2 %, seed 0)",
     strict=False,
 )
 def test_fr079_occupancy_agreement_reaches_90_percent(fr079_agreement):
     assert fr079_agreement["mapped"] >= 0.9, fr079_agreement
+
+
+@pytest.mark.slow
+def test_fr079_map_shape_agrees_with_the_reference_map(fr079_agreement):
+    # Moved and scaled onto the reference, the map agrees on 95-97 % of its cells
+    # whatever the wheels' scale error (README, Real logs). The online filter's path,
+    # aligned the same way, agrees on 73.0 / 75.7 / 89.1 % (seeds 0-2): its shape is off.
+    assert fr079_agreement["mapped_sim2"] >= 0.93, fr079_agreement
