@@ -41,6 +41,17 @@ def one_run(sections: dict, seed: int) -> tuple[dict[str, np.ndarray], float]:
     return out, float(ate(res.truth, res.poses)["rmse"])
 
 
+def _runs(sections: dict, runs: int, jobs: int):
+    """:func:`one_run` for seeds ``0 .. runs - 1``, yielded in seed order as they finish
+    (``jobs`` at a time in spawned worker processes when ``jobs`` > 1)."""
+    if jobs > 1:
+        with ProcessPoolExecutor(jobs, mp_context=mp.get_context("spawn")) as ex:
+            yield from ex.map(one_run, [sections] * runs, range(runs))
+    else:
+        for seed in range(runs):
+            yield one_run(sections, seed)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__.splitlines()[0], formatter_class=argparse.RawDescriptionHelpFormatter
@@ -82,12 +93,16 @@ def main() -> None:
     for assoc in args.association:
         run_sections = {**sections, "slam": {**sections.get("slam", {}), "association": assoc}}
         t0 = time.perf_counter()
-        seeds = range(args.runs)
-        if args.jobs > 1:
-            with ProcessPoolExecutor(args.jobs, mp_context=mp.get_context("spawn")) as ex:
-                results = list(ex.map(one_run, [run_sections] * args.runs, seeds))
-        else:
-            results = [one_run(run_sections, seed) for seed in seeds]
+        results = []
+        for nees_run, ate_run in _runs(run_sections, args.runs, args.jobs):
+            # A line per finished run: the whole route takes minutes a run.
+            results.append((nees_run, ate_run))
+            print(
+                f"{assoc:>6} run {len(results)}/{args.runs}: mean pose NEES "
+                f"{np.mean(nees_run['pose']):.2f}, ATE {ate_run:.4f} m, "
+                f"{time.perf_counter() - t0:.0f} s",
+                flush=True,
+            )
         k = min(len(r["pose"]) for r, _ in results)
         ates = [a for _, a in results]
         for name, idx in PARTS.items():
