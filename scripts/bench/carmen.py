@@ -118,11 +118,11 @@ def sharpest_scale(frames, extrinsics, poses, cfg) -> tuple[float, list[int]]:
     i = int(np.argmin(counts))
     if i in (0, len(SCALES) - 1):
         return SCALES[i], counts
+    # b is the fewest of a, b, c, so the vertex lies within half a step of the middle.
     a, b, c = counts[i - 1 : i + 2]
-    step = SCALES[i + 1] - SCALES[i]
     curve = a - 2 * b + c
     offset = 0.5 * (a - c) / curve if curve > 0 else 0.0
-    return SCALES[i] + float(np.clip(offset, -1.0, 1.0)) * step, counts
+    return SCALES[i] + offset * (SCALES[i + 1] - SCALES[i]), counts
 
 
 def sharpness_line(name: str, best: float, counts: list[int]) -> str:
