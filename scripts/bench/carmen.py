@@ -57,30 +57,20 @@ def figures(reference: np.ndarray, poses: np.ndarray) -> dict[str, float]:
     return out
 
 
-def occupancy_agreement(frames, extrinsics, poses, reference, cfg) -> float | None:
+def occupancy_agreement(frames, extrinsics, poses, ref_grid) -> float | None:
     """Share of the occupied cells of the grid from ``poses`` that have an occupied cell
-    of the grid from ``reference`` within one cell (5 cm cells by default).
-
-    Uses ``pcslam.evaluation.maps.occupancy_agreement`` when it exists, else the same
-    definition here (a provisional stand-in); None while ``pcslam.mapping`` is missing.
-    """
-    try:
-        from pcslam.mapping.occupancy import build_occupancy
-    except ImportError:
+    of ``ref_grid`` (the reference poses' grid, built once) within one cell
+    (``pcslam.evaluation.maps.occupancy_agreement``); None without a reference grid
+    (no ``--occupancy``)."""
+    if ref_grid is None:
         return None
-    res = cfg.mapping.grid_resolution
-    ref = build_occupancy(frames, reference, extrinsics, resolution=res)
-    est = build_occupancy(frames, poses, extrinsics, resolution=res, bounds=ref.bounds)
-    try:
-        from pcslam.evaluation.maps import occupancy_agreement as agree
-    except ImportError:
-        from scipy.ndimage import binary_dilation
+    from pcslam.evaluation.maps import occupancy_agreement as agree
+    from pcslam.mapping.occupancy import build_occupancy
 
-        a, b = est.occupied(), ref.occupied()
-        near = binary_dilation(b, structure=np.ones((3, 3), dtype=bool))
-        return float((a & near).sum() / max(a.sum(), 1))
-    result = agree(est, ref)
-    return float(result["agreement"] if isinstance(result, dict) else result)
+    est = build_occupancy(
+        frames, poses, extrinsics, resolution=ref_grid.resolution, bounds=ref_grid.bounds
+    )
+    return float(agree(est, ref_grid))
 
 
 def jittered(reference: np.ndarray, sigma_xy: float, sigma_deg: float, seed: int):
@@ -145,6 +135,7 @@ def main() -> None:
     from pcslam.config import load_config, override
     from pcslam.datasets import open_dataset
     from pcslam.evaluation.trajectory import align_poses
+    from pcslam.mapping.occupancy import build_occupancy
     from pcslam.pipeline import slam_frames, smoothed_poses
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -194,33 +185,30 @@ def main() -> None:
     print(HEADER)
     print("|" + "---|" * (HEADER.count("|") - 1))
     frames = list(itertools.islice(ds.frames(), n)) if args.occupancy else None
-    odo_agree = (
-        occupancy_agreement(frames, ds.info.extrinsics, odometry[:n], reference, cfg)
+    ext = ds.info.extrinsics
+    # The reference poses' grid, once: every agreement below is scored against it.
+    ref_grid = (
+        build_occupancy(frames, reference, ext, resolution=cfg.mapping.grid_resolution)
         if args.occupancy
         else None
     )
+    odo_agree = occupancy_agreement(frames, ext, odometry[:n], ref_grid)
     print(row("corrupted odometry", n, None, figures(reference, odometry[:n]), odo_agree))
     notes = []
     if args.occupancy and args.sharpness:
-        notes.append(
-            sharpness_line("reference", *sharpest_scale(frames, ds.info.extrinsics, reference, cfg))
-        )
+        notes.append(sharpness_line("reference", *sharpest_scale(frames, ext, reference, cfg)))
     if args.occupancy and args.ceiling:
         for sxy, sdeg in ((0.03, 0.3), (0.05, 0.5)):
             poses = jittered(reference, sxy, sdeg, cfg.seed)
-            agree = occupancy_agreement(frames, ds.info.extrinsics, poses, reference, cfg)
+            agree = occupancy_agreement(frames, ext, poses, ref_grid)
             name = f"reference + smooth errors {100 * sxy:.0f} cm / {sdeg} deg"
             print(row(name, n, None, figures(reference, poses), agree), flush=True)
     for mode in args.modes:
         mcfg = override(cfg, slam={"odometry": mode})
         t0 = time.perf_counter()
-        res = slam_frames(mcfg, itertools.islice(ds.frames(), n), ds.info.extrinsics, total=n)
+        res = slam_frames(mcfg, itertools.islice(ds.frames(), n), ext, total=n)
         seconds = time.perf_counter() - t0
-        agree = (
-            occupancy_agreement(frames, ds.info.extrinsics, res.poses, reference, mcfg)
-            if args.occupancy
-            else None
-        )
+        agree = occupancy_agreement(frames, ext, res.poses, ref_grid)
         fig = figures(reference, res.poses)
         print(row(f"pcslam ({mode})", len(res.poses), seconds, fig, agree), flush=True)
         # The batch smoother over the same run (its inputs and associations, and the
@@ -228,25 +216,21 @@ def main() -> None:
         # the scans with under mapping.poses: smoothed.
         t0 = time.perf_counter()
         listed = frames if frames is not None else list(itertools.islice(ds.frames(), n))
-        smoothed = smoothed_poses(mcfg, listed, ds.info.extrinsics, res)
+        smoothed = smoothed_poses(mcfg, listed, ext, res)
         s_seconds = seconds + time.perf_counter() - t0
-        agree = (
-            occupancy_agreement(frames, ds.info.extrinsics, smoothed, reference, mcfg)
-            if args.occupancy
-            else None
-        )
+        agree = occupancy_agreement(frames, ext, smoothed, ref_grid)
         fig = figures(reference, smoothed)
         label = "smoothed + loops" if mcfg.loops.enabled else "smoothed"
         print(row(f"pcslam ({mode}) {label}", len(smoothed), s_seconds, fig, agree), flush=True)
         if args.occupancy and args.aligned:
             for with_scale, name in ((False, "SE(2)"), (True, "Sim(2)")):
                 moved, scale = align_poses(smoothed, reference, with_scale=with_scale)
-                agree = occupancy_agreement(frames, ds.info.extrinsics, moved, reference, mcfg)
+                agree = occupancy_agreement(frames, ext, moved, ref_grid)
                 tag = f"{label}, {name}-aligned" + (f" (x{scale:.4f})" if with_scale else "")
                 fig = figures(reference, moved)
                 print(row(f"pcslam ({mode}) {tag}", len(moved), None, fig, agree), flush=True)
         if args.occupancy and args.sharpness:
-            best, counts = sharpest_scale(frames, ds.info.extrinsics, smoothed, mcfg)
+            best, counts = sharpest_scale(frames, ext, smoothed, mcfg)
             notes.append(sharpness_line(f"pcslam ({mode}) {label}", best, counts))
     for line in notes:
         print(line)
