@@ -223,6 +223,15 @@ class SlamConfig(_Model):
         description="fused: chi2 quantile (3 DoF) of the scan increment's distance from "
         "the wheels' beyond which the scan match counts as failed",
     )
+    # Off: measured 2026-12-17 (README, "corridor_loop beyond seeds 0 and 1") it takes
+    # the corridor's seed 2 from 0.163 to 0.080 m but its seed 0 from 0.036 to 0.118 m
+    # and the mine's seed 1 from 0.035 to 0.127 m.
+    icp_reject_resets: bool = Field(
+        False,
+        description="fused: a rejected scan match's pose is replaced by the wheels' step, "
+        "so the next scan increment does not carry its error back (if that one is "
+        "rejected too, it is retried from the last registration)",
+    )
     # Motion noise per step, the classic odometry model: variances grow with the
     # distance and the turn of each increment.
     # Defaults measured on the office route (scripts/bench/consistency.py): they cover the
@@ -321,6 +330,19 @@ class IcpConfig(_Model):
         0.1, gt=0, le=1, description="minor / major scatter of a neighbourhood to be a line"
     )
     normal_neighbours: int = Field(6, ge=3, description="map points per local line fit")
+    # wide_* and range_weighting: off, measured 2026-12-17 on corridor_loop, the office
+    # and the mine, none better on all three (README, "corridor_loop beyond seeds 0 and 1").
+    wide_neighbours: int = Field(
+        0, ge=0, description="map points per wide line fit, used where straight (0: off)"
+    )
+    wide_max_rms: float = Field(
+        0.0, ge=0, description="a wide fit is used where its RMS distance is at most this, m"
+    )
+    range_weighting: bool = Field(
+        False,
+        description="weigh points by their range noise (features.range_sigma) in the "
+        "registration and its covariance",
+    )
     cov_neighbours: int = Field(
         20, ge=3, description="map points per line fit for the covariance (wider: truer normals)"
     )

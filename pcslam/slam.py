@@ -436,14 +436,19 @@ class EkfSlam:
             vertical_mount=vertical,
             plane_window=cfg.features.plane_window,
             icp=(
-                IcpOdometry.from_config(cfg.icp, mount=tuple(mount))
+                IcpOdometry.from_config(
+                    cfg.icp, mount=tuple(mount), range_sigma=cfg.features.range_sigma
+                )
                 if cfg.slam.odometry in ("icp", "fused")
                 else None
             ),
         )
         if slam.icp is not None:
             slam.icp_factory = functools.partial(
-                IcpOdometry.from_config, cfg.icp, mount=tuple(mount)
+                IcpOdometry.from_config,
+                cfg.icp,
+                mount=tuple(mount),
+                range_sigma=cfg.features.range_sigma,
             )
         return slam
 
@@ -596,7 +601,16 @@ class EkfSlam:
         # drift-rate covariance the filter integrates.
         step = inc.cov if inc.step_cov is None else inc.step_cov
         check = fuse_increments(u, q, inc.delta, step)
-        if check.d2 > _chi2(self.cfg.icp_gate, 3):
+        delta = inc.delta
+        gate = _chi2(self.cfg.icp_gate, 3)
+        if check.d2 > gate and inc.retry_delta is not None:
+            # The last match was rejected and replaced by the wheels' step; if this one,
+            # measured from there, is rejected too, the wheels were the wrong one (a
+            # slip): measured from the last registration it may agree again.
+            retry = fuse_increments(u, q, inc.retry_delta, step)
+            if retry.d2 <= gate:
+                check, delta = retry, inc.retry_delta
+        if check.d2 > gate:
             events.append(
                 {
                     "step": k,
@@ -605,10 +619,12 @@ class EkfSlam:
                     "on 3 DoF); wheels used",
                 }
             )
+            if self.cfg.icp_reject_resets:
+                self.icp.replace_last(u)
             return u, q, np.zeros(3)
-        fused = fuse_increments(u, q, inc.delta, cov)
+        fused = fuse_increments(u, q, delta, cov)
         if self.calibration is not None:
-            self.calibration.update(raw, q, inc.delta, step)
+            self.calibration.update(raw, q, delta, step)
         return fused.delta, fused.cov, fused.weight
 
     # ------------------------------------------------------------------ the loop

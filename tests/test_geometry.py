@@ -1,5 +1,6 @@
 import numpy as np
 import pytest
+from scipy.stats import chi2
 
 from pcslam.geometry import (
     compose,
@@ -62,3 +63,114 @@ def test_wrap_scalar_matches_wrap_angle():
 
         assert wrap_scalar(a) == pytest.approx(wrap_angle(a), abs=1e-12)
         assert -np.pi < wrap_scalar(a) <= np.pi
+
+
+def _corner_map(seed=0):
+    """Noisy map points (1 cm) of a wall y = 0 for x in [0, 3) meeting a wall x = 3."""
+    rng = np.random.default_rng(seed)
+    xa = np.arange(0.0, 3.0, 0.03)
+    yb = np.arange(0.03, 2.0, 0.03)
+    return np.vstack(
+        [
+            np.column_stack([xa, rng.normal(0.0, 0.01, xa.size)]),
+            np.column_stack([3.0 + rng.normal(0.0, 0.01, yb.size), yb]),
+        ]
+    )
+
+
+def _normal_tilt_deg(p, target, tree, **kw):
+    """Tilt from the true normal (0, 1) of the line matched to each point of ``p`` (nan
+    where none); each point is queried on its own so rows stay aligned."""
+    from pcslam.geometry.registration import point_to_line_terms
+
+    out = []
+    for q in p:
+        jac, r = point_to_line_terms(
+            np.repeat(q[None], 3, axis=0), np.zeros(3), target, tree, gate=0.3, radius=0.3,
+            max_flatness=0.1, **kw,
+        )  # fmt: skip
+        out.append(np.degrees(np.arctan2(jac[0, 0], abs(jac[0, 1]))) if r.size else np.nan)
+    return np.array(out)
+
+
+def test_wide_line_fits_steady_normals_on_a_wall_and_stay_narrow_at_a_corner():
+    from scipy.spatial import cKDTree
+
+    target = _corner_map()
+    tree = cKDTree(target)
+    wide = {"k": 6, "wide_k": 12, "wide_rms": 0.015}
+    # Along the wall, 12 points tilt the normal about 2.8x less than 6 (slope error
+    # ~ k^-1.5): information along a wall that no wall gives.
+    xs = np.arange(0.3, 2.5, 0.011)
+    wall = np.column_stack([xs, np.zeros(xs.size)])
+    narrow_tilt = _normal_tilt_deg(wall, target, tree, k=6)
+    wide_tilt = _normal_tilt_deg(wall, target, tree, **wide)
+    assert np.all(np.isfinite(wide_tilt))
+    assert np.std(wide_tilt) < 0.6 * np.std(narrow_tilt)
+    # Near the corner a 12-point neighbourhood takes in the other wall and bends; the
+    # wide fit is refused there and the 6-point line (on one wall) is kept.
+    xs = np.arange(2.84, 2.95, 0.02)
+    near = np.column_stack([xs, np.zeros(xs.size)])
+    _, idx = tree.query(near, k=12)
+    spans = (target[idx, 0] > 2.97).sum(axis=1) >= 2
+    assert spans.sum() >= 3
+    k12 = _normal_tilt_deg(near, target, tree, k=12)
+    narrow = _normal_tilt_deg(near, target, tree, k=6)
+    adaptive = _normal_tilt_deg(near, target, tree, **wide)
+    assert np.nanmax(np.abs(k12[spans])) > 4.0
+    np.testing.assert_allclose(adaptive[spans], narrow[spans])
+    np.testing.assert_allclose(adaptive[~spans], _normal_tilt_deg(near[~spans], target, tree, k=12))
+
+
+def test_range_weighted_registration_covariance_is_consistent_where_noise_grows():
+    """Noise growing with range (1 cm + 2 mm/m), a noise-free map of a 2 m corridor
+    ending 27 m ahead: unweighted, the Hessian covariance takes the far wall's points
+    (the only ones saying where along the corridor the scan is) as precise as the near
+    ones, and the pose NEES is far above 3; weighted by the relative noise it is
+    inside its chi-square band."""
+    from scipy.spatial import cKDTree
+
+    from pcslam.geometry.registration import (
+        align_point_to_line,
+        point_to_line_terms,
+        residual_covariance,
+    )
+
+    xs = np.arange(-2.0, 30.0, 0.01)
+    ys = np.arange(-1.0, 1.0, 0.01)
+    target = np.vstack(
+        [
+            np.column_stack([xs, np.full(xs.size, 1.0)]),
+            np.column_stack([xs, np.full(xs.size, -1.0)]),
+            np.column_stack([np.full(ys.size, 30.0), ys]),
+        ]
+    )
+    tree = cKDTree(target)
+    a = np.radians(np.arange(-135.0, 135.0, 0.25))
+    with np.errstate(divide="ignore"):
+        side = np.where(np.abs(np.sin(a)) > 1e-9, 1.0 / np.abs(np.sin(a)), np.inf)
+        end = np.where(np.cos(a) > 1e-9, 27.0 / np.cos(a), np.inf)
+    r_true = np.minimum(side, end)
+    seen = r_true < 30.0
+    a, r_true = a[seen], r_true[seen]
+    truth = np.array([3.0, 0.0, 0.0])
+    kw = {"gate": 0.3, "k": 12, "radius": 0.5, "max_flatness": 0.1}
+    rng = np.random.default_rng(0)
+    nees = {False: [], True: []}
+    for _ in range(100):
+        r = r_true + rng.normal(size=r_true.size) * (0.01 + 0.002 * r_true)
+        src = np.column_stack([r * np.cos(a), r * np.sin(a)])
+        for weighted in (False, True):
+            scale = 1.0 + 0.2 * r if weighted else None
+            pose = align_point_to_line(
+                src, truth + [0.02, 0.01, 0.002], target, tree, kernel=1.0, iterations=10,
+                prior_information=np.zeros(3), prior_variance=1e-4, convergence=1e-8,
+                scale=scale, **kw,
+            )  # fmt: skip
+            jac, res = point_to_line_terms(src, pose, target, tree, scale=scale, **kw)
+            cov, _ = residual_covariance(jac, res, 0.0)
+            e = pose - truth
+            nees[weighted].append(e @ np.linalg.solve(cov, e))
+    lo, hi = chi2.ppf([0.025, 0.975], 3 * 100) / 100
+    assert lo < np.mean(nees[True]) < hi
+    assert np.mean(nees[False]) > 3.0 * hi

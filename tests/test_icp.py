@@ -240,3 +240,29 @@ def test_wheel_calibration_learns_no_scale_where_the_scans_are_blind_along_the_a
     assert abs(cal.params[0]) < 1e-3
     assert cal.sigma[0] > 0.5 * PRIOR_SIGMA[0]
     assert cal.params[2] == pytest.approx(np.radians(1.0), abs=np.radians(0.15))
+
+
+def test_a_replaced_step_is_taken_back_against_the_map():
+    """A rejected match replaced by a wrong step (the wheels 5 cm long): the next
+    increment is measured from the replaced pose, so it takes the 5 cm back against the
+    local map, and the two steps together agree with the unreplaced matcher's; measured
+    from the last registration instead (``retry_delta``) it is the unreplaced one's."""
+    frames, mount = _run("office", 10.0)
+    plain, replaced = _icp(mount), _icp(mount)
+    k = 40
+    for i, f in enumerate(frames[: k + 2]):
+        wheel = relative(frames[i - 1].odom.pose, f.odom.pose) if i else None
+        a, b = plain.step(f.scan_h, wheel), replaced.step(f.scan_h, wheel)
+        assert a.ok or i == 0
+        if i == k:
+            wrong = compose(a.delta, [0.05, 0.0, 0.0])
+            replaced.replace_last(wrong)
+            step_k = a.delta
+        if i == k + 1:
+            assert b.delta[0] < a.delta[0] - 0.04  # the 5 cm taken back
+            assert a.retry_delta is None  # measured from the registration, as before
+            np.testing.assert_allclose(b.retry_delta[:2], a.delta[:2], atol=0.005)
+            both = compose(step_k, a.delta)
+            both_replaced = compose(wrong, b.delta)
+            np.testing.assert_allclose(both_replaced[:2], both[:2], atol=0.005)
+            np.testing.assert_allclose(replaced.pose[:2], plain.pose[:2], atol=0.005)

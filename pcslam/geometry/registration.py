@@ -24,10 +24,11 @@ from pcslam.geometry.se2 import compose, relative
 
 def _scatter_lines(
     nb: np.ndarray, max_flatness: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Lines through neighbourhoods ``nb`` (c, k, 2): centres (c, 2), unit normals (the
-    scatter's minor axis, closed form; (c, 2)) and whether each is line-like (c,): minor
-    over major scatter at most ``max_flatness``."""
+    scatter's minor axis, closed form; (c, 2)), whether each is line-like (c,): minor
+    over major scatter at most ``max_flatness``, and the mean squared distance of the
+    points from their line (c,), m^2."""
     centre = nb.mean(axis=1)
     d = nb - centre[:, None, :]
     sxx = np.einsum("mk,mk->m", d[..., 0], d[..., 0])
@@ -36,8 +37,10 @@ def _scatter_lines(
     half_tr = 0.5 * (sxx + syy)
     root = np.sqrt(np.maximum(0.25 * (sxx - syy) ** 2 + sxy**2, 0.0))
     phi = 0.5 * np.arctan2(2.0 * sxy, sxx - syy) + 0.5 * np.pi
-    flat = (half_tr - root) <= max_flatness * (half_tr + root)
-    return centre, np.column_stack([np.cos(phi), np.sin(phi)]), flat
+    minor = np.maximum(half_tr - root, 0.0)
+    flat = minor <= max_flatness * (half_tr + root)
+    normal = np.column_stack([np.cos(phi), np.sin(phi)])
+    return centre, normal, flat, minor / nb.shape[1]
 
 
 def point_to_line_terms(
@@ -50,6 +53,9 @@ def point_to_line_terms(
     k: int,
     radius: float,
     max_flatness: float,
+    wide_k: int = 0,
+    wide_rms: float = 0.0,
+    scale: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Point-to-line correspondences of ``source`` placed at ``pose``.
 
@@ -62,6 +68,16 @@ def point_to_line_terms(
     k : int — target points per line fit.
     radius : float, m — all ``k`` neighbours within it (they may lie beyond ``gate``).
     max_flatness : float — minor over major scatter of a line-like neighbourhood.
+    wide_k, wide_rms : int, float m — with ``wide_k > k`` and ``wide_rms > 0``, a line
+        is also fitted to the ``wide_k`` nearest points (all within ``radius``); where
+        they lie on it within ``wide_rms`` (RMS distance), that line replaces the
+        ``k``-point one. A few points' normals scatter by degrees, and along a wall
+        that scatter is information along the wall, biased where the map ends ahead of
+        the scan; a straight wall is fitted wide, corners and clutter stay narrow.
+    scale : (n,) float or None — each source point's noise relative to the others'
+        (e.g. growing with its range); its residual and Jacobian row are divided by it,
+        so a noisier point weighs less in a solve and in the Hessian. The gates apply
+        to the unscaled distances.
 
     Returns
     -------
@@ -71,14 +87,23 @@ def point_to_line_terms(
     k = min(k, target.shape[0])
     if k < 3:
         return np.zeros((0, 3)), np.zeros(0)
+    kq = min(max(k, wide_k), target.shape[0]) if wide_rms > 0.0 else k
     c, s = math.cos(pose[2]), math.sin(pose[2])
     rot = np.array([[c, -s], [s, c]])
     world = source @ rot.T + pose[:2]
-    dist, idx = tree.query(world, k=k, distance_upper_bound=radius)
-    keep = np.isfinite(dist[:, -1]) & (dist[:, 0] < gate)
+    dist, idx = tree.query(world, k=kq, distance_upper_bound=radius)
+    keep = np.isfinite(dist[:, k - 1]) & (dist[:, 0] < gate)
     if keep.sum() < 3:
         return np.zeros((0, 3)), np.zeros(0)
-    centre, normal, flat = _scatter_lines(target[idx[keep]], max_flatness)
+    idx = idx[keep]
+    centre, normal, flat, _ = _scatter_lines(target[idx[:, :k]], max_flatness)
+    if kq > k:
+        full = np.flatnonzero(np.isfinite(dist[keep, -1]))
+        if full.size:
+            w_centre, w_normal, w_flat, w_ms = _scatter_lines(target[idx[full]], max_flatness)
+            use = w_flat & (w_ms <= wide_rms * wide_rms)
+            rows = full[use]
+            centre[rows], normal[rows], flat[rows] = w_centre[use], w_normal[use], True
     resid = np.einsum("md,md->m", world[keep] - centre, normal)
     ok = flat & (np.abs(resid) < gate)
     resid = resid[ok]
@@ -87,6 +112,9 @@ def point_to_line_terms(
     jac = np.column_stack(
         [n_body[:, 0], n_body[:, 1], n_body[:, 1] * p[:, 0] - n_body[:, 0] * p[:, 1]]
     )
+    if scale is not None:
+        f = 1.0 / np.asarray(scale, dtype=float)[keep][ok]
+        jac, resid = jac * f[:, None], resid * f
     return jac, resid
 
 
@@ -105,13 +133,17 @@ def align_point_to_line(
     prior_information: np.ndarray,
     prior_variance: float,
     convergence: float,
+    wide_k: int = 0,
+    wide_rms: float = 0.0,
+    scale: np.ndarray | None = None,
 ) -> np.ndarray:
     """Point-to-line Gauss-Newton from ``start``.
 
     Residuals are weighted by a Geman-McClure kernel of scale ``kernel`` (as KISS-ICP's).
     A weak prior on the change from ``start`` (``prior_information``, the inverse
     variances of ``(x, y, theta)``, in units of ``prior_variance``, the residual variance)
-    keeps the steps bounded in directions no line constrains.
+    keeps the steps bounded in directions no line constrains. ``wide_k``,
+    ``wide_rms`` and ``scale``: see :func:`point_to_line_terms`.
 
     Returns
     -------
@@ -121,7 +153,17 @@ def align_point_to_line(
     prior = np.asarray(prior_information, dtype=float)
     for _ in range(iterations):
         jac, resid = point_to_line_terms(
-            source, pose, target, tree, gate=gate, k=k, radius=radius, max_flatness=max_flatness
+            source,
+            pose,
+            target,
+            tree,
+            gate=gate,
+            k=k,
+            radius=radius,
+            max_flatness=max_flatness,
+            wide_k=wide_k,
+            wide_rms=wide_rms,
+            scale=scale,
         )
         if resid.size < 3:
             break

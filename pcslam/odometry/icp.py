@@ -64,6 +64,9 @@ class IcpIncrement:
     guess : (3,) float — the initial guess ICP started from.
     step_cov : (3, 3) float — the covariance of this one increment's error alone (see
         ``step_cov_scale``), for checking it against another estimate of the same step.
+    retry_delta : (3,) float or None — after :meth:`IcpOdometry.replace_last`, this
+        registration measured from the previous *registered* pose instead of the
+        replaced one (what ``delta`` would have been without the replacement).
     """
 
     delta: np.ndarray
@@ -74,6 +77,7 @@ class IcpIncrement:
     status: str
     guess: np.ndarray
     step_cov: np.ndarray | None = None
+    retry_delta: np.ndarray | None = None
 
     @property
     def ok(self) -> bool:
@@ -140,8 +144,16 @@ class IcpOdometry:
     deskew : "stamp", "kiss" or "off" — see the module docstring.
     initial_guess : "wheels" or "constant_velocity" — the ICP start when :meth:`step`
         is given a wheel increment (without one, always constant velocity).
-    normal_neighbours : int — map points per line fitted for the covariance (all within
-        the correspondence gate).
+    normal_neighbours : int — map points per line fitted for registration.
+    wide_neighbours, wide_max_rms : int, float m — registration fits a wider line where
+        ``wide_neighbours`` map points lie on one within ``wide_max_rms`` (0: off; see
+        :func:`pcslam.geometry.registration.point_to_line_terms`).
+    range_weighting : bool — weigh each point by its range noise relative to a point at
+        the laser, ``range_sigma = (s0, s1)``: ``(s0 + s1 r) / s0`` (the laser's noise
+        model, :class:`~pcslam.config.FeaturesConfig`), in the registration and the
+        covariance. Unweighted, a wall at the far end of a corridor (30 m, 2.5 times the
+        noise of the side walls) claims as much as a near one.
+    cov_neighbours : int — map points per line fitted for the covariance.
     cov_tree_every : int — rebuild the covariance's k-d tree of the map every so many scans.
     cov_stride : int — the covariance from every ``cov_stride``-th registered point, its
         information scaled back up by the same factor (and so the correspondence count).
@@ -181,6 +193,10 @@ class IcpOdometry:
         line_prior_sigma=(0.05, 0.05),
         line_max_flatness: float = 0.1,
         normal_neighbours: int = 6,
+        wide_neighbours: int = 0,
+        wide_max_rms: float = 0.0,
+        range_weighting: bool = False,
+        range_sigma=(0.01, 0.0005),
         cov_neighbours: int = 20,
         cov_tree_every: int = 5,
         cov_stride: int = 2,
@@ -219,6 +235,10 @@ class IcpOdometry:
         self.deskew = deskew
         self.initial_guess = initial_guess
         self.normal_neighbours = int(normal_neighbours)
+        self.wide_neighbours = int(wide_neighbours)
+        self.wide_max_rms = float(wide_max_rms)
+        self.range_weighting = bool(range_weighting)
+        self.range_sigma = (float(range_sigma[0]), float(range_sigma[1]))
         self.cov_neighbours = int(cov_neighbours)
         self.cov_tree_every = int(cov_tree_every)
         self.cov_stride = int(cov_stride)
@@ -248,14 +268,18 @@ class IcpOdometry:
         self.reset()
 
     @classmethod
-    def from_config(cls, cfg, mount=(0.0, 0.0, 0.0)) -> IcpOdometry:
-        """Build from an :class:`~pcslam.config.IcpConfig` and the laser's planar mount."""
-        return cls(mount=mount, **cfg.model_dump())
+    def from_config(cls, cfg, mount=(0.0, 0.0, 0.0), range_sigma=None) -> IcpOdometry:
+        """Build from an :class:`~pcslam.config.IcpConfig`, the laser's planar mount and
+        its range noise ``(s0, s1)`` (``features.range_sigma``; None: the default)."""
+        extra = {} if range_sigma is None else {"range_sigma": tuple(range_sigma)}
+        return cls(mount=mount, **cfg.model_dump(), **extra)
 
     def reset(self) -> None:
         """Forget the map and the motion: the next scan starts a new odometry."""
         self._kiss.local_map.clear()
         self.pose = np.zeros(3)
+        self._prev_pose = self.pose
+        self._registered: np.ndarray | None = None
         self.last_delta = np.zeros(3)
         self._last_stamp: float | None = None
         self._last_dt: float | None = None
@@ -369,6 +393,9 @@ class IcpOdometry:
         kiss.adaptive_threshold.update_model_deviation(np.linalg.inv(init) @ new_mat)
         kiss.local_map.update(map_pts, new_mat)
         delta = relative(self.pose, new_pose)
+        retry = None if self._registered is None else relative(self._registered, new_pose)
+        self._registered = None
+        self._prev_pose = self.pose
         self.pose = new_pose
         self.last_delta = delta
         # delta (+) e for a small body-frame error e of the new pose.
@@ -385,13 +412,30 @@ class IcpOdometry:
             status=_STATUS_OK,
             guess=np.asarray(guess, float).copy(),
             step_cov=_cap(self.step_cov_scale * raw, self.failed_cov),
+            retry_delta=retry,
         )
+
+    def replace_last(self, delta) -> None:
+        """Take ``delta`` (e.g. the wheels') as the last scan's increment instead of the
+        registered one, when the caller rejected the match.
+
+        The next increment is then measured from where the caller believes the robot is.
+        Kept at the rejected registration, it would carry that registration's error
+        back (its error against the map, minus the last one's): the caller, having
+        dropped the first half, would take in the second alone.
+        """
+        delta = np.asarray(delta, dtype=float).reshape(3)
+        self._registered = self.pose
+        self.pose = compose(self._prev_pose, delta)
+        self.last_delta = delta.copy()
 
     # -------------------------------------------------------------------------------------
 
     def _failed(self, guess, status, n_corr=0, rms=float("nan"), n_source=0) -> IcpIncrement:
         # No usable registration: dead-reckon the odometry with the guess, keep the map.
         guess = np.asarray(guess, float).copy()
+        self._registered = None
+        self._prev_pose = self.pose
         self.pose = compose(self.pose, guess)
         self.last_delta = guess
         return IcpIncrement(
@@ -414,6 +458,13 @@ class IcpOdometry:
             self._tree_age = 0
         self._tree_age += 1
 
+    def _scale(self, source: np.ndarray) -> np.ndarray | None:
+        """Relative range noise of base-frame points (None: unweighted)."""
+        if not self.range_weighting or self.range_sigma[0] <= 0.0:
+            return None
+        r = np.hypot(source[:, 0] - self.mount[0], source[:, 1] - self.mount[1])
+        return 1.0 + (self.range_sigma[1] / self.range_sigma[0]) * r
+
     def _lines(self, source: np.ndarray, pose: np.ndarray, gate: float, k: int):
         """Point-to-line terms of ``source`` at ``pose`` against the local map (see
         :func:`pcslam.geometry.registration.point_to_line_terms`). Line neighbours may
@@ -428,6 +479,7 @@ class IcpOdometry:
             k=k,
             radius=max(gate, 3.0 * self.voxel_size),
             max_flatness=self.line_max_flatness,
+            scale=self._scale(source),
         )
 
     def _align_lines(
@@ -457,6 +509,9 @@ class IcpOdometry:
             k=self.normal_neighbours,
             radius=max(gate, 3.0 * self.voxel_size),
             max_flatness=self.line_max_flatness,
+            wide_k=self.wide_neighbours,
+            wide_rms=self.wide_max_rms,
+            scale=self._scale(source),
             prior_information=self._line_prior,
             prior_variance=max(self.sigma_floor, 0.01) ** 2,
             convergence=self.convergence,

@@ -52,7 +52,9 @@ def _pcslam_icp_alone(rec) -> float:
     from pcslam.geometry.se2 import relative
     from pcslam.odometry import IcpOdometry
 
-    icp = IcpOdometry.from_config(rec.cfg.icp, mount=tuple(rec.mount))
+    icp = IcpOdometry.from_config(
+        rec.cfg.icp, mount=tuple(rec.mount), range_sigma=rec.cfg.features.range_sigma
+    )
     frames = rec.frames
     t0 = time.perf_counter()
     for i, f in enumerate(frames):
