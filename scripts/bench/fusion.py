@@ -6,7 +6,10 @@ ATE RMSE (unaligned: the start pose is known) of the SLAM estimate and of dead r
 the mean NEES of the pose (3 for a consistent filter), the mean weight the fused input
 gave the scan increment per base axis — x (along the robot's travel: along a corridor
 when driving one), y (across it) and theta — over all steps and over the steps driving
-straight (|turn| < 0.1 deg per scan), the scan matches rejected, and the wall time.
+straight (|turn| < 0.1 deg per scan), how the weight along x splits (the share of steps
+where it is above 0.1, its mean there and elsewhere: along a plain corridor it is
+near 0, while an end wall is in range it is not), the scan matches rejected, and the
+wall time.
 
     python scripts/bench/fusion.py [--worlds office corridor_loop] [--duration 90] [--seed 0]
                                    [--modes wheels icp fused] [--set icp.cov_scale=1]
@@ -21,7 +24,7 @@ import numpy as np
 
 HEADER = (
     "| world | s | mode | ATE RMSE m | DR ATE m | NEES | scan weight x / y / θ "
-    "| straight: x / y / θ | rejected | wall s |"
+    "| straight: x / y / θ | x > 0.1: share, mean / mean else | rejected | wall s |"
 )
 
 
@@ -77,12 +80,19 @@ def main() -> None:
             w_all = w[1:].mean(axis=0)
             w_st = w[straight].mean(axis=0) if straight.any() else np.full(3, np.nan)
             rejected = sum(e["kind"] == "icp" for e in res.events)
+            wx = w[1:, 0]
+            high = wx > 0.1
+            split = (
+                f"{high.mean():.2f}, {wx[high].mean() if high.any() else float('nan'):.3f} / "
+                f"{wx[~high].mean() if (~high).any() else float('nan'):.3f}"
+            )
             print(
                 f"| {name} | {secs:.0f} | {mode} | {ate(res.truth, res.poses)['rmse']:.4f} "
                 f"| {ate(res.truth, res.odometry)['rmse']:.4f} "
                 f"| {np.mean(nees(res.truth, res.poses, res.covs)):.2f} "
                 f"| {' / '.join(f'{v:.3f}' for v in w_all)} "
-                f"| {' / '.join(f'{v:.3f}' for v in w_st)} | {rejected} | {wall:.0f} |",
+                f"| {' / '.join(f'{v:.3f}' for v in w_st)} | {split} | {rejected} "
+                f"| {wall:.0f} |",
                 flush=True,
             )
 
