@@ -424,6 +424,17 @@ class EkfSlam:
                 "no extrinsic for %s in the dataset; assuming it sits at the base", frame_id
             )
             mount = np.zeros(3)
+        # One recipe for the scan matcher, here and in a front-end worker.
+        icp_factory = (
+            functools.partial(
+                IcpOdometry.from_config,
+                cfg.icp,
+                mount=tuple(mount),
+                range_sigma=cfg.features.range_sigma,
+            )
+            if cfg.slam.odometry in ("icp", "fused")
+            else None
+        )
         slam = cls(
             cfg=cfg.slam,
             lines=LineExtractor.from_config(cfg.features),
@@ -435,21 +446,9 @@ class EkfSlam:
             planes=PlaneExtractor.from_config(cfg.features) if vertical is not None else None,
             vertical_mount=vertical,
             plane_window=cfg.features.plane_window,
-            icp=(
-                IcpOdometry.from_config(
-                    cfg.icp, mount=tuple(mount), range_sigma=cfg.features.range_sigma
-                )
-                if cfg.slam.odometry in ("icp", "fused")
-                else None
-            ),
+            icp=icp_factory() if icp_factory is not None else None,
         )
-        if slam.icp is not None:
-            slam.icp_factory = functools.partial(
-                IcpOdometry.from_config,
-                cfg.icp,
-                mount=tuple(mount),
-                range_sigma=cfg.features.range_sigma,
-            )
+        slam.icp_factory = icp_factory
         return slam
 
     # ------------------------------------------------------------------ observations

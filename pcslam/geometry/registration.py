@@ -27,8 +27,8 @@ def _scatter_lines(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Lines through neighbourhoods ``nb`` (c, k, 2): centres (c, 2), unit normals (the
     scatter's minor axis, closed form; (c, 2)), whether each is line-like (c,): minor
-    over major scatter at most ``max_flatness``, and the mean squared distance of the
-    points from their line (c,), m^2."""
+    over major scatter at most ``max_flatness``, and the minor scatter itself (c,): the
+    sum of the points' squared distances from their line, m^2."""
     centre = nb.mean(axis=1)
     d = nb - centre[:, None, :]
     sxx = np.einsum("mk,mk->m", d[..., 0], d[..., 0])
@@ -37,10 +37,9 @@ def _scatter_lines(
     half_tr = 0.5 * (sxx + syy)
     root = np.sqrt(np.maximum(0.25 * (sxx - syy) ** 2 + sxy**2, 0.0))
     phi = 0.5 * np.arctan2(2.0 * sxy, sxx - syy) + 0.5 * np.pi
-    minor = np.maximum(half_tr - root, 0.0)
+    minor = half_tr - root
     flat = minor <= max_flatness * (half_tr + root)
-    normal = np.column_stack([np.cos(phi), np.sin(phi)])
-    return centre, normal, flat, minor / nb.shape[1]
+    return centre, np.column_stack([np.cos(phi), np.sin(phi)]), flat, minor
 
 
 def point_to_line_terms(
@@ -72,8 +71,9 @@ def point_to_line_terms(
         is also fitted to the ``wide_k`` nearest points (all within ``radius``); where
         they lie on it within ``wide_rms`` (RMS distance), that line replaces the
         ``k``-point one. A few points' normals scatter by degrees, and along a wall
-        that scatter is information along the wall, biased where the map ends ahead of
-        the scan; a straight wall is fitted wide, corners and clutter stay narrow.
+        that scatter claims information along the wall that no wall gives (on
+        corridor_loop the scan matcher was biased along the axis with 6-point fits;
+        README); a straight wall is fitted wide, corners and clutter stay narrow.
     scale : (n,) float or None — each source point's noise relative to the others'
         (e.g. growing with its range); its residual and Jacobian row are divided by it,
         so a noisier point weighs less in a solve and in the Hessian. The gates apply
@@ -100,8 +100,8 @@ def point_to_line_terms(
     if kq > k:
         full = np.flatnonzero(np.isfinite(dist[keep, -1]))
         if full.size:
-            w_centre, w_normal, w_flat, w_ms = _scatter_lines(target[idx[full]], max_flatness)
-            use = w_flat & (w_ms <= wide_rms * wide_rms)
+            w_centre, w_normal, w_flat, w_minor = _scatter_lines(target[idx[full]], max_flatness)
+            use = w_flat & (w_minor <= kq * wide_rms * wide_rms)
             rows = full[use]
             centre[rows], normal[rows], flat[rows] = w_centre[use], w_normal[use], True
     resid = np.einsum("md,md->m", world[keep] - centre, normal)

@@ -28,6 +28,11 @@ HEADER = (
 )
 
 
+def _mean(a: np.ndarray):
+    """Mean over the first axis; nan (per column) when there are no rows."""
+    return a.mean(axis=0) if len(a) else np.full(a.shape[1:], np.nan)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--worlds", nargs="+", default=["office", "corridor_loop"])
@@ -78,14 +83,11 @@ def main() -> None:
             wall = time.perf_counter() - t0
             w = res.log["scan_weight"]
             w_all = w[1:].mean(axis=0)
-            w_st = w[straight].mean(axis=0) if straight.any() else np.full(3, np.nan)
+            w_st = _mean(w[straight])
             rejected = sum(e["kind"] == "icp" for e in res.events)
             wx = w[1:, 0]
             high = wx > 0.1
-            split = (
-                f"{high.mean():.2f}, {wx[high].mean() if high.any() else float('nan'):.3f} / "
-                f"{wx[~high].mean() if (~high).any() else float('nan'):.3f}"
-            )
+            split = f"{high.mean():.2f}, {_mean(wx[high]):.3f} / {_mean(wx[~high]):.3f}"
             print(
                 f"| {name} | {secs:.0f} | {mode} | {ate(res.truth, res.poses)['rmse']:.4f} "
                 f"| {ate(res.truth, res.odometry)['rmse']:.4f} "
