@@ -14,6 +14,7 @@ from pcslam.ekf import (
     EKFError,
     LineModel,
     MeasurementModel,
+    OdometryFrameModel,
     PointModel,
     StateLayout,
     TentativeList,
@@ -26,7 +27,7 @@ from pcslam.ekf import (
     nearest_neighbour,
     sensor_pose,
 )
-from pcslam.geometry.se2 import compose, wrap_angle
+from pcslam.geometry.se2 import compose, inverse, wrap_angle
 
 MOUNT = (0.25, -0.1, 0.3)
 
@@ -130,6 +131,24 @@ def test_point_model_jacobians(mount):
         xs, ys, ths, _ = sensor_pose(robot, mount)
         assert z[0] == pytest.approx(math.hypot(lm[0] - xs, lm[1] - ys))
         assert z[1] == pytest.approx(wrap_angle(math.atan2(lm[1] - ys, lm[0] - xs) - ths))
+
+
+def test_odometry_frame_model_jacobians_and_drift():
+    model = OdometryFrameModel()
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        robot = rng.uniform([-9, -9, -np.pi], [9, 9, np.pi])
+        frame = rng.uniform([-9, -9, -np.pi], [9, 9, np.pi])
+        z = _check_model_jacobians(model, robot, frame)
+        np.testing.assert_allclose(pose_diff(z, compose(frame, robot)), 0, atol=1e-12)
+        # An error delta of the scan matcher's step, in the robot frame, moves the frame
+        # so that frame' ⊕ robot = frame ⊕ robot ⊕ delta.
+        num = numeric_jacobian(
+            lambda d, f=frame, r=robot: compose(f, compose(compose(r, d), inverse(r))),
+            np.zeros(3),
+            pose_diff,
+        )
+        np.testing.assert_allclose(model.drift_jacobian(frame, robot), num, atol=1e-7)
 
 
 @pytest.mark.parametrize("mount", [(0.0, 0.0, 0.0), MOUNT])
@@ -380,6 +399,79 @@ def test_augment_matches_dense_augmentation():
         np.testing.assert_allclose(f.x[:n], x0)
         np.testing.assert_allclose(f.landmark(lm_id)[0], lm)
         assert np.array_equal(f.P, f.P.T)
+
+
+def test_reanchor_equals_a_fresh_augment_and_diffuse_adds_to_the_block():
+    model = OdometryFrameModel()
+    f = EKFSLAM([1.0, 2.0, 0.3], np.diag([0.01, 0.02, 0.003]))
+    lm = f.augment([4.0, 0.2], np.diag([0.01, 0.001]), PointModel())
+    frame = f.augment([0.5, -0.2, 0.1], np.eye(3) * 1e-4, model)
+    f.predict([0.3, 0.0, 0.05], np.diag([1e-3, 1e-3, 1e-4]))
+    f.update(lm, [3.8, 0.15], np.diag([0.01, 0.001]), PointModel())
+    f.update(frame, [0.9, 0.0, 0.4], np.eye(3) * 1e-3, model)
+    before = f.P.copy()
+    f.diffuse(frame, np.diag([1.0, 2.0, 3.0]))
+    sl = f.layout.slice_of(frame)
+    np.testing.assert_allclose(f.P[sl, sl] - before[sl, sl], np.diag([1.0, 2.0, 3.0]))
+    np.testing.assert_array_equal(f.P[:5, :5], before[:5, :5])
+    # Re-anchoring forgets the block: the same as adding it anew from this observation.
+    z, R = np.array([1.1, 0.2, 0.5]), np.eye(3) * 2e-4
+    ref = EKFSLAM(f.pose, f.pose_cov)
+    ref_lm = ref.add_landmark(*f.landmark(lm), "point")
+    ref._P[:3, 3:5] = f.P[:3, 3:5]
+    ref._P[3:5, :3] = f.P[3:5, :3]
+    ref_frame = ref.augment(z, R, model)
+    f.reanchor(frame, z, R, model)
+    np.testing.assert_allclose(f.x, ref.x, atol=1e-15)
+    np.testing.assert_allclose(f.P, ref.P, atol=1e-15)
+    assert ref_lm == lm and ref_frame == frame
+
+
+def test_nees_with_a_drifting_odometry_frame_is_consistent():
+    """Wheels predict; a scan matcher's pose in its own drifting frame updates (50 runs).
+
+    The scan matcher's pose is ``T ⊕ robot`` with white noise on it, and ``T`` takes a
+    random-walk step every scan: a registration's error against its map counts once,
+    as the model says. Its increments alone (the errors of successive poses
+    differenced) would be anti-correlated, which a filter fusing increments cannot say.
+    """
+    model = OdometryFrameModel()
+    n_runs, n_steps = 50, 200
+    u_true = np.array([0.05, 0.0, 0.02])
+    Q = np.diag([0.003, 0.003, 0.002]) ** 2  # the wheels, per step
+    D = np.diag([0.0005, 0.0005, 0.0002]) ** 2  # the frame's drift, per step (robot frame)
+    J = np.diag([0.01, 0.01, 0.004]) ** 2  # a registration's error (its pose's frame)
+    nees = np.zeros((n_runs, n_steps))
+    for run in range(n_runs):
+        rng = np.random.default_rng(1000 + run)
+        truth = np.array([1.0, -2.0, 0.4])
+        frame_true = inverse(truth)  # the scan matcher starts at zero
+        f = EKFSLAM(truth, np.diag([1e-8, 1e-8, 1e-10]))
+        fid = f.augment(np.zeros(3), np.eye(3) * 1e-12, model)
+        for k in range(n_steps):
+            truth = compose(truth, u_true)
+            jac = model.drift_jacobian(frame_true, truth)
+            frame_true = frame_true + jac @ rng.multivariate_normal(np.zeros(3), D)
+            u = u_true + rng.multivariate_normal(np.zeros(3), Q)
+            p_true = compose(frame_true, truth)
+            z = compose(p_true, rng.multivariate_normal(np.zeros(3), J))
+            f.predict(u, Q)
+            sl = f.layout.slice_of(fid)
+            jac = model.drift_jacobian(f.x[sl], f.pose)
+            f.diffuse(fid, jac @ D @ jac.T)
+            c, s = math.cos(z[2]), math.sin(z[2])
+            rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+            assert f.update(fid, z, rot @ J @ rot.T, model).applied
+            e = pose_diff(truth, f.pose)
+            nees[run, k] = e @ np.linalg.solve(f.pose_cov, e)
+    from scipy.stats import chi2
+
+    lo, hi = chi2.ppf([0.025, 0.975], 3 * n_runs) / n_runs
+    mean_nees = nees.mean(axis=0)
+    inside = np.mean((mean_nees >= lo) & (mean_nees <= hi))
+    assert inside >= 0.9, f"NEES inside the 95% band for {inside:.0%} of steps"
+    # The scan matcher helped: the pose is better known than by the wheels alone.
+    assert f.pose_cov[0, 0] < 0.5 * (n_steps * Q[0, 0])
 
 
 def test_capacity_doubles_and_keeps_contents():

@@ -33,6 +33,7 @@ from pcslam.ekf.layout import EKFError, LandmarkBlock, StateLayout
 from pcslam.ekf.models import (
     LineModel,
     MeasurementModel,
+    OdometryFrameModel,
     PointModel,
     motion,
     motion_jacobians,
@@ -50,6 +51,7 @@ __all__ = [
     "LandmarkBlock",
     "LineModel",
     "MeasurementModel",
+    "OdometryFrameModel",
     "PointModel",
     "Promotion",
     "StateLayout",

@@ -601,6 +601,30 @@ class EKFSLAM:
             blk = J @ self._P[sl, sl] @ J.T
             self._P[sl, sl] = 0.5 * (blk + blk.T)
 
+    def diffuse(self, lm_id: int, Q) -> None:
+        """Process noise on one block: ``P_ll += Q`` (a block that drifts as a random
+        walk, e.g. a scan matcher's odometry frame). O(m²)."""
+        sl = self.layout.slice_of(lm_id)
+        Q = np.asarray(Q, dtype=float)
+        self._P[sl, sl] += 0.5 * (Q + Q.T)
+
+    def reanchor(self, lm_id: int, z, R, model: MeasurementModel) -> None:
+        """Forget what block ``lm_id`` knew: re-initialise it from the observation ``z``
+        as :meth:`augment` would, in its place (its mean, cross-covariances and
+        covariance). O(n)."""
+        block, z, R = self._check(lm_id, z, R, model)
+        lm, g_r, g_z = model.inverse_linearize(self._x[:3], z)
+        n = self.size
+        sl = block.slice
+        P = self._P
+        cross = g_r @ P[:3, :n]
+        P[sl, :n] = cross
+        P[:n, sl] = cross.T
+        pll = cross[:, :3] @ g_r.T + g_z @ R @ g_z.T
+        P[sl, sl] = 0.5 * (pll + pll.T)
+        self._x[sl] = lm
+        self._canonical(block, model)
+
     # ------------------------------------------------------------------ augment
 
     def reserve(self, size: int) -> None:

@@ -27,6 +27,7 @@ from pcslam.geometry.se2 import wrap_angle, wrap_scalar
 __all__ = [
     "LineModel",
     "MeasurementModel",
+    "OdometryFrameModel",
     "PointModel",
     "motion",
     "motion_jacobians",
@@ -413,6 +414,74 @@ def _line_terms(xs, ys, ths, ox, oy, lms):
     h_l[:, 0, 0], h_l[:, 0, 1] = sign, sign * (xs * s - ys * c)
     h_l[:, 1, 1] = 1.0
     return np.column_stack([rho, wrap_angle(alpha)]), h_r, h_l
+
+
+class OdometryFrameModel(MeasurementModel):
+    """A scan matcher's pose in its own odometry frame, observed through that frame.
+
+    The state block ``T = (tx, ty, tau)`` is the world frame's pose in the scan
+    matcher's odometry frame, so the scan matcher's pose of the robot is ``T ⊕ robot``
+    (the mount plays no part: the scan matcher gives the base's pose). ``T`` drifts as a
+    random walk (the scan matcher's drift: :meth:`drift_jacobian`); each registration's
+    own error against its local map is the observation noise. Units: m and rad.
+    """
+
+    kind = "odom_frame"
+    dim = 3
+
+    def linearize(self, robot, lm):
+        x, y, th = float(robot[0]), float(robot[1]), float(robot[2])
+        tx, ty, tau = float(lm[0]), float(lm[1]), float(lm[2])
+        c, s = math.cos(tau), math.sin(tau)
+        z_hat = np.array([tx + c * x - s * y, ty + s * x + c * y, wrap_scalar(tau + th)])
+        h_r = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        h_l = np.array([[1.0, 0.0, -s * x - c * y], [0.0, 1.0, c * x - s * y], [0.0, 0.0, 1.0]])
+        return z_hat, h_r, h_l
+
+    def inverse_linearize(self, robot, z):
+        # T = z ⊕ robot⁻¹; robot⁻¹ = (-c x - s y, s x - c y, -th).
+        x, y, th = float(robot[0]), float(robot[1]), float(robot[2])
+        c, s = math.cos(th), math.sin(th)
+        ix, iy = -c * x - s * y, s * x - c * y
+        zc, zs = math.cos(float(z[2])), math.sin(float(z[2]))
+        lm = np.array(
+            [
+                float(z[0]) + zc * ix - zs * iy,
+                float(z[1]) + zs * ix + zc * iy,
+                wrap_scalar(float(z[2]) - th),
+            ]
+        )
+        d_inv = np.array([[-c, -s, s * x - c * y], [s, -c, c * x + s * y], [0.0, 0.0, -1.0]])
+        rot = np.array([[zc, -zs, 0.0], [zs, zc, 0.0], [0.0, 0.0, 1.0]])
+        g_z = np.array(
+            [[1.0, 0.0, -zs * ix - zc * iy], [0.0, 1.0, zc * ix - zs * iy], [0.0, 0.0, 1.0]]
+        )
+        return lm, rot @ d_inv, g_z
+
+    def residual(self, a, b):
+        d = np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
+        d[2] = wrap_scalar(float(d[2]))
+        return d
+
+    def landmark_residual(self, a, b):
+        return self.residual(a, b)
+
+    def canonical(self, lm):
+        lm = np.array(lm, dtype=float)
+        lm[2] = wrap_scalar(float(lm[2]))
+        return lm, None
+
+    @staticmethod
+    def drift_jacobian(frame, robot) -> np.ndarray:
+        """``d T' / d delta`` where ``T' = T ⊕ (robot ⊕ delta ⊖ robot)``: how an error
+        ``delta`` of the scan matcher's increment, in the robot frame, moves ``T``."""
+        tau = float(frame[2])
+        x, y, th = float(robot[0]), float(robot[1]), float(robot[2])
+        c, s = math.cos(tau), math.sin(tau)
+        rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        cr, sr = math.cos(th), math.sin(th)
+        adjoint = np.array([[cr, -sr, y], [sr, cr, -x], [0.0, 0.0, 1.0]])
+        return rot @ adjoint
 
 
 def _line_residuals(z0, z1, z_hat):
