@@ -232,6 +232,36 @@ class SlamConfig(_Model):
         "so the next scan increment does not carry its error back (if that one is "
         "rejected too, it is retried from the last registration)",
     )
+    icp_model: Literal["increment", "pose"] = Field(
+        "increment",
+        description="fused: how the filter takes the scan matcher: 'pose' predicts with "
+        "the wheels and updates with the scan matcher's pose in its own odometry frame, "
+        "whose offset from the world (3 states) drifts as a random walk, so a "
+        "registration's error against its map counts once; 'increment' fuses its "
+        "increments with the wheels' as the motion input (the error then enters one "
+        "increment and leaves with the next)",
+    )
+    icp_pose_jitter: float = Field(
+        4.0,
+        gt=0,
+        description="icp_model 'pose': a registration's error against its map, as a "
+        "factor on the increment covariance (icp.cov_scale times the Hessian's); the "
+        "start of the estimate when icp_pose_adapt > 0",
+    )
+    icp_pose_adapt: int = Field(
+        400,
+        ge=0,
+        description="icp_model 'pose': learn icp_pose_jitter online over about this many "
+        "scans (0: keep it fixed) from how the scan matcher's increment changes from one "
+        "scan to the next (its registration errors show there, the robot's motion "
+        "barely does)",
+    )
+    icp_pose_drift: float = Field(
+        0.1,
+        gt=0,
+        description="icp_model 'pose': the odometry frame's random walk per scan, as a "
+        "factor on the increment covariance",
+    )
     # Motion noise per step, the classic odometry model: variances grow with the
     # distance and the turn of each increment.
     # Defaults measured on the office route (scripts/bench/consistency.py): they cover the

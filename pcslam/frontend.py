@@ -72,7 +72,9 @@ def front_end(
             continue
         else:
             scan = slam.deskewed(st.frame, st.u_frame, st.frame.stamp - st.prev.stamp)
-            if matcher is not None:
+            if matcher is not None and slam._pose_model:
+                out["icp_pose"] = slam._match_pose(scan, st.u)  # the filter updates with it
+            elif matcher is not None:
                 events: list[dict[str, Any]] = []
                 u, q, weight = slam._scan_matching(scan, st.u, st.q, st.k, events, st.span)
                 out.update(u=u, q=q, scan_weight=weight, events=events)

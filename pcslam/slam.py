@@ -35,7 +35,7 @@ from pcslam.ekf import (
 )
 from pcslam.ekf.filter import spd_inverse
 from pcslam.ekf.layout import landmark_mean
-from pcslam.ekf.models import compound, motion_noise
+from pcslam.ekf.models import OdometryFrameModel, compound, motion_noise
 from pcslam.features.deskew import deskew_by_increment
 from pcslam.features.pillars import PillarDetector
 from pcslam.features.planes import PlaneExtractor, wall_plane_to_line
@@ -46,7 +46,7 @@ from pcslam.io.atomic import atomic_path, write_text
 from pcslam.io.trajectory import write_kitti, write_tum
 from pcslam.odometry.calibration import WheelCalibration
 from pcslam.odometry.fusion import fuse_increments
-from pcslam.odometry.icp import IcpOdometry
+from pcslam.odometry.icp import IcpIncrement, IcpOdometry
 from pcslam.types import Frame, Scan
 
 log = logging.getLogger(__name__)
@@ -239,7 +239,14 @@ class FixedMapFilter(EKFSLAM):
     """
 
     def update(self, lm_id: int, z, R, model) -> UpdateResult:
-        """Pose-only Joseph update with one observation of the fixed landmark ``lm_id``."""
+        """Pose-only Joseph update with one observation of the fixed landmark ``lm_id``.
+
+        A scan matcher's odometry frame (``slam.icp_model: pose``) is estimated with the
+        robot: its own observations take the full update (the fixed landmarks, not
+        correlated with either, stay as they are), and a landmark's corrects it
+        through its correlation with the robot."""
+        if model.kind == OdometryFrameModel.kind:
+            return EKFSLAM.update(self, lm_id, z, R, model)
         inn = self.innovation(lm_id, z, R, model)
         h_r, h_l = inn.H_r, inn.H_l
         m = inn.nu.shape[0]
@@ -254,18 +261,40 @@ class FixedMapFilter(EKFSLAM):
             )
             return UpdateResult(inn.nu, inn.S, float("nan"), np.zeros((3, m)), False)
         sl = self.layout.slice_of(lm_id)
-        p_rr = self._P[:3, :3]
-        gain = p_rr @ h_r.T @ s_inv
-        self._x[:3] += gain @ inn.nu
-        self._x[2] = wrap_scalar(float(self._x[2]))
-        a = np.eye(3) - gain @ h_r
         r_map = h_l @ self._P[sl, sl] @ h_l.T + np.asarray(R, dtype=float)
-        p_new = a @ p_rr @ a.T + gain @ r_map @ gain.T
-        self._P[:3, :3] = 0.5 * (p_new + p_new.T)
-        return UpdateResult(inn.nu, inn.S, float(inn.nu @ s_inv @ inn.nu), gain, True)
+        est = self._estimated()
+        if est is None:
+            p_rr = self._P[:3, :3]
+            gain = p_rr @ h_r.T @ s_inv
+            self._x[:3] += gain @ inn.nu
+            self._x[2] = wrap_scalar(float(self._x[2]))
+            a = np.eye(3) - gain @ h_r
+            p_new = a @ p_rr @ a.T + gain @ r_map @ gain.T
+            self._P[:3, :3] = 0.5 * (p_new + p_new.T)
+            return UpdateResult(inn.nu, inn.S, float(inn.nu @ s_inv @ inn.nu), gain, True)
+        # The robot and the frame: the observation sees the robot alone.
+        p_ee = self._P[np.ix_(est, est)]
+        gain = p_ee[:, :3] @ h_r.T @ s_inv
+        self._x[est] += gain @ inn.nu
+        self._x[2] = wrap_scalar(float(self._x[2]))
+        a = np.eye(est.size)
+        a[:, :3] -= gain @ h_r
+        p_new = a @ p_ee @ a.T + gain @ r_map @ gain.T
+        self._P[np.ix_(est, est)] = 0.5 * (p_new + p_new.T)
+        self._canonical(self.layout.block(PoseOdometry.ID), OdometryFrameModel())
+        return UpdateResult(inn.nu, inn.S, float(inn.nu @ s_inv @ inn.nu), gain[:3], True)
+
+    def _estimated(self) -> np.ndarray | None:
+        """State rows estimated with the robot's (its odometry frame's), or None."""
+        if PoseOdometry.ID not in self.layout:
+            return None
+        return self.layout.indices([PoseOdometry.ID], robot=True)
 
     def augment(self, z, R, model, lm_id: int | None = None) -> int:
-        """Not allowed: the map is fixed."""
+        """Not allowed for landmarks (the map is fixed); a scan matcher's odometry
+        frame is estimated with the robot."""
+        if model.kind == OdometryFrameModel.kind:
+            return EKFSLAM.augment(self, z, R, model, lm_id)
         raise EKFError("a fixed-map filter takes no new landmarks")
 
 
@@ -281,6 +310,7 @@ class FrameInputs:
     scan_weight: np.ndarray
     obs: list | None
     extents: list | None
+    icp: IcpPose | None = None  # slam.icp_model "pose": the registration (u, q: wheels')
 
 
 @dataclass
@@ -397,11 +427,17 @@ class EkfSlam:
         # How to build a fresh scan matcher like ``icp`` (a KISS-ICP object does not
         # pickle): what a front-end worker process (``slam.workers``) needs.
         self.icp_factory: Callable[[], IcpOdometry] | None = None
+        self._pose_model = cfg.odometry == "fused" and cfg.icp_model == "pose"
         self.calibration = self._new_calibration()
 
     def _new_calibration(self) -> WheelCalibration | None:
         """A fresh wheel calibration for a run (``slam.wheel_calibration``, fused only)."""
         if self.cfg.wheel_calibration and self.cfg.odometry == "fused":
+            if self._pose_model:
+                raise PcslamError(
+                    "slam.wheel_calibration learns from fused increments: set "
+                    "slam.icp_model to 'increment' with it (or turn it off)."
+                )
             return WheelCalibration()
         return None
 
@@ -626,6 +662,17 @@ class EkfSlam:
             self.calibration.update(raw, q, delta, step)
         return fused.delta, fused.cov, fused.weight
 
+    def _landmark_ids(self, filt: EKFSLAM) -> list[int]:
+        """The filter's landmarks (without the scan matcher's odometry frame)."""
+        ids = filt.landmark_ids
+        return [i for i in ids if i != PoseOdometry.ID] if self._pose_model else ids
+
+    def _match_pose(self, scan: Scan, u) -> IcpPose:
+        """``slam.icp_model: pose``: register ``scan`` (the wheel increment ``u`` its
+        guess) and keep the increment with the scan matcher's pose after it."""
+        inc = self.icp.step(scan, u)
+        return IcpPose(inc, np.asarray(self.icp.pose, dtype=float).copy())
+
     # ------------------------------------------------------------------ the loop
 
     def run(
@@ -744,7 +791,7 @@ class EkfSlam:
                 cached = replay[k]
             scan_weight = np.zeros(3)
             scan = frame.scan_h
-            u = q = None
+            u = q = meas = None
             ext = None  # this frame's front end from the workers
             if filt is None:
                 if front is not None:
@@ -756,6 +803,11 @@ class EkfSlam:
                     np.diag([1e-6, 1e-6, 1e-8]),
                     divergence_steps=cfg.divergence_steps,
                 )
+                pose_odo = None
+                if self._pose_model:
+                    # The scan matcher's odometry frame starts at the first pose, exactly.
+                    pose_odo = PoseOdometry(cfg)
+                    pose_odo.start(filt)
                 for lm in fixed_map or ():
                     filt.add_landmark(
                         landmark_mean(lm), np.asarray(lm["covariance"]), lm["type"], int(lm["id"])
@@ -791,8 +843,10 @@ class EkfSlam:
                 u, q = st.u, st.q
                 if cached is not None:
                     u, q, scan_weight = cached.u, cached.q, cached.scan_weight
+                    meas = cached.icp
                 elif front is not None:
                     ext = front.result(k)
+                    meas = ext.get("icp_pose")
                     if "u" in ext:
                         u, q, scan_weight = ext["u"], ext["q"], ext["scan_weight"]
                         events.extend(ext["events"])
@@ -803,9 +857,14 @@ class EkfSlam:
                         scan = ext["scan"]
                 else:
                     scan = self.deskewed(frame, st.u_frame, frame.stamp - st.prev.stamp)
-                    if self.icp is not None:
+                    if self._pose_model:
+                        meas = self._match_pose(scan, u)
+                    elif self.icp is not None:
                         u, q, scan_weight = self._scan_matching(scan, u, q, k, events, st.span)
-                filt.predict(u, q)
+                if pose_odo is not None and meas is not None:
+                    scan_weight = pose_odo.step(filt, meas, u, q, st.span, k, events)
+                else:
+                    filt.predict(u, q)
             n_obs = n_match = n_new = n_amb = 0
             nis = 0.0
             dof = 0
@@ -847,7 +906,7 @@ class EkfSlam:
                             n_new += 1
                 else:
                     decisions = assoc(
-                        filt, obs, filt.landmark_ids, cfg.gate_associate, cfg.gate_new
+                        filt, obs, self._landmark_ids(filt), cfg.gate_associate, cfg.gate_new
                     )
                     for d in decisions:
                         z, R, model = obs[d.obs]
@@ -896,7 +955,7 @@ class EkfSlam:
                 corr = filt.pose - before
                 corr[2] = wrap_angle(corr[2])
             values = {
-                "n_landmarks": filt.n_landmarks,
+                "n_landmarks": filt.n_landmarks - self._pose_model,
                 "n_observed": n_obs,
                 "n_matched": n_match,
                 "n_new": n_new,
@@ -908,7 +967,9 @@ class EkfSlam:
                 "scan_weight": scan_weight,
                 "filter_step": True,
             }
-            step_inputs = FrameInputs(u=u, q=q, scan_weight=scan_weight, obs=obs, extents=extents)
+            step_inputs = FrameInputs(
+                u=u, q=q, scan_weight=scan_weight, obs=obs, extents=extents, icp=meas
+            )
             keep(frame, filt.pose.copy(), filt.pose_cov.copy(), step_inputs, values)
         if filt is None:
             raise PcslamError("the dataset yielded no frames: nothing to run SLAM on.")
@@ -937,7 +998,7 @@ class EkfSlam:
                 rec["scan_weight"][i] = weight
         has_truth = all(t is not None for t in truth)
         landmarks = []
-        for lm_id in filt.landmark_ids:
+        for lm_id in self._landmark_ids(filt):
             mean, cov = filt.landmark(lm_id)
             kind = filt.layout.kind_of(lm_id)
             if kind == "line":
@@ -980,6 +1041,147 @@ class EkfSlam:
             inputs=inputs,
             matches=np.array(matches, dtype=int).reshape(-1, 3),
         )
+
+
+@dataclass(frozen=True, eq=False)
+class IcpPose:
+    """One registration as ``slam.icp_model: pose`` takes it: the scan matcher's
+    increment and its pose in its own odometry frame after it."""
+
+    inc: IcpIncrement
+    pose: np.ndarray
+
+
+class PoseOdometry:
+    """The filter's side of ``slam.icp_model: pose``: the scan matcher's odometry frame
+    as three states of the EKF (:class:`~pcslam.ekf.OdometryFrameModel`, id -1).
+
+    Each step predicts with the wheels, lets the frame drift (``icp_pose_drift`` times
+    the increment covariance, per frame the step spans: a random walk), then updates
+    with the scan matcher's pose, whose own error against its local map is the
+    observation noise (the factor :class:`JitterEstimate` gives, times the same
+    covariance, in the registered pose's frame). So a registration's error counts once;
+    fused as increments, it entered one increment and left with the next, which the
+    filter cannot represent once the gate rejects one of the two or the weights change
+    between them (corridor_loop, README). A pose the gate (``icp_gate``, 3 DoF) rejects
+    is skipped; a second in a row re-anchors the frame at the current estimate (the
+    scan matcher jumped). A failed registration moved the scan matcher by the wheels:
+    the frame takes the wheels' noise.
+    """
+
+    #: The odometry frame's id in the filter's layout (landmarks have ids >= 0).
+    ID = -1
+
+    def __init__(self, cfg: SlamConfig) -> None:
+        self.cfg = cfg
+        self.model = OdometryFrameModel()
+        self.jitter = JitterEstimate(cfg.icp_pose_jitter, cfg.icp_pose_adapt)
+        self.rejected = 0
+
+    def start(self, filt: EKFSLAM) -> None:
+        """Add the frame: the scan matcher starts at zero at the filter's first pose."""
+        filt.augment(np.zeros(3), np.eye(3) * 1e-12, self.model, lm_id=self.ID)
+
+    def step(self, filt: EKFSLAM, meas: IcpPose, u, q, span: int, k: int, events) -> np.ndarray:
+        """Predict with the wheels (``u``, ``q``) and update with ``meas``.
+
+        Returns
+        -------
+        (3,) float — the share of the robot's predicted variance per axis that the
+        scan's update removed (0: none), the scan weight of the log.
+        """
+        cfg, inc = self.cfg, meas.inc
+        filt.predict(u, q)
+        frame = filt.x[filt.layout.slice_of(self.ID)]
+        jac = OdometryFrameModel.drift_jacobian(frame, filt.pose)
+        if not inc.ok:
+            events.append(
+                {"step": k, "kind": "icp", "message": f"scan matching failed ({inc.status})"}
+            )
+            self.jitter.skip()
+            filt.diffuse(self.ID, jac @ np.asarray(q) @ jac.T)
+            return np.zeros(3)
+        cov = np.asarray(inc.cov, dtype=float)
+        jitter = self.jitter.update(inc.delta, cov)
+        filt.diffuse(self.ID, (span * cfg.icp_pose_drift) * (jac @ cov @ jac.T))
+        z = meas.pose
+        c, s = math.cos(z[2]), math.sin(z[2])
+        rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        R = jitter * (rot @ cov @ rot.T)
+        R = 0.5 * (R + R.T)
+        inn = filt.innovation(self.ID, z, R, self.model)
+        if inn.d2 > _chi2(cfg.icp_gate, 3):
+            self.rejected += 1
+            again = self.rejected > 1
+            events.append(
+                {
+                    "step": k,
+                    "kind": "icp",
+                    "message": f"scan matching disagrees with the estimate (d2 {inn.d2:.0f} "
+                    "on 3 DoF); " + ("the odometry frame re-anchored" if again else "skipped"),
+                }
+            )
+            if again:
+                filt.reanchor(self.ID, z, R, self.model)
+                self.rejected = 0
+            return np.zeros(3)
+        self.rejected = 0
+        before = np.diag(filt.pose_cov)
+        filt.update(self.ID, z, R, self.model)
+        return np.clip(1.0 - np.diag(filt.pose_cov) / np.maximum(before, 1e-300), 0.0, 1.0)
+
+
+class JitterEstimate:
+    """The scan matcher's registration error as a factor on its increment covariance,
+    learned online (``slam.icp_model: pose``).
+
+    A registration's error ``j`` against its local map is white from scan to scan, so
+    the scan matcher's increment carries ``j_t - j_(t-1)``, and the change of its
+    increment from one scan to the next, ``e_t = s_t - s_(t-1)``, carries ``j_t -
+    2 j_(t-1) + j_(t-2)``: variance ``6 J`` where ``J = lambda C`` (``C`` the increment
+    covariance). The robot's own motion changes by far less in 25 ms. (The change
+    against the wheels' increment would add the wheels' error, which is the larger in
+    heading.) Each step gives ``e_tᵀ (6 C)⁻¹ e_t / k`` over the ``k`` directions ``C``
+    constrains (the others follow the wheel guess), an estimate of ``lambda``; the
+    factor is their running mean over about ``window`` steps, each sample clipped at
+    10 times the current factor (a bad match does not throw it), and starts at
+    ``initial`` (worth a tenth of the window in samples). ``window`` 0 keeps
+    ``initial``. Measured against the true increments on office, corridor_loop and
+    the mine (60 s each): 4.3, 26 and 25 by this estimate, 4.2, 26 and 24 by the truth.
+    """
+
+    #: Directions of ``C`` with a larger variance (m², m², rad² alike) follow the guess.
+    UNCONSTRAINED = 0.01**2
+
+    def __init__(self, initial: float, window: int) -> None:
+        self.value = float(initial)
+        self.window = int(window)
+        self._last: np.ndarray | None = None
+        self._n = max(1, self.window // 10)
+
+    def skip(self) -> None:
+        """A step without a registration: the next one has no previous to difference."""
+        self._last = None
+
+    def update(self, scan_delta, cov) -> float:
+        """Take one registered increment and its covariance; return the factor for it."""
+        if self.window <= 0:
+            return self.value
+        delta = np.asarray(scan_delta, dtype=float)
+        last, self._last = self._last, delta
+        if last is None:
+            return self.value
+        e = delta - last
+        e[2] = wrap_scalar(float(e[2]))
+        w, v = np.linalg.eigh(6.0 * np.asarray(cov, dtype=float))
+        use = w < 6.0 * self.UNCONSTRAINED
+        if not use.any():
+            return self.value
+        proj = v[:, use].T @ e
+        sample = min(float(np.sum(proj * proj / w[use])) / int(use.sum()), 10.0 * self.value)
+        self._n = min(self._n + 1, self.window)
+        self.value += (sample - self.value) / self._n
+        return self.value
 
 
 #: Frames a run needs before ``slam.workers: auto`` starts a worker (its start repays).

@@ -412,7 +412,7 @@ def test_wheel_calibration_learns_the_simulated_wheels_errors(room_run):
             "right_radius_error": drift.right_radius_error,
             "track_error": 0.0,
         },
-        slam={"wheel_calibration": True, "workers": 1},
+        slam={"wheel_calibration": True, "icp_model": "increment", "workers": 1},
         simulate={"laps": 1},
     )
     run = simulate(world, cfg2)
@@ -430,3 +430,49 @@ def test_wheel_calibration_learns_the_simulated_wheels_errors(room_run):
     assert ate(res.truth, res.poses)["rmse"] < ate(plain.truth, plain.poses)["rmse"]
     par = slam_frames(override(cfg2, slam={"workers": 2}), run.frames, run.extrinsics)
     np.testing.assert_array_equal(par.poses, res.poses)
+
+
+def test_jitter_estimate_recovers_a_white_registration_error():
+    """Increments of a pose with white error J = lambda C: their change from scan to scan
+    gives lambda back, and a direction the scans do not constrain (C huge, the error
+    zero there, as a registration that stays at the wheel guess) does not bias it."""
+    from pcslam.slam import JitterEstimate
+
+    rng = np.random.default_rng(3)
+    cov = np.diag([1.0, 2e-6, 1e-7])  # x unconstrained (1 m sd per step): left out
+    for lam in (2.0, 25.0):
+        est = JitterEstimate(initial=5.0, window=500)
+        j_cov = lam * cov.copy()
+        j_cov[0, 0] = 0.0
+        err = rng.multivariate_normal(np.zeros(3), j_cov, size=3001)
+        t = np.linspace(0, 30, 3001)
+        true = np.column_stack([0.02 + 0.001 * np.sin(t), 0.0 * t, 0.01 * np.cos(0.3 * t)])
+        for k in range(1, 3001):
+            value = est.update(true[k] + err[k] - err[k - 1], cov)
+        assert value == pytest.approx(lam, rel=0.15)
+    fixed = JitterEstimate(initial=7.0, window=0)
+    assert fixed.update(np.ones(3), cov) == 7.0
+
+
+def test_pose_model_runs_the_same_serially_in_workers_and_in_relocalisation(room_run):
+    """slam.icp_model 'pose': the scan matcher's odometry frame is three states of the
+    filter, never a landmark; a worker process gives the same result; the relocalisation
+    estimates the frame with the robot against the fixed map."""
+    from pcslam.slam import relocalise
+
+    _, cfg, run = room_run
+    cfg = override(cfg, slam={"icp_model": "pose", "icp_pose_adapt": 200})
+    frames = run.frames[:500]
+    serial = slam_frames(override(cfg, slam={"workers": 1}), frames, run.extrinsics)
+    par = slam_frames(override(cfg, slam={"workers": 2}), frames, run.extrinsics)
+    _assert_same_result(serial, par)
+    assert all(lm["type"] in ("line", "point") and lm["id"] >= 0 for lm in serial.landmarks)
+    assert serial.log["n_landmarks"][-1] == len(serial.landmarks)
+    wheels = slam_frames(override(cfg, slam={"odometry": "wheels"}), frames, run.extrinsics)
+    est = ate(serial.truth, serial.poses)["rmse"]
+    assert est < 0.03 and est < ate(wheels.truth, wheels.poses)["rmse"]
+    # the scan matcher took part: the weight of the scans on the robot is logged
+    assert np.asarray(serial.log["scan_weight"])[:, 2].mean() > 0.1
+    again = relocalise(cfg, frames, run.extrinsics, dataclasses.replace(serial, inputs=None))
+    np.testing.assert_array_equal(relocalise(cfg, frames, run.extrinsics, serial), again)
+    assert ate(serial.truth, again)["rmse"] < 0.05
