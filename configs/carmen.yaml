@@ -6,6 +6,10 @@ features:
   pillars: false          # legs of people and chairs look like thin pillars
 slam:
   odometry: fused         # wheels + scan matching, information-weighted
+  # The scan matcher's increments fused with the wheels', as FR079 was measured: the pose
+  # model's online jitter estimate differences successive increments, which assumes the
+  # robot's motion barely changes between scans (true at 40 Hz, not at FR079's ~4 Hz).
+  icp_model: increment
   # Learning the wheels' scale and heading bias from the scan matches makes the map true
   # to its scans' scale, but not better on every seed: agreement 83.5 / 80.1 / 83.3 %
   # against 92.4 / 89.6 / 87.2 % on seeds 0 / 1 / 2, smoothed RPE 10 m better on seed 0

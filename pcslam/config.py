@@ -232,8 +232,11 @@ class SlamConfig(_Model):
         "so the next scan increment does not carry its error back (if that one is "
         "rejected too, it is retried from the last registration)",
     )
+    # "pose" since 2026-12-17 (README, "The scan matcher as a pose"): office whole
+    # route seed 0 0.0055 m against 0.0148 m as increments, the mine's seeds 0-3 mean
+    # 0.041 against 0.071 m, corridor_loop's 0.101 against 0.084 m (wheels 0.105 m).
     icp_model: Literal["increment", "pose"] = Field(
-        "increment",
+        "pose",
         description="fused: how the filter takes the scan matcher: 'pose' predicts with "
         "the wheels and updates with the scan matcher's pose in its own odometry frame, "
         "whose offset from the world (3 states) drifts as a random walk, so a "
