@@ -575,13 +575,15 @@ def plot_nis(
 
 
 def plot_scan_weight(stamps: np.ndarray, weight: np.ndarray):
-    """Weight of scan matching against wheel odometry in the fused motion input, per axis.
+    """Weight of scan matching against wheel odometry, per axis.
 
     Parameters
     ----------
     stamps : (k,) float, s
-    weight : (k, 3) float in [0, 1] — the scan's share of the fused increment per axis
-        (x, y, θ; ``log['scan_weight']``); the wheels' share is ``1 - weight``.
+    weight : (k, 3) float in [0, 1] — ``log['scan_weight']`` per axis (x, y, θ): with
+        ``slam.icp_model: pose`` the share of the wheels' predicted variance that the
+        scan matcher's update removed at each step, as increments the scan's share of
+        the fused increment; the wheels' share is ``1 - weight``.
 
     Returns
     -------
