@@ -823,7 +823,7 @@ class EkfSlam:
                     # (predicted, with its covariance), the filter is left as it is.
                     pose, cov = compound(filt.pose, filt.pose_cov, st.u, st.q)
                     idle = {key: 0 for key in rec} | {
-                        "n_landmarks": filt.n_landmarks,
+                        "n_landmarks": len(self._landmark_ids(filt)),
                         "nis": 0.0,
                         "correction": np.zeros(3),
                         "gain_robot": 0.0,
@@ -955,7 +955,7 @@ class EkfSlam:
                 corr = filt.pose - before
                 corr[2] = wrap_angle(corr[2])
             values = {
-                "n_landmarks": filt.n_landmarks - self._pose_model,
+                "n_landmarks": len(self._landmark_ids(filt)),
                 "n_observed": n_obs,
                 "n_matched": n_match,
                 "n_new": n_new,
