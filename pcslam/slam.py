@@ -35,7 +35,7 @@ from pcslam.ekf import (
 )
 from pcslam.ekf.filter import spd_inverse
 from pcslam.ekf.layout import landmark_mean
-from pcslam.ekf.models import OdometryFrameModel, compound, motion_noise
+from pcslam.ekf.models import OdometryFrameModel, compound, motion_jacobians, motion_noise
 from pcslam.features.deskew import deskew_by_increment
 from pcslam.features.pillars import PillarDetector
 from pcslam.features.planes import PlaneExtractor, wall_plane_to_line
@@ -262,17 +262,10 @@ class FixedMapFilter(EKFSLAM):
             return UpdateResult(inn.nu, inn.S, float("nan"), np.zeros((3, m)), False)
         sl = self.layout.slice_of(lm_id)
         r_map = h_l @ self._P[sl, sl] @ h_l.T + np.asarray(R, dtype=float)
-        est = self._estimated()
-        if est is None:
-            p_rr = self._P[:3, :3]
-            gain = p_rr @ h_r.T @ s_inv
-            self._x[:3] += gain @ inn.nu
-            self._x[2] = wrap_scalar(float(self._x[2]))
-            a = np.eye(3) - gain @ h_r
-            p_new = a @ p_rr @ a.T + gain @ r_map @ gain.T
-            self._P[:3, :3] = 0.5 * (p_new + p_new.T)
-            return UpdateResult(inn.nu, inn.S, float(inn.nu @ s_inv @ inn.nu), gain, True)
-        # The robot and the frame: the observation sees the robot alone.
+        # The robot and what is estimated with it (a scan matcher's odometry frame): the
+        # observation sees the robot alone.
+        framed = PoseOdometry.ID in self.layout
+        est = self.layout.indices([PoseOdometry.ID] if framed else [], robot=True)
         p_ee = self._P[np.ix_(est, est)]
         gain = p_ee[:, :3] @ h_r.T @ s_inv
         self._x[est] += gain @ inn.nu
@@ -281,14 +274,9 @@ class FixedMapFilter(EKFSLAM):
         a[:, :3] -= gain @ h_r
         p_new = a @ p_ee @ a.T + gain @ r_map @ gain.T
         self._P[np.ix_(est, est)] = 0.5 * (p_new + p_new.T)
-        self._canonical(self.layout.block(PoseOdometry.ID), OdometryFrameModel())
+        if framed:
+            self._canonical(self.layout.block(PoseOdometry.ID), OdometryFrameModel())
         return UpdateResult(inn.nu, inn.S, float(inn.nu @ s_inv @ inn.nu), gain[:3], True)
-
-    def _estimated(self) -> np.ndarray | None:
-        """State rows estimated with the robot's (its odometry frame's), or None."""
-        if PoseOdometry.ID not in self.layout:
-            return None
-        return self.layout.indices([PoseOdometry.ID], robot=True)
 
     def augment(self, z, R, model, lm_id: int | None = None) -> int:
         """Not allowed for landmarks (the map is fixed); a scan matcher's odometry
@@ -662,6 +650,10 @@ class EkfSlam:
             self.calibration.update(raw, q, delta, step)
         return fused.delta, fused.cov, fused.weight
 
+    def _n_landmarks(self, filt: EKFSLAM) -> int:
+        """How many landmarks the filter holds (its odometry frame is none)."""
+        return filt.n_landmarks - int(self._pose_model)
+
     def _landmark_ids(self, filt: EKFSLAM) -> list[int]:
         """The filter's landmarks (without the scan matcher's odometry frame)."""
         ids = filt.landmark_ids
@@ -823,7 +815,7 @@ class EkfSlam:
                     # (predicted, with its covariance), the filter is left as it is.
                     pose, cov = compound(filt.pose, filt.pose_cov, st.u, st.q)
                     idle = {key: 0 for key in rec} | {
-                        "n_landmarks": len(self._landmark_ids(filt)),
+                        "n_landmarks": self._n_landmarks(filt),
                         "nis": 0.0,
                         "correction": np.zeros(3),
                         "gain_robot": 0.0,
@@ -955,7 +947,7 @@ class EkfSlam:
                 corr = filt.pose - before
                 corr[2] = wrap_angle(corr[2])
             values = {
-                "n_landmarks": len(self._landmark_ids(filt)),
+                "n_landmarks": self._n_landmarks(filt),
                 "n_observed": n_obs,
                 "n_matched": n_match,
                 "n_new": n_new,
@@ -1105,8 +1097,7 @@ class PoseOdometry:
         jitter = self.jitter.update(inc.delta, cov)
         filt.diffuse(self.ID, (span * cfg.icp_pose_drift) * (jac @ cov @ jac.T))
         z = meas.pose
-        c, s = math.cos(z[2]), math.sin(z[2])
-        rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        rot = motion_jacobians(z, np.zeros(3))[1]  # the registered pose's frame -> odometry
         R = jitter * (rot @ cov @ rot.T)
         R = 0.5 * (R + R.T)
         inn = filt.innovation(self.ID, z, R, self.model)

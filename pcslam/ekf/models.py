@@ -430,33 +430,18 @@ class OdometryFrameModel(MeasurementModel):
     dim = 3
 
     def linearize(self, robot, lm):
-        x, y, th = float(robot[0]), float(robot[1]), float(robot[2])
-        tx, ty, tau = float(lm[0]), float(lm[1]), float(lm[2])
-        c, s = math.cos(tau), math.sin(tau)
-        z_hat = np.array([tx + c * x - s * y, ty + s * x + c * y, wrap_scalar(tau + th)])
-        h_r = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-        h_l = np.array([[1.0, 0.0, -s * x - c * y], [0.0, 1.0, c * x - s * y], [0.0, 0.0, 1.0]])
-        return z_hat, h_r, h_l
+        # T ⊕ robot is the motion model's pose ⊕ increment, with its Jacobians.
+        f_x, f_u = motion_jacobians(lm, robot)
+        return motion(lm, robot), f_u, f_x
 
     def inverse_linearize(self, robot, z):
         # T = z ⊕ robot⁻¹; robot⁻¹ = (-c x - s y, s x - c y, -th).
         x, y, th = float(robot[0]), float(robot[1]), float(robot[2])
         c, s = math.cos(th), math.sin(th)
-        ix, iy = -c * x - s * y, s * x - c * y
-        zc, zs = math.cos(float(z[2])), math.sin(float(z[2]))
-        lm = np.array(
-            [
-                float(z[0]) + zc * ix - zs * iy,
-                float(z[1]) + zs * ix + zc * iy,
-                wrap_scalar(float(z[2]) - th),
-            ]
-        )
+        inv = np.array([-c * x - s * y, s * x - c * y, -th])
         d_inv = np.array([[-c, -s, s * x - c * y], [s, -c, c * x + s * y], [0.0, 0.0, -1.0]])
-        rot = np.array([[zc, -zs, 0.0], [zs, zc, 0.0], [0.0, 0.0, 1.0]])
-        g_z = np.array(
-            [[1.0, 0.0, -zs * ix - zc * iy], [0.0, 1.0, zc * ix - zs * iy], [0.0, 0.0, 1.0]]
-        )
-        return lm, rot @ d_inv, g_z
+        f_x, f_u = motion_jacobians(z, inv)
+        return motion(z, inv), f_u @ d_inv, f_x
 
     def residual(self, a, b):
         d = np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
@@ -475,13 +460,10 @@ class OdometryFrameModel(MeasurementModel):
     def drift_jacobian(frame, robot) -> np.ndarray:
         """``d T' / d delta`` where ``T' = T ⊕ (robot ⊕ delta ⊖ robot)``: how an error
         ``delta`` of the scan matcher's increment, in the robot frame, moves ``T``."""
-        tau = float(frame[2])
         x, y, th = float(robot[0]), float(robot[1]), float(robot[2])
-        c, s = math.cos(tau), math.sin(tau)
-        rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
         cr, sr = math.cos(th), math.sin(th)
         adjoint = np.array([[cr, -sr, y], [sr, cr, -x], [0.0, 0.0, 1.0]])
-        return rot @ adjoint
+        return motion_jacobians(frame, robot)[1] @ adjoint
 
 
 def _line_residuals(z0, z1, z_hat):
