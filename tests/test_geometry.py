@@ -40,6 +40,26 @@ def test_compose_inverse_relative():
     assert np.allclose(np.arctan2(m[:, 1, 0], m[:, 0, 0]), c[:, 2])
 
 
+def test_single_pose_path_gives_the_broadcast_bits():
+    # compose / inverse / relative take a faster path for one pose each; it must give the
+    # same bits as the broadcast forms (runs are compared bit for bit), wrap at +-pi the
+    # same way, and keep numpy's nan for non-finite input instead of math's error.
+    rng = np.random.default_rng(3)
+    a = rng.uniform(-20, 20, (3000, 3))
+    b = rng.uniform(-20, 20, (3000, 3))
+    a[:40, 2], b[20:60, 2], a[60:80, 2] = np.pi, -np.pi, 1e-12
+    a[80, 2], b[81, 2], a[82, 0], a[83] = np.inf, -np.inf, np.nan, np.inf
+    with np.errstate(invalid="ignore"):
+        batch = {f: f(a, b) for f in (compose, relative)} | {inverse: inverse(a)}
+        for i in range(a.shape[0]):
+            for f, ref in batch.items():
+                got = f(a[i]) if f is inverse else f(a[i], b[i])
+                assert got.shape == (3,) and np.array_equal(got, ref[i], equal_nan=True), (f, i)
+            assert np.array_equal(
+                wrap_angle(float(a[i, 2])), wrap_angle(a[i : i + 1, 2])[0], equal_nan=True
+            )
+
+
 def test_quaternion_yaw_round_trip_and_matrix():
     yaw = np.linspace(-np.pi + 1e-9, np.pi, 101)
     q = quaternion_from_yaw(yaw)

@@ -21,6 +21,8 @@ def wrap_angle(a):
     -------
     float or ndarray, rad, in (-pi, pi]
     """
+    if isinstance(a, float) and math.isfinite(a):
+        return wrap_scalar(a)
     w = np.mod(np.asarray(a, dtype=float) + np.pi, 2.0 * np.pi) - np.pi
     # mod maps +pi to -pi; the convention here keeps +pi and excludes -pi.
     w = np.where(w <= -np.pi, w + 2.0 * np.pi, w)
@@ -45,6 +47,8 @@ def compose(a, b):
     """
     a = np.asarray(a, dtype=float)
     b = np.asarray(b, dtype=float)
+    if a.shape == (3,) and b.shape == (3,) and (one := _compose_one(a, b)) is not None:
+        return one
     c, s = np.cos(a[..., 2]), np.sin(a[..., 2])
     x = a[..., 0] + c * b[..., 0] - s * b[..., 1]
     y = a[..., 1] + s * b[..., 0] + c * b[..., 1]
@@ -55,6 +59,8 @@ def compose(a, b):
 def inverse(a):
     """Return ``⊖a``, the inverse pose, shape ``(..., 3)``."""
     a = np.asarray(a, dtype=float)
+    if a.shape == (3,) and math.isfinite(a[2]):
+        return _inverse_one(a)
     c, s = np.cos(a[..., 2]), np.sin(a[..., 2])
     x = -c * a[..., 0] - s * a[..., 1]
     y = s * a[..., 0] - c * a[..., 1]
@@ -64,6 +70,28 @@ def inverse(a):
 def relative(a, b):
     """Return ``⊖a ⊕ b``: pose ``b`` seen from pose ``a`` (the odometry increment a→b)."""
     return compose(inverse(a), b)
+
+
+# One pose each: the filter composes a few poses per frame, where numpy's per-call
+# overhead is most of the cost. The same operations in the same order as the broadcast
+# forms above (and ``wrap_scalar`` is ``wrap_angle``'s float path), so the same bits.
+# Non-finite headings take the broadcast forms (math raises where numpy gives nan).
+
+
+def _compose_one(a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
+    ax, ay, at = a.tolist()
+    bx, by, bt = b.tolist()
+    th = at + bt
+    if not (math.isfinite(at) and math.isfinite(th)):
+        return None
+    c, s = math.cos(at), math.sin(at)
+    return np.array([ax + c * bx - s * by, ay + s * bx + c * by, wrap_scalar(th)])
+
+
+def _inverse_one(a: np.ndarray) -> np.ndarray:
+    ax, ay, at = a.tolist()
+    c, s = math.cos(at), math.sin(at)
+    return np.array([-c * ax - s * ay, s * ax - c * ay, wrap_scalar(-at)])
 
 
 def transform_points(pose, points):
