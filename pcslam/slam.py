@@ -1127,45 +1127,51 @@ class JitterEstimate:
     learned online (``slam.icp_model: pose``).
 
     A registration's error ``j`` against its local map is white from scan to scan, so
-    the scan matcher's increment carries ``j_t - j_(t-1)``, and the change of its
-    increment from one scan to the next, ``e_t = s_t - s_(t-1)``, carries ``j_t -
-    2 j_(t-1) + j_(t-2)``: variance ``6 J`` where ``J = lambda C`` (``C`` the increment
-    covariance). The robot's own motion changes by far less in 25 ms. (The change
+    the scan matcher's increment carries ``j_t - j_(t-1)``. The robot's own motion is
+    taken out by differencing the increments twice, ``e_t = s_t - 2 s_(t-1) +
+    s_(t-2)``, which leaves ``j_t - 3 j_(t-1) + 3 j_(t-2) - j_(t-3)``: variance ``20 J``
+    where ``J = lambda C`` (``C`` the increment covariance). Once, as first written,
+    leaves the change of the robot's speed between registrations in ``e``: nothing at
+    40 Hz, but with ``slam.step_every: 4`` (100 ms between registrations) it took the
+    office's factor to 29 where the truth gives 5.6 (twice: 7.0; README). (The change
     against the wheels' increment would add the wheels' error, which is the larger in
-    heading.) Each step gives ``e_tᵀ (6 C)⁻¹ e_t / k`` over the ``k`` directions ``C``
+    heading.) Each step gives ``e_tᵀ (20 C)⁻¹ e_t / k`` over the ``k`` directions ``C``
     constrains (the others follow the wheel guess), an estimate of ``lambda``; the
     factor is their running mean over about ``window`` steps, each sample clipped at
     10 times the current factor (a bad match does not throw it), and starts at
     ``initial`` (worth a tenth of the window in samples). ``window`` 0 keeps
-    ``initial``. Measured against the true increments on office, corridor_loop and
-    the mine (60 s each): 4.3, 26 and 25 by this estimate, 4.2, 26 and 24 by the truth.
+    ``initial``. Measured against the true increments (60 s each): office 4.13 by this
+    estimate and 4.15 by the truth, corridor_loop seed 2 at ``step_every`` 4: 39.8 and
+    37.0, the mine seed 1: 26.6 and 26.4.
     """
 
     #: Directions of ``C`` with a larger variance (m², m², rad² alike) follow the guess.
     UNCONSTRAINED = 0.01**2
+    #: The variance of ``e_t`` in units of ``J`` (the squared binomial weights 1, 3, 3, 1).
+    GAIN = 20.0
 
     def __init__(self, initial: float, window: int) -> None:
         self.value = float(initial)
         self.window = int(window)
-        self._last: np.ndarray | None = None
+        self._last: list[np.ndarray] = []  # the previous two increments, oldest first
         self._n = max(1, self.window // 10)
 
     def skip(self) -> None:
-        """A step without a registration: the next one has no previous to difference."""
-        self._last = None
+        """A step without a registration: the next ones have no previous to difference."""
+        self._last = []
 
     def update(self, scan_delta, cov) -> float:
         """Take one registered increment and its covariance; return the factor for it."""
         if self.window <= 0:
             return self.value
         delta = np.asarray(scan_delta, dtype=float)
-        last, self._last = self._last, delta
-        if last is None:
+        last, self._last = self._last, [*self._last[-1:], delta]
+        if len(last) < 2:
             return self.value
-        e = delta - last
+        e = delta - 2.0 * last[1] + last[0]
         e[2] = wrap_scalar(float(e[2]))
-        w, v = np.linalg.eigh(6.0 * np.asarray(cov, dtype=float))
-        use = w < 6.0 * self.UNCONSTRAINED
+        w, v = np.linalg.eigh(self.GAIN * np.asarray(cov, dtype=float))
+        use = w < self.GAIN * self.UNCONSTRAINED
         if not use.any():
             return self.value
         proj = v[:, use].T @ e

@@ -435,7 +435,10 @@ def test_wheel_calibration_learns_the_simulated_wheels_errors(room_run):
 def test_jitter_estimate_recovers_a_white_registration_error():
     """Increments of a pose with white error J = lambda C: their change from scan to scan
     gives lambda back, and a direction the scans do not constrain (C huge, the error
-    zero there, as a registration that stays at the wheel guess) does not bias it."""
+    zero there, as a registration that stays at the wheel guess) does not bias it. Nor
+    does the robot's own motion changing from one registration to the next (here a
+    sway across of 5 cm per step at its fastest, as registrations 100 ms apart see it:
+    differenced once, it alone would add ~50 % at lambda = 2)."""
     from pcslam.slam import JitterEstimate
 
     rng = np.random.default_rng(3)
@@ -446,7 +449,8 @@ def test_jitter_estimate_recovers_a_white_registration_error():
         j_cov[0, 0] = 0.0
         err = rng.multivariate_normal(np.zeros(3), j_cov, size=3001)
         t = np.linspace(0, 30, 3001)
-        true = np.column_stack([0.02 + 0.001 * np.sin(t), 0.0 * t, 0.01 * np.cos(0.3 * t)])
+        sway = 0.05 * np.sin(2.0 * np.pi * np.arange(3001) / 60.0)
+        true = np.column_stack([0.02 + 0.001 * np.sin(t), sway, 0.01 * np.cos(0.3 * t)])
         for k in range(1, 3001):
             value = est.update(true[k] + err[k] - err[k - 1], cov)
         assert value == pytest.approx(lam, rel=0.15)

@@ -7,9 +7,9 @@ ICP adapter alone (``pcslam.odometry.IcpOdometry.step`` with the wheel increment
 fused SLAM calls it) and the whole pcslam SLAM (``pcslam.pipeline.slam_frames``) with
 ``slam.odometry: fused`` at each ``--step-every`` (the filter, scan matching included,
 steps every k-th scan; the default config's value is marked) — and ``wheels`` with
-``--wheels``. These run in this one process (``slam.workers: 1``); a last row runs the
-default step with ``slam.workers: 2`` (the scan matching in a worker process, what the
-default ``auto`` does on two or more CPUs; leave it out with ``--serial-only``). Each
+``--wheels``. These run in this one process (``slam.workers: 1``); the last rows run
+each step with ``slam.workers: 2`` (the scan matching in a worker process, what the
+default ``auto`` does on two or more CPUs; leave them out with ``--serial-only``). Each
 SLAM row also gives its ATE against the truth, the price of its speed. Bag reading and
 simulation are not counted. Each method runs ``--repeat`` times; the fastest run is
 reported (the machine is shared: the minimum is the least disturbed figure).
@@ -126,8 +126,9 @@ def main() -> None:
         runs[name] = slam(name, "fused", step)
         fused_name[step] = name
     if not args.serial_only:
-        name = f"pcslam fused (whole SLAM, step_every {default_step}, workers 2)"
-        runs[name] = slam(name, "fused", default_step, workers=2)
+        for step in steps:
+            name = f"pcslam fused (whole SLAM, step_every {step}, workers 2)"
+            runs[name] = slam(name, "fused", step, workers=2)
     if args.wheels:
         name = f"pcslam wheels (whole SLAM, step_every {default_step})"
         runs[name] = slam(name, "wheels", default_step)
@@ -159,15 +160,20 @@ def main() -> None:
             f"| {name} | {1e3 * w / n:.2f} | {1e3 * c / n:.2f} | {c / kiss:.2f} "
             f"| {secs / w:.1f}× | {secs / c:.1f}× | {err} |"
         )
-    fused = cpu[fused_name.get(default_step, fused_name[steps[0]])]
-    ok_rt = secs / fused >= 10.0
-    ok_ratio = fused / kiss <= 1.5
-    print(
-        f"\nTarget (issue 4), on CPU time: pcslam fused >= 10× real time: {secs / fused:.1f}× "
-        f"({'met' if ok_rt else 'not met'}); <= 1.5× KISS-ICP alone: {fused / kiss:.2f}× "
-        f"({'met' if ok_ratio else 'not met'}). Load average at the end: "
-        f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores."
-    )
+    print("\nTarget (issue 4): pcslam fused >= 10× real time and <= 1.5× KISS-ICP alone.")
+    for step in steps:
+        mark = " (default)" if step == default_step else ""
+        fused = cpu[fused_name[step]]
+        line = (
+            f"- step_every {step}{mark}, serial CPU time: {secs / fused:.1f}× real time "
+            f"({'met' if secs / fused >= 10.0 else 'not met'}), {fused / kiss:.2f}× KISS-ICP "
+            f"({'met' if fused / kiss <= 1.5 else 'not met'})"
+        )
+        par = f"pcslam fused (whole SLAM, step_every {step}, workers 2)"
+        if par in wall:
+            line += f"; workers 2, wall clock: {secs / wall[par]:.1f}× real time"
+        print(line)
+    print(f"Load average at the end: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores.")
 
 
 if __name__ == "__main__":
