@@ -255,15 +255,25 @@ class SlamConfig(_Model):
         400,
         ge=0,
         description="icp_model 'pose': learn icp_pose_jitter online over about this many "
-        "scans (0: keep it fixed) from how the scan matcher's increment changes from one "
-        "scan to the next (its registration errors show there, the robot's motion "
-        "barely does)",
+        "scans (0: keep it fixed) from the scan matcher's increments differenced twice "
+        "(its registration errors show there, the robot's motion barely does)",
     )
     icp_pose_drift: float = Field(
         0.1,
         gt=0,
         description="icp_model 'pose': the odometry frame's random walk per scan, as a "
         "factor on the increment covariance",
+    )
+    # 10 since 2026-12-17 (README, "The scan matcher as a pose"): re-anchoring at the
+    # second rejection in a row locked the estimate's error of the moment into the frame
+    # each time, a ratchet (the mine's seed 1, 60 s: 0.076 -> 0.028 m; its scan matcher
+    # alone 0.019 m).
+    icp_reanchor_after: int = Field(
+        10,
+        ge=1,
+        description="icp_model 'pose': scan poses the gate rejects in a row before the "
+        "odometry frame is re-anchored at the current estimate (the scan matcher jumped); "
+        "fewer are skipped",
     )
     # Motion noise per step, the classic odometry model: variances grow with the
     # distance and the turn of each increment.

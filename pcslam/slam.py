@@ -1056,9 +1056,13 @@ class PoseOdometry:
     fused as increments, it entered one increment and left with the next, which the
     filter cannot represent once the gate rejects one of the two or the weights change
     between them (corridor_loop, README). A pose the gate (``icp_gate``, 3 DoF) rejects
-    is skipped; a second in a row re-anchors the frame at the current estimate (the
-    scan matcher jumped). A failed registration moved the scan matcher by the wheels:
-    the frame takes the wheels' noise.
+    is skipped; the ``icp_reanchor_after``-th in a row re-anchors the frame at the
+    current estimate (the scan matcher jumped). A re-anchoring keeps the estimate's
+    error of the moment for good, so it waits for a disagreement that lasts: at the
+    second rejection in a row, the mine's rough walls (heavy-tailed registration
+    errors) had it re-anchor every few seconds and its heading ratchet to 1 degree off
+    while the scan matcher's stayed within 0.03. A failed registration moved the scan
+    matcher by the wheels: the frame takes the wheels' noise.
     """
 
     #: The odometry frame's id in the filter's layout (landmarks have ids >= 0).
@@ -1103,7 +1107,7 @@ class PoseOdometry:
         inn = filt.innovation(self.ID, z, R, self.model)
         if inn.d2 > _chi2(cfg.icp_gate, 3):
             self.rejected += 1
-            again = self.rejected > 1
+            again = self.rejected >= cfg.icp_reanchor_after
             events.append(
                 {
                     "step": k,

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from pcslam import PcslamError
-from pcslam.config import PcslamConfig, override
+from pcslam.config import PcslamConfig, SlamConfig, override
 from pcslam.evaluation import ate
 from pcslam.geometry.lines import unique_lines
 from pcslam.geometry.se2 import wrap_angle
@@ -456,6 +456,52 @@ def test_jitter_estimate_recovers_a_white_registration_error():
         assert value == pytest.approx(lam, rel=0.15)
     fixed = JitterEstimate(initial=7.0, window=0)
     assert fixed.update(np.ones(3), cov) == 7.0
+
+
+def _pose_odometry_run(cfg, offsets):
+    """A robot standing still at the origin, the scan matcher's pose there plus
+    ``offsets[k]`` (m along x) at step k; returns the odometry frame's x offset and the
+    robot's x estimate after each step, and the re-anchoring events."""
+    from pcslam.ekf import EKFSLAM
+    from pcslam.odometry.icp import IcpIncrement
+    from pcslam.slam import IcpPose, PoseOdometry
+
+    filt = EKFSLAM(np.zeros(3), np.diag([1e-6, 1e-6, 1e-8]))
+    odo = PoseOdometry(cfg)
+    odo.start(filt)
+    cov = np.diag([1e-6, 1e-6, 1e-8])
+    q = np.diag([1e-6, 1e-6, 1e-8])
+    frames, robots, events = [], [], []
+    for k, off in enumerate(offsets):
+        inc = IcpIncrement(np.zeros(3), cov, 500, 0.01, 1.0, "ok", np.zeros(3))
+        odo.step(filt, IcpPose(inc, np.array([off, 0.0, 0.0])), np.zeros(3), q, 1, k, events)
+        frames.append(float(filt.x[filt.layout.slice_of(PoseOdometry.ID)][0]))
+        robots.append(float(filt.pose[0]))
+    return np.array(frames), np.array(robots), [e for e in events if "re-anchored" in e["message"]]
+
+
+def test_pose_model_reanchors_only_on_a_lasting_disagreement():
+    """Scan poses the gate rejects are skipped; the frame is re-anchored (the estimate's
+    error of the moment kept for good) only at slam.icp_reanchor_after rejections in a
+    row: outliers in twos and threes, as rough walls give, leave it where it was, and a
+    real jump of the scan matcher (1 m, from then on) is taken up once it lasts."""
+    cfg = SlamConfig(icp_pose_adapt=0, icp_pose_jitter=1.0)
+    assert cfg.icp_reanchor_after == 10
+    blips = np.zeros(60)
+    blips[[10, 11, 12, 30, 31]] = 0.5  # outliers, three and two in a row
+    frame, robot, anchored = _pose_odometry_run(cfg, blips)
+    assert not anchored
+    assert np.abs(frame).max() < 1e-3 and np.abs(robot).max() < 1e-3
+    # The old rule (the second rejection in a row) took the first pair in: the frame
+    # jumped by the outlier and the robot stayed, so the next good poses disagree.
+    frame2, _, anchored2 = _pose_odometry_run(
+        SlamConfig(icp_pose_adapt=0, icp_pose_jitter=1.0, icp_reanchor_after=2), blips
+    )
+    assert anchored2 and abs(frame2[11] - 0.5) < 1e-3
+    jump = np.where(np.arange(60) >= 20, 1.0, 0.0)
+    frame, robot, anchored = _pose_odometry_run(cfg, jump)
+    assert len(anchored) == 1 and anchored[0]["step"] == 29  # the 10th rejection
+    assert abs(frame[-1] - 1.0) < 1e-3 and np.abs(robot).max() < 1e-3
 
 
 def test_pose_model_runs_the_same_serially_in_workers_and_in_relocalisation(room_run):
