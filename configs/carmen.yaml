@@ -7,8 +7,9 @@ features:
 slam:
   odometry: fused         # wheels + scan matching, information-weighted
   # The scan matcher's increments fused with the wheels', as FR079 was measured: the pose
-  # model's online jitter estimate differences successive increments, which assumes the
-  # robot's motion barely changes between scans (true at 40 Hz, not at FR079's ~4 Hz).
+  # model's online jitter estimate differences successive increments twice, which
+  # assumes the robot's acceleration barely changes between scans (true at 40 Hz and
+  # measured at 10 Hz; not measured at FR079's ~4 Hz, nor the pose model there).
   icp_model: increment
   # Learning the wheels' scale and heading bias from the scan matches makes the map true
   # to its scans' scale, but not better on every seed: agreement 83.5 / 80.1 / 83.3 %
