@@ -13,6 +13,7 @@ import functools
 import json
 import logging
 import math
+from collections import deque
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -1157,19 +1158,20 @@ class JitterEstimate:
     def __init__(self, initial: float, window: int) -> None:
         self.value = float(initial)
         self.window = int(window)
-        self._last: list[np.ndarray] = []  # the previous two increments, oldest first
+        self._last: deque[np.ndarray] = deque(maxlen=2)  # the previous two increments
         self._n = max(1, self.window // 10)
 
     def skip(self) -> None:
         """A step without a registration: the next ones have no previous to difference."""
-        self._last = []
+        self._last.clear()
 
     def update(self, scan_delta, cov) -> float:
         """Take one registered increment and its covariance; return the factor for it."""
         if self.window <= 0:
             return self.value
         delta = np.asarray(scan_delta, dtype=float)
-        last, self._last = self._last, [*self._last[-1:], delta]
+        last = tuple(self._last)
+        self._last.append(delta)
         if len(last) < 2:
             return self.value
         e = delta - 2.0 * last[1] + last[0]

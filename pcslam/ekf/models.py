@@ -22,7 +22,7 @@ import math
 
 import numpy as np
 
-from pcslam.geometry.se2 import wrap_angle, wrap_scalar
+from pcslam.geometry.se2 import inverse, wrap_angle, wrap_scalar
 
 __all__ = [
     "LineModel",
@@ -435,10 +435,10 @@ class OdometryFrameModel(MeasurementModel):
         return motion(lm, robot), f_u, f_x
 
     def inverse_linearize(self, robot, z):
-        # T = z ⊕ robot⁻¹; robot⁻¹ = (-c x - s y, s x - c y, -th).
+        # T = z ⊕ robot⁻¹, with d robot⁻¹ / d robot.
         x, y, th = float(robot[0]), float(robot[1]), float(robot[2])
         c, s = math.cos(th), math.sin(th)
-        inv = np.array([-c * x - s * y, s * x - c * y, -th])
+        inv = inverse(robot)
         d_inv = np.array([[-c, -s, s * x - c * y], [s, -c, c * x + s * y], [0.0, 0.0, -1.0]])
         f_x, f_u = motion_jacobians(z, inv)
         return motion(z, inv), f_u @ d_inv, f_x

@@ -125,10 +125,12 @@ def main() -> None:
         name = f"pcslam fused (whole SLAM, step_every {step}{mark})"
         runs[name] = slam(name, "fused", step)
         fused_name[step] = name
+    workers_name = {}
     if not args.serial_only:
         for step in steps:
             name = f"pcslam fused (whole SLAM, step_every {step}, workers 2)"
             runs[name] = slam(name, "fused", step, workers=2)
+            workers_name[step] = name
     if args.wheels:
         name = f"pcslam wheels (whole SLAM, step_every {default_step})"
         runs[name] = slam(name, "wheels", default_step)
@@ -169,9 +171,8 @@ def main() -> None:
             f"({'met' if secs / fused >= 10.0 else 'not met'}), {fused / kiss:.2f}× KISS-ICP "
             f"({'met' if fused / kiss <= 1.5 else 'not met'})"
         )
-        par = f"pcslam fused (whole SLAM, step_every {step}, workers 2)"
-        if par in wall:
-            line += f"; workers 2, wall clock: {secs / wall[par]:.1f}× real time"
+        if step in workers_name:
+            line += f"; workers 2, wall clock: {secs / wall[workers_name[step]]:.1f}× real time"
         print(line)
     print(f"Load average at the end: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores.")
 
