@@ -390,6 +390,16 @@ class IcpConfig(_Model):
         20, ge=3, description="map points per line fit for the covariance (wider: truer normals)"
     )
     cov_tree_every: int = Field(5, ge=1, description="rebuild the map k-d tree every n scans")
+    # Measured 2026-12-17 (README, "Following the guess"): corridor_loop 90 s seeds 0-3
+    # 0.095 / 0.054 / 0.067 / 0.068 m at 0.02 (0: 0.108 / 0.107 / 0.142 / 0.069; 0.03:
+    # 0.131 / 0.079 / 0.064 / 0.109); 0.01 drops 4 office registrations with a real step
+    # of 1-8 mm along x and costs the office 60 s seed 0 0.0083 -> 0.0157 m.
+    follow_guess_sigma: float = Field(
+        0.02,
+        ge=0,
+        description="keep the guess along directions whose increment sigma exceeds this, "
+        "m and rad alike (0: never)",
+    )
     # 2 halves the covariance's line fits (the scan matcher 7.6 -> 6.9 ms per scan, office
     # 60 s) at no measured cost: ATE with 1 / 2, whole office route seeds 0-2: 1.31 / 1.48,
     # 0.98 / 0.94, 1.01 / 1.11 cm; corridor_loop 90 s seeds 0-1: 4.9 / 3.6, 4.5 / 2.7 cm.

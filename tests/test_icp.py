@@ -142,13 +142,18 @@ def test_first_scan_has_no_increment():
     np.testing.assert_array_equal(inc.delta, np.zeros(3))
 
 
-def test_corridor_increments_not_pulled_to_standing_still_and_weak_along_the_axis():
+@pytest.mark.parametrize("follow_guess_sigma", [0.02, 0.0])
+def test_corridor_increments_not_pulled_to_standing_still_and_weak_along_the_axis(
+    follow_guess_sigma,
+):
     # Point-to-point ICP against a map made of the same beam pattern was pulled towards
-    # "no motion" along a plain corridor (1.2 of 1.7 cm per scan); point-to-line
-    # residuals say nothing along the walls, so the increment keeps the guess there and
-    # its covariance is far larger along the axis than across it.
+    # "no motion" along a plain corridor (1.2 of 1.7 cm per scan). Point-to-line
+    # residuals say nothing along the walls, but lines through a few map points scatter
+    # by degrees and the registration still lost 15 % of the motion; keeping the guess
+    # along the direction the covariance leaves unconstrained loses none. Either way the
+    # covariance is far larger along the axis than across it.
     frames, mount = _run("corridor_loop", 6.0)
-    icp = _icp(mount)
+    icp = IcpOdometry.from_config(IcpConfig(follow_guess_sigma=follow_guess_sigma), mount=mount)
     err, true, ratio = [], [], []
     for i, f in enumerate(frames):
         wheel = relative(frames[i - 1].odom.pose, f.odom.pose) if i else None
@@ -160,8 +165,25 @@ def test_corridor_increments_not_pulled_to_standing_still_and_weak_along_the_axi
         true.append(t[0])
         ratio.append(inc.cov[0, 0] / inc.cov[1, 1])
     assert len(err) > 150
-    assert abs(np.mean(err)) < 0.3 * np.mean(true)  # point-to-point: 0.7
+    # point-to-point: 0.7; point-to-line without following the guess: 0.15
+    assert abs(np.mean(err)) < (0.02 if follow_guess_sigma else 0.3) * np.mean(true)
     assert np.median(ratio) > 1000.0
+
+
+def test_follow_guess_keeps_the_guess_only_along_unconstrained_directions():
+    from pcslam.odometry.icp import _follow_guess
+
+    start = np.array([1.0, 2.0, 0.5])
+    change = np.array([0.03, -0.01, 0.002])
+    pose = compose(start, change)
+    # Well constrained in every direction: the registration stands.
+    np.testing.assert_array_equal(_follow_guess(start, pose, np.eye(3) * 1e-6, 0.02), pose)
+    # Blind along a direction at 30 degrees in the plane: the change along it goes.
+    u = np.array([np.cos(0.5236), np.sin(0.5236), 0.0])
+    cov = np.eye(3) * 1e-6 + 0.01 * np.outer(u, u)
+    kept = relative(start, _follow_guess(start, pose, cov, 0.02))
+    np.testing.assert_allclose(kept @ u, 0.0, atol=1e-12)
+    np.testing.assert_allclose(kept - (kept @ u) * u, change - (change @ u) * u, atol=1e-12)
 
 
 def test_fused_increment_lies_between_the_two_and_nearer_the_surer_per_axis():

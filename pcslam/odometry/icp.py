@@ -155,6 +155,13 @@ class IcpOdometry:
         noise of the side walls) claims as much as a near one.
     cov_neighbours : int — map points per line fitted for the covariance.
     cov_tree_every : int — rebuild the covariance's k-d tree of the map every so many scans.
+    follow_guess_sigma : float — where the increment's covariance (``cov``) leaves a
+        direction this unsure (standard deviation above it, m and rad alike; 0: never),
+        the registered pose keeps the guess's value along it. The registration's step
+        there comes from no wall but from the few points' lines scattering by degrees:
+        along corridor_loop's first corridor it lost 45 % of the motion, 7.6 mm a scan
+        with a spread of 26 mm, against the wheels' 0.2 mm (README, *Following the
+        guess*). The map is then placed by the guess along that direction too.
     cov_stride : int — the covariance from every ``cov_stride``-th registered point, its
         information scaled back up by the same factor (and so the correspondence count).
     min_correspondences : int — fewer makes the increment not ok.
@@ -199,6 +206,7 @@ class IcpOdometry:
         range_sigma=(0.01, 0.0005),
         cov_neighbours: int = 20,
         cov_tree_every: int = 5,
+        follow_guess_sigma: float = 0.02,
         cov_stride: int = 2,
         min_correspondences: int = 30,
         cov_scale: float = 0.3,
@@ -241,6 +249,7 @@ class IcpOdometry:
         self.range_sigma = (float(range_sigma[0]), float(range_sigma[1]))
         self.cov_neighbours = int(cov_neighbours)
         self.cov_tree_every = int(cov_tree_every)
+        self.follow_guess_sigma = float(follow_guess_sigma)
         self.cov_stride = int(cov_stride)
         self.min_correspondences = int(min_correspondences)
         self.cov_scale = float(cov_scale)
@@ -388,6 +397,10 @@ class IcpOdometry:
         cov_body, n_corr, rms = self._covariance(source[:, :2], new_pose, 3.0 * sigma)
         if n_corr < self.min_correspondences:
             return self._failed(guess, "too_few_correspondences", n_corr, rms, source.shape[0])
+        if self.follow_guess_sigma > 0.0:
+            new_pose = _follow_guess(
+                start, new_pose, self.cov_scale * cov_body, self.follow_guess_sigma
+            )
 
         new_mat = _mat(new_pose)
         kiss.adaptive_threshold.update_model_deviation(np.linalg.inv(init) @ new_mat)
@@ -541,6 +554,17 @@ class IcpOdometry:
             return self.failed_cov.copy(), n, rms
         # Unscaled: the scales (and the cap at a failed match's) are applied by step().
         return cov / stride, n, rms
+
+
+def _follow_guess(start, pose, cov, sigma: float) -> np.ndarray:
+    """``pose`` with its change from ``start`` kept only along the directions ``cov``
+    constrains (standard deviation at most ``sigma``; m and rad alike)."""
+    w, v = np.linalg.eigh(0.5 * (cov + cov.T))
+    use = v[:, w <= sigma * sigma]
+    if use.shape[1] == 3:
+        return pose
+    change = relative(start, pose)
+    return compose(start, use @ (use.T @ change))
 
 
 def _se2_scale(delta, f: float) -> np.ndarray:
