@@ -33,6 +33,12 @@ icp:
   # A 360-beam scan has few points to spare: the covariance from all of them (the FR079
   # figures here were measured so; the simulator's 1,081-beam scans use every other).
   cov_stride: 1
+  # Never keep the wheel guess along a direction the covariance calls blind (the
+  # simulator's corridor needs it, README "Following the guess"). On FR079, with the
+  # corrupted odometry as the guess, keeping it cost the map: bench carmen.py, seed 0,
+  # 2026-12-17, agreement 80.8 % at the default 0.02 against 92.4 % at 0 (smoothed +
+  # loops ATE 0.100 against 0.071 m). Why (how often it fires there) was not measured.
+  follow_guess_sigma: 0
 mapping:
   # The whole run re-solved with every association the filter made (pcslam.ekf.smoother):
   # RPE over 1 m 2.7 -> 1.7 cm, over 10 m 11.6 -> 8.8 cm on FR079 (seed 0).
