@@ -28,8 +28,9 @@ def _run(world: str, duration: float):
     return run.frames, mount_2d(run.extrinsics[cfg.lasers.horizontal.frame_id])
 
 
-def _icp(mount) -> IcpOdometry:
-    return IcpOdometry.from_config(IcpConfig(), mount=mount)
+def _icp(mount, **settings) -> IcpOdometry:
+    """The scan matcher with the default config, or these ``IcpConfig`` settings."""
+    return IcpOdometry.from_config(IcpConfig(**settings), mount=mount)
 
 
 def _integrate(frames, mount, wheel=None) -> tuple[np.ndarray, list[IcpIncrement]]:
@@ -153,7 +154,7 @@ def test_corridor_increments_not_pulled_to_standing_still_and_weak_along_the_axi
     # along the direction the covariance leaves unconstrained loses none. Either way the
     # covariance is far larger along the axis than across it.
     frames, mount = _run("corridor_loop", 6.0)
-    icp = IcpOdometry.from_config(IcpConfig(follow_guess_sigma=follow_guess_sigma), mount=mount)
+    icp = _icp(mount, follow_guess_sigma=follow_guess_sigma)
     err, true, ratio = [], [], []
     for i, f in enumerate(frames):
         wheel = relative(frames[i - 1].odom.pose, f.odom.pose) if i else None

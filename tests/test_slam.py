@@ -500,7 +500,8 @@ def test_pose_model_reanchors_only_on_a_lasting_disagreement():
     assert anchored2 and abs(frame2[11] - 0.5) < 1e-3
     jump = np.where(np.arange(60) >= 20, 1.0, 0.0)
     frame, robot, anchored = _pose_odometry_run(cfg, jump)
-    assert len(anchored) == 1 and anchored[0]["step"] == 29  # the 10th rejection
+    # the jump starts at step 20; its icp_reanchor_after-th rejection re-anchors
+    assert len(anchored) == 1 and anchored[0]["step"] == 20 + cfg.icp_reanchor_after - 1
     assert abs(frame[-1] - 1.0) < 1e-3 and np.abs(robot).max() < 1e-3
 
 
