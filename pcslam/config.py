@@ -389,7 +389,12 @@ class IcpConfig(_Model):
     cov_neighbours: int = Field(
         20, ge=3, description="map points per line fit for the covariance (wider: truer normals)"
     )
-    cov_tree_every: int = Field(5, ge=1, description="rebuild the map k-d tree every n scans")
+    cov_tree_every: int = Field(
+        5,
+        ge=1,
+        description="rebuild the map k-d tree once it is n frames old (not scans "
+        "registered: at slam.step_every k a registration ages it by k)",
+    )
     # Measured 2026-12-17 (README, "Following the guess"): corridor_loop 90 s seeds 0-3
     # 0.095 / 0.054 / 0.067 / 0.068 m at 0.02 (0: 0.108 / 0.107 / 0.142 / 0.069; 0.03:
     # 0.131 / 0.079 / 0.064 / 0.109); 0.01 drops 4 office registrations with a real step

@@ -73,7 +73,9 @@ def front_end(
         else:
             scan = slam.deskewed(st.frame, st.u_frame, st.frame.stamp - st.prev.stamp)
             if matcher is not None and slam._pose_model:
-                out["icp_pose"] = slam._match_pose(scan, st.u)  # the filter updates with it
+                out["icp_pose"] = slam._match_pose(
+                    scan, st.u, st.span
+                )  # the filter updates with it
             elif matcher is not None:
                 events: list[dict[str, Any]] = []
                 u, q, weight = slam._scan_matching(scan, st.u, st.q, st.k, events, st.span)

@@ -612,7 +612,7 @@ class EkfSlam:
         raw = u
         if self.calibration is not None:
             u = self.calibration.correct(u)
-        inc = self.icp.step(scan, u)
+        inc = self.icp.step(scan, u, span)
         if not inc.ok:
             events.append(
                 {"step": k, "kind": "icp", "message": f"scan matching failed ({inc.status})"}
@@ -660,10 +660,11 @@ class EkfSlam:
         ids = filt.landmark_ids
         return [i for i in ids if i != PoseOdometry.ID] if self._pose_model else ids
 
-    def _match_pose(self, scan: Scan, u) -> IcpPose:
-        """``slam.icp_model: pose``: register ``scan`` (the wheel increment ``u`` its
-        guess) and keep the increment with the scan matcher's pose after it."""
-        inc = self.icp.step(scan, u)
+    def _match_pose(self, scan: Scan, u, span: int = 1) -> IcpPose:
+        """``slam.icp_model: pose``: register ``scan`` (the wheel increment ``u`` over
+        ``span`` frames its guess) and keep the increment with the scan matcher's pose
+        after it."""
+        inc = self.icp.step(scan, u, span)
         return IcpPose(inc, np.asarray(self.icp.pose, dtype=float).copy())
 
     # ------------------------------------------------------------------ the loop
@@ -851,7 +852,7 @@ class EkfSlam:
                 else:
                     scan = self.deskewed(frame, st.u_frame, frame.stamp - st.prev.stamp)
                     if self._pose_model:
-                        meas = self._match_pose(scan, u)
+                        meas = self._match_pose(scan, u, st.span)
                     elif self.icp is not None:
                         u, q, scan_weight = self._scan_matching(scan, u, q, k, events, st.span)
                 if pose_odo is not None and meas is not None:

@@ -109,6 +109,36 @@ def test_increments_are_deterministic():
         assert x.n_correspondences == y.n_correspondences
 
 
+def test_map_tree_ages_by_the_frames_a_step_spans(monkeypatch):
+    # At slam.step_every k each registration spans k frames: the map's k-d tree must be
+    # rebuilt by the frames it has aged, not by the registrations it served (counted by
+    # registrations, a tree at k = 4 served 20 frames and the office's chained error grew
+    # 5-10x, README "Throughput").
+    import pcslam.odometry.icp as icp_mod
+
+    builds = []
+    real = icp_mod.cKDTree
+    monkeypatch.setattr(icp_mod, "cKDTree", lambda *a, **kw: builds.append(1) or real(*a, **kw))
+    frames, mount = _run("office", 10.0)
+    k = 4
+    icp = _icp(mount)
+    icp.step(frames[0].scan_h)
+    built_at = []
+    for n, a in enumerate(range(0, len(frames) - k, k)):
+        before = len(builds)
+        inc = icp.step(
+            frames[a + k].scan_h, relative(frames[a].odom.pose, frames[a + k].odom.pose), k
+        )
+        assert inc.ok
+        if len(builds) > before:
+            built_at.append(n)
+    gaps = np.diff(built_at)
+    assert len(built_at) > 10
+    # A tree serves the registrations within cov_tree_every frames of its build.
+    assert gaps.max() * k < icp.cov_tree_every + k
+    assert gaps.max() == -(-icp.cov_tree_every // k)
+
+
 @pytest.mark.parametrize("kind", ["inf", "empty", "few"])
 def test_bad_scan_is_not_ok_with_a_large_covariance(kind):
     frames, mount = _run("office", 10.0)

@@ -154,7 +154,9 @@ class IcpOdometry:
         covariance. Unweighted, a wall at the far end of a corridor (30 m, 2.5 times the
         noise of the side walls) claims as much as a near one.
     cov_neighbours : int — map points per line fitted for the covariance.
-    cov_tree_every : int — rebuild the covariance's k-d tree of the map every so many scans.
+    cov_tree_every : int — rebuild the k-d tree of the map (the registration's and the
+        covariance's) once it is this many frames old; a step over several frames
+        (``span``) ages it by all of them, since the map it misses grows with the motion.
     follow_guess_sigma : float — where the increment's covariance (``cov``) leaves a
         direction this unsure (standard deviation above it, m and rad alike; 0: never),
         the registered pose keeps the guess's value along it. The registration's step
@@ -320,7 +322,7 @@ class IcpOdometry:
         tau = scan.time_increment * np.flatnonzero(ok)
         return pts, tau
 
-    def step(self, scan: Scan, wheel_increment=None) -> IcpIncrement:
+    def step(self, scan: Scan, wheel_increment=None, span: int = 1) -> IcpIncrement:
         """Register ``scan`` against the local map and return the base increment.
 
         Parameters
@@ -330,6 +332,8 @@ class IcpOdometry:
         wheel_increment : (3,) float or None — the wheel odometry increment since the
             previous scan (previous base frame), the initial guess when
             ``initial_guess="wheels"``.
+        span : int — the frames since the previous registered scan (``slam.step_every``);
+            they age the map's k-d tree (``cov_tree_every``).
 
         Returns
         -------
@@ -381,7 +385,7 @@ class IcpOdometry:
         sigma = kiss.adaptive_threshold.get_threshold()
         start = compose(self.pose, guess)
         init = _mat(start)
-        self._refresh_tree()
+        self._refresh_tree(span)
         if self.registration == "point_to_line":
             new_pose = self._align_lines(source[:, :2], start, 3.0 * sigma, sigma)
         else:
@@ -462,14 +466,18 @@ class IcpOdometry:
             step_cov=self.failed_cov.copy(),
         )
 
-    def _refresh_tree(self) -> None:
-        # The map grows by a few points per scan: a tree a few scans old finds the same
+    def _refresh_tree(self, span: int = 1) -> None:
+        # The map grows by a few points per frame: a tree a few frames old finds the same
         # lines for all but the newest points, at a fraction of the cost of a rebuild.
+        # Its age is counted in frames, not registrations: counted in registrations, at
+        # slam.step_every 4 a tree was up to 20 frames (0.5 s) old, and the scan matcher
+        # alone on the office (60 s, seeds 0-2) chained 0.063 / 0.068 / 0.071 m of error
+        # against 0.007 / 0.035 / 0.007 m with a tree rebuilt at every registration.
         if self._tree is None or self._tree_age >= self.cov_tree_every:
             self._map_xy = np.ascontiguousarray(self._kiss.local_map.point_cloud()[:, :2])
             self._tree = cKDTree(self._map_xy, balanced_tree=False, compact_nodes=False)
             self._tree_age = 0
-        self._tree_age += 1
+        self._tree_age += max(int(span), 1)
 
     def _scale(self, source: np.ndarray) -> np.ndarray | None:
         """Relative range noise of base-frame points (None: unweighted)."""
