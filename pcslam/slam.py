@@ -107,17 +107,21 @@ class FrameStep:
 
 def schedule(cfg: SlamConfig, frames: Iterable[Frame]) -> Iterator[FrameStep]:
     """The frames with their place in the filter's schedule: the filter steps at the
-    first frame and every ``step_every``-th, and uses landmarks at every
-    ``update_every``-th step; between steps the wheel increments are compounded. The one
-    schedule of :meth:`EkfSlam.run` and of its front-end workers."""
+    first frame, then at the first frame at least ``step_every`` frames and, to the
+    nearest frame, ``step_period`` seconds after its last step (at 40 Hz and 0.1 s every
+    4th frame, at 4 Hz every frame), and uses landmarks at every ``update_every``-th
+    step; between steps the wheel increments are compounded. The one schedule of
+    :meth:`EkfSlam.run` and of its front-end workers."""
     prev: Frame | None = None
     acc_u = acc_q = None
     n_steps = 0
     span = 1  # frames the next step's input spans
+    last_step = 0.0  # stamp of the last step
     for k, frame in enumerate(frames):
         if prev is None:
             yield FrameStep(k, frame, None, None, None, None, None, False, True, 1, True)
             prev = frame
+            last_step = float(frame.stamp)
             continue
         if not frame.stamp > prev.stamp:
             raise PcslamError(
@@ -128,8 +132,11 @@ def schedule(cfg: SlamConfig, frames: Iterable[Frame]) -> Iterator[FrameStep]:
         u_frame = u
         if acc_u is not None:
             u, q = compound(acc_u, acc_q, u, q)
-        step = k % cfg.step_every == 0
+        # The step falls on the frame nearest the period's end: at most half a frame early.
+        half = 0.5 * (float(frame.stamp) - float(prev.stamp))
+        step = span >= cfg.step_every and float(frame.stamp) - last_step + half >= cfg.step_period
         if step:
+            last_step = float(frame.stamp)
             n_steps += 1
             acc_u = acc_q = None
         else:

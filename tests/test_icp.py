@@ -173,31 +173,35 @@ def test_first_scan_has_no_increment():
     np.testing.assert_array_equal(inc.delta, np.zeros(3))
 
 
-@pytest.mark.parametrize("follow_guess_sigma", [0.02, 0.0])
+@pytest.mark.parametrize(
+    ("every", "follow_guess_sigma", "bound"), [(1, 0.02, 0.02), (4, 0.02, 0.02), (4, 0.0, 0.05)]
+)
 def test_corridor_increments_not_pulled_to_standing_still_and_weak_along_the_axis(
-    follow_guess_sigma,
+    every, follow_guess_sigma, bound
 ):
     # Point-to-point ICP against a map made of the same beam pattern was pulled towards
     # "no motion" along a plain corridor (1.2 of 1.7 cm per scan). Point-to-line
     # residuals say nothing along the walls, but lines through a few map points scatter
-    # by degrees and the registration still lost 15 % of the motion; keeping the guess
-    # along the direction the covariance leaves unconstrained loses none. Either way the
-    # covariance is far larger along the axis than across it.
+    # by degrees and the registration still lost motion: 13 % at every scan with the map
+    # tree rebuilt every 5 scans, 33 % every 4, 0.8-1.2 % at every 4th scan (the default
+    # slam.step_period at 40 Hz). Keeping the guess along the direction the covariance
+    # leaves unconstrained loses 0.5 % either way. The covariance is far larger along
+    # the axis than across it.
     frames, mount = _run("corridor_loop", 6.0)
     icp = _icp(mount, follow_guess_sigma=follow_guess_sigma)
     err, true, ratio = [], [], []
-    for i, f in enumerate(frames):
-        wheel = relative(frames[i - 1].odom.pose, f.odom.pose) if i else None
-        inc = icp.step(f.scan_h, wheel)
-        if i < 40 or not inc.ok:  # the first second accelerates and turns onto the axis
+    idx = range(0, len(frames), every)
+    for a, b in zip([None, *idx[:-1]], idx, strict=True):
+        wheel = None if a is None else relative(frames[a].odom.pose, frames[b].odom.pose)
+        inc = icp.step(frames[b].scan_h, wheel, every)
+        if b < 40 or not inc.ok:  # the first second accelerates and turns onto the axis
             continue
-        t = relative(frames[i - 1].truth.pose, f.truth.pose)
+        t = relative(frames[a].truth.pose, frames[b].truth.pose)
         err.append(inc.delta[0] - t[0])
         true.append(t[0])
         ratio.append(inc.cov[0, 0] / inc.cov[1, 1])
-    assert len(err) > 150
-    # point-to-point: 0.7; point-to-line without following the guess: 0.15
-    assert abs(np.mean(err)) < (0.02 if follow_guess_sigma else 0.3) * np.mean(true)
+    assert len(err) > 160 / every
+    assert abs(np.mean(err)) < bound * np.mean(true)
     assert np.median(ratio) > 1000.0
 
 

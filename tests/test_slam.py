@@ -219,31 +219,63 @@ def test_known_association_replays_through_another_filter_exactly(room_run):
     np.testing.assert_array_equal(again.poses, res.poses)
 
 
-def test_frames_between_filter_steps_are_predicted_by_the_wheels(room_run):
-    """slam.step_every = 2: the filter steps at every other frame; the frames between get
-    the last estimate moved by the wheel increment since it, with a grown covariance."""
+@pytest.mark.parametrize(
+    ("settings", "n"), [({"step_every": 2, "step_period": 0.0}, 2), ({}, 4)], ids=["2", "default"]
+)
+def test_frames_between_filter_steps_are_predicted_by_the_wheels(room_run, settings, n):
+    """slam.step_every = 2 (the filter steps at every other frame) and the default
+    step_period 0.1 s (every 4th frame at 40 Hz): the frames between get the last estimate
+    moved by the wheel increment since it, with a grown covariance."""
     from pcslam.ekf.models import motion
     from pcslam.geometry.se2 import relative
 
     _, cfg, run = room_run
     frames = run.frames[:400]
-    cfg2 = override(cfg, slam={"step_every": 2})
+    cfg2 = override(cfg, slam=settings)
     res = slam_frames(cfg2, frames, run.extrinsics)
     assert res.poses.shape == (len(frames), 3)
     stepped = np.asarray(res.log["filter_step"], dtype=bool)
-    assert stepped[0] and stepped[2] and not stepped[1] and stepped.sum() == len(frames) // 2
+    np.testing.assert_array_equal(np.flatnonzero(stepped), np.arange(0, len(frames), n))
     for k in np.flatnonzero(~stepped)[:50]:
         u = relative(frames[k - 1].odom.pose, frames[k].odom.pose)
         np.testing.assert_allclose(res.poses[k], motion(res.poses[k - 1], u), atol=1e-12)
         grown = res.covs[k] - res.covs[k - 1]
         assert np.linalg.eigvalsh(0.5 * (grown + grown.T)).min() > -1e-15
-    full = slam_frames(cfg, frames, run.extrinsics)
+    full = slam_frames(
+        override(cfg, slam={"step_every": 1, "step_period": 0.0}), frames, run.extrinsics
+    )
+    assert np.asarray(full.log["filter_step"], dtype=bool).all()
     est, dr = ate(res.truth, res.poses)["rmse"], ate(res.truth, res.odometry)["rmse"]
     assert est < 0.05 and est < dr / 3
     assert est < 3 * ate(full.truth, full.poses)["rmse"] + 0.01
     # the skipped frames' scan weight is that of the step whose input covered them
     w = np.asarray(res.log["scan_weight"])
-    np.testing.assert_array_equal(w[1:-1:2], w[2::2][: len(w[1:-1:2])])
+    for k in np.flatnonzero(~stepped):
+        nxt = k + n - k % n
+        if nxt < len(w):
+            np.testing.assert_array_equal(w[k], w[nxt])
+
+
+def test_schedule_steps_by_time_to_the_nearest_frame():
+    from pcslam.config import SlamConfig
+    from pcslam.slam import schedule
+    from pcslam.types import Frame, OdomSample
+
+    def steps(stamps, **settings):
+        cfg = SlamConfig(**settings)
+        still = [OdomSample(float(t), np.zeros(3)) for t in stamps]
+        frames = [Frame(o.stamp, None, None, o) for o in still]
+        return [st.k for st in schedule(cfg, frames) if st.step]
+
+    at40 = 1e9 + np.arange(41) * 0.025
+    assert steps(at40) == list(range(0, 41, 4))  # 0.1 s at 40 Hz
+    assert steps(at40, step_period=0.0) == list(range(41))
+    assert steps(at40, step_period=0.0, step_every=3) == list(range(0, 41, 3))
+    assert steps(at40, step_every=5) == list(range(0, 41, 5))  # both must hold
+    assert steps(1e9 + np.arange(10) * 0.25) == list(range(10))  # 4 Hz: every scan
+    # Jittered stamps: the step lands on the frame nearest 0.1 s after the last step.
+    jittered = [0.0, 0.03, 0.06, 0.095, 0.12, 0.15, 0.17, 0.205, 0.23]
+    assert steps(jittered) == [0, 3, 7]
 
 
 def _assert_same_result(a, b):
@@ -349,7 +381,7 @@ def test_parallel_front_end_worker_failure_is_a_clear_error(room_run):
 
     _, cfg, run = room_run
     frames = list(run.frames[:30])
-    frames[5] = dataclasses.replace(frames[5], scan_h=None)  # the worker chokes on it
+    frames[8] = dataclasses.replace(frames[8], scan_h=None)  # a filter step; the worker chokes
     with pytest.raises(PcslamError, match="front-end worker"):
         slam_frames(override(cfg, slam={"workers": 2}), frames, run.extrinsics)
     assert not multiprocessing.active_children()

@@ -5,8 +5,9 @@ memory, then times in this one process, on those same frames: KISS-ICP alone
 (``KissICP.register_frame``, settings in ``scripts/bench/_peers.py``, 1 thread), pcslam's
 ICP adapter alone (``pcslam.odometry.IcpOdometry.step`` with the wheel increment, as the
 fused SLAM calls it) and the whole pcslam SLAM (``pcslam.pipeline.slam_frames``) with
-``slam.odometry: fused`` at each ``--step-every`` (the filter, scan matching included,
-steps every k-th scan; the default config's value is marked) — and ``wheels`` with
+``slam.odometry: fused`` at each ``--step-period`` (the filter, scan matching included,
+steps at the first scan at least that long after its last step: 0.1 s is every 4th scan
+at 40 Hz, 0 every scan; the default config's value is marked) — and ``wheels`` with
 ``--wheels``. These run in this one process (``slam.workers: 1``); the last rows run
 each step with ``slam.workers: 2`` (the scan matching in a worker process, what the
 default ``auto`` does on two or more CPUs; leave them out with ``--serial-only``). Each
@@ -24,7 +25,7 @@ CPU time. Issue 4's target: pcslam fused >= 10x real time and <= 1.5x KISS-ICP's
 examples:
     python scripts/bench/throughput.py
     python scripts/bench/throughput.py --world office --duration 180 --repeat 3 --wheels
-    python scripts/bench/throughput.py --step-every 1 2 4
+    python scripts/bench/throughput.py --step-period 0 0.05 0.1 0.2
 """
 
 from __future__ import annotations
@@ -80,11 +81,11 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=1, help="runs per method; the fastest counts")
     ap.add_argument("--wheels", action="store_true", help="also time pcslam wheels+landmarks")
     ap.add_argument(
-        "--step-every",
-        type=int,
+        "--step-period",
+        type=float,
         nargs="+",
         default=None,
-        help="slam.step_every values to time (default: the config's)",
+        help="slam.step_period values to time, s (default: the config's; 0: every scan)",
     )
     ap.add_argument(
         "--serial-only",
@@ -100,14 +101,15 @@ def main() -> None:
 
     from pcslam.config import override
 
-    default_step = rec.cfg.slam.step_every
-    steps = args.step_every or [default_step]
+    default_step = rec.cfg.slam.step_period
+    steps = args.step_period or [default_step]
     scans = _peers.prepare_scans(rec.frames)  # KISS-ICP's input, built outside the timing
     tracks: dict[str, object] = {}
 
-    def slam(name: str, odometry: str, step: int, workers: int = 1):
+    def slam(name: str, odometry: str, step: float, workers: int = 1):
         def fn() -> float:
-            cfg = override(rec.cfg, slam={"step_every": step, "workers": workers})
+            settings = {"step_period": step, "step_every": 1, "workers": workers}
+            cfg = override(rec.cfg, slam=settings)
             stepped = dataclasses.replace(rec, cfg=cfg)
             track = _peers.run_pcslam(stepped, odometry)
             tracks[name] = track
@@ -122,17 +124,17 @@ def main() -> None:
     fused_name = {}
     for step in steps:
         mark = " (default)" if step == default_step else ""
-        name = f"pcslam fused (whole SLAM, step_every {step}{mark})"
+        name = f"pcslam fused (whole SLAM, step_period {step:g} s{mark})"
         runs[name] = slam(name, "fused", step)
         fused_name[step] = name
     workers_name = {}
     if not args.serial_only:
         for step in steps:
-            name = f"pcslam fused (whole SLAM, step_every {step}, workers 2)"
+            name = f"pcslam fused (whole SLAM, step_period {step:g} s, workers 2)"
             runs[name] = slam(name, "fused", step, workers=2)
             workers_name[step] = name
     if args.wheels:
-        name = f"pcslam wheels (whole SLAM, step_every {default_step})"
+        name = f"pcslam wheels (whole SLAM, step_period {default_step:g} s)"
         runs[name] = slam(name, "wheels", default_step)
     wall, cpu = {}, {}
     for name, fn in runs.items():
@@ -167,7 +169,7 @@ def main() -> None:
         mark = " (default)" if step == default_step else ""
         fused = cpu[fused_name[step]]
         line = (
-            f"- step_every {step}{mark}, serial CPU time: {secs / fused:.1f}× real time "
+            f"- step_period {step:g} s{mark}, serial CPU time: {secs / fused:.1f}× real time "
             f"({'met' if secs / fused >= 10.0 else 'not met'}), {fused / kiss:.2f}× KISS-ICP "
             f"({'met' if fused / kiss <= 1.5 else 'not met'})"
         )
