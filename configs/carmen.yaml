@@ -16,6 +16,9 @@ slam:
   # against 92.4 / 89.6 / 87.2 % on seeds 0 / 1 / 2, smoothed RPE 10 m better on seed 0
   # only (README, Real logs: what sets the agreement, 2026-12-17).
   wheel_calibration: false
+  # Every scan, as FR079 was measured (the default 0.1 s would step at every scan of a
+  # steady 4 Hz log too, but not after a shorter gap between two scans).
+  step_period: 0.0
   alpha_trans: 0.015      # m per m: the drift is a few % of distance, not the 8 % default
   alpha_rot: 0.05         # rad per rad turned
   alpha_trans_rot: 0.02   # rad per m: ~1 deg/m heading drift

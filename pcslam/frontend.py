@@ -52,9 +52,9 @@ def front_end(
 ) -> Iterator[tuple[int, dict[str, Any]]]:
     """The front end of :meth:`EkfSlam.run`, frame by frame, without the filter.
 
-    Yields ``(k, out)`` for every frame the filter steps at (the first, then every
-    ``step_every``-th): with ``icp``, ``u``, ``q``, ``scan_weight`` and the scan
-    matching's ``events`` (when the slam has a scan matcher); with ``features``, at the
+    Yields ``(k, out)`` for every frame the filter steps at (:func:`~pcslam.slam.schedule`):
+    with ``icp``, ``u``, ``q``, ``scan_weight`` and the scan matching's ``events`` (when
+    the slam has a scan matcher); with ``features``, at the
     steps that use landmarks, ``obs`` as ``(z, R, tag)`` (tag 0: line, 1: point) and
     their ``extents``; with ``send_scan``, at those steps, ``scan``: the deskewed scan
     (for features extracted elsewhere).

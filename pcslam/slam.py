@@ -359,7 +359,8 @@ class EkfSlam:
     """The per-frame loop joining feature extraction, association and the EKF.
 
     The filter steps (scan matching, prediction, landmark updates every
-    ``update_every``-th step) every ``step_every``-th frame; a frame between steps gets
+    ``update_every``-th step) on the schedule of ``step_period`` and ``step_every``
+    (:func:`schedule`; every 4th frame at 40 Hz by default); a frame between steps gets
     the last estimate moved by the wheel odometry since it, with the predicted
     covariance, and its wheel increment is compounded into the next step's motion input.
 
@@ -606,7 +607,7 @@ class EkfSlam:
         weight : (3,) float — the scan's weight per axis (x, y, theta of the base), the
         diagonal of ``Q Q_s^-1`` (0: wheels only, 1: scan only), for the log.
 
-        ``span`` is the number of frames the increment spans (``slam.step_every``). The
+        ``span`` is the number of frames the increment spans (``slam.step_period``). The
         scan's drift-rate covariance ``Q_s`` is calibrated per frame (its errors summed
         over a second of frames, see ``icp.cov_scale``), so an increment over ``span``
         frames carries ``span`` times it, as the compounded wheel increments do: the

@@ -332,7 +332,7 @@ class IcpOdometry:
         wheel_increment : (3,) float or None — the wheel odometry increment since the
             previous scan (previous base frame), the initial guess when
             ``initial_guess="wheels"``.
-        span : int — the frames since the previous registered scan (``slam.step_every``);
+        span : int — the frames since the previous registered scan (``slam.step_period``);
             they age the map's k-d tree (``cov_tree_every``).
 
         Returns
