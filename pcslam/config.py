@@ -258,8 +258,12 @@ class SlamConfig(_Model):
         "scans (0: keep it fixed) from the scan matcher's increments differenced twice "
         "(its registration errors show there, the robot's motion barely does)",
     )
+    # 0.05 since the filter steps every 0.1 s (2026-12-17, late; README, Consistency): with
+    # alpha_trans_rot 0.02 it took the office's position NEES 1.31 -> 1.72 of 2 and its
+    # heading 1.32 -> 1.12 of 1 (10 runs), ATE 0.0099 -> 0.0093 m; the mine's 60 s seeds
+    # 0-3 0.020 / 0.022 / 0.031 / 0.010 -> 0.010 / 0.016 / 0.016 / 0.010 m.
     icp_pose_drift: float = Field(
-        0.1,
+        0.05,
         gt=0,
         description="icp_model 'pose': the odometry frame's random walk per scan, as a "
         "factor on the increment covariance",
@@ -282,7 +286,9 @@ class SlamConfig(_Model):
     # calibrated on slip alone would leave the filter overconfident about.
     alpha_trans: float = Field(0.08, ge=0, description="translation sigma per metre driven")
     alpha_rot: float = Field(0.08, ge=0, description="rotation sigma per radian turned")
-    alpha_trans_rot: float = Field(0.015, ge=0, description="rotation sigma per metre, rad/m")
+    # 0.02 since 2026-12-17, late (0.015 before): at the 0.1 s step period the office's
+    # heading NEES was 1.32 of 1 all along the route (10 runs), 1.04 at 0.02.
+    alpha_trans_rot: float = Field(0.02, ge=0, description="rotation sigma per metre, rad/m")
     alpha_floor: float = Field(1e-4, ge=0, description="sigma floor per step (m, rad)")
     wheel_calibration: bool = Field(
         False,
