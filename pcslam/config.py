@@ -258,12 +258,12 @@ class SlamConfig(_Model):
         "scans (0: keep it fixed) from the scan matcher's increments differenced twice "
         "(its registration errors show there, the robot's motion barely does)",
     )
-    # 0.05 since the filter steps every 0.1 s (2026-12-17, late; README, Consistency): with
-    # alpha_trans_rot 0.02 it took the office's position NEES 1.31 -> 1.72 of 2 and its
-    # heading 1.32 -> 1.12 of 1 (10 runs), ATE 0.0099 -> 0.0093 m; the mine's 60 s seeds
-    # 0-3 0.020 / 0.022 / 0.031 / 0.010 -> 0.010 / 0.016 / 0.016 / 0.010 m.
+    # 0.05 was tried at the 0.1 s step period (2026-12-17, late; README, Consistency): the
+    # mine's 60 s seeds 0-3 went 0.020 / 0.022 / 0.031 / 0.010 -> 0.010 / 0.016 / 0.016 /
+    # 0.010 m, but 30 office runs put 29.5 % of steps in the band against 49.8 % at 0.1
+    # (position over-confident on the 2nd-3rd and 8th-9th tenths).
     icp_pose_drift: float = Field(
-        0.05,
+        0.1,
         gt=0,
         description="icp_model 'pose': the odometry frame's random walk per scan, as a "
         "factor on the increment covariance",
@@ -287,7 +287,8 @@ class SlamConfig(_Model):
     alpha_trans: float = Field(0.08, ge=0, description="translation sigma per metre driven")
     alpha_rot: float = Field(0.08, ge=0, description="rotation sigma per radian turned")
     # 0.02 since 2026-12-17, late (0.015 before): at the 0.1 s step period the office's
-    # heading NEES was 1.32 of 1 all along the route (10 runs), 1.04 at 0.02.
+    # heading NEES was 1.28 of 1 all along the route, 1.02 at 0.02 (30 runs; the pose's
+    # share of steps in the band 50.0 -> 49.8 %, ATE 0.0103 m both).
     alpha_trans_rot: float = Field(0.02, ge=0, description="rotation sigma per metre, rad/m")
     alpha_floor: float = Field(1e-4, ge=0, description="sigma floor per step (m, rad)")
     wheel_calibration: bool = Field(
