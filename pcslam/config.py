@@ -314,17 +314,19 @@ class SlamConfig(_Model):
         "frame (and step_period); the frames between get the last estimate moved by the "
         "wheels",
     )
-    # 0.1 s: every 4th scan at 40 Hz, every scan of a log at 10 Hz or slower (FR079: ~4 Hz).
-    # Measured 2026-12-17 (README, Throughput): at 40 Hz, against every scan, the office's
-    # whole route 0.0094 / 0.0067 / 0.0087 m (0.0055 / 0.0087 / 0.0156), corridor_loop
-    # 90 s 0.092 / 0.059 / 0.033 / 0.052 m (0.095 / 0.054 / 0.067 / 0.068), the mine 60 s
-    # 0.020 / 0.022 / 0.031 / 0.010 m (0.012 / 0.028 / 0.022 / 0.014), at 1/4 of the time.
-    step_period: float = Field(
-        0.1,
-        ge=0,
+    # "auto": 0.1 s with scan matching (fused, icp), every scan with the wheels alone.
+    # 0.1 s is every 4th scan at 40 Hz, every scan of a log at 10 Hz or slower (FR079: ~4
+    # Hz). Measured 2026-12-17 (README, Throughput): at 40 Hz, against every scan, fused on
+    # the office's whole route 0.0094 / 0.0067 / 0.0087 m (0.0055 / 0.0087 / 0.0156),
+    # corridor_loop 90 s 0.092 / 0.059 / 0.033 / 0.052 m (0.095 / 0.054 / 0.067 / 0.068),
+    # at 1/4 of the time; the wheels alone 0.042 / 0.126 / 0.130 m (0.019 / 0.021 / 0.019).
+    step_period: float | Literal["auto"] = Field(
+        "auto",
         description="s: the filter steps at the first frame at least this long after its "
-        "last step (to the nearest frame; 0: at every step_every-th frame)",
+        "last step (to the nearest frame; 0: at every step_every-th frame); 'auto': 0.1 "
+        "with scan matching (odometry fused or icp), 0 with the wheels alone",
     )
+
     update_every: int = Field(1, ge=1, description="use landmarks every k-th filter step")
     # "auto": two processes where this one may use two CPUs and the run is long enough
     # to repay a worker's start (~1.5 s). Office, 60 s, seed 0, idle 2-core machine, BLAS

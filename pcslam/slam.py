@@ -105,6 +105,19 @@ class FrameStep:
     landmarks: bool
 
 
+#: ``slam.step_period: auto`` with scan matching (s): the registration is what it saves.
+AUTO_STEP_PERIOD = 0.1
+
+
+def step_period(cfg: SlamConfig) -> float:
+    """The filter's step period in seconds for ``cfg`` (``slam.step_period``; ``auto``:
+    :data:`AUTO_STEP_PERIOD` with scan matching, every frame with the wheels alone, whose
+    landmarks-only filter lost 2-7x in accuracy at 0.1 s on the office, README)."""
+    if cfg.step_period == "auto":
+        return 0.0 if cfg.odometry == "wheels" else AUTO_STEP_PERIOD
+    return float(cfg.step_period)
+
+
 def schedule(cfg: SlamConfig, frames: Iterable[Frame]) -> Iterator[FrameStep]:
     """The frames with their place in the filter's schedule: the filter steps at the
     first frame, then at the first frame at least ``step_every`` frames and, to the
@@ -117,6 +130,7 @@ def schedule(cfg: SlamConfig, frames: Iterable[Frame]) -> Iterator[FrameStep]:
     n_steps = 0
     span = 1  # frames the next step's input spans
     last_step = 0.0  # stamp of the last step
+    period = step_period(cfg)
     for k, frame in enumerate(frames):
         if prev is None:
             yield FrameStep(k, frame, None, None, None, None, None, False, True, 1, True)
@@ -134,7 +148,7 @@ def schedule(cfg: SlamConfig, frames: Iterable[Frame]) -> Iterator[FrameStep]:
             u, q = compound(acc_u, acc_q, u, q)
         # The step falls on the frame nearest the period's end: at most half a frame early.
         half = 0.5 * (float(frame.stamp) - float(prev.stamp))
-        step = span >= cfg.step_every and float(frame.stamp) - last_step + half >= cfg.step_period
+        step = span >= cfg.step_every and float(frame.stamp) - last_step + half >= period
         if step:
             last_step = float(frame.stamp)
             n_steps += 1

@@ -273,6 +273,8 @@ def test_schedule_steps_by_time_to_the_nearest_frame():
     assert steps(at40, step_period=0.0, step_every=3) == list(range(0, 41, 3))
     assert steps(at40, step_every=5) == list(range(0, 41, 5))  # both must hold
     assert steps(1e9 + np.arange(10) * 0.25) == list(range(10))  # 4 Hz: every scan
+    assert steps(at40, odometry="wheels") == list(range(41))  # auto: no scan matching
+    assert steps(at40, odometry="wheels", step_period=0.1) == list(range(0, 41, 4))
     # Jittered stamps: the step lands on the frame nearest 0.1 s after the last step.
     jittered = [0.0, 0.03, 0.06, 0.095, 0.12, 0.15, 0.17, 0.205, 0.23]
     assert steps(jittered) == [0, 3, 7]

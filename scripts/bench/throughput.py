@@ -100,8 +100,9 @@ def main() -> None:
     _peers.log(f"{args.world} seed {args.seed}: {n} scans, {secs:.0f} s of robot time")
 
     from pcslam.config import override
+    from pcslam.slam import step_period
 
-    default_step = rec.cfg.slam.step_period
+    default_step = step_period(rec.cfg.slam)  # the fused default's period, s
     steps = args.step_period or [default_step]
     scans = _peers.prepare_scans(rec.frames)  # KISS-ICP's input, built outside the timing
     tracks: dict[str, object] = {}
@@ -134,8 +135,9 @@ def main() -> None:
             runs[name] = slam(name, "fused", step, workers=2)
             workers_name[step] = name
     if args.wheels:
-        name = f"pcslam wheels (whole SLAM, step_period {default_step:g} s)"
-        runs[name] = slam(name, "wheels", default_step)
+        wheels_step = step_period(override(rec.cfg, slam={"odometry": "wheels"}).slam)
+        name = f"pcslam wheels (whole SLAM, step_period {wheels_step:g} s, its default)"
+        runs[name] = slam(name, "wheels", wheels_step)
     wall, cpu = {}, {}
     for name, fn in runs.items():
         times, cpus = [], []
