@@ -304,7 +304,13 @@ class SlamConfig(_Model):
     )
     gate_associate: float = Field(0.99, gt=0, lt=1, description="chi2 quantile to match")
     gate_new: float = Field(0.9999, gt=0, lt=1, description="chi2 quantile beyond which new")
-    promote_after: int = Field(3, ge=1, description="N sightings before a landmark enters")
+    # 5 since the filter steps every 0.1 s (2026-12-17, late; 3 before, the issue's
+    # default, at every scan): 3 sightings 0.1 s apart let a glimpse of one face of the
+    # office's 15 cm wall at x = 18 m into the map, and its other face, seen from the far
+    # side 40 s later, was then merged into it on every seed tried (1, 5, 12, 25, 27, 28
+    # and 0, which failed the slow test_whole_office_route_never_merges_two_walls). At 5:
+    # no merge on those seeds, ATE lower on each (seed 12: 0.0213 -> 0.0133 m).
+    promote_after: int = Field(5, ge=1, description="N sightings before a landmark enters")
     tentative_drop_after: int = Field(10, ge=1, description="frames unseen before dropping")
     divergence_steps: int = Field(20, ge=1, description="K: gate failures in a row to log")
     step_every: int = Field(
