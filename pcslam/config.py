@@ -258,10 +258,11 @@ class SlamConfig(_Model):
         "scans (0: keep it fixed) from the scan matcher's increments differenced twice "
         "(its registration errors show there, the robot's motion barely does)",
     )
-    # 0.05 was tried at the 0.1 s step period (2026-12-17, late; README, Consistency): the
-    # mine's 60 s seeds 0-3 went 0.020 / 0.022 / 0.031 / 0.010 -> 0.010 / 0.016 / 0.016 /
-    # 0.010 m, but 30 office runs put 29.5 % of steps in the band against 49.8 % at 0.1
-    # (position over-confident on the 2nd-3rd and 8th-9th tenths).
+    # 0.05 was tried at the 0.1 s step period (2026-12-17, late; README, Consistency): with
+    # alpha_trans_rot 0.02 the mine's 60 s seeds 0-3 were 0.010 / 0.016 / 0.016 / 0.010 m
+    # against 0.016 / 0.015 / 0.040 / 0.008 m at 0.1 (one-off runs), but 30 office runs put
+    # 29.5 % of steps in the band against 49.8 % at 0.1 (position over-confident on the
+    # 2nd-3rd and 8th-9th tenths; 27.1 % against 49.5 % with promote_after 5).
     icp_pose_drift: float = Field(
         0.1,
         gt=0,
@@ -311,7 +312,9 @@ class SlamConfig(_Model):
     # and 0, which failed the slow test_whole_office_route_never_merges_two_walls). At 5:
     # no merge on those seeds, ATE lower on each (seed 12: 0.0213 -> 0.0133 m).
     promote_after: int = Field(5, ge=1, description="N sightings before a landmark enters")
-    tentative_drop_after: int = Field(10, ge=1, description="frames unseen before dropping")
+    tentative_drop_after: int = Field(
+        10, ge=1, description="landmark-using filter steps unseen before dropping"
+    )
     divergence_steps: int = Field(20, ge=1, description="K: gate failures in a row to log")
     step_every: int = Field(
         1,
@@ -420,7 +423,7 @@ class IcpConfig(_Model):
         4,
         ge=1,
         description="rebuild the map k-d tree once it is n frames old (not scans "
-        "registered: at slam.step_every k a registration ages it by k)",
+        "registered: a registration k frames after the last ages it by k)",
     )
     # Measured 2026-12-17 (README, "Following the guess"): corridor_loop 90 s seeds 0-3
     # 0.095 / 0.054 / 0.067 / 0.068 m at 0.02 (0: 0.108 / 0.107 / 0.142 / 0.069; 0.03:

@@ -54,10 +54,10 @@ def front_end(
 
     Yields ``(k, out)`` for every frame the filter steps at (:func:`~pcslam.slam.schedule`):
     with ``icp``, ``u``, ``q``, ``scan_weight`` and the scan matching's ``events`` (when
-    the slam has a scan matcher); with ``features``, at the
-    steps that use landmarks, ``obs`` as ``(z, R, tag)`` (tag 0: line, 1: point) and
-    their ``extents``; with ``send_scan``, at those steps, ``scan``: the deskewed scan
-    (for features extracted elsewhere).
+    the slam has a scan matcher); with ``features``, at the steps that use landmarks,
+    ``obs`` as ``(z, R, tag)`` (tag 0: line, 1: point) and their ``extents``; with
+    ``send_scan``, at those steps, ``scan``: the deskewed scan (for features extracted
+    elsewhere).
     """
     from pcslam.slam import schedule
 
@@ -73,9 +73,8 @@ def front_end(
         else:
             scan = slam.deskewed(st.frame, st.u_frame, st.frame.stamp - st.prev.stamp)
             if matcher is not None and slam._pose_model:
-                out["icp_pose"] = slam._match_pose(
-                    scan, st.u, st.span
-                )  # the filter updates with it
+                # the filter updates with it
+                out["icp_pose"] = slam._match_pose(scan, st.u, st.span)
             elif matcher is not None:
                 events: list[dict[str, Any]] = []
                 u, q, weight = slam._scan_matching(scan, st.u, st.q, st.k, events, st.span)

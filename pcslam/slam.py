@@ -147,10 +147,10 @@ def schedule(cfg: SlamConfig, frames: Iterable[Frame]) -> Iterator[FrameStep]:
         if acc_u is not None:
             u, q = compound(acc_u, acc_q, u, q)
         # The step falls on the frame nearest the period's end: at most half a frame early.
-        half = 0.5 * (float(frame.stamp) - float(prev.stamp))
-        step = span >= cfg.step_every and float(frame.stamp) - last_step + half >= period
+        t = float(frame.stamp)
+        step = span >= cfg.step_every and t - last_step + 0.5 * (t - prev.stamp) >= period
         if step:
-            last_step = float(frame.stamp)
+            last_step = t
             n_steps += 1
             acc_u = acc_q = None
         else:

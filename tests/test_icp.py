@@ -47,6 +47,14 @@ def _integrate(frames, mount, wheel=None) -> tuple[np.ndarray, list[IcpIncrement
     return np.array(path), incs
 
 
+def _every(frames, k: int):
+    """``(a, b, guess)`` for the registrations at every ``k``-th frame ``b``: ``a`` the
+    previous one (None at the first) and ``guess`` the wheel increment since it."""
+    idx = range(0, len(frames), k)
+    for a, b in zip([None, *idx[:-1]], idx, strict=True):
+        yield a, b, None if a is None else relative(frames[a].odom.pose, frames[b].odom.pose)
+
+
 def _distance(truth: np.ndarray) -> float:
     return float(np.sum(np.hypot(*np.diff(truth[:, :2], axis=0).T)))
 
@@ -122,15 +130,12 @@ def test_map_tree_ages_by_the_frames_a_step_spans(monkeypatch):
     frames, mount = _run("office", 10.0)
     k = 4
     icp = _icp(mount)
-    icp.step(frames[0].scan_h)
     built_at = []
-    for n, a in enumerate(range(0, len(frames) - k, k)):
+    for n, (a, b, guess) in enumerate(_every(frames, k)):
         before = len(builds)
-        inc = icp.step(
-            frames[a + k].scan_h, relative(frames[a].odom.pose, frames[a + k].odom.pose), k
-        )
-        assert inc.ok
-        if len(builds) > before:
+        inc = icp.step(frames[b].scan_h, guess, k)
+        assert a is None or inc.ok
+        if a is not None and len(builds) > before:
             built_at.append(n)
     gaps = np.diff(built_at)
     assert len(built_at) > 10
@@ -190,9 +195,7 @@ def test_corridor_increments_not_pulled_to_standing_still_and_weak_along_the_axi
     frames, mount = _run("corridor_loop", 6.0)
     icp = _icp(mount, follow_guess_sigma=follow_guess_sigma)
     err, true, ratio = [], [], []
-    idx = range(0, len(frames), every)
-    for a, b in zip([None, *idx[:-1]], idx, strict=True):
-        wheel = None if a is None else relative(frames[a].odom.pose, frames[b].odom.pose)
+    for a, b, wheel in _every(frames, every):
         inc = icp.step(frames[b].scan_h, wheel, every)
         if b < 40 or not inc.ok:  # the first second accelerates and turns onto the axis
             continue

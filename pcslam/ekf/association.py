@@ -478,12 +478,12 @@ class TentativeList:
     most once per frame, closest first). A tentative keeps its latest sighting (not a
     fused one: the pose errors of successive sightings are correlated, and fusing them as
     independent would make the gate too tight). It is promoted when seen
-    ``promote_after`` times and dropped when ``drop_after`` frames pass without a sighting.
+    ``promote_after`` times and dropped when ``drop_after`` steps pass without a sighting.
 
     Parameters
     ----------
     promote_after : int — N.
-    drop_after : int — frames unseen before a tentative is dropped.
+    drop_after : int — steps (calls of :meth:`step`) unseen before a tentative is dropped.
     gate : float — χ² quantile of the association gate.
     """
 
