@@ -415,14 +415,14 @@ class EkfSlam:
         self.vertical_mount = None if vertical_mount is None else np.asarray(vertical_mount)
         self.plane_window = int(plane_window)
         # Lines from wall planes are in the base frame: a line model with no mount.
-        self.base_line_model = LineModel(mount=(0.0, 0.0, 0.0))
+        self.base_line_model = LineModel(mount=(0.0, 0.0, 0.0), sided=cfg.line_sides)
         self.lines = lines
         self.pillars = pillars
         self.mount = np.asarray(mount, dtype=float)
         # Separate streams for the scan's lines and the vertical planes: the lines of a
         # frame are then the same whether or not the planes drew first (replay relies on it).
         self.rng, self.plane_rng = np.random.default_rng(seed).spawn(2)
-        self.line_model = LineModel(mount=tuple(self.mount))
+        self.line_model = LineModel(mount=tuple(self.mount), sided=cfg.line_sides)
         self.point_model = PointModel(mount=tuple(self.mount))
         self.truth_lines = truth_lines
         self.truth_points = truth_points

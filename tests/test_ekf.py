@@ -608,6 +608,52 @@ def test_nearest_neighbour_new_ambiguous_and_conflicts():
     assert d[3].kind == "ambiguous" and chi2_gate(0.99, 2) < d[3].d2 < chi2_gate(0.9999, 2)
 
 
+def _thin_wall(model, pose_sigma):
+    """A 15 cm wall at x = 2: its near face (x = 1.925) in the map, seen from the origin;
+    the robot now at x = 3 facing -x (past its end, a long stretch later: ``pose_sigma``
+    m) sees the far face, x = 2.075, 0.925 m ahead."""
+    f = EKFSLAM([3.0, 0.0, np.pi], np.diag([pose_sigma**2, pose_sigma**2, 1e-6]))
+    near = f.add_landmark([1.925, 0.0], np.diag([1e-6, 1e-8]), "line")
+    far = ([0.925, 0.0], np.diag([0.005**2, 0.002**2]), model)
+    return f, near, far
+
+
+def test_a_line_is_seen_only_from_the_side_it_entered_the_map_from():
+    model = LineModel(MOUNT)
+    robot = np.array([1.0, -2.0, 0.4])
+    ahead = model.inverse(robot, [1.5, 0.2])
+    assert model.facing(robot, ahead)[0]  # entered the map: the sensor in front
+    # The same line from 3 m further along its normal: the sensor is behind it.
+    normal = np.array([math.cos(ahead[1]), math.sin(ahead[1]), 0.0])
+    assert not model.facing(robot + 3.0 * normal, ahead)[0]
+    assert LineModel(MOUNT, sided=False).facing(robot + 3.0 * normal, ahead)[0]
+    # Point landmarks have no side.
+    assert PointModel(MOUNT).facing(robot, [[5.0, 5.0], [-5.0, 0.0]]).all()
+
+
+@pytest.mark.parametrize("sided", [True, False])
+def test_a_thin_walls_far_face_is_another_landmark(sided):
+    f, near, far = _thin_wall(LineModel(sided=sided), 0.1)
+    # The gate alone takes the far face for the near one: 15 cm against a 10 cm pose.
+    assert f.innovation(near, *far).d2 < chi2_gate(0.99, 2)
+    d = nearest_neighbour(f, [far], [near])[0]
+    if sided:
+        assert d.kind == "new" and d.d2 == math.inf
+    else:
+        assert d.kind == "match" and d.lm_id == near
+
+
+@pytest.mark.parametrize("sided", [True, False])
+def test_tentatives_of_a_thin_walls_two_faces_stay_apart(sided):
+    model = LineModel(sided=sided)
+    f, _, far = _thin_wall(model, 0.1)
+    tl = TentativeList(promote_after=2, drop_after=5)
+    R = np.diag([0.005**2, 0.002**2])
+    assert tl.step(np.zeros(3), np.eye(3) * 1e-6, [([1.925, 0.0], R, model)]) == []
+    promoted = tl.step(f.pose, f.pose_cov, [far])
+    assert (len(promoted), len(tl)) == ((0, 2) if sided else (1, 0))
+
+
 def test_jcbb_scan_of_ten_is_fast_and_correct():
     rng = np.random.default_rng(4)
     model = PointModel()

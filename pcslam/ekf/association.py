@@ -104,11 +104,10 @@ PREGATE = (1.0, 0.35)
 BATCH_GATE_MIN = 8
 
 
-def _predict_all(filt: EKFSLAM, model: MeasurementModel, ids: list[int]) -> np.ndarray:
-    """Predicted measurements ``(C, 2)`` of landmarks of one kind, vectorised."""
-    x = filt.x
-    means = np.array([x[filt.layout.slice_of(i)] for i in ids]).reshape(-1, 2)
-    r = x[:3]
+def _predict_all(r: np.ndarray, model: MeasurementModel, means: np.ndarray) -> np.ndarray:
+    """Predicted measurements ``(C, 2)`` of landmarks ``means (C, 2)`` of one kind from
+    the robot pose ``r``, vectorised."""
+    means = means.reshape(-1, 2)
     mx, my, mphi = model.mount
     c, s = math.cos(r[2]), math.sin(r[2])
     xs, ys, ths = r[0] + c * mx - s * my, r[1] + s * mx + c * my, r[2] + mphi
@@ -138,24 +137,29 @@ def _individual(
     innovations: dict[tuple[int, int], Innovation] = {}
     layout = filt.layout
     kinds = np.array([layout.kind_of(i) for i in cands])
-    predicted: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    # Per model (kind and mount: the scan's lines and the wall planes' share a kind):
+    # the candidates of its kind the sensor can see at all, and their predictions.
+    predicted: dict[tuple, tuple[np.ndarray, np.ndarray | None]] = {}
+    x = filt.x
     for i, (z, R, model) in enumerate(observations):
-        if model.dim == 2 and model.kind in ("line", "point"):
-            if model.kind not in predicted:
-                cols = np.flatnonzero(kinds == model.kind)
-                predicted[model.kind] = (
-                    cols,
-                    _predict_all(filt, model, [cands[j] for j in cols]),
-                )
-            cols, zhat = predicted[model.kind]
+        key = (model.kind, model.mount)
+        if key not in predicted:
+            cols = np.flatnonzero(kinds == model.kind)
+            means = np.array([x[layout.slice_of(cands[j])] for j in cols], dtype=float)
+            if cols.size:
+                seen = model.facing(x[:3], means)
+                cols, means = cols[seen], means[seen]
+            fast = model.dim == 2 and model.kind in ("line", "point")
+            predicted[key] = (cols, _predict_all(x[:3], model, means) if fast else None)
+        cols, zhat = predicted[key]
+        near = cols
+        if zhat is not None:
             dz = np.abs(np.asarray(z, dtype=float) - zhat)
             dz[:, 1] = np.abs((dz[:, 1] + math.pi) % (2 * math.pi) - math.pi)
             near = cols[(dz[:, 0] < PREGATE[0]) & (dz[:, 1] < PREGATE[1])]
             if not innovations_needed and near.size >= BATCH_GATE_MIN:
                 d2[i, near] = filt.gate_distances([cands[j] for j in near], z, R, model)
                 continue
-        else:
-            near = [j for j, lm_id in enumerate(cands) if kinds[j] == model.kind]
         for j in near:
             inn = filt.innovation(cands[j], z, R, model)
             innovations[i, int(j)] = inn
@@ -543,7 +547,7 @@ class TentativeList:
         for i, ((lm, cov), (_, _, model)) in enumerate(zip(placed, observations, strict=True)):
             gate = chi2_gate(self.gate, model.dim)
             for t_index, t in enumerate(self.tentatives):
-                if t.kind != model.kind:
+                if t.kind != model.kind or not model.facing(pose, t.mean)[0]:
                     continue
                 r = model.landmark_residual(lm, t.mean)
                 try:

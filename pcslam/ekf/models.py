@@ -234,6 +234,12 @@ class MeasurementModel:
         """Difference of two landmarks (world representation), shape ``(m,)``."""
         return np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
 
+    def facing(self, robot, lms) -> np.ndarray:
+        """Whether the sensor at ``robot`` can see each of the world landmarks ``(C, m)``
+        at all, bool ``(C,)``: association leaves out those it cannot. All of them, but
+        for the sided lines of :class:`LineModel`."""
+        return np.ones(np.asarray(lms, dtype=float).reshape(-1, self.dim).shape[0], bool)
+
     def canonical(self, lm) -> tuple[np.ndarray, np.ndarray | None]:
         """Bring a landmark back to its conventional range.
 
@@ -260,10 +266,33 @@ class LineModel(MeasurementModel):
     and when ``rho_s < 0`` (the sensor is on the other side of the line than the world
     origin) the observation is flipped to ``(-rho_s, alpha_s + pi)``, which negates the
     ``rho`` row of the Jacobians. Units: m and rad.
+
+    A line enters the map with its normal pointing away from the sensor that saw it
+    (``rho_s > 0``), so the flip means the sensor is behind the line it saw first. A
+    wall is opaque: what a scan sees from its other side is its other face, a landmark
+    of its own (the office's 15 cm wall: two lines 15 cm apart, which a gate wide enough
+    after a long unseen stretch took for one). With ``sided`` (``slam.line_sides``),
+    :meth:`facing` says so and association leaves such lines out.
+
+    Parameters
+    ----------
+    mount : (3,) float — the sensor pose in the robot frame.
+    sided : bool — a line is seen only from the side it entered the map from.
     """
 
     kind = "line"
     dim = 2
+
+    def __init__(self, mount=(0.0, 0.0, 0.0), sided: bool = True) -> None:
+        super().__init__(mount)
+        self.sided = bool(sided)
+
+    def facing(self, robot, lms):
+        lms = np.asarray(lms, dtype=float).reshape(-1, 2)
+        if not self.sided:
+            return np.ones(lms.shape[0], bool)
+        xs, ys = _sensor(robot, self.mount)[:2]
+        return lms[:, 0] - (xs * np.cos(lms[:, 1]) + ys * np.sin(lms[:, 1])) > 0.0
 
     def linearize(self, robot, lm):
         xs, ys, ths, ox, oy = _sensor(robot, self.mount)
