@@ -4,6 +4,9 @@
 # Measured on FR079 with odometry corrupted by 2 %/1 deg per m (scripts/bench/carmen.py).
 features:
   pillars: false          # legs of people and chairs look like thin pillars
+  # FR079 was measured with 40 (20 readings at its 0.5 deg); the default's 20 is not
+  # measured there.
+  ransac_consensus: 40
 slam:
   odometry: fused         # wheels + scan matching, information-weighted
   # The scan matcher's increments fused with the wheels', as FR079 was measured: the pose

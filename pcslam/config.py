@@ -174,7 +174,12 @@ class FeaturesConfig(_Model):
     ransac_samples: int = Field(8, ge=2, description="S: readings sampled around the seed")
     ransac_window_deg: float = Field(5.0, gt=0, description="D: sampling window, degrees")
     ransac_tolerance: float = Field(0.03, gt=0, description="X: distance to the line, m")
-    ransac_consensus: int = Field(40, ge=3, description="C: readings to accept a line")
+    # 20 since 2026-12-18 (40 before): 40 readings are 10 deg of arc at 0.25 deg, so the
+    # office's 2 m end walls entered the map only from 11 m (the south corridor's east
+    # end at 11 s of the route, 18.75 m away at the start) and the along-track error
+    # grew unchecked until then. Office, whole route, 6 runs (seeds 0-5 of the
+    # consistency bench), mean ATE: 40 0.0103, 25 0.0055, 20 0.0048, 15 0.0044 m.
+    ransac_consensus: int = Field(20, ge=3, description="C: readings to accept a line")
     ransac_consensus_resolution_deg: float | None = Field(
         0.25,
         gt=0,

@@ -12,6 +12,7 @@ from conftest import ROOM, box_room_mesh
 from pcslam.config import FeaturesConfig, PcslamConfig
 from pcslam.features import (
     LineExtractor,
+    LineObservation,
     PillarDetector,
     PlaneExtractor,
     detect_pillars,
@@ -22,6 +23,7 @@ from pcslam.features import (
 )
 from pcslam.geometry import wrap_angle
 from pcslam.sensors.laser2d import Laser2D
+from pcslam.slam import fuse_collinear
 from pcslam.types import Scan
 from pcslam.worlds.build import concatenate, cylinder
 from pcslam.worlds.raycast import RayCaster
@@ -136,8 +138,13 @@ def test_ransac_recovers_box_room_walls(room_caster):
                 assert abs(dalpha) < math.radians(0.5), (pose, name, dalpha)
                 assert obs.rho >= 0 and -math.pi < obs.alpha <= math.pi
                 names.append(name)
-            # Each visible wall once (no gaps in this room), nothing else.
-            assert len(names) == len(set(names)), (pose, names)
+            # Each visible wall once, nothing else: a wall seen on both sides of the blind
+            # sector comes as two pieces, which the pipeline fuses into one observation.
+            fused = [
+                match(LineObservation(z[0], z[1], cov, ends, 2), truth)[0]
+                for z, cov, ends in fuse_collinear(lines)
+            ]
+            assert len(fused) == len(set(fused)) == len(set(names)), (pose, names, fused)
             assert must <= set(names) <= may, (pose, names, beams)
 
 
