@@ -316,16 +316,17 @@ class SlamConfig(_Model):
     )
     gate_associate: float = Field(0.99, gt=0, lt=1, description="chi2 quantile to match")
     gate_new: float = Field(0.9999, gt=0, lt=1, description="chi2 quantile beyond which new")
-    # 5 since the filter steps every 0.1 s (2026-12-17, late; 3 before, the issue's
-    # default, at every scan): 3 sightings 0.1 s apart let a glimpse of one face of the
-    # office's 15 cm wall at x = 18 m into the map, and its other face, seen from the far
-    # side 40 s later, was then merged into it on every seed tried (1, 5, 12, 25, 27, 28
-    # and 0, which failed the slow test_whole_office_route_never_merges_two_walls). The
-    # side test (line_sides, 2026-12-18) ends that merge at 3 too, but 5 stays the more
-    # accurate: whole office route, seeds 0 1 5 12 25 27, ATE at 3 / 5 0.0089 / 0.0088,
-    # 0.0104 / 0.0107, 0.0152 / 0.0155, 0.0235 / 0.0133, 0.0144 / 0.0136, 0.0114 /
-    # 0.0105 m (mean 0.0140 / 0.0121; seed 12 at 3 is 3-4 cm off from 8 s to 40 s).
-    promote_after: int = Field(5, ge=1, description="N sightings before a landmark enters")
+    # 3, the default, again since 2026-12-18. It was 5 from 2026-12-17, late: at
+    # the 0.1 s step, 3 sightings let a glimpse of one face of the office's 15 cm wall at
+    # x = 18 m into the map, and its other face, seen from the far side 40 s later, was
+    # merged into it on every seed tried (the slow
+    # test_whole_office_route_never_merges_two_walls failed). The side test (line_sides)
+    # ends that merge, and with RANSAC consensus 20 the two are equally accurate: whole
+    # office route, seeds 0 1 5 12 25 27, ATE at 3 / 5 0.0047 / 0.0047, 0.0084 / 0.0081,
+    # 0.0058 / 0.0059, 0.0163 / 0.0162, 0.0029 / 0.0033, 0.0038 / 0.0035 m (mean 0.0070
+    # both); no merge at 3, one at 5 (seed 27: the lines y = 0.5 and 0.8 m, 16
+    # sightings). At consensus 40, 5 was the more accurate (mean 0.0121 / 0.0140 m).
+    promote_after: int = Field(3, ge=1, description="N sightings before a landmark enters")
     tentative_drop_after: int = Field(
         10, ge=1, description="landmark-using filter steps unseen before dropping"
     )

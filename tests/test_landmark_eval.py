@@ -203,15 +203,13 @@ def test_short_run_in_a_box_room_maps_true_walls_without_merges(box_room):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("promote_after", [3, None])  # the 3 and the default
+@pytest.mark.parametrize("promote_after", [3, 5])  # the default (the issue's) and 5
 def test_whole_office_route_never_merges_two_walls(promote_after):
     from pcslam.worlds import get_world
 
-    cfg = PcslamConfig()
-    if promote_after is not None:
-        # At 3 (no side test) the far face of the 15 cm wall at x = 18 m was merged into
-        # its near face, seen briefly 40 s before (slam.line_sides).
-        cfg = override(cfg, slam={"promote_after": promote_after})
+    # At 3 without the side test (slam.line_sides) the far face of the 15 cm wall at
+    # x = 18 m was merged into its near face, seen briefly 40 s before.
+    cfg = override(PcslamConfig(), slam={"promote_after": promote_after})
     world = get_world(cfg.world, cfg.world_seed)
     run = simulate(world, cfg)
     res, merges = _score(cfg, world, run, world.walls, world.pillars)
