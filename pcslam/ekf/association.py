@@ -112,7 +112,7 @@ def _predict_all(r: np.ndarray, model: MeasurementModel, means: np.ndarray) -> n
     c, s = math.cos(r[2]), math.sin(r[2])
     xs, ys, ths = r[0] + c * mx - s * my, r[1] + s * mx + c * my, r[2] + mphi
     if model.kind == "line":
-        rho = means[:, 0] - (xs * np.cos(means[:, 1]) + ys * np.sin(means[:, 1]))
+        rho = model.signed_rho(r, means)
         alpha = means[:, 1] - ths
         flip = rho < 0
         rho = np.abs(rho)
@@ -544,11 +544,17 @@ class TentativeList:
             cov = g_r @ pose_cov @ g_r.T + g_z @ R @ g_z.T
             placed.append((lm, 0.5 * (cov + cov.T)))
         pairs = []
+        # Per model (kind and mount): the tentatives of its kind the sensor can see at all.
+        visible: dict[tuple, list[int]] = {}
         for i, ((lm, cov), (_, _, model)) in enumerate(zip(placed, observations, strict=True)):
             gate = chi2_gate(self.gate, model.dim)
-            for t_index, t in enumerate(self.tentatives):
-                if t.kind != model.kind or not model.facing(pose, t.mean)[0]:
-                    continue
+            key = (model.kind, model.mount)
+            if key not in visible:
+                own = [j for j, t in enumerate(self.tentatives) if t.kind == model.kind]
+                seen = model.facing(pose, [self.tentatives[j].mean for j in own]) if own else []
+                visible[key] = [j for j, ok in zip(own, seen, strict=True) if ok]
+            for t_index in visible[key]:
+                t = self.tentatives[t_index]
                 r = model.landmark_residual(lm, t.mean)
                 try:
                     d2 = float(r @ np.linalg.solve(cov + t.cov, r))

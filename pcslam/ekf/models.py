@@ -287,12 +287,16 @@ class LineModel(MeasurementModel):
         super().__init__(mount)
         self.sided = bool(sided)
 
-    def facing(self, robot, lms):
-        lms = np.asarray(lms, dtype=float).reshape(-1, 2)
-        if not self.sided:
-            return np.ones(lms.shape[0], bool)
+    def signed_rho(self, robot, lms) -> np.ndarray:
+        """``rho_s`` of world lines ``lms (C, 2)`` from the sensor at ``robot`` before the
+        flip, ``(C,)`` m: positive in front of a line, where it entered the map from."""
         xs, ys = _sensor(robot, self.mount)[:2]
-        return lms[:, 0] - (xs * np.cos(lms[:, 1]) + ys * np.sin(lms[:, 1])) > 0.0
+        return _line_offsets(xs, ys, lms)[0]
+
+    def facing(self, robot, lms):
+        if not self.sided:
+            return np.ones(np.asarray(lms, dtype=float).reshape(-1, 2).shape[0], bool)
+        return self.signed_rho(robot, lms) > 0.0
 
     def linearize(self, robot, lm):
         xs, ys, ths, ox, oy = _sensor(robot, self.mount)
@@ -424,12 +428,19 @@ class PointModel(MeasurementModel):
         return np.array([float(a[0]) - float(b[0]), wrap_scalar(float(a[1]) - float(b[1]))])
 
 
+def _line_offsets(xs, ys, lms):
+    """Signed ``rho - (xs cos alpha + ys sin alpha)`` of world lines ``lms`` (n, 2) from
+    sensor positions (scalars or arrays of n), with the normals' ``cos`` and ``sin``."""
+    lms = np.asarray(lms, dtype=float).reshape(-1, 2)
+    c, s = np.cos(lms[:, 1]), np.sin(lms[:, 1])
+    return lms[:, 0] - (xs * c + ys * s), c, s
+
+
 def _line_terms(xs, ys, ths, ox, oy, lms):
     """Line predictions and Jacobians for landmarks ``lms`` (n, 2) from sensor poses
     (scalars: one pose for all; arrays of n: a pose each)."""
     lms = np.asarray(lms, dtype=float).reshape(-1, 2)
-    c, s = np.cos(lms[:, 1]), np.sin(lms[:, 1])
-    rho = lms[:, 0] - (xs * c + ys * s)
+    rho, c, s = _line_offsets(xs, ys, lms)
     alpha = lms[:, 1] - ths
     sign = np.where(rho < 0.0, -1.0, 1.0)
     alpha = np.where(rho < 0.0, alpha + math.pi, alpha)
