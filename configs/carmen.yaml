@@ -9,6 +9,10 @@ features:
   ransac_consensus: 40
 slam:
   odometry: fused         # wheels + scan matching, information-weighted
+  # FR079 was measured with 5 sightings before a landmark enters; at the default's 3 the
+  # slow test_fr079_map_shape_agrees_with_the_reference_map fell to 92.2 % (Sim(2)
+  # agreement, target 93 %).
+  promote_after: 5
   # The scan matcher's increments fused with the wheels', as FR079 was measured: the pose
   # model's online jitter estimate differences successive increments twice, which
   # assumes the robot's acceleration barely changes between scans (true at 40 Hz and
