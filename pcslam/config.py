@@ -12,7 +12,14 @@ from pathlib import Path
 from typing import Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 from pcslam import ConfigError
 from pcslam.io.atomic import write_text
@@ -268,12 +275,24 @@ class SlamConfig(_Model):
     # against 0.016 / 0.015 / 0.040 / 0.008 m at 0.1 (one-off runs), but 30 office runs put
     # 29.5 % of steps in the band against 49.8 % at 0.1 (position over-confident on the
     # 2nd-3rd and 8th-9th tenths; 27.1 % against 49.5 % with promote_after 5).
-    icp_pose_drift: float = Field(
-        0.1,
-        gt=0,
-        description="icp_model 'pose': the odometry frame's random walk per scan, as a "
-        "factor on the increment covariance",
+    icp_pose_drift: tuple[float, float, float] = Field(
+        (0.1, 0.1, 0.1),
+        description="icp_model 'pose': the odometry frame's random walk per scan, as "
+        "factors on the increment covariance along the robot's x (the direction of "
+        "travel), across it and in heading; one number: the same on all three",
     )
+
+    @field_validator("icp_pose_drift", mode="before")
+    @classmethod
+    def _drift_per_axis(cls, value):
+        if isinstance(value, (int, float)):
+            value = (value, value, value)
+        if not isinstance(value, (list, tuple)) or any(
+            not isinstance(v, (int, float)) or not v > 0 for v in value
+        ):
+            raise ValueError("must be a positive number or three (along, across, heading)")
+        return value
+
     # 10 since 2026-12-17 (README, "The scan matcher as a pose"): re-anchoring at the
     # second rejection in a row locked the estimate's error of the moment into the frame
     # each time, a ratchet (the mine's seed 1, 60 s: 0.076 -> 0.028 m; its scan matcher

@@ -1068,20 +1068,31 @@ class IcpPose:
     pose: np.ndarray
 
 
+def _mapped(M: np.ndarray, cov: np.ndarray, factors) -> np.ndarray:
+    """``M D^1/2 cov D^1/2 Mᵀ``: ``cov`` scaled per axis by ``factors`` (3,), which keeps
+    its correlations and its definiteness, then mapped by ``M`` (one factor: exactly
+    ``factor * (M cov Mᵀ)``)."""
+    f = np.asarray(factors, dtype=float)
+    if np.all(f == f[0]):
+        return float(f[0]) * (M @ cov @ M.T)
+    d = np.sqrt(f)
+    return M @ (d[:, None] * cov * d[None, :]) @ M.T
+
+
 class PoseOdometry:
     """The filter's side of ``slam.icp_model: pose``: the scan matcher's odometry frame
     as three states of the EKF (:class:`~pcslam.ekf.OdometryFrameModel`, id -1).
 
     Each step predicts with the wheels, lets the frame drift (``icp_pose_drift`` times
-    the increment covariance, per frame the step spans: a random walk), then updates
-    with the scan matcher's pose, whose own error against its local map is the
-    observation noise (the factor :class:`JitterEstimate` gives, times the same
-    covariance, in the registered pose's frame). So a registration's error counts once;
-    fused as increments, it entered one increment and left with the next, which the
-    filter cannot represent once the gate rejects one of the two or the weights change
-    between them (corridor_loop, README). A pose the gate (``icp_gate``, 3 DoF) rejects
-    is skipped; the ``icp_reanchor_after``-th in a row re-anchors the frame at the
-    current estimate (the scan matcher jumped). A re-anchoring keeps the estimate's
+    the increment covariance, per axis of the robot frame and per frame the step spans:
+    a random walk), then updates with the scan matcher's pose, whose own error against
+    its local map is the observation noise (the factor :class:`JitterEstimate` gives,
+    times the same covariance, in the registered pose's frame). So a registration's
+    error counts once; fused as increments, it entered one increment and left with the
+    next, which the filter cannot represent once the gate rejects one of the two or the
+    weights change between them (corridor_loop, README). A pose the gate (``icp_gate``,
+    3 DoF) rejects is skipped; the ``icp_reanchor_after``-th in a row re-anchors the
+    frame at the current estimate (the scan matcher jumped). A re-anchoring keeps the estimate's
     error of the moment for good, so it waits for a disagreement that lasts: at the
     second rejection in a row, the mine's rough walls (heavy-tailed registration
     errors) had it re-anchor every few seconds and its heading ratchet to 1 degree off
@@ -1123,7 +1134,7 @@ class PoseOdometry:
             return np.zeros(3)
         cov = np.asarray(inc.cov, dtype=float)
         jitter = self.jitter.update(inc.delta, cov)
-        filt.diffuse(self.ID, (span * cfg.icp_pose_drift) * (jac @ cov @ jac.T))
+        filt.diffuse(self.ID, _mapped(jac, cov, span * np.asarray(cfg.icp_pose_drift)))
         z = meas.pose
         rot = motion_jacobians(z, np.zeros(3))[1]  # the registered pose's frame -> odometry
         R = jitter * (rot @ cov @ rot.T)

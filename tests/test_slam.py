@@ -533,6 +533,33 @@ def _pose_odometry_run(cfg, offsets):
     return np.array(frames), np.array(robots), [e for e in events if "re-anchored" in e["message"]]
 
 
+def test_pose_model_drift_is_per_axis_of_the_robot_frame():
+    """slam.icp_pose_drift (along x, across, heading): the odometry frame's random walk
+    is the increment covariance scaled per axis of the robot frame, so with the robot
+    turned a quarter from where the scan matcher started, the frame's x takes the
+    across factor and its y the along one; one number scales all three alike."""
+    from pcslam.ekf import EKFSLAM
+    from pcslam.odometry.icp import IcpIncrement
+    from pcslam.slam import IcpPose, PoseOdometry
+
+    cov = np.diag([4e-6, 1e-6, 1e-8])
+    seen = {}
+    for drift in ((0.2, 0.01, 0.1), 0.1):
+        filt = EKFSLAM(np.zeros(3), np.diag([1e-6, 1e-6, 1e-8]))
+        odo = PoseOdometry(SlamConfig(icp_pose_drift=drift, icp_pose_adapt=0))
+        odo.start(filt)
+        diffused = []
+        filt.diffuse = lambda lm_id, Q, d=diffused: d.append(np.array(Q))
+        inc = IcpIncrement(np.zeros(3), cov, 500, 0.01, 1.0, "ok", np.zeros(3))
+        turn = np.array([0.0, 0.0, np.pi / 2])  # the wheels turn the robot to face +y
+        odo.step(filt, IcpPose(inc, turn), turn, np.eye(3) * 1e-8, 2, 0, [])
+        seen[drift if isinstance(drift, float) else "axes"] = np.diag(diffused[0])
+    # the frame sits at the start (zero), the robot at the origin facing its +y: the
+    # frame's x is the robot's across, its y the robot's along; two frames spanned
+    np.testing.assert_allclose(seen["axes"], 2 * np.array([0.01 * 1e-6, 0.2 * 4e-6, 0.1 * 1e-8]))
+    np.testing.assert_allclose(seen[0.1], 2 * 0.1 * np.array([1e-6, 4e-6, 1e-8]))
+
+
 def test_pose_model_reanchors_only_on_a_lasting_disagreement():
     """Scan poses the gate rejects are skipped; the frame is re-anchored (the estimate's
     error of the moment kept for good) only at slam.icp_reanchor_after rejections in a
