@@ -275,6 +275,11 @@ class SlamConfig(_Model):
     # against 0.016 / 0.015 / 0.040 / 0.008 m at 0.1 (one-off runs), but 30 office runs put
     # 29.5 % of steps in the band against 49.8 % at 0.1 (position over-confident on the
     # 2nd-3rd and 8th-9th tenths; 27.1 % against 49.5 % with promote_after 5).
+    # Per axis since 2026-12-21; the default stays one factor (README, Consistency): with
+    # (0.1, 0.018, 0.03) and the noise below at the values tried that day, 30 office runs
+    # gave 46.1 % of steps in the band at alpha_trans 0.012 but 30.4 % at 0.08 (35.7 %
+    # now). Along the track it must stay 0.1: at 0.01 the filter followed the scan
+    # matcher's 55 mm wander in the office's north corridor (seed 5, position NEES 100).
     icp_pose_drift: tuple[float, float, float] = Field(
         (0.1, 0.1, 0.1),
         description="icp_model 'pose': the odometry frame's random walk per scan, as "
@@ -309,6 +314,12 @@ class SlamConfig(_Model):
     # Defaults measured on the office route (scripts/bench/consistency.py): they cover the
     # simulated robot's calibration errors as well as its slip, which white noise
     # calibrated on slip alone would leave the filter overconfident about.
+    # It sets the office position's NEES level (2026-12-21, README, Consistency; 30 runs,
+    # position of 2 / pose share in the band / ATE, with the other noise of that day):
+    # 0.012 1.39 / 46.1 % / 3.5 mm against 0.08 1.13 / 30.4 % / 3.8 mm. It stays 0.08: the
+    # wheels' 0.5 % scale error is not white noise, and along corridor_loop, where only
+    # the wheels see along the track, 0.012 doubled the error (90 s, seeds 0-3: 0.071 /
+    # 0.067 / 0.065 / 0.067 m against 0.044 / 0.052 / 0.028 / 0.030 m).
     alpha_trans: float = Field(0.08, ge=0, description="translation sigma per metre driven")
     alpha_rot: float = Field(0.08, ge=0, description="rotation sigma per radian turned")
     # 0.02 since 2026-12-17, late (0.015 before): at the 0.1 s step period the office's
