@@ -444,11 +444,6 @@ class EkfSlam:
     def _new_calibration(self) -> WheelCalibration | None:
         """A fresh wheel calibration for a run (``slam.wheel_calibration``, fused only)."""
         if self.cfg.wheel_calibration and self.cfg.odometry == "fused":
-            if self._pose_model:
-                raise PcslamError(
-                    "slam.wheel_calibration learns from fused increments: set "
-                    "slam.icp_model to 'increment' with it (or turn it off)."
-                )
             return WheelCalibration()
         return None
 
@@ -682,12 +677,18 @@ class EkfSlam:
         ids = filt.landmark_ids
         return [i for i in ids if i != PoseOdometry.ID] if self._pose_model else ids
 
-    def _match_pose(self, scan: Scan, u, span: int = 1) -> IcpPose:
+    def _match_pose(self, scan: Scan, u, q, span: int = 1) -> tuple[IcpPose, np.ndarray]:
         """``slam.icp_model: pose``: register ``scan`` (the wheel increment ``u`` over
         ``span`` frames its guess) and keep the increment with the scan matcher's pose
-        after it."""
-        inc = self.icp.step(scan, u, span)
-        return IcpPose(inc, np.asarray(self.icp.pose, dtype=float).copy())
+        after it. Returns that and the wheel increment the filter predicts with: ``u``,
+        or with ``slam.wheel_calibration`` ``u`` with the biases learned so far removed
+        (each registration that is ok teaches the calibration with the raw ``u``)."""
+        guess = u if self.calibration is None else self.calibration.correct(u)
+        inc = self.icp.step(scan, guess, span)
+        if self.calibration is not None and inc.ok:
+            step = inc.cov if inc.step_cov is None else inc.step_cov
+            self.calibration.update(u, q, inc.delta, step)
+        return IcpPose(inc, np.asarray(self.icp.pose, dtype=float).copy()), guess
 
     # ------------------------------------------------------------------ the loop
 
@@ -863,6 +864,9 @@ class EkfSlam:
                 elif front is not None:
                     ext = front.result(k)
                     meas = ext.get("icp_pose")
+                    if "u_pose" in ext:
+                        u = ext["u_pose"]
+                        calibration = ext.get("calibration", calibration)
                     if "u" in ext:
                         u, q, scan_weight = ext["u"], ext["q"], ext["scan_weight"]
                         events.extend(ext["events"])
@@ -874,7 +878,7 @@ class EkfSlam:
                 else:
                     scan = self.deskewed(frame, st.u_frame, frame.stamp - st.prev.stamp)
                     if self._pose_model:
-                        meas = self._match_pose(scan, u, st.span)
+                        meas, u = self._match_pose(scan, u, q, st.span)
                     elif self.icp is not None:
                         u, q, scan_weight = self._scan_matching(scan, u, q, k, events, st.span)
                 if pose_odo is not None and meas is not None:

@@ -445,11 +445,14 @@ def test_office_observations_are_calibrated_against_the_true_walls():
 
 @pytest.mark.slow  # three SLAM runs, one with a worker: ~80 s (the estimator's unit
 # tests, in test_icp.py, run in the default suite)
-def test_wheel_calibration_learns_the_simulated_wheels_errors(room_run):
+@pytest.mark.parametrize("icp_model", ["increment", "pose"])
+def test_wheel_calibration_learns_the_simulated_wheels_errors(room_run, icp_model):
     """Wheels 3 % long and turning 1 deg per metre (the radii set as from_drift sets them,
     the track exact, so turns on the spot read 3 % long too): scan matching measures
     them, and the fused filter, using what it learned, ends nearer the truth than
-    without; serial and worker runs agree."""
+    without; serial and worker runs agree. With the scan matcher as increments (it
+    teaches with the fused step) and as a pose (the filter predicts with the corrected
+    wheels)."""
     from pcslam.sensors.odometry import WheelOdometry
     from pcslam.slam import EkfSlam
 
@@ -465,7 +468,7 @@ def test_wheel_calibration_learns_the_simulated_wheels_errors(room_run):
             "right_radius_error": drift.right_radius_error,
             "track_error": 0.0,
         },
-        slam={"wheel_calibration": True, "icp_model": "increment", "workers": 1},
+        slam={"wheel_calibration": True, "icp_model": icp_model, "workers": 1},
         simulate={"laps": 1},
     )
     run = simulate(world, cfg2)
