@@ -275,13 +275,12 @@ class SlamConfig(_Model):
     # against 0.016 / 0.015 / 0.040 / 0.008 m at 0.1 (one-off runs), but 30 office runs put
     # 29.5 % of steps in the band against 49.8 % at 0.1 (position over-confident on the
     # 2nd-3rd and 8th-9th tenths; 27.1 % against 49.5 % with promote_after 5).
-    # Per axis since 2026-12-21; the default stays one factor (README, Consistency): with
-    # (0.1, 0.018, 0.03) and the noise below at the values tried that day, 30 office runs
-    # gave 46.1 % of steps in the band at alpha_trans 0.012 but 30.4 % at 0.08 (35.7 %
-    # now). Along the track it must stay 0.1: at 0.01 the filter followed the scan
-    # matcher's 55 mm wander in the office's north corridor (seed 5, position NEES 100).
+    # Per axis since 2026-12-21 (README, Consistency): across the track 0.018 (the truth
+    # gives 0.006-0.014 over 1,000 scans), in heading 0.03 (see alpha_trans_rot). Along
+    # it stays 0.1: at 0.01 the filter followed the scan matcher's 55 mm wander in the
+    # office's north corridor (seed 5, position NEES ~100 for 35 s).
     icp_pose_drift: tuple[float, float, float] = Field(
-        (0.1, 0.1, 0.1),
+        (0.1, 0.018, 0.03),
         description="icp_model 'pose': the odometry frame's random walk per scan, as "
         "factors on the increment covariance along the robot's x (the direction of "
         "travel), across it and in heading; one number: the same on all three",
@@ -314,21 +313,40 @@ class SlamConfig(_Model):
     # Defaults measured on the office route (scripts/bench/consistency.py): they cover the
     # simulated robot's calibration errors as well as its slip, which white noise
     # calibrated on slip alone would leave the filter overconfident about.
-    # It sets the office position's NEES level (2026-12-21, README, Consistency; 30 runs,
-    # position of 2 / pose share in the band / ATE, with the other noise of that day):
-    # 0.012 1.39 / 46.1 % / 3.5 mm against 0.08 1.13 / 30.4 % / 3.8 mm. It stays 0.08: the
-    # wheels' 0.5 % scale error is not white noise, and along corridor_loop, where only
-    # the wheels see along the track, 0.012 doubled the error (90 s, seeds 0-3: 0.071 /
-    # 0.067 / 0.065 / 0.067 m against 0.044 / 0.052 / 0.028 / 0.030 m).
-    alpha_trans: float = Field(0.08, ge=0, description="translation sigma per metre driven")
+    # alpha_trans 'auto' since 2026-12-21 (0.08 before; README, Consistency): 0.006 with
+    # the wheel calibration running. The wheels' sigma along the track sets the office
+    # position's NEES level, and it could not come down while the wheels' 0.5 % scale
+    # error was left in them (not white noise: along corridor_loop, where only the
+    # wheels see along the track, 0.012 without the calibration doubled the error); so
+    # without the calibration (the wheels alone, or it switched off) it stays 0.08.
+    alpha_trans: float | Literal["auto"] = Field(
+        "auto",
+        description="translation sigma per metre driven; 'auto': 0.006 where the wheel "
+        "calibration runs (odometry fused with wheel_calibration), else 0.08",
+    )
+
+    @field_validator("alpha_trans")
+    @classmethod
+    def _alpha_trans(cls, value):
+        if value != "auto" and value < 0:
+            raise ValueError("must be 'auto' or at least 0")
+        return value
+
     alpha_rot: float = Field(0.08, ge=0, description="rotation sigma per radian turned")
     # 0.02 since 2026-12-17, late (0.015 before): at the 0.1 s step period the office's
     # heading NEES was 1.28 of 1 all along the route, 1.02 at 0.02 (30 runs; the pose's
     # share of steps in the band 50.0 -> 49.8 %, ATE 0.0103 m both).
-    alpha_trans_rot: float = Field(0.02, ge=0, description="rotation sigma per metre, rad/m")
+    # 0.028 since 2026-12-21, with the odometry frame's heading drift 0.1 -> 0.03 (README,
+    # Consistency): the simulated slip turns the heading by 0.7 mrad a 25 ms frame, 0.02
+    # gave 0.5; the heading's NEES ran 0.60 at the filter's steps and 1.44 on the third
+    # frame after them, 0.77 and 1.08 with both (10 office runs; ATE 4.5 -> 3.9 mm).
+    alpha_trans_rot: float = Field(0.028, ge=0, description="rotation sigma per metre, rad/m")
     alpha_floor: float = Field(1e-4, ge=0, description="sigma floor per step (m, rad)")
+    # On since 2026-12-21 (README, Consistency): with the scan matcher as a pose too, it
+    # takes the wheels' scale error out of the prediction (office whole route, 30 runs:
+    # mean ATE 0.0041 -> 0.0028 m with the noise of that day).
     wheel_calibration: bool = Field(
-        False,
+        True,
         description="fused: estimate the wheels' distance scale, turn scale and heading "
         "bias per metre from the scan matches (pcslam.odometry.calibration) and remove "
         "them from the wheel increments",
@@ -395,11 +413,16 @@ class SlamConfig(_Model):
         "usable CPUs for runs of at least 400 frames (1,000 for the relocalisation and "
         "exports), else 1; the results are the same",
     )
+    # rho 0.9 mm and range 1.8 mm since 2026-12-21 (5 mm and 1 cm before; README,
+    # Consistency): the fits' own rho errors are about what their covariance says, the
+    # 5 mm floor made a wall ~10x noisier than it is. The angles keep theirs: their
+    # errors repeat from scan to scan (the deskew's); both floors at a tenth took the
+    # heading's NEES over the office's first 20 s from 1.00 to 1.64 (one run).
     line_sigma_floor: tuple[float, float] = Field(
-        (0.005, 0.002), description="floor on line observation sigma (rho m, alpha rad)"
+        (0.0009, 0.002), description="floor on line observation sigma (rho m, alpha rad)"
     )
     point_sigma_floor: tuple[float, float] = Field(
-        (0.01, math.radians(0.2)),
+        (0.0018, math.radians(0.2)),
         description="floor on pillar observation sigma (range m, bearing rad)",
     )
 

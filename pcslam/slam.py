@@ -70,7 +70,7 @@ def wheel_increment(
     ``note`` says which (None: neither), ``jump`` whether it was a jump.
     """
     u = relative(prev_pose, pose)
-    q = motion_noise(u, cfg.alpha_trans, cfg.alpha_rot, cfg.alpha_trans_rot, cfg.alpha_floor)
+    q = motion_noise(u, alpha_trans(cfg), cfg.alpha_rot, cfg.alpha_trans_rot, cfg.alpha_floor)
     if not np.all(np.isfinite(u)):
         return np.zeros(3), q, "non-finite odometry", False
     if np.hypot(u[0], u[1]) > JUMP_TRANSLATION or abs(u[2]) > JUMP_ROTATION:
@@ -116,6 +116,21 @@ def step_period(cfg: SlamConfig) -> float:
     if cfg.step_period == "auto":
         return 0.0 if cfg.odometry == "wheels" else AUTO_STEP_PERIOD
     return float(cfg.step_period)
+
+
+#: ``slam.alpha_trans: auto``: with the wheels' calibration running, and without it.
+AUTO_ALPHA_TRANS = (0.006, 0.08)
+
+
+def alpha_trans(cfg: SlamConfig) -> float:
+    """The wheels' translation sigma per metre for ``cfg`` (``slam.alpha_trans``;
+    ``auto``: :data:`AUTO_ALPHA_TRANS`, the first where the wheel calibration runs,
+    fused with ``slam.wheel_calibration``, which takes their scale error out; the second
+    where that error is left in the increments, which white noise must then cover)."""
+    if cfg.alpha_trans == "auto":
+        calibrated = cfg.wheel_calibration and cfg.odometry == "fused"
+        return AUTO_ALPHA_TRANS[0] if calibrated else AUTO_ALPHA_TRANS[1]
+    return float(cfg.alpha_trans)
 
 
 def schedule(cfg: SlamConfig, frames: Iterable[Frame]) -> Iterator[FrameStep]:

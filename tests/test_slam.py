@@ -610,3 +610,19 @@ def test_pose_model_runs_the_same_serially_in_workers_and_in_relocalisation(room
     again = relocalise(cfg, frames, run.extrinsics, dataclasses.replace(serial, inputs=None))
     np.testing.assert_array_equal(relocalise(cfg, frames, run.extrinsics, serial), again)
     assert ate(serial.truth, again)["rmse"] < 0.05
+
+
+def test_alpha_trans_auto_is_small_only_where_the_wheels_are_calibrated():
+    """slam.alpha_trans 'auto': the wheels' white noise is small only where the wheel
+    calibration takes their scale error out (fused with wheel_calibration); with the
+    wheels alone, or the calibration off, it must cover that error; a number is kept."""
+    from pcslam.slam import AUTO_ALPHA_TRANS, alpha_trans
+
+    small, large = AUTO_ALPHA_TRANS
+    assert small < large
+    assert alpha_trans(SlamConfig()) == small
+    assert alpha_trans(SlamConfig(odometry="wheels")) == large
+    assert alpha_trans(SlamConfig(wheel_calibration=False)) == large
+    assert alpha_trans(SlamConfig(alpha_trans=0.015)) == 0.015
+    with pytest.raises(ValueError):
+        SlamConfig(alpha_trans=-0.1)
