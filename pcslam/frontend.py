@@ -74,7 +74,8 @@ def front_end(
             scan = slam.deskewed(st.frame, st.u_frame, st.frame.stamp - st.prev.stamp)
             if matcher is not None and slam._pose_model:
                 # the filter updates with it
-                out["icp_pose"], out["u_pose"] = slam._match_pose(scan, st.u, st.q, st.span)
+                pose, out["u_pose"], out["q_pose"] = slam._match_pose(scan, st.u, st.q, st.span)
+                out["icp_pose"] = pose
                 if slam.calibration is not None:
                     out["calibration"] = (slam.calibration.params, slam.calibration.steps)
             elif matcher is not None:

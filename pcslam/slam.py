@@ -641,9 +641,8 @@ class EkfSlam:
         learned so far removed (:class:`~pcslam.odometry.calibration.WheelCalibration`),
         and each accepted scan match teaches the calibration with the raw increment.
         """
-        raw = u
-        if self.calibration is not None:
-            u = self.calibration.correct(u)
+        raw, raw_q = u, q
+        u, q = self._calibrated(u, q)
         inc = self.icp.step(scan, u, span)
         if not inc.ok:
             events.append(
@@ -680,7 +679,7 @@ class EkfSlam:
             return u, q, np.zeros(3)
         fused = fuse_increments(u, q, delta, cov)
         if self.calibration is not None:
-            self.calibration.update(raw, q, delta, step)
+            self.calibration.update(raw, raw_q, delta, step)
         return fused.delta, fused.cov, fused.weight
 
     def _n_landmarks(self, filt: EKFSLAM) -> int:
@@ -692,18 +691,37 @@ class EkfSlam:
         ids = filt.landmark_ids
         return [i for i in ids if i != PoseOdometry.ID] if self._pose_model else ids
 
-    def _match_pose(self, scan: Scan, u, q, span: int = 1) -> tuple[IcpPose, np.ndarray]:
+    def _match_pose(
+        self, scan: Scan, u, q, span: int = 1
+    ) -> tuple[IcpPose, np.ndarray, np.ndarray]:
         """``slam.icp_model: pose``: register ``scan`` (the wheel increment ``u`` over
         ``span`` frames its guess) and keep the increment with the scan matcher's pose
-        after it. Returns that and the wheel increment the filter predicts with: ``u``,
-        or with ``slam.wheel_calibration`` ``u`` with the biases learned so far removed
-        (each registration that is ok teaches the calibration with the raw ``u``)."""
-        guess = u if self.calibration is None else self.calibration.correct(u)
+        after it. Returns that and the wheel increment and covariance the filter
+        predicts with: ``u`` and ``q``, or with ``slam.wheel_calibration`` ``u`` with the
+        biases learned so far removed and ``q`` widened by what the calibration does not
+        know yet (its sigmas on the step), so a young calibration does not make the
+        wheels look exact; each registration that is ok teaches it with the raw ``u``."""
+        guess, q_used = self._calibrated(u, q)
         inc = self.icp.step(scan, guess, span)
         if self.calibration is not None and inc.ok:
             step = inc.cov if inc.step_cov is None else inc.step_cov
             self.calibration.update(u, q, inc.delta, step)
-        return IcpPose(inc, np.asarray(self.icp.pose, dtype=float).copy()), guess
+        return IcpPose(inc, np.asarray(self.icp.pose, dtype=float).copy()), guess, q_used
+
+    def _calibrated(self, u, q) -> tuple[np.ndarray, np.ndarray]:
+        """The wheel increment with the calibration's biases removed, and its covariance
+        widened by what the calibration does not know yet (its sigmas on this step), so
+        a young calibration does not make the wheels look exact (``u``, ``q`` unchanged
+        without ``slam.wheel_calibration``)."""
+        if self.calibration is None:
+            return u, q
+        guess = self.calibration.correct(u)
+        s_scale, s_turn, s_bias = self.calibration.sigma
+        d = abs(float(guess[0]))
+        q = np.array(q, dtype=float)
+        q[0, 0] += (s_scale * d) ** 2
+        q[2, 2] += (s_turn * abs(float(guess[2])) + s_bias * d) ** 2
+        return guess, q
 
     # ------------------------------------------------------------------ the loop
 
@@ -880,7 +898,7 @@ class EkfSlam:
                     ext = front.result(k)
                     meas = ext.get("icp_pose")
                     if "u_pose" in ext:
-                        u = ext["u_pose"]
+                        u, q = ext["u_pose"], ext["q_pose"]
                         calibration = ext.get("calibration", calibration)
                     if "u" in ext:
                         u, q, scan_weight = ext["u"], ext["q"], ext["scan_weight"]
@@ -893,7 +911,7 @@ class EkfSlam:
                 else:
                     scan = self.deskewed(frame, st.u_frame, frame.stamp - st.prev.stamp)
                     if self._pose_model:
-                        meas, u = self._match_pose(scan, u, q, st.span)
+                        meas, u, q = self._match_pose(scan, u, q, st.span)
                     elif self.icp is not None:
                         u, q, scan_weight = self._scan_matching(scan, u, q, k, events, st.span)
                 if pose_odo is not None and meas is not None:
