@@ -76,14 +76,12 @@ def front_end(
                 # the filter updates with it
                 pose, out["u_pose"], out["q_pose"] = slam._match_pose(scan, st.u, st.q, st.span)
                 out["icp_pose"] = pose
-                if slam.calibration is not None:
-                    out["calibration"] = (slam.calibration.params, slam.calibration.steps)
             elif matcher is not None:
                 events: list[dict[str, Any]] = []
                 u, q, weight = slam._scan_matching(scan, st.u, st.q, st.k, events, st.span)
                 out.update(u=u, q=q, scan_weight=weight, events=events)
-                if slam.calibration is not None:
-                    out["calibration"] = (slam.calibration.params, slam.calibration.steps)
+            if matcher is not None and slam.calibration is not None:
+                out["calibration"] = (slam.calibration.params, slam.calibration.steps)
             if st.landmarks and send_scan:
                 out["scan"] = scan  # deskewed: the features elsewhere need not do it again
         if features and st.landmarks:

@@ -122,14 +122,19 @@ def step_period(cfg: SlamConfig) -> float:
 AUTO_ALPHA_TRANS = (0.006, 0.08)
 
 
+def calibrates_wheels(cfg: SlamConfig) -> bool:
+    """Whether a run of ``cfg`` calibrates its wheels (``slam.wheel_calibration`` with
+    fused odometry: the scan matches teach it)."""
+    return cfg.wheel_calibration and cfg.odometry == "fused"
+
+
 def alpha_trans(cfg: SlamConfig) -> float:
     """The wheels' translation sigma per metre for ``cfg`` (``slam.alpha_trans``;
     ``auto``: :data:`AUTO_ALPHA_TRANS`, the first where the wheel calibration runs,
     fused with ``slam.wheel_calibration``, which takes their scale error out; the second
     where that error is left in the increments, which white noise must then cover)."""
     if cfg.alpha_trans == "auto":
-        calibrated = cfg.wheel_calibration and cfg.odometry == "fused"
-        return AUTO_ALPHA_TRANS[0] if calibrated else AUTO_ALPHA_TRANS[1]
+        return AUTO_ALPHA_TRANS[0] if calibrates_wheels(cfg) else AUTO_ALPHA_TRANS[1]
     return float(cfg.alpha_trans)
 
 
@@ -458,9 +463,7 @@ class EkfSlam:
 
     def _new_calibration(self) -> WheelCalibration | None:
         """A fresh wheel calibration for a run (``slam.wheel_calibration``, fused only)."""
-        if self.cfg.wheel_calibration and self.cfg.odometry == "fused":
-            return WheelCalibration()
-        return None
+        return WheelCalibration() if calibrates_wheels(self.cfg) else None
 
     @classmethod
     def from_config(
@@ -897,13 +900,12 @@ class EkfSlam:
                 elif front is not None:
                     ext = front.result(k)
                     meas = ext.get("icp_pose")
+                    calibration = ext.get("calibration", calibration)
                     if "u_pose" in ext:
                         u, q = ext["u_pose"], ext["q_pose"]
-                        calibration = ext.get("calibration", calibration)
                     if "u" in ext:
                         u, q, scan_weight = ext["u"], ext["q"], ext["scan_weight"]
                         events.extend(ext["events"])
-                        calibration = ext.get("calibration", calibration)
                     if st.landmarks and "obs" not in ext:
                         # The workers match scans only: this process extracts the features
                         # from the scan they deskewed.
@@ -1129,9 +1131,9 @@ class PoseOdometry:
     next, which the filter cannot represent once the gate rejects one of the two or the
     weights change between them (corridor_loop, README). A pose the gate (``icp_gate``,
     3 DoF) rejects is skipped; the ``icp_reanchor_after``-th in a row re-anchors the
-    frame at the current estimate (the scan matcher jumped). A re-anchoring keeps the estimate's
-    error of the moment for good, so it waits for a disagreement that lasts: at the
-    second rejection in a row, the mine's rough walls (heavy-tailed registration
+    frame at the current estimate (the scan matcher jumped). A re-anchoring keeps the
+    estimate's error of the moment for good, so it waits for a disagreement that lasts:
+    at the second rejection in a row, the mine's rough walls (heavy-tailed registration
     errors) had it re-anchor every few seconds and its heading ratchet to 1 degree off
     while the scan matcher's stayed within 0.03. A failed registration moved the scan
     matcher by the wheels: the frame takes the wheels' noise.
