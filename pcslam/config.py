@@ -16,6 +16,7 @@ from pydantic import (
     BaseModel,
     ConfigDict,
     Field,
+    PositiveFloat,
     ValidationError,
     field_validator,
     model_validator,
@@ -279,8 +280,13 @@ class SlamConfig(_Model):
     # gives 0.006-0.014 over 1,000 scans), in heading 0.03 (see alpha_trans_rot). Along
     # it stays 0.1: at 0.01 the filter followed the scan matcher's 55 mm wander in the
     # office's north corridor (seed 5, position NEES ~100 for 35 s).
+    # (0.1, 0.004, 0.002) since 2026-12-21, late, with the wheel calibration as states:
+    # office, 10 runs, 18.8 % of steps in the 30-run band at (0.1, 0.018, 0.03), 38.1 % at
+    # (0.1, 0.004, 0.006), 54.5 % at (0.1, 0.004, 0.002); (0.1, 0.003, 0.003) 49.3 %,
+    # (0.1, 0.001, 0.004) 48.0 %, (0.03, 0.004, 0.006) 37.5 %. Below the truth's drift:
+    # they make up for a map that is better than its covariance (README, Consistency).
     icp_pose_drift: tuple[float, float, float] = Field(
-        (0.1, 0.018, 0.03),
+        (0.1, 0.004, 0.002),
         description="icp_model 'pose': the odometry frame's random walk per scan, as "
         "factors on the increment covariance along the robot's x (the direction of "
         "travel), across it and in heading; one number: the same on all three",
@@ -350,6 +356,19 @@ class SlamConfig(_Model):
         description="fused: estimate the wheels' distance scale, turn scale and heading "
         "bias per metre from the scan matches (pcslam.odometry.calibration) and remove "
         "them from the wheel increments",
+    )
+    wheel_calibration_model: Literal["state", "correction"] = Field(
+        "state",
+        description="wheel_calibration with icp_model 'pose': 'state' estimates the "
+        "wheels' (scale, turn, bias) in the filter's state, correlated with the pose and "
+        "the map, the scan matcher's guess corrected by the least-squares estimate; "
+        "'correction' removes that estimate from the wheel increments and widens their "
+        "noise by its sigmas (what icp_model 'increment' always does)",
+    )
+    wheel_calibration_prior: tuple[PositiveFloat, PositiveFloat, PositiveFloat] = Field(
+        (0.05, 0.05, 0.05),
+        description="how far the wheels may be off before a scan has measured them: the "
+        "prior sigmas of distance scale, turn scale (-) and heading bias (rad/m)",
     )
     association: Literal["nn", "jcbb", "known"] = Field(
         "nn",

@@ -45,7 +45,7 @@ from pcslam.geometry.lines import line_in_frame
 from pcslam.geometry.se2 import compose, relative, wrap_angle, wrap_scalar
 from pcslam.io.atomic import atomic_path, write_text
 from pcslam.io.trajectory import write_kitti, write_tum
-from pcslam.odometry.calibration import WheelCalibration
+from pcslam.odometry.calibration import WheelCalibration, correct, correct_jacobian
 from pcslam.odometry.fusion import fuse_increments
 from pcslam.odometry.icp import IcpIncrement, IcpOdometry
 from pcslam.types import Frame, Scan
@@ -304,10 +304,11 @@ class FixedMapFilter(EKFSLAM):
             return UpdateResult(inn.nu, inn.S, float("nan"), np.zeros((3, m)), False)
         sl = self.layout.slice_of(lm_id)
         r_map = h_l @ self._P[sl, sl] @ h_l.T + np.asarray(R, dtype=float)
-        # The robot and what is estimated with it (a scan matcher's odometry frame): the
-        # observation sees the robot alone.
+        # The robot and what is estimated with it (a scan matcher's odometry frame, the
+        # wheels' calibration): the observation sees the robot alone.
         framed = PoseOdometry.ID in self.layout
-        est = self.layout.indices([PoseOdometry.ID] if framed else [], robot=True)
+        with_robot = [i for i in (PoseOdometry.ID, WheelStates.ID) if i in self.layout]
+        est = self.layout.indices(with_robot, robot=True)
         p_ee = self._P[np.ix_(est, est)]
         gain = p_ee[:, :3] @ h_r.T @ s_inv
         self._x[est] += gain @ inn.nu
@@ -322,7 +323,8 @@ class FixedMapFilter(EKFSLAM):
 
     def augment(self, z, R, model, lm_id: int | None = None) -> int:
         """Not allowed for landmarks (the map is fixed); a scan matcher's odometry
-        frame is estimated with the robot."""
+        frame is estimated with the robot (and so are the wheels' calibration states,
+        added with :meth:`add_landmark`)."""
         if model.kind == OdometryFrameModel.kind:
             return EKFSLAM.augment(self, z, R, model, lm_id)
         raise EKFError("a fixed-map filter takes no new landmarks")
@@ -460,10 +462,18 @@ class EkfSlam:
         self.icp_factory: Callable[[], IcpOdometry] | None = None
         self._pose_model = cfg.odometry == "fused" and cfg.icp_model == "pose"
         self.calibration = self._new_calibration()
+        # The wheels' calibration in the filter's state (WheelStates); after a run, its
+        # estimate: ((3,) mean, (3, 3) covariance).
+        self._wheel_states = (
+            self._pose_model and calibrates_wheels(cfg) and cfg.wheel_calibration_model == "state"
+        )
+        self.wheel_estimate: tuple[np.ndarray, np.ndarray] | None = None
 
     def _new_calibration(self) -> WheelCalibration | None:
         """A fresh wheel calibration for a run (``slam.wheel_calibration``, fused only)."""
-        return WheelCalibration() if calibrates_wheels(self.cfg) else None
+        if not calibrates_wheels(self.cfg):
+            return None
+        return WheelCalibration(self.cfg.wheel_calibration_prior)
 
     @classmethod
     def from_config(
@@ -682,17 +692,18 @@ class EkfSlam:
             return u, q, np.zeros(3)
         fused = fuse_increments(u, q, delta, cov)
         if self.calibration is not None:
-            self.calibration.update(raw, raw_q, delta, step)
+            self.calibration.update(raw, raw_q, delta, cov)
         return fused.delta, fused.cov, fused.weight
 
     def _n_landmarks(self, filt: EKFSLAM) -> int:
-        """How many landmarks the filter holds (its odometry frame is none)."""
-        return filt.n_landmarks - int(self._pose_model)
+        """How many landmarks the filter holds (its odometry frame and wheel states are
+        none)."""
+        return len(self._landmark_ids(filt))
 
     def _landmark_ids(self, filt: EKFSLAM) -> list[int]:
-        """The filter's landmarks (without the scan matcher's odometry frame)."""
-        ids = filt.landmark_ids
-        return [i for i in ids if i != PoseOdometry.ID] if self._pose_model else ids
+        """The filter's landmarks: ids >= 0 (the scan matcher's odometry frame and the
+        wheels' calibration states have negative ones)."""
+        return [i for i in filt.landmark_ids if i >= 0]
 
     def _match_pose(
         self, scan: Scan, u, q, span: int = 1
@@ -707,9 +718,11 @@ class EkfSlam:
         guess, q_used = self._calibrated(u, q)
         inc = self.icp.step(scan, guess, span)
         if self.calibration is not None and inc.ok:
-            step = inc.cov if inc.step_cov is None else inc.step_cov
-            self.calibration.update(u, q, inc.delta, step)
-        return IcpPose(inc, np.asarray(self.icp.pose, dtype=float).copy()), guess, q_used
+            self.calibration.update(u, q, inc.delta, span * np.asarray(inc.cov))
+        pose = IcpPose(inc, np.asarray(self.icp.pose, dtype=float).copy())
+        if self._wheel_states:
+            return pose, u, q  # the filter corrects the wheels with its own estimate
+        return pose, guess, q_used
 
     def _calibrated(self, u, q) -> tuple[np.ndarray, np.ndarray]:
         """The wheel increment with the calibration's biases removed, and its covariance
@@ -818,6 +831,7 @@ class EkfSlam:
         events: list[dict[str, Any]] = []
         inputs: list[FrameInputs] = []
         calibration = None  # a worker's wheel calibration: its last (params, steps)
+        wheels: WheelStates | None = None
 
         def keep(frame: Frame, pose, cov, frame_inputs: FrameInputs, values: dict) -> None:
             inputs.append(frame_inputs)
@@ -861,6 +875,7 @@ class EkfSlam:
                     # The scan matcher's odometry frame starts at the first pose, exactly.
                     pose_odo = PoseOdometry(cfg)
                     pose_odo.start(filt)
+                wheels = WheelStates(cfg, filt) if self._wheel_states else None
                 for lm in fixed_map or ():
                     filt.add_landmark(
                         landmark_mean(lm), np.asarray(lm["covariance"]), lm["type"], int(lm["id"])
@@ -874,7 +889,11 @@ class EkfSlam:
                 if not st.step:
                     # Not a filter step: the pose is the last estimate moved by the wheels
                     # (predicted, with its covariance), the filter is left as it is.
-                    pose, cov = compound(filt.pose, filt.pose_cov, st.u, st.q)
+                    if wheels is None:
+                        pose, cov = compound(filt.pose, filt.pose_cov, st.u, st.q)
+                    else:
+                        u_idle, depends = wheels.input(filt, st.u, st.q)
+                        pose, cov = filt.preview(u_idle, st.q, depends)
                     idle = {key: 0 for key in rec} | {
                         "n_landmarks": self._n_landmarks(filt),
                         "nis": 0.0,
@@ -916,10 +935,12 @@ class EkfSlam:
                         meas, u, q = self._match_pose(scan, u, q, st.span)
                     elif self.icp is not None:
                         u, q, scan_weight = self._scan_matching(scan, u, q, k, events, st.span)
+                # (u, q are kept as the step's inputs: the raw wheels with WheelStates)
+                u_pred, depends = (u, None) if wheels is None else wheels.input(filt, u, q)
                 if pose_odo is not None and meas is not None:
-                    scan_weight = pose_odo.step(filt, meas, u, q, st.span, k, events)
+                    scan_weight = pose_odo.step(filt, meas, u_pred, q, st.span, k, events, depends)
                 else:
-                    filt.predict(u, q)
+                    filt.predict(u_pred, q, depends)
             n_obs = n_match = n_new = n_amb = 0
             nis = 0.0
             dof = 0
@@ -1034,13 +1055,23 @@ class EkfSlam:
             events.append({"step": ev.step, "kind": ev.kind, "message": ev.message})
         if front is None and self.calibration is not None:
             calibration = (self.calibration.params, self.calibration.steps)
-        if calibration is not None:
+        message = None
+        if wheels is not None:
+            self.wheel_estimate = mean, cov = wheels.estimate(filt)
+            (scale, turn, bias), sd = mean, np.sqrt(np.diag(cov))
+            message = (
+                f"wheel calibration estimated with the map: distance scale {100 * scale:+.2f} "
+                f"± {100 * sd[0]:.2f} %, turn scale {100 * turn:+.2f} ± {100 * sd[1]:.2f} %, "
+                f"heading bias {math.degrees(bias):+.3f} ± {math.degrees(sd[2]):.3f} deg/m"
+            )
+        elif calibration is not None:
             (scale, turn, bias), used = calibration
             message = (
                 f"wheel calibration from {used} scan-matched steps: distance scale "
                 f"{100 * scale:+.2f} %, turn scale {100 * turn:+.2f} %, heading bias "
                 f"{math.degrees(bias):+.3f} deg/m (removed from the wheel increments)"
             )
+        if message is not None:
             log.info(message)
             events.append({"step": len(stamps) - 1, "kind": "odometry", "message": message})
         # A frame between filter steps moved under the next step's motion input: its scan
@@ -1152,8 +1183,11 @@ class PoseOdometry:
         """Add the frame: the scan matcher starts at zero at the filter's first pose."""
         filt.augment(np.zeros(3), np.eye(3) * 1e-12, self.model, lm_id=self.ID)
 
-    def step(self, filt: EKFSLAM, meas: IcpPose, u, q, span: int, k: int, events) -> np.ndarray:
-        """Predict with the wheels (``u``, ``q``) and update with ``meas``.
+    def step(
+        self, filt: EKFSLAM, meas: IcpPose, u, q, span: int, k: int, events, depends=None
+    ) -> np.ndarray:
+        """Predict with the wheels (``u``, ``q``; ``depends`` as
+        :meth:`~pcslam.ekf.EKFSLAM.predict` takes it) and update with ``meas``.
 
         Returns
         -------
@@ -1161,7 +1195,7 @@ class PoseOdometry:
         scan's update removed (0: none), the scan weight of the log.
         """
         cfg, inc = self.cfg, meas.inc
-        filt.predict(u, q)
+        filt.predict(u, q, depends)
         frame = filt.x[filt.layout.slice_of(self.ID)]
         jac = OdometryFrameModel.drift_jacobian(frame, filt.pose)
         if not inc.ok:
@@ -1198,6 +1232,60 @@ class PoseOdometry:
         before = np.diag(filt.pose_cov)
         filt.update(self.ID, z, R, self.model)
         return np.clip(1.0 - np.diag(filt.pose_cov) / np.maximum(before, 1e-300), 0.0, 1.0)
+
+
+class WheelStates:
+    """The wheels' calibration ``(scale, turn, bias)`` (see
+    :mod:`pcslam.odometry.calibration`) as three states of the EKF (id -2, kind
+    ``wheels``; ``slam.wheel_calibration_model: state``).
+
+    Each wheel increment is corrected with their current mean, and the filter predicts
+    with the correction's Jacobian (:meth:`~pcslam.ekf.EKFSLAM.predict`'s ``depends``),
+    so the error an unknown calibration puts into the pose stays correlated with it, and
+    with the landmarks mapped meanwhile. They start at zero with
+    ``slam.wheel_calibration_prior`` and no correlation, are constant (no process noise),
+    and are learned from every observation through those correlations: the scan
+    matcher's pose and the landmarks.
+
+    Why not the least-squares estimate removed from the increments (``correction``):
+    its uncertainty can only widen the increments' noise, as white noise, and a map
+    built meanwhile keeps that width for good. Office, 10 runs (README, *Consistency*):
+    with the widening the position's NEES was 0.65 of 2 all along, without it (prior
+    sigmas of 0.2 %) 3.3 over the first tenth of the route, where the wheels' 0.5 %
+    error was not yet known; as states, 0.77 and flat (0.7-0.9 by tenth), at a mean ATE
+    of 0.0023 m against 0.0024 and 0.0029 m.
+    """
+
+    ID = -2
+    KIND = "wheels"
+
+    def __init__(self, cfg: SlamConfig, filt: EKFSLAM) -> None:
+        prior = np.asarray(cfg.wheel_calibration_prior, dtype=float)
+        filt.add_landmark(np.zeros(3), np.diag(prior**2), self.KIND, self.ID)
+
+    #: A turn below this many of its own sigmas teaches no turn scale (see :meth:`input`).
+    TURN_SIGMAS = 5.0
+
+    def input(self, filt: EKFSLAM, u, q) -> tuple[np.ndarray, tuple[int, np.ndarray]]:
+        """The wheel increment ``u`` (covariance ``q``) corrected with the current
+        estimate, and the ``depends`` of :meth:`~pcslam.ekf.EKFSLAM.predict` for it.
+
+        The turn scale's column of the Jacobian is the wheels' turn, noise included: where
+        the noise is most of it (driving straight), every scan match would pull the
+        estimate towards shrinking the noise (errors in the regressor; on the office the
+        turn scale ran to +33 % over 25 s of straight driving, the truth 0, and 3 runs of
+        10 diverged), so it is left out below ``TURN_SIGMAS`` sigmas of the step's turn
+        (at 3, the few noise-only turns above it still took a straight drive's estimate
+        to +7 %: tests/test_slam.py)."""
+        params = filt.x[filt.layout.slice_of(self.ID)]
+        jac = correct_jacobian(u, params)
+        if abs(float(u[2])) < self.TURN_SIGMAS * math.sqrt(max(float(q[2][2]), 0.0)):
+            jac[:, 1] = 0.0
+        return correct(u, params), (self.ID, jac)
+
+    def estimate(self, filt: EKFSLAM) -> tuple[np.ndarray, np.ndarray]:
+        """Their mean ``(3,)`` and covariance ``(3, 3)``."""
+        return filt.landmark(self.ID)
 
 
 class JitterEstimate:

@@ -474,6 +474,102 @@ def test_nees_with_a_drifting_odometry_frame_is_consistent():
     assert f.pose_cov[0, 0] < 0.5 * (n_steps * Q[0, 0])
 
 
+def test_predict_with_an_input_depending_on_a_block_matches_dense_propagation():
+    """``predict(u, Q, depends=(id, B))``: the block enters as a second input, ``x_r' =
+    f(x_r, u(c))`` with ``F_c = G B``: the dense ``F_full P F_fullᵀ + G Q Gᵀ``, the block's
+    own rows included; ``preview`` gives the same robot pose and covariance and changes
+    nothing."""
+    from pcslam.odometry.calibration import correct, correct_jacobian
+
+    f = random_filter(2, 2, seed=8)
+    cid = f.add_landmark([0.01, -0.02, 0.005], np.diag([0.02, 0.03, 0.01]) ** 2, "wheels", -2)
+    f.predict([0.1, 0.0, 0.05], np.eye(3) * 1e-4)  # correlate the block with the rest
+    sl = f.layout.slice_of(cid)
+    raw = np.array([0.2, 0.01, -0.1])
+    c = f.x[sl].copy()
+    u, B = correct(raw, c), correct_jacobian(raw, c)
+    Q = motion_noise(u, 0.05, 0.05, 0.01, 1e-3)
+    x0, P0, n = f.x.copy(), f.P.copy(), f.size
+    F, G = motion_jacobians(x0[:3], u)
+    F_full = np.eye(n)
+    F_full[:3, :3] = F
+    F_full[:3, sl] = G @ B
+    P_dense = F_full @ P0 @ F_full.T
+    P_dense[:3, :3] += G @ Q @ G.T
+    pose, cov = f.preview(u, Q, (cid, B))
+    np.testing.assert_array_equal(f.P, P0)
+    f.predict(u, Q, (cid, B))
+    np.testing.assert_allclose(f.P, P_dense, atol=1e-15)
+    np.testing.assert_allclose(f.x[:3], motion(x0[:3], u))
+    np.testing.assert_array_equal(f.x[3:], x0[3:])
+    np.testing.assert_allclose(pose, f.pose, atol=1e-15)
+    np.testing.assert_allclose(cov, f.pose_cov, atol=1e-15)
+    assert np.array_equal(f.P, f.P.T)
+    with pytest.raises(EKFError):
+        f.predict(u, Q, (cid, np.eye(2)))
+
+
+def test_wheel_calibration_as_states_is_consistent_and_learned():
+    """Wheels with a scale, turn and heading-bias error drawn from the prior (40 runs):
+    the filter predicts with them corrected by its own estimate and the correction's
+    Jacobian, and a scan matcher's pose in its drifting frame updates. The pose's and
+    the calibration's NEES stay inside their 95 % bands and the calibration is learned
+    (its sigma a tenth of the prior's)."""
+    from scipy.stats import chi2
+
+    from pcslam.odometry.calibration import correct, correct_jacobian
+
+    model = OdometryFrameModel()
+    n_runs, n_steps = 40, 300
+    prior = np.array([0.03, 0.03, 0.02])
+    Q = np.diag([0.001, 0.001, 0.001]) ** 2
+    D = np.diag([0.0005, 0.0005, 0.0002]) ** 2
+    J = np.diag([0.003, 0.003, 0.001]) ** 2
+    pose_nees = np.zeros((n_runs, n_steps))
+    cal_nees = np.zeros(n_runs)
+    for run in range(n_runs):
+        rng = np.random.default_rng(2000 + run)
+        scale, turn, bias = rng.normal(0.0, prior)
+        truth = np.zeros(3)
+        frame_true = np.zeros(3)
+        f = EKFSLAM(truth, np.diag([1e-8, 1e-8, 1e-10]))
+        fid = f.augment(np.zeros(3), np.eye(3) * 1e-12, model)
+        cid = f.add_landmark(np.zeros(3), np.diag(prior**2), "wheels", -2)
+        for k in range(n_steps):
+            u_true = np.array([0.05, 0.0, 0.1 * math.sin(k / 15.0)])
+            truth = compose(truth, u_true)
+            jac = model.drift_jacobian(frame_true, truth)
+            frame_true = frame_true + jac @ rng.multivariate_normal(np.zeros(3), D)
+            # the wheels' reading: the model of pcslam.odometry.calibration, plus noise
+            raw = np.array(
+                [
+                    (1 + scale) * u_true[0],
+                    (1 + scale) * u_true[1],
+                    (1 + turn) * u_true[2] + bias * u_true[0],
+                ]
+            ) + rng.multivariate_normal(np.zeros(3), Q)
+            c = f.x[f.layout.slice_of(cid)]
+            f.predict(correct(raw, c), Q, (cid, correct_jacobian(raw, c)))
+            sl = f.layout.slice_of(fid)
+            jac = model.drift_jacobian(f.x[sl], f.pose)
+            f.diffuse(fid, jac @ D @ jac.T)
+            z = compose(compose(frame_true, truth), rng.multivariate_normal(np.zeros(3), J))
+            cz, sz = math.cos(z[2]), math.sin(z[2])
+            rot = np.array([[cz, -sz, 0.0], [sz, cz, 0.0], [0.0, 0.0, 1.0]])
+            assert f.update(fid, z, rot @ J @ rot.T, model).applied
+            e = pose_diff(truth, f.pose)
+            pose_nees[run, k] = e @ np.linalg.solve(f.pose_cov, e)
+        est, cov = f.landmark(cid)
+        e = est - [scale, turn, bias]
+        cal_nees[run] = e @ np.linalg.solve(cov, e)
+        assert np.all(np.sqrt(np.diag(cov)) < 0.1 * prior)
+    lo, hi = chi2.ppf([0.025, 0.975], 3 * n_runs) / n_runs
+    mean_nees = pose_nees.mean(axis=0)
+    inside = np.mean((mean_nees >= lo) & (mean_nees <= hi))
+    assert inside >= 0.9, f"NEES inside the 95% band for {inside:.0%} of steps"
+    assert lo <= cal_nees.mean() <= hi, cal_nees.mean()
+
+
 def test_capacity_doubles_and_keeps_contents():
     f = EKFSLAM([0, 0, 0], np.eye(3) * 0.01, capacity=4)
     model = PointModel()

@@ -284,6 +284,29 @@ def test_wheel_calibration_recovers_the_biases_and_removes_them():
         assert abs(np.sum(fixed[:, axis] - true[:, axis])) < 0.1 * raw_err, axis
 
 
+def test_wheel_calibration_misfit_tells_whether_its_covariances_are_real():
+    """Wheels and scans with the noise their covariances say: each kind of row's misfit
+    (the variance of unit weight) is near 1 and the estimate is within 3 sigma of the
+    wheels' true errors. Taught with a scan covariance 40 times too large (one scan
+    increment's, for a sum of them), the misfit says so, and the sigmas are wider."""
+    from pcslam.odometry.calibration import WheelCalibration
+
+    rng = np.random.default_rng(5)
+    sigma = np.array([0.003, 0.003, np.radians(0.1)])
+    true, wheels, scans, q = _calibration_steps(4000, rng, sigma)
+    noise = [rng.multivariate_normal(np.zeros(3), qw) for qw in q]
+    wheels = wheels + np.array(noise)
+    real, wide = WheelCalibration(), WheelCalibration()
+    for w, s, qw in zip(wheels, scans, q, strict=True):
+        real.update(w, qw, s, np.diag(sigma**2))
+        wide.update(w, qw, s, 40.0 * np.diag(sigma**2))
+    assert np.all((real.misfit > 0.75) & (real.misfit < 1.3)), real.misfit
+    assert np.all(np.abs(real.params - [0.02, 0.03, np.radians(1.0)]) < 3.0 * real.sigma)
+    assert np.all(wide.misfit < 0.2), wide.misfit
+    assert np.all(wide.sigma > 2.0 * real.sigma)
+    assert np.all(np.isnan(WheelCalibration().misfit))
+
+
 def test_wheel_calibration_learns_no_scale_where_the_scans_are_blind_along_the_axis():
     from pcslam.odometry.calibration import PRIOR_SIGMA, WheelCalibration
 

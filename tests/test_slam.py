@@ -244,7 +244,9 @@ def test_known_association_replays_through_another_filter_exactly(room_run):
 def test_frames_between_filter_steps_are_predicted_by_the_wheels(room_run, settings, n):
     """slam.step_every = 2 (the filter steps at every other frame) and the default
     step_period 0.1 s (every 4th frame at 40 Hz): the frames between get the last estimate
-    moved by the wheel increment since it, with a grown covariance."""
+    moved by the wheel increment since it, with a grown covariance: exactly the raw one
+    with the wheels' calibration as a correction (its estimate is removed only from the
+    filter's inputs), corrected by the filter's estimate with the calibration as states."""
     from pcslam.ekf.models import motion
     from pcslam.geometry.se2 import relative
 
@@ -255,11 +257,20 @@ def test_frames_between_filter_steps_are_predicted_by_the_wheels(room_run, setti
     assert res.poses.shape == (len(frames), 3)
     stepped = np.asarray(res.log["filter_step"], dtype=bool)
     np.testing.assert_array_equal(np.flatnonzero(stepped), np.arange(0, len(frames), n))
-    for k in np.flatnonzero(~stepped)[:50]:
+    raw = slam_frames(
+        override(cfg2, slam={"wheel_calibration_model": "correction"}), frames, run.extrinsics
+    )
+    corrected = 0
+    for k in np.flatnonzero(~stepped)[:100]:
         u = relative(frames[k - 1].odom.pose, frames[k].odom.pose)
-        np.testing.assert_allclose(res.poses[k], motion(res.poses[k - 1], u), atol=1e-12)
-        grown = res.covs[k] - res.covs[k - 1]
-        assert np.linalg.eigvalsh(0.5 * (grown + grown.T)).min() > -1e-15
+        np.testing.assert_allclose(raw.poses[k], motion(raw.poses[k - 1], u), atol=1e-12)
+        # a young calibration's correction (a few per cent, deg/m): under 1 mm, 1 mrad
+        np.testing.assert_allclose(res.poses[k], motion(res.poses[k - 1], u), atol=1e-3)
+        corrected += np.any(res.poses[k] != motion(res.poses[k - 1], u))
+        for covs in (raw.covs, res.covs):
+            grown = covs[k] - covs[k - 1]
+            assert np.linalg.eigvalsh(0.5 * (grown + grown.T)).min() > -1e-15
+    assert corrected > 20  # once the filter has learned something
     full = slam_frames(
         override(cfg, slam={"step_every": 1, "step_period": 0.0}), frames, run.extrinsics
     )
@@ -474,11 +485,17 @@ def test_wheel_calibration_learns_the_simulated_wheels_errors(room_run, icp_mode
     run = simulate(world, cfg2)
     slam = EkfSlam.from_config(cfg2, run.extrinsics)
     res = slam.run(run.frames)
-    got_scale, got_turn, got_bias = slam.calibration.params
-    assert got_scale == pytest.approx(scale, abs=0.006)
-    assert got_bias == pytest.approx(bias, abs=np.radians(0.3))
-    # Both wheels 3 % long turn 3 % too far on the spot as well.
-    assert got_turn == pytest.approx(scale, abs=0.01)
+    # The least-squares estimate (the scan matcher's guess) and, with the scan matcher as
+    # a pose, the filter's own, the calibration in its state.
+    estimates = [slam.calibration.params]
+    if icp_model == "pose":
+        assert slam.wheel_estimate is not None
+        estimates.append(slam.wheel_estimate[0])
+    for got_scale, got_turn, got_bias in estimates:
+        assert got_scale == pytest.approx(scale, abs=0.006)
+        assert got_bias == pytest.approx(bias, abs=np.radians(0.3))
+        # Both wheels 3 % long turn 3 % too far on the spot as well.
+        assert got_turn == pytest.approx(scale, abs=0.01)
     assert any("wheel calibration" in ev["message"] for ev in res.events)
     plain = slam_frames(
         override(cfg2, slam={"wheel_calibration": False}), run.frames, run.extrinsics
@@ -626,3 +643,46 @@ def test_alpha_trans_auto_is_small_only_where_the_wheels_are_calibrated():
     assert alpha_trans(SlamConfig(alpha_trans=0.015)) == 0.015
     with pytest.raises(ValueError):
         SlamConfig(alpha_trans=-0.1)
+
+
+@pytest.mark.parametrize("turn_sigmas", [None, 0.0], ids=["default", "no-deadband"])
+def test_wheel_states_learn_no_turn_scale_from_straight_driving(monkeypatch, turn_sigmas):
+    """Straight driving with the wheels' heading noise, a scan matcher's pose updating:
+    the turn-scale state has nothing to learn and stays near zero. Its Jacobian column is
+    the noisy turn itself; used below its own noise (no deadband), every update pulls the
+    estimate towards shrinking that noise and it runs away (errors in the regressor)."""
+    import math
+
+    from pcslam.ekf import EKFSLAM, OdometryFrameModel
+    from pcslam.ekf.models import motion_noise
+    from pcslam.geometry.se2 import compose
+    from pcslam.slam import WheelStates
+
+    if turn_sigmas is not None:
+        monkeypatch.setattr(WheelStates, "TURN_SIGMAS", turn_sigmas)
+    rng = np.random.default_rng(11)
+    cfg = SlamConfig()
+    model = OdometryFrameModel()
+    f = EKFSLAM(np.zeros(3), np.diag([1e-8, 1e-8, 1e-10]))
+    fid = f.augment(np.zeros(3), np.eye(3) * 1e-12, model)
+    wheels = WheelStates(cfg, f)
+    truth = np.zeros(3)
+    J = np.diag([0.002, 0.002, 0.0005]) ** 2
+    for _ in range(600):
+        u_true = np.array([0.05, 0.0, 0.0])
+        truth = compose(truth, u_true)
+        q = motion_noise(u_true, 0.006, 0.08, 0.028, 1e-4)
+        raw = u_true + rng.multivariate_normal(np.zeros(3), q)
+        u, depends = wheels.input(f, raw, q)
+        f.predict(u, q, depends)
+        f.diffuse(fid, 1e-10 * np.eye(3))
+        z = compose(truth, rng.multivariate_normal(np.zeros(3), J))
+        c, s = math.cos(z[2]), math.sin(z[2])
+        rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        assert f.update(fid, z, rot @ J @ rot.T, model).applied
+    mean, cov = wheels.estimate(f)
+    turn, sd = mean[1], math.sqrt(cov[1, 1])
+    if turn_sigmas is None:
+        assert abs(turn) < 0.01, (turn, sd)
+    else:
+        assert turn > 0.1, (turn, sd)  # what the deadband prevents

@@ -304,7 +304,7 @@ class EKFSLAM:
 
     # ------------------------------------------------------------------ predict
 
-    def predict(self, u, Q) -> None:
+    def predict(self, u, Q, depends: tuple[int, np.ndarray] | None = None) -> None:
         """Propagate the robot pose by an odometry increment.
 
         ``P_rr <- F P_rr Fᵀ + G Q Gᵀ`` and ``P_rl <- F P_rl``; landmarks do not move. O(n).
@@ -315,11 +315,13 @@ class EKFSLAM:
             :func:`pcslam.ekf.models.motion`).
         Q : (3, 3) float — covariance of ``u`` in the same frame (see
             :func:`pcslam.ekf.models.motion_noise`).
+        depends : (block id, B (3, m)), optional — ``u`` is a function of that block of
+            the state (e.g. the wheels' calibration), evaluated at its mean, and ``B`` its
+            Jacobian there: the block then enters the prediction as a second input with
+            ``F_c = G B``, ``P_r· <- F P_r· + F_c P_c·`` (the block's own rows included),
+            so the increment's error due to the block stays correlated with it. O(n).
         """
-        u = np.asarray(u, dtype=float).reshape(-1)
-        Q = np.asarray(Q, dtype=float)
-        if u.shape != (3,) or Q.shape != (3, 3):
-            raise EKFError(f"predict needs u (3,) and Q (3, 3), got {u.shape} and {Q.shape}")
+        u, Q, depends = self._predict_args(u, Q, depends)
         self.step += 1
         if not math.isfinite(float(u.sum()) + float(Q.sum())):
             self.monitor.record(self.step, "bad_input", "non-finite odometry; predict skipped")
@@ -328,12 +330,48 @@ class EKFSLAM:
         P = self._P
         F, G = motion_jacobians(self._x[:3], u)
         self._x[:3] = motion(self._x[:3], u)
-        prr = F @ P[:3, :3] @ F.T + G @ Q @ G.T
+        if depends is None:
+            prr = F @ P[:3, :3] @ F.T + G @ Q @ G.T
+            P[:3, :3] = 0.5 * (prr + prr.T)
+            if n > ROBOT_DIM:
+                prl = F @ P[:3, 3:n]
+                P[:3, 3:n] = prl
+                P[3:n, :3] = prl.T
+            return
+        sl, f_c = depends[0], G @ depends[1]
+        rows = F @ P[:3, :n] + f_c @ P[sl, :n]
+        prr = rows[:, :3] @ F.T + rows[:, sl] @ f_c.T + G @ Q @ G.T
+        P[:3, :n] = rows
+        P[:n, :3] = rows.T
         P[:3, :3] = 0.5 * (prr + prr.T)
-        if n > ROBOT_DIM:
-            prl = F @ P[:3, 3:n]
-            P[:3, 3:n] = prl
-            P[3:n, :3] = prl.T
+
+    def preview(self, u, Q, depends: tuple[int, np.ndarray] | None = None):
+        """The robot pose ``(3,)`` and covariance ``(3, 3)`` that :meth:`predict` with the
+        same arguments would give; the state is not changed. O(m²)."""
+        u, Q, depends = self._predict_args(u, Q, depends)
+        P = self._P
+        F, G = motion_jacobians(self._x[:3], u)
+        cov = F @ P[:3, :3] @ F.T + G @ Q @ G.T
+        if depends is not None:
+            sl, f_c = depends[0], G @ depends[1]
+            cross = F @ P[:3, sl] @ f_c.T
+            cov = cov + cross + cross.T + f_c @ P[sl, sl] @ f_c.T
+        return motion(self._x[:3], u), 0.5 * (cov + cov.T)
+
+    def _predict_args(self, u, Q, depends):
+        u = np.asarray(u, dtype=float).reshape(-1)
+        Q = np.asarray(Q, dtype=float)
+        if u.shape != (3,) or Q.shape != (3, 3):
+            raise EKFError(f"predict needs u (3,) and Q (3, 3), got {u.shape} and {Q.shape}")
+        if depends is None:
+            return u, Q, None
+        lm_id, B = depends
+        sl = self.layout.slice_of(lm_id)
+        B = np.asarray(B, dtype=float)
+        m = sl.stop - sl.start
+        if B.shape != (3, m):
+            raise EKFError(f"predict's Jacobian for block {lm_id} must be (3, {m}), got {B.shape}")
+        return u, Q, (sl, B)
 
     # ------------------------------------------------------------------ update
 

@@ -19,8 +19,13 @@ and each scan increment gives a linear measurement of ``(scale, turn, bias)`` wi
 scan's own variance along that axis (plus the wheels'): along a corridor the scan's
 forward variance is large and the step says nothing about the scale, across a room it
 says much. The estimate is the weighted least-squares solution over every step so far
-with a prior at zero (``PRIOR_SIGMA``), so a young calibration changes nothing. No ground
-truth is used.
+with a prior at zero (``PRIOR_SIGMA``, or ``slam.wheel_calibration_prior``), so a young
+calibration changes nothing. No ground truth is used.
+
+With the scan matcher as a pose (``slam.icp_model: pose``) the filter estimates the same
+three numbers in its own state by default (:class:`pcslam.slam.WheelStates`, with
+:func:`correct` and :func:`correct_jacobian`); this estimate then only corrects the scan
+matcher's guess.
 """
 
 from __future__ import annotations
@@ -29,12 +34,39 @@ import numpy as np
 
 from pcslam.geometry.se2 import wrap_scalar
 
-__all__ = ["WheelCalibration"]
+__all__ = ["WheelCalibration", "correct", "correct_jacobian"]
 
 #: Prior standard deviations of (scale, turn, bias): 5 %, 5 %, 0.05 rad/m (~3 deg/m).
 PRIOR_SIGMA = np.array([0.05, 0.05, 0.05])
 #: Increments summed before they enter the estimate (see :meth:`WheelCalibration.update`).
 WINDOW = 20
+
+
+def correct(u, params) -> np.ndarray:
+    """A wheel increment ``(dx, dy, dtheta)`` with the biases ``params`` = ``(scale, turn,
+    bias)`` removed: the model above inverted (``x_t = x_w / (1 + scale)``,
+    ``theta_t = (theta_w - bias x_t) / (1 + turn)``)."""
+    u = np.asarray(u, dtype=float).reshape(3)
+    scale, turn, bias = np.asarray(params, dtype=float).reshape(3)
+    xy = u[:2] / (1.0 + scale)
+    theta = (u[2] - bias * xy[0]) / (1.0 + turn)
+    return np.array([xy[0], xy[1], theta])
+
+
+def correct_jacobian(u, params) -> np.ndarray:
+    """(3, 3) float — the Jacobian of :func:`correct` with respect to ``params``."""
+    u = np.asarray(u, dtype=float).reshape(3)
+    scale, turn, bias = np.asarray(params, dtype=float).reshape(3)
+    a, b = 1.0 / (1.0 + scale), 1.0 / (1.0 + turn)
+    x = u[0] * a
+    d_xy = -u[:2] * a * a  # d(x, y) / d scale
+    return np.array(
+        [
+            [d_xy[0], 0.0, 0.0],
+            [d_xy[1], 0.0, 0.0],
+            [-bias * d_xy[0] * b, -(u[2] - bias * x) * b * b, -x * b],
+        ]
+    )
 
 
 class WheelCalibration:
@@ -49,9 +81,18 @@ class WheelCalibration:
     steps : int — increments used (whole windows).
     """
 
-    def __init__(self) -> None:
-        self.info = np.diag(1.0 / PRIOR_SIGMA**2)
+    def __init__(self, prior_sigma=PRIOR_SIGMA) -> None:
+        prior = np.asarray(prior_sigma, dtype=float).reshape(3)
+        if not np.all(np.isfinite(prior) & (prior > 0)):
+            raise ValueError(f"prior sigmas must be finite and > 0, got {prior.tolist()}")
+        self.info = np.diag(1.0 / prior**2)
         self.vector = np.zeros(3)
+        # Each kind of row's (distance, heading) share of the information, of the
+        # information vector, and its sum of y' W y: what misfit needs.
+        self._row_info = np.zeros((2, 3, 3))
+        self._row_vector = np.zeros((2, 3))
+        self._row_yy = np.zeros(2)
+        self._windows = 0
         self.params = np.zeros(3)
         self.steps = 0
         # The window being summed: x_s, theta_s, x_w - x_s, theta_w - theta_s, and the
@@ -64,18 +105,32 @@ class WheelCalibration:
         """(3,) float — their standard deviations."""
         return np.sqrt(np.diag(np.linalg.inv(self.info)))
 
+    @property
+    def misfit(self) -> np.ndarray:
+        """(2,) float — the weighted squared residual per window at the current estimate,
+        of the distance rows and of the heading rows (each one's variance of unit
+        weight): near 1 where the covariances passed to :meth:`update` are the summed
+        increments' real ones, below 1 where they overstate them, and :attr:`sigma` with
+        them. NaN before the first window."""
+        if self._windows == 0:
+            return np.full(2, np.nan)
+        p = self.params
+        quad = np.einsum("i,kij,j->k", p, self._row_info, p)
+        return (self._row_yy - 2.0 * self._row_vector @ p + quad) / self._windows
+
     def correct(self, u) -> np.ndarray:
         """A wheel increment ``(dx, dy, dtheta)`` with the estimated biases removed."""
-        u = np.asarray(u, dtype=float).reshape(3)
-        scale, turn, bias = self.params
-        xy = u[:2] / (1.0 + scale)
-        theta = (u[2] - bias * xy[0]) / (1.0 + turn)
-        return np.array([xy[0], xy[1], theta])
+        return correct(u, self.params)
 
     def update(self, wheel, wheel_cov, scan, scan_cov) -> None:
         """Add one increment measured by both: the raw (uncorrected) wheel increment and
         its covariance, the scan matcher's increment and its covariance (the same frame,
-        (3,) and (3, 3) each).
+        (3,) and (3, 3) each). Both covariances must be ones that add up over increments
+        (a sum of ``WINDOW`` increments has their summed covariance): for scan matching
+        the drift-rate covariance (:attr:`~pcslam.odometry.icp.IcpIncrement.cov`), not
+        one increment's alone, whose errors the next increment takes back
+        (``step_cov``, 43 times larger: on the office it made :attr:`sigma` of the
+        distance scale five times too wide, :attr:`misfit` 0.04).
 
         Increments are summed over windows of ``WINDOW`` before they enter the
         estimate (the model is linear, so sums obey it too): a single scan increment's
@@ -99,9 +154,14 @@ class WheelCalibration:
         # x_w - x_s = scale * x_s; theta_w - theta_s = turn * theta_s + bias * x_s.
         h_x = np.array([x_s, 0.0, 0.0])
         h_t = np.array([0.0, t_s, x_s])
-        self.info += np.outer(h_x, h_x) / var_x + np.outer(h_t, h_t) / var_t
-        self.vector += h_x * r_x / var_x + h_t * r_t / var_t
+        for row, (h, r, var) in enumerate(((h_x, r_x, var_x), (h_t, r_t, var_t))):
+            self._row_info[row] += np.outer(h, h) / var
+            self._row_vector[row] += h * r / var
+            self._row_yy[row] += r * r / var
+            self.info += np.outer(h, h) / var
+            self.vector += h * r / var
         self.params = np.linalg.solve(self.info, self.vector)
+        self._windows += 1
         self.steps += self._count
         self._window[:] = 0.0
         self._count = 0
