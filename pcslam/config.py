@@ -516,12 +516,25 @@ class IcpConfig(_Model):
     # 0.095 / 0.054 / 0.067 / 0.068 m at 0.02 (0: 0.108 / 0.107 / 0.142 / 0.069; 0.03:
     # 0.131 / 0.079 / 0.064 / 0.109); 0.01 drops 4 office registrations with a real step
     # of 1-8 mm along x and costs the office 60 s seed 0 0.0083 -> 0.0157 m.
-    follow_guess_sigma: float = Field(
-        0.02,
-        ge=0,
+    # 'auto' since 2026-12-21, late (README, Consistency): with the wheel calibration in
+    # the filter's state the registered pose along a blind corridor was the wheels' guess,
+    # a second copy of the wheels the filter took for a measurement (corridor_loop 90 s
+    # seeds 0-3 fused 0.052 / 0.023 / 0.068 / 0.041 m at 0.02, 0.029 / 0.045 / 0.032 /
+    # 0.023 m at 0; the office never reaches the threshold: the same to the digit).
+    follow_guess_sigma: float | Literal["auto"] = Field(
+        "auto",
         description="keep the guess along directions whose increment sigma exceeds this, "
-        "m and rad alike (0: never)",
+        "m and rad alike (0: never); 'auto': 0 where the filter holds the wheel "
+        "calibration in its state (slam.wheel_calibration_model 'state'), else 0.02",
     )
+
+    @field_validator("follow_guess_sigma")
+    @classmethod
+    def _follow_guess_sigma(cls, value):
+        if value != "auto" and value < 0:
+            raise ValueError("must be 'auto' or at least 0")
+        return value
+
     # 2 halves the covariance's line fits (the scan matcher 7.6 -> 6.9 ms per scan, office
     # 60 s) at no measured cost: ATE with 1 / 2, whole office route seeds 0-2: 1.31 / 1.48,
     # 0.98 / 0.94, 1.01 / 1.11 cm; corridor_loop 90 s seeds 0-1: 4.9 / 3.6, 4.5 / 2.7 cm.

@@ -128,6 +128,14 @@ def calibrates_wheels(cfg: SlamConfig) -> bool:
     return cfg.wheel_calibration and cfg.odometry == "fused"
 
 
+def calibration_in_state(cfg: SlamConfig) -> bool:
+    """Whether a run of ``cfg`` holds the wheels' calibration in the filter's state
+    (:class:`WheelStates`: calibrated, fused with the scan matcher as a pose,
+    ``slam.wheel_calibration_model: state``)."""
+    state = cfg.wheel_calibration_model == "state"
+    return calibrates_wheels(cfg) and cfg.icp_model == "pose" and state
+
+
 def alpha_trans(cfg: SlamConfig) -> float:
     """The wheels' translation sigma per metre for ``cfg`` (``slam.alpha_trans``;
     ``auto``: :data:`AUTO_ALPHA_TRANS`, the first where the wheel calibration runs,
@@ -464,9 +472,7 @@ class EkfSlam:
         self.calibration = self._new_calibration()
         # The wheels' calibration in the filter's state (WheelStates); after a run, its
         # estimate: ((3,) mean, (3, 3) covariance).
-        self._wheel_states = (
-            self._pose_model and calibrates_wheels(cfg) and cfg.wheel_calibration_model == "state"
-        )
+        self._wheel_states = calibration_in_state(cfg)
         self.wheel_estimate: tuple[np.ndarray, np.ndarray] | None = None
 
     def _new_calibration(self) -> WheelCalibration | None:
@@ -501,6 +507,7 @@ class EkfSlam:
                 cfg.icp,
                 mount=tuple(mount),
                 range_sigma=cfg.features.range_sigma,
+                filtered_guess=calibration_in_state(cfg.slam),
             )
             if cfg.slam.odometry in ("icp", "fused")
             else None

@@ -629,6 +629,28 @@ def test_pose_model_runs_the_same_serially_in_workers_and_in_relocalisation(room
     assert ate(serial.truth, again)["rmse"] < 0.05
 
 
+def test_follow_guess_auto_is_off_only_where_the_filter_holds_the_calibration():
+    """icp.follow_guess_sigma 'auto': where the filter predicts with the wheels and holds
+    their calibration in its state, a registered pose that follows the wheel guess along
+    a blind direction would be the wheels counted twice, so the scan matcher does not;
+    elsewhere (the scan matcher alone, the calibration as a correction) it does; a
+    number is kept."""
+    from pcslam.odometry.icp import AUTO_FOLLOW_GUESS_SIGMA
+    from pcslam.slam import EkfSlam
+
+    def sigma(**sections):
+        slam = EkfSlam.from_config(override(PcslamConfig(), **sections), {})
+        return slam.icp_factory().follow_guess_sigma
+
+    assert sigma() == 0.0
+    assert sigma(slam={"wheel_calibration_model": "correction"}) == AUTO_FOLLOW_GUESS_SIGMA
+    assert sigma(slam={"icp_model": "increment"}) == AUTO_FOLLOW_GUESS_SIGMA
+    assert sigma(slam={"odometry": "icp"}) == AUTO_FOLLOW_GUESS_SIGMA
+    assert sigma(icp={"follow_guess_sigma": 0.05}) == 0.05
+    with pytest.raises(PcslamError):
+        override(PcslamConfig(), icp={"follow_guess_sigma": -1.0})
+
+
 def test_alpha_trans_auto_is_small_only_where_the_wheels_are_calibrated():
     """slam.alpha_trans 'auto': the wheels' white noise is small only where the wheel
     calibration takes their scale error out (fused with wheel_calibration); with the

@@ -125,6 +125,11 @@ def _se2_exp_points(twist: np.ndarray, frac: np.ndarray, pts: np.ndarray) -> np.
     return np.column_stack([c * pts[:, 0] - s * pts[:, 1] + tx, s * pts[:, 0] + c * pts[:, 1] + ty])
 
 
+#: ``icp.follow_guess_sigma: auto`` for a scan matcher whose pose is not a measurement of
+#: a filter predicting with the same wheels (m and rad alike).
+AUTO_FOLLOW_GUESS_SIGMA = 0.02
+
+
 class IcpOdometry:
     """KISS-ICP scan matching on a planar laser, one increment per scan.
 
@@ -279,11 +284,21 @@ class IcpOdometry:
         self.reset()
 
     @classmethod
-    def from_config(cls, cfg, mount=(0.0, 0.0, 0.0), range_sigma=None) -> IcpOdometry:
+    def from_config(
+        cls, cfg, mount=(0.0, 0.0, 0.0), range_sigma=None, *, filtered_guess: bool = False
+    ) -> IcpOdometry:
         """Build from an :class:`~pcslam.config.IcpConfig`, the laser's planar mount and
-        its range noise ``(s0, s1)`` (``features.range_sigma``; None: the default)."""
+        its range noise ``(s0, s1)`` (``features.range_sigma``; None: the default).
+
+        ``filtered_guess``: the registered pose is a measurement of a filter that
+        predicts with the same wheels itself (the wheel calibration in its state), so
+        ``follow_guess_sigma: auto`` is 0 (along a blind direction the pose would be the
+        wheels again); otherwise ``AUTO_FOLLOW_GUESS_SIGMA``."""
         extra = {} if range_sigma is None else {"range_sigma": tuple(range_sigma)}
-        return cls(mount=mount, **cfg.model_dump(), **extra)
+        settings = cfg.model_dump()
+        if settings["follow_guess_sigma"] == "auto":
+            settings["follow_guess_sigma"] = 0.0 if filtered_guess else AUTO_FOLLOW_GUESS_SIGMA
+        return cls(mount=mount, **settings, **extra)
 
     def reset(self) -> None:
         """Forget the map and the motion: the next scan starts a new odometry."""
