@@ -718,10 +718,13 @@ class EkfSlam:
         """``slam.icp_model: pose``: register ``scan`` (the wheel increment ``u`` over
         ``span`` frames its guess) and keep the increment with the scan matcher's pose
         after it. Returns that and the wheel increment and covariance the filter
-        predicts with: ``u`` and ``q``, or with ``slam.wheel_calibration`` ``u`` with the
-        biases learned so far removed and ``q`` widened by what the calibration does not
-        know yet (its sigmas on the step), so a young calibration does not make the
-        wheels look exact; each registration that is ok teaches it with the raw ``u``."""
+        predicts with: ``u`` and ``q`` (also with the calibration in the filter's state,
+        :class:`WheelStates`, which corrects them itself), or with
+        ``slam.wheel_calibration_model: correction`` ``u`` with the biases learned so far
+        removed and ``q`` widened by what the calibration does not know yet (its sigmas on
+        the step), so a young calibration does not make the wheels look exact. The guess
+        is the corrected ``u`` either way; each registration that is ok teaches the
+        least-squares calibration with the raw ``u``."""
         guess, q_used = self._calibrated(u, q)
         inc = self.icp.step(scan, guess, span)
         if self.calibration is not None and inc.ok:
