@@ -9,10 +9,11 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import yaml
 from pydantic import (
+    AfterValidator,
     BaseModel,
     ConfigDict,
     Field,
@@ -24,6 +25,16 @@ from pydantic import (
 
 from pcslam import ConfigError
 from pcslam.io.atomic import write_text
+
+
+def _auto_or_at_least_0(value):
+    if value != "auto" and value < 0:
+        raise ValueError("must be 'auto' or at least 0")
+    return value
+
+
+#: A setting that is a number >= 0 or ``"auto"`` (resolved where it is used).
+AutoOrNonNegative = Annotated[float | Literal["auto"], AfterValidator(_auto_or_at_least_0)]
 
 
 class _Model(BaseModel):
@@ -325,18 +336,11 @@ class SlamConfig(_Model):
     # error was left in them (not white noise: along corridor_loop, where only the
     # wheels see along the track, 0.012 without the calibration doubled the error); so
     # without the calibration (the wheels alone, or it switched off) it stays 0.08.
-    alpha_trans: float | Literal["auto"] = Field(
+    alpha_trans: AutoOrNonNegative = Field(
         "auto",
         description="translation sigma per metre driven; 'auto': 0.006 where the wheel "
         "calibration runs (odometry fused with wheel_calibration), else 0.08",
     )
-
-    @field_validator("alpha_trans")
-    @classmethod
-    def _alpha_trans(cls, value):
-        if value != "auto" and value < 0:
-            raise ValueError("must be 'auto' or at least 0")
-        return value
 
     alpha_rot: float = Field(0.08, ge=0, description="rotation sigma per radian turned")
     # 0.02 since 2026-12-17, late (0.015 before): at the 0.1 s step period the office's
@@ -521,19 +525,12 @@ class IcpConfig(_Model):
     # a second copy of the wheels the filter took for a measurement (corridor_loop 90 s
     # seeds 0-3 fused 0.052 / 0.023 / 0.068 / 0.041 m at 0.02, 0.029 / 0.045 / 0.032 /
     # 0.023 m at 0; the office never reaches the threshold: the same to the digit).
-    follow_guess_sigma: float | Literal["auto"] = Field(
+    follow_guess_sigma: AutoOrNonNegative = Field(
         "auto",
         description="keep the guess along directions whose increment sigma exceeds this, "
         "m and rad alike (0: never); 'auto': 0 where the filter holds the wheel "
         "calibration in its state (slam.wheel_calibration_model 'state'), else 0.02",
     )
-
-    @field_validator("follow_guess_sigma")
-    @classmethod
-    def _follow_guess_sigma(cls, value):
-        if value != "auto" and value < 0:
-            raise ValueError("must be 'auto' or at least 0")
-        return value
 
     # 2 halves the covariance's line fits (the scan matcher 7.6 -> 6.9 ms per scan, office
     # 60 s) at no measured cost: ATE with 1 / 2, whole office route seeds 0-2: 1.31 / 1.48,

@@ -725,14 +725,15 @@ class EkfSlam:
         the step), so a young calibration does not make the wheels look exact. The guess
         is the corrected ``u`` either way; each registration that is ok teaches the
         least-squares calibration with the raw ``u``."""
-        guess, q_used = self._calibrated(u, q)
+        if self._wheel_states:  # the filter corrects the wheels with its own estimate
+            guess, u_pred, q_pred = self.calibration.correct(u), u, q
+        else:
+            guess, q_pred = self._calibrated(u, q)
+            u_pred = guess
         inc = self.icp.step(scan, guess, span)
         if self.calibration is not None and inc.ok:
             self.calibration.update(u, q, inc.delta, span * np.asarray(inc.cov))
-        pose = IcpPose(inc, np.asarray(self.icp.pose, dtype=float).copy())
-        if self._wheel_states:
-            return pose, u, q  # the filter corrects the wheels with its own estimate
-        return pose, guess, q_used
+        return IcpPose(inc, np.asarray(self.icp.pose, dtype=float).copy()), u_pred, q_pred
 
     def _calibrated(self, u, q) -> tuple[np.ndarray, np.ndarray]:
         """The wheel increment with the calibration's biases removed, and its covariance
@@ -1268,13 +1269,12 @@ class WheelStates:
 
     ID = -2
     KIND = "wheels"
+    #: A turn below this many of its own sigmas teaches no turn scale (see :meth:`input`).
+    TURN_SIGMAS = 5.0
 
     def __init__(self, cfg: SlamConfig, filt: EKFSLAM) -> None:
         prior = np.asarray(cfg.wheel_calibration_prior, dtype=float)
         filt.add_landmark(np.zeros(3), np.diag(prior**2), self.KIND, self.ID)
-
-    #: A turn below this many of its own sigmas teaches no turn scale (see :meth:`input`).
-    TURN_SIGMAS = 5.0
 
     def input(self, filt: EKFSLAM, u, q) -> tuple[np.ndarray, tuple[int, np.ndarray]]:
         """The wheel increment ``u`` (covariance ``q``) corrected with the current
@@ -1289,7 +1289,7 @@ class WheelStates:
         to +7 %: tests/test_slam.py)."""
         params = filt.x[filt.layout.slice_of(self.ID)]
         jac = correct_jacobian(u, params)
-        if abs(float(u[2])) < self.TURN_SIGMAS * math.sqrt(max(float(q[2][2]), 0.0)):
+        if abs(float(u[2])) < self.TURN_SIGMAS * math.sqrt(max(float(q[2, 2]), 0.0)):
             jac[:, 1] = 0.0
         return correct(u, params), (self.ID, jac)
 

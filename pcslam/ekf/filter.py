@@ -329,34 +329,35 @@ class EKFSLAM:
         n = self.size
         P = self._P
         F, G = motion_jacobians(self._x[:3], u)
+        prr = self._predicted_robot_cov(F, G, Q, depends)
         self._x[:3] = motion(self._x[:3], u)
-        if depends is None:
-            prr = F @ P[:3, :3] @ F.T + G @ Q @ G.T
-            P[:3, :3] = 0.5 * (prr + prr.T)
-            if n > ROBOT_DIM:
-                prl = F @ P[:3, 3:n]
-                P[:3, 3:n] = prl
-                P[3:n, :3] = prl.T
-            return
-        sl, f_c = depends[0], G @ depends[1]
-        rows = F @ P[:3, :n] + f_c @ P[sl, :n]
-        prr = rows[:, :3] @ F.T + rows[:, sl] @ f_c.T + G @ Q @ G.T
-        P[:3, :n] = rows
-        P[:n, :3] = rows.T
-        P[:3, :3] = 0.5 * (prr + prr.T)
+        if n > ROBOT_DIM:
+            prl = F @ P[:3, 3:n]
+            if depends is not None:
+                sl, B = depends
+                prl += (G @ B) @ P[sl, 3:n]
+            P[:3, 3:n] = prl
+            P[3:n, :3] = prl.T
+        P[:3, :3] = prr
 
     def preview(self, u, Q, depends: tuple[int, np.ndarray] | None = None):
         """The robot pose ``(3,)`` and covariance ``(3, 3)`` that :meth:`predict` with the
         same arguments would give; the state is not changed. O(m²)."""
         u, Q, depends = self._predict_args(u, Q, depends)
-        P = self._P
         F, G = motion_jacobians(self._x[:3], u)
-        cov = F @ P[:3, :3] @ F.T + G @ Q @ G.T
+        return motion(self._x[:3], u), self._predicted_robot_cov(F, G, Q, depends)
+
+    def _predicted_robot_cov(self, F, G, Q, depends) -> np.ndarray:
+        """``P_rr`` after a prediction (symmetrised), from the current ``P``:
+        ``F P_rr Fᵀ + G Q Gᵀ``, with ``depends`` plus the block's terms (``F_c = G B``)."""
+        P = self._P
+        prr = F @ P[:3, :3] @ F.T + G @ Q @ G.T
         if depends is not None:
-            sl, f_c = depends[0], G @ depends[1]
+            sl, B = depends
+            f_c = G @ B
             cross = F @ P[:3, sl] @ f_c.T
-            cov = cov + cross + cross.T + f_c @ P[sl, sl] @ f_c.T
-        return motion(self._x[:3], u), 0.5 * (cov + cov.T)
+            prr = prr + cross + cross.T + f_c @ P[sl, sl] @ f_c.T
+        return 0.5 * (prr + prr.T)
 
     def _predict_args(self, u, Q, depends):
         u = np.asarray(u, dtype=float).reshape(-1)

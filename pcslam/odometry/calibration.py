@@ -92,7 +92,6 @@ class WheelCalibration:
         self._row_info = np.zeros((2, 3, 3))
         self._row_vector = np.zeros((2, 3))
         self._row_yy = np.zeros(2)
-        self._windows = 0
         self.params = np.zeros(3)
         self.steps = 0
         # The window being summed: x_s, theta_s, x_w - x_s, theta_w - theta_s, and the
@@ -112,11 +111,12 @@ class WheelCalibration:
         weight): near 1 where the covariances passed to :meth:`update` are the summed
         increments' real ones, below 1 where they overstate them, and :attr:`sigma` with
         them. NaN before the first window."""
-        if self._windows == 0:
+        windows = self.steps // WINDOW
+        if windows == 0:
             return np.full(2, np.nan)
         p = self.params
         quad = np.einsum("i,kij,j->k", p, self._row_info, p)
-        return (self._row_yy - 2.0 * self._row_vector @ p + quad) / self._windows
+        return (self._row_yy - 2.0 * self._row_vector @ p + quad) / windows
 
     def correct(self, u) -> np.ndarray:
         """A wheel increment ``(dx, dy, dtheta)`` with the estimated biases removed."""
@@ -161,7 +161,6 @@ class WheelCalibration:
             self.info += np.outer(h, h) / var
             self.vector += h * r / var
         self.params = np.linalg.solve(self.info, self.vector)
-        self._windows += 1
         self.steps += self._count
         self._window[:] = 0.0
         self._count = 0
