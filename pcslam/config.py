@@ -296,8 +296,14 @@ class SlamConfig(_Model):
     # (0.1, 0.004, 0.006), 54.5 % at (0.1, 0.004, 0.002); (0.1, 0.003, 0.003) 49.3 %,
     # (0.1, 0.001, 0.004) 48.0 %, (0.03, 0.004, 0.006) 37.5 %. Below the truth's drift:
     # they make up for a map that is better than its covariance (README, Consistency).
+    # (0.1, 0.008, 0.01) since 2026-12-21, later, inside the truth's range again: what
+    # the map's covariance had too much was the first pose's 1 mm (initial_pose_sigma)
+    # and the line angles' floor. 10 runs with those two: 65.4 % at (0.1, 0.008, 0.01),
+    # 64.8 % at (0.1, 0.006, 0.01), 58.6 % at (0.1, 0.006, 0.015), 53.9 % at (0.1, 0.01,
+    # 0.03); 28.2 % at (0.1, 0.004, 0.002), over-confident (mean NEES 9.4). Over 30 runs
+    # it needs icp_pose_update 'after_landmarks' (45.1 % without, 79.0 % with).
     icp_pose_drift: tuple[float, float, float] = Field(
-        (0.1, 0.004, 0.002),
+        (0.1, 0.008, 0.01),
         description="icp_model 'pose': the odometry frame's random walk per scan, as "
         "factors on the increment covariance along the robot's x (the direction of "
         "travel), across it and in heading; one number: the same on all three",
@@ -314,6 +320,17 @@ class SlamConfig(_Model):
             raise ValueError("must be a positive number or three (along, across, heading)")
         return value
 
+    # "after_landmarks" since 2026-12-21, late (README, Consistency): the scan matcher's
+    # heading can run several mrad off in a few steps where the scene changes (the
+    # office's south corridor's end, seed 13: -6 mrad in 0.3 s, each step inside its
+    # gate), and the filter followed it against the walls it saw; gated against the
+    # walls' estimate, such a pose is skipped. Office, 30 runs: see README.
+    icp_pose_update: Literal["after_landmarks", "before_landmarks"] = Field(
+        "after_landmarks",
+        description="icp_model 'pose': when in a filter step the scan matcher's pose "
+        "updates: after the step's landmarks (its gate then tests it against the map's "
+        "estimate) or before them",
+    )
     # 10 since 2026-12-17 (README, "The scan matcher as a pose"): re-anchoring at the
     # second rejection in a row locked the estimate's error of the moment into the frame
     # each time, a ratchet (the mine's seed 1, 60 s: 0.076 -> 0.028 m; its scan matcher
@@ -373,6 +390,15 @@ class SlamConfig(_Model):
         (0.05, 0.05, 0.05),
         description="how far the wheels may be off before a scan has measured them: the "
         "prior sigmas of distance scale, turn scale (-) and heading bias (rad/m)",
+    )
+    # 1e-5 m / 1e-6 rad since 2026-12-21, late (1 mm / 0.1 mrad before): the map's frame
+    # is the first pose's, so the first pose is exact. 1 mm was a third of the robot's
+    # whole-route position sigma on the office, and every wall mapped from the start
+    # kept it (README, Consistency).
+    initial_pose_sigma: tuple[PositiveFloat, PositiveFloat, PositiveFloat] = Field(
+        (1e-5, 1e-5, 1e-6),
+        description="sigma of the first pose (x m, y m, heading rad), which defines the "
+        "map's frame: near zero, as the trajectory is evaluated in that frame",
     )
     association: Literal["nn", "jcbb", "known"] = Field(
         "nn",
@@ -438,11 +464,19 @@ class SlamConfig(_Model):
     )
     # rho 0.9 mm and range 1.8 mm since 2026-12-21 (5 mm and 1 cm before; README,
     # Consistency): the fits' own rho errors are about what their covariance says, the
-    # 5 mm floor made a wall ~10x noisier than it is. The angles keep theirs: their
+    # 5 mm floor made a wall ~10x noisier than it is. The angles kept theirs then: their
     # errors repeat from scan to scan (the deskew's); both floors at a tenth took the
     # heading's NEES over the office's first 20 s from 1.00 to 1.64 (one run).
+    # The angle's floor 0.5 mrad since 2026-12-21, later (2 mrad before): the fits' own
+    # sigmas are larger (median 1.5 mrad; their angle errors' mean square 0.77 of theirs,
+    # 0.52 at 2 mrad; office 12 s against the true walls). A wall's angle sigma puts
+    # millimetres into the position 10 m from its foot point: at 0.5 mrad the office's
+    # position sigma was 15 % lower (seed 0), and its heading's NEES 1.13 against 0.97 of
+    # 1 (10 runs, mean ATE 0.0023 -> 0.0019 m; README, Consistency). rho 0.6 mm since
+    # then too: the fits' rho errors' mean square 0.95 of their sigma (0.85 at 0.9 mm);
+    # office, 30 runs: 81.7 % of steps in the band against 79.0 % at 0.9 mm.
     line_sigma_floor: tuple[float, float] = Field(
-        (0.0009, 0.002), description="floor on line observation sigma (rho m, alpha rad)"
+        (0.0006, 0.0005), description="floor on line observation sigma (rho m, alpha rad)"
     )
     point_sigma_floor: tuple[float, float] = Field(
         (0.0018, math.radians(0.2)),

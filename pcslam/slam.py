@@ -807,6 +807,7 @@ class EkfSlam:
     def _run(self, frames, *, total, progress, fixed_map, replay, front=None) -> SlamResult:
         """:meth:`run`; with ``front``, the front end comes from its workers."""
         cfg = self.cfg
+        defer_icp = cfg.icp_pose_update == "after_landmarks"
         if fixed_map is not None and cfg.association == "known":
             raise PcslamError(
                 "localising against a fixed map needs association 'nn' or 'jcbb' (the "
@@ -878,7 +879,7 @@ class EkfSlam:
                     self.icp.step(frame.scan_h)  # the first scan starts the ICP's map
                 filt = (EKFSLAM if fixed_map is None else FixedMapFilter)(
                     frame.odom.pose,
-                    np.diag([1e-6, 1e-6, 1e-8]),
+                    np.diag(np.square(cfg.initial_pose_sigma)),
                     divergence_steps=cfg.divergence_steps,
                 )
                 pose_odo = None
@@ -949,7 +950,9 @@ class EkfSlam:
                 # (u, q are kept as the step's inputs: the raw wheels with WheelStates)
                 u_pred, depends = (u, None) if wheels is None else wheels.input(filt, u, q)
                 if pose_odo is not None and meas is not None:
-                    scan_weight = pose_odo.step(filt, meas, u_pred, q, st.span, k, events, depends)
+                    scan_weight = pose_odo.step(
+                        filt, meas, u_pred, q, st.span, k, events, depends, defer=defer_icp
+                    )
                 else:
                     filt.predict(u_pred, q, depends)
             n_obs = n_match = n_new = n_amb = 0
@@ -979,7 +982,14 @@ class EkfSlam:
                             continue
                         z, R, model = obs[i]
                         if key in self._known:
-                            res = filt.update(self._known[key], z, R, model)
+                            lm_id = self._known[key]
+                            d2 = filt.innovation(lm_id, z, R, model).d2
+                            if d2 > _chi2(cfg.gate_associate, model.dim):
+                                # The true wall, but an observation the validation gate
+                                # rejects (a fit across a corner): an outlier either way.
+                                n_amb += 1
+                                continue
+                            res = filt.update(lm_id, z, R, model)
                             if res.applied:
                                 matches.append((k, i, self._known[key]))
                             n_match += 1
@@ -1041,6 +1051,8 @@ class EkfSlam:
                                     n_plane_updates += 1
                 corr = filt.pose - before
                 corr[2] = wrap_angle(corr[2])
+            if pose_odo is not None and pose_odo.pending is not None:
+                scan_weight = pose_odo.update(filt, events)
             values = {
                 "n_landmarks": self._n_landmarks(filt),
                 "n_observed": n_obs,
@@ -1189,23 +1201,36 @@ class PoseOdometry:
         self.model = OdometryFrameModel()
         self.jitter = JitterEstimate(cfg.icp_pose_jitter, cfg.icp_pose_adapt)
         self.rejected = 0
+        self.pending: tuple[np.ndarray, np.ndarray, int] | None = None  # (z, R, step)
 
     def start(self, filt: EKFSLAM) -> None:
         """Add the frame: the scan matcher starts at zero at the filter's first pose."""
         filt.augment(np.zeros(3), np.eye(3) * 1e-12, self.model, lm_id=self.ID)
 
     def step(
-        self, filt: EKFSLAM, meas: IcpPose, u, q, span: int, k: int, events, depends=None
+        self,
+        filt: EKFSLAM,
+        meas: IcpPose,
+        u,
+        q,
+        span: int,
+        k: int,
+        events,
+        depends=None,
+        defer: bool = False,
     ) -> np.ndarray:
         """Predict with the wheels (``u``, ``q``; ``depends`` as
-        :meth:`~pcslam.ekf.EKFSLAM.predict` takes it) and update with ``meas``.
+        :meth:`~pcslam.ekf.EKFSLAM.predict` takes it) and update with ``meas``; with
+        ``defer``, the update waits for :meth:`update` (``slam.icp_pose_update:
+        after_landmarks``: the step's landmarks update first).
 
         Returns
         -------
         (3,) float — the share of the robot's predicted variance per axis that the
-        scan's update removed (0: none), the scan weight of the log.
+        scan's update removed (0: none, and with ``defer``), the scan weight of the log.
         """
         cfg, inc = self.cfg, meas.inc
+        self.pending = None
         filt.predict(u, q, depends)
         frame = filt.x[filt.layout.slice_of(self.ID)]
         jac = OdometryFrameModel.drift_jacobian(frame, filt.pose)
@@ -1222,7 +1247,16 @@ class PoseOdometry:
         z = meas.pose
         rot = motion_jacobians(z, np.zeros(3))[1]  # the registered pose's frame -> odometry
         R = jitter * (rot @ cov @ rot.T)
-        R = 0.5 * (R + R.T)
+        self.pending = (z, 0.5 * (R + R.T), k)
+        return np.zeros(3) if defer else self.update(filt, events)
+
+    def update(self, filt: EKFSLAM, events) -> np.ndarray:
+        """The update :meth:`step` left pending (nothing pending: zeros): the gate, a
+        skip or a re-anchoring, or the scan matcher's pose; returns the scan weight."""
+        if self.pending is None:
+            return np.zeros(3)
+        (z, R, k), self.pending = self.pending, None
+        cfg = self.cfg
         inn = filt.innovation(self.ID, z, R, self.model)
         if inn.d2 > _chi2(cfg.icp_gate, 3):
             self.rejected += 1

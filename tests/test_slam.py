@@ -238,6 +238,36 @@ def test_known_association_replays_through_another_filter_exactly(room_run):
     np.testing.assert_array_equal(again.poses, res.poses)
 
 
+def test_known_association_still_gates_outlying_observations(room_run, monkeypatch):
+    """Known association gives the identities, not a licence: observations handed
+    another wall's id for ten filter steps fail the validation gate and are not
+    applied, so the estimate stays on the truth (without the gate it leaves it)."""
+    from pcslam.slam import EkfSlam
+
+    world, cfg, run = room_run
+    cfg = override(cfg, slam={"association": "known", "workers": 1})
+    truth = EkfSlam._known_decisions
+    steps = {"n": 0, "swapped": 0}
+
+    def swapped(self, filt, obs, truth_pose):
+        out = truth(self, filt, obs, truth_pose)
+        steps["n"] += 1
+        known = sorted(k for k in self._known if k[0] == "line")
+        if not 30 <= steps["n"] < 40 or len(known) < 2:
+            return out
+        steps["swapped"] += 1
+        other = {key: next(k for k in known if k != key) for key in known}
+        return [(i, other.get(key, key)) for i, key in out]
+
+    monkeypatch.setattr(EkfSlam, "_known_decisions", swapped)
+    lines, points = unique_lines(world.section(0.3)), np.zeros((0, 2))
+    slam = EkfSlam.from_config(cfg, run.extrinsics, truth_lines=lines, truth_points=points)
+    res = slam.run(run.frames[:240])
+    assert steps["swapped"] >= 5
+    err = np.hypot(*(res.poses[100:, :2] - res.truth[100:, :2]).T)
+    assert err.max() < 0.01, f"{err.max():.3f} m"
+
+
 @pytest.mark.parametrize(
     ("settings", "n"), [({"step_every": 2, "step_period": 0.0}, 2), ({}, 4)], ids=["2", "default"]
 )
@@ -580,6 +610,41 @@ def test_pose_model_drift_is_per_axis_of_the_robot_frame():
     np.testing.assert_allclose(seen[0.1], 2 * 0.1 * np.array([1e-6, 4e-6, 1e-8]))
 
 
+@pytest.mark.parametrize("order", ["after_landmarks", "before_landmarks"])
+def test_scan_pose_is_gated_against_the_walls_when_it_updates_after_them(order):
+    """slam.icp_pose_update: the scan matcher's pose, 6 mrad off in heading, enters a
+    step whose heading the wheels leave 3 mrad uncertain, beside a wall the map knows
+    well. Gated before the wall's update it passes (d2 ~ 4 on 3 DoF) and pulls the
+    heading off; after it, the wall has pinned the heading and the gate skips the pose."""
+    from pcslam.ekf import EKFSLAM
+    from pcslam.ekf.models import LineModel
+    from pcslam.odometry.icp import IcpIncrement
+    from pcslam.slam import IcpPose, PoseOdometry
+
+    cfg = SlamConfig(icp_pose_update=order, icp_pose_adapt=0, icp_pose_jitter=1.0)
+    filt = EKFSLAM(np.zeros(3), np.diag([1e-10, 1e-10, 1e-12]))
+    odo = PoseOdometry(cfg)
+    odo.start(filt)
+    wall = filt.add_landmark([2.0, 0.0], np.diag([1e-8, 1e-10]), "line")  # x = 2
+    inc = IcpIncrement(
+        np.zeros(3), np.diag([1e-8, 1e-8, 0.0005**2]), 500, 0.01, 1.0, "ok", np.zeros(3)
+    )
+    q = np.diag([1e-10, 1e-10, 0.003**2])
+    events = []
+    defer = order == "after_landmarks"
+    odo.step(
+        filt, IcpPose(inc, np.array([0.0, 0.0, 0.006])), np.zeros(3), q, 1, 0, events, defer=defer
+    )
+    assert (abs(filt.pose[2]) < 1e-9) == defer  # deferred: nothing applied yet
+    filt.update(wall, np.array([2.0, 0.0]), np.diag([1e-6, 0.0003**2]), LineModel())
+    odo.update(filt, events)
+    skipped = [e for e in events if "skipped" in e["message"]]
+    if defer:
+        assert len(skipped) == 1 and abs(filt.pose[2]) < 0.5e-3
+    else:
+        assert not skipped and filt.pose[2] > 1e-3
+
+
 def test_pose_model_reanchors_only_on_a_lasting_disagreement():
     """Scan poses the gate rejects are skipped; the frame is re-anchored (the estimate's
     error of the moment kept for good) only at slam.icp_reanchor_after rejections in a
@@ -649,6 +714,22 @@ def test_follow_guess_auto_is_off_only_where_the_filter_holds_the_calibration():
     assert sigma(icp={"follow_guess_sigma": 0.05}) == 0.05
     with pytest.raises(PcslamError):
         override(PcslamConfig(), icp={"follow_guess_sigma": -1.0})
+
+
+@pytest.mark.parametrize("sigma", [None, (0.02, 0.03, 0.004)], ids=["default", "set"])
+def test_first_pose_covariance_is_the_configured_initial_sigma(room_run, sigma):
+    """slam.initial_pose_sigma is the first pose's sigma: near zero by default (the map's
+    frame is the first pose's), and what a config sets otherwise."""
+    world, cfg, run = room_run
+    if sigma is not None:
+        cfg = override(cfg, slam={"initial_pose_sigma": list(sigma)})
+    want = np.square(cfg.slam.initial_pose_sigma)
+    res = slam_frames(cfg, run.frames[:3], run.extrinsics)
+    np.testing.assert_allclose(np.diag(res.covs[0]), want, rtol=1e-12)
+    np.testing.assert_allclose(res.covs[0] - np.diag(want), 0.0, atol=1e-18)
+    assert np.all(np.sqrt(want) < 1e-4) == (sigma is None)
+    with pytest.raises(ValueError):
+        SlamConfig(initial_pose_sigma=(0.0, 0.01, 0.01))
 
 
 def test_alpha_trans_auto_is_small_only_where_the_wheels_are_calibrated():
