@@ -324,12 +324,14 @@ class SlamConfig(_Model):
     # heading can run several mrad off in a few steps where the scene changes (the
     # office's south corridor's end, seed 13: -6 mrad in 0.3 s, each step inside its
     # gate), and the filter followed it against the walls it saw; gated against the
-    # walls' estimate, such a pose is skipped. Office, 30 runs: see README.
+    # walls' estimate, such a pose is skipped. Office, 30 runs: see README. The mine
+    # pays: 60 s, seeds 0 / 1 (accuracy.py), 0.018 / 0.028 m, 0.005 / 0.007 m before.
     icp_pose_update: Literal["after_landmarks", "before_landmarks"] = Field(
         "after_landmarks",
         description="icp_model 'pose': when in a filter step the scan matcher's pose "
         "updates: after the step's landmarks (its gate then tests it against the map's "
-        "estimate) or before them",
+        "estimate) or before them (better where walls are rough and their lines poor, "
+        "e.g. the mine)",
     )
     # 10 since 2026-12-17 (README, "The scan matcher as a pose"): re-anchoring at the
     # second rejection in a row locked the estimate's error of the moment into the frame
