@@ -322,7 +322,7 @@ class SlamConfig(_Model):
 
     # "after_landmarks" since 2026-12-21, late (README, Consistency): the scan matcher's
     # heading can run several mrad off in a few steps where the scene changes (the
-    # office's south corridor's end, seed 13: -6 mrad in 0.3 s, each step inside its
+    # office's south corridor's end, seed 13: -5 mrad in three steps, each inside its
     # gate), and the filter followed it against the walls it saw; gated against the
     # walls' estimate, such a pose is skipped. Office, 30 runs: see README. The mine
     # pays: 60 s, seeds 0 / 1 (accuracy.py), 0.018 / 0.028 m, 0.005 / 0.007 m before.
@@ -473,7 +473,7 @@ class SlamConfig(_Model):
     # sigmas are larger (median 1.5 mrad; their angle errors' mean square 0.77 of theirs,
     # 0.52 at 2 mrad; office 12 s against the true walls). A wall's angle sigma puts
     # millimetres into the position 10 m from its foot point: at 0.5 mrad the office's
-    # position sigma was 15 % lower (seed 0), and its heading's NEES 1.13 against 0.97 of
+    # position sigma was 15 % lower (seed 0), and its heading's NEES 1.13 against 0.92 of
     # 1 (10 runs, mean ATE 0.0023 -> 0.0019 m; README, Consistency). rho 0.6 mm since
     # then too: the fits' rho errors' mean square 0.95 of their sigma (0.85 at 0.9 mm);
     # office, 30 runs: 81.7 % of steps in the band against 79.0 % at 0.9 mm.

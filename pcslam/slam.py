@@ -985,18 +985,18 @@ class EkfSlam:
                             lm_id = self._known[key]
                             d2 = filt.innovation(lm_id, z, R, model).d2
                             if d2 > _chi2(cfg.gate_associate, model.dim):
-                                # The true wall, but an observation the validation gate
-                                # rejects (a fit across a corner): an outlier either way.
+                                # The true landmark, but an observation the validation
+                                # gate rejects: nearest neighbour would not apply it either.
                                 n_amb += 1
                                 continue
                             res = filt.update(lm_id, z, R, model)
                             if res.applied:
-                                matches.append((k, i, self._known[key]))
+                                matches.append((k, i, lm_id))
                             n_match += 1
                             nis += res.nis
                             dof += model.dim
                             gain = max(gain, float(np.linalg.norm(res.K_robot)))
-                            times_seen[self._known[key]] += 1
+                            times_seen[lm_id] += 1
                         else:
                             self._known[key] = filt.augment(z, R, model)
                             times_seen[self._known[key]] = 1
