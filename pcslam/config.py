@@ -17,6 +17,7 @@ from pydantic import (
     BaseModel,
     ConfigDict,
     Field,
+    NonNegativeFloat,
     PositiveFloat,
     ValidationError,
     field_validator,
@@ -273,12 +274,13 @@ class SlamConfig(_Model):
         gt=0,
         description="icp_model 'pose': a registration's error against its map, as a "
         "factor on the increment covariance (icp.cov_scale times the Hessian's); the "
-        "start of the estimate when icp_pose_adapt > 0",
+        "start of the estimate, one per axis (along, across, heading), when "
+        "icp_pose_adapt > 0",
     )
     icp_pose_adapt: int = Field(
         400,
         ge=0,
-        description="icp_model 'pose': learn icp_pose_jitter online over about this many "
+        description="icp_model 'pose': learn icp_pose_jitter per axis online over about this many "
         "scans (0: keep it fixed) from the scan matcher's increments differenced twice "
         "(its registration errors show there, the robot's motion barely does)",
     )
@@ -370,7 +372,11 @@ class SlamConfig(_Model):
     # gave 0.5; the heading's NEES ran 0.60 at the filter's steps and 1.44 on the third
     # frame after them, 0.77 and 1.08 with both (10 office runs; ATE 4.5 -> 3.9 mm).
     alpha_trans_rot: float = Field(0.028, ge=0, description="rotation sigma per metre, rad/m")
-    alpha_floor: float = Field(1e-4, ge=0, description="sigma floor per step (m, rad)")
+    # 5e-5 since 2026-12-22 (README, Consistency): the floor adds to each frame's sigma
+    # (40 Hz), and at 1e-4 it doubled the wheels' own position noise at full speed
+    # (0.105 mm a frame): with the deskew's error in the state the position's NEES was
+    # 1.55 of 2 (office, 30 runs, known association), 1.86 at 5e-5.
+    alpha_floor: float = Field(5e-5, ge=0, description="sigma floor per step (m, rad)")
     # On since 2026-12-21 (README, Consistency): with the scan matcher as a pose too, it
     # takes the wheels' scale error out of the prediction (office whole route, 30 runs:
     # mean ATE 0.0041 -> 0.0028 m with the noise of that day).
@@ -483,6 +489,16 @@ class SlamConfig(_Model):
     point_sigma_floor: tuple[float, float] = Field(
         (0.0018, math.radians(0.2)),
         description="floor on pillar observation sigma (range m, bearing rad)",
+    )
+    # Measured against the truth (office, 80 s): the wheel twist that deskews a sweep is
+    # off the sweep's true one by 0.009 m/s and 0.033 rad/s rms, mostly the last frame's
+    # slip. A line then turns by tau * 0.033 rad (tau its beams' mean time in the 18.75
+    # ms sweep): 0.5 of its own sigma rms, the same error in every line of the scan.
+    deskew_twist_sigma: tuple[NonNegativeFloat, NonNegativeFloat] = Field(
+        (0.01, 0.035),
+        description="sigma of the error of the twist that deskews a scan (forward m/s, "
+        "turn rad/s): two states of the filter each landmark step, shared by the scan's "
+        "observations and dropped after it; (0, 0) leaves them out",
     )
 
 

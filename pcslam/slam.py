@@ -37,7 +37,12 @@ from pcslam.ekf import (
 from pcslam.ekf.filter import spd_inverse
 from pcslam.ekf.layout import landmark_mean
 from pcslam.ekf.models import OdometryFrameModel, compound, motion_jacobians, motion_noise
-from pcslam.features.deskew import deskew_by_increment
+from pcslam.features.deskew import (
+    beam_times,
+    deskew_by_increment,
+    deskew_offset_jacobian,
+    line_deskew_jacobian,
+)
 from pcslam.features.pillars import PillarDetector
 from pcslam.features.planes import PlaneExtractor, wall_plane_to_line
 from pcslam.features.ransac import LineExtractor
@@ -288,15 +293,19 @@ class FixedMapFilter(EKFSLAM):
     twice and make both map and poses overconfident.
     """
 
-    def update(self, lm_id: int, z, R, model) -> UpdateResult:
+    def update(self, lm_id: int, z, R, model, depends=None) -> UpdateResult:
         """Pose-only Joseph update with one observation of the fixed landmark ``lm_id``.
 
         A scan matcher's odometry frame (``slam.icp_model: pose``) is estimated with the
         robot: its own observations take the full update (the fixed landmarks, not
         correlated with either, stay as they are), and a landmark's corrects it
-        through its correlation with the robot."""
+        through its correlation with the robot. An error shared with other observations
+        (``depends``, the deskew's) is not estimated here: its share is noise."""
         if model.kind == OdometryFrameModel.kind:
-            return EKFSLAM.update(self, lm_id, z, R, model)
+            return EKFSLAM.update(self, lm_id, z, R, model, depends)
+        if depends is not None:
+            sl, B = self.layout.slice_of(depends[0]), np.asarray(depends[1], dtype=float)
+            R = np.asarray(R, dtype=float) + B @ self._P[sl, sl] @ B.T
         inn = self.innovation(lm_id, z, R, model)
         h_r, h_l = inn.H_r, inn.H_l
         m = inn.nu.shape[0]
@@ -351,6 +360,7 @@ class FrameInputs:
     obs: list | None
     extents: list | None
     icp: IcpPose | None = None  # slam.icp_model "pose": the registration (u, q: wheels')
+    deskew: list | None = None  # the observations' Jacobians on the deskew's twist error
 
 
 @dataclass
@@ -888,6 +898,7 @@ class EkfSlam:
                     pose_odo = PoseOdometry(cfg)
                     pose_odo.start(filt)
                 wheels = WheelStates(cfg, filt) if self._wheel_states else None
+                deskew = DeskewTwist(cfg, filt, self.mount) if any(cfg.deskew_twist_sigma) else None
                 for lm in fixed_map or ():
                     filt.add_landmark(
                         landmark_mean(lm), np.asarray(lm["covariance"]), lm["type"], int(lm["id"])
@@ -960,7 +971,7 @@ class EkfSlam:
             dof = 0
             corr = np.zeros(3)
             gain = 0.0
-            obs = extents = None
+            obs = extents = jac = None
             if st.landmarks:
                 if cached is not None:
                     obs, self.last_extents = cached.obs, cached.extents
@@ -974,6 +985,19 @@ class EkfSlam:
                 n_obs = len(obs)
                 before = filt.pose.copy()
                 unmatched = []
+                # What the gates and new landmarks see: each observation with its share of
+                # the deskew error as noise; the updates estimate that error instead.
+                gated, shared = obs, [None] * n_obs
+                if deskew is not None:
+                    deskew.start(filt)
+                    if cached is not None and cached.deskew is not None:
+                        jac = cached.deskew  # a replay: the frames' scans are gone
+                    else:
+                        jac = deskew.jacobians(frame.scan_h, obs, extents)
+                    gated = [
+                        (z, deskew.marginal(R, b), m) for (z, R, m), b in zip(obs, jac, strict=True)
+                    ]
+                    shared = [(DeskewTwist.ID, b) for b in jac]
                 if cfg.association == "known":
                     pairs = self._known_decisions(filt, obs, frame.truth.pose)
                     for i, key in pairs:
@@ -983,13 +1007,13 @@ class EkfSlam:
                         z, R, model = obs[i]
                         if key in self._known:
                             lm_id = self._known[key]
-                            d2 = filt.innovation(lm_id, z, R, model).d2
+                            d2 = filt.innovation(lm_id, *gated[i]).d2
                             if d2 > _chi2(cfg.gate_associate, model.dim):
                                 # The true landmark, but an observation the validation
                                 # gate rejects: nearest neighbour would not apply it either.
                                 n_amb += 1
                                 continue
-                            res = filt.update(lm_id, z, R, model)
+                            res = filt.update(lm_id, z, R, model, shared[i])
                             if res.applied:
                                 matches.append((k, i, lm_id))
                             n_match += 1
@@ -998,17 +1022,17 @@ class EkfSlam:
                             gain = max(gain, float(np.linalg.norm(res.K_robot)))
                             times_seen[lm_id] += 1
                         else:
-                            self._known[key] = filt.augment(z, R, model)
+                            self._known[key] = filt.augment(*gated[i])
                             times_seen[self._known[key]] = 1
                             n_new += 1
                 else:
                     decisions = assoc(
-                        filt, obs, self._landmark_ids(filt), cfg.gate_associate, cfg.gate_new
+                        filt, gated, self._landmark_ids(filt), cfg.gate_associate, cfg.gate_new
                     )
                     for d in decisions:
                         z, R, model = obs[d.obs]
                         if d.kind == "match":
-                            res = filt.update(d.lm_id, z, R, model)
+                            res = filt.update(d.lm_id, z, R, model, shared[d.obs])
                             sightings.append((k, d.lm_id, self.last_extents[d.obs]))
                             if res.applied:
                                 matches.append((k, d.obs, d.lm_id))
@@ -1019,7 +1043,7 @@ class EkfSlam:
                                 gain = max(gain, float(np.linalg.norm(res.K_robot)))
                                 times_seen[d.lm_id] = times_seen.get(d.lm_id, 0) + 1
                         elif d.kind == "new":
-                            unmatched.append(obs[d.obs])
+                            unmatched.append(gated[d.obs])
                             n_new += 1
                         else:
                             n_amb += 1
@@ -1067,7 +1091,13 @@ class EkfSlam:
                 "filter_step": True,
             }
             step_inputs = FrameInputs(
-                u=u, q=q, scan_weight=scan_weight, obs=obs, extents=extents, icp=meas
+                u=u,
+                q=q,
+                scan_weight=scan_weight,
+                obs=obs,
+                extents=extents,
+                icp=meas,
+                deskew=jac,
             )
             keep(frame, filt.pose.copy(), filt.pose_cov.copy(), step_inputs, values)
         if filt is None:
@@ -1246,7 +1276,7 @@ class PoseOdometry:
         filt.diffuse(self.ID, _mapped(jac, cov, span * np.asarray(cfg.icp_pose_drift)))
         z = meas.pose
         rot = motion_jacobians(z, np.zeros(3))[1]  # the registered pose's frame -> odometry
-        R = jitter * (rot @ cov @ rot.T)
+        R = rot @ JitterEstimate.scaled(jitter, cov) @ rot.T
         self.pending = (z, 0.5 * (R + R.T), k)
         return np.zeros(3) if defer else self.update(filt, events)
 
@@ -1332,64 +1362,129 @@ class WheelStates:
         return filt.landmark(self.ID)
 
 
+class DeskewTwist:
+    """The error of the twist that deskewed a landmark step's scan, ``(e_v m/s, e_w
+    rad/s)``, as two states of the EKF (id -3, kind ``deskew``;
+    ``slam.deskew_twist_sigma``).
+
+    The scan is deskewed with the last frame's wheel twist (:meth:`EkfSlam.deskewed`);
+    the sweep's own motion differs from it by the frame's slip. Every beam of the scan
+    is then placed ``tau`` times that error off (``tau`` its time in the sweep), so all
+    of the scan's lines turn together, each by its own ``tau``: one error, not one per
+    line. Counted as independent, the scan's four or five lines (office) told the
+    heading up to 1.5 times more than they knew (README, *Consistency*).
+
+    So each landmark step starts the two states afresh (zero, the configured sigma, no
+    correlation: :meth:`~pcslam.ekf.EKFSLAM.renew`), every observation of the scan
+    updates with its Jacobian on them (``depends`` of
+    :meth:`~pcslam.ekf.EKFSLAM.update`): a line's from its beams
+    (:func:`~pcslam.features.deskew.line_deskew_jacobian`), a pillar's from the sensor
+    offset at its beam's time (its model's
+    :meth:`~pcslam.ekf.models.MeasurementModel.sensor_jacobian` times
+    :func:`~pcslam.features.deskew.deskew_offset_jacobian`).
+    The association and the landmarks that enter the map see each observation's own
+    share of the error as noise (:meth:`marginal`).
+    """
+
+    ID = -3
+    KIND = "deskew"
+
+    def __init__(self, cfg: SlamConfig, filt: EKFSLAM, mount) -> None:
+        self.cov = np.diag(np.square(np.asarray(cfg.deskew_twist_sigma, dtype=float)))
+        self.mount = mount
+        filt.add_landmark(np.zeros(2), self.cov, self.KIND, self.ID)
+
+    def start(self, filt: EKFSLAM) -> None:
+        """A new scan: the error of its deskewing is not yet known."""
+        filt.renew(self.ID, np.zeros(2), self.cov)
+
+    def jacobians(self, scan: Scan, obs, extents) -> list[np.ndarray]:
+        """Each observation's ``B (m, 2)``: its change per unit error of the twist.
+
+        ``scan`` gives the beam timing (the frame's horizontal scan); ``extents`` the
+        observations' sensor-frame end points, whose beams' mean time is used."""
+        out = []
+        for (z, _, model), ends in zip(obs, extents, strict=True):
+            if model.kind == "line":
+                out.append(line_deskew_jacobian(z, ends, scan, self.mount))
+            else:
+                tau = float(np.mean(beam_times(scan, ends)))
+                out.append(model.sensor_jacobian(z) @ deskew_offset_jacobian(tau, self.mount))
+        return out
+
+    def marginal(self, R, B) -> np.ndarray:
+        """An observation's covariance with its share of the error: ``R + B Σ Bᵀ``."""
+        return np.asarray(R, dtype=float) + B @ self.cov @ B.T
+
+
 class JitterEstimate:
-    """The scan matcher's registration error as a factor on its increment covariance,
-    learned online (``slam.icp_model: pose``).
+    """The scan matcher's registration error as factors on its increment covariance, one
+    per axis of the robot frame (along, across, heading), learned online
+    (``slam.icp_model: pose``).
 
     A registration's error ``j`` against its local map is white from scan to scan, so
     the scan matcher's increment carries ``j_t - j_(t-1)``. The robot's own motion is
     taken out by differencing the increments twice, ``e_t = s_t - 2 s_(t-1) +
     s_(t-2)``, which leaves ``j_t - 3 j_(t-1) + 3 j_(t-2) - j_(t-3)``: variance ``20 J``
-    where ``J = lambda C`` (``C`` the increment covariance). Once, as first written,
-    leaves the change of the robot's speed between registrations in ``e``: nothing at
-    40 Hz, but with ``slam.step_every: 4`` (100 ms between registrations) it took the
-    office's factor to 29 where the truth gives 5.6 (twice: 7.0; README). (The change
-    against the wheels' increment would add the wheels' error, which is the larger in
-    heading.) Each step gives ``e_tᵀ (20 C)⁻¹ e_t / k`` over the ``k`` directions ``C``
-    constrains (the others follow the wheel guess), an estimate of ``lambda``; the
-    factor is their running mean over about ``window`` steps, each sample clipped at
-    10 times the current factor (a bad match does not throw it), and starts at
+    where ``J = S C S``, ``S = diag(sqrt(lambda))`` (``C`` the increment covariance).
+    Once, as first written, leaves the change of the robot's speed between registrations
+    in ``e``: nothing at 40 Hz, but with ``slam.step_every: 4`` (100 ms between
+    registrations) it took the office's factor to 29 where the truth gives 5.6 (twice:
+    7.0; README). (The change against the wheels' increment would add the wheels' error,
+    which is the larger in heading.) Each step gives ``e_i² / (20 C_ii)`` on each axis
+    ``C`` constrains (the others follow the wheel guess), an estimate of ``lambda_i``;
+    each factor is their running mean over about ``window`` steps, each sample clipped
+    at 10 times the current factor (a bad match does not throw it), and starts at
     ``initial`` (worth a tenth of the window in samples). ``window`` 0 keeps
-    ``initial``. Measured against the true increments (60 s each): office 4.13 by this
-    estimate and 4.15 by the truth, corridor_loop seed 2 at ``step_every`` 4: 39.8 and
-    37.0, the mine seed 1: 26.6 and 26.4.
+    ``initial``.
+
+    Per axis, because the Hessian's shape is not the error's: office seed 0, 60 s, the
+    samples' means were 6.8 along, 1.4 across and 8.1 in heading. One factor for all
+    (4.1 there, as the truth's increments gave too) made the scan matcher's poses 3x too
+    uncertain across the track and 2x too certain in heading (README, *Consistency*).
     """
 
-    #: Directions of ``C`` with a larger variance (m², m², rad² alike) follow the guess.
+    #: Axes of ``C`` with a larger variance (m², m², rad² alike) follow the guess.
     UNCONSTRAINED = 0.01**2
     #: The variance of ``e_t`` in units of ``J`` (the squared binomial weights 1, 3, 3, 1).
     GAIN = 20.0
 
     def __init__(self, initial: float, window: int) -> None:
-        self.value = float(initial)
+        self.value = np.full(3, float(initial))
         self.window = int(window)
         self._last: deque[np.ndarray] = deque(maxlen=2)  # the previous two increments
-        self._n = max(1, self.window // 10)
+        self._n = np.full(3, max(1, self.window // 10))
 
     def skip(self) -> None:
         """A step without a registration: the next ones have no previous to difference."""
         self._last.clear()
 
-    def update(self, scan_delta, cov) -> float:
-        """Take one registered increment and its covariance; return the factor for it."""
+    def update(self, scan_delta, cov) -> np.ndarray:
+        """Take one registered increment and its covariance; return the factors ``(3,)``
+        for it (along, across, heading)."""
         if self.window <= 0:
-            return self.value
+            return self.value.copy()
         delta = np.asarray(scan_delta, dtype=float)
         last = tuple(self._last)
         self._last.append(delta)
         if len(last) < 2:
-            return self.value
+            return self.value.copy()
         e = delta - 2.0 * last[1] + last[0]
         e[2] = wrap_scalar(float(e[2]))
-        w, v = np.linalg.eigh(self.GAIN * np.asarray(cov, dtype=float))
-        use = w < self.GAIN * self.UNCONSTRAINED
+        var = self.GAIN * np.diag(np.asarray(cov, dtype=float))
+        use = (var > 0.0) & (var < self.GAIN * self.UNCONSTRAINED)
         if not use.any():
-            return self.value
-        proj = v[:, use].T @ e
-        sample = min(float(np.sum(proj * proj / w[use])) / int(use.sum()), 10.0 * self.value)
-        self._n = min(self._n + 1, self.window)
-        self.value += (sample - self.value) / self._n
-        return self.value
+            return self.value.copy()
+        sample = np.minimum(e[use] ** 2 / var[use], 10.0 * self.value[use])
+        self._n[use] = np.minimum(self._n[use] + 1, self.window)
+        self.value[use] += (sample - self.value[use]) / self._n[use]
+        return self.value.copy()
+
+    @staticmethod
+    def scaled(factors, cov) -> np.ndarray:
+        """``S C S`` with ``S = diag(sqrt(factors))``: the registration error's covariance."""
+        s = np.sqrt(np.asarray(factors, dtype=float))
+        return np.asarray(cov, dtype=float) * np.outer(s, s)
 
 
 #: Frames a run needs before ``slam.workers: auto`` starts a worker (its start repays).

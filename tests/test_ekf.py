@@ -347,6 +347,85 @@ def test_update_batch_equals_sequential():
     assert np.abs(bat.P - seq.P).max() < 0.01 * np.abs(seq.P - base.P).max()
 
 
+def test_an_error_shared_by_observations_as_a_block_equals_the_correlated_update():
+    """Observations that share an error ``B_i n`` (``n ~ N(0, Σ)``, e.g. a scan's deskew):
+    updating one by one with ``n`` as a block of the state (``depends``) and then
+    forgetting it is the one Kalman update with the stacked observations and their
+    correlated noise ``blockdiag(R_i) + B Σ Bᵀ`` (exact for a linear model). Counted as
+    independent, even with each one's share as noise, they are over-confident in what
+    the shared error moves."""
+    rng = np.random.default_rng(12)
+    lin = LinearOffsetModel()
+    base = random_filter(6, 0, seed=9)
+    ids = list(base.landmark_ids[:4])
+    zs = [base.landmark(i)[0] - base.pose[:2] + rng.normal(0, 0.1, 2) for i in ids]
+    Rs = [np.diag(rng.uniform(1e-4, 5e-4, 2)) for _ in ids]
+    # As a deskew error does: every observation moves as if the sensor had, by its share.
+    Bs = [-rng.uniform(0.3, 1.0) * np.eye(2) for _ in ids]
+    sigma = np.diag([0.01, 0.02])  # shared, larger than each one's own noise
+    n = base.size
+    # The reference: dense Kalman update on the filter without the block.
+    H = np.vstack([dense_h(base, i, lin) for i in ids])
+    R_all = np.zeros((8, 8))
+    for k, R in enumerate(Rs):
+        R_all[2 * k : 2 * k + 2, 2 * k : 2 * k + 2] = R
+    B = np.vstack(Bs)
+    R_all += B @ sigma @ B.T
+    nu = np.concatenate(
+        [z - (base.landmark(i)[0] - base.pose[:2]) for i, z in zip(ids, zs, strict=True)]
+    )
+    S = H @ base.P @ H.T + R_all
+    K = base.P @ H.T @ np.linalg.inv(S)
+    x_ref = base.x + K @ nu
+    P_ref = base.P - K @ S @ K.T
+    f = _copy_filter(base)
+    nid = f.add_landmark([0.3, -0.2], np.eye(2), "deskew", -3)
+    f.renew(nid, np.zeros(2), sigma)
+    np.testing.assert_array_equal(f.P[n:, :n], 0.0)
+    for i, z, R, b in zip(ids, zs, Rs, Bs, strict=True):
+        assert f.update(i, z, R, lin, (nid, b)).applied
+    np.testing.assert_allclose(f.x[:n], x_ref, atol=1e-10)
+    np.testing.assert_allclose(f.P[:n, :n], P_ref, atol=1e-10)
+    # Independent: each observation's marginal noise, but no correlation between them.
+    ind = _copy_filter(base)
+    for i, z, R, b in zip(ids, zs, Rs, Bs, strict=True):
+        ind.update(i, z, R + b @ sigma @ b.T, lin)
+    # in what the shared error moves: the landmarks' mean offset from the robot.
+    mean_offset = H[0::2].mean(axis=0)
+    assert mean_offset @ ind.P @ mean_offset < 0.6 * (mean_offset @ P_ref @ mean_offset)
+    # The next scan starts afresh: the block forgets what it learned, the rest keeps it.
+    f.renew(nid, np.zeros(2), sigma)
+    np.testing.assert_array_equal(f.x[n:], 0.0)
+    np.testing.assert_array_equal(f.P[n:, :n], 0.0)
+    np.testing.assert_array_equal(f.P[n:, n:], sigma)
+    np.testing.assert_allclose(f.P[:n, :n], P_ref, atol=1e-10)
+    with pytest.raises(EKFError):
+        f.update(ids[0], zs[0], Rs[0], lin, (nid, np.eye(3)))
+
+
+@pytest.mark.parametrize("model", [LineModel(MOUNT), PointModel(MOUNT)], ids=["line", "point"])
+def test_sensor_jacobian_is_the_observation_moving_with_the_sensor(model):
+    """``sensor_jacobian``: the observation of a fixed landmark from ``S ⊕ δ``."""
+    rng = np.random.default_rng(4)
+    for _ in range(20):
+        robot = rng.uniform([-3, -3, -np.pi], [3, 3, np.pi])
+        lm = (
+            np.array([rng.uniform(1.0, 4.0), rng.uniform(-np.pi, np.pi)])
+            if model.kind == "line"
+            else rng.uniform(-6, 6, 2)
+        )
+        sensor = compose(robot, model.mount)
+        z = model.h(robot, lm)
+        if model.kind == "line" and z[0] < 0.3 or model.kind == "point" and z[0] < 0.5:
+            continue
+        num = numeric_jacobian(
+            lambda d, s=sensor, lm=lm: model.h(compose(compose(s, d), inverse(model.mount)), lm),
+            np.zeros(3),
+            model.residual,
+        )
+        np.testing.assert_allclose(model.sensor_jacobian(z), num, atol=1e-7)
+
+
 def _copy_filter(f: EKFSLAM) -> EKFSLAM:
     g = EKFSLAM(f.pose, f.pose_cov, capacity=f.capacity)
     for lm_id in f.landmark_ids:

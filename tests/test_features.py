@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -10,6 +11,7 @@ import trimesh
 from conftest import ROOM, box_room_mesh
 
 from pcslam.config import FeaturesConfig, PcslamConfig
+from pcslam.ekf import LineModel
 from pcslam.features import (
     LineExtractor,
     LineObservation,
@@ -17,12 +19,21 @@ from pcslam.features import (
     PlaneExtractor,
     detect_pillars,
     extract_lines,
+    fit_line,
     line_covariance,
     segment_planes,
     wall_plane_to_line,
 )
+from pcslam.features.deskew import (
+    beam_times,
+    deskew_offset_jacobian,
+    deskew_scan,
+    line_deskew_jacobian,
+)
 from pcslam.geometry import wrap_angle
+from pcslam.geometry.se2 import arc
 from pcslam.sensors.laser2d import Laser2D
+from pcslam.simulate.robot import Trajectory
 from pcslam.slam import fuse_collinear
 from pcslam.types import Scan
 from pcslam.worlds.build import concatenate, cylinder
@@ -190,6 +201,36 @@ def test_line_covariance_matches_empirical_spread(room_caster):
     assert checked >= 2
 
 
+def test_line_covariance_covers_a_rough_walls_bumps():
+    """A wall whose surface wanders by 5 mm with bumps many readings wide (AR(1), 0.95
+    from one reading to the next), seen with 1 mm range noise: the bumps do not average
+    out over the readings as noise would. The fits' spread over 300 walls against their
+    mean covariance: the residuals' chi-square alone covers 2 % of it, with the lag-1
+    correlation 35 % (the fit itself takes the slowest bumps out of the residuals).
+    Within a factor 4, where it was 50."""
+    rng = np.random.default_rng(6)
+    theta = np.radians(np.arange(-25.0, 25.0, 0.25))
+    n = theta.size
+    fits, covs, white = [], [], []
+    for _ in range(300):
+        bump = np.zeros(n)
+        bump[0] = rng.normal(0.0, 0.005)
+        for i in range(1, n):
+            bump[i] = 0.95 * bump[i - 1] + rng.normal(0.0, 0.005 * math.sqrt(1 - 0.95**2))
+        r = (3.0 + bump) / np.cos(theta) + rng.normal(0.0, 0.001, n)
+        sig = np.full(n, 0.001)
+        rho, alpha = fit_line(r * np.cos(theta), r * np.sin(theta), 1.0 / sig**2)
+        fits.append((rho, alpha))
+        covs.append(np.diag(line_covariance(r, theta, sig, rho, alpha)))
+        # The chi-square inflation alone: readings in a random order have no lag-1 trend.
+        order = rng.permutation(n)
+        white.append(np.diag(line_covariance(r[order], theta[order], sig, rho, alpha)))
+    emp = np.var(np.array(fits), axis=0, ddof=1)
+    ratio, alone = np.mean(covs, axis=0) / emp, np.mean(white, axis=0) / emp
+    assert np.all((ratio > 0.25) & (ratio < 2.0)), ratio
+    assert np.all(alone < 0.05), alone
+
+
 def test_line_covariance_is_data_driven():
     sigma_model = (0.01, 0.0005)
 
@@ -254,6 +295,62 @@ def test_lines_ignore_readings_beyond_max_range():
     r[front] = 12.0 / np.cos(angles[front])
     assert extract_lines(make_scan(r), rng=np.random.default_rng(0), max_range=10.0) == []
     assert len(extract_lines(make_scan(r), rng=np.random.default_rng(0), max_range=20.0)) == 1
+
+
+# --------------------------------------------------------------------------- deskew
+
+
+def test_a_wrong_deskew_twist_moves_every_line_as_its_jacobian_says(room_caster):
+    """A sweep from a base driving and turning, deskewed with its true twist and with one
+    off by ``e``: each wall's line moves by ``line_deskew_jacobian @ e``, the one error
+    shared by all of them that ``slam.deskew_twist_sigma`` models."""
+    v, w, dt = 0.6, 0.8, 0.025
+    start = np.array([0.4, -0.3, 0.5])
+    traj = Trajectory(
+        dt=dt, poses=np.vstack([start, arc(start, v, w, dt)]), controls=np.array([[v, w]])
+    )
+    moving = traj.sweep_poses(np.array([0]), LASER.beam_offsets)
+    ranges, _ = LASER.measure(room_caster, moving, 0.0, rng=None)
+    scan = dataclasses.replace(
+        make_scan(ranges[0]), time_increment=float(LASER.beam_offsets[1] - LASER.beam_offsets[0])
+    )
+    mount = sensor_pose(np.zeros(3))
+    err = np.array([0.05, 0.15])  # m/s, rad/s: the twist used minus the true one
+    extractor = LineExtractor.from_config(FEAT)
+    true = extractor.extract(deskew_scan(scan, v, w, mount), np.random.default_rng(3))
+    off = extractor.extract(
+        deskew_scan(scan, v + err[0], w + err[1], mount), np.random.default_rng(3)
+    )
+    model = LineModel(mount)
+    moved, rigid = [], []
+    for a in true:
+        b = min(off, key=lambda o, a=a: abs(o.rho - a.rho) + abs(wrap_angle(o.alpha - a.alpha)))
+        got = np.array([b.rho - a.rho, wrap_angle(b.alpha - a.alpha)])
+        want = line_deskew_jacobian(a.z, a.endpoints, scan, mount) @ err
+        assert abs(got[1] - want[1]) < 0.05 * abs(want[1]) + 5e-5, (a.z, got, want)
+        assert abs(got[0] - want[0]) < 0.1 * abs(want[0]) + 5e-5, (a.z, got, want)
+        moved.append(want)
+        # One rigid offset at the beams' mean time gets the turn, not the shift.
+        tau = float(np.mean(beam_times(scan, a.endpoints)))
+        rigid.append(model.sensor_jacobian(a.z) @ deskew_offset_jacobian(tau, mount) @ err - got)
+    moved, rigid = np.array(moved), np.array(rigid)
+    assert len(moved) >= 3
+    # The walls late in the sweep turn the most: up to tau_max * 0.15 rad/s = 2.8 mrad.
+    assert np.abs(moved[:, 1]).max() > 1.5e-3
+    # One rigid offset is off by more than half a millimetre and 0.2 mrad: a line's late
+    # beams move more than its early ones.
+    assert np.abs(rigid[:, 0]).max() > 5e-4 and np.abs(rigid[:, 1]).max() > 2e-4
+
+
+def test_beam_times_follow_the_grid():
+    scan = dataclasses.replace(make_scan(np.ones(LASER.n_beams)), time_increment=1e-5)
+    n = LASER.n_beams
+    bearings = LASER.angle_min + LASER.angle_increment * np.array([0, 10, n - 1])
+    # Just outside the field of view on either side: the nearer end beam.
+    bearings = np.concatenate([bearings, [LASER.angle_min - 0.01, -LASER.angle_min + 0.01]])
+    pts = np.column_stack([np.cos(bearings), np.sin(bearings)]) * 2.0
+    np.testing.assert_allclose(beam_times(scan, pts), [0, 1e-4, (n - 1) * 1e-5, 0, (n - 1) * 1e-5])
+    assert not beam_times(make_scan(np.ones(n)), pts).any()  # no beam timing: no time
 
 
 # --------------------------------------------------------------------------- pillars

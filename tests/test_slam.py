@@ -536,29 +536,33 @@ def test_wheel_calibration_learns_the_simulated_wheels_errors(room_run, icp_mode
 
 
 def test_jitter_estimate_recovers_a_white_registration_error():
-    """Increments of a pose with white error J = lambda C: their change from scan to scan
-    gives lambda back, and a direction the scans do not constrain (C huge, the error
-    zero there, as a registration that stays at the wheel guess) does not bias it. Nor
-    does the robot's own motion changing from one registration to the next (here a
-    sway across of 5 cm per step at its fastest, as registrations 100 ms apart see it:
-    differenced once, it alone would add ~50 % at lambda = 2)."""
+    """Increments of a pose with white error J = S C S (S = diag(sqrt(lambda)), a factor
+    per axis): their change from scan to scan gives each lambda back, and a direction the
+    scans do not constrain (C huge, the error zero there, as a registration that stays at
+    the wheel guess) keeps its initial factor and biases nothing. Nor does the robot's
+    own motion changing from one registration to the next (here a sway across of 5 cm per
+    step at its fastest, as registrations 100 ms apart see it: differenced once, it alone
+    would add ~50 % at lambda = 2)."""
     from pcslam.slam import JitterEstimate
 
     rng = np.random.default_rng(3)
     cov = np.diag([1.0, 2e-6, 1e-7])  # x unconstrained (1 m sd per step): left out
-    for lam in (2.0, 25.0):
+    for lam in ((2.0, 25.0), (25.0, 2.0), (4.0, 4.0)):
         est = JitterEstimate(initial=5.0, window=500)
-        j_cov = lam * cov.copy()
-        j_cov[0, 0] = 0.0
+        j_cov = np.diag([0.0, lam[0] * cov[1, 1], lam[1] * cov[2, 2]])
         err = rng.multivariate_normal(np.zeros(3), j_cov, size=3001)
         t = np.linspace(0, 30, 3001)
         sway = 0.05 * np.sin(2.0 * np.pi * np.arange(3001) / 60.0)
         true = np.column_stack([0.02 + 0.001 * np.sin(t), sway, 0.01 * np.cos(0.3 * t)])
         for k in range(1, 3001):
             value = est.update(true[k] + err[k] - err[k - 1], cov)
-        assert value == pytest.approx(lam, rel=0.15)
+        assert value[0] == 5.0
+        assert value[1:] == pytest.approx(lam, rel=0.15)
+        np.testing.assert_allclose(
+            JitterEstimate.scaled(value, cov), np.sqrt(np.outer(value, value)) * cov
+        )
     fixed = JitterEstimate(initial=7.0, window=0)
-    assert fixed.update(np.ones(3), cov) == 7.0
+    np.testing.assert_array_equal(fixed.update(np.ones(3), cov), 7.0)
 
 
 def _pose_odometry_run(cfg, offsets):

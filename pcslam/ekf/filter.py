@@ -461,7 +461,14 @@ class EKFSLAM:
         S = h_r @ P[:3, :3] @ h_r.T + cross + cross.T + h_l @ P[sl, sl] @ h_l.T + R
         return Innovation(nu, 0.5 * (S + S.T), h_r, h_l)
 
-    def update(self, lm_id: int, z, R, model: MeasurementModel) -> UpdateResult:
+    def update(
+        self,
+        lm_id: int,
+        z,
+        R,
+        model: MeasurementModel,
+        depends: tuple[int, np.ndarray] | None = None,
+    ) -> UpdateResult:
         """Joseph-form EKF update with one observation of landmark ``lm_id``.
 
         ``P' = (I - K H) P (I - K H)ᵀ + K R Kᵀ`` expanded with the sparse ``H`` (robot and
@@ -474,6 +481,9 @@ class EKFSLAM:
         z : (m,) float
         R : (m, m) float
         model : MeasurementModel
+        depends : (block id, B (m, k)), optional — the observation's error also holds
+            ``B`` times that block of the state (e.g. an error several observations
+            share, estimated with them): its columns join ``H``. O(n² m) still.
 
         Returns
         -------
@@ -481,9 +491,22 @@ class EKFSLAM:
         """
         block, z, R = self._check(lm_id, z, R, model)
         z_hat, h_r, h_l = model.linearize(self._x[:3], self._x[block.slice])
-        nu = model.residual(z, z_hat)
         idx = self._robot_and(block)
         H = np.concatenate([h_r, h_l], axis=1)
+        if depends is not None:
+            other, B = depends
+            sl = self.layout.slice_of(other)
+            B = np.asarray(B, dtype=float)
+            if other == lm_id or B.shape != (model.dim, sl.stop - sl.start):
+                raise EKFError(
+                    f"update's Jacobian for block {other} must be "
+                    f"({model.dim}, {sl.stop - sl.start}) and another block than {lm_id}"
+                )
+            # The block's current estimate of the error is part of the prediction.
+            z_hat = z_hat + B @ self._x[sl]
+            idx = np.concatenate([idx, np.arange(sl.start, sl.stop)])
+            H = np.concatenate([H, B], axis=1)
+        nu = model.residual(z, z_hat)
         result = self._joseph(idx, H, nu, None, z, R)
         if result.applied:
             self._canonical(block, model)
@@ -646,6 +669,22 @@ class EKFSLAM:
         sl = self.layout.slice_of(lm_id)
         Q = np.asarray(Q, dtype=float)
         self._P[sl, sl] += 0.5 * (Q + Q.T)
+
+    def renew(self, lm_id: int, mean, cov) -> None:
+        """Forget block ``lm_id`` and enter it again as :meth:`add_landmark` would, in its
+        place: the given mean and covariance, no correlation with the rest (marginalising
+        the old block out and adding a fresh one, without moving the others). O(n)."""
+        sl = self.layout.slice_of(lm_id)
+        mean = np.asarray(mean, dtype=float).reshape(-1)
+        cov = np.asarray(cov, dtype=float)
+        m = sl.stop - sl.start
+        if mean.shape != (m,) or cov.shape != (m, m):
+            raise EKFError(f"renew needs a mean ({m},) and covariance ({m}, {m}) for {lm_id}")
+        n = self.size
+        self._P[sl, :n] = 0.0
+        self._P[:n, sl] = 0.0
+        self._P[sl, sl] = 0.5 * (cov + cov.T)
+        self._x[sl] = mean
 
     def reanchor(self, lm_id: int, z, R, model: MeasurementModel) -> None:
         """Forget what block ``lm_id`` knew: re-initialise it from the observation ``z``

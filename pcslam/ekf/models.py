@@ -191,6 +191,13 @@ class MeasurementModel:
             return np.zeros((0, m)), np.zeros((0, m, 3)), np.zeros((0, m, m))
         return tuple(np.array(part) for part in zip(*out, strict=True))
 
+    def sensor_jacobian(self, z) -> np.ndarray:
+        """``(m, 3)``: how observation ``z`` changes when the sensor that made it sits at
+        ``S ⊕ δ`` instead of ``S`` (``δ`` a small pose in the sensor's own frame), the
+        landmark fixed. What a deskew error does to an observation (see
+        :func:`pcslam.features.deskew.deskew_offset_jacobian`)."""
+        raise NotImplementedError
+
     def residual_many(self, z, z_hat) -> np.ndarray:
         """:meth:`residual` of one observation ``z`` against ``(C, m)`` predictions."""
         return np.array([self.residual(z, zh) for zh in np.asarray(z_hat, dtype=float)])
@@ -339,6 +346,11 @@ class LineModel(MeasurementModel):
         g_z = np.array([[1.0, t], [0.0, 1.0]])
         return np.array([rw, wrap_scalar(aw)]), g_r, g_z
 
+    def sensor_jacobian(self, z):
+        # rho_s' = rho_s - (dx cos alpha_s + dy sin alpha_s), alpha_s' = alpha_s - dtheta.
+        c, s = math.cos(float(z[1])), math.sin(float(z[1]))
+        return np.array([[-c, -s, 0.0], [0.0, 0.0, -1.0]])
+
     def residual(self, a, b):
         """``a - b`` for lines, angle wrapped.
 
@@ -423,6 +435,12 @@ class PointModel(MeasurementModel):
         g_r = np.array([[1.0, 0.0, -r * s - oy], [0.0, 1.0, r * c + ox]])
         g_z = np.array([[c, -r * s], [s, r * c]])
         return np.array([xs + r * c, ys + r * s]), g_r, g_z
+
+    def sensor_jacobian(self, z):
+        # The point p = r (cos b, sin b) seen from S ⊕ δ: p' = Rot(-dtheta) (p - (dx, dy)).
+        r, b = float(z[0]), float(z[1])
+        c, s = math.cos(b), math.sin(b)
+        return np.array([[-c, -s, 0.0], [s / r, -c / r, -1.0]])
 
     def residual(self, a, b):
         return np.array([float(a[0]) - float(b[0]), wrap_scalar(float(a[1]) - float(b[1]))])

@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 
-from pcslam.geometry.se2 import arc, compose, inverse
+from pcslam.geometry.se2 import arc, compose, inverse, wrap_angle
 from pcslam.types import Scan
 
 
@@ -65,3 +65,99 @@ def deskew_scan(scan: Scan, v: float, w: float, mount=(0.0, 0.0, 0.0)) -> Scan:
     ranges[ok] = np.hypot(moved[:, 0], moved[:, 1])
     bearings[ok] = np.arctan2(moved[:, 1], moved[:, 0])
     return dataclasses.replace(scan, ranges=ranges, bearings=bearings)
+
+
+def _beam_index(scan: Scan, points) -> np.ndarray:
+    """The grid beam nearest the bearing of each sensor-frame point ``(n, 2)`` (float);
+    a point just outside the field of view belongs to the beam at its nearer end."""
+    p = np.asarray(points, dtype=float).reshape(-1, 2)
+    n = scan.ranges.size
+    half = 0.5 * (n - 1) * scan.angle_increment
+    offset = wrap_angle(np.arctan2(p[:, 1], p[:, 0]) - (scan.angle_min + half)) + half
+    return np.clip(np.rint(offset / scan.angle_increment), 0, n - 1)
+
+
+def _timed(scan: Scan) -> bool:
+    return scan.time_increment > 0 and scan.angle_increment != 0 and scan.ranges.size > 0
+
+
+def beam_times(scan: Scan, points) -> np.ndarray:
+    """Time after ``scan.stamp`` at which the beam towards each sensor-frame point fired,
+    ``(n,)`` s (the nearest beam of the grid; 0 for a scan without beam timing).
+
+    Parameters
+    ----------
+    scan : Scan — gives the grid (``angle_min``, ``angle_increment``) and
+        ``time_increment``.
+    points : (n, 2) float — points in the sensor frame (e.g. a segment's end points).
+    """
+    if not _timed(scan):
+        return np.zeros(np.asarray(points, dtype=float).reshape(-1, 2).shape[0])
+    return _beam_index(scan, points) * scan.time_increment
+
+
+def deskew_offset_jacobian(tau: float, mount=(0.0, 0.0, 0.0)) -> np.ndarray:
+    """``(3, 2)``: where a beam deskewed with a wrong base twist seems to come from.
+
+    A beam fired ``tau`` seconds after the stamp, deskewed with the base twist ``(v, w)``
+    while the base truly moved with ``(v - e_v, w - e_w)``, lands where the true sensor
+    at ``S ⊕ δ`` would have seen it, ``δ ≈ J (e_v, e_w)`` (to first order, in the
+    sensor's own frame at the stamp): this returns ``J``. With
+    :meth:`pcslam.ekf.models.MeasurementModel.sensor_jacobian` it gives what the
+    error of the deskewing twist does to an observation made from the sweep's beams
+    (``tau`` their mean time): one error shared by all of a scan's observations.
+
+    Parameters
+    ----------
+    tau : float, s — time after the scan's stamp.
+    mount : (3,) float — the sensor's planar pose in the base frame.
+    """
+    mx, my, mphi = (float(v) for v in mount)
+    c, s = math.cos(mphi), math.sin(mphi)
+    # The sensor's twist in its own frame per unit base twist (v, 0, w): linear part
+    # Rot(-mphi) (v - w my, w mx), angular part w. The beam is placed tau * twist too far.
+    twist = np.array([[c, c * -my + s * mx], [-s, -s * -my + c * mx], [0.0, 1.0]])
+    return -float(tau) * twist
+
+
+def line_deskew_jacobian(z, ends, scan: Scan, mount=(0.0, 0.0, 0.0)) -> np.ndarray:
+    """``(2, 2)``: how a line fitted to a sweep's beams moves per unit error of the twist
+    that deskewed them, ``d(rho, alpha) / d(e_v, e_w)``.
+
+    Each beam between the line's end points is off by its own
+    :func:`deskew_offset_jacobian` (its own time): the offset's component along the
+    line's normal, fitted over the beams by least squares against the position along
+    the line, gives the line's shift (intercept) and turn (slope). A line's beams span
+    much of the sweep, so it is not one rigid offset at their mean time: turning, the
+    late end moves more than the early one, which shifts rho as well.
+
+    Parameters
+    ----------
+    z : (2,) float — the line ``(rho, alpha)`` in the sensor frame.
+    ends : (2, 2) float — its end points in the sensor frame.
+    scan : Scan — the grid and beam timing (zeros without ``time_increment``).
+    mount : (3,) float — the sensor's planar pose in the base frame.
+    """
+    if not _timed(scan):
+        return np.zeros((2, 2))
+    rho, alpha = float(z[0]), float(z[1])
+    lo, hi = np.sort(_beam_index(scan, ends))
+    beams = np.arange(lo, hi + 1)
+    ang = wrap_angle(scan.angle_min + scan.angle_increment * beams - alpha)
+    keep = np.abs(ang) < 1.45  # not the beams that run along the line
+    if keep.sum() >= 2:
+        t = rho * np.tan(ang[keep])  # position along the line (from the normal's foot)
+        tau = beams[keep] * scan.time_increment
+    else:
+        # Too short for the grid: its two end points.
+        ends = np.asarray(ends, dtype=float).reshape(2, 2)
+        t = ends @ np.array([-math.sin(alpha), math.cos(alpha)])
+        tau = beam_times(scan, ends)
+    unit = deskew_offset_jacobian(1.0, mount)  # (3, 2); the offset at tau is tau * unit
+    normal = np.array([math.cos(alpha), math.sin(alpha)])
+    # A point p seen from S ⊕ d moves by -(dx, dy) - dtheta z × p; along the normal,
+    # -normal . (dx, dy) + dtheta t (normal . (z × p) = -t on the line).
+    rows = tau[:, None] * (-(normal @ unit[:2])[None, :] + t[:, None] * unit[2][None, :])
+    # The fitted line: shift s = d_rho - d_alpha t.
+    design = np.column_stack([np.ones_like(t), -t])
+    return np.linalg.lstsq(design, rows, rcond=None)[0]

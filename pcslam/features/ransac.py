@@ -15,7 +15,9 @@ of a door are two observations of the same line).
 Line fits are weighted total least squares (orthogonal regression) with each reading's
 range noise ``sigma = s0 + s1 * r``; the ``(rho, alpha)`` covariance is the first-order
 propagation of those range variances through the fit (the normal equations' implicit
-function), inflated by the residuals' chi-square when the wall is rougher than the noise.
+function), inflated by the residuals' chi-square when the wall is rougher than the noise,
+and by their lag-1 correlation when its bumps span many readings (rock: they do not
+average out).
 """
 
 from __future__ import annotations
@@ -119,7 +121,11 @@ def line_covariance(
     sigma : (n,) float, m — range noise standard deviation of each reading.
     rho, alpha : float — the fitted line.
     inflate : bool — scale by the residuals' reduced chi-square when above 1, so a wall
-        rougher than the range noise (rock, clutter) gets an honest, larger covariance.
+        rougher than the range noise (rock, clutter) gets an honest, larger covariance;
+        and by ``(1 + r1) / (1 - r1)`` when the residuals' lag-1 autocorrelation ``r1``
+        (readings in bearing order) is above ``3 / sqrt(n)``: a wall's bumps span many
+        readings, so they do not average out as independent noise would (the variance
+        of a mean of AR(1) residuals). Range noise alone leaves ``r1`` near 0.
 
     Returns
     -------
@@ -144,6 +150,11 @@ def line_covariance(
         expected = var @ (cd * cd)
         chi2 = (d @ d) / max(expected, 1e-30) * n / (n - 2)
         cov *= max(1.0, chi2)
+        if n > 9:
+            e = d - d.mean()
+            r1 = float(e[1:] @ e[:-1]) / max(float(e @ e), 1e-300)
+            if 3.0 / math.sqrt(n) < r1 < 1.0:
+                cov *= (1.0 + r1) / (1.0 - r1)
     return 0.5 * (cov + cov.T)
 
 
