@@ -375,8 +375,11 @@ class SlamConfig(_Model):
     # 5e-5 since 2026-12-22 (README, Consistency): the floor adds to each frame's sigma
     # (40 Hz), and at 1e-4 it doubled the wheels' own position noise at full speed
     # (0.105 mm a frame): with the deskew's error in the state the position's NEES was
-    # 1.55 of 2 (office, 30 runs, known association), 1.86 at 5e-5.
-    alpha_floor: float = Field(5e-5, ge=0, description="sigma floor per step (m, rad)")
+    # 1.55 of 2 (office, 30 runs, known association), 1.86 at 5e-5. The heading's floor
+    # stays 1e-4: at 5e-5 the heading was over-confident between the filter's steps and
+    # corridor_loop's 90 s seed 3 went from 0.025 to 0.069 m (the wheels: 0.061 m).
+    alpha_floor: float = Field(5e-5, ge=0, description="position sigma floor per step, m")
+    alpha_floor_rot: float = Field(1e-4, ge=0, description="heading sigma floor per step, rad")
     # On since 2026-12-21 (README, Consistency): with the scan matcher as a pose too, it
     # takes the wheels' scale error out of the prediction (office whole route, 30 runs:
     # mean ATE 0.0041 -> 0.0028 m with the noise of that day).

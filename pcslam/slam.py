@@ -75,7 +75,14 @@ def wheel_increment(
     ``note`` says which (None: neither), ``jump`` whether it was a jump.
     """
     u = relative(prev_pose, pose)
-    q = motion_noise(u, alpha_trans(cfg), cfg.alpha_rot, cfg.alpha_trans_rot, cfg.alpha_floor)
+    q = motion_noise(
+        u,
+        alpha_trans(cfg),
+        cfg.alpha_rot,
+        cfg.alpha_trans_rot,
+        cfg.alpha_floor,
+        cfg.alpha_floor_rot,
+    )
     if not np.all(np.isfinite(u)):
         return np.zeros(3), q, "non-finite odometry", False
     if np.hypot(u[0], u[1]) > JUMP_TRANSLATION or abs(u[2]) > JUMP_ROTATION:

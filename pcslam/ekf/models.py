@@ -86,7 +86,12 @@ def compound(u1, q1, u2, q2) -> tuple[np.ndarray, np.ndarray]:
 
 
 def motion_noise(
-    u, alpha_trans: float, alpha_rot: float, alpha_trans_rot: float, floor: float
+    u,
+    alpha_trans: float,
+    alpha_rot: float,
+    alpha_trans_rot: float,
+    floor: float,
+    floor_rot: float | None = None,
 ) -> np.ndarray:
     """Covariance of an odometry increment, in the robot frame at the start of the step.
 
@@ -94,7 +99,7 @@ def motion_noise(
     motion of the step (``d = |(dx, dy)|``, ``dtheta`` the turn)::
 
         sigma_xy    = alpha_trans * d + floor                          (m, each axis)
-        sigma_theta = alpha_rot * |dtheta| + alpha_trans_rot * d + floor   (rad)
+        sigma_theta = alpha_rot * |dtheta| + alpha_trans_rot * d + floor_rot (rad)
 
     ``x`` and ``y`` get the same sigma (isotropic in the plane) and errors are independent.
     The floor keeps ``Q`` positive definite when the robot stands still. Map into the
@@ -106,7 +111,7 @@ def motion_noise(
     alpha_trans : float, m/m
     alpha_rot : float, rad/rad
     alpha_trans_rot : float, rad/m
-    floor : float, m and rad
+    floor : float, m and rad — ``floor_rot`` (rad), when given, is the heading's.
 
     Returns
     -------
@@ -114,7 +119,11 @@ def motion_noise(
     """
     d = math.hypot(float(u[0]), float(u[1]))
     s_xy = alpha_trans * d + floor
-    s_th = alpha_rot * abs(float(u[2])) + alpha_trans_rot * d + floor
+    s_th = (
+        alpha_rot * abs(float(u[2]))
+        + alpha_trans_rot * d
+        + (floor if floor_rot is None else floor_rot)
+    )
     return np.diag([s_xy * s_xy, s_xy * s_xy, s_th * s_th])
 
 
