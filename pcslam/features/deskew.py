@@ -104,8 +104,9 @@ def deskew_offset_jacobian(tau: float, mount=(0.0, 0.0, 0.0)) -> np.ndarray:
     at ``S ⊕ δ`` would have seen it, ``δ ≈ J (e_v, e_w)`` (to first order, in the
     sensor's own frame at the stamp): this returns ``J``. With
     :meth:`pcslam.ekf.models.MeasurementModel.sensor_jacobian` it gives what the
-    error of the deskewing twist does to an observation made from the sweep's beams
-    (``tau`` their mean time): one error shared by all of a scan's observations.
+    error of the deskewing twist does to an observation made from one beam's time (a
+    pillar); a line spans many, see :func:`line_deskew_jacobian`. One error, shared by
+    all of a scan's observations.
 
     Parameters
     ----------
