@@ -497,11 +497,30 @@ class SlamConfig(_Model):
     # off the sweep's true one by 0.009 m/s and 0.033 rad/s rms, mostly the last frame's
     # slip. A line then turns by tau * 0.033 rad (tau its beams' mean time in the 18.75
     # ms sweep): 0.5 of its own sigma rms, the same error in every line of the scan.
+    # "last" (2026-12-22, README, Consistency): "sweep" takes out the heading's bias at
+    # the office's turn entries (0.24 mrad per rad/s^2, the same in every run) and, with
+    # deskew_icp, the filter steps' heading over-confidence (30 runs: 85.4 % inside, 69 ->
+    # 83 % at the steps), but it lost corridor_loop's 90 s seed 2 (0.18 m, 0.046 before).
+    deskew_motion: Literal["sweep", "last"] = Field(
+        "last",
+        description="the wheel motion that deskews a scan: 'sweep', the increment from its "
+        "stamp (the first beam) to the next frame's, which spans the sweep (a frame's "
+        "latency); 'last', the increment that ended at its stamp (constant velocity)",
+    )
     deskew_twist_sigma: tuple[NonNegativeFloat, NonNegativeFloat] = Field(
         (0.01, 0.035),
         description="sigma of the error of the twist that deskews a scan (forward m/s, "
-        "turn rad/s): two states of the filter each landmark step, shared by the scan's "
-        "observations and dropped after it; (0, 0) leaves them out",
+        "turn rad/s): two states of the filter each step, shared by the scan's "
+        "observations (with deskew_icp its scan matcher's pose too), dropped after it; "
+        "(0, 0) leaves them out",
+    )
+    # Off (2026-12-22, README, Consistency): with deskew_motion "last" it left the office
+    # where it was (30 runs, known: 84.4 %, 84.6 % without).
+    deskew_icp: bool = Field(
+        False,
+        description="the scan matcher's pose carries its share of the deskew's error too "
+        "(with the scan's landmarks, through deskew_twist_sigma's two states): its "
+        "registration's rigid answer to the beams' offsets",
     )
 
 

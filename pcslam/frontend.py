@@ -71,7 +71,7 @@ def front_end(
         elif not st.step:
             continue
         else:
-            scan = slam.deskewed(st.frame, st.u_frame, st.frame.stamp - st.prev.stamp)
+            scan = slam.deskewed(st.frame, st.deskew_u, st.deskew_dt)
             if matcher is not None and slam._pose_model:
                 # the filter updates with it
                 pose, out["u_pose"], out["q_pose"] = slam._match_pose(scan, st.u, st.q, st.span)
@@ -179,8 +179,23 @@ class ParallelFrontEnd:
             buf.append(frame)
             if len(buf) >= self.depth:
                 yield buf.popleft()
+        # The end marker now: the schedule holds each frame until the next one is in (or
+        # the frames end), so the workers' last frame waits for it.
+        self._end()
         while buf:
             yield buf.popleft()
+
+    def _end(self) -> None:
+        """Send the workers the end marker, once."""
+        if getattr(self, "_ended", False):
+            return
+        self._ended = True
+        for _, proc, inq, _ in self._procs:
+            if proc.is_alive():
+                try:
+                    inq.put(None)
+                except (OSError, ValueError):
+                    pass
 
     def result(self, k: int) -> dict[str, Any]:
         """Frame ``k``'s front end (a frame the filter steps at), from every worker."""
@@ -221,12 +236,8 @@ class ParallelFrontEnd:
         if getattr(self, "_closed", False):
             return
         self._closed = True
-        for _, proc, inq, _ in self._procs:
-            if not abort and proc.is_alive():
-                try:
-                    inq.put(None)
-                except (OSError, ValueError):
-                    pass
+        if not abort:
+            self._end()
         for _, proc, inq, outq in self._procs:
             proc.join(timeout=0.2 if abort else 5.0)
             if proc.is_alive():

@@ -42,6 +42,7 @@ from pcslam.features.deskew import (
     deskew_by_increment,
     deskew_offset_jacobian,
     line_deskew_jacobian,
+    pose_deskew_jacobian,
 )
 from pcslam.features.pillars import PillarDetector
 from pcslam.features.planes import PlaneExtractor, wall_plane_to_line
@@ -97,7 +98,9 @@ def wheel_increment(
 class FrameStep:
     """Where a frame sits in the filter's schedule (see :func:`schedule`).
 
-    ``u_frame`` is the frame's own wheel increment (it deskews the frame's scan); ``u``,
+    ``deskew_u`` is the wheel increment over ``deskew_dt`` seconds that deskews the
+    frame's scan (``slam.deskew_motion``: the one that spans its sweep, to the next frame,
+    or the frame's own, to it; None: no motion known, the scan as it is); ``u``,
     ``q`` the wheel motion since the last filter step, compounded with its covariance
     (None for the first frame); ``note`` / ``jump`` as :func:`wheel_increment` gives them;
     ``step`` whether the filter steps here, over ``span`` frames; ``landmarks`` whether
@@ -107,7 +110,8 @@ class FrameStep:
     k: int
     frame: Frame
     prev: Frame | None
-    u_frame: np.ndarray | None
+    deskew_u: np.ndarray | None
+    deskew_dt: float
     u: np.ndarray | None
     q: np.ndarray | None
     note: str | None
@@ -164,16 +168,26 @@ def schedule(cfg: SlamConfig, frames: Iterable[Frame]) -> Iterator[FrameStep]:
     nearest frame, ``step_period`` seconds after its last step (at 40 Hz and 0.1 s every
     4th frame, at 4 Hz every frame), and uses landmarks at every ``update_every``-th
     step; between steps the wheel increments are compounded. The one schedule of
-    :meth:`EkfSlam.run` and of its front-end workers."""
+    :meth:`EkfSlam.run` and of its front-end workers.
+
+    A frame is yielded once the next one is in: with ``slam.deskew_motion: sweep`` the
+    wheel increment to the next frame, which spans the frame's sweep (a scan's stamp is
+    its first beam's time), deskews it; the last frame's own increment does."""
     prev: Frame | None = None
     acc_u = acc_q = None
     n_steps = 0
     span = 1  # frames the next step's input spans
     last_step = 0.0  # stamp of the last step
     period = step_period(cfg)
-    for k, frame in enumerate(frames):
+    sweep = cfg.deskew_motion == "sweep"
+    it = iter(frames)
+    nxt = next(it, None)
+    k = -1
+    while nxt is not None:
+        # One frame ahead: the next frame's odometry deskews this one's sweep.
+        k, frame, nxt = k + 1, nxt, next(it, None)
         if prev is None:
-            yield FrameStep(k, frame, None, None, None, None, None, False, True, 1, True)
+            yield FrameStep(k, frame, None, None, 0.0, None, None, None, False, True, 1, True)
             prev = frame
             last_step = float(frame.stamp)
             continue
@@ -183,7 +197,9 @@ def schedule(cfg: SlamConfig, frames: Iterable[Frame]) -> Iterator[FrameStep]:
                 f"one ({prev.stamp:.9f} s): the dataset's scans are out of order."
             )
         u, q, note, jump = wheel_increment(cfg, prev.odom.pose, frame.odom.pose)
-        u_frame = u
+        deskew = (u, float(frame.stamp - prev.stamp))
+        if sweep:
+            deskew = _sweep_increment(cfg, frame, nxt, fallback=deskew)
         if acc_u is not None:
             u, q = compound(acc_u, acc_q, u, q)
         # The step falls on the frame nearest the period's end: at most half a frame early.
@@ -196,9 +212,23 @@ def schedule(cfg: SlamConfig, frames: Iterable[Frame]) -> Iterator[FrameStep]:
         else:
             acc_u, acc_q = u, q
         landmarks = step and n_steps % cfg.update_every == 0
-        yield FrameStep(k, frame, prev, u_frame, u, q, note, jump, step, span, landmarks)
+        yield FrameStep(k, frame, prev, *deskew, u, q, note, jump, step, span, landmarks)
         span = 1 if step else span + 1
         prev = frame
+
+
+def _sweep_increment(
+    cfg: SlamConfig, frame: Frame, nxt: Frame | None, fallback=(None, 0.0)
+) -> tuple[np.ndarray | None, float]:
+    """The wheel increment from ``frame`` to ``nxt`` and its time, which deskew
+    ``frame``'s sweep; ``fallback`` where there is no next frame, it is not later, or
+    the wheels jumped or gave no number between the two."""
+    if nxt is None or not nxt.stamp > frame.stamp:
+        return fallback
+    u, _, note, _ = wheel_increment(cfg, frame.odom.pose, nxt.odom.pose)
+    if note is not None:
+        return fallback
+    return u, float(nxt.stamp - frame.stamp)
 
 
 def mount_2d(base_T_sensor: np.ndarray, frame_id: str = "laser") -> np.ndarray:
@@ -750,7 +780,11 @@ class EkfSlam:
         inc = self.icp.step(scan, guess, span)
         if self.calibration is not None and inc.ok:
             self.calibration.update(u, q, inc.delta, span * np.asarray(inc.cov))
-        return IcpPose(inc, np.asarray(self.icp.pose, dtype=float).copy()), u_pred, q_pred
+        shared = None
+        if self.cfg.deskew_icp and any(self.cfg.deskew_twist_sigma):
+            shared = pose_deskew_jacobian(scan, self.mount)
+        pose = np.asarray(self.icp.pose, dtype=float).copy()
+        return IcpPose(inc, pose, shared), u_pred, q_pred
 
     def _calibrated(self, u, q) -> tuple[np.ndarray, np.ndarray]:
         """The wheel increment with the calibration's biases removed, and its covariance
@@ -960,13 +994,17 @@ class EkfSlam:
                         # from the scan they deskewed.
                         scan = ext["scan"]
                 else:
-                    scan = self.deskewed(frame, st.u_frame, frame.stamp - st.prev.stamp)
+                    scan = self.deskewed(frame, st.deskew_u, st.deskew_dt)
                     if self._pose_model:
                         meas, u, q = self._match_pose(scan, u, q, st.span)
                     elif self.icp is not None:
                         u, q, scan_weight = self._scan_matching(scan, u, q, k, events, st.span)
                 # (u, q are kept as the step's inputs: the raw wheels with WheelStates)
                 u_pred, depends = (u, None) if wheels is None else wheels.input(filt, u, q)
+                if deskew is not None:
+                    # This scan's deskew error, shared by its scan matcher's pose and its
+                    # landmarks, is not yet known.
+                    deskew.start(filt)
                 if pose_odo is not None and meas is not None:
                     scan_weight = pose_odo.step(
                         filt, meas, u_pred, q, st.span, k, events, depends, defer=defer_icp
@@ -996,7 +1034,6 @@ class EkfSlam:
                 # the deskew error as noise; the updates estimate that error instead.
                 gated, shared = obs, [None] * n_obs
                 if deskew is not None:
-                    deskew.start(filt)
                     if cached is not None and cached.deskew is not None:
                         jac = cached.deskew  # a replay: the frames' scans are gone
                     else:
@@ -1196,6 +1233,10 @@ class IcpPose:
 
     inc: IcpIncrement
     pose: np.ndarray
+    #: ``(3, 2)``: the registered pose's share of the deskew's error, per unit error of
+    #: the twist (:func:`~pcslam.features.deskew.pose_deskew_jacobian`, base frame);
+    #: None without :class:`DeskewTwist`.
+    deskew: np.ndarray | None = None
 
 
 def _mapped(M: np.ndarray, cov: np.ndarray, factors) -> np.ndarray:
@@ -1238,7 +1279,10 @@ class PoseOdometry:
         self.model = OdometryFrameModel()
         self.jitter = JitterEstimate(cfg.icp_pose_jitter, cfg.icp_pose_adapt)
         self.rejected = 0
-        self.pending: tuple[np.ndarray, np.ndarray, int] | None = None  # (z, R, step)
+        # (z, R, step, the Jacobian on DeskewTwist's states or None)
+        self.pending: tuple[np.ndarray, np.ndarray, int, np.ndarray | None] | None = None
+        sigma = np.asarray(cfg.deskew_twist_sigma, dtype=float)
+        self.deskew_cov = np.diag(sigma**2) if np.any(sigma) else None
 
     def start(self, filt: EKFSLAM) -> None:
         """Add the frame: the scan matcher starts at zero at the filter's first pose."""
@@ -1279,12 +1323,17 @@ class PoseOdometry:
             filt.diffuse(self.ID, jac @ np.asarray(q) @ jac.T)
             return np.zeros(3)
         cov = np.asarray(inc.cov, dtype=float)
+        shared = None if self.deskew_cov is None else meas.deskew
+        # The factors learned keep the deskew's share too (it is white from scan to scan,
+        # so it is in the increments' second differences): counted twice, with
+        # DeskewTwist's. Taken out of them, the heading at the filter's steps was
+        # over-confident (README, Consistency).
         jitter = self.jitter.update(inc.delta, cov)
         filt.diffuse(self.ID, _mapped(jac, cov, span * np.asarray(cfg.icp_pose_drift)))
         z = meas.pose
         rot = motion_jacobians(z, np.zeros(3))[1]  # the registered pose's frame -> odometry
         R = rot @ JitterEstimate.scaled(jitter, cov) @ rot.T
-        self.pending = (z, 0.5 * (R + R.T), k)
+        self.pending = (z, 0.5 * (R + R.T), k, None if shared is None else rot @ shared)
         return np.zeros(3) if defer else self.update(filt, events)
 
     def update(self, filt: EKFSLAM, events) -> np.ndarray:
@@ -1292,9 +1341,10 @@ class PoseOdometry:
         skip or a re-anchoring, or the scan matcher's pose; returns the scan weight."""
         if self.pending is None:
             return np.zeros(3)
-        (z, R, k), self.pending = self.pending, None
+        (z, R, k, shared), self.pending = self.pending, None
         cfg = self.cfg
-        inn = filt.innovation(self.ID, z, R, self.model)
+        depends = None if shared is None else (DeskewTwist.ID, shared)
+        inn = filt.innovation(self.ID, z, R, self.model, depends)
         if inn.d2 > _chi2(cfg.icp_gate, 3):
             self.rejected += 1
             again = self.rejected >= cfg.icp_reanchor_after
@@ -1307,12 +1357,14 @@ class PoseOdometry:
                 }
             )
             if again:
+                if shared is not None:  # re-anchored, the frame keeps the deskew's error too
+                    R = R + shared @ self.deskew_cov @ shared.T
                 filt.reanchor(self.ID, z, R, self.model)
                 self.rejected = 0
             return np.zeros(3)
         self.rejected = 0
         before = np.diag(filt.pose_cov)
-        filt.update(self.ID, z, R, self.model)
+        filt.update(self.ID, z, R, self.model, depends)
         return np.clip(1.0 - np.diag(filt.pose_cov) / np.maximum(before, 1e-300), 0.0, 1.0)
 
 
@@ -1381,14 +1433,20 @@ class DeskewTwist:
     line. Counted as independent, the scan's four or five lines (office) told the
     heading up to 1.5 times more than they knew (README, *Consistency*).
 
-    So each landmark step starts the two states afresh (zero, the configured sigma, no
+    So each filter step starts the two states afresh (zero, the configured sigma, no
     correlation: :meth:`~pcslam.ekf.EKFSLAM.renew`), every observation of the scan
     updates with its Jacobian on them (``depends`` of
     :meth:`~pcslam.ekf.EKFSLAM.update`): a line's from its beams
     (:func:`~pcslam.features.deskew.line_deskew_jacobian`), a pillar's from the sensor
     offset at its beam's time (its model's
     :meth:`~pcslam.ekf.models.MeasurementModel.sensor_jacobian` times
-    :func:`~pcslam.features.deskew.deskew_offset_jacobian`).
+    :func:`~pcslam.features.deskew.deskew_offset_jacobian`), and with
+    ``slam.deskew_icp`` the scan matcher's pose of the same scan, from the rigid motion
+    its registration makes of the beams' offsets
+    (:func:`~pcslam.features.deskew.pose_deskew_jacobian`, :class:`PoseOdometry`).
+    Without that last one the scan matcher's pose and the lines tell the heading the
+    same deskew error twice: at the office's turns the heading NEES at the filter's
+    steps is 2.3-3 of 1 (README, *Consistency*).
     The association and the landmarks that enter the map see each observation's own
     share of the error as noise (:meth:`marginal`).
     """

@@ -383,7 +383,11 @@ def test_an_error_shared_by_observations_as_a_block_equals_the_correlated_update
     f.renew(nid, np.zeros(2), sigma)
     np.testing.assert_array_equal(f.P[n:, :n], 0.0)
     for i, z, R, b in zip(ids, zs, Rs, Bs, strict=True):
-        assert f.update(i, z, R, lin, (nid, b)).applied
+        inn = f.innovation(i, z, R, lin, (nid, b))  # what a gate sees: the update's own
+        res = f.update(i, z, R, lin, (nid, b))
+        assert res.applied
+        np.testing.assert_allclose(inn.nu, res.nu, atol=1e-12)
+        np.testing.assert_allclose(inn.S, res.S, atol=1e-12)
     np.testing.assert_allclose(f.x[:n], x_ref, atol=1e-10)
     np.testing.assert_allclose(f.P[:n, :n], P_ref, atol=1e-10)
     # Independent: each observation's marginal noise, but no correlation between them.

@@ -342,6 +342,47 @@ def test_a_wrong_deskew_twist_moves_every_line_as_its_jacobian_says(room_caster)
     assert np.abs(rigid[:, 0]).max() > 5e-4 and np.abs(rigid[:, 1]).max() > 2e-4
 
 
+@pytest.mark.parametrize("motion", ["sweep", "last"])
+def test_a_turn_starting_at_the_stamp_is_deskewed_by_the_sweeps_own_increment(room_caster, motion):
+    """The base drives straight, then turns from a scan's stamp (its first beam) on. The
+    schedule's ``deskew_motion: sweep`` deskews that scan with the wheel increment to the
+    next frame, which spans the sweep: the walls come out where they are (noise-free
+    wheels and ranges). ``last``, the increment that ended at the stamp, deskews it as if
+    the base had not turned: each wall turns by its beams' tau * w (up to 15 mrad here)."""
+    from pcslam.config import SlamConfig
+    from pcslam.features.deskew import deskew_by_increment
+    from pcslam.slam import schedule
+    from pcslam.types import Frame, OdomSample
+
+    v, w, dt = 0.6, 0.8, 0.025
+    p0 = np.array([0.4, -0.3, 0.5])
+    before = arc(p0, -v, 0.0, dt)  # where the base was a frame earlier, driving straight
+    controls = np.array([[v, 0.0], [v, w]])
+    traj = Trajectory(dt=dt, poses=np.vstack([before, p0, arc(p0, v, w, dt)]), controls=controls)
+    ranges, _ = LASER.measure(room_caster, traj.sweep_poses(np.array([1]), LASER.beam_offsets), 0.0)
+    scan = dataclasses.replace(
+        LASER.make_scan(1.0, ranges[0]),
+        time_increment=float(LASER.beam_offsets[1] - LASER.beam_offsets[0]),
+    )
+    frames = [
+        Frame(t, scan if i == 1 else None, None, OdomSample(t, pose))
+        for i, (t, pose) in enumerate(zip(1.0 + dt * np.arange(-1, 2), traj.poses, strict=True))
+    ]
+    st = list(schedule(SlamConfig(deskew_motion=motion), frames))[1]
+    np.testing.assert_allclose(st.deskew_dt, dt)
+    mount = sensor_pose(np.zeros(3))
+    lines = LineExtractor.from_config(FEAT).extract(
+        deskew_by_increment(scan, st.deskew_u, st.deskew_dt, mount), np.random.default_rng(0)
+    )
+    truth = {k: line_in_sensor(n, d, sensor_pose(p0)) for k, (n, d) in WALLS.items()}
+    errors = np.array([match(obs, truth)[1:] for obs in lines])
+    assert len(errors) >= 3
+    if motion == "sweep":
+        assert np.abs(errors[:, 0]).max() < 2e-4 and np.abs(errors[:, 1]).max() < 2e-4
+    else:
+        assert np.abs(errors[:, 1]).max() > 5e-3
+
+
 def test_beam_times_follow_the_grid():
     scan = dataclasses.replace(make_scan(np.ones(LASER.n_beams)), time_increment=1e-5)
     n = LASER.n_beams

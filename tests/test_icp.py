@@ -349,3 +349,36 @@ def test_a_replaced_step_is_taken_back_against_the_map():
             both_replaced = compose(wrong, b.delta)
             np.testing.assert_allclose(both_replaced[:2], both[:2], atol=0.005)
             np.testing.assert_allclose(replaced.pose[:2], plain.pose[:2], atol=0.005)
+
+
+def test_a_wrong_deskew_twist_turns_the_registered_pose_as_its_jacobian_says():
+    """The same sweep registered against itself: deskewed with its true twist (the map),
+    then with one off by ``+e`` and by ``-e``. Half the difference of the two
+    registrations (what is odd in ``e``; the registration's own millimetre scatter is
+    even) turns by ``pose_deskew_jacobian @ e``, the share of the deskew's error the
+    scan matcher's pose carries (``DeskewTwist``), within 10 %. The rigid offset at the
+    beams' mean time is 15-20 % short: the walls late in the sweep move more. (The
+    position's share, a tenth of a millimetre per 0.01 m/s, is lost in that scatter.)"""
+    from pcslam.features.deskew import deskew_offset_jacobian, deskew_scan, pose_deskew_jacobian
+
+    frames, mount = _run("office", 6.0)
+    err = np.array([0.05, 0.15])  # m/s, rad/s: the twist used minus the true one
+    short = []
+    for k in (40, 120, 200):
+        v, w = frames[k + 1].truth.twist  # the control over the sweep
+        got = []
+        for sign in (1.0, -1.0):
+            icp = _icp(mount)
+            icp.step(deskew_scan(frames[k].scan_h, v, w, mount))
+            e = sign * err
+            inc = icp.step(deskew_scan(frames[k].scan_h, v + e[0], w + e[1], mount), np.zeros(3))
+            assert inc.ok
+            got.append(inc.delta)
+        odd = 0.5 * (got[0] - got[1])
+        want = pose_deskew_jacobian(frames[k].scan_h, mount) @ err
+        assert abs(want[2]) > 1.5e-3  # 0.15 rad/s over a 19 ms sweep
+        assert abs(odd[2] - want[2]) < 0.1 * abs(want[2]), (k, odd, want)
+        beams = np.flatnonzero(np.isfinite(frames[k].scan_h.ranges))
+        tau = float(np.mean(beams)) * frames[k].scan_h.time_increment
+        short.append(abs(odd[2]) - abs((deskew_offset_jacobian(tau, mount) @ err)[2]))
+    assert min(short) > 0.1 * abs(want[2])

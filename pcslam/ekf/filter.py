@@ -393,7 +393,14 @@ class EKFSLAM:
             )
         return block, z, R
 
-    def innovation(self, lm_id: int, z, R, model: MeasurementModel) -> Innovation:
+    def innovation(
+        self,
+        lm_id: int,
+        z,
+        R,
+        model: MeasurementModel,
+        depends: tuple[int, np.ndarray] | None = None,
+    ) -> Innovation:
         """Innovation of observing landmark ``lm_id`` as ``z``; the state is not changed.
 
         Costs O(m²): only the robot and landmark blocks of ``P`` are read.
@@ -404,12 +411,19 @@ class EKFSLAM:
         z : (m,) float — the observation (units of the model).
         R : (m, m) float — its covariance.
         model : MeasurementModel — of the landmark's kind.
+        depends : (block id, B (m, k)), optional — as :meth:`update` takes it: ``S``
+            and ``nu`` then hold that block's part too.
 
         Returns
         -------
         Innovation ``(nu, S, H_r, H_l)``; ``.d2`` is the squared Mahalanobis distance.
         """
-        return self._innovation(*self._check(lm_id, z, R, model), model)
+        block, z, R = self._check(lm_id, z, R, model)
+        if depends is None:
+            return self._innovation(block, z, R, model)
+        idx, H, nu, h_r, h_l = self._linearized(block, z, model, depends)
+        S = H @ self._P[np.ix_(idx, idx)] @ H.T + R
+        return Innovation(nu, 0.5 * (S + S.T), h_r, h_l)
 
     def gate_distances(self, lm_ids, z, R, model: MeasurementModel) -> np.ndarray:
         """``innovation(i, z, R, model).d2`` for every landmark ``i`` of ``lm_ids`` at once.
@@ -490,6 +504,15 @@ class EKFSLAM:
         UpdateResult ``(nu, S, nis, K_robot, applied)``.
         """
         block, z, R = self._check(lm_id, z, R, model)
+        idx, H, nu, _, _ = self._linearized(block, z, model, depends)
+        result = self._joseph(idx, H, nu, None, z, R)
+        if result.applied:
+            self._canonical(block, model)
+        return result
+
+    def _linearized(self, block, z, model: MeasurementModel, depends):
+        """``(idx, H, nu, H_r, H_l)`` of an observation of ``block``: the state indices
+        ``H`` acts on (robot, landmark, and ``depends``' block), ``H`` and the innovation."""
         z_hat, h_r, h_l = model.linearize(self._x[:3], self._x[block.slice])
         idx = self._robot_and(block)
         H = np.concatenate([h_r, h_l], axis=1)
@@ -497,20 +520,16 @@ class EKFSLAM:
             other, B = depends
             sl = self.layout.slice_of(other)
             B = np.asarray(B, dtype=float)
-            if other == lm_id or B.shape != (model.dim, sl.stop - sl.start):
+            if other == block.lm_id or B.shape != (model.dim, sl.stop - sl.start):
                 raise EKFError(
-                    f"update's Jacobian for block {other} must be "
-                    f"({model.dim}, {sl.stop - sl.start}) and another block than {lm_id}"
+                    f"the Jacobian for block {other} must be "
+                    f"({model.dim}, {sl.stop - sl.start}) and another block than {block.lm_id}"
                 )
             # The block's current estimate of the error is part of the prediction.
             z_hat = z_hat + B @ self._x[sl]
             idx = np.concatenate([idx, np.arange(sl.start, sl.stop)])
             H = np.concatenate([H, B], axis=1)
-        nu = model.residual(z, z_hat)
-        result = self._joseph(idx, H, nu, None, z, R)
-        if result.applied:
-            self._canonical(block, model)
-        return result
+        return idx, H, model.residual(z, z_hat), h_r, h_l
 
     def update_batch(
         self,

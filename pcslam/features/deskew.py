@@ -121,6 +121,73 @@ def deskew_offset_jacobian(tau: float, mount=(0.0, 0.0, 0.0)) -> np.ndarray:
     return -float(tau) * twist
 
 
+def pose_deskew_jacobian(
+    scan: Scan, mount=(0.0, 0.0, 0.0), window: int = 7, max_gap: float = 0.3
+) -> np.ndarray:
+    """``(3, 2)``: how the base pose registered from a sweep moves per unit error of the
+    twist that deskewed it, ``d(x, y, theta) / d(e_v, e_w)`` as a perturbation in the
+    base's own frame (``X ⊕ δ``).
+
+    Every beam seems to come from the sensor at ``S ⊕ J(tau) e`` (its own time,
+    :func:`deskew_offset_jacobian`), which moves its point across the surface it lies
+    on by ``n · dp``. A point-to-line registration takes the rigid motion that best
+    explains those moves (least squares over the beams, each weighted by its range as
+    the registration's voxels weigh it, the normals ``n`` from each beam's ``2 window +
+    1`` neighbours): not one offset at the beams' mean time, since the walls late in
+    the sweep move more than the early ones. The sensor's error is
+    then the base's ``M δ M⁻¹`` (``M`` the mount). Zeros for a scan without beam timing
+    or too few surfaces.
+
+    Parameters
+    ----------
+    scan : Scan — the grid, its ranges (and bearings, when deskewed) and the timing.
+    mount : (3,) float — the sensor's planar pose in the base frame.
+    window : int — beams on each side a normal is fitted over.
+    max_gap : float, m — neighbours farther from a beam's point than ``window`` times
+        this do not count (another surface).
+    """
+    r = np.asarray(scan.ranges, dtype=float)
+    n = r.size
+    if not _timed(scan) or n < 2 * window + 1:
+        return np.zeros((3, 2))
+    grid = scan.angle_min + scan.angle_increment * np.arange(n)
+    bearing = grid if scan.bearings is None else np.asarray(scan.bearings, dtype=float)
+    ok = np.isfinite(r) & (r > 0)
+    pts = np.where(ok[:, None], np.column_stack([r * np.cos(bearing), r * np.sin(bearing)]), 0.0)
+    # Each beam's normal: the smallest principal axis of its neighbours' points.
+    offsets = np.arange(-window, window + 1)
+    idx = np.clip(np.arange(n)[:, None] + offsets[None, :], 0, n - 1)
+    near = ok[idx] & (np.hypot(*(pts[idx] - pts[:, None, :]).transpose(2, 0, 1)) < window * max_gap)
+    count = near.sum(axis=1)
+    mean = np.einsum("ij,ijk->ik", near, pts[idx]) / np.maximum(count, 1)[:, None]
+    d = np.where(near[:, :, None], pts[idx] - mean[:, None, :], 0.0)
+    cov = np.einsum("ijk,ijl->ikl", d, d)
+    evals, evecs = np.linalg.eigh(cov)
+    # A straight stretch: the second axis spread well above the first's.
+    flat = evals[:, 0] < 0.01 * evals[:, 1]
+    use = ok & (count >= window + 1) & flat
+    if use.sum() < 10:
+        return np.zeros((3, 2))
+    normal = evecs[use, :, 0]
+    p = pts[use]
+    perp = np.column_stack([-p[:, 1], p[:, 0]])  # d(R(th) p)/d th
+    tau = np.arange(n)[use] * scan.time_increment
+    unit = deskew_offset_jacobian(1.0, mount)  # (3, 2); the offset at tau is tau * unit
+    # A point seen from S ⊕ δ moves by -(δxy + δθ perp(p)); along its normal:
+    a = np.column_stack([normal, np.einsum("ij,ij->i", normal, perp)])  # (k, 3)
+    moves = -tau[:, None] * (a @ unit)  # (k, 2): n · dp per unit error
+    # The registration's points are voxels, as many per metre of wall near and far: a
+    # beam counts by the stretch of wall it covers, its range.
+    wt = np.sqrt(r[use])[:, None]
+    sensor = -np.linalg.lstsq(wt * a, wt * moves, rcond=None)[0]  # the sensor's offset
+    mx, my, mphi = (float(v) for v in mount)
+    c, s = math.cos(mphi), math.sin(mphi)
+    # M ⊕ δ ⊕ M⁻¹ to first order: rotation dtheta, translation Rot(mphi) (dx, dy) +
+    # dtheta (my, -mx).
+    adjoint = np.array([[c, -s, my], [s, c, -mx], [0.0, 0.0, 1.0]])
+    return adjoint @ sensor
+
+
 def line_deskew_jacobian(z, ends, scan: Scan, mount=(0.0, 0.0, 0.0)) -> np.ndarray:
     """``(2, 2)``: how a line fitted to a sweep's beams moves per unit error of the twist
     that deskewed them, ``d(rho, alpha) / d(e_v, e_w)``.
