@@ -1332,7 +1332,7 @@ class PoseOdometry:
         filt.diffuse(self.ID, _mapped(jac, cov, span * np.asarray(cfg.icp_pose_drift)))
         z = meas.pose
         rot = motion_jacobians(z, np.zeros(3))[1]  # the registered pose's frame -> odometry
-        R = rot @ JitterEstimate.scaled(jitter, cov) @ rot.T
+        R = _mapped(rot, cov, jitter)
         self.pending = (z, 0.5 * (R + R.T), k, None if shared is None else rot @ shared)
         return np.zeros(3) if defer else self.update(filt, events)
 
@@ -1426,8 +1426,9 @@ class DeskewTwist:
     rad/s)``, as two states of the EKF (id -3, kind ``deskew``;
     ``slam.deskew_twist_sigma``).
 
-    The scan is deskewed with the last frame's wheel twist (:meth:`EkfSlam.deskewed`);
-    the sweep's own motion differs from it by the frame's slip. Every beam of the scan
+    The scan is deskewed with a wheel twist (:meth:`EkfSlam.deskewed`; the last frame's
+    or, ``slam.deskew_motion: sweep``, the sweep's own); the sweep's true motion differs
+    from it by that frame's slip. Every beam of the scan
     is then placed ``tau`` times that error off (``tau`` its time in the sweep), so all
     of the scan's lines turn together, each by its own ``tau``: one error, not one per
     line. Counted as independent, the scan's four or five lines (office) told the
@@ -1491,7 +1492,8 @@ class JitterEstimate:
     the scan matcher's increment carries ``j_t - j_(t-1)``. The robot's own motion is
     taken out by differencing the increments twice, ``e_t = s_t - 2 s_(t-1) +
     s_(t-2)``, which leaves ``j_t - 3 j_(t-1) + 3 j_(t-2) - j_(t-3)``: variance ``20 J``
-    where ``J = S C S``, ``S = diag(sqrt(lambda))`` (``C`` the increment covariance).
+    where ``J = S C S``, ``S = diag(sqrt(lambda))`` (``C`` the increment covariance;
+    :func:`_mapped` maps it).
     Once, as first written, leaves the change of the robot's speed between registrations
     in ``e``: nothing at 40 Hz, but with ``slam.step_every: 4`` (100 ms between
     registrations) it took the office's factor to 29 where the truth gives 5.6 (twice:
@@ -1545,12 +1547,6 @@ class JitterEstimate:
         self._n[use] = np.minimum(self._n[use] + 1, self.window)
         self.value[use] += (sample - self.value[use]) / self._n[use]
         return self.value.copy()
-
-    @staticmethod
-    def scaled(factors, cov) -> np.ndarray:
-        """``S C S`` with ``S = diag(sqrt(factors))``: the registration error's covariance."""
-        s = np.sqrt(np.asarray(factors, dtype=float))
-        return np.asarray(cov, dtype=float) * np.outer(s, s)
 
 
 #: Frames a run needs before ``slam.workers: auto`` starts a worker (its start repays).

@@ -357,7 +357,8 @@ def test_a_wrong_deskew_twist_turns_the_registered_pose_as_its_jacobian_says():
     registrations (what is odd in ``e``; the registration's own millimetre scatter is
     even) turns by ``pose_deskew_jacobian @ e``, the share of the deskew's error the
     scan matcher's pose carries (``DeskewTwist``), within 10 %. The rigid offset at the
-    beams' mean time is 15-20 % short: the walls late in the sweep move more. (The
+    beams' mean time is more than 10 % short (17-28 % of the Jacobian on these three
+    scans): the walls late in the sweep move more. (The
     position's share, a tenth of a millimetre per 0.01 m/s, is lost in that scatter.)"""
     from pcslam.features.deskew import deskew_offset_jacobian, deskew_scan, pose_deskew_jacobian
 

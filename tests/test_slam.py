@@ -543,7 +543,7 @@ def test_jitter_estimate_recovers_a_white_registration_error():
     own motion changing from one registration to the next (here a sway across of 5 cm per
     step at its fastest, as registrations 100 ms apart see it: differenced once, it alone
     would add ~50 % at lambda = 2)."""
-    from pcslam.slam import JitterEstimate
+    from pcslam.slam import JitterEstimate, _mapped
 
     rng = np.random.default_rng(3)
     cov = np.diag([1.0, 2e-6, 1e-7])  # x unconstrained (1 m sd per step): left out
@@ -559,7 +559,7 @@ def test_jitter_estimate_recovers_a_white_registration_error():
         assert value[0] == 5.0
         assert value[1:] == pytest.approx(lam, rel=0.15)
         np.testing.assert_allclose(
-            JitterEstimate.scaled(value, cov), np.sqrt(np.outer(value, value)) * cov
+            _mapped(np.eye(3), cov, value), np.sqrt(np.outer(value, value)) * cov
         )
     fixed = JitterEstimate(initial=7.0, window=0)
     np.testing.assert_array_equal(fixed.update(np.ones(3), cov), 7.0)

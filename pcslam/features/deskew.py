@@ -14,6 +14,7 @@ import math
 
 import numpy as np
 
+from pcslam.geometry.registration import scatter_lines
 from pcslam.geometry.se2 import arc, compose, inverse, wrap_angle
 from pcslam.types import Scan
 
@@ -150,25 +151,19 @@ def pose_deskew_jacobian(
     n = r.size
     if not _timed(scan) or n < 2 * window + 1:
         return np.zeros((3, 2))
-    grid = scan.angle_min + scan.angle_increment * np.arange(n)
-    bearing = grid if scan.bearings is None else np.asarray(scan.bearings, dtype=float)
     ok = np.isfinite(r) & (r > 0)
+    bearing = scan.angles
     pts = np.where(ok[:, None], np.column_stack([r * np.cos(bearing), r * np.sin(bearing)]), 0.0)
-    # Each beam's normal: the smallest principal axis of its neighbours' points.
+    # Each beam's normal: the line through its neighbours' points (a straight stretch:
+    # the minor scatter under a hundredth of the major).
     offsets = np.arange(-window, window + 1)
     idx = np.clip(np.arange(n)[:, None] + offsets[None, :], 0, n - 1)
     near = ok[idx] & (np.hypot(*(pts[idx] - pts[:, None, :]).transpose(2, 0, 1)) < window * max_gap)
-    count = near.sum(axis=1)
-    mean = np.einsum("ij,ijk->ik", near, pts[idx]) / np.maximum(count, 1)[:, None]
-    d = np.where(near[:, :, None], pts[idx] - mean[:, None, :], 0.0)
-    cov = np.einsum("ijk,ijl->ikl", d, d)
-    evals, evecs = np.linalg.eigh(cov)
-    # A straight stretch: the second axis spread well above the first's.
-    flat = evals[:, 0] < 0.01 * evals[:, 1]
-    use = ok & (count >= window + 1) & flat
+    _, normals, flat, _ = scatter_lines(pts[idx], 0.01, near)
+    use = ok & (near.sum(axis=1) >= window + 1) & flat
     if use.sum() < 10:
         return np.zeros((3, 2))
-    normal = evecs[use, :, 0]
+    normal = normals[use]
     p = pts[use]
     perp = np.column_stack([-p[:, 1], p[:, 0]])  # d(R(th) p)/d th
     tau = np.arange(n)[use] * scan.time_increment

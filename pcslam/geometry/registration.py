@@ -22,15 +22,21 @@ from scipy.spatial import cKDTree
 from pcslam.geometry.se2 import compose, relative
 
 
-def _scatter_lines(
-    nb: np.ndarray, max_flatness: float
+def scatter_lines(
+    nb: np.ndarray, max_flatness: float, mask: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Lines through neighbourhoods ``nb`` (c, k, 2): centres (c, 2), unit normals (the
     scatter's minor axis, closed form; (c, 2)), whether each is line-like (c,): minor
     over major scatter at most ``max_flatness``, and the minor scatter itself (c,): the
-    sum of the points' squared distances from their line, m^2."""
-    centre = nb.mean(axis=1)
-    d = nb - centre[:, None, :]
+    sum of the points' squared distances from their line, m^2. ``mask`` (c, k) bool,
+    optional: only those points of each neighbourhood count."""
+    if mask is None:
+        centre = nb.mean(axis=1)
+        d = nb - centre[:, None, :]
+    else:
+        count = np.maximum(mask.sum(axis=1), 1)[:, None]
+        centre = np.einsum("ck,ckd->cd", mask, nb) / count
+        d = np.where(mask[:, :, None], nb - centre[:, None, :], 0.0)
     sxx = np.einsum("mk,mk->m", d[..., 0], d[..., 0])
     syy = np.einsum("mk,mk->m", d[..., 1], d[..., 1])
     sxy = np.einsum("mk,mk->m", d[..., 0], d[..., 1])
@@ -96,11 +102,11 @@ def point_to_line_terms(
     if keep.sum() < 3:
         return np.zeros((0, 3)), np.zeros(0)
     idx = idx[keep]
-    centre, normal, flat, _ = _scatter_lines(target[idx[:, :k]], max_flatness)
+    centre, normal, flat, _ = scatter_lines(target[idx[:, :k]], max_flatness)
     if kq > k:
         full = np.flatnonzero(np.isfinite(dist[keep, -1]))
         if full.size:
-            w_centre, w_normal, w_flat, w_minor = _scatter_lines(target[idx[full]], max_flatness)
+            w_centre, w_normal, w_flat, w_minor = scatter_lines(target[idx[full]], max_flatness)
             use = w_flat & (w_minor <= kq * wide_rms * wide_rms)
             rows = full[use]
             centre[rows], normal[rows], flat[rows] = w_centre[use], w_normal[use], True
