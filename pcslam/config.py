@@ -380,6 +380,16 @@ class SlamConfig(_Model):
     # corridor_loop's 90 s seed 3 went from 0.025 to 0.069 m (the wheels: 0.061 m).
     alpha_floor: float = Field(5e-5, ge=0, description="position sigma floor per step, m")
     alpha_floor_rot: float = Field(1e-4, ge=0, description="heading sigma floor per step, rad")
+    # Off (2026-12-22, late; README, Consistency): with alpha_rot and alpha_trans_rot 0 and the
+    # simulated wheels' law (3.1e-5, 3.3e-5) the office's heading came into its band
+    # between the filter's steps (30 runs, known: 79.8 -> 94.6 % of frames) but the pose
+    # did not (84.6 -> 83.9 %), and corridor_loop's 90 s seed 3 went 0.025 -> 0.082 m.
+    heading_slip: tuple[NonNegativeFloat, NonNegativeFloat] = Field(
+        (0.0, 0.0),
+        description="the wheels' heading slip as a random walk: variance per metre driven "
+        "and per radian turned (rad^2/m, rad^2/rad), added to alpha_rot's and "
+        "alpha_trans_rot's linear sigma; a differential drive's 2 slip^2 / track^2",
+    )
     # On since 2026-12-21 (README, Consistency): with the scan matcher as a pose too, it
     # takes the wheels' scale error out of the prediction (office whole route, 30 runs:
     # mean ATE 0.0041 -> 0.0028 m with the noise of that day).
@@ -561,6 +571,16 @@ class IcpConfig(_Model):
         "(no pull along walls); point_to_point: KISS-ICP's own registration",
     )
     line_iterations: int = Field(10, ge=1, description="point-to-line Gauss-Newton iterations")
+    # None kept (2026-12-22, late; README, Consistency): 0.05 cuts the office's noise-free
+    # registration error 5x and its noisy heading error by half, and the filter's figures
+    # stay where they were; corridor_loop's 90 s seeds 0-3 go 0.040 / 0.045 / 0.046 /
+    # 0.025 -> 0.069 / 0.121 / 0.067 / 0.040 m.
+    line_kernel: float | None = Field(
+        None,
+        gt=0,
+        description="point-to-line registration's Geman-McClure scale, m (None: the "
+        "threshold's); the correspondence gate stays at 3 x the threshold",
+    )
     line_prior_sigma: tuple[float, float] = Field(
         (0.05, 0.05), description="weak prior on the change from the guess: m, rad"
     )

@@ -83,6 +83,7 @@ def wheel_increment(
         cfg.alpha_trans_rot,
         cfg.alpha_floor,
         cfg.alpha_floor_rot,
+        cfg.heading_slip,
     )
     if not np.all(np.isfinite(u)):
         return np.zeros(3), q, "non-finite odometry", False

@@ -27,6 +27,7 @@ from pcslam.ekf import (
     nearest_neighbour,
     sensor_pose,
 )
+from pcslam.ekf.models import compound
 from pcslam.geometry.se2 import compose, inverse, wrap_angle
 
 MOUNT = (0.25, -0.1, 0.3)
@@ -93,6 +94,27 @@ def test_motion_noise_model():
     s_th = 0.2 * 0.2 + 0.01 * 0.5 + 1e-3
     np.testing.assert_allclose(q, np.diag([s_xy**2, s_xy**2, s_th**2]))
     assert np.all(np.diag(motion_noise([0, 0, 0], 0.1, 0.1, 0.1, 1e-3)) > 0)
+
+
+def test_heading_slip_adds_up_the_same_however_the_motion_is_cut():
+    """The heading slip is a random walk: a frame cut into four quarters, compounded,
+    has the whole frame's heading variance; alpha_rot's linear sigma gives a quarter."""
+    whole = np.array([0.4, 0.0, 0.3])
+    quarter = whole / 4
+    slip = (3.1e-5, 3.3e-5)
+
+    def compounded(**model):
+        u, q = quarter, motion_noise(quarter, **model)
+        for _ in range(3):
+            u, q = compound(u, q, quarter, motion_noise(quarter, **model))
+        return q[2, 2]
+
+    rw = {"alpha_trans": 0.0, "alpha_rot": 0.0, "alpha_trans_rot": 0.0, "floor": 0.0}
+    expected = slip[0] * 0.4 + slip[1] * 0.3
+    assert motion_noise(whole, **rw, heading_slip=slip)[2, 2] == pytest.approx(expected, rel=1e-12)
+    assert compounded(**rw, heading_slip=slip) == pytest.approx(expected, rel=1e-12)
+    linear = rw | {"alpha_rot": 0.08}
+    assert compounded(**linear) == pytest.approx(motion_noise(whole, **linear)[2, 2] / 4, rel=1e-12)
 
 
 def test_sensor_pose_is_robot_compose_mount():

@@ -383,3 +383,45 @@ def test_a_wrong_deskew_twist_turns_the_registered_pose_as_its_jacobian_says():
         tau = float(np.mean(beams)) * frames[k].scan_h.time_increment
         short.append(abs(odd[2]) - abs((deskew_offset_jacobian(tau, mount) @ err)[2]))
     assert min(short) > 0.1 * abs(want[2])
+
+
+def _registration_errors(frames, mount, **settings) -> np.ndarray:
+    """Each 0.1 s increment's error from the true guess and the true deskew."""
+    from pcslam.features.deskew import deskew_scan
+    from pcslam.geometry.se2 import wrap_angle
+
+    icp = _icp(mount, **settings)
+    errors, prev = [], None
+    for k in range(0, len(frames) - 1, 4):
+        scan = deskew_scan(frames[k].scan_h, *frames[k + 1].truth.twist, mount)
+        if prev is None:
+            icp.step(scan)
+        else:
+            true = relative(frames[prev].truth.pose, frames[k].truth.pose)
+            e = icp.step(scan, true, 4).delta - true
+            errors.append([e[0], e[1], wrap_angle(e[2])])
+        prev = k
+    return np.array(errors)
+
+
+def test_a_narrow_line_kernel_leaves_the_new_surfaces_out_of_the_registration():
+    """Noise-free office scans, the true guess and the true deskew: what is left of an
+    increment's error is the registration's own against its map. With the threshold's
+    kernel (0.3 m, within its 0.9 m gate) the surfaces a scan is the first to see, far
+    off the map's lines, still pull it; a 5 cm kernel leaves them out (README,
+    Consistency: over 30 s, 1.5 mm / 0.58 mm / 0.34 mrad rms against 0.29 / 0.11 / 0.047)."""
+    from pcslam.simulate import simulate
+    from pcslam.worlds import get_world
+
+    cfg = override(
+        PcslamConfig(),
+        world={"name": "office"},
+        simulate={"duration": 10.0, "vertical": False},
+        lasers={"horizontal": {"noise_sigma": 0.0, "noise_sigma_per_m": 0.0, "dropout_prob": 0.0}},
+    )
+    run = simulate(get_world(cfg.world, cfg.world_seed), cfg)
+    mount = mount_2d(run.extrinsics[cfg.lasers.horizontal.frame_id])
+    wide = _registration_errors(run.frames, mount)
+    narrow = _registration_errors(run.frames, mount, line_kernel=0.05)
+    rms_wide, rms_narrow = np.sqrt(np.mean(wide**2, axis=0)), np.sqrt(np.mean(narrow**2, axis=0))
+    assert np.all(rms_narrow < 0.5 * rms_wide), (rms_wide, rms_narrow)

@@ -92,6 +92,7 @@ def motion_noise(
     alpha_trans_rot: float,
     floor: float,
     floor_rot: float | None = None,
+    heading_slip: tuple[float, float] = (0.0, 0.0),
 ) -> np.ndarray:
     """Covariance of an odometry increment, in the robot frame at the start of the step.
 
@@ -100,6 +101,12 @@ def motion_noise(
 
         sigma_xy    = alpha_trans * d + floor                          (m, each axis)
         sigma_theta = alpha_rot * |dtheta| + alpha_trans_rot * d + floor_rot (rad)
+
+    ``heading_slip = (k_d, k_theta)`` adds the wheels' slip as a random walk in heading,
+    variance ``k_d d + k_theta |dtheta|`` (rad²): unlike the linear sigmas it adds up the
+    same however the motion is cut into steps (four frames compounded give a step's
+    variance), as a differential drive's slip does (each wheel's slip variance grows with
+    its travel: ``k = 2 slip_sigma² / track²``).
 
     ``x`` and ``y`` get the same sigma (isotropic in the plane) and errors are independent.
     The floor keeps ``Q`` positive definite when the robot stands still. Map into the
@@ -112,6 +119,7 @@ def motion_noise(
     alpha_rot : float, rad/rad
     alpha_trans_rot : float, rad/m
     floor : float, m and rad — ``floor_rot`` (rad), when given, is the heading's.
+    heading_slip : (float, float), rad²/m and rad²/rad
 
     Returns
     -------
@@ -124,7 +132,9 @@ def motion_noise(
         + alpha_trans_rot * d
         + (floor if floor_rot is None else floor_rot)
     )
-    return np.diag([s_xy * s_xy, s_xy * s_xy, s_th * s_th])
+    k_d, k_th = heading_slip
+    var_th = s_th * s_th + float(k_d) * d + float(k_th) * abs(float(u[2]))
+    return np.diag([s_xy * s_xy, s_xy * s_xy, var_th])
 
 
 # --------------------------------------------------------------------------- sensors

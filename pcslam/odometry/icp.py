@@ -149,6 +149,10 @@ class IcpOdometry:
     deskew : "stamp", "kiss" or "off" — see the module docstring.
     initial_guess : "wheels" or "constant_velocity" — the ICP start when :meth:`step`
         is given a wheel increment (without one, always constant velocity).
+    line_kernel : float or None, m — the point-to-line registration's Geman-McClure scale
+        (None: the threshold's sigma, as KISS-ICP's). The gate stays at 3 threshold
+        sigmas; a narrower kernel leaves out what lies far off the map's lines, such as
+        the surfaces a scan is the first to see.
     normal_neighbours : int — map points per line fitted for registration.
     wide_neighbours, wide_max_rms : int, float m — registration fits a wider line where
         ``wide_neighbours`` map points lie on one within ``wide_max_rms`` (0: off; see
@@ -204,6 +208,7 @@ class IcpOdometry:
         initial_guess: str = "wheels",
         registration: str = "point_to_line",
         line_iterations: int = 10,
+        line_kernel: float | None = None,
         line_prior_sigma=(0.05, 0.05),
         line_max_flatness: float = 0.1,
         normal_neighbours: int = 6,
@@ -237,6 +242,7 @@ class IcpOdometry:
             )
         self.registration = registration
         self.line_iterations = int(line_iterations)
+        self.line_kernel = None if line_kernel is None else float(line_kernel)
         self._line_prior = np.array(
             [line_prior_sigma[0] ** -2, line_prior_sigma[0] ** -2, line_prior_sigma[1] ** -2]
         )
@@ -402,7 +408,8 @@ class IcpOdometry:
         init = _mat(start)
         self._refresh_tree(span)
         if self.registration == "point_to_line":
-            new_pose = self._align_lines(source[:, :2], start, 3.0 * sigma, sigma)
+            kernel = sigma if self.line_kernel is None else self.line_kernel
+            new_pose = self._align_lines(source[:, :2], start, 3.0 * sigma, kernel)
         else:
             new = kiss.registration.align_points_to_map(
                 points=source,
