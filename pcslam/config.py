@@ -411,7 +411,7 @@ class SlamConfig(_Model):
     # corridor_loop's first corridor only the wheels see the motion, and at 5 % the scale
     # state took the scan matcher's blind along-track steps for a measurement (seed 6:
     # -7.6 % by 4 s, the wheels 0.5 % off). corridor_loop 90 s, seeds 0-7, fused: mean
-    # 0.068 -> 0.044 m, behind the wheels on 1 of 8 by 2 % (on 2 by up to 1.9x before);
+    # 0.068 -> 0.044 m, behind the wheels on 1 of 8 by 1 % (on 2 by up to 1.9x before);
     # the mine's 60 s seeds 0 / 1 0.018 / 0.008 m (0.017 / 0.009); the office's 30 runs
     # 84.7 % (84.6 %). The slow calibration test (the wheels 3 % long) passes.
     wheel_calibration_prior: tuple[PositiveFloat, PositiveFloat, PositiveFloat] = Field(
