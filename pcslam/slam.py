@@ -782,7 +782,7 @@ class EkfSlam:
         if self.calibration is not None and inc.ok:
             self.calibration.update(u, q, inc.delta, span * np.asarray(inc.cov))
         shared = None
-        if self.cfg.deskew_icp and any(self.cfg.deskew_twist_sigma):
+        if self.cfg.deskew_icp and DeskewTwist.prior(self.cfg) is not None:
             shared = pose_deskew_jacobian(scan, self.mount)
         pose = np.asarray(self.icp.pose, dtype=float).copy()
         return IcpPose(inc, pose, shared), u_pred, q_pred
@@ -940,7 +940,9 @@ class EkfSlam:
                     pose_odo = PoseOdometry(cfg)
                     pose_odo.start(filt)
                 wheels = WheelStates(cfg, filt) if self._wheel_states else None
-                deskew = DeskewTwist(cfg, filt, self.mount) if any(cfg.deskew_twist_sigma) else None
+                deskew = None
+                if DeskewTwist.prior(cfg) is not None:
+                    deskew = DeskewTwist(cfg, filt, self.mount)
                 for lm in fixed_map or ():
                     filt.add_landmark(
                         landmark_mean(lm), np.asarray(lm["covariance"]), lm["type"], int(lm["id"])
@@ -1282,8 +1284,7 @@ class PoseOdometry:
         self.rejected = 0
         # (z, R, step, the Jacobian on DeskewTwist's states or None)
         self.pending: tuple[np.ndarray, np.ndarray, int, np.ndarray | None] | None = None
-        sigma = np.asarray(cfg.deskew_twist_sigma, dtype=float)
-        self.deskew_cov = np.diag(sigma**2) if np.any(sigma) else None
+        self.deskew_cov = DeskewTwist.prior(cfg)
 
     def start(self, filt: EKFSLAM) -> None:
         """Add the frame: the scan matcher starts at zero at the filter's first pose."""
@@ -1359,7 +1360,7 @@ class PoseOdometry:
             )
             if again:
                 if shared is not None:  # re-anchored, the frame keeps the deskew's error too
-                    R = R + shared @ self.deskew_cov @ shared.T
+                    R = DeskewTwist.with_share(R, shared, self.deskew_cov)
                 filt.reanchor(self.ID, z, R, self.model)
                 self.rejected = 0
             return np.zeros(3)
@@ -1457,7 +1458,7 @@ class DeskewTwist:
     KIND = "deskew"
 
     def __init__(self, cfg: SlamConfig, filt: EKFSLAM, mount) -> None:
-        self.cov = np.diag(np.square(np.asarray(cfg.deskew_twist_sigma, dtype=float)))
+        self.cov = self.prior(cfg)
         self.mount = mount
         filt.add_landmark(np.zeros(2), self.cov, self.KIND, self.ID)
 
@@ -1481,7 +1482,20 @@ class DeskewTwist:
 
     def marginal(self, R, B) -> np.ndarray:
         """An observation's covariance with its share of the error: ``R + B Σ Bᵀ``."""
-        return np.asarray(R, dtype=float) + B @ self.cov @ B.T
+        return self.with_share(R, B, self.cov)
+
+    @staticmethod
+    def prior(cfg: SlamConfig) -> np.ndarray | None:
+        """The two states' covariance at each step (``slam.deskew_twist_sigma``); None
+        when both sigmas are 0 (no states)."""
+        sigma = np.asarray(cfg.deskew_twist_sigma, dtype=float)
+        return np.diag(sigma**2) if np.any(sigma) else None
+
+    @staticmethod
+    def with_share(R, B, cov) -> np.ndarray:
+        """``R + B cov Bᵀ``: an observation's covariance with its share ``B`` of the
+        deskew's error."""
+        return np.asarray(R, dtype=float) + B @ cov @ B.T
 
 
 class JitterEstimate:

@@ -194,3 +194,12 @@ def test_range_weighted_registration_covariance_is_consistent_where_noise_grows(
     lo, hi = chi2.ppf([0.025, 0.975], 3 * 100) / 100
     assert lo < np.mean(nees[True]) < hi
     assert np.mean(nees[False]) > 3.0 * hi
+
+
+def test_se2_adjoint_maps_a_body_perturbation_into_the_outer_frame():
+    from pcslam.geometry.se2 import adjoint, compose, inverse
+
+    pose = np.array([0.7, -1.2, 2.1])
+    delta = np.array([2e-6, -3e-6, 1.5e-6])
+    seen = compose(compose(pose, delta), inverse(pose))
+    np.testing.assert_allclose(seen, adjoint(pose) @ delta, atol=1e-11)

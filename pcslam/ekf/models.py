@@ -22,7 +22,7 @@ import math
 
 import numpy as np
 
-from pcslam.geometry.se2 import inverse, wrap_angle, wrap_scalar
+from pcslam.geometry.se2 import adjoint, inverse, wrap_angle, wrap_scalar
 
 __all__ = [
     "LineModel",
@@ -537,10 +537,7 @@ class OdometryFrameModel(MeasurementModel):
     def drift_jacobian(frame, robot) -> np.ndarray:
         """``d T' / d delta`` where ``T' = T ⊕ (robot ⊕ delta ⊖ robot)``: how an error
         ``delta`` of the scan matcher's increment, in the robot frame, moves ``T``."""
-        x, y, th = float(robot[0]), float(robot[1]), float(robot[2])
-        cr, sr = math.cos(th), math.sin(th)
-        adjoint = np.array([[cr, -sr, y], [sr, cr, -x], [0.0, 0.0, 1.0]])
-        return motion_jacobians(frame, robot)[1] @ adjoint
+        return motion_jacobians(frame, robot)[1] @ adjoint(robot)
 
 
 def _line_residuals(z0, z1, z_hat):

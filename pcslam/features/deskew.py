@@ -15,7 +15,7 @@ import math
 import numpy as np
 
 from pcslam.geometry.registration import scatter_lines
-from pcslam.geometry.se2 import arc, compose, inverse, wrap_angle
+from pcslam.geometry.se2 import adjoint, arc, compose, inverse, wrap_angle
 from pcslam.types import Scan
 
 
@@ -175,12 +175,7 @@ def pose_deskew_jacobian(
     # beam counts by the stretch of wall it covers, its range.
     wt = np.sqrt(r[use])[:, None]
     sensor = -np.linalg.lstsq(wt * a, wt * moves, rcond=None)[0]  # the sensor's offset
-    mx, my, mphi = (float(v) for v in mount)
-    c, s = math.cos(mphi), math.sin(mphi)
-    # M ⊕ δ ⊕ M⁻¹ to first order: rotation dtheta, translation Rot(mphi) (dx, dy) +
-    # dtheta (my, -mx).
-    adjoint = np.array([[c, -s, my], [s, c, -mx], [0.0, 0.0, 1.0]])
-    return adjoint @ sensor
+    return adjoint(mount) @ sensor  # M ⊕ δ ⊖ M to first order
 
 
 def line_deskew_jacobian(z, ends, scan: Scan, mount=(0.0, 0.0, 0.0)) -> np.ndarray:

@@ -94,6 +94,15 @@ def _inverse_one(a: np.ndarray) -> np.ndarray:
     return np.array([-c * ax - s * ay, s * ax - c * ay, wrap_scalar(-at)])
 
 
+def adjoint(pose) -> np.ndarray:
+    """``(3, 3)``: the adjoint of ``pose``, to first order ``pose ⊕ delta ⊖ pose =
+    adjoint(pose) @ delta`` (a body-frame perturbation of the frame ``pose`` is in,
+    seen in the frame it is given in)."""
+    x, y, th = float(pose[0]), float(pose[1]), float(pose[2])
+    c, s = math.cos(th), math.sin(th)
+    return np.array([[c, -s, y], [s, c, -x], [0.0, 0.0, 1.0]])
+
+
 def transform_points(pose, points):
     """Map 2D points from the frame of ``pose`` into its parent frame.
 
