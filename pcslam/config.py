@@ -539,6 +539,24 @@ class SlamConfig(_Model):
         "(with the scan's landmarks, through deskew_twist_sigma's two states): its "
         "registration's rigid answer to the beams' offsets",
     )
+    sweep_slip: bool = Field(
+        False,
+        description="with deskew_motion 'sweep': the sweep's wheel increment is also the "
+        "first increment the robot moves by after the step, so its slip is one error: the "
+        "deskew states start from that increment's motion noise (not deskew_twist_sigma), "
+        "the scan's observations update them, and the prediction to the next step (and "
+        "the frames between) takes the increment corrected by their estimate, with their "
+        "covariance in place of its own noise along the track and in heading",
+    )
+
+    @model_validator(mode="after")
+    def _sweep_slip_needs_sweep(self):
+        if self.sweep_slip and (self.deskew_motion != "sweep" or not any(self.deskew_twist_sigma)):
+            raise ValueError(
+                "sweep_slip needs deskew_motion 'sweep' and the deskew states "
+                "(deskew_twist_sigma not (0, 0))"
+            )
+        return self
 
 
 class IcpConfig(_Model):

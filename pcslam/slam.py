@@ -36,7 +36,13 @@ from pcslam.ekf import (
 )
 from pcslam.ekf.filter import spd_inverse
 from pcslam.ekf.layout import landmark_mean
-from pcslam.ekf.models import OdometryFrameModel, compound, motion_jacobians, motion_noise
+from pcslam.ekf.models import (
+    OdometryFrameModel,
+    compound,
+    motion,
+    motion_jacobians,
+    motion_noise,
+)
 from pcslam.features.deskew import (
     beam_times,
     deskew_by_increment,
@@ -105,7 +111,10 @@ class FrameStep:
     ``q`` the wheel motion since the last filter step, compounded with its covariance
     (None for the first frame); ``note`` / ``jump`` as :func:`wheel_increment` gives them;
     ``step`` whether the filter steps here, over ``span`` frames; ``landmarks`` whether
-    that step uses landmarks.
+    that step uses landmarks. ``deskew_q`` is the motion noise of ``deskew_u`` where it is
+    the sweep's own increment (``slam.deskew_motion: sweep``; else None), ``first_u`` /
+    ``first_q`` the first frame's own increment and noise of the motion since the last
+    step (``slam.sweep_slip`` carries the last step's sweep error into it).
     """
 
     k: int
@@ -120,6 +129,9 @@ class FrameStep:
     step: bool
     span: int
     landmarks: bool
+    deskew_q: np.ndarray | None = None
+    first_u: np.ndarray | None = None
+    first_q: np.ndarray | None = None
 
 
 #: ``slam.step_period: auto`` with scan matching (s): the registration is what it saves.
@@ -176,6 +188,7 @@ def schedule(cfg: SlamConfig, frames: Iterable[Frame]) -> Iterator[FrameStep]:
     its first beam's time), deskews it; the last frame's own increment does."""
     prev: Frame | None = None
     acc_u = acc_q = None
+    first: tuple[np.ndarray | None, np.ndarray | None] = (None, None)  # the span's first frame
     n_steps = 0
     span = 1  # frames the next step's input spans
     last_step = 0.0  # stamp of the last step
@@ -198,10 +211,12 @@ def schedule(cfg: SlamConfig, frames: Iterable[Frame]) -> Iterator[FrameStep]:
                 f"one ({prev.stamp:.9f} s): the dataset's scans are out of order."
             )
         u, q, note, jump = wheel_increment(cfg, prev.odom.pose, frame.odom.pose)
-        deskew = (u, float(frame.stamp - prev.stamp))
+        deskew = (u, float(frame.stamp - prev.stamp), None)
         if sweep:
             deskew = _sweep_increment(cfg, frame, nxt, fallback=deskew)
-        if acc_u is not None:
+        if acc_u is None:
+            first = (u, q)
+        else:
             u, q = compound(acc_u, acc_q, u, q)
         # The step falls on the frame nearest the period's end: at most half a frame early.
         t = float(frame.stamp)
@@ -213,23 +228,39 @@ def schedule(cfg: SlamConfig, frames: Iterable[Frame]) -> Iterator[FrameStep]:
         else:
             acc_u, acc_q = u, q
         landmarks = step and n_steps % cfg.update_every == 0
-        yield FrameStep(k, frame, prev, *deskew, u, q, note, jump, step, span, landmarks)
+        yield FrameStep(
+            k,
+            frame,
+            prev,
+            deskew[0],
+            deskew[1],
+            u,
+            q,
+            note,
+            jump,
+            step,
+            span,
+            landmarks,
+            deskew_q=deskew[2],
+            first_u=first[0],
+            first_q=first[1],
+        )
         span = 1 if step else span + 1
         prev = frame
 
 
 def _sweep_increment(
-    cfg: SlamConfig, frame: Frame, nxt: Frame | None, fallback=(None, 0.0)
-) -> tuple[np.ndarray | None, float]:
-    """The wheel increment from ``frame`` to ``nxt`` and its time, which deskew
-    ``frame``'s sweep; ``fallback`` where there is no next frame, it is not later, or
-    the wheels jumped or gave no number between the two."""
+    cfg: SlamConfig, frame: Frame, nxt: Frame | None, fallback=(None, 0.0, None)
+) -> tuple[np.ndarray | None, float, np.ndarray | None]:
+    """The wheel increment from ``frame`` to ``nxt``, its time and its motion noise,
+    which deskew ``frame``'s sweep; ``fallback`` where there is no next frame, it is not
+    later, or the wheels jumped or gave no number between the two."""
     if nxt is None or not nxt.stamp > frame.stamp:
         return fallback
-    u, _, note, _ = wheel_increment(cfg, frame.odom.pose, nxt.odom.pose)
+    u, q, note, _ = wheel_increment(cfg, frame.odom.pose, nxt.odom.pose)
     if note is not None:
         return fallback
-    return u, float(nxt.stamp - frame.stamp)
+    return u, float(nxt.stamp - frame.stamp), q
 
 
 def mount_2d(base_T_sensor: np.ndarray, frame_id: str = "laser") -> np.ndarray:
@@ -910,6 +941,22 @@ class EkfSlam:
             if progress is not None and (frame_k := len(stamps) - 1) % 50 == 0:
                 progress(frame_k + 1, total or 0)
 
+        def motion_input(u, q, st: FrameStep):
+            """The motion since the last step as the filter takes it: ``(u, q, depends)``,
+            with the last step's sweep error (:meth:`DeskewTwist.carry`) and the wheels'
+            calibration (:class:`WheelStates`) where they are states."""
+            deps = []
+            if deskew is not None:
+                u, q_moved, dep = deskew.carry(filt, u, q, st.first_u, st.first_q)
+                if dep is not None:
+                    deps.append(dep)
+            else:
+                q_moved = q
+            if wheels is not None:
+                u, dep = wheels.input(filt, u, q)
+                deps.append(dep)
+            return u, q_moved, (deps[0] if len(deps) == 1 else deps) if deps else None
+
         for st in schedule(cfg, frames):
             k, frame = st.k, st.frame
             cached = None
@@ -956,11 +1003,11 @@ class EkfSlam:
                 if not st.step:
                     # Not a filter step: the pose is the last estimate moved by the wheels
                     # (predicted, with its covariance), the filter is left as it is.
-                    if wheels is None:
-                        pose, cov = compound(filt.pose, filt.pose_cov, st.u, st.q)
+                    u_idle, q_idle, depends = motion_input(st.u, st.q, st)
+                    if depends is None:
+                        pose, cov = compound(filt.pose, filt.pose_cov, u_idle, q_idle)
                     else:
-                        u_idle, depends = wheels.input(filt, st.u, st.q)
-                        pose, cov = filt.preview(u_idle, st.q, depends)
+                        pose, cov = filt.preview(u_idle, q_idle, depends)
                     idle = {key: 0 for key in rec} | {
                         "n_landmarks": self._n_landmarks(filt),
                         "nis": 0.0,
@@ -1003,17 +1050,26 @@ class EkfSlam:
                     elif self.icp is not None:
                         u, q, scan_weight = self._scan_matching(scan, u, q, k, events, st.span)
                 # (u, q are kept as the step's inputs: the raw wheels with WheelStates)
-                u_pred, depends = (u, None) if wheels is None else wheels.input(filt, u, q)
+                u_pred, q_pred, depends = motion_input(u, q, st)
+                filt.predict(u_pred, q_pred, depends)
                 if deskew is not None:
                     # This scan's deskew error, shared by its scan matcher's pose and its
                     # landmarks, is not yet known.
-                    deskew.start(filt)
+                    deskew.start(filt, st)
                 if pose_odo is not None and meas is not None:
                     scan_weight = pose_odo.step(
-                        filt, meas, u_pred, q, st.span, k, events, depends, defer=defer_icp
+                        filt,
+                        meas,
+                        u_pred,
+                        q,
+                        st.span,
+                        k,
+                        events,
+                        depends,
+                        defer=defer_icp,
+                        predicted=True,
+                        deskew_cov=None if deskew is None else deskew.cov,
                     )
-                else:
-                    filt.predict(u_pred, q, depends)
             n_obs = n_match = n_new = n_amb = 0
             nis = 0.0
             dof = 0
@@ -1301,11 +1357,15 @@ class PoseOdometry:
         events,
         depends=None,
         defer: bool = False,
+        predicted: bool = False,
+        deskew_cov: np.ndarray | None = None,
     ) -> np.ndarray:
         """Predict with the wheels (``u``, ``q``; ``depends`` as
-        :meth:`~pcslam.ekf.EKFSLAM.predict` takes it) and update with ``meas``; with
-        ``defer``, the update waits for :meth:`update` (``slam.icp_pose_update:
-        after_landmarks``: the step's landmarks update first).
+        :meth:`~pcslam.ekf.EKFSLAM.predict` takes it; with ``predicted`` the filter has
+        already) and update with ``meas``; with ``defer``, the update waits for
+        :meth:`update` (``slam.icp_pose_update: after_landmarks``: the step's landmarks
+        update first). ``deskew_cov``: this step's deskew states' prior
+        (:class:`DeskewTwist`, default ``slam.deskew_twist_sigma``'s).
 
         Returns
         -------
@@ -1314,7 +1374,10 @@ class PoseOdometry:
         """
         cfg, inc = self.cfg, meas.inc
         self.pending = None
-        filt.predict(u, q, depends)
+        if deskew_cov is not None:
+            self.deskew_cov = deskew_cov
+        if not predicted:
+            filt.predict(u, q, depends)
         frame = filt.x[filt.layout.slice_of(self.ID)]
         jac = OdometryFrameModel.drift_jacobian(frame, filt.pose)
         if not inc.ok:
@@ -1456,15 +1519,56 @@ class DeskewTwist:
 
     ID = -3
     KIND = "deskew"
+    #: The increment's error per unit error of the twist (forward, turn), per second.
+    _TWIST = np.array([[1.0, 0.0], [0.0, 0.0], [0.0, 1.0]])
 
     def __init__(self, cfg: SlamConfig, filt: EKFSLAM, mount) -> None:
-        self.cov = self.prior(cfg)
+        self.configured = self.cov = self.prior(cfg)
         self.mount = mount
+        self.sweep_slip = cfg.sweep_slip
+        # (dt s) while the states hold the error of the sweep increment the robot moves
+        # by first after this step (slam.sweep_slip), else None
+        self.carried: float | None = None
         filt.add_landmark(np.zeros(2), self.cov, self.KIND, self.ID)
 
-    def start(self, filt: EKFSLAM) -> None:
-        """A new scan: the error of its deskewing is not yet known."""
+    def start(self, filt: EKFSLAM, st: FrameStep | None = None) -> None:
+        """A new scan (``st`` its place in the schedule): the error of its deskewing is
+        not yet known. With ``slam.sweep_slip`` and the sweep's own increment deskewing
+        it, that error is the increment's slip: its motion noise over its time squared
+        (forward and turn) is the prior, and :meth:`carry` takes it into the motion
+        after the step."""
+        self.cov, self.carried = self.configured, None
+        if self.sweep_slip and st is not None and st.deskew_q is not None:
+            dt = st.deskew_dt
+            q = np.asarray(st.deskew_q, dtype=float)
+            self.cov = np.diag([q[0, 0], q[2, 2]]) / dt**2
+            self.carried = dt
         filt.renew(self.ID, np.zeros(2), self.cov)
+
+    def carry(self, filt: EKFSLAM, u, q, first_u, first_q):
+        """The motion since the last step ``u`` (covariance ``q``; ``first_u`` /
+        ``first_q`` its first frame's, the last step's sweep) with that first frame's
+        slip as the states estimate it: ``(u, q, depends)`` for
+        :meth:`~pcslam.ekf.EKFSLAM.predict` / ``preview``. The first frame's increment
+        is corrected by the states' mean times its time, and its own noise along the
+        track and in heading leaves ``q`` (the states carry it, with what the scan told
+        of it); ``depends`` is None and ``u``, ``q`` as given when the states hold no
+        such error (:meth:`start`)."""
+        if self.carried is None or first_u is None or first_q is None:
+            return u, q, None
+        dt = self.carried
+        first_u = np.asarray(first_u, dtype=float)
+        first_q = np.asarray(first_q, dtype=float)
+        rest = relative(first_u, u)
+        fixed = first_u - dt * self._TWIST @ filt.x[filt.layout.slice_of(self.ID)]
+        # q = F q1 Fᵀ + (the rest's), compounded at the raw first increment: take out
+        # the first frame's along-track and heading noise, keep its lateral one.
+        f_raw = motion_jacobians(first_u, rest)[0]
+        gone = first_q.copy()
+        gone[1, 1] = 0.0
+        q = np.asarray(q, dtype=float) - f_raw @ gone @ f_raw.T
+        f_x = motion_jacobians(fixed, rest)[0]
+        return motion(fixed, rest), 0.5 * (q + q.T), (self.ID, -dt * f_x @ self._TWIST)
 
     def jacobians(self, scan: Scan, obs, extents) -> list[np.ndarray]:
         """Each observation's ``B (m, 2)``: its change per unit error of the twist.

@@ -614,6 +614,44 @@ def test_predict_with_an_input_depending_on_a_block_matches_dense_propagation():
         f.predict(u, Q, (cid, np.eye(2)))
 
 
+def test_predict_with_an_input_depending_on_two_blocks_matches_dense_propagation():
+    """``depends`` as a list of ``(id, B)``: each block enters as an input of its own
+    (the wheels' calibration and the deskew's error, ``slam.sweep_slip``), their
+    cross-covariance included; the dense propagation with both ``G B`` in ``F``."""
+    f = random_filter(2, 2, seed=9)
+    a = f.add_landmark([0.01, -0.02, 0.005], np.diag([0.02, 0.03, 0.01]) ** 2, "wheels", -2)
+    lm = next(i for i in f.landmark_ids if f.layout.kind_of(i) == "point")
+    b = f.add_landmark([0.003, -0.01], np.diag([0.01, 0.03]) ** 2, "deskew", -3)
+    f.predict([0.1, 0.0, 0.05], np.eye(3) * 1e-4)
+    # Correlate the two blocks with each other and the robot through updates.
+    model = PointModel(MOUNT)
+    z = model.h(f.pose, f.landmark(lm)[0]) + 0.01
+    f.update(lm, z, np.diag([0.02, 0.001]), model, (a, np.full((2, 3), 0.5)))
+    f.update(lm, z, np.diag([0.02, 0.001]), model, (b, np.full((2, 2), 0.5)))
+    sa, sb = f.layout.slice_of(a), f.layout.slice_of(b)
+    assert np.abs(f.P[sa, sb]).max() > 0
+    u = np.array([0.2, 0.01, -0.1])
+    Q = motion_noise(u, 0.05, 0.05, 0.01, 1e-3)
+    Ba = np.arange(9.0).reshape(3, 3) * 0.01
+    Bb = -0.025 * np.array([[1.0, 0.0], [0.0, 0.0], [0.0, 1.0]])
+    x0, P0, n = f.x.copy(), f.P.copy(), f.size
+    F, G = motion_jacobians(x0[:3], u)
+    F_full = np.eye(n)
+    F_full[:3, :3] = F
+    F_full[:3, sa] = G @ Ba
+    F_full[:3, sb] = G @ Bb
+    P_dense = F_full @ P0 @ F_full.T
+    P_dense[:3, :3] += G @ Q @ G.T
+    pose, cov = f.preview(u, Q, [(a, Ba), (b, Bb)])
+    np.testing.assert_array_equal(f.P, P0)
+    f.predict(u, Q, [(a, Ba), (b, Bb)])
+    np.testing.assert_allclose(f.P, P_dense, atol=1e-15)
+    np.testing.assert_allclose(cov, f.pose_cov, atol=1e-15)
+    np.testing.assert_allclose(pose, f.pose, atol=1e-15)
+    with pytest.raises(EKFError):
+        f.predict(u, Q, [(a, Ba), (b, Ba)])
+
+
 def test_wheel_calibration_as_states_is_consistent_and_learned():
     """Wheels with a scale, turn and heading-bias error drawn from the prior (40 runs):
     the filter predicts with them corrected by its own estimate and the correction's

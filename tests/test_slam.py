@@ -340,6 +340,104 @@ def test_schedule_steps_by_time_to_the_nearest_frame():
     assert steps(jittered) == [0, 3, 7]
 
 
+def _sweep_slip_setup(info: float | None):
+    """A filter at a pose, its deskew states started for a step whose sweep increment
+    ``u1`` (noise ``q1``, over ``dt``) is the first of the motion to the next step,
+    ``u1`` then ``rest``; ``info``: the states then known to this sigma (None: as
+    started)."""
+    from pcslam.ekf import EKFSLAM
+    from pcslam.ekf.models import compound, motion_noise
+    from pcslam.slam import DeskewTwist, FrameStep
+
+    cfg = SlamConfig(deskew_motion="sweep", sweep_slip=True)
+    filt = EKFSLAM([1.0, 2.0, 0.3], np.diag([1e-4, 2e-4, 1e-6]))
+    twist = DeskewTwist(cfg, filt, np.zeros(3))
+    dt = 0.025
+    u1, rest = np.array([0.0175, 0.0002, 0.012]), np.array([0.0524, 0.001, 0.035])
+    q1 = motion_noise(u1, 0.006, 0.0, 0.0, 5e-5, 1e-4, (3.1e-5, 3.3e-5))
+    q_rest = motion_noise(rest, 0.006, 0.0, 0.0, 5e-5, 1e-4, (3.1e-5, 3.3e-5))
+    u, q = compound(u1, q1, rest, q_rest)
+    st = FrameStep(0, None, None, u1, dt, None, None, None, False, True, 1, True, deskew_q=q1)
+    twist.start(filt, st)
+    np.testing.assert_allclose(twist.cov, np.diag([q1[0, 0], q1[2, 2]]) / dt**2)
+    if info is not None:
+        filt.renew(DeskewTwist.ID, np.array([0.004, -0.03]), np.eye(2) * info**2)
+    return filt, twist, (u1, q1, rest, q_rest, u, q, dt)
+
+
+def test_sweep_slip_carried_into_the_motion_changes_nothing_while_the_scan_told_nothing():
+    """``slam.sweep_slip``: the states start from the sweep increment's own noise, so
+    before any observation the prediction through them (the first frame's along-track
+    and heading noise out of ``q``, the states in through ``depends``) equals the plain
+    compounding of the wheels', pose and covariance."""
+    from pcslam.ekf.models import compound
+
+    filt, twist, (u1, q1, rest, q_rest, u, q, dt) = _sweep_slip_setup(None)
+    u_c, q_c, dep = twist.carry(filt, u, q, u1, q1)
+    np.testing.assert_allclose(u_c, u, atol=1e-15)
+    # the states carry the first frame's along-track and heading noise
+    assert q_c[0, 0] < q[0, 0] - 0.9 * q1[0, 0] and q_c[2, 2] < q[2, 2] - 0.9 * q1[2, 2]
+    pose, cov = filt.preview(u_c, q_c, dep)
+    pose0, cov0 = compound(filt.pose, filt.pose_cov, u, q)
+    np.testing.assert_allclose(pose, pose0, atol=1e-15)
+    np.testing.assert_allclose(cov, cov0, rtol=1e-9, atol=1e-18)
+
+
+def test_sweep_slip_known_from_the_scan_corrects_the_motion_and_takes_its_noise_out():
+    """The states known (to 1e-9): the first increment moves by their mean times its
+    time, and the prediction's covariance is the compounding of the first increment's
+    lateral noise alone with the rest's."""
+    from pcslam.ekf.models import compound, motion
+    from pcslam.geometry.se2 import compose
+
+    filt, twist, (u1, q1, rest, q_rest, u, q, dt) = _sweep_slip_setup(1e-9)
+    u_c, q_c, dep = twist.carry(filt, u, q, u1, q1)
+    e = filt.x[filt.layout.slice_of(twist.ID)]
+    np.testing.assert_allclose(
+        u_c, compose(u1 - dt * np.array([e[0], 0.0, e[1]]), rest), atol=1e-15
+    )
+    lateral = np.zeros((3, 3))
+    lateral[1, 1] = q1[1, 1]
+    np.testing.assert_allclose(q_c, compound(u1, lateral, rest, q_rest)[1], rtol=1e-9, atol=1e-18)
+    pose, cov = filt.preview(u_c, q_c, dep)
+    np.testing.assert_allclose(pose, motion(filt.pose, u_c), atol=1e-15)
+    np.testing.assert_allclose(cov, compound(filt.pose, filt.pose_cov, u_c, q_c)[1], rtol=1e-6)
+    # Without sweep_slip, or a step whose scan the sweep did not deskew: nothing carried.
+    twist.start(filt, None)
+    assert twist.carry(filt, u, q, u1, q1) == (u, q, None)
+
+
+def test_the_sweep_increment_is_the_next_spans_first_and_sweep_slip_needs_it():
+    """The schedule: a step's sweep increment (``deskew_u``, ``deskew_q``) is the first
+    frame's own increment of the motion to the next step (``first_u``, ``first_q``),
+    which :meth:`DeskewTwist.carry` takes it to be; ``sweep_slip`` without the sweep's
+    deskew is a config error."""
+    from pydantic import ValidationError
+
+    from pcslam.slam import schedule
+    from pcslam.types import Frame, OdomSample
+
+    stamps = 1e9 + np.arange(21) * 0.025
+    poses = np.column_stack(
+        [0.7 * (stamps - stamps[0]), 0.01 * np.sin(stamps), 0.3 * (stamps - stamps[0]) ** 2]
+    )
+    frames = [
+        Frame(float(t), None, None, OdomSample(float(t), p))
+        for t, p in zip(stamps, poses, strict=True)
+    ]
+    sts = list(schedule(SlamConfig(deskew_motion="sweep", sweep_slip=True), frames))
+    steps = [st for st in sts if st.step]
+    assert len(steps) == 6
+    for st in steps[1:-1]:
+        after = sts[st.k + 1]
+        np.testing.assert_array_equal(st.deskew_u, after.first_u)
+        np.testing.assert_array_equal(st.deskew_q, after.first_q)
+        assert all(sts[j].first_u is after.first_u for j in range(st.k + 1, st.k + 5))
+    assert steps[-1].deskew_q is None  # the last frame: no next one, its own increment
+    with pytest.raises(ValidationError, match="sweep_slip"):
+        SlamConfig(sweep_slip=True)
+
+
 def _assert_same_result(a, b):
     assert np.array_equal(a.stamps, b.stamps)
     assert np.array_equal(a.poses, b.poses) and np.array_equal(a.covs, b.covs)

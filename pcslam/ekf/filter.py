@@ -27,6 +27,10 @@ from pcslam.ekf.layout import ROBOT_DIM, EKFError, StateLayout
 from pcslam.ekf.models import MeasurementModel, motion, motion_jacobians
 from pcslam.geometry.se2 import wrap_scalar
 
+#: What a prediction's increment depends on besides the pose: ``(block id, B (3, m))``,
+#: or a list of such pairs (see :meth:`EKFSLAM.predict`).
+Depends = tuple[int, np.ndarray] | list[tuple[int, np.ndarray]] | None
+
 if TYPE_CHECKING:
     from collections.abc import Sequence
 
@@ -304,7 +308,7 @@ class EKFSLAM:
 
     # ------------------------------------------------------------------ predict
 
-    def predict(self, u, Q, depends: tuple[int, np.ndarray] | None = None) -> None:
+    def predict(self, u, Q, depends: Depends = None) -> None:
         """Propagate the robot pose by an odometry increment.
 
         ``P_rr <- F P_rr Fᵀ + G Q Gᵀ`` and ``P_rl <- F P_rl``; landmarks do not move. O(n).
@@ -319,7 +323,9 @@ class EKFSLAM:
             the state (e.g. the wheels' calibration), evaluated at its mean, and ``B`` its
             Jacobian there: the block then enters the prediction as a second input with
             ``F_c = G B``, ``P_r· <- F P_r· + F_c P_c·`` (the block's own rows included),
-            so the increment's error due to the block stays correlated with it. O(n).
+            so the increment's error due to the block stays correlated with it; a list of
+            such pairs for several blocks (the wheels' calibration and the deskew's
+            error, :class:`pcslam.slam.DeskewTwist`). O(n).
         """
         u, Q, depends = self._predict_args(u, Q, depends)
         self.step += 1
@@ -340,7 +346,7 @@ class EKFSLAM:
             P[3:n, :3] = prl.T
         P[:3, :3] = prr
 
-    def preview(self, u, Q, depends: tuple[int, np.ndarray] | None = None):
+    def preview(self, u, Q, depends: Depends = None):
         """The robot pose ``(3,)`` and covariance ``(3, 3)`` that :meth:`predict` with the
         same arguments would give; the state is not changed. O(m²)."""
         u, Q, depends = self._predict_args(u, Q, depends)
@@ -356,7 +362,7 @@ class EKFSLAM:
             sl, B = depends
             f_c = G @ B
             cross = F @ P[:3, sl] @ f_c.T
-            prr = prr + cross + cross.T + f_c @ P[sl, sl] @ f_c.T
+            prr = prr + cross + cross.T + f_c @ P[np.ix_(sl, sl)] @ f_c.T
         return 0.5 * (prr + prr.T)
 
     def _predict_args(self, u, Q, depends):
@@ -366,13 +372,21 @@ class EKFSLAM:
             raise EKFError(f"predict needs u (3,) and Q (3, 3), got {u.shape} and {Q.shape}")
         if depends is None:
             return u, Q, None
-        lm_id, B = depends
-        sl = self.layout.slice_of(lm_id)
-        B = np.asarray(B, dtype=float)
-        m = sl.stop - sl.start
-        if B.shape != (3, m):
-            raise EKFError(f"predict's Jacobian for block {lm_id} must be (3, {m}), got {B.shape}")
-        return u, Q, (sl, B)
+        pairs = [depends] if isinstance(depends[0], (int, np.integer)) else list(depends)
+        idx, cols = [], []
+        for lm_id, B in pairs:
+            sl = self.layout.slice_of(lm_id)
+            B = np.asarray(B, dtype=float)
+            m = sl.stop - sl.start
+            if B.shape != (3, m):
+                raise EKFError(
+                    f"predict's Jacobian for block {lm_id} must be (3, {m}), got {B.shape}"
+                )
+            idx.append(np.arange(sl.start, sl.stop))
+            cols.append(B)
+        if not idx:
+            return u, Q, None
+        return u, Q, (np.concatenate(idx), np.hstack(cols))
 
     # ------------------------------------------------------------------ update
 
