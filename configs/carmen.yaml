@@ -29,6 +29,11 @@ slam:
   alpha_trans: 0.015      # m per m: the drift is a few % of distance, not the 8 % default
   alpha_rot: 0.05         # rad per rad turned
   alpha_trans_rot: 0.02   # rad per m: ~1 deg/m heading drift
+  # The wheel model FR079 was measured with (the defaults' since 2026-12-22 are the
+  # simulated wheels' slip law and the sweep's deskew, not measured there).
+  heading_slip: [0.0, 0.0]
+  deskew_motion: last
+  deskew_icp: false
   line_sigma_floor: [0.03, 0.015]  # cluttered real walls: no line better than 3 cm / 0.9 deg
 icp:
   # KISS-ICP's own point-to-point registration: on FR079 the point-to-line Gauss-Newton

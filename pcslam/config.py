@@ -363,7 +363,11 @@ class SlamConfig(_Model):
         "calibration runs (odometry fused with wheel_calibration), else 0.08",
     )
 
-    alpha_rot: float = Field(0.08, ge=0, description="rotation sigma per radian turned")
+    # 0 since 2026-12-22, the day's very last (0.08 before; README, Consistency): the
+    # wheels' heading noise is heading_slip's random walk now, the simulated wheels' own
+    # law; alpha_rot's linear sigma, cut into 40 Hz frames, could not be right both in
+    # turns and between them.
+    alpha_rot: float = Field(0.0, ge=0, description="rotation sigma per radian turned")
     # 0.02 since 2026-12-17, late (0.015 before): at the 0.1 s step period the office's
     # heading NEES was 1.28 of 1 all along the route, 1.02 at 0.02 (30 runs; the pose's
     # share of steps in the band 50.0 -> 49.8 %, ATE 0.0103 m both).
@@ -371,7 +375,8 @@ class SlamConfig(_Model):
     # Consistency): the simulated slip turns the heading by 0.7 mrad a 25 ms frame, 0.02
     # gave 0.5; the heading's NEES ran 0.60 at the filter's steps and 1.44 on the third
     # frame after them, 0.77 and 1.08 with both (10 office runs; ATE 4.5 -> 3.9 mm).
-    alpha_trans_rot: float = Field(0.028, ge=0, description="rotation sigma per metre, rad/m")
+    # 0 since 2026-12-22, the day's very last, with alpha_rot (see there and heading_slip).
+    alpha_trans_rot: float = Field(0.0, ge=0, description="rotation sigma per metre, rad/m")
     # 5e-5 since 2026-12-22 (README, Consistency): the floor adds to each frame's sigma
     # (40 Hz), and at 1e-4 it doubled the wheels' own position noise at full speed
     # (0.105 mm a frame): with the deskew's error in the state the position's NEES was
@@ -380,12 +385,17 @@ class SlamConfig(_Model):
     # corridor_loop's 90 s seed 3 went from 0.025 to 0.069 m (the wheels: 0.061 m).
     alpha_floor: float = Field(5e-5, ge=0, description="position sigma floor per step, m")
     alpha_floor_rot: float = Field(1e-4, ge=0, description="heading sigma floor per step, rad")
-    # Off (2026-12-22, late; README, Consistency): with alpha_rot and alpha_trans_rot 0 and the
-    # simulated wheels' law (3.1e-5, 3.3e-5) the office's heading came into its band
-    # between the filter's steps (30 runs, known: 79.8 -> 94.6 % of frames) but the pose
-    # did not (84.6 -> 83.9 %), and corridor_loop's 90 s seed 3 went 0.025 -> 0.082 m.
+    # (3.1e-5, 3.3e-5) since 2026-12-22, the day's very last (off before), with alpha_rot
+    # and alpha_trans_rot 0, the sweep deskew, deskew_icp and sweep_slip (README,
+    # Consistency): the simulated wheels' law (2 slip^2 / track^2, wheels.slip_sigma and
+    # turn_slip_sigma 0.002 on the 0.5 m track, per robot metre and radian). Alone (with
+    # deskew_motion "last") it put the heading in its band between the steps but not the
+    # pose (30 runs, known: 84.6 -> 83.9 %), and corridor_loop's 90 s seed 3 went 0.025 ->
+    # 0.082 m; with the sweep's slip carried into the motion (sweep_slip) the office is
+    # 86.2 % and corridor_loop's 8 seeds 0.034 m (0.044 before). On a real robot: its own
+    # slip's variances (configs/carmen.yaml keeps the linear sigmas it was measured with).
     heading_slip: tuple[NonNegativeFloat, NonNegativeFloat] = Field(
-        (0.0, 0.0),
+        (3.1e-5, 3.3e-5),
         description="the wheels' heading slip as a random walk: variance per metre driven "
         "and per radian turned (rad^2/m, rad^2/rad), added to alpha_rot's and "
         "alpha_trans_rot's linear sigma; a differential drive's 2 slip^2 / track^2",
@@ -518,8 +528,11 @@ class SlamConfig(_Model):
     # the office's turn entries (0.24 mrad per rad/s^2, the same in every run) and, with
     # deskew_icp, the filter steps' heading over-confidence (30 runs: 85.4 % inside, 69 ->
     # 83 % at the steps), but it lost corridor_loop's 90 s seed 2 (0.18 m, 0.046 before).
+    # "sweep" again since 2026-12-22, the day's very last, with deskew_icp, sweep_slip and
+    # the wheels' slip law (heading_slip): corridor_loop's seed 2 0.062 m, the wheels'
+    # 0.068 (README, Consistency).
     deskew_motion: Literal["sweep", "last"] = Field(
-        "last",
+        "sweep",
         description="the wheel motion that deskews a scan: 'sweep', the increment from its "
         "stamp (the first beam) to the next frame's, which spans the sweep (a frame's "
         "latency); 'last', the increment that ended at its stamp (constant velocity)",
@@ -533,30 +546,26 @@ class SlamConfig(_Model):
     )
     # Off (2026-12-22, README, Consistency): with deskew_motion "last" it left the office
     # where it was (30 runs, known: 84.4 %, 84.6 % without).
+    # On since 2026-12-22, the day's very last, with deskew_motion "sweep" (see there).
     deskew_icp: bool = Field(
-        False,
+        True,
         description="the scan matcher's pose carries its share of the deskew's error too "
         "(with the scan's landmarks, through deskew_twist_sigma's two states): its "
         "registration's rigid answer to the beams' offsets",
     )
+    # On since 2026-12-22, the day's very last (README, Consistency): with the sweep deskew
+    # a step's heading error ran against the next frame's wheel increment error (rho
+    # -0.56, office), the same slip counted twice as independent.
     sweep_slip: bool = Field(
-        False,
+        True,
         description="with deskew_motion 'sweep': the sweep's wheel increment is also the "
         "first increment the robot moves by after the step, so its slip is one error: the "
         "deskew states start from that increment's motion noise (not deskew_twist_sigma), "
         "the scan's observations update them, and the prediction to the next step (and "
         "the frames between) takes the increment corrected by their estimate, with their "
-        "covariance in place of its own noise along the track and in heading",
+        "covariance in place of its own noise along the track and in heading; no effect "
+        "with deskew_motion 'last' or without the deskew states",
     )
-
-    @model_validator(mode="after")
-    def _sweep_slip_needs_sweep(self):
-        if self.sweep_slip and (self.deskew_motion != "sweep" or not any(self.deskew_twist_sigma)):
-            raise ValueError(
-                "sweep_slip needs deskew_motion 'sweep' and the deskew states "
-                "(deskew_twist_sigma not (0, 0))"
-            )
-        return self
 
 
 class IcpConfig(_Model):

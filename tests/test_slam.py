@@ -276,7 +276,10 @@ def test_frames_between_filter_steps_are_predicted_by_the_wheels(room_run, setti
     step_period 0.1 s (every 4th frame at 40 Hz): the frames between get the last estimate
     moved by the wheel increment since it, with a grown covariance: exactly the raw one
     with the wheels' calibration as a correction (its estimate is removed only from the
-    filter's inputs), corrected by the filter's estimate with the calibration as states."""
+    filter's inputs), corrected by the filter's estimate with the calibration as states.
+    With ``slam.sweep_slip`` (the default) the first frame after a step is also corrected
+    by the deskew states' estimate of its slip (a frame's, a few mm or mrad); the raw run
+    checked exactly has it off."""
     from pcslam.ekf.models import motion
     from pcslam.geometry.se2 import relative
 
@@ -287,19 +290,36 @@ def test_frames_between_filter_steps_are_predicted_by_the_wheels(room_run, setti
     assert res.poses.shape == (len(frames), 3)
     stepped = np.asarray(res.log["filter_step"], dtype=bool)
     np.testing.assert_array_equal(np.flatnonzero(stepped), np.arange(0, len(frames), n))
-    raw = slam_frames(
-        override(cfg2, slam={"wheel_calibration_model": "correction"}), frames, run.extrinsics
-    )
+    raw_cfg = override(cfg2, slam={"wheel_calibration_model": "correction"})
+    raw = slam_frames(override(raw_cfg, slam={"sweep_slip": False}), frames, run.extrinsics)
+    carried = slam_frames(raw_cfg, frames, run.extrinsics)
+    first = np.zeros(len(frames), dtype=bool)
+    first[1:] = stepped[:-1] & ~stepped[1:]
+    off = [
+        np.abs(
+            carried.poses[k]
+            - motion(carried.poses[k - 1], relative(frames[k - 1].odom.pose, frames[k].odom.pose))
+        )
+        for k in np.flatnonzero(~stepped)
+    ]
+    moved = np.array([np.any(o > 1e-12) for o in off])
+    assert np.all(first[~stepped] | ~moved) and moved.sum() > 20
+    assert np.max(off) < 5e-3  # one frame's slip: at most a few mm, mrad
     corrected = 0
     for k in np.flatnonzero(~stepped)[:100]:
         u = relative(frames[k - 1].odom.pose, frames[k].odom.pose)
         np.testing.assert_allclose(raw.poses[k], motion(raw.poses[k - 1], u), atol=1e-12)
-        # a young calibration's correction (a few per cent, deg/m): under 1 mm, 1 mrad
-        np.testing.assert_allclose(res.poses[k], motion(res.poses[k - 1], u), atol=1e-3)
+        # a young calibration's correction (a few per cent, deg/m): under 1 mm, 1 mrad;
+        # on the first frame after a step the carried slip's too (see above)
+        tol = 5e-3 if first[k] else 1e-3
+        np.testing.assert_allclose(res.poses[k], motion(res.poses[k - 1], u), atol=tol)
         corrected += np.any(res.poses[k] != motion(res.poses[k - 1], u))
-        for covs in (raw.covs, res.covs):
+        # The covariance grows, except where sweep_slip carries the step's knowledge of
+        # the first frame's slip into it (correlated with the pose, it may shrink it).
+        for covs in (raw.covs,) if first[k] else (raw.covs, res.covs):
             grown = covs[k] - covs[k - 1]
             assert np.linalg.eigvalsh(0.5 * (grown + grown.T)).min() > -1e-15
+        assert np.linalg.eigvalsh(res.covs[k]).min() > 0
     assert corrected > 20  # once the filter has learned something
     full = slam_frames(
         override(cfg, slam={"step_every": 1, "step_period": 0.0}), frames, run.extrinsics
@@ -407,13 +427,11 @@ def test_sweep_slip_known_from_the_scan_corrects_the_motion_and_takes_its_noise_
     assert twist.carry(filt, u, q, u1, q1) == (u, q, None)
 
 
-def test_the_sweep_increment_is_the_next_spans_first_and_sweep_slip_needs_it():
+def test_the_sweep_increment_is_the_next_spans_first_and_only_it_is_carried():
     """The schedule: a step's sweep increment (``deskew_u``, ``deskew_q``) is the first
     frame's own increment of the motion to the next step (``first_u``, ``first_q``),
-    which :meth:`DeskewTwist.carry` takes it to be; ``sweep_slip`` without the sweep's
-    deskew is a config error."""
-    from pydantic import ValidationError
-
+    which :meth:`DeskewTwist.carry` takes it to be; with ``deskew_motion: last`` no
+    step has a sweep increment, so ``sweep_slip`` has nothing to carry."""
     from pcslam.slam import schedule
     from pcslam.types import Frame, OdomSample
 
@@ -434,8 +452,8 @@ def test_the_sweep_increment_is_the_next_spans_first_and_sweep_slip_needs_it():
         np.testing.assert_array_equal(st.deskew_q, after.first_q)
         assert all(sts[j].first_u is after.first_u for j in range(st.k + 1, st.k + 5))
     assert steps[-1].deskew_q is None  # the last frame: no next one, its own increment
-    with pytest.raises(ValidationError, match="sweep_slip"):
-        SlamConfig(sweep_slip=True)
+    last = SlamConfig(deskew_motion="last", sweep_slip=True)
+    assert all(st.deskew_q is None for st in schedule(last, frames))
 
 
 def _assert_same_result(a, b):
