@@ -357,9 +357,10 @@ class SlamConfig(_Model):
     # error was left in them (not white noise: along corridor_loop, where only the
     # wheels see along the track, 0.012 without the calibration doubled the error); so
     # without the calibration (the wheels alone, or it switched off) it stays 0.08.
+    # 0.004 with the calibration since 2026-12-22, the day's very last, with along_slip.
     alpha_trans: AutoOrNonNegative = Field(
         "auto",
-        description="translation sigma per metre driven; 'auto': 0.006 where the wheel "
+        description="translation sigma per metre driven; 'auto': 0.004 where the wheel "
         "calibration runs (odometry fused with wheel_calibration), else 0.08",
     )
 
@@ -399,6 +400,17 @@ class SlamConfig(_Model):
         description="the wheels' heading slip as a random walk: variance per metre driven "
         "and per radian turned (rad^2/m, rad^2/rad), added to alpha_rot's and "
         "alpha_trans_rot's linear sigma; a differential drive's 2 slip^2 / track^2",
+    )
+    # (0, 2.1e-6) since 2026-12-22, the day's very last (README, Consistency), with
+    # alpha_trans 'auto' 0.006 -> 0.004: the simulated wheels' law per radian turned (the
+    # turning wheels' common slip), which the linear sigma per metre missed: the office's
+    # position in turns was 1.22-1.27 of 1 per DoF, 1.02-1.12 with it (30 runs, known:
+    # 86.2 -> 88.2 %). Per metre, alpha_trans covers it.
+    along_slip: tuple[NonNegativeFloat, NonNegativeFloat] = Field(
+        (0.0, 2.1e-6),
+        description="the wheels' common slip along the track as a random walk: variance "
+        "per metre driven and per radian turned (m^2/m, m^2/rad), added to alpha_trans's "
+        "linear sigma; a differential drive's track^2 / 4 times heading_slip's",
     )
     # On since 2026-12-21 (README, Consistency): with the scan matcher as a pose too, it
     # takes the wheels' scale error out of the prediction (office whole route, 30 runs:

@@ -90,6 +90,7 @@ def wheel_increment(
         cfg.alpha_floor,
         cfg.alpha_floor_rot,
         cfg.heading_slip,
+        cfg.along_slip,
     )
     if not np.all(np.isfinite(u)):
         return np.zeros(3), q, "non-finite odometry", False
@@ -148,7 +149,7 @@ def step_period(cfg: SlamConfig) -> float:
 
 
 #: ``slam.alpha_trans: auto``: with the wheels' calibration running, and without it.
-AUTO_ALPHA_TRANS = (0.006, 0.08)
+AUTO_ALPHA_TRANS = (0.004, 0.08)
 
 
 def calibrates_wheels(cfg: SlamConfig) -> bool:

@@ -117,6 +117,27 @@ def test_heading_slip_adds_up_the_same_however_the_motion_is_cut():
     assert compounded(**linear) == pytest.approx(motion_noise(whole, **linear)[2, 2] / 4, rel=1e-12)
 
 
+def test_along_slip_walks_along_the_track_only_and_adds_up_however_cut():
+    """The wheels' common slip, along the track: a turn in place gets its variance per
+    radian on the robot's x alone (y and the heading keep theirs), and a straight frame
+    cut into quarters, compounded, has the whole frame's along-track variance."""
+    rw = {"alpha_trans": 0.0, "alpha_rot": 0.0, "alpha_trans_rot": 0.0, "floor": 1e-5}
+    along, heading = (1.9e-6, 2.1e-6), (3.1e-5, 3.3e-5)
+    turn = np.array([0.0, 0.0, 0.8])
+    q0 = motion_noise(turn, **rw, heading_slip=heading)
+    q = motion_noise(turn, **rw, heading_slip=heading, along_slip=along)
+    assert q[0, 0] - q0[0, 0] == pytest.approx(along[1] * 0.8, rel=1e-12)
+    assert q[1, 1] == q0[1, 1] and q[2, 2] == q0[2, 2]
+    whole = np.array([0.4, 0.0, 0.0])
+    quarter = whole / 4
+    no_floor = rw | {"floor": 0.0}
+    u, acc = quarter, motion_noise(quarter, **no_floor, along_slip=along)
+    for _ in range(3):
+        u, acc = compound(u, acc, quarter, motion_noise(quarter, **no_floor, along_slip=along))
+    assert acc[0, 0] == pytest.approx(along[0] * 0.4, rel=1e-12)
+    assert acc[1, 1] == pytest.approx(0.0, abs=1e-20)
+
+
 def test_sensor_pose_is_robot_compose_mount():
     robot = np.array([1.0, -2.0, 2.5])
     xs, ys, ths, jac = sensor_pose(robot, MOUNT)

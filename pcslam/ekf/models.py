@@ -93,6 +93,7 @@ def motion_noise(
     floor: float,
     floor_rot: float | None = None,
     heading_slip: tuple[float, float] = (0.0, 0.0),
+    along_slip: tuple[float, float] = (0.0, 0.0),
 ) -> np.ndarray:
     """Covariance of an odometry increment, in the robot frame at the start of the step.
 
@@ -106,7 +107,9 @@ def motion_noise(
     variance ``k_d d + k_theta |dtheta|`` (rad²): unlike the linear sigmas it adds up the
     same however the motion is cut into steps (four frames compounded give a step's
     variance), as a differential drive's slip does (each wheel's slip variance grows with
-    its travel: ``k = 2 slip_sigma² / track²``).
+    its travel: ``k = 2 slip_sigma² / track²``). ``along_slip = (k_d, k_theta)`` is the
+    same walk along the track (m², the robot's ``x`` only), the wheels' common slip:
+    ``track² / 4`` times the heading's.
 
     ``x`` and ``y`` get the same sigma (isotropic in the plane) and errors are independent.
     The floor keeps ``Q`` positive definite when the robot stands still. Map into the
@@ -120,6 +123,7 @@ def motion_noise(
     alpha_trans_rot : float, rad/m
     floor : float, m and rad — ``floor_rot`` (rad), when given, is the heading's.
     heading_slip : (float, float), rad²/m and rad²/rad
+    along_slip : (float, float), m²/m and m²/rad
 
     Returns
     -------
@@ -134,7 +138,9 @@ def motion_noise(
     )
     k_d, k_th = heading_slip
     var_th = s_th * s_th + float(k_d) * d + float(k_th) * abs(float(u[2]))
-    return np.diag([s_xy * s_xy, s_xy * s_xy, var_th])
+    a_d, a_th = along_slip
+    var_x = s_xy * s_xy + float(a_d) * d + float(a_th) * abs(float(u[2]))
+    return np.diag([var_x, s_xy * s_xy, var_th])
 
 
 # --------------------------------------------------------------------------- sensors
