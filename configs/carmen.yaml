@@ -32,6 +32,7 @@ slam:
   # The wheel model FR079 was measured with (the defaults' since 2026-12-22 are the
   # simulated wheels' slip law and the sweep's deskew, not measured there).
   heading_slip: [0.0, 0.0]
+  along_slip: [0.0, 0.0]
   deskew_motion: last
   deskew_icp: false
   line_sigma_floor: [0.03, 0.015]  # cluttered real walls: no line better than 3 cm / 0.9 deg
