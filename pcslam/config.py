@@ -404,7 +404,7 @@ class SlamConfig(_Model):
     # (0, 2.1e-6) since 2026-12-22, the day's very last (README, Consistency), with
     # alpha_trans 'auto' 0.006 -> 0.004: the simulated wheels' law per radian turned (the
     # turning wheels' common slip), which the linear sigma per metre missed: the office's
-    # position in turns was 1.22-1.27 of 1 per DoF, 1.02-1.12 with it (30 runs, known:
+    # position in turns was 1.22-1.23 of 1 per DoF, 1.11-1.12 with it (30 runs, known:
     # 86.2 -> 88.2 %). Per metre, alpha_trans covers it.
     along_slip: tuple[NonNegativeFloat, NonNegativeFloat] = Field(
         (0.0, 2.1e-6),

@@ -233,8 +233,7 @@ def schedule(cfg: SlamConfig, frames: Iterable[Frame]) -> Iterator[FrameStep]:
             k,
             frame,
             prev,
-            deskew[0],
-            deskew[1],
+            *deskew[:2],
             u,
             q,
             note,
@@ -956,7 +955,7 @@ class EkfSlam:
             if wheels is not None:
                 u, dep = wheels.input(filt, u, q)
                 deps.append(dep)
-            return u, q_moved, (deps[0] if len(deps) == 1 else deps) if deps else None
+            return u, q_moved, deps or None
 
         for st in schedule(cfg, frames):
             k, frame = st.k, st.frame
@@ -1061,14 +1060,11 @@ class EkfSlam:
                     scan_weight = pose_odo.step(
                         filt,
                         meas,
-                        u_pred,
                         q,
                         st.span,
                         k,
                         events,
-                        depends,
                         defer=defer_icp,
-                        predicted=True,
                         deskew_cov=None if deskew is None else deskew.cov,
                     )
             n_obs = n_match = n_new = n_amb = 0
@@ -1341,7 +1337,7 @@ class PoseOdometry:
         self.rejected = 0
         # (z, R, step, the Jacobian on DeskewTwist's states or None)
         self.pending: tuple[np.ndarray, np.ndarray, int, np.ndarray | None] | None = None
-        self.deskew_cov = DeskewTwist.prior(cfg)
+        self.deskew_cov: np.ndarray | None = None  # the deskew states' prior at this step
 
     def start(self, filt: EKFSLAM) -> None:
         """Add the frame: the scan matcher starts at zero at the filter's first pose."""
@@ -1351,22 +1347,18 @@ class PoseOdometry:
         self,
         filt: EKFSLAM,
         meas: IcpPose,
-        u,
         q,
         span: int,
         k: int,
         events,
-        depends=None,
         defer: bool = False,
-        predicted: bool = False,
         deskew_cov: np.ndarray | None = None,
     ) -> np.ndarray:
-        """Predict with the wheels (``u``, ``q``; ``depends`` as
-        :meth:`~pcslam.ekf.EKFSLAM.predict` takes it; with ``predicted`` the filter has
-        already) and update with ``meas``; with ``defer``, the update waits for
+        """Update the filter, predicted to this step by the wheels (``q`` their noise
+        since the last step), with ``meas``; with ``defer``, the update waits for
         :meth:`update` (``slam.icp_pose_update: after_landmarks``: the step's landmarks
         update first). ``deskew_cov``: this step's deskew states' prior
-        (:class:`DeskewTwist`, default ``slam.deskew_twist_sigma``'s).
+        (:attr:`DeskewTwist.cov`; None: no such states, the scan's share is left out).
 
         Returns
         -------
@@ -1375,10 +1367,7 @@ class PoseOdometry:
         """
         cfg, inc = self.cfg, meas.inc
         self.pending = None
-        if deskew_cov is not None:
-            self.deskew_cov = deskew_cov
-        if not predicted:
-            filt.predict(u, q, depends)
+        self.deskew_cov = deskew_cov
         frame = filt.x[filt.layout.slice_of(self.ID)]
         jac = OdometryFrameModel.drift_jacobian(frame, filt.pose)
         if not inc.ok:

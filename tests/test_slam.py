@@ -697,7 +697,8 @@ def _pose_odometry_run(cfg, offsets):
     frames, robots, events = [], [], []
     for k, off in enumerate(offsets):
         inc = IcpIncrement(np.zeros(3), cov, 500, 0.01, 1.0, "ok", np.zeros(3))
-        odo.step(filt, IcpPose(inc, np.array([off, 0.0, 0.0])), np.zeros(3), q, 1, k, events)
+        filt.predict(np.zeros(3), q)
+        odo.step(filt, IcpPose(inc, np.array([off, 0.0, 0.0])), q, 1, k, events)
         frames.append(float(filt.x[filt.layout.slice_of(PoseOdometry.ID)][0]))
         robots.append(float(filt.pose[0]))
     return np.array(frames), np.array(robots), [e for e in events if "re-anchored" in e["message"]]
@@ -722,7 +723,8 @@ def test_pose_model_drift_is_per_axis_of_the_robot_frame():
         filt.diffuse = lambda lm_id, Q, d=diffused: d.append(np.array(Q))
         inc = IcpIncrement(np.zeros(3), cov, 500, 0.01, 1.0, "ok", np.zeros(3))
         turn = np.array([0.0, 0.0, np.pi / 2])  # the wheels turn the robot to face +y
-        odo.step(filt, IcpPose(inc, turn), turn, np.eye(3) * 1e-8, 2, 0, [])
+        filt.predict(turn, np.eye(3) * 1e-8)
+        odo.step(filt, IcpPose(inc, turn), np.eye(3) * 1e-8, 2, 0, [])
         seen[drift if isinstance(drift, float) else "axes"] = np.diag(diffused[0])
     # the frame sits at the start (zero), the robot at the origin facing its +y: the
     # frame's x is the robot's across, its y the robot's along; two frames spanned
@@ -752,9 +754,8 @@ def test_scan_pose_is_gated_against_the_walls_when_it_updates_after_them(order):
     q = np.diag([1e-10, 1e-10, 0.003**2])
     events = []
     defer = order == "after_landmarks"
-    odo.step(
-        filt, IcpPose(inc, np.array([0.0, 0.0, 0.006])), np.zeros(3), q, 1, 0, events, defer=defer
-    )
+    filt.predict(np.zeros(3), q)
+    odo.step(filt, IcpPose(inc, np.array([0.0, 0.0, 0.006])), q, 1, 0, events, defer=defer)
     assert (abs(filt.pose[2]) < 1e-9) == defer  # deferred: nothing applied yet
     filt.update(wall, np.array([2.0, 0.0]), np.diag([1e-6, 0.0003**2]), LineModel())
     odo.update(filt, events)

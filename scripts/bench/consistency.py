@@ -4,7 +4,7 @@ Each run simulates the route with its own seed (slip noise, laser noise, dropout
 the EKF-SLAM; the NEES of the pose, averaged over the runs at each step, is compared with
 the two-sided 95 % chi-square band for 3 degrees of freedom and that many runs. The
 position (2 DoF) and heading (1 DoF) parts are printed against their own bands too: they
-tell which part of the covariance is off. Under them, the pose's share by where a step
+tell which part of the covariance is off. Under them, each part's share by where a step
 sits: the filter's own steps or the frames between them (wheels only), driving straight,
 in slow turns or in turns, with the points of the whole share each of them loses.
 
@@ -62,12 +62,12 @@ def _runs(sections: dict, runs: int, jobs: int):
 TURN_CLASSES = {"straight": (0.0, 0.02), "slow turn": (0.02, 0.2), "turn": (0.2, np.inf)}
 
 
-def _print_breakdown(assoc: str, results, k: int, band) -> None:
-    """The pose's share inside ``band`` by where a step sits (the filter's steps or the
-    frames between them; straight, slow turns or turns, by the first run's true turn
-    rate), and the points of the whole share each class loses."""
+def _print_breakdown(assoc: str, name: str, results, k: int, band) -> None:
+    """The share of part ``name`` (of :data:`PARTS`) inside ``band`` by where a step sits
+    (the filter's steps or the frames between them; straight, slow turns or turns, by the
+    first run's true turn rate), and the points of the whole share each class loses."""
     lo, hi = band
-    avg = np.stack([r["pose"][:k] for r, _ in results]).mean(axis=0)
+    avg = np.stack([r[name][:k] for r, _ in results]).mean(axis=0)
     step, rate = results[0][0]["filter_step"][:k], results[0][0]["turn_rate"][:k]
     for turn, (a, b) in TURN_CLASSES.items():
         for where, at in (("steps", step), ("between", ~step)):
@@ -77,7 +77,7 @@ def _print_breakdown(assoc: str, results, k: int, band) -> None:
             x = avg[sel]
             inside = (x >= lo) & (x <= hi)
             print(
-                f"{assoc:>6} pose, {turn:>9}, {where:>7} ({100 * sel.mean():4.1f}% of steps): "
+                f"{assoc:>6} {name}, {turn:>9}, {where:>7} ({100 * sel.mean():4.1f}% of steps): "
                 f"inside {100 * inside.mean():5.1f}%, below {100 * np.mean(x < lo):4.1f}%, "
                 f"above {100 * np.mean(x > hi):4.1f}%, mean {x.mean():.2f}; "
                 f"{100 * (sel.mean() - np.mean(sel & ((avg >= lo) & (avg <= hi)))):.1f} points lost"
@@ -159,7 +159,8 @@ def main() -> None:
             curves[assoc if name == "pose" else f"{assoc}_{name}"] = avg
             # Per run too: what a change of the covariances' scale would do is read off them.
             curves[f"{assoc}_{name}_runs"] = per_run
-        _print_breakdown(assoc, results, k, chi2_band(3, args.runs))
+        for name, idx in PARTS.items():
+            _print_breakdown(assoc, name, results, k, chi2_band(len(idx), args.runs))
         print(
             f"{assoc:>6}: ATE RMSE mean {np.mean(ates):.4f} m over {args.runs} runs; "
             f"{time.perf_counter() - t0:.0f} s"
