@@ -436,8 +436,13 @@ class SlamConfig(_Model):
     # 0.068 -> 0.044 m, behind the wheels on 1 of 8 by 1 % (on 2 by up to 1.9x before);
     # the mine's 60 s seeds 0 / 1 0.018 / 0.008 m (0.017 / 0.009); the office's 30 runs
     # 84.7 % (84.6 %). The slow calibration test (the wheels 3 % long) passes.
+    # Heading bias 0.02 rad/m since 2026-12-22, later (0.05 before; README, Consistency):
+    # 1.1 deg/m, still above the 1 deg/m that corrupt_odometry gives by default. The
+    # office's 30 runs, known: 88.8 % (88.2 %), nn 87.5 % (87.4 %); corridor_loop's 8
+    # seeds 0.034 m (0.035), each ahead of the wheels; the mine's 4 seeds alike (0.009 m).
+    # 0.01 gave the office 89.4 % but corridor_loop's seed 2 0.071 m, behind the wheels.
     wheel_calibration_prior: tuple[PositiveFloat, PositiveFloat, PositiveFloat] = Field(
-        (0.02, 0.05, 0.05),
+        (0.02, 0.05, 0.02),
         description="how far the wheels may be off before a scan has measured them: the "
         "prior sigmas of distance scale, turn scale (-) and heading bias (rad/m)",
     )
