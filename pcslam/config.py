@@ -405,7 +405,9 @@ class SlamConfig(_Model):
     # alpha_trans 'auto' 0.006 -> 0.004: the simulated wheels' law per radian turned (the
     # turning wheels' common slip), which the linear sigma per metre missed: the office's
     # position in turns was 1.22-1.23 of 1 per DoF, 1.11-1.12 with it (30 runs, known:
-    # 86.2 -> 88.2 %). Per metre, alpha_trans covers it.
+    # 86.2 -> 88.2 %). Per metre it stays 0 and alpha_trans covers it, though a 40 Hz
+    # frame's along-track error is 2.7x that variance: the law's 1.94e-6 with alpha_trans
+    # 0 put the office's position under-confident (30 runs: 77.4 %; README, Consistency).
     along_slip: tuple[NonNegativeFloat, NonNegativeFloat] = Field(
         (0.0, 2.1e-6),
         description="the wheels' common slip along the track as a random walk: variance "
