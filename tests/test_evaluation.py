@@ -296,6 +296,35 @@ def test_nees_of_a_part_uses_the_marginal_covariance():
     assert np.allclose(nees(truth, est, cov), nees(truth, est, cov, dims=[0, 1, 2]))
 
 
+def test_nees_track_splits_the_position_along_and_across_the_true_heading():
+    from pcslam.evaluation import nees_track
+
+    # A robot heading 30 deg whose covariance is long along its track: errors drawn from
+    # it score 1 per axis on average; an error along the track alone scores 0 across.
+    rng = np.random.default_rng(4)
+    k, th = 20000, np.radians(30.0)
+    c, s = np.cos(th), np.sin(th)
+    to_world = np.array([[c, -s], [s, c]])
+    p_robot = np.diag([4e-6, 1e-6])
+    p_world = to_world @ p_robot @ to_world.T
+    truth = np.tile([1.0, 2.0, th], (k, 1))
+    cov = np.zeros((k, 3, 3))
+    cov[:, :2, :2] = p_world
+    cov[:, 2, 2] = 1e-6
+    est = truth.copy()
+    est[:, :2] += rng.multivariate_normal([0, 0], p_world, size=k)
+    per_axis = nees_track(truth, est, cov)
+    assert per_axis.shape == (k, 2)
+    np.testing.assert_allclose(per_axis.mean(axis=0), [1.0, 1.0], atol=0.05)
+    # Inflate the across sigma 2x in the estimate's covariance: only 'across' drops, to 1/4.
+    wide = cov.copy()
+    wide[:, :2, :2] = to_world @ np.diag([4e-6, 4e-6]) @ to_world.T
+    np.testing.assert_allclose(nees_track(truth, est, wide).mean(axis=0), [1.0, 0.25], atol=0.03)
+    along = truth[:1].copy()
+    along[0, :2] += 0.002 * to_world[:, 0]
+    np.testing.assert_allclose(nees_track(truth[:1], along, cov[:1])[0], [1.0, 0.0], atol=1e-12)
+
+
 def test_umeyama_2d_recovers_a_similarity_and_a_rotation():
     from pcslam.evaluation.trajectory import umeyama_2d
 

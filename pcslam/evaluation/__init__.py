@@ -5,7 +5,7 @@ numpy and scipy only; :mod:`pcslam.evaluation.report` is the file-reading side (
 folder and its reference in, the metrics dict out) and is imported on its own.
 """
 
-from pcslam.evaluation.consistency import chi2_band, nees, nees_fraction_inside
+from pcslam.evaluation.consistency import chi2_band, nees, nees_fraction_inside, nees_track
 from pcslam.evaluation.landmarks import map_error, merged_landmarks
 from pcslam.evaluation.trajectory import associate, ate, path_length, rpe, umeyama_2d
 
@@ -17,6 +17,7 @@ __all__ = [
     "merged_landmarks",
     "nees",
     "nees_fraction_inside",
+    "nees_track",
     "path_length",
     "rpe",
     "umeyama_2d",

@@ -33,6 +33,31 @@ def nees(truth: np.ndarray, estimate: np.ndarray, cov: np.ndarray, dims=None) ->
     return np.einsum("ij,ij->i", e, sol)
 
 
+def nees_track(truth: np.ndarray, estimate: np.ndarray, cov: np.ndarray) -> np.ndarray:
+    """The position's NEES per axis of the true robot frame: along the track (its x, the
+    direction of travel) and across it, each error² over its own marginal variance.
+
+    The position's 2-DoF NEES can sit in its band while one axis is over-confident and the
+    other under-confident; these two show the shape.
+
+    Parameters
+    ----------
+    truth, estimate : (k, 3) float
+    cov : (k, 3, 3) float — the estimate's covariance (its position block is used).
+
+    Returns
+    -------
+    (k, 2) float — along, across; each chi-square with 1 DoF for a consistent filter.
+    """
+    truth = np.asarray(truth, dtype=float)
+    e = np.asarray(estimate, dtype=float)[:, :2] - truth[:, :2]
+    c, s = np.cos(truth[:, 2]), np.sin(truth[:, 2])
+    rot = np.stack([np.stack([c, s], -1), np.stack([-s, c], -1)], 1)  # world -> robot
+    e_r = np.einsum("kij,kj->ki", rot, e)
+    p_r = np.einsum("kij,kjl,kml->kim", rot, np.asarray(cov, dtype=float)[:, :2, :2], rot)
+    return e_r**2 / np.stack([p_r[:, 0, 0], p_r[:, 1, 1]], -1)
+
+
 def chi2_band(dof: int, runs: int, confidence: float = 0.95) -> tuple[float, float]:
     """Two-sided band for the NEES averaged over ``runs`` Monte-Carlo runs.
 

@@ -4,9 +4,11 @@ Each run simulates the route with its own seed (slip noise, laser noise, dropout
 the EKF-SLAM; the NEES of the pose, averaged over the runs at each step, is compared with
 the two-sided 95 % chi-square band for 3 degrees of freedom and that many runs. The
 position (2 DoF) and heading (1 DoF) parts are printed against their own bands too: they
-tell which part of the covariance is off. Under them, each part's share by where a step
-sits: the filter's own steps or the frames between them (wheels only), driving straight,
-in slow turns or in turns, with the points of the whole share each of them loses.
+tell which part of the covariance is off, and so do the position's two axes in the true
+robot frame, along the track and across it (1 DoF each). Under them, each part's share
+by where a step sits: the filter's own steps or the frames between them (wheels only),
+driving straight, in slow turns or in turns, with the points of the whole share each of
+them loses.
 
     python scripts/bench/consistency.py                       # 30 runs, office, nn and known
     python scripts/bench/consistency.py --runs 10 --duration 60 --association known
@@ -24,12 +26,16 @@ import numpy as np
 
 #: The parts of the pose whose NEES is printed: name -> state indices.
 PARTS = {"pose": [0, 1, 2], "position": [0, 1], "heading": [2]}
+#: The position's axes in the true robot frame (:func:`pcslam.evaluation.nees_track`).
+TRACK = ("along", "across")
+#: Degrees of freedom of every part printed.
+DOF = {**{name: len(idx) for name, idx in PARTS.items()}, **{name: 1 for name in TRACK}}
 
 
 def one_run(sections: dict, seed: int) -> tuple[dict[str, np.ndarray], float]:
-    """Simulate and run SLAM for one seed: NEES per step of each of :data:`PARTS`, ATE."""
+    """Simulate and run SLAM for one seed: NEES per step of each of :data:`DOF`, ATE."""
     from pcslam.config import PcslamConfig, override
-    from pcslam.evaluation import ate, nees
+    from pcslam.evaluation import ate, nees, nees_track
     from pcslam.pipeline import slam_frames
     from pcslam.simulate import simulate
     from pcslam.worlds import get_world
@@ -40,6 +46,7 @@ def one_run(sections: dict, seed: int) -> tuple[dict[str, np.ndarray], float]:
     sim = simulate(world, cfg)
     res = slam_frames(cfg, sim.frames, sim.extrinsics, world=world)
     out = {name: nees(res.truth, res.poses, res.covs, dims) for name, dims in PARTS.items()}
+    out.update(zip(TRACK, nees_track(res.truth, res.poses, res.covs).T, strict=True))
     # Where the steps sit: the filter's own steps or the frames between them, and the
     # true turn rate (the breakdown printed under the bands).
     out["filter_step"] = np.asarray(res.log["filter_step"], dtype=bool)
@@ -63,7 +70,7 @@ TURN_CLASSES = {"straight": (0.0, 0.02), "slow turn": (0.02, 0.2), "turn": (0.2,
 
 
 def _print_breakdown(assoc: str, name: str, results, k: int, band) -> None:
-    """The share of part ``name`` (of :data:`PARTS`) inside ``band`` by where a step sits
+    """The share of part ``name`` (of :data:`DOF`) inside ``band`` by where a step sits
     (the filter's steps or the frames between them; straight, slow turns or turns, by the
     first run's true turn rate), and the points of the whole share each class loses."""
     lo, hi = band
@@ -137,16 +144,16 @@ def main() -> None:
             )
         k = min(len(r["pose"]) for r, _ in results)
         ates = [a for _, a in results]
-        for name, idx in PARTS.items():
+        for name, dof in DOF.items():
             per_run = np.stack([r[name][:k] for r, _ in results])
             avg = per_run.mean(axis=0)
-            lo, hi = chi2_band(len(idx), args.runs)
+            lo, hi = chi2_band(dof, args.runs)
             inside = (avg >= lo) & (avg <= hi)
             # The first seconds start on the true pose with a tiny covariance: their NEES
             # is near zero by construction, so the share after 10 s is printed too.
             late = inside[400:]
             line = (
-                f"{assoc:>6} {name:>8} ({len(idx)} DoF): inside 95% band [{lo:.2f}, {hi:.2f}] "
+                f"{assoc:>6} {name:>8} ({dof} DoF): inside 95% band [{lo:.2f}, {hi:.2f}] "
                 f"for {100 * inside.mean():.1f}% of {k} steps (after 10 s "
                 f"{100 * late.mean() if late.size else float('nan'):.1f}%); mean of avg NEES "
                 f"{avg.mean():.2f}, median {np.median(avg):.2f}; below band "
@@ -159,8 +166,8 @@ def main() -> None:
             curves[assoc if name == "pose" else f"{assoc}_{name}"] = avg
             # Per run too: what a change of the covariances' scale would do is read off them.
             curves[f"{assoc}_{name}_runs"] = per_run
-        for name, idx in PARTS.items():
-            _print_breakdown(assoc, name, results, k, chi2_band(len(idx), args.runs))
+        for name, dof in DOF.items():
+            _print_breakdown(assoc, name, results, k, chi2_band(dof, args.runs))
         print(
             f"{assoc:>6}: ATE RMSE mean {np.mean(ates):.4f} m over {args.runs} runs; "
             f"{time.perf_counter() - t0:.0f} s"
