@@ -208,6 +208,25 @@ class FeaturesConfig(_Model):
     )
     line_max_gap: float = Field(0.5, gt=0, description="split a line's readings at gaps, m")
     line_min_length: float = Field(0.8, gt=0, description="shortest segment kept, m")
+    # Off by default (2026-12-22, README, Consistency). At 0.05 the office's line fits
+    # against the true walls (60 s, truth-deskewed scans) lose their bias: the corridor
+    # walls' pieces beyond a door sat 0.2-0.46 of their sigma behind the wall (their
+    # rho errors' mean square 1.4-1.6 of their variance, ~1.0 trimmed; all lines: rho
+    # 1.28 -> 0.99, angle 1.27 -> 0.97). But the filter's noise was set with the biased
+    # fits: 30 runs, known association, 85.3 % of steps in the band (88.8 % untrimmed).
+    # Trimmed, the floors can come down to what the fits need (line_sigma_floor (0.2 mm,
+    # 0.2 mrad)): the heading is then in its band (90.3 %, 0.91 at the filter's straight
+    # steps, 0.73 before), with along_slip's law and alpha_trans 0 the position along the
+    # track too (0.94 of 1); but across it the position is over-confident on the north
+    # corridor's first pass and under-confident elsewhere (84.0 %), and the mine's 60 s
+    # seed 2 is lost (0.30 m) to its curved walls' lines at that floor.
+    line_end_trim: float = Field(
+        0.0,
+        ge=0,
+        description="m: a segment is fitted without its readings this close to its ends "
+        "(along the line), where a door jamb's or a corner's other face lies within "
+        "ransac_tolerance of it, all to one side",
+    )
     line_max_range: float = Field(20.0, gt=0, description="ignore readings beyond, m")
     pillars: bool = Field(True, description="detect round pillars as point landmarks")
     pillar_radius_min: float = Field(0.05, gt=0, description="m")

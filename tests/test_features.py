@@ -279,6 +279,61 @@ def test_collinear_walls_split_at_a_door():
     assert ys[0][1] <= 0.0 + 1e-2 and ys[1][0] >= 1.0 - 1e-2
 
 
+def _door_jamb_ranges() -> np.ndarray:
+    """Noiseless ranges from the origin: the wall x = 1 m with a doorway for 2 < y < 3,
+    the door's far jamb (the wall's 15 cm thick end face, y = 3, 1 <= x <= 1.15) and a
+    room's back wall at x = 4 seen through it; nothing elsewhere."""
+    a = LASER.angles
+    c, s = np.cos(a), np.sin(a)
+    r = np.full(a.shape, np.inf)
+    fwd = c > 1e-9
+    t_wall = np.where(fwd, 1.0 / np.where(fwd, c, 1.0), np.inf)
+    y_wall = t_wall * s
+    on_wall = fwd & (s > 0) & ((y_wall <= 2.0) | (y_wall >= 3.0)) & (y_wall < 8.0)
+    r[on_wall] = t_wall[on_wall]
+    door = fwd & (y_wall > 2.0) & (y_wall < 3.0)
+    t_jamb = 3.0 / np.where(s > 1e-9, s, 1.0)
+    x_jamb = t_jamb * c
+    jamb = door & (x_jamb >= 1.0) & (x_jamb <= 1.15)
+    r[jamb] = t_jamb[jamb]
+    back = door & ~jamb
+    r[back] = 4.0 / c[back]
+    return r
+
+
+def test_end_trim_takes_a_door_jambs_face_out_of_the_wall_line():
+    """The jamb's first centimetres lie within the tolerance of the wall's line, all
+    behind it at the piece's end: fitted with them, the piece beyond the door is biased
+    away from the sensor and its errors exceed its covariance; without the readings
+    within 5 cm of its ends (``line_end_trim``) it is unbiased and its covariance holds."""
+    rng = np.random.default_rng(11)
+    truth = _door_jamb_ranges()
+    sigma = FEAT.range_sigma[0] + FEAT.range_sigma[1] * np.nan_to_num(truth, posinf=0.0)
+    errors = {0.0: [], 0.05: []}
+    for k in range(400):
+        scan = make_scan(truth + sigma * rng.standard_normal(truth.shape))
+        for trim in errors:
+            for obs in extract_lines(
+                scan, rng=np.random.default_rng(k), consensus=20, end_trim=trim
+            ):
+                if (
+                    abs(obs.alpha) < 0.05
+                    and abs(obs.rho - 1.0) < 0.1
+                    and obs.endpoints[:, 1].min() > 2.9
+                ):
+                    z = np.array([obs.rho - 1.0, obs.alpha])
+                    errors[trim].append((z[0], z @ np.linalg.solve(obs.cov, z)))
+    for trim, rows in errors.items():
+        assert len(rows) > 380, trim  # the piece beyond the door, found in nearly every scan
+    e0, e5 = np.array(errors[0.0]), np.array(errors[0.05])
+    se0 = e0[:, 0].std() / math.sqrt(len(e0))
+    se5 = e5[:, 0].std() / math.sqrt(len(e5))
+    assert e0[:, 0].mean() > 4.0 * se0  # behind the wall: rho too long
+    assert abs(e5[:, 0].mean()) < 3.0 * se5
+    assert e0[:, 1].mean() > 1.3 * 2  # NEES of (rho, alpha) over its 2 DoF
+    assert 0.75 * 2 < e5[:, 1].mean() < 1.25 * 2
+
+
 @pytest.mark.parametrize("fill", [np.inf, -np.inf, np.nan, None])
 def test_invalid_scans_give_nothing(fill):
     ranges = np.zeros(0) if fill is None else np.full(LASER.n_beams, fill)

@@ -10,7 +10,9 @@ seed straddling a corner rarely does), and the whole batch counts against ``N``.
 
 A kept line's readings are split at gaps wider than ``max_gap``; each piece with enough
 readings and length is its own :class:`LineObservation` (two collinear walls on either side
-of a door are two observations of the same line).
+of a door are two observations of the same line). With ``end_trim`` a piece is fitted
+without the readings near its two ends, where a door jamb's or a corner's other face
+lies within ``X`` of the line, all on one side of it.
 
 Line fits are weighted total least squares (orthogonal regression) with each reading's
 range noise ``sigma = s0 + s1 * r``; the ``(rho, alpha)`` covariance is the first-order
@@ -185,6 +187,7 @@ def extract_lines(
     batch: int = 16,
     confidence: float = 0.999,
     consensus_resolution_deg: float | None = None,
+    end_trim: float = 0.0,
 ) -> list[LineObservation]:
     """Extract wall lines from a 2D scan with the tutorial's RANSAC.
 
@@ -214,6 +217,11 @@ def extract_lines(
         readings instead (the same arc of wall), but never fewer than ``2 * samples``:
         a 0.5 deg scanner sees a wall with half the readings of a 0.25 deg one. None:
         ``consensus`` readings whatever the scan.
+    end_trim : float, m — a piece is fitted without its readings this close (along the
+        line) to its two ends. Where a wall ends at a door jamb or a corner, the first
+        centimetres of the other face lie within ``tolerance`` of the line, all behind
+        it (or before it) at one end, and pull the fit off; its end points and reading
+        count stay the whole piece's. 0: fit every reading.
 
     Returns
     -------
@@ -279,6 +287,7 @@ def extract_lines(
             _pieces(
                 core, x, y, r, theta, sigma, weight,
                 consensus=consensus, max_gap=max_gap, min_length=min_length,
+                end_trim=end_trim,
             )
         )  # fmt: skip
     return lines
@@ -310,8 +319,10 @@ def _pieces(
     consensus: int,
     max_gap: float,
     min_length: float,
+    end_trim: float = 0.0,
 ) -> list[LineObservation]:
-    """Split a line's readings (in bearing order) at gaps and fit each piece."""
+    """Split a line's readings (in bearing order) at gaps and fit each piece (without
+    the readings within ``end_trim`` of its ends, see :func:`extract_lines`)."""
     if core.size < consensus:
         return []
     # Readings of a line not through the sensor are ordered along it by bearing, so a gap
@@ -329,7 +340,16 @@ def _pieces(
         ends = ends - (ends @ nrm - rho)[:, None] * nrm[None, :]
         if np.linalg.norm(ends[1] - ends[0]) < min_length:
             continue
-        cov = line_covariance(r[piece], theta[piece], sigma[piece], rho, alpha)
+        fit = piece
+        if end_trim > 0.0:
+            along = px * -nrm[1] + py * nrm[0]
+            lo, hi = along.min() + end_trim, along.max() - end_trim
+            fit = piece[(along > lo) & (along < hi)]
+            if fit.size < consensus:
+                fit = piece
+            else:
+                rho, alpha = fit_line(x[fit], y[fit], weight[fit])
+        cov = line_covariance(r[fit], theta[fit], sigma[fit], rho, alpha)
         out.append(LineObservation(rho, alpha, cov, ends, piece.size))
     return out
 
@@ -352,6 +372,7 @@ class LineExtractor:
         batch: int = 16,
         confidence: float = 0.999,
         consensus_resolution_deg: float | None = None,
+        end_trim: float = 0.0,
     ) -> None:
         self.params = dict(
             trials=trials,
@@ -366,6 +387,7 @@ class LineExtractor:
             batch=batch,
             confidence=confidence,
             consensus_resolution_deg=consensus_resolution_deg,
+            end_trim=end_trim,
         )
 
     @classmethod
@@ -383,6 +405,7 @@ class LineExtractor:
             batch=cfg.ransac_batch,
             confidence=cfg.ransac_confidence,
             consensus_resolution_deg=cfg.ransac_consensus_resolution_deg,
+            end_trim=cfg.line_end_trim,
         )
 
     def extract(self, scan: Scan, rng: np.random.Generator) -> list[LineObservation]:
