@@ -218,8 +218,9 @@ class FeaturesConfig(_Model):
     # 0.2 mrad)): the heading is then in its band (90.3 %, 0.91 at the filter's straight
     # steps, 0.73 before), with along_slip's law and alpha_trans 0 the position along the
     # track too (0.94 of 1); but across it the position is over-confident on the north
-    # corridor's first pass and under-confident elsewhere (84.0 %), and the mine's 60 s
-    # seed 2 is lost (0.30 m) to its curved walls' lines at that floor.
+    # corridor's first pass and under-confident elsewhere (84.0 %). The mine's 60 s seed
+    # 2 is on a knife edge at the defaults (0.009 m): the trim alone loses it (0.30 m),
+    # as do those floors alone, to a run of line pulls in its first 2 s.
     line_end_trim: float = Field(
         0.0,
         ge=0,

@@ -50,12 +50,13 @@ def nees_track(truth: np.ndarray, estimate: np.ndarray, cov: np.ndarray) -> np.n
     (k, 2) float — along, across; each chi-square with 1 DoF for a consistent filter.
     """
     truth = np.asarray(truth, dtype=float)
-    e = np.asarray(estimate, dtype=float)[:, :2] - truth[:, :2]
+    ex, ey = (np.asarray(estimate, dtype=float)[:, :2] - truth[:, :2]).T
+    cov = np.asarray(cov, dtype=float)
+    pxx, pxy, pyy = cov[:, 0, 0], cov[:, 0, 1], cov[:, 1, 1]
     c, s = np.cos(truth[:, 2]), np.sin(truth[:, 2])
-    rot = np.stack([np.stack([c, s], -1), np.stack([-s, c], -1)], 1)  # world -> robot
-    e_r = np.einsum("kij,kj->ki", rot, e)
-    p_r = np.einsum("kij,kjl,kml->kim", rot, np.asarray(cov, dtype=float)[:, :2, :2], rot)
-    return e_r**2 / np.stack([p_r[:, 0, 0], p_r[:, 1, 1]], -1)
+    along = (c * ex + s * ey) ** 2 / (c * c * pxx + 2 * c * s * pxy + s * s * pyy)
+    across = (c * ey - s * ex) ** 2 / (s * s * pxx - 2 * c * s * pxy + c * c * pyy)
+    return np.stack([along, across], axis=-1)
 
 
 def chi2_band(dof: int, runs: int, confidence: float = 0.95) -> tuple[float, float]:
