@@ -325,6 +325,39 @@ def test_nees_track_splits_the_position_along_and_across_the_true_heading():
     np.testing.assert_allclose(nees_track(truth[:1], along, cov[:1])[0], [1.0, 0.0], atol=1e-12)
 
 
+def test_track_errors_are_signed_in_the_true_robot_frame():
+    from pcslam.evaluation import track_errors
+
+    # Heading 120 deg, the estimate 3 mm ahead, 1 mm to the left and 2 mrad to the left,
+    # across the +-pi seam too (heading error wrapped).
+    th = np.radians(120.0)
+    fwd, left = np.array([np.cos(th), np.sin(th)]), np.array([-np.sin(th), np.cos(th)])
+    truth = np.array([[1.0, -2.0, th], [0.0, 0.0, np.pi - 0.001]])
+    est = truth.copy()
+    est[0, :2] += 0.003 * fwd + 0.001 * left
+    est[0, 2] += 0.002
+    est[1, 2] = -np.pi + 0.001
+    want = [[0.003, 0.001, 0.002], [0.0, 0.0, 0.002]]
+    np.testing.assert_allclose(track_errors(truth, est), want, atol=1e-12)
+
+
+def test_common_share_is_one_over_the_runs_for_independent_errors_and_one_for_a_bias():
+    from pcslam.evaluation import common_share
+
+    rng = np.random.default_rng(8)
+    runs, k = 10, 20000
+    noise = rng.normal(0.0, 1e-3, (runs, k))
+    rms, common, share = common_share(noise)
+    assert rms == pytest.approx(1e-3, rel=0.02)
+    assert share == pytest.approx(1 / runs, rel=0.05)
+    assert common == pytest.approx(1e-3 / np.sqrt(runs), rel=0.03)
+    # The same bias in every run (1 mm, as big as the noise) keeps half the mean square.
+    bias = 1e-3 * np.sin(np.linspace(0.0, 20.0, k)) * np.sqrt(2.0)
+    _, _, share = common_share(noise + bias)
+    assert share == pytest.approx((1 + 1 / runs) / 2, rel=0.05)
+    assert common_share(np.tile(bias, (runs, 1)))[2] == pytest.approx(1.0)
+
+
 def test_umeyama_2d_recovers_a_similarity_and_a_rotation():
     from pcslam.evaluation.trajectory import umeyama_2d
 

@@ -5,7 +5,14 @@ numpy and scipy only; :mod:`pcslam.evaluation.report` is the file-reading side (
 folder and its reference in, the metrics dict out) and is imported on its own.
 """
 
-from pcslam.evaluation.consistency import chi2_band, nees, nees_fraction_inside, nees_track
+from pcslam.evaluation.consistency import (
+    chi2_band,
+    common_share,
+    nees,
+    nees_fraction_inside,
+    nees_track,
+    track_errors,
+)
 from pcslam.evaluation.landmarks import map_error, merged_landmarks
 from pcslam.evaluation.trajectory import associate, ate, path_length, rpe, umeyama_2d
 
@@ -13,6 +20,7 @@ __all__ = [
     "associate",
     "ate",
     "chi2_band",
+    "common_share",
     "map_error",
     "merged_landmarks",
     "nees",
@@ -20,5 +28,6 @@ __all__ = [
     "nees_track",
     "path_length",
     "rpe",
+    "track_errors",
     "umeyama_2d",
 ]

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy.stats import chi2
 
@@ -33,6 +35,26 @@ def nees(truth: np.ndarray, estimate: np.ndarray, cov: np.ndarray, dims=None) ->
     return np.einsum("ij,ij->i", e, sol)
 
 
+def track_errors(truth: np.ndarray, estimate: np.ndarray) -> np.ndarray:
+    """The pose error in the true robot frame: along the track (its x, the direction of
+    travel), across it, and the heading (wrapped).
+
+    Parameters
+    ----------
+    truth, estimate : (k, 3) float
+
+    Returns
+    -------
+    (k, 3) float — along (m), across (m), heading (rad), each signed (estimate − truth).
+    """
+    truth = np.asarray(truth, dtype=float)
+    estimate = np.asarray(estimate, dtype=float)
+    ex, ey = (estimate[:, :2] - truth[:, :2]).T
+    c, s = np.cos(truth[:, 2]), np.sin(truth[:, 2])
+    heading = wrap_angle(estimate[:, 2] - truth[:, 2])
+    return np.stack([c * ex + s * ey, c * ey - s * ex, heading], axis=-1)
+
+
 def nees_track(truth: np.ndarray, estimate: np.ndarray, cov: np.ndarray) -> np.ndarray:
     """The position's NEES per axis of the true robot frame: along the track (its x, the
     direction of travel) and across it, each error² over its own marginal variance.
@@ -50,13 +72,37 @@ def nees_track(truth: np.ndarray, estimate: np.ndarray, cov: np.ndarray) -> np.n
     (k, 2) float — along, across; each chi-square with 1 DoF for a consistent filter.
     """
     truth = np.asarray(truth, dtype=float)
-    ex, ey = (np.asarray(estimate, dtype=float)[:, :2] - truth[:, :2]).T
+    err = track_errors(truth, estimate)
     cov = np.asarray(cov, dtype=float)
     pxx, pxy, pyy = cov[:, 0, 0], cov[:, 0, 1], cov[:, 1, 1]
     c, s = np.cos(truth[:, 2]), np.sin(truth[:, 2])
-    along = (c * ex + s * ey) ** 2 / (c * c * pxx + 2 * c * s * pxy + s * s * pyy)
-    across = (c * ey - s * ex) ** 2 / (s * s * pxx - 2 * c * s * pxy + c * c * pyy)
+    along = err[:, 0] ** 2 / (c * c * pxx + 2 * c * s * pxy + s * s * pyy)
+    across = err[:, 1] ** 2 / (s * s * pxx - 2 * c * s * pxy + c * c * pyy)
     return np.stack([along, across], axis=-1)
+
+
+def common_share(errors: np.ndarray) -> tuple[float, float, float]:
+    """How much of Monte-Carlo runs' error they all share, step by step.
+
+    Runs of one route and world with independent noise have errors whose mean over the
+    runs shrinks as ``1 / runs`` of their mean square; an error every run makes at the
+    same place (a bias of the measurements there) does not average out, and keeps the
+    average NEES out of its band there whatever the noise is set to.
+
+    Parameters
+    ----------
+    errors : (runs, k) float — one signed error per run and step (e.g. a column of
+        :func:`track_errors`).
+
+    Returns
+    -------
+    rms, common_rms, share : the errors' rms, the rms over the steps of their mean over
+        the runs, and ``common_rms² / rms²`` (about ``1 / runs`` when independent).
+    """
+    errors = np.asarray(errors, dtype=float)
+    ms = float(np.mean(errors**2))
+    common = float(np.mean(errors.mean(axis=0) ** 2))
+    return math.sqrt(ms), math.sqrt(common), common / ms if ms > 0 else float("nan")
 
 
 def chi2_band(dof: int, runs: int, confidence: float = 0.95) -> tuple[float, float]:

@@ -8,7 +8,8 @@ tell which part of the covariance is off, and so do the position's two axes in t
 robot frame, along the track and across it (1 DoF each). Under them, each part's share
 by where a step sits: the filter's own steps or the frames between them (wheels only),
 driving straight, in slow turns or in turns, with the points of the whole share each of
-them loses.
+them loses. Last, how much of the error along, across and in heading all the runs share
+(:func:`pcslam.evaluation.common_share`): a bias of the measurements at a place.
 
     python scripts/bench/consistency.py                       # 30 runs, office, nn and known
     python scripts/bench/consistency.py --runs 10 --duration 60 --association known
@@ -35,7 +36,7 @@ DOF = {**{name: len(idx) for name, idx in PARTS.items()}, **{name: 1 for name in
 def one_run(sections: dict, seed: int) -> tuple[dict[str, np.ndarray], float]:
     """Simulate and run SLAM for one seed: NEES per step of each of :data:`DOF`, ATE."""
     from pcslam.config import PcslamConfig, override
-    from pcslam.evaluation import ate, nees, nees_track
+    from pcslam.evaluation import ate, nees, nees_track, track_errors
     from pcslam.pipeline import slam_frames
     from pcslam.simulate import simulate
     from pcslam.worlds import get_world
@@ -47,6 +48,7 @@ def one_run(sections: dict, seed: int) -> tuple[dict[str, np.ndarray], float]:
     res = slam_frames(cfg, sim.frames, sim.extrinsics, world=world)
     out = {name: nees(res.truth, res.poses, res.covs, dims) for name, dims in PARTS.items()}
     out.update(zip(TRACK, nees_track(res.truth, res.poses, res.covs).T, strict=True))
+    out["errors"] = track_errors(res.truth, res.poses)
     # Where the steps sit: the filter's own steps or the frames between them, and the
     # true turn rate (the breakdown printed under the bands).
     out["filter_step"] = np.asarray(res.log["filter_step"], dtype=bool)
@@ -118,7 +120,7 @@ def main() -> None:
 
     import yaml
 
-    from pcslam.evaluation import chi2_band
+    from pcslam.evaluation import chi2_band, common_share
 
     sections: dict[str, dict] = {"world": {"name": args.world}}
     if args.duration:
@@ -168,6 +170,17 @@ def main() -> None:
             curves[f"{assoc}_{name}_runs"] = per_run
         for name, dof in DOF.items():
             _print_breakdown(assoc, name, results, k, chi2_band(dof, args.runs))
+        # What the runs share: an error made at the same place in every run does not
+        # average out over them, whatever the filter's noise is set to.
+        errors = np.stack([r["errors"][:k] for r, _ in results])
+        curves[f"{assoc}_errors"] = errors
+        for j, (name, unit) in enumerate((("along", "mm"), ("across", "mm"), ("heading", "mrad"))):
+            rms, common, share = common_share(errors[:, :, j])
+            print(
+                f"{assoc:>6} {name:>8} error: rms {1e3 * rms:.2f} {unit}, the runs' mean "
+                f"{1e3 * common:.2f} {unit} rms: {100 * share:.0f} % of the mean square "
+                f"(independent runs: {100 / args.runs:.0f} %)"
+            )
         print(
             f"{assoc:>6}: ATE RMSE mean {np.mean(ates):.4f} m over {args.runs} runs; "
             f"{time.perf_counter() - t0:.0f} s"
