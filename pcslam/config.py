@@ -228,6 +228,12 @@ class FeaturesConfig(_Model):
         "(along the line), where a door jamb's or a corner's other face lies within "
         "ransac_tolerance of it, all to one side",
     )
+    line_fit_unbiased: bool = Field(
+        False,
+        description="take the line fits' second-order biases out: the tilt plain TLS "
+        "takes from a wall seen obliquely from one side (the noise lies along the rays), "
+        "and rho's pull towards the sensor by rho var_alpha / 2 (far walls)",
+    )
     line_max_range: float = Field(20.0, gt=0, description="ignore readings beyond, m")
     pillars: bool = Field(True, description="detect round pillars as point landmarks")
     pillar_radius_min: float = Field(0.05, gt=0, description="m")

@@ -231,6 +231,33 @@ def test_line_covariance_covers_a_rough_walls_bumps():
     assert np.all(alone < 0.05), alone
 
 
+def test_ray_noise_takes_the_oblique_tilt_out_of_a_line_fit():
+    """The wall x = 1 m seen from y = 0.5 m to 4 m (one side, ever more oblique), with
+    the scanner's range noise along its rays. Over 3000 scans plain TLS tilts the line by
+    about a sixth of its own standard deviation, always the same way, and pulls rho
+    towards the sensor; fitted knowing the noise lies along the rays, both stay within
+    three standard errors of 0, with the same spread (the covariance still holds)."""
+    rng = np.random.default_rng(11)
+    phi = np.radians(np.arange(-90.0, 90.0, 0.25))
+    phi = phi[(np.tan(phi) > 0.5) & (np.tan(phi) < 4.0)]
+    r0 = 1.0 / np.cos(phi)
+    sig = 0.01 + 0.0005 * r0
+    cov = line_covariance(r0, phi, sig, 1.0, 0.0, inflate=False)
+    sd = np.sqrt(np.diag(cov))
+    plain, aware = [], []
+    for _ in range(3000):
+        r = r0 + sig * rng.standard_normal(phi.size)
+        x, y, w = r * np.cos(phi), r * np.sin(phi), 1.0 / sig**2
+        for out, var in ((plain, None), (aware, sig**2)):
+            rho, alpha = fit_line(x, y, w, range_var=var)
+            out.append((rho - 1.0, wrap_angle(alpha)))
+    for errs, biased in ((np.array(plain), True), (np.array(aware), False)):
+        z = errs.mean(axis=0) / (errs.std(axis=0) / math.sqrt(len(errs)))  # standard errors
+        assert np.all(z < -4.0) if biased else np.all(np.abs(z) < 3.0), (biased, z)
+        np.testing.assert_allclose(errs.var(axis=0) / sd**2, 1.0, atol=0.12)
+    assert np.mean(plain, axis=0)[1] / sd[1] < -0.1
+
+
 def test_line_covariance_is_data_driven():
     sigma_model = (0.01, 0.0005)
 
@@ -350,6 +377,31 @@ def test_lines_ignore_readings_beyond_max_range():
     r[front] = 12.0 / np.cos(angles[front])
     assert extract_lines(make_scan(r), rng=np.random.default_rng(0), max_range=10.0) == []
     assert len(extract_lines(make_scan(r), rng=np.random.default_rng(0), max_range=20.0)) == 1
+
+
+def test_unbiased_lines_undo_rhos_pull_towards_the_sensor_on_a_far_wall():
+    """2 m of wall 15 m ahead, 5 cm range noise (31 readings): a fitted line pivots about
+    its centroid by its own angle error, so its rho is ``rho (1 - var_alpha / 2)`` on
+    average, 1.8 mm short here (0.2 of its standard deviation). Over 1000 scans the plain
+    fit is short by more than 4 standard errors; ``unbiased`` is within 3 of the wall."""
+    rng = np.random.default_rng(12)
+    angles = LASER.angles
+    wall = np.abs(15.0 * np.tan(angles)) < 1.0
+    r0 = np.full(angles.shape, np.inf)
+    r0[wall] = 15.0 / np.cos(angles[wall])
+    params = dict(tolerance=0.2, consensus=20, min_length=1.5, range_sigma=(0.05, 0.0))
+    errs = {False: [], True: []}
+    for _ in range(1000):
+        r = r0 + 0.05 * rng.standard_normal(r0.size)
+        for unbiased in errs:
+            lines = extract_lines(
+                make_scan(r), rng=np.random.default_rng(0), unbiased=unbiased, **params
+            )
+            assert len(lines) == 1
+            errs[unbiased].append(lines[0].rho - 15.0)
+    for unbiased, e in errs.items():
+        z = np.mean(e) / (np.std(e) / math.sqrt(len(e)))
+        assert (abs(z) < 3.0) if unbiased else (z < -4.0), (unbiased, z, np.mean(e))
 
 
 # --------------------------------------------------------------------------- deskew

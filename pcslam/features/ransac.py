@@ -69,13 +69,30 @@ def scan_readings(
     return index, r[index], scan.angles[index]
 
 
-def fit_line(x: np.ndarray, y: np.ndarray, w: np.ndarray | None = None) -> tuple[float, float]:
+def fit_line(
+    x: np.ndarray,
+    y: np.ndarray,
+    w: np.ndarray | None = None,
+    *,
+    range_var: np.ndarray | None = None,
+) -> tuple[float, float]:
     """Weighted total-least-squares line through points.
+
+    Plain TLS treats each point's noise as round, but a scanner's noise lies along its
+    ray. Seen at oblique incidence from one side, the rays' noise adds a skewed scatter
+    that tilts the fit, always the same way for the same view: about a tenth of the
+    fit's own standard deviation for a 3 m piece starting 0.5 m beside the sensor 1 m
+    from the wall. One scan does not notice; a landmark updated from hundreds of scans
+    of the same view does. ``range_var`` takes that scatter's expectation out of the
+    moments before the fit (its first-order noise, and so :func:`line_covariance`, are
+    unchanged).
 
     Parameters
     ----------
     x, y : (n,) float, m — point coordinates, ``n >= 2``.
     w : (n,) float, optional — weights (``1 / sigma^2``); equal weights by default.
+    range_var : (n,) float, m^2, optional — variance of each point's noise along its ray
+        from the origin (a scanner's points in its own frame). None: round noise.
 
     Returns
     -------
@@ -93,6 +110,13 @@ def fit_line(x: np.ndarray, y: np.ndarray, w: np.ndarray | None = None) -> tuple
     sxx = wx @ x - sx * xm
     syy = wy @ y - sy * ym
     sxy = wx @ y - sx * ym
+    if range_var is not None:
+        # E[centred weighted scatter] = true scatter + sum w C - sum w^2 C / sum w, with
+        # C = var * u u^T for the unit ray u of each point.
+        k = w * range_var * (1.0 - w / sw) / np.maximum(x * x + y * y, 1e-300)
+        sxx -= k @ (x * x)
+        syy -= k @ (y * y)
+        sxy -= k @ (x * y)
     alpha = 0.5 * math.atan2(-2.0 * sxy, syy - sxx)
     rho = xm * math.cos(alpha) + ym * math.sin(alpha)
     if rho < 0.0:
@@ -188,6 +212,7 @@ def extract_lines(
     confidence: float = 0.999,
     consensus_resolution_deg: float | None = None,
     end_trim: float = 0.0,
+    unbiased: bool = False,
 ) -> list[LineObservation]:
     """Extract wall lines from a 2D scan with the tutorial's RANSAC.
 
@@ -222,6 +247,12 @@ def extract_lines(
         centimetres of the other face lie within ``tolerance`` of the line, all behind
         it (or before it) at one end, and pull the fit off; its end points and reading
         count stay the whole piece's. 0: fit every reading.
+    unbiased : bool — take the fits' two second-order biases out of each piece. Its
+        noise lies along the rays (``range_var`` of :func:`fit_line`), so plain TLS
+        tilts a wall seen obliquely from one side; and a line pivoting about its
+        centroid by a random ``d alpha`` has ``rho (1 - var_alpha / 2)`` on average
+        (``rho`` is biased towards the sensor: 0.2 mm, 0.06 sigma, for 2 m of wall
+        15 m ahead), which ``rho (1 + var_alpha / 2)`` undoes.
 
     Returns
     -------
@@ -287,7 +318,7 @@ def extract_lines(
             _pieces(
                 core, x, y, r, theta, sigma, weight,
                 consensus=consensus, max_gap=max_gap, min_length=min_length,
-                end_trim=end_trim,
+                end_trim=end_trim, unbiased=unbiased,
             )
         )  # fmt: skip
     return lines
@@ -307,6 +338,10 @@ def scaled_consensus(
     return max(round(consensus * ratio), 2 * samples, 3)
 
 
+def _at(a: np.ndarray | None, index: np.ndarray) -> np.ndarray | None:
+    return None if a is None else a[index]
+
+
 def _pieces(
     core: np.ndarray,
     x: np.ndarray,
@@ -320,9 +355,11 @@ def _pieces(
     max_gap: float,
     min_length: float,
     end_trim: float = 0.0,
+    unbiased: bool = False,
 ) -> list[LineObservation]:
     """Split a line's readings (in bearing order) at gaps and fit each piece (without
-    the readings within ``end_trim`` of its ends, see :func:`extract_lines`)."""
+    the readings within ``end_trim`` of its ends, and ``unbiased``: see
+    :func:`extract_lines`)."""
     if core.size < consensus:
         return []
     # Readings of a line not through the sensor are ordered along it by bearing, so a gap
@@ -330,11 +367,12 @@ def _pieces(
     jump = np.hypot(np.diff(x[core]), np.diff(y[core])) > max_gap
     cuts = np.flatnonzero(jump) + 1
     out = []
+    var = sigma * sigma if unbiased else None
     for piece in np.split(core, cuts):
         if piece.size < consensus:
             continue
         px, py = x[piece], y[piece]
-        rho, alpha = fit_line(px, py, weight[piece])
+        rho, alpha = fit_line(px, py, weight[piece], range_var=_at(var, piece))
         nrm = np.array([math.cos(alpha), math.sin(alpha)])
         ends = np.array([[px[0], py[0]], [px[-1], py[-1]]])
         ends = ends - (ends @ nrm - rho)[:, None] * nrm[None, :]
@@ -348,8 +386,10 @@ def _pieces(
             if fit.size < consensus:
                 fit = piece
             else:
-                rho, alpha = fit_line(x[fit], y[fit], weight[fit])
+                rho, alpha = fit_line(x[fit], y[fit], weight[fit], range_var=_at(var, fit))
         cov = line_covariance(r[fit], theta[fit], sigma[fit], rho, alpha)
+        if unbiased:
+            rho *= 1.0 + 0.5 * cov[1, 1]
         out.append(LineObservation(rho, alpha, cov, ends, piece.size))
     return out
 
@@ -373,6 +413,7 @@ class LineExtractor:
         confidence: float = 0.999,
         consensus_resolution_deg: float | None = None,
         end_trim: float = 0.0,
+        unbiased: bool = False,
     ) -> None:
         self.params = dict(
             trials=trials,
@@ -388,6 +429,7 @@ class LineExtractor:
             confidence=confidence,
             consensus_resolution_deg=consensus_resolution_deg,
             end_trim=end_trim,
+            unbiased=unbiased,
         )
 
     @classmethod
@@ -406,6 +448,7 @@ class LineExtractor:
             confidence=cfg.ransac_confidence,
             consensus_resolution_deg=cfg.ransac_consensus_resolution_deg,
             end_trim=cfg.line_end_trim,
+            unbiased=cfg.line_fit_unbiased,
         )
 
     def extract(self, scan: Scan, rng: np.random.Generator) -> list[LineObservation]:
