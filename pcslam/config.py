@@ -228,6 +228,11 @@ class FeaturesConfig(_Model):
         "(along the line), where a door jamb's or a corner's other face lies within "
         "ransac_tolerance of it, all to one side",
     )
+    # Off by default (2026-12-24, README, Consistency). It takes both biases out of the
+    # filter's observations (the walls 10-20 m ahead: -0.22 / -0.47 mm -> -0.02 / -0.03),
+    # but not the runs' shared error, which it and the trim make larger: 10 runs, known
+    # association, 92.5 % of steps in the band (93.0 % at the defaults), 82.0 % with
+    # line_end_trim 0.05 too (over-confident in position).
     line_fit_unbiased: bool = Field(
         False,
         description="take the line fits' second-order biases out: the tilt plain TLS "
