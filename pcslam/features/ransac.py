@@ -80,12 +80,12 @@ def fit_line(
 
     Plain TLS treats each point's noise as round, but a scanner's noise lies along its
     ray. Seen at oblique incidence from one side, the rays' noise adds a skewed scatter
-    that tilts the fit, always the same way for the same view: about a tenth of the
-    fit's own standard deviation for a 3 m piece starting 0.5 m beside the sensor 1 m
-    from the wall. One scan does not notice; a landmark updated from hundreds of scans
-    of the same view does. ``range_var`` takes that scatter's expectation out of the
-    moments before the fit (its first-order noise, and so :func:`line_covariance`, are
-    unchanged).
+    that tilts the fit, always the same way for the same view: about a sixth of the
+    fit's own standard deviation for the wall 1 m away seen from 0.5 m to 4 m beside
+    the sensor (``tests/test_features.py``). One scan does not notice; a landmark
+    updated from hundreds of scans of the same view does. ``range_var`` takes that
+    scatter's expectation out of the moments before the fit (its first-order noise,
+    and so :func:`line_covariance`, are unchanged).
 
     Parameters
     ----------
@@ -338,10 +338,6 @@ def scaled_consensus(
     return max(round(consensus * ratio), 2 * samples, 3)
 
 
-def _at(a: np.ndarray | None, index: np.ndarray) -> np.ndarray | None:
-    return None if a is None else a[index]
-
-
 def _pieces(
     core: np.ndarray,
     x: np.ndarray,
@@ -367,12 +363,12 @@ def _pieces(
     jump = np.hypot(np.diff(x[core]), np.diff(y[core])) > max_gap
     cuts = np.flatnonzero(jump) + 1
     out = []
-    var = sigma * sigma if unbiased else None
     for piece in np.split(core, cuts):
         if piece.size < consensus:
             continue
         px, py = x[piece], y[piece]
-        rho, alpha = fit_line(px, py, weight[piece], range_var=_at(var, piece))
+        var = sigma[piece] ** 2 if unbiased else None
+        rho, alpha = fit_line(px, py, weight[piece], range_var=var)
         nrm = np.array([math.cos(alpha), math.sin(alpha)])
         ends = np.array([[px[0], py[0]], [px[-1], py[-1]]])
         ends = ends - (ends @ nrm - rho)[:, None] * nrm[None, :]
@@ -386,7 +382,8 @@ def _pieces(
             if fit.size < consensus:
                 fit = piece
             else:
-                rho, alpha = fit_line(x[fit], y[fit], weight[fit], range_var=_at(var, fit))
+                var = sigma[fit] ** 2 if unbiased else None
+                rho, alpha = fit_line(x[fit], y[fit], weight[fit], range_var=var)
         cov = line_covariance(r[fit], theta[fit], sigma[fit], rho, alpha)
         if unbiased:
             rho *= 1.0 + 0.5 * cov[1, 1]

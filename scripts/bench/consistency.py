@@ -14,6 +14,7 @@ them loses. Last, how much of the error along, across and in heading all the run
     python scripts/bench/consistency.py                       # 30 runs, office, nn and known
     python scripts/bench/consistency.py --runs 10 --duration 60 --association known
     python scripts/bench/consistency.py --jobs 2              # two runs at a time
+    python scripts/bench/consistency.py --runs 10 --first-seed 10   # seeds 10-19
 """
 
 from __future__ import annotations
@@ -56,14 +57,15 @@ def one_run(sections: dict, seed: int) -> tuple[dict[str, np.ndarray], float]:
     return out, float(ate(res.truth, res.poses)["rmse"])
 
 
-def _runs(sections: dict, runs: int, jobs: int):
-    """:func:`one_run` for seeds ``0 .. runs - 1``, yielded in seed order as they finish
-    (``jobs`` at a time in spawned worker processes when ``jobs`` > 1)."""
+def _runs(sections: dict, runs: int, jobs: int, first: int = 0):
+    """:func:`one_run` for seeds ``first .. first + runs - 1``, yielded in seed order as
+    they finish (``jobs`` at a time in spawned worker processes when ``jobs`` > 1)."""
+    seeds = range(first, first + runs)
     if jobs > 1:
         with ProcessPoolExecutor(jobs, mp_context=mp.get_context("spawn")) as ex:
-            yield from ex.map(one_run, [sections] * runs, range(runs))
+            yield from ex.map(one_run, [sections] * runs, seeds)
     else:
-        for seed in range(runs):
+        for seed in seeds:
             yield one_run(sections, seed)
 
 
@@ -107,6 +109,13 @@ def main() -> None:
         "--jobs", type=int, default=1, help="runs at a time, in worker processes (default 1)"
     )
     parser.add_argument(
+        "--first-seed",
+        type=int,
+        default=0,
+        help="seed of the first run (default 0): another set of seeds tells a bias every "
+        "run makes at a place from the chance mean of one set",
+    )
+    parser.add_argument(
         "--save", default=None, help="write the NEES curves (averaged and per run) to this .npz"
     )
     parser.add_argument(
@@ -129,13 +138,16 @@ def main() -> None:
         key, value = item.split("=", 1)
         sec, field = key.split(".", 1)
         sections.setdefault(sec, {})[field] = yaml.safe_load(value)
-    print(f"world {args.world}, {args.runs} runs, overrides {args.set or 'none'}")
+    print(
+        f"world {args.world}, {args.runs} runs from seed {args.first_seed}, "
+        f"overrides {args.set or 'none'}"
+    )
     curves = {}
     for assoc in args.association:
         run_sections = {**sections, "slam": {**sections.get("slam", {}), "association": assoc}}
         t0 = time.perf_counter()
         results = []
-        for nees_run, ate_run in _runs(run_sections, args.runs, args.jobs):
+        for nees_run, ate_run in _runs(run_sections, args.runs, args.jobs, args.first_seed):
             # A line per finished run: the whole route takes minutes a run.
             results.append((nees_run, ate_run))
             print(
