@@ -685,6 +685,11 @@ class IcpConfig(_Model):
         description="weigh points by their range noise (features.range_sigma) in the "
         "registration and its covariance",
     )
+    source_means: bool = Field(
+        False,
+        description="register the mean of the scan's points in each source voxel, not "
+        "the first (KISS-ICP's)",
+    )
     cov_neighbours: int = Field(
         20, ge=3, description="map points per line fit for the covariance (wider: truer normals)"
     )

@@ -425,3 +425,31 @@ def test_a_narrow_line_kernel_leaves_the_new_surfaces_out_of_the_registration():
     narrow = _registration_errors(run.frames, mount, line_kernel=0.05)
     rms_wide, rms_narrow = np.sqrt(np.mean(wide**2, axis=0)), np.sqrt(np.mean(narrow**2, axis=0))
     assert np.all(rms_narrow < 0.5 * rms_wide), (rms_wide, rms_narrow)
+
+
+def test_voxel_means_keep_no_range_error_the_first_point_filter_selects():
+    """A wall 1.3 m beside the laser, seen from 0.5 to 4 m along it, 1 cm of range noise.
+    KISS-ICP's voxel filter keeps the first point in each 5 cm voxel, and which point
+    that is depends on where its noise put it: the kept points sit in front of the wall
+    on average, by more than 10 standard errors. The voxels' means do not."""
+    from kiss_icp.voxelization import voxel_down_sample
+
+    from pcslam.geometry.registration import voxel_means
+
+    rng = np.random.default_rng(0)
+    bearing = np.arange(np.arctan2(1.3, 4.0), np.arctan2(1.3, 0.5), np.radians(0.25))
+    clean = 1.3 / np.sin(bearing)
+    first, means = [], []
+    for _ in range(400):
+        r = clean + 0.01 * rng.standard_normal(clean.size)
+        pts = np.column_stack([r * np.cos(bearing), r * np.sin(bearing), np.zeros(r.size)])
+        first.append(np.mean(voxel_down_sample(pts, 0.05)[:, 1] - 1.3))
+        kept = voxel_means(pts, 0.05)
+        assert kept.shape[0] == voxel_down_sample(pts, 0.05).shape[0]
+        means.append(np.mean(kept[:, 1] - 1.3))
+    se = np.std(first) / np.sqrt(len(first))
+    assert abs(np.mean(first)) > 10.0 * se
+    assert abs(np.mean(means)) < 3.0 * np.std(means) / np.sqrt(len(means))
+    # Noise-free, the two agree: the same voxels, every point on the wall.
+    pts = np.column_stack([clean * np.cos(bearing), clean * np.sin(bearing), 0.0 * clean])
+    np.testing.assert_allclose(voxel_means(pts, 0.05)[:, 1], 1.3, atol=1e-12)

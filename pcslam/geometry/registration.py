@@ -22,6 +22,29 @@ from scipy.spatial import cKDTree
 from pcslam.geometry.se2 import compose, relative
 
 
+def voxel_means(points: np.ndarray, voxel: float) -> np.ndarray:
+    """The mean of the points in each cube of side ``voxel`` (m), one row per occupied
+    cube, in the order of each cube's first point. ``points`` (n, d) float.
+
+    Keeping one point per cube instead (KISS-ICP's voxel filter, the first in input
+    order) selects by the points' noisy positions: a range error that carries a point
+    across a cube's face decides whether it is kept, so the kept points' errors have a
+    mean that depends on how the wall crosses the grid.
+    """
+    points = np.asarray(points, dtype=float)
+    if len(points) == 0:
+        return points.copy()
+    key = np.floor(points / voxel).astype(np.int64)
+    _, first, inverse, count = np.unique(
+        key, axis=0, return_index=True, return_inverse=True, return_counts=True
+    )
+    inverse = inverse.ravel()
+    sums = np.zeros((first.size, points.shape[1]))
+    np.add.at(sums, inverse, points)
+    order = np.argsort(first)
+    return (sums / count[:, None])[order]
+
+
 def scatter_lines(
     nb: np.ndarray, max_flatness: float, mask: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

@@ -39,6 +39,7 @@ from pcslam.geometry.registration import (
     align_point_to_line,
     point_to_line_terms,
     residual_covariance,
+    voxel_means,
 )
 from pcslam.geometry.se2 import compose, relative
 from pcslam.types import Scan
@@ -162,6 +163,9 @@ class IcpOdometry:
         model, :class:`~pcslam.config.FeaturesConfig`), in the registration and the
         covariance. Unweighted, a wall at the far end of a corridor (30 m, 2.5 times the
         noise of the side walls) claims as much as a near one.
+    source_means : bool — register the mean of the scan's points in each source voxel
+        (:func:`pcslam.geometry.registration.voxel_means`) instead of the first point
+        in each, KISS-ICP's choice (the map keeps KISS-ICP's).
     cov_neighbours : int — map points per line fitted for the covariance.
     cov_tree_every : int — rebuild the k-d tree of the map (the registration's and the
         covariance's) once it is this many frames old; a step over several frames
@@ -216,6 +220,7 @@ class IcpOdometry:
         wide_max_rms: float = 0.0,
         range_weighting: bool = False,
         range_sigma=(0.01, 0.0005),
+        source_means: bool = False,
         cov_neighbours: int = 20,
         cov_tree_every: int = 5,
         follow_guess_sigma: float = 0.02,
@@ -260,6 +265,7 @@ class IcpOdometry:
         self.wide_max_rms = float(wide_max_rms)
         self.range_weighting = bool(range_weighting)
         self.range_sigma = (float(range_sigma[0]), float(range_sigma[1]))
+        self.source_means = bool(source_means)
         self.cov_neighbours = int(cov_neighbours)
         self.cov_tree_every = int(cov_tree_every)
         self.follow_guess_sigma = float(follow_guess_sigma)
@@ -388,7 +394,10 @@ class IcpOdometry:
             return self._failed(guess, "too_few_points")
 
         map_pts = self._voxel_down_sample(frame, self.map_voxel)
-        source = self._voxel_down_sample(map_pts, self.source_voxel)
+        if self.source_means:
+            source = voxel_means(frame, self.source_voxel)
+        else:
+            source = self._voxel_down_sample(map_pts, self.source_voxel)
         if first or kiss.local_map.empty():
             kiss.local_map.update(map_pts, _mat(self.pose))
             self.last_delta = np.zeros(3)
