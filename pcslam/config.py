@@ -685,6 +685,12 @@ class IcpConfig(_Model):
         description="weigh points by their range noise (features.range_sigma) in the "
         "registration and its covariance",
     )
+    # Off (2026-12-24, README, Consistency): it takes the noise-made turn of the office's
+    # map out (the main walls' mean angle +64 -> -26 urad, seeds 0-9; the runs' shared
+    # error along / across 25 / 32 -> 14 / 16 %) and the office's 30-run ATE from 0.0020
+    # to 0.0017 m, but its NEES falls to 87.1 % (88.8 %), under-confident where the noise
+    # had been set to cover that turn; corridor_loop's 8 seeds 0.038 m (0.034) and the
+    # mine's 4 0.0105 m (0.0092).
     source_means: bool = Field(
         False,
         description="register the mean of the scan's points in each source voxel, not "
@@ -945,6 +951,22 @@ def load_config(path: str | Path | None) -> PcslamConfig:
     if data is not None and not isinstance(data, dict):
         raise ConfigError(f"{path}: expected a mapping of sections at the top level.")
     return config_from_dict(data, str(path))
+
+
+def parse_assignments(items: list[str]) -> dict[str, dict[str, Any]]:
+    """``["slam.alpha_trans=0.05", "icp.source_means=true"]`` as the sections
+    :func:`override` takes (each value read as YAML: numbers, lists, booleans)."""
+    sections: dict[str, dict[str, Any]] = {}
+    for item in items:
+        key, eq, value = item.partition("=")
+        sec, dot, field = key.partition(".")
+        if not eq or not dot or not sec or not field:
+            raise ConfigError(f"{item!r}: expected SECTION.KEY=VALUE, e.g. slam.alpha_trans=0.05")
+        try:
+            sections.setdefault(sec, {})[field] = yaml.safe_load(value)
+        except yaml.YAMLError as exc:
+            raise ConfigError(f"{item!r}: the value is not valid YAML ({exc}).") from None
+    return sections
 
 
 def override(cfg: PcslamConfig, **sections: dict[str, Any]) -> PcslamConfig:

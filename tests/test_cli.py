@@ -48,6 +48,21 @@ def test_bad_config_exits_1_with_message_and_no_traceback(tmp_path, capsys):
     assert "not found" in capsys.readouterr().err
 
 
+def test_benchmark_overrides_parse_as_yaml_and_bad_ones_say_the_form():
+    from pcslam import ConfigError
+    from pcslam.config import PcslamConfig, override, parse_assignments
+
+    sections = parse_assignments(
+        ["icp.source_means=true", "slam.line_sigma_floor=[0.0006,0.0003]", "slam.gate_new=0.999"]
+    )
+    cfg = override(PcslamConfig(), **sections)
+    assert cfg.icp.source_means is True
+    assert cfg.slam.line_sigma_floor == (0.0006, 0.0003) and cfg.slam.gate_new == 0.999
+    for bad in ("source_means=true", "icp.source_means", "icp.=1", "slam.gate_new=[1,"):
+        with pytest.raises(ConfigError, match="SECTION.KEY=VALUE|not valid YAML"):
+            parse_assignments([bad])
+
+
 def test_unknown_world_exits_1(capsys, tmp_path):
     assert main(["world", "show", "atlantis", "-o", str(tmp_path / "a.png")]) == 1
     err = capsys.readouterr().err

@@ -127,17 +127,14 @@ def main() -> None:
     )
     args = parser.parse_args()
 
-    import yaml
-
+    from pcslam.config import parse_assignments
     from pcslam.evaluation import chi2_band, common_share
 
     sections: dict[str, dict] = {"world": {"name": args.world}}
     if args.duration:
         sections["simulate"] = {"duration": args.duration}
-    for item in args.set:
-        key, value = item.split("=", 1)
-        sec, field = key.split(".", 1)
-        sections.setdefault(sec, {})[field] = yaml.safe_load(value)
+    for sec, values in parse_assignments(args.set).items():
+        sections.setdefault(sec, {}).update(values)
     print(
         f"world {args.world}, {args.runs} runs from seed {args.first_seed}, "
         f"overrides {args.set or 'none'}"

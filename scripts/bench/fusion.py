@@ -48,20 +48,14 @@ def main() -> None:
     )
     args = ap.parse_args()
 
-    import yaml
-
-    from pcslam.config import PcslamConfig, override
+    from pcslam.config import PcslamConfig, override, parse_assignments
     from pcslam.evaluation import ate, nees
     from pcslam.geometry.se2 import relative
     from pcslam.pipeline import slam_frames
     from pcslam.simulate import simulate
     from pcslam.worlds import get_world
 
-    extra: dict[str, dict] = {}
-    for item in args.set:
-        key, value = item.split("=", 1)
-        sec, fld = key.split(".", 1)
-        extra.setdefault(sec, {})[fld] = yaml.safe_load(value)
+    extra = parse_assignments(args.set)
     print(f"seed {args.seed}, overrides {args.set or 'none'}\n")
     print(HEADER)
     print("|" + "---|" * (HEADER.count("|") - 1))
