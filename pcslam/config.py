@@ -353,6 +353,14 @@ class SlamConfig(_Model):
             raise ValueError("must be a positive number or three (along, across, heading)")
         return value
 
+    icp_pose_drift_travel: NonNegativeFloat = Field(
+        0.0,
+        description="icp_model 'pose': the scan matcher drifts as its map grows, with "
+        "the distance driven, not the scans: below this many metres per frame (0.0175: "
+        "0.7 m/s at 40 Hz) icp_pose_drift shrinks in proportion, to a tenth at a "
+        "standstill (0: per scan, whatever the motion)",
+    )
+
     # "after_landmarks" since 2026-12-21, late (README, Consistency): the scan matcher's
     # heading can run several mrad off in a few steps where the scene changes (the
     # office's south corridor's end, seed 13: -5 mrad in three steps, each inside its

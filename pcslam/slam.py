@@ -1306,14 +1306,20 @@ def _mapped(M: np.ndarray, cov: np.ndarray, factors) -> np.ndarray:
     return M @ (d[:, None] * cov * d[None, :]) @ M.T
 
 
+#: The share of the scan matcher's frame drift kept at a standstill
+#: (:meth:`PoseOdometry.travel_share`).
+STANDSTILL_DRIFT = 0.1
+
+
 class PoseOdometry:
     """The filter's side of ``slam.icp_model: pose``: the scan matcher's odometry frame
     as three states of the EKF (:class:`~pcslam.ekf.OdometryFrameModel`, id -1).
 
     Each step predicts with the wheels, lets the frame drift (``icp_pose_drift`` times
-    the increment covariance, per axis of the robot frame and per frame the step spans:
-    a random walk), then updates with the scan matcher's pose, whose own error against
-    its local map is the observation noise (the factor :class:`JitterEstimate` gives,
+    the increment covariance, per axis of the robot frame and per frame the step spans,
+    less while it moves slowly, ``icp_pose_drift_travel``: a random walk), then updates
+    with the scan matcher's pose, whose own error against its local map is the
+    observation noise (the factor :class:`JitterEstimate` gives,
     times the same covariance, in the registered pose's frame). So a registration's
     error counts once; fused as increments, it entered one increment and left with the
     next, which the filter cannot represent once the gate rejects one of the two or the
@@ -1338,6 +1344,19 @@ class PoseOdometry:
         # (z, R, step, the Jacobian on DeskewTwist's states or None)
         self.pending: tuple[np.ndarray, np.ndarray, int, np.ndarray | None] | None = None
         self.deskew_cov: np.ndarray | None = None  # the deskew states' prior at this step
+
+    def travel_share(self, delta, span: int) -> float:
+        """The share of ``icp_pose_drift`` an increment ``delta`` over ``span`` frames
+        takes (``icp_pose_drift_travel``; 1 where it is 0). A standing scan matcher
+        registers against the map it has, which does not move; driving, it extends the
+        map from its own estimate and so drifts. Per scan, the office's first seconds
+        (the robot speeding up from rest) gave the map's rotation twice its spread over
+        runs (README, Consistency). At a standstill a tenth is kept."""
+        per_frame = self.cfg.icp_pose_drift_travel
+        if per_frame <= 0.0:
+            return 1.0
+        moved = math.hypot(float(delta[0]), float(delta[1])) / (per_frame * max(span, 1))
+        return min(max(moved, STANDSTILL_DRIFT), 1.0)
 
     def start(self, filt: EKFSLAM) -> None:
         """Add the frame: the scan matcher starts at zero at the filter's first pose."""
@@ -1384,7 +1403,8 @@ class PoseOdometry:
         # DeskewTwist's. Taken out of them, the heading at the filter's steps was
         # over-confident (README, Consistency).
         jitter = self.jitter.update(inc.delta, cov)
-        filt.diffuse(self.ID, _mapped(jac, cov, span * np.asarray(cfg.icp_pose_drift)))
+        drift = span * np.asarray(cfg.icp_pose_drift) * self.travel_share(inc.delta, span)
+        filt.diffuse(self.ID, _mapped(jac, cov, drift))
         z = meas.pose
         rot = motion_jacobians(z, np.zeros(3))[1]  # the registered pose's frame -> odometry
         R = _mapped(rot, cov, jitter)

@@ -732,6 +732,38 @@ def test_pose_model_drift_is_per_axis_of_the_robot_frame():
     np.testing.assert_allclose(seen[0.1], 2 * 0.1 * np.array([1e-6, 4e-6, 1e-8]))
 
 
+def test_pose_model_drift_follows_the_distance_driven_when_asked():
+    """slam.icp_pose_drift_travel: the frame's random walk per step is icp_pose_drift's
+    times the distance the scan matcher moved over the metres per frame given, at most
+    all of it and at a standstill a tenth; 0 (the default) keeps it per scan."""
+    from pcslam.ekf import EKFSLAM
+    from pcslam.odometry.icp import IcpIncrement
+    from pcslam.slam import STANDSTILL_DRIFT, IcpPose, PoseOdometry
+
+    cov = np.diag([4e-6, 1e-6, 1e-8])
+
+    def diffused(travel: float, moved: float) -> np.ndarray:
+        filt = EKFSLAM(np.zeros(3), np.diag([1e-6, 1e-6, 1e-8]))
+        odo = PoseOdometry(SlamConfig(icp_pose_drift_travel=travel, icp_pose_adapt=0))
+        odo.start(filt)
+        out = []
+        filt.diffuse = lambda lm_id, Q: out.append(np.diag(Q))
+        step = np.array([moved, 0.0, 0.0])  # 4 frames' motion, along the robot's x
+        inc = IcpIncrement(step, cov, 500, 0.01, 1.0, "ok", step)
+        filt.predict(step, np.eye(3) * 1e-8)
+        odo.step(filt, IcpPose(inc, step), np.eye(3) * 1e-8, 4, 0, [])
+        return out[0]
+
+    at_rest = diffused(0.0, 0.0)
+    np.testing.assert_allclose(at_rest, 4 * np.array([0.1 * 4e-6, 0.008 * 1e-6, 0.01 * 1e-8]))
+    # 2 cm a frame is full speed; beyond it the drift stays per scan
+    for moved, share in ((0.2, 1.0), (0.08, 1.0), (0.04, 0.5), (0.004, 0.1), (0.0, 0.1)):
+        np.testing.assert_allclose(diffused(0.02, moved), share * diffused(0.0, moved))
+    assert STANDSTILL_DRIFT == 0.1
+    with pytest.raises(Exception, match="icp_pose_drift_travel"):
+        SlamConfig(icp_pose_drift_travel=-0.01)
+
+
 @pytest.mark.parametrize("order", ["after_landmarks", "before_landmarks"])
 def test_scan_pose_is_gated_against_the_walls_when_it_updates_after_them(order):
     """slam.icp_pose_update: the scan matcher's pose, 6 mrad off in heading, enters a
