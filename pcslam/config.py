@@ -353,6 +353,9 @@ class SlamConfig(_Model):
             raise ValueError("must be a positive number or three (along, across, heading)")
         return value
 
+    # Off (2026-12-24, README, Consistency): with icp.source_means at 0.0175 the main
+    # walls' angle sigma comes to 119 urad against their 77 urad spread (142 against 66
+    # per scan), but 30 office runs give 87.3 % (the position over-confident).
     icp_pose_drift_travel: NonNegativeFloat = Field(
         0.0,
         description="icp_model 'pose': the scan matcher drifts as its map grows, with "
