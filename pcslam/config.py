@@ -194,6 +194,11 @@ class FeaturesConfig(_Model):
     ransac_samples: int = Field(8, ge=2, description="S: readings sampled around the seed")
     ransac_window_deg: float = Field(5.0, gt=0, description="D: sampling window, degrees")
     ransac_tolerance: float = Field(0.03, gt=0, description="X: distance to the line, m")
+    ransac_tolerance_sigmas: NonNegativeFloat = Field(
+        0.0,
+        description="X grows to this many range-noise sigmas (range_sigma) where that is "
+        "wider: far readings are not cut off around a noisy hypothesis (0: X alone)",
+    )
     # 20 since 2026-12-18 (40 before): 40 readings are 10 deg of arc at 0.25 deg, so the
     # office's 2 m end walls entered the map only from 11 m (the south corridor's east
     # end at 11 s of the route, 18.75 m away at the start) and the along-track error

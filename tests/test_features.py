@@ -404,6 +404,36 @@ def test_unbiased_lines_undo_rhos_pull_towards_the_sensor_on_a_far_wall():
         assert (abs(z) < 3.0) if unbiased else (z < -4.0), (unbiased, z, np.mean(e))
 
 
+def test_a_tolerance_in_sigmas_keeps_a_far_walls_fit_inside_its_covariance():
+    """2 m of wall 18 m ahead, the laser's own noise (1.9 cm there). With RANSAC's 3 cm
+    tolerance alone the readings kept are those within 1.6 sigma of a noisy hypothesis,
+    the refit leans towards it, and over 1000 scans its (rho, alpha) NEES is 1.3 per DoF;
+    some scans lose the wall. With the tolerance at 3 sigma where that is wider, every
+    scan finds it and the NEES is at most 1 (the fit's chi-square inflation)."""
+    rng = np.random.default_rng(3)
+    angles = LASER.angles
+    wall = np.abs(18.0 * np.tan(angles)) < 1.0
+    r0 = np.full(angles.shape, np.inf)
+    r0[wall] = 18.0 / np.cos(angles[wall])
+    sigma = 0.01 + 0.0005 * np.where(wall, r0, 0.0)
+    params = dict(tolerance=0.03, consensus=20, min_length=1.5, range_sigma=(0.01, 0.0005))
+    nees = {0.0: [], 3.0: []}
+    for _ in range(1000):
+        r = r0 + sigma * rng.standard_normal(r0.size)
+        for k in nees:
+            lines = extract_lines(
+                make_scan(r), rng=np.random.default_rng(0), tolerance_sigmas=k, **params
+            )
+            if len(lines) != 1:
+                nees[k].append(np.nan)
+                continue
+            e = np.array([lines[0].rho - 18.0, math.remainder(lines[0].alpha, 2 * math.pi)])
+            nees[k].append(0.5 * e @ np.linalg.solve(lines[0].cov, e))
+    plain, wide = np.array(nees[0.0]), np.array(nees[3.0])
+    assert np.isnan(plain).mean() > 0.01 and np.nanmean(plain) > 1.2
+    assert not np.isnan(wide).any() and 0.8 < wide.mean() < 1.05
+
+
 # --------------------------------------------------------------------------- deskew
 
 

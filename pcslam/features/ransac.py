@@ -213,6 +213,7 @@ def extract_lines(
     consensus_resolution_deg: float | None = None,
     end_trim: float = 0.0,
     unbiased: bool = False,
+    tolerance_sigmas: float = 0.0,
 ) -> list[LineObservation]:
     """Extract wall lines from a 2D scan with the tutorial's RANSAC.
 
@@ -253,6 +254,12 @@ def extract_lines(
         centroid by a random ``d alpha`` has ``rho (1 - var_alpha / 2)`` on average
         (``rho`` is biased towards the sensor: 0.2 mm, 0.06 sigma, for 2 m of wall
         15 m ahead), which ``rho (1 + var_alpha / 2)`` undoes.
+    tolerance_sigmas : float — a reading counts on a line within ``max(tolerance,
+        tolerance_sigmas * sigma)`` of it (0: ``tolerance`` alone). Where the range
+        noise nears ``tolerance`` (1.9 cm at 18 m against 3 cm), the readings kept are
+        those within 1.6 sigma of a hypothesis line that is itself noisy, and the refit
+        leans towards it: the office's far end walls came out with 1.4 times the
+        variance their covariance gives.
 
     Returns
     -------
@@ -266,6 +273,7 @@ def extract_lines(
     x, y = r * np.cos(theta), r * np.sin(theta)
     sigma = range_sigma[0] + range_sigma[1] * r
     weight = 1.0 / (sigma * sigma)
+    tol = np.maximum(tolerance, tolerance_sigmas * sigma)  # per reading
     window = math.radians(window_deg)
     free = np.ones(m, dtype=bool)
     lines: list[LineObservation] = []
@@ -299,7 +307,7 @@ def extract_lines(
         c, s, rho = _batch_fit(x[pos], y[pos])
         fx, fy = x[fidx], y[fidx]
         inl = np.abs(fx[None, :] * c[:, None] + fy[None, :] * s[:, None] - rho[:, None])
-        inl = inl <= tolerance
+        inl = inl <= tol[fidx][None, :]
         votes = inl.sum(axis=1)
         votes[count < samples] = 0
         best = int(np.argmax(votes))
@@ -309,11 +317,12 @@ def extract_lines(
         members = fidx[inl[best]]
         rho1, alpha1 = fit_line(x[members], y[members], weight[members])
         res = np.abs(fx * math.cos(alpha1) + fy * math.sin(alpha1) - rho1)
-        members = fidx[res <= tolerance]
+        on = res <= tol[fidx]
+        members = fidx[on]
         free[members] = False
         # The pieces are fitted on the readings within 3 sigma too, where that is tighter
         # than X: a stray reading of a crossing wall then cannot tilt a piece.
-        core = members[res[res <= tolerance] <= np.minimum(tolerance, 3.0 * sigma[members])]
+        core = members[res[on] <= np.minimum(tol[members], 3.0 * sigma[members])]
         lines.extend(
             _pieces(
                 core, x, y, r, theta, sigma, weight,
@@ -411,6 +420,7 @@ class LineExtractor:
         consensus_resolution_deg: float | None = None,
         end_trim: float = 0.0,
         unbiased: bool = False,
+        tolerance_sigmas: float = 0.0,
     ) -> None:
         self.params = dict(
             trials=trials,
@@ -427,6 +437,7 @@ class LineExtractor:
             consensus_resolution_deg=consensus_resolution_deg,
             end_trim=end_trim,
             unbiased=unbiased,
+            tolerance_sigmas=tolerance_sigmas,
         )
 
     @classmethod
@@ -446,6 +457,7 @@ class LineExtractor:
             consensus_resolution_deg=cfg.ransac_consensus_resolution_deg,
             end_trim=cfg.line_end_trim,
             unbiased=cfg.line_fit_unbiased,
+            tolerance_sigmas=cfg.ransac_tolerance_sigmas,
         )
 
     def extract(self, scan: Scan, rng: np.random.Generator) -> list[LineObservation]:
