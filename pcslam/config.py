@@ -194,6 +194,8 @@ class FeaturesConfig(_Model):
     ransac_samples: int = Field(8, ge=2, description="S: readings sampled around the seed")
     ransac_window_deg: float = Field(5.0, gt=0, description="D: sampling window, degrees")
     ransac_tolerance: float = Field(0.03, gt=0, description="X: distance to the line, m")
+    # Off (2026-12-24, README, Consistency): at 3 the office's far end walls' fits come
+    # inside their covariance, but 30 runs give 86.8 % (88.8 %) with more shared error.
     ransac_tolerance_sigmas: NonNegativeFloat = Field(
         0.0,
         description="X grows to this many range-noise sigmas (range_sigma) where that is "
