@@ -1319,8 +1319,8 @@ class PoseOdometry:
     the increment covariance, per axis of the robot frame and per frame the step spans,
     less while it moves slowly, ``icp_pose_drift_travel``: a random walk), then updates
     with the scan matcher's pose, whose own error against its local map is the
-    observation noise (the factor :class:`JitterEstimate` gives,
-    times the same covariance, in the registered pose's frame). So a registration's
+    observation noise (the factor :class:`JitterEstimate` gives, times the same
+    covariance, in the registered pose's frame). So a registration's
     error counts once; fused as increments, it entered one increment and left with the
     next, which the filter cannot represent once the gate rejects one of the two or the
     weights change between them (corridor_loop, README). A pose the gate (``icp_gate``,

@@ -757,9 +757,9 @@ def test_pose_model_drift_follows_the_distance_driven_when_asked():
     at_rest = diffused(0.0, 0.0)
     np.testing.assert_allclose(at_rest, 4 * np.array([0.1 * 4e-6, 0.008 * 1e-6, 0.01 * 1e-8]))
     # 2 cm a frame is full speed; beyond it the drift stays per scan
-    for moved, share in ((0.2, 1.0), (0.08, 1.0), (0.04, 0.5), (0.004, 0.1), (0.0, 0.1)):
+    rest = STANDSTILL_DRIFT
+    for moved, share in ((0.2, 1.0), (0.08, 1.0), (0.04, 0.5), (0.004, rest), (0.0, rest)):
         np.testing.assert_allclose(diffused(0.02, moved), share * diffused(0.0, moved))
-    assert STANDSTILL_DRIFT == 0.1
     with pytest.raises(Exception, match="icp_pose_drift_travel"):
         SlamConfig(icp_pose_drift_travel=-0.01)
 

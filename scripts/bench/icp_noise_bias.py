@@ -31,18 +31,17 @@ import numpy as np
 TIMES = (0.5, 1.0, 1.5, 2.0, 3.0, 5.0, 7.5, 10.0, 15.0, 20.0, 30.0, 60.0)
 
 
-def _errors(world_name: str, duration: float, seed: int, overrides: list[str]) -> np.ndarray:
+def _errors(sections: dict, duration: float, seed: int) -> np.ndarray:
     """(2, k, 4): time (s), along, across (m) and heading (rad) error of the scan
     matcher's path against the truth, on noisy scans [0] and noise-free ones [1]."""
-    from pcslam.config import PcslamConfig, override, parse_assignments
-    from pcslam.geometry.se2 import compose, relative, wrap_angle
+    from pcslam.config import PcslamConfig, override
+    from pcslam.evaluation import track_errors
+    from pcslam.geometry.se2 import compose, relative
     from pcslam.odometry import IcpOdometry
     from pcslam.simulate import simulate
     from pcslam.slam import mount_2d
     from pcslam.worlds import get_world
 
-    sections = parse_assignments(overrides)
-    sections["world"] = {"name": world_name, **sections.get("world", {})}
     cfg = override(PcslamConfig(), **sections)
     cfg = override(cfg, simulate={"duration": duration, "vertical": False}, top={"seed": seed})
     laser = cfg.lasers.horizontal.model_dump(mode="json")
@@ -56,32 +55,16 @@ def _errors(world_name: str, duration: float, seed: int, overrides: list[str]) -
         frames = run.frames
         mount = mount_2d(run.extrinsics[cfg.lasers.horizontal.frame_id])
         icp = IcpOdometry.from_config(cfg.icp, mount=mount, range_sigma=cfg.features.range_sigma)
-        pose = frames[0].truth.pose.copy()
-        rows = [(0.0, 0.0, 0.0, 0.0)]
-        for i, f in enumerate(frames):
-            wheel = relative(frames[i - 1].odom.pose, f.odom.pose) if i else None
-            inc = icp.step(f.scan_h, wheel)
-            if not i:
-                continue
-            pose = compose(pose, inc.delta)
-            t = f.truth.pose
-            c, s = math.cos(t[2]), math.sin(t[2])
-            dx, dy = pose[0] - t[0], pose[1] - t[1]
-            rows.append(
-                (
-                    f.stamp - frames[0].stamp,
-                    c * dx + s * dy,
-                    -s * dx + c * dy,
-                    wrap_angle(pose[2] - t[2]),
-                )
-            )
-        out.append(np.array(rows))
+        path = [frames[0].truth.pose.copy()]
+        icp.step(frames[0].scan_h)
+        for prev, f in zip(frames[:-1], frames[1:], strict=True):
+            inc = icp.step(f.scan_h, relative(prev.odom.pose, f.odom.pose))
+            path.append(compose(path[-1], inc.delta))
+        truth = np.array([f.truth.pose for f in frames])
+        stamps = np.array([f.stamp - frames[0].stamp for f in frames])
+        out.append(np.column_stack([stamps, track_errors(truth, np.array(path))]))
     k = min(len(o) for o in out)
     return np.stack([o[:k] for o in out])
-
-
-def _one(args) -> np.ndarray:
-    return _errors(*args)
 
 
 def main() -> None:
@@ -106,7 +89,9 @@ def main() -> None:
     from pcslam.config import PcslamConfig, override, parse_assignments
 
     try:  # a bad override stops here, not in every worker
-        override(PcslamConfig(), **parse_assignments(args.set))
+        sections = parse_assignments(args.set)
+        sections["world"] = {"name": args.world, **sections.get("world", {})}
+        override(PcslamConfig(), **sections)
     except ConfigError as exc:
         raise SystemExit(f"error: {exc}") from None
 
@@ -115,9 +100,10 @@ def main() -> None:
 
     from tqdm import tqdm
 
-    jobs = [(args.world, args.duration, s, args.set) for s in range(args.seeds)]
+    seeds = range(args.seeds)
     with ProcessPoolExecutor(max(args.jobs, 1), mp_context=mp.get_context("spawn")) as ex:
-        runs = list(tqdm(ex.map(_one, jobs), total=len(jobs), desc="runs", leave=False))
+        work = ex.map(_errors, [sections] * len(seeds), [args.duration] * len(seeds), seeds)
+        runs = list(tqdm(work, total=len(seeds), desc="runs", leave=False))
     k = min(r.shape[1] for r in runs)
     diff = np.stack([r[0, :k, 1:] - r[1, :k, 1:] for r in runs])  # seeds, k, 3
     t = runs[0][0, :k, 0]
