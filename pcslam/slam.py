@@ -941,12 +941,19 @@ class EkfSlam:
             if progress is not None and (frame_k := len(stamps) - 1) % 50 == 0:
                 progress(frame_k + 1, total or 0)
 
+        # The sweep's slip is carried into the motion only where the motion is the
+        # wheels' own: the scan matcher's increments fused into it (icp_model
+        # 'increment', or scan matching alone) are not the wheels' error, and taking the
+        # wheels' first-frame noise out of their smaller covariance left it negative (the
+        # room: 550 numerical events, the pose kilometres off).
+        wheels_motion = self.icp is None or self._pose_model
+
         def motion_input(u, q, st: FrameStep):
             """The motion since the last step as the filter takes it: ``(u, q, depends)``,
             with the last step's sweep error (:meth:`DeskewTwist.carry`) and the wheels'
             calibration (:class:`WheelStates`) where they are states."""
             deps = []
-            if deskew is not None:
+            if deskew is not None and wheels_motion:
                 u, q_moved, dep = deskew.carry(filt, u, q, st.first_u, st.first_q)
                 if dep is not None:
                     deps.append(dep)

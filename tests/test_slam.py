@@ -360,6 +360,20 @@ def test_schedule_steps_by_time_to_the_nearest_frame():
     assert steps(jittered) == [0, 3, 7]
 
 
+def test_scan_matcher_as_increments_keeps_the_covariance_a_covariance(room_run):
+    """``slam.icp_model: increment`` with the sweep's deskew: the step's motion is the
+    fused one, not the wheels', so the sweep's slip (``slam.sweep_slip``) is not taken
+    out of it. Taken out, the wheels' first-frame noise left the smaller fused
+    covariance negative: hundreds of numerical events and the pose kilometres off."""
+    _, cfg, run = room_run
+    cfg = override(cfg, slam={"icp_model": "increment", "workers": 1})
+    assert cfg.slam.sweep_slip and cfg.slam.deskew_motion == "sweep"
+    res = slam_frames(cfg, run.frames[:600], run.extrinsics)
+    assert not [e for e in res.events if e["kind"] == "numerical"]
+    assert np.all(np.linalg.eigvalsh(np.asarray(res.covs)) > 0)
+    assert ate(res.truth, res.poses)["rmse"] < 0.005
+
+
 def _sweep_slip_setup(info: float | None):
     """A filter at a pose, its deskew states started for a step whose sweep increment
     ``u1`` (noise ``q1``, over ``dt``) is the first of the motion to the next step,
