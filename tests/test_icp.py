@@ -284,6 +284,32 @@ def test_wheel_calibration_recovers_the_biases_and_removes_them():
         assert abs(np.sum(fixed[:, axis] - true[:, axis])) < 0.1 * raw_err, axis
 
 
+def test_wheel_correction_keeps_an_arc_an_arc_and_its_jacobian_is_its_derivative():
+    """The wheels integrate arcs: an increment's side offset is its travel times
+    tan(turn / 2). Corrected for a wrong turn, it is still an arc (kept as read, the
+    side offset the correction moves would be wrong by all of itself: a differential
+    drive's motion noise, without side slip, has no room for it). The Jacobian the
+    filter predicts the calibration states with is the correction's derivative."""
+    from pcslam.odometry.calibration import correct, correct_jacobian
+
+    params = np.array([0.03, 0.03, np.radians(1.0)])
+    for travel, turn in ((0.0175, 0.0), (0.0175, 0.0125), (0.07, -0.05), (0.3, 0.2)):
+        chord = travel * np.sinc(turn / 2 / np.pi)  # numpy's sinc is sin(pi x) / (pi x)
+        u = np.array([chord * np.cos(turn / 2), chord * np.sin(turn / 2), turn])
+        x, y, theta = correct(u, params)
+        moved = x * (np.tan(theta / 2) - np.tan(u[2] / 2))  # what the correction moves
+        assert abs(moved) > 1e-7
+        assert abs(y - x * np.tan(theta / 2)) < 1e-9 * abs(moved) + 1e-15
+        jac, step = correct_jacobian(u, params), 1e-7
+        numeric = np.column_stack(
+            [
+                (correct(u, params + step * e) - correct(u, params - step * e)) / (2 * step)
+                for e in np.eye(3)
+            ]
+        )
+        np.testing.assert_allclose(jac, numeric, rtol=1e-6, atol=1e-12)
+
+
 def test_wheel_calibration_misfit_tells_whether_its_covariances_are_real():
     """Wheels and scans with the noise their covariances say: each kind of row's misfit
     (the variance of unit weight) is near 1 and the estimate is within 3 sigma of the

@@ -45,12 +45,16 @@ WINDOW = 20
 def correct(u, params) -> np.ndarray:
     """A wheel increment ``(dx, dy, dtheta)`` with the biases ``params`` = ``(scale, turn,
     bias)`` removed: the model above inverted (``x_t = x_w / (1 + scale)``,
-    ``theta_t = (theta_w - bias x_t) / (1 + turn)``)."""
+    ``theta_t = (theta_w - bias x_t) / (1 + turn)``). The wheels integrate an arc, whose
+    side offset is ``dx tan(dtheta / 2)``, so the turn's correction moves ``dy`` with
+    it: a wheel that turns 1 deg/m too far is 0.15 mm/m off to the side as well, at 40
+    Hz and 0.7 m/s, which a differential drive's motion noise, without side slip, has
+    no room for."""
     u = np.asarray(u, dtype=float).reshape(3)
     scale, turn, bias = np.asarray(params, dtype=float).reshape(3)
-    xy = u[:2] / (1.0 + scale)
-    theta = (u[2] - bias * xy[0]) / (1.0 + turn)
-    return np.array([xy[0], xy[1], theta])
+    x, y = u[:2] / (1.0 + scale)
+    theta = (u[2] - bias * x) / (1.0 + turn)
+    return np.array([x, y + x * (np.tan(0.5 * theta) - np.tan(0.5 * u[2])), theta])
 
 
 def correct_jacobian(u, params) -> np.ndarray:
@@ -59,14 +63,12 @@ def correct_jacobian(u, params) -> np.ndarray:
     scale, turn, bias = np.asarray(params, dtype=float).reshape(3)
     a, b = 1.0 / (1.0 + scale), 1.0 / (1.0 + turn)
     x = u[0] * a
-    d_xy = -u[:2] * a * a  # d(x, y) / d scale
-    return np.array(
-        [
-            [d_xy[0], 0.0, 0.0],
-            [d_xy[1], 0.0, 0.0],
-            [-bias * d_xy[0] * b, -(u[2] - bias * x) * b * b, -x * b],
-        ]
-    )
+    theta = (u[2] - bias * x) * b
+    d_xy = -u[:2] * a * a  # d(x, y) / d scale, before the side offset
+    d_theta = np.array([-bias * d_xy[0] * b, -(u[2] - bias * x) * b * b, -x * b])
+    d_y = 0.5 * x * d_theta / np.cos(0.5 * theta) ** 2
+    d_y[0] += d_xy[1] + d_xy[0] * (np.tan(0.5 * theta) - np.tan(0.5 * u[2]))
+    return np.array([[d_xy[0], 0.0, 0.0], d_y, d_theta])
 
 
 class WheelCalibration:
