@@ -33,6 +33,7 @@ slam:
   # simulated wheels' slip law and the sweep's deskew, not measured there).
   heading_slip: [0.0, 0.0]
   along_slip: [0.0, 0.0]
+  side_slip: true  # a real robot skids sideways too: the classic sigma across the track
   deskew_motion: last
   deskew_icp: false
   line_sigma_floor: [0.03, 0.015]  # cluttered real walls: no line better than 3 cm / 0.9 deg

@@ -463,6 +463,19 @@ class SlamConfig(_Model):
         "per metre driven and per radian turned (m^2/m, m^2/rad), added to alpha_trans's "
         "linear sigma; a differential drive's track^2 / 4 times heading_slip's",
     )
+    # False since 2026-12-24, evening (README, Consistency): the simulated wheels slip
+    # only along their rolling direction (a 40 Hz frame's across-track error 7.3 um rms
+    # at full speed), and the classic sigma there (0.12 mm) kept the filter's position
+    # under-confident across the track on the office's first corridor. Office, 30 runs:
+    # known association 88.8 -> 91.6 %, nearest neighbour 87.5 -> 92.2 %. On a real robot
+    # that skids sideways: True (configs/carmen.yaml keeps the classic model it was
+    # measured with).
+    side_slip: bool = Field(
+        False,
+        description="the wheel increment's error across the track: the classic model's "
+        "alpha_trans * d + alpha_floor, as along (True), or a differential drive's, whose "
+        "wheels do not slide sideways (False): the heading's slip at half the step's travel",
+    )
     # On since 2026-12-21 (README, Consistency): with the scan matcher as a pose too, it
     # takes the wheels' scale error out of the prediction (office whole route, 30 runs:
     # mean ATE 0.0041 -> 0.0028 m with the noise of that day).

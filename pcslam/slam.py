@@ -91,6 +91,7 @@ def wheel_increment(
         cfg.alpha_floor_rot,
         cfg.heading_slip,
         cfg.along_slip,
+        cfg.side_slip,
     )
     if not np.all(np.isfinite(u)):
         return np.zeros(3), q, "non-finite odometry", False

@@ -360,6 +360,48 @@ def test_schedule_steps_by_time_to_the_nearest_frame():
     assert steps(jittered) == [0, 3, 7]
 
 
+def test_a_differential_drive_slips_sideways_only_through_its_heading():
+    """``slam.side_slip`` False: the simulated wheels slip along their rolling direction
+    only, so a 40 Hz frame's across-track error is its heading's slip at half the
+    frame's travel, and its variance is what the filter's motion noise says; the
+    classic model's isotropic sigma there is hundreds of times too large."""
+    from pcslam.config import RobotConfig, WheelOdometryConfig
+    from pcslam.geometry.se2 import relative
+    from pcslam.sensors.odometry import WheelOdometry
+    from pcslam.slam import wheel_increment
+
+    odo = WheelOdometry.from_config(RobotConfig(), WheelOdometryConfig())  # with its biases
+    # 0.7 m/s at 40 Hz: 5 s straight, 5 s on a 0.5 rad/s arc, 5 s straight.
+    dt, n = 0.025, 600
+    turn = np.r_[np.zeros(200), np.full(200, 0.5 * dt), np.zeros(200)]
+    heading = np.r_[0.0, np.cumsum(turn)]
+    mid = heading[:-1] + 0.5 * turn
+    truth = np.zeros((n + 1, 3))
+    truth[1:, 0] = np.cumsum(0.7 * dt * np.cos(mid))
+    truth[1:, 1] = np.cumsum(0.7 * dt * np.sin(mid))
+    truth[:, 2] = wrap_angle(heading)
+    true_inc = relative(truth[:-1], truth[1:])
+    err, model_var, classic_var = [], [], []
+    for seed in range(40):
+        poses = odo.simulate(truth, np.random.default_rng(seed)).poses
+        e = relative(poses[:-1], poses[1:]) - true_inc
+        e[:, 2] = wrap_angle(e[:, 2])
+        err.append(e)
+        for k in range(0, n, 7):
+            for side_slip, out in ((False, model_var), (True, classic_var)):
+                q = wheel_increment(SlamConfig(side_slip=side_slip), poses[k], poses[k + 1])[1]
+                out.append(q[1, 1])
+    e = np.concatenate(err)
+    across, half_turn = e[:, 1], 0.5 * 0.7 * dt * e[:, 2]
+    rms = float(np.sqrt(np.mean(across**2)))
+    assert rms > 1e-6  # there is an error to explain
+    # It is the heading's: what is left is the wheels' biases and the encoder's ticks.
+    assert np.sqrt(np.mean((across - half_turn) ** 2)) < 0.25 * rms
+    # The model's variance is the error's (30,000 frames: a few % sampling error).
+    assert 0.8 < np.mean(across**2) / np.mean(model_var) < 1.25
+    assert np.mean(classic_var) > 100 * np.mean(across**2)
+
+
 def test_scan_matcher_as_increments_keeps_the_covariance_a_covariance(room_run):
     """``slam.icp_model: increment`` with the sweep's deskew: the step's motion is the
     fused one, not the wheels', so the sweep's slip (``slam.sweep_slip``) is not taken
@@ -851,9 +893,13 @@ def test_pose_model_runs_the_same_serially_in_workers_and_in_relocalisation(room
     _assert_same_result(serial, par)
     assert all(lm["type"] in ("line", "point") and lm["id"] >= 0 for lm in serial.landmarks)
     assert serial.log["n_landmarks"][-1] == len(serial.landmarks)
-    wheels = slam_frames(override(cfg, slam={"odometry": "wheels"}), frames, run.extrinsics)
-    est = ate(serial.truth, serial.poses)["rmse"]
-    assert est < 0.03 and est < ate(wheels.truth, wheels.poses)["rmse"]
+    # Better than the wheels with the landmarks over the two laps. In the first 500
+    # frames, with the walls all in view, both are within 2 % of 1 mm either way.
+    one = override(cfg, slam={"workers": 1})
+    whole = slam_frames(one, run.frames, run.extrinsics)
+    wheels = slam_frames(override(one, slam={"odometry": "wheels"}), run.frames, run.extrinsics)
+    est = ate(whole.truth, whole.poses)["rmse"]
+    assert est < 0.03 and est < 0.9 * ate(wheels.truth, wheels.poses)["rmse"]
     # the scan matcher took part: the weight of the scans on the robot is logged
     assert np.asarray(serial.log["scan_weight"])[:, 2].mean() > 0.1
     again = relocalise(cfg, frames, run.extrinsics, dataclasses.replace(serial, inputs=None))

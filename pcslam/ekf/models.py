@@ -85,6 +85,12 @@ def compound(u1, q1, u2, q2) -> tuple[np.ndarray, np.ndarray]:
     return motion(u1, u2), f_x @ q1 @ f_x.T + f_u @ q2 @ f_u.T
 
 
+#: Across-track sigma of a differential drive's increment, m, on top of its heading's
+#: share (:func:`motion_noise` without ``side_slip``): 1 um keeps ``Q`` positive definite
+#: at a standstill.
+LATERAL_FLOOR = 1e-6
+
+
 def motion_noise(
     u,
     alpha_trans: float,
@@ -94,6 +100,7 @@ def motion_noise(
     floor_rot: float | None = None,
     heading_slip: tuple[float, float] = (0.0, 0.0),
     along_slip: tuple[float, float] = (0.0, 0.0),
+    side_slip: bool = True,
 ) -> np.ndarray:
     """Covariance of an odometry increment, in the robot frame at the start of the step.
 
@@ -115,6 +122,14 @@ def motion_noise(
     The floor keeps ``Q`` positive definite when the robot stands still. Map into the
     world with ``F_u`` of :func:`motion_jacobians`: ``F_u Q F_uᵀ``.
 
+    Without ``side_slip`` the increment is a differential drive's, whose wheels slip only
+    along their rolling direction: across the track (``y``) its error is the heading's
+    slip at half the step's travel (the midpoint integration of the wheels), variance
+    ``(d / 2)² var_theta``, plus :data:`LATERAL_FLOOR`. The classic ``sigma_xy`` there
+    (40 Hz frames at 0.7 m/s: 0.12 mm a frame) is about twenty times that, and it is
+    not there: the across-track position the filter gave drifted away from its error
+    (README, *Consistency*).
+
     Parameters
     ----------
     u : (3,) float, (m, m, rad)
@@ -124,6 +139,8 @@ def motion_noise(
     floor : float, m and rad — ``floor_rot`` (rad), when given, is the heading's.
     heading_slip : (float, float), rad²/m and rad²/rad
     along_slip : (float, float), m²/m and m²/rad
+    side_slip : bool — the classic isotropic sigma across the track (True) or a
+        differential drive's (False).
 
     Returns
     -------
@@ -140,7 +157,11 @@ def motion_noise(
     var_th = s_th * s_th + float(k_d) * d + float(k_th) * abs(float(u[2]))
     a_d, a_th = along_slip
     var_x = s_xy * s_xy + float(a_d) * d + float(a_th) * abs(float(u[2]))
-    return np.diag([var_x, s_xy * s_xy, var_th])
+    if side_slip:
+        var_y = s_xy * s_xy
+    else:
+        var_y = 0.25 * d * d * var_th + LATERAL_FLOOR * LATERAL_FLOOR
+    return np.diag([var_x, var_y, var_th])
 
 
 # --------------------------------------------------------------------------- sensors
