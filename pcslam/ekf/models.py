@@ -126,8 +126,8 @@ def motion_noise(
     along their rolling direction: across the track (``y``) its error is the heading's
     slip at half the step's travel (the midpoint integration of the wheels), variance
     ``(d / 2)² var_theta``, plus :data:`LATERAL_FLOOR`. The classic ``sigma_xy`` there
-    (40 Hz frames at 0.7 m/s: 0.12 mm a frame) is about twenty times that, and it is
-    not there: the across-track position the filter gave drifted away from its error
+    (40 Hz frames at 0.7 m/s: 0.12 mm a frame) is sixteen times that: noise the wheels
+    do not have, which kept the filter's position under-confident across the track
     (README, *Consistency*).
 
     Parameters
