@@ -290,12 +290,12 @@ def test_wheel_correction_keeps_an_arc_an_arc_and_its_jacobian_is_its_derivative
     side offset the correction moves would be wrong by all of itself: a differential
     drive's motion noise, without side slip, has no room for it). The Jacobian the
     filter predicts the calibration states with is the correction's derivative."""
+    from pcslam.geometry.se2 import arc
     from pcslam.odometry.calibration import correct, correct_jacobian
 
     params = np.array([0.03, 0.03, np.radians(1.0)])
     for travel, turn in ((0.0175, 0.0), (0.0175, 0.0125), (0.07, -0.05), (0.3, 0.2)):
-        chord = travel * np.sinc(turn / 2 / np.pi)  # numpy's sinc is sin(pi x) / (pi x)
-        u = np.array([chord * np.cos(turn / 2), chord * np.sin(turn / 2), turn])
+        u = arc(np.zeros(3), travel, turn, 1.0)  # 1 s at (travel, turn) per second
         x, y, theta = correct(u, params)
         moved = x * (np.tan(theta / 2) - np.tan(u[2] / 2))  # what the correction moves
         assert abs(moved) > 1e-7

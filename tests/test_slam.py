@@ -366,33 +366,32 @@ def test_a_differential_drive_slips_sideways_only_through_its_heading():
     frame's travel, and its variance is what the filter's motion noise says; the
     classic model's isotropic sigma there is hundreds of times too large."""
     from pcslam.config import RobotConfig, WheelOdometryConfig
-    from pcslam.geometry.se2 import relative
+    from pcslam.geometry.se2 import arc, relative
     from pcslam.sensors.odometry import WheelOdometry
     from pcslam.slam import wheel_increment
 
     odo = WheelOdometry.from_config(RobotConfig(), WheelOdometryConfig())  # with its biases
     # 0.7 m/s at 40 Hz: 5 s straight, 5 s on a 0.5 rad/s arc, 5 s straight.
     dt, n = 0.025, 600
-    turn = np.r_[np.zeros(200), np.full(200, 0.5 * dt), np.zeros(200)]
-    heading = np.r_[0.0, np.cumsum(turn)]
-    mid = heading[:-1] + 0.5 * turn
+    turn_rate = np.r_[np.zeros(200), np.full(200, 0.5), np.zeros(200)]
     truth = np.zeros((n + 1, 3))
-    truth[1:, 0] = np.cumsum(0.7 * dt * np.cos(mid))
-    truth[1:, 1] = np.cumsum(0.7 * dt * np.sin(mid))
-    truth[:, 2] = wrap_angle(heading)
+    for k, w in enumerate(turn_rate):
+        truth[k + 1] = arc(truth[k], 0.7, w, dt)
     true_inc = relative(truth[:-1], truth[1:])
-    err, model_var, classic_var = [], [], []
+    models = {False: SlamConfig(side_slip=False), True: SlamConfig(side_slip=True)}
+    err, q_across = [], {False: [], True: []}
     for seed in range(40):
         poses = odo.simulate(truth, np.random.default_rng(seed)).poses
         e = relative(poses[:-1], poses[1:]) - true_inc
         e[:, 2] = wrap_angle(e[:, 2])
         err.append(e)
         for k in range(0, n, 7):
-            for side_slip, out in ((False, model_var), (True, classic_var)):
-                q = wheel_increment(SlamConfig(side_slip=side_slip), poses[k], poses[k + 1])[1]
-                out.append(q[1, 1])
+            for side_slip, cfg in models.items():
+                q_across[side_slip].append(wheel_increment(cfg, poses[k], poses[k + 1])[1][1, 1])
     e = np.concatenate(err)
-    across, half_turn = e[:, 1], 0.5 * 0.7 * dt * e[:, 2]
+    travel = np.tile(np.hypot(true_inc[:, 0], true_inc[:, 1]), 40)
+    across, half_turn = e[:, 1], 0.5 * travel * e[:, 2]
+    model_var, classic_var = q_across[False], q_across[True]
     rms = float(np.sqrt(np.mean(across**2)))
     assert rms > 1e-6  # there is an error to explain
     # It is the heading's: what is left is the wheels' biases and the encoder's ticks.
