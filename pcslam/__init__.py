@@ -1,6 +1,6 @@
 """pcslam: 3D point-cloud SLAM from a horizontal and a vertical 2D laser scanner.
 
-The package is laid out one folder per stage of the flow (see DESIGN.md):
+The package is laid out one folder per stage of the flow (see docs/architecture.md):
 worlds -> sensors/simulate -> datasets -> features/odometry/ekf -> mapping -> meshing
 -> evaluation -> io/report. The library never prints and never exits; it raises the
 errors below, and ``pcslam.cli`` alone turns them into exit codes.
