@@ -139,11 +139,15 @@ def record_run(
 
 def laser_points(scan) -> tuple[np.ndarray, np.ndarray]:
     """Valid echoes as (n, 3) points, z = 0, in the laser frame, and each beam's time
-    since the stamp (s): what a LaserScan driver hands a 3D odometry."""
+    since the stamp (s): what a LaserScan driver hands a 3D odometry. A scan without beam
+    timing (``time_increment`` 0, as a CARMEN log's) gets no times, which KISS-ICP takes
+    as "do not deskew" (equal times would divide by zero in its deskewing and abort)."""
     ok = scan.valid
     r = scan.ranges[ok].astype(np.float64)
     a = scan.angles[ok]
     pts = np.column_stack([r * np.cos(a), r * np.sin(a), np.zeros(r.size)])
+    if scan.time_increment == 0:
+        return pts, np.zeros(0)
     return pts, scan.time_increment * np.flatnonzero(ok).astype(np.float64)
 
 
@@ -211,18 +215,24 @@ def run_dead_reckoning(rec: Recording) -> Track:
     return Track(poses, truth, time.perf_counter() - t0)
 
 
-def run_kiss_icp(rec: Recording, scans=None, settings: dict | None = None) -> Track:
-    """KISS-ICP alone: ``register_frame`` on every scan, its own initial guess."""
+def kiss_icp_laser(scans, settings: dict | None = None) -> tuple[list[np.ndarray], float]:
+    """KISS-ICP's laser poses (4x4, first = identity) over ``scans`` (:func:`prepare_scans`)
+    and the wall seconds it took: ``register_frame`` on every scan, its own initial guess."""
     from kiss_icp.kiss_icp import KissICP
 
-    scans = prepare_scans(rec.frames) if scans is None else scans
     t0 = time.perf_counter()
     kiss = KissICP(kiss_icp_config(settings))
     laser = []
     for pts, tau in scans:
         kiss.register_frame(pts, tau)
         laser.append(kiss.last_pose.copy())
-    wall = time.perf_counter() - t0
+    return laser, time.perf_counter() - t0
+
+
+def run_kiss_icp(rec: Recording, scans=None, settings: dict | None = None) -> Track:
+    """KISS-ICP alone (:func:`kiss_icp_laser`), scored at each sweep's last beam."""
+    scans = prepare_scans(rec.frames) if scans is None else scans
+    laser, wall = kiss_icp_laser(scans, settings)
     ref = truth_at(rec.frames, _last_beam_times(rec.frames))
     return Track(laser_track_to_base(laser, rec.mount, ref[0]), ref, wall)
 
