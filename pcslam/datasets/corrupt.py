@@ -8,17 +8,21 @@ one left:
   (:class:`~pcslam.sensors.odometry.WheelOdometry`): wheel radii miscalibrated to give a
   distance scale error and a heading bias per metre, plus slip noise on each wheel
   (what ``pcslam run --corrupt-odometry`` applies, alone);
-* :class:`TurnScale` — a scale error of the measured turn, as a gyro's (a wheel model
-  cannot give it: its heading bias grows with distance, not with the turn);
+* :class:`TurnScale` — a scale error of the measured turn of its own, as a gyro's or a
+  wrong track width's (the built-in drift's radii scale the turns only as they scale the
+  distance);
 * :class:`StepNoise` — zero-mean noise on each step whose sigma grows in proportion to
-  the step's length and turn (the classic odometry motion model), so coarse logs drift
-  more per metre than fine ones, unlike the wheels' random walk;
+  the step's length and turn (the classic odometry motion model's form), so coarse logs
+  drift more per metre than fine ones, unlike the wheels' random walk;
 * :class:`SlipBursts` — short episodes where one wheel spins: over a few decimetres of
   travel that wheel over-reports its travel, which adds a jump of heading and a little
   distance, and nothing elsewhere.
 
-A wheel model's calibration errors are exactly what the filter's wheel-calibration states
-estimate; the others are not, which is why a benchmark drifts by more than one.
+The built-in drift's scale and heading bias are exactly what the filter's
+wheel-calibration states estimate, so a benchmark also drifts by errors of other shapes:
+a turn scale apart from the distance's (a calibration state covers it too, but the
+built-in drift never sets it apart), noise per step and slip bursts (no state covers
+those).
 
 The frames keep their scans, stamps and ground truth; only ``Frame.odom`` (pose,
 covariance, twist) is rewritten. Same dataset + models + seed ⇒ the same drifting
@@ -162,7 +166,8 @@ class WheelDrift:
 class TurnScale:
     """A scale error of the measured turn: every step reports ``1 + scale_error`` times
     its true turn, as a gyro with a wrong scale factor does (straight driving is exact;
-    a full turn in place reports ``360 (1 + scale_error)`` deg). Deterministic."""
+    a full turn in place reports ``360 (1 + scale_error)`` deg). After a
+    :class:`WheelDrift` it multiplies the wheels' own turn scale. Deterministic."""
 
     scale_error: float
 
@@ -183,13 +188,14 @@ class TurnScale:
 class StepNoise:
     """Zero-mean Gaussian noise on each step, its sigma in proportion to the step.
 
-    The classic odometry motion model (Thrun, Burgard & Fox's ``alpha`` parameters): a
-    step of travel ``d`` (m) and turn ``a`` (rad) gets independent errors along and
-    across its start heading of sigma ``trans_per_m d + trans_per_rad |a|`` (m) and of
-    heading of sigma ``rot_per_m d + rot_per_rad |a|`` (rad). The sigma (not the
-    variance) grows with the step: a step twice as long gets twice the error, so a log
-    that keeps a scan every metre drifts more per metre than one that keeps one every
-    10 cm, as odometry sampled coarsely does.
+    The form of the classic odometry motion model (the ``alpha`` parameters of Thrun,
+    Burgard & Fox's *Probabilistic Robotics*, here as sigmas linear in the step): a step
+    of travel ``d`` (m) and turn ``a`` (rad) gets independent errors along and across its
+    start heading of sigma ``trans_per_m d + trans_per_rad |a|`` (m) and of heading of
+    sigma ``rot_per_m d + rot_per_rad |a|`` (rad). The sigma (not the variance) grows
+    with the step: a step twice as long gets twice the error, so a log that keeps a scan
+    every metre drifts more per metre than one that keeps one every 10 cm (the wheels'
+    random walk does not depend on how often it is sampled).
     """
 
     trans_per_m: float = 0.0
