@@ -2,17 +2,11 @@
 
 ``open_dataset(path, cfg)`` opens any supported recording (a bag, or a CARMEN ``.log`` /
 ``.log.gz`` / ``.clf``); ``corrupt_odometry`` makes any dataset's odometry drift by a seeded
-model (``corrupt_with``: by a chain of them); ``write_bag`` records a run as a ROS 2 bag
-(MCAP storage).
+model; ``write_bag`` records a run as a ROS 2 bag (MCAP storage).
 """
 
 from pcslam.datasets.carmen import CARMEN_SUFFIXES, CarmenDataset
-from pcslam.datasets.corrupt import (
-    CorruptedOdometry,
-    corrupt_from_config,
-    corrupt_odometry,
-    corrupt_with,
-)
+from pcslam.datasets.corrupt import CorruptedOdometry, corrupt_from_config, corrupt_odometry
 from pcslam.datasets.protocol import Dataset, DatasetInfo, open_dataset
 from pcslam.datasets.rosbag import METADATA_FILE, BagDataset, read_metadata, write_bag
 
@@ -26,7 +20,6 @@ __all__ = [
     "DatasetInfo",
     "corrupt_from_config",
     "corrupt_odometry",
-    "corrupt_with",
     "open_dataset",
     "read_metadata",
     "write_bag",

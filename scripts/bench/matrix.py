@@ -331,7 +331,8 @@ def _method(name: str, fn, notes: list[str]) -> tuple[Any, float, float]:
 def run_log(job: dict) -> dict:
     """One real log, drift level, model and seed: the four methods on the same frames."""
     from pcslam.config import PcslamConfig, override
-    from pcslam.datasets import corrupt_with, open_dataset
+    from pcslam.datasets import open_dataset
+    from pcslam.datasets.corrupt import corrupt_with
     from pcslam.evaluation import path_length
     from pcslam.geometry.se2 import compose, relative
     from pcslam.slam import mount_2d
@@ -349,14 +350,22 @@ def run_log(job: dict) -> dict:
     ext = drifted.info.extrinsics
     fid = next(iter(ext))
     notes: list[str] = []
+    # What the reader says it did: scans it dropped, and (where it retimes) scans it kept
+    # in line order with stamps of its own making, whose "real time" is then its estimate.
     skipped = dict(getattr(raw, "skipped", {}))
+    retimed = dict(getattr(raw, "retimed", {}))
     scan_skips = {k: v for k, v in skipped.items() if not k.startswith("odom")}
     if scan_skips:
         lost = ", ".join(f"{k} {v}" for k, v in sorted(scan_skips.items()))
         notes.append(f"the reader kept {full} of {full + sum(scan_skips.values())} scans ({lost})")
+    scan_retimed = {k: v for k, v in retimed.items() if not k.startswith("odom")}
+    if scan_retimed:
+        what = ", ".join(f"{k} {v}" for k, v in sorted(scan_retimed.items()))
+        notes.append(f"the reader retimed scans ({what}): real time is its estimate")
     out = _result(job, entry.kind, len(frames), float(path_length(reference)[-1]))
     out["seconds"] = float(stamps[-1] - stamps[0]) if len(stamps) > 1 else 0.0
     out["reader_skipped"] = skipped
+    out["reader_retimed"] = retimed
     start = reference[0]
     odo = compose(start, relative(odo[0], odo))
     out["methods"]["odometry"] = {**scores(reference, odo), "wall_s": 0.0}
