@@ -264,3 +264,21 @@ def test_quick_matrix_targets(quick):
 def test_quick_matrix_never_worse_than_its_inputs(quick):
     doc, _ = quick
     assert all(r["never_worse"] for r in doc["rows"])
+
+
+def test_a_run_that_raises_costs_its_row_not_the_bench(bench, monkeypatch):
+    ok = fake_run(bench)
+    ok["job_s"] = 1.0
+
+    def run_job(job):
+        if job["seed"] == 1:
+            raise RuntimeError("boom")
+        return {**ok, "seed": job["seed"]}
+
+    monkeypatch.setattr(bench, "run_job", run_job)
+    todo = [{"input": "seattle", "level": "L", "model": "M", "seed": s} for s in (0, 1, 2)]
+    runs, failed = bench.run_all(todo, 1)
+    assert [r["seed"] for r in runs] == [0, 2]
+    assert failed == [
+        {"input": "seattle", "level": "L", "model": "M", "seed": 1, "error": "RuntimeError: boom"}
+    ]

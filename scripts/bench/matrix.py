@@ -322,7 +322,7 @@ def _method(name: str, fn, notes: list[str]) -> tuple[Any, float, float]:
     poses), not the end of the bench."""
     try:
         return fn()
-    except Exception as exc:  # noqa: BLE001  (any failure of one method)
+    except Exception as exc:  # any failure of one method
         notes.append(f"{METHODS[name]} failed: {type(exc).__name__}: {exc}".replace("|", "/"))
         _peers.log("".join(traceback.format_exception_only(exc)).strip())
         return None, math.nan, math.nan
@@ -451,7 +451,7 @@ def run_world(job: dict) -> dict:
         if entry.mesh and "pcslam" in results:
             try:
                 out["mesh_fscore_10cm"] = _mesh_fscore(cfg, ds, results["pcslam"], world, frames)
-            except Exception as exc:  # noqa: BLE001  (the mesh's failure is a result)
+            except Exception as exc:  # the mesh's failure is a result
                 notes.append(f"mesh failed: {type(exc).__name__}: {exc}".replace("|", "/"))
     finally:
         shutil.rmtree(folder, ignore_errors=True)
@@ -755,16 +755,20 @@ def _drift_specs(models: list[str], levels: list[int]) -> dict:
     }
 
 
-def run_all(todo: list[dict], n_jobs: int) -> list[dict]:
-    """Every job, in a process pool of ``n_jobs`` (here, one after the other, for 1);
-    the results in the order of ``todo``."""
+def run_all(todo: list[dict], n_jobs: int) -> tuple[list[dict], list[dict]]:
+    """Every job, in a process pool of ``n_jobs`` (here, one after the other, for 1).
+
+    Returns the runs that finished, in the order of ``todo``, and the jobs that raised
+    (each with its error): one broken run costs its row, not the hours of the others.
+    """
     results: list[dict | None] = [None] * len(todo)
+    failed: dict[int, dict] = {}
     t0 = time.perf_counter()
 
     def done(i: int, r: dict) -> None:
         results[i] = r
         m = r["methods"]
-        left = sum(x is None for x in results)
+        left = len(todo) - len(failed) - sum(x is not None for x in results)
         _peers.log(
             f"{r['input']} {r['level']} {r['model']} seed {r['seed']}: {r['frames']} frames, "
             f"RPE 10 m odometry {_num(m['odometry']['rpe10'])} / KISS-ICP "
@@ -774,18 +778,29 @@ def run_all(todo: list[dict], n_jobs: int) -> list[dict]:
             f"{time.perf_counter() - t0:.0f} s so far)"
         )
 
+    def broke(i: int, exc: BaseException) -> None:
+        job = {k: todo[i][k] for k in ("input", "level", "model", "seed")}
+        failed[i] = {**job, "error": f"{type(exc).__name__}: {exc}"}
+        _peers.log(f"FAILED {job}: {''.join(traceback.format_exception(exc)).strip()}")
+
     if n_jobs <= 1:
         for i, job in enumerate(todo):
-            done(i, run_job(job))
-        return results
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+            try:
+                done(i, run_job(job))
+            except Exception as exc:  # reported, and the bench goes on
+                broke(i, exc)
+    else:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor, as_completed
 
-    with ProcessPoolExecutor(n_jobs, mp_context=mp.get_context("spawn")) as pool:
-        futures = {pool.submit(run_job, job): i for i, job in enumerate(todo)}
-        for fut in as_completed(futures):
-            done(futures[fut], fut.result())
-    return results
+        with ProcessPoolExecutor(n_jobs, mp_context=mp.get_context("spawn")) as pool:
+            futures = {pool.submit(run_job, job): i for i, job in enumerate(todo)}
+            for fut in as_completed(futures):
+                try:
+                    done(futures[fut], fut.result())
+                except Exception as exc:  # a worker's error, or a dead worker
+                    broke(futures[fut], exc)
+    return [r for r in results if r is not None], [failed[i] for i in sorted(failed)]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -862,13 +877,22 @@ def main(argv: list[str] | None = None) -> int:
     )
     _peers.log(f"{len(todo)} runs: {', '.join(inputs)}")
     load0 = os.getloadavg()[1]
-    runs = run_all(todo, args.jobs)
+    runs, failed = run_all(todo, args.jobs)
     caption += (
         f" Load average (5 min) {load0:.1f} at the start, {os.getloadavg()[1]:.1f} at the end "
         f"on {os.cpu_count()} cores."
     )
     rows = aggregate(runs)
     table = table_md(rows, caption)
+    if failed:
+        table += (
+            "\nFailed runs (no figures): "
+            + "; ".join(
+                f"{f['input']} {f['level']} {f['model']} seed {f['seed']}: {f['error']}"
+                for f in failed
+            ).replace("|", "/")
+            + "\n"
+        )
     print(table, end="", flush=True)
     doc = {
         "schema": SCHEMA,
@@ -885,6 +909,7 @@ def main(argv: list[str] | None = None) -> int:
         "kiss_icp": _peers.KISS_ICP_SETTINGS,
         "rows": rows,
         "runs": runs,
+        "failed": failed,
         "table": table,
     }
     import json
@@ -894,7 +919,7 @@ def main(argv: list[str] | None = None) -> int:
     write_text(json_path, json.dumps(_plain(doc), indent=1, allow_nan=False) + "\n")
     write_text(args.out, table)
     _peers.log(f"wrote {args.out} and {json_path}")
-    return 0
+    return 1 if failed else 0
 
 
 def _plain(x):
