@@ -13,6 +13,7 @@ __version__ = "0.1.0"
 __all__ = [
     "ConfigError",
     "DatasetError",
+    "OutputError",
     "PcslamError",
     "SensorError",
     "WorldError",
@@ -43,3 +44,7 @@ class SensorError(PcslamError):
 
 class DatasetError(PcslamError):
     """A dataset (bag, log) cannot be read or written."""
+
+
+class OutputError(PcslamError):
+    """An output path cannot be written, or holds what pcslam may not replace."""
