@@ -1027,22 +1027,33 @@ def build_figures(
             prob, res, origin = _unpack_occupancy(occupancy)
             figs["occupancy"] = plot_occupancy(prob, res, origin, paths={"EKF-SLAM": slam.poses})
         if mesh is not None:
-            v, f, err = _unpack_mesh(mesh)
-            if err is None and world is not None:
-                err = vertex_errors(v, world.mesh)
-            if err is not None:
-                zc = None
-                if len(v):
-                    z0, z1 = float(np.min(v[:, 2])), float(np.max(v[:, 2]))
-                    zc = z0 + 0.85 * (z1 - z0) if z1 - z0 > 1.0 else None
-                figs["mesh_error"] = plot_mesh_error(
-                    v, f, np.asarray(err, dtype=float), z_clip=zc, max_triangles=mesh_max_triangles
-                )
+            fig = mesh_error_figure(mesh, world, max_triangles=mesh_max_triangles)
+            if fig is not None:
+                figs["mesh_error"] = fig
     except BaseException:
         for fig in figs.values():
             plt.close(fig)
         raise
     return figs
+
+
+def mesh_error_figure(mesh, world=None, *, max_triangles: int = 50_000):
+    """The report's ``mesh_error`` figure: ``mesh`` as :func:`build_figures` takes it,
+    scored against ``world`` when it comes without errors; None when neither gives them.
+    A mesh over 1 m tall is drawn without its top 15 % (the ceiling would hide the rest).
+    """
+    v, f, err = _unpack_mesh(mesh)
+    if err is None and world is not None:
+        err = vertex_errors(v, world.mesh)
+    if err is None:
+        return None
+    zc = None
+    if len(v):
+        z0, z1 = float(np.min(v[:, 2])), float(np.max(v[:, 2]))
+        zc = z0 + 0.85 * (z1 - z0) if z1 - z0 > 1.0 else None
+    return plot_mesh_error(
+        v, f, np.asarray(err, dtype=float), z_clip=zc, max_triangles=max_triangles
+    )
 
 
 def save_figure(fig, path: str | Path, dpi: int = 120) -> Path:
