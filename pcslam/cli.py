@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import datetime as _dt
+import logging
 import os
 import sys
 from pathlib import Path
@@ -48,6 +49,52 @@ app.add_typer(config_app, name="config")
 
 err = Console(stderr=True)
 out = Console()
+log = logging.getLogger(__name__)
+
+OverwriteOpt = Annotated[
+    bool,
+    typer.Option(
+        "--overwrite",
+        help="replace an existing run folder that pcslam wrote (one with its run.json); "
+        "without it such a folder is refused. Other folders are never replaced.",
+    ),
+]
+
+
+def _print_error(exc: BaseException) -> None:
+    """An error as one line on stderr (never wrapped, so it stays one line in a log)."""
+    text = " ".join(str(exc).split())
+    err.print(f"[bold red]error:[/] {escape(text)}", highlight=False, soft_wrap=True)
+
+
+class _ConsoleLog(logging.Handler):
+    """pcslam's log records on stderr through the rich console, one line each, above any
+    progress bars (the library logs; only the command line shows them)."""
+
+    _STYLE = {"WARNING": "yellow", "ERROR": "bold red", "CRITICAL": "bold red"}
+
+    def emit(self, record: logging.LogRecord) -> None:
+        try:
+            text = " ".join(self.format(record).split())
+            level = record.levelname.lower()
+            style = self._STYLE.get(record.levelname, "dim")
+            err.print(f"[{style}]{level}:[/] {escape(text)}", highlight=False, soft_wrap=True)
+        except Exception:  # pragma: no cover - logging must never raise
+            self.handleError(record)
+
+
+def _setup_logging(level: int) -> None:
+    """Show pcslam's log records of ``level`` and above on stderr (replacing an earlier
+    set-up, so a second :func:`main` in one process does not print twice)."""
+    root = logging.getLogger("pcslam")
+    for h in list(root.handlers):
+        if isinstance(h, _ConsoleLog):
+            root.removeHandler(h)
+    handler = _ConsoleLog()
+    handler.setFormatter(logging.Formatter("%(message)s"))
+    root.addHandler(handler)
+    root.setLevel(level)
+
 
 ConfigOpt = Annotated[
     Path | None,
@@ -147,10 +194,12 @@ def world_show(
 
     Example: pcslam world show mine -o mine.png
     """
+    from pcslam.io.atomic import check_target
     from pcslam.report.figures import plot_topdown, save_figure
     from pcslam.worlds import get_world
 
     cfg = _config(config, world=name, seed=seed, up=up, scale=scale)
+    check_target(output, kind="file", what="world show")
     world = get_world(cfg.world, cfg.world_seed)
     save_figure(plot_topdown(world, height=cfg.lasers.horizontal.xyz[2]), output)
     out.print(
@@ -174,15 +223,16 @@ def world_export(
 
     Example: pcslam world export office -o office.glb
     """
-    from pcslam.io.atomic import atomic_path
+    from pcslam.io.atomic import atomic_path, check_target
     from pcslam.worlds import get_world
 
     suffix = output.suffix.lower().lstrip(".")
     if suffix not in {"ply", "obj", "glb", "gltf", "stl", "off"}:
         raise PcslamError(f"{output}: unknown mesh format; use .ply, .obj, .glb, .stl or .off.")
     cfg = _config(config, world=name, seed=seed, up=up, scale=scale)
+    check_target(output, kind="file", what="world export")
     world = get_world(cfg.world, cfg.world_seed)
-    with atomic_path(output) as tmp:
+    with atomic_path(output, kind="file", what="world export") as tmp:
         world.mesh.export(tmp, file_type=suffix)
     out.print(f"{world.name}: {len(world.mesh.faces)} faces -> {output}")
 
@@ -210,11 +260,14 @@ def simulate_cmd(
       pcslam simulate mine -o mine.mcap --seed 3 --duration 120
 
       pcslam simulate my_building.obj --up y --config route.yaml -o run.mcap
+
+    An existing OUTPUT is replaced only when it is a bag pcslam recorded.
     """
-    from pcslam.pipeline import record, simulate_world
+    from pcslam.pipeline import check_bag_target, record, simulate_world
 
     sim = {"duration": duration} if duration is not None else None
     cfg = _config(config, world=world, seed=seed, up=up, scale=scale, sim=sim)
+    check_bag_target(output)
     with progress_bars() as cb:
         run = simulate_world(cfg, cb)
         bag = record(run, cfg, output, cb)
@@ -254,6 +307,8 @@ def _slam_overrides(cfg, *, odometry=None, association=None, corrupt=False):
 
 
 def _run_folder(output: Path | None) -> tuple[Path, Path | None]:
+    """The run folder and the ``latest`` link to point at it: ``-o`` as given, or
+    ``runs/<timestamp>`` (made unique by the run) and ``runs/latest``."""
     if output is not None:
         return output, None
     stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
@@ -261,13 +316,28 @@ def _run_folder(output: Path | None) -> tuple[Path, Path | None]:
 
 
 def _link_latest(link: Path | None, target: Path) -> None:
+    """Point the symbolic link ``link`` at ``target``; anything else there is the user's
+    and is left alone with a warning (the run itself is complete either way)."""
+    from pcslam.io.atomic import temp_entry
+
     if link is None:
         return
-    tmp = link.with_name(".latest.tmp")
-    with contextlib.suppress(FileNotFoundError):
-        tmp.unlink()
-    tmp.symlink_to(target.name)
-    os.replace(tmp, link)
+    if link.exists() and not link.is_symlink():
+        log.warning(
+            "%s is not a symbolic link, so it was left alone and does not point at the "
+            "new run %s; remove or rename it for the next run to update it.",
+            link,
+            target,
+        )
+        return
+    tmp = temp_entry(link)
+    try:
+        tmp.symlink_to(target.name)
+        os.replace(tmp, link)
+    except OSError as exc:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        log.warning("%s: could not point it at %s (%s).", link, target, exc.strerror or exc)
 
 
 @app.command("run")
@@ -291,6 +361,7 @@ def run_cmd(
     ] = None,
     odometry: OdometryOpt = None,
     corrupt_odometry: CorruptOpt = False,
+    overwrite: OverwriteOpt = False,
     config: ConfigOpt = None,
     seed: SeedOpt = None,
     up: UpOpt = None,
@@ -300,8 +371,14 @@ def run_cmd(
 
     Writes config.yaml, run.mcap (the simulated bag), trajectory.tum/.kitti,
     landmarks.json/.csv, cloud.ply/.pcd/.las, mesh.ply/.obj/.glb/.stl, map.pgm + map.yaml,
-    metrics.json, figures/ and report.html. With no -o the run goes to runs/<timestamp>/
-    and runs/latest points at it.
+    metrics.json, figures/, report.html and, last, run.json (the manifest: status, files
+    with their hashes). With no -o the run goes to runs/<timestamp>/ and runs/latest
+    points at it.
+
+    The folder is filled under a temporary name and appears when complete: a failed run
+    leaves nothing, a killed one a hidden .NAME.pcslam-tmp-* folder (its run.json says
+    where it stopped) that the next run there removes. An existing -o folder is used
+    when empty, replaced with --overwrite when it is a pcslam run folder, else refused.
 
     Examples:
 
@@ -327,9 +404,26 @@ def run_cmd(
     cfg = _slam_overrides(cfg, odometry=odometry, corrupt=corrupt_odometry)
     output, link = _run_folder(output)
     with progress_bars() as cb:
-        result = run(cfg, output, cb, dataset=dataset)
-    _link_latest(link, output)
+        result = run(
+            cfg,
+            output,
+            cb,
+            dataset=dataset,
+            overwrite=overwrite,
+            unique=link is not None,
+            command=_command(),
+        )
+    _link_latest(link, result.out)
     print_run(result)
+
+
+def _command() -> list[str]:
+    """The command line of this process, for a run's manifest."""
+    return ["pcslam", *(_ARGV if _ARGV is not None else sys.argv[1:])]
+
+
+#: The arguments :func:`main` was called with (None: the process's own).
+_ARGV: list[str] | None = None
 
 
 def print_run(result) -> None:
@@ -358,7 +452,11 @@ def demo_main(argv: list[str] | None, *, doc: str, world: dict, output: Path, ex
     ap.add_argument("--seed", type=int, default=0, help="seed of every random draw")
     ap.add_argument("--duration", type=float, default=None, help="robot seconds (default: all)")
     ap.add_argument("-c", "--config", type=Path, default=None, help="YAML config overrides")
+    ap.add_argument(
+        "--overwrite", action="store_true", help="replace an earlier run in the output folder"
+    )
     args = ap.parse_args(argv)
+    _setup_logging(logging.WARNING)
     try:
         cfg = override(
             load_config(args.config),
@@ -367,9 +465,10 @@ def demo_main(argv: list[str] | None, *, doc: str, world: dict, output: Path, ex
             simulate={"duration": args.duration},
         )
         with progress_bars() as cb:
-            result = run(cfg, args.output, cb)
+            command = [Path(sys.argv[0]).name, *(argv if argv is not None else sys.argv[1:])]
+            result = run(cfg, args.output, cb, overwrite=args.overwrite, command=command)
     except PcslamError as exc:
-        err.print(f"[bold red]error:[/] {escape(str(exc))}", highlight=False)
+        _print_error(exc)
         return 1
     print_run(result)
     return 0
@@ -393,7 +492,8 @@ def mesh_cmd(
     """Re-mesh an existing run's registered cloud with another method or options.
 
     The run's own config.yaml is the base; --config overrides it (e.g. a meshing section),
-    --method the method. Without -o the run's mesh.* files and metrics are replaced.
+    --method the method. Without -o the run's mesh.* files and mesh metrics are replaced
+    and its report drawn again (its run.json says "running" meanwhile).
 
     Examples:
 
@@ -424,10 +524,14 @@ def slam_cmd(
         typer.Option("--association", help="nn | jcbb | known (ground truth: an ablation)."),
     ] = None,
     corrupt_odometry: CorruptOpt = False,
+    overwrite: OverwriteOpt = False,
     config: ConfigOpt = None,
     seed: SeedOpt = None,
 ) -> None:
     """EKF-SLAM on a dataset: trajectory (TUM, KITTI), landmarks.json, per-step log.
+
+    The output folder is written as `pcslam run`'s is: whole, with run.json, and an
+    existing one only replaced with --overwrite when pcslam wrote it.
 
     Examples:
 
@@ -446,7 +550,7 @@ def slam_cmd(
         corrupt=corrupt_odometry,
     )
     with progress_bars() as cb:
-        result, files = run_slam(cfg, dataset, output, cb)
+        result, files = run_slam(cfg, dataset, output, cb, overwrite=overwrite, command=_command())
     _print_summary(result.summary)
     for role, path in files.items():
         out.print(f"  {role:>11}: {path}")
@@ -506,7 +610,12 @@ def evaluate_cmd(
         float, typer.Option("--max-dt", min=0.0, help="time-matching tolerance, s.")
     ] = 0.01,
 ) -> None:
-    """Score a run: ATE, RPE per 1 m and 10 m, NEES/NIS; writes OUT/metrics.json.
+    """Score a run: ATE, RPE per 1 m and 10 m, NEES/NIS; writes RUN/evaluation.json.
+
+    Adds to the run and removes nothing: the run's own metrics.json stays as it was,
+    evaluation.json holds the latest evaluation, and a run's report.html is drawn again
+    with it. A reference from another dataset (another world, other stamps, another
+    truth) is refused.
 
     Examples:
 
@@ -514,15 +623,12 @@ def evaluate_cmd(
 
       pcslam evaluate out/ --reference run.mcap
     """
-    import json
+    from pcslam.pipeline import evaluate_folder
 
-    from pcslam.evaluation.report import evaluate_run
-    from pcslam.io.atomic import write_text
-
-    metrics = evaluate_run(run, reference, max_dt=max_dt)
-    path = write_text(run / "metrics.json", json.dumps(metrics, indent=1) + "\n")
+    metrics, files = evaluate_folder(run, reference, max_dt=max_dt)
     _print_metrics(metrics)
-    out.print(f"metrics -> {path}")
+    for role, path in files.items():
+        out.print(f"{role} -> {path}", soft_wrap=True)
 
 
 @config_app.command("dump")
@@ -537,8 +643,11 @@ def config_dump(
     Example: pcslam config dump -o my.yaml
     """
     from pcslam.config import dump_config, save_config
+    from pcslam.io.atomic import check_target
 
     cfg = _config(config)
+    if output is not None:
+        check_target(output, kind="file", what="config dump")
     if output is None:
         sys.stdout.write(dump_config(cfg))
     else:
@@ -557,8 +666,17 @@ def _root(
     version: Annotated[
         bool, typer.Option("--version", callback=_version, is_eager=True, help="show version")
     ] = False,
+    verbose: Annotated[
+        bool, typer.Option("--verbose", "-v", help="also show what each step did (info).")
+    ] = False,
+    quiet: Annotated[
+        bool, typer.Option("--quiet", "-q", help="show errors only, no warnings.")
+    ] = False,
 ) -> None:
-    pass
+    """Options before the command: pcslam -v run ..."""
+    if verbose and quiet:
+        raise PcslamError("give -v/--verbose or -q/--quiet, not both.")
+    _setup_logging(logging.INFO if verbose else logging.ERROR if quiet else logging.WARNING)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -568,15 +686,24 @@ def main(argv: list[str] | None = None) -> int:
     (exit 2 and 0); a :class:`PcslamError` from the library becomes a one-paragraph
     message on stderr and exit code 1, never a traceback.
     """
+    global _ARGV
     command = typer.main.get_command(app)
+    _ARGV = None if argv is None else list(argv)
     try:
         command.main(args=argv, prog_name="pcslam", standalone_mode=True)
     except SystemExit as exc:
         code = exc.code
         return code if isinstance(code, int) else (0 if code is None else 1)
     except PcslamError as exc:
-        err.print(f"[bold red]error:[/] {escape(str(exc))}", highlight=False)
+        _print_error(exc)
         return 1
+    except OSError as exc:
+        # The system refused a read or write the checks could not foresee (a disk that
+        # filled up, a permission changed meanwhile): its message names the path.
+        _print_error(f"{exc} (check the path, its permissions and the free space).")
+        return 1
+    finally:
+        _ARGV = None
     return 0
 
 

@@ -30,6 +30,7 @@ from pcslam.evaluation import ate, nees
 from pcslam.evaluation.report import evaluate_run, json_ready
 from pcslam.geometry.lines import unique_lines
 from pcslam.io.atomic import write_text
+from pcslam.io.runfolder import MANIFEST, RunFolder, updating
 from pcslam.io.trajectory import write_tum
 from pcslam.simulate import SimulatedRun, simulate
 from pcslam.slam import EkfSlam, SlamResult, save_slam
@@ -67,10 +68,40 @@ def simulate_world(cfg: PcslamConfig, progress: Progress | None = None) -> Simul
     return simulate(world, cfg, progress=cb)
 
 
+def is_own_bag(folder: Path) -> bool:
+    """Whether ``folder`` is a bag pcslam recorded (the one kind of folder ``record`` may
+    replace): ``metadata.yaml`` and our ``pcslam.yaml`` beside the storage files that
+    ``metadata.yaml`` lists, and nothing else, so replacing it loses nothing of anyone's.
+    """
+    import yaml
+
+    from pcslam.datasets.rosbag import METADATA_FILE
+
+    folder = Path(folder)
+    try:
+        info = yaml.safe_load((folder / "metadata.yaml").read_text(encoding="utf-8"))
+        listed = info["rosbag2_bagfile_information"]["relative_file_paths"]
+        names = {p.name for p in folder.iterdir()}
+    except (OSError, UnicodeDecodeError, yaml.YAMLError, KeyError, TypeError):
+        return False
+    if not isinstance(listed, list) or not (folder / METADATA_FILE).is_file():
+        return False
+    return names <= {"metadata.yaml", METADATA_FILE, *map(str, listed)}
+
+
+def check_bag_target(bag: Path) -> Path:
+    """Raise :class:`~pcslam.OutputError` before recording unless ``bag`` can be written:
+    a new path, an empty folder or a bag pcslam recorded (:func:`is_own_bag`)."""
+    from pcslam.io.atomic import check_target
+
+    return check_target(bag, kind="folder", may_replace=is_own_bag, what="pcslam")
+
+
 def record(
     sim: SimulatedRun, cfg: PcslamConfig, bag: Path, progress: Progress | None = None
 ) -> Path:
-    """Write a simulated run as a ROS 2 bag."""
+    """Write a simulated run as a ROS 2 bag (:func:`check_bag_target` says where)."""
+    check_bag_target(bag)
     cb = None if progress is None else (lambda d: progress("record", d, len(sim.frames)))
     return write_bag(
         bag,
@@ -128,11 +159,21 @@ def slam_summary(result: SlamResult) -> dict[str, Any]:
     return summary
 
 
-def run_slam(cfg: PcslamConfig, dataset: str | Path, out: str | Path, progress=None):
-    """``pcslam slam``: open a dataset, run SLAM, write the results into ``out``.
+def run_slam(
+    cfg: PcslamConfig,
+    dataset: str | Path,
+    out: str | Path,
+    progress=None,
+    *,
+    overwrite: bool = False,
+    command: list[str] | None = None,
+):
+    """``pcslam slam``: open a dataset, run SLAM, write the results into the folder ``out``.
 
     A dataset with a reference trajectory (a CARMEN log's laser poses) also gets
     ``reference.tum`` beside the estimate, for ``pcslam evaluate OUT -r OUT/reference.tum``.
+    The folder is written as :func:`run`'s is (whole, with ``run.json``; ``overwrite``
+    replaces an earlier one of pcslam). Returns the result and the files by role.
     """
     ds = open_dataset(dataset, cfg.dataset, seed=cfg.seed)
     world = None
@@ -143,13 +184,24 @@ def run_slam(cfg: PcslamConfig, dataset: str | Path, out: str | Path, progress=N
                 f"{dataset}: no world recorded with this dataset, so 'known' association "
                 "cannot look up the true landmarks; use --association nn or jcbb."
             )
-    result = slam_frames(
-        cfg, ds.frames(), ds.info.extrinsics, world=world, total=ds.info.n_scans, progress=progress
-    )
-    files = save_slam(result, out, cfg)
-    if result.truth is None and hasattr(ds, "reference"):
-        ref_stamps, ref_poses = ds.reference()
-        files["reference"] = write_tum(Path(out) / "reference.tum", ref_stamps, ref_poses)
+    with RunFolder(out, overwrite=overwrite, command=command, what="pcslam slam") as folder:
+        folder.info["dataset"] = str(dataset)
+        folder.info["world"] = json_ready((ds.info.metadata or {}).get("world"))
+        folder.stage("slam")
+        result = slam_frames(
+            cfg,
+            ds.frames(),
+            ds.info.extrinsics,
+            world=world,
+            total=ds.info.n_scans,
+            progress=progress,
+        )
+        files = save_slam(result, folder.path, cfg)
+        if result.truth is None and hasattr(ds, "reference"):
+            ref_stamps, ref_poses = ds.reference()
+            files["reference"] = write_tum(folder.path / "reference.tum", ref_stamps, ref_poses)
+    files = {k: folder.final_path(v) for k, v in files.items()}
+    files["manifest"] = folder.final / MANIFEST
     result.summary = slam_summary(result)
     return result, files
 
@@ -378,11 +430,13 @@ def evaluate_products(
     *,
     world=None,
     reference: Path | None = None,
+    shown_as: Path | None = None,
 ) -> dict[str, Any]:
     """The evaluation step: every metric the available truth allows.
 
     Trajectory (against the truth in the log, or ``reference``), landmark map, both
-    clouds and the mesh (against ``world`` and the observed true surface).
+    clouds and the mesh (against ``world`` and the observed true surface). ``shown_as``:
+    the folder's name in the metrics (its final one, when ``out`` is temporary).
     """
     from pcslam.evaluation.landmarks import map_error
     from pcslam.evaluation.mesh import cloud_metrics, mesh_metrics
@@ -390,7 +444,7 @@ def evaluate_products(
     ecfg = cfg.evaluation
     metrics: dict[str, Any] = {}
     if slam.truth is not None or reference is not None:
-        metrics["trajectory"] = evaluate_run(out, reference)
+        metrics["trajectory"] = evaluate_run(out, reference, shown_as=shown_as)
     if world is not None:
         wv, wt = _world_arrays(world)
         lines, points = truth_features(world)
@@ -406,12 +460,13 @@ def evaluate_products(
             if mesh is not None:
                 metrics["mesh"] = mesh_metrics(mesh.vertices, mesh.triangles, wv, wt, obs, **opts)
     if mesh is not None:
+        # (its time is in summary.json: the metrics of one config and seed are the same
+        # on every run)
         info = mesh.info
         metrics.setdefault("mesh", {}).update(
             method=info.get("method"),
             vertices=mesh.n_vertices,
             triangles=mesh.n_triangles,
-            seconds=round(float(info.get("seconds", 0.0)), 2),
             edge_manifold=info.get("edge_manifold"),
         )
     if maps is not None and slam.truth is not None:
@@ -510,27 +565,118 @@ def write_run_report(
     maps: MapProducts | None = None,
     mesh=None,
     extrinsics: dict | None = None,
-) -> Path:
-    """The report step: figures (PNGs in ``figures/``) and one self-contained report.html."""
+) -> tuple[Path, list[str]]:
+    """The report step: figures (PNGs in ``figures/``) and one self-contained report.html.
+
+    Returns the report's path and its figures' names in page order (what
+    :func:`refresh_report` needs to draw the page again from the files).
+    """
     from pcslam.config import dump_config
     from pcslam.report.figures import build_figures
     from pcslam.report.html import write_report
 
     view = mesh_view(mesh, world, cfg.evaluation.view_triangles)
-    return write_report(
-        out,
-        title=title,
-        metrics=metrics,
-        config_text=dump_config(cfg),
-        figures=lambda: build_figures(
+    names: list[str] = []
+
+    def figures():
+        figs = build_figures(
             slam,
             world=world,
             occupancy=None if maps is None else maps.occupancy,
             mesh=view,
             extrinsics=extrinsics,
             cfg=cfg,
-        ),
+        )
+        names.extend(figs)
+        return figs
+
+    # The page shows what metrics.json holds (NaN as n/a), so refresh_report draws it again
+    # from the files alike.
+    page = write_report(
+        out,
+        title=title,
+        metrics=json_ready(metrics),
+        config_text=dump_config(cfg),
+        figures=figures,
     )
+    return page, names
+
+
+#: What ``pcslam evaluate`` writes into a run folder (beside the run's own metrics.json).
+EVALUATION_FILE = "evaluation.json"
+
+
+def report_metrics(folder: Path) -> dict[str, Any]:
+    """The metrics a run folder's report shows: its ``metrics.json``, and the latest
+    ``pcslam evaluate`` (``evaluation.json``) as the section ``evaluation``."""
+    metrics: dict[str, Any] = {}
+    for name, key in (("metrics.json", None), (EVALUATION_FILE, "evaluation")):
+        path = folder / name
+        if path.is_file():
+            try:
+                data = json.loads(path.read_text(encoding="utf-8"))
+            except (UnicodeDecodeError, ValueError) as exc:
+                raise PcslamError(
+                    f"{path}: not valid JSON ({exc}); the run folder is damaged, run it again."
+                ) from None
+            if key is None:
+                metrics.update(data)
+            else:
+                metrics[key] = data
+    return metrics
+
+
+def evaluate_folder(
+    run_dir: str | Path, reference: str | Path | None = None, *, max_dt: float = 0.01
+) -> tuple[dict[str, Any], dict[str, Path]]:
+    """``pcslam evaluate``: score a run folder (:func:`~pcslam.evaluation.report.evaluate_run`)
+    and add the scores to it, removing nothing: ``evaluation.json`` (the latest
+    evaluation; the run's own ``metrics.json`` is kept as the run wrote it), its report
+    drawn again with the evaluation, its ``run.json`` updated.
+
+    Returns the metrics and the files written by role.
+    """
+    from pcslam.io.atomic import check_target
+
+    run_dir = Path(run_dir)
+    target = run_dir / EVALUATION_FILE
+    if run_dir.is_dir():
+        check_target(target, kind="file", what="pcslam evaluate")
+    metrics = evaluate_run(run_dir, reference, max_dt=max_dt)
+    with updating(run_dir, "evaluate") as written:
+        files = {"evaluation": write_text(target, json.dumps(metrics, indent=1) + "\n")}
+        page = refresh_report(run_dir)
+        if page is not None:
+            files["report"] = page
+        written.extend(files.values())
+    return metrics, files
+
+
+def refresh_report(folder: Path) -> Path | None:
+    """Draw a run folder's report.html again from its files (metrics, evaluation, the
+    figures' PNGs, config.yaml), after a command changed them; returns its path, or None
+    when the folder has no report to refresh (or its manifest does not say how)."""
+    from pcslam.io.runfolder import read_manifest
+    from pcslam.report.html import render_html
+
+    folder = Path(folder)
+    page = folder / "report.html"
+    info = (read_manifest(folder) or {}).get("report")
+    if not page.is_file() or not isinstance(info, dict):
+        return None
+    images = {}
+    for name in info.get("figures") or []:
+        png = folder / "figures" / f"{name}.png"
+        if png.is_file():
+            images[name] = png.read_bytes()
+    config = folder / "config.yaml"
+    text = render_html(
+        title=str(info.get("title", "pcslam run")),
+        metrics=report_metrics(folder),
+        images=images,
+        config_text=config.read_text(encoding="utf-8") if config.is_file() else None,
+    )
+    return write_text(page, text)
 
 
 def run(
@@ -539,31 +685,56 @@ def run(
     progress: Progress | None = None,
     *,
     dataset: str | Path | None = None,
+    overwrite: bool = False,
+    unique: bool = False,
+    command: list[str] | None = None,
 ) -> RunResult:
     """Run the whole pipeline into the folder ``out``.
+
+    The folder is written under a temporary name and renamed into place at the end with
+    its manifest (:class:`pcslam.io.runfolder.RunFolder`): a run that fails leaves nothing
+    under ``out``, and one that is killed leaves only a temporary folder (marked
+    ``running`` at its stage), removed by the next write there.
 
     Parameters
     ----------
     cfg : PcslamConfig
-    out : the run folder (created).
+    out : the run folder (created). An existing one is used if empty, replaced if it is
+        a run folder of pcslam and ``overwrite``, refused otherwise (before any work).
     progress : ``progress(step, done, total)`` or None.
     dataset : a recorded dataset (bag, CARMEN log) to run on instead of simulating the
         configured world. A simulated bag of ours brings its world (for scoring); any
         other dataset is mapped without truth, and a reference trajectory it carries
         (CARMEN laser poses) is scored as such.
+    overwrite : replace an existing run folder of pcslam at ``out``.
+    unique : ``out`` is a default name; a free variant is used if it is taken.
+    command : the command line, recorded in ``run.json``.
 
     Returns
     -------
-    RunResult — ``files`` by role (config, bag, trajectories, landmarks, log, events,
-    cloud_*, mesh_*, map_*, metrics, report, summary ...), ``summary`` the headline figures.
+    RunResult — ``out`` the folder written, ``files`` by role (config, bag, trajectories,
+    landmarks, log, events, cloud_*, mesh_*, map_*, metrics, report, summary, manifest
+    ...), ``summary`` the headline figures.
     """
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    ds = None
+    if dataset is not None:  # a dataset that cannot be read stops the run before a write
+        ds = open_dataset(dataset, cfg.dataset, seed=cfg.seed)
+    with RunFolder(out, overwrite=overwrite, unique=unique, command=command) as folder:
+        result = _run_into(folder, cfg, progress, dataset, ds)
+    result.out = folder.final
+    result.files = {k: folder.final_path(v) for k, v in result.files.items()}
+    result.files["manifest"] = folder.final / MANIFEST
+    return result
+
+
+def _run_into(folder: RunFolder, cfg: PcslamConfig, progress, dataset, ds) -> RunResult:
+    """The steps of :func:`run`, writing into ``folder.path``."""
+    out = folder.path
     result = RunResult(out=out)
     result.files["config"] = save_config(cfg, out / "config.yaml")
 
     timings: dict[str, float] = {}
-    clock = _Clock(timings, progress)
+    clock = _Clock(timings, progress, folder.stage)
     sim = None
     summary: dict[str, Any] = {"dataset": str(dataset)}
     if dataset is None:
@@ -581,9 +752,12 @@ def run(
         dataset = result.files["bag"]
         summary = sim.summary()
         del sim.frames[:]  # SLAM reads the bag, exactly as it would a real robot's.
-
-    ds = open_dataset(dataset, cfg.dataset, seed=cfg.seed)
+        ds = open_dataset(dataset, cfg.dataset, seed=cfg.seed)
+        folder.info["dataset"] = "run.mcap"
+    else:
+        folder.info["dataset"] = str(dataset)
     world = sim.world if sim is not None else dataset_world(ds, cfg)
+    folder.info["world"] = json_ready((ds.info.metadata or {}).get("world"))
     read: list = []  # the frames as SLAM streams them: the map stage needs them again
 
     def streamed():
@@ -623,7 +797,14 @@ def run(
     exported = _start_export(out, slam, maps, mesh, cfg)
     with clock("evaluate"):
         metrics = evaluate_products(
-            cfg, out, slam, maps, mesh, world=scored_world, reference=reference
+            cfg,
+            out,
+            slam,
+            maps,
+            mesh,
+            world=scored_world,
+            reference=reference,
+            shown_as=folder.final,
         )
     result.files["metrics"] = write_text(
         out / "metrics.json", json.dumps(json_ready(metrics), indent=1) + "\n"
@@ -633,7 +814,7 @@ def run(
     result.summary.update(_headline(metrics))
     name = sim.world.name if sim is not None else Path(dataset).name
     with clock("report"):
-        result.files["report"] = write_run_report(
+        result.files["report"], figures = write_run_report(
             out,
             cfg,
             slam,
@@ -644,6 +825,7 @@ def run(
             mesh=mesh,
             extrinsics=ds.info.extrinsics,
         )
+    folder.info["report"] = {"title": f"pcslam run: {name}", "figures": figures}
     with clock("export"):  # (the wait for a worker's exports, reported as a step)
         files, seconds = exported()
     result.files.update(files)
@@ -658,13 +840,21 @@ def run(
 
 class _Clock:
     """Times the named steps of a run into ``timings``; reports the untracked ones as a
-    one-tick progress step (the tracked ones report their own progress)."""
+    one-tick progress step (the tracked ones report their own progress), and each step's
+    start to ``on_stage`` (the run folder's manifest)."""
 
-    def __init__(self, timings: dict[str, float], progress: Progress | None) -> None:
-        self.timings, self.progress = timings, progress
+    def __init__(
+        self,
+        timings: dict[str, float],
+        progress: Progress | None,
+        on_stage: Callable[[str], None] | None = None,
+    ) -> None:
+        self.timings, self.progress, self.on_stage = timings, progress, on_stage
 
     @contextlib.contextmanager
     def __call__(self, step: str, *, report: bool = True):
+        if self.on_stage is not None:
+            self.on_stage(step)
         start = time.perf_counter()
         with _ticked(self.progress if report else None, step):
             yield
@@ -701,11 +891,13 @@ def remesh(
     method : meshing method overriding the config's.
     config : YAML whose sections override the run's own config (e.g. ``meshing:``).
     output : one mesh file to write; default: replace the run's ``mesh.*`` files and
-        the mesh scores in ``metrics.json`` (scored again when the run was simulated).
+        the mesh scores in ``metrics.json`` (scored again when the run was simulated), and
+        draw its report again; its ``run.json`` says ``running`` meanwhile.
     """
     import yaml
 
     from pcslam.config import load_config, override
+    from pcslam.io.atomic import check_target
     from pcslam.io.cloud import read_cloud
     from pcslam.io.mesh import write_mesh
 
@@ -715,6 +907,8 @@ def remesh(
         raise PcslamError(
             f"{run_dir}: no cloud.ply in the folder; re-mesh the folder of a `pcslam run`."
         )
+    if output is not None:  # before the work: a place the mesh cannot go fails now
+        check_target(output, kind="file", what="pcslam mesh")
     cfg = load_config(run_dir / "config.yaml")
     if config is not None:
         load_config(config)  # validated (and its errors reported) as a whole first
@@ -740,32 +934,58 @@ def remesh(
     if output is not None:
         result.files["mesh"] = write_mesh(output, mesh.vertices, mesh.triangles)
         return result
-    for ext in ("ply", "obj", "glb", "stl"):
-        result.files[f"mesh_{ext}"] = write_mesh(
-            run_dir / f"mesh.{ext}", mesh.vertices, mesh.triangles
+    metrics = report_metrics(run_dir)  # (a damaged metrics.json stops it before a write)
+    metrics.pop("evaluation", None)
+    with updating(run_dir, "mesh") as written:
+        for ext in ("ply", "obj", "glb", "stl"):
+            result.files[f"mesh_{ext}"] = write_mesh(
+                run_dir / f"mesh.{ext}", mesh.vertices, mesh.triangles
+            )
+        scores, world = _rescore_mesh(run_dir, cfg, mesh)
+        timeless = {k: v for k, v in result.summary.items() if k != "seconds"}
+        metrics["mesh"] = {**scores, **timeless}
+        result.summary.update({k: round(float(v), 4) for k, v in scores.items() if "@" in k})
+        result.files["metrics"] = write_text(
+            run_dir / "metrics.json", json.dumps(json_ready(metrics), indent=1) + "\n"
         )
-    scores = _rescore_mesh(run_dir, cfg, mesh)
-    metrics_file = run_dir / "metrics.json"
-    metrics = json.loads(metrics_file.read_text()) if metrics_file.is_file() else {}
-    metrics["mesh"] = {**scores, **result.summary}
-    result.summary.update({k: round(float(v), 4) for k, v in scores.items() if "@" in k})
-    result.files["metrics"] = write_text(
-        metrics_file, json.dumps(json_ready(metrics), indent=1) + "\n"
-    )
+        figure = _redraw_mesh_figure(run_dir, cfg, mesh, world)
+        if figure is not None:
+            result.files["mesh_figure"] = figure
+        page = refresh_report(run_dir)
+        if page is not None:
+            result.files["report"] = page
+        written.extend(result.files.values())
     return result
 
 
-def _rescore_mesh(run_dir: Path, cfg: PcslamConfig, mesh) -> dict[str, Any]:
-    """Mesh scores for a simulated run folder (its bag has truth and names its world)."""
+def _redraw_mesh_figure(run_dir: Path, cfg: PcslamConfig, mesh, world) -> Path | None:
+    """Draw the report's mesh figure of a run folder again for a new mesh (when the
+    report has one and the world is known to colour it)."""
+    from pcslam.report.figures import mesh_error_figure, save_figure
+
+    png = run_dir / "figures" / "mesh_error.png"
+    fig = (
+        None
+        if world is None
+        else mesh_error_figure(mesh_view(mesh, world, cfg.evaluation.view_triangles))
+    )
+    if fig is None or not png.is_file():
+        return None
+    return save_figure(fig, png)
+
+
+def _rescore_mesh(run_dir: Path, cfg: PcslamConfig, mesh) -> tuple[dict[str, Any], Any]:
+    """Mesh scores for a simulated run folder (its bag has truth and names its world),
+    and the world; ``({}, None)`` for any other."""
     from pcslam.evaluation.mesh import mesh_metrics
 
     bag = run_dir / "run.mcap"
     if not bag.exists():
-        return {}
+        return {}, None
     ds = open_dataset(bag, cfg.dataset)
     world = dataset_world(ds, cfg)
     if world is None or not ds.info.has_truth:
-        return {}
+        return {}, None
     frames = list(ds.frames())
     stamps = np.array([f.stamp for f in frames])
     truth = np.array([f.truth.pose[:3] for f in frames])
@@ -773,4 +993,4 @@ def _rescore_mesh(run_dir: Path, cfg: PcslamConfig, mesh) -> dict[str, Any]:
     obs = observed_surface(cfg, world, frames, truth, stamps, z, ds.info.extrinsics)
     wv, wt = _world_arrays(world)
     opts = {"taus": cfg.evaluation.taus, "n_samples": cfg.evaluation.samples, "seed": cfg.seed}
-    return mesh_metrics(mesh.vertices, mesh.triangles, wv, wt, obs.points, **opts)
+    return mesh_metrics(mesh.vertices, mesh.triangles, wv, wt, obs.points, **opts), world

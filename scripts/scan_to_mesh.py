@@ -26,6 +26,7 @@ from pcslam import PcslamError
 from pcslam.cli import progress_bars
 from pcslam.config import load_config, override
 from pcslam.datasets import open_dataset
+from pcslam.io.atomic import check_target
 from pcslam.io.cloud import write_registered_cloud
 from pcslam.io.mesh import write_mesh
 from pcslam.io.trajectory import write_tum
@@ -50,6 +51,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if not args.dataset.exists():
             raise PcslamError(f"{args.dataset}: dataset not found.")
+        for target in (args.output, args.cloud, args.trajectory):  # before the work
+            if target is not None:
+                check_target(target, kind="file", what="scan_to_mesh")
         cfg = load_config(args.config)
         meshing = {}
         if args.method:

@@ -255,26 +255,28 @@ def test_evaluate_run_errors_say_what_to_do(slam_run, tmp_path):
         evaluate_run(bare)
 
 
-def test_cli_evaluate_writes_metrics_json(slam_run, tmp_path, capsys):
+def test_cli_evaluate_writes_evaluation_json(slam_run, tmp_path, capsys):
     out, _, bag = slam_run
     run = tmp_path / "out"
     shutil.copytree(out, run)
+    (run / "metrics.json").write_text('{"mesh": {"triangles": 7}}\n')  # the run's own
     assert main(["evaluate", str(run), "--reference", str(bag)]) == 0
     text = capsys.readouterr().out
-    assert "ATE rmse" in text and "NEES" in text and "metrics.json" in text
-    written = json.loads((run / "metrics.json").read_text())
+    assert "ATE rmse" in text and "NEES" in text and "evaluation.json" in text
+    written = json.loads((run / "evaluation.json").read_text())
     assert written["slam"]["ate"]["rmse"] == pytest.approx(
         evaluate_run(run, bag)["slam"]["ate"]["rmse"]
     )
-    assert not list(run.glob(".metrics.json.*"))  # atomic: no temporary left behind
-    # errors: exit 1 with the message, no traceback, no metrics.json
+    assert (run / "metrics.json").read_text() == '{"mesh": {"triangles": 7}}\n'
+    assert not list(run.glob(".*pcslam-tmp*"))  # atomic: no temporary left behind
+    # errors: exit 1 with the message, no traceback, no evaluation.json
     bare = tmp_path / "bare"
     bare.mkdir()
     shutil.copy(out / "trajectory.tum", bare / "trajectory.tum")
     assert main(["evaluate", str(bare)]) == 1
-    err = " ".join(capsys.readouterr().err.split())  # rich wraps long lines
-    assert "--reference" in err and "Traceback" not in err
-    assert not (bare / "metrics.json").exists()
+    err = capsys.readouterr().err
+    assert "--reference" in err and "Traceback" not in err and err.count("\n") == 1
+    assert not (bare / "evaluation.json").exists()
     assert main(["evaluate", str(tmp_path / "nothing")]) == 1
     assert "no such run folder" in " ".join(capsys.readouterr().err.split())
 

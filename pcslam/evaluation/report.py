@@ -9,7 +9,10 @@ reader is imported only when a dataset is the reference.
 
 from __future__ import annotations
 
+import contextlib
 import math
+import zipfile
+import zlib
 from pathlib import Path
 from typing import Any
 
@@ -24,10 +27,101 @@ from pcslam.io.trajectory import read_tum
 RPE_DELTAS = (1.0, 10.0)
 #: Suffixes read as TUM trajectory files; anything else is opened as a dataset.
 TUM_SUFFIXES = (".tum", ".txt")
+#: Least share of the poses that could be matched (the fewer of the run's and the
+#: reference's) that must find a partner within ``max_dt``: fewer means another time
+#: base (another dataset), and scores over a sliver of the run would not describe it.
+MIN_MATCHED_SHARE = 0.1
+#: m and rad: a dataset's ground truth and the truth a run saved from that dataset agree
+#: to rounding (both are the bag's float64 poses).
+TRUTH_TOLERANCE = 1e-6
+
+
+def read_log(path: Path, steps: int | None = None) -> dict[str, np.ndarray]:
+    """The arrays of a run's ``slam_log.npz`` (no pickles), checked for what the
+    evaluation reads: one row per step (``steps``: the trajectory's poses), poses of three
+    finite numbers, covariances 3 x 3.
+
+    Raises :class:`PcslamError` naming the file when it is damaged or from another run.
+    """
+    try:
+        with np.load(path, allow_pickle=False) as npz:
+            log = {k: npz[k] for k in npz.files}
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error, KeyError) as exc:
+        raise PcslamError(
+            f"{path}: cannot be read as the log of a run ({type(exc).__name__}: {exc}); it "
+            "is damaged or not pcslam's. Run the SLAM stage again, or remove it to score "
+            "only the trajectory against --reference."
+        ) from None
+    n = len(log["stamps"]) if "stamps" in log else steps
+    if steps is not None and n != steps:
+        raise PcslamError(
+            f"{path}: {n} steps but trajectory.tum has {steps} poses; the two files are "
+            "from different runs."
+        )
+    for key, shape in (("truth", (3,)), ("odometry", (3,)), ("covs", (3, 3))):
+        if key not in log:
+            continue
+        a = log[key]
+        if a.dtype.kind not in "fiu" or a.shape != (n, *shape):
+            raise PcslamError(
+                f"{path}: {key!r} has shape {a.shape} ({a.dtype}), not {(n, *shape)}; the "
+                "log is damaged or from another version. Run the SLAM stage again."
+            )
+        if key != "covs" and not np.all(np.isfinite(a)):  # (covariances are screened)
+            raise PcslamError(
+                f"{path}: {key!r} holds values that are not finite; the log is damaged. "
+                "Run the SLAM stage again."
+            )
+    return log
+
+
+def _world_of_run(out_dir: Path) -> dict[str, Any] | None:
+    """The world a run folder's dataset was recorded in: its manifest's (what the run
+    read from the dataset), else its config's (a folder written without one)."""
+    from pcslam.io.runfolder import read_manifest
+
+    manifest = read_manifest(out_dir)
+    if manifest is not None:
+        world = manifest.get("world")
+        return world if isinstance(world, dict) else None
+    cfg_file = out_dir / "config.yaml"
+    if not cfg_file.is_file():
+        return None
+    from pcslam.config import load_config
+
+    cfg = load_config(cfg_file)
+    return {"name": Path(cfg.world.name).stem, "seed": cfg.world_seed}
+
+
+def _same_world(a: dict[str, Any], b: dict[str, Any]) -> bool:
+    """Whether two world descriptions (a bag's metadata ``world``) name the same world:
+    the same name, and the same generator, seed and parameters where both give them
+    (file paths are left out: the same mesh lies elsewhere on another machine)."""
+    if a.get("name") != b.get("name"):
+        return False
+    return all(a[k] == b[k] for k in ("generator", "seed", "params") if k in a and k in b)
+
+
+def _check_same_truth(path: Path, ref: np.ndarray, truth: np.ndarray, log_file: Path) -> None:
+    """A dataset reference of a run whose log saved its ground truth must be that truth
+    (the run read it from the same dataset): anything else is another run's dataset."""
+    d = np.hypot(*(ref[:, :2] - truth[:, :2]).T)
+    turn = np.abs(np.angle(np.exp(1j * (ref[:, 2] - truth[:, 2]))))
+    if d.size and (d.max() > TRUTH_TOLERANCE or turn.max() > TRUTH_TOLERANCE):
+        raise PcslamError(
+            f"{path}: its ground truth differs from the truth {log_file.name} saved with "
+            f"the run by up to {d.max():.3g} m, so it is not the dataset this run was made "
+            "from. Pass that dataset (the run's own run.mcap), or evaluate without "
+            "--reference to use the saved truth."
+        )
 
 
 def _reference_from_dataset(path: Path, out_dir: Path) -> tuple[np.ndarray, np.ndarray]:
-    """Ground-truth stamps ``(k,)`` and poses ``(k, 3)`` of a dataset's frames."""
+    """Ground-truth stamps ``(k,)`` and poses ``(k, 3)`` of a dataset's frames.
+
+    A dataset that names the world it was recorded in (a simulated bag) must name the
+    world of the run.
+    """
     from pcslam.config import DatasetConfig, load_config
     from pcslam.datasets import open_dataset
 
@@ -35,6 +129,15 @@ def _reference_from_dataset(path: Path, out_dir: Path) -> tuple[np.ndarray, np.n
     cfg_file = out_dir / "config.yaml"
     cfg = load_config(cfg_file).dataset if cfg_file.is_file() else DatasetConfig()
     ds = open_dataset(path, cfg)
+    theirs = (ds.info.metadata or {}).get("world")
+    ours = _world_of_run(out_dir)
+    if isinstance(theirs, dict) and ours is not None and not _same_world(theirs, ours):
+        raise PcslamError(
+            f"{path}: recorded in the world {theirs.get('name')!r}, but the run "
+            f"{out_dir} was made in {ours.get('name')!r}"
+            + (f" (seed {ours['seed']})" if ours.get("seed") is not None else "")
+            + "; pass the dataset of this run (its run.mcap) as --reference."
+        )
     if not ds.info.has_truth:
         raise PcslamError(
             f"{path}: the dataset has no ground-truth topic ({cfg.ground_truth!r}), so it "
@@ -123,6 +226,7 @@ def evaluate_run(
     reference: str | Path | None = None,
     *,
     max_dt: float = 0.01,
+    shown_as: str | Path | None = None,
 ) -> dict[str, Any]:
     """Score a SLAM run folder against a reference trajectory.
 
@@ -135,6 +239,9 @@ def evaluate_run(
         ``slam_log.npz``.
     max_dt : float, s — largest time difference when matching the estimate's stamps to an
         external reference's (as evo's ``--t_max_diff``).
+    shown_as : the folder's name in the result (default ``out_dir``): a run written under
+        a temporary name gives its final one; a reference inside the folder is named
+        below it.
 
     Returns
     -------
@@ -166,16 +273,9 @@ def evaluate_run(
             "`pcslam slam DATASET -o OUT` or `pcslam run`."
         )
     stamps, poses = read_tum(traj)
-    log: dict[str, np.ndarray] = {}
     log_file = out_dir / "slam_log.npz"
-    if log_file.is_file():
-        with np.load(log_file) as npz:
-            log = {k: npz[k] for k in npz.files}
-        if "stamps" in log and len(log["stamps"]) != len(stamps):
-            raise PcslamError(
-                f"{log_file}: {len(log['stamps'])} steps but trajectory.tum has "
-                f"{len(stamps)} poses; the two files are from different runs."
-            )
+    log = read_log(log_file, len(stamps)) if log_file.is_file() else {}
+    shown = Path(out_dir if shown_as is None else shown_as)
 
     if reference is None:
         if "truth" not in log:
@@ -191,21 +291,29 @@ def evaluate_run(
         ref_path = Path(reference)
         if not ref_path.exists():
             raise PcslamError(f"{ref_path}: reference not found.")
-        if ref_path.is_file() and ref_path.suffix.lower() in TUM_SUFFIXES:
-            ref_stamps, ref_poses = read_tum(ref_path)
-        else:
+        from_dataset = not (ref_path.is_file() and ref_path.suffix.lower() in TUM_SUFFIXES)
+        if from_dataset:
             ref_stamps, ref_poses = _reference_from_dataset(ref_path, out_dir)
+        else:
+            ref_stamps, ref_poses = read_tum(ref_path)
         source = str(ref_path)
+        with contextlib.suppress(ValueError):  # inside the run folder: named below it
+            source = str(shown / ref_path.resolve().relative_to(out_dir.resolve()))
         idx_est, idx_ref = associate(stamps, ref_stamps, max_dt)
-        if len(idx_est) < 2:
+        need = max(2, math.ceil(MIN_MATCHED_SHARE * min(len(stamps), len(ref_stamps))))
+        if len(idx_est) < need:
             raise PcslamError(
                 f"{ref_path}: only {len(idx_est)} of the run's {len(stamps)} time stamps "
-                f"have a reference pose within {max_dt} s; is it the dataset of this run?"
+                f"have a reference pose within {max_dt} s (at least {need} needed); is it "
+                "the dataset of this run? Pass the reference recorded with the run's "
+                "dataset, or a wider --max-dt if its clock is coarser."
             )
+        if from_dataset and "truth" in log:
+            _check_same_truth(ref_path, ref_poses[idx_ref], log["truth"][idx_est], log_file)
 
     ref = ref_poses[idx_ref]
     result: dict[str, Any] = {
-        "run": str(out_dir),
+        "run": str(shown),
         "reference": {
             "source": source,
             "poses": len(ref_stamps),

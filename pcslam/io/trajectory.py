@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -37,13 +38,21 @@ def write_tum(path: str | Path, stamps: np.ndarray, poses: np.ndarray, z=0.0) ->
 def read_tum(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     """Read a TUM trajectory as stamps ``(k,)`` and planar poses ``(k, 3)``.
 
-    Raises :class:`PcslamError` naming the line that is not 8 numbers.
+    Raises :class:`PcslamError` for a file that is not text, and naming the line that is
+    not 8 finite numbers or whose quaternion is zero (no orientation).
     """
     path = Path(path)
     if not path.is_file():
         raise PcslamError(f"{path}: trajectory file not found.")
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise PcslamError(
+            f"{path}: not a text file (byte {exc.start} is not UTF-8); a TUM trajectory is "
+            "lines of 't tx ty tz qx qy qz qw'."
+        ) from None
     rows = []
-    for i, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
+    for i, line in enumerate(text.splitlines(), 1):
         line = line.strip()
         if not line or line.startswith("#"):
             continue
@@ -56,6 +65,13 @@ def read_tum(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
             raise PcslamError(
                 f"{path}:{i}: expected 8 numbers 't tx ty tz qx qy qz qw', got {line[:60]!r}."
             )
+        if not all(math.isfinite(v) for v in vals):
+            raise PcslamError(
+                f"{path}:{i}: a value is not finite (nan or inf) in {line[:60]!r}; a pose "
+                "needs 8 finite numbers (a run that diverged cannot be scored)."
+            )
+        if not any(vals[4:8]):
+            raise PcslamError(f"{path}:{i}: the quaternion is 0 0 0 0 (no orientation).")
         rows.append(vals)
     if not rows:
         raise PcslamError(f"{path}: no poses in the file.")
