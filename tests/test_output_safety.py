@@ -169,7 +169,7 @@ def test_a_failed_run_leaves_nothing_and_an_old_run_survives(tmp_path):
 
 def test_run_folder_rules_for_an_existing_folder(tmp_path):
     mine = _user_folder(tmp_path / "mine")
-    with pytest.raises(OutputError, match="did not write"):
+    with pytest.raises(OutputError, match="without pcslam's run.json"):
         RunFolder(mine, overwrite=True).__enter__()
     assert _intact(mine)
     empty = tmp_path / "empty"
@@ -183,6 +183,15 @@ def test_run_folder_rules_for_an_existing_folder(tmp_path):
         RunFolder(empty, overwrite=True).__enter__()
     assert (empty / "notes.txt").is_file() and (empty / "a.txt").is_file()
     assert _temps(tmp_path) == []
+
+
+def test_a_run_into_dot_fills_the_empty_folder_it_names(tmp_path, monkeypatch):
+    (tmp_path / "out").mkdir()
+    monkeypatch.chdir(tmp_path / "out")
+    with RunFolder(".") as folder:  # (its temporary sibling goes beside it, named "out")
+        (folder.path / "a.txt").write_text("a")
+    assert folder.final == tmp_path / "out" and verify(tmp_path / "out") == []
+    assert sorted(os.listdir(tmp_path)) == ["out"]
 
 
 # --------------------------------------------------------------------------------------
@@ -346,10 +355,10 @@ def test_latest_is_a_link_or_left_alone(clean_run, tmp_path, capsys, monkeypatch
         return pcslam.pipeline.RunResult(out=folder.final)
 
     monkeypatch.setattr(pcslam.pipeline, "run", fake_run)
-    import pcslam.cli
-
     import datetime
     from types import SimpleNamespace
+
+    import pcslam.cli
 
     frozen = SimpleNamespace(now=lambda: datetime.datetime(2025, 1, 1, 12, 0, 0))
     monkeypatch.setattr(pcslam.cli, "_dt", SimpleNamespace(datetime=frozen))  # one second

@@ -136,6 +136,8 @@ class RunFolder:
         what: str = "pcslam run",
     ) -> None:
         self.final = Path(final)
+        if self.final.name in ("", ".."):
+            self.final = self.final.resolve()  # ("-o ." names the folder by its own name)
         self.overwrite, self.unique, self.what = overwrite, unique, what
         self.command = None if command is None else [str(c) for c in command]
         self.info: dict[str, Any] = {}
@@ -145,7 +147,12 @@ class RunFolder:
     def _may_replace(self, folder: Path) -> bool:
         manifest = read_manifest(folder)
         if manifest is None:
-            return False  # not ours: check_target says so
+            raise OutputError(
+                f"{folder}: a folder without pcslam's {MANIFEST} is there, so {self.what} "
+                "does not replace it (also not with --overwrite: only run folders pcslam "
+                "wrote are, and ones from before run.json count as not ours). Choose "
+                "another output folder, or move it away."
+            )
         if not self.overwrite:
             raise OutputError(
                 f"{folder}: holds an earlier run ({MANIFEST}); pass --overwrite to replace "
