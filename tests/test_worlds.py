@@ -9,9 +9,12 @@ import numpy as np
 import pytest
 import trimesh
 import yaml
+from scipy.spatial import cKDTree
 
 from pcslam import WorldError
 from pcslam.config import WorldConfig
+from pcslam.evaluation.landmarks import map_error
+from pcslam.pipeline import truth_features
 from pcslam.worlds import (
     WORLDS,
     World,
@@ -24,6 +27,7 @@ from pcslam.worlds import (
     validate_world,
 )
 from pcslam.worlds.build import SmoothNoise, box_solid, concatenate, rough_ring
+from pcslam.worlds.cave import CENTRE_STEP, cave_layout
 from pcslam.worlds.raycast import RayCaster
 
 REPO = Path(__file__).resolve().parents[1]
@@ -57,13 +61,19 @@ def room_world(start=(2.0, 3.0, 0.0), route=((8.0, 3.0), (2.0, 3.0)), extra=()) 
 # --------------------------------------------------------------------------- generators
 
 
+#: Parameters that make a generator quick to build three times (the cave's default grid
+#: is checked once, in the slow tests).
+QUICK = {"cave": {"grid": 0.5}}
+
+
 @pytest.mark.parametrize("name", list(WORLDS))
 def test_generator_is_deterministic(name):
-    a, b = WORLDS[name](seed=3), WORLDS[name](seed=3)
+    quick = QUICK.get(name, {})
+    a, b = WORLDS[name](seed=3, **quick), WORLDS[name](seed=3, **quick)
     assert np.array_equal(a.mesh.vertices, b.mesh.vertices)
     assert np.array_equal(a.mesh.faces, b.mesh.faces)
     assert np.array_equal(a.route, b.route) and np.array_equal(a.walls, b.walls)
-    c = WORLDS[name](seed=4)
+    c = WORLDS[name](seed=4, **quick)
     same = c.mesh.vertices.shape == a.mesh.vertices.shape and np.array_equal(
         c.mesh.vertices, a.mesh.vertices
     )
@@ -179,6 +189,161 @@ def test_random_obstacles_avoid_route():
 def test_unknown_param_names_valid_ones():
     with pytest.raises(WorldError, match=r"unknown parameter\(s\) wdth.*width=30\.0"):
         office(wdth=10)
+
+
+# --------------------------------------------------------------------------- the cave
+
+
+def _cave_profile(world: World, layout, keep_off: float = 8.0, step: float = 0.5):
+    """Rock either side of every drift, by ray casting at the lasers' height.
+
+    From centre-line points at least ``keep_off`` m from any junction or dead end, rays
+    go square to the centre line both ways at 0.3 m above the floor found there.
+
+    Returns
+    -------
+    list of (w, left, right) per drift — nominal width and the distances to the rock, m.
+    """
+    caster = RayCaster.from_mesh(world.mesh)
+    ends = [layout.nodes[e] for d in layout.drifts for e in d.ends if e >= 0]
+    ends += [d.points[-1] for d in layout.drifts if d.ends[1] < 0]
+    out = []
+    for d in layout.drifts:
+        idx = np.arange(1, len(d.points) - 1, int(round(step / CENTRE_STEP)))
+        far = np.min(np.linalg.norm(d.points[idx, None] - np.array(ends)[None], axis=2), axis=1)
+        idx = idx[far > keep_off]
+        p = d.points[idx]
+        tangent = d.points[idx + 1] - d.points[idx - 1]
+        tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
+        side = np.c_[-tangent[:, 1], tangent[:, 0], np.zeros(len(p))]
+        down, _, _ = caster.cast(np.c_[p, np.full(len(p), 1.5)], np.tile([0, 0, -1.0], (len(p), 1)))
+        o = np.c_[p, 1.5 - down + 0.3]
+        left, _, _ = caster.cast(o, side)
+        right, _, _ = caster.cast(o, -side)
+        out.append((d.width[idx], left, right))
+    return out
+
+
+def _windows(values: np.ndarray, n: int = 12) -> np.ndarray:
+    """Consecutive runs of ``n`` samples (6 m at 0.5 m) as rows."""
+    k = len(values) // n
+    return values[: k * n].reshape(k, n)
+
+
+def test_cave_route_graph_has_loops_and_junctions():
+    for seed in range(5):
+        lay = cave_layout(seed)
+        assert lay.loops() >= 1
+        junctions = np.flatnonzero(lay.degree() >= 3)
+        assert len(junctions) >= 2
+        route = np.vstack([lay.start[:2], lay.route])
+        assert np.linalg.norm(route[-1] - route[0]) < 1e-9  # closed
+        assert np.linalg.norm(np.diff(route, axis=0), axis=1).sum() >= 300.0
+        # The route drives through a junction twice, from different drifts: a loop closes.
+        near = np.linalg.norm(route[:, None] - lay.nodes[None, junctions], axis=2) < 1.0
+        passes = [
+            np.flatnonzero(np.diff(np.r_[0, near[:, j].astype(int)]) == 1)
+            for j in range(len(junctions))
+        ]
+        assert max(len(p) for p in passes) >= 2
+
+
+def test_cave_mesh_is_closed_and_small(defaults):
+    w = defaults["cave"]
+    assert w.mesh.is_watertight and w.mesh.is_winding_consistent
+    assert w.mesh.volume < 0  # normals face the open space inside the rock
+    assert len(w.mesh.faces) < 300_000
+    assert w.walls.shape == (0, 2, 2) and w.pillars.shape == (0, 3)
+    lines, points = truth_features(w)
+    # A cave has no true lines: every line landmark is unmatched, and nothing breaks.
+    lms = [{"id": 0, "type": "line", "params": {"rho": 2.0, "alpha": 0.3}}]
+    err = map_error(lms, lines, points)
+    assert err["lines"]["true_total"] == 0 and err["lines"]["spurious"] == 1
+
+
+def test_cave_widths_and_roughness_measured_by_ray_casting(defaults):
+    w = defaults["cave"]
+    p = w.source["params"]
+    prof = _cave_profile(w, cave_layout(w.source["seed"], **p))
+    width = np.concatenate([left + right for _, left, right in prof])
+    dev = np.concatenate([np.r_[left - nom / 2, right - nom / 2] for nom, left, right in prof])
+    assert np.all(np.isfinite(width))
+    # The free width, averaged over 6 m (longer than the rock's waves), stays in the
+    # stated range and uses most of it.
+    mean6 = np.concatenate([_windows(left + right).mean(axis=1) for _, left, right in prof])
+    tol = 0.15  # marching cubes' facets and the centre line's curvature, m
+    assert p["width_min"] - tol < mean6.min() < p["width_min"] + 1.0
+    assert p["width_max"] - 1.0 < mean6.max() < p["width_max"] + tol
+    # The rock's relief around the nominal wall: unbiased, bounded by roughness_max, and
+    # smooth in some places, rough in others.
+    assert abs(dev.mean()) < 0.05
+    assert np.abs(dev).max() < p["roughness_max"] + tol
+    amp6 = np.concatenate(
+        [
+            np.maximum(
+                np.abs(_windows(left - nom / 2)).max(axis=1),
+                np.abs(_windows(right - nom / 2)).max(axis=1),
+            )
+            for nom, left, right in prof
+        ]
+    )
+    assert np.percentile(amp6, 10) < 0.25 < 0.35 < np.percentile(amp6, 90)
+    assert amp6.min() > p["roughness_min"] / 2.0
+
+
+def test_cave_junctions_leave_every_drift_open(defaults):
+    # Where drifts meet, no rock stands inside any of them: around every centre-line
+    # point the nearest rib (up to the robot's body, below the arch of the roof) is no
+    # nearer than its nominal half-width less the relief.
+    w = defaults["cave"]
+    p = w.source["params"]
+    lay = cave_layout(w.source["seed"], **p)
+    v = np.asarray(w.mesh.vertices)
+    ribs = cKDTree(v[(v[:, 2] > p["floor_relief"] + 0.05) & (v[:, 2] < 0.6), :2])
+    for d in lay.drifts:
+        dist, _ = ribs.query(d.points)
+        assert np.all(dist > d.width / 2.0 - p["roughness_max"] - 0.05)
+
+
+def test_cave_rejects_undrivable_params():
+    with pytest.raises(WorldError, match=r"width_min 1 m less twice roughness_max 0\.5 m"):
+        cave_layout(width_min=1.0)
+    with pytest.raises(WorldError, match="width_min .* and width_max .* must be finite"):
+        cave_layout(width_min=5.0, width_max=3.0)
+    with pytest.raises(WorldError, match="grid 0.01 m must be between"):
+        cave_layout(grid=0.01)
+    with pytest.raises(WorldError, match="spacing_x and spacing_y must be at least"):
+        cave_layout(spacing_x=15.0)
+
+
+@pytest.mark.slow
+def test_cave_is_byte_identical_for_a_seed(defaults):
+    again = WORLDS["cave"](seed=0)
+    a = defaults["cave"].mesh.export(file_type="ply", encoding="binary")
+    assert again.mesh.export(file_type="ply", encoding="binary") == a
+    assert np.array_equal(again.route, defaults["cave"].route)
+
+
+@pytest.mark.slow
+def test_cave_roughness_follows_its_parameters():
+    stds = []
+    for rough in (0.1, 0.4):
+        w = WORLDS["cave"](seed=1, roughness_min=rough, roughness_max=rough)
+        validate_world(w)
+        prof = _cave_profile(w, cave_layout(1, roughness_min=rough, roughness_max=rough))
+        dev = np.concatenate([np.r_[left - nom / 2, right - nom / 2] for nom, left, right in prof])
+        assert np.abs(dev).max() < rough + 0.15
+        assert np.percentile(np.abs(dev), 90) > rough / 2.0
+        stds.append(dev.std())
+    assert stds[1] > 2.5 * stds[0]
+
+
+@pytest.mark.slow
+def test_cave_other_seeds_validate():
+    for seed in range(1, 4):
+        w = WORLDS["cave"](seed=seed)
+        validate_world(w)
+        assert w.route_length() >= 300.0 and len(w.mesh.faces) < 300_000
 
 
 # --------------------------------------------------------------------------- loading

@@ -6,6 +6,7 @@ name (a spec YAML, a mesh file, a bundled world under ``meshes/`` or a generator
 validated :class:`World`.
 """
 
+from pcslam.worlds.cave import cave, cave_layout
 from pcslam.worlds.corridor import corridor_loop
 from pcslam.worlds.hall import random_hall
 from pcslam.worlds.loading import (
@@ -25,6 +26,7 @@ WORLDS = {
     "corridor_loop": corridor_loop,
     "mine": mine,
     "random": random_hall,
+    "cave": cave,
 }
 
 DESCRIPTIONS = {
@@ -32,6 +34,7 @@ DESCRIPTIONS = {
     "corridor_loop": "80 x 12 m plain corridor ring, 2 m wide: degenerate for scan matching",
     "mine": "room-and-pillar mine: 4 x 3 rough rock pillars, 4.5 m drifts (175 m loop)",
     "random": "20 x 20 m hall with 15 random boxes and cylinders around a rounded loop",
+    "cave": "natural rock: curved drifts 2-6 m wide, two loops, junctions, spurs (~350 m)",
 }
 
 __all__ = [
@@ -39,6 +42,8 @@ __all__ = [
     "WORLDS",
     "World",
     "bundled_dir",
+    "cave",
+    "cave_layout",
     "corridor_loop",
     "get_world",
     "list_worlds",
