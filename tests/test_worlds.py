@@ -19,11 +19,13 @@ from pcslam.worlds import (
     WORLDS,
     World,
     bundled_dir,
+    cave_3way,
     get_world,
     list_worlds,
     load_mesh,
     load_world_spec,
     office,
+    tunnel_tiles,
     validate_world,
 )
 from pcslam.worlds.build import SmoothNoise, box_solid, concatenate, rough_ring
@@ -390,6 +392,79 @@ def test_tunnel_mesh_as_a_world():
     cfg = WorldConfig(name=str(TUNNEL), start=(0.0, 0.8, np.pi / 2), route=[(0.0, 4.2)])
     w = get_world(cfg, seed=0)
     assert abs(w.floor_z) < 1e-3 and w.name == "Tunnel_Straight"
+
+
+MESHES = TUNNEL.parent
+needs_tiles = pytest.mark.skipif(
+    not (MESHES / "Tunnel_Intersection.obj").is_file(), reason="shared tunnel tiles not present"
+)
+
+
+@pytest.fixture(scope="module")
+def tiles() -> World:
+    return tunnel_tiles(MESHES)
+
+
+@needs_tiles
+def test_tunnel_tiles_make_a_closed_circuit(tiles):
+    w = tiles
+    assert abs(w.floor_z) < 1e-3 and w.route_length() >= 200.0
+    route = np.vstack([w.start[:2], w.route])
+    assert np.linalg.norm(route[-1] - route[0]) < GOAL_TOLERANCE
+    # The figure of eight drives through the middle junctions twice each.
+    for junction in ((30.0, 0.0), (30.0, 30.0)):
+        assert np.sum(np.all(np.isclose(w.route, junction), axis=1)) == 2
+    # Capped spurs close the model: no ray from the route escapes it, at the horizontal
+    # laser's height or under the roof.
+    caster = RayCaster.from_mesh(w.mesh)
+    pts = np.vstack([np.linspace(p, q, 8) for p, q in zip(route[:-1], route[1:], strict=True)])
+    ang = np.linspace(-np.pi, np.pi, 72, endpoint=False)
+    for h in (0.3, 2.0):
+        o = np.repeat(np.c_[pts, np.full(len(pts), h)], len(ang), axis=0)
+        d = np.tile(np.c_[np.cos(ang), np.sin(ang), np.zeros(len(ang))], (len(pts), 1))
+        t, _, _ = caster.cast(o, d)
+        assert np.all(np.isfinite(t))
+    # The true walls are the tiles' faces at the laser's height, seen from the route.
+    assert len(w.walls) > 100 and np.all(np.linalg.norm(w.walls[:, 1] - w.walls[:, 0], axis=1) > 0)
+
+
+@needs_tiles
+def test_tunnel_tiles_seeded_layouts(tiles):
+    again = tunnel_tiles(MESHES, seed=0)
+    assert np.array_equal(again.mesh.vertices, tiles.mesh.vertices)
+    other = tunnel_tiles(MESHES, seed=1)  # other blind spurs, same circuit
+    assert len(other.mesh.faces) != len(tiles.mesh.faces) or not np.array_equal(
+        other.mesh.vertices, tiles.mesh.vertices
+    )
+    assert np.array_equal(other.route, tiles.route)
+    ring = tunnel_tiles(MESHES, cells=(1, 1), straights=(2, 4))
+    corners = [(25.0, 0.0), (25.0, 35.0), (0.0, 35.0), (0.0, 0.0)]
+    assert np.allclose(ring.route[:-1], corners) and ring.route_length() == pytest.approx(120.0)
+
+
+@needs_tiles
+def test_tunnel_tiles_bad_input(tmp_path):
+    with pytest.raises(WorldError, match="straights .* must be whole numbers of at least 1"):
+        tunnel_tiles(MESHES, straights=(0, 3))
+    with pytest.raises(WorldError, match="Tunnel_Straight.obj: mesh file not found"):
+        tunnel_tiles(tmp_path)
+    trimesh.creation.box(extents=(2, 2, 2)).export(tmp_path / "Tunnel_Straight.obj")
+    with pytest.raises(WorldError, match=r"2\.00 x 2\.00 m in plan, not the SubT tile"):
+        tunnel_tiles(tmp_path)
+
+
+@pytest.mark.skipif(not (MESHES / "cave_3way_20m.ply").is_file(), reason="shared cave not present")
+def test_cave_3way_routes():
+    both = cave_3way(MESHES)
+    north = cave_3way(MESHES, route="north")
+    east = cave_3way(MESHES, route="east")
+    assert both.walls.shape == (0, 2, 2) and both.source["route"] == "both"
+    for w in (both, north, east):
+        assert np.allclose(w.route[-1], w.start[:2]) and -0.4 < w.floor_z < 0.3
+    assert north.route_length() + east.route_length() > both.route_length() > east.route_length()
+    assert np.any(np.all(np.isclose(north.route, (0.0, 9.0)), axis=1))
+    with pytest.raises(WorldError, match="route must be one of both, north, east"):
+        cave_3way(MESHES, route="south")
 
 
 def _write(path: Path, text: str) -> Path:

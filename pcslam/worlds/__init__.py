@@ -18,6 +18,7 @@ from pcslam.worlds.loading import (
 )
 from pcslam.worlds.mine import mine
 from pcslam.worlds.office import office
+from pcslam.worlds.subt import cave_3way, tunnel_tiles
 from pcslam.worlds.validate import validate_world
 from pcslam.worlds.world import World
 
@@ -43,6 +44,7 @@ __all__ = [
     "World",
     "bundled_dir",
     "cave",
+    "cave_3way",
     "cave_layout",
     "corridor_loop",
     "get_world",
@@ -52,5 +54,6 @@ __all__ = [
     "mine",
     "office",
     "random_hall",
+    "tunnel_tiles",
     "validate_world",
 ]
