@@ -31,6 +31,7 @@ from pcslam.worlds import (
 from pcslam.worlds.build import SmoothNoise, box_solid, concatenate, rough_ring
 from pcslam.worlds.cave import CENTRE_STEP, cave_layout
 from pcslam.worlds.raycast import RayCaster
+from pcslam.worlds.validate import floor_below
 
 REPO = Path(__file__).resolve().parents[1]
 TUNNEL = Path(__file__).resolve().parents[2] / "shared" / "data" / "meshes" / "Tunnel_Straight.obj"
@@ -256,6 +257,9 @@ def test_cave_mesh_is_closed_and_small(defaults):
     assert w.mesh.volume < 0  # normals face the open space inside the rock
     assert len(w.mesh.faces) < 300_000
     assert w.walls.shape == (0, 2, 2) and w.pillars.shape == (0, 3)
+    # The floor is flat around the start, so floor_z = 0 is the mesh's own floor there.
+    caster = RayCaster.from_mesh(w.mesh)
+    assert floor_below(caster, w.start[0], w.start[1], 1.0) == pytest.approx(0.0, abs=1e-6)
     lines, points = truth_features(w)
     # A cave has no true lines: every line landmark is unmatched, and nothing breaks.
     lms = [{"id": 0, "type": "line", "params": {"rho": 2.0, "alpha": 0.3}}]
@@ -316,6 +320,8 @@ def test_cave_rejects_undrivable_params():
         cave_layout(grid=0.01)
     with pytest.raises(WorldError, match="spacing_x and spacing_y must be at least"):
         cave_layout(spacing_x=15.0)
+    with pytest.raises(WorldError, match="floor_relief must be at least 0 and below 0.09 m"):
+        cave_layout(floor_relief=0.2)
 
 
 @pytest.mark.slow

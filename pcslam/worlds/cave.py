@@ -47,7 +47,8 @@ NODES_X, NODES_Y = 3, 2
 #: Exponent of the super-ellipse cross-section: 2 is an ellipse; higher keeps the ribs
 #: upright for longer before the roof arches over.
 PROFILE_EXPONENT = 3.0
-#: Sampling step of the centre lines, m (the distance field is exact to its square).
+#: Sampling step of the centre lines, m: distances to the samples are within a
+#: millimetre of those to the curve for any point of a rib.
 CENTRE_STEP = 0.1
 #: Spacing of the route's waypoints along the centre lines, m: close enough that a chord
 #: stays on the curve to a few centimetres.
@@ -59,6 +60,8 @@ SPUR_LENGTH = (8.0, 15.0)
 #: Wavelengths of the slowly varying fields (width, height, roughness; floor), m.
 SLOW_WAVELENGTHS = (15.0, 50.0)
 FLOOR_WAVELENGTHS = (6.0, 20.0)
+#: floor_relief must stay below this, m (less than the lowest height validation sweeps).
+MAX_FLOOR_RELIEF = 0.09
 #: Rock to keep between two drifts that do not meet, m.
 MIN_PILLAR = 1.0
 
@@ -81,10 +84,6 @@ class Drift:
     s: np.ndarray
     width: np.ndarray
     height: np.ndarray
-
-    @property
-    def length(self) -> float:
-        return float(self.s[-1])
 
 
 @dataclass(frozen=True, eq=False)
@@ -166,8 +165,14 @@ def _check(p: dict) -> None:
             f"world generator 'cave': grid {grid:g} m must be between 0.05 m and half of "
             "width_min (smaller grids make many more faces)."
         )
-    if not (0.0 <= float(p["floor_relief"]) <= 0.3):
-        raise WorldError("world generator 'cave': floor_relief must be 0 to 0.3 m (drivable).")
+    if not (0.0 <= float(p["floor_relief"]) < MAX_FLOOR_RELIEF):
+        # validate_world sweeps the route from 0.1 m above the start's floor: a floor
+        # rising that far would read as an obstacle.
+        raise WorldError(
+            f"world generator 'cave': floor_relief must be at least 0 and below "
+            f"{MAX_FLOOR_RELIEF:g} m (the route is checked for obstacles from 0.1 m above "
+            "the floor at the start)."
+        )
     if not (0.0 <= float(p["jitter"]) <= 0.3 and 0.0 <= float(p["meander"]) <= 0.4):
         raise WorldError("world generator 'cave': jitter must be 0-0.3 and meander 0-0.4.")
     if int(p["spurs"]) != p["spurs"] or not 0 <= int(p["spurs"]) <= 4:
