@@ -314,8 +314,12 @@ def test_cave_junctions_leave_every_drift_open(defaults):
 def test_cave_rejects_undrivable_params():
     with pytest.raises(WorldError, match=r"width_min 1 m less twice roughness_max 0\.5 m"):
         cave_layout(width_min=1.0)
-    with pytest.raises(WorldError, match="width_min .* and width_max .* must be finite"):
+    with pytest.raises(WorldError, match=r"width_min \(5\) and width_max \(3\) must satisfy"):
         cave_layout(width_min=5.0, width_max=3.0)
+    with pytest.raises(WorldError, match="spacing_y must be a number, not 'wide'"):
+        cave_layout(spacing_y="wide")
+    with pytest.raises(WorldError, match="spurs must be a whole number 0 to 4"):
+        cave_layout(spurs=1.5)
     with pytest.raises(WorldError, match="grid 0.01 m must be between"):
         cave_layout(grid=0.01)
     with pytest.raises(WorldError, match="spacing_x and spacing_y must be at least"):
@@ -450,8 +454,10 @@ def test_tunnel_tiles_seeded_layouts(tiles):
 
 @needs_tiles
 def test_tunnel_tiles_bad_input(tmp_path):
-    with pytest.raises(WorldError, match="straights .* must be whole numbers of at least 1"):
+    with pytest.raises(WorldError, match="straights .* must be pairs of whole numbers of at least"):
         tunnel_tiles(MESHES, straights=(0, 3))
+    with pytest.raises(WorldError, match=r"cells 3 and straights \(3, 3\) must be pairs"):
+        tunnel_tiles(MESHES, cells=3)
     with pytest.raises(WorldError, match="Tunnel_Straight.obj: mesh file not found"):
         tunnel_tiles(tmp_path)
     trimesh.creation.box(extents=(2, 2, 2)).export(tmp_path / "Tunnel_Straight.obj")

@@ -139,13 +139,20 @@ class CaveLayout:
 
 def _check(p: dict) -> None:
     """Reject parameters that cannot make a drivable cave, naming them."""
+    for key, value in p.items():
+        try:
+            number = float(value)
+        except (TypeError, ValueError):
+            number = float("nan")
+        if not np.isfinite(number):
+            raise WorldError(f"world generator 'cave': {key} must be a number, not {value!r}.")
     pairs = (("width", 0.5), ("height", 1.5), ("roughness", 0.0), ("wavelength", 0.05))
     for name, least in pairs:
         lo, hi = float(p[f"{name}_min"]), float(p[f"{name}_max"])
-        if not (np.isfinite(lo) and np.isfinite(hi) and least <= lo <= hi):
+        if not least <= lo <= hi:
             raise WorldError(
                 f"world generator 'cave': {name}_min ({lo:g}) and {name}_max ({hi:g}) must "
-                f"be finite with {least:g} <= {name}_min <= {name}_max."
+                f"satisfy {least:g} <= {name}_min <= {name}_max."
             )
     clear = float(p["width_min"]) - 2.0 * float(p["roughness_max"])
     if clear < 1.0:
@@ -175,7 +182,7 @@ def _check(p: dict) -> None:
         )
     if not (0.0 <= float(p["jitter"]) <= 0.3 and 0.0 <= float(p["meander"]) <= 0.4):
         raise WorldError("world generator 'cave': jitter must be 0-0.3 and meander 0-0.4.")
-    if int(p["spurs"]) != p["spurs"] or not 0 <= int(p["spurs"]) <= 4:
+    if float(p["spurs"]) not in (0, 1, 2, 3, 4):
         raise WorldError("world generator 'cave': spurs must be a whole number 0 to 4.")
     span = min(float(p["spacing_x"]), float(p["spacing_y"]))
     if span < 2.0 * float(p["width_max"]) + 10.0:

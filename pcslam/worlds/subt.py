@@ -103,11 +103,14 @@ def tunnel_tiles(
     ``straights``.
     """
     folder = Path(folder)
-    cx, cy = (int(c) for c in cells)
-    nx, ny = (int(n) for n in straights)
+    try:
+        cx, cy = (int(c) for c in cells)
+        nx, ny = (int(n) for n in straights)
+    except (TypeError, ValueError):
+        cx = cy = nx = ny = 0
     if cx < 1 or cy < 1 or nx < 1 or ny < 1:
         raise WorldError(
-            f"tunnel_tiles: cells {tuple(cells)} and straights {tuple(straights)} must be "
+            f"tunnel_tiles: cells {cells!r} and straights {straights!r} must be pairs of "
             "whole numbers of at least 1."
         )
     straight = _tile(folder, TUNNEL_STRAIGHT, (5.6, STRAIGHT_LENGTH))
