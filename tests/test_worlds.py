@@ -20,6 +20,7 @@ from pcslam.worlds import (
     World,
     bundled_dir,
     cave_3way,
+    cave_3way_route,
     get_world,
     list_worlds,
     load_mesh,
@@ -477,6 +478,10 @@ def test_cave_3way_routes():
     assert np.any(np.all(np.isclose(north.route, (0.0, 9.0)), axis=1))
     with pytest.raises(WorldError, match="route must be one of both, north, east"):
         cave_3way(MESHES, route="south")
+    # The same route through a config, as `pcslam run` takes a mesh file.
+    start, route = cave_3way_route("north")
+    cfg = WorldConfig(name=str(MESHES / "cave_3way_20m.ply"), start=start, route=route.tolist())
+    assert np.array_equal(get_world(cfg, seed=0).route, north.route)
 
 
 def _write(path: Path, text: str) -> Path:

@@ -18,7 +18,7 @@ from pcslam.worlds.loading import (
 )
 from pcslam.worlds.mine import mine
 from pcslam.worlds.office import office
-from pcslam.worlds.subt import cave_3way, tunnel_tiles
+from pcslam.worlds.subt import cave_3way, cave_3way_route, tunnel_tiles
 from pcslam.worlds.validate import validate_world
 from pcslam.worlds.world import World
 
@@ -45,6 +45,7 @@ __all__ = [
     "bundled_dir",
     "cave",
     "cave_3way",
+    "cave_3way_route",
     "cave_layout",
     "corridor_loop",
     "get_world",

@@ -198,22 +198,19 @@ def _walls_at_laser_height(mesh: trimesh.Trimesh, floor: float) -> np.ndarray:
     return segs[np.linalg.norm(segs[:, 1] - segs[:, 0], axis=1) >= 0.05]
 
 
-def cave_3way(folder: str | os.PathLike, *, route: str = "both") -> World:
-    """The SubT cave junction ``cave_3way_20m.ply`` with a free route: a validated World.
+def cave_3way_route(route: str = "both") -> tuple[np.ndarray, np.ndarray]:
+    """Start pose and waypoints of a free route through ``cave_3way_20m.ply``.
 
     From the west end (-9, 0) east through (-4, 0.2) to the junction at (0, 1.8); then
     ``"north"``: out to (0, 9) and back; ``"east"``: out to (9, 0) and back; ``"both"``:
     north, then east. Every route comes back to the start, turning in place at the ends.
-
-    Parameters
-    ----------
-    folder : the folder holding cave_3way_20m.ply.
-    route : "both", "north" or "east".
+    For a config: ``world.start`` and ``world.route`` with the mesh file as
+    ``world.name``.
 
     Returns
     -------
-    World — no ``walls`` or ``pillars``: curved rock has no true lines to score
-    landmarks against.
+    start : (3,) float — x, y (m), theta (rad).
+    route : (k, 2) float, m.
     """
     branches = {
         "both": (CAVE_3WAY_NORTH, CAVE_3WAY_EAST),
@@ -225,12 +222,25 @@ def cave_3way(folder: str | os.PathLike, *, route: str = "both") -> World:
     west = list(CAVE_3WAY_WEST)
     points = west + [p for b in branches[route] for p in b] + west[::-1][1:]
     points.append(CAVE_3WAY_START[:2])
+    return np.array(CAVE_3WAY_START, dtype=float), np.array(points, dtype=float)
+
+
+def cave_3way(folder: str | os.PathLike, *, route: str = "both") -> World:
+    """The SubT cave junction ``cave_3way_20m.ply`` on a free route: a validated World.
+
+    Parameters
+    ----------
+    folder : the folder holding cave_3way_20m.ply.
+    route : "both", "north" or "east" (see :func:`cave_3way_route`).
+
+    Returns
+    -------
+    World — no ``walls`` or ``pillars``: curved rock has no true lines to score
+    landmarks against.
+    """
+    start, points = cave_3way_route(route)
     world = world_from_mesh(
-        Path(folder) / CAVE_3WAY,
-        CAVE_3WAY_START,
-        points,
-        up="z",
-        source={"route": route},
+        Path(folder) / CAVE_3WAY, start, points, up="z", source={"route": route}
     )
     validate_world(world)
     return world
