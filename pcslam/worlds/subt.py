@@ -27,10 +27,11 @@ from pcslam.worlds.world import World
 
 TUNNEL_STRAIGHT = "Tunnel_Straight.obj"
 TUNNEL_INTERSECTION = "Tunnel_Intersection.obj"
-#: Lengths of the tiles along the tunnel, m: a straight runs y = 0 .. 5 about x = 0; the
+#: Plan sizes of the tiles, m: a straight runs y = 0 .. 5 about x = 0; the
 #: four-way intersection is 15 x 15 m with its centre at (0, 7.5) and its arms' ends on
 #: its bounding square. Each file has a 2 cm lip past one end that overlaps the next tile.
 STRAIGHT_LENGTH = 5.0
+STRAIGHT_WIDTH = 5.6  # across, outside to outside
 INTERSECTION_SIZE = 15.0
 #: A blind end closing an arm nobody drives into: a slab over the whole cross-section.
 CAP = {"thickness": 0.3, "half_width": 3.2, "height": 4.2}
@@ -113,7 +114,7 @@ def tunnel_tiles(
             f"tunnel_tiles: cells {cells!r} and straights {straights!r} must be pairs of "
             "whole numbers of at least 1."
         )
-    straight = _tile(folder, TUNNEL_STRAIGHT, (5.6, STRAIGHT_LENGTH))
+    straight = _tile(folder, TUNNEL_STRAIGHT, (STRAIGHT_WIDTH, STRAIGHT_LENGTH))
     cross = _tile(folder, TUNNEL_INTERSECTION, (INTERSECTION_SIZE, INTERSECTION_SIZE))
     rng = np.random.default_rng(seed)
     half = INTERSECTION_SIZE / 2.0
