@@ -9,22 +9,30 @@ import numpy as np
 import pytest
 import trimesh
 import yaml
+from scipy.spatial import cKDTree
 
 from pcslam import WorldError
 from pcslam.config import WorldConfig
+from pcslam.evaluation.landmarks import map_error
+from pcslam.pipeline import truth_features
 from pcslam.worlds import (
     WORLDS,
     World,
     bundled_dir,
+    cave_3way,
+    cave_3way_route,
     get_world,
     list_worlds,
     load_mesh,
     load_world_spec,
     office,
+    tunnel_tiles,
     validate_world,
 )
 from pcslam.worlds.build import SmoothNoise, box_solid, concatenate, rough_ring
+from pcslam.worlds.cave import CENTRE_STEP, cave_layout
 from pcslam.worlds.raycast import RayCaster
+from pcslam.worlds.validate import floor_below
 
 REPO = Path(__file__).resolve().parents[1]
 TUNNEL = Path(__file__).resolve().parents[2] / "shared" / "data" / "meshes" / "Tunnel_Straight.obj"
@@ -57,13 +65,19 @@ def room_world(start=(2.0, 3.0, 0.0), route=((8.0, 3.0), (2.0, 3.0)), extra=()) 
 # --------------------------------------------------------------------------- generators
 
 
+#: Parameters that make a generator quick to build three times (the cave's default grid
+#: is checked once, in the slow tests).
+QUICK = {"cave": {"grid": 0.5}}
+
+
 @pytest.mark.parametrize("name", list(WORLDS))
 def test_generator_is_deterministic(name):
-    a, b = WORLDS[name](seed=3), WORLDS[name](seed=3)
+    quick = QUICK.get(name, {})
+    a, b = WORLDS[name](seed=3, **quick), WORLDS[name](seed=3, **quick)
     assert np.array_equal(a.mesh.vertices, b.mesh.vertices)
     assert np.array_equal(a.mesh.faces, b.mesh.faces)
     assert np.array_equal(a.route, b.route) and np.array_equal(a.walls, b.walls)
-    c = WORLDS[name](seed=4)
+    c = WORLDS[name](seed=4, **quick)
     same = c.mesh.vertices.shape == a.mesh.vertices.shape and np.array_equal(
         c.mesh.vertices, a.mesh.vertices
     )
@@ -181,6 +195,170 @@ def test_unknown_param_names_valid_ones():
         office(wdth=10)
 
 
+# --------------------------------------------------------------------------- the cave
+
+
+def _cave_profile(world: World, layout, keep_off: float = 8.0, step: float = 0.5):
+    """Rock either side of every drift, by ray casting at the lasers' height.
+
+    From centre-line points at least ``keep_off`` m from any junction or dead end, rays
+    go square to the centre line both ways at 0.3 m above the floor found there.
+
+    Returns
+    -------
+    list of (w, left, right) per drift — nominal width and the distances to the rock, m.
+    """
+    caster = RayCaster.from_mesh(world.mesh)
+    ends = [layout.nodes[e] for d in layout.drifts for e in d.ends if e >= 0]
+    ends += [d.points[-1] for d in layout.drifts if d.ends[1] < 0]
+    out = []
+    for d in layout.drifts:
+        idx = np.arange(1, len(d.points) - 1, int(round(step / CENTRE_STEP)))
+        far = np.min(np.linalg.norm(d.points[idx, None] - np.array(ends)[None], axis=2), axis=1)
+        idx = idx[far > keep_off]
+        p = d.points[idx]
+        tangent = d.points[idx + 1] - d.points[idx - 1]
+        tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
+        side = np.c_[-tangent[:, 1], tangent[:, 0], np.zeros(len(p))]
+        down, _, _ = caster.cast(np.c_[p, np.full(len(p), 1.5)], np.tile([0, 0, -1.0], (len(p), 1)))
+        o = np.c_[p, 1.5 - down + 0.3]
+        left, _, _ = caster.cast(o, side)
+        right, _, _ = caster.cast(o, -side)
+        out.append((d.width[idx], left, right))
+    return out
+
+
+def _windows(values: np.ndarray, n: int = 12) -> np.ndarray:
+    """Consecutive runs of ``n`` samples (6 m at 0.5 m) as rows."""
+    k = len(values) // n
+    return values[: k * n].reshape(k, n)
+
+
+def test_cave_route_graph_has_loops_and_junctions():
+    for seed in range(5):
+        lay = cave_layout(seed)
+        assert lay.loops() >= 1
+        junctions = np.flatnonzero(lay.degree() >= 3)
+        assert len(junctions) >= 2
+        route = np.vstack([lay.start[:2], lay.route])
+        assert np.linalg.norm(route[-1] - route[0]) < 1e-9  # closed
+        assert np.linalg.norm(np.diff(route, axis=0), axis=1).sum() >= 300.0
+        # The route drives through a junction twice, from different drifts: a loop closes.
+        near = np.linalg.norm(route[:, None] - lay.nodes[None, junctions], axis=2) < 1.0
+        passes = [
+            np.flatnonzero(np.diff(np.r_[0, near[:, j].astype(int)]) == 1)
+            for j in range(len(junctions))
+        ]
+        assert max(len(p) for p in passes) >= 2
+
+
+def test_cave_mesh_is_closed_and_small(defaults):
+    w = defaults["cave"]
+    assert w.mesh.is_watertight and w.mesh.is_winding_consistent
+    assert w.mesh.volume < 0  # normals face the open space inside the rock
+    assert len(w.mesh.faces) < 300_000
+    assert w.walls.shape == (0, 2, 2) and w.pillars.shape == (0, 3)
+    # The floor is flat around the start, so floor_z = 0 is the mesh's own floor there.
+    caster = RayCaster.from_mesh(w.mesh)
+    assert floor_below(caster, w.start[0], w.start[1], 1.0) == pytest.approx(0.0, abs=1e-6)
+    lines, points = truth_features(w)
+    # A cave has no true lines: every line landmark is unmatched, and nothing breaks.
+    lms = [{"id": 0, "type": "line", "params": {"rho": 2.0, "alpha": 0.3}}]
+    err = map_error(lms, lines, points)
+    assert err["lines"]["true_total"] == 0 and err["lines"]["spurious"] == 1
+
+
+def test_cave_widths_and_roughness_measured_by_ray_casting(defaults):
+    w = defaults["cave"]
+    p = w.source["params"]
+    prof = _cave_profile(w, cave_layout(w.source["seed"], **p))
+    width = np.concatenate([left + right for _, left, right in prof])
+    dev = np.concatenate([np.r_[left - nom / 2, right - nom / 2] for nom, left, right in prof])
+    assert np.all(np.isfinite(width))
+    # The free width, averaged over 6 m (longer than the rock's waves), stays in the
+    # stated range and uses most of it.
+    mean6 = np.concatenate([_windows(left + right).mean(axis=1) for _, left, right in prof])
+    tol = 0.15  # marching cubes' facets and the centre line's curvature, m
+    assert p["width_min"] - tol < mean6.min() < p["width_min"] + 1.0
+    assert p["width_max"] - 1.0 < mean6.max() < p["width_max"] + tol
+    # The rock's relief around the nominal wall: unbiased, bounded by roughness_max, and
+    # smooth in some places, rough in others.
+    assert abs(dev.mean()) < 0.05
+    assert np.abs(dev).max() < p["roughness_max"] + tol
+    amp6 = np.concatenate(
+        [
+            np.maximum(
+                np.abs(_windows(left - nom / 2)).max(axis=1),
+                np.abs(_windows(right - nom / 2)).max(axis=1),
+            )
+            for nom, left, right in prof
+        ]
+    )
+    assert np.percentile(amp6, 10) < 0.25 < 0.35 < np.percentile(amp6, 90)
+    assert amp6.min() > p["roughness_min"] / 2.0
+
+
+def test_cave_junctions_leave_every_drift_open(defaults):
+    # Where drifts meet, no rock stands inside any of them: around every centre-line
+    # point the nearest rib (up to the robot's body, below the arch of the roof) is no
+    # nearer than its nominal half-width less the relief.
+    w = defaults["cave"]
+    p = w.source["params"]
+    lay = cave_layout(w.source["seed"], **p)
+    v = np.asarray(w.mesh.vertices)
+    ribs = cKDTree(v[(v[:, 2] > p["floor_relief"] + 0.05) & (v[:, 2] < 0.6), :2])
+    for d in lay.drifts:
+        dist, _ = ribs.query(d.points)
+        assert np.all(dist > d.width / 2.0 - p["roughness_max"] - 0.05)
+
+
+def test_cave_rejects_undrivable_params():
+    with pytest.raises(WorldError, match=r"width_min 1 m less twice roughness_max 0\.5 m"):
+        cave_layout(width_min=1.0)
+    with pytest.raises(WorldError, match=r"width_min \(5\) and width_max \(3\) must satisfy"):
+        cave_layout(width_min=5.0, width_max=3.0)
+    with pytest.raises(WorldError, match="spacing_y must be a number, not 'wide'"):
+        cave_layout(spacing_y="wide")
+    with pytest.raises(WorldError, match="spurs must be a whole number 0 to 4"):
+        cave_layout(spurs=1.5)
+    with pytest.raises(WorldError, match="grid 0.01 m must be between"):
+        cave_layout(grid=0.01)
+    with pytest.raises(WorldError, match="spacing_x and spacing_y must be at least"):
+        cave_layout(spacing_x=15.0)
+    with pytest.raises(WorldError, match="floor_relief must be at least 0 and below 0.09 m"):
+        cave_layout(floor_relief=0.2)
+
+
+@pytest.mark.slow
+def test_cave_is_byte_identical_for_a_seed(defaults):
+    again = WORLDS["cave"](seed=0)
+    a = defaults["cave"].mesh.export(file_type="ply", encoding="binary")
+    assert again.mesh.export(file_type="ply", encoding="binary") == a
+    assert np.array_equal(again.route, defaults["cave"].route)
+
+
+@pytest.mark.slow
+def test_cave_roughness_follows_its_parameters():
+    stds = []
+    for rough in (0.1, 0.4):
+        w = WORLDS["cave"](seed=1, roughness_min=rough, roughness_max=rough)
+        validate_world(w)
+        prof = _cave_profile(w, cave_layout(1, roughness_min=rough, roughness_max=rough))
+        dev = np.concatenate([np.r_[left - nom / 2, right - nom / 2] for nom, left, right in prof])
+        assert np.abs(dev).max() < rough + 0.15
+        assert np.percentile(np.abs(dev), 90) > rough / 2.0
+        stds.append(dev.std())
+    assert stds[1] > 2.5 * stds[0]
+
+
+@pytest.mark.slow
+def test_cave_other_seeds_validate():
+    for seed in range(1, 4):
+        w = WORLDS["cave"](seed=seed)
+        validate_world(w)
+        assert w.route_length() >= 300.0 and len(w.mesh.faces) < 300_000
+
+
 # --------------------------------------------------------------------------- loading
 
 
@@ -225,6 +403,85 @@ def test_tunnel_mesh_as_a_world():
     cfg = WorldConfig(name=str(TUNNEL), start=(0.0, 0.8, np.pi / 2), route=[(0.0, 4.2)])
     w = get_world(cfg, seed=0)
     assert abs(w.floor_z) < 1e-3 and w.name == "Tunnel_Straight"
+
+
+MESHES = TUNNEL.parent
+needs_tiles = pytest.mark.skipif(
+    not (MESHES / "Tunnel_Intersection.obj").is_file(), reason="shared tunnel tiles not present"
+)
+
+
+@pytest.fixture(scope="module")
+def tiles() -> World:
+    return tunnel_tiles(MESHES)
+
+
+@needs_tiles
+def test_tunnel_tiles_make_a_closed_circuit(tiles):
+    w = tiles
+    assert abs(w.floor_z) < 1e-3 and w.route_length() >= 200.0
+    route = np.vstack([w.start[:2], w.route])
+    assert np.linalg.norm(route[-1] - route[0]) < GOAL_TOLERANCE
+    # The figure of eight drives through the middle junctions twice each.
+    for junction in ((30.0, 0.0), (30.0, 30.0)):
+        assert np.sum(np.all(np.isclose(w.route, junction), axis=1)) == 2
+    # Capped spurs close the model: no ray from the route escapes it, at the horizontal
+    # laser's height or under the roof.
+    caster = RayCaster.from_mesh(w.mesh)
+    pts = np.vstack([np.linspace(p, q, 8) for p, q in zip(route[:-1], route[1:], strict=True)])
+    ang = np.linspace(-np.pi, np.pi, 72, endpoint=False)
+    for h in (0.3, 2.0):
+        o = np.repeat(np.c_[pts, np.full(len(pts), h)], len(ang), axis=0)
+        d = np.tile(np.c_[np.cos(ang), np.sin(ang), np.zeros(len(ang))], (len(pts), 1))
+        t, _, _ = caster.cast(o, d)
+        assert np.all(np.isfinite(t))
+    # The true walls are the tiles' faces at the laser's height, seen from the route.
+    assert len(w.walls) > 100 and np.all(np.linalg.norm(w.walls[:, 1] - w.walls[:, 0], axis=1) > 0)
+
+
+@needs_tiles
+def test_tunnel_tiles_seeded_layouts(tiles):
+    again = tunnel_tiles(MESHES, seed=0)
+    assert np.array_equal(again.mesh.vertices, tiles.mesh.vertices)
+    other = tunnel_tiles(MESHES, seed=1)  # other blind spurs, same circuit
+    assert len(other.mesh.faces) != len(tiles.mesh.faces) or not np.array_equal(
+        other.mesh.vertices, tiles.mesh.vertices
+    )
+    assert np.array_equal(other.route, tiles.route)
+    ring = tunnel_tiles(MESHES, cells=(1, 1), straights=(2, 4))
+    corners = [(25.0, 0.0), (25.0, 35.0), (0.0, 35.0), (0.0, 0.0)]
+    assert np.allclose(ring.route[:-1], corners) and ring.route_length() == pytest.approx(120.0)
+
+
+@needs_tiles
+def test_tunnel_tiles_bad_input(tmp_path):
+    with pytest.raises(WorldError, match="straights .* must be pairs of whole numbers of at least"):
+        tunnel_tiles(MESHES, straights=(0, 3))
+    with pytest.raises(WorldError, match=r"cells 3 and straights \(3, 3\) must be pairs"):
+        tunnel_tiles(MESHES, cells=3)
+    with pytest.raises(WorldError, match="Tunnel_Straight.obj: mesh file not found"):
+        tunnel_tiles(tmp_path)
+    trimesh.creation.box(extents=(2, 2, 2)).export(tmp_path / "Tunnel_Straight.obj")
+    with pytest.raises(WorldError, match=r"2\.00 x 2\.00 m in plan, not the SubT tile"):
+        tunnel_tiles(tmp_path)
+
+
+@pytest.mark.skipif(not (MESHES / "cave_3way_20m.ply").is_file(), reason="shared cave not present")
+def test_cave_3way_routes():
+    both = cave_3way(MESHES)
+    north = cave_3way(MESHES, route="north")
+    east = cave_3way(MESHES, route="east")
+    assert both.walls.shape == (0, 2, 2) and both.source["route"] == "both"
+    for w in (both, north, east):
+        assert np.allclose(w.route[-1], w.start[:2]) and -0.4 < w.floor_z < 0.3
+    assert north.route_length() + east.route_length() > both.route_length() > east.route_length()
+    assert np.any(np.all(np.isclose(north.route, (0.0, 9.0)), axis=1))
+    with pytest.raises(WorldError, match="route must be one of both, north, east"):
+        cave_3way(MESHES, route="south")
+    # The same route through a config, as `pcslam run` takes a mesh file.
+    start, route = cave_3way_route("north")
+    cfg = WorldConfig(name=str(MESHES / "cave_3way_20m.ply"), start=start, route=route.tolist())
+    assert np.array_equal(get_world(cfg, seed=0).route, north.route)
 
 
 def _write(path: Path, text: str) -> Path:
