@@ -169,6 +169,16 @@ class DatasetConfig(_Model):
         description="CARMEN: readings at or beyond are 'no echo' (+inf), m, unless the "
         "log's robot_front_laser_max / robot_rear_laser_max says otherwise",
     )
+    # No CARMEN PARAM states the scan period, and a corrected log keeps one scan in
+    # many: a nominal second per scan, which every step_period up to 1 s steps at.
+    carmen_scan_period: float = Field(
+        1.0,
+        gt=0,
+        le=3600,
+        allow_inf_nan=False,
+        description="CARMEN: s between scans where the log's stamps give no time (all "
+        "equal or 0); the scans are then timed this far apart in line order",
+    )
     # A seeded drift applied to any dataset's odometry: the simulator's wheel-error model
     # run along the dataset's odometry as if it were the true motion.
     corrupt_odometry: bool = Field(False, description="corrupt the odometry with a drift")

@@ -58,7 +58,6 @@ def synthetic_log() -> str:
         lines.append(f"NEFF {10 - k}")
         lines.append(laser_line("RLASER", [4.0] * N_BEAMS, pose, pose, t + 0.1))
     lines.append(odom_line((0.3, 0.0, 0.15), 2.5))  # a stale stamp, as near FR079's end
-    lines.append(laser_line("FLASER", [1.0] * N_BEAMS, (9, 9, 0), (9, 9, 0), 4.0))  # repeat
     lines.append("SYNC 4.5 host 4.5")
     lines.append(odom_line((0.4, 0.0, 0.2), 5.0))
     return "\n".join(lines) + "\n"
@@ -82,13 +81,10 @@ def test_every_line_kind_and_quirk(log_path):
     info = ds.info
     assert info.format == "carmen" and info.n_scans == 4
     assert not info.has_truth and not info.has_vertical
-    assert info.counts == {"PARAM": 5, "ODOM": 11, "FLASER": 5, "NEFF": 4, "RLASER": 4, "SYNC": 1}
+    assert info.counts == {"PARAM": 5, "ODOM": 11, "FLASER": 4, "NEFF": 4, "RLASER": 4, "SYNC": 1}
     assert ds.ignored == {"NEFF": 4, "SYNC": 1}
-    assert ds.skipped == {
-        "odom_stamp_zero": 4,
-        "odom_stamp_not_after": 1,
-        "flaser_stamp_not_after": 1,
-    }
+    assert ds.skipped == {"odom_stamp_zero": 4, "odom_stamp_not_after": 1}
+    assert ds.retimed == {}
     assert ds.params["robot_use_laser"] == "on"
     np.testing.assert_allclose(info.extrinsics["laser_h"][:3, 3], [0.1, 0.02, 0.0])
     np.testing.assert_allclose(info.extrinsics["laser_h"][:3, :3], np.eye(3))
@@ -154,6 +150,7 @@ def test_odom_lines_and_rear_laser(tmp_path):
         ("ODOM 0 0 0 0 0 7.0 host 7.0", "fields after ODOM"),
         ("ODOM 0 0 nan 0 0 0 7.0 host 7.0", "not finite"),
         ("PARAM lonely", "needs a name and a value"),
+        ("FLASER 5 1 2 -3 4 5 0 0 0 0 0 0 7.0 host 7.0", "reading 3 is negative"),
         (laser_line("FLASER", [1.0] * 3, (0, 0, 0), (0, 0, 0), 9.0), "3 readings"),
     ],
 )
@@ -191,6 +188,138 @@ def test_unreadable_logs(tmp_path):
         open_dataset(broken)
     with pytest.raises(DatasetError, match="no usable ODOM|usable ODOM lines"):
         CarmenDataset(rear_only, DatasetConfig(carmen_odometry="odom", carmen_laser="rear"))
+
+
+# --------------------------------------------------------------------------------------
+# unusable stamps: every scan read in line order, retimed, counted and warned about
+# --------------------------------------------------------------------------------------
+
+N_DAMAGED = 51
+
+
+def stamped_log(stamps: list[str], odom: bool = False) -> str:
+    """A log of one FLASER line per stamp (given as printed), the robot 0.1 m further
+    along x at each; with ``odom``, an ODOM line 0.01 m behind before each scan and one
+    0.01 m ahead after it, both stamped as the scan."""
+    lines = []
+    for k, st in enumerate(stamps):
+        x = 0.1 * k
+        nums = " ".join(f"{v:g}" for v in [1.0 + 0.01 * k] * N_BEAMS + [x, 0, 0, x, 0, 0])
+        if odom:
+            lines.append(f"ODOM {x - 0.01:g} 0 0 0 0 0 {st} host {st}")
+        lines.append(f"FLASER {N_BEAMS} {nums} {st} host {st}")
+        if odom:
+            lines.append(f"ODOM {x + 0.01:g} 0 0 0 0 0 {st} host {st}")
+    return "\n".join(lines) + "\n"
+
+
+def good_stamps() -> np.ndarray:
+    return 100.0 + 0.25 * np.arange(N_DAMAGED)
+
+
+def damaged(kind: str) -> list[str]:
+    t = good_stamps()
+    if kind == "backwards":  # the clock stepped back for five scans
+        t[30:35] -= 100.0
+    elif kind == "jump":
+        t[20] = 1e300
+    elif kind == "shuffled":
+        t = np.random.default_rng(0).permutation(t)
+    elif kind == "zero":
+        t[:] = 0.0
+    return [f"{v:.6f}" for v in t]
+
+
+def read_damaged(tmp_path, stamps, caplog, cfg=None, odom=False):
+    path = tmp_path / "damaged.log"
+    path.write_text(stamped_log(stamps, odom=odom))
+    with caplog.at_level("WARNING", logger="pcslam.datasets.carmen"):
+        ds = CarmenDataset(path, cfg)
+    frames = list(ds.frames())
+    stamps_out = np.array([f.stamp for f in frames])
+    # Every scan, in line order, on a clock that the filter can schedule by.
+    assert ds.info.n_scans == len(frames) == len(stamps)
+    np.testing.assert_allclose([f.odom.pose[0] for f in frames], 0.1 * np.arange(len(stamps)))
+    assert np.all(np.diff(stamps_out) > 0)
+    np.testing.assert_array_equal(ds.reference()[0], stamps_out)
+    return ds, stamps_out, [r for r in caplog.records if r.levelname == "WARNING"]
+
+
+@pytest.mark.parametrize(("kind", "bad"), [("backwards", 5), ("jump", 1)])
+def test_damaged_stamps_are_interpolated_between_the_good_ones(tmp_path, caplog, kind, bad):
+    ds, stamps, warnings = read_damaged(tmp_path, damaged(kind), caplog)
+    # The good stamps are kept, the others fall between them where they belong.
+    np.testing.assert_allclose(stamps, good_stamps(), rtol=0, atol=1e-9)
+    assert sum(ds.retimed[r] for r in ds.retimed if r.startswith("scan_")) == bad
+    assert ds.info.metadata["carmen"]["retimed"] == ds.retimed
+    assert ds.skipped == {}
+    (w,) = warnings
+    assert f"stamps of {bad} of {N_DAMAGED} FLASER scans are not increasing" in w.getMessage()
+    assert "line order" in w.getMessage()
+
+
+def test_a_stamp_that_is_no_time_is_counted_apart(tmp_path, caplog):
+    ds, _, (w,) = read_damaged(tmp_path, damaged("jump"), caplog)
+    assert ds.retimed["scan_stamp_out_of_range"] == 1
+    assert "scan_stamp_not_increasing" not in ds.retimed
+    assert "1 not a time at all" in w.getMessage()
+
+
+def test_shuffled_stamps_keep_the_line_order(tmp_path, caplog):
+    from pcslam.datasets.carmen import increasing_anchors
+
+    logged = damaged("shuffled")
+    ds, stamps, (w,) = read_damaged(tmp_path, logged, caplog)
+    n_bad = ds.retimed["scan_stamp_not_increasing"]
+    assert 0 < n_bad < N_DAMAGED and f"stamps of {n_bad} of {N_DAMAGED}" in w.getMessage()
+    # The longest increasing run of the logged stamps is kept as logged.
+    raw = np.array(logged, dtype=float)
+    kept = increasing_anchors(raw)
+    assert kept.size == N_DAMAGED - n_bad
+    np.testing.assert_array_equal(stamps[kept], raw[kept])
+
+
+@pytest.mark.parametrize("period", [None, 0.25])
+def test_stamps_that_give_no_time_use_the_nominal_period(tmp_path, caplog, period):
+    cfg = DatasetConfig() if period is None else DatasetConfig(carmen_scan_period=period)
+    ds, stamps, (w,) = read_damaged(tmp_path, damaged("zero"), caplog, cfg)
+    step = cfg.carmen_scan_period
+    np.testing.assert_allclose(stamps, step * np.arange(N_DAMAGED))
+    assert ds.retimed == {"scan_stamp_not_increasing": N_DAMAGED - 1}
+    assert "dataset.carmen_scan_period" in w.getMessage()
+    scan = next(ds.frames()).scan_h
+    assert scan.scan_time == pytest.approx(step)
+    # Its beams carry no time of their own: a deskew by sweep time has none to misuse.
+    assert scan.time_increment == 0.0
+
+
+def test_coarse_stamps_are_interpolated_between_their_distinct_values(tmp_path, caplog):
+    # Six significant digits, as Belgioioso and CSAIL print them: the clock crossed
+    # 1.01894e+09 at the 31st scan.
+    stamps = ["1.01893e+09"] * 30 + ["1.01894e+09"] * (N_DAMAGED - 30)
+    ds, out, (w,) = read_damaged(tmp_path, stamps, caplog)
+    np.testing.assert_allclose(out, 1.01893e9 + np.arange(N_DAMAGED) * 1e4 / 30, rtol=1e-15)
+    assert ds.retimed == {"scan_stamp_not_increasing": N_DAMAGED - 2}
+    assert "between the 2 increasing stamps" in w.getMessage()
+
+
+def test_odom_lines_of_a_retimed_log_are_placed_by_line_order(tmp_path, caplog):
+    cfg = DatasetConfig(carmen_odometry="odom")
+    ds, _, _ = read_damaged(tmp_path, damaged("zero"), caplog, cfg, odom=True)
+    # Each scan lies halfway between the ODOM lines around it.
+    np.testing.assert_allclose(
+        [f.odom.pose[0] for f in ds.frames()], 0.1 * np.arange(N_DAMAGED), atol=1e-12
+    )
+    assert ds.retimed["odom_line_order"] == 2 * N_DAMAGED and ds.skipped == {}
+
+
+def test_increasing_anchors_take_the_first_of_equal_stamps():
+    from pcslam.datasets.carmen import increasing_anchors
+
+    s = np.array([5.0, 5.0, 1.0, 2.0, 2.0, 9.0, 3.0, 4.0, 4.0, 6.0])
+    np.testing.assert_array_equal(increasing_anchors(s), [2, 3, 6, 7, 9])
+    np.testing.assert_array_equal(increasing_anchors(np.zeros(4)), [0])
+    assert increasing_anchors(np.zeros(0)).size == 0
 
 
 # --------------------------------------------------------------------------------------
@@ -316,6 +445,41 @@ def test_fr079_log_is_read_whole():
     stamps, poses = ds.reference()
     assert np.all(np.diff(stamps) > 0)
     assert path_length(poses)[-1] == pytest.approx(422.5, abs=1.0)
+
+
+CARMEN_DIR = FR079.parent
+REAL_LOGS = ("belgioioso", "csail", "fr079", "freiburg-101", "orebro", "seattle")
+
+
+def logged_lines(path: Path, kind: str) -> list[list[str]]:
+    with gzip.open(path, "rt") as fh:
+        return [line.split() for line in fh if line.startswith(kind + " ")]
+
+
+@pytest.mark.parametrize("name", REAL_LOGS)
+@pytest.mark.parametrize("odometry", ["laser", "odom"])
+def test_real_logs_read_every_scan_in_line_order(name, odometry, caplog):
+    path = CARMEN_DIR / f"{name}-corrected.log.gz"
+    if not path.is_file():
+        pytest.skip(f"{path} absent (the shared real-data folder)")
+    lasers = logged_lines(path, "FLASER")
+    with caplog.at_level("WARNING", logger="pcslam.datasets.carmen"):
+        ds = open_dataset(path, DatasetConfig(carmen_odometry=odometry))
+    stamps, poses = ds.reference()
+    assert ds.info.n_scans == len(lasers) == stamps.size
+    assert np.all(np.diff(stamps) > 0)
+    logged = np.array([[float(v) for v in t[2 + int(t[1]) : 5 + int(t[1])]] for t in lasers])
+    np.testing.assert_array_equal(poses, logged)
+    raw = np.array([float(t[2 + int(t[1]) + 6]) for t in lasers])
+    if np.all(np.diff(raw) > 0):
+        assert ds.retimed == {} and not any(
+            "scans are not increasing" in r.message for r in caplog.records
+        )
+        np.testing.assert_array_equal(stamps, raw)
+    else:
+        (w,) = [r for r in caplog.records if "scans are not increasing" in r.getMessage()]
+        bad = ds.retimed["scan_stamp_not_increasing"]
+        assert f"stamps of {bad} of {len(lasers)} FLASER scans" in w.getMessage()
 
 
 def fr079_config():

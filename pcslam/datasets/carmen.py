@@ -19,11 +19,25 @@ is the odd count with its last beam dropped (360 readings: 0.5 deg apart, the la
 (``robot_front_laser_max``, e.g. 81.91 m from a SICK LMS) mean "no echo" and become
 ``+inf``.
 
-Real logs have quirks, which the reader tolerates and counts in :attr:`CarmenDataset.skipped`
-(and logs): ODOM lines stamped 0 (or with any stamp not after the previous ODOM) that
-repeat the pose of the scan before them; laser lines whose stamp does not increase; a last
-line cut short by an interrupted logger. Any other malformed line is a
-:class:`~pcslam.DatasetError` naming the file and line.
+Real logs have quirks, which the reader tolerates, counts and reports (a warning with the
+count wherever a scan is dropped or retimed, or an ODOM line dropped):
+
+- The order of the lines is the order of the records; the stamps are not always usable.
+  Old logs print them with six significant digits (``1.01893e+09``: every scan of a log
+  shows the same stamp), some are all 0, a damaged one may go backwards or jump. The
+  scans are taken in line order whatever their stamps say. Where the stamps of a laser's
+  lines are not strictly increasing, the longest strictly increasing run of them (in
+  line order, each at the first line that shows it) is kept, and every other scan is
+  timed by interpolating between those, and beyond them at their mean period; where
+  they give no period (at most one distinct stamp), at ``dataset.carmen_scan_period``.
+  The ODOM lines are then timed by their place between the scans. These scans are
+  counted in :attr:`CarmenDataset.retimed`.
+- ODOM lines stamped 0 (or with any stamp not after the previous ODOM) that repeat the
+  pose of the scan before them (the "corrected" logs), and a last line cut short by an
+  interrupted logger, are dropped and counted in :attr:`CarmenDataset.skipped`.
+
+Any other malformed line (a missing or non-numeric field, a non-finite or negative
+reading) is a :class:`~pcslam.DatasetError` naming the file and line.
 """
 
 from __future__ import annotations
@@ -34,6 +48,7 @@ import logging
 import math
 import os
 import zlib
+from bisect import bisect_left
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -62,6 +77,11 @@ _LASER_TAIL = 9
 _ODOM_FIELDS = 9
 _LASERS = {"FLASER": "front", "RLASER": "rear"}
 _KNOWN = ("PARAM", "ODOM", "FLASER", "RLASER")
+#: Stamps a ROS time (int64 ns since the epoch) can hold; others are not times, s.
+_STAMP_RANGE = (0.0, (2**63 - 1) / 1e9)
+#: s: CARMEN's logger prints its stamps to the microsecond, so no two records of a log
+#: are closer; retimed records are kept at least this far apart.
+_MIN_STEP = 1e-6
 
 
 def is_carmen_path(path: str | os.PathLike) -> bool:
@@ -83,9 +103,95 @@ def beam_increment(fov: float, n: int) -> float:
     return fov / (n - 1) if n % 2 else fov / n
 
 
+def increasing_anchors(stamps: np.ndarray, valid: np.ndarray | None = None) -> np.ndarray:
+    """Line indices of the longest strictly increasing subsequence of ``stamps``.
+
+    Among the ``valid`` entries (default: all), in O(n log n). Each index is moved back
+    to the first line of the run of equal stamps it ends, so that a coarse stamp marks
+    the scan where it first showed (where the clock crossed it).
+
+    Returns
+    -------
+    (m,) int, increasing — empty when no entry is valid.
+    """
+    stamps = np.asarray(stamps, dtype=float)
+    cand = np.flatnonzero(valid) if valid is not None else np.arange(stamps.size)
+    tail_vals: list[float] = []
+    tail_idx: list[int] = []
+    prev = np.full(stamps.size, -1, dtype=np.int64)
+    for i in cand.tolist():
+        v = float(stamps[i])
+        j = bisect_left(tail_vals, v)
+        if j == len(tail_vals):
+            tail_vals.append(v)
+            tail_idx.append(i)
+        else:
+            tail_vals[j], tail_idx[j] = v, i
+        prev[i] = tail_idx[j - 1] if j else -1
+    out: list[int] = []
+    i = tail_idx[-1] if tail_idx else -1
+    while i >= 0:
+        out.append(i)
+        i = int(prev[i])
+    out.reverse()
+    ok = np.ones(stamps.size, dtype=bool) if valid is None else np.asarray(valid, dtype=bool)
+    floor = -1
+    for n, i in enumerate(out):
+        while i - 1 > floor and ok[i - 1] and stamps[i - 1] == stamps[i]:
+            i -= 1
+        out[n] = floor = i
+    return np.asarray(out, dtype=np.int64)
+
+
+def interpolate_times(stamps: np.ndarray, anchors: np.ndarray, period: float) -> np.ndarray:
+    """Strictly increasing times for records ``0..k-1`` in line order: ``stamps`` at the
+    ``anchors``, linear in the line index between them, ``period`` apart beyond them (from
+    0 when there are none); at least :data:`_MIN_STEP` apart throughout."""
+    k = np.asarray(stamps).size
+    idx = np.arange(k, dtype=float)
+    if anchors.size == 0:
+        times = idx * period
+    else:
+        a = anchors.astype(float)
+        s = np.asarray(stamps, dtype=float)[anchors]
+        times = np.interp(idx, a, s)
+        times = np.where(idx < a[0], s[0] - (a[0] - idx) * period, times)
+        times = np.where(idx > a[-1], s[-1] + (idx - a[-1]) * period, times)
+    return _strictly_increasing(times)
+
+
+def _strictly_increasing(times: np.ndarray) -> np.ndarray:
+    # Interpolating over many records between close or large stamps can round to ties.
+    if times.size < 2 or np.all(np.diff(times) >= _MIN_STEP):
+        return times
+    out = times.copy()
+    for i in range(1, out.size):
+        floor = max(out[i - 1] + _MIN_STEP, float(np.nextafter(out[i - 1], math.inf)))
+        out[i] = max(out[i], floor)
+    return out
+
+
+def _time_by_line(lines: np.ndarray, scan_lines: np.ndarray, scan_times: np.ndarray):
+    """Times of records at ``lines`` placed by line number between the scans (at
+    ``scan_lines``, timed ``scan_times``), and beyond them at the scans' time per line."""
+    if lines.size == 0:
+        return np.zeros(0)
+    x, t = scan_lines.astype(float), scan_times
+    if x.size >= 2:
+        lo = (t[1] - t[0]) / (x[1] - x[0])
+        hi = (t[-1] - t[-2]) / (x[-1] - x[-2])
+    else:
+        lo = hi = _MIN_STEP
+    q = lines.astype(float)
+    times = np.interp(q, x, t)
+    times = np.where(q < x[0], t[0] - (x[0] - q) * lo, times)
+    times = np.where(q > x[-1], t[-1] + (q - x[-1]) * hi, times)
+    return _strictly_increasing(times)
+
+
 @dataclass
 class _Laser:
-    """The parsed laser lines of one laser, in file order (stamps increasing)."""
+    """The parsed laser lines of one laser, in line order (stamps as logged, or retimed)."""
 
     stamps: np.ndarray  # (k,) s
     ranges: np.ndarray  # (k, n) float32, m, as logged
@@ -110,6 +216,8 @@ class CarmenDataset:
     ----------
     params : dict[str, str] — the log's PARAM lines, name -> value (the last one wins).
     skipped : dict[str, int] — records dropped as a quirk, by reason.
+    retimed : dict[str, int] — records read in line order whose logged stamp was not
+        used (their time interpolated, see the module docstring), by reason.
     ignored : dict[str, int] — records of kinds the reader does not use, by keyword.
 
     Raises
@@ -127,6 +235,7 @@ class CarmenDataset:
             raise DatasetError(f"{self.path}: no such file.")
         self.params: dict[str, str] = {}
         self.skipped: dict[str, int] = {}
+        self.retimed: dict[str, int] = {}
         self.ignored: dict[str, int] = {}
         self._counts: dict[str, int] = {}
         self._parse()
@@ -155,8 +264,8 @@ class CarmenDataset:
         lasers: dict[str, dict[str, list]] = {
             k: {"stamps": [], "ranges": [], "poses": [], "odom": [], "lines": []} for k in _LASERS
         }
-        odom_stamps: list[float] = []
         odom_rows: list[tuple[float, ...]] = []
+        odom_lines: list[int] = []
         try:
             with self._open_text() as fh:
                 lines = fh.read().split("\n")
@@ -182,28 +291,17 @@ class CarmenDataset:
                         raise ValueError("a PARAM line needs a name and a value")
                     self.params[tok[1]] = tok[2]
                 elif kind == "ODOM":
-                    row = self._odom_line(tok)
-                    stamp = row[6]
-                    if odom_stamps and not stamp > odom_stamps[-1]:
-                        # Corrected logs repeat the scan's pose in an ODOM line stamped 0
-                        # (or, near the end of FR079, with a stale stamp).
-                        self._skip("odom_stamp_zero" if stamp == 0 else "odom_stamp_not_after")
-                        continue
-                    odom_stamps.append(stamp)
-                    odom_rows.append(row)
+                    odom_rows.append(self._odom_line(tok))
+                    odom_lines.append(lineno)
                 else:
                     n, ranges, tail = self._laser_line(tok)
                     store = lasers[kind]
-                    stamp = tail[6]
-                    if store["stamps"] and not stamp > store["stamps"][-1]:
-                        self._skip(f"{kind.lower()}_stamp_not_after")
-                        continue
                     if store["ranges"] and n != store["ranges"][0].size:
                         raise ValueError(
                             f"{n} readings where the first {kind} line had "
                             f"{store['ranges'][0].size}"
                         )
-                    store["stamps"].append(stamp)
+                    store["stamps"].append(tail[6])
                     store["ranges"].append(ranges)
                     store["poses"].append(tail[0:3])
                     store["odom"].append(tail[3:6])
@@ -214,14 +312,14 @@ class CarmenDataset:
                     self._skip("truncated_last_line")
                     continue
                 raise self._bad(lineno, f"malformed {kind} line ({exc})") from None
-        for reason, count in sorted(self.skipped.items()):
-            log.info("%s: skipped %d records (%s)", self.path, count, reason)
         if self.ignored:
             log.info(
                 "%s: ignored %s",
                 self.path,
                 ", ".join(f"{n} {k}" for k, n in sorted(self.ignored.items())),
             )
+        if self.skipped.get("truncated_last_line"):
+            log.warning("%s: dropped the last line, cut short (an interrupted logger)", self.path)
         self._lasers = {
             kind: _Laser(
                 stamps=np.asarray(d["stamps"], dtype=float),
@@ -237,9 +335,88 @@ class CarmenDataset:
             for kind, d in lasers.items()
         }
         rows = np.asarray(odom_rows, dtype=float).reshape(-1, 7)
-        self._odom_stamps = rows[:, 6].copy()
+        rows, stamps = self._time_records(rows, np.asarray(odom_lines, dtype=int))
+        self._odom_stamps = stamps
         self._odom_poses = rows[:, 0:3].copy()
         self._odom_twist = rows[:, 3:5].copy()
+
+    def _time_records(self, odom: np.ndarray, odom_lines: np.ndarray):
+        """Settle the chosen laser's stamps and the ODOM lines' (see the module docstring).
+
+        Returns the ODOM rows kept and their stamps (strictly increasing); the laser's
+        stamps are replaced by its retimed ones where they had to be.
+        """
+        laser = self._lasers[self.laser_kind]
+        raw = odom[:, 6]
+        if laser.stamps.size == 0 or np.all(np.diff(laser.stamps) > 0):
+            # The stamps are usable: the ODOM lines keep theirs, dropping those not after
+            # the previous (corrected logs repeat the scan's pose in an ODOM line stamped
+            # 0, and near the end of FR079 with a stale stamp).
+            keep = np.zeros(raw.size, dtype=bool)
+            latest = -math.inf
+            for i, stamp in enumerate(raw.tolist()):
+                if stamp > latest:
+                    keep[i], latest = True, stamp
+                else:
+                    self._skip("odom_stamp_zero" if stamp == 0 else "odom_stamp_not_after")
+            self._report_odom_skips()
+            return odom[keep], raw[keep].copy()
+        laser.stamps = self._retime_scans(laser.stamps)
+        # Every ODOM line is kept, timed by its place between the scans: the lines a
+        # corrected log stamps 0 repeat the scan's pose and so fall where they belong.
+        if raw.size:
+            self.retimed["odom_line_order"] = int(raw.size)
+        return odom, _time_by_line(odom_lines, laser.lines, laser.stamps)
+
+    def _report_odom_skips(self) -> None:
+        if self.skipped.get("odom_stamp_zero"):
+            # Nothing is lost: each repeats the pose of the scan before it.
+            log.info(
+                "%s: skipped %d ODOM lines stamped 0 (repeats of a scan's pose)",
+                self.path,
+                self.skipped["odom_stamp_zero"],
+            )
+        if self.skipped.get("odom_stamp_not_after"):
+            log.warning(
+                "%s: dropped %d ODOM lines whose stamp is not after the previous ODOM line's",
+                self.path,
+                self.skipped["odom_stamp_not_after"],
+            )
+
+    def _retime_scans(self, stamps: np.ndarray) -> np.ndarray:
+        """Times for scans whose logged stamps are not strictly increasing: the longest
+        increasing run of valid stamps kept, the others interpolated (module docstring)."""
+        k = stamps.size
+        valid = (stamps >= _STAMP_RANGE[0]) & (stamps < _STAMP_RANGE[1])
+        anchors = increasing_anchors(stamps, valid)
+        if (~valid).any():
+            self.retimed["scan_stamp_out_of_range"] = int((~valid).sum())
+        if k - anchors.size - int((~valid).sum()):
+            self.retimed["scan_stamp_not_increasing"] = k - anchors.size - int((~valid).sum())
+        if anchors.size >= 2:
+            period = (stamps[anchors[-1]] - stamps[anchors[0]]) / (anchors[-1] - anchors[0])
+            how = (
+                f"their times interpolated between the {anchors.size} increasing stamps "
+                f"(beyond them {period:.4g} s apart, their mean period)"
+            )
+        else:
+            period = self.cfg.carmen_scan_period
+            how = (
+                "the stamps give no time, so the scans are timed "
+                f"{period:g} s apart (dataset.carmen_scan_period)"
+            )
+        times = interpolate_times(stamps, anchors, period)
+        log.warning(
+            "%s: stamps of %d of %d %s scans are not increasing%s: scans are taken in "
+            "line order and %s",
+            self.path,
+            k - anchors.size,
+            k,
+            self.laser_kind,
+            f" ({int((~valid).sum())} not a time at all)" if (~valid).any() else "",
+            how,
+        )
+        return times
 
     @staticmethod
     def _floats(tokens: list[str]) -> list[float]:
@@ -266,6 +443,9 @@ class CarmenDataset:
         ranges = np.array(tok[2 : 2 + n], dtype=float)
         if not np.all(np.isfinite(ranges)):
             raise ValueError("a reading is not finite")
+        if (ranges < 0).any():
+            i = int(np.argmax(ranges < 0))
+            raise ValueError(f"reading {i + 1} is negative ({tok[2 + i]} m)")
         tail = self._floats(tok[2 + n : 2 + n + 7])
         return n, ranges, tail
 
@@ -351,6 +531,7 @@ class CarmenDataset:
                     "laser": kind,
                     "odometry": self.cfg.carmen_odometry,
                     "skipped": dict(self.skipped),
+                    "retimed": dict(self.retimed),
                     "ignored": dict(self.ignored),
                 }
             },
@@ -362,10 +543,17 @@ class CarmenDataset:
             keep = (laser.stamps >= self._odom_stamps[0]) & (laser.stamps <= self._odom_stamps[-1])
             if (~keep).any():
                 self.skipped["scan_outside_odometry"] = int((~keep).sum())
-                log.info(
-                    "%s: skipped %d scans outside the span of the ODOM lines",
+                log.warning(
+                    "%s: dropped %d scans outside the span of the ODOM lines "
+                    "(dataset.carmen_odometry 'odom'; 'laser' keeps them)",
                     self.path,
                     int((~keep).sum()),
+                )
+            if not keep.any():
+                raise DatasetError(
+                    f"{self.path}: none of the {keep.size} {self.laser_kind} scans lies within "
+                    "the span of the ODOM lines; set dataset.carmen_odometry to 'laser' (the "
+                    "odometry logged on each laser line)."
                 )
         return keep
 
