@@ -38,9 +38,14 @@ def _auto_or_at_least_0(value):
 AutoOrNonNegative = Annotated[float | Literal["auto"], AfterValidator(_auto_or_at_least_0)]
 
 
+#: Seeds are non-negative (numpy's generators take no others) and fit an int64, as they
+#: are stored with a run.
+SEED_RANGE = {"ge": 0, "le": 2**63 - 1}
+
+
 class _Model(BaseModel):
-    # A misspelt key is an error, not a silently ignored default.
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # A misspelt key is an error, not a silently ignored default; no number is inf or nan.
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 class WorldConfig(_Model):
@@ -52,7 +57,9 @@ class WorldConfig(_Model):
         "a world spec YAML or a mesh file (OBJ, PLY, STL, GLB/GLTF, OFF)",
     )
     params: dict[str, Any] = Field(default_factory=dict, description="generator parameters")
-    seed: int | None = Field(None, description="generator seed; default: the top-level seed")
+    seed: int | None = Field(
+        None, **SEED_RANGE, description="generator seed; default: the top-level seed"
+    )
     up: Literal["y", "z"] = Field("z", description="up axis of a mesh file")
     scale: float = Field(1.0, gt=0, description="factor from mesh units to metres")
     start: tuple[float, float, float] | None = Field(
@@ -68,7 +75,9 @@ class RobotConfig(_Model):
 
     wheel_radius: float = Field(0.1, gt=0, description="nominal wheel radius, m")
     track_width: float = Field(0.5, gt=0, description="nominal distance between wheels, m")
-    max_speed: float = Field(0.7, gt=0, description="m/s")
+    # An indoor robot's range; the route is laid out for as many laps as the top speed
+    # could drive in the duration.
+    max_speed: float = Field(0.7, gt=0, le=10, description="m/s")
     max_accel: float = Field(0.5, gt=0, description="m/s^2")
     max_turn_rate: float = Field(1.0, gt=0, description="rad/s")
     max_turn_accel: float = Field(3.0, gt=0, description="rad/s^2")
@@ -100,7 +109,7 @@ class LaserConfig(_Model):
     resolution_deg: float = Field(0.25, gt=0)
     range_min: float = Field(0.1, ge=0)
     range_max: float = Field(30.0, gt=0)
-    rate_hz: float = Field(40.0, gt=0)
+    rate_hz: float = Field(40.0, ge=0.01, le=1000)
     noise_sigma: float = Field(0.01, ge=0, description="range noise at 0 m, m")
     noise_sigma_per_m: float = Field(0.0005, ge=0, description="added range noise per metre")
     dropout_prob: float = Field(0.002, ge=0, le=1, description="chance a beam returns nothing")
@@ -133,11 +142,28 @@ class SimulateConfig(_Model):
     """Driving the route and recording."""
 
     duration: float | None = Field(
-        None, gt=0, description="robot seconds to record; default: until the route is done"
+        None,
+        gt=0,
+        description="robot seconds to record (at most max_duration); default: until the "
+        "route is done",
     )
-    laps: int = Field(1, ge=1, description="times to drive the closed route")
-    max_duration: float = Field(3600.0, gt=0, description="give up after this long, s")
+    laps: int = Field(1, ge=1, le=10_000, description="times to drive the closed route")
+    # The run is held in memory (~0.35 MB of ranges per robot second at the default
+    # lasers): the limit is what keeps a typo from allocating gigabytes.
+    max_duration: float = Field(
+        3600.0, gt=0, le=86_400, description="give up after this long, s (at most a day)"
+    )
     vertical: bool = Field(True, description="record the vertical scanner")
+
+    @model_validator(mode="after")
+    def _within_max_duration(self) -> SimulateConfig:
+        if self.duration is not None and self.duration > self.max_duration:
+            raise ValueError(
+                f"duration {self.duration:g} s is beyond max_duration "
+                f"{self.max_duration:g} s: shorten the duration or raise "
+                "simulate.max_duration (at most 86400 s)"
+            )
+        return self
 
 
 class DatasetConfig(_Model):
@@ -192,7 +218,9 @@ class DatasetConfig(_Model):
     corrupt_turn_slip_sigma: float = Field(
         0.002, ge=0, description="per-wheel slip when turning, m/sqrt(rad)"
     )
-    corrupt_seed: int | None = Field(None, description="drift seed; default: the run's seed")
+    corrupt_seed: int | None = Field(
+        None, **SEED_RANGE, description="drift seed; default: the run's seed"
+    )
 
 
 class FeaturesConfig(_Model):
@@ -941,7 +969,7 @@ class EvaluationConfig(_Model):
 class PcslamConfig(_Model):
     """Everything a run needs. ``seed`` drives every random draw."""
 
-    seed: int = 0
+    seed: int = Field(0, **SEED_RANGE)
     world: WorldConfig = Field(default_factory=WorldConfig)
     robot: RobotConfig = Field(default_factory=RobotConfig)
     wheels: WheelOdometryConfig = Field(default_factory=WheelOdometryConfig)
@@ -961,13 +989,44 @@ class PcslamConfig(_Model):
         return self.seed if self.world.seed is None else self.world.seed
 
 
+def _number(v) -> str:
+    return str(v) if isinstance(v, int) else f"{v:g}"
+
+
+def _valid_range(loc: tuple) -> str | None:
+    """``'> 0 and <= 10'`` for the number field at ``loc`` in :class:`PcslamConfig`, or
+    None when it has no bounds (or ``loc`` is not such a field)."""
+    model: Any = PcslamConfig
+    info = None
+    for part in loc:
+        fields = getattr(model, "model_fields", None)
+        if fields is None or part not in fields:
+            break
+        info = fields[part]
+        model = info.annotation
+    if info is None:
+        return None
+    ops = {"gt": ">", "ge": ">=", "lt": "<", "le": "<="}
+    bounds = [
+        f"{sign} {_number(getattr(m, op))}"
+        for m in info.metadata
+        for op, sign in ops.items()
+        if getattr(m, op, None) is not None
+    ]
+    return " and ".join(bounds) or None
+
+
 def _format_validation(exc: ValidationError, source: str) -> str:
-    lines = [f"{source}: invalid configuration:"]
+    # One line, as the command line prints it: each bad field with its valid range.
+    parts = []
     for err in exc.errors():
         where = ".".join(str(p) for p in err["loc"]) or "(top level)"
-        lines.append(f"  {where}: {err['msg']}")
-    lines.append("Run `pcslam config dump` to see every field with its default.")
-    return "\n".join(lines)
+        valid = _valid_range(err["loc"]) if err["type"] != "missing" else None
+        parts.append(f"{where}: {err['msg']}" + (f" (valid: {valid})" if valid else ""))
+    return (
+        f"{source}: invalid configuration: {'; '.join(parts)}. "
+        "Run `pcslam config dump` to see every field with its default."
+    )
 
 
 def config_from_dict(data: dict[str, Any] | None, source: str = "config") -> PcslamConfig:

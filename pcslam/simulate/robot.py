@@ -8,14 +8,17 @@ true pose is known in closed form at any instant — each laser beam's time incl
 from __future__ import annotations
 
 import bisect
+import logging
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from pcslam import PcslamError
+from pcslam import PcslamError, WorldError
 from pcslam.config import RobotConfig
 from pcslam.geometry.se2 import arc, wrap_scalar
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True, eq=False)
@@ -168,10 +171,22 @@ class PurePursuit:
         route = np.asarray(route, dtype=float).reshape(-1, 2)
         if route.shape[0] == 0:
             raise PcslamError("the route has no waypoints: give world.route in the config.")
+        # Decided before anything is allocated: the laps laid out below grow with it.
+        if duration is not None and not 0 < duration <= max_duration:
+            raise PcslamError(
+                f"simulate.duration {duration:g} s is not within (0, {max_duration:g}] s "
+                "(simulate.max_duration): shorten it or raise simulate.max_duration."
+            )
         closed = np.linalg.norm(route[-1] - start[:2]) < max(self.goal_tolerance, 0.5)
         if duration is not None and closed:
             per_lap = _polyline_length(np.vstack([start[:2], route]))
-            laps = max(laps, int(math.ceil(duration * self.max_speed / max(per_lap, 1e-6))) + 1)
+            if per_lap < self.goal_tolerance:
+                raise WorldError(
+                    f"the closed route is {per_lap:.3g} m long, shorter than the goal "
+                    f"tolerance ({self.goal_tolerance:g} m): there is no lap to drive for "
+                    f"{duration:g} s; give world.route waypoints away from the start."
+                )
+            laps = max(laps, int(math.ceil(duration * self.max_speed / per_lap)) + 1)
         path = np.vstack([start[None, :2]] + [route] * (laps if closed else 1))
         seg = np.diff(path, axis=0)
         seg_len = np.linalg.norm(seg, axis=1)
@@ -255,6 +270,14 @@ class PurePursuit:
                 )
         if not controls:
             raise PcslamError("the route is empty: the start is already at its end.")
+        if finished and duration is not None:
+            log.warning(
+                "the route ends after %.3f s, before simulate.duration (%g s): "
+                "recorded the %.3f s to its end",
+                len(controls) * dt,
+                duration,
+                len(controls) * dt,
+            )
         return Trajectory(
             dt=dt, poses=np.array(poses), controls=np.array(controls), finished=finished
         )
