@@ -570,3 +570,132 @@ def test_missing_topic_lists_available(bag):
     _clean(msg)
     with pytest.raises(DatasetError, match="has type sensor_msgs/msg/LaserScan, expected nav"):
         open_dataset(path, DatasetConfig(odom="/scan/vertical"))
+
+
+# --------------------------------------------------------------------------------------
+# checksums and counted drops
+# --------------------------------------------------------------------------------------
+
+
+def long_bag(tmp_path, n=600):
+    """A bag of several MCAP chunks (rosbags closes one at 1 MB)."""
+    path = write_bag(tmp_path / "long", make_frames(n), extrinsics=EXTRINSICS, cfg=CFG)
+    return path, path / "long.mcap"
+
+
+def test_written_bags_carry_crcs_that_an_independent_reader_accepts(tmp_path):
+    stream = pytest.importorskip("mcap.stream_reader")
+    records = pytest.importorskip("mcap.records")
+    _, mcap = long_bag(tmp_path)
+    with open(mcap, "rb") as fh:
+        recs = list(stream.StreamReader(fh, emit_chunks=True).records)
+    chunks = [r for r in recs if isinstance(r, records.Chunk)]
+    assert len(chunks) > 1 and all(c.uncompressed_crc != 0 for c in chunks)
+    (end,) = [r for r in recs if isinstance(r, records.DataEnd)]
+    (footer,) = [r for r in recs if isinstance(r, records.Footer)]
+    assert end.data_section_crc != 0 and footer.summary_crc != 0
+    with open(mcap, "rb") as fh:  # every CRC checked, chunks', data section's, summary's
+        assert sum(1 for _ in stream.StreamReader(fh, validate_crcs=True).records)
+
+
+@pytest.mark.parametrize("where", [1 / 3, 1 / 2, 2 / 3])
+def test_a_bag_overwritten_mid_file_is_an_error(tmp_path, where):
+    path, mcap = long_bag(tmp_path)
+    data = bytearray(mcap.read_bytes())
+    at = int(len(data) * where)
+    data[at : at + 4096] = np.random.default_rng(0).bytes(4096)
+    mcap.write_bytes(bytes(data))
+    with pytest.raises(DatasetError, match="checksum") as err:
+        list(open_dataset(path).frames())
+    assert str(path) in str(err.value)
+    _clean(str(err.value))
+
+
+def test_a_damaged_summary_is_an_error_on_opening(tmp_path):
+    path, mcap = long_bag(tmp_path)
+    data = bytearray(mcap.read_bytes())
+    data[-200] ^= 0x01  # inside the summary: the statistics or the index
+    mcap.write_bytes(bytes(data))
+    for target in (path, mcap):
+        with pytest.raises(DatasetError, match="summary .* does not match its checksum"):
+            open_dataset(target)
+
+
+def test_bags_without_crcs_still_read(tmp_path):
+    # Other writers (and rosbags itself) may leave the CRCs 0: "not available".
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    frames = make_frames(5, vertical=False, truth=False)
+    path = tmp_path / "plain"
+    with Writer(path, version=8, storage_plugin=StoragePlugin.MCAP) as w:
+        cs = w.add_connection(CFG.scan_horizontal, "sensor_msgs/msg/LaserScan", typestore=ts)
+        co = w.add_connection(CFG.odom, "nav_msgs/msg/Odometry", typestore=ts)
+        for f in frames:
+            w.write(cs, ns_from_stamp(f.stamp), rb.cdr_laserscan(f.scan_h))
+            w.write(co, ns_from_stamp(f.stamp), rb.cdr_odometry(f.odom, "odom", "base_link"))
+    assert len(list(open_dataset(path).frames())) == 5
+
+
+def test_scans_outside_the_odometry_are_counted_and_warned(tmp_path, caplog):
+    frames = make_frames(20, t0=100.0, odom_dt=0.0093)
+    path = write_bag(tmp_path / "late", frames, extrinsics={}, cfg=CFG)
+    ds = open_dataset(path)
+    with caplog.at_level("WARNING", logger="pcslam.datasets.rosbag"):
+        assert len(list(ds.frames())) == 19
+    assert ds.skipped == {"scan_outside_odometry": 1} and ds.reordered == 0
+    (w,) = caplog.records
+    assert "dropped 1 of 20 scans" in w.getMessage() and "odometry" in w.getMessage()
+
+
+def write_out_of_order(path, stamps, vertical=False):
+    """Horizontal scans written (log time) in line order with the header ``stamps``;
+    odometry over the whole span; with ``vertical``, a vertical scan at each stamp."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    with Writer(path, version=8, storage_plugin=StoragePlugin.MCAP) as w:
+        cs = w.add_connection(CFG.scan_horizontal, "sensor_msgs/msg/LaserScan", typestore=ts)
+        cv = w.add_connection(CFG.scan_vertical, "sensor_msgs/msg/LaserScan", typestore=ts)
+        co = w.add_connection(CFG.odom, "nav_msgs/msg/Odometry", typestore=ts)
+        for i, t in enumerate(sorted(stamps) + [max(stamps) + PERIOD]):
+            w.write(co, ns_from_stamp(t) - 1, rb.cdr_odometry(make_odom(t, i), "odom", "base_link"))
+        w.write(
+            co,
+            ns_from_stamp(min(stamps)) - 2,
+            rb.cdr_odometry(make_odom(0, 0), "odom", "base_link"),
+        )
+        for k, t in enumerate(stamps):
+            log_ns = ns_from_stamp(100.0 + k * PERIOD)
+            w.write(cs, log_ns, rb.cdr_laserscan(make_scan(t, k)))
+            if vertical:
+                w.write(
+                    cv, log_ns + 1, rb.cdr_laserscan(make_scan(100.0 + k * PERIOD, k, "laser_v"))
+                )
+
+
+def test_scans_stamped_out_of_order_are_dropped_and_counted(tmp_path, caplog):
+    stamps = [ns_exact(100.0 + k * PERIOD) for k in range(10)]
+    stamps[6] = stamps[2]  # a stale stamp: not after the scan before
+    write_out_of_order(tmp_path / "stale", stamps)
+    ds = open_dataset(tmp_path / "stale")
+    with caplog.at_level("WARNING", logger="pcslam.datasets.rosbag"):
+        got = [f.stamp for f in ds.frames()]
+    assert got == stamps[:6] + stamps[7:]
+    assert ds.skipped == {"scan_stamp_not_after": 1}
+    assert any(
+        "dropped 1 of 10 scans stamped at or before" in r.getMessage() for r in caplog.records
+    )
+
+
+def test_scans_put_back_in_order_are_counted(tmp_path, caplog):
+    stamps = [ns_exact(100.0 + k * PERIOD) for k in range(10)]
+    stamps[4], stamps[5] = stamps[5], stamps[4]
+    write_out_of_order(tmp_path / "swapped", stamps, vertical=True)
+    ds = open_dataset(tmp_path / "swapped")
+    with caplog.at_level("WARNING", logger="pcslam.datasets.rosbag"):
+        got = [f.stamp for f in ds.frames()]
+    assert got == sorted(stamps) and ds.reordered == 1
+    assert any(
+        "1 of 10 scans arrived after a later-stamped one" in r.getMessage() for r in caplog.records
+    )

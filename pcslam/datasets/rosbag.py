@@ -10,6 +10,12 @@ Layout of a bag written here (see DESIGN.md, "Files"):
 - ``pcslam.yaml`` next to ``metadata.yaml``: the producer's metadata (world spec, seed,
   config), also stored as the bag's ``custom_data["pcslam"]``.
 
+The MCAP file carries CRC32s of its chunks, its data section and its summary (rosbags
+writes them as 0; :func:`write_mcap_crcs` fills them in before the bag gets its name), so
+damage to a written bag is an error on reading, not scans quietly changed: rosbags' reader
+checks each chunk's CRC as it reads it, :func:`check_mcap_summary` the summary's on
+opening. Bags without CRCs (0: "not available") read as before.
+
 Message log times are the header stamps. LaserScan and Odometry are serialized to CDR by
 hand (numpy/struct): rosbags' generic serializer costs ~20-40 us a message, which alone
 would exceed the writing budget of a simulated run (~29k messages in about a second).
@@ -22,9 +28,11 @@ from __future__ import annotations
 
 import bisect
 import contextlib
+import logging
 import math
 import os
 import struct
+import zlib
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
@@ -60,7 +68,9 @@ __all__ = [
     "METADATA_FILE",
     "cdr_laserscan",
     "cdr_odometry",
+    "check_mcap_summary",
     "read_metadata",
+    "write_mcap_crcs",
     "write_bag",
 ]
 
@@ -112,6 +122,8 @@ _READ_ERRORS = (
     AssertionError,
     UnicodeDecodeError,
 )
+
+log = logging.getLogger(__name__)
 
 _typestore = None
 
@@ -340,6 +352,7 @@ def write_bag(
                 writer.set_custom_data(_CUSTOM_KEY, meta_text)
             with writer:
                 _write_frames(writer, frames, ext, cfg, total, progress)
+            write_mcap_crcs(inner / f"{final.name}.mcap")
             for child in inner.iterdir():
                 os.replace(child, tmp / child.name)
             inner.rmdir()
@@ -400,6 +413,92 @@ def _write_frames(writer, frames, ext, cfg, total, progress) -> int:
     if progress is not None and n % every != 0:
         progress(n)
     return n
+
+
+# --------------------------------------------------------------------------------------
+# MCAP checksums
+# --------------------------------------------------------------------------------------
+
+# MCAP record opcodes and the fixed offsets of their CRC fields (after opcode + length).
+_OP_CHUNK, _OP_DATA_END, _OP_FOOTER = 0x06, 0x0F, 0x02
+_MAGIC = b"\x89MCAP0\r\n"
+_REC_HEAD = struct.Struct("<BQ")
+# A chunk: message_start_time, message_end_time, uncompressed_size, then its CRC.
+_CHUNK_CRC_AT = 24
+_FOOTER = struct.Struct("<QQI")  # summary_start, summary_offset_start, summary_crc
+
+
+def write_mcap_crcs(path: str | os.PathLike) -> None:
+    """Fill in the CRC32s an MCAP file written without them leaves 0: each chunk's (of
+    its uncompressed records), the data section's and the summary's (MCAP spec).
+
+    rosbags' writer has no option for them, and without them a damaged chunk reads
+    as valid messages (a scan's beams turned to 0 or NaN); with them, rosbags' reader
+    (and the MCAP tools) refuse it. Only uncompressed chunks, as :func:`write_bag`
+    writes them, get a chunk CRC; the others keep 0 ("not available").
+    """
+    with open(path, "r+b") as fh:
+        if fh.read(len(_MAGIC)) != _MAGIC:
+            raise DatasetError(f"{path}: not an MCAP file.")
+        data_crc = zlib.crc32(_MAGIC)
+        while True:
+            pos = fh.tell()
+            head = fh.read(_REC_HEAD.size)
+            if len(head) < _REC_HEAD.size:
+                raise DatasetError(f"{path}: the MCAP file ends before its data end record.")
+            op, length = _REC_HEAD.unpack(head)
+            if op == _OP_DATA_END:
+                fh.write(_U32.pack(data_crc))
+                break
+            body = bytearray(fh.read(length))
+            if op == _OP_CHUNK:
+                (clen,) = _U32.unpack_from(body, _CHUNK_CRC_AT + 4)
+                compression = bytes(body[_CHUNK_CRC_AT + 8 : _CHUNK_CRC_AT + 8 + clen])
+                start = _CHUNK_CRC_AT + 8 + clen + 8
+                if compression == b"":
+                    _U32.pack_into(body, _CHUNK_CRC_AT, zlib.crc32(body[start:]))
+                    fh.seek(pos + _REC_HEAD.size + _CHUNK_CRC_AT)
+                    fh.write(body[_CHUNK_CRC_AT : _CHUNK_CRC_AT + 4])
+                    fh.seek(pos + _REC_HEAD.size + length)
+            data_crc = zlib.crc32(head + body, data_crc)
+        end = fh.seek(0, os.SEEK_END)
+        footer_at = end - len(_MAGIC) - _REC_HEAD.size - _FOOTER.size
+        fh.seek(footer_at)
+        op, _ = _REC_HEAD.unpack(fh.read(_REC_HEAD.size))
+        summary_start, offsets_start, _ = _FOOTER.unpack(fh.read(_FOOTER.size))
+        if op != _OP_FOOTER or not summary_start:
+            return
+        fh.seek(summary_start)
+        summary = fh.read(footer_at + _REC_HEAD.size + 16 - summary_start)
+        fh.seek(footer_at + _REC_HEAD.size + 16)
+        fh.write(_U32.pack(zlib.crc32(summary)))
+
+
+def check_mcap_summary(path: str | os.PathLike) -> None:
+    """Raise :class:`DatasetError` when an MCAP file's summary (its index of chunks,
+    channels and counts) does not match the CRC its footer gives; nothing when the
+    footer gives none (0) or the file has no footer (rosbags says what is wrong then).
+
+    The chunks' own CRCs are checked by rosbags' reader as it reads each chunk."""
+    with open(path, "rb") as fh:
+        end = fh.seek(0, os.SEEK_END)
+        footer_at = end - len(_MAGIC) - _REC_HEAD.size - _FOOTER.size
+        if footer_at < len(_MAGIC):
+            return
+        fh.seek(footer_at)
+        op, length = _REC_HEAD.unpack(fh.read(_REC_HEAD.size))
+        summary_start, _, crc = _FOOTER.unpack(fh.read(_FOOTER.size))
+        if op != _OP_FOOTER or length != _FOOTER.size or not crc or not summary_start:
+            return
+        if summary_start > footer_at:
+            raise DatasetError(f"{path}: the MCAP footer points past the end of the file.")
+        fh.seek(summary_start)
+        summary = fh.read(footer_at + _REC_HEAD.size + 16 - summary_start)
+    if zlib.crc32(summary) != crc:
+        raise DatasetError(
+            f"{path}: the bag is corrupt: its summary (the index of its chunks) does not "
+            "match its checksum; the file was damaged after it was written."
+        )
 
 
 # --------------------------------------------------------------------------------------
@@ -597,10 +696,18 @@ class BagDataset:
     path : a ROS 2 bag folder, a ``.mcap`` / ``.db3`` file or a ROS 1 ``.bag`` file.
     cfg : topic and frame names (``dataset.*`` in the config).
 
+    Attributes
+    ----------
+    skipped : dict[str, int] — scans the last complete :meth:`frames` pass dropped, by
+        reason (``scan_outside_odometry``, ``scan_stamp_not_after``,
+        ``vertical_unpaired``).
+    reordered : int — horizontal scans that pass put back in stamp order.
+
     Raises
     ------
     DatasetError
-        The path does not exist; the file is not a bag, or truncated or corrupt; the bag is
+        The path does not exist; the file is not a bag, or truncated or corrupt (an MCAP
+        file's summary checksum is checked on opening); the bag is
         empty; the horizontal-scan or odometry topic is missing (the message lists the
         LaserScan and Odometry topics the bag has).
     """
@@ -610,6 +717,15 @@ class BagDataset:
         self.cfg = cfg if cfg is not None else DatasetConfig()
         if not self.path.exists():
             raise DatasetError(f"{self.path}: no such file or folder.")
+        self.skipped: dict[str, int] = {}
+        self.reordered = 0
+        mcaps = [self.path] if self.path.is_file() else sorted(self.path.glob("*.mcap"))
+        for mcap in mcaps:
+            if mcap.suffix.lower() == ".mcap":
+                try:
+                    check_mcap_summary(mcap)
+                except OSError as exc:
+                    raise DatasetError(f"{mcap}: cannot read ({exc.strerror or exc}).") from None
         with self._reader() as reader:
             self._info = self._summarize(reader)
 
@@ -746,14 +862,19 @@ class BagDataset:
         ``odom`` (and ``truth``) is the reading at the scan stamp: the exact sample when
         the stamps coincide, otherwise x, y and the wrapped yaw (and covariance, twist, z)
         interpolated linearly between the bracketing readings. Scans outside the span of
-        the odometry are skipped; outside the span of ground truth, ``truth`` is None.
-        ``scan_v`` is the unused vertical scan nearest to the horizontal one within half a
-        scan period (``scan_time``, or the mean horizontal interval), else None.
+        the odometry, and scans stamped at or before the frame before (the filter needs
+        increasing stamps), are dropped; outside the span of ground truth, ``truth`` is
+        None. ``scan_v`` is the unused vertical scan nearest to the horizontal one within
+        half a scan period (``scan_time``, or the mean horizontal interval), else None.
+        Scans that arrive after a later-stamped one are put back in stamp order within
+        that window. A pass that reaches the end leaves its counts in :attr:`skipped` and
+        :attr:`reordered`, and logs a warning with each count.
 
         Raises
         ------
         DatasetError
-            The bag turns out to be corrupt while reading.
+            The bag turns out to be corrupt while reading (with chunk CRCs, as the bags
+            :func:`write_bag` writes carry them: any damaged chunk).
         """
         cfg = self.cfg
         with self._reader() as reader:
@@ -770,10 +891,24 @@ class BagDataset:
             vbuf: deque[tuple[int, Scan]] = deque()
             latest_v = None
             seq = 0
+            counts = {"scan_reordered": 0}
+            last = [None]  # stamp (ns) of the last frame yielded
+
+            def settle(h_ns, h, half):
+                if last[0] is not None and h_ns <= last[0]:
+                    counts["scan_stamp_not_after"] = counts.get("scan_stamp_not_after", 0) + 1
+                    return None
+                frame = self._frame(h, h_ns, half, vbuf, odom, truth, counts)
+                if frame is not None:
+                    last[0] = h_ns
+                return frame
+
             for conn, _, raw in reader.messages(connections=conns):
                 scan = self._decode_scan(reader, conn, raw)
                 ns = ns_from_stamp(scan.stamp)
                 if conn.topic == cfg.scan_horizontal:
+                    if pending and ns < pending[-1][0]:
+                        counts["scan_reordered"] += 1
                     bisect.insort(pending, (ns, seq, scan))
                     seq += 1
                 else:
@@ -787,13 +922,37 @@ class BagDataset:
                     if self._has_vertical and (latest_v is None or latest_v <= h_ns + half):
                         break
                     pending.pop(0)
-                    frame = self._frame(h, h_ns, half, vbuf, odom, truth)
+                    frame = settle(h_ns, h, half)
                     if frame is not None:
                         yield frame
             for h_ns, _, h in pending:
-                frame = self._frame(h, h_ns, self._half(h, fallback_half), vbuf, odom, truth)
+                frame = settle(h_ns, h, self._half(h, fallback_half))
                 if frame is not None:
                     yield frame
+            if vbuf:
+                counts["vertical_unpaired"] = counts.get("vertical_unpaired", 0) + len(vbuf)
+        self._report(counts)
+
+    def _report(self, counts: dict[str, int]) -> None:
+        """Keep a finished pass's counts (:attr:`skipped`, :attr:`reordered`) and say them."""
+        self.reordered = counts.pop("scan_reordered")
+        self.skipped = {k: v for k, v in sorted(counts.items()) if v}
+        n = self._info.n_scans
+        what = {
+            "scan_outside_odometry": f"of {n} scans outside the odometry's time span",
+            "scan_stamp_not_after": f"of {n} scans stamped at or before the scan before",
+            "vertical_unpaired": "vertical scans with no horizontal scan within half a period",
+        }
+        for reason, count in self.skipped.items():
+            log.warning("%s: dropped %d %s (%s)", self.path, count, what[reason], reason)
+        if self.reordered:
+            log.warning(
+                "%s: %d of %d scans arrived after a later-stamped one and were put back "
+                "in stamp order",
+                self.path,
+                self.reordered,
+                n,
+            )
 
     def __iter__(self) -> Iterator[Frame]:
         return self.frames()
@@ -805,9 +964,10 @@ class BagDataset:
         return ns_from_stamp(scan.scan_time) // 2 if scan.scan_time > 0 else fallback_ns
 
     @staticmethod
-    def _frame(h, h_ns, half, vbuf, odom, truth) -> Frame | None:
+    def _frame(h, h_ns, half, vbuf, odom, truth, counts) -> Frame | None:
         while vbuf and vbuf[0][0] < h_ns - half:
             vbuf.popleft()
+            counts["vertical_unpaired"] = counts.get("vertical_unpaired", 0) + 1
         best, best_dt = None, None
         for k, (v_ns, _) in enumerate(vbuf):
             dt = abs(v_ns - h_ns)
@@ -819,6 +979,7 @@ class BagDataset:
             del vbuf[best]
         o = odom.sample(h_ns)
         if o is None:
+            counts["scan_outside_odometry"] = counts.get("scan_outside_odometry", 0) + 1
             return None
         g = truth.sample(h_ns) if truth is not None else None
         return Frame(stamp=h.stamp, scan_h=h, scan_v=scan_v, odom=o, truth=g)
