@@ -989,6 +989,15 @@ class PcslamConfig(_Model):
         return self.seed if self.world.seed is None else self.world.seed
 
 
+def yaml_problem(exc: Exception) -> str:
+    """A YAML parser's error as one line (``line L, column C: problem``): PyYAML's own
+    text spans several, quoting the input around the problem."""
+    mark = getattr(exc, "problem_mark", None)
+    problem = getattr(exc, "problem", None) or str(exc)
+    where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
+    return " ".join(f"{where}{problem}".split())
+
+
 def _number(v) -> str:
     return str(v) if isinstance(v, int) else f"{v:g}"
 
@@ -1047,7 +1056,7 @@ def load_config(path: str | Path | None) -> PcslamConfig:
     try:
         data = yaml.safe_load(path.read_text(encoding="utf-8"))
     except (yaml.YAMLError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{path}: not valid YAML ({exc}).") from None
+        raise ConfigError(f"{path}: not valid YAML ({yaml_problem(exc)}).") from None
     if data is not None and not isinstance(data, dict):
         raise ConfigError(f"{path}: expected a mapping of sections at the top level.")
     return config_from_dict(data, str(path))
@@ -1065,7 +1074,9 @@ def parse_assignments(items: list[str]) -> dict[str, dict[str, Any]]:
         try:
             sections.setdefault(sec, {})[field] = yaml.safe_load(value)
         except yaml.YAMLError as exc:
-            raise ConfigError(f"{item!r}: the value is not valid YAML ({exc}).") from None
+            raise ConfigError(
+                f"{item!r}: the value is not valid YAML ({yaml_problem(exc)})."
+            ) from None
     return sections
 
 

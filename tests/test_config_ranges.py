@@ -10,7 +10,7 @@ import pytest
 
 from pcslam import ConfigError, PcslamError, WorldError
 from pcslam.cli import main
-from pcslam.config import PcslamConfig, config_from_dict, override
+from pcslam.config import PcslamConfig, config_from_dict, load_config, override
 from pcslam.simulate.robot import PurePursuit
 
 
@@ -91,3 +91,13 @@ def test_a_duration_beyond_an_open_route_is_clamped_with_a_warning(caplog):
     (w,) = caplog.records
     assert "before simulate.duration (60 s)" in w.getMessage()
     assert f"{traj.duration:.3f} s" in w.getMessage()
+
+
+def test_a_yaml_error_is_one_line_with_its_place(tmp_path):
+    # Found by tests/test_fuzz.py: PyYAML's message quotes the input over several lines.
+    path = tmp_path / "cut.yaml"
+    path.write_text("seed: 0\nworld:\n  name: office\n  p")
+    with pytest.raises(ConfigError) as info:
+        load_config(path)
+    text = str(info.value)
+    assert "\n" not in text and "line 4, column" in text and str(path) in text

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import struct
 from pathlib import Path
 
 import numpy as np
@@ -699,3 +700,32 @@ def test_scans_put_back_in_order_are_counted(tmp_path, caplog):
     assert any(
         "1 of 10 scans arrived after a later-stamped one" in r.getMessage() for r in caplog.records
     )
+
+
+def mcap_records(data: bytes) -> list[tuple[int, int, int]]:
+    """``(opcode, offset, length)`` of an MCAP file's top-level records."""
+    out, pos = [], 8
+    while pos + 9 <= len(data) - 8:
+        op, length = struct.unpack_from("<BQ", data, pos)
+        out.append((op, pos, length))
+        pos += 9 + length
+    return out
+
+
+@pytest.mark.parametrize(
+    ("size", "what"), [(2**60, "damaged length field"), (2**64 - 1, "truncated or corrupt")]
+)
+def test_a_damaged_length_that_asks_for_terabytes_is_an_error(tmp_path, monkeypatch, size, what):
+    # Found by tests/test_fuzz.py: rosbags allocates what a length field says; without
+    # CRCs (as other writers leave them) nothing else notices the damage first.
+    monkeypatch.setattr(rb, "write_mcap_crcs", lambda path: None)
+    path = write_bag(tmp_path / "run", make_frames(20), extrinsics=EXTRINSICS, cfg=CFG)
+    mcap = path / "run.mcap"
+    data = bytearray(mcap.read_bytes())
+    (_, at, _), *_ = [r for r in mcap_records(bytes(data)) if r[0] == 0x08]  # chunk index
+    # Its compressed_size: after the times, offset, length (32), the message index map
+    # (4 + 5 channels x 10), its length (8) and the empty compression string (4).
+    struct.pack_into("<Q", data, at + 9 + 32 + 4 + 50 + 8 + 4, size)
+    mcap.write_bytes(bytes(data))
+    with pytest.raises(DatasetError, match=what):
+        list(open_dataset(path).frames())

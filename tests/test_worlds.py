@@ -344,6 +344,33 @@ def test_spec_errors(tmp_path):
         load_world_spec(bad_start)
 
 
+@pytest.mark.parametrize(
+    ("text", "what"),
+    [
+        ("mesh: room.ply\nscale: 1/0\nstart: [2, 3, 0]\nroute: [[8, 3]]\n", "`scale` must"),
+        ("mesh: room.ply\nscale: [1]\nstart: [2, 3, 0]\nroute: [[8, 3]]\n", "`scale` must"),
+        ("generator: corridor_loop\nseed: x\n", "`seed` must be a whole number"),
+        ("generator: corridor_loop\nseed: -1\n", "`seed` must be a whole number"),
+        ("generator: corridor_loop\nparams: [40]\n", "`params` must be a mapping"),
+        ("generator: [corridor_loop]\n", "unknown generator"),
+        ("generator: corridor_loop\nparams: {length: abc}\n", "cannot build a world"),
+    ],
+)
+def test_spec_values_of_the_wrong_kind_are_world_errors(tmp_path, text, what):
+    # These were ValueError / TypeError tracebacks; the scale's was found by
+    # tests/test_fuzz.py's world-spec target ('scale: 1/0'), the others are its kin.
+    room_mesh().export(tmp_path / "room.ply")
+    spec = _write(tmp_path / "spec.yaml", text)
+    with pytest.raises(WorldError, match=what) as info:
+        load_world_spec(spec)
+    assert "\n" not in str(info.value) and str(spec) in str(info.value)
+
+
+def test_generator_params_of_the_wrong_kind_in_the_config_are_world_errors():
+    with pytest.raises(WorldError, match="world.params: generator 'corridor_loop'"):
+        get_world(WorldConfig(name="corridor_loop", params={"length": "abc"}), seed=0)
+
+
 def test_spec_with_generator(tmp_path):
     spec = _write(tmp_path / "short.yaml", "generator: corridor_loop\nparams: {length: 40}\n")
     w = get_world(WorldConfig(name=str(spec)), seed=0)

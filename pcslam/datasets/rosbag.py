@@ -56,7 +56,7 @@ from rosbags.serde import SerdeError
 from rosbags.typesys import Stores, TypesysError, get_typestore
 
 from pcslam import DatasetError
-from pcslam.config import DatasetConfig
+from pcslam.config import DatasetConfig, yaml_problem
 from pcslam.datasets.protocol import DatasetInfo
 from pcslam.geometry import wrap_angle, yaw_from_quaternion
 from pcslam.geometry.se3 import quaternion_from_matrix
@@ -113,8 +113,10 @@ _READ_ERRORS = (
     SerdeError,
     TypesysError,
     OSError,
-    # A foreign or damaged file can trip rosbags' parsers in ways it does not wrap.
+    # A foreign or damaged file can trip rosbags' parsers in ways it does not wrap (a
+    # length beyond 2**63: OverflowError, found by tests/test_fuzz.py).
     struct.error,
+    OverflowError,
     ValueError,
     KeyError,
     IndexError,
@@ -124,6 +126,13 @@ _READ_ERRORS = (
 )
 
 log = logging.getLogger(__name__)
+
+# rosbags reads a record's length from the file and allocates it: a damaged length asks
+# for terabytes (found by tests/test_fuzz.py).
+_OUT_OF_MEMORY = (
+    "{path}: reading the bag ran out of memory: a damaged length field in it asks for more "
+    "than there is (or the bag is larger than this machine's memory)."
+)
 
 _typestore = None
 
@@ -678,7 +687,7 @@ def _load_yaml_mapping(text: str, where: Path) -> dict:
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
-        raise DatasetError(f"{where}: metadata is not valid YAML ({exc}).") from None
+        raise DatasetError(f"{where}: metadata is not valid YAML ({yaml_problem(exc)}).") from None
     if data is None:
         return {}
     if not isinstance(data, dict):
@@ -742,12 +751,16 @@ class BagDataset:
             raise DatasetError(
                 f"{self.path}: not a readable bag, or truncated or corrupt ({_describe(exc)})."
             ) from None
+        except MemoryError:
+            raise DatasetError(_OUT_OF_MEMORY.format(path=self.path)) from None
         try:
             yield reader
         except _READ_ERRORS as exc:
             raise DatasetError(
                 f"{self.path}: the bag is truncated or corrupt ({_describe(exc)})."
             ) from None
+        except MemoryError:
+            raise DatasetError(_OUT_OF_MEMORY.format(path=self.path)) from None
         finally:
             with contextlib.suppress(Exception):
                 reader.close()

@@ -26,6 +26,7 @@ import yaml
 
 import pcslam
 from pcslam import WorldError
+from pcslam.config import yaml_problem
 from pcslam.worlds.raycast import RayCaster
 from pcslam.worlds.validate import floor_below, validate_world
 from pcslam.worlds.world import World
@@ -216,7 +217,7 @@ def _read_spec(path: Path) -> dict[str, Any]:
     try:
         data = yaml.safe_load(path.read_text(encoding="utf-8"))
     except (yaml.YAMLError, UnicodeDecodeError) as exc:
-        raise WorldError(f"{path}: not valid YAML ({exc}).") from None
+        raise WorldError(f"{path}: not valid YAML ({yaml_problem(exc)}).") from None
     if not isinstance(data, dict):
         raise WorldError(f"{path}: a world spec must be a mapping of keys (mesh, start, ...).")
     unknown = sorted(str(k) for k in data if k not in SPEC_KEYS)
@@ -252,12 +253,17 @@ def load_world_spec(
     where = str(path)
     if "generator" in data:
         gen = data["generator"]
-        if gen not in WORLDS:
+        if not isinstance(gen, str) or gen not in WORLDS:
             raise WorldError(
                 f"{where}: unknown generator {gen!r}. Generators: {', '.join(WORLDS)}."
             )
-        merged = {**(data.get("params") or {}), **(params or {})}
-        world = WORLDS[gen](seed=int(data.get("seed", seed)), **merged)
+        own = data.get("params") or {}
+        if not isinstance(own, dict):
+            raise WorldError(f"{where}: `params` must be a mapping of generator parameters.")
+        spec_seed = data.get("seed", seed)
+        if isinstance(spec_seed, bool) or not isinstance(spec_seed, int) or spec_seed < 0:
+            raise WorldError(f"{where}: `seed` must be a whole number >= 0, got {spec_seed!r}.")
+        world = generate(gen, spec_seed, {**own, **(params or {})}, where)
         changes: dict[str, Any] = {"name": path.stem}
         for key, shape in (
             ("start", (3,)),
@@ -282,17 +288,35 @@ def load_world_spec(
     source = {"spec": where}
     if "generated_by" in data:
         source["generated_by"] = data["generated_by"]
+    scale = data.get("scale", 1.0)
+    if isinstance(scale, bool) or not isinstance(scale, int | float):
+        raise WorldError(f"{where}: `scale` must be a positive number, got {scale!r}.")
     return world_from_mesh(
         path.parent / str(data["mesh"]),
         data["start"],
         data["route"],
         up=str(data.get("up", "z")),
-        scale=float(data.get("scale", 1.0)),
+        scale=float(scale),
         walls=data.get("walls"),
         pillars=data.get("pillars"),
         name=path.stem,
         source=source,
     )
+
+
+def generate(name: str, seed: int, params: dict[str, Any], where: str) -> World:
+    """``WORLDS[name](seed=seed, **params)``, a generator's complaint about its parameters
+    (an unknown name, a wrong type or value) as a :class:`WorldError` naming ``where``."""
+    from pcslam.worlds import WORLDS  # the registry imports this module
+
+    try:
+        return WORLDS[name](seed=seed, **params)
+    except (TypeError, ValueError, OverflowError) as exc:
+        raise WorldError(
+            f"{where}: generator {name!r} cannot build a world from parameters "
+            f"{params!r} ({' '.join(str(exc).split())}). See its parameters in "
+            f"pcslam.worlds.{name}."
+        ) from None
 
 
 def _use_bundled(spec: Path, params: dict[str, Any], seed: int) -> bool:
@@ -357,7 +381,7 @@ def get_world(cfg, seed: int) -> World:
         if spec.is_file() and (name not in WORLDS or _use_bundled(spec, params, seed)):
             world = load_world_spec(spec, seed=seed, params=params)
         elif name in WORLDS:
-            world = WORLDS[name](seed=seed, **params)
+            world = generate(name, seed, params, "world.params")
         else:
             bundled = [n for n, kind, _ in list_worlds() if kind == "bundled"]
             raise WorldError(
