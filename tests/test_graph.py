@@ -1,0 +1,179 @@
+"""The correlative matcher, the pose graph and its loop closures."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from pcslam.geometry.correlative import LikelihoodField, _placed, correlative_match
+from pcslam.geometry.se2 import compose, relative
+
+
+def _room(step: float = 0.02) -> np.ndarray:
+    """Wall points of an L-shaped room with a pillar-like box: no symmetry to alias on."""
+    segs = [
+        ((0, 0), (8, 0)),
+        ((8, 0), (8, 3)),
+        ((8, 3), (4, 3)),
+        ((4, 3), (4, 6)),
+        ((4, 6), (0, 6)),
+        ((0, 6), (0, 0)),
+        ((2, 2), (2.6, 2)),
+        ((2.6, 2), (2.6, 2.5)),
+    ]
+    pts = []
+    for a, b in segs:
+        a, b = np.asarray(a, float), np.asarray(b, float)
+        n = max(int(np.linalg.norm(b - a) / step), 2)
+        pts.append(a + np.linspace(0, 1, n)[:, None] * (b - a))
+    return np.vstack(pts)
+
+
+def _seen_from(world: np.ndarray, pose, rng, keep: float = 0.5, noise: float = 0.005):
+    """The world points in the frame of ``pose``, a random share kept, with noise."""
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    local = (world - pose[:2]) @ np.array([[c, -s], [s, c]])
+    local = local[rng.random(len(local)) < keep]
+    return local + rng.normal(0.0, noise, local.shape)
+
+
+def _brute(points, field, guess, window):
+    res = field.resolution
+    reach = max(float(np.percentile(np.hypot(*points.T), 90)), res)
+    d_theta = res / reach
+    n_theta = int(window[2] / d_theta)
+    nx, ny = (int(math.ceil(w / res)) for w in window[:2])
+    h, w = field.values.shape
+    best = -1.0
+    for a in range(-n_theta, n_theta + 1):
+        th = guess[2] + a * d_theta
+        for ox in range(-nx, nx + 1):
+            for oy in range(-ny, ny + 1):
+                ij = field.cells(_placed(points, th, guess[:2] + res * np.array([ox, oy])))
+                ok = (ij[:, 0] >= 0) & (ij[:, 0] < h) & (ij[:, 1] >= 0) & (ij[:, 1] < w)
+                v = np.zeros(len(ij))
+                v[ok] = field.values[ij[ok, 0], ij[ok, 1]]
+                best = max(best, float(v.mean()))
+    return best
+
+
+def test_correlative_match_is_the_grid_optimum():
+    """Branch and bound returns the exhaustive search's best score."""
+    rng = np.random.default_rng(0)
+    world = _room()
+    field = LikelihoodField.from_points(world, 0.05, 0.1, 1.0)
+    true = np.array([5.0, 1.5, 0.4])
+    source = _seen_from(world, true, rng, keep=0.2)
+    guess = true + np.array([0.17, -0.12, math.radians(3)])
+    window = np.array([0.25, 0.25, math.radians(4)])
+    m = correlative_match(source, field, guess, window)
+    assert m.score == pytest.approx(_brute(source, field, guess, window), abs=1e-6)
+
+
+def test_correlative_match_finds_the_pose_gauss_newton_would_miss():
+    """Half a metre and 15 degrees off: the search lands within a cell and a step."""
+    rng = np.random.default_rng(1)
+    world = _room()
+    field = LikelihoodField.from_points(world, 0.05, 0.1, 1.0)
+    true = np.array([2.0, 4.0, -0.3])
+    source = _seen_from(world, true, rng)
+    guess = true + np.array([0.45, 0.3, math.radians(15)])
+    m = correlative_match(source, field, guess, np.array([0.6, 0.6, math.radians(20)]))
+    err = relative(true, m.pose)
+    assert math.hypot(err[0], err[1]) <= 0.05 * math.sqrt(2) + 1e-9
+    assert abs(err[2]) <= 0.05 / np.percentile(np.hypot(*source.T), 90) + 1e-9
+    assert m.score > 0.9 > m.score_at_guess
+
+
+def test_correlative_match_min_score_refuses_a_scan_from_elsewhere():
+    rng = np.random.default_rng(2)
+    field = LikelihoodField.from_points(_room(), 0.05, 0.1, 1.0)
+    elsewhere = rng.uniform(-3, 3, (300, 2))  # clutter that matches no wall
+    window = np.array([0.3, 0.3, 0.1])
+    assert correlative_match(elsewhere, field, np.array([4, 3, 0.0]), window, min_score=0.6) is None
+
+
+gtsam = pytest.importorskip("gtsam")
+
+
+def _square_loop(rng, n_side: int = 10, step: float = 1.0):
+    """True poses around a square, and odometry increments with a heading bias."""
+    true = [np.zeros(3)]
+    for k in range(4 * n_side):
+        turn = math.pi / 2 if (k + 1) % n_side == 0 else 0.0
+        true.append(compose(true[-1], [step, 0.0, turn]))
+    true = np.array(true)
+    incs = [relative(true[k], true[k + 1]) for k in range(len(true) - 1)]
+    drift = [
+        inc + np.array([0.0, 0.0, 0.01]) + rng.normal(0, [0.005, 0.005, 0.002]) for inc in incs
+    ]
+    return true, drift
+
+
+def test_pose_graph_loop_closure_takes_out_the_drift():
+    from pcslam.graph import PoseGraph
+
+    rng = np.random.default_rng(3)
+    true, odo = _square_loop(rng)
+    cov = np.diag([0.01**2, 0.01**2, 0.01**2])
+    g = PoseGraph(true[0], np.eye(3) * 1e-12)
+    for z in odo:
+        g.add(compose(g.pose(len(g) - 1), z), z, cov)
+    g.update()
+    before = np.linalg.norm(g.poses()[:, :2] - true[:, :2], axis=1)
+    # (A kernel scaled to the closure's own sigma would call it an outlier: the drift is
+    # many of its sigmas. LoopCloser scales it by the graph's uncertainty.)
+    g.close(0, len(g) - 1, relative(true[0], true[-1]), cov, cauchy=1e6)
+    g.update(5)
+    after = np.linalg.norm(g.poses()[:, :2] - true[:, :2], axis=1)
+    assert before[-1] > 1.0
+    assert after[-1] < 0.05 * before[-1]
+    assert after.mean() < 0.5 * before.mean()
+
+
+def test_pose_graph_relative_covariance_compounds_a_chain():
+    """Without loops, the relative covariance of two keyframes is the factors' chain."""
+    from pcslam.ekf.models import compound
+    from pcslam.graph import PoseGraph
+
+    g = PoseGraph(np.zeros(3), np.eye(3) * 1e-12)
+    zs = [np.array([1.0, 0.2, 0.3]), np.array([0.5, -0.1, -0.6]), np.array([0.8, 0.0, 0.1])]
+    covs = [np.diag([1e-4, 4e-4, 1e-4]), np.diag([2e-4, 1e-4, 3e-4]), np.diag([1e-4, 1e-4, 1e-4])]
+    for z, c in zip(zs, covs, strict=True):
+        g.add(compose(g.pose(len(g) - 1), z), z, c)
+    g.update()
+    z, cov = g.relative(1, 3)
+
+    # Each factor's covariance is in its end pose's frame (GTSAM's tangent space);
+    # compound() takes increments' covariances in their start frames.
+    def start_frame(u, c):
+        r = np.eye(3)
+        r[:2, :2] = [[math.cos(u[2]), -math.sin(u[2])], [math.sin(u[2]), math.cos(u[2])]]
+        return r @ c @ r.T
+
+    u, q = compound(zs[1], start_frame(zs[1], covs[1]), zs[2], start_frame(zs[2], covs[2]))
+    assert np.allclose(z, u, atol=1e-9)
+    r = np.eye(3)
+    r[:2, :2] = [[math.cos(u[2]), math.sin(u[2])], [-math.sin(u[2]), math.cos(u[2])]]
+    assert np.allclose(cov, r @ q @ r.T, rtol=1e-6, atol=1e-12)
+
+
+def test_a_wrong_closure_moves_the_graph_less_behind_the_robust_kernel():
+    from pcslam.graph import PoseGraph
+
+    rng = np.random.default_rng(4)
+    true, odo = _square_loop(rng)
+    cov = np.diag([0.01**2, 0.01**2, 0.005**2])
+    moved = {}
+    for cauchy in (1e9, 1.0):
+        g = PoseGraph(true[0], np.eye(3) * 1e-12)
+        for z in odo:
+            g.add(compose(g.pose(len(g) - 1), z), z, cov)
+        g.update()
+        ref = g.poses().copy()
+        g.close(5, 25, np.array([0.0, 0.0, 0.0]), cov, cauchy=cauchy)  # not the same place
+        g.update(5)
+        moved[cauchy] = np.linalg.norm(g.poses()[:, :2] - ref[:, :2], axis=1).max()
+    assert moved[1.0] < 0.5 * moved[1e9]
