@@ -1,8 +1,9 @@
-"""The dataset protocol: what the SLAM stage needs from any recording, and the dispatcher.
+"""The dataset protocol: what the SLAM stage needs from any recording.
 
 A dataset yields time-ordered :class:`~pcslam.types.Frame` objects and describes itself
 in a :class:`DatasetInfo`. The SLAM stage sees only this protocol, so it does not know
-whether the recording came from the simulator or from a real robot.
+whether the recording came from the simulator or from a real robot. The readers import
+this module; :func:`pcslam.datasets.open_dataset` picks among them.
 """
 
 from __future__ import annotations
@@ -14,12 +15,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from pcslam import DatasetError
-from pcslam.config import DatasetConfig
 from pcslam.types import Frame
-
-#: File suffixes of single-file bags that :func:`open_dataset` hands to the bag reader.
-BAG_SUFFIXES = (".mcap", ".db3", ".bag")
 
 
 @dataclass(frozen=True, eq=False)
@@ -68,59 +64,3 @@ class Dataset(Protocol):
     def frames(self) -> Iterator[Frame]:
         """Yield the frames in time order, one per horizontal scan. May be called again."""
         ...
-
-
-def open_dataset(
-    path: str | Path, cfg: DatasetConfig | None = None, *, seed: int | None = None
-) -> Dataset:
-    """Open a recording by what the path is.
-
-    Parameters
-    ----------
-    path : a ROS 2 bag folder (with ``metadata.yaml``), a ``.mcap`` or ``.db3`` file, a
-        ROS 1 ``.bag`` file, or a CARMEN log (``.log``, ``.log.gz``, ``.clf``).
-    cfg : topic and frame names; default :class:`~pcslam.config.DatasetConfig`. With
-        ``cfg.corrupt_odometry`` the dataset comes wrapped in
-        :func:`~pcslam.datasets.corrupt.corrupt_odometry` (the drift of ``cfg.corrupt_*``).
-    seed : the run's seed, for the odometry drift when ``cfg.corrupt_seed`` is None.
-
-    Returns
-    -------
-    Dataset
-
-    Raises
-    ------
-    DatasetError
-        The path does not exist, is of an unknown kind, or cannot be read.
-    """
-    cfg = cfg if cfg is not None else DatasetConfig()
-    ds = _open(Path(path), cfg)
-    if cfg.corrupt_odometry:
-        from pcslam.datasets.corrupt import corrupt_from_config
-
-        ds = corrupt_from_config(ds, cfg, seed=seed)
-    return ds
-
-
-def _open(path: Path, cfg: DatasetConfig) -> Dataset:
-    # Deferred so that importing the protocol does not pull in rosbags.
-    from pcslam.datasets.carmen import CarmenDataset, is_carmen_path
-    from pcslam.datasets.rosbag import BagDataset
-
-    if not path.exists():
-        raise DatasetError(f"{path}: no such file or folder.")
-    if path.is_dir():
-        if (path / "metadata.yaml").is_file():
-            return BagDataset(path, cfg)
-        inside = sorted(p.name for p in path.iterdir() if p.suffix in BAG_SUFFIXES)
-        hint = f" It contains {', '.join(inside)}; open that file instead." if inside else ""
-        raise DatasetError(f"{path}: a folder without metadata.yaml is not a ROS 2 bag.{hint}")
-    if path.suffix.lower() in BAG_SUFFIXES:
-        return BagDataset(path, cfg)
-    if is_carmen_path(path):
-        return CarmenDataset(path, cfg)
-    raise DatasetError(
-        f"{path}: unknown dataset kind {path.suffix or '(no suffix)'!r}. Expected a ROS 2 "
-        "bag folder (with metadata.yaml), a .mcap or .db3 file, a ROS 1 .bag file, or a "
-        "CARMEN log (.log, .log.gz, .clf)."
-    )
