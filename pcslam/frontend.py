@@ -29,7 +29,7 @@ from pcslam import PcslamError
 from pcslam.parallel import exit_with_parent, one_blas_thread, spawn_context
 
 if TYPE_CHECKING:
-    from pcslam.slam import EkfSlam
+    from pcslam.slam import SlamLoop
     from pcslam.types import Frame
 
 #: Seconds between checks that a worker still lives while waiting for its result.
@@ -38,19 +38,19 @@ POLL_S = 0.5
 STALL_S = 600.0
 #: Frames at most in flight (sent to the workers, not yet taken by the filter).
 DEPTH = 64
-#: Attributes of EkfSlam a worker does not need (or cannot be pickled).
+#: Attributes of SlamLoop a worker does not need (or cannot be pickled).
 _NOT_SENT = ("icp", "planes", "icp_factory", "plane_rng", "last_extents")
 
 
 def front_end(
-    slam: EkfSlam,
+    slam: SlamLoop,
     frames: Iterable[Frame],
     *,
     icp: bool = True,
     features: bool = True,
     send_scan: bool = False,
 ) -> Iterator[tuple[int, dict[str, Any]]]:
-    """The front end of :meth:`EkfSlam.run`, frame by frame, without the filter.
+    """The front end of :meth:`SlamLoop.run`, frame by frame, without the filter.
 
     Yields ``(k, out)`` for every frame the filter steps at (:func:`~pcslam.slam.schedule`):
     with ``icp``, ``u``, ``q``, ``scan_weight`` and the scan matching's ``events`` (when
@@ -95,10 +95,10 @@ def _worker(role: str, state: dict, icp_factory, inq, outq) -> None:
     """A worker process: :func:`front_end` on the frames from ``inq`` (``None`` ends)."""
     exit_with_parent()
     try:
-        from pcslam.slam import EkfSlam
+        from pcslam.slam import SlamLoop
 
         one_blas_thread()  # for the worker's whole life (see its docstring)
-        slam = EkfSlam.__new__(EkfSlam)
+        slam = SlamLoop.__new__(SlamLoop)
         slam.__dict__.update(state)
         slam.icp = icp_factory() if (role != "features" and icp_factory is not None) else None
 
@@ -133,7 +133,7 @@ class ParallelFrontEnd:
     front end.
     """
 
-    def __init__(self, slam: EkfSlam, workers: int, *, depth: int = DEPTH) -> None:
+    def __init__(self, slam: SlamLoop, workers: int, *, depth: int = DEPTH) -> None:
         if slam.icp is None:
             roles: tuple[str, ...] = ("features",)
         elif workers >= 3:

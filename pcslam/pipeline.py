@@ -32,7 +32,7 @@ from pcslam.geometry.lines import unique_lines
 from pcslam.io.atomic import write_text
 from pcslam.io.trajectory import write_tum
 from pcslam.simulate import SimulatedRun, simulate
-from pcslam.slam import EkfSlam, SlamResult, save_slam
+from pcslam.slam import SlamLoop, SlamResult, save_slam
 from pcslam.worlds import get_world
 
 log = logging.getLogger(__name__)
@@ -105,7 +105,7 @@ def slam_frames(
                 "slam.association 'known' needs the simulated world the dataset came from."
             )
         lines, points = truth_features(world)
-    slam = EkfSlam.from_config(cfg, extrinsics, truth_lines=lines, truth_points=points)
+    slam = SlamLoop.from_config(cfg, extrinsics, truth_lines=lines, truth_points=points)
     cb = None if progress is None else (lambda d, t: progress("slam", d, t))
     return slam.run(frames, total=total, progress=cb)
 

@@ -24,8 +24,8 @@ import numpy as np
 from pcslam import PcslamError
 from pcslam.config import PcslamConfig, SlamConfig
 from pcslam.ekf import (
-    EKFSLAM,
     EKFError,
+    EkfFilter,
     LineModel,
     PointModel,
     TentativeList,
@@ -183,7 +183,7 @@ def schedule(cfg: SlamConfig, frames: Iterable[Frame]) -> Iterator[FrameStep]:
     nearest frame, ``step_period`` seconds after its last step (at 40 Hz and 0.1 s every
     4th frame, at 4 Hz every frame), and uses landmarks at every ``update_every``-th
     step; between steps the wheel increments are compounded. The one schedule of
-    :meth:`EkfSlam.run` and of its front-end workers.
+    :meth:`SlamLoop.run` and of its front-end workers.
 
     A frame is yielded once the next one is in: with ``slam.deskew_motion: sweep`` the
     wheel increment to the next frame, which spans the frame's sweep (a scan's stamp is
@@ -347,7 +347,7 @@ def fuse_collinear(lines, gate: float = 0.99) -> list[tuple[np.ndarray, np.ndarr
     return out
 
 
-class FixedMapFilter(EKFSLAM):
+class FixedMapFilter(EkfFilter):
     """An EKF over the robot pose alone, against a fixed landmark map.
 
     The landmarks sit in the state with their covariances and no correlation with the
@@ -355,7 +355,7 @@ class FixedMapFilter(EKFSLAM):
     its own block, ``K = P_rr H_rᵀ S⁻¹``, where ``S = H_r P_rr H_rᵀ + H_l C H_lᵀ + R``
     carries the map's uncertainty ``C`` into the gates and the update (the landmarks are
     "considered", not estimated). Because the robot-landmark block of ``P`` stays zero,
-    :meth:`~pcslam.ekf.EKFSLAM.innovation` and the association functions see exactly
+    :meth:`~pcslam.ekf.EkfFilter.innovation` and the association functions see exactly
     that ``S``. O(1) per update.
 
     Used by :func:`relocalise`: the final map already holds the information of every
@@ -372,7 +372,7 @@ class FixedMapFilter(EKFSLAM):
         through its correlation with the robot. An error shared with other observations
         (``depends``, the deskew's) is not estimated here: its share is noise."""
         if model.kind == OdometryFrameModel.kind:
-            return EKFSLAM.update(self, lm_id, z, R, model, depends)
+            return EkfFilter.update(self, lm_id, z, R, model, depends)
         if depends is not None:
             sl, B = self.layout.slice_of(depends[0]), np.asarray(depends[1], dtype=float)
             R = np.asarray(R, dtype=float) + B @ self._P[sl, sl] @ B.T
@@ -413,7 +413,7 @@ class FixedMapFilter(EKFSLAM):
         frame is estimated with the robot (and so are the wheels' calibration states,
         added with :meth:`add_landmark`)."""
         if model.kind == OdometryFrameModel.kind:
-            return EKFSLAM.augment(self, z, R, model, lm_id)
+            return EkfFilter.augment(self, z, R, model, lm_id)
         raise EKFError("a fixed-map filter takes no new landmarks")
 
 
@@ -479,7 +479,7 @@ class SlamResult:
     matches: np.ndarray = field(default_factory=lambda: np.zeros((0, 3), dtype=int))
 
 
-class EkfSlam:
+class SlamLoop:
     """The per-frame loop joining feature extraction, association and the EKF.
 
     The filter steps (scan matching, prediction, landmark updates every
@@ -519,7 +519,7 @@ class EkfSlam:
         if cfg.odometry in ("icp", "fused") and icp is None:
             raise PcslamError(
                 f"slam.odometry is '{cfg.odometry}' but no scan matcher was given: build "
-                "EkfSlam with from_config, or pass icp=IcpOdometry(...)."
+                "SlamLoop with from_config, or pass icp=IcpOdometry(...)."
             )
         self.planes = planes if vertical_mount is not None else None
         self.vertical_mount = None if vertical_mount is None else np.asarray(vertical_mount)
@@ -569,7 +569,7 @@ class EkfSlam:
         *,
         truth_lines: np.ndarray | None = None,
         truth_points: np.ndarray | None = None,
-    ) -> EkfSlam:
+    ) -> SlamLoop:
         v_id = cfg.lasers.vertical.frame_id
         vertical = extrinsics.get(v_id) if cfg.features.planes else None
         frame_id = cfg.lasers.horizontal.frame_id
@@ -687,7 +687,7 @@ class EkfSlam:
         self.last_extents = extents
         return obs
 
-    def _known_decisions(self, filt: EKFSLAM, obs, truth_pose) -> list[tuple[int, int | None]]:
+    def _known_decisions(self, filt: EkfFilter, obs, truth_pose) -> list[tuple[int, int | None]]:
         """Ground-truth identities (the ablation): (observation index, true id or None)."""
         out = []
         sensor = compose(truth_pose, self.mount)
@@ -782,12 +782,12 @@ class EkfSlam:
             self.calibration.update(raw, raw_q, delta, cov)
         return fused.delta, fused.cov, fused.weight
 
-    def _n_landmarks(self, filt: EKFSLAM) -> int:
+    def _n_landmarks(self, filt: EkfFilter) -> int:
         """How many landmarks the filter holds (its odometry frame and wheel states are
         none)."""
         return len(self._landmark_ids(filt))
 
-    def _landmark_ids(self, filt: EKFSLAM) -> list[int]:
+    def _landmark_ids(self, filt: EkfFilter) -> list[int]:
         """The filter's landmarks: ids >= 0 (the scan matcher's odometry frame and the
         wheels' calibration states have negative ones)."""
         return [i for i in filt.landmark_ids if i >= 0]
@@ -897,7 +897,7 @@ class EkfSlam:
                 "localising against a fixed map needs association 'nn' or 'jcbb' (the "
                 "map's ids are not the world's)."
             )
-        filt: EKFSLAM | None = None
+        filt: EkfFilter | None = None
         tentative = TentativeList.from_config(cfg)
         assoc = jcbb if cfg.association == "jcbb" else nearest_neighbour
         stamps, poses, covs, odo, truth, zs = [], [], [], [], [], []
@@ -984,7 +984,7 @@ class EkfSlam:
                     ext = front.result(k)
                 elif self.icp is not None and cached is None:
                     self.icp.step(frame.scan_h)  # the first scan starts the ICP's map
-                filt = (EKFSLAM if fixed_map is None else FixedMapFilter)(
+                filt = (EkfFilter if fixed_map is None else FixedMapFilter)(
                     frame.odom.pose,
                     np.diag(np.square(cfg.initial_pose_sigma)),
                     divergence_steps=cfg.divergence_steps,
@@ -1366,13 +1366,13 @@ class PoseOdometry:
         moved = math.hypot(float(delta[0]), float(delta[1])) / (per_frame * max(span, 1))
         return min(max(moved, STANDSTILL_DRIFT), 1.0)
 
-    def start(self, filt: EKFSLAM) -> None:
+    def start(self, filt: EkfFilter) -> None:
         """Add the frame: the scan matcher starts at zero at the filter's first pose."""
         filt.augment(np.zeros(3), np.eye(3) * 1e-12, self.model, lm_id=self.ID)
 
     def step(
         self,
-        filt: EKFSLAM,
+        filt: EkfFilter,
         meas: IcpPose,
         q,
         span: int,
@@ -1419,7 +1419,7 @@ class PoseOdometry:
         self.pending = (z, 0.5 * (R + R.T), k, None if shared is None else rot @ shared)
         return np.zeros(3) if defer else self.update(filt, events)
 
-    def update(self, filt: EKFSLAM, events) -> np.ndarray:
+    def update(self, filt: EkfFilter, events) -> np.ndarray:
         """The update :meth:`step` left pending (nothing pending: zeros): the gate, a
         skip or a re-anchoring, or the scan matcher's pose; returns the scan weight."""
         if self.pending is None:
@@ -1457,7 +1457,7 @@ class WheelStates:
     ``wheels``; ``slam.wheel_calibration_model: state``).
 
     Each wheel increment is corrected with their current mean, and the filter predicts
-    with the correction's Jacobian (:meth:`~pcslam.ekf.EKFSLAM.predict`'s ``depends``),
+    with the correction's Jacobian (:meth:`~pcslam.ekf.EkfFilter.predict`'s ``depends``),
     so the error an unknown calibration puts into the pose stays correlated with it, and
     with the landmarks mapped meanwhile. They start at zero with
     ``slam.wheel_calibration_prior`` and no correlation, are constant (no process noise),
@@ -1478,13 +1478,13 @@ class WheelStates:
     #: A turn below this many of its own sigmas teaches no turn scale (see :meth:`input`).
     TURN_SIGMAS = 5.0
 
-    def __init__(self, cfg: SlamConfig, filt: EKFSLAM) -> None:
+    def __init__(self, cfg: SlamConfig, filt: EkfFilter) -> None:
         prior = np.asarray(cfg.wheel_calibration_prior, dtype=float)
         filt.add_landmark(np.zeros(3), np.diag(prior**2), self.KIND, self.ID)
 
-    def input(self, filt: EKFSLAM, u, q) -> tuple[np.ndarray, tuple[int, np.ndarray]]:
+    def input(self, filt: EkfFilter, u, q) -> tuple[np.ndarray, tuple[int, np.ndarray]]:
         """The wheel increment ``u`` (covariance ``q``) corrected with the current
-        estimate, and the ``depends`` of :meth:`~pcslam.ekf.EKFSLAM.predict` for it.
+        estimate, and the ``depends`` of :meth:`~pcslam.ekf.EkfFilter.predict` for it.
 
         The turn scale's column of the Jacobian is the wheels' turn, noise included: where
         the noise is most of it (driving straight), every scan match would pull the
@@ -1499,7 +1499,7 @@ class WheelStates:
             jac[:, 1] = 0.0
         return correct(u, params), (self.ID, jac)
 
-    def estimate(self, filt: EKFSLAM) -> tuple[np.ndarray, np.ndarray]:
+    def estimate(self, filt: EkfFilter) -> tuple[np.ndarray, np.ndarray]:
         """Their mean ``(3,)`` and covariance ``(3, 3)``."""
         return filt.landmark(self.ID)
 
@@ -1509,7 +1509,7 @@ class DeskewTwist:
     rad/s)``, as two states of the EKF (id -3, kind ``deskew``;
     ``slam.deskew_twist_sigma``).
 
-    The scan is deskewed with a wheel twist (:meth:`EkfSlam.deskewed`; the last frame's
+    The scan is deskewed with a wheel twist (:meth:`SlamLoop.deskewed`; the last frame's
     or, ``slam.deskew_motion: sweep``, the sweep's own); the sweep's true motion differs
     from it by that frame's slip. Every beam of the scan
     is then placed ``tau`` times that error off (``tau`` its time in the sweep), so all
@@ -1518,9 +1518,9 @@ class DeskewTwist:
     heading up to 1.5 times more than they knew (README, *Consistency*).
 
     So each filter step starts the two states afresh (zero, the configured sigma, no
-    correlation: :meth:`~pcslam.ekf.EKFSLAM.renew`), every observation of the scan
+    correlation: :meth:`~pcslam.ekf.EkfFilter.renew`), every observation of the scan
     updates with its Jacobian on them (``depends`` of
-    :meth:`~pcslam.ekf.EKFSLAM.update`): a line's from its beams
+    :meth:`~pcslam.ekf.EkfFilter.update`): a line's from its beams
     (:func:`~pcslam.features.deskew.line_deskew_jacobian`), a pillar's from the sensor
     offset at its beam's time (its model's
     :meth:`~pcslam.ekf.models.MeasurementModel.sensor_jacobian` times
@@ -1540,7 +1540,7 @@ class DeskewTwist:
     #: The increment's error per unit error of the twist (forward, turn), per second.
     _TWIST = np.array([[1.0, 0.0], [0.0, 0.0], [0.0, 1.0]])
 
-    def __init__(self, cfg: SlamConfig, filt: EKFSLAM, mount) -> None:
+    def __init__(self, cfg: SlamConfig, filt: EkfFilter, mount) -> None:
         self.configured = self.cov = self.prior(cfg)
         self.mount = mount
         self.sweep_slip = cfg.sweep_slip
@@ -1549,7 +1549,7 @@ class DeskewTwist:
         self.carried: float | None = None
         filt.add_landmark(np.zeros(2), self.cov, self.KIND, self.ID)
 
-    def start(self, filt: EKFSLAM, st: FrameStep | None = None) -> None:
+    def start(self, filt: EkfFilter, st: FrameStep | None = None) -> None:
         """A new scan (``st`` its place in the schedule): the error of its deskewing is
         not yet known. With ``slam.sweep_slip`` and the sweep's own increment deskewing
         it, that error is the increment's slip: its motion noise over its time squared
@@ -1563,11 +1563,11 @@ class DeskewTwist:
             self.carried = dt
         filt.renew(self.ID, np.zeros(2), self.cov)
 
-    def carry(self, filt: EKFSLAM, u, q, first_u, first_q):
+    def carry(self, filt: EkfFilter, u, q, first_u, first_q):
         """The motion since the last step ``u`` (covariance ``q``; ``first_u`` /
         ``first_q`` its first frame's, the last step's sweep) with that first frame's
         slip as the states estimate it: ``(u, q, depends)`` for
-        :meth:`~pcslam.ekf.EKFSLAM.predict` / ``preview``. The first frame's increment
+        :meth:`~pcslam.ekf.EkfFilter.predict` / ``preview``. The first frame's increment
         is corrected by the states' mean times its time, and its own noise along the
         track and in heading leaves ``q`` (the states carry it, with what the scan told
         of it); ``depends`` is None and ``u``, ``q`` as given when the states hold no
@@ -1744,7 +1744,7 @@ def relocalise(
     """
     if cfg.slam.association == "known":
         cfg = cfg.model_copy(update={"slam": cfg.slam.model_copy(update={"association": "nn"})})
-    slam = EkfSlam.from_config(cfg, extrinsics)
+    slam = SlamLoop.from_config(cfg, extrinsics)
     replay = result.inputs if result.inputs and len(result.inputs) == result.stamps.size else None
     second = slam.run(
         frames, total=total, progress=progress, fixed_map=result.landmarks, replay=replay

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from pcslam.ekf import (
-    EKFSLAM,
     DivergenceMonitor,
     EKFError,
+    EkfFilter,
     LineModel,
     MeasurementModel,
     OdometryFrameModel,
@@ -244,10 +244,10 @@ def test_line_residual_is_continuous_across_charts():
 # --------------------------------------------------------------------------- filter
 
 
-def random_filter(n_points: int, n_lines: int, seed: int) -> EKFSLAM:
+def random_filter(n_points: int, n_lines: int, seed: int) -> EkfFilter:
     """A filter with a dense, correlated covariance built by driving and augmenting."""
     rng = np.random.default_rng(seed)
-    f = EKFSLAM([0.5, -0.3, 0.2], np.diag([0.01, 0.02, 0.003]), capacity=8)
+    f = EkfFilter([0.5, -0.3, 0.2], np.diag([0.01, 0.02, 0.003]), capacity=8)
     point, line = PointModel(MOUNT), LineModel(MOUNT)
     kinds = [point] * n_points + [line] * n_lines
     rng.shuffle(kinds)
@@ -264,7 +264,7 @@ def random_filter(n_points: int, n_lines: int, seed: int) -> EKFSLAM:
     return f
 
 
-def dense_h(f: EKFSLAM, lm_id, model):
+def dense_h(f: EkfFilter, lm_id, model):
     h_r, h_l = model.jacobians(f.pose, f.landmark(lm_id)[0])
     H = np.zeros((model.dim, f.size))
     H[:, :3] = h_r
@@ -473,8 +473,8 @@ def test_sensor_jacobian_is_the_observation_moving_with_the_sensor(model):
         np.testing.assert_allclose(model.sensor_jacobian(z), num, atol=1e-7)
 
 
-def _copy_filter(f: EKFSLAM) -> EKFSLAM:
-    g = EKFSLAM(f.pose, f.pose_cov, capacity=f.capacity)
+def _copy_filter(f: EkfFilter) -> EkfFilter:
+    g = EkfFilter(f.pose, f.pose_cov, capacity=f.capacity)
     for lm_id in f.landmark_ids:
         g.add_landmark(*f.landmark(lm_id), f.layout.kind_of(lm_id), lm_id=lm_id)
     g._P[: f.size, : f.size] = f.P  # the cross-covariances too
@@ -484,7 +484,7 @@ def _copy_filter(f: EKFSLAM) -> EKFSLAM:
 def test_covariance_stays_symmetric_psd_over_1e5_steps():
     rng = np.random.default_rng(0)
     model = PointModel()
-    f = EKFSLAM([0, 0, 0], np.diag([1e-4, 1e-4, 1e-5]))
+    f = EkfFilter([0, 0, 0], np.diag([1e-4, 1e-4, 1e-5]))
     landmarks = np.array([[3.0, 0.0], [0.0, 3.0], [-3.0, 0.0], [0.0, -3.0], [2.0, 2.0]])
     R = np.diag([0.01**2, 0.005**2])
     for lm in landmarks:
@@ -529,7 +529,7 @@ def test_augment_matches_dense_augmentation():
 
 def test_reanchor_equals_a_fresh_augment_and_diffuse_adds_to_the_block():
     model = OdometryFrameModel()
-    f = EKFSLAM([1.0, 2.0, 0.3], np.diag([0.01, 0.02, 0.003]))
+    f = EkfFilter([1.0, 2.0, 0.3], np.diag([0.01, 0.02, 0.003]))
     lm = f.augment([4.0, 0.2], np.diag([0.01, 0.001]), PointModel())
     frame = f.augment([0.5, -0.2, 0.1], np.eye(3) * 1e-4, model)
     f.predict([0.3, 0.0, 0.05], np.diag([1e-3, 1e-3, 1e-4]))
@@ -542,7 +542,7 @@ def test_reanchor_equals_a_fresh_augment_and_diffuse_adds_to_the_block():
     np.testing.assert_array_equal(f.P[:5, :5], before[:5, :5])
     # Re-anchoring forgets the block: the same as adding it anew from this observation.
     z, R = np.array([1.1, 0.2, 0.5]), np.eye(3) * 2e-4
-    ref = EKFSLAM(f.pose, f.pose_cov)
+    ref = EkfFilter(f.pose, f.pose_cov)
     ref_lm = ref.add_landmark(*f.landmark(lm), "point")
     ref._P[:3, 3:5] = f.P[:3, 3:5]
     ref._P[3:5, :3] = f.P[3:5, :3]
@@ -572,7 +572,7 @@ def test_nees_with_a_drifting_odometry_frame_is_consistent():
         rng = np.random.default_rng(1000 + run)
         truth = np.array([1.0, -2.0, 0.4])
         frame_true = inverse(truth)  # the scan matcher starts at zero
-        f = EKFSLAM(truth, np.diag([1e-8, 1e-8, 1e-10]))
+        f = EkfFilter(truth, np.diag([1e-8, 1e-8, 1e-10]))
         fid = f.augment(np.zeros(3), np.eye(3) * 1e-12, model)
         for k in range(n_steps):
             truth = compose(truth, u_true)
@@ -696,7 +696,7 @@ def test_wheel_calibration_as_states_is_consistent_and_learned():
         scale, turn, bias = rng.normal(0.0, prior)
         truth = np.zeros(3)
         frame_true = np.zeros(3)
-        f = EKFSLAM(truth, np.diag([1e-8, 1e-8, 1e-10]))
+        f = EkfFilter(truth, np.diag([1e-8, 1e-8, 1e-10]))
         fid = f.augment(np.zeros(3), np.eye(3) * 1e-12, model)
         cid = f.add_landmark(np.zeros(3), np.diag(prior**2), "wheels", -2)
         for k in range(n_steps):
@@ -735,7 +735,7 @@ def test_wheel_calibration_as_states_is_consistent_and_learned():
 
 
 def test_capacity_doubles_and_keeps_contents():
-    f = EKFSLAM([0, 0, 0], np.eye(3) * 0.01, capacity=4)
+    f = EkfFilter([0, 0, 0], np.eye(3) * 0.01, capacity=4)
     model = PointModel()
     caps = set()
     for k in range(40):
@@ -748,7 +748,7 @@ def test_capacity_doubles_and_keeps_contents():
 
 
 def test_bad_numbers_are_recorded_not_raised(caplog):
-    f = EKFSLAM([0, 0, 0], np.eye(3) * 1e-3)
+    f = EkfFilter([0, 0, 0], np.eye(3) * 1e-3)
     model = PointModel()
     lm = f.augment([3.0, 0.0], np.eye(2) * 1e-3, model)
     x0 = f.x.copy()
@@ -782,7 +782,7 @@ def test_nees_of_simulated_point_world_is_consistent():
     for run in range(n_runs):
         rng = np.random.default_rng(run)
         truth = np.array([0.0, -radius, 0.0])
-        f = EKFSLAM(truth, np.diag([1e-8, 1e-8, 1e-10]))
+        f = EkfFilter(truth, np.diag([1e-8, 1e-8, 1e-10]))
         ids: dict[int, int] = {}
         for k in range(n_steps):
             truth = compose(truth, u_true)
@@ -827,7 +827,7 @@ def two_close_landmarks():
     """Two pillars 1 m apart; the pose estimate is 0.7 m off in y (with a large y sigma)."""
     model = PointModel()
     truth = np.array([0.0, 0.0, 0.0])
-    f = EKFSLAM([0.0, 0.7, 0.0], np.diag([0.01, 1.0, 1e-4]))
+    f = EkfFilter([0.0, 0.7, 0.0], np.diag([0.01, 1.0, 1e-4]))
     a = f.add_landmark([5.0, 0.0], np.eye(2) * 0.05**2, "point")
     b = f.add_landmark([5.0, 1.0], np.eye(2) * 0.05**2, "point")
     R = np.diag([0.05**2, 0.005**2])
@@ -851,7 +851,7 @@ def test_nearest_neighbour_swaps_and_jcbb_does_not():
 
 def test_nearest_neighbour_new_ambiguous_and_conflicts():
     model = PointModel()
-    f = EKFSLAM([0, 0, 0], np.eye(3) * 1e-6)
+    f = EkfFilter([0, 0, 0], np.eye(3) * 1e-6)
     a = f.add_landmark([5.0, 0.0], np.eye(2) * 1e-4, "point")
     R = np.diag([0.01**2, 0.002**2])
     z_a = model.h(f.pose, [5.0, 0.0])
@@ -872,7 +872,7 @@ def _thin_wall(model, pose_sigma):
     """A 15 cm wall at x = 2: its near face (x = 1.925) in the map, seen from the origin;
     the robot now at x = 3 facing -x (past its end, a long stretch later: ``pose_sigma``
     m) sees the far face, x = 2.075, 0.925 m ahead."""
-    f = EKFSLAM([3.0, 0.0, np.pi], np.diag([pose_sigma**2, pose_sigma**2, 1e-6]))
+    f = EkfFilter([3.0, 0.0, np.pi], np.diag([pose_sigma**2, pose_sigma**2, 1e-6]))
     near = f.add_landmark([1.925, 0.0], np.diag([1e-6, 1e-8]), "line")
     far = ([0.925, 0.0], np.diag([0.005**2, 0.002**2]), model)
     return f, near, far
@@ -917,7 +917,7 @@ def test_tentatives_of_a_thin_walls_two_faces_stay_apart(sided):
 def test_jcbb_scan_of_ten_is_fast_and_correct():
     rng = np.random.default_rng(4)
     model = PointModel()
-    f = EKFSLAM([0.0, 0.0, 0.0], np.diag([0.04, 0.04, 0.002]))
+    f = EkfFilter([0.0, 0.0, 0.0], np.diag([0.04, 0.04, 0.002]))
     # Pillars on a tight grid, so that many pairings are individually compatible.
     pts = np.array([[3 + 0.6 * (k % 5), -0.6 + 0.6 * (k // 5)] for k in range(10)])
     ids = [f.add_landmark(p, np.eye(2) * 0.02**2, "point") for p in pts]
@@ -962,7 +962,7 @@ def test_tentative_gate_separates_distinct_landmarks():
 
 def test_divergence_event_after_k_gated_out_steps(caplog):
     model = PointModel()
-    f = EKFSLAM([0, 0, 0], np.eye(3) * 1e-6, divergence_steps=5)
+    f = EkfFilter([0, 0, 0], np.eye(3) * 1e-6, divergence_steps=5)
     a = f.add_landmark([5.0, 0.0], np.eye(2) * 1e-4, "point")
     R = np.diag([0.01**2, 0.002**2])
     far = [(np.array([7.0, 1.0]), R, model)]  # far outside any gate

@@ -219,9 +219,9 @@ def test_relocalise_replays_the_online_inputs_exactly(room_run):
 
 
 def test_known_association_replays_through_another_filter_exactly(room_run):
-    """Kept inputs carry the models of the run that made them: a second EkfSlam (the
+    """Kept inputs carry the models of the run that made them: a second SlamLoop (the
     consistency study replays so) must still tell its walls from its pillars."""
-    from pcslam.slam import EkfSlam
+    from pcslam.slam import SlamLoop
 
     world, cfg, run = room_run
     cfg = override(cfg, slam={"association": "known", "workers": 1})
@@ -229,7 +229,7 @@ def test_known_association_replays_through_another_filter_exactly(room_run):
     lines, points = unique_lines(world.section(0.3)), np.zeros((0, 2))
 
     def fresh():
-        return EkfSlam.from_config(cfg, run.extrinsics, truth_lines=lines, truth_points=points)
+        return SlamLoop.from_config(cfg, run.extrinsics, truth_lines=lines, truth_points=points)
 
     res = fresh().run(frames)
     again = fresh().run(frames, replay=res.inputs)
@@ -242,11 +242,11 @@ def test_known_association_still_gates_outlying_observations(room_run, monkeypat
     """Known association gives the identities, not a licence: observations handed
     another wall's id for ten filter steps fail the validation gate and are not
     applied, so the estimate stays on the truth (without the gate it leaves it)."""
-    from pcslam.slam import EkfSlam
+    from pcslam.slam import SlamLoop
 
     world, cfg, run = room_run
     cfg = override(cfg, slam={"association": "known", "workers": 1})
-    truth = EkfSlam._known_decisions
+    truth = SlamLoop._known_decisions
     steps = {"n": 0, "swapped": 0}
 
     def swapped(self, filt, obs, truth_pose):
@@ -259,9 +259,9 @@ def test_known_association_still_gates_outlying_observations(room_run, monkeypat
         other = {key: next(k for k in known if k != key) for key in known}
         return [(i, other.get(key, key)) for i, key in out]
 
-    monkeypatch.setattr(EkfSlam, "_known_decisions", swapped)
+    monkeypatch.setattr(SlamLoop, "_known_decisions", swapped)
     lines, points = unique_lines(world.section(0.3)), np.zeros((0, 2))
-    slam = EkfSlam.from_config(cfg, run.extrinsics, truth_lines=lines, truth_points=points)
+    slam = SlamLoop.from_config(cfg, run.extrinsics, truth_lines=lines, truth_points=points)
     res = slam.run(run.frames[:240])
     assert steps["swapped"] >= 5
     err = np.hypot(*(res.poses[100:, :2] - res.truth[100:, :2]).T)
@@ -420,12 +420,12 @@ def _sweep_slip_setup(info: float | None):
     ``u1`` (noise ``q1``, over ``dt``) is the first of the motion to the next step,
     ``u1`` then ``rest``; ``info``: the states then known to this sigma (None: as
     started)."""
-    from pcslam.ekf import EKFSLAM
+    from pcslam.ekf import EkfFilter
     from pcslam.ekf.models import compound, motion_noise
     from pcslam.slam import DeskewTwist, FrameStep
 
     cfg = SlamConfig(deskew_motion="sweep", sweep_slip=True)
-    filt = EKFSLAM([1.0, 2.0, 0.3], np.diag([1e-4, 2e-4, 1e-6]))
+    filt = EkfFilter([1.0, 2.0, 0.3], np.diag([1e-4, 2e-4, 1e-6]))
     twist = DeskewTwist(cfg, filt, np.zeros(3))
     dt = 0.025
     u1, rest = np.array([0.0175, 0.0002, 0.012]), np.array([0.0524, 0.001, 0.035])
@@ -629,7 +629,7 @@ def test_office_observations_are_calibrated_against_the_true_walls():
     # seen again and again from nearly the same pose: its errors are not independent).
     from pcslam.geometry.se2 import relative
     from pcslam.pipeline import truth_features
-    from pcslam.slam import EkfSlam
+    from pcslam.slam import SlamLoop
     from pcslam.worlds import get_world
 
     cfg = override(
@@ -637,7 +637,7 @@ def test_office_observations_are_calibrated_against_the_true_walls():
     )
     world = get_world(cfg.world, cfg.world_seed)
     run = simulate(world, cfg)
-    slam = EkfSlam.from_config(cfg, run.extrinsics)
+    slam = SlamLoop.from_config(cfg, run.extrinsics)
     lines, points = truth_features(world)
     nees = {"line": [], "point": []}
     for prev, frame in zip(run.frames[:-1:4], run.frames[1::4], strict=True):
@@ -667,7 +667,7 @@ def test_wheel_calibration_learns_the_simulated_wheels_errors(room_run, icp_mode
     teaches with the fused step) and as a pose (the filter predicts with the corrected
     wheels)."""
     from pcslam.sensors.odometry import WheelOdometry
-    from pcslam.slam import EkfSlam
+    from pcslam.slam import SlamLoop
 
     world, cfg, _ = room_run
     scale, bias = 0.03, np.radians(1.0)
@@ -685,7 +685,7 @@ def test_wheel_calibration_learns_the_simulated_wheels_errors(room_run, icp_mode
         simulate={"laps": 1},
     )
     run = simulate(world, cfg2)
-    slam = EkfSlam.from_config(cfg2, run.extrinsics)
+    slam = SlamLoop.from_config(cfg2, run.extrinsics)
     res = slam.run(run.frames)
     # The least-squares estimate (the scan matcher's guess) and, with the scan matcher as
     # a pose, the filter's own, the calibration in its state.
@@ -748,11 +748,11 @@ def _pose_odometry_run(cfg, offsets):
     """A robot standing still at the origin, the scan matcher's pose there plus
     ``offsets[k]`` (m along x) at step k; returns the odometry frame's x offset and the
     robot's x estimate after each step, and the re-anchoring events."""
-    from pcslam.ekf import EKFSLAM
+    from pcslam.ekf import EkfFilter
     from pcslam.odometry.icp import IcpIncrement
     from pcslam.slam import IcpPose, PoseOdometry
 
-    filt = EKFSLAM(np.zeros(3), np.diag([1e-6, 1e-6, 1e-8]))
+    filt = EkfFilter(np.zeros(3), np.diag([1e-6, 1e-6, 1e-8]))
     odo = PoseOdometry(cfg)
     odo.start(filt)
     cov = np.diag([1e-6, 1e-6, 1e-8])
@@ -772,14 +772,14 @@ def test_pose_model_drift_is_per_axis_of_the_robot_frame():
     is the increment covariance scaled per axis of the robot frame, so with the robot
     turned a quarter from where the scan matcher started, the frame's x takes the
     across factor and its y the along one; one number scales all three alike."""
-    from pcslam.ekf import EKFSLAM
+    from pcslam.ekf import EkfFilter
     from pcslam.odometry.icp import IcpIncrement
     from pcslam.slam import IcpPose, PoseOdometry
 
     cov = np.diag([4e-6, 1e-6, 1e-8])
     seen = {}
     for drift in ((0.2, 0.01, 0.1), 0.1):
-        filt = EKFSLAM(np.zeros(3), np.diag([1e-6, 1e-6, 1e-8]))
+        filt = EkfFilter(np.zeros(3), np.diag([1e-6, 1e-6, 1e-8]))
         odo = PoseOdometry(SlamConfig(icp_pose_drift=drift, icp_pose_adapt=0))
         odo.start(filt)
         diffused = []
@@ -799,14 +799,14 @@ def test_pose_model_drift_follows_the_distance_driven_when_asked():
     """slam.icp_pose_drift_travel: the frame's random walk per step is icp_pose_drift's
     times the distance the scan matcher moved over the metres per frame given, at most
     all of it and at a standstill a tenth; 0 (the default) keeps it per scan."""
-    from pcslam.ekf import EKFSLAM
+    from pcslam.ekf import EkfFilter
     from pcslam.odometry.icp import IcpIncrement
     from pcslam.slam import STANDSTILL_DRIFT, IcpPose, PoseOdometry
 
     cov = np.diag([4e-6, 1e-6, 1e-8])
 
     def diffused(travel: float, moved: float) -> np.ndarray:
-        filt = EKFSLAM(np.zeros(3), np.diag([1e-6, 1e-6, 1e-8]))
+        filt = EkfFilter(np.zeros(3), np.diag([1e-6, 1e-6, 1e-8]))
         odo = PoseOdometry(SlamConfig(icp_pose_drift_travel=travel, icp_pose_adapt=0))
         odo.start(filt)
         out = []
@@ -833,13 +833,13 @@ def test_scan_pose_is_gated_against_the_walls_when_it_updates_after_them(order):
     step whose heading the wheels leave 3 mrad uncertain, beside a wall the map knows
     well. Gated before the wall's update it passes (d2 ~ 4 on 3 DoF) and pulls the
     heading off; after it, the wall has pinned the heading and the gate skips the pose."""
-    from pcslam.ekf import EKFSLAM
+    from pcslam.ekf import EkfFilter
     from pcslam.ekf.models import LineModel
     from pcslam.odometry.icp import IcpIncrement
     from pcslam.slam import IcpPose, PoseOdometry
 
     cfg = SlamConfig(icp_pose_update=order, icp_pose_adapt=0, icp_pose_jitter=1.0)
-    filt = EKFSLAM(np.zeros(3), np.diag([1e-10, 1e-10, 1e-12]))
+    filt = EkfFilter(np.zeros(3), np.diag([1e-10, 1e-10, 1e-12]))
     odo = PoseOdometry(cfg)
     odo.start(filt)
     wall = filt.add_landmark([2.0, 0.0], np.diag([1e-8, 1e-10]), "line")  # x = 2
@@ -921,10 +921,10 @@ def test_follow_guess_auto_is_off_only_where_the_filter_holds_the_calibration():
     elsewhere (the scan matcher alone, the calibration as a correction) it does; a
     number is kept."""
     from pcslam.odometry.icp import AUTO_FOLLOW_GUESS_SIGMA
-    from pcslam.slam import EkfSlam
+    from pcslam.slam import SlamLoop
 
     def sigma(**sections):
-        slam = EkfSlam.from_config(override(PcslamConfig(), **sections), {})
+        slam = SlamLoop.from_config(override(PcslamConfig(), **sections), {})
         return slam.icp_factory().follow_guess_sigma
 
     assert sigma() == 0.0
@@ -976,7 +976,7 @@ def test_wheel_states_learn_no_turn_scale_from_straight_driving(monkeypatch, tur
     estimate towards shrinking that noise and it runs away (errors in the regressor)."""
     import math
 
-    from pcslam.ekf import EKFSLAM, OdometryFrameModel
+    from pcslam.ekf import EkfFilter, OdometryFrameModel
     from pcslam.ekf.models import motion_noise
     from pcslam.geometry.se2 import compose
     from pcslam.slam import WheelStates
@@ -986,7 +986,7 @@ def test_wheel_states_learn_no_turn_scale_from_straight_driving(monkeypatch, tur
     rng = np.random.default_rng(11)
     cfg = SlamConfig()
     model = OdometryFrameModel()
-    f = EKFSLAM(np.zeros(3), np.diag([1e-8, 1e-8, 1e-10]))
+    f = EkfFilter(np.zeros(3), np.diag([1e-8, 1e-8, 1e-10]))
     fid = f.augment(np.zeros(3), np.eye(3) * 1e-12, model)
     wheels = WheelStates(cfg, f)
     truth = np.zeros(3)

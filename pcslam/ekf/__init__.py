@@ -22,8 +22,8 @@ from pcslam.ekf.association import (
     nearest_neighbour,
 )
 from pcslam.ekf.filter import (
-    EKFSLAM,
     DivergenceMonitor,
+    EkfFilter,
     FilterEvent,
     Innovation,
     UpdateResult,
@@ -42,10 +42,10 @@ from pcslam.ekf.models import (
 )
 
 __all__ = [
-    "EKFSLAM",
     "Decision",
     "DivergenceMonitor",
     "EKFError",
+    "EkfFilter",
     "FilterEvent",
     "Innovation",
     "LandmarkBlock",

@@ -33,7 +33,7 @@ from pcslam.ekf.models import MeasurementModel
 if TYPE_CHECKING:
     from collections.abc import Sequence
 
-    from pcslam.ekf.filter import EKFSLAM, Innovation
+    from pcslam.ekf.filter import EkfFilter, Innovation
 
 __all__ = [
     "Decision",
@@ -98,7 +98,7 @@ class Decision:
 PREGATE = (1.0, 0.35)
 
 #: Candidates past the pre-gate from which their gating distances are computed in one
-#: vectorised call (:meth:`EKFSLAM.gate_distances`) instead of pair by pair: below it the
+#: vectorised call (:meth:`EkfFilter.gate_distances`) instead of pair by pair: below it the
 #: fixed cost of the batch is more than the pairs' (measured on the office, where an
 #: observation has 2-3 candidates; the mine's rock walls give ~200).
 BATCH_GATE_MIN = 8
@@ -123,7 +123,7 @@ def _predict_all(r: np.ndarray, model: MeasurementModel, means: np.ndarray) -> n
 
 
 def _individual(
-    filt: EKFSLAM,
+    filt: EkfFilter,
     observations: Sequence[Observation],
     candidate_ids: Sequence[int],
     innovations_needed: bool = True,
@@ -131,7 +131,7 @@ def _individual(
     """Squared distances ``(M, C)`` (inf across kinds) and the innovations of each pair
     (only with ``innovations_needed``; without, the distances of a 2-D line or point
     observation with at least ``BATCH_GATE_MIN`` candidates come from
-    :meth:`EKFSLAM.gate_distances`, vectorised over the pairs)."""
+    :meth:`EkfFilter.gate_distances`, vectorised over the pairs)."""
     cands = list(candidate_ids)
     d2 = np.full((len(observations), len(cands)), np.inf)
     innovations: dict[tuple[int, int], Innovation] = {}
@@ -174,7 +174,7 @@ def _unmatched(i: int, row: np.ndarray, gate_new: float, dof: int) -> Decision:
 
 
 def nearest_neighbour(
-    filt: EKFSLAM,
+    filt: EkfFilter,
     observations: Sequence[Observation],
     candidate_ids: Sequence[int],
     gate_assoc: float = 0.99,
@@ -188,7 +188,7 @@ def nearest_neighbour(
 
     Parameters
     ----------
-    filt : EKFSLAM
+    filt : EkfFilter
     observations : sequence of ``(z, R, model)``
     candidate_ids : sequence of int — landmarks to consider (e.g. those in view).
     gate_assoc, gate_new : float — χ² quantiles (``gate_assoc < gate_new``).
@@ -219,13 +219,13 @@ def nearest_neighbour(
 
 
 def joint_mahalanobis(
-    filt: EKFSLAM, observations: Sequence[Observation], pairs: Sequence[tuple[int, int]]
+    filt: EkfFilter, observations: Sequence[Observation], pairs: Sequence[tuple[int, int]]
 ) -> float:
     """Joint squared Mahalanobis distance of a hypothesis, with all cross-covariances.
 
     Parameters
     ----------
-    filt : EKFSLAM
+    filt : EkfFilter
     observations : sequence of ``(z, R, model)``
     pairs : sequence of ``(observation index, landmark id)``
 
@@ -386,7 +386,7 @@ class _JCBB:
 
 
 def jcbb(
-    filt: EKFSLAM,
+    filt: EkfFilter,
     observations: Sequence[Observation],
     candidate_ids: Sequence[int],
     gate_assoc: float = 0.99,
@@ -404,7 +404,7 @@ def jcbb(
 
     Parameters
     ----------
-    filt : EKFSLAM
+    filt : EkfFilter
     observations : sequence of ``(z, R, model)``
     candidate_ids : sequence of int
     gate_assoc, gate_new : float — χ² quantiles, as in :func:`nearest_neighbour`.
@@ -529,7 +529,7 @@ class TentativeList:
 
         Returns
         -------
-        list of Promotion, to be added with ``EKFSLAM.augment(p.z, p.R, p.model)``.
+        list of Promotion, to be added with ``EkfFilter.augment(p.z, p.R, p.model)``.
         """
         self.frame += 1
         pose = np.asarray(pose, dtype=float)

@@ -2,11 +2,11 @@
 
 Costs, with ``n`` the length of the state vector:
 
-- :meth:`EKFSLAM.predict` changes only the robot rows and columns of ``P``: O(n).
-- :meth:`EKFSLAM.update` is the Joseph-form update written with the sparse ``H`` (only the
+- :meth:`EkfFilter.predict` changes only the robot rows and columns of ``P``: O(n).
+- :meth:`EkfFilter.update` is the Joseph-form update written with the sparse ``H`` (only the
   robot and the observed landmark's columns are non-zero): O(n² m), no n×n inverse and no
   n×n by n×n product.
-- :meth:`EKFSLAM.augment` fills the new landmark's cross-covariances: O(n), amortised,
+- :meth:`EkfFilter.augment` fills the new landmark's cross-covariances: O(n), amortised,
   because the state and covariance live in preallocated arrays that double when full.
 
 The filter never raises on bad numbers: a non-positive-definite innovation covariance, a
@@ -28,7 +28,7 @@ from pcslam.ekf.models import MeasurementModel, motion, motion_jacobians
 from pcslam.geometry.se2 import wrap_scalar
 
 #: What a prediction's increment depends on besides the pose: ``(block id, B (3, m))``,
-#: or a list of such pairs (see :meth:`EKFSLAM.predict`).
+#: or a list of such pairs (see :meth:`EkfFilter.predict`).
 Depends = tuple[int, np.ndarray] | list[tuple[int, np.ndarray]] | None
 
 if TYPE_CHECKING:
@@ -36,7 +36,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "DivergenceMonitor",
-    "EKFSLAM",
+    "EkfFilter",
     "FilterEvent",
     "Innovation",
     "UpdateResult",
@@ -199,7 +199,7 @@ def mahalanobis2(nu, S) -> float:
     return float(nu @ s_inv @ nu)
 
 
-class EKFSLAM:
+class EkfFilter:
     """Extended Kalman Filter SLAM over a planar robot pose and 2-D landmarks.
 
     Parameters
@@ -219,8 +219,8 @@ class EKFSLAM:
 
     Examples
     --------
-    >>> from pcslam.ekf import EKFSLAM, PointModel
-    >>> f = EKFSLAM([0, 0, 0], np.eye(3) * 1e-4)
+    >>> from pcslam.ekf import EkfFilter, PointModel
+    >>> f = EkfFilter([0, 0, 0], np.eye(3) * 1e-4)
     >>> model = PointModel()
     >>> lm = f.augment([5.0, 0.1], np.diag([0.01, 0.001]), model)
     >>> f.predict([0.1, 0, 0], np.eye(3) * 1e-4)
@@ -822,6 +822,6 @@ class EKFSLAM:
 
     def __repr__(self) -> str:
         return (
-            f"EKFSLAM(pose={np.array2string(self._x[:3], precision=3)}, "
+            f"EkfFilter(pose={np.array2string(self._x[:3], precision=3)}, "
             f"n_landmarks={self.n_landmarks}, size={self.size}, step={self.step})"
         )

@@ -17,13 +17,13 @@ import time
 
 import numpy as np
 
-from pcslam.ekf import EKFSLAM, LineModel, PointModel, motion_noise
+from pcslam.ekf import EkfFilter, LineModel, PointModel, motion_noise
 
 
-def build(n_landmarks: int, seed: int = 0) -> EKFSLAM:
+def build(n_landmarks: int, seed: int = 0) -> EkfFilter:
     """A filter with ``n_landmarks`` (half lines, half points) and a dense covariance."""
     rng = np.random.default_rng(seed)
-    f = EKFSLAM([0.0, 0.0, 0.0], np.diag([1e-4, 1e-4, 1e-5]))
+    f = EkfFilter([0.0, 0.0, 0.0], np.diag([1e-4, 1e-4, 1e-5]))
     point, line = PointModel((0.25, 0.0, 0.0)), LineModel((0.25, 0.0, 0.0))
     for k in range(n_landmarks):
         u = np.array([0.1, 0.0, 0.02])
