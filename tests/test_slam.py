@@ -722,7 +722,7 @@ def test_jitter_estimate_recovers_a_white_registration_error():
     own motion changing from one registration to the next (here a sway across of 5 cm per
     step at its fastest, as registrations 100 ms apart see it: differenced once, it alone
     would add ~50 % at lambda = 2)."""
-    from pcslam.slam import JitterEstimate, _mapped
+    from pcslam.slam.states import JitterEstimate, _mapped
 
     rng = np.random.default_rng(3)
     cov = np.diag([1.0, 2e-6, 1e-7])  # x unconstrained (1 m sd per step): left out

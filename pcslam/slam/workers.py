@@ -4,7 +4,7 @@ Scan matching and the horizontal scan's features depend on the frames only, neve
 filter's estimate: the ICP's initial guess is the wheel increment and its map is its own,
 RANSAC draws from a stream only the features use, in frame order, and the pillars are
 deterministic. So they can run ahead of the EKF in other processes (``slam.workers``):
-:func:`front_end` follows the serial loop's schedule (:func:`pcslam.slam.schedule`:
+:func:`front_end` follows the serial loop's schedule (:func:`pcslam.slam.schedule.schedule`:
 which frames the filter steps at, which steps use landmarks, the wheel increments
 compounded between steps) and its deskew, the workers run it on
 the frames the main process sends them, at most ``depth`` frames ahead of the filter, and
@@ -29,7 +29,7 @@ from pcslam import PcslamError
 from pcslam.parallel import exit_with_parent, one_blas_thread, spawn_context
 
 if TYPE_CHECKING:
-    from pcslam.slam import SlamLoop
+    from pcslam.slam.loop import SlamLoop
     from pcslam.types import Frame
 
 #: Seconds between checks that a worker still lives while waiting for its result.
@@ -59,7 +59,7 @@ def front_end(
     ``send_scan``, at those steps, ``scan``: the deskewed scan (for features extracted
     elsewhere).
     """
-    from pcslam.slam import schedule
+    from pcslam.slam.schedule import schedule
 
     matcher = slam.icp if icp else None
     for st in schedule(slam.cfg, frames):
@@ -95,7 +95,7 @@ def _worker(role: str, state: dict, icp_factory, inq, outq) -> None:
     """A worker process: :func:`front_end` on the frames from ``inq`` (``None`` ends)."""
     exit_with_parent()
     try:
-        from pcslam.slam import SlamLoop
+        from pcslam.slam.loop import SlamLoop
 
         one_blas_thread()  # for the worker's whole life (see its docstring)
         slam = SlamLoop.__new__(SlamLoop)

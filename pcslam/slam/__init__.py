@@ -1,0 +1,73 @@
+"""The SLAM stage: frames in, a trajectory and a landmark map out.
+
+Per frame: predict the EKF with the wheel-odometry increment, extract wall lines (RANSAC)
+and round pillars from the horizontal scan, associate them to the map through the χ²
+gate (nearest neighbour or JCBB), update, and feed the rest to the tentative list, which
+promotes a landmark into the filter after N sightings. Ground truth is never used unless
+``slam.association: known`` asks for it (an ablation).
+"""
+
+from pcslam.slam.fixed_map import FixedMapFilter
+from pcslam.slam.frontend import MIN_LINE_RHO, IcpPose, fuse_collinear
+from pcslam.slam.loop import SlamLoop
+from pcslam.slam.relocalise import relocalise
+from pcslam.slam.result import FrameInputs, SlamResult, landmark_geometry, save_slam
+from pcslam.slam.schedule import (
+    JUMP_ROTATION,
+    JUMP_TRANSLATION,
+    FrameStep,
+    schedule,
+    wheel_increment,
+)
+from pcslam.slam.settings import (
+    AUTO_ALPHA_TRANS,
+    AUTO_STEP_PERIOD,
+    AUTO_WORKERS_MIN_FRAMES,
+    alpha_trans,
+    calibrates_wheels,
+    calibration_in_state,
+    horizontal_mount,
+    mount_2d,
+    slam_workers,
+    step_period,
+)
+from pcslam.slam.states import (
+    STANDSTILL_DRIFT,
+    DeskewTwist,
+    JitterEstimate,
+    PoseOdometry,
+    WheelStates,
+)
+
+__all__ = [
+    "AUTO_ALPHA_TRANS",
+    "AUTO_STEP_PERIOD",
+    "AUTO_WORKERS_MIN_FRAMES",
+    "JUMP_ROTATION",
+    "JUMP_TRANSLATION",
+    "MIN_LINE_RHO",
+    "STANDSTILL_DRIFT",
+    "DeskewTwist",
+    "FixedMapFilter",
+    "FrameInputs",
+    "FrameStep",
+    "IcpPose",
+    "JitterEstimate",
+    "PoseOdometry",
+    "SlamLoop",
+    "SlamResult",
+    "WheelStates",
+    "alpha_trans",
+    "calibrates_wheels",
+    "calibration_in_state",
+    "fuse_collinear",
+    "horizontal_mount",
+    "landmark_geometry",
+    "mount_2d",
+    "relocalise",
+    "save_slam",
+    "schedule",
+    "slam_workers",
+    "step_period",
+    "wheel_increment",
+]

@@ -1,0 +1,861 @@
+"""The SLAM stage: frames in, a trajectory and a landmark map out.
+
+Per frame: predict the EKF with the wheel-odometry increment, extract wall lines (RANSAC)
+and round pillars from the horizontal scan, associate them to the map through the χ²
+gate (nearest neighbour or JCBB), update, and feed the rest to the tentative list, which
+promotes a landmark into the filter after N sightings. Ground truth is never used unless
+``slam.association: known`` asks for it (an ablation).
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+import math
+from collections.abc import Callable, Iterable
+from typing import Any
+
+import numpy as np
+
+from pcslam import PcslamError
+from pcslam.config import PcslamConfig, SlamConfig
+from pcslam.ekf import (
+    EkfFilter,
+    LineModel,
+    PointModel,
+    TentativeList,
+    chi2_gate,
+    jcbb,
+    nearest_neighbour,
+)
+from pcslam.ekf.layout import landmark_mean
+from pcslam.ekf.models import compound
+from pcslam.features.deskew import deskew_by_increment, pose_deskew_jacobian
+from pcslam.features.pillars import PillarDetector
+from pcslam.features.planes import PlaneExtractor, wall_plane_to_line
+from pcslam.features.ransac import LineExtractor
+from pcslam.geometry.lines import line_in_frame
+from pcslam.geometry.se2 import compose, wrap_angle
+from pcslam.odometry.calibration import WheelCalibration
+from pcslam.odometry.fusion import fuse_increments
+from pcslam.odometry.icp import IcpOdometry
+from pcslam.slam.fixed_map import FixedMapFilter
+from pcslam.slam.frontend import MIN_LINE_RHO, IcpPose, fuse_collinear
+from pcslam.slam.result import FrameInputs, SlamResult
+from pcslam.slam.schedule import FrameStep, schedule
+from pcslam.slam.settings import calibrates_wheels, calibration_in_state, mount_2d, slam_workers
+from pcslam.slam.states import DeskewTwist, PoseOdometry, WheelStates
+from pcslam.types import Frame, Scan
+
+log = logging.getLogger(__name__)
+
+
+class SlamLoop:
+    """The per-frame loop joining feature extraction, association and the EKF.
+
+    The filter steps (scan matching, prediction, landmark updates every
+    ``update_every``-th step) on the schedule of ``step_period`` and ``step_every``
+    (:func:`schedule`; every 4th frame at 40 Hz by default); a frame between steps gets
+    the last estimate moved by the wheel odometry since it, with the predicted
+    covariance, and its wheel increment is compounded into the next step's motion input.
+
+    Parameters
+    ----------
+    cfg : SlamConfig
+    lines : LineExtractor
+    pillars : PillarDetector or None
+    mount : (3,) float — horizontal laser's planar mount in the base frame.
+    seed : int — seed of RANSAC's draws.
+    truth_lines : (l, 2) float or None — true world lines, only for ``association: known``.
+    truth_points : (p, 2) float or None — true pillar centres, likewise.
+    """
+
+    def __init__(
+        self,
+        *,
+        cfg: SlamConfig,
+        lines: LineExtractor,
+        pillars: PillarDetector | None,
+        mount: np.ndarray,
+        seed: int = 0,
+        truth_lines: np.ndarray | None = None,
+        truth_points: np.ndarray | None = None,
+        planes: PlaneExtractor | None = None,
+        vertical_mount: np.ndarray | None = None,
+        plane_window: int = 40,
+        icp: IcpOdometry | None = None,
+    ) -> None:
+        self.cfg = cfg
+        self.icp = icp
+        if cfg.odometry in ("icp", "fused") and icp is None:
+            raise PcslamError(
+                f"slam.odometry is '{cfg.odometry}' but no scan matcher was given: build "
+                "SlamLoop with from_config, or pass icp=IcpOdometry(...)."
+            )
+        self.planes = planes if vertical_mount is not None else None
+        self.vertical_mount = None if vertical_mount is None else np.asarray(vertical_mount)
+        self.plane_window = int(plane_window)
+        # Lines from wall planes are in the base frame: a line model with no mount.
+        self.base_line_model = LineModel(mount=(0.0, 0.0, 0.0), sided=cfg.line_sides)
+        self.lines = lines
+        self.pillars = pillars
+        self.mount = np.asarray(mount, dtype=float)
+        # Separate streams for the scan's lines and the vertical planes: the lines of a
+        # frame are then the same whether or not the planes drew first (replay relies on it).
+        self.rng, self.plane_rng = np.random.default_rng(seed).spawn(2)
+        self.line_model = LineModel(mount=tuple(self.mount), sided=cfg.line_sides)
+        self.point_model = PointModel(mount=tuple(self.mount))
+        self.truth_lines = truth_lines
+        self.truth_points = truth_points
+        if cfg.association == "known" and truth_lines is None:
+            raise PcslamError(
+                "slam.association is 'known' but no true landmarks were given: known "
+                "association needs a simulated world (its true walls and pillars)."
+            )
+        floor = np.asarray(cfg.line_sigma_floor, dtype=float)
+        self._line_floor = np.diag(floor**2)
+        self._point_floor = np.diag(np.square(np.asarray(cfg.point_sigma_floor, dtype=float)))
+        self._known: dict[tuple[str, int], int] = {}
+        # How to build a fresh scan matcher like ``icp`` (a KISS-ICP object does not
+        # pickle): what a front-end worker process (``slam.workers``) needs.
+        self.icp_factory: Callable[[], IcpOdometry] | None = None
+        self._pose_model = cfg.odometry == "fused" and cfg.icp_model == "pose"
+        self.calibration = self._new_calibration()
+        # The wheels' calibration in the filter's state (WheelStates); after a run, its
+        # estimate: ((3,) mean, (3, 3) covariance).
+        self._wheel_states = calibration_in_state(cfg)
+        self.wheel_estimate: tuple[np.ndarray, np.ndarray] | None = None
+
+    def _new_calibration(self) -> WheelCalibration | None:
+        """A fresh wheel calibration for a run (``slam.wheel_calibration``, fused only)."""
+        if not calibrates_wheels(self.cfg):
+            return None
+        return WheelCalibration(self.cfg.wheel_calibration_prior)
+
+    @classmethod
+    def from_config(
+        cls,
+        cfg: PcslamConfig,
+        extrinsics: dict[str, np.ndarray],
+        *,
+        truth_lines: np.ndarray | None = None,
+        truth_points: np.ndarray | None = None,
+    ) -> SlamLoop:
+        v_id = cfg.lasers.vertical.frame_id
+        vertical = extrinsics.get(v_id) if cfg.features.planes else None
+        frame_id = cfg.lasers.horizontal.frame_id
+        if frame_id in extrinsics:
+            mount = mount_2d(extrinsics[frame_id], frame_id)
+        else:
+            log.warning(
+                "no extrinsic for %s in the dataset; assuming it sits at the base", frame_id
+            )
+            mount = np.zeros(3)
+        # One recipe for the scan matcher, here and in a front-end worker.
+        icp_factory = (
+            functools.partial(
+                IcpOdometry.from_config,
+                cfg.icp,
+                mount=tuple(mount),
+                range_sigma=cfg.features.range_sigma,
+                filtered_guess=calibration_in_state(cfg.slam),
+            )
+            if cfg.slam.odometry in ("icp", "fused")
+            else None
+        )
+        slam = cls(
+            cfg=cfg.slam,
+            lines=LineExtractor.from_config(cfg.features),
+            pillars=PillarDetector.from_config(cfg.features) if cfg.features.pillars else None,
+            mount=mount,
+            seed=cfg.seed,
+            truth_lines=truth_lines,
+            truth_points=truth_points,
+            planes=PlaneExtractor.from_config(cfg.features) if vertical is not None else None,
+            vertical_mount=vertical,
+            plane_window=cfg.features.plane_window,
+            icp=icp_factory() if icp_factory is not None else None,
+        )
+        slam.icp_factory = icp_factory
+        return slam
+
+    # ------------------------------------------------------------------ observations
+
+    def vertical_points(self, frame: Frame, pose: np.ndarray, step: int = 6) -> np.ndarray:
+        """Every ``step``-th echo of the vertical scan, in the world, placed by ``pose``.
+
+        Returns
+        -------
+        (k, 3) float, m
+        """
+        scan = frame.scan_v
+        if scan is None:
+            return np.zeros((0, 3))
+        r = np.asarray(scan.ranges, dtype=float)[::step]
+        a = scan.angles[::step]
+        with np.errstate(invalid="ignore"):
+            ok = np.isfinite(r) & (r >= scan.range_min) & (r <= scan.range_max)
+        local = np.column_stack([r[ok] * np.cos(a[ok]), r[ok] * np.sin(a[ok]), np.zeros(ok.sum())])
+        m = self.vertical_mount
+        base = local @ m[:3, :3].T + m[:3, 3]
+        c, s_ = np.cos(pose[2]), np.sin(pose[2])
+        world = np.column_stack(
+            [
+                pose[0] + c * base[:, 0] - s_ * base[:, 1],
+                pose[1] + s_ * base[:, 0] + c * base[:, 1],
+                base[:, 2] + frame.odom.z,
+            ]
+        )
+        return world
+
+    def plane_observations(self, window: list[np.ndarray], pose: np.ndarray):
+        """Wall lines ``(z, R, model)`` in the base frame from a window of vertical scans.
+
+        The window's points (placed by the estimated poses) are brought into the current
+        base frame and segmented into planes; each vertical wall plane is a further
+        observation of a wall line the horizontal scanner maps (one landmark, two
+        sensors). Floor and ceiling planes are returned separately, for the map.
+        """
+        pts = np.vstack(window)
+        if len(pts) < 3:
+            return [], []
+        c, s_ = np.cos(pose[2]), np.sin(pose[2])
+        dx, dy = pts[:, 0] - pose[0], pts[:, 1] - pose[1]
+        local = np.column_stack([c * dx + s_ * dy, -s_ * dx + c * dy, pts[:, 2]])
+        planes = self.planes.extract(local, self.plane_rng, viewpoint=np.array([0.0, 0.0, 1.0]))
+        obs, level = [], []
+        for plane in planes:
+            if plane.kind != "wall":
+                level.append(plane)
+                continue
+            line = wall_plane_to_line(plane)
+            if line.rho < MIN_LINE_RHO:
+                continue
+            # The window's poses are estimates too: a plane fitted to them is not better
+            # than the wall lines the horizontal scans give from the same stretch.
+            obs.append((line.z, 4.0 * line.cov + self._line_floor, self.base_line_model))
+        return obs, level
+
+    def deskewed(self, frame: Frame, u: np.ndarray | None, dt: float) -> Scan:
+        """The frame's horizontal scan deskewed with the wheel increment ``u`` over ``dt``
+        (constant velocity over the sweep); the one deskew both the features and the
+        scan matcher use."""
+        return deskew_by_increment(frame.scan_h, u, dt, self.mount)
+
+    def observe(self, scan: Scan) -> list[tuple[np.ndarray, np.ndarray, Any]]:
+        """Landmark observations ``(z, R, model)`` of a (deskewed) horizontal scan."""
+        obs = []
+        extents = []
+        lines = [ln for ln in self.lines.extract(scan, self.rng) if ln.rho >= MIN_LINE_RHO]
+        for z, cov, ends in fuse_collinear(lines, self.cfg.gate_associate):
+            obs.append((z, cov + self._line_floor, self.line_model))
+            extents.append(ends)
+        if self.pillars is not None:
+            for p in self.pillars.detect(scan):
+                obs.append((p.z, p.cov + self._point_floor, self.point_model))
+                extents.append(np.vstack([p.xy, p.xy]))
+        # Where each observation lay in the sensor frame, for the map's provenance.
+        self.last_extents = extents
+        return obs
+
+    def _known_decisions(self, filt: EkfFilter, obs, truth_pose) -> list[tuple[int, int | None]]:
+        """Ground-truth identities (the ablation): (observation index, true id or None)."""
+        out = []
+        sensor = compose(truth_pose, self.mount)
+        for i, (z, _, model) in enumerate(obs):
+            # By kind, not identity: replayed observations carry another run's models.
+            if model.kind == "line":
+                best, best_d = None, math.inf
+                for j, (rho, alpha) in enumerate(self.truth_lines):
+                    r, a = line_in_frame(rho, alpha, sensor)
+                    d = abs(r - z[0]) / 0.05 + abs(wrap_angle(a - z[1])) / np.radians(2.0)
+                    if d < best_d:
+                        best, best_d = j, d
+                out.append((i, ("line", best) if best_d < 2.0 else None))
+            else:
+                pts = self.truth_points if self.truth_points is not None else np.zeros((0, 2))
+                xy = compose(sensor, [z[0] * np.cos(z[1]), z[0] * np.sin(z[1]), 0.0])[:2]
+                d = np.hypot(*(pts - xy).T) if len(pts) else np.array([])
+                j = int(np.argmin(d)) if d.size else -1
+                out.append((i, ("point", j) if d.size and d[j] < 0.2 else None))
+        return out
+
+    # ------------------------------------------------------------------ odometry
+
+    def _scan_matching(
+        self, scan: Scan, u: np.ndarray, q: np.ndarray, k: int, events, span: int = 1
+    ):
+        """The control input from scan matching alone or fused with the wheels.
+
+        Fused: the information-weighted average of the two increments (both in the
+        previous base frame), ``Q = (Q_w^-1 + Q_s^-1)^-1``, ``u = Q (Q_w^-1 u_w + Q_s^-1
+        u_s)`` — along a featureless corridor the scan's variance is large on the
+        corridor axis and the wheels dominate there, across it the scan does. A scan
+        increment that is not ok, or that the wheels' contradict beyond the
+        ``icp_gate`` chi-square quantile of ``(u_s - u_w)ᵀ (S_s + Q_w)^-1 (u_s - u_w)``
+        (3 DoF, ``S_s`` the scan's one-step covariance), is a failed match: the wheels
+        alone drive that step (an event says so).
+
+        Returns
+        -------
+        u : (3,) float — the control input; q : (3, 3) float — its covariance;
+        weight : (3,) float — the scan's weight per axis (x, y, theta of the base), the
+        diagonal of ``Q Q_s^-1`` (0: wheels only, 1: scan only), for the log.
+
+        ``span`` is the number of frames the increment spans (``slam.step_period``). The
+        scan's drift-rate covariance ``Q_s`` is calibrated per frame (its errors summed
+        over a second of frames, see ``icp.cov_scale``), so an increment over ``span``
+        frames carries ``span`` times it, as the compounded wheel increments do: the
+        balance between the two stays the one measured at every frame.
+
+        With ``slam.wheel_calibration`` the wheel increment first has the biases
+        learned so far removed (:class:`~pcslam.odometry.calibration.WheelCalibration`),
+        and each accepted scan match teaches the calibration with the raw increment.
+        """
+        raw, raw_q = u, q
+        u, q = self._calibrated(u, q)
+        inc = self.icp.step(scan, u, span)
+        if not inc.ok:
+            events.append(
+                {"step": k, "kind": "icp", "message": f"scan matching failed ({inc.status})"}
+            )
+            return u, q, np.zeros(3)
+        cov = span * np.asarray(inc.cov)
+        if self.cfg.odometry == "icp":
+            return np.asarray(inc.delta, dtype=float), cov, np.ones(3)
+        # The check compares this one step's errors (the scan's step covariance), not the
+        # drift-rate covariance the filter integrates.
+        step = inc.cov if inc.step_cov is None else inc.step_cov
+        check = fuse_increments(u, q, inc.delta, step)
+        delta = inc.delta
+        gate = chi2_gate(self.cfg.icp_gate, 3)
+        if check.d2 > gate and inc.retry_delta is not None:
+            # The last match was rejected and replaced by the wheels' step; if this one,
+            # measured from there, is rejected too, the wheels were the wrong one (a
+            # slip): measured from the last registration it may agree again.
+            retry = fuse_increments(u, q, inc.retry_delta, step)
+            if retry.d2 <= gate:
+                check, delta = retry, inc.retry_delta
+        if check.d2 > gate:
+            events.append(
+                {
+                    "step": k,
+                    "kind": "icp",
+                    "message": f"scan matching disagrees with the wheels (d2 {check.d2:.0f} "
+                    "on 3 DoF); wheels used",
+                }
+            )
+            if self.cfg.icp_reject_resets:
+                self.icp.replace_last(u)
+            return u, q, np.zeros(3)
+        fused = fuse_increments(u, q, delta, cov)
+        if self.calibration is not None:
+            self.calibration.update(raw, raw_q, delta, cov)
+        return fused.delta, fused.cov, fused.weight
+
+    def _n_landmarks(self, filt: EkfFilter) -> int:
+        """How many landmarks the filter holds (its odometry frame and wheel states are
+        none)."""
+        return len(self._landmark_ids(filt))
+
+    def _landmark_ids(self, filt: EkfFilter) -> list[int]:
+        """The filter's landmarks: ids >= 0 (the scan matcher's odometry frame and the
+        wheels' calibration states have negative ones)."""
+        return [i for i in filt.landmark_ids if i >= 0]
+
+    def _match_pose(
+        self, scan: Scan, u, q, span: int = 1
+    ) -> tuple[IcpPose, np.ndarray, np.ndarray]:
+        """``slam.icp_model: pose``: register ``scan`` (the wheel increment ``u`` over
+        ``span`` frames its guess) and keep the increment with the scan matcher's pose
+        after it. Returns that and the wheel increment and covariance the filter
+        predicts with: ``u`` and ``q`` (also with the calibration in the filter's state,
+        :class:`WheelStates`, which corrects them itself), or with
+        ``slam.wheel_calibration_model: correction`` ``u`` with the biases learned so far
+        removed and ``q`` widened by what the calibration does not know yet (its sigmas on
+        the step), so a young calibration does not make the wheels look exact. The guess
+        is the corrected ``u`` either way; each registration that is ok teaches the
+        least-squares calibration with the raw ``u``."""
+        if self._wheel_states:  # the filter corrects the wheels with its own estimate
+            guess, u_pred, q_pred = self.calibration.correct(u), u, q
+        else:
+            guess, q_pred = self._calibrated(u, q)
+            u_pred = guess
+        inc = self.icp.step(scan, guess, span)
+        if self.calibration is not None and inc.ok:
+            self.calibration.update(u, q, inc.delta, span * np.asarray(inc.cov))
+        shared = None
+        if self.cfg.deskew_icp and DeskewTwist.prior(self.cfg) is not None:
+            shared = pose_deskew_jacobian(scan, self.mount)
+        pose = np.asarray(self.icp.pose, dtype=float).copy()
+        return IcpPose(inc, pose, shared), u_pred, q_pred
+
+    def _calibrated(self, u, q) -> tuple[np.ndarray, np.ndarray]:
+        """The wheel increment with the calibration's biases removed, and its covariance
+        widened by what the calibration does not know yet (its sigmas on this step), so
+        a young calibration does not make the wheels look exact (``u``, ``q`` unchanged
+        without ``slam.wheel_calibration``)."""
+        if self.calibration is None:
+            return u, q
+        guess = self.calibration.correct(u)
+        s_scale, s_turn, s_bias = self.calibration.sigma
+        d = abs(float(guess[0]))
+        q = np.array(q, dtype=float)
+        q[0, 0] += (s_scale * d) ** 2
+        q[2, 2] += (s_turn * abs(float(guess[2])) + s_bias * d) ** 2
+        return guess, q
+
+    # ------------------------------------------------------------------ the loop
+
+    def run(
+        self,
+        frames: Iterable[Frame],
+        *,
+        total: int | None = None,
+        progress: Callable[[int, int], None] | None = None,
+        fixed_map: list[dict[str, Any]] | None = None,
+        replay: list[FrameInputs] | None = None,
+    ) -> SlamResult:
+        """Run the filter over a sequence of frames (time-ordered).
+
+        Parameters
+        ----------
+        frames : iterable of Frame
+        total : int, optional — number of frames, for ``progress``.
+        progress : callable ``(done, total)``, optional
+        fixed_map : list of dict, optional — landmarks in the form of
+            :attr:`SlamResult.landmarks`. When given, the filter localises against them
+            (a :class:`FixedMapFilter`): they are never updated and no landmark is added.
+        replay : list of FrameInputs, optional — a previous run's :attr:`SlamResult.inputs`
+            over the same frames: its motion inputs and observations are used instead of
+            scan matching and feature extraction again.
+
+        With ``slam.workers`` > 1 (and no ``replay``) the scan matching and the feature
+        extraction run in worker processes ahead of the filter
+        (:class:`pcslam.slam.workers.ParallelFrontEnd`), with the same result.
+        """
+        from pcslam.parallel import one_blas_thread
+
+        self.calibration = self._new_calibration()  # before a worker gets a copy
+        with one_blas_thread():
+            return self._run_workers(frames, total, progress, fixed_map, replay)
+
+    def _run_workers(self, frames, total, progress, fixed_map, replay) -> SlamResult:
+        kw = dict(total=total, progress=progress, fixed_map=fixed_map, replay=replay)
+        n = total if total is not None or not hasattr(frames, "__len__") else len(frames)
+        workers = slam_workers(self.cfg.workers, n)
+        if replay is None and workers > 1:
+            if self.icp is not None and self.icp_factory is None:
+                if self.cfg.workers != "auto":
+                    log.warning(
+                        "slam.workers is %s but the scan matcher was given ready-made (no "
+                        "icp_factory to build one in a worker): running serially",
+                        self.cfg.workers,
+                    )
+            else:
+                from pcslam.slam.workers import ParallelFrontEnd
+
+                with ParallelFrontEnd(self, workers) as front:
+                    return self._run(front.feed(frames), **kw, front=front)
+        return self._run(frames, **kw)
+
+    def _run(self, frames, *, total, progress, fixed_map, replay, front=None) -> SlamResult:
+        """:meth:`run`; with ``front``, the front end comes from its workers."""
+        cfg = self.cfg
+        defer_icp = cfg.icp_pose_update == "after_landmarks"
+        if fixed_map is not None and cfg.association == "known":
+            raise PcslamError(
+                "localising against a fixed map needs association 'nn' or 'jcbb' (the "
+                "map's ids are not the world's)."
+            )
+        filt: EkfFilter | None = None
+        tentative = TentativeList.from_config(cfg)
+        assoc = jcbb if cfg.association == "jcbb" else nearest_neighbour
+        stamps, poses, covs, odo, truth, zs = [], [], [], [], [], []
+        rec: dict[str, list] = {
+            k: []
+            for k in (
+                "n_landmarks",
+                "n_observed",
+                "n_matched",
+                "n_new",
+                "n_ambiguous",
+                "nis",
+                "nis_dof",
+                "correction",
+                "gain_robot",
+                "scan_weight",
+                "filter_step",
+            )
+        }
+        times_seen: dict[int, int] = {}
+        sightings: list[tuple[int, int, np.ndarray]] = []
+        matches: list[tuple[int, int, int]] = []
+        window: list[np.ndarray] = []
+        innovations: list[tuple[float, ...]] = []
+        floor_ceiling: list[dict[str, Any]] = []
+        n_planes = n_plane_updates = 0
+        events: list[dict[str, Any]] = []
+        inputs: list[FrameInputs] = []
+        calibration = None  # a worker's wheel calibration: its last (params, steps)
+        wheels: WheelStates | None = None
+
+        def keep(frame: Frame, pose, cov, frame_inputs: FrameInputs, values: dict) -> None:
+            inputs.append(frame_inputs)
+            stamps.append(frame.stamp)
+            poses.append(pose)
+            covs.append(cov)
+            odo.append(np.asarray(frame.odom.pose, dtype=float))
+            truth.append(None if frame.truth is None else np.asarray(frame.truth.pose))
+            zs.append(frame.odom.z)
+            for key in rec:
+                rec[key].append(values[key])
+            if progress is not None and (frame_k := len(stamps) - 1) % 50 == 0:
+                progress(frame_k + 1, total or 0)
+
+        # The sweep's slip is carried into the motion only where the motion is the
+        # wheels' own: the scan matcher's increments fused into it (icp_model
+        # 'increment', or scan matching alone) are not the wheels' error, and taking the
+        # wheels' first-frame noise out of their smaller covariance left it negative (the
+        # room: 550 numerical events, the pose kilometres off).
+        wheels_motion = self.icp is None or self._pose_model
+
+        def motion_input(u, q, st: FrameStep):
+            """The motion since the last step as the filter takes it: ``(u, q, depends)``,
+            with the last step's sweep error (:meth:`DeskewTwist.carry`) and the wheels'
+            calibration (:class:`WheelStates`) where they are states."""
+            deps = []
+            if deskew is not None and wheels_motion:
+                u, q_moved, dep = deskew.carry(filt, u, q, st.first_u, st.first_q)
+                if dep is not None:
+                    deps.append(dep)
+            else:
+                q_moved = q
+            if wheels is not None:
+                u, dep = wheels.input(filt, u, q)
+                deps.append(dep)
+            return u, q_moved, deps or None
+
+        for st in schedule(cfg, frames):
+            k, frame = st.k, st.frame
+            cached = None
+            if replay is not None:
+                if k >= len(replay):
+                    raise PcslamError(
+                        f"replay has {len(replay)} frames but the dataset has more: replay "
+                        "the inputs of a run over the same frames."
+                    )
+                cached = replay[k]
+            scan_weight = np.zeros(3)
+            scan = frame.scan_h
+            u = q = meas = None
+            ext = None  # this frame's front end from the workers
+            if filt is None:
+                if front is not None:
+                    ext = front.result(k)
+                elif self.icp is not None and cached is None:
+                    self.icp.step(frame.scan_h)  # the first scan starts the ICP's map
+                filt = (EkfFilter if fixed_map is None else FixedMapFilter)(
+                    frame.odom.pose,
+                    np.diag(np.square(cfg.initial_pose_sigma)),
+                    divergence_steps=cfg.divergence_steps,
+                )
+                pose_odo = None
+                if self._pose_model:
+                    # The scan matcher's odometry frame starts at the first pose, exactly.
+                    pose_odo = PoseOdometry(cfg)
+                    pose_odo.start(filt)
+                wheels = WheelStates(cfg, filt) if self._wheel_states else None
+                deskew = None
+                if DeskewTwist.prior(cfg) is not None:
+                    deskew = DeskewTwist(cfg, filt, self.mount)
+                for lm in fixed_map or ():
+                    filt.add_landmark(
+                        landmark_mean(lm), np.asarray(lm["covariance"]), lm["type"], int(lm["id"])
+                    )
+                    times_seen[int(lm["id"])] = 0
+            else:
+                if st.note is not None:
+                    events.append({"step": k, "kind": "odometry", "message": st.note})
+                    if st.jump:
+                        log.warning("frame %d: %s", k, st.note)
+                if not st.step:
+                    # Not a filter step: the pose is the last estimate moved by the wheels
+                    # (predicted, with its covariance), the filter is left as it is.
+                    u_idle, q_idle, depends = motion_input(st.u, st.q, st)
+                    if depends is None:
+                        pose, cov = compound(filt.pose, filt.pose_cov, u_idle, q_idle)
+                    else:
+                        pose, cov = filt.preview(u_idle, q_idle, depends)
+                    idle = {key: 0 for key in rec} | {
+                        "n_landmarks": self._n_landmarks(filt),
+                        "nis": 0.0,
+                        "correction": np.zeros(3),
+                        "gain_robot": 0.0,
+                        "scan_weight": np.zeros(3),
+                        "filter_step": False,
+                    }
+                    keep(
+                        frame,
+                        pose,
+                        0.5 * (cov + cov.T),
+                        FrameInputs(None, None, np.zeros(3), None, None),
+                        idle,
+                    )
+                    if self.planes is not None:
+                        window.append(self.vertical_points(frame, pose))
+                    continue
+                u, q = st.u, st.q
+                if cached is not None:
+                    u, q, scan_weight = cached.u, cached.q, cached.scan_weight
+                    meas = cached.icp
+                elif front is not None:
+                    ext = front.result(k)
+                    meas = ext.get("icp_pose")
+                    calibration = ext.get("calibration", calibration)
+                    if "u_pose" in ext:
+                        u, q = ext["u_pose"], ext["q_pose"]
+                    if "u" in ext:
+                        u, q, scan_weight = ext["u"], ext["q"], ext["scan_weight"]
+                        events.extend(ext["events"])
+                    if st.landmarks and "obs" not in ext:
+                        # The workers match scans only: this process extracts the features
+                        # from the scan they deskewed.
+                        scan = ext["scan"]
+                else:
+                    scan = self.deskewed(frame, st.deskew_u, st.deskew_dt)
+                    if self._pose_model:
+                        meas, u, q = self._match_pose(scan, u, q, st.span)
+                    elif self.icp is not None:
+                        u, q, scan_weight = self._scan_matching(scan, u, q, k, events, st.span)
+                # (u, q are kept as the step's inputs: the raw wheels with WheelStates)
+                u_pred, q_pred, depends = motion_input(u, q, st)
+                filt.predict(u_pred, q_pred, depends)
+                if deskew is not None:
+                    # This scan's deskew error, shared by its scan matcher's pose and its
+                    # landmarks, is not yet known.
+                    deskew.start(filt, st)
+                if pose_odo is not None and meas is not None:
+                    scan_weight = pose_odo.step(
+                        filt,
+                        meas,
+                        q,
+                        st.span,
+                        k,
+                        events,
+                        defer=defer_icp,
+                        deskew_cov=None if deskew is None else deskew.cov,
+                    )
+            n_obs = n_match = n_new = n_amb = 0
+            nis = 0.0
+            dof = 0
+            corr = np.zeros(3)
+            gain = 0.0
+            obs = extents = jac = None
+            if st.landmarks:
+                if cached is not None:
+                    obs, self.last_extents = cached.obs, cached.extents
+                elif ext is not None and "obs" in ext:
+                    models = (self.line_model, self.point_model)
+                    obs = [(z, R, models[tag]) for z, R, tag in ext["obs"]]
+                    self.last_extents = ext["extents"]
+                else:
+                    obs = self.observe(scan)
+                extents = self.last_extents
+                n_obs = len(obs)
+                before = filt.pose.copy()
+                unmatched = []
+                # What the gates and new landmarks see: each observation with its share of
+                # the deskew error as noise; the updates estimate that error instead.
+                gated, shared = obs, [None] * n_obs
+                if deskew is not None:
+                    if cached is not None and cached.deskew is not None:
+                        jac = cached.deskew  # a replay: the frames' scans are gone
+                    else:
+                        jac = deskew.jacobians(frame.scan_h, obs, extents)
+                    gated = [
+                        (z, deskew.marginal(R, b), m) for (z, R, m), b in zip(obs, jac, strict=True)
+                    ]
+                    shared = [(DeskewTwist.ID, b) for b in jac]
+                if cfg.association == "known":
+                    pairs = self._known_decisions(filt, obs, frame.truth.pose)
+                    for i, key in pairs:
+                        if key is None:
+                            n_amb += 1
+                            continue
+                        z, R, model = obs[i]
+                        if key in self._known:
+                            lm_id = self._known[key]
+                            d2 = filt.innovation(lm_id, *gated[i]).d2
+                            if d2 > chi2_gate(cfg.gate_associate, model.dim):
+                                # The true landmark, but an observation the validation
+                                # gate rejects: nearest neighbour would not apply it either.
+                                n_amb += 1
+                                continue
+                            res = filt.update(lm_id, z, R, model, shared[i])
+                            if res.applied:
+                                matches.append((k, i, lm_id))
+                            n_match += 1
+                            nis += res.nis
+                            dof += model.dim
+                            gain = max(gain, float(np.linalg.norm(res.K_robot)))
+                            times_seen[lm_id] += 1
+                        else:
+                            self._known[key] = filt.augment(*gated[i])
+                            times_seen[self._known[key]] = 1
+                            n_new += 1
+                else:
+                    decisions = assoc(
+                        filt, gated, self._landmark_ids(filt), cfg.gate_associate, cfg.gate_new
+                    )
+                    for d in decisions:
+                        z, R, model = obs[d.obs]
+                        if d.kind == "match":
+                            res = filt.update(d.lm_id, z, R, model, shared[d.obs])
+                            sightings.append((k, d.lm_id, self.last_extents[d.obs]))
+                            if res.applied:
+                                matches.append((k, d.obs, d.lm_id))
+                                innovations.append((k, d.lm_id, *res.nu[:2], res.nis))
+                                n_match += 1
+                                nis += res.nis
+                                dof += model.dim
+                                gain = max(gain, float(np.linalg.norm(res.K_robot)))
+                                times_seen[d.lm_id] = times_seen.get(d.lm_id, 0) + 1
+                        elif d.kind == "new":
+                            unmatched.append(gated[d.obs])
+                            n_new += 1
+                        else:
+                            n_amb += 1
+                    if fixed_map is None:
+                        for p in tentative.step(filt.pose, filt.pose_cov, unmatched):
+                            lm_id = filt.augment(p.z, p.R, p.model)
+                            times_seen[lm_id] = p.sightings
+                    # Only matches count as accepted: a diverged filter sees everything as new.
+                    filt.record_gating(n_obs - n_amb, n_match)
+                if self.planes is not None:
+                    window.append(self.vertical_points(frame, filt.pose))
+                    if len(window) >= self.plane_window:
+                        p_obs, level = self.plane_observations(window, filt.pose)
+                        window.clear()
+                        n_planes += len(p_obs) + len(level)
+                        floor_ceiling.extend(
+                            {"step": k, "kind": pl.kind, "normal": pl.normal.tolist(), "d": pl.d}
+                            for pl in level
+                        )
+                        lines_only = [
+                            i for i in filt.landmark_ids if filt.layout.kind_of(i) == "line"
+                        ]
+                        for d in nearest_neighbour(
+                            filt, p_obs, lines_only, cfg.gate_associate, cfg.gate_new
+                        ):
+                            if d.kind == "match":
+                                z, R, model = p_obs[d.obs]
+                                if filt.update(d.lm_id, z, R, model).applied:
+                                    n_plane_updates += 1
+                corr = filt.pose - before
+                corr[2] = wrap_angle(corr[2])
+            if pose_odo is not None and pose_odo.pending is not None:
+                scan_weight = pose_odo.update(filt, events)
+            values = {
+                "n_landmarks": self._n_landmarks(filt),
+                "n_observed": n_obs,
+                "n_matched": n_match,
+                "n_new": n_new,
+                "n_ambiguous": n_amb,
+                "nis": nis,
+                "nis_dof": dof,
+                "correction": corr,
+                "gain_robot": gain,
+                "scan_weight": scan_weight,
+                "filter_step": True,
+            }
+            step_inputs = FrameInputs(
+                u=u,
+                q=q,
+                scan_weight=scan_weight,
+                obs=obs,
+                extents=extents,
+                icp=meas,
+                deskew=jac,
+            )
+            keep(frame, filt.pose.copy(), filt.pose_cov.copy(), step_inputs, values)
+        if filt is None:
+            raise PcslamError("the dataset yielded no frames: nothing to run SLAM on.")
+        if progress is not None:
+            progress(len(stamps), total or len(stamps))
+        for ev in filt.events:
+            events.append({"step": ev.step, "kind": ev.kind, "message": ev.message})
+        if front is None and self.calibration is not None:
+            calibration = (self.calibration.params, self.calibration.steps)
+        message = None
+        if wheels is not None:
+            self.wheel_estimate = mean, cov = wheels.estimate(filt)
+            (scale, turn, bias), sd = mean, np.sqrt(np.diag(cov))
+            message = (
+                f"wheel calibration estimated with the map: distance scale {100 * scale:+.2f} "
+                f"± {100 * sd[0]:.2f} %, turn scale {100 * turn:+.2f} ± {100 * sd[1]:.2f} %, "
+                f"heading bias {math.degrees(bias):+.3f} ± {math.degrees(sd[2]):.3f} deg/m"
+            )
+        elif calibration is not None:
+            (scale, turn, bias), used = calibration
+            message = (
+                f"wheel calibration from {used} scan-matched steps: distance scale "
+                f"{100 * scale:+.2f} %, turn scale {100 * turn:+.2f} %, heading bias "
+                f"{math.degrees(bias):+.3f} deg/m (removed from the wheel increments)"
+            )
+        if message is not None:
+            log.info(message)
+            events.append({"step": len(stamps) - 1, "kind": "odometry", "message": message})
+        # A frame between filter steps moved under the next step's motion input: its scan
+        # weight is that step's (none after the last step).
+        weight = np.zeros(3)
+        for i in range(len(stamps) - 1, -1, -1):
+            if rec["filter_step"][i]:
+                weight = rec["scan_weight"][i]
+            else:
+                rec["scan_weight"][i] = weight
+        has_truth = all(t is not None for t in truth)
+        landmarks = []
+        for lm_id in self._landmark_ids(filt):
+            mean, cov = filt.landmark(lm_id)
+            kind = filt.layout.kind_of(lm_id)
+            if kind == "line":
+                mean, cov = LineModel.hessian_form(mean, cov)
+            params = (
+                {"rho": float(mean[0]), "alpha": float(mean[1])}
+                if kind == "line"
+                else {"x": float(mean[0]), "y": float(mean[1])}
+            )
+            landmarks.append(
+                {
+                    "id": int(lm_id),
+                    "type": kind,
+                    "params": params,
+                    "covariance": np.asarray(cov).tolist(),
+                    "times_seen": int(times_seen.get(lm_id, 0)),
+                }
+            )
+        return SlamResult(
+            stamps=np.asarray(stamps),
+            poses=np.asarray(poses),
+            covs=np.asarray(covs),
+            odometry=np.asarray(odo),
+            truth=np.asarray(truth, dtype=float) if has_truth else None,
+            z=np.asarray(zs),
+            landmarks=landmarks,
+            log={
+                **{k: np.asarray(v) for k, v in rec.items()},
+                "innovations": np.array(innovations, dtype=float).reshape(-1, 5),
+            },
+            events=events,
+            planes={
+                "segmented": n_planes,
+                "wall_updates": n_plane_updates,
+                "floor_ceiling": floor_ceiling,
+            },
+            sightings=np.array(
+                [[f, lm, *ext.ravel()] for f, lm, ext in sightings], dtype=float
+            ).reshape(-1, 6),
+            inputs=inputs,
+            matches=np.array(matches, dtype=int).reshape(-1, 3),
+        )

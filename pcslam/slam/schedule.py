@@ -1,0 +1,173 @@
+"""The filter's schedule: which frames the filter steps at, which steps use landmarks,
+and the wheel motion (with its noise and jump handling) between them."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+
+import numpy as np
+
+from pcslam import PcslamError
+from pcslam.config import SlamConfig
+from pcslam.ekf.models import compound, motion_noise
+from pcslam.geometry.se2 import relative
+from pcslam.slam.settings import alpha_trans, step_period
+from pcslam.types import Frame
+
+#: An odometry increment beyond these is a jump (a reset, a glitch), not motion.
+JUMP_TRANSLATION = 1.0  # m per frame
+
+
+JUMP_ROTATION = 0.7  # rad per frame
+
+
+def wheel_increment(
+    cfg: SlamConfig, prev_pose, pose
+) -> tuple[np.ndarray, np.ndarray, str | None, bool]:
+    """A frame's wheel increment ``u`` and its motion noise ``q``, with the jump handling.
+
+    Returns ``(u, q, note, jump)``: a non-finite increment is zero motion, a jump (beyond
+    ``JUMP_TRANSLATION`` / ``JUMP_ROTATION``) is zero motion with a wide covariance;
+    ``note`` says which (None: neither), ``jump`` whether it was a jump.
+    """
+    u = relative(prev_pose, pose)
+    q = motion_noise(
+        u,
+        alpha_trans(cfg),
+        cfg.alpha_rot,
+        cfg.alpha_trans_rot,
+        cfg.alpha_floor,
+        cfg.alpha_floor_rot,
+        cfg.heading_slip,
+        cfg.along_slip,
+        cfg.side_slip,
+    )
+    if not np.all(np.isfinite(u)):
+        return np.zeros(3), q, "non-finite odometry", False
+    if np.hypot(u[0], u[1]) > JUMP_TRANSLATION or abs(u[2]) > JUMP_ROTATION:
+        # A jump is not motion: keep the estimate, widen its uncertainty, and let the
+        # landmarks relocate the robot.
+        note = f"odometry jump of {np.hypot(u[0], u[1]):.2f} m / {np.degrees(u[2]):.1f} deg ignored"
+        return np.zeros(3), np.diag([0.5**2, 0.5**2, np.radians(20) ** 2]), note, True
+    return u, q, None, False
+
+
+@dataclass
+class FrameStep:
+    """Where a frame sits in the filter's schedule (see :func:`schedule`).
+
+    ``deskew_u`` is the wheel increment over ``deskew_dt`` seconds that deskews the
+    frame's scan (``slam.deskew_motion``: the one that spans its sweep, to the next frame,
+    or the frame's own, to it; None: no motion known, the scan as it is); ``u``,
+    ``q`` the wheel motion since the last filter step, compounded with its covariance
+    (None for the first frame); ``note`` / ``jump`` as :func:`wheel_increment` gives them;
+    ``step`` whether the filter steps here, over ``span`` frames; ``landmarks`` whether
+    that step uses landmarks. ``deskew_q`` is the motion noise of ``deskew_u`` where it is
+    the sweep's own increment (``slam.deskew_motion: sweep``; else None), ``first_u`` /
+    ``first_q`` the first frame's own increment and noise of the motion since the last
+    step (``slam.sweep_slip`` carries the last step's sweep error into it).
+    """
+
+    k: int
+    frame: Frame
+    prev: Frame | None
+    deskew_u: np.ndarray | None
+    deskew_dt: float
+    u: np.ndarray | None
+    q: np.ndarray | None
+    note: str | None
+    jump: bool
+    step: bool
+    span: int
+    landmarks: bool
+    deskew_q: np.ndarray | None = None
+    first_u: np.ndarray | None = None
+    first_q: np.ndarray | None = None
+
+
+def schedule(cfg: SlamConfig, frames: Iterable[Frame]) -> Iterator[FrameStep]:
+    """The frames with their place in the filter's schedule: the filter steps at the
+    first frame, then at the first frame at least ``step_every`` frames and, to the
+    nearest frame, ``step_period`` seconds after its last step (at 40 Hz and 0.1 s every
+    4th frame, at 4 Hz every frame), and uses landmarks at every ``update_every``-th
+    step; between steps the wheel increments are compounded. The one schedule of
+    :meth:`SlamLoop.run` and of its front-end workers.
+
+    A frame is yielded once the next one is in: with ``slam.deskew_motion: sweep`` the
+    wheel increment to the next frame, which spans the frame's sweep (a scan's stamp is
+    its first beam's time), deskews it; the last frame's own increment does."""
+    prev: Frame | None = None
+    acc_u = acc_q = None
+    first: tuple[np.ndarray | None, np.ndarray | None] = (None, None)  # the span's first frame
+    n_steps = 0
+    span = 1  # frames the next step's input spans
+    last_step = 0.0  # stamp of the last step
+    period = step_period(cfg)
+    sweep = cfg.deskew_motion == "sweep"
+    it = iter(frames)
+    nxt = next(it, None)
+    k = -1
+    while nxt is not None:
+        # One frame ahead: the next frame's odometry deskews this one's sweep.
+        k, frame, nxt = k + 1, nxt, next(it, None)
+        if prev is None:
+            yield FrameStep(k, frame, None, None, 0.0, None, None, None, False, True, 1, True)
+            prev = frame
+            last_step = float(frame.stamp)
+            continue
+        if not frame.stamp > prev.stamp:
+            raise PcslamError(
+                f"frame {k}: time stamp {frame.stamp:.9f} s is not after the previous "
+                f"one ({prev.stamp:.9f} s): the dataset's scans are out of order."
+            )
+        u, q, note, jump = wheel_increment(cfg, prev.odom.pose, frame.odom.pose)
+        deskew = (u, float(frame.stamp - prev.stamp), None)
+        if sweep:
+            deskew = _sweep_increment(cfg, frame, nxt, fallback=deskew)
+        if acc_u is None:
+            first = (u, q)
+        else:
+            u, q = compound(acc_u, acc_q, u, q)
+        # The step falls on the frame nearest the period's end: at most half a frame early.
+        t = float(frame.stamp)
+        step = span >= cfg.step_every and t - last_step + 0.5 * (t - prev.stamp) >= period
+        if step:
+            last_step = t
+            n_steps += 1
+            acc_u = acc_q = None
+        else:
+            acc_u, acc_q = u, q
+        landmarks = step and n_steps % cfg.update_every == 0
+        yield FrameStep(
+            k,
+            frame,
+            prev,
+            *deskew[:2],
+            u,
+            q,
+            note,
+            jump,
+            step,
+            span,
+            landmarks,
+            deskew_q=deskew[2],
+            first_u=first[0],
+            first_q=first[1],
+        )
+        span = 1 if step else span + 1
+        prev = frame
+
+
+def _sweep_increment(
+    cfg: SlamConfig, frame: Frame, nxt: Frame | None, fallback=(None, 0.0, None)
+) -> tuple[np.ndarray | None, float, np.ndarray | None]:
+    """The wheel increment from ``frame`` to ``nxt``, its time and its motion noise,
+    which deskew ``frame``'s sweep; ``fallback`` where there is no next frame, it is not
+    later, or the wheels jumped or gave no number between the two."""
+    if nxt is None or not nxt.stamp > frame.stamp:
+        return fallback
+    u, q, note, _ = wheel_increment(cfg, frame.odom.pose, nxt.odom.pose)
+    if note is not None:
+        return fallback
+    return u, float(nxt.stamp - frame.stamp), q
