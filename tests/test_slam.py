@@ -642,9 +642,9 @@ def test_office_observations_are_calibrated_against_the_true_walls():
     nees = {"line": [], "point": []}
     for prev, frame in zip(run.frames[:-1:4], run.frames[1::4], strict=True):
         u = relative(prev.truth.pose, frame.truth.pose)
-        scan = slam.deskewed(frame, u, frame.stamp - prev.stamp)
-        for z, R, model in slam.observe(scan):
-            truths = lines if model is slam.line_model else points
+        scan = slam.front.deskewed(frame, u, frame.stamp - prev.stamp)
+        for z, R, model in slam.front.observe(scan)[0]:
+            truths = lines if model is slam.front.line_model else points
             res = [model.residual(z, model.linearize(frame.truth.pose, t)[0]) for t in truths]
             r = min(res, key=lambda v: abs(v[0]) + 5.0 * abs(v[1]))
             if abs(r[0]) + 5.0 * abs(r[1]) < 0.3:
@@ -689,7 +689,7 @@ def test_wheel_calibration_learns_the_simulated_wheels_errors(room_run, icp_mode
     res = slam.run(run.frames)
     # The least-squares estimate (the scan matcher's guess) and, with the scan matcher as
     # a pose, the filter's own, the calibration in its state.
-    estimates = [slam.calibration.params]
+    estimates = [slam.front.calibration.params]
     if icp_model == "pose":
         assert slam.wheel_estimate is not None
         estimates.append(slam.wheel_estimate[0])
@@ -925,7 +925,7 @@ def test_follow_guess_auto_is_off_only_where_the_filter_holds_the_calibration():
 
     def sigma(**sections):
         slam = SlamLoop.from_config(override(PcslamConfig(), **sections), {})
-        return slam.icp_factory().follow_guess_sigma
+        return slam.front.icp_factory().follow_guess_sigma
 
     assert sigma() == 0.0
     assert sigma(slam={"wheel_calibration_model": "correction"}) == AUTO_FOLLOW_GUESS_SIGMA

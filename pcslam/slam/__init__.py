@@ -8,10 +8,19 @@ promotes a landmark into the filter after N sightings. Ground truth is never use
 """
 
 from pcslam.slam.fixed_map import FixedMapFilter
-from pcslam.slam.frontend import MIN_LINE_RHO, IcpPose, fuse_collinear
+from pcslam.slam.frontend import (
+    MIN_LINE_RHO,
+    FrameInputs,
+    FrontEnd,
+    FrontEndResult,
+    IcpPose,
+    MotionInput,
+    ReplayFrontEnd,
+    fuse_collinear,
+)
 from pcslam.slam.loop import SlamLoop
 from pcslam.slam.relocalise import relocalise
-from pcslam.slam.result import FrameInputs, SlamResult, landmark_geometry, save_slam
+from pcslam.slam.result import SlamResult, landmark_geometry, save_slam
 from pcslam.slam.schedule import (
     JUMP_ROTATION,
     JUMP_TRANSLATION,
@@ -26,6 +35,7 @@ from pcslam.slam.settings import (
     alpha_trans,
     calibrates_wheels,
     calibration_in_state,
+    deskew_twist_prior,
     horizontal_mount,
     mount_2d,
     slam_workers,
@@ -51,15 +61,20 @@ __all__ = [
     "FixedMapFilter",
     "FrameInputs",
     "FrameStep",
+    "FrontEnd",
+    "FrontEndResult",
     "IcpPose",
     "JitterEstimate",
+    "MotionInput",
     "PoseOdometry",
+    "ReplayFrontEnd",
     "SlamLoop",
     "SlamResult",
     "WheelStates",
     "alpha_trans",
     "calibrates_wheels",
     "calibration_in_state",
+    "deskew_twist_prior",
     "fuse_collinear",
     "horizontal_mount",
     "landmark_geometry",

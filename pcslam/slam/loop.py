@@ -22,7 +22,6 @@ from pcslam.config import PcslamConfig, SlamConfig
 from pcslam.ekf import (
     EkfFilter,
     LineModel,
-    PointModel,
     TentativeList,
     chi2_gate,
     jcbb,
@@ -30,22 +29,26 @@ from pcslam.ekf import (
 )
 from pcslam.ekf.layout import landmark_mean
 from pcslam.ekf.models import compound
-from pcslam.features.deskew import deskew_by_increment, pose_deskew_jacobian
 from pcslam.features.pillars import PillarDetector
 from pcslam.features.planes import PlaneExtractor, wall_plane_to_line
 from pcslam.features.ransac import LineExtractor
 from pcslam.geometry.lines import line_in_frame
 from pcslam.geometry.se2 import compose, wrap_angle
-from pcslam.odometry.calibration import WheelCalibration
-from pcslam.odometry.fusion import fuse_increments
 from pcslam.odometry.icp import IcpOdometry
+from pcslam.parallel import one_blas_thread
 from pcslam.slam.fixed_map import FixedMapFilter
-from pcslam.slam.frontend import MIN_LINE_RHO, IcpPose, fuse_collinear
-from pcslam.slam.result import FrameInputs, SlamResult
+from pcslam.slam.frontend import MIN_LINE_RHO, FrameInputs, FrontEnd, ReplayFrontEnd
+from pcslam.slam.result import SlamResult
 from pcslam.slam.schedule import FrameStep, schedule
-from pcslam.slam.settings import calibrates_wheels, calibration_in_state, mount_2d, slam_workers
+from pcslam.slam.settings import (
+    calibration_in_state,
+    deskew_twist_prior,
+    mount_2d,
+    slam_workers,
+)
 from pcslam.slam.states import DeskewTwist, PoseOdometry, WheelStates
-from pcslam.types import Frame, Scan
+from pcslam.slam.workers import ParallelFrontEnd
+from pcslam.types import Frame
 
 log = logging.getLogger(__name__)
 
@@ -84,27 +87,25 @@ class SlamLoop:
         vertical_mount: np.ndarray | None = None,
         plane_window: int = 40,
         icp: IcpOdometry | None = None,
+        icp_factory: Callable[[], IcpOdometry] | None = None,
     ) -> None:
         self.cfg = cfg
-        self.icp = icp
         if cfg.odometry in ("icp", "fused") and icp is None:
             raise PcslamError(
                 f"slam.odometry is '{cfg.odometry}' but no scan matcher was given: build "
                 "SlamLoop with from_config, or pass icp=IcpOdometry(...)."
             )
+        # Separate streams for the scan's lines and the vertical planes: the lines of a
+        # frame are then the same whether or not the planes drew first (replay relies on it).
+        line_rng, self.plane_rng = np.random.default_rng(seed).spawn(2)
+        self.front = FrontEnd(cfg, lines, pillars, mount, line_rng, icp, icp_factory)
+        self.mount = self.front.mount
         self.planes = planes if vertical_mount is not None else None
         self.vertical_mount = None if vertical_mount is None else np.asarray(vertical_mount)
         self.plane_window = int(plane_window)
         # Lines from wall planes are in the base frame: a line model with no mount.
         self.base_line_model = LineModel(mount=(0.0, 0.0, 0.0), sided=cfg.line_sides)
-        self.lines = lines
-        self.pillars = pillars
-        self.mount = np.asarray(mount, dtype=float)
-        # Separate streams for the scan's lines and the vertical planes: the lines of a
-        # frame are then the same whether or not the planes drew first (replay relies on it).
-        self.rng, self.plane_rng = np.random.default_rng(seed).spawn(2)
-        self.line_model = LineModel(mount=tuple(self.mount), sided=cfg.line_sides)
-        self.point_model = PointModel(mount=tuple(self.mount))
+        self._line_floor = self.front._line_floor
         self.truth_lines = truth_lines
         self.truth_points = truth_points
         if cfg.association == "known" and truth_lines is None:
@@ -112,25 +113,12 @@ class SlamLoop:
                 "slam.association is 'known' but no true landmarks were given: known "
                 "association needs a simulated world (its true walls and pillars)."
             )
-        floor = np.asarray(cfg.line_sigma_floor, dtype=float)
-        self._line_floor = np.diag(floor**2)
-        self._point_floor = np.diag(np.square(np.asarray(cfg.point_sigma_floor, dtype=float)))
         self._known: dict[tuple[str, int], int] = {}
-        # How to build a fresh scan matcher like ``icp`` (a KISS-ICP object does not
-        # pickle): what a front-end worker process (``slam.workers``) needs.
-        self.icp_factory: Callable[[], IcpOdometry] | None = None
-        self._pose_model = cfg.odometry == "fused" and cfg.icp_model == "pose"
-        self.calibration = self._new_calibration()
+        self._pose_model = self.front.pose_model
         # The wheels' calibration in the filter's state (WheelStates); after a run, its
         # estimate: ((3,) mean, (3, 3) covariance).
         self._wheel_states = calibration_in_state(cfg)
         self.wheel_estimate: tuple[np.ndarray, np.ndarray] | None = None
-
-    def _new_calibration(self) -> WheelCalibration | None:
-        """A fresh wheel calibration for a run (``slam.wheel_calibration``, fused only)."""
-        if not calibrates_wheels(self.cfg):
-            return None
-        return WheelCalibration(self.cfg.wheel_calibration_prior)
 
     @classmethod
     def from_config(
@@ -163,7 +151,7 @@ class SlamLoop:
             if cfg.slam.odometry in ("icp", "fused")
             else None
         )
-        slam = cls(
+        return cls(
             cfg=cfg.slam,
             lines=LineExtractor.from_config(cfg.features),
             pillars=PillarDetector.from_config(cfg.features) if cfg.features.pillars else None,
@@ -175,9 +163,8 @@ class SlamLoop:
             vertical_mount=vertical,
             plane_window=cfg.features.plane_window,
             icp=icp_factory() if icp_factory is not None else None,
+            icp_factory=icp_factory,
         )
-        slam.icp_factory = icp_factory
-        return slam
 
     # ------------------------------------------------------------------ observations
 
@@ -236,28 +223,6 @@ class SlamLoop:
             obs.append((line.z, 4.0 * line.cov + self._line_floor, self.base_line_model))
         return obs, level
 
-    def deskewed(self, frame: Frame, u: np.ndarray | None, dt: float) -> Scan:
-        """The frame's horizontal scan deskewed with the wheel increment ``u`` over ``dt``
-        (constant velocity over the sweep); the one deskew both the features and the
-        scan matcher use."""
-        return deskew_by_increment(frame.scan_h, u, dt, self.mount)
-
-    def observe(self, scan: Scan) -> list[tuple[np.ndarray, np.ndarray, Any]]:
-        """Landmark observations ``(z, R, model)`` of a (deskewed) horizontal scan."""
-        obs = []
-        extents = []
-        lines = [ln for ln in self.lines.extract(scan, self.rng) if ln.rho >= MIN_LINE_RHO]
-        for z, cov, ends in fuse_collinear(lines, self.cfg.gate_associate):
-            obs.append((z, cov + self._line_floor, self.line_model))
-            extents.append(ends)
-        if self.pillars is not None:
-            for p in self.pillars.detect(scan):
-                obs.append((p.z, p.cov + self._point_floor, self.point_model))
-                extents.append(np.vstack([p.xy, p.xy]))
-        # Where each observation lay in the sensor frame, for the map's provenance.
-        self.last_extents = extents
-        return obs
-
     def _known_decisions(self, filt: EkfFilter, obs, truth_pose) -> list[tuple[int, int | None]]:
         """Ground-truth identities (the ablation): (observation index, true id or None)."""
         out = []
@@ -282,77 +247,6 @@ class SlamLoop:
 
     # ------------------------------------------------------------------ odometry
 
-    def _scan_matching(
-        self, scan: Scan, u: np.ndarray, q: np.ndarray, k: int, events, span: int = 1
-    ):
-        """The control input from scan matching alone or fused with the wheels.
-
-        Fused: the information-weighted average of the two increments (both in the
-        previous base frame), ``Q = (Q_w^-1 + Q_s^-1)^-1``, ``u = Q (Q_w^-1 u_w + Q_s^-1
-        u_s)`` — along a featureless corridor the scan's variance is large on the
-        corridor axis and the wheels dominate there, across it the scan does. A scan
-        increment that is not ok, or that the wheels' contradict beyond the
-        ``icp_gate`` chi-square quantile of ``(u_s - u_w)ᵀ (S_s + Q_w)^-1 (u_s - u_w)``
-        (3 DoF, ``S_s`` the scan's one-step covariance), is a failed match: the wheels
-        alone drive that step (an event says so).
-
-        Returns
-        -------
-        u : (3,) float — the control input; q : (3, 3) float — its covariance;
-        weight : (3,) float — the scan's weight per axis (x, y, theta of the base), the
-        diagonal of ``Q Q_s^-1`` (0: wheels only, 1: scan only), for the log.
-
-        ``span`` is the number of frames the increment spans (``slam.step_period``). The
-        scan's drift-rate covariance ``Q_s`` is calibrated per frame (its errors summed
-        over a second of frames, see ``icp.cov_scale``), so an increment over ``span``
-        frames carries ``span`` times it, as the compounded wheel increments do: the
-        balance between the two stays the one measured at every frame.
-
-        With ``slam.wheel_calibration`` the wheel increment first has the biases
-        learned so far removed (:class:`~pcslam.odometry.calibration.WheelCalibration`),
-        and each accepted scan match teaches the calibration with the raw increment.
-        """
-        raw, raw_q = u, q
-        u, q = self._calibrated(u, q)
-        inc = self.icp.step(scan, u, span)
-        if not inc.ok:
-            events.append(
-                {"step": k, "kind": "icp", "message": f"scan matching failed ({inc.status})"}
-            )
-            return u, q, np.zeros(3)
-        cov = span * np.asarray(inc.cov)
-        if self.cfg.odometry == "icp":
-            return np.asarray(inc.delta, dtype=float), cov, np.ones(3)
-        # The check compares this one step's errors (the scan's step covariance), not the
-        # drift-rate covariance the filter integrates.
-        step = inc.cov if inc.step_cov is None else inc.step_cov
-        check = fuse_increments(u, q, inc.delta, step)
-        delta = inc.delta
-        gate = chi2_gate(self.cfg.icp_gate, 3)
-        if check.d2 > gate and inc.retry_delta is not None:
-            # The last match was rejected and replaced by the wheels' step; if this one,
-            # measured from there, is rejected too, the wheels were the wrong one (a
-            # slip): measured from the last registration it may agree again.
-            retry = fuse_increments(u, q, inc.retry_delta, step)
-            if retry.d2 <= gate:
-                check, delta = retry, inc.retry_delta
-        if check.d2 > gate:
-            events.append(
-                {
-                    "step": k,
-                    "kind": "icp",
-                    "message": f"scan matching disagrees with the wheels (d2 {check.d2:.0f} "
-                    "on 3 DoF); wheels used",
-                }
-            )
-            if self.cfg.icp_reject_resets:
-                self.icp.replace_last(u)
-            return u, q, np.zeros(3)
-        fused = fuse_increments(u, q, delta, cov)
-        if self.calibration is not None:
-            self.calibration.update(raw, raw_q, delta, cov)
-        return fused.delta, fused.cov, fused.weight
-
     def _n_landmarks(self, filt: EkfFilter) -> int:
         """How many landmarks the filter holds (its odometry frame and wheel states are
         none)."""
@@ -362,48 +256,6 @@ class SlamLoop:
         """The filter's landmarks: ids >= 0 (the scan matcher's odometry frame and the
         wheels' calibration states have negative ones)."""
         return [i for i in filt.landmark_ids if i >= 0]
-
-    def _match_pose(
-        self, scan: Scan, u, q, span: int = 1
-    ) -> tuple[IcpPose, np.ndarray, np.ndarray]:
-        """``slam.icp_model: pose``: register ``scan`` (the wheel increment ``u`` over
-        ``span`` frames its guess) and keep the increment with the scan matcher's pose
-        after it. Returns that and the wheel increment and covariance the filter
-        predicts with: ``u`` and ``q`` (also with the calibration in the filter's state,
-        :class:`WheelStates`, which corrects them itself), or with
-        ``slam.wheel_calibration_model: correction`` ``u`` with the biases learned so far
-        removed and ``q`` widened by what the calibration does not know yet (its sigmas on
-        the step), so a young calibration does not make the wheels look exact. The guess
-        is the corrected ``u`` either way; each registration that is ok teaches the
-        least-squares calibration with the raw ``u``."""
-        if self._wheel_states:  # the filter corrects the wheels with its own estimate
-            guess, u_pred, q_pred = self.calibration.correct(u), u, q
-        else:
-            guess, q_pred = self._calibrated(u, q)
-            u_pred = guess
-        inc = self.icp.step(scan, guess, span)
-        if self.calibration is not None and inc.ok:
-            self.calibration.update(u, q, inc.delta, span * np.asarray(inc.cov))
-        shared = None
-        if self.cfg.deskew_icp and DeskewTwist.prior(self.cfg) is not None:
-            shared = pose_deskew_jacobian(scan, self.mount)
-        pose = np.asarray(self.icp.pose, dtype=float).copy()
-        return IcpPose(inc, pose, shared), u_pred, q_pred
-
-    def _calibrated(self, u, q) -> tuple[np.ndarray, np.ndarray]:
-        """The wheel increment with the calibration's biases removed, and its covariance
-        widened by what the calibration does not know yet (its sigmas on this step), so
-        a young calibration does not make the wheels look exact (``u``, ``q`` unchanged
-        without ``slam.wheel_calibration``)."""
-        if self.calibration is None:
-            return u, q
-        guess = self.calibration.correct(u)
-        s_scale, s_turn, s_bias = self.calibration.sigma
-        d = abs(float(guess[0]))
-        q = np.array(q, dtype=float)
-        q[0, 0] += (s_scale * d) ** 2
-        q[2, 2] += (s_turn * abs(float(guess[2])) + s_bias * d) ** 2
-        return guess, q
 
     # ------------------------------------------------------------------ the loop
 
@@ -434,18 +286,21 @@ class SlamLoop:
         extraction run in worker processes ahead of the filter
         (:class:`pcslam.slam.workers.ParallelFrontEnd`), with the same result.
         """
-        from pcslam.parallel import one_blas_thread
+        self.front.reset()  # before a worker gets a copy
+        with one_blas_thread(), self._front_end(frames, total, replay) as front:
+            return self._run(
+                front.feed(frames), total=total, progress=progress, fixed_map=fixed_map, front=front
+            )
 
-        self.calibration = self._new_calibration()  # before a worker gets a copy
-        with one_blas_thread():
-            return self._run_workers(frames, total, progress, fixed_map, replay)
-
-    def _run_workers(self, frames, total, progress, fixed_map, replay) -> SlamResult:
-        kw = dict(total=total, progress=progress, fixed_map=fixed_map, replay=replay)
+    def _front_end(self, frames, total: int | None, replay: list[FrameInputs] | None):
+        """Where the run's front end comes from: a replay of ``replay``, worker processes
+        (``slam.workers``) or this process."""
         n = total if total is not None or not hasattr(frames, "__len__") else len(frames)
         workers = slam_workers(self.cfg.workers, n)
-        if replay is None and workers > 1:
-            if self.icp is not None and self.icp_factory is None:
+        if replay is not None:
+            return ReplayFrontEnd(replay, self.front)
+        if workers > 1:
+            if self.front.icp is not None and self.front.icp_factory is None:
                 if self.cfg.workers != "auto":
                     log.warning(
                         "slam.workers is %s but the scan matcher was given ready-made (no "
@@ -453,14 +308,11 @@ class SlamLoop:
                         self.cfg.workers,
                     )
             else:
-                from pcslam.slam.workers import ParallelFrontEnd
+                return ParallelFrontEnd(self.front, workers)
+        return self.front
 
-                with ParallelFrontEnd(self, workers) as front:
-                    return self._run(front.feed(frames), **kw, front=front)
-        return self._run(frames, **kw)
-
-    def _run(self, frames, *, total, progress, fixed_map, replay, front=None) -> SlamResult:
-        """:meth:`run`; with ``front``, the front end comes from its workers."""
+    def _run(self, frames, *, total, progress, fixed_map, front) -> SlamResult:
+        """:meth:`run` on ``frames``, their front end from ``front``."""
         cfg = self.cfg
         defer_icp = cfg.icp_pose_update == "after_landmarks"
         if fixed_map is not None and cfg.association == "known":
@@ -497,7 +349,6 @@ class SlamLoop:
         n_planes = n_plane_updates = 0
         events: list[dict[str, Any]] = []
         inputs: list[FrameInputs] = []
-        calibration = None  # a worker's wheel calibration: its last (params, steps)
         wheels: WheelStates | None = None
 
         def keep(frame: Frame, pose, cov, frame_inputs: FrameInputs, values: dict) -> None:
@@ -518,7 +369,7 @@ class SlamLoop:
         # 'increment', or scan matching alone) are not the wheels' error, and taking the
         # wheels' first-frame noise out of their smaller covariance left it negative (the
         # room: 550 numerical events, the pose kilometres off).
-        wheels_motion = self.icp is None or self._pose_model
+        wheels_motion = self.front.icp is None or self._pose_model
 
         def motion_input(u, q, st: FrameStep):
             """The motion since the last step as the filter takes it: ``(u, q, depends)``,
@@ -538,23 +389,10 @@ class SlamLoop:
 
         for st in schedule(cfg, frames):
             k, frame = st.k, st.frame
-            cached = None
-            if replay is not None:
-                if k >= len(replay):
-                    raise PcslamError(
-                        f"replay has {len(replay)} frames but the dataset has more: replay "
-                        "the inputs of a run over the same frames."
-                    )
-                cached = replay[k]
+            fe = front.result(st)
             scan_weight = np.zeros(3)
-            scan = frame.scan_h
             u = q = meas = None
-            ext = None  # this frame's front end from the workers
             if filt is None:
-                if front is not None:
-                    ext = front.result(k)
-                elif self.icp is not None and cached is None:
-                    self.icp.step(frame.scan_h)  # the first scan starts the ICP's map
                 filt = (EkfFilter if fixed_map is None else FixedMapFilter)(
                     frame.odom.pose,
                     np.diag(np.square(cfg.initial_pose_sigma)),
@@ -567,7 +405,7 @@ class SlamLoop:
                     pose_odo.start(filt)
                 wheels = WheelStates(cfg, filt) if self._wheel_states else None
                 deskew = None
-                if DeskewTwist.prior(cfg) is not None:
+                if deskew_twist_prior(cfg) is not None:
                     deskew = DeskewTwist(cfg, filt, self.mount)
                 for lm in fixed_map or ():
                     filt.add_landmark(
@@ -605,30 +443,14 @@ class SlamLoop:
                     if self.planes is not None:
                         window.append(self.vertical_points(frame, pose))
                     continue
-                u, q = st.u, st.q
-                if cached is not None:
-                    u, q, scan_weight = cached.u, cached.q, cached.scan_weight
-                    meas = cached.icp
-                elif front is not None:
-                    ext = front.result(k)
-                    meas = ext.get("icp_pose")
-                    calibration = ext.get("calibration", calibration)
-                    if "u_pose" in ext:
-                        u, q = ext["u_pose"], ext["q_pose"]
-                    if "u" in ext:
-                        u, q, scan_weight = ext["u"], ext["q"], ext["scan_weight"]
-                        events.extend(ext["events"])
-                    if st.landmarks and "obs" not in ext:
-                        # The workers match scans only: this process extracts the features
-                        # from the scan they deskewed.
-                        scan = ext["scan"]
-                else:
-                    scan = self.deskewed(frame, st.deskew_u, st.deskew_dt)
-                    if self._pose_model:
-                        meas, u, q = self._match_pose(scan, u, q, st.span)
-                    elif self.icp is not None:
-                        u, q, scan_weight = self._scan_matching(scan, u, q, k, events, st.span)
                 # (u, q are kept as the step's inputs: the raw wheels with WheelStates)
+                u, q, scan_weight, meas = (
+                    fe.motion.u,
+                    fe.motion.q,
+                    fe.motion.scan_weight,
+                    fe.motion.icp,
+                )
+                events.extend(fe.motion.events)
                 u_pred, q_pred, depends = motion_input(u, q, st)
                 filt.predict(u_pred, q_pred, depends)
                 if deskew is not None:
@@ -653,15 +475,7 @@ class SlamLoop:
             gain = 0.0
             obs = extents = jac = None
             if st.landmarks:
-                if cached is not None:
-                    obs, self.last_extents = cached.obs, cached.extents
-                elif ext is not None and "obs" in ext:
-                    models = (self.line_model, self.point_model)
-                    obs = [(z, R, models[tag]) for z, R, tag in ext["obs"]]
-                    self.last_extents = ext["extents"]
-                else:
-                    obs = self.observe(scan)
-                extents = self.last_extents
+                obs, extents = fe.obs, fe.extents
                 n_obs = len(obs)
                 before = filt.pose.copy()
                 unmatched = []
@@ -669,8 +483,8 @@ class SlamLoop:
                 # the deskew error as noise; the updates estimate that error instead.
                 gated, shared = obs, [None] * n_obs
                 if deskew is not None:
-                    if cached is not None and cached.deskew is not None:
-                        jac = cached.deskew  # a replay: the frames' scans are gone
+                    if fe.deskew is not None:
+                        jac = fe.deskew  # a replay: the frames' scans are gone
                     else:
                         jac = deskew.jacobians(frame.scan_h, obs, extents)
                     gated = [
@@ -712,7 +526,7 @@ class SlamLoop:
                         z, R, model = obs[d.obs]
                         if d.kind == "match":
                             res = filt.update(d.lm_id, z, R, model, shared[d.obs])
-                            sightings.append((k, d.lm_id, self.last_extents[d.obs]))
+                            sightings.append((k, d.lm_id, extents[d.obs]))
                             if res.applied:
                                 matches.append((k, d.obs, d.lm_id))
                                 innovations.append((k, d.lm_id, *res.nu[:2], res.nis))
@@ -785,8 +599,7 @@ class SlamLoop:
             progress(len(stamps), total or len(stamps))
         for ev in filt.events:
             events.append({"step": ev.step, "kind": ev.kind, "message": ev.message})
-        if front is None and self.calibration is not None:
-            calibration = (self.calibration.params, self.calibration.steps)
+        calibration = front.final_calibration()
         message = None
         if wheels is not None:
             self.wheel_estimate = mean, cov = wheels.estimate(filt)

@@ -13,24 +13,8 @@ from pcslam.config import PcslamConfig
 from pcslam.geometry.se2 import compose
 from pcslam.io.atomic import atomic_path, write_text
 from pcslam.io.trajectory import write_kitti, write_tum
-from pcslam.slam.frontend import IcpPose
+from pcslam.slam.frontend import FrameInputs
 from pcslam.slam.settings import horizontal_mount
-
-
-@dataclass
-class FrameInputs:
-    """What one frame gave the filter, independent of the estimate: the motion input
-    (after scan matching) and the horizontal scan's observations. Kept in memory by a run
-    so that :func:`relocalise` replays them instead of matching and extracting again
-    (the same inputs, so the same result, at a fraction of the cost)."""
-
-    u: np.ndarray | None
-    q: np.ndarray | None
-    scan_weight: np.ndarray
-    obs: list | None
-    extents: list | None
-    icp: IcpPose | None = None  # slam.icp_model "pose": the registration (u, q: wheels')
-    deskew: list | None = None  # the observations' Jacobians on the deskew's twist error
 
 
 @dataclass

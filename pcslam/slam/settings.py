@@ -87,3 +87,10 @@ def slam_workers(setting: int | str, total: int | None) -> int:
     if setting != "auto":
         return int(setting)
     return 2 if wants_worker(setting, total, AUTO_WORKERS_MIN_FRAMES, "slam.workers auto") else 1
+
+
+def deskew_twist_prior(cfg: SlamConfig) -> np.ndarray | None:
+    """The covariance :class:`~pcslam.slam.states.DeskewTwist`'s two states start each
+    step with (``slam.deskew_twist_sigma``); None when both sigmas are 0 (no states)."""
+    sigma = np.asarray(cfg.deskew_twist_sigma, dtype=float)
+    return np.diag(sigma**2) if np.any(sigma) else None

@@ -16,6 +16,7 @@ from pcslam.geometry.se2 import relative, wrap_scalar
 from pcslam.odometry.calibration import correct, correct_jacobian
 from pcslam.slam.frontend import IcpPose
 from pcslam.slam.schedule import FrameStep
+from pcslam.slam.settings import deskew_twist_prior
 from pcslam.types import Scan
 
 
@@ -257,7 +258,7 @@ class DeskewTwist:
     _TWIST = np.array([[1.0, 0.0], [0.0, 0.0], [0.0, 1.0]])
 
     def __init__(self, cfg: SlamConfig, filt: EkfFilter, mount) -> None:
-        self.configured = self.cov = self.prior(cfg)
+        self.configured = self.cov = deskew_twist_prior(cfg)
         self.mount = mount
         self.sweep_slip = cfg.sweep_slip
         # (dt s) while the states hold the error of the sweep increment the robot moves
@@ -321,13 +322,6 @@ class DeskewTwist:
     def marginal(self, R, B) -> np.ndarray:
         """An observation's covariance with its share of the error: ``R + B Σ Bᵀ``."""
         return self.with_share(R, B, self.cov)
-
-    @staticmethod
-    def prior(cfg: SlamConfig) -> np.ndarray | None:
-        """The two states' covariance at each step (``slam.deskew_twist_sigma``); None
-        when both sigmas are 0 (no states)."""
-        sigma = np.asarray(cfg.deskew_twist_sigma, dtype=float)
-        return np.diag(sigma**2) if np.any(sigma) else None
 
     @staticmethod
     def with_share(R, B, cov) -> np.ndarray:
