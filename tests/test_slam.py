@@ -436,7 +436,7 @@ def _sweep_slip_setup(info: float | None):
     twist.start(filt, st)
     np.testing.assert_allclose(twist.cov, np.diag([q1[0, 0], q1[2, 2]]) / dt**2)
     if info is not None:
-        filt.renew(DeskewTwist.ID, np.array([0.004, -0.03]), np.eye(2) * info**2)
+        filt.renew(DeskewTwist.BLOCK, np.array([0.004, -0.03]), np.eye(2) * info**2)
     return filt, twist, (u1, q1, rest, q_rest, u, q, dt)
 
 
@@ -467,7 +467,7 @@ def test_sweep_slip_known_from_the_scan_corrects_the_motion_and_takes_its_noise_
 
     filt, twist, (u1, q1, rest, q_rest, u, q, dt) = _sweep_slip_setup(1e-9)
     u_c, q_c, dep = twist.carry(filt, u, q, u1, q1)
-    e = filt.x[filt.layout.slice_of(twist.ID)]
+    e = filt.x[filt.layout.slice_of(twist.BLOCK)]
     np.testing.assert_allclose(
         u_c, compose(u1 - dt * np.array([e[0], 0.0, e[1]]), rest), atol=1e-15
     )
@@ -762,7 +762,7 @@ def _pose_odometry_run(cfg, offsets):
         inc = IcpIncrement(np.zeros(3), cov, 500, 0.01, 1.0, "ok", np.zeros(3))
         filt.predict(np.zeros(3), q)
         odo.step(filt, IcpPose(inc, np.array([off, 0.0, 0.0])), q, 1, k, events)
-        frames.append(float(filt.x[filt.layout.slice_of(PoseOdometry.ID)][0]))
+        frames.append(float(filt.x[filt.layout.slice_of(PoseOdometry.BLOCK)][0]))
         robots.append(float(filt.pose[0]))
     return np.array(frames), np.array(robots), [e for e in events if "re-anchored" in e["message"]]
 

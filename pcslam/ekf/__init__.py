@@ -29,7 +29,7 @@ from pcslam.ekf.filter import (
     UpdateResult,
     mahalanobis2,
 )
-from pcslam.ekf.layout import EKFError, LandmarkBlock, StateLayout
+from pcslam.ekf.layout import BlockKey, EKFError, StateBlock, StateLayout
 from pcslam.ekf.models import (
     LineModel,
     MeasurementModel,
@@ -42,18 +42,19 @@ from pcslam.ekf.models import (
 )
 
 __all__ = [
+    "BlockKey",
     "Decision",
     "DivergenceMonitor",
     "EKFError",
     "EkfFilter",
     "FilterEvent",
     "Innovation",
-    "LandmarkBlock",
     "LineModel",
     "MeasurementModel",
     "OdometryFrameModel",
     "PointModel",
     "Promotion",
+    "StateBlock",
     "StateLayout",
     "Tentative",
     "TentativeList",

@@ -23,13 +23,13 @@ from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
-from pcslam.ekf.layout import ROBOT_DIM, EKFError, StateLayout
+from pcslam.ekf.layout import ROBOT_DIM, BlockKey, EKFError, StateLayout
 from pcslam.ekf.models import MeasurementModel, motion, motion_jacobians
 from pcslam.geometry.se2 import wrap_scalar
 
 #: What a prediction's increment depends on besides the pose: ``(block id, B (3, m))``,
 #: or a list of such pairs (see :meth:`EkfFilter.predict`).
-Depends = tuple[int, np.ndarray] | list[tuple[int, np.ndarray]] | None
+Depends = tuple[BlockKey, np.ndarray] | list[tuple[BlockKey, np.ndarray]] | None
 
 if TYPE_CHECKING:
     from collections.abc import Sequence
@@ -284,13 +284,15 @@ class EkfFilter:
         """Robot pose covariance ``(3, 3)`` (a copy)."""
         return self._P[:3, :3].copy()
 
-    def landmark(self, lm_id: int) -> tuple[np.ndarray, np.ndarray]:
-        """Mean ``(m,)`` and covariance ``(m, m)`` of one landmark (copies)."""
+    def landmark(self, lm_id: BlockKey) -> tuple[np.ndarray, np.ndarray]:
+        """Mean ``(m,)`` and covariance ``(m, m)`` of one landmark, or of a named block
+        (copies)."""
         sl = self.layout.slice_of(lm_id)
         return self._x[sl].copy(), self._P[sl, sl].copy()
 
     @property
     def landmark_ids(self) -> list[int]:
+        """The landmarks' ids, in the order of their blocks (no named block)."""
         return self.layout.ids
 
     @property
@@ -372,7 +374,7 @@ class EkfFilter:
             raise EKFError(f"predict needs u (3,) and Q (3, 3), got {u.shape} and {Q.shape}")
         if depends is None:
             return u, Q, None
-        pairs = [depends] if isinstance(depends[0], (int, np.integer)) else list(depends)
+        pairs = [depends] if isinstance(depends[0], (int, np.integer, str)) else list(depends)
         idx, cols = [], []
         for lm_id, B in pairs:
             sl = self.layout.slice_of(lm_id)
@@ -390,7 +392,7 @@ class EkfFilter:
 
     # ------------------------------------------------------------------ update
 
-    def _check(self, lm_id: int, z, R, model: MeasurementModel):
+    def _check(self, lm_id: BlockKey, z, R, model: MeasurementModel):
         block = self.layout.block(lm_id)
         if block.kind != model.kind or block.dim != model.dim:
             raise EKFError(
@@ -409,11 +411,11 @@ class EkfFilter:
 
     def innovation(
         self,
-        lm_id: int,
+        lm_id: BlockKey,
         z,
         R,
         model: MeasurementModel,
-        depends: tuple[int, np.ndarray] | None = None,
+        depends: tuple[BlockKey, np.ndarray] | None = None,
     ) -> Innovation:
         """Innovation of observing landmark ``lm_id`` as ``z``; the state is not changed.
 
@@ -491,11 +493,11 @@ class EkfFilter:
 
     def update(
         self,
-        lm_id: int,
+        lm_id: BlockKey,
         z,
         R,
         model: MeasurementModel,
-        depends: tuple[int, np.ndarray] | None = None,
+        depends: tuple[BlockKey, np.ndarray] | None = None,
     ) -> UpdateResult:
         """Joseph-form EKF update with one observation of landmark ``lm_id``.
 
@@ -534,10 +536,10 @@ class EkfFilter:
             other, B = depends
             sl = self.layout.slice_of(other)
             B = np.asarray(B, dtype=float)
-            if other == block.lm_id or B.shape != (model.dim, sl.stop - sl.start):
+            if other == block.key or B.shape != (model.dim, sl.stop - sl.start):
                 raise EKFError(
                     f"the Jacobian for block {other} must be "
-                    f"({model.dim}, {sl.stop - sl.start}) and another block than {block.lm_id}"
+                    f"({model.dim}, {sl.stop - sl.start}) and another block than {block.key}"
                 )
             # The block's current estimate of the error is part of the prediction.
             z_hat = z_hat + B @ self._x[sl]
@@ -582,8 +584,8 @@ class EkfFilter:
         cols: dict[int, int] = {}
         width = ROBOT_DIM
         for block, _, _ in checked:
-            if block.lm_id not in cols:
-                cols[block.lm_id] = width
+            if block.key not in cols:
+                cols[block.key] = width
                 width += block.dim
         rows = sum(block.dim for block, _, _ in checked)
         H = np.zeros((rows, width))
@@ -596,7 +598,7 @@ class EkfFilter:
             z_hat, h_r, h_l = model.linearize(pose, self._x[block.slice])
             nu[r : r + m] = model.residual(z, z_hat)
             H[r : r + m, :3] = h_r
-            c = cols[block.lm_id]
+            c = cols[block.key]
             H[r : r + m, c : c + m] += h_l
             R_all[r : r + m, r : r + m] = R
             r += m
@@ -608,17 +610,17 @@ class EkfFilter:
         if result.applied:
             seen = set()
             for (block, _, _), model in zip(checked, models, strict=True):
-                if block.lm_id not in seen:
-                    seen.add(block.lm_id)
+                if block.key not in seen:
+                    seen.add(block.key)
                     self._canonical(block, model)
         return result
 
     def _robot_and(self, block) -> np.ndarray:
         """State rows ``[0, 1, 2, block...]`` (cached: blocks never move)."""
-        idx = self._idx_cache.get(block.lm_id)
+        idx = self._idx_cache.get(block.key)
         if idx is None:
             idx = np.concatenate([np.arange(ROBOT_DIM), np.arange(block.start, block.stop)])
-            self._idx_cache[block.lm_id] = idx
+            self._idx_cache[block.key] = idx
         return idx
 
     def _joseph(self, idx, H, nu, S, z, R) -> UpdateResult:
@@ -696,14 +698,14 @@ class EkfFilter:
             blk = J @ self._P[sl, sl] @ J.T
             self._P[sl, sl] = 0.5 * (blk + blk.T)
 
-    def diffuse(self, lm_id: int, Q) -> None:
+    def diffuse(self, lm_id: BlockKey, Q) -> None:
         """Process noise on one block: ``P_ll += Q`` (a block that drifts as a random
         walk, e.g. a scan matcher's odometry frame). O(m²)."""
         sl = self.layout.slice_of(lm_id)
         Q = np.asarray(Q, dtype=float)
         self._P[sl, sl] += 0.5 * (Q + Q.T)
 
-    def renew(self, lm_id: int, mean, cov) -> None:
+    def renew(self, lm_id: BlockKey, mean, cov) -> None:
         """Forget block ``lm_id`` and enter it again as :meth:`add_landmark` would, in its
         place: the given mean and covariance, no correlation with the rest (marginalising
         the old block out and adding a fresh one, without moving the others). O(n)."""
@@ -719,7 +721,7 @@ class EkfFilter:
         self._P[sl, sl] = 0.5 * (cov + cov.T)
         self._x[sl] = mean
 
-    def reanchor(self, lm_id: int, z, R, model: MeasurementModel) -> None:
+    def reanchor(self, lm_id: BlockKey, z, R, model: MeasurementModel) -> None:
         """Forget what block ``lm_id`` knew: re-initialise it from the observation ``z``
         as :meth:`augment` would, in its place (its mean, cross-covariances and
         covariance). O(n)."""
@@ -752,7 +754,9 @@ class EkfFilter:
         P[:n, :n] = self._P[:n, :n]
         self._x, self._P = x, P
 
-    def augment(self, z, R, model: MeasurementModel, lm_id: int | None = None) -> int:
+    def augment(
+        self, z, R, model: MeasurementModel, lm_id: int | None = None, *, name: str | None = None
+    ) -> BlockKey:
         """Add a landmark from its first observation (the inverse observation model).
 
         ``l = g(x_r, z)``, ``P_l,all = G_r P_r,all`` and ``P_ll = G_r P_rr G_rᵀ + G_z R G_zᵀ``:
@@ -764,10 +768,12 @@ class EkfFilter:
         R : (m, m) float — its covariance.
         model : MeasurementModel — gives the kind, the inverse and its Jacobians.
         lm_id : int, optional — id to use (default: the next free one).
+        name : str, optional — instead a named auxiliary block, no landmark (see
+            :mod:`pcslam.ekf.layout`): e.g. a scan matcher's odometry frame.
 
         Returns
         -------
-        int, the new landmark's id.
+        The new landmark's id (the block's name with ``name``).
         """
         z = np.asarray(z, dtype=float).reshape(-1)
         R = np.asarray(R, dtype=float)
@@ -780,7 +786,7 @@ class EkfFilter:
             g_r, g_z = J @ g_r, J @ g_z
         n = self.size
         self.reserve(n + m)
-        new_id = self.layout.add(model.kind, m, lm_id)
+        new_id = self._add_block(model.kind, m, lm_id, name)
         P = self._P
         cross = g_r @ P[:3, :n]  # (m, n)
         P[n : n + m, :n] = cross
@@ -790,21 +796,25 @@ class EkfFilter:
         self._x[n : n + m] = lm
         return new_id
 
-    def add_landmark(self, mean, cov, kind: str, lm_id: int | None = None) -> int:
+    def add_landmark(
+        self, mean, cov, kind: str, lm_id: int | None = None, *, name: str | None = None
+    ) -> BlockKey:
         """Add a landmark with a given mean and covariance, uncorrelated with the rest.
 
-        For a prior map (surveyed landmarks) and for tests.
+        For a prior map (surveyed landmarks), for a named auxiliary block (``name``: its
+        prior, e.g. the wheels' calibration) and for tests.
 
         Parameters
         ----------
         mean : (m,) float
         cov : (m, m) float
-        kind : str — ``"line"`` or ``"point"``.
+        kind : str — ``"line"`` or ``"point"`` (a named block's own kind).
         lm_id : int, optional
+        name : str, optional — a named auxiliary block instead of a landmark.
 
         Returns
         -------
-        int, the new landmark's id.
+        The new landmark's id (the block's name with ``name``).
         """
         mean = np.asarray(mean, dtype=float).reshape(-1)
         cov = np.asarray(cov, dtype=float)
@@ -813,12 +823,21 @@ class EkfFilter:
             raise EKFError(f"landmark covariance must be ({m}, {m}), got {cov.shape}")
         n = self.size
         self.reserve(n + m)
-        new_id = self.layout.add(kind, m, lm_id)
+        new_id = self._add_block(kind, m, lm_id, name)
         self._P[n : n + m, : n + m] = 0.0
         self._P[:n, n : n + m] = 0.0
         self._P[n : n + m, n : n + m] = 0.5 * (cov + cov.T)
         self._x[n : n + m] = mean
         return new_id
+
+    def _add_block(self, kind: str, dim: int, lm_id: int | None, name: str | None) -> BlockKey:
+        """A new block in the layout: landmark ``lm_id`` (None: the next id), or the
+        auxiliary block ``name``."""
+        if name is None:
+            return self.layout.add(kind, dim, lm_id)
+        if lm_id is not None:
+            raise EKFError(f"a block is a landmark (id {lm_id}) or named ({name!r}), not both")
+        return self.layout.add_named(name, kind, dim)
 
     def __repr__(self) -> str:
         return (

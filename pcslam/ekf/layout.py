@@ -1,8 +1,13 @@
-"""Where each landmark lives in the EKF state vector.
+"""Where each landmark, and each auxiliary state, lives in the EKF state vector.
 
 The state is ``[x, y, theta, block_1, block_2, ...]``: the robot pose in rows ``0:3``,
-then one contiguous block per landmark in the order they were added. Blocks are never
-moved, so a landmark's slice is fixed for its whole life in the filter.
+then one contiguous block per landmark or auxiliary state in the order they were added.
+Blocks are never moved, so a block's slice is fixed for its whole life in the filter.
+
+A block's key is a landmark's id (an int) or, for a state estimated beside the robot
+and the landmarks that is no landmark (a scan matcher's odometry frame, the wheels'
+calibration), its name (a str): :attr:`StateLayout.ids` are the landmarks alone,
+:attr:`StateLayout.names` the named blocks.
 """
 
 from __future__ import annotations
@@ -28,15 +33,25 @@ def landmark_mean(lm: dict) -> np.ndarray:
     return np.array([par["x"], par["y"]], dtype=float)
 
 
+#: A block's key: a landmark's id, or a named auxiliary block's name.
+BlockKey = int | str
+
+
 class EKFError(PcslamError):
     """The EKF was asked something impossible (unknown landmark id, wrong shapes or kind)."""
 
 
-@dataclass(frozen=True)
-class LandmarkBlock:
-    """One landmark's block: its id, kind (``"line"``, ``"point"``), first row and size."""
+def _check_dim(dim: int) -> None:
+    if dim < 1:
+        raise EKFError(f"landmark dim must be >= 1, got {dim}")
 
-    lm_id: int
+
+@dataclass(frozen=True)
+class StateBlock:
+    """One block of the state: its key (a landmark's id or an auxiliary block's name),
+    kind (``"line"``, ``"point"``, ...), first row and size."""
+
+    key: BlockKey
     kind: str
     start: int
     dim: int
@@ -51,9 +66,11 @@ class LandmarkBlock:
 
 
 class StateLayout:
-    """Map landmark ids (ints) to their slice of the state vector.
+    """Map landmark ids (ints) and auxiliary blocks' names (strs) to their slice of the
+    state vector.
 
-    The robot always occupies rows ``0:3``; :meth:`add` appends a block after the last one.
+    The robot always occupies rows ``0:3``; :meth:`add` appends a landmark's block after
+    the last block, :meth:`add_named` an auxiliary one.
 
     Examples
     --------
@@ -65,7 +82,8 @@ class StateLayout:
     """
 
     def __init__(self) -> None:
-        self._blocks: dict[int, LandmarkBlock] = {}
+        self._blocks: dict[BlockKey, StateBlock] = {}
+        self._ids: list[int] = []
         self._size = ROBOT_DIM
         self._next_id = 0
 
@@ -87,50 +105,70 @@ class StateLayout:
         EKFError
             If ``lm_id`` is already in the layout or ``dim < 1``.
         """
-        if dim < 1:
-            raise EKFError(f"landmark dim must be >= 1, got {dim}")
+        _check_dim(dim)
         if lm_id is None:
             lm_id = self._next_id
         lm_id = int(lm_id)
         if lm_id in self._blocks:
             raise EKFError(f"landmark id {lm_id} is already in the state; pick another id")
-        self._blocks[lm_id] = LandmarkBlock(lm_id, kind, self._size, int(dim))
-        self._size += int(dim)
+        self._append(lm_id, kind, dim)
+        self._ids.append(lm_id)
         self._next_id = max(self._next_id, lm_id + 1)
         return lm_id
 
-    def contains(self, lm_id: int) -> bool:
-        """Whether ``lm_id`` is a landmark of the state."""
-        return lm_id in self._blocks
+    def add_named(self, name: str, kind: str, dim: int) -> str:
+        """Append an auxiliary block (no landmark: not among :attr:`ids`) and return its
+        name.
+
+        Raises
+        ------
+        EKFError
+            If ``name`` is already in the layout or ``dim < 1``.
+        """
+        _check_dim(dim)
+        if not isinstance(name, str) or name in self._blocks:
+            raise EKFError(f"block {name!r} is already in the state, or is not a name")
+        self._append(name, kind, dim)
+        return name
+
+    def _append(self, key: BlockKey, kind: str, dim: int) -> None:
+        self._blocks[key] = StateBlock(key, kind, self._size, int(dim))
+        self._size += int(dim)
+
+    def contains(self, key: BlockKey) -> bool:
+        """Whether ``key`` (a landmark's id or a block's name) is a block of the state."""
+        return key in self._blocks
 
     __contains__ = contains
 
-    def block(self, lm_id: int) -> LandmarkBlock:
-        """The :class:`LandmarkBlock` of ``lm_id`` (raises :class:`EKFError` if unknown)."""
+    def block(self, key: BlockKey) -> StateBlock:
+        """The :class:`StateBlock` of ``key`` (raises :class:`EKFError` if unknown)."""
         try:
-            return self._blocks[lm_id]
+            return self._blocks[key]
         except KeyError:
+            if isinstance(key, str):
+                raise EKFError(f"block {key!r} is not in the state; add it first") from None
             raise EKFError(
-                f"landmark id {lm_id} is not in the state (known: {len(self._blocks)} ids); "
+                f"landmark id {key} is not in the state (known: {len(self._ids)} ids); "
                 "augment it first"
             ) from None
 
-    def slice_of(self, lm_id: int) -> slice:
-        """Rows of ``lm_id`` in the state vector."""
-        return self.block(lm_id).slice
+    def slice_of(self, key: BlockKey) -> slice:
+        """Rows of ``key`` in the state vector."""
+        return self.block(key).slice
 
-    def kind_of(self, lm_id: int) -> str:
-        return self.block(lm_id).kind
+    def kind_of(self, key: BlockKey) -> str:
+        return self.block(key).kind
 
-    def dim_of(self, lm_id: int) -> int:
-        return self.block(lm_id).dim
+    def dim_of(self, key: BlockKey) -> int:
+        return self.block(key).dim
 
-    def indices(self, lm_ids: Iterable[int], robot: bool = False) -> np.ndarray:
-        """State rows of several landmarks, concatenated in the order given.
+    def indices(self, lm_ids: Iterable[BlockKey], robot: bool = False) -> np.ndarray:
+        """State rows of several blocks, concatenated in the order given.
 
         Parameters
         ----------
-        lm_ids : iterable of int
+        lm_ids : iterable of block keys
         robot : bool
             Prepend the robot rows ``0, 1, 2``.
 
@@ -146,12 +184,17 @@ class StateLayout:
 
     @property
     def ids(self) -> list[int]:
-        """Landmark ids in the order of their blocks."""
-        return list(self._blocks)
+        """Landmark ids in the order of their blocks (no auxiliary block)."""
+        return list(self._ids)
+
+    @property
+    def names(self) -> list[str]:
+        """The auxiliary blocks' names in the order of their blocks."""
+        return [key for key in self._blocks if isinstance(key, str)]
 
     @property
     def n_landmarks(self) -> int:
-        return len(self._blocks)
+        return len(self._ids)
 
     @property
     def size(self) -> int:
@@ -159,7 +202,7 @@ class StateLayout:
         return self._size
 
     def __len__(self) -> int:
-        return len(self._blocks)
+        return len(self._ids)
 
     def __repr__(self) -> str:
         return f"StateLayout(n_landmarks={self.n_landmarks}, size={self.size})"

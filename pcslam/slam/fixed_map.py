@@ -57,8 +57,8 @@ class FixedMapFilter(EkfFilter):
         r_map = h_l @ self._P[sl, sl] @ h_l.T + np.asarray(R, dtype=float)
         # The robot and what is estimated with it (a scan matcher's odometry frame, the
         # wheels' calibration): the observation sees the robot alone.
-        framed = PoseOdometry.ID in self.layout
-        with_robot = [i for i in (PoseOdometry.ID, WheelStates.ID) if i in self.layout]
+        framed = PoseOdometry.BLOCK in self.layout
+        with_robot = [i for i in (PoseOdometry.BLOCK, WheelStates.BLOCK) if i in self.layout]
         est = self.layout.indices(with_robot, robot=True)
         p_ee = self._P[np.ix_(est, est)]
         gain = p_ee[:, :3] @ h_r.T @ s_inv
@@ -69,13 +69,13 @@ class FixedMapFilter(EkfFilter):
         p_new = a @ p_ee @ a.T + gain @ r_map @ gain.T
         self._P[np.ix_(est, est)] = 0.5 * (p_new + p_new.T)
         if framed:
-            self._canonical(self.layout.block(PoseOdometry.ID), OdometryFrameModel())
+            self._canonical(self.layout.block(PoseOdometry.BLOCK), OdometryFrameModel())
         return UpdateResult(inn.nu, inn.S, float(inn.nu @ s_inv @ inn.nu), gain[:3], True)
 
-    def augment(self, z, R, model, lm_id: int | None = None) -> int:
+    def augment(self, z, R, model, lm_id: int | None = None, *, name: str | None = None):
         """Not allowed for landmarks (the map is fixed); a scan matcher's odometry
         frame is estimated with the robot (and so are the wheels' calibration states,
         added with :meth:`add_landmark`)."""
         if model.kind == OdometryFrameModel.kind:
-            return EkfFilter.augment(self, z, R, model, lm_id)
+            return EkfFilter.augment(self, z, R, model, lm_id, name=name)
         raise EKFError("a fixed-map filter takes no new landmarks")

@@ -247,16 +247,6 @@ class SlamLoop:
 
     # ------------------------------------------------------------------ odometry
 
-    def _n_landmarks(self, filt: EkfFilter) -> int:
-        """How many landmarks the filter holds (its odometry frame and wheel states are
-        none)."""
-        return len(self._landmark_ids(filt))
-
-    def _landmark_ids(self, filt: EkfFilter) -> list[int]:
-        """The filter's landmarks: ids >= 0 (the scan matcher's odometry frame and the
-        wheels' calibration states have negative ones)."""
-        return [i for i in filt.landmark_ids if i >= 0]
-
     # ------------------------------------------------------------------ the loop
 
     def run(
@@ -426,7 +416,7 @@ class SlamLoop:
                     else:
                         pose, cov = filt.preview(u_idle, q_idle, depends)
                     idle = {key: 0 for key in rec} | {
-                        "n_landmarks": self._n_landmarks(filt),
+                        "n_landmarks": filt.n_landmarks,
                         "nis": 0.0,
                         "correction": np.zeros(3),
                         "gain_robot": 0.0,
@@ -490,7 +480,7 @@ class SlamLoop:
                     gated = [
                         (z, deskew.marginal(R, b), m) for (z, R, m), b in zip(obs, jac, strict=True)
                     ]
-                    shared = [(DeskewTwist.ID, b) for b in jac]
+                    shared = [(DeskewTwist.BLOCK, b) for b in jac]
                 if cfg.association == "known":
                     pairs = self._known_decisions(filt, obs, frame.truth.pose)
                     for i, key in pairs:
@@ -520,7 +510,7 @@ class SlamLoop:
                             n_new += 1
                 else:
                     decisions = assoc(
-                        filt, gated, self._landmark_ids(filt), cfg.gate_associate, cfg.gate_new
+                        filt, gated, filt.landmark_ids, cfg.gate_associate, cfg.gate_new
                     )
                     for d in decisions:
                         z, R, model = obs[d.obs]
@@ -571,7 +561,7 @@ class SlamLoop:
             if pose_odo is not None and pose_odo.pending is not None:
                 scan_weight = pose_odo.update(filt, events)
             values = {
-                "n_landmarks": self._n_landmarks(filt),
+                "n_landmarks": filt.n_landmarks,
                 "n_observed": n_obs,
                 "n_matched": n_match,
                 "n_new": n_new,
@@ -629,7 +619,7 @@ class SlamLoop:
                 rec["scan_weight"][i] = weight
         has_truth = all(t is not None for t in truth)
         landmarks = []
-        for lm_id in self._landmark_ids(filt):
+        for lm_id in filt.landmark_ids:
             mean, cov = filt.landmark(lm_id)
             kind = filt.layout.kind_of(lm_id)
             if kind == "line":

@@ -38,7 +38,8 @@ STANDSTILL_DRIFT = 0.1
 
 class PoseOdometry:
     """The filter's side of ``slam.icp_model: pose``: the scan matcher's odometry frame
-    as three states of the EKF (:class:`~pcslam.ekf.OdometryFrameModel`, id -1).
+    as three states of the EKF (:class:`~pcslam.ekf.OdometryFrameModel`, the named block
+    ``odometry_frame``).
 
     Each step predicts with the wheels, lets the frame drift (``icp_pose_drift`` times
     the increment covariance, per axis of the robot frame and per frame the step spans,
@@ -58,8 +59,8 @@ class PoseOdometry:
     matcher by the wheels: the frame takes the wheels' noise.
     """
 
-    #: The odometry frame's id in the filter's layout (landmarks have ids >= 0).
-    ID = -1
+    #: The odometry frame's block in the filter's layout.
+    BLOCK = "odometry_frame"
 
     def __init__(self, cfg: SlamConfig) -> None:
         self.cfg = cfg
@@ -85,7 +86,7 @@ class PoseOdometry:
 
     def start(self, filt: EkfFilter) -> None:
         """Add the frame: the scan matcher starts at zero at the filter's first pose."""
-        filt.augment(np.zeros(3), np.eye(3) * 1e-12, self.model, lm_id=self.ID)
+        filt.augment(np.zeros(3), np.eye(3) * 1e-12, self.model, name=self.BLOCK)
 
     def step(
         self,
@@ -112,14 +113,14 @@ class PoseOdometry:
         cfg, inc = self.cfg, meas.inc
         self.pending = None
         self.deskew_cov = deskew_cov
-        frame = filt.x[filt.layout.slice_of(self.ID)]
+        frame = filt.x[filt.layout.slice_of(self.BLOCK)]
         jac = OdometryFrameModel.drift_jacobian(frame, filt.pose)
         if not inc.ok:
             events.append(
                 {"step": k, "kind": "icp", "message": f"scan matching failed ({inc.status})"}
             )
             self.jitter.skip()
-            filt.diffuse(self.ID, jac @ np.asarray(q) @ jac.T)
+            filt.diffuse(self.BLOCK, jac @ np.asarray(q) @ jac.T)
             return np.zeros(3)
         cov = np.asarray(inc.cov, dtype=float)
         shared = None if self.deskew_cov is None else meas.deskew
@@ -129,7 +130,7 @@ class PoseOdometry:
         # over-confident (README, Consistency).
         jitter = self.jitter.update(inc.delta, cov)
         drift = span * np.asarray(cfg.icp_pose_drift) * self.travel_share(inc.delta, span)
-        filt.diffuse(self.ID, _mapped(jac, cov, drift))
+        filt.diffuse(self.BLOCK, _mapped(jac, cov, drift))
         z = meas.pose
         rot = motion_jacobians(z, np.zeros(3))[1]  # the registered pose's frame -> odometry
         R = _mapped(rot, cov, jitter)
@@ -143,8 +144,8 @@ class PoseOdometry:
             return np.zeros(3)
         (z, R, k, shared), self.pending = self.pending, None
         cfg = self.cfg
-        depends = None if shared is None else (DeskewTwist.ID, shared)
-        inn = filt.innovation(self.ID, z, R, self.model, depends)
+        depends = None if shared is None else (DeskewTwist.BLOCK, shared)
+        inn = filt.innovation(self.BLOCK, z, R, self.model, depends)
         if inn.d2 > chi2_gate(cfg.icp_gate, 3):
             self.rejected += 1
             again = self.rejected >= cfg.icp_reanchor_after
@@ -159,19 +160,19 @@ class PoseOdometry:
             if again:
                 if shared is not None:  # re-anchored, the frame keeps the deskew's error too
                     R = DeskewTwist.with_share(R, shared, self.deskew_cov)
-                filt.reanchor(self.ID, z, R, self.model)
+                filt.reanchor(self.BLOCK, z, R, self.model)
                 self.rejected = 0
             return np.zeros(3)
         self.rejected = 0
         before = np.diag(filt.pose_cov)
-        filt.update(self.ID, z, R, self.model, depends)
+        filt.update(self.BLOCK, z, R, self.model, depends)
         return np.clip(1.0 - np.diag(filt.pose_cov) / np.maximum(before, 1e-300), 0.0, 1.0)
 
 
 class WheelStates:
     """The wheels' calibration ``(scale, turn, bias)`` (see
-    :mod:`pcslam.odometry.calibration`) as three states of the EKF (id -2, kind
-    ``wheels``; ``slam.wheel_calibration_model: state``).
+    :mod:`pcslam.odometry.calibration`) as three states of the EKF (the named block
+    and kind ``wheels``; ``slam.wheel_calibration_model: state``).
 
     Each wheel increment is corrected with their current mean, and the filter predicts
     with the correction's Jacobian (:meth:`~pcslam.ekf.EkfFilter.predict`'s ``depends``),
@@ -190,14 +191,13 @@ class WheelStates:
     of 0.0023 m against 0.0024 and 0.0029 m.
     """
 
-    ID = -2
-    KIND = "wheels"
+    BLOCK = KIND = "wheels"
     #: A turn below this many of its own sigmas teaches no turn scale (see :meth:`input`).
     TURN_SIGMAS = 5.0
 
     def __init__(self, cfg: SlamConfig, filt: EkfFilter) -> None:
         prior = np.asarray(cfg.wheel_calibration_prior, dtype=float)
-        filt.add_landmark(np.zeros(3), np.diag(prior**2), self.KIND, self.ID)
+        filt.add_landmark(np.zeros(3), np.diag(prior**2), self.KIND, name=self.BLOCK)
 
     def input(self, filt: EkfFilter, u, q) -> tuple[np.ndarray, tuple[int, np.ndarray]]:
         """The wheel increment ``u`` (covariance ``q``) corrected with the current
@@ -210,20 +210,20 @@ class WheelStates:
         10 diverged), so it is left out below ``TURN_SIGMAS`` sigmas of the step's turn
         (at 3, the few noise-only turns above it still took a straight drive's estimate
         to +7 %: tests/test_slam.py)."""
-        params = filt.x[filt.layout.slice_of(self.ID)]
+        params = filt.x[filt.layout.slice_of(self.BLOCK)]
         jac = correct_jacobian(u, params)
         if abs(float(u[2])) < self.TURN_SIGMAS * math.sqrt(max(float(q[2, 2]), 0.0)):
             jac[:, 1] = 0.0
-        return correct(u, params), (self.ID, jac)
+        return correct(u, params), (self.BLOCK, jac)
 
     def estimate(self, filt: EkfFilter) -> tuple[np.ndarray, np.ndarray]:
         """Their mean ``(3,)`` and covariance ``(3, 3)``."""
-        return filt.landmark(self.ID)
+        return filt.landmark(self.BLOCK)
 
 
 class DeskewTwist:
     """The error of the twist that deskewed a landmark step's scan, ``(e_v m/s, e_w
-    rad/s)``, as two states of the EKF (id -3, kind ``deskew``;
+    rad/s)``, as two states of the EKF (the named block and kind ``deskew``;
     ``slam.deskew_twist_sigma``).
 
     The scan is deskewed with a wheel twist (:meth:`SlamLoop.deskewed`; the last frame's
@@ -252,8 +252,7 @@ class DeskewTwist:
     share of the error as noise (:meth:`marginal`).
     """
 
-    ID = -3
-    KIND = "deskew"
+    BLOCK = KIND = "deskew"
     #: The increment's error per unit error of the twist (forward, turn), per second.
     _TWIST = np.array([[1.0, 0.0], [0.0, 0.0], [0.0, 1.0]])
 
@@ -264,7 +263,7 @@ class DeskewTwist:
         # (dt s) while the states hold the error of the sweep increment the robot moves
         # by first after this step (slam.sweep_slip), else None
         self.carried: float | None = None
-        filt.add_landmark(np.zeros(2), self.cov, self.KIND, self.ID)
+        filt.add_landmark(np.zeros(2), self.cov, self.KIND, name=self.BLOCK)
 
     def start(self, filt: EkfFilter, st: FrameStep | None = None) -> None:
         """A new scan (``st`` its place in the schedule): the error of its deskewing is
@@ -278,7 +277,7 @@ class DeskewTwist:
             q = np.asarray(st.deskew_q, dtype=float)
             self.cov = np.diag([q[0, 0], q[2, 2]]) / dt**2
             self.carried = dt
-        filt.renew(self.ID, np.zeros(2), self.cov)
+        filt.renew(self.BLOCK, np.zeros(2), self.cov)
 
     def carry(self, filt: EkfFilter, u, q, first_u, first_q):
         """The motion since the last step ``u`` (covariance ``q``; ``first_u`` /
@@ -295,7 +294,7 @@ class DeskewTwist:
         first_u = np.asarray(first_u, dtype=float)
         first_q = np.asarray(first_q, dtype=float)
         rest = relative(first_u, u)
-        fixed = first_u - dt * self._TWIST @ filt.x[filt.layout.slice_of(self.ID)]
+        fixed = first_u - dt * self._TWIST @ filt.x[filt.layout.slice_of(self.BLOCK)]
         # q = F q1 Fᵀ + (the rest's), compounded at the raw first increment: take out
         # the first frame's along-track and heading noise, keep its lateral one.
         f_raw = motion_jacobians(first_u, rest)[0]
@@ -303,7 +302,7 @@ class DeskewTwist:
         gone[1, 1] = 0.0
         q = np.asarray(q, dtype=float) - f_raw @ gone @ f_raw.T
         f_x = motion_jacobians(fixed, rest)[0]
-        return motion(fixed, rest), 0.5 * (q + q.T), (self.ID, -dt * f_x @ self._TWIST)
+        return motion(fixed, rest), 0.5 * (q + q.T), (self.BLOCK, -dt * f_x @ self._TWIST)
 
     def jacobians(self, scan: Scan, obs, extents) -> list[np.ndarray]:
         """Each observation's ``B (m, 2)``: its change per unit error of the twist.
