@@ -38,6 +38,7 @@ from pcslam.odometry.icp import IcpOdometry
 from pcslam.parallel import one_blas_thread
 from pcslam.slam.fixed_map import FixedMapFilter
 from pcslam.slam.frontend import MIN_LINE_RHO, FrameInputs, FrontEnd, ReplayFrontEnd
+from pcslam.slam.record import Recorder, StepStats, build_result
 from pcslam.slam.result import SlamResult
 from pcslam.slam.schedule import FrameStep, schedule
 from pcslam.slam.settings import (
@@ -313,46 +314,12 @@ class SlamLoop:
         filt: EkfFilter | None = None
         tentative = TentativeList.from_config(cfg)
         assoc = jcbb if cfg.association == "jcbb" else nearest_neighbour
-        stamps, poses, covs, odo, truth, zs = [], [], [], [], [], []
-        rec: dict[str, list] = {
-            k: []
-            for k in (
-                "n_landmarks",
-                "n_observed",
-                "n_matched",
-                "n_new",
-                "n_ambiguous",
-                "nis",
-                "nis_dof",
-                "correction",
-                "gain_robot",
-                "scan_weight",
-                "filter_step",
-            )
-        }
-        times_seen: dict[int, int] = {}
-        sightings: list[tuple[int, int, np.ndarray]] = []
-        matches: list[tuple[int, int, int]] = []
+        rec = Recorder(total, progress)
+        times_seen, events = rec.times_seen, rec.events
         window: list[np.ndarray] = []
-        innovations: list[tuple[float, ...]] = []
         floor_ceiling: list[dict[str, Any]] = []
         n_planes = n_plane_updates = 0
-        events: list[dict[str, Any]] = []
-        inputs: list[FrameInputs] = []
         wheels: WheelStates | None = None
-
-        def keep(frame: Frame, pose, cov, frame_inputs: FrameInputs, values: dict) -> None:
-            inputs.append(frame_inputs)
-            stamps.append(frame.stamp)
-            poses.append(pose)
-            covs.append(cov)
-            odo.append(np.asarray(frame.odom.pose, dtype=float))
-            truth.append(None if frame.truth is None else np.asarray(frame.truth.pose))
-            zs.append(frame.odom.z)
-            for key in rec:
-                rec[key].append(values[key])
-            if progress is not None and (frame_k := len(stamps) - 1) % 50 == 0:
-                progress(frame_k + 1, total or 0)
 
         # The sweep's slip is carried into the motion only where the motion is the
         # wheels' own: the scan matcher's increments fused into it (icp_model
@@ -404,7 +371,7 @@ class SlamLoop:
                     times_seen[int(lm["id"])] = 0
             else:
                 if st.note is not None:
-                    events.append({"step": k, "kind": "odometry", "message": st.note})
+                    rec.event(k, "odometry", st.note)
                     if st.jump:
                         log.warning("frame %d: %s", k, st.note)
                 if not st.step:
@@ -415,20 +382,12 @@ class SlamLoop:
                         pose, cov = compound(filt.pose, filt.pose_cov, u_idle, q_idle)
                     else:
                         pose, cov = filt.preview(u_idle, q_idle, depends)
-                    idle = {key: 0 for key in rec} | {
-                        "n_landmarks": filt.n_landmarks,
-                        "nis": 0.0,
-                        "correction": np.zeros(3),
-                        "gain_robot": 0.0,
-                        "scan_weight": np.zeros(3),
-                        "filter_step": False,
-                    }
-                    keep(
+                    rec.frame(
                         frame,
                         pose,
                         0.5 * (cov + cov.T),
                         FrameInputs(None, None, np.zeros(3), None, None),
-                        idle,
+                        StepStats(filt.n_landmarks, filter_step=False),
                     )
                     if self.planes is not None:
                         window.append(self.vertical_points(frame, pose))
@@ -498,7 +457,7 @@ class SlamLoop:
                                 continue
                             res = filt.update(lm_id, z, R, model, shared[i])
                             if res.applied:
-                                matches.append((k, i, lm_id))
+                                rec.match(k, i, lm_id)
                             n_match += 1
                             nis += res.nis
                             dof += model.dim
@@ -516,10 +475,10 @@ class SlamLoop:
                         z, R, model = obs[d.obs]
                         if d.kind == "match":
                             res = filt.update(d.lm_id, z, R, model, shared[d.obs])
-                            sightings.append((k, d.lm_id, extents[d.obs]))
+                            rec.sighting(k, d.lm_id, extents[d.obs])
                             if res.applied:
-                                matches.append((k, d.obs, d.lm_id))
-                                innovations.append((k, d.lm_id, *res.nu[:2], res.nis))
+                                rec.match(k, d.obs, d.lm_id)
+                                rec.innovation(k, d.lm_id, res)
                                 n_match += 1
                                 nis += res.nis
                                 dof += model.dim
@@ -560,19 +519,9 @@ class SlamLoop:
                 corr[2] = wrap_angle(corr[2])
             if pose_odo is not None and pose_odo.pending is not None:
                 scan_weight = pose_odo.update(filt, events)
-            values = {
-                "n_landmarks": filt.n_landmarks,
-                "n_observed": n_obs,
-                "n_matched": n_match,
-                "n_new": n_new,
-                "n_ambiguous": n_amb,
-                "nis": nis,
-                "nis_dof": dof,
-                "correction": corr,
-                "gain_robot": gain,
-                "scan_weight": scan_weight,
-                "filter_step": True,
-            }
+            stats = StepStats(
+                filt.n_landmarks, n_obs, n_match, n_new, n_amb, nis, dof, corr, gain, scan_weight
+            )
             step_inputs = FrameInputs(
                 u=u,
                 q=q,
@@ -582,13 +531,13 @@ class SlamLoop:
                 icp=meas,
                 deskew=jac,
             )
-            keep(frame, filt.pose.copy(), filt.pose_cov.copy(), step_inputs, values)
+            rec.frame(frame, filt.pose.copy(), filt.pose_cov.copy(), step_inputs, stats)
         if filt is None:
             raise PcslamError("the dataset yielded no frames: nothing to run SLAM on.")
         if progress is not None:
-            progress(len(stamps), total or len(stamps))
+            progress(len(rec), total or len(rec))
         for ev in filt.events:
-            events.append({"step": ev.step, "kind": ev.kind, "message": ev.message})
+            rec.event(ev.step, ev.kind, ev.message)
         calibration = front.final_calibration()
         message = None
         if wheels is not None:
@@ -608,57 +557,6 @@ class SlamLoop:
             )
         if message is not None:
             log.info(message)
-            events.append({"step": len(stamps) - 1, "kind": "odometry", "message": message})
-        # A frame between filter steps moved under the next step's motion input: its scan
-        # weight is that step's (none after the last step).
-        weight = np.zeros(3)
-        for i in range(len(stamps) - 1, -1, -1):
-            if rec["filter_step"][i]:
-                weight = rec["scan_weight"][i]
-            else:
-                rec["scan_weight"][i] = weight
-        has_truth = all(t is not None for t in truth)
-        landmarks = []
-        for lm_id in filt.landmark_ids:
-            mean, cov = filt.landmark(lm_id)
-            kind = filt.layout.kind_of(lm_id)
-            if kind == "line":
-                mean, cov = LineModel.hessian_form(mean, cov)
-            params = (
-                {"rho": float(mean[0]), "alpha": float(mean[1])}
-                if kind == "line"
-                else {"x": float(mean[0]), "y": float(mean[1])}
-            )
-            landmarks.append(
-                {
-                    "id": int(lm_id),
-                    "type": kind,
-                    "params": params,
-                    "covariance": np.asarray(cov).tolist(),
-                    "times_seen": int(times_seen.get(lm_id, 0)),
-                }
-            )
-        return SlamResult(
-            stamps=np.asarray(stamps),
-            poses=np.asarray(poses),
-            covs=np.asarray(covs),
-            odometry=np.asarray(odo),
-            truth=np.asarray(truth, dtype=float) if has_truth else None,
-            z=np.asarray(zs),
-            landmarks=landmarks,
-            log={
-                **{k: np.asarray(v) for k, v in rec.items()},
-                "innovations": np.array(innovations, dtype=float).reshape(-1, 5),
-            },
-            events=events,
-            planes={
-                "segmented": n_planes,
-                "wall_updates": n_plane_updates,
-                "floor_ceiling": floor_ceiling,
-            },
-            sightings=np.array(
-                [[f, lm, *ext.ravel()] for f, lm, ext in sightings], dtype=float
-            ).reshape(-1, 6),
-            inputs=inputs,
-            matches=np.array(matches, dtype=int).reshape(-1, 3),
-        )
+            rec.event(len(rec) - 1, "odometry", message)
+        planes = {"segmented": n_planes, "wall_updates": n_plane_updates}
+        return build_result(rec, filt, planes | {"floor_ceiling": floor_ceiling})
