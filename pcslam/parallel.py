@@ -11,7 +11,7 @@ result.
 :class:`ProcessJob` runs one call in a worker process while the caller goes on, forwards
 the worker's progress to the caller's callback from a small thread, and turns a worker's
 exception or death into a :class:`~pcslam.PcslamError`. The SLAM stage's streaming front
-end (:mod:`pcslam.frontend`) uses :func:`spawn_context` and :func:`can_spawn` too. Every
+end (:mod:`pcslam.slam.workers`) uses :func:`spawn_context` and :func:`can_spawn` too. Every
 worker ends itself when its parent is gone (:func:`exit_with_parent`): a main process
 killed without clean-up leaves no workers behind, computing or waiting for input.
 """

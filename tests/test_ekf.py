@@ -70,6 +70,35 @@ def test_layout_slices_and_indices():
         layout.slice_of(99)
 
 
+def test_named_blocks_are_states_but_no_landmarks():
+    """An auxiliary state (a scan matcher's odometry frame, say) is a named block: it has
+    its rows in the state, in the order added, but it is not among the landmarks the
+    association searches or the map reports, and it takes no landmark id."""
+    f = EkfFilter([0.0, 0.0, 0.0], np.eye(3) * 1e-4)
+    frame = f.augment(np.zeros(3), np.eye(3) * 1e-6, OdometryFrameModel(), name="frame")
+    wall = f.add_landmark([2.0, 0.0], np.eye(2) * 1e-4, "line")
+    f.add_landmark(np.zeros(2), np.eye(2), "deskew", name="deskew")
+    point = f.augment([1.0, 0.2], np.eye(2) * 1e-4, PointModel())
+    assert frame == "frame" and (wall, point) == (0, 1)
+    assert f.landmark_ids == [0, 1] and f.n_landmarks == 2
+    assert f.layout.names == ["frame", "deskew"]
+    assert f.layout.slice_of("frame") == slice(3, 6) and f.layout.slice_of(1) == slice(10, 12)
+    assert "deskew" in f.layout and f.layout.kind_of("deskew") == "deskew"
+    np.testing.assert_array_equal(f.landmark("deskew")[1], np.eye(2))
+    with pytest.raises(EKFError, match="already"):
+        f.add_landmark(np.zeros(2), np.eye(2), "deskew", name="deskew")
+    with pytest.raises(EKFError, match="not in the state"):
+        f.layout.slice_of("wheels")
+    with pytest.raises(EKFError, match="not both"):
+        f.add_landmark(np.zeros(2), np.eye(2), "line", 7, name="line")
+    # a prediction may depend on a named block, given as one (name, B) pair: the robot
+    # becomes correlated with it
+    rows = f.layout.slice_of("deskew")
+    assert not np.any(f.P[:3, rows])
+    f.predict([0.1, 0.0, 0.0], np.eye(3) * 1e-6, ("deskew", np.ones((3, 2))))
+    assert np.all(f.P[:2, rows] != 0.0)
+
+
 # --------------------------------------------------------------------------- models
 
 

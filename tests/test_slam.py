@@ -243,23 +243,24 @@ def test_known_association_still_gates_outlying_observations(room_run, monkeypat
     another wall's id for ten filter steps fail the validation gate and are not
     applied, so the estimate stays on the truth (without the gate it leaves it)."""
     from pcslam.slam import SlamLoop
+    from pcslam.slam.data_association import KnownAssociation
 
     world, cfg, run = room_run
     cfg = override(cfg, slam={"association": "known", "workers": 1})
-    truth = SlamLoop._known_decisions
+    truth = KnownAssociation.identities
     steps = {"n": 0, "swapped": 0}
 
-    def swapped(self, filt, obs, truth_pose):
-        out = truth(self, filt, obs, truth_pose)
+    def swapped(self, obs, truth_pose):
+        out = truth(self, obs, truth_pose)
         steps["n"] += 1
-        known = sorted(k for k in self._known if k[0] == "line")
+        known = sorted(k for k in self.ids if k[0] == "line")
         if not 30 <= steps["n"] < 40 or len(known) < 2:
             return out
         steps["swapped"] += 1
         other = {key: next(k for k in known if k != key) for key in known}
         return [(i, other.get(key, key)) for i, key in out]
 
-    monkeypatch.setattr(SlamLoop, "_known_decisions", swapped)
+    monkeypatch.setattr(KnownAssociation, "identities", swapped)
     lines, points = unique_lines(world.section(0.3)), np.zeros((0, 2))
     slam = SlamLoop.from_config(cfg, run.extrinsics, truth_lines=lines, truth_points=points)
     res = slam.run(run.frames[:240])
@@ -607,6 +608,20 @@ def test_auto_workers_stay_serial_under_an_unguarded_main_script(monkeypatch, tm
     assert main_is_guarded()
     main.__file__ = str(tmp_path / "gone.py")
     assert not main_is_guarded()
+
+
+def test_front_end_parts_from_two_workers_make_one_result():
+    """With slam.workers 3 one worker matches the scans and one extracts the features:
+    the frame's result has the parts each made, and results of two frames never mix."""
+    from pcslam.slam.frontend import FrontEndResult, MotionInput
+
+    motion = MotionInput(np.ones(3), np.eye(3), np.zeros(3))
+    obs = [(np.array([2.0, 0.1]), np.eye(2), None)]
+    both = FrontEndResult(4, motion=motion).merged(FrontEndResult(4, obs=obs, extents=[None]))
+    assert both.motion is motion and both.obs is obs and both.scan is None
+    assert FrontEndResult(4, obs=obs).merged(FrontEndResult(4)).obs is obs  # nothing made
+    with pytest.raises(PcslamError, match="frames 4 and 5"):
+        FrontEndResult(4).merged(FrontEndResult(5))
 
 
 def test_parallel_front_end_worker_failure_is_a_clear_error(room_run):

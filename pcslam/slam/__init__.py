@@ -5,6 +5,22 @@ and round pillars from the horizontal scan, associate them to the map through th
 gate (nearest neighbour or JCBB), update, and feed the rest to the tentative list, which
 promotes a landmark into the filter after N sightings. Ground truth is never used unless
 ``slam.association: known`` asks for it (an ablation).
+
+The modules, in the order a frame meets them:
+
+- :mod:`~pcslam.slam.settings`: what the ``auto`` settings come to, the laser's mount;
+- :mod:`~pcslam.slam.schedule`: which frames the filter steps at (:class:`FrameStep`);
+- :mod:`~pcslam.slam.frontend`: deskew, scan matching, features: a
+  :class:`FrontEndResult` per step, from this process, a replay, or
+  :mod:`~pcslam.slam.workers` (the same front end in worker processes);
+- :mod:`~pcslam.slam.loop`: :class:`SlamLoop` and its :class:`SlamRun`, whose ``step``
+  is predict, associate (:mod:`~pcslam.slam.data_association`), update, record
+  (:mod:`~pcslam.slam.record`), with the filter's auxiliary states
+  (:mod:`~pcslam.slam.states`) and the vertical scanner's planes
+  (:mod:`~pcslam.slam.planes`);
+- :mod:`~pcslam.slam.result`: :class:`SlamResult` and its files;
+- :mod:`~pcslam.slam.relocalise`: the second pass against the fixed map
+  (:mod:`~pcslam.slam.fixed_map`).
 """
 
 from pcslam.slam.fixed_map import FixedMapFilter
@@ -18,7 +34,7 @@ from pcslam.slam.frontend import (
     ReplayFrontEnd,
     fuse_collinear,
 )
-from pcslam.slam.loop import SlamLoop
+from pcslam.slam.loop import SlamLoop, SlamRun
 from pcslam.slam.relocalise import relocalise
 from pcslam.slam.result import SlamResult, landmark_geometry, save_slam
 from pcslam.slam.schedule import (
@@ -70,6 +86,7 @@ __all__ = [
     "ReplayFrontEnd",
     "SlamLoop",
     "SlamResult",
+    "SlamRun",
     "WheelStates",
     "alpha_trans",
     "calibrates_wheels",

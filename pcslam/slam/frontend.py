@@ -16,7 +16,7 @@ import copy
 import dataclasses
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -175,6 +175,24 @@ class FrameInputs:
     deskew: list | None = None  # the observations' Jacobians on the deskew's twist error
 
 
+class FrontEndSource(Protocol):
+    """Where a run's front end comes from: :class:`FrontEnd` in this process,
+    :class:`~pcslam.slam.workers.ParallelFrontEnd` from workers, :class:`ReplayFrontEnd`
+    from a run's kept inputs. Used as a context manager around the run."""
+
+    def feed(self, frames: Iterable[Frame]) -> Iterable[Frame]:
+        """The frames the loop runs over (sent ahead to workers as they pass)."""
+        ...
+
+    def result(self, st: FrameStep) -> FrontEndResult | None:
+        """Frame ``st.k``'s front end; None between filter steps."""
+        ...
+
+    def final_calibration(self) -> tuple[np.ndarray, int] | None:
+        """The wheel calibration's ``(params, steps)`` after the run (None: none)."""
+        ...
+
+
 class FrontEnd:
     """The front end of :class:`~pcslam.slam.loop.SlamLoop`: each step's deskew, scan
     matching (with the wheels' calibration) and features.
@@ -202,6 +220,11 @@ class FrontEnd:
         icp: IcpOdometry | None = None,
         icp_factory: Callable[[], IcpOdometry] | None = None,
     ) -> None:
+        if cfg.odometry in ("icp", "fused") and icp is None:
+            raise PcslamError(
+                f"slam.odometry is '{cfg.odometry}' but no scan matcher was given: build "
+                "the loop with SlamLoop.from_config, or pass icp=IcpOdometry(...)."
+            )
         self.cfg = cfg
         self.lines = lines
         self.pillars = pillars
@@ -212,8 +235,8 @@ class FrontEnd:
         self.line_model = LineModel(mount=tuple(self.mount), sided=cfg.line_sides)
         self.point_model = PointModel(mount=tuple(self.mount))
         floor = np.asarray(cfg.line_sigma_floor, dtype=float)
-        self._line_floor = np.diag(floor**2)
-        self._point_floor = np.diag(np.square(np.asarray(cfg.point_sigma_floor, dtype=float)))
+        self.line_floor = np.diag(floor**2)
+        self.point_floor = np.diag(np.square(np.asarray(cfg.point_sigma_floor, dtype=float)))
         self.pose_model = cfg.odometry == "fused" and cfg.icp_model == "pose"
         # The filter holds the wheels' calibration in its state (WheelStates).
         self._wheel_states = calibration_in_state(cfg)
@@ -287,11 +310,11 @@ class FrontEnd:
         extents = []
         lines = [ln for ln in self.lines.extract(scan, self.rng) if ln.rho >= MIN_LINE_RHO]
         for z, cov, ends in fuse_collinear(lines, self.cfg.gate_associate):
-            obs.append((z, cov + self._line_floor, self.line_model))
+            obs.append((z, cov + self.line_floor, self.line_model))
             extents.append(ends)
         if self.pillars is not None:
             for p in self.pillars.detect(scan):
-                obs.append((p.z, p.cov + self._point_floor, self.point_model))
+                obs.append((p.z, p.cov + self.point_floor, self.point_model))
                 extents.append(np.vstack([p.xy, p.xy]))
         return obs, extents
 

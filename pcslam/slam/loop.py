@@ -1,10 +1,23 @@
-"""The SLAM stage: frames in, a trajectory and a landmark map out.
+"""The SLAM loop: a run's frames through the front end and the filter, step by step.
 
-Per frame: predict the EKF with the wheel-odometry increment, extract wall lines (RANSAC)
-and round pillars from the horizontal scan, associate them to the map through the χ²
-gate (nearest neighbour or JCBB), update, and feed the rest to the tentative list, which
-promotes a landmark into the filter after N sightings. Ground truth is never used unless
-``slam.association: known`` asks for it (an ablation).
+:class:`SlamLoop` holds what lasts from run to run (the configuration, the front end,
+the vertical planes' extractor, the true landmarks of the ablation); each
+:meth:`SlamLoop.run` makes a :class:`SlamRun`, whose :meth:`~SlamRun.step` takes one
+frame of the schedule (:func:`~pcslam.slam.schedule.schedule`) through named steps:
+
+- :meth:`~SlamRun.predict`: the front end's motion input (:class:`FrontEndResult`)
+  moves the filter, with the auxiliary states it depends on (the deskew's sweep error,
+  the wheels' calibration) and the scan matcher's pose (``slam.icp_model: pose``);
+- :meth:`~SlamRun.associate`: the step's observations meet the map
+  (:mod:`pcslam.slam.data_association`);
+- :meth:`~SlamRun.update`: each decision applied, by one update path;
+- :meth:`~SlamRun.record`: the frame's estimate, inputs and statistics to the
+  :class:`~pcslam.slam.record.Recorder`, which :func:`~pcslam.slam.record.build_result`
+  turns into the :class:`SlamResult`.
+
+A frame between filter steps is only predicted (:meth:`~SlamRun.between`). A back end
+beside the filter (a pose graph over the scan-matched steps) is one more component
+:meth:`~SlamRun.record` hands the same frame, inputs and filter estimate to.
 """
 
 from __future__ import annotations
@@ -13,38 +26,41 @@ import functools
 import logging
 import math
 from collections.abc import Callable, Iterable
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from pcslam import PcslamError
 from pcslam.config import PcslamConfig, SlamConfig
-from pcslam.ekf import (
-    EkfFilter,
-    LineModel,
-    TentativeList,
-    chi2_gate,
-    jcbb,
-    nearest_neighbour,
-)
+from pcslam.ekf import Decision, EkfFilter
 from pcslam.ekf.layout import landmark_mean
 from pcslam.ekf.models import compound
 from pcslam.features.pillars import PillarDetector
-from pcslam.features.planes import PlaneExtractor, wall_plane_to_line
+from pcslam.features.planes import PlaneExtractor
 from pcslam.features.ransac import LineExtractor
-from pcslam.geometry.lines import line_in_frame
-from pcslam.geometry.se2 import compose, wrap_angle
+from pcslam.geometry.se2 import wrap_angle
 from pcslam.odometry.icp import IcpOdometry
 from pcslam.parallel import one_blas_thread
+from pcslam.slam.data_association import Association, GatedAssociation, KnownAssociation
 from pcslam.slam.fixed_map import FixedMapFilter
-from pcslam.slam.frontend import MIN_LINE_RHO, FrameInputs, FrontEnd, ReplayFrontEnd
+from pcslam.slam.frontend import (
+    FrameInputs,
+    FrontEnd,
+    FrontEndResult,
+    FrontEndSource,
+    MotionInput,
+    Observation,
+    ReplayFrontEnd,
+)
+from pcslam.slam.planes import VerticalPlanes
 from pcslam.slam.record import Recorder, StepStats, build_result
 from pcslam.slam.result import SlamResult
 from pcslam.slam.schedule import FrameStep, schedule
 from pcslam.slam.settings import (
     calibration_in_state,
     deskew_twist_prior,
-    mount_2d,
+    horizontal_mount,
     slam_workers,
 )
 from pcslam.slam.states import DeskewTwist, PoseOdometry, WheelStates
@@ -55,7 +71,8 @@ log = logging.getLogger(__name__)
 
 
 class SlamLoop:
-    """The per-frame loop joining feature extraction, association and the EKF.
+    """The SLAM stage's loop, joining the front end (deskew, scan matching, features),
+    the association and the EKF.
 
     The filter steps (scan matching, prediction, landmark updates every
     ``update_every``-th step) on the schedule of ``step_period`` and ``step_every``
@@ -66,59 +83,33 @@ class SlamLoop:
     Parameters
     ----------
     cfg : SlamConfig
-    lines : LineExtractor
-    pillars : PillarDetector or None
-    mount : (3,) float — horizontal laser's planar mount in the base frame.
-    seed : int — seed of RANSAC's draws.
+    front : FrontEnd — the front end (a run in worker processes sends them copies).
+    planes : VerticalPlanes or None — the vertical scanner's wall planes.
     truth_lines : (l, 2) float or None — true world lines, only for ``association: known``.
     truth_points : (p, 2) float or None — true pillar centres, likewise.
     """
 
     def __init__(
         self,
-        *,
         cfg: SlamConfig,
-        lines: LineExtractor,
-        pillars: PillarDetector | None,
-        mount: np.ndarray,
-        seed: int = 0,
+        front: FrontEnd,
+        *,
+        planes: VerticalPlanes | None = None,
         truth_lines: np.ndarray | None = None,
         truth_points: np.ndarray | None = None,
-        planes: PlaneExtractor | None = None,
-        vertical_mount: np.ndarray | None = None,
-        plane_window: int = 40,
-        icp: IcpOdometry | None = None,
-        icp_factory: Callable[[], IcpOdometry] | None = None,
     ) -> None:
-        self.cfg = cfg
-        if cfg.odometry in ("icp", "fused") and icp is None:
-            raise PcslamError(
-                f"slam.odometry is '{cfg.odometry}' but no scan matcher was given: build "
-                "SlamLoop with from_config, or pass icp=IcpOdometry(...)."
-            )
-        # Separate streams for the scan's lines and the vertical planes: the lines of a
-        # frame are then the same whether or not the planes drew first (replay relies on it).
-        line_rng, self.plane_rng = np.random.default_rng(seed).spawn(2)
-        self.front = FrontEnd(cfg, lines, pillars, mount, line_rng, icp, icp_factory)
-        self.mount = self.front.mount
-        self.planes = planes if vertical_mount is not None else None
-        self.vertical_mount = None if vertical_mount is None else np.asarray(vertical_mount)
-        self.plane_window = int(plane_window)
-        # Lines from wall planes are in the base frame: a line model with no mount.
-        self.base_line_model = LineModel(mount=(0.0, 0.0, 0.0), sided=cfg.line_sides)
-        self._line_floor = self.front._line_floor
-        self.truth_lines = truth_lines
-        self.truth_points = truth_points
         if cfg.association == "known" and truth_lines is None:
             raise PcslamError(
                 "slam.association is 'known' but no true landmarks were given: known "
                 "association needs a simulated world (its true walls and pillars)."
             )
-        self._known: dict[tuple[str, int], int] = {}
-        self._pose_model = self.front.pose_model
-        # The wheels' calibration in the filter's state (WheelStates); after a run, its
-        # estimate: ((3,) mean, (3, 3) covariance).
-        self._wheel_states = calibration_in_state(cfg)
+        self.cfg = cfg
+        self.front = front
+        self.planes = planes
+        self.truth_lines = truth_lines
+        self.truth_points = truth_points
+        # After a run with the wheels' calibration in the filter's state (WheelStates),
+        # its estimate: ((3,) mean, (3, 3) covariance).
         self.wheel_estimate: tuple[np.ndarray, np.ndarray] | None = None
 
     @classmethod
@@ -130,16 +121,15 @@ class SlamLoop:
         truth_lines: np.ndarray | None = None,
         truth_points: np.ndarray | None = None,
     ) -> SlamLoop:
-        v_id = cfg.lasers.vertical.frame_id
-        vertical = extrinsics.get(v_id) if cfg.features.planes else None
+        """The loop of a run of ``cfg`` on a dataset with ``extrinsics`` (sensor frame id
+        -> ``base_T_sensor``); ``truth_lines`` / ``truth_points`` for ``association:
+        known`` only."""
         frame_id = cfg.lasers.horizontal.frame_id
-        if frame_id in extrinsics:
-            mount = mount_2d(extrinsics[frame_id], frame_id)
-        else:
+        if frame_id not in extrinsics:
             log.warning(
                 "no extrinsic for %s in the dataset; assuming it sits at the base", frame_id
             )
-            mount = np.zeros(3)
+        mount = horizontal_mount(cfg, extrinsics)
         # One recipe for the scan matcher, here and in a front-end worker.
         icp_factory = (
             functools.partial(
@@ -152,103 +142,32 @@ class SlamLoop:
             if cfg.slam.odometry in ("icp", "fused")
             else None
         )
-        return cls(
-            cfg=cfg.slam,
-            lines=LineExtractor.from_config(cfg.features),
-            pillars=PillarDetector.from_config(cfg.features) if cfg.features.pillars else None,
-            mount=mount,
-            seed=cfg.seed,
-            truth_lines=truth_lines,
-            truth_points=truth_points,
-            planes=PlaneExtractor.from_config(cfg.features) if vertical is not None else None,
-            vertical_mount=vertical,
-            plane_window=cfg.features.plane_window,
+        # Separate streams for the scan's lines and the vertical planes: the lines of a
+        # frame are then the same whether or not the planes drew first (replay relies on it).
+        line_rng, plane_rng = np.random.default_rng(cfg.seed).spawn(2)
+        front = FrontEnd(
+            cfg.slam,
+            LineExtractor.from_config(cfg.features),
+            PillarDetector.from_config(cfg.features) if cfg.features.pillars else None,
+            mount,
+            line_rng,
             icp=icp_factory() if icp_factory is not None else None,
             icp_factory=icp_factory,
         )
-
-    # ------------------------------------------------------------------ observations
-
-    def vertical_points(self, frame: Frame, pose: np.ndarray, step: int = 6) -> np.ndarray:
-        """Every ``step``-th echo of the vertical scan, in the world, placed by ``pose``.
-
-        Returns
-        -------
-        (k, 3) float, m
-        """
-        scan = frame.scan_v
-        if scan is None:
-            return np.zeros((0, 3))
-        r = np.asarray(scan.ranges, dtype=float)[::step]
-        a = scan.angles[::step]
-        with np.errstate(invalid="ignore"):
-            ok = np.isfinite(r) & (r >= scan.range_min) & (r <= scan.range_max)
-        local = np.column_stack([r[ok] * np.cos(a[ok]), r[ok] * np.sin(a[ok]), np.zeros(ok.sum())])
-        m = self.vertical_mount
-        base = local @ m[:3, :3].T + m[:3, 3]
-        c, s_ = np.cos(pose[2]), np.sin(pose[2])
-        world = np.column_stack(
-            [
-                pose[0] + c * base[:, 0] - s_ * base[:, 1],
-                pose[1] + s_ * base[:, 0] + c * base[:, 1],
-                base[:, 2] + frame.odom.z,
-            ]
+        vertical = extrinsics.get(cfg.lasers.vertical.frame_id) if cfg.features.planes else None
+        planes = None
+        if vertical is not None:
+            planes = VerticalPlanes(
+                PlaneExtractor.from_config(cfg.features),
+                vertical,
+                cfg.features.plane_window,
+                plane_rng,
+                front.line_floor,
+                cfg.slam.line_sides,
+            )
+        return cls(
+            cfg.slam, front, planes=planes, truth_lines=truth_lines, truth_points=truth_points
         )
-        return world
-
-    def plane_observations(self, window: list[np.ndarray], pose: np.ndarray):
-        """Wall lines ``(z, R, model)`` in the base frame from a window of vertical scans.
-
-        The window's points (placed by the estimated poses) are brought into the current
-        base frame and segmented into planes; each vertical wall plane is a further
-        observation of a wall line the horizontal scanner maps (one landmark, two
-        sensors). Floor and ceiling planes are returned separately, for the map.
-        """
-        pts = np.vstack(window)
-        if len(pts) < 3:
-            return [], []
-        c, s_ = np.cos(pose[2]), np.sin(pose[2])
-        dx, dy = pts[:, 0] - pose[0], pts[:, 1] - pose[1]
-        local = np.column_stack([c * dx + s_ * dy, -s_ * dx + c * dy, pts[:, 2]])
-        planes = self.planes.extract(local, self.plane_rng, viewpoint=np.array([0.0, 0.0, 1.0]))
-        obs, level = [], []
-        for plane in planes:
-            if plane.kind != "wall":
-                level.append(plane)
-                continue
-            line = wall_plane_to_line(plane)
-            if line.rho < MIN_LINE_RHO:
-                continue
-            # The window's poses are estimates too: a plane fitted to them is not better
-            # than the wall lines the horizontal scans give from the same stretch.
-            obs.append((line.z, 4.0 * line.cov + self._line_floor, self.base_line_model))
-        return obs, level
-
-    def _known_decisions(self, filt: EkfFilter, obs, truth_pose) -> list[tuple[int, int | None]]:
-        """Ground-truth identities (the ablation): (observation index, true id or None)."""
-        out = []
-        sensor = compose(truth_pose, self.mount)
-        for i, (z, _, model) in enumerate(obs):
-            # By kind, not identity: replayed observations carry another run's models.
-            if model.kind == "line":
-                best, best_d = None, math.inf
-                for j, (rho, alpha) in enumerate(self.truth_lines):
-                    r, a = line_in_frame(rho, alpha, sensor)
-                    d = abs(r - z[0]) / 0.05 + abs(wrap_angle(a - z[1])) / np.radians(2.0)
-                    if d < best_d:
-                        best, best_d = j, d
-                out.append((i, ("line", best) if best_d < 2.0 else None))
-            else:
-                pts = self.truth_points if self.truth_points is not None else np.zeros((0, 2))
-                xy = compose(sensor, [z[0] * np.cos(z[1]), z[0] * np.sin(z[1]), 0.0])[:2]
-                d = np.hypot(*(pts - xy).T) if len(pts) else np.array([])
-                j = int(np.argmin(d)) if d.size else -1
-                out.append((i, ("point", j) if d.size and d[j] < 0.2 else None))
-        return out
-
-    # ------------------------------------------------------------------ odometry
-
-    # ------------------------------------------------------------------ the loop
 
     def run(
         self,
@@ -277,11 +196,17 @@ class SlamLoop:
         extraction run in worker processes ahead of the filter
         (:class:`pcslam.slam.workers.ParallelFrontEnd`), with the same result.
         """
+        if fixed_map is not None and self.cfg.association == "known":
+            raise PcslamError(
+                "localising against a fixed map needs association 'nn' or 'jcbb' (the "
+                "map's ids are not the world's)."
+            )
         self.front.reset()  # before a worker gets a copy
         with one_blas_thread(), self._front_end(frames, total, replay) as front:
-            return self._run(
-                front.feed(frames), total=total, progress=progress, fixed_map=fixed_map, front=front
-            )
+            run = SlamRun(self, front, Recorder(total, progress), fixed_map)
+            for st in schedule(self.cfg, front.feed(frames)):
+                run.step(st)
+            return run.finish()
 
     def _front_end(self, frames, total: int | None, replay: list[FrameInputs] | None):
         """Where the run's front end comes from: a replay of ``replay``, worker processes
@@ -302,261 +227,294 @@ class SlamLoop:
                 return ParallelFrontEnd(self.front, workers)
         return self.front
 
-    def _run(self, frames, *, total, progress, fixed_map, front) -> SlamResult:
-        """:meth:`run` on ``frames``, their front end from ``front``."""
-        cfg = self.cfg
-        defer_icp = cfg.icp_pose_update == "after_landmarks"
-        if fixed_map is not None and cfg.association == "known":
-            raise PcslamError(
-                "localising against a fixed map needs association 'nn' or 'jcbb' (the "
-                "map's ids are not the world's)."
+    def association(self, fixed_map: bool) -> Association:
+        """A run's association: by ground truth (``slam.association: known``) or through
+        the gates."""
+        if self.cfg.association == "known":
+            return KnownAssociation(
+                self.truth_lines, self.truth_points, self.front.mount, self.cfg.gate_associate
             )
-        filt: EkfFilter | None = None
-        tentative = TentativeList.from_config(cfg)
-        assoc = jcbb if cfg.association == "jcbb" else nearest_neighbour
-        rec = Recorder(total, progress)
-        times_seen, events = rec.times_seen, rec.events
-        window: list[np.ndarray] = []
-        floor_ceiling: list[dict[str, Any]] = []
-        n_planes = n_plane_updates = 0
-        wheels: WheelStates | None = None
+        return GatedAssociation(self.cfg, fixed_map=fixed_map)
 
+
+@dataclass
+class StepObservations:
+    """A landmark step's observations as the filter takes them: as the front end made
+    them (``obs``, with their sensor-frame ``extents``), with each one's share of the
+    deskew's error as noise (``gated``: what the gates and new landmarks see), and that
+    share as ``(block, Jacobian)`` for the update to estimate instead (``shared``; None
+    without deskew states, ``deskew`` the Jacobians)."""
+
+    obs: list[Observation]
+    extents: list[np.ndarray]
+    gated: list[Observation]
+    shared: list[tuple[str, np.ndarray] | None]
+    deskew: list[np.ndarray] | None = None
+
+
+class SlamRun:
+    """One run of :class:`SlamLoop` over a dataset: the filter (started at the first
+    frame), its auxiliary states, the association and the record; :meth:`step` per
+    frame, :meth:`finish` for the result."""
+
+    def __init__(
+        self,
+        loop: SlamLoop,
+        front: FrontEndSource,
+        rec: Recorder,
+        fixed_map: list[dict[str, Any]] | None = None,
+    ) -> None:
+        self.loop = loop
+        self.cfg = loop.cfg
+        self.front = front
+        self.rec = rec
+        self.fixed_map = fixed_map
+        self.association = loop.association(fixed_map is not None)
+        self.planes = loop.planes
+        if self.planes is not None:
+            self.planes.start()
+        self.filt: EkfFilter | None = None
+        self.odometry_frame: PoseOdometry | None = None
+        self.wheels: WheelStates | None = None
+        self.deskew: DeskewTwist | None = None
         # The sweep's slip is carried into the motion only where the motion is the
         # wheels' own: the scan matcher's increments fused into it (icp_model
         # 'increment', or scan matching alone) are not the wheels' error, and taking the
         # wheels' first-frame noise out of their smaller covariance left it negative (the
         # room: 550 numerical events, the pose kilometres off).
-        wheels_motion = self.front.icp is None or self._pose_model
+        self.wheels_motion = loop.front.icp is None or loop.front.pose_model
 
-        def motion_input(u, q, st: FrameStep):
-            """The motion since the last step as the filter takes it: ``(u, q, depends)``,
-            with the last step's sweep error (:meth:`DeskewTwist.carry`) and the wheels'
-            calibration (:class:`WheelStates`) where they are states."""
-            deps = []
-            if deskew is not None and wheels_motion:
-                u, q_moved, dep = deskew.carry(filt, u, q, st.first_u, st.first_q)
-                if dep is not None:
-                    deps.append(dep)
-            else:
-                q_moved = q
-            if wheels is not None:
-                u, dep = wheels.input(filt, u, q)
+    # ------------------------------------------------------------------ per frame
+
+    def step(self, st: FrameStep) -> None:
+        """One frame of the schedule: the first starts the filter; a frame between
+        filter steps is predicted only (:meth:`between`); a filter step is
+        :meth:`predict`, at a landmark step :meth:`associate` and :meth:`update`, then
+        :meth:`record`."""
+        fe = self.front.result(st)
+        if self.filt is None:
+            self.start(st.frame)
+            motion, scan_weight = None, np.zeros(3)
+        else:
+            self.odometry_note(st)
+            if not st.step:
+                self.between(st)
+                return
+            motion = fe.motion
+            scan_weight = self.predict(st, motion)
+        stats = StepStats(0)
+        obs = self.observations(st, fe) if st.landmarks else None
+        if obs is not None:
+            before = self.filt.pose.copy()
+            self.update(st, obs, self.associate(st, obs), stats)
+            if self.planes is not None:
+                cfg = self.cfg
+                self.planes.step(st.k, st.frame, self.filt, cfg.gate_associate, cfg.gate_new)
+            stats.correction = self.filt.pose - before
+            stats.correction[2] = wrap_angle(stats.correction[2])
+        if self.odometry_frame is not None and self.odometry_frame.pending is not None:
+            scan_weight = self.odometry_frame.update(self.filt, self.rec.events)
+        stats.scan_weight = scan_weight
+        self.record(st, motion, obs, stats)
+
+    def start(self, frame: Frame) -> None:
+        """The first frame: the filter at its odometry pose (``slam.initial_pose_sigma``)
+        with its auxiliary states and, localising, the fixed map."""
+        cfg = self.cfg
+        filt = (EkfFilter if self.fixed_map is None else FixedMapFilter)(
+            frame.odom.pose,
+            np.diag(np.square(cfg.initial_pose_sigma)),
+            divergence_steps=cfg.divergence_steps,
+        )
+        self.filt = filt
+        if self.loop.front.pose_model:
+            # The scan matcher's odometry frame starts at the first pose, exactly.
+            self.odometry_frame = PoseOdometry(cfg)
+            self.odometry_frame.start(filt)
+        self.wheels = WheelStates(cfg, filt) if calibration_in_state(cfg) else None
+        if deskew_twist_prior(cfg) is not None:
+            self.deskew = DeskewTwist(cfg, filt, self.loop.front.mount)
+        for lm in self.fixed_map or ():
+            filt.add_landmark(
+                landmark_mean(lm), np.asarray(lm["covariance"]), lm["type"], int(lm["id"])
+            )
+            self.rec.times_seen[int(lm["id"])] = 0
+
+    def odometry_note(self, st: FrameStep) -> None:
+        """The schedule's note on the frame's wheel increment (not finite, or a jump) as
+        an event; a jump is logged too."""
+        if st.note is not None:
+            self.rec.event(st.k, "odometry", st.note)
+            if st.jump:
+                log.warning("frame %d: %s", st.k, st.note)
+
+    def between(self, st: FrameStep) -> None:
+        """A frame between filter steps: its pose is the last estimate moved by the
+        wheels (predicted, with its covariance); the filter is left as it is."""
+        filt = self.filt
+        u, q, depends = self.motion_input(st.u, st.q, st)
+        if depends is None:
+            pose, cov = compound(filt.pose, filt.pose_cov, u, q)
+        else:
+            pose, cov = filt.preview(u, q, depends)
+        stats = StepStats(filt.n_landmarks, filter_step=False)
+        inputs = FrameInputs(None, None, np.zeros(3), None, None)
+        self.rec.frame(st.frame, pose, 0.5 * (cov + cov.T), inputs, stats)
+        if self.planes is not None:
+            self.planes.add(st.frame, pose)
+
+    def predict(self, st: FrameStep, motion: MotionInput) -> np.ndarray:
+        """The filter predicted with the step's motion input; with ``slam.icp_model:
+        pose`` the scan matcher's pose updates it (or waits for the landmarks,
+        ``slam.icp_pose_update``). Returns the scan's weight per axis, for the log."""
+        filt, rec = self.filt, self.rec
+        rec.events.extend(motion.events)
+        # (motion.u, .q are kept as the step's inputs: the raw wheels with WheelStates)
+        u, q, depends = self.motion_input(motion.u, motion.q, st)
+        filt.predict(u, q, depends)
+        if self.deskew is not None:
+            # This scan's deskew error, shared by its scan matcher's pose and its
+            # landmarks, is not yet known.
+            self.deskew.start(filt, st)
+        if self.odometry_frame is None or motion.icp is None:
+            return motion.scan_weight
+        return self.odometry_frame.step(
+            filt,
+            motion.icp,
+            motion.q,
+            st.span,
+            st.k,
+            rec.events,
+            defer=self.cfg.icp_pose_update == "after_landmarks",
+            deskew_cov=None if self.deskew is None else self.deskew.cov,
+        )
+
+    def motion_input(self, u, q, st: FrameStep):
+        """The motion since the last step as the filter takes it: ``(u, q, depends)``,
+        with the last step's sweep error (:meth:`DeskewTwist.carry`) and the wheels'
+        calibration (:class:`WheelStates`) where they are states."""
+        deps = []
+        if self.deskew is not None and self.wheels_motion:
+            u, q_moved, dep = self.deskew.carry(self.filt, u, q, st.first_u, st.first_q)
+            if dep is not None:
                 deps.append(dep)
-            return u, q_moved, deps or None
+        else:
+            q_moved = q
+        if self.wheels is not None:
+            u, dep = self.wheels.input(self.filt, u, q)
+            deps.append(dep)
+        return u, q_moved, deps or None
 
-        for st in schedule(cfg, frames):
-            k, frame = st.k, st.frame
-            fe = front.result(st)
-            scan_weight = np.zeros(3)
-            u = q = meas = None
-            if filt is None:
-                filt = (EkfFilter if fixed_map is None else FixedMapFilter)(
-                    frame.odom.pose,
-                    np.diag(np.square(cfg.initial_pose_sigma)),
-                    divergence_steps=cfg.divergence_steps,
-                )
-                pose_odo = None
-                if self._pose_model:
-                    # The scan matcher's odometry frame starts at the first pose, exactly.
-                    pose_odo = PoseOdometry(cfg)
-                    pose_odo.start(filt)
-                wheels = WheelStates(cfg, filt) if self._wheel_states else None
-                deskew = None
-                if deskew_twist_prior(cfg) is not None:
-                    deskew = DeskewTwist(cfg, filt, self.mount)
-                for lm in fixed_map or ():
-                    filt.add_landmark(
-                        landmark_mean(lm), np.asarray(lm["covariance"]), lm["type"], int(lm["id"])
-                    )
-                    times_seen[int(lm["id"])] = 0
+    def observations(self, st: FrameStep, fe: FrontEndResult) -> StepObservations:
+        """The step's observations with their shares of the deskew's error."""
+        obs, extents = fe.obs, fe.extents
+        if self.deskew is None:
+            return StepObservations(obs, extents, obs, [None] * len(obs))
+        deskew = self.deskew
+        # A replay keeps the Jacobians: the frames' scans are gone.
+        jac = fe.deskew
+        if jac is None:
+            jac = deskew.jacobians(st.frame.scan_h, obs, extents)
+        gated = [(z, deskew.marginal(R, b), m) for (z, R, m), b in zip(obs, jac, strict=True)]
+        shared = [(DeskewTwist.BLOCK, b) for b in jac]
+        return StepObservations(obs, extents, gated, shared, jac)
+
+    def associate(self, st: FrameStep, obs: StepObservations) -> Iterable[Decision]:
+        """The step's decisions: which observation matches which landmark, which is new
+        and which ambiguous."""
+        return self.association.decisions(self.filt, obs.obs, obs.gated, st.frame)
+
+    def update(
+        self, st: FrameStep, obs: StepObservations, decisions: Iterable[Decision], stats: StepStats
+    ) -> None:
+        """Apply the decisions in turn: a match updates its landmark, a new one goes to
+        the association (a tentative, or a true landmark entering), an ambiguous one is
+        left out; then the association's end of the step (promotions, the gating)."""
+        assoc, filt, rec = self.association, self.filt, self.rec
+        stats.n_observed = len(obs.obs)
+        for d in decisions:
+            if d.kind == "match":
+                self.apply_match(st.k, d, obs, stats)
+            elif d.kind == "new":
+                assoc.new(filt, d.obs, obs.gated[d.obs], rec)
+                stats.n_new += 1
             else:
-                if st.note is not None:
-                    rec.event(k, "odometry", st.note)
-                    if st.jump:
-                        log.warning("frame %d: %s", k, st.note)
-                if not st.step:
-                    # Not a filter step: the pose is the last estimate moved by the wheels
-                    # (predicted, with its covariance), the filter is left as it is.
-                    u_idle, q_idle, depends = motion_input(st.u, st.q, st)
-                    if depends is None:
-                        pose, cov = compound(filt.pose, filt.pose_cov, u_idle, q_idle)
-                    else:
-                        pose, cov = filt.preview(u_idle, q_idle, depends)
-                    rec.frame(
-                        frame,
-                        pose,
-                        0.5 * (cov + cov.T),
-                        FrameInputs(None, None, np.zeros(3), None, None),
-                        StepStats(filt.n_landmarks, filter_step=False),
-                    )
-                    if self.planes is not None:
-                        window.append(self.vertical_points(frame, pose))
-                    continue
-                # (u, q are kept as the step's inputs: the raw wheels with WheelStates)
-                u, q, scan_weight, meas = (
-                    fe.motion.u,
-                    fe.motion.q,
-                    fe.motion.scan_weight,
-                    fe.motion.icp,
-                )
-                events.extend(fe.motion.events)
-                u_pred, q_pred, depends = motion_input(u, q, st)
-                filt.predict(u_pred, q_pred, depends)
-                if deskew is not None:
-                    # This scan's deskew error, shared by its scan matcher's pose and its
-                    # landmarks, is not yet known.
-                    deskew.start(filt, st)
-                if pose_odo is not None and meas is not None:
-                    scan_weight = pose_odo.step(
-                        filt,
-                        meas,
-                        q,
-                        st.span,
-                        k,
-                        events,
-                        defer=defer_icp,
-                        deskew_cov=None if deskew is None else deskew.cov,
-                    )
-            n_obs = n_match = n_new = n_amb = 0
-            nis = 0.0
-            dof = 0
-            corr = np.zeros(3)
-            gain = 0.0
-            obs = extents = jac = None
-            if st.landmarks:
-                obs, extents = fe.obs, fe.extents
-                n_obs = len(obs)
-                before = filt.pose.copy()
-                unmatched = []
-                # What the gates and new landmarks see: each observation with its share of
-                # the deskew error as noise; the updates estimate that error instead.
-                gated, shared = obs, [None] * n_obs
-                if deskew is not None:
-                    if fe.deskew is not None:
-                        jac = fe.deskew  # a replay: the frames' scans are gone
-                    else:
-                        jac = deskew.jacobians(frame.scan_h, obs, extents)
-                    gated = [
-                        (z, deskew.marginal(R, b), m) for (z, R, m), b in zip(obs, jac, strict=True)
-                    ]
-                    shared = [(DeskewTwist.BLOCK, b) for b in jac]
-                if cfg.association == "known":
-                    pairs = self._known_decisions(filt, obs, frame.truth.pose)
-                    for i, key in pairs:
-                        if key is None:
-                            n_amb += 1
-                            continue
-                        z, R, model = obs[i]
-                        if key in self._known:
-                            lm_id = self._known[key]
-                            d2 = filt.innovation(lm_id, *gated[i]).d2
-                            if d2 > chi2_gate(cfg.gate_associate, model.dim):
-                                # The true landmark, but an observation the validation
-                                # gate rejects: nearest neighbour would not apply it either.
-                                n_amb += 1
-                                continue
-                            res = filt.update(lm_id, z, R, model, shared[i])
-                            if res.applied:
-                                rec.match(k, i, lm_id)
-                            n_match += 1
-                            nis += res.nis
-                            dof += model.dim
-                            gain = max(gain, float(np.linalg.norm(res.K_robot)))
-                            times_seen[lm_id] += 1
-                        else:
-                            self._known[key] = filt.augment(*gated[i])
-                            times_seen[self._known[key]] = 1
-                            n_new += 1
-                else:
-                    decisions = assoc(
-                        filt, gated, filt.landmark_ids, cfg.gate_associate, cfg.gate_new
-                    )
-                    for d in decisions:
-                        z, R, model = obs[d.obs]
-                        if d.kind == "match":
-                            res = filt.update(d.lm_id, z, R, model, shared[d.obs])
-                            rec.sighting(k, d.lm_id, extents[d.obs])
-                            if res.applied:
-                                rec.match(k, d.obs, d.lm_id)
-                                rec.innovation(k, d.lm_id, res)
-                                n_match += 1
-                                nis += res.nis
-                                dof += model.dim
-                                gain = max(gain, float(np.linalg.norm(res.K_robot)))
-                                times_seen[d.lm_id] = times_seen.get(d.lm_id, 0) + 1
-                        elif d.kind == "new":
-                            unmatched.append(gated[d.obs])
-                            n_new += 1
-                        else:
-                            n_amb += 1
-                    if fixed_map is None:
-                        for p in tentative.step(filt.pose, filt.pose_cov, unmatched):
-                            lm_id = filt.augment(p.z, p.R, p.model)
-                            times_seen[lm_id] = p.sightings
-                    # Only matches count as accepted: a diverged filter sees everything as new.
-                    filt.record_gating(n_obs - n_amb, n_match)
-                if self.planes is not None:
-                    window.append(self.vertical_points(frame, filt.pose))
-                    if len(window) >= self.plane_window:
-                        p_obs, level = self.plane_observations(window, filt.pose)
-                        window.clear()
-                        n_planes += len(p_obs) + len(level)
-                        floor_ceiling.extend(
-                            {"step": k, "kind": pl.kind, "normal": pl.normal.tolist(), "d": pl.d}
-                            for pl in level
-                        )
-                        lines_only = [
-                            i for i in filt.landmark_ids if filt.layout.kind_of(i) == "line"
-                        ]
-                        for d in nearest_neighbour(
-                            filt, p_obs, lines_only, cfg.gate_associate, cfg.gate_new
-                        ):
-                            if d.kind == "match":
-                                z, R, model = p_obs[d.obs]
-                                if filt.update(d.lm_id, z, R, model).applied:
-                                    n_plane_updates += 1
-                corr = filt.pose - before
-                corr[2] = wrap_angle(corr[2])
-            if pose_odo is not None and pose_odo.pending is not None:
-                scan_weight = pose_odo.update(filt, events)
-            stats = StepStats(
-                filt.n_landmarks, n_obs, n_match, n_new, n_amb, nis, dof, corr, gain, scan_weight
-            )
-            step_inputs = FrameInputs(
-                u=u,
-                q=q,
-                scan_weight=scan_weight,
-                obs=obs,
-                extents=extents,
-                icp=meas,
-                deskew=jac,
-            )
-            rec.frame(frame, filt.pose.copy(), filt.pose_cov.copy(), step_inputs, stats)
+                stats.n_ambiguous += 1
+        assoc.finish(filt, stats, rec)
+
+    def apply_match(self, k: int, d: Decision, obs: StepObservations, stats: StepStats) -> None:
+        """The update of landmark ``d.lm_id`` with observation ``d.obs`` (its share of
+        the deskew's error estimated with it), and its record."""
+        z, R, model = obs.obs[d.obs]
+        res = self.filt.update(d.lm_id, z, R, model, obs.shared[d.obs])
+        rec = self.rec
+        if res.applied:
+            rec.match(k, d.obs, d.lm_id)
+        if self.association.logs_sightings:
+            rec.sighting(k, d.lm_id, obs.extents[d.obs])
+            if not res.applied:
+                return
+            rec.innovation(k, d.lm_id, res)
+        stats.add_update(res, model.dim)
+        rec.seen(d.lm_id)
+
+    def record(
+        self,
+        st: FrameStep,
+        motion: MotionInput | None,
+        obs: StepObservations | None,
+        stats: StepStats,
+    ) -> None:
+        """The step's estimate, its inputs (what a replay needs) and statistics."""
+        filt = self.filt
+        stats.n_landmarks = filt.n_landmarks
+        inputs = FrameInputs(
+            u=None if motion is None else motion.u,
+            q=None if motion is None else motion.q,
+            scan_weight=stats.scan_weight,
+            obs=None if obs is None else obs.obs,
+            extents=None if obs is None else obs.extents,
+            icp=None if motion is None else motion.icp,
+            deskew=None if obs is None else obs.deskew,
+        )
+        self.rec.frame(st.frame, filt.pose.copy(), filt.pose_cov.copy(), inputs, stats)
+
+    # ------------------------------------------------------------------ the run's end
+
+    def finish(self) -> SlamResult:
+        """The run's result: its record, the filter's events and final map, and the
+        wheel calibration's estimate."""
+        filt, rec = self.filt, self.rec
         if filt is None:
             raise PcslamError("the dataset yielded no frames: nothing to run SLAM on.")
-        if progress is not None:
-            progress(len(rec), total or len(rec))
+        if rec.progress is not None:
+            rec.progress(len(rec), rec.total or len(rec))
         for ev in filt.events:
             rec.event(ev.step, ev.kind, ev.message)
-        calibration = front.final_calibration()
-        message = None
-        if wheels is not None:
-            self.wheel_estimate = mean, cov = wheels.estimate(filt)
+        message = self.calibration_message()
+        if message is not None:
+            log.info(message)
+            rec.event(len(rec) - 1, "odometry", message)
+        planes = self.planes.summary() if self.planes is not None else VerticalPlanes.counts()
+        return build_result(rec, filt, planes)
+
+    def calibration_message(self) -> str | None:
+        """What the run learned of the wheels' calibration (None: nothing), the
+        filter's estimate kept in :attr:`SlamLoop.wheel_estimate`."""
+        if self.wheels is not None:
+            self.loop.wheel_estimate = mean, cov = self.wheels.estimate(self.filt)
             (scale, turn, bias), sd = mean, np.sqrt(np.diag(cov))
-            message = (
+            return (
                 f"wheel calibration estimated with the map: distance scale {100 * scale:+.2f} "
                 f"± {100 * sd[0]:.2f} %, turn scale {100 * turn:+.2f} ± {100 * sd[1]:.2f} %, "
                 f"heading bias {math.degrees(bias):+.3f} ± {math.degrees(sd[2]):.3f} deg/m"
             )
-        elif calibration is not None:
-            (scale, turn, bias), used = calibration
-            message = (
-                f"wheel calibration from {used} scan-matched steps: distance scale "
-                f"{100 * scale:+.2f} %, turn scale {100 * turn:+.2f} %, heading bias "
-                f"{math.degrees(bias):+.3f} deg/m (removed from the wheel increments)"
-            )
-        if message is not None:
-            log.info(message)
-            rec.event(len(rec) - 1, "odometry", message)
-        planes = {"segmented": n_planes, "wall_updates": n_plane_updates}
-        return build_result(rec, filt, planes | {"floor_ceiling": floor_ceiling})
+        calibration = self.front.final_calibration()
+        if calibration is None:
+            return None
+        (scale, turn, bias), used = calibration
+        return (
+            f"wheel calibration from {used} scan-matched steps: distance scale "
+            f"{100 * scale:+.2f} %, turn scale {100 * turn:+.2f} %, heading bias "
+            f"{math.degrees(bias):+.3f} deg/m (removed from the wheel increments)"
+        )
