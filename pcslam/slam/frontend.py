@@ -107,7 +107,7 @@ class IcpPose:
     pose: np.ndarray
     #: ``(3, 2)``: the registered pose's share of the deskew's error, per unit error of
     #: the twist (:func:`~pcslam.features.deskew.pose_deskew_jacobian`, base frame);
-    #: None without :class:`DeskewTwist`.
+    #: None without :class:`~pcslam.slam.states.DeskewTwist`.
     deskew: np.ndarray | None = None
 
 

@@ -353,7 +353,7 @@ class JitterEstimate:
 
     Per axis, because the Hessian's shape is not the error's: office seed 0, 60 s, the
     samples' means were 6.8 along, 1.4 across and 8.1 in heading. One factor for all
-    (4.13 on the office, the truth's increments 4.15; 2026-12-17) made the scan
+    (4.13 on the office, the truth's increments 4.15) made the scan
     matcher's poses 3x too uncertain across the track and 2x too certain in heading
     (README, *Consistency*).
     """
