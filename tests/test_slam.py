@@ -219,9 +219,9 @@ def test_relocalise_replays_the_online_inputs_exactly(room_run):
 
 
 def test_known_association_replays_through_another_filter_exactly(room_run):
-    """Kept inputs carry the models of the run that made them: a second EkfSlam (the
+    """Kept inputs carry the models of the run that made them: a second SlamLoop (the
     consistency study replays so) must still tell its walls from its pillars."""
-    from pcslam.slam import EkfSlam
+    from pcslam.slam import SlamLoop
 
     world, cfg, run = room_run
     cfg = override(cfg, slam={"association": "known", "workers": 1})
@@ -229,7 +229,7 @@ def test_known_association_replays_through_another_filter_exactly(room_run):
     lines, points = unique_lines(world.section(0.3)), np.zeros((0, 2))
 
     def fresh():
-        return EkfSlam.from_config(cfg, run.extrinsics, truth_lines=lines, truth_points=points)
+        return SlamLoop.from_config(cfg, run.extrinsics, truth_lines=lines, truth_points=points)
 
     res = fresh().run(frames)
     again = fresh().run(frames, replay=res.inputs)
@@ -242,26 +242,27 @@ def test_known_association_still_gates_outlying_observations(room_run, monkeypat
     """Known association gives the identities, not a licence: observations handed
     another wall's id for ten filter steps fail the validation gate and are not
     applied, so the estimate stays on the truth (without the gate it leaves it)."""
-    from pcslam.slam import EkfSlam
+    from pcslam.slam import SlamLoop
+    from pcslam.slam.data_association import KnownAssociation
 
     world, cfg, run = room_run
     cfg = override(cfg, slam={"association": "known", "workers": 1})
-    truth = EkfSlam._known_decisions
+    truth = KnownAssociation.identities
     steps = {"n": 0, "swapped": 0}
 
-    def swapped(self, filt, obs, truth_pose):
-        out = truth(self, filt, obs, truth_pose)
+    def swapped(self, obs, truth_pose):
+        out = truth(self, obs, truth_pose)
         steps["n"] += 1
-        known = sorted(k for k in self._known if k[0] == "line")
+        known = sorted(k for k in self.ids if k[0] == "line")
         if not 30 <= steps["n"] < 40 or len(known) < 2:
             return out
         steps["swapped"] += 1
         other = {key: next(k for k in known if k != key) for key in known}
         return [(i, other.get(key, key)) for i, key in out]
 
-    monkeypatch.setattr(EkfSlam, "_known_decisions", swapped)
+    monkeypatch.setattr(KnownAssociation, "identities", swapped)
     lines, points = unique_lines(world.section(0.3)), np.zeros((0, 2))
-    slam = EkfSlam.from_config(cfg, run.extrinsics, truth_lines=lines, truth_points=points)
+    slam = SlamLoop.from_config(cfg, run.extrinsics, truth_lines=lines, truth_points=points)
     res = slam.run(run.frames[:240])
     assert steps["swapped"] >= 5
     err = np.hypot(*(res.poses[100:, :2] - res.truth[100:, :2]).T)
@@ -420,12 +421,12 @@ def _sweep_slip_setup(info: float | None):
     ``u1`` (noise ``q1``, over ``dt``) is the first of the motion to the next step,
     ``u1`` then ``rest``; ``info``: the states then known to this sigma (None: as
     started)."""
-    from pcslam.ekf import EKFSLAM
+    from pcslam.ekf import EkfFilter
     from pcslam.ekf.models import compound, motion_noise
     from pcslam.slam import DeskewTwist, FrameStep
 
     cfg = SlamConfig(deskew_motion="sweep", sweep_slip=True)
-    filt = EKFSLAM([1.0, 2.0, 0.3], np.diag([1e-4, 2e-4, 1e-6]))
+    filt = EkfFilter([1.0, 2.0, 0.3], np.diag([1e-4, 2e-4, 1e-6]))
     twist = DeskewTwist(cfg, filt, np.zeros(3))
     dt = 0.025
     u1, rest = np.array([0.0175, 0.0002, 0.012]), np.array([0.0524, 0.001, 0.035])
@@ -436,7 +437,7 @@ def _sweep_slip_setup(info: float | None):
     twist.start(filt, st)
     np.testing.assert_allclose(twist.cov, np.diag([q1[0, 0], q1[2, 2]]) / dt**2)
     if info is not None:
-        filt.renew(DeskewTwist.ID, np.array([0.004, -0.03]), np.eye(2) * info**2)
+        filt.renew(DeskewTwist.BLOCK, np.array([0.004, -0.03]), np.eye(2) * info**2)
     return filt, twist, (u1, q1, rest, q_rest, u, q, dt)
 
 
@@ -467,7 +468,7 @@ def test_sweep_slip_known_from_the_scan_corrects_the_motion_and_takes_its_noise_
 
     filt, twist, (u1, q1, rest, q_rest, u, q, dt) = _sweep_slip_setup(1e-9)
     u_c, q_c, dep = twist.carry(filt, u, q, u1, q1)
-    e = filt.x[filt.layout.slice_of(twist.ID)]
+    e = filt.x[filt.layout.slice_of(twist.BLOCK)]
     np.testing.assert_allclose(
         u_c, compose(u1 - dt * np.array([e[0], 0.0, e[1]]), rest), atol=1e-15
     )
@@ -609,6 +610,20 @@ def test_auto_workers_stay_serial_under_an_unguarded_main_script(monkeypatch, tm
     assert not main_is_guarded()
 
 
+def test_front_end_parts_from_two_workers_make_one_result():
+    """With slam.workers 3 one worker matches the scans and one extracts the features:
+    the frame's result has the parts each made, and results of two frames never mix."""
+    from pcslam.slam.frontend import FrontEndResult, MotionInput
+
+    motion = MotionInput(np.ones(3), np.eye(3), np.zeros(3))
+    obs = [(np.array([2.0, 0.1]), np.eye(2), None)]
+    both = FrontEndResult(4, motion=motion).merged(FrontEndResult(4, obs=obs, extents=[None]))
+    assert both.motion is motion and both.obs is obs and both.scan is None
+    assert FrontEndResult(4, obs=obs).merged(FrontEndResult(4)).obs is obs  # nothing made
+    with pytest.raises(PcslamError, match="frames 4 and 5"):
+        FrontEndResult(4).merged(FrontEndResult(5))
+
+
 def test_parallel_front_end_worker_failure_is_a_clear_error(room_run):
     import multiprocessing
 
@@ -629,7 +644,7 @@ def test_office_observations_are_calibrated_against_the_true_walls():
     # seen again and again from nearly the same pose: its errors are not independent).
     from pcslam.geometry.se2 import relative
     from pcslam.pipeline import truth_features
-    from pcslam.slam import EkfSlam
+    from pcslam.slam import SlamLoop
     from pcslam.worlds import get_world
 
     cfg = override(
@@ -637,14 +652,14 @@ def test_office_observations_are_calibrated_against_the_true_walls():
     )
     world = get_world(cfg.world, cfg.world_seed)
     run = simulate(world, cfg)
-    slam = EkfSlam.from_config(cfg, run.extrinsics)
+    slam = SlamLoop.from_config(cfg, run.extrinsics)
     lines, points = truth_features(world)
     nees = {"line": [], "point": []}
     for prev, frame in zip(run.frames[:-1:4], run.frames[1::4], strict=True):
         u = relative(prev.truth.pose, frame.truth.pose)
-        scan = slam.deskewed(frame, u, frame.stamp - prev.stamp)
-        for z, R, model in slam.observe(scan):
-            truths = lines if model is slam.line_model else points
+        scan = slam.front.deskewed(frame, u, frame.stamp - prev.stamp)
+        for z, R, model in slam.front.observe(scan)[0]:
+            truths = lines if model is slam.front.line_model else points
             res = [model.residual(z, model.linearize(frame.truth.pose, t)[0]) for t in truths]
             r = min(res, key=lambda v: abs(v[0]) + 5.0 * abs(v[1]))
             if abs(r[0]) + 5.0 * abs(r[1]) < 0.3:
@@ -667,7 +682,7 @@ def test_wheel_calibration_learns_the_simulated_wheels_errors(room_run, icp_mode
     teaches with the fused step) and as a pose (the filter predicts with the corrected
     wheels)."""
     from pcslam.sensors.odometry import WheelOdometry
-    from pcslam.slam import EkfSlam
+    from pcslam.slam import SlamLoop
 
     world, cfg, _ = room_run
     scale, bias = 0.03, np.radians(1.0)
@@ -685,11 +700,11 @@ def test_wheel_calibration_learns_the_simulated_wheels_errors(room_run, icp_mode
         simulate={"laps": 1},
     )
     run = simulate(world, cfg2)
-    slam = EkfSlam.from_config(cfg2, run.extrinsics)
+    slam = SlamLoop.from_config(cfg2, run.extrinsics)
     res = slam.run(run.frames)
     # The least-squares estimate (the scan matcher's guess) and, with the scan matcher as
     # a pose, the filter's own, the calibration in its state.
-    estimates = [slam.calibration.params]
+    estimates = [slam.front.calibration.params]
     if icp_model == "pose":
         assert slam.wheel_estimate is not None
         estimates.append(slam.wheel_estimate[0])
@@ -722,7 +737,7 @@ def test_jitter_estimate_recovers_a_white_registration_error():
     own motion changing from one registration to the next (here a sway across of 5 cm per
     step at its fastest, as registrations 100 ms apart see it: differenced once, it alone
     would add ~50 % at lambda = 2)."""
-    from pcslam.slam import JitterEstimate, _mapped
+    from pcslam.slam.states import JitterEstimate, _mapped
 
     rng = np.random.default_rng(3)
     cov = np.diag([1.0, 2e-6, 1e-7])  # x unconstrained (1 m sd per step): left out
@@ -748,11 +763,11 @@ def _pose_odometry_run(cfg, offsets):
     """A robot standing still at the origin, the scan matcher's pose there plus
     ``offsets[k]`` (m along x) at step k; returns the odometry frame's x offset and the
     robot's x estimate after each step, and the re-anchoring events."""
-    from pcslam.ekf import EKFSLAM
+    from pcslam.ekf import EkfFilter
     from pcslam.odometry.icp import IcpIncrement
     from pcslam.slam import IcpPose, PoseOdometry
 
-    filt = EKFSLAM(np.zeros(3), np.diag([1e-6, 1e-6, 1e-8]))
+    filt = EkfFilter(np.zeros(3), np.diag([1e-6, 1e-6, 1e-8]))
     odo = PoseOdometry(cfg)
     odo.start(filt)
     cov = np.diag([1e-6, 1e-6, 1e-8])
@@ -762,7 +777,7 @@ def _pose_odometry_run(cfg, offsets):
         inc = IcpIncrement(np.zeros(3), cov, 500, 0.01, 1.0, "ok", np.zeros(3))
         filt.predict(np.zeros(3), q)
         odo.step(filt, IcpPose(inc, np.array([off, 0.0, 0.0])), q, 1, k, events)
-        frames.append(float(filt.x[filt.layout.slice_of(PoseOdometry.ID)][0]))
+        frames.append(float(filt.x[filt.layout.slice_of(PoseOdometry.BLOCK)][0]))
         robots.append(float(filt.pose[0]))
     return np.array(frames), np.array(robots), [e for e in events if "re-anchored" in e["message"]]
 
@@ -772,14 +787,14 @@ def test_pose_model_drift_is_per_axis_of_the_robot_frame():
     is the increment covariance scaled per axis of the robot frame, so with the robot
     turned a quarter from where the scan matcher started, the frame's x takes the
     across factor and its y the along one; one number scales all three alike."""
-    from pcslam.ekf import EKFSLAM
+    from pcslam.ekf import EkfFilter
     from pcslam.odometry.icp import IcpIncrement
     from pcslam.slam import IcpPose, PoseOdometry
 
     cov = np.diag([4e-6, 1e-6, 1e-8])
     seen = {}
     for drift in ((0.2, 0.01, 0.1), 0.1):
-        filt = EKFSLAM(np.zeros(3), np.diag([1e-6, 1e-6, 1e-8]))
+        filt = EkfFilter(np.zeros(3), np.diag([1e-6, 1e-6, 1e-8]))
         odo = PoseOdometry(SlamConfig(icp_pose_drift=drift, icp_pose_adapt=0))
         odo.start(filt)
         diffused = []
@@ -799,14 +814,14 @@ def test_pose_model_drift_follows_the_distance_driven_when_asked():
     """slam.icp_pose_drift_travel: the frame's random walk per step is icp_pose_drift's
     times the distance the scan matcher moved over the metres per frame given, at most
     all of it and at a standstill a tenth; 0 (the default) keeps it per scan."""
-    from pcslam.ekf import EKFSLAM
+    from pcslam.ekf import EkfFilter
     from pcslam.odometry.icp import IcpIncrement
     from pcslam.slam import STANDSTILL_DRIFT, IcpPose, PoseOdometry
 
     cov = np.diag([4e-6, 1e-6, 1e-8])
 
     def diffused(travel: float, moved: float) -> np.ndarray:
-        filt = EKFSLAM(np.zeros(3), np.diag([1e-6, 1e-6, 1e-8]))
+        filt = EkfFilter(np.zeros(3), np.diag([1e-6, 1e-6, 1e-8]))
         odo = PoseOdometry(SlamConfig(icp_pose_drift_travel=travel, icp_pose_adapt=0))
         odo.start(filt)
         out = []
@@ -833,13 +848,13 @@ def test_scan_pose_is_gated_against_the_walls_when_it_updates_after_them(order):
     step whose heading the wheels leave 3 mrad uncertain, beside a wall the map knows
     well. Gated before the wall's update it passes (d2 ~ 4 on 3 DoF) and pulls the
     heading off; after it, the wall has pinned the heading and the gate skips the pose."""
-    from pcslam.ekf import EKFSLAM
+    from pcslam.ekf import EkfFilter
     from pcslam.ekf.models import LineModel
     from pcslam.odometry.icp import IcpIncrement
     from pcslam.slam import IcpPose, PoseOdometry
 
     cfg = SlamConfig(icp_pose_update=order, icp_pose_adapt=0, icp_pose_jitter=1.0)
-    filt = EKFSLAM(np.zeros(3), np.diag([1e-10, 1e-10, 1e-12]))
+    filt = EkfFilter(np.zeros(3), np.diag([1e-10, 1e-10, 1e-12]))
     odo = PoseOdometry(cfg)
     odo.start(filt)
     wall = filt.add_landmark([2.0, 0.0], np.diag([1e-8, 1e-10]), "line")  # x = 2
@@ -921,11 +936,11 @@ def test_follow_guess_auto_is_off_only_where_the_filter_holds_the_calibration():
     elsewhere (the scan matcher alone, the calibration as a correction) it does; a
     number is kept."""
     from pcslam.odometry.icp import AUTO_FOLLOW_GUESS_SIGMA
-    from pcslam.slam import EkfSlam
+    from pcslam.slam import SlamLoop
 
     def sigma(**sections):
-        slam = EkfSlam.from_config(override(PcslamConfig(), **sections), {})
-        return slam.icp_factory().follow_guess_sigma
+        slam = SlamLoop.from_config(override(PcslamConfig(), **sections), {})
+        return slam.front.icp_factory().follow_guess_sigma
 
     assert sigma() == 0.0
     assert sigma(slam={"wheel_calibration_model": "correction"}) == AUTO_FOLLOW_GUESS_SIGMA
@@ -976,7 +991,7 @@ def test_wheel_states_learn_no_turn_scale_from_straight_driving(monkeypatch, tur
     estimate towards shrinking that noise and it runs away (errors in the regressor)."""
     import math
 
-    from pcslam.ekf import EKFSLAM, OdometryFrameModel
+    from pcslam.ekf import EkfFilter, OdometryFrameModel
     from pcslam.ekf.models import motion_noise
     from pcslam.geometry.se2 import compose
     from pcslam.slam import WheelStates
@@ -986,7 +1001,7 @@ def test_wheel_states_learn_no_turn_scale_from_straight_driving(monkeypatch, tur
     rng = np.random.default_rng(11)
     cfg = SlamConfig()
     model = OdometryFrameModel()
-    f = EKFSLAM(np.zeros(3), np.diag([1e-8, 1e-8, 1e-10]))
+    f = EkfFilter(np.zeros(3), np.diag([1e-8, 1e-8, 1e-10]))
     fid = f.augment(np.zeros(3), np.eye(3) * 1e-12, model)
     wheels = WheelStates(cfg, f)
     truth = np.zeros(3)

@@ -22,14 +22,14 @@ from pcslam.ekf.association import (
     nearest_neighbour,
 )
 from pcslam.ekf.filter import (
-    EKFSLAM,
     DivergenceMonitor,
+    EkfFilter,
     FilterEvent,
     Innovation,
     UpdateResult,
     mahalanobis2,
 )
-from pcslam.ekf.layout import EKFError, LandmarkBlock, StateLayout
+from pcslam.ekf.layout import BlockKey, EKFError, StateBlock, StateLayout
 from pcslam.ekf.models import (
     LineModel,
     MeasurementModel,
@@ -42,18 +42,19 @@ from pcslam.ekf.models import (
 )
 
 __all__ = [
-    "EKFSLAM",
+    "BlockKey",
     "Decision",
     "DivergenceMonitor",
     "EKFError",
+    "EkfFilter",
     "FilterEvent",
     "Innovation",
-    "LandmarkBlock",
     "LineModel",
     "MeasurementModel",
     "OdometryFrameModel",
     "PointModel",
     "Promotion",
+    "StateBlock",
     "StateLayout",
     "Tentative",
     "TentativeList",
