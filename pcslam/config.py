@@ -317,6 +317,11 @@ class SlamConfig(_Model):
         description="control input: wheel odometry, KISS-ICP scan matching, or the two "
         "fused by their covariances (information-weighted)",
     )
+    backend: Literal["ekf", "graph"] = Field(
+        "ekf",
+        description="'ekf': the filter's estimate; 'graph': the filter's keyframes in a pose "
+        "graph with loop closures from the scans (GTSAM), the graph's path as the result",
+    )
     icp_gate: float = Field(
         0.9999,
         gt=0,
@@ -966,6 +971,15 @@ class EvaluationConfig(_Model):
     )
 
 
+class GraphConfig(_Model):
+    """The pose-graph back end (``slam.backend: graph``)."""
+
+    keyframe_distance: float = Field(
+        0.5, gt=0, description="travel between the graph's keyframes, m"
+    )
+    keyframe_angle: float = Field(0.35, gt=0, description="or turn between keyframes, rad")
+
+
 class PcslamConfig(_Model):
     """Everything a run needs. ``seed`` drives every random draw."""
 
@@ -981,6 +995,7 @@ class PcslamConfig(_Model):
     icp: IcpConfig = Field(default_factory=IcpConfig)
     mapping: MappingConfig = Field(default_factory=MappingConfig)
     loops: LoopsConfig = Field(default_factory=LoopsConfig)
+    graph: GraphConfig = Field(default_factory=GraphConfig)
     meshing: MeshingConfig = Field(default_factory=MeshingConfig)
     evaluation: EvaluationConfig = Field(default_factory=EvaluationConfig)
 
