@@ -104,12 +104,14 @@ class WheelOdometryConfig(_Model):
 class LaserConfig(_Model):
     """A 2D scanning laser; defaults are a Hokuyo UTM-30LX."""
 
-    frame_id: str = "laser_h"
-    fov_deg: float = Field(270.0, gt=0, le=360)
-    resolution_deg: float = Field(0.25, gt=0)
-    range_min: float = Field(0.1, ge=0)
-    range_max: float = Field(30.0, gt=0)
-    rate_hz: float = Field(40.0, ge=0.01, le=1000)
+    frame_id: str = Field(
+        "laser_h", description="sensor frame: the name of its extrinsic in the dataset's tf"
+    )
+    fov_deg: float = Field(270.0, gt=0, le=360, description="field of view, deg")
+    resolution_deg: float = Field(0.25, gt=0, description="angle between beams, deg")
+    range_min: float = Field(0.1, ge=0, description="closest echo, m")
+    range_max: float = Field(30.0, gt=0, description="farthest echo, m")
+    rate_hz: float = Field(40.0, ge=0.01, le=1000, description="scans per second")
     noise_sigma: float = Field(0.01, ge=0, description="range noise at 0 m, m")
     noise_sigma_per_m: float = Field(0.0005, ge=0, description="added range noise per metre")
     dropout_prob: float = Field(0.002, ge=0, le=1, description="chance a beam returns nothing")
@@ -148,8 +150,7 @@ class SimulateConfig(_Model):
         "route is done",
     )
     laps: int = Field(1, ge=1, le=10_000, description="times to drive the closed route")
-    # The run is held in memory (~0.35 MB of ranges per robot second at the default
-    # lasers): the limit is what keeps a typo from allocating gigabytes.
+    # The run is held in memory: the limit keeps a typo from allocating gigabytes.
     max_duration: float = Field(
         3600.0, gt=0, le=86_400, description="give up after this long, s (at most a day)"
     )
@@ -169,14 +170,14 @@ class SimulateConfig(_Model):
 class DatasetConfig(_Model):
     """Topic and frame names of a dataset (any bag with LaserScan + Odometry)."""
 
-    scan_horizontal: str = "/scan/horizontal"
-    scan_vertical: str = "/scan/vertical"
-    odom: str = "/odom"
-    ground_truth: str = "/ground_truth"
-    tf_static: str = "/tf_static"
-    odom_frame: str = "odom"
-    world_frame: str = "world"
-    base_frame: str = "base_link"
+    scan_horizontal: str = Field("/scan/horizontal", description="horizontal LaserScan topic")
+    scan_vertical: str = Field("/scan/vertical", description="vertical LaserScan topic")
+    odom: str = Field("/odom", description="wheel Odometry topic")
+    ground_truth: str = Field("/ground_truth", description="true-pose Odometry topic, if any")
+    tf_static: str = Field("/tf_static", description="static transforms (the extrinsics)")
+    odom_frame: str = Field("odom", description="frame of the wheel odometry's poses")
+    world_frame: str = Field("world", description="frame of the true poses")
+    base_frame: str = Field("base_link", description="the robot's base frame")
     # CARMEN text logs (.log, .log.gz, .clf): which laser and which odometry to use.
     carmen_laser: Literal["front", "rear"] = Field(
         "front", description="CARMEN: FLASER (front) or RLASER (rear) lines as the scans"
@@ -232,18 +233,15 @@ class FeaturesConfig(_Model):
     ransac_samples: int = Field(8, ge=2, description="S: readings sampled around the seed")
     ransac_window_deg: float = Field(5.0, gt=0, description="D: sampling window, degrees")
     ransac_tolerance: float = Field(0.03, gt=0, description="X: distance to the line, m")
-    # Off (2026-12-24, README, Consistency): at 3 the office's far end walls' fits come
-    # inside their covariance, but 30 runs give 86.8 % (88.8 %) with more shared error.
+    # Off: a wider tolerance fits far walls inside their covariance but makes the runs'
+    # shared error larger.
     ransac_tolerance_sigmas: NonNegativeFloat = Field(
         0.0,
         description="X grows to this many range-noise sigmas (range_sigma) where that is "
         "wider: far readings are not cut off around a noisy hypothesis (0: X alone)",
     )
-    # 20 since 2026-12-18 (40 before): 40 readings are 10 deg of arc at 0.25 deg, so the
-    # office's 2 m end walls entered the map only from 11 m (the south corridor's east
-    # end at 11 s of the route, 18.75 m away at the start) and the along-track error
-    # grew unchecked until then. Office, whole route, 6 runs (seeds 0-5 of the
-    # consistency bench), mean ATE: 40 0.0103, 25 0.0055, 20 0.0048, 15 0.0044 m.
+    # 20 readings (5 deg of arc at 0.25 deg): short end walls enter the map early, before
+    # the error along the track grows unchecked.
     ransac_consensus: int = Field(20, ge=3, description="C: readings to accept a line")
     ransac_consensus_resolution_deg: float | None = Field(
         0.25,
@@ -253,19 +251,7 @@ class FeaturesConfig(_Model):
     )
     line_max_gap: float = Field(0.5, gt=0, description="split a line's readings at gaps, m")
     line_min_length: float = Field(0.8, gt=0, description="shortest segment kept, m")
-    # Off by default (2026-12-22, README, Consistency). At 0.05 the office's line fits
-    # against the true walls (60 s, truth-deskewed scans) lose their bias: the corridor
-    # walls' pieces beyond a door sat 0.2-0.46 of their sigma behind the wall (their
-    # rho errors' mean square 1.4-1.6 of their variance, ~1.0 trimmed; all lines: rho
-    # 1.28 -> 0.99, angle 1.27 -> 0.97). But the filter's noise was set with the biased
-    # fits: 30 runs, known association, 85.3 % of steps in the band (88.8 % untrimmed).
-    # Trimmed, the floors can come down to what the fits need (line_sigma_floor (0.2 mm,
-    # 0.2 mrad)): the heading is then in its band (90.3 %, 0.91 at the filter's straight
-    # steps, 0.73 before), with along_slip's law and alpha_trans 0 the position along the
-    # track too (0.94 of 1); but across it the position is over-confident on the north
-    # corridor's first pass and under-confident elsewhere (84.0 %). The mine's 60 s seed
-    # 2 is on a knife edge at the defaults (0.009 m): the trim alone loses it (0.30 m),
-    # as do those floors alone, to a run of line pulls in its first 2 s.
+    # Off: trimmed fits lose their bias, but the filter's noise is set for untrimmed ones.
     line_end_trim: float = Field(
         0.0,
         ge=0,
@@ -273,11 +259,7 @@ class FeaturesConfig(_Model):
         "(along the line), where a door jamb's or a corner's other face lies within "
         "ransac_tolerance of it, all to one side",
     )
-    # Off by default (2026-12-24, README, Consistency). It takes both biases out of the
-    # filter's observations (the walls 10-20 m ahead: -0.22 / -0.47 mm -> -0.02 / -0.03),
-    # but not the runs' shared error, which it and the trim make larger: 10 runs, known
-    # association, 92.5 % of steps in the band (93.0 % at the defaults), 82.0 % with
-    # line_end_trim 0.05 too (over-confident in position).
+    # Off: it takes the fits' biases out but not the runs' shared error, which it makes larger.
     line_fit_unbiased: bool = Field(
         False,
         description="take the line fits' second-order biases out: the tilt plain TLS "
@@ -291,7 +273,7 @@ class FeaturesConfig(_Model):
     planes: bool = Field(True, description="plane landmarks from the vertical scanner")
     plane_window: int = Field(40, ge=2, description="vertical scans per plane window")
     plane_tolerance: float = Field(0.03, gt=0, description="m")
-    plane_min_points: int = Field(200, ge=3)
+    plane_min_points: int = Field(200, ge=3, description="points on a plane to accept it")
     range_sigma: tuple[float, float] = Field(
         (0.01, 0.0005), description="range noise sigma for fit covariances: m, and m per m"
     )
@@ -310,8 +292,7 @@ class FeaturesConfig(_Model):
 class SlamConfig(_Model):
     """The EKF-SLAM stage: motion noise, gates, landmark life cycle."""
 
-    # Fused by default: it beat wheels on office (full route: 0.013 vs 0.019 m ATE) and
-    # corridor_loop (90 s: 0.050 vs 0.106 m), scripts/bench/fusion.py.
+    # Fused: more accurate than the wheels alone (scripts/bench/fusion.py).
     odometry: Literal["wheels", "icp", "fused"] = Field(
         "fused",
         description="control input: wheel odometry, KISS-ICP scan matching, or the two "
@@ -329,18 +310,15 @@ class SlamConfig(_Model):
         description="fused: chi2 quantile (3 DoF) of the scan increment's distance from "
         "the wheels' beyond which the scan match counts as failed",
     )
-    # Off: measured 2026-12-17 (README, "corridor_loop beyond seeds 0 and 1") it takes
-    # the corridor's seed 2 from 0.163 to 0.080 m but its seed 0 from 0.036 to 0.118 m
-    # and the mine's seed 1 from 0.035 to 0.127 m.
+    # Off: it helped some runs and hurt others as much.
     icp_reject_resets: bool = Field(
         False,
         description="fused: a rejected scan match's pose is replaced by the wheels' step, "
         "so the next scan increment does not carry its error back (if that one is "
         "rejected too, it is retried from the last registration)",
     )
-    # "pose" since 2026-12-17 (README, "The scan matcher as a pose"): office whole
-    # route seed 0 0.0055 m against 0.0148 m as increments, the mine's seeds 0-3 mean
-    # 0.041 against 0.071 m, corridor_loop's 0.101 against 0.084 m (wheels 0.105 m).
+    # 'pose': a registration's error against its map then counts once, not in every
+    # increment.
     icp_model: Literal["increment", "pose"] = Field(
         "pose",
         description="fused: how the filter takes the scan matcher: 'pose' predicts with "
@@ -365,26 +343,8 @@ class SlamConfig(_Model):
         "scans (0: keep it fixed) from the scan matcher's increments differenced twice "
         "(its registration errors show there, the robot's motion barely does)",
     )
-    # 0.05 was tried at the 0.1 s step period (2026-12-17, late; README, Consistency): with
-    # alpha_trans_rot 0.02 the mine's 60 s seeds 0-3 were 0.010 / 0.016 / 0.016 / 0.010 m
-    # against 0.016 / 0.015 / 0.040 / 0.008 m at 0.1 (one-off runs), but 30 office runs put
-    # 29.5 % of steps in the band against 49.8 % at 0.1 (position over-confident on the
-    # 2nd-3rd and 8th-9th tenths; 27.1 % against 49.5 % with promote_after 5).
-    # Per axis since 2026-12-21 (README, Consistency): across the track 0.018 (the truth
-    # gives 0.006-0.014 over 1,000 scans), in heading 0.03 (see alpha_trans_rot). Along
-    # it stays 0.1: at 0.01 the filter followed the scan matcher's 55 mm wander in the
-    # office's north corridor (seed 5, position NEES ~100 for 35 s).
-    # (0.1, 0.004, 0.002) since 2026-12-21, late, with the wheel calibration as states:
-    # office, 10 runs, 18.8 % of steps in the 30-run band at (0.1, 0.018, 0.03), 38.1 % at
-    # (0.1, 0.004, 0.006), 54.5 % at (0.1, 0.004, 0.002); (0.1, 0.003, 0.003) 49.3 %,
-    # (0.1, 0.001, 0.004) 48.0 %, (0.03, 0.004, 0.006) 37.5 %. Below the truth's drift:
-    # they make up for a map that is better than its covariance (README, Consistency).
-    # (0.1, 0.008, 0.01) since 2026-12-21, later, inside the truth's range again: what
-    # the map's covariance had too much was the first pose's 1 mm (initial_pose_sigma)
-    # and the line angles' floor. 10 runs with those two: 65.4 % at (0.1, 0.008, 0.01),
-    # 64.8 % at (0.1, 0.006, 0.01), 58.6 % at (0.1, 0.006, 0.015), 53.9 % at (0.1, 0.01,
-    # 0.03); 28.2 % at (0.1, 0.004, 0.002), over-confident (mean NEES 9.4). Over 30 runs
-    # it needs icp_pose_update 'after_landmarks' (45.1 % without, 79.0 % with).
+    # Within the scan matcher's own drift per scan; along the track larger, so the filter
+    # does not follow its wander along a blind corridor.
     icp_pose_drift: tuple[float, float, float] = Field(
         (0.1, 0.008, 0.01),
         description="icp_model 'pose': the odometry frame's random walk per scan, as "
@@ -403,9 +363,7 @@ class SlamConfig(_Model):
             raise ValueError("must be a positive number or three (along, across, heading)")
         return value
 
-    # Off (2026-12-24, README, Consistency): with icp.source_means at 0.0175 the main
-    # walls' angle sigma comes to 119 urad against their 77 urad spread (142 against 66
-    # per scan), but 30 office runs give 87.3 % (the position over-confident).
+    # Off: it made the position over-confident.
     icp_pose_drift_travel: NonNegativeFloat = Field(
         0.0,
         description="icp_model 'pose': the scan matcher drifts as its map grows, with "
@@ -414,12 +372,8 @@ class SlamConfig(_Model):
         "standstill (0: per scan, whatever the motion)",
     )
 
-    # "after_landmarks" since 2026-12-21, late (README, Consistency): the scan matcher's
-    # heading can run several mrad off in a few steps where the scene changes (the
-    # office's south corridor's end, seed 13: -5 mrad in three steps, each inside its
-    # gate), and the filter followed it against the walls it saw; gated against the
-    # walls' estimate, such a pose is skipped. Office, 30 runs: see README. The mine
-    # pays: 60 s, seeds 0 / 1 (accuracy.py), 0.018 / 0.028 m, 0.005 / 0.007 m before.
+    # After the landmarks: a pose that jumps where the scene changes is then gated against
+    # the walls' estimate (where walls are rough, before is better).
     icp_pose_update: Literal["after_landmarks", "before_landmarks"] = Field(
         "after_landmarks",
         description="icp_model 'pose': when in a filter step the scan matcher's pose "
@@ -427,10 +381,8 @@ class SlamConfig(_Model):
         "estimate) or before them (better where walls are rough and their lines poor, "
         "e.g. the mine)",
     )
-    # 10 since 2026-12-17 (README, "The scan matcher as a pose"): re-anchoring at the
-    # second rejection in a row locked the estimate's error of the moment into the frame
-    # each time, a ratchet (the mine's seed 1, 60 s: 0.076 -> 0.028 m; its scan matcher
-    # alone 0.019 m).
+    # Re-anchoring after a rejection or two locked the estimate's error of the moment into
+    # the frame each time, a ratchet.
     icp_reanchor_after: int = Field(
         10,
         ge=1,
@@ -438,90 +390,47 @@ class SlamConfig(_Model):
         "odometry frame is re-anchored at the current estimate (the scan matcher jumped); "
         "fewer are skipped",
     )
-    # Motion noise per step, the classic odometry model: variances grow with the
-    # distance and the turn of each increment.
-    # Defaults measured on the office route (scripts/bench/consistency.py): they cover the
-    # simulated robot's calibration errors as well as its slip, which white noise
-    # calibrated on slip alone would leave the filter overconfident about.
-    # alpha_trans 'auto' since 2026-12-21 (0.08 before; README, Consistency): 0.006 with
-    # the wheel calibration running. The wheels' sigma along the track sets the office
-    # position's NEES level, and it could not come down while the wheels' 0.5 % scale
-    # error was left in them (not white noise: along corridor_loop, where only the
-    # wheels see along the track, 0.012 without the calibration doubled the error); so
-    # without the calibration (the wheels alone, or it switched off) it stays 0.08.
-    # 0.004 with the calibration since 2026-12-22, the day's very last, with along_slip.
+    # Motion noise per step, the classic odometry model: variances grow with the distance
+    # and the turn of each increment. The defaults cover the simulated robot's calibration
+    # errors as well as its slip (scripts/bench/consistency.py).
     alpha_trans: AutoOrNonNegative = Field(
         "auto",
         description="translation sigma per metre driven; 'auto': 0.004 where the wheel "
         "calibration runs (odometry fused with wheel_calibration), else 0.08",
     )
 
-    # 0 since 2026-12-22, the day's very last (0.08 before; README, Consistency): the
-    # wheels' heading noise is heading_slip's random walk now, the simulated wheels' own
-    # law; alpha_rot's linear sigma, cut into 40 Hz frames, could not be right both in
-    # turns and between them.
+    # 0: the wheels' heading noise is heading_slip's random walk, the simulated wheels' law.
     alpha_rot: float = Field(0.0, ge=0, description="rotation sigma per radian turned")
-    # 0.02 since 2026-12-17, late (0.015 before): at the 0.1 s step period the office's
-    # heading NEES was 1.28 of 1 all along the route, 1.02 at 0.02 (30 runs; the pose's
-    # share of steps in the band 50.0 -> 49.8 %, ATE 0.0103 m both).
-    # 0.028 since 2026-12-21, with the odometry frame's heading drift 0.1 -> 0.03 (README,
-    # Consistency): the simulated slip turns the heading by 0.7 mrad a 25 ms frame, 0.02
-    # gave 0.5; the heading's NEES ran 0.60 at the filter's steps and 1.44 on the third
-    # frame after them, 0.77 and 1.08 with both (10 office runs; ATE 4.5 -> 3.9 mm).
-    # 0 since 2026-12-22, the day's very last, with alpha_rot (see there and heading_slip).
+    # 0: see alpha_rot.
     alpha_trans_rot: float = Field(0.0, ge=0, description="rotation sigma per metre, rad/m")
-    # 5e-5 since 2026-12-22 (README, Consistency): the floor adds to each frame's sigma
-    # (40 Hz), and at 1e-4 it doubled the wheels' own position noise at full speed
-    # (0.105 mm a frame): with the deskew's error in the state the position's NEES was
-    # 1.55 of 2 (office, 30 runs, known association), 1.86 at 5e-5. The heading's floor
-    # stays 1e-4: at 5e-5 the heading was over-confident between the filter's steps and
-    # corridor_loop's 90 s seed 3 went from 0.025 to 0.069 m (the wheels: 0.061 m).
+    # Low: the floor adds to each frame's sigma, and higher it would double the wheels' own
+    # position noise at full speed.
     alpha_floor: float = Field(5e-5, ge=0, description="position sigma floor per step, m")
     alpha_floor_rot: float = Field(1e-4, ge=0, description="heading sigma floor per step, rad")
-    # (3.1e-5, 3.3e-5) since 2026-12-22, the day's very last (off before), with alpha_rot
-    # and alpha_trans_rot 0, the sweep deskew, deskew_icp and sweep_slip (README,
-    # Consistency): the simulated wheels' law (2 slip^2 / track^2, wheels.slip_sigma and
-    # turn_slip_sigma 0.002 on the 0.5 m track, per robot metre and radian). Alone (with
-    # deskew_motion "last") it put the heading in its band between the steps but not the
-    # pose (30 runs, known: 84.6 -> 83.9 %), and corridor_loop's 90 s seed 3 went 0.025 ->
-    # 0.082 m; with the sweep's slip carried into the motion (sweep_slip) the office is
-    # 86.2 % and corridor_loop's 8 seeds 0.034 m (0.044 before). On a real robot: its own
-    # slip's variances (configs/carmen.yaml keeps the linear sigmas it was measured with).
+    # The simulated wheels' law (wheels.slip_sigma and turn_slip_sigma on the 0.5 m track);
+    # on a real robot, its own slip's variances.
     heading_slip: tuple[NonNegativeFloat, NonNegativeFloat] = Field(
         (3.1e-5, 3.3e-5),
         description="the wheels' heading slip as a random walk: variance per metre driven "
         "and per radian turned (rad^2/m, rad^2/rad), added to alpha_rot's and "
         "alpha_trans_rot's linear sigma; a differential drive's 2 slip^2 / track^2",
     )
-    # (0, 2.1e-6) since 2026-12-22, the day's very last (README, Consistency), with
-    # alpha_trans 'auto' 0.006 -> 0.004: the simulated wheels' law per radian turned (the
-    # turning wheels' common slip), which the linear sigma per metre missed: the office's
-    # position in turns was 1.22-1.23 of 1 per DoF, 1.11-1.12 with it (30 runs, known:
-    # 86.2 -> 88.2 %). Per metre it stays 0 and alpha_trans covers it, though a 40 Hz
-    # frame's along-track error is 2.7x that variance: the law's 1.94e-6 with alpha_trans
-    # 0 put the office's position under-confident (30 runs: 77.4 %; README, Consistency).
+    # The simulated wheels' law per radian turned; per metre, alpha_trans covers it.
     along_slip: tuple[NonNegativeFloat, NonNegativeFloat] = Field(
         (0.0, 2.1e-6),
         description="the wheels' common slip along the track as a random walk: variance "
         "per metre driven and per radian turned (m^2/m, m^2/rad), added to alpha_trans's "
         "linear sigma; a differential drive's track^2 / 4 times heading_slip's",
     )
-    # False since 2026-12-24, evening (README, Consistency): the simulated wheels slip
-    # only along their rolling direction (a 40 Hz frame's across-track error 7.3 um rms
-    # at full speed), and the classic sigma there (0.12 mm) kept the filter's position
-    # under-confident across the track on the office's first corridor. Office, 30 runs:
-    # known association 88.8 -> 91.6 %, nearest neighbour 87.5 -> 92.2 %. On a real robot
-    # that skids sideways: True (configs/carmen.yaml keeps the classic model it was
-    # measured with).
+    # False: the simulated wheels slip only along their rolling direction; a real robot
+    # that skids sideways wants True.
     side_slip: bool = Field(
         False,
         description="the wheel increment's error across the track: the classic model's "
         "alpha_trans * d + alpha_floor, as along (True), or a differential drive's, whose "
         "wheels do not slide sideways (False): the heading's slip at half the step's travel",
     )
-    # On since 2026-12-21 (README, Consistency): with the scan matcher as a pose too, it
-    # takes the wheels' scale error out of the prediction (office whole route, 30 runs:
-    # mean ATE 0.0041 -> 0.0028 m with the noise of that day).
+    # On: it takes the wheels' scale error out of the prediction.
     wheel_calibration: bool = Field(
         True,
         description="fused: estimate the wheels' distance scale, turn scale and heading "
@@ -536,27 +445,14 @@ class SlamConfig(_Model):
         "'correction' removes that estimate from the wheel increments and widens their "
         "noise by its sigmas (what icp_model 'increment' always does)",
     )
-    # Distance scale 0.02 since 2026-12-22, late (0.05 before; README, Consistency): along
-    # corridor_loop's first corridor only the wheels see the motion, and at 5 % the scale
-    # state took the scan matcher's blind along-track steps for a measurement (seed 6:
-    # -7.6 % by 4 s, the wheels 0.5 % off). corridor_loop 90 s, seeds 0-7, fused: mean
-    # 0.068 -> 0.044 m, behind the wheels on 1 of 8 by 1 % (on 2 by up to 1.9x before);
-    # the mine's 60 s seeds 0 / 1 0.018 / 0.008 m (0.017 / 0.009); the office's 30 runs
-    # 84.7 % (84.6 %). The slow calibration test (the wheels 3 % long) passes.
-    # Heading bias 0.02 rad/m since 2026-12-22, later (0.05 before; README, Consistency):
-    # 1.1 deg/m, still above the 1 deg/m that corrupt_odometry gives by default. The
-    # office's 30 runs, known: 88.8 % (88.2 %), nn 87.5 % (87.4 %); corridor_loop's 8
-    # seeds 0.034 m (0.035), each ahead of the wheels; the mine's 4 seeds alike (0.009 m).
-    # 0.01 gave the office 89.4 % but corridor_loop's seed 2 0.071 m, behind the wheels.
+    # Tight enough that the scale state does not take the scan matcher's blind steps along
+    # a corridor for a measurement.
     wheel_calibration_prior: tuple[PositiveFloat, PositiveFloat, PositiveFloat] = Field(
         (0.02, 0.05, 0.02),
         description="how far the wheels may be off before a scan has measured them: the "
         "prior sigmas of distance scale, turn scale (-) and heading bias (rad/m)",
     )
-    # 1e-5 m / 1e-6 rad since 2026-12-21, late (1 mm / 0.1 mrad before): the map's frame
-    # is the first pose's, so the first pose is exact. 1 mm was a third of the robot's
-    # whole-route position sigma on the office, and every wall mapped from the start
-    # kept it (README, Consistency).
+    # Near zero: the map's frame is the first pose's, so the first pose is exact.
     initial_pose_sigma: tuple[PositiveFloat, PositiveFloat, PositiveFloat] = Field(
         (1e-5, 1e-5, 1e-6),
         description="sigma of the first pose (x m, y m, heading rad), which defines the "
@@ -575,16 +471,7 @@ class SlamConfig(_Model):
     )
     gate_associate: float = Field(0.99, gt=0, lt=1, description="chi2 quantile to match")
     gate_new: float = Field(0.9999, gt=0, lt=1, description="chi2 quantile beyond which new")
-    # 3, the issue's default, again since 2026-12-18. It was 5 from 2026-12-17, late: at
-    # the 0.1 s step, 3 sightings let a glimpse of one face of the office's 15 cm wall at
-    # x = 18 m into the map, and its other face, seen from the far side 40 s later, was
-    # merged into it on every seed tried (the slow
-    # test_whole_office_route_never_merges_two_walls failed). The side test (line_sides)
-    # ends that merge, and with RANSAC consensus 20 the two are equally accurate: whole
-    # office route, seeds 0 1 5 12 25 27, ATE at 3 / 5 0.0047 / 0.0047, 0.0084 / 0.0081,
-    # 0.0058 / 0.0059, 0.0163 / 0.0162, 0.0029 / 0.0033, 0.0038 / 0.0035 m (mean 0.0070
-    # both); no merge at 3, one at 5 (seed 27: the lines y = 0.5 and 0.8 m, 16
-    # sightings). At consensus 40, 5 was the more accurate (mean 0.0121 / 0.0140 m).
+    # 3: line_sides keeps a thin wall's far face from merging into its near one.
     promote_after: int = Field(3, ge=1, description="N sightings before a landmark enters")
     tentative_drop_after: int = Field(
         10, ge=1, description="landmark-using filter steps unseen before dropping"
@@ -597,12 +484,7 @@ class SlamConfig(_Model):
         "frame (and step_period); the frames between get the last estimate moved by the "
         "wheels",
     )
-    # "auto": 0.1 s with scan matching (fused, icp), every scan with the wheels alone.
-    # 0.1 s is every 4th scan at 40 Hz, every scan of a log at 10 Hz or slower (FR079: ~4
-    # Hz). Measured 2026-12-17 (README, Throughput): at 40 Hz, against every scan, fused on
-    # the office's whole route 0.0094 / 0.0067 / 0.0087 m (0.0055 / 0.0087 / 0.0156),
-    # corridor_loop 90 s 0.092 / 0.059 / 0.033 / 0.052 m (0.095 / 0.054 / 0.067 / 0.068),
-    # at 1/4 of the time; the wheels alone 0.042 / 0.126 / 0.130 m (0.019 / 0.021 / 0.019).
+    # 'auto': the period saves scan registrations; the wheels alone need every scan.
     step_period: float | Literal["auto"] = Field(
         "auto",
         description="s: the filter steps at the first frame at least this long after its "
@@ -611,10 +493,7 @@ class SlamConfig(_Model):
     )
 
     update_every: int = Field(1, ge=1, description="use landmarks every k-th filter step")
-    # "auto": two processes where this one may use two CPUs and the run is long enough
-    # to repay a worker's start (~1.5 s). Office, 60 s, seed 0, idle 2-core machine, BLAS
-    # on one thread: 13.8 ms wall per frame serially, 8.9 ms with the scan matching in a
-    # worker (the two processes then take ~8 and ~7 ms per frame); 200 frames: a tie.
+    # 'auto': a worker repays its start only on long runs.
     workers: int | Literal["auto"] = Field(
         "auto",
         description="processes: 1 runs everything in this one; 2 runs the scan matching "
@@ -624,19 +503,7 @@ class SlamConfig(_Model):
         "usable CPUs for runs of at least 400 frames (1,000 for the relocalisation and "
         "exports), else 1; the results are the same",
     )
-    # rho 0.9 mm and range 1.8 mm since 2026-12-21 (5 mm and 1 cm before; README,
-    # Consistency): the fits' own rho errors are about what their covariance says, the
-    # 5 mm floor made a wall ~10x noisier than it is. The angles kept theirs then: their
-    # errors repeat from scan to scan (the deskew's); both floors at a tenth took the
-    # heading's NEES over the office's first 20 s from 1.00 to 1.64 (one run).
-    # The angle's floor 0.5 mrad since 2026-12-21, later (2 mrad before): the fits' own
-    # sigmas are larger (median 1.5 mrad; their angle errors' mean square 0.77 of theirs,
-    # 0.52 at 2 mrad; office 12 s against the true walls). A wall's angle sigma puts
-    # millimetres into the position 10 m from its foot point: at 0.5 mrad the office's
-    # position sigma was 15 % lower (seed 0), and its heading's NEES 1.13 against 0.92 of
-    # 1 (10 runs, mean ATE 0.0023 -> 0.0019 m; README, Consistency). rho 0.6 mm since
-    # then too: the fits' rho errors' mean square 0.95 of their sigma (0.85 at 0.9 mm);
-    # office, 30 runs: 81.7 % of steps in the band against 79.0 % at 0.9 mm.
+    # Near the line fits' own sigmas: a higher floor makes a wall noisier than it is.
     line_sigma_floor: tuple[float, float] = Field(
         (0.0006, 0.0005), description="floor on line observation sigma (rho m, alpha rad)"
     )
@@ -644,17 +511,8 @@ class SlamConfig(_Model):
         (0.0018, math.radians(0.2)),
         description="floor on pillar observation sigma (range m, bearing rad)",
     )
-    # Measured against the truth (office, 80 s): the wheel twist that deskews a sweep is
-    # off the sweep's true one by 0.009 m/s and 0.033 rad/s rms, mostly the last frame's
-    # slip. A line then turns by tau * 0.033 rad (tau its beams' mean time in the 18.75
-    # ms sweep): 0.5 of its own sigma rms, the same error in every line of the scan.
-    # "last" (2026-12-22, README, Consistency): "sweep" takes out the heading's bias at
-    # the office's turn entries (0.24 mrad per rad/s^2, the same in every run) and, with
-    # deskew_icp, the filter steps' heading over-confidence (30 runs: 85.4 % inside, 69 ->
-    # 83 % at the steps), but it lost corridor_loop's 90 s seed 2 (0.18 m, 0.046 before).
-    # "sweep" again since 2026-12-22, the day's very last, with deskew_icp, sweep_slip and
-    # the wheels' slip law (heading_slip): corridor_loop's seed 2 0.062 m, the wheels'
-    # 0.068 (README, Consistency).
+    # 'sweep' takes out the heading's bias at the entries of turns (with deskew_icp,
+    # sweep_slip and the wheels' slip law).
     deskew_motion: Literal["sweep", "last"] = Field(
         "sweep",
         description="the wheel motion that deskews a scan: 'sweep', the increment from its "
@@ -668,18 +526,14 @@ class SlamConfig(_Model):
         "observations (with deskew_icp its scan matcher's pose too), dropped after it; "
         "(0, 0) leaves them out",
     )
-    # Off (2026-12-22, README, Consistency): with deskew_motion "last" it left the office
-    # where it was (30 runs, known: 84.4 %, 84.6 % without).
-    # On since 2026-12-22, the day's very last, with deskew_motion "sweep" (see there).
+    # On, with deskew_motion 'sweep'.
     deskew_icp: bool = Field(
         True,
         description="the scan matcher's pose carries its share of the deskew's error too "
         "(with the scan's landmarks, through deskew_twist_sigma's two states): its "
         "registration's rigid answer to the beams' offsets",
     )
-    # On since 2026-12-22, the day's very last (README, Consistency): with the sweep deskew
-    # a step's heading error ran against the next frame's wheel increment error (rho
-    # -0.56, office), the same slip counted twice as independent.
+    # On: the sweep's slip and the next increment's are one error, not two independent ones.
     sweep_slip: bool = Field(
         True,
         description="with deskew_motion 'sweep': the sweep's wheel increment is also the "
@@ -712,7 +566,7 @@ class IcpConfig(_Model):
     )
     initial_threshold: float = Field(0.5, gt=0, description="adaptive threshold start, m")
     min_motion_th: float = Field(0.01, ge=0, description="adaptive threshold: motion, m")
-    max_iterations: int = Field(500, ge=1)
+    max_iterations: int = Field(500, ge=1, description="most ICP iterations per scan")
     convergence: float = Field(1e-4, gt=0, description="ICP stops below this update")
     threads: int = Field(1, ge=0, description="KISS-ICP threads; 1 keeps runs bitwise equal")
     deskew: Literal["stamp", "kiss", "off"] = Field(
@@ -729,10 +583,7 @@ class IcpConfig(_Model):
         "(no pull along walls); point_to_point: KISS-ICP's own registration",
     )
     line_iterations: int = Field(10, ge=1, description="point-to-line Gauss-Newton iterations")
-    # None kept (2026-12-22, late; README, Consistency): 0.05 cuts the office's noise-free
-    # registration error 5x and its noisy heading error by half, and the filter's figures
-    # stay where they were; corridor_loop's 90 s seeds 0-3 go 0.040 / 0.045 / 0.046 /
-    # 0.025 -> 0.069 / 0.121 / 0.067 / 0.040 m.
+    # None: a narrower kernel lost accuracy on corridor_loop.
     line_kernel: float | None = Field(
         None,
         gt=0,
@@ -746,8 +597,8 @@ class IcpConfig(_Model):
         0.1, gt=0, le=1, description="minor / major scatter of a neighbourhood to be a line"
     )
     normal_neighbours: int = Field(6, ge=3, description="map points per local line fit")
-    # wide_* and range_weighting: off, measured 2026-12-17 on corridor_loop, the office
-    # and the mine, none better on all three (README, "corridor_loop beyond seeds 0 and 1").
+    # wide_* and range_weighting: off, none better on all of the office, corridor_loop and
+    # the mine.
     wide_neighbours: int = Field(
         0, ge=0, description="map points per wide line fit, used where straight (0: off)"
     )
@@ -759,12 +610,7 @@ class IcpConfig(_Model):
         description="weigh points by their range noise (features.range_sigma) in the "
         "registration and its covariance",
     )
-    # Off (2026-12-24, README, Consistency): it takes the noise-made turn of the office's
-    # map out (the main walls' mean angle +64 -> -26 urad, seeds 0-9; the runs' shared
-    # error along / across 25 / 32 -> 14 / 16 %) and the office's 30-run ATE from 0.0020
-    # to 0.0017 m, but its NEES falls to 87.1 % (88.8 %), under-confident where the noise
-    # had been set to cover that turn; corridor_loop's 8 seeds 0.038 m (0.034) and the
-    # mine's 4 0.0105 m (0.0092).
+    # Off: it straightens the map, but the filter's noise was set to cover that error.
     source_means: bool = Field(
         False,
         description="register the mean of the scan's points in each source voxel, not "
@@ -779,15 +625,8 @@ class IcpConfig(_Model):
         description="rebuild the map k-d tree once it is n frames old (not scans "
         "registered: a registration k frames after the last ages it by k)",
     )
-    # Measured 2026-12-17 (README, "Following the guess"): corridor_loop 90 s seeds 0-3
-    # 0.095 / 0.054 / 0.067 / 0.068 m at 0.02 (0: 0.108 / 0.107 / 0.142 / 0.069; 0.03:
-    # 0.131 / 0.079 / 0.064 / 0.109); 0.01 drops 4 office registrations with a real step
-    # of 1-8 mm along x and costs the office 60 s seed 0 0.0083 -> 0.0157 m.
-    # 'auto' since 2026-12-21, late (README, Consistency): with the wheel calibration in
-    # the filter's state the registered pose along a blind corridor was the wheels' guess,
-    # a second copy of the wheels the filter took for a measurement (corridor_loop 90 s
-    # seeds 0-3 fused 0.052 / 0.023 / 0.068 / 0.041 m at 0.02, 0.029 / 0.045 / 0.032 /
-    # 0.023 m at 0; the office never reaches the threshold: the same to the digit).
+    # Along a blind corridor the registration's step comes from no wall: keep the guess
+    # there, except where the filter predicts with the same wheels itself.
     follow_guess_sigma: AutoOrNonNegative = Field(
         "auto",
         description="keep the guess along directions whose increment sigma exceeds this, "
@@ -795,27 +634,19 @@ class IcpConfig(_Model):
         "calibration in its state (slam.wheel_calibration_model 'state'), else 0.02",
     )
 
-    # 2 halves the covariance's line fits (the scan matcher 7.6 -> 6.9 ms per scan, office
-    # 60 s) at no measured cost: ATE with 1 / 2, whole office route seeds 0-2: 1.31 / 1.48,
-    # 0.98 / 0.94, 1.01 / 1.11 cm; corridor_loop 90 s seeds 0-1: 4.9 / 3.6, 4.5 / 2.7 cm.
-    # 3 broke the corridor's seed 0 (12.6 cm).
+    # 2 halves the covariance's line fits at no measured cost.
     cov_stride: int = Field(
         2, ge=1, description="covariance from every k-th registered point (information x k)"
     )
     min_correspondences: int = Field(30, ge=3, description="fewer: increment not ok")
-    # 0.1 (with a halved line floor) centred the pose NEES over the office's first 60 s
-    # (mean 3.0 of 3) but not over its whole route (30 runs: mean 7.5, 44 % of steps in the
-    # band) and it lost the corridor to the wheels (60 s: 0.13-0.16 m vs 0.10 m): kept at
-    # the 1 s summed-error calibration. See README, Consistency.
+    # Calibrated on the error summed over a second of increments.
     cov_scale: float = Field(
         0.3,
         gt=0,
         description="factor on the Hessian covariance given to the filter (errors summed "
         "over 1 s: consecutive increments' errors cancel in part)",
     )
-    step_cov_scale: float = Field(
-        13.0, gt=0, description="factor for one increment's own error (office NEES 39 / 3)"
-    )
+    step_cov_scale: float = Field(13.0, gt=0, description="factor for one increment's own error")
     sigma_floor: float = Field(0.005, ge=0, description="residual sigma floor, m")
     failed_sigma: tuple[float, float] = Field(
         (10.0, 3.0), description="sigma of a failed increment: m, rad"
@@ -918,9 +749,7 @@ class LoopsConfig(_Model):
 class MeshingConfig(_Model):
     """Surface reconstruction of the registered cloud (``pcslam.meshing``)."""
 
-    # Default measured on the office (scripts/bench/meshing.py): the TSDF meets every
-    # surface target in ~15 CPU s on 3.3 M points; Poisson scores a little higher but
-    # takes ~9x as long.
+    # TSDF: every surface target met at a fraction of Poisson's time (scripts/bench/meshing.py).
     method: Literal["poisson", "ball_pivoting", "alpha", "tsdf"] = Field(
         "tsdf", description="surface reconstruction method"
     )
@@ -983,7 +812,7 @@ class GraphConfig(_Model):
 class PcslamConfig(_Model):
     """Everything a run needs. ``seed`` drives every random draw."""
 
-    seed: int = Field(0, **SEED_RANGE)
+    seed: int = Field(0, **SEED_RANGE, description="seed of every random draw")
     world: WorldConfig = Field(default_factory=WorldConfig)
     robot: RobotConfig = Field(default_factory=RobotConfig)
     wheels: WheelOdometryConfig = Field(default_factory=WheelOdometryConfig)
