@@ -284,7 +284,7 @@ CorruptOpt = Annotated[
     typer.Option(
         "--corrupt-odometry",
         help="drift the dataset's odometry by the seeded model of the config's "
-        "dataset.corrupt_* fields (default ~2 % of distance, ~1 deg/m): turns a log with "
+        "dataset.corrupt section (default ~2 % of distance, ~1 deg/m): turns a log with "
         "corrected poses into a test of SLAM.",
     ),
 ]
@@ -296,13 +296,20 @@ def _slam_overrides(cfg, *, odometry=None, association=None, corrupt=False):
     slam = {}
     if odometry is not None:
         slam["odometry"] = odometry
-    if association is not None:
+    if association == "known":  # the ablation: an experimental switch
+        known = {"slam": {"association": {"known": True}}}
+    elif association is not None:
         slam["association"] = association
+        known = {"slam": {"association": {"known": False}}}
+    else:
+        known = None
     sections = {}
     if slam:
         sections["slam"] = slam
+    if known:
+        sections["experimental"] = known
     if corrupt:
-        sections["dataset"] = {"corrupt_odometry": True}
+        sections["dataset"] = {"corrupt": {"enabled": True}}
     return override(cfg, **sections) if sections else cfg
 
 
@@ -637,21 +644,33 @@ def config_dump(
         Path | None, typer.Option("-o", "--output", help="file to write; default: stdout.")
     ] = None,
     config: ConfigOpt = None,
+    all_: Annotated[
+        bool,
+        typer.Option("--all", help="add the experimental section: the internals, the ablations."),
+    ] = False,
 ) -> None:
-    """Print (or write) the full configuration with every default filled in.
+    """Print (or write) the configuration with every default filled in, each key with
+    its description as a comment: the user-facing sections, with --all the
+    experimental ones too. With -c, the file's values (an older file's keys moved to
+    their new places).
 
-    Example: pcslam config dump -o my.yaml
+    Examples:
+
+      pcslam config dump -o my.yaml
+
+      pcslam config dump --all -c old.yaml -o new.yaml
     """
-    from pcslam.config import dump_config, save_config
-    from pcslam.io.atomic import check_target
+    from pcslam.config import dump_config
+    from pcslam.io.atomic import check_target, write_text
 
     cfg = _config(config)
     if output is not None:
         check_target(output, kind="file", what="config dump")
+    text = dump_config(cfg, experimental=all_)
     if output is None:
-        sys.stdout.write(dump_config(cfg))
+        sys.stdout.write(text)
     else:
-        save_config(cfg, output)
+        write_text(output, text)
         out.print(f"config -> {output}")
 
 

@@ -1,16 +1,27 @@
-"""Configuration: one pydantic model per stage, nested in :class:`PcslamConfig`.
+"""Configuration: one pydantic model per concern, nested in :class:`PcslamConfig`.
 
-Every field has a default that runs out of the box; a YAML file overrides any subset.
-Classes take explicit keyword arguments and offer ``from_config`` to unpack these models,
-so tests can build them without a file.
+Every field has a default that runs out of the box and a description; a YAML file
+overrides any subset. The top-level sections are what a user sets (``pcslam config
+dump``); ``experimental`` holds the algorithms' internals, the off-by-default
+experiments and the ground-truth ablation (``pcslam config dump --all``). Classes are
+built from their section (``IcpOdometry(cfg.experimental.scan_matching, ...)``), so each
+default lives here once. The settings that are ``'auto'`` are resolved here too
+(:class:`SlamSettings`, :meth:`ScanMatchingConfig.guess_sigma`), and a file in the
+keys of an earlier version loads through :data:`MOVED` with a warning per key.
 """
 
 from __future__ import annotations
 
+import copy
+import difflib
+import logging
 import math
+import textwrap
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
+import numpy as np
 import yaml
 from pydantic import (
     AfterValidator,
@@ -27,6 +38,8 @@ from pydantic import (
 from pcslam import ConfigError
 from pcslam.io.atomic import write_text
 
+log = logging.getLogger(__name__)
+
 
 def _auto_or_at_least_0(value):
     if value != "auto" and value < 0:
@@ -34,7 +47,7 @@ def _auto_or_at_least_0(value):
     return value
 
 
-#: A setting that is a number >= 0 or ``"auto"`` (resolved where it is used).
+#: A setting that is a number >= 0 or ``"auto"`` (resolved by its section's model).
 AutoOrNonNegative = Annotated[float | Literal["auto"], AfterValidator(_auto_or_at_least_0)]
 
 
@@ -42,10 +55,27 @@ AutoOrNonNegative = Annotated[float | Literal["auto"], AfterValidator(_auto_or_a
 #: are stored with a run.
 SEED_RANGE = {"ge": 0, "le": 2**63 - 1}
 
+#: ``experimental.slam.schedule.step_period: auto`` with scan matching (s): the
+#: registrations it saves are the stage's cost; the wheels alone step at every frame.
+AUTO_STEP_PERIOD = 0.1
+#: ``experimental.slam.motion.alpha_trans: auto``: where the wheel calibration takes the
+#: wheels' scale error out of their increments, and where white noise must cover it.
+AUTO_ALPHA_TRANS = (0.004, 0.08)
+#: ``experimental.scan_matching.follow_guess_sigma: auto`` where the registered pose is
+#: not a measurement of a filter that predicts with the same wheels (m and rad alike).
+AUTO_FOLLOW_GUESS_SIGMA = 0.02
+#: ``slam.workers: auto``: frames a run needs before the SLAM stage starts a worker (its
+#: start must repay), and before the relocalisation and the exports get one each.
+AUTO_WORKERS_MIN_FRAMES = 400
+AUTO_SIDE_WORKERS_MIN_FRAMES = 1000
+
 
 class _Model(BaseModel):
     # A misspelt key is an error, not a silently ignored default; no number is inf or nan.
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+# ======================================================================== user sections
 
 
 class WorldConfig(_Model):
@@ -71,18 +101,16 @@ class WorldConfig(_Model):
 
 
 class RobotConfig(_Model):
-    """Differential-drive base and its waypoint follower (pure pursuit)."""
+    """Differential-drive base: its wheels' nominal size and its motion limits."""
 
     wheel_radius: float = Field(0.1, gt=0, description="nominal wheel radius, m")
     track_width: float = Field(0.5, gt=0, description="nominal distance between wheels, m")
     # An indoor robot's range; the route is laid out for as many laps as the top speed
     # could drive in the duration.
-    max_speed: float = Field(0.7, gt=0, le=10, description="m/s")
-    max_accel: float = Field(0.5, gt=0, description="m/s^2")
-    max_turn_rate: float = Field(1.0, gt=0, description="rad/s")
-    max_turn_accel: float = Field(3.0, gt=0, description="rad/s^2")
-    lookahead: float = Field(0.7, gt=0, description="pure-pursuit look-ahead distance, m")
-    goal_tolerance: float = Field(0.15, gt=0, description="distance that reaches the end, m")
+    max_speed: float = Field(0.7, gt=0, le=10, description="top speed, m/s")
+    max_accel: float = Field(0.5, gt=0, description="acceleration limit, m/s^2")
+    max_turn_rate: float = Field(1.0, gt=0, description="turn-rate limit, rad/s")
+    max_turn_accel: float = Field(3.0, gt=0, description="turn acceleration limit, rad/s^2")
 
 
 class WheelOdometryConfig(_Model):
@@ -136,6 +164,8 @@ def _vertical_default() -> LaserConfig:
 
 
 class LasersConfig(_Model):
+    """The two lasers: the horizontal one (the SLAM's) and the vertical one (the cloud's)."""
+
     horizontal: LaserConfig = Field(default_factory=LaserConfig)
     vertical: LaserConfig = Field(default_factory=_vertical_default)
 
@@ -167,130 +197,91 @@ class SimulateConfig(_Model):
         return self
 
 
-class DatasetConfig(_Model):
-    """Topic and frame names of a dataset (any bag with LaserScan + Odometry)."""
+class TopicsConfig(_Model):
+    """A bag's topics (any bag with LaserScan + Odometry)."""
 
     scan_horizontal: str = Field("/scan/horizontal", description="horizontal LaserScan topic")
     scan_vertical: str = Field("/scan/vertical", description="vertical LaserScan topic")
     odom: str = Field("/odom", description="wheel Odometry topic")
     ground_truth: str = Field("/ground_truth", description="true-pose Odometry topic, if any")
     tf_static: str = Field("/tf_static", description="static transforms (the extrinsics)")
-    odom_frame: str = Field("odom", description="frame of the wheel odometry's poses")
-    world_frame: str = Field("world", description="frame of the true poses")
-    base_frame: str = Field("base_link", description="the robot's base frame")
-    # CARMEN text logs (.log, .log.gz, .clf): which laser and which odometry to use.
-    carmen_laser: Literal["front", "rear"] = Field(
-        "front", description="CARMEN: FLASER (front) or RLASER (rear) lines as the scans"
+
+
+class FramesConfig(_Model):
+    """A bag's frame names."""
+
+    odom: str = Field("odom", description="frame of the wheel odometry's poses")
+    world: str = Field("world", description="frame of the true poses")
+    base: str = Field("base_link", description="the robot's base frame")
+
+
+class CarmenConfig(_Model):
+    """CARMEN text logs (.log, .log.gz, .clf): which laser and which odometry to use."""
+
+    laser: Literal["front", "rear"] = Field(
+        "front", description="FLASER (front) or RLASER (rear) lines as the scans"
     )
-    carmen_odometry: Literal["laser", "odom"] = Field(
+    odometry: Literal["laser", "odom"] = Field(
         "laser",
-        description="CARMEN: the odometry pose logged on each laser line, or the ODOM "
-        "lines interpolated to the scan stamps",
+        description="the odometry pose logged on each laser line, or the ODOM lines "
+        "interpolated to the scan stamps",
     )
-    carmen_fov_deg: float = Field(
-        180.0, gt=0, le=360, description="CARMEN: field of view of FLASER/RLASER, deg"
-    )
-    carmen_max_range: float = Field(
+    fov_deg: float = Field(180.0, gt=0, le=360, description="field of view of FLASER/RLASER, deg")
+    max_range: float = Field(
         80.0,
         gt=0,
-        description="CARMEN: readings at or beyond are 'no echo' (+inf), m, unless the "
-        "log's robot_front_laser_max / robot_rear_laser_max says otherwise",
+        description="readings at or beyond are 'no echo' (+inf), m, unless the log's "
+        "robot_front_laser_max / robot_rear_laser_max says otherwise",
     )
     # No CARMEN PARAM states the scan period, and a corrected log keeps one scan in
     # many: a nominal second per scan, which every step_period up to 1 s steps at.
-    carmen_scan_period: float = Field(
+    scan_period: float = Field(
         1.0,
         gt=0,
         le=3600,
         allow_inf_nan=False,
-        description="CARMEN: s between scans where the log's stamps give no time (all "
-        "equal or 0); the scans are then timed this far apart in line order",
+        description="s between scans where the log's stamps give no time (all equal or "
+        "0); the scans are then timed this far apart in line order",
     )
-    # A seeded drift applied to any dataset's odometry: the simulator's wheel-error model
-    # run along the dataset's odometry as if it were the true motion.
-    corrupt_odometry: bool = Field(False, description="corrupt the odometry with a drift")
-    corrupt_scale_error: float = Field(
+
+
+class CorruptConfig(_Model):
+    """A seeded drift applied to any dataset's odometry: the simulator's wheel-error model
+    run along the dataset's odometry as if it were the true motion."""
+
+    enabled: bool = Field(False, description="corrupt the odometry with a drift")
+    scale_error: float = Field(
         0.02, gt=-0.5, lt=0.5, description="odometry distance / true distance - 1"
     )
-    corrupt_heading_bias_deg_per_m: float = Field(
+    heading_bias_deg_per_m: float = Field(
         1.0, description="heading drift while driving, deg per m (positive: to the left)"
     )
-    corrupt_slip_sigma: float = Field(0.002, ge=0, description="per-wheel slip, m/sqrt(m)")
-    corrupt_turn_slip_sigma: float = Field(
+    slip_sigma: float = Field(0.002, ge=0, description="per-wheel slip, m/sqrt(m)")
+    turn_slip_sigma: float = Field(
         0.002, ge=0, description="per-wheel slip when turning, m/sqrt(rad)"
     )
-    corrupt_seed: int | None = Field(
-        None, **SEED_RANGE, description="drift seed; default: the run's seed"
-    )
+    seed: int | None = Field(None, **SEED_RANGE, description="drift seed; default: the run's seed")
+
+
+class DatasetConfig(_Model):
+    """Reading a recorded dataset: a bag's topics and frames, a CARMEN log's choices, and
+    an optional drift on its odometry."""
+
+    topics: TopicsConfig = Field(default_factory=TopicsConfig)
+    frames: FramesConfig = Field(default_factory=FramesConfig)
+    carmen: CarmenConfig = Field(default_factory=CarmenConfig)
+    corrupt: CorruptConfig = Field(default_factory=CorruptConfig)
 
 
 class FeaturesConfig(_Model):
-    """Landmark extraction from the scans (defaults for a 30 m / 0.25 deg scanner)."""
+    """Which landmarks besides the horizontal scan's wall lines."""
 
-    # RANSAC lines, the classic algorithm: N trials, S samples within D degrees,
-    # X metres to count as on the line, C readings of consensus.
-    ransac_trials: int = Field(400, ge=1, description="N: trials per scan")
-    ransac_samples: int = Field(8, ge=2, description="S: readings sampled around the seed")
-    ransac_window_deg: float = Field(5.0, gt=0, description="D: sampling window, degrees")
-    ransac_tolerance: float = Field(0.03, gt=0, description="X: distance to the line, m")
-    # Off: a wider tolerance fits far walls inside their covariance but makes the runs'
-    # shared error larger.
-    ransac_tolerance_sigmas: NonNegativeFloat = Field(
-        0.0,
-        description="X grows to this many range-noise sigmas (range_sigma) where that is "
-        "wider: far readings are not cut off around a noisy hypothesis (0: X alone)",
-    )
-    # 20 readings (5 deg of arc at 0.25 deg): short end walls enter the map early, before
-    # the error along the track grows unchecked.
-    ransac_consensus: int = Field(20, ge=3, description="C: readings to accept a line")
-    ransac_consensus_resolution_deg: float | None = Field(
-        0.25,
-        gt=0,
-        description="beam spacing C is meant for, deg: a scan with another spacing needs "
-        "C x this / its spacing readings (the same arc of wall); None: C readings always",
-    )
-    line_max_gap: float = Field(0.5, gt=0, description="split a line's readings at gaps, m")
-    line_min_length: float = Field(0.8, gt=0, description="shortest segment kept, m")
-    # Off: trimmed fits lose their bias, but the filter's noise is set for untrimmed ones.
-    line_end_trim: float = Field(
-        0.0,
-        ge=0,
-        description="m: a segment is fitted without its readings this close to its ends "
-        "(along the line), where a door jamb's or a corner's other face lies within "
-        "ransac_tolerance of it, all to one side",
-    )
-    # Off: it takes the fits' biases out but not the runs' shared error, which it makes larger.
-    line_fit_unbiased: bool = Field(
-        False,
-        description="take the line fits' second-order biases out: the tilt plain TLS "
-        "takes from a wall seen obliquely from one side (the noise lies along the rays), "
-        "and rho's pull towards the sensor by rho var_alpha / 2 (far walls)",
-    )
-    line_max_range: float = Field(20.0, gt=0, description="ignore readings beyond, m")
     pillars: bool = Field(True, description="detect round pillars as point landmarks")
-    pillar_radius_min: float = Field(0.05, gt=0, description="m")
-    pillar_radius_max: float = Field(0.6, gt=0, description="m")
     planes: bool = Field(True, description="plane landmarks from the vertical scanner")
-    plane_window: int = Field(40, ge=2, description="vertical scans per plane window")
-    plane_tolerance: float = Field(0.03, gt=0, description="m")
-    plane_min_points: int = Field(200, ge=3, description="points on a plane to accept it")
-    range_sigma: tuple[float, float] = Field(
-        (0.01, 0.0005), description="range noise sigma for fit covariances: m, and m per m"
-    )
-    ransac_batch: int = Field(16, ge=1, description="RANSAC trials scored together")
-    ransac_confidence: float = Field(
-        0.999, gt=0, le=1, description="stop early when no line is likely left; 1: N trials"
-    )
-    pillar_min_points: int = Field(6, ge=4, description="readings on an arc to fit a pillar")
-    pillar_max_rms: float = Field(2.0, gt=0, description="circle fit RMS limit, in sigmas")
-    pillar_cluster_gap: float = Field(0.15, gt=0, description="split clusters at jumps, m")
-    plane_max: int = Field(6, ge=1, description="most planes per window")
-    plane_iterations: int = Field(300, ge=1, description="RANSAC iterations per plane")
-    plane_level_tol_deg: float = Field(5.0, gt=0, description="wall/floor tilt limit, deg")
 
 
 class SlamConfig(_Model):
-    """The EKF-SLAM stage: motion noise, gates, landmark life cycle."""
+    """The SLAM stage: its motion input, back end, association and processes."""
 
     # Fused: more accurate than the wheels alone (scripts/bench/fusion.py).
     odometry: Literal["wheels", "icp", "fused"] = Field(
@@ -303,102 +294,193 @@ class SlamConfig(_Model):
         description="'ekf': the filter's estimate; 'graph': the filter's keyframes in a pose "
         "graph with loop closures from the scans (GTSAM), the graph's path as the result",
     )
-    icp_gate: float = Field(
-        0.9999,
-        gt=0,
-        lt=1,
-        description="fused: chi2 quantile (3 DoF) of the scan increment's distance from "
-        "the wheels' beyond which the scan match counts as failed",
+    association: Literal["nn", "jcbb"] = Field(
+        "nn",
+        description="data association: nearest neighbour or joint compatibility (JCBB)",
     )
-    # Off: it helped some runs and hurt others as much.
-    icp_reject_resets: bool = Field(
-        False,
-        description="fused: a rejected scan match's pose is replaced by the wheels' step, "
-        "so the next scan increment does not carry its error back (if that one is "
-        "rejected too, it is retried from the last registration)",
-    )
-    # 'pose': a registration's error against its map then counts once, not in every
-    # increment.
-    icp_model: Literal["increment", "pose"] = Field(
-        "pose",
-        description="fused: how the filter takes the scan matcher: 'pose' predicts with "
-        "the wheels and updates with the scan matcher's pose in its own odometry frame, "
-        "whose offset from the world (3 states) drifts as a random walk, so a "
-        "registration's error against its map counts once; 'increment' fuses its "
-        "increments with the wheels' as the motion input (the error then enters one "
-        "increment and leaves with the next)",
-    )
-    icp_pose_jitter: float = Field(
-        4.0,
-        gt=0,
-        description="icp_model 'pose': a registration's error against its map, as a "
-        "factor on the increment covariance (icp.cov_scale times the Hessian's); the "
-        "start of the estimate, one per axis (along, across, heading), when "
-        "icp_pose_adapt > 0",
-    )
-    icp_pose_adapt: int = Field(
-        400,
-        ge=0,
-        description="icp_model 'pose': learn icp_pose_jitter per axis online over about this many "
-        "scans (0: keep it fixed) from the scan matcher's increments differenced twice "
-        "(its registration errors show there, the robot's motion barely does)",
-    )
-    # Within the scan matcher's own drift per scan; along the track larger, so the filter
-    # does not follow its wander along a blind corridor.
-    icp_pose_drift: tuple[float, float, float] = Field(
-        (0.1, 0.008, 0.01),
-        description="icp_model 'pose': the odometry frame's random walk per scan, as "
-        "factors on the increment covariance along the robot's x (the direction of "
-        "travel), across it and in heading; one number: the same on all three",
+    # 3: experimental.slam.association.line_sides keeps a thin wall's far face from
+    # merging into its near one.
+    promote_after: int = Field(3, ge=1, description="N sightings before a landmark enters")
+    # 'auto': a worker repays its start only on long runs.
+    workers: int | Literal["auto"] = Field(
+        "auto",
+        description="processes: 1 runs everything in this one; 2 runs the scan matching "
+        "in a worker process ahead of the filter (and a run's relocalisation and exports "
+        "in workers beside the map stage and the report), 3 or more the scan matching and "
+        "the feature extraction in one each; 'auto' is 2 on a machine with two or more "
+        f"usable CPUs for runs of at least {AUTO_WORKERS_MIN_FRAMES:,} frames "
+        f"({AUTO_SIDE_WORKERS_MIN_FRAMES:,} for the relocalisation and exports), else 1; "
+        "the results are the same",
     )
 
-    @field_validator("icp_pose_drift", mode="before")
-    @classmethod
-    def _drift_per_axis(cls, value):
-        if isinstance(value, (int, float)):
-            value = (value, value, value)
-        if not isinstance(value, (list, tuple)) or any(
-            not isinstance(v, (int, float)) or not v > 0 for v in value
-        ):
-            raise ValueError("must be a positive number or three (along, across, heading)")
-        return value
+    def processes(self, frames: int | None) -> int:
+        """The SLAM stage's process count for a run of ``frames`` (when known):
+        ``workers``, or for ``auto`` 2 where a worker pays
+        (:data:`AUTO_WORKERS_MIN_FRAMES`, :func:`pcslam.parallel.can_spawn`), else 1."""
+        if self.workers != "auto":
+            return int(self.workers)
+        return 2 if self.side_worker(frames, "slam.workers auto", AUTO_WORKERS_MIN_FRAMES) else 1
 
-    # Off: it made the position over-confident.
-    icp_pose_drift_travel: NonNegativeFloat = Field(
+    def side_worker(
+        self, frames: int | None, why: str, min_frames: int = AUTO_SIDE_WORKERS_MIN_FRAMES
+    ) -> bool:
+        """Whether a stage beside the filter (the relocalisation, the exports) runs in a
+        worker process for a run of ``frames``: ``workers`` above 1, or ``auto`` with
+        at least ``min_frames`` where a worker would run (``why`` names it in the log)."""
+        from pcslam.parallel import wants_worker
+
+        return wants_worker(self.workers, frames, min_frames, why)
+
+
+class MappingConfig(_Model):
+    """Registered cloud and occupancy grid (``pcslam.mapping``)."""
+
+    voxel_size: float = Field(0.02, gt=0, description="cloud voxel-downsampling size, m")
+    poses: Literal["online", "relocalised", "smoothed"] = Field(
+        "relocalised",
+        description="poses that place the scans: the filter's online estimate, a second "
+        "pass against the final landmark map, or every pose re-solved with every "
+        "observation the filter associated (batch smoothing; with "
+        "experimental.loops.enabled, loop closures too)",
+    )
+    grid_resolution: float = Field(0.05, gt=0, description="occupancy cell size, m")
+
+
+class MeshingConfig(_Model):
+    """Surface reconstruction of the registered cloud (``pcslam.meshing``)."""
+
+    # TSDF: every surface target met at a fraction of Poisson's time (scripts/bench/meshing.py).
+    method: Literal["poisson", "ball_pivoting", "alpha", "tsdf"] = Field(
+        "tsdf", description="surface reconstruction method"
+    )
+    voxel_size: float = Field(
+        0.04,
+        gt=0,
+        description="TSDF voxel; Poisson's finest octree cell; ball pivoting thins the "
+        "cloud to one point per voxel first, m",
+    )
+
+
+class EvaluationConfig(_Model):
+    """Scoring the cloud and the mesh against the world (``pcslam.evaluation.mesh``)."""
+
+    taus: tuple[float, ...] = Field((0.05, 0.10), description="F-score thresholds, m")
+
+
+class GraphConfig(_Model):
+    """The pose-graph back end (``slam.backend: graph``)."""
+
+    keyframe_distance: float = Field(
+        0.5, gt=0, description="travel between the graph's keyframes, m"
+    )
+    keyframe_angle: float = Field(0.35, gt=0, description="or turn between keyframes, rad")
+
+
+# ================================================================ experimental sections
+
+
+class FollowerConfig(_Model):
+    """The simulated robot's waypoint follower (pure pursuit)."""
+
+    lookahead: float = Field(0.7, gt=0, description="pure-pursuit look-ahead distance, m")
+    goal_tolerance: float = Field(0.15, gt=0, description="distance that reaches the end, m")
+
+
+class LinesConfig(_Model):
+    """RANSAC wall lines, the classic algorithm: N trials, S samples within D degrees,
+    X metres to count as on the line, C readings of consensus; then the pieces a line's
+    readings split into, each fitted by total least squares."""
+
+    trials: int = Field(400, ge=1, description="N: trials per scan")
+    samples: int = Field(8, ge=2, description="S: readings sampled around the seed")
+    window_deg: float = Field(5.0, gt=0, description="D: sampling window, degrees")
+    tolerance: float = Field(0.03, gt=0, description="X: distance to the line, m")
+    # Off: a wider tolerance fits far walls inside their covariance but makes the runs'
+    # shared error larger.
+    tolerance_sigmas: NonNegativeFloat = Field(
         0.0,
-        description="icp_model 'pose': the scan matcher drifts as its map grows, with "
-        "the distance driven, not the scans: below this many metres per frame (0.0175: "
-        "0.7 m/s at 40 Hz) icp_pose_drift shrinks in proportion, to a tenth at a "
-        "standstill (0: per scan, whatever the motion)",
+        description="X grows to this many range-noise sigmas (features' range_sigma) where "
+        "that is wider: far readings are not cut off around a noisy hypothesis (0: X alone)",
+    )
+    # 20 readings (5 deg of arc at 0.25 deg): short end walls enter the map early, before
+    # the error along the track grows unchecked.
+    consensus: int = Field(20, ge=3, description="C: readings to accept a line")
+    consensus_resolution_deg: float | None = Field(
+        0.25,
+        gt=0,
+        description="beam spacing C is meant for, deg: a scan with another spacing needs "
+        "C x this / its spacing readings (the same arc of wall); None: C readings always",
+    )
+    batch: int = Field(16, ge=1, description="RANSAC trials scored together")
+    confidence: float = Field(
+        0.999, gt=0, le=1, description="stop early when no line is likely left; 1: N trials"
+    )
+    max_gap: float = Field(0.5, gt=0, description="split a line's readings at gaps, m")
+    min_length: float = Field(0.8, gt=0, description="shortest segment kept, m")
+    # Off: trimmed fits lose their bias, but the filter's noise is set for untrimmed ones.
+    end_trim: float = Field(
+        0.0,
+        ge=0,
+        description="m: a segment is fitted without its readings this close to its ends "
+        "(along the line), where a door jamb's or a corner's other face lies within "
+        "tolerance of it, all to one side",
+    )
+    # Off: it takes the fits' biases out but not the runs' shared error, which it makes larger.
+    unbiased: bool = Field(
+        False,
+        description="take the line fits' second-order biases out: the tilt plain TLS "
+        "takes from a wall seen obliquely from one side (the noise lies along the rays), "
+        "and rho's pull towards the sensor by rho var_alpha / 2 (far walls)",
     )
 
-    # After the landmarks: a pose that jumps where the scene changes is then gated against
-    # the walls' estimate (where walls are rough, before is better).
-    icp_pose_update: Literal["after_landmarks", "before_landmarks"] = Field(
-        "after_landmarks",
-        description="icp_model 'pose': when in a filter step the scan matcher's pose "
-        "updates: after the step's landmarks (its gate then tests it against the map's "
-        "estimate) or before them (better where walls are rough and their lines poor, "
-        "e.g. the mine)",
+
+class PillarsConfig(_Model):
+    """Round pillars: clusters of readings on an arc, fitted by a circle."""
+
+    radius_min: float = Field(0.05, gt=0, description="smallest pillar radius, m")
+    radius_max: float = Field(0.6, gt=0, description="largest pillar radius, m")
+    min_points: int = Field(6, ge=4, description="readings on an arc to fit a pillar")
+    max_rms: float = Field(2.0, gt=0, description="circle fit RMS limit, in sigmas")
+    cluster_gap: float = Field(0.15, gt=0, description="split clusters at jumps, m")
+
+
+class PlanesConfig(_Model):
+    """Planes (walls, floor) in windows of the vertical scanner's points, by RANSAC."""
+
+    window: int = Field(40, ge=2, description="vertical scans per plane window")
+    tolerance: float = Field(0.03, gt=0, description="distance that counts on a plane, m")
+    min_points: int = Field(200, ge=3, description="points on a plane to accept it")
+    max_planes: int = Field(6, ge=1, description="most planes per window")
+    iterations: int = Field(300, ge=1, description="RANSAC iterations per plane")
+    level_tol_deg: float = Field(5.0, gt=0, description="wall/floor tilt limit, deg")
+
+
+class FeatureExtractionConfig(_Model):
+    """Landmark extraction from the scans (defaults for a 30 m / 0.25 deg scanner)."""
+
+    max_range: float = Field(20.0, gt=0, description="lines and pillars: ignore readings beyond, m")
+    range_sigma: tuple[float, float] = Field(
+        (0.01, 0.0005),
+        description="range noise sigma for the fits' covariances (and the scan matcher's "
+        "range_weighting): m, and m per m",
     )
-    # Re-anchoring after a rejection or two locked the estimate's error of the moment into
-    # the frame each time, a ratchet.
-    icp_reanchor_after: int = Field(
-        10,
-        ge=1,
-        description="icp_model 'pose': scan poses the gate rejects in a row before the "
-        "odometry frame is re-anchored at the current estimate (the scan matcher jumped); "
-        "fewer are skipped",
-    )
-    # Motion noise per step, the classic odometry model: variances grow with the distance
-    # and the turn of each increment. The defaults cover the simulated robot's calibration
-    # errors as well as its slip (scripts/bench/consistency.py).
+    lines: LinesConfig = Field(default_factory=LinesConfig)
+    pillars: PillarsConfig = Field(default_factory=PillarsConfig)
+    planes: PlanesConfig = Field(default_factory=PlanesConfig)
+
+
+class MotionConfig(_Model):
+    """The wheels' motion noise per step, the classic odometry model (variances grow with
+    the distance and the turn of each increment) with the simulated wheels' slip laws."""
+
+    # The defaults cover the simulated robot's calibration errors as well as its slip
+    # (scripts/bench/consistency.py).
     alpha_trans: AutoOrNonNegative = Field(
         "auto",
-        description="translation sigma per metre driven; 'auto': 0.004 where the wheel "
-        "calibration runs (odometry fused with wheel_calibration), else 0.08",
+        description="translation sigma per metre driven; 'auto': "
+        f"{AUTO_ALPHA_TRANS[0]:g} where the wheel calibration runs (slam.odometry fused with "
+        f"fusion.wheel_calibration), else {AUTO_ALPHA_TRANS[1]:g}",
     )
-
     # 0: the wheels' heading noise is heading_slip's random walk, the simulated wheels' law.
     alpha_rot: float = Field(0.0, ge=0, description="rotation sigma per radian turned")
     # 0: see alpha_rot.
@@ -430,20 +512,123 @@ class SlamConfig(_Model):
         "alpha_trans * d + alpha_floor, as along (True), or a differential drive's, whose "
         "wheels do not slide sideways (False): the heading's slip at half the step's travel",
     )
+    # Near zero: the map's frame is the first pose's, so the first pose is exact.
+    initial_pose_sigma: tuple[PositiveFloat, PositiveFloat, PositiveFloat] = Field(
+        (1e-5, 1e-5, 1e-6),
+        description="sigma of the first pose (x m, y m, heading rad), which defines the "
+        "map's frame: near zero, as the trajectory is evaluated in that frame",
+    )
+
+    def translation_sigma(self, calibrated: bool) -> float:
+        """``alpha_trans``, ``auto`` resolved for a run that does (``calibrated``) or does
+        not calibrate its wheels (:data:`AUTO_ALPHA_TRANS`)."""
+        if self.alpha_trans == "auto":
+            return AUTO_ALPHA_TRANS[0] if calibrated else AUTO_ALPHA_TRANS[1]
+        return float(self.alpha_trans)
+
+
+class FusionConfig(_Model):
+    """How ``slam.odometry: fused`` joins the scan matcher to the wheels, and the wheels'
+    calibration from the scan matches."""
+
+    gate: float = Field(
+        0.9999,
+        gt=0,
+        lt=1,
+        description="chi2 quantile (3 DoF) of the scan increment's distance from the "
+        "wheels' beyond which the scan match counts as failed",
+    )
+    # Off: it helped some runs and hurt others as much.
+    reject_resets: bool = Field(
+        False,
+        description="a rejected scan match's pose is replaced by the wheels' step, so the "
+        "next scan increment does not carry its error back (if that one is rejected too, "
+        "it is retried from the last registration)",
+    )
+    # 'pose': a registration's error against its map then counts once, not in every
+    # increment.
+    model: Literal["increment", "pose"] = Field(
+        "pose",
+        description="how the filter takes the scan matcher: 'pose' predicts with the "
+        "wheels and updates with the scan matcher's pose in its own odometry frame, whose "
+        "offset from the world (3 states) drifts as a random walk, so a registration's "
+        "error against its map counts once; 'increment' fuses its increments with the "
+        "wheels' as the motion input (the error then enters one increment and leaves "
+        "with the next)",
+    )
+    pose_jitter: float = Field(
+        4.0,
+        gt=0,
+        description="model 'pose': a registration's error against its map, as a factor on "
+        "the increment covariance (scan_matching.cov_scale times the Hessian's); the start "
+        "of the estimate, one per axis (along, across, heading), when pose_adapt > 0",
+    )
+    pose_adapt: int = Field(
+        400,
+        ge=0,
+        description="model 'pose': learn pose_jitter per axis online over about this many "
+        "scans (0: keep it fixed) from the scan matcher's increments differenced twice "
+        "(its registration errors show there, the robot's motion barely does)",
+    )
+    # Within the scan matcher's own drift per scan; along the track larger, so the filter
+    # does not follow its wander along a blind corridor.
+    pose_drift: tuple[float, float, float] = Field(
+        (0.1, 0.008, 0.01),
+        description="model 'pose': the odometry frame's random walk per scan, as factors "
+        "on the increment covariance along the robot's x (the direction of travel), "
+        "across it and in heading; one number: the same on all three",
+    )
+
+    @field_validator("pose_drift", mode="before")
+    @classmethod
+    def _drift_per_axis(cls, value):
+        if isinstance(value, (int, float)):
+            value = (value, value, value)
+        if not isinstance(value, (list, tuple)) or any(
+            not isinstance(v, (int, float)) or not v > 0 for v in value
+        ):
+            raise ValueError("must be a positive number or three (along, across, heading)")
+        return value
+
+    # Off: it made the position over-confident.
+    pose_drift_travel: NonNegativeFloat = Field(
+        0.0,
+        description="model 'pose': the scan matcher drifts as its map grows, with the "
+        "distance driven, not the scans: below this many metres per frame (0.0175: 0.7 "
+        "m/s at 40 Hz) pose_drift shrinks in proportion, to a tenth at a standstill (0: "
+        "per scan, whatever the motion)",
+    )
+    # After the landmarks: a pose that jumps where the scene changes is then gated against
+    # the walls' estimate (where walls are rough, before is better).
+    pose_update: Literal["after_landmarks", "before_landmarks"] = Field(
+        "after_landmarks",
+        description="model 'pose': when in a filter step the scan matcher's pose updates: "
+        "after the step's landmarks (its gate then tests it against the map's estimate) or "
+        "before them (better where walls are rough and their lines poor, e.g. the mine)",
+    )
+    # Re-anchoring after a rejection or two locked the estimate's error of the moment into
+    # the frame each time, a ratchet.
+    reanchor_after: int = Field(
+        10,
+        ge=1,
+        description="model 'pose': scan poses the gate rejects in a row before the "
+        "odometry frame is re-anchored at the current estimate (the scan matcher jumped); "
+        "fewer are skipped",
+    )
     # On: it takes the wheels' scale error out of the prediction.
     wheel_calibration: bool = Field(
         True,
-        description="fused: estimate the wheels' distance scale, turn scale and heading "
-        "bias per metre from the scan matches (pcslam.odometry.calibration) and remove "
-        "them from the wheel increments",
+        description="estimate the wheels' distance scale, turn scale and heading bias per "
+        "metre from the scan matches (pcslam.odometry.calibration) and remove them from "
+        "the wheel increments",
     )
     wheel_calibration_model: Literal["state", "correction"] = Field(
         "state",
-        description="wheel_calibration with icp_model 'pose': 'state' estimates the "
-        "wheels' (scale, turn, bias) in the filter's state, correlated with the pose and "
-        "the map, the scan matcher's guess corrected by the least-squares estimate; "
-        "'correction' removes that estimate from the wheel increments and widens their "
-        "noise by its sigmas (what icp_model 'increment' always does)",
+        description="wheel_calibration with model 'pose': 'state' estimates the wheels' "
+        "(scale, turn, bias) in the filter's state, correlated with the pose and the map, "
+        "the scan matcher's guess corrected by the least-squares estimate; 'correction' "
+        "removes that estimate from the wheel increments and widens their noise by its "
+        "sigmas (what model 'increment' always does)",
     )
     # Tight enough that the scale state does not take the scan matcher's blind steps along
     # a corridor for a measurement.
@@ -452,16 +637,61 @@ class SlamConfig(_Model):
         description="how far the wheels may be off before a scan has measured them: the "
         "prior sigmas of distance scale, turn scale (-) and heading bias (rad/m)",
     )
-    # Near zero: the map's frame is the first pose's, so the first pose is exact.
-    initial_pose_sigma: tuple[PositiveFloat, PositiveFloat, PositiveFloat] = Field(
-        (1e-5, 1e-5, 1e-6),
-        description="sigma of the first pose (x m, y m, heading rad), which defines the "
-        "map's frame: near zero, as the trajectory is evaluated in that frame",
+
+
+class DeskewConfig(_Model):
+    """The wheel motion that deskews each scan, and its error as states of the filter."""
+
+    # 'sweep' takes out the heading's bias at the entries of turns (with icp, sweep_slip
+    # and the wheels' slip law).
+    motion: Literal["sweep", "last"] = Field(
+        "sweep",
+        description="the wheel motion that deskews a scan: 'sweep', the increment from its "
+        "stamp (the first beam) to the next frame's, which spans the sweep (a frame's "
+        "latency); 'last', the increment that ended at its stamp (constant velocity)",
     )
-    association: Literal["nn", "jcbb", "known"] = Field(
-        "nn",
-        description="nn / jcbb, or 'known': ground-truth identities (an ablation; needs "
-        "the world's true features and the dataset's ground truth)",
+    twist_sigma: tuple[NonNegativeFloat, NonNegativeFloat] = Field(
+        (0.01, 0.035),
+        description="sigma of the error of the twist that deskews a scan (forward m/s, "
+        "turn rad/s): two states of the filter each step, shared by the scan's "
+        "observations (with icp its scan matcher's pose too), dropped after it; (0, 0) "
+        "leaves them out",
+    )
+    # On, with motion 'sweep'.
+    icp: bool = Field(
+        True,
+        description="the scan matcher's pose carries its share of the deskew's error too "
+        "(with the scan's landmarks, through twist_sigma's two states): its registration's "
+        "rigid answer to the beams' offsets",
+    )
+    # On: the sweep's slip and the next increment's are one error, not two independent ones.
+    sweep_slip: bool = Field(
+        True,
+        description="with motion 'sweep': the sweep's wheel increment is also the first "
+        "increment the robot moves by after the step, so its slip is one error: the deskew "
+        "states start from that increment's motion noise (not twist_sigma), the scan's "
+        "observations update them, and the prediction to the next step (and the frames "
+        "between) takes the increment corrected by their estimate, with their covariance "
+        "in place of its own noise along the track and in heading; no effect with motion "
+        "'last' or without the deskew states",
+    )
+
+    @property
+    def twist_prior(self) -> np.ndarray | None:
+        """The covariance the deskew's two states start each step with (``twist_sigma``
+        squared); None when both sigmas are 0 (no states)."""
+        sigma = np.asarray(self.twist_sigma, dtype=float)
+        return np.diag(sigma**2) if np.any(sigma) else None
+
+
+class AssociationConfig(_Model):
+    """The gates between observations and the map, the landmarks' life cycle, and the
+    ground-truth ablation."""
+
+    known: bool = Field(
+        False,
+        description="an ablation: ground-truth identities instead of slam.association "
+        "(needs the world's true features and the dataset's ground truth)",
     )
     line_sides: bool = Field(
         True,
@@ -469,40 +699,12 @@ class SlamConfig(_Model):
         "(walls are opaque: the far side of a thin wall is another face, another "
         "landmark); false: from both sides",
     )
-    gate_associate: float = Field(0.99, gt=0, lt=1, description="chi2 quantile to match")
+    gate: float = Field(0.99, gt=0, lt=1, description="chi2 quantile to match")
     gate_new: float = Field(0.9999, gt=0, lt=1, description="chi2 quantile beyond which new")
-    # 3: line_sides keeps a thin wall's far face from merging into its near one.
-    promote_after: int = Field(3, ge=1, description="N sightings before a landmark enters")
     tentative_drop_after: int = Field(
         10, ge=1, description="landmark-using filter steps unseen before dropping"
     )
     divergence_steps: int = Field(20, ge=1, description="K: gate failures in a row to log")
-    step_every: int = Field(
-        1,
-        ge=1,
-        description="filter step (scan matching, prediction, landmarks) at most every k-th "
-        "frame (and step_period); the frames between get the last estimate moved by the "
-        "wheels",
-    )
-    # 'auto': the period saves scan registrations; the wheels alone need every scan.
-    step_period: float | Literal["auto"] = Field(
-        "auto",
-        description="s: the filter steps at the first frame at least this long after its "
-        "last step (to the nearest frame; 0: at every step_every-th frame); 'auto': 0.1 "
-        "with scan matching (odometry fused or icp), 0 with the wheels alone",
-    )
-
-    update_every: int = Field(1, ge=1, description="use landmarks every k-th filter step")
-    # 'auto': a worker repays its start only on long runs.
-    workers: int | Literal["auto"] = Field(
-        "auto",
-        description="processes: 1 runs everything in this one; 2 runs the scan matching "
-        "in a worker process ahead of the filter (and a run's relocalisation and exports "
-        "in workers beside the map stage and the report), 3 or more the scan matching and "
-        "the feature extraction in one each; 'auto' is 2 on a machine with two or more "
-        "usable CPUs for runs of at least 400 frames (1,000 for the relocalisation and "
-        "exports), else 1; the results are the same",
-    )
     # Near the line fits' own sigmas: a higher floor makes a wall noisier than it is.
     line_sigma_floor: tuple[float, float] = Field(
         (0.0006, 0.0005), description="floor on line observation sigma (rho m, alpha rad)"
@@ -511,42 +713,46 @@ class SlamConfig(_Model):
         (0.0018, math.radians(0.2)),
         description="floor on pillar observation sigma (range m, bearing rad)",
     )
-    # 'sweep' takes out the heading's bias at the entries of turns (with deskew_icp,
-    # sweep_slip and the wheels' slip law).
-    deskew_motion: Literal["sweep", "last"] = Field(
-        "sweep",
-        description="the wheel motion that deskews a scan: 'sweep', the increment from its "
-        "stamp (the first beam) to the next frame's, which spans the sweep (a frame's "
-        "latency); 'last', the increment that ended at its stamp (constant velocity)",
-    )
-    deskew_twist_sigma: tuple[NonNegativeFloat, NonNegativeFloat] = Field(
-        (0.01, 0.035),
-        description="sigma of the error of the twist that deskews a scan (forward m/s, "
-        "turn rad/s): two states of the filter each step, shared by the scan's "
-        "observations (with deskew_icp its scan matcher's pose too), dropped after it; "
-        "(0, 0) leaves them out",
-    )
-    # On, with deskew_motion 'sweep'.
-    deskew_icp: bool = Field(
-        True,
-        description="the scan matcher's pose carries its share of the deskew's error too "
-        "(with the scan's landmarks, through deskew_twist_sigma's two states): its "
-        "registration's rigid answer to the beams' offsets",
-    )
-    # On: the sweep's slip and the next increment's are one error, not two independent ones.
-    sweep_slip: bool = Field(
-        True,
-        description="with deskew_motion 'sweep': the sweep's wheel increment is also the "
-        "first increment the robot moves by after the step, so its slip is one error: the "
-        "deskew states start from that increment's motion noise (not deskew_twist_sigma), "
-        "the scan's observations update them, and the prediction to the next step (and "
-        "the frames between) takes the increment corrected by their estimate, with their "
-        "covariance in place of its own noise along the track and in heading; no effect "
-        "with deskew_motion 'last' or without the deskew states",
-    )
 
 
-class IcpConfig(_Model):
+class ScheduleConfig(_Model):
+    """Which frames the filter steps at, and which of its steps use landmarks."""
+
+    step_every: int = Field(
+        1,
+        ge=1,
+        description="filter step (scan matching, prediction, landmarks) at most every k-th "
+        "frame (and step_period); the frames between get the last estimate moved by the "
+        "wheels",
+    )
+    step_period: float | Literal["auto"] = Field(
+        "auto",
+        description="s: the filter steps at the first frame at least this long after its "
+        "last step (to the nearest frame; 0: at every step_every-th frame); 'auto': "
+        f"{AUTO_STEP_PERIOD:g} with scan matching (slam.odometry fused or icp), 0 with the "
+        "wheels alone",
+    )
+    update_every: int = Field(1, ge=1, description="use landmarks every k-th filter step")
+
+    def period(self, odometry: str) -> float:
+        """``step_period`` in seconds, ``auto`` resolved for ``slam.odometry``
+        (:data:`AUTO_STEP_PERIOD`)."""
+        if self.step_period == "auto":
+            return 0.0 if odometry == "wheels" else AUTO_STEP_PERIOD
+        return float(self.step_period)
+
+
+class ExperimentalSlamConfig(_Model):
+    """The SLAM stage's internals, by concern."""
+
+    motion: MotionConfig = Field(default_factory=MotionConfig)
+    fusion: FusionConfig = Field(default_factory=FusionConfig)
+    deskew: DeskewConfig = Field(default_factory=DeskewConfig)
+    association: AssociationConfig = Field(default_factory=AssociationConfig)
+    schedule: ScheduleConfig = Field(default_factory=ScheduleConfig)
+
+
+class ScanMatchingConfig(_Model):
     """Scan-matching odometry: KISS-ICP on the horizontal scans as planar points (z = 0).
 
     Defaults measured on the office route for a 30 m / 0.25 deg / 40 Hz scanner
@@ -558,9 +764,11 @@ class IcpConfig(_Model):
     source_voxel_factor: float = Field(
         0.5, gt=0, description="registered points: voxel x this (KISS-ICP: 1.5), m"
     )
-    max_points_per_voxel: int = Field(3, ge=1, description="KISS-ICP: 20")
-    min_range: float = Field(0.1, ge=0, description="m")
-    max_range: float = Field(30.0, gt=0, description="m")
+    max_points_per_voxel: int = Field(
+        3, ge=1, description="map points kept per voxel (KISS-ICP: 20)"
+    )
+    min_range: float = Field(0.1, ge=0, description="closest echo used, m")
+    max_range: float = Field(30.0, gt=0, description="farthest echo used (and map radius), m")
     threshold: float | None = Field(
         0.3, gt=0, description="fixed correspondence kernel sigma, m; None: KISS adaptive"
     )
@@ -607,8 +815,8 @@ class IcpConfig(_Model):
     )
     range_weighting: bool = Field(
         False,
-        description="weigh points by their range noise (features.range_sigma) in the "
-        "registration and its covariance",
+        description="weigh points by their range noise (experimental.features.range_sigma) "
+        "in the registration and its covariance",
     )
     # Off: it straightens the map, but the filter's noise was set to cover that error.
     source_means: bool = Field(
@@ -631,9 +839,9 @@ class IcpConfig(_Model):
         "auto",
         description="keep the guess along directions whose increment sigma exceeds this, "
         "m and rad alike (0: never); 'auto': 0 where the filter holds the wheel "
-        "calibration in its state (slam.wheel_calibration_model 'state'), else 0.02",
+        "calibration in its state (experimental.slam.fusion.wheel_calibration_model "
+        f"'state'), else {AUTO_FOLLOW_GUESS_SIGMA:g}",
     )
-
     # 2 halves the covariance's line fits at no measured cost.
     cov_stride: int = Field(
         2, ge=1, description="covariance from every k-th registered point (information x k)"
@@ -652,24 +860,25 @@ class IcpConfig(_Model):
         (10.0, 3.0), description="sigma of a failed increment: m, rad"
     )
 
+    def guess_sigma(self, filtered_guess: bool) -> float:
+        """``follow_guess_sigma``, ``auto`` resolved: 0 where the registered pose is a
+        measurement of a filter that predicts with the same wheels (``filtered_guess``:
+        along a blind direction the pose would be the wheels again), else
+        :data:`AUTO_FOLLOW_GUESS_SIGMA`."""
+        if self.follow_guess_sigma == "auto":
+            return 0.0 if filtered_guess else AUTO_FOLLOW_GUESS_SIGMA
+        return float(self.follow_guess_sigma)
 
-class MappingConfig(_Model):
-    """Registered cloud and occupancy grid (``pcslam.mapping``)."""
 
-    voxel_size: float = Field(0.02, gt=0, description="cloud voxel-downsampling size, m")
+class CloudGridConfig(_Model):
+    """The registered cloud's and the occupancy grid's internals."""
+
     horizontal: bool = Field(True, description="add the horizontal scanner's points")
-    poses: Literal["online", "relocalised", "smoothed"] = Field(
-        "relocalised",
-        description="poses that place the scans: the filter's online estimate, a second "
-        "pass against the final landmark map, or every pose re-solved with every "
-        "observation the filter associated (batch smoothing) (see README)",
-    )
     score_both: bool = Field(
         True,
         description="with ground truth, also build and score the online and relocalised "
         "clouds beside the configured one",
     )
-    grid_resolution: float = Field(0.05, gt=0, description="occupancy cell size, m")
     grid_margin: float = Field(1.0, ge=0, description="grid border around the hits, m")
     log_odds_hit: float = Field(0.85, gt=0, description="log-odds added at an echo")
     log_odds_miss: float = Field(0.4, gt=0, description="log-odds removed along a beam")
@@ -746,21 +955,11 @@ class LoopsConfig(_Model):
     )
 
 
-class MeshingConfig(_Model):
-    """Surface reconstruction of the registered cloud (``pcslam.meshing``)."""
+class SurfaceConfig(_Model):
+    """The meshing methods' internals (``pcslam.meshing``)."""
 
-    # TSDF: every surface target met at a fraction of Poisson's time (scripts/bench/meshing.py).
-    method: Literal["poisson", "ball_pivoting", "alpha", "tsdf"] = Field(
-        "tsdf", description="surface reconstruction method"
-    )
     min_component_triangles: int = Field(
         50, ge=0, description="clean-up: drop connected pieces smaller than this"
-    )
-    voxel_size: float = Field(
-        0.04,
-        gt=0,
-        description="TSDF voxel; Poisson's finest octree cell; ball pivoting thins the "
-        "cloud to one point per voxel first, m",
     )
     truncation: float | None = Field(
         None, gt=0, description="TSDF band half-width, m (default: 3 voxels)"
@@ -788,25 +987,29 @@ class MeshingConfig(_Model):
     )
 
 
-class EvaluationConfig(_Model):
-    """Scoring the cloud and the mesh against the world (``pcslam.evaluation.mesh``)."""
+class ScoringConfig(_Model):
+    """The evaluation's sampling and its report view."""
 
     samples: int = Field(
         50_000, ge=1000, description="points sampled on each reconstruction to score it"
     )
-    taus: tuple[float, ...] = Field((0.05, 0.10), description="F-score thresholds, m")
     view_triangles: int = Field(
         50_000, ge=100, description="triangles of the report's error-coloured mesh view"
     )
 
 
-class GraphConfig(_Model):
-    """The pose-graph back end (``slam.backend: graph``)."""
+class ExperimentalConfig(_Model):
+    """The algorithms' internals, the off-by-default experiments and the ground-truth
+    ablation: what the benches tune, not what a run needs set."""
 
-    keyframe_distance: float = Field(
-        0.5, gt=0, description="travel between the graph's keyframes, m"
-    )
-    keyframe_angle: float = Field(0.35, gt=0, description="or turn between keyframes, rad")
+    robot: FollowerConfig = Field(default_factory=FollowerConfig)
+    features: FeatureExtractionConfig = Field(default_factory=FeatureExtractionConfig)
+    slam: ExperimentalSlamConfig = Field(default_factory=ExperimentalSlamConfig)
+    scan_matching: ScanMatchingConfig = Field(default_factory=ScanMatchingConfig)
+    mapping: CloudGridConfig = Field(default_factory=CloudGridConfig)
+    loops: LoopsConfig = Field(default_factory=LoopsConfig)
+    meshing: SurfaceConfig = Field(default_factory=SurfaceConfig)
+    evaluation: ScoringConfig = Field(default_factory=ScoringConfig)
 
 
 class PcslamConfig(_Model):
@@ -821,16 +1024,293 @@ class PcslamConfig(_Model):
     dataset: DatasetConfig = Field(default_factory=DatasetConfig)
     features: FeaturesConfig = Field(default_factory=FeaturesConfig)
     slam: SlamConfig = Field(default_factory=SlamConfig)
-    icp: IcpConfig = Field(default_factory=IcpConfig)
     mapping: MappingConfig = Field(default_factory=MappingConfig)
-    loops: LoopsConfig = Field(default_factory=LoopsConfig)
-    graph: GraphConfig = Field(default_factory=GraphConfig)
     meshing: MeshingConfig = Field(default_factory=MeshingConfig)
     evaluation: EvaluationConfig = Field(default_factory=EvaluationConfig)
+    graph: GraphConfig = Field(default_factory=GraphConfig)
+    experimental: ExperimentalConfig = Field(default_factory=ExperimentalConfig)
 
     @property
     def world_seed(self) -> int:
         return self.seed if self.world.seed is None else self.world.seed
+
+
+@dataclass(frozen=True)
+class SlamSettings:
+    """What the SLAM stage runs with: the ``slam`` section and ``experimental.slam``'s
+    sections of one configuration, each ``auto`` among them resolved (:meth:`resolve`:
+    ``motion.alpha_trans`` and ``schedule.step_period`` hold numbers here)."""
+
+    slam: SlamConfig
+    motion: MotionConfig
+    fusion: FusionConfig
+    deskew: DeskewConfig
+    association: AssociationConfig
+    schedule: ScheduleConfig
+
+    @classmethod
+    def resolve(cls, cfg: PcslamConfig) -> SlamSettings:
+        """The settings of a run of ``cfg``."""
+        x = cfg.experimental.slam
+        plain = cls(cfg.slam, x.motion, x.fusion, x.deskew, x.association, x.schedule)
+        motion = x.motion.model_copy(
+            update={"alpha_trans": x.motion.translation_sigma(plain.calibrates_wheels)}
+        )
+        schedule = x.schedule.model_copy(
+            update={"step_period": x.schedule.period(cfg.slam.odometry)}
+        )
+        return cls(cfg.slam, motion, x.fusion, x.deskew, x.association, schedule)
+
+    @property
+    def calibrates_wheels(self) -> bool:
+        """Whether the run calibrates its wheels (``fusion.wheel_calibration`` with fused
+        odometry: the scan matches teach it)."""
+        return self.fusion.wheel_calibration and self.slam.odometry == "fused"
+
+    @property
+    def pose_model(self) -> bool:
+        """Whether the filter takes the scan matcher as a pose (fused, ``fusion.model:
+        pose``)."""
+        return self.slam.odometry == "fused" and self.fusion.model == "pose"
+
+    @property
+    def calibration_in_state(self) -> bool:
+        """Whether the run holds the wheels' calibration in the filter's state
+        (:class:`~pcslam.slam.states.WheelStates`: calibrated, the scan matcher as a pose,
+        ``fusion.wheel_calibration_model: state``)."""
+        state = self.fusion.wheel_calibration_model == "state"
+        return self.calibrates_wheels and self.fusion.model == "pose" and state
+
+
+# ============================================================ keys of earlier versions
+
+
+def _moved(old_section: str, new_section: str, names: str) -> dict[str, str]:
+    """``old_section.OLD -> new_section.NEW`` for each ``OLD`` or ``OLD:NEW`` in
+    ``names``."""
+    out = {}
+    for item in names.split():
+        old, _, new = item.partition(":")
+        out[f"{old_section}.{old}"] = f"{new_section}.{new or old}"
+    return out
+
+
+#: Where each key of an earlier version lives now (old dotted key -> new dotted key; a
+#: section moves with every key in it). A file or an override with an old key loads
+#: with a warning naming both.
+MOVED: dict[str, str] = {
+    **_moved("robot", "experimental.robot", "lookahead goal_tolerance"),
+    **_moved(
+        "dataset",
+        "dataset.topics",
+        "scan_horizontal scan_vertical odom ground_truth tf_static",
+    ),
+    **_moved("dataset", "dataset.frames", "odom_frame:odom world_frame:world base_frame:base"),
+    **_moved(
+        "dataset",
+        "dataset.carmen",
+        "carmen_laser:laser carmen_odometry:odometry carmen_fov_deg:fov_deg "
+        "carmen_max_range:max_range carmen_scan_period:scan_period",
+    ),
+    **_moved(
+        "dataset",
+        "dataset.corrupt",
+        "corrupt_odometry:enabled corrupt_scale_error:scale_error "
+        "corrupt_heading_bias_deg_per_m:heading_bias_deg_per_m corrupt_slip_sigma:slip_sigma "
+        "corrupt_turn_slip_sigma:turn_slip_sigma corrupt_seed:seed",
+    ),
+    **_moved("features", "experimental.features", "line_max_range:max_range range_sigma"),
+    **_moved(
+        "features",
+        "experimental.features.lines",
+        "ransac_trials:trials ransac_samples:samples ransac_window_deg:window_deg "
+        "ransac_tolerance:tolerance ransac_tolerance_sigmas:tolerance_sigmas "
+        "ransac_consensus:consensus ransac_consensus_resolution_deg:consensus_resolution_deg "
+        "ransac_batch:batch ransac_confidence:confidence line_max_gap:max_gap "
+        "line_min_length:min_length line_end_trim:end_trim line_fit_unbiased:unbiased",
+    ),
+    **_moved(
+        "features",
+        "experimental.features.pillars",
+        "pillar_radius_min:radius_min pillar_radius_max:radius_max "
+        "pillar_min_points:min_points pillar_max_rms:max_rms pillar_cluster_gap:cluster_gap",
+    ),
+    **_moved(
+        "features",
+        "experimental.features.planes",
+        "plane_window:window plane_tolerance:tolerance plane_min_points:min_points "
+        "plane_max:max_planes plane_iterations:iterations plane_level_tol_deg:level_tol_deg",
+    ),
+    **_moved(
+        "slam",
+        "experimental.slam.motion",
+        "alpha_trans alpha_rot alpha_trans_rot alpha_floor alpha_floor_rot heading_slip "
+        "along_slip side_slip initial_pose_sigma",
+    ),
+    **_moved(
+        "slam",
+        "experimental.slam.fusion",
+        "icp_gate:gate icp_reject_resets:reject_resets icp_model:model "
+        "icp_pose_jitter:pose_jitter icp_pose_adapt:pose_adapt icp_pose_drift:pose_drift "
+        "icp_pose_drift_travel:pose_drift_travel icp_pose_update:pose_update "
+        "icp_reanchor_after:reanchor_after wheel_calibration wheel_calibration_model "
+        "wheel_calibration_prior",
+    ),
+    **_moved(
+        "slam",
+        "experimental.slam.deskew",
+        "deskew_motion:motion deskew_twist_sigma:twist_sigma deskew_icp:icp sweep_slip",
+    ),
+    **_moved(
+        "slam",
+        "experimental.slam.association",
+        "line_sides gate_associate:gate gate_new tentative_drop_after divergence_steps "
+        "line_sigma_floor point_sigma_floor",
+    ),
+    **_moved("slam", "experimental.slam.schedule", "step_every step_period update_every"),
+    "icp": "experimental.scan_matching",
+    **_moved(
+        "mapping",
+        "experimental.mapping",
+        "horizontal score_both grid_margin log_odds_hit log_odds_miss log_odds_clamp "
+        "max_range occupied_thresh free_thresh",
+    ),
+    "loops": "experimental.loops",
+    **_moved(
+        "meshing",
+        "experimental.meshing",
+        "min_component_triangles truncation min_weight poisson_depth density_quantile "
+        "trim_distance alpha alpha_voxel_size",
+    ),
+    **_moved("evaluation", "experimental.evaluation", "samples view_triangles"),
+}
+
+#: Old settings whose value moved to another key: ``(old key, value) -> (new key, value)``.
+MOVED_VALUES: dict[tuple[str, Any], tuple[str, Any]] = {
+    ("slam.association", "known"): ("experimental.slam.association.known", True),
+}
+
+#: Moved keys named one by one in the warnings; the rest of a file's are counted.
+_MOVES_SHOWN = 10
+
+
+def _field_at(path: str):
+    """The pydantic field at dotted ``path`` of :class:`PcslamConfig`, or None."""
+    model: Any = PcslamConfig
+    info = None
+    for part in path.split("."):
+        fields = getattr(model, "model_fields", None)
+        if fields is None or part not in fields:
+            return None
+        info = fields[part]
+        model = info.annotation
+    return info
+
+
+def _is_section(path: str) -> bool:
+    """Whether dotted ``path`` names a section (a nested model) of the configuration."""
+    if not path:
+        return True
+    info = _field_at(path)
+    return (
+        info is not None
+        and isinstance(info.annotation, type)
+        and issubclass(info.annotation, BaseModel)
+    )
+
+
+def _leaf_keys(model: type[BaseModel] = None, prefix: str = "") -> list[str]:
+    """Every leaf key of ``model`` (default :class:`PcslamConfig`), dotted."""
+    model = PcslamConfig if model is None else model
+    out = []
+    for name, info in model.model_fields.items():
+        ann = info.annotation
+        if isinstance(ann, type) and issubclass(ann, BaseModel):
+            out += _leaf_keys(ann, f"{prefix}{name}.")
+        else:
+            out.append(f"{prefix}{name}")
+    return out
+
+
+def _pop(data: dict, path: str) -> tuple[bool, Any]:
+    """Remove dotted ``path`` from nested ``data``: ``(found, value)``."""
+    *parents, key = path.split(".")
+    node = data
+    for part in parents:
+        node = node.get(part) if isinstance(node, dict) else None
+        if not isinstance(node, dict):
+            return False, None
+    if key not in node:
+        return False, None
+    return True, node.pop(key)
+
+
+def _put(data: dict, path: str, value: Any, old: str, source: str) -> None:
+    """Set dotted ``path`` in nested ``data`` to ``value`` (moved from ``old``)."""
+    *parents, key = path.split(".")
+    node = data
+    for i, part in enumerate(parents):
+        nxt = node.setdefault(part, {})
+        if nxt is None:
+            nxt = node[part] = {}
+        if not isinstance(nxt, dict):
+            where = ".".join(parents[: i + 1])
+            raise ConfigError(f"{source}: {old} is now {path}, but {where} is not a section there.")
+        node = nxt
+    if key in node:
+        raise ConfigError(
+            f"{source}: {old} is now {path}, and both are given: keep {path} only (delete {old})."
+        )
+    node[key] = value
+
+
+def migrate(
+    data: dict[str, Any] | None, source: str, what: str = "file", *, warn: bool = True
+) -> dict[str, Any]:
+    """``data`` (nested sections, as read from YAML) with every key of an earlier version
+    (:data:`MOVED`, :data:`MOVED_VALUES`) moved to its new place, each move logged as a
+    warning naming both keys (unless not ``warn``); ``what`` the user should update (the
+    file, the option). Raises :class:`ConfigError` where an old key and its new one are
+    both given."""
+    if not isinstance(data, dict):
+        return data
+    out = copy.deepcopy(data)
+    moves = []
+    for (old, value), (new, new_value) in MOVED_VALUES.items():
+        found, got = _pop(out, old)
+        if not found:
+            continue
+        if got != value:
+            _put(out, old, got, old, source)  # the key itself has not moved
+            continue
+        _put(out, new, new_value, old, source)
+        moves.append(f"{old}: {value} is now {new}: {str(new_value).lower()}")
+    for old, new in MOVED.items():
+        found, value = _pop(out, old)
+        if not found:
+            continue
+        if _is_section(new) and isinstance(value, dict):
+            for key, v in value.items():
+                _put(out, f"{new}.{key}", v, f"{old}.{key}", source)
+                moves.append(f"{old}.{key} is now {new}.{key}")
+        else:
+            _put(out, new, value, old, source)
+            moves.append(f"{old} is now {new}")
+    if not warn:
+        return out
+    for note in moves[:_MOVES_SHOWN]:
+        log.warning("%s: %s: read it there; update the %s", source, note, what)
+    if len(moves) > _MOVES_SHOWN:
+        log.warning(
+            "%s: %d more keys of an earlier version moved; `pcslam config dump --all -c "
+            "FILE -o NEW.yaml` writes a file in the new keys",
+            source,
+            len(moves) - _MOVES_SHOWN,
+        )
+    return out
+
+
+# ====================================================================== reading files
 
 
 def yaml_problem(exc: Exception) -> str:
@@ -869,23 +1349,48 @@ def _valid_range(loc: tuple) -> str | None:
     return " and ".join(bounds) or None
 
 
+def _unknown_key(loc: tuple) -> str:
+    """What to say of a key at ``loc`` that is neither a setting nor an old one: the
+    section's keys, and the setting its name is closest to."""
+    section = ".".join(str(p) for p in loc[:-1])
+    model: Any = PcslamConfig
+    for part in loc[:-1]:
+        model = model.model_fields[part].annotation
+    keys = ", ".join(model.model_fields)
+    where = f"{section}'s" if section else "the top level's"
+    text = f"not a setting ({where} keys: {keys})"
+    name = str(loc[-1])
+    leaves = _leaf_keys()
+    close = difflib.get_close_matches(name, [k.rsplit(".", 1)[-1] for k in leaves], n=1)
+    if close:
+        full = [k for k in leaves if k.rsplit(".", 1)[-1] == close[0]]
+        text += f"; did you mean {' or '.join(full[:2])}?"
+    return text
+
+
 def _format_validation(exc: ValidationError, source: str) -> str:
     # One line, as the command line prints it: each bad field with its valid range.
     parts = []
     for err in exc.errors():
         where = ".".join(str(p) for p in err["loc"]) or "(top level)"
+        if err["type"] == "extra_forbidden":
+            parts.append(f"{where}: {_unknown_key(err['loc'])}")
+            continue
         valid = _valid_range(err["loc"]) if err["type"] != "missing" else None
         parts.append(f"{where}: {err['msg']}" + (f" (valid: {valid})" if valid else ""))
     return (
         f"{source}: invalid configuration: {'; '.join(parts)}. "
-        "Run `pcslam config dump` to see every field with its default."
+        "Run `pcslam config dump --all` to see every field with its default."
     )
 
 
-def config_from_dict(data: dict[str, Any] | None, source: str = "config") -> PcslamConfig:
-    """Validate a plain dict into a :class:`PcslamConfig`, raising :class:`ConfigError`."""
+def config_from_dict(
+    data: dict[str, Any] | None, source: str = "config", what: str = "file"
+) -> PcslamConfig:
+    """Validate a plain dict (nested sections) into a :class:`PcslamConfig`, keys of an
+    earlier version moved first (:func:`migrate`); raises :class:`ConfigError`."""
     try:
-        return PcslamConfig.model_validate(data or {})
+        return PcslamConfig.model_validate(migrate(data, source, what) or {})
     except ValidationError as exc:
         raise ConfigError(_format_validation(exc, source)) from None
 
@@ -906,44 +1411,121 @@ def load_config(path: str | Path | None) -> PcslamConfig:
     return config_from_dict(data, str(path))
 
 
-def parse_assignments(items: list[str]) -> dict[str, dict[str, Any]]:
-    """``["slam.alpha_trans=0.05", "icp.source_means=true"]`` as the sections
-    :func:`override` takes (each value read as YAML: numbers, lists, booleans)."""
-    sections: dict[str, dict[str, Any]] = {}
+def parse_assignments(items: list[str]) -> dict[str, Any]:
+    """``["experimental.slam.motion.alpha_trans=0.05", "slam.odometry=wheels"]`` as the
+    nested sections :func:`override` takes (each value read as YAML: numbers, lists,
+    booleans)."""
+    out: dict[str, Any] = {}
     for item in items:
         key, eq, value = item.partition("=")
-        sec, dot, field = key.partition(".")
-        if not eq or not dot or not sec or not field:
-            raise ConfigError(f"{item!r}: expected SECTION.KEY=VALUE, e.g. slam.alpha_trans=0.05")
+        parts = key.split(".")
+        if not eq or not all(parts):
+            raise ConfigError(
+                f"{item!r}: expected KEY=VALUE with a dotted key, e.g. "
+                "slam.odometry=wheels or experimental.slam.motion.alpha_trans=0.05"
+            )
         try:
-            sections.setdefault(sec, {})[field] = yaml.safe_load(value)
+            parsed = yaml.safe_load(value)
         except yaml.YAMLError as exc:
             raise ConfigError(
                 f"{item!r}: the value is not valid YAML ({yaml_problem(exc)})."
             ) from None
-    return sections
+        node = out
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise ConfigError(f"{item!r}: {part} is given a value and keys.")
+        node[parts[-1]] = parsed
+    return out
 
 
-def override(cfg: PcslamConfig, **sections: dict[str, Any]) -> PcslamConfig:
-    """Return ``cfg`` with fields of the named sections replaced (validated again).
+def merge(into: dict[str, Any], changes: dict[str, Any], prefix: str = "") -> None:
+    """Merge nested ``changes`` into ``into``, section by section (a value that is not a
+    section, such as ``world.params``, is replaced whole)."""
+    for key, value in changes.items():
+        path = f"{prefix}{key}"
+        if isinstance(value, dict) and isinstance(into.get(key), dict) and _is_section(path):
+            merge(into[key], value, f"{path}.")
+        else:
+            into[key] = copy.deepcopy(value)
 
-    Example: ``override(cfg, world={"name": "mine"}, simulate={"duration": 60})``.
+
+def override(
+    cfg: PcslamConfig, changes: dict[str, Any] | None = None, /, **sections: Any
+) -> PcslamConfig:
+    """Return ``cfg`` with the given fields replaced (validated again; keys of an earlier
+    version moved as in a file, with a warning).
+
+    Example: ``override(cfg, world={"name": "mine"}, simulate={"duration": 60})``, or
+    ``changes`` as one dict of nested sections or dotted keys,
+    ``override(cfg, {"slam.odometry": "icp", "experimental.slam.fusion.gate": 0.99})``.
     Top-level scalars go in as ``override(cfg, top={"seed": 3})``.
     """
+    patch: dict[str, Any] = {}
+    for key, value in (changes or {}).items():
+        *parents, name = key.split(".")
+        for part in reversed(parents):
+            value = {name: value}
+            name = part
+        merge(patch, {name: value})
+    for name, values in sections.items():
+        merge(patch, values if name == "top" else {name: values})
+    patch = migrate(patch, "command-line options", "option")
     data = cfg.model_dump(mode="json")
-    for section, values in sections.items():
-        if section == "top":
-            data.update(values)
+    merge(data, patch)
+    try:
+        return PcslamConfig.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(_format_validation(exc, "command-line options")) from None
+
+
+# ====================================================================== writing files
+
+_WIDTH = 88
+
+
+def _scalar(value: Any) -> str:
+    """``value`` as one line of YAML (lists and mappings in flow style)."""
+    text = yaml.safe_dump(value, default_flow_style=True, sort_keys=False, width=10**6)
+    return text.removesuffix("\n...\n").strip()
+
+
+def _comment(text: str, indent: str) -> list[str]:
+    width = max(_WIDTH - len(indent) - 2, 40)
+    return [f"{indent}# {line}" for line in textwrap.wrap(" ".join(text.split()), width)]
+
+
+def _dump_section(model: type[BaseModel], data: dict[str, Any], indent: str) -> list[str]:
+    lines = []
+    for name, info in model.model_fields.items():
+        ann = info.annotation
+        if isinstance(ann, type) and issubclass(ann, BaseModel):
+            if not indent:
+                lines.append("")
+            lines += _comment((ann.__doc__ or "").strip().split("\n\n")[0], indent)
+            lines.append(f"{indent}{name}:")
+            lines += _dump_section(ann, data[name], indent + "  ")
         else:
-            data.setdefault(section, {}).update(values)
-    return config_from_dict(data, "command-line options")
+            lines += _comment(info.description or "", indent)
+            lines.append(f"{indent}{name}: {_scalar(data[name])}")
+    return lines
 
 
-def dump_config(cfg: PcslamConfig) -> str:
-    """The full config as YAML text (every field, defaults included)."""
-    return yaml.safe_dump(cfg.model_dump(mode="json"), sort_keys=False)
+def dump_config(cfg: PcslamConfig, *, experimental: bool = False) -> str:
+    """The config as YAML text, each field with its value and its description as a
+    comment: the user-facing sections, with ``experimental`` the internals too."""
+    data = cfg.model_dump(mode="json")
+    if not experimental:
+        del data["experimental"]
+    fields = {k: v for k, v in PcslamConfig.model_fields.items() if k in data}
+    model = type("PcslamConfig", (), {"model_fields": fields})
+    head = [
+        "# pcslam configuration: any subset of these keys overrides the defaults.",
+        "# `pcslam config dump --all` adds the experimental section: the internals.",
+    ]
+    return "\n".join(head + _dump_section(model, data, "")) + "\n"
 
 
 def save_config(cfg: PcslamConfig, path: str | Path) -> Path:
-    """Write the full config to ``path`` atomically."""
-    return write_text(path, dump_config(cfg))
+    """Write the whole config (``experimental`` too) to ``path`` atomically."""
+    return write_text(path, dump_config(cfg, experimental=True))

@@ -128,12 +128,14 @@ def slam_frames(
     total: int | None = None,
     progress: Progress | None = None,
 ) -> SlamResult:
-    """Run the EKF-SLAM stage on frames. ``world`` only feeds ``association: known``."""
+    """Run the EKF-SLAM stage on frames. ``world`` only feeds the known association
+    (``experimental.slam.association.known``)."""
     lines = points = None
-    if cfg.slam.association == "known":
+    if cfg.experimental.slam.association.known:
         if world is None:
             raise PcslamError(
-                "slam.association 'known' needs the simulated world the dataset came from."
+                "experimental.slam.association.known needs the simulated world the dataset "
+                "came from."
             )
         lines, points = truth_features(world)
     slam = SlamLoop.from_config(cfg, extrinsics, truth_lines=lines, truth_points=points)
@@ -177,7 +179,7 @@ def run_slam(
     """
     ds = open_dataset(dataset, cfg.dataset, seed=cfg.seed)
     world = None
-    if cfg.slam.association == "known":
+    if cfg.experimental.slam.association.known:
         world = dataset_world(ds, cfg)
         if world is None:
             raise PcslamError(
@@ -257,7 +259,7 @@ def build_map(
     """The mapping step: relocalise or smooth (as configured), register the cloud(s), build
     the grid.
 
-    With ground truth and a known world and ``mapping.score_both``, the online and the
+    With ground truth and a known world and ``experimental.mapping.score_both``, the online and the
     relocalised pose sets (and the configured one) are registered so the evaluation can
     score them; the configured one is the product.
     The dataset's frames are held in memory (up to five passes use them: relocalisation,
@@ -267,18 +269,18 @@ def build_map(
     from pcslam.mapping import register_from_config
     from pcslam.mapping.occupancy import occupancy_from_config
 
-    mcfg = cfg.mapping
+    mcfg, grid = cfg.mapping, cfg.experimental.mapping
     frames = list(ds.frames()) if frames is None else frames
     ext = ds.info.extrinsics
     have_truth = slam.truth is not None and world is not None
     wanted = {mcfg.poses}
-    if have_truth and mcfg.score_both:
+    if have_truth and grid.score_both:
         wanted |= {"online", "relocalised"}
     candidates = {"online": slam.poses}
 
     def cloud(name: str):
         with _ticked(progress, f"cloud {name[:5]}"):
-            return register_from_config(mcfg, frames, candidates[name], slam.stamps, ext, z=slam.z)
+            return register_from_config(cfg, frames, candidates[name], slam.stamps, ext, z=slam.z)
 
     # The relocalisation (a Python-bound filter pass) runs in a worker process where the
     # machine has a core for it, while this process casts the observed surface and places
@@ -302,7 +304,7 @@ def build_map(
 
     def grid_of():
         with _ticked(progress, "occupancy"):
-            return occupancy_from_config(mcfg, frames, poses, ext, stamps=slam.stamps)
+            return occupancy_from_config(cfg, frames, poses, ext, stamps=slam.stamps)
 
     with ThreadPoolExecutor(max_workers=1, thread_name_prefix="pcslam-map") as pool:
         grid_job = pool.submit(grid_of)
@@ -332,22 +334,18 @@ def _lean_result(slam: SlamResult, *, inputs: bool) -> SlamResult:
     )
 
 
-#: Frames a run needs before its relocalisation goes to a worker process (its start,
-#: ~1 s, and the frames' transfer then cost less than the overlap gains).
-RELOCALISE_WORKER_MIN_FRAMES = 1000
-
-
 def _relocalisation(cfg: PcslamConfig, frames, extrinsics, slam: SlamResult, progress):
     """Start the relocalisation of ``slam`` (:func:`pcslam.slam.relocalise`); returns a
     function giving its poses. In a worker process (:class:`pcslam.parallel.ProcessJob`)
     when ``slam.workers`` allows more than one process (``auto``: a usable second core,
-    a guarded main script, :data:`RELOCALISE_WORKER_MIN_FRAMES` frames), else here when
-    called."""
-    from pcslam.parallel import ProcessJob, wants_worker
+    a guarded main script, :data:`~pcslam.config.AUTO_SIDE_WORKERS_MIN_FRAMES` frames:
+    its start and the frames' transfer then cost less than the overlap gains), else here
+    when called."""
+    from pcslam.parallel import ProcessJob
     from pcslam.slam import relocalise
 
     n = len(frames)
-    if not wants_worker(cfg.slam.workers, n, RELOCALISE_WORKER_MIN_FRAMES, "relocalisation"):
+    if not cfg.slam.side_worker(n, "relocalisation"):
         return lambda: relocalise(cfg, frames, extrinsics, slam, total=n, progress=progress)
     # The worker gets what relocalise reads: the frames without the horizontal scans and
     # the truth (their replayed inputs stand for the scans), the result's map and inputs.
@@ -374,7 +372,8 @@ def smoothed_poses(
     path ``loops.rounds`` times) when ``loops.enabled``; what each pass did is logged."""
     from pcslam.ekf.smoother import smooth_run
 
-    if not cfg.loops.enabled:
+    loops = cfg.experimental.loops
+    if not loops.enabled:
         with _ticked(progress, "smooth"):
             out = smooth_run(slam)
         log.info("smoothed: %s", out.summary())
@@ -384,12 +383,12 @@ def smoothed_poses(
 
     mount = horizontal_mount(cfg, extrinsics)
     poses = slam.poses
-    for r in range(cfg.loops.rounds):
-        step = f"loops {r + 1}/{cfg.loops.rounds}"
+    for r in range(loops.rounds):
+        step = f"loops {r + 1}/{loops.rounds}"
         cb = None if progress is None else (lambda d, t, s=step: progress(s, d, t))
-        found = find_loops(frames, poses, slam.stamps, mount, cfg.loops, progress=cb)
-        with _ticked(progress, f"smooth {r + 1}/{cfg.loops.rounds}"):
-            out = smooth_run(slam, loops=found.factors, loop_cauchy=cfg.loops.cauchy)
+        found = find_loops(frames, poses, slam.stamps, mount, loops, progress=cb)
+        with _ticked(progress, f"smooth {r + 1}/{loops.rounds}"):
+            out = smooth_run(slam, loops=found.factors, loop_cauchy=loops.cauchy)
         log.info("%s: %s; smoothed: %s", step, found.summary(), out.summary())
         poses = out.poses
     return poses
@@ -407,7 +406,7 @@ def observed_surface(cfg: PcslamConfig, world, frames, truth, stamps, z, extrins
         frames,
         extrinsics,
         z=z,
-        horizontal=cfg.mapping.horizontal,
+        horizontal=cfg.experimental.mapping.horizontal,
         vertical=True,
         voxel_size=cfg.mapping.voxel_size,
     )
@@ -418,7 +417,9 @@ def build_mesh(cfg: PcslamConfig, cloud, progress: Progress | None = None):
     from pcslam.meshing import Mesher
 
     with _ticked(progress, "mesh"):
-        return Mesher.from_config(cfg.meshing)(cloud.points, cloud.origins)
+        return Mesher.from_config(cfg.meshing, cfg.experimental.meshing)(
+            cloud.points, cloud.origins
+        )
 
 
 def evaluate_products(
@@ -442,6 +443,7 @@ def evaluate_products(
     from pcslam.evaluation.mesh import cloud_metrics, mesh_metrics
 
     ecfg = cfg.evaluation
+    samples = cfg.experimental.evaluation.samples
     metrics: dict[str, Any] = {}
     if slam.truth is not None or reference is not None:
         metrics["trajectory"] = evaluate_run(out, reference, shown_as=shown_as)
@@ -451,7 +453,7 @@ def evaluate_products(
         metrics["landmarks"] = map_error(slam.landmarks, lines, points)
         if maps is not None and maps.observed is not None:
             obs = maps.observed.points
-            opts = {"taus": ecfg.taus, "n_samples": ecfg.samples, "seed": cfg.seed}
+            opts = {"taus": ecfg.taus, "n_samples": samples, "seed": cfg.seed}
             metrics["cloud"] = {
                 name: cloud_metrics(c.points, wv, wt, obs, **opts)
                 for name, c in sorted(maps.clouds.items())
@@ -513,8 +515,8 @@ def export_products(
         pgm, yml = write_ros_map(
             out / "map.pgm",
             maps.occupancy,
-            occupied_thresh=cfg.mapping.occupied_thresh,
-            free_thresh=cfg.mapping.free_thresh,
+            occupied_thresh=cfg.experimental.mapping.occupied_thresh,
+            free_thresh=cfg.experimental.mapping.free_thresh,
         )
         files["map_pgm"], files["map_yaml"] = pgm, yml
     if mesh is not None:
@@ -530,10 +532,6 @@ def _timed_export(out, slam, maps, mesh, cfg) -> tuple[dict[str, Path], float]:
     return files, time.perf_counter() - start
 
 
-#: Frames a run needs before its exports go to a worker process.
-EXPORT_WORKER_MIN_FRAMES = 1000
-
-
 def _start_export(out, slam: SlamResult, maps, mesh, cfg: PcslamConfig):
     """Start the exports; returns a function giving ``(files, seconds)``.
 
@@ -542,9 +540,9 @@ def _start_export(out, slam: SlamResult, maps, mesh, cfg: PcslamConfig):
     Python-bound in part, so a thread would wait for the report's matplotlib) while this
     process evaluates and reports; otherwise they run here when the function is called.
     """
-    from pcslam.parallel import ProcessJob, wants_worker
+    from pcslam.parallel import ProcessJob
 
-    if not wants_worker(cfg.slam.workers, slam.stamps.size, EXPORT_WORKER_MIN_FRAMES, "exports"):
+    if not cfg.slam.side_worker(slam.stamps.size, "exports"):
         return lambda: _timed_export(out, slam, maps, mesh, cfg)
     # What export_products reads: the map, the landmarks, the mesh.
     lean_slam = _lean_result(slam, inputs=False)
@@ -575,7 +573,7 @@ def write_run_report(
     from pcslam.report.figures import build_figures
     from pcslam.report.html import write_report
 
-    view = mesh_view(mesh, world, cfg.evaluation.view_triangles)
+    view = mesh_view(mesh, world, cfg.experimental.evaluation.view_triangles)
     names: list[str] = []
 
     def figures():
@@ -596,7 +594,7 @@ def write_run_report(
         out,
         title=title,
         metrics=json_ready(metrics),
-        config_text=dump_config(cfg),
+        config_text=dump_config(cfg, experimental=True),
         figures=figures,
     )
     return page, names
@@ -896,7 +894,7 @@ def remesh(
     """
     import yaml
 
-    from pcslam.config import load_config, override
+    from pcslam.config import load_config, migrate, override
     from pcslam.io.atomic import check_target
     from pcslam.io.cloud import read_cloud
     from pcslam.io.mesh import write_mesh
@@ -913,7 +911,8 @@ def remesh(
     if config is not None:
         load_config(config)  # validated (and its errors reported) as a whole first
         data = yaml.safe_load(Path(config).read_text(encoding="utf-8")) or {}
-        cfg = override(cfg, **{k: v for k, v in data.items() if isinstance(v, dict)})
+        data = migrate(data, str(config), warn=False)  # load_config said what moved
+        cfg = override(cfg, {k: v for k, v in data.items() if isinstance(v, dict)})
     if method is not None:
         cfg = override(cfg, meshing={"method": method})
     cloud = read_cloud(cloud_file)
@@ -967,7 +966,7 @@ def _redraw_mesh_figure(run_dir: Path, cfg: PcslamConfig, mesh, world) -> Path |
     fig = (
         None
         if world is None
-        else mesh_error_figure(mesh_view(mesh, world, cfg.evaluation.view_triangles))
+        else mesh_error_figure(mesh_view(mesh, world, cfg.experimental.evaluation.view_triangles))
     )
     if fig is None or not png.is_file():
         return None
@@ -992,5 +991,9 @@ def _rescore_mesh(run_dir: Path, cfg: PcslamConfig, mesh) -> tuple[dict[str, Any
     z = np.array([f.truth.z for f in frames])
     obs = observed_surface(cfg, world, frames, truth, stamps, z, ds.info.extrinsics)
     wv, wt = _world_arrays(world)
-    opts = {"taus": cfg.evaluation.taus, "n_samples": cfg.evaluation.samples, "seed": cfg.seed}
+    opts = {
+        "taus": cfg.evaluation.taus,
+        "n_samples": cfg.experimental.evaluation.samples,
+        "seed": cfg.seed,
+    }
     return mesh_metrics(mesh.vertices, mesh.triangles, wv, wt, obs.points, **opts), world

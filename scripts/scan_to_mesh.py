@@ -68,8 +68,9 @@ def main(argv: list[str] | None = None) -> int:
             ds = open_dataset(args.dataset, cfg.dataset, seed=cfg.seed)
             if not ds.info.has_vertical:
                 raise PcslamError(
-                    f"{args.dataset}: no vertical scanner topic ({cfg.dataset.scan_vertical!r}); "
-                    "a surface needs it. Set dataset.scan_vertical in the config."
+                    f"{args.dataset}: no vertical scanner topic "
+                    f"({cfg.dataset.topics.scan_vertical!r}); a surface needs it. Set "
+                    "dataset.topics.scan_vertical in the config."
                 )
             slam = slam_frames(
                 cfg, ds.frames(), ds.info.extrinsics, total=ds.info.n_scans, progress=cb

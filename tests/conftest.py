@@ -43,3 +43,11 @@ def box_room_world(route=ROOM_ROUTE) -> World:
 def box_room() -> World:
     """The box room with its closed rectangular route."""
     return box_room_world()
+
+
+def slam_settings(changes: dict | None = None, **sections):
+    """The SLAM stage's settings (``auto`` resolved) of the default config with these
+    changes (dotted keys or sections, as :func:`pcslam.config.override` takes them)."""
+    from pcslam.config import PcslamConfig, SlamSettings, override
+
+    return SlamSettings.resolve(override(PcslamConfig(), changes or {}, **sections))

@@ -129,17 +129,17 @@ def test_beam_spacing_follows_carmen(fov, n, deg):
 def test_odom_lines_and_rear_laser(tmp_path):
     path = tmp_path / "tiny.clf"
     path.write_text(synthetic_log())
-    ds = open_dataset(path, DatasetConfig(carmen_odometry="odom"))
+    ds = open_dataset(path, DatasetConfig(carmen={"odometry": "odom"}))
     frames = list(ds.frames())
     # The ODOM line at the scan's stamp (0.01 m ahead of the laser line's pose).
     np.testing.assert_allclose(frames[1].odom.pose, [0.11, 0.0, 0.05])
-    rear = CarmenDataset(path, DatasetConfig(carmen_laser="rear"))
+    rear = CarmenDataset(path, DatasetConfig(carmen={"laser": "rear"}))
     assert rear.info.n_scans == 4 and rear.laser_kind == "RLASER"
     m = rear.info.extrinsics["laser_h"]
     np.testing.assert_allclose(m[:3, 3], [-0.2, 0.0, 0.0])
     np.testing.assert_allclose(m[0, 0], -1.0, atol=1e-12)  # looks backwards
     # No robot_rear_laser_max in the log: the configured no-echo range.
-    assert rear.range_max == DatasetConfig().carmen_max_range
+    assert rear.range_max == DatasetConfig().carmen.max_range
 
 
 @pytest.mark.parametrize(
@@ -178,7 +178,7 @@ def test_unreadable_logs(tmp_path):
         open_dataset(empty)
     rear_only = tmp_path / "rear.log"
     rear_only.write_text(laser_line("RLASER", [1.0] * 3, (0, 0, 0), (0, 0, 0), 1.0) + "\n")
-    with pytest.raises(DatasetError, match="carmen_laser to 'rear'"):
+    with pytest.raises(DatasetError, match="dataset.carmen.laser to 'rear'"):
         open_dataset(rear_only)
     with pytest.raises(DatasetError, match="no such file"):
         CarmenDataset(tmp_path / "missing.log")
@@ -187,7 +187,7 @@ def test_unreadable_logs(tmp_path):
     with pytest.raises(DatasetError, match="cannot read the log"):
         open_dataset(broken)
     with pytest.raises(DatasetError, match="no usable ODOM|usable ODOM lines"):
-        CarmenDataset(rear_only, DatasetConfig(carmen_odometry="odom", carmen_laser="rear"))
+        CarmenDataset(rear_only, DatasetConfig(carmen={"odometry": "odom", "laser": "rear"}))
 
 
 # --------------------------------------------------------------------------------------
@@ -281,12 +281,12 @@ def test_shuffled_stamps_keep_the_line_order(tmp_path, caplog):
 
 @pytest.mark.parametrize("period", [None, 0.25])
 def test_stamps_that_give_no_time_use_the_nominal_period(tmp_path, caplog, period):
-    cfg = DatasetConfig() if period is None else DatasetConfig(carmen_scan_period=period)
+    cfg = DatasetConfig() if period is None else DatasetConfig(carmen={"scan_period": period})
     ds, stamps, (w,) = read_damaged(tmp_path, damaged("zero"), caplog, cfg)
-    step = cfg.carmen_scan_period
+    step = cfg.carmen.scan_period
     np.testing.assert_allclose(stamps, step * np.arange(N_DAMAGED))
     assert ds.retimed == {"scan_stamp_not_increasing": N_DAMAGED - 1}
-    assert "dataset.carmen_scan_period" in w.getMessage()
+    assert "dataset.carmen.scan_period" in w.getMessage()
     scan = next(ds.frames()).scan_h
     assert scan.scan_time == pytest.approx(step)
     # Its beams carry no time of their own: a deskew by sweep time has none to misuse.
@@ -304,7 +304,7 @@ def test_coarse_stamps_are_interpolated_between_their_distinct_values(tmp_path, 
 
 
 def test_odom_lines_of_a_retimed_log_are_placed_by_line_order(tmp_path, caplog):
-    cfg = DatasetConfig(carmen_odometry="odom")
+    cfg = DatasetConfig(carmen={"odometry": "odom"})
     ds, _, _ = read_damaged(tmp_path, damaged("zero"), caplog, cfg, odom=True)
     # Each scan lies halfway between the ODOM lines around it.
     np.testing.assert_allclose(
@@ -403,7 +403,7 @@ def test_drift_is_seeded_and_zero_drift_is_the_identity():
 
 
 def test_open_dataset_corrupts_when_configured(log_path):
-    cfg = DatasetConfig(corrupt_odometry=True, corrupt_slip_sigma=0.0, corrupt_turn_slip_sigma=0.0)
+    cfg = DatasetConfig(corrupt={"enabled": True, "slip_sigma": 0.0, "turn_slip_sigma": 0.0})
     ds = open_dataset(log_path, cfg, seed=4)
     assert isinstance(ds, CorruptedOdometry) and ds.seed == 4
     assert ds.info.format == "carmen" and ds.skipped["odom_stamp_zero"] == 4
@@ -416,7 +416,7 @@ def test_open_dataset_corrupts_when_configured(log_path):
     assert moved > np.hypot(*(clean[-1].odom.pose - clean[0].odom.pose)[:2])
     ref = ds.reference()  # the wrapped dataset's extras stay reachable
     assert ref[1].shape == (4, 3)
-    cfg_seed = DatasetConfig(corrupt_odometry=True, corrupt_seed=9)
+    cfg_seed = DatasetConfig(corrupt={"enabled": True, "seed": 9})
     assert open_dataset(log_path, cfg_seed, seed=4).seed == 9
 
 
@@ -464,7 +464,7 @@ def test_real_logs_read_every_scan_in_line_order(name, odometry, caplog):
         pytest.skip(f"{path} absent (the shared real-data folder)")
     lasers = logged_lines(path, "FLASER")
     with caplog.at_level("WARNING", logger="pcslam.datasets.carmen"):
-        ds = open_dataset(path, DatasetConfig(carmen_odometry=odometry))
+        ds = open_dataset(path, DatasetConfig(carmen={"odometry": odometry}))
     stamps, poses = ds.reference()
     assert ds.info.n_scans == len(lasers) == stamps.size
     assert np.all(np.diff(stamps) > 0)
@@ -487,7 +487,7 @@ def fr079_config():
     from pcslam.config import load_config, override
 
     return override(
-        load_config(REPO / "configs" / "carmen.yaml"), dataset={"corrupt_odometry": True}
+        load_config(REPO / "configs" / "carmen.yaml"), {"dataset.corrupt.enabled": True}
     )
 
 

@@ -53,13 +53,19 @@ def test_benchmark_overrides_parse_as_yaml_and_bad_ones_say_the_form():
     from pcslam.config import PcslamConfig, override, parse_assignments
 
     sections = parse_assignments(
-        ["icp.source_means=true", "slam.line_sigma_floor=[0.0006,0.0003]", "slam.gate_new=0.999"]
+        [
+            "experimental.scan_matching.source_means=true",
+            "experimental.slam.association.line_sigma_floor=[0.0006,0.0003]",
+            "experimental.slam.association.gate_new=0.999",
+            "seed=3",
+        ]
     )
-    cfg = override(PcslamConfig(), **sections)
-    assert cfg.icp.source_means is True
-    assert cfg.slam.line_sigma_floor == (0.0006, 0.0003) and cfg.slam.gate_new == 0.999
-    for bad in ("source_means=true", "icp.source_means", "icp.=1", "slam.gate_new=[1,"):
-        with pytest.raises(ConfigError, match="SECTION.KEY=VALUE|not valid YAML"):
+    cfg = override(PcslamConfig(), sections)
+    assert cfg.experimental.scan_matching.source_means is True and cfg.seed == 3
+    gates = cfg.experimental.slam.association
+    assert gates.line_sigma_floor == (0.0006, 0.0003) and gates.gate_new == 0.999
+    for bad in ("experimental.scan_matching.source_means", "icp.=1", "slam.gate_new=[1,"):
+        with pytest.raises(ConfigError, match="KEY=VALUE|not valid YAML"):
             parse_assignments([bad])
 
 

@@ -23,8 +23,8 @@ from pcslam.simulate.robot import PurePursuit
         ({"simulate": {"duration": float("nan")}}, "simulate.duration", "> 0"),
         ({"simulate": {"max_duration": 1e10}}, "simulate.max_duration", "> 0 and <= 86400"),
         ({"lasers": {"horizontal": {"rate_hz": 1e-300}}}, "rate_hz", ">= 0.01 and <= 1000"),
-        ({"dataset": {"corrupt_seed": -5}}, "dataset.corrupt_seed", ">= 0"),
-        ({"dataset": {"carmen_scan_period": 0}}, "dataset.carmen_scan_period", "> 0"),
+        ({"dataset": {"corrupt": {"seed": -5}}}, "dataset.corrupt.seed", ">= 0"),
+        ({"dataset": {"carmen": {"scan_period": 0}}}, "dataset.carmen.scan_period", "> 0"),
         ({"world": {"seed": -2}}, "world.seed", ">= 0"),
     ],
 )

@@ -456,10 +456,12 @@ def test_ros1_bag_with_topic_options(tmp_path):
     with pytest.raises(DatasetError) as err:
         open_dataset(path)  # default topic names are not in this bag
     msg = str(err.value)
-    assert str(path) in msg and "/scan/horizontal" in msg and "dataset.scan_horizontal" in msg
+    assert (
+        str(path) in msg and "/scan/horizontal" in msg and "dataset.topics.scan_horizontal" in msg
+    )
     assert "/scan (6 msgs)" in msg and "/odom (6 msgs)" in msg
 
-    ds = open_dataset(path, DatasetConfig(scan_horizontal="/scan", odom="/odom"))
+    ds = open_dataset(path, DatasetConfig(topics={"scan_horizontal": "/scan", "odom": "/odom"}))
     assert ds.info.format == "rosbag1"
     assert (ds.info.start, ds.info.end) == (frames[0].stamp, frames[-1].stamp)
     assert not ds.info.has_truth and not ds.info.has_vertical
@@ -502,8 +504,8 @@ def test_empty_bags(tmp_path):
     ts = get_typestore(Stores.ROS2_HUMBLE)
     path = tmp_path / "noscans"
     with Writer(path, version=8, storage_plugin=StoragePlugin.MCAP) as w:
-        w.add_connection(CFG.scan_horizontal, "sensor_msgs/msg/LaserScan", typestore=ts)
-        c = w.add_connection(CFG.odom, "nav_msgs/msg/Odometry", typestore=ts)
+        w.add_connection(CFG.topics.scan_horizontal, "sensor_msgs/msg/LaserScan", typestore=ts)
+        c = w.add_connection(CFG.topics.odom, "nav_msgs/msg/Odometry", typestore=ts)
         w.write(c, 1, rb.cdr_odometry(make_odom(0.0, 0), "odom", "base_link"))
     with pytest.raises(DatasetError, match="no messages on /scan/horizontal"):
         open_dataset(path)
@@ -563,14 +565,14 @@ def test_unknown_kinds(tmp_path):
 def test_missing_topic_lists_available(bag):
     path, _ = bag
     with pytest.raises(DatasetError) as err:
-        open_dataset(path, DatasetConfig(odom="/wheel_odom"))
+        open_dataset(path, DatasetConfig(topics={"odom": "/wheel_odom"}))
     msg = str(err.value)
-    assert str(path) in msg and "no topic /wheel_odom" in msg and "dataset.odom" in msg
+    assert str(path) in msg and "no topic /wheel_odom" in msg and "dataset.topics.odom" in msg
     assert "LaserScan topics: /scan/horizontal (12 msgs), /scan/vertical (12 msgs)" in msg
     assert "Odometry topics: /ground_truth (12 msgs), /odom (12 msgs)" in msg
     _clean(msg)
     with pytest.raises(DatasetError, match="has type sensor_msgs/msg/LaserScan, expected nav"):
-        open_dataset(path, DatasetConfig(odom="/scan/vertical"))
+        open_dataset(path, DatasetConfig(topics={"odom": "/scan/vertical"}))
 
 
 # --------------------------------------------------------------------------------------
@@ -630,8 +632,8 @@ def test_bags_without_crcs_still_read(tmp_path):
     frames = make_frames(5, vertical=False, truth=False)
     path = tmp_path / "plain"
     with Writer(path, version=8, storage_plugin=StoragePlugin.MCAP) as w:
-        cs = w.add_connection(CFG.scan_horizontal, "sensor_msgs/msg/LaserScan", typestore=ts)
-        co = w.add_connection(CFG.odom, "nav_msgs/msg/Odometry", typestore=ts)
+        cs = w.add_connection(CFG.topics.scan_horizontal, "sensor_msgs/msg/LaserScan", typestore=ts)
+        co = w.add_connection(CFG.topics.odom, "nav_msgs/msg/Odometry", typestore=ts)
         for f in frames:
             w.write(cs, ns_from_stamp(f.stamp), rb.cdr_laserscan(f.scan_h))
             w.write(co, ns_from_stamp(f.stamp), rb.cdr_odometry(f.odom, "odom", "base_link"))
@@ -656,9 +658,9 @@ def write_out_of_order(path, stamps, vertical=False):
 
     ts = get_typestore(Stores.ROS2_HUMBLE)
     with Writer(path, version=8, storage_plugin=StoragePlugin.MCAP) as w:
-        cs = w.add_connection(CFG.scan_horizontal, "sensor_msgs/msg/LaserScan", typestore=ts)
-        cv = w.add_connection(CFG.scan_vertical, "sensor_msgs/msg/LaserScan", typestore=ts)
-        co = w.add_connection(CFG.odom, "nav_msgs/msg/Odometry", typestore=ts)
+        cs = w.add_connection(CFG.topics.scan_horizontal, "sensor_msgs/msg/LaserScan", typestore=ts)
+        cv = w.add_connection(CFG.topics.scan_vertical, "sensor_msgs/msg/LaserScan", typestore=ts)
+        co = w.add_connection(CFG.topics.odom, "nav_msgs/msg/Odometry", typestore=ts)
         for i, t in enumerate(sorted(stamps) + [max(stamps) + PERIOD]):
             w.write(co, ns_from_stamp(t) - 1, rb.cdr_odometry(make_odom(t, i), "odom", "base_link"))
         w.write(

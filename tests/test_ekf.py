@@ -666,7 +666,7 @@ def test_predict_with_an_input_depending_on_a_block_matches_dense_propagation():
 
 def test_predict_with_an_input_depending_on_two_blocks_matches_dense_propagation():
     """``depends`` as a list of ``(id, B)``: each block enters as an input of its own
-    (the wheels' calibration and the deskew's error, ``slam.sweep_slip``), their
+    (the wheels' calibration and the deskew's error, ``experimental.slam.deskew.sweep_slip``), their
     cross-covariance included; the dense propagation with both ``G B`` in ``F``."""
     f = random_filter(2, 2, seed=9)
     a = f.add_landmark([0.01, -0.02, 0.005], np.diag([0.02, 0.03, 0.01]) ** 2, "wheels", -2)

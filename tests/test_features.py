@@ -8,9 +8,9 @@ import math
 import numpy as np
 import pytest
 import trimesh
-from conftest import ROOM, box_room_mesh
+from conftest import ROOM, box_room_mesh, slam_settings
 
-from pcslam.config import FeaturesConfig, PcslamConfig
+from pcslam.config import FeatureExtractionConfig, PcslamConfig
 from pcslam.ekf import LineModel
 from pcslam.features import (
     LineExtractor,
@@ -40,7 +40,7 @@ from pcslam.worlds.build import concatenate, cylinder
 from pcslam.worlds.raycast import RayCaster
 
 CFG = PcslamConfig()
-FEAT = FeaturesConfig()
+FEAT = FeatureExtractionConfig()
 LASER = Laser2D.from_config(CFG.lasers.horizontal)
 HX, HY = ROOM[0] / 2, ROOM[1] / 2
 #: The box room's walls as world lines n . p = d.
@@ -90,7 +90,7 @@ def line_in_sensor(normal, d, sensor) -> tuple[float, float]:
 def wall_beams(true_ranges: np.ndarray, sensor: np.ndarray) -> dict[str, int]:
     """Beams of one noiseless sweep ending on each wall (within the line range limit)."""
     a = LASER.angles + sensor[2]
-    ok = np.isfinite(true_ranges) & (true_ranges <= FEAT.line_max_range)
+    ok = np.isfinite(true_ranges) & (true_ranges <= FEAT.max_range)
     px = sensor[0] + true_ranges * np.cos(a)
     py = sensor[1] + true_ranges * np.sin(a)
     out = {}
@@ -137,8 +137,8 @@ def test_ransac_recovers_box_room_walls(room_caster):
         sensor = sensor_pose(pose)
         truth = {k: line_in_sensor(n, d, sensor) for k, (n, d) in WALLS.items()}
         beams = wall_beams(true[0], sensor)
-        must = {k for k, b in beams.items() if b >= 2 * FEAT.ransac_consensus}
-        may = {k for k, b in beams.items() if b > FEAT.ransac_consensus}
+        must = {k for k, b in beams.items() if b >= 2 * FEAT.lines.consensus}
+        may = {k for k, b in beams.items() if b > FEAT.lines.consensus}
         assert must, "the test poses should see walls"
         for i in range(ranges.shape[0]):
             lines = extractor.extract(LASER.make_scan(0.0, ranges[i]), rng)
@@ -172,7 +172,7 @@ def test_line_endpoints_lie_on_the_wall(room_caster):
         assert np.all(np.abs(world[:, 0]) <= HX + 0.02) and np.all(np.abs(world[:, 1]) <= HY + 0.02)
         nrm = np.array([math.cos(obs.alpha), math.sin(obs.alpha)])
         np.testing.assert_allclose(obs.endpoints @ nrm, obs.rho, atol=1e-9)
-        assert obs.length >= FEAT.line_min_length
+        assert obs.length >= FEAT.lines.min_length
 
 
 def test_line_covariance_matches_empirical_spread(room_caster):
@@ -440,7 +440,7 @@ def test_a_tolerance_in_sigmas_keeps_a_far_walls_fit_inside_its_covariance():
 def test_a_wrong_deskew_twist_moves_every_line_as_its_jacobian_says(room_caster):
     """A sweep from a base driving and turning, deskewed with its true twist and with one
     off by ``e``: each wall's line moves by ``line_deskew_jacobian @ e``, the one error
-    shared by all of them that ``slam.deskew_twist_sigma`` models."""
+    shared by all of them that ``experimental.slam.deskew.twist_sigma`` models."""
     v, w, dt = 0.6, 0.8, 0.025
     start = np.array([0.4, -0.3, 0.5])
     traj = Trajectory(
@@ -482,11 +482,11 @@ def test_a_wrong_deskew_twist_moves_every_line_as_its_jacobian_says(room_caster)
 @pytest.mark.parametrize("motion", ["sweep", "last"])
 def test_a_turn_starting_at_the_stamp_is_deskewed_by_the_sweeps_own_increment(room_caster, motion):
     """The base drives straight, then turns from a scan's stamp (its first beam) on. The
-    schedule's ``deskew_motion: sweep`` deskews that scan with the wheel increment to the
-    next frame, which spans the sweep: the walls come out where they are (noise-free
-    wheels and ranges). ``last``, the increment that ended at the stamp, deskews it as if
-    the base had not turned: each wall turns by its beams' tau * w (up to 15 mrad here)."""
-    from pcslam.config import SlamConfig
+    schedule's ``experimental.slam.deskew.motion: sweep`` deskews that scan with the
+    wheel increment to the next frame, which spans the sweep: the walls come out where
+    they are (noise-free wheels and ranges). ``last``, the increment that ended at the
+    stamp, deskews it as if the base had not turned: each wall turns by its beams' tau *
+    w (up to 15 mrad here)."""
     from pcslam.features.deskew import deskew_by_increment
     from pcslam.slam import schedule
     from pcslam.types import Frame, OdomSample
@@ -505,7 +505,7 @@ def test_a_turn_starting_at_the_stamp_is_deskewed_by_the_sweeps_own_increment(ro
         Frame(t, scan if i == 1 else None, None, OdomSample(t, pose))
         for i, (t, pose) in enumerate(zip(1.0 + dt * np.arange(-1, 2), traj.poses, strict=True))
     ]
-    st = list(schedule(SlamConfig(deskew_motion=motion), frames))[1]
+    st = list(schedule(slam_settings({"experimental.slam.deskew.motion": motion}), frames))[1]
     np.testing.assert_allclose(st.deskew_dt, dt)
     mount = sensor_pose(np.zeros(3))
     lines = LineExtractor.from_config(FEAT).extract(
@@ -633,7 +633,7 @@ def test_planes_of_an_analytic_room():
 
 def test_planes_deterministic_and_config():
     pts, _ = room_window(np.random.default_rng(11))
-    ext = PlaneExtractor.from_config(FEAT)
+    ext = PlaneExtractor.from_config(FEAT.planes)
     a = ext.extract(pts, rng=np.random.default_rng(1))
     b = ext.extract(pts, rng=np.random.default_rng(1))
     assert len(a) == len(b) == 4

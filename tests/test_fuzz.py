@@ -181,7 +181,7 @@ def check_carmen(tmp: Path, data: bytes, odometry: str, packed: bool) -> None:
     path.write_bytes(gzip.compress(data, mtime=0) if packed else data)
     with time_limit():
         try:
-            ds = CarmenDataset(path, DatasetConfig(carmen_odometry=odometry))
+            ds = CarmenDataset(path, DatasetConfig(carmen={"odometry": odometry}))
         except DatasetError as exc:
             clear(exc, path)
             return
@@ -337,7 +337,7 @@ def test_fuzz_bag_reader_long(bag_seeds, data):
 # --------------------------------------------------------------------------------------
 
 CONFIG_SEEDS = [
-    dump_config(PcslamConfig()).encode(),
+    dump_config(PcslamConfig(), experimental=True).encode(),
     (REPO / "configs" / "carmen.yaml").read_bytes(),
     b"seed: 3\nsimulate:\n  duration: 60\nrobot:\n  max_speed: 0.5\n",
 ]
@@ -354,7 +354,7 @@ def check_config(tmp: Path, data: bytes) -> None:
             return
         # What loads is a config that dumps and loads back the same.
         again = tmp / "again.yaml"
-        again.write_text(dump_config(cfg))
+        again.write_text(dump_config(cfg, experimental=True))
         assert load_config(again) == cfg
     for name, value in cfg.model_dump().items():
         if isinstance(value, float):

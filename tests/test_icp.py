@@ -8,7 +8,7 @@ import functools
 import numpy as np
 import pytest
 
-from pcslam.config import IcpConfig, PcslamConfig, override
+from pcslam.config import PcslamConfig, ScanMatchingConfig, override
 from pcslam.geometry.se2 import compose, relative
 from pcslam.odometry import IcpIncrement, IcpOdometry
 from pcslam.slam import mount_2d
@@ -29,8 +29,8 @@ def _run(world: str, duration: float):
 
 
 def _icp(mount, **settings) -> IcpOdometry:
-    """The scan matcher with the default config, or these ``IcpConfig`` settings."""
-    return IcpOdometry.from_config(IcpConfig(**settings), mount=mount)
+    """The scan matcher with the default config, or these ``ScanMatchingConfig`` settings."""
+    return IcpOdometry.from_config(ScanMatchingConfig(**settings), mount=mount)
 
 
 def _integrate(frames, mount, wheel=None) -> tuple[np.ndarray, list[IcpIncrement]]:
@@ -118,10 +118,10 @@ def test_increments_are_deterministic():
 
 
 def test_map_tree_ages_by_the_frames_a_step_spans(monkeypatch):
-    # At slam.step_every k each registration spans k frames: the map's k-d tree must be
-    # rebuilt by the frames it has aged, not by the registrations it served (counted by
-    # registrations, a tree at k = 4 served 20 frames and the office's chained error grew
-    # 5-10x, README "Throughput").
+    # At experimental.slam.schedule.step_every k each registration spans k frames: the
+    # map's k-d tree must be rebuilt by the frames it has aged, not by the registrations
+    # it served (counted by registrations, a tree at k = 4 served 20 frames and the
+    # office's chained error grew 5-10x, README "Throughput").
     import pcslam.odometry.icp as icp_mod
 
     builds = []
@@ -189,9 +189,9 @@ def test_corridor_increments_not_pulled_to_standing_still_and_weak_along_the_axi
     # residuals say nothing along the walls, but lines through a few map points scatter
     # by degrees and the registration still lost motion: 13 % at every scan with the map
     # tree rebuilt every 5 scans, 33 % every 4, 0.8-1.2 % at every 4th scan (the default
-    # slam.step_period at 40 Hz). Keeping the guess along the direction the covariance
-    # leaves unconstrained loses 0.5 % either way. The covariance is far larger along
-    # the axis than across it.
+    # experimental.slam.schedule.step_period at 40 Hz). Keeping the guess along the
+    # direction the covariance leaves unconstrained loses 0.5 % either way. The
+    # covariance is far larger along the axis than across it.
     frames, mount = _run("corridor_loop", 6.0)
     icp = _icp(mount, follow_guess_sigma=follow_guess_sigma)
     err, true, ratio = [], [], []

@@ -207,8 +207,9 @@ def test_short_run_in_a_box_room_maps_true_walls_without_merges(box_room):
 def test_whole_office_route_never_merges_two_walls(promote_after):
     from pcslam.worlds import get_world
 
-    # At 3 without the side test (slam.line_sides) the far face of the 15 cm wall at
-    # x = 18 m was merged into its near face, seen briefly 40 s before.
+    # At 3 without the side test (experimental.slam.association.line_sides) the far face
+    # of the 15 cm wall at x = 18 m was merged into its near face, seen briefly 40 s
+    # before.
     cfg = override(PcslamConfig(), slam={"promote_after": promote_after})
     world = get_world(cfg.world, cfg.world_seed)
     run = simulate(world, cfg)

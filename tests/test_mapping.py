@@ -10,7 +10,7 @@ import pytest
 from conftest import ROOM, box_room_mesh
 
 from pcslam import PcslamError
-from pcslam.config import LaserConfig, MappingConfig, PcslamConfig
+from pcslam.config import LaserConfig, PcslamConfig, override
 from pcslam.evaluation.maps import MapComparisonError, occupancy_agreement
 from pcslam.geometry.se2 import arc
 from pcslam.mapping import (
@@ -221,7 +221,9 @@ def test_streamed_voxel_reduction_equals_voxel_down(noisy_run):
 
 def test_cloud_from_config_and_subsets(noisy_run):
     frames, poses, stamps, ext = noisy_run
-    cfg = MappingConfig(voxel_size=0.05, horizontal=False)
+    cfg = override(
+        PcslamConfig(), {"mapping.voxel_size": 0.05, "experimental.mapping.horizontal": False}
+    )
     cloud = register_from_config(cfg, frames, poses, stamps, ext)
     assert np.all(cloud.sensor == VERTICAL)
     assert len(cloud.of_sensor(HORIZONTAL)) == 0
@@ -334,7 +336,7 @@ def test_grids_on_common_bounds_agree(room_grid):
     off = build_occupancy(frames, poses + [0.125, 0.125, 0.0], ext, bounds=grid.bounds)
     assert occupancy_agreement(off, grid, tolerance_cells=1) < 0.2
     assert occupancy_agreement(off, grid, tolerance_cells=3) > 0.95
-    cfg = MappingConfig(grid_resolution=0.05)
+    cfg = override(PcslamConfig(), {"mapping.grid_resolution": 0.05})
     from_cfg = occupancy_from_config(cfg, frames, poses, ext, bounds=grid.bounds)
     assert np.array_equal(from_cfg.log_odds, again.log_odds)
 

@@ -7,7 +7,7 @@ import pytest
 import trimesh
 
 from pcslam import PcslamError
-from pcslam.config import MeshingConfig
+from pcslam.config import MeshingConfig, SurfaceConfig
 from pcslam.evaluation.mesh import mesh_metrics, point_mesh_distance, sample_surface
 from pcslam.meshing import METHODS, Mesher, SurfaceMesh, method_options, reconstruct
 from pcslam.meshing.cleanup import (
@@ -183,17 +183,18 @@ def test_facade_errors_and_config(room_scans):
         reconstruct(points, origins[:10], method="tsdf")
     with pytest.raises(PcslamError, match="bad option"):
         reconstruct(points, origins, method="tsdf", depth=3)
-    mesher = Mesher.from_config(MeshingConfig())
+    mesher = Mesher.from_config(MeshingConfig(), SurfaceConfig())
     assert mesher.method in METHODS
     assert set(METHODS) == {"poisson", "ball_pivoting", "alpha", "tsdf"}
 
 
 @pytest.mark.parametrize("method", ["poisson", "ball_pivoting", "alpha", "tsdf"])
 def test_config_options_reach_the_method(method, room_scans):
-    cfg = MeshingConfig(method=method, voxel_size=0.1, alpha_voxel_size=0.1)
-    opts = method_options(cfg)
+    cfg = MeshingConfig(method=method, voxel_size=0.1)
+    surface = SurfaceConfig(alpha_voxel_size=0.1)
+    opts = method_options(cfg, surface)
     assert opts["voxel_size"] == 0.1
-    mesher = Mesher.from_config(cfg)
+    mesher = Mesher.from_config(cfg, surface)
     assert mesher.method == method and mesher.options == opts
     if method == "tsdf":
         points, origins, _ = room_scans

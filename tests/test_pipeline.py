@@ -196,10 +196,8 @@ def test_corrupt_odometry_drifts_the_dataset_once(run_dir, tmp_path):
 
     cfg = override(
         PcslamConfig(),
+        {"dataset.corrupt.enabled": True, "slam.odometry": "wheels", "features.planes": False},
         top={"seed": 1},
-        dataset={"corrupt_odometry": True},
-        slam={"odometry": "wheels"},
-        features={"planes": False},
     )
     bag = run_dir / "run.mcap"
     expected = np.array([f.odom.pose for f in open_dataset(bag, cfg.dataset, seed=1).frames()])

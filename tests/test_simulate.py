@@ -20,7 +20,10 @@ def test_route_is_followed_within_limits(box_room):
     traj = run.trajectory
     assert traj.finished
     # closed route: ends where it started
-    assert np.hypot(*(traj.poses[-1, :2] - box_room.start[:2])) < 2 * cfg.robot.goal_tolerance
+    assert (
+        np.hypot(*(traj.poses[-1, :2] - box_room.start[:2]))
+        < 2 * cfg.experimental.robot.goal_tolerance
+    )
     v, w = traj.controls.T
     assert v.max() <= cfg.robot.max_speed + 1e-9
     assert np.abs(w).max() <= cfg.robot.max_turn_rate + 1e-9

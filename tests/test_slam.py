@@ -6,7 +6,14 @@ import numpy as np
 import pytest
 
 from pcslam import PcslamError
-from pcslam.config import PcslamConfig, SlamConfig, override
+from pcslam.config import (
+    DeskewConfig,
+    FusionConfig,
+    MotionConfig,
+    PcslamConfig,
+    SlamConfig,
+    override,
+)
 from pcslam.evaluation import ate
 from pcslam.geometry.lines import unique_lines
 from pcslam.geometry.se2 import wrap_angle
@@ -224,7 +231,7 @@ def test_known_association_replays_through_another_filter_exactly(room_run):
     from pcslam.slam import SlamLoop
 
     world, cfg, run = room_run
-    cfg = override(cfg, slam={"association": "known", "workers": 1})
+    cfg = override(cfg, {"experimental.slam.association.known": True, "slam.workers": 1})
     frames = run.frames[:120]
     lines, points = unique_lines(world.section(0.3)), np.zeros((0, 2))
 
@@ -246,7 +253,7 @@ def test_known_association_still_gates_outlying_observations(room_run, monkeypat
     from pcslam.slam.data_association import KnownAssociation
 
     world, cfg, run = room_run
-    cfg = override(cfg, slam={"association": "known", "workers": 1})
+    cfg = override(cfg, {"experimental.slam.association.known": True, "slam.workers": 1})
     truth = KnownAssociation.identities
     steps = {"n": 0, "swapped": 0}
 
@@ -270,29 +277,33 @@ def test_known_association_still_gates_outlying_observations(room_run, monkeypat
 
 
 @pytest.mark.parametrize(
-    ("settings", "n"), [({"step_every": 2, "step_period": 0.0}, 2), ({}, 4)], ids=["2", "default"]
+    ("settings", "n"),
+    [({"step_every": 2, "step_period": 0.0}, 2), ({}, 4)],
+    ids=["2", "default"],
 )
 def test_frames_between_filter_steps_are_predicted_by_the_wheels(room_run, settings, n):
-    """slam.step_every = 2 (the filter steps at every other frame) and the default
-    step_period 0.1 s (every 4th frame at 40 Hz): the frames between get the last estimate
-    moved by the wheel increment since it, with a grown covariance: exactly the raw one
-    with the wheels' calibration as a correction (its estimate is removed only from the
-    filter's inputs), corrected by the filter's estimate with the calibration as states.
-    With ``slam.sweep_slip`` (the default) the first frame after a step is also corrected
-    by the deskew states' estimate of its slip (a frame's, a few mm or mrad); the raw run
-    checked exactly has it off."""
+    """experimental.slam.schedule.step_every = 2 (the filter steps at every other frame)
+    and the default step_period 0.1 s (every 4th frame at 40 Hz): the frames between get
+    the last estimate moved by the wheel increment since it, with a grown covariance:
+    exactly the raw one with the wheels' calibration as a correction (its estimate is
+    removed only from the filter's inputs), corrected by the filter's estimate with the
+    calibration as states. With ``experimental.slam.deskew.sweep_slip`` (the default)
+    the first frame after a step is also corrected by the deskew states' estimate of its
+    slip (a frame's, a few mm or mrad); the raw run checked exactly has it off."""
     from pcslam.ekf.models import motion
     from pcslam.geometry.se2 import relative
 
     _, cfg, run = room_run
     frames = run.frames[:400]
-    cfg2 = override(cfg, slam=settings)
+    cfg2 = override(cfg, experimental={"slam": {"schedule": settings}})
     res = slam_frames(cfg2, frames, run.extrinsics)
     assert res.poses.shape == (len(frames), 3)
     stepped = np.asarray(res.log["filter_step"], dtype=bool)
     np.testing.assert_array_equal(np.flatnonzero(stepped), np.arange(0, len(frames), n))
-    raw_cfg = override(cfg2, slam={"wheel_calibration_model": "correction"})
-    raw = slam_frames(override(raw_cfg, slam={"sweep_slip": False}), frames, run.extrinsics)
+    raw_cfg = override(cfg2, {"experimental.slam.fusion.wheel_calibration_model": "correction"})
+    raw = slam_frames(
+        override(raw_cfg, {"experimental.slam.deskew.sweep_slip": False}), frames, run.extrinsics
+    )
     carried = slam_frames(raw_cfg, frames, run.extrinsics)
     first = np.zeros(len(frames), dtype=bool)
     first[1:] = stepped[:-1] & ~stepped[1:]
@@ -323,7 +334,15 @@ def test_frames_between_filter_steps_are_predicted_by_the_wheels(room_run, setti
         assert np.linalg.eigvalsh(res.covs[k]).min() > 0
     assert corrected > 20  # once the filter has learned something
     full = slam_frames(
-        override(cfg, slam={"step_every": 1, "step_period": 0.0}), frames, run.extrinsics
+        override(
+            cfg,
+            {
+                "experimental.slam.schedule.step_every": 1,
+                "experimental.slam.schedule.step_period": 0.0,
+            },
+        ),
+        frames,
+        run.extrinsics,
     )
     assert np.asarray(full.log["filter_step"], dtype=bool).all()
     est, dr = ate(res.truth, res.poses)["rmse"], ate(res.truth, res.odometry)["rmse"]
@@ -338,12 +357,15 @@ def test_frames_between_filter_steps_are_predicted_by_the_wheels(room_run, setti
 
 
 def test_schedule_steps_by_time_to_the_nearest_frame():
-    from pcslam.config import SlamConfig
+    from conftest import slam_settings
+
     from pcslam.slam import schedule
     from pcslam.types import Frame, OdomSample
 
-    def steps(stamps, **settings):
-        cfg = SlamConfig(**settings)
+    def steps(stamps, odometry="fused", **schedule_settings):
+        cfg = slam_settings(
+            slam={"odometry": odometry}, experimental={"slam": {"schedule": schedule_settings}}
+        )
         still = [OdomSample(float(t), np.zeros(3)) for t in stamps]
         frames = [Frame(o.stamp, None, None, o) for o in still]
         return [st.k for st in schedule(cfg, frames) if st.step]
@@ -362,7 +384,8 @@ def test_schedule_steps_by_time_to_the_nearest_frame():
 
 
 def test_a_differential_drive_slips_sideways_only_through_its_heading():
-    """``slam.side_slip`` False: the simulated wheels slip along their rolling direction
+    """``experimental.slam.motion.side_slip`` False: the simulated wheels slip along
+    their rolling direction
     only, so a 40 Hz frame's across-track error is its heading's slip at half the
     frame's travel, and its variance is what the filter's motion noise says; the
     classic model's isotropic sigma there is hundreds of times too large."""
@@ -379,7 +402,11 @@ def test_a_differential_drive_slips_sideways_only_through_its_heading():
     for k, w in enumerate(turn_rate):
         truth[k + 1] = arc(truth[k], 0.7, w, dt)
     true_inc = relative(truth[:-1], truth[1:])
-    models = {False: SlamConfig(side_slip=False), True: SlamConfig(side_slip=True)}
+    from conftest import slam_settings
+
+    models = {
+        side: slam_settings({"experimental.slam.motion.side_slip": side}) for side in (False, True)
+    }
     err, q_across = [], {False: [], True: []}
     for seed in range(40):
         poses = odo.simulate(truth, np.random.default_rng(seed)).poses
@@ -403,13 +430,15 @@ def test_a_differential_drive_slips_sideways_only_through_its_heading():
 
 
 def test_scan_matcher_as_increments_keeps_the_covariance_a_covariance(room_run):
-    """``slam.icp_model: increment`` with the sweep's deskew: the step's motion is the
-    fused one, not the wheels', so the sweep's slip (``slam.sweep_slip``) is not taken
-    out of it. Taken out, the wheels' first-frame noise left the smaller fused
-    covariance negative: hundreds of numerical events and the pose kilometres off."""
+    """``experimental.slam.fusion.model: increment`` with the sweep's deskew: the step's
+    motion is the fused one, not the wheels', so the sweep's slip
+    (``experimental.slam.deskew.sweep_slip``) is not taken out of it. Taken out, the
+    wheels' first-frame noise left the smaller fused covariance negative: hundreds of
+    numerical events and the pose kilometres off."""
     _, cfg, run = room_run
-    cfg = override(cfg, slam={"icp_model": "increment", "workers": 1})
-    assert cfg.slam.sweep_slip and cfg.slam.deskew_motion == "sweep"
+    cfg = override(cfg, {"experimental.slam.fusion.model": "increment", "slam.workers": 1})
+    deskew = cfg.experimental.slam.deskew
+    assert deskew.sweep_slip and deskew.motion == "sweep"
     res = slam_frames(cfg, run.frames[:600], run.extrinsics)
     assert not [e for e in res.events if e["kind"] == "numerical"]
     assert np.all(np.linalg.eigvalsh(np.asarray(res.covs)) > 0)
@@ -425,7 +454,7 @@ def _sweep_slip_setup(info: float | None):
     from pcslam.ekf.models import compound, motion_noise
     from pcslam.slam import DeskewTwist, FrameStep
 
-    cfg = SlamConfig(deskew_motion="sweep", sweep_slip=True)
+    cfg = DeskewConfig(motion="sweep", sweep_slip=True)
     filt = EkfFilter([1.0, 2.0, 0.3], np.diag([1e-4, 2e-4, 1e-6]))
     twist = DeskewTwist(cfg, filt, np.zeros(3))
     dt = 0.025
@@ -442,7 +471,8 @@ def _sweep_slip_setup(info: float | None):
 
 
 def test_sweep_slip_carried_into_the_motion_changes_nothing_while_the_scan_told_nothing():
-    """``slam.sweep_slip``: the states start from the sweep increment's own noise, so
+    """``experimental.slam.deskew.sweep_slip``: the states start from the sweep
+    increment's own noise, so
     before any observation the prediction through them (the first frame's along-track
     and heading noise out of ``q``, the states in through ``depends``) equals the plain
     compounding of the wheels', pose and covariance."""
@@ -488,6 +518,8 @@ def test_the_sweep_increment_is_the_next_spans_first_and_only_it_is_carried():
     frame's own increment of the motion to the next step (``first_u``, ``first_q``),
     which :meth:`DeskewTwist.carry` takes it to be; with ``deskew_motion: last`` no
     step has a sweep increment, so ``sweep_slip`` has nothing to carry."""
+    from conftest import slam_settings
+
     from pcslam.slam import schedule
     from pcslam.types import Frame, OdomSample
 
@@ -499,7 +531,9 @@ def test_the_sweep_increment_is_the_next_spans_first_and_only_it_is_carried():
         Frame(float(t), None, None, OdomSample(float(t), p))
         for t, p in zip(stamps, poses, strict=True)
     ]
-    sts = list(schedule(SlamConfig(deskew_motion="sweep", sweep_slip=True), frames))
+    sts = list(
+        schedule(slam_settings(experimental={"slam": {"deskew": {"motion": "sweep"}}}), frames)
+    )
     steps = [st for st in sts if st.step]
     assert len(steps) == 6
     for st in steps[1:-1]:
@@ -508,7 +542,7 @@ def test_the_sweep_increment_is_the_next_spans_first_and_only_it_is_carried():
         np.testing.assert_array_equal(st.deskew_q, after.first_q)
         assert all(sts[j].first_u is after.first_u for j in range(st.k + 1, st.k + 5))
     assert steps[-1].deskew_q is None  # the last frame: no next one, its own increment
-    last = SlamConfig(deskew_motion="last", sweep_slip=True)
+    last = slam_settings(experimental={"slam": {"deskew": {"motion": "last", "sweep_slip": True}}})
     assert all(st.deskew_q is None for st in schedule(last, frames))
 
 
@@ -562,9 +596,13 @@ def test_parallel_front_end_on_a_corridor_with_fused_odometry_and_skipped_steps(
 
     cfg = override(
         PcslamConfig(),
+        {
+            "slam.odometry": "fused",
+            "experimental.slam.schedule.step_every": 2,
+            "experimental.slam.schedule.update_every": 2,
+        },
         world={"name": "corridor_loop"},
         simulate={"duration": 6},
-        slam={"odometry": "fused", "step_every": 2, "update_every": 2},
     )
     run = simulate(get_world(cfg.world, 0), cfg)
     serial = slam_frames(override(cfg, slam={"workers": 1}), run.frames, run.extrinsics)
@@ -577,7 +615,10 @@ def test_parallel_front_end_on_a_corridor_with_fused_odometry_and_skipped_steps(
 def test_auto_workers_follow_the_cpus_and_the_run_length(monkeypatch):
     import os
 
-    from pcslam.slam import AUTO_WORKERS_MIN_FRAMES, slam_workers
+    from pcslam.config import AUTO_WORKERS_MIN_FRAMES
+
+    def slam_workers(setting, frames):
+        return SlamConfig(workers=setting).processes(frames)
 
     assert slam_workers(3, 10) == 3 and slam_workers(1, None) == 1
     from pcslam import parallel
@@ -691,12 +732,16 @@ def test_wheel_calibration_learns_the_simulated_wheels_errors(room_run, icp_mode
     )
     cfg2 = override(
         cfg,
+        {
+            "experimental.slam.fusion.wheel_calibration": True,
+            "experimental.slam.fusion.model": icp_model,
+            "slam.workers": 1,
+        },
         wheels={
             "left_radius_error": drift.left_radius_error,
             "right_radius_error": drift.right_radius_error,
             "track_error": 0.0,
         },
-        slam={"wheel_calibration": True, "icp_model": icp_model, "workers": 1},
         simulate={"laps": 1},
     )
     run = simulate(world, cfg2)
@@ -715,7 +760,9 @@ def test_wheel_calibration_learns_the_simulated_wheels_errors(room_run, icp_mode
         assert got_turn == pytest.approx(scale, abs=0.01)
     assert any("wheel calibration" in ev["message"] for ev in res.events)
     plain = slam_frames(
-        override(cfg2, slam={"wheel_calibration": False}), run.frames, run.extrinsics
+        override(cfg2, {"experimental.slam.fusion.wheel_calibration": False}),
+        run.frames,
+        run.extrinsics,
     )
     est = ate(res.truth, res.poses)["rmse"]
     if icp_model == "pose":
@@ -783,7 +830,8 @@ def _pose_odometry_run(cfg, offsets):
 
 
 def test_pose_model_drift_is_per_axis_of_the_robot_frame():
-    """slam.icp_pose_drift (along x, across, heading): the odometry frame's random walk
+    """experimental.slam.fusion.pose_drift (along x, across, heading): the odometry
+    frame's random walk
     is the increment covariance scaled per axis of the robot frame, so with the robot
     turned a quarter from where the scan matcher started, the frame's x takes the
     across factor and its y the along one; one number scales all three alike."""
@@ -795,7 +843,7 @@ def test_pose_model_drift_is_per_axis_of_the_robot_frame():
     seen = {}
     for drift in ((0.2, 0.01, 0.1), 0.1):
         filt = EkfFilter(np.zeros(3), np.diag([1e-6, 1e-6, 1e-8]))
-        odo = PoseOdometry(SlamConfig(icp_pose_drift=drift, icp_pose_adapt=0))
+        odo = PoseOdometry(FusionConfig(pose_drift=drift, pose_adapt=0))
         odo.start(filt)
         diffused = []
         filt.diffuse = lambda lm_id, Q, d=diffused: d.append(np.array(Q))
@@ -811,7 +859,8 @@ def test_pose_model_drift_is_per_axis_of_the_robot_frame():
 
 
 def test_pose_model_drift_follows_the_distance_driven_when_asked():
-    """slam.icp_pose_drift_travel: the frame's random walk per step is icp_pose_drift's
+    """experimental.slam.fusion.pose_drift_travel: the frame's random walk per step is
+    icp_pose_drift's
     times the distance the scan matcher moved over the metres per frame given, at most
     all of it and at a standstill a tenth; 0 (the default) keeps it per scan."""
     from pcslam.ekf import EkfFilter
@@ -822,7 +871,7 @@ def test_pose_model_drift_follows_the_distance_driven_when_asked():
 
     def diffused(travel: float, moved: float) -> np.ndarray:
         filt = EkfFilter(np.zeros(3), np.diag([1e-6, 1e-6, 1e-8]))
-        odo = PoseOdometry(SlamConfig(icp_pose_drift_travel=travel, icp_pose_adapt=0))
+        odo = PoseOdometry(FusionConfig(pose_drift_travel=travel, pose_adapt=0))
         odo.start(filt)
         out = []
         filt.diffuse = lambda lm_id, Q: out.append(np.diag(Q))
@@ -838,13 +887,14 @@ def test_pose_model_drift_follows_the_distance_driven_when_asked():
     rest = STANDSTILL_DRIFT
     for moved, share in ((0.2, 1.0), (0.08, 1.0), (0.04, 0.5), (0.004, rest), (0.0, rest)):
         np.testing.assert_allclose(diffused(0.02, moved), share * diffused(0.0, moved))
-    with pytest.raises(Exception, match="icp_pose_drift_travel"):
-        SlamConfig(icp_pose_drift_travel=-0.01)
+    with pytest.raises(Exception, match="pose_drift_travel"):
+        FusionConfig(pose_drift_travel=-0.01)
 
 
 @pytest.mark.parametrize("order", ["after_landmarks", "before_landmarks"])
 def test_scan_pose_is_gated_against_the_walls_when_it_updates_after_them(order):
-    """slam.icp_pose_update: the scan matcher's pose, 6 mrad off in heading, enters a
+    """experimental.slam.fusion.pose_update: the scan matcher's pose, 6 mrad off in
+    heading, enters a
     step whose heading the wheels leave 3 mrad uncertain, beside a wall the map knows
     well. Gated before the wall's update it passes (d2 ~ 4 on 3 DoF) and pulls the
     heading off; after it, the wall has pinned the heading and the gate skips the pose."""
@@ -853,7 +903,7 @@ def test_scan_pose_is_gated_against_the_walls_when_it_updates_after_them(order):
     from pcslam.odometry.icp import IcpIncrement
     from pcslam.slam import IcpPose, PoseOdometry
 
-    cfg = SlamConfig(icp_pose_update=order, icp_pose_adapt=0, icp_pose_jitter=1.0)
+    cfg = FusionConfig(pose_update=order, pose_adapt=0, pose_jitter=1.0)
     filt = EkfFilter(np.zeros(3), np.diag([1e-10, 1e-10, 1e-12]))
     odo = PoseOdometry(cfg)
     odo.start(filt)
@@ -878,11 +928,12 @@ def test_scan_pose_is_gated_against_the_walls_when_it_updates_after_them(order):
 
 def test_pose_model_reanchors_only_on_a_lasting_disagreement():
     """Scan poses the gate rejects are skipped; the frame is re-anchored (the estimate's
-    error of the moment kept for good) only at slam.icp_reanchor_after rejections in a
-    row: outliers in twos and threes, as rough walls give, leave it where it was, and a
-    real jump of the scan matcher (1 m, from then on) is taken up once it lasts."""
-    cfg = SlamConfig(icp_pose_adapt=0, icp_pose_jitter=1.0)
-    assert cfg.icp_reanchor_after == 10
+    error of the moment kept for good) only at experimental.slam.fusion.reanchor_after
+    rejections in a row: outliers in twos and threes, as rough walls give, leave it
+    where it was, and a real jump of the scan matcher (1 m, from then on) is taken up
+    once it lasts."""
+    cfg = FusionConfig(pose_adapt=0, pose_jitter=1.0)
+    assert cfg.reanchor_after == 10
     blips = np.zeros(60)
     blips[[10, 11, 12, 30, 31]] = 0.5  # outliers, three and two in a row
     frame, robot, anchored = _pose_odometry_run(cfg, blips)
@@ -891,24 +942,27 @@ def test_pose_model_reanchors_only_on_a_lasting_disagreement():
     # The old rule (the second rejection in a row) took the first pair in: the frame
     # jumped by the outlier and the robot stayed, so the next good poses disagree.
     frame2, _, anchored2 = _pose_odometry_run(
-        SlamConfig(icp_pose_adapt=0, icp_pose_jitter=1.0, icp_reanchor_after=2), blips
+        FusionConfig(pose_adapt=0, pose_jitter=1.0, reanchor_after=2), blips
     )
     assert anchored2 and abs(frame2[11] - 0.5) < 1e-3
     jump = np.where(np.arange(60) >= 20, 1.0, 0.0)
     frame, robot, anchored = _pose_odometry_run(cfg, jump)
-    # the jump starts at step 20; its icp_reanchor_after-th rejection re-anchors
-    assert len(anchored) == 1 and anchored[0]["step"] == 20 + cfg.icp_reanchor_after - 1
+    # the jump starts at step 20; its reanchor_after-th rejection re-anchors
+    assert len(anchored) == 1 and anchored[0]["step"] == 20 + cfg.reanchor_after - 1
     assert abs(frame[-1] - 1.0) < 1e-3 and np.abs(robot).max() < 1e-3
 
 
 def test_pose_model_runs_the_same_serially_in_workers_and_in_relocalisation(room_run):
-    """slam.icp_model 'pose': the scan matcher's odometry frame is three states of the
+    """experimental.slam.fusion.model 'pose': the scan matcher's odometry frame is three
+    states of the
     filter, never a landmark; a worker process gives the same result; the relocalisation
     estimates the frame with the robot against the fixed map."""
     from pcslam.slam import relocalise
 
     _, cfg, run = room_run
-    cfg = override(cfg, slam={"icp_model": "pose", "icp_pose_adapt": 200})
+    cfg = override(
+        cfg, {"experimental.slam.fusion.model": "pose", "experimental.slam.fusion.pose_adapt": 200}
+    )
     frames = run.frames[:500]
     serial = slam_frames(override(cfg, slam={"workers": 1}), frames, run.extrinsics)
     par = slam_frames(override(cfg, slam={"workers": 2}), frames, run.extrinsics)
@@ -930,57 +984,66 @@ def test_pose_model_runs_the_same_serially_in_workers_and_in_relocalisation(room
 
 
 def test_follow_guess_auto_is_off_only_where_the_filter_holds_the_calibration():
-    """icp.follow_guess_sigma 'auto': where the filter predicts with the wheels and holds
+    """experimental.scan_matching.follow_guess_sigma 'auto': where the filter predicts
+    with the wheels and holds
     their calibration in its state, a registered pose that follows the wheel guess along
     a blind direction would be the wheels counted twice, so the scan matcher does not;
     elsewhere (the scan matcher alone, the calibration as a correction) it does; a
     number is kept."""
-    from pcslam.odometry.icp import AUTO_FOLLOW_GUESS_SIGMA
+    from pcslam.config import AUTO_FOLLOW_GUESS_SIGMA
     from pcslam.slam import SlamLoop
 
-    def sigma(**sections):
-        slam = SlamLoop.from_config(override(PcslamConfig(), **sections), {})
+    def sigma(changes=None):
+        slam = SlamLoop.from_config(override(PcslamConfig(), changes), {})
         return slam.front.icp_factory().follow_guess_sigma
 
+    fusion = "experimental.slam.fusion."
     assert sigma() == 0.0
-    assert sigma(slam={"wheel_calibration_model": "correction"}) == AUTO_FOLLOW_GUESS_SIGMA
-    assert sigma(slam={"icp_model": "increment"}) == AUTO_FOLLOW_GUESS_SIGMA
-    assert sigma(slam={"odometry": "icp"}) == AUTO_FOLLOW_GUESS_SIGMA
-    assert sigma(icp={"follow_guess_sigma": 0.05}) == 0.05
+    assert sigma({fusion + "wheel_calibration_model": "correction"}) == AUTO_FOLLOW_GUESS_SIGMA
+    assert sigma({fusion + "model": "increment"}) == AUTO_FOLLOW_GUESS_SIGMA
+    assert sigma({"slam.odometry": "icp"}) == AUTO_FOLLOW_GUESS_SIGMA
+    assert sigma({"experimental.scan_matching.follow_guess_sigma": 0.05}) == 0.05
     with pytest.raises(PcslamError):
-        override(PcslamConfig(), icp={"follow_guess_sigma": -1.0})
+        override(PcslamConfig(), {"experimental.scan_matching.follow_guess_sigma": -1.0})
 
 
 @pytest.mark.parametrize("sigma", [None, (0.02, 0.03, 0.004)], ids=["default", "set"])
 def test_first_pose_covariance_is_the_configured_initial_sigma(room_run, sigma):
-    """slam.initial_pose_sigma is the first pose's sigma: near zero by default (the map's
+    """experimental.slam.motion.initial_pose_sigma is the first pose's sigma: near zero
+    by default (the map's
     frame is the first pose's), and what a config sets otherwise."""
     world, cfg, run = room_run
     if sigma is not None:
-        cfg = override(cfg, slam={"initial_pose_sigma": list(sigma)})
-    want = np.square(cfg.slam.initial_pose_sigma)
+        cfg = override(cfg, {"experimental.slam.motion.initial_pose_sigma": list(sigma)})
+    want = np.square(cfg.experimental.slam.motion.initial_pose_sigma)
     res = slam_frames(cfg, run.frames[:3], run.extrinsics)
     np.testing.assert_allclose(np.diag(res.covs[0]), want, rtol=1e-12)
     np.testing.assert_allclose(res.covs[0] - np.diag(want), 0.0, atol=1e-18)
     assert np.all(np.sqrt(want) < 1e-4) == (sigma is None)
     with pytest.raises(ValueError):
-        SlamConfig(initial_pose_sigma=(0.0, 0.01, 0.01))
+        MotionConfig(initial_pose_sigma=(0.0, 0.01, 0.01))
 
 
 def test_alpha_trans_auto_is_small_only_where_the_wheels_are_calibrated():
-    """slam.alpha_trans 'auto': the wheels' white noise is small only where the wheel
+    """experimental.slam.motion.alpha_trans 'auto': the wheels' white noise is small
+    only where the wheel
     calibration takes their scale error out (fused with wheel_calibration); with the
     wheels alone, or the calibration off, it must cover that error; a number is kept."""
-    from pcslam.slam import AUTO_ALPHA_TRANS, alpha_trans
+    from conftest import slam_settings
+
+    from pcslam.config import AUTO_ALPHA_TRANS
+
+    def alpha_trans(changes=None):
+        return slam_settings(changes).motion.alpha_trans
 
     small, large = AUTO_ALPHA_TRANS
     assert small < large
-    assert alpha_trans(SlamConfig()) == small
-    assert alpha_trans(SlamConfig(odometry="wheels")) == large
-    assert alpha_trans(SlamConfig(wheel_calibration=False)) == large
-    assert alpha_trans(SlamConfig(alpha_trans=0.015)) == 0.015
+    assert alpha_trans() == small
+    assert alpha_trans({"slam.odometry": "wheels"}) == large
+    assert alpha_trans({"experimental.slam.fusion.wheel_calibration": False}) == large
+    assert alpha_trans({"experimental.slam.motion.alpha_trans": 0.015}) == 0.015
     with pytest.raises(ValueError):
-        SlamConfig(alpha_trans=-0.1)
+        MotionConfig(alpha_trans=-0.1)
 
 
 @pytest.mark.parametrize("turn_sigmas", [None, 0.0], ids=["default", "no-deadband"])
@@ -999,7 +1062,7 @@ def test_wheel_states_learn_no_turn_scale_from_straight_driving(monkeypatch, tur
     if turn_sigmas is not None:
         monkeypatch.setattr(WheelStates, "TURN_SIGMAS", turn_sigmas)
     rng = np.random.default_rng(11)
-    cfg = SlamConfig()
+    cfg = FusionConfig()
     model = OdometryFrameModel()
     f = EkfFilter(np.zeros(3), np.diag([1e-8, 1e-8, 1e-10]))
     fid = f.augment(np.zeros(3), np.eye(3) * 1e-12, model)

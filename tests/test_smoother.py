@@ -141,7 +141,7 @@ def room_slam():
     run = simulate(world, cfg)
     out = {}
     for k in (1, 2):
-        kcfg = override(cfg, slam={"step_every": k})
+        kcfg = override(cfg, {"experimental.slam.schedule.step_every": k})
         out[k] = slam_frames(kcfg, run.frames, run.extrinsics)
     return world, out, run
 

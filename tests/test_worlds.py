@@ -12,7 +12,7 @@ import yaml
 from scipy.spatial import cKDTree
 
 from pcslam import WorldError
-from pcslam.config import WorldConfig
+from pcslam.config import FollowerConfig, WorldConfig
 from pcslam.evaluation.landmarks import map_error
 from pcslam.pipeline import truth_features
 from pcslam.worlds import (
@@ -36,7 +36,7 @@ from pcslam.worlds.validate import floor_below
 
 REPO = Path(__file__).resolve().parents[1]
 TUNNEL = Path(__file__).resolve().parents[2] / "shared" / "data" / "meshes" / "Tunnel_Straight.obj"
-GOAL_TOLERANCE = 0.15  # RobotConfig.goal_tolerance, m
+GOAL_TOLERANCE = FollowerConfig().goal_tolerance  # m
 
 
 @pytest.fixture(scope="module")

@@ -64,9 +64,9 @@ def open_dataset(
     path : a ROS 2 bag folder (with ``metadata.yaml``), a ``.mcap`` or ``.db3`` file, a
         ROS 1 ``.bag`` file, or a CARMEN log (``.log``, ``.log.gz``, ``.clf``).
     cfg : topic and frame names; default :class:`~pcslam.config.DatasetConfig`. With
-        ``cfg.corrupt_odometry`` the dataset comes wrapped in
-        :func:`~pcslam.datasets.corrupt.corrupt_odometry` (the drift of ``cfg.corrupt_*``).
-    seed : the run's seed, for the odometry drift when ``cfg.corrupt_seed`` is None.
+        ``cfg.corrupt.enabled`` the dataset comes wrapped in
+        :func:`~pcslam.datasets.corrupt.corrupt_odometry` (the drift of ``cfg.corrupt``).
+    seed : the run's seed, for the odometry drift when ``cfg.corrupt.seed`` is None.
 
     Returns
     -------
@@ -79,7 +79,7 @@ def open_dataset(
     """
     cfg = cfg if cfg is not None else DatasetConfig()
     ds = _open(Path(path), cfg)
-    if cfg.corrupt_odometry:
+    if cfg.corrupt.enabled:
         ds = corrupt_from_config(ds, cfg, seed=seed)
     return ds
 

@@ -11,7 +11,7 @@ Other records (``NEFF``, ``SYNC``, ``TRUEPOS``, ...) are counted and ignored; ``
 are comments. A laser line's ``x y theta`` is the pose the logger (or a SLAM program that
 rewrote the log, like GMapping for the "corrected" logs) gave the robot at the scan; its
 ``odom_*`` triple is the odometry pose at the scan. The ``n`` readings span the laser's
-field of view (``dataset.carmen_fov_deg``, 180 deg) counter-clockwise from ``-fov / 2``
+field of view (``dataset.carmen.fov_deg``, 180 deg) counter-clockwise from ``-fov / 2``
 as CARMEN's laser interface lays them out (``carmen_laser_get_angle_increment``): an odd
 count spans the whole field (181 readings: 1 deg apart, both ends included), an even one
 is the odd count with its last beam dropped (360 readings: 0.5 deg apart, the last at
@@ -29,7 +29,7 @@ count wherever a scan is dropped or retimed, or an ODOM line dropped):
   lines are not strictly increasing, the longest strictly increasing run of them (in
   line order, each at the first line that shows it) is kept, and every other scan is
   timed by interpolating between those, and beyond them at their mean period; where
-  they give no period (at most one distinct stamp), at ``dataset.carmen_scan_period``.
+  they give no period (at most one distinct stamp), at ``dataset.carmen.scan_period``.
   The ODOM lines are then timed by their place between the scans. These scans are
   counted in :attr:`CarmenDataset.retimed`.
 - ODOM lines stamped 0 (or with any stamp not after the previous ODOM) that repeat the
@@ -400,10 +400,10 @@ class CarmenDataset:
                 f"(beyond them {period:.4g} s apart, their mean period)"
             )
         else:
-            period = self.cfg.carmen_scan_period
+            period = self.cfg.carmen.scan_period
             how = (
                 "the stamps give no time, so the scans are timed "
-                f"{period:g} s apart (dataset.carmen_scan_period)"
+                f"{period:g} s apart (dataset.carmen.scan_period)"
             )
         times = interpolate_times(stamps, anchors, period)
         log.warning(
@@ -454,7 +454,7 @@ class CarmenDataset:
     @property
     def laser_kind(self) -> str:
         """``"FLASER"`` or ``"RLASER"``: the lines the scans come from."""
-        return "RLASER" if self.cfg.carmen_laser == "rear" else "FLASER"
+        return "RLASER" if self.cfg.carmen.laser == "rear" else "FLASER"
 
     def _param(self, name: str) -> float | None:
         value = self.params.get(name)
@@ -473,7 +473,7 @@ class CarmenDataset:
         ``robot_{front,rear}laser_offset`` (forward, m), ``..._side_offset`` (left, m) and
         ``..._angular_offset`` (rad); the rear laser looks backwards. Missing: zero.
         """
-        side = "front" if self.cfg.carmen_laser == "front" else "rear"
+        side = "front" if self.cfg.carmen.laser == "front" else "rear"
         fwd = self._param(f"robot_{side}laser_offset") or 0.0
         left = self._param(f"robot_{side}laser_side_offset") or 0.0
         yaw = self._param(f"robot_{side}laser_angular_offset") or 0.0
@@ -484,9 +484,9 @@ class CarmenDataset:
     @property
     def range_max(self) -> float:
         """m — readings at or beyond are 'no echo' (``+inf``)."""
-        side = "front" if self.cfg.carmen_laser == "front" else "rear"
+        side = "front" if self.cfg.carmen.laser == "front" else "rear"
         value = self._param(f"robot_{side}_laser_max")
-        return value if value is not None and value > 0 else self.cfg.carmen_max_range
+        return value if value is not None and value > 0 else self.cfg.carmen.max_range
 
     def _summarize(self) -> DatasetInfo:
         kind = self.laser_kind
@@ -495,14 +495,14 @@ class CarmenDataset:
             other = "RLASER" if kind == "FLASER" else "FLASER"
             hint = (
                 f" It has {self._lasers[other].stamps.size} {other} lines: set "
-                f"dataset.carmen_laser to {_LASERS[other]!r}."
+                f"dataset.carmen.laser to {_LASERS[other]!r}."
                 if self._lasers[other].stamps.size
                 else ""
             )
             raise DatasetError(f"{self.path}: no {kind} lines, nothing to scan.{hint}")
-        if self.cfg.carmen_odometry == "odom" and self._odom_stamps.size < 2:
+        if self.cfg.carmen.odometry == "odom" and self._odom_stamps.size < 2:
             raise DatasetError(
-                f"{self.path}: dataset.carmen_odometry is 'odom' but the log has "
+                f"{self.path}: dataset.carmen.odometry is 'odom' but the log has "
                 f"{self._odom_stamps.size} usable ODOM lines; use 'laser' (the odometry "
                 "logged on each laser line)."
             )
@@ -529,7 +529,7 @@ class CarmenDataset:
                 "carmen": {
                     "params": dict(self.params),
                     "laser": kind,
-                    "odometry": self.cfg.carmen_odometry,
+                    "odometry": self.cfg.carmen.odometry,
                     "skipped": dict(self.skipped),
                     "retimed": dict(self.retimed),
                     "ignored": dict(self.ignored),
@@ -539,20 +539,20 @@ class CarmenDataset:
 
     def _usable(self, laser: _Laser) -> np.ndarray:
         keep = np.ones(laser.stamps.size, dtype=bool)
-        if self.cfg.carmen_odometry == "odom":
+        if self.cfg.carmen.odometry == "odom":
             keep = (laser.stamps >= self._odom_stamps[0]) & (laser.stamps <= self._odom_stamps[-1])
             if (~keep).any():
                 self.skipped["scan_outside_odometry"] = int((~keep).sum())
                 log.warning(
                     "%s: dropped %d scans outside the span of the ODOM lines "
-                    "(dataset.carmen_odometry 'odom'; 'laser' keeps them)",
+                    "(dataset.carmen.odometry 'odom'; 'laser' keeps them)",
                     self.path,
                     int((~keep).sum()),
                 )
             if not keep.any():
                 raise DatasetError(
                     f"{self.path}: none of the {keep.size} {self.laser_kind} scans lies within "
-                    "the span of the ODOM lines; set dataset.carmen_odometry to 'laser' (the "
+                    "the span of the ODOM lines; set dataset.carmen.odometry to 'laser' (the "
                     "odometry logged on each laser line)."
                 )
         return keep
@@ -581,7 +581,7 @@ class CarmenDataset:
         """
         laser = self._lasers[self.laser_kind]
         n = laser.ranges.shape[1]
-        fov = math.radians(self.cfg.carmen_fov_deg)
+        fov = math.radians(self.cfg.carmen.fov_deg)
         increment = beam_increment(fov, n)
         rmax = self.range_max
         dts = np.diff(laser.stamps)
@@ -590,7 +590,7 @@ class CarmenDataset:
         ranges = laser.ranges.copy()
         ranges[ranges >= rmax] = np.inf
         ranges[ranges <= 0] = -np.inf
-        if self.cfg.carmen_odometry == "odom":
+        if self.cfg.carmen.odometry == "odom":
             odom = self._interpolate(laser.stamps[idx])
         else:
             odom = laser.odom[idx]

@@ -209,16 +209,17 @@ def corrupt_odometry(
 def corrupt_from_config(
     dataset: Dataset, cfg: DatasetConfig, *, seed: int | None = None
 ) -> CorruptedOdometry:
-    """:func:`corrupt_odometry` with the ``dataset.corrupt_*`` fields of the config.
+    """:func:`corrupt_odometry` with the config's ``dataset.corrupt`` section.
 
-    ``seed`` (the run's) is used when ``cfg.corrupt_seed`` is None; 0 without either.
+    ``seed`` (the run's) is used when ``dataset.corrupt.seed`` is None; 0 without either.
     """
-    s = cfg.corrupt_seed if cfg.corrupt_seed is not None else (seed if seed is not None else 0)
+    c = cfg.corrupt
+    s = c.seed if c.seed is not None else (seed if seed is not None else 0)
     return corrupt_odometry(
         dataset,
-        scale_error=cfg.corrupt_scale_error,
-        heading_bias_deg_per_m=cfg.corrupt_heading_bias_deg_per_m,
-        slip_sigma=cfg.corrupt_slip_sigma,
-        turn_slip_sigma=cfg.corrupt_turn_slip_sigma,
+        scale_error=c.scale_error,
+        heading_bias_deg_per_m=c.heading_bias_deg_per_m,
+        slip_sigma=c.slip_sigma,
+        turn_slip_sigma=c.turn_slip_sigma,
         seed=s,
     )

@@ -2,10 +2,10 @@
 
 Layout of a bag written here (see DESIGN.md, "Files"):
 
-- ``sensor_msgs/msg/LaserScan`` on ``cfg.scan_horizontal`` and ``cfg.scan_vertical``;
-- ``nav_msgs/msg/Odometry`` on ``cfg.odom`` (wheels, in ``cfg.odom_frame``) and on
-  ``cfg.ground_truth`` (in ``cfg.world_frame``) when the run has ground truth;
-- ``tf2_msgs/msg/TFMessage`` on ``cfg.tf_static``: one message with ``base_T_laser`` per
+- ``sensor_msgs/msg/LaserScan`` on ``cfg.topics.scan_horizontal`` and ``cfg.topics.scan_vertical``;
+- ``nav_msgs/msg/Odometry`` on ``cfg.topics.odom`` (wheels, in ``cfg.frames.odom``) and on
+  ``cfg.topics.ground_truth`` (in ``cfg.frames.world``) when the run has ground truth;
+- ``tf2_msgs/msg/TFMessage`` on ``cfg.topics.tf_static``: one message with ``base_T_laser`` per
   scanner, offered with transient-local durability like a real ``/tf_static``;
 - ``pcslam.yaml`` next to ``metadata.yaml``: the producer's metadata (world spec, seed,
   config), also stored as the bag's ``custom_data["pcslam"]``.
@@ -330,7 +330,7 @@ def write_bag(
     frames : the run, in time order. Vertical scans and ground truth are optional per frame;
         their topics exist only if some frame has them.
     extrinsics : sensor frame id -> (4, 4) ``base_T_sensor`` (m), written to
-        ``cfg.tf_static`` at the first frame's stamp.
+        ``cfg.topics.tf_static`` at the first frame's stamp.
     cfg : topic and frame names.
     metadata : plain YAML data stored with the bag (world spec, seed, config).
     total : number of frames expected, if known; only used to call ``progress`` about
@@ -392,29 +392,31 @@ def _write_frames(writer, frames, ext, cfg, total, progress) -> int:
         if n == 0 and ext:
             ns0 = ns_from_stamp(frame.stamp)
             writer.write(
-                conn(cfg.tf_static, TFMESSAGE, [_TF_STATIC_QOS]),
+                conn(cfg.topics.tf_static, TFMESSAGE, [_TF_STATIC_QOS]),
                 ns0,
-                _tf_message(ext, cfg.base_frame, ns0),
+                _tf_message(ext, cfg.frames.base, ns0),
             )
         h = frame.scan_h
-        writer.write(conn(cfg.scan_horizontal, LASERSCAN), ns_from_stamp(h.stamp), cdr_laserscan(h))
+        writer.write(
+            conn(cfg.topics.scan_horizontal, LASERSCAN), ns_from_stamp(h.stamp), cdr_laserscan(h)
+        )
         v = frame.scan_v
         if v is not None:
             writer.write(
-                conn(cfg.scan_vertical, LASERSCAN), ns_from_stamp(v.stamp), cdr_laserscan(v)
+                conn(cfg.topics.scan_vertical, LASERSCAN), ns_from_stamp(v.stamp), cdr_laserscan(v)
             )
         o = frame.odom
         writer.write(
-            conn(cfg.odom, ODOMETRY),
+            conn(cfg.topics.odom, ODOMETRY),
             ns_from_stamp(o.stamp),
-            cdr_odometry(o, cfg.odom_frame, cfg.base_frame),
+            cdr_odometry(o, cfg.frames.odom, cfg.frames.base),
         )
         g = frame.truth
         if g is not None:
             writer.write(
-                conn(cfg.ground_truth, ODOMETRY),
+                conn(cfg.topics.ground_truth, ODOMETRY),
                 ns_from_stamp(g.stamp),
-                cdr_odometry(g, cfg.world_frame, cfg.base_frame),
+                cdr_odometry(g, cfg.frames.world, cfg.frames.base),
             )
         n += 1
         if progress is not None and n % every == 0:
@@ -773,8 +775,8 @@ class BagDataset:
         if reader.message_count == 0:
             raise DatasetError(f"{self.path}: the bag is empty (no messages).")
         for topic, msgtype, key in (
-            (cfg.scan_horizontal, LASERSCAN, "dataset.scan_horizontal"),
-            (cfg.odom, ODOMETRY, "dataset.odom"),
+            (cfg.topics.scan_horizontal, LASERSCAN, "dataset.topics.scan_horizontal"),
+            (cfg.topics.odom, ODOMETRY, "dataset.topics.odom"),
         ):
             if topic not in topics:
                 raise DatasetError(self._missing(topic, key, types, counts))
@@ -785,11 +787,11 @@ class BagDataset:
                 )
             if counts[topic] == 0:
                 raise DatasetError(f"{self.path}: the bag has no messages on {topic}.")
-        self._has_vertical = types.get(cfg.scan_vertical) == LASERSCAN and bool(
-            counts.get(cfg.scan_vertical)
+        self._has_vertical = types.get(cfg.topics.scan_vertical) == LASERSCAN and bool(
+            counts.get(cfg.topics.scan_vertical)
         )
-        self._has_truth = types.get(cfg.ground_truth) == ODOMETRY and bool(
-            counts.get(cfg.ground_truth)
+        self._has_truth = types.get(cfg.topics.ground_truth) == ODOMETRY and bool(
+            counts.get(cfg.topics.ground_truth)
         )
         extrinsics = self._read_tf_static(reader, types)
         start_ns, end_ns = reader.start_time, reader.end_time - 1
@@ -806,7 +808,7 @@ class BagDataset:
             start=stamp_from_ns(start_ns),
             end=stamp_from_ns(end_ns),
             duration=stamp_from_ns(end_ns - start_ns),
-            n_scans=counts[cfg.scan_horizontal],
+            n_scans=counts[cfg.topics.scan_horizontal],
             has_truth=self._has_truth,
             has_vertical=self._has_vertical,
             extrinsics=extrinsics,
@@ -826,12 +828,12 @@ class BagDataset:
     def _missing(self, topic, key, types, counts) -> str:
         return (
             f"{self.path}: no topic {topic} (config key {key}). "
-            f"{self._available(types, counts)} Set dataset.scan_horizontal / dataset.odom "
-            "to the bag's topic names."
+            f"{self._available(types, counts)} Set dataset.topics.scan_horizontal / "
+            "dataset.topics.odom to the bag's topic names."
         )
 
     def _read_tf_static(self, reader: AnyReader, types: dict[str, str]) -> dict[str, np.ndarray]:
-        topic = self.cfg.tf_static
+        topic = self.cfg.topics.tf_static
         if types.get(topic) != TFMESSAGE:
             return {}
         edges: dict[str, tuple[str, np.ndarray]] = {}
@@ -845,7 +847,7 @@ class BagDataset:
                 m[:3, 3] = (tr.x, tr.y, tr.z)
                 edges[tf.child_frame_id.lstrip("/")] = (tf.header.frame_id.lstrip("/"), m)
         # Real robots often chain base -> mount -> laser; compose every chain to the base.
-        base = self.cfg.base_frame.lstrip("/")
+        base = self.cfg.frames.base.lstrip("/")
         out: dict[str, np.ndarray] = {}
         for child in edges:
             m, node, seen = np.eye(4), child, set()
@@ -891,11 +893,11 @@ class BagDataset:
         """
         cfg = self.cfg
         with self._reader() as reader:
-            odom = self._read_track(reader, cfg.odom)
-            truth = self._read_track(reader, cfg.ground_truth) if self._has_truth else None
-            topics = {cfg.scan_horizontal}
+            odom = self._read_track(reader, cfg.topics.odom)
+            truth = self._read_track(reader, cfg.topics.ground_truth) if self._has_truth else None
+            topics = {cfg.topics.scan_horizontal}
             if self._has_vertical:
-                topics.add(cfg.scan_vertical)
+                topics.add(cfg.topics.scan_vertical)
             conns = [c for c in reader.connections if c.topic in topics]
             n = max(self._info.n_scans - 1, 1)
             fallback_half = max(int(ns_from_stamp(self._info.duration) / n) // 2, 1)
@@ -919,7 +921,7 @@ class BagDataset:
             for conn, _, raw in reader.messages(connections=conns):
                 scan = self._decode_scan(reader, conn, raw)
                 ns = ns_from_stamp(scan.stamp)
-                if conn.topic == cfg.scan_horizontal:
+                if conn.topic == cfg.topics.scan_horizontal:
                     if pending and ns < pending[-1][0]:
                         counts["scan_reordered"] += 1
                     bisect.insort(pending, (ns, seq, scan))

@@ -3,7 +3,7 @@
 An observation is a tuple ``(z, R, model)``: the measurement ``z (m,)``, its covariance
 ``R (m, m)`` and the :class:`~pcslam.ekf.models.MeasurementModel` that predicts it (which
 also fixes the landmark kind it can match). Gates are given as χ² *quantiles* (the
-``gate_associate`` / ``gate_new`` fields of :class:`pcslam.config.SlamConfig`) and turned
+``gate`` / ``gate_new`` fields of :class:`pcslam.config.AssociationConfig`) and turned
 into thresholds for each observation's degrees of freedom, so lines, points and later
 3-DoF planes share one setting.
 
@@ -504,15 +504,6 @@ class TentativeList:
         self.n_promoted = 0
         self.n_dropped = 0
         self._next_tid = 0
-
-    @classmethod
-    def from_config(cls, cfg) -> TentativeList:
-        """From a :class:`pcslam.config.SlamConfig`."""
-        return cls(
-            promote_after=cfg.promote_after,
-            drop_after=cfg.tentative_drop_after,
-            gate=cfg.gate_associate,
-        )
 
     def __len__(self) -> int:
         return len(self.tentatives)

@@ -87,11 +87,6 @@ class DivergenceMonitor:
         self.streak = 0
         self.events: list[FilterEvent] = []
 
-    @classmethod
-    def from_config(cls, cfg) -> DivergenceMonitor:
-        """From a :class:`pcslam.config.SlamConfig` (``divergence_steps``)."""
-        return cls(steps=cfg.divergence_steps)
-
     @property
     def diverged(self) -> bool:
         """Whether the current streak of gated-out steps has reached ``steps``."""

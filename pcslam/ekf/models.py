@@ -324,8 +324,9 @@ class LineModel(MeasurementModel):
     (``rho_s > 0``), so the flip means the sensor is behind the line it saw first. A
     wall is opaque: what a scan sees from its other side is its other face, a landmark
     of its own (the office's 15 cm wall: two lines 15 cm apart, which a gate wide enough
-    after a long unseen stretch took for one). With ``sided`` (``slam.line_sides``),
-    :meth:`facing` says so and association leaves such lines out.
+    after a long unseen stretch took for one). With ``sided``
+    (``experimental.slam.association.line_sides``), :meth:`facing` says so and
+    association leaves such lines out.
 
     Parameters
     ----------

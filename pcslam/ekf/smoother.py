@@ -16,9 +16,9 @@ over the whole run at once, with the filter's own inputs and decisions:
   with a Cauchy weight on the observation factors: an association the rest of the run
   contradicts loses its pull instead of bending the path.
 
-Frames that were not filter steps (``slam.step_period``, ``step_every``) follow the
-correction of the steps around them. Ground truth is never used. numpy/scipy only.
-"""
+Frames that were not filter steps (``experimental.slam.schedule.step_period``,
+``step_every``) follow the correction of the steps around them. Ground truth is never
+used. numpy/scipy only."""
 
 from __future__ import annotations
 

@@ -140,7 +140,7 @@ def _reference_from_dataset(path: Path, out_dir: Path) -> tuple[np.ndarray, np.n
         )
     if not ds.info.has_truth:
         raise PcslamError(
-            f"{path}: the dataset has no ground-truth topic ({cfg.ground_truth!r}), so it "
+            f"{path}: the dataset has no ground-truth topic ({cfg.topics.ground_truth!r}), so it "
             "cannot be the reference; pass a TUM file of the true poses as --reference."
         )
     stamps, poses = [], []

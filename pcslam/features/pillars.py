@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from pcslam.config import FeaturesConfig
+from pcslam.config import FeatureExtractionConfig
 from pcslam.features.landmarks import PointObservation
 from pcslam.features.ransac import fit_line, scan_readings
 from pcslam.types import Scan
@@ -257,15 +257,16 @@ class PillarDetector:
         self.params = params
 
     @classmethod
-    def from_config(cls, cfg: FeaturesConfig) -> PillarDetector:
+    def from_config(cls, cfg: FeatureExtractionConfig) -> PillarDetector:
+        pillars = cfg.pillars
         return cls(
-            radius_min=cfg.pillar_radius_min,
-            radius_max=cfg.pillar_radius_max,
+            radius_min=pillars.radius_min,
+            radius_max=pillars.radius_max,
             range_sigma=cfg.range_sigma,
-            min_points=cfg.pillar_min_points,
-            max_rms=cfg.pillar_max_rms,
-            cluster_gap=cfg.pillar_cluster_gap,
-            max_range=cfg.line_max_range,
+            min_points=pillars.min_points,
+            max_rms=pillars.max_rms,
+            cluster_gap=pillars.cluster_gap,
+            max_range=cfg.max_range,
         )
 
     def detect(self, scan: Scan) -> list[PointObservation]:

@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from pcslam.config import FeaturesConfig
+from pcslam.config import PlanesConfig
 from pcslam.features.landmarks import LineObservation, PlaneObservation, plane_tangent_basis
 from pcslam.geometry import wrap_scalar
 
@@ -249,13 +249,13 @@ class PlaneExtractor:
         self.params = params
 
     @classmethod
-    def from_config(cls, cfg: FeaturesConfig) -> PlaneExtractor:
+    def from_config(cls, cfg: PlanesConfig) -> PlaneExtractor:
         return cls(
-            tolerance=cfg.plane_tolerance,
-            min_points=cfg.plane_min_points,
-            max_planes=cfg.plane_max,
-            iterations=cfg.plane_iterations,
-            level_tol_deg=cfg.plane_level_tol_deg,
+            tolerance=cfg.tolerance,
+            min_points=cfg.min_points,
+            max_planes=cfg.max_planes,
+            iterations=cfg.iterations,
+            level_tol_deg=cfg.level_tol_deg,
         )
 
     def extract(

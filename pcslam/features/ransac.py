@@ -28,7 +28,7 @@ import math
 
 import numpy as np
 
-from pcslam.config import FeaturesConfig
+from pcslam.config import FeatureExtractionConfig
 from pcslam.features.landmarks import LineObservation
 from pcslam.geometry import wrap_scalar
 from pcslam.types import Scan
@@ -441,23 +441,24 @@ class LineExtractor:
         )
 
     @classmethod
-    def from_config(cls, cfg: FeaturesConfig) -> LineExtractor:
+    def from_config(cls, cfg: FeatureExtractionConfig) -> LineExtractor:
+        lines = cfg.lines
         return cls(
-            trials=cfg.ransac_trials,
-            samples=cfg.ransac_samples,
-            window_deg=cfg.ransac_window_deg,
-            tolerance=cfg.ransac_tolerance,
-            consensus=cfg.ransac_consensus,
-            max_gap=cfg.line_max_gap,
-            min_length=cfg.line_min_length,
-            max_range=cfg.line_max_range,
+            trials=lines.trials,
+            samples=lines.samples,
+            window_deg=lines.window_deg,
+            tolerance=lines.tolerance,
+            consensus=lines.consensus,
+            max_gap=lines.max_gap,
+            min_length=lines.min_length,
+            max_range=cfg.max_range,
             range_sigma=cfg.range_sigma,
-            batch=cfg.ransac_batch,
-            confidence=cfg.ransac_confidence,
-            consensus_resolution_deg=cfg.ransac_consensus_resolution_deg,
-            end_trim=cfg.line_end_trim,
-            unbiased=cfg.line_fit_unbiased,
-            tolerance_sigmas=cfg.ransac_tolerance_sigmas,
+            batch=lines.batch,
+            confidence=lines.confidence,
+            consensus_resolution_deg=lines.consensus_resolution_deg,
+            end_trim=lines.end_trim,
+            unbiased=lines.unbiased,
+            tolerance_sigmas=lines.tolerance_sigmas,
         )
 
     def extract(self, scan: Scan, rng: np.random.Generator) -> list[LineObservation]:

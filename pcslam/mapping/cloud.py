@@ -24,7 +24,7 @@ from pcslam.geometry.se2 import relative, wrap_angle
 from pcslam.types import Frame, Scan
 
 if TYPE_CHECKING:
-    from pcslam.config import MappingConfig
+    from pcslam.config import PcslamConfig
 
 #: Sensor ids of :attr:`RegisteredCloud.sensor`.
 HORIZONTAL, VERTICAL = 0, 1
@@ -748,7 +748,7 @@ def truth_hits(
 
 
 def register_from_config(
-    cfg: MappingConfig,
+    cfg: PcslamConfig,
     frames: Iterable[Frame],
     poses: np.ndarray,
     stamps: np.ndarray,
@@ -756,17 +756,17 @@ def register_from_config(
     *,
     z: float | np.ndarray | None = None,
 ) -> RegisteredCloud:
-    """:func:`register_scans` with the mapping section's ``horizontal`` and
-    ``voxel_size``."""
+    """:func:`register_scans` with ``mapping.voxel_size`` and
+    ``experimental.mapping.horizontal``."""
     return register_scans(
         frames,
         poses,
         stamps,
         extrinsics,
         z=z,
-        horizontal=cfg.horizontal,
+        horizontal=cfg.experimental.mapping.horizontal,
         vertical=True,
-        voxel_size=cfg.voxel_size,
+        voxel_size=cfg.mapping.voxel_size,
     )
 
 

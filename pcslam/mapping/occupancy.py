@@ -37,7 +37,7 @@ from pcslam.mapping.cloud import MappingError, iter_beams
 from pcslam.types import Frame
 
 if TYPE_CHECKING:
-    from pcslam.config import MappingConfig
+    from pcslam.config import PcslamConfig
 
 #: Frames whose updates are summed before clamping.
 CHUNK_FRAMES = 128
@@ -370,7 +370,7 @@ def _update(canvas, beams, start, res, hit, miss, max_range, clear_no_return) ->
 
 
 def occupancy_from_config(
-    cfg: MappingConfig,
+    cfg: PcslamConfig,
     frames: Iterable[Frame],
     poses: np.ndarray,
     extrinsics: dict[str, np.ndarray],
@@ -378,19 +378,21 @@ def occupancy_from_config(
     stamps: np.ndarray | None = None,
     bounds: tuple[float, float, float, float] | None = None,
 ) -> OccupancyGrid:
-    """:func:`build_occupancy` with the mapping section's grid settings."""
+    """:func:`build_occupancy` with ``mapping.grid_resolution`` and the grid's
+    ``experimental.mapping`` settings."""
+    grid = cfg.experimental.mapping
     return build_occupancy(
         frames,
         poses,
         extrinsics,
         stamps=stamps,
-        resolution=cfg.grid_resolution,
+        resolution=cfg.mapping.grid_resolution,
         bounds=bounds,
-        margin=cfg.grid_margin,
-        log_odds_hit=cfg.log_odds_hit,
-        log_odds_miss=cfg.log_odds_miss,
-        log_odds_clamp=cfg.log_odds_clamp,
-        max_range=cfg.max_range,
+        margin=grid.grid_margin,
+        log_odds_hit=grid.log_odds_hit,
+        log_odds_miss=grid.log_odds_miss,
+        log_odds_clamp=grid.log_odds_clamp,
+        max_range=grid.max_range,
     )
 
 

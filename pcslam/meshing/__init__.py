@@ -151,12 +151,13 @@ class Mesher:
         self.options = dict(options or {})
 
     @classmethod
-    def from_config(cls, cfg) -> Mesher:
-        """From a :class:`pcslam.config.MeshingConfig`."""
+    def from_config(cls, cfg, surface) -> Mesher:
+        """From a :class:`pcslam.config.MeshingConfig` and the internals of
+        ``experimental.meshing`` (:class:`pcslam.config.SurfaceConfig`)."""
         return cls(
             method=cfg.method,
-            min_component_triangles=cfg.min_component_triangles,
-            options=method_options(cfg),
+            min_component_triangles=surface.min_component_triangles,
+            options=method_options(cfg, surface),
         )
 
     def __call__(self, points: np.ndarray, origins: np.ndarray) -> SurfaceMesh:
@@ -170,12 +171,14 @@ class Mesher:
         )
 
 
-def method_options(cfg, method: str | None = None) -> dict[str, Any]:
-    """The options of ``method`` (default ``cfg.method``) from a ``MeshingConfig``.
+def method_options(cfg, surface, method: str | None = None) -> dict[str, Any]:
+    """The options of ``method`` (default ``cfg.method``) from a ``MeshingConfig`` and
+    the ``experimental.meshing`` internals.
 
     Parameters
     ----------
     cfg : :class:`pcslam.config.MeshingConfig`
+    surface : :class:`pcslam.config.SurfaceConfig`
     method : a key of :data:`METHODS`, or None for ``cfg.method``.
 
     Returns
@@ -186,18 +189,18 @@ def method_options(cfg, method: str | None = None) -> dict[str, Any]:
     if method == "tsdf":
         return {
             "voxel_size": cfg.voxel_size,
-            "truncation": cfg.truncation,
-            "min_weight": cfg.min_weight,
+            "truncation": surface.truncation,
+            "min_weight": surface.min_weight,
         }
     if method == "poisson":
         return {
             "voxel_size": cfg.voxel_size,
-            "depth": cfg.poisson_depth,
-            "density_quantile": cfg.density_quantile,
-            "trim_distance": cfg.trim_distance,
+            "depth": surface.poisson_depth,
+            "density_quantile": surface.density_quantile,
+            "trim_distance": surface.trim_distance,
         }
     if method == "ball_pivoting":
         return {"voxel_size": cfg.voxel_size}
     if method == "alpha":
-        return {"voxel_size": cfg.alpha_voxel_size, "alpha": cfg.alpha}
+        return {"voxel_size": surface.alpha_voxel_size, "alpha": surface.alpha}
     raise MeshingError(f"unknown meshing method {method!r}; choose one of {', '.join(METHODS)}.")

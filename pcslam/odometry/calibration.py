@@ -19,14 +19,14 @@ and each scan increment gives a linear measurement of ``(scale, turn, bias)`` wi
 scan's own variance along that axis (plus the wheels'): along a corridor the scan's
 forward variance is large and the step says nothing about the scale, across a room it
 says much. The estimate is the weighted least-squares solution over every step so far
-with a prior at zero (``PRIOR_SIGMA``, or ``slam.wheel_calibration_prior``), so a young
-calibration changes nothing. No ground truth is used.
+with a prior at zero (``PRIOR_SIGMA``, or
+``experimental.slam.fusion.wheel_calibration_prior``), so a young calibration changes
+nothing. No ground truth is used.
 
-With the scan matcher as a pose (``slam.icp_model: pose``) the filter estimates the same
-three numbers in its own state by default (:class:`pcslam.slam.WheelStates`, with
-:func:`correct` and :func:`correct_jacobian`); this estimate then only corrects the scan
-matcher's guess.
-"""
+With the scan matcher as a pose (``experimental.slam.fusion.model: pose``) the filter
+estimates the same three numbers in its own state by default
+(:class:`pcslam.slam.WheelStates`, with :func:`correct` and :func:`correct_jacobian`);
+this estimate then only corrects the scan matcher's guess."""
 
 from __future__ import annotations
 

@@ -126,8 +126,8 @@ def _se2_exp_points(twist: np.ndarray, frac: np.ndarray, pts: np.ndarray) -> np.
     return np.column_stack([c * pts[:, 0] - s * pts[:, 1] + tx, s * pts[:, 0] + c * pts[:, 1] + ty])
 
 
-#: ``icp.follow_guess_sigma: auto`` for a scan matcher whose pose is not a measurement of
-#: a filter predicting with the same wheels (m and rad alike).
+#: ``experimental.scan_matching.follow_guess_sigma: auto`` for a scan matcher whose pose
+#: is not a measurement of a filter predicting with the same wheels (m and rad alike).
 AUTO_FOLLOW_GUESS_SIGMA = 0.02
 
 
@@ -300,7 +300,7 @@ class IcpOdometry:
         cls, cfg, mount=(0.0, 0.0, 0.0), range_sigma=None, *, filtered_guess: bool = False
     ) -> IcpOdometry:
         """Build from an :class:`~pcslam.config.IcpConfig`, the laser's planar mount and
-        its range noise ``(s0, s1)`` (``features.range_sigma``; None: the default).
+        its range noise ``(s0, s1)`` (``experimental.features.range_sigma``; None: the default).
 
         ``filtered_guess``: the registered pose is a measurement of a filter that
         predicts with the same wheels itself (the wheel calibration in its state), so
@@ -359,8 +359,9 @@ class IcpOdometry:
         wheel_increment : (3,) float or None — the wheel odometry increment since the
             previous scan (previous base frame), the initial guess when
             ``initial_guess="wheels"``.
-        span : int — the frames since the previous registered scan (``slam.step_period``);
-            they age the map's k-d tree (``cov_tree_every``).
+        span : int — the frames since the previous registered scan
+            (``experimental.slam.schedule.step_period``); they age the map's k-d tree
+            (``cov_tree_every``).
 
         Returns
         -------
@@ -498,12 +499,12 @@ class IcpOdometry:
         )
 
     def _refresh_tree(self, span: int = 1) -> None:
-        # The map grows by a few points per frame: a tree a few frames old finds the same
-        # lines for all but the newest points, at a fraction of the cost of a rebuild.
-        # Its age is counted in frames, not registrations: counted in registrations, at
-        # slam.step_every 4 a tree was up to 20 frames (0.5 s) old, and the scan matcher
-        # alone on the office (60 s, seeds 0-2) chained 0.063 / 0.068 / 0.071 m of error
-        # against 0.007 / 0.035 / 0.007 m with a tree rebuilt at every registration.
+        # The map grows by a few points per frame: a tree a few frames old finds the
+        # same lines for all but the newest points, at a fraction of the cost of a
+        # rebuild. Its age is counted in frames, not registrations: counted in
+        # registrations, at experimental.slam.schedule.step_every 4 a tree was up to 20
+        # frames (0.5 s) old, and the scan matcher alone chained many times the error it
+        # makes with a tree rebuilt at every registration.
         if self._tree is None or self._tree_age >= self.cov_tree_every:
             self._map_xy = np.ascontiguousarray(self._kiss.local_map.point_cloud()[:, :2])
             self._tree = cKDTree(self._map_xy, balanced_tree=False, compact_nodes=False)

@@ -581,9 +581,9 @@ def plot_scan_weight(stamps: np.ndarray, weight: np.ndarray):
     ----------
     stamps : (k,) float, s
     weight : (k, 3) float in [0, 1] — ``log['scan_weight']`` per axis (x, y, θ): with
-        ``slam.icp_model: pose`` the share of the wheels' predicted variance that the
-        scan matcher's update removed at each step, as increments the scan's share of
-        the fused increment; the wheels' share is ``1 - weight``.
+        ``experimental.slam.fusion.model: pose`` the share of the wheels' predicted
+        variance that the scan matcher's update removed at each step, as increments the
+        scan's share of the fused increment; the wheels' share is ``1 - weight``.
 
     Returns
     -------

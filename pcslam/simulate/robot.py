@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pcslam import PcslamError, WorldError
-from pcslam.config import RobotConfig
+from pcslam.config import FollowerConfig, RobotConfig
 from pcslam.geometry.se2 import arc, wrap_scalar
 
 log = logging.getLogger(__name__)
@@ -136,14 +136,14 @@ class PurePursuit:
         self.goal_tolerance = goal_tolerance
 
     @classmethod
-    def from_config(cls, cfg: RobotConfig) -> PurePursuit:
+    def from_config(cls, cfg: RobotConfig, follower: FollowerConfig) -> PurePursuit:
         return cls(
             max_speed=cfg.max_speed,
             max_accel=cfg.max_accel,
             max_turn_rate=cfg.max_turn_rate,
             max_turn_accel=cfg.max_turn_accel,
-            lookahead=cfg.lookahead,
-            goal_tolerance=cfg.goal_tolerance,
+            lookahead=follower.lookahead,
+            goal_tolerance=follower.goal_tolerance,
         )
 
     def drive(

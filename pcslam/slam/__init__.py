@@ -4,11 +4,12 @@ Per frame: predict the EKF with the wheel-odometry increment, extract wall lines
 and round pillars from the horizontal scan, associate them to the map through the χ²
 gate (nearest neighbour or JCBB), update, and feed the rest to the tentative list, which
 promotes a landmark into the filter after N sightings. Ground truth is never used unless
-``slam.association: known`` asks for it (an ablation).
+``experimental.slam.association.known`` asks for it (an ablation).
 
 The modules, in the order a frame meets them:
 
-- :mod:`~pcslam.slam.settings`: what the ``auto`` settings come to, the laser's mount;
+- :mod:`~pcslam.slam.settings`: the laser's mount (the settings themselves, ``auto``
+  resolved, are :class:`pcslam.config.SlamSettings`);
 - :mod:`~pcslam.slam.schedule`: which frames the filter steps at (:class:`FrameStep`);
 - :mod:`~pcslam.slam.frontend`: deskew, scan matching, features: a
   :class:`FrontEndResult` per step, from this process, a replay, or
@@ -44,19 +45,7 @@ from pcslam.slam.schedule import (
     schedule,
     wheel_increment,
 )
-from pcslam.slam.settings import (
-    AUTO_ALPHA_TRANS,
-    AUTO_STEP_PERIOD,
-    AUTO_WORKERS_MIN_FRAMES,
-    alpha_trans,
-    calibrates_wheels,
-    calibration_in_state,
-    deskew_twist_prior,
-    horizontal_mount,
-    mount_2d,
-    slam_workers,
-    step_period,
-)
+from pcslam.slam.settings import horizontal_mount, mount_2d
 from pcslam.slam.states import (
     STANDSTILL_DRIFT,
     DeskewTwist,
@@ -66,9 +55,6 @@ from pcslam.slam.states import (
 )
 
 __all__ = [
-    "AUTO_ALPHA_TRANS",
-    "AUTO_STEP_PERIOD",
-    "AUTO_WORKERS_MIN_FRAMES",
     "JUMP_ROTATION",
     "JUMP_TRANSLATION",
     "MIN_LINE_RHO",
@@ -88,10 +74,6 @@ __all__ = [
     "SlamResult",
     "SlamRun",
     "WheelStates",
-    "alpha_trans",
-    "calibrates_wheels",
-    "calibration_in_state",
-    "deskew_twist_prior",
     "fuse_collinear",
     "horizontal_mount",
     "landmark_geometry",
@@ -99,7 +81,5 @@ __all__ = [
     "relocalise",
     "save_slam",
     "schedule",
-    "slam_workers",
-    "step_period",
     "wheel_increment",
 ]

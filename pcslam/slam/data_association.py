@@ -1,6 +1,6 @@
 """How a landmark step's observations meet the map: by the χ² gates (nearest neighbour
 or JCBB, new landmarks through the tentative list), or by ground truth (the ablation
-``slam.association: known``). Both give :class:`~pcslam.ekf.Decision` s, which the
+``experimental.slam.association.known``). Both give :class:`~pcslam.ekf.Decision` s, which the
 loop's one update path applies (:meth:`pcslam.slam.loop.SlamRun.update`)."""
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ from collections.abc import Iterator, Sequence
 
 import numpy as np
 
-from pcslam.config import SlamConfig
+from pcslam.config import SlamSettings
 from pcslam.ekf import Decision, EkfFilter, TentativeList, chi2_gate, jcbb, nearest_neighbour
 from pcslam.geometry.lines import line_in_frame
 from pcslam.geometry.se2 import compose, wrap_angle
@@ -29,10 +29,14 @@ class GatedAssociation:
     #: innovations) and only an applied update counts.
     logs_sightings = True
 
-    def __init__(self, cfg: SlamConfig, fixed_map: bool = False) -> None:
+    def __init__(self, cfg: SlamSettings, fixed_map: bool = False) -> None:
         self.cfg = cfg
-        self.search = jcbb if cfg.association == "jcbb" else nearest_neighbour
-        self.tentative = TentativeList.from_config(cfg)
+        self.search = jcbb if cfg.slam.association == "jcbb" else nearest_neighbour
+        self.tentative = TentativeList(
+            promote_after=cfg.slam.promote_after,
+            drop_after=cfg.association.tentative_drop_after,
+            gate=cfg.association.gate,
+        )
         self.fixed_map = fixed_map
         self.unmatched: list[Observation] = []
 
@@ -45,8 +49,8 @@ class GatedAssociation:
     ) -> list[Decision]:
         """The step's decisions, all made against the filter before any update."""
         self.unmatched = []
-        cfg = self.cfg
-        return self.search(filt, gated, filt.landmark_ids, cfg.gate_associate, cfg.gate_new)
+        gates = self.cfg.association
+        return self.search(filt, gated, filt.landmark_ids, gates.gate, gates.gate_new)
 
     def new(self, filt: EkfFilter, i: int, gated: Observation, rec: Recorder) -> None:
         """Observation ``i`` is no landmark of the map: a tentative one."""
@@ -75,7 +79,7 @@ class KnownAssociation:
     truth_lines : (l, 2) float — the world's true lines ``(rho, alpha)``.
     truth_points : (p, 2) float or None — its true pillar centres.
     mount : (3,) float — the horizontal laser's planar mount.
-    gate : float — ``slam.gate_associate``.
+    gate : float — ``experimental.slam.association.gate``.
     """
 
     #: This ablation's matches log no sightings and no innovations, and a skipped update

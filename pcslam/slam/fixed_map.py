@@ -30,11 +30,12 @@ class FixedMapFilter(EkfFilter):
     def update(self, lm_id: int, z, R, model, depends=None) -> UpdateResult:
         """Pose-only Joseph update with one observation of the fixed landmark ``lm_id``.
 
-        A scan matcher's odometry frame (``slam.icp_model: pose``) is estimated with the
-        robot: its own observations take the full update (the fixed landmarks, not
-        correlated with either, stay as they are), and a landmark's corrects it
-        through its correlation with the robot. An error shared with other observations
-        (``depends``, the deskew's) is not estimated here: its share is noise."""
+        A scan matcher's odometry frame (``experimental.slam.fusion.model: pose``) is
+        estimated with the robot: its own observations take the full update (the fixed
+        landmarks, not correlated with either, stay as they are), and a landmark's
+        corrects it through its correlation with the robot. An error shared with other
+        observations (``depends``, the deskew's) is not estimated here: its share is
+        noise."""
         if model.kind == OdometryFrameModel.kind:
             return EkfFilter.update(self, lm_id, z, R, model, depends)
         if depends is not None:

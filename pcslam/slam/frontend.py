@@ -21,7 +21,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from pcslam import PcslamError
-from pcslam.config import SlamConfig
+from pcslam.config import SlamSettings
 from pcslam.ekf import LineModel, PointModel, chi2_gate
 from pcslam.features.deskew import deskew_by_increment, pose_deskew_jacobian
 from pcslam.features.pillars import PillarDetector
@@ -31,7 +31,6 @@ from pcslam.odometry.calibration import WheelCalibration
 from pcslam.odometry.fusion import fuse_increments
 from pcslam.odometry.icp import IcpIncrement, IcpOdometry
 from pcslam.slam.schedule import FrameStep
-from pcslam.slam.settings import calibrates_wheels, calibration_in_state, deskew_twist_prior
 from pcslam.types import Frame, Scan
 
 #: An observation: ``(z (m,), R (m, m), MeasurementModel)``.
@@ -100,7 +99,7 @@ def fuse_collinear(lines, gate: float = 0.99) -> list[tuple[np.ndarray, np.ndarr
 
 @dataclass(frozen=True, eq=False)
 class IcpPose:
-    """One registration as ``slam.icp_model: pose`` takes it: the scan matcher's
+    """One registration as ``experimental.slam.fusion.model: pose`` takes it: the scan matcher's
     increment and its pose in its own odometry frame after it."""
 
     inc: IcpIncrement
@@ -115,7 +114,7 @@ class IcpPose:
 class MotionInput:
     """A filter step's motion input from the front end: the increment ``u`` since the
     last step and its covariance ``q`` that the filter predicts with (the wheels', fused
-    with the scan matcher's increment, or with ``slam.icp_model: pose`` the wheels'
+    with the scan matcher's increment, or with ``experimental.slam.fusion.model: pose`` the wheels'
     alone, and the registration in ``icp``), the scan's weight per axis of the fused
     increment (zeros: none), the scan matching's events, and the wheel calibration's
     ``(params, steps)`` after it (None: no calibration)."""
@@ -171,7 +170,7 @@ class FrameInputs:
     scan_weight: np.ndarray
     obs: list | None
     extents: list | None
-    icp: IcpPose | None = None  # slam.icp_model "pose": the registration (u, q: wheels')
+    icp: IcpPose | None = None  # fusion.model "pose": the registration (u, q: wheels')
     deskew: list | None = None  # the observations' Jacobians on the deskew's twist error
 
 
@@ -199,7 +198,7 @@ class FrontEnd:
 
     Parameters
     ----------
-    cfg : SlamConfig
+    cfg : SlamSettings
     lines : LineExtractor
     pillars : PillarDetector or None
     mount : (3,) float — the horizontal laser's planar mount in the base frame.
@@ -212,7 +211,7 @@ class FrontEnd:
 
     def __init__(
         self,
-        cfg: SlamConfig,
+        cfg: SlamSettings,
         lines: LineExtractor,
         pillars: PillarDetector | None,
         mount: np.ndarray,
@@ -220,9 +219,9 @@ class FrontEnd:
         icp: IcpOdometry | None = None,
         icp_factory: Callable[[], IcpOdometry] | None = None,
     ) -> None:
-        if cfg.odometry in ("icp", "fused") and icp is None:
+        if cfg.slam.odometry in ("icp", "fused") and icp is None:
             raise PcslamError(
-                f"slam.odometry is '{cfg.odometry}' but no scan matcher was given: build "
+                f"slam.odometry is '{cfg.slam.odometry}' but no scan matcher was given: build "
                 "the loop with SlamLoop.from_config, or pass icp=IcpOdometry(...)."
             )
         self.cfg = cfg
@@ -232,22 +231,24 @@ class FrontEnd:
         self.rng = rng
         self.icp = icp
         self.icp_factory = icp_factory
-        self.line_model = LineModel(mount=tuple(self.mount), sided=cfg.line_sides)
+        gates = cfg.association
+        self.line_model = LineModel(mount=tuple(self.mount), sided=gates.line_sides)
         self.point_model = PointModel(mount=tuple(self.mount))
-        floor = np.asarray(cfg.line_sigma_floor, dtype=float)
+        floor = np.asarray(gates.line_sigma_floor, dtype=float)
         self.line_floor = np.diag(floor**2)
-        self.point_floor = np.diag(np.square(np.asarray(cfg.point_sigma_floor, dtype=float)))
-        self.pose_model = cfg.odometry == "fused" and cfg.icp_model == "pose"
+        self.point_floor = np.diag(np.square(np.asarray(gates.point_sigma_floor, dtype=float)))
+        self.pose_model = cfg.pose_model
         # The filter holds the wheels' calibration in its state (WheelStates).
-        self._wheel_states = calibration_in_state(cfg)
+        self._wheel_states = cfg.calibration_in_state
         self.calibration: WheelCalibration | None = None
         self.reset()
 
     def reset(self) -> None:
-        """A run starts: a fresh wheel calibration (``slam.wheel_calibration``, fused
-        only), before any worker gets a copy."""
-        if calibrates_wheels(self.cfg):
-            self.calibration = WheelCalibration(self.cfg.wheel_calibration_prior)
+        """A run starts: a fresh wheel calibration
+        (``experimental.slam.fusion.wheel_calibration``, fused only), before any worker
+        gets a copy."""
+        if self.cfg.calibrates_wheels:
+            self.calibration = WheelCalibration(self.cfg.fusion.wheel_calibration_prior)
         else:
             self.calibration = None
 
@@ -309,7 +310,7 @@ class FrontEnd:
         obs = []
         extents = []
         lines = [ln for ln in self.lines.extract(scan, self.rng) if ln.rho >= MIN_LINE_RHO]
-        for z, cov, ends in fuse_collinear(lines, self.cfg.gate_associate):
+        for z, cov, ends in fuse_collinear(lines, self.cfg.association.gate):
             obs.append((z, cov + self.line_floor, self.line_model))
             extents.append(ends)
         if self.pillars is not None:
@@ -323,7 +324,7 @@ class FrontEnd:
     def motion(self, st: FrameStep, scan: Scan) -> MotionInput:
         """The step's motion input from its wheel motion (``st.u``, ``st.q``) and its
         deskewed ``scan``: the wheels alone without a scan matcher, else
-        :meth:`match_pose` (``slam.icp_model: pose``) or :meth:`scan_matching`."""
+        :meth:`match_pose` (``experimental.slam.fusion.model: pose``) or :meth:`scan_matching`."""
         if self.icp is None:
             return MotionInput(st.u, st.q, np.zeros(3))
         if self.pose_model:
@@ -357,13 +358,14 @@ class FrontEnd:
         weight : (3,) float — the scan's weight per axis (x, y, theta of the base), the
         diagonal of ``Q Q_s^-1`` (0: wheels only, 1: scan only), for the log.
 
-        ``span`` is the number of frames the increment spans (``slam.step_period``). The
-        scan's drift-rate covariance ``Q_s`` is calibrated per frame (its errors summed
-        over a second of frames, see ``icp.cov_scale``), so an increment over ``span``
-        frames carries ``span`` times it, as the compounded wheel increments do: the
-        balance between the two stays the one measured at every frame.
+        ``span`` is the number of frames the increment spans
+        (``experimental.slam.schedule.step_period``). The scan's drift-rate covariance
+        ``Q_s`` is calibrated per frame (its errors summed over a second of frames, see
+        ``experimental.scan_matching.cov_scale``), so an increment over ``span`` frames
+        carries ``span`` times it, as the compounded wheel increments do: the balance
+        between the two stays the one measured at every frame.
 
-        With ``slam.wheel_calibration`` the wheel increment first has the biases
+        With ``experimental.slam.fusion.wheel_calibration`` the wheel increment first has the biases
         learned so far removed (:class:`~pcslam.odometry.calibration.WheelCalibration`),
         and each accepted scan match teaches the calibration with the raw increment.
         """
@@ -376,14 +378,14 @@ class FrontEnd:
             )
             return u, q, np.zeros(3)
         cov = span * np.asarray(inc.cov)
-        if self.cfg.odometry == "icp":
+        if self.cfg.slam.odometry == "icp":
             return np.asarray(inc.delta, dtype=float), cov, np.ones(3)
         # The check compares this one step's errors (the scan's step covariance), not the
         # drift-rate covariance the filter integrates.
         step = inc.cov if inc.step_cov is None else inc.step_cov
         check = fuse_increments(u, q, inc.delta, step)
         delta = inc.delta
-        gate = chi2_gate(self.cfg.icp_gate, 3)
+        gate = chi2_gate(self.cfg.fusion.gate, 3)
         if check.d2 > gate and inc.retry_delta is not None:
             # The last match was rejected and replaced by the wheels' step; if this one,
             # measured from there, is rejected too, the wheels were the wrong one (a
@@ -400,7 +402,7 @@ class FrontEnd:
                     "on 3 DoF); wheels used",
                 }
             )
-            if self.cfg.icp_reject_resets:
+            if self.cfg.fusion.reject_resets:
                 self.icp.replace_last(u)
             return u, q, np.zeros(3)
         fused = fuse_increments(u, q, delta, cov)
@@ -409,16 +411,17 @@ class FrontEnd:
         return fused.delta, fused.cov, fused.weight
 
     def match_pose(self, scan: Scan, u, q, span: int = 1) -> tuple[IcpPose, np.ndarray, np.ndarray]:
-        """``slam.icp_model: pose``: register ``scan`` (the wheel increment ``u`` over
-        ``span`` frames its guess) and keep the increment with the scan matcher's pose
-        after it. Returns that and the wheel increment and covariance the filter
-        predicts with: ``u`` and ``q`` (also with the calibration in the filter's state,
-        :class:`WheelStates`, which corrects them itself), or with
-        ``slam.wheel_calibration_model: correction`` ``u`` with the biases learned so far
-        removed and ``q`` widened by what the calibration does not know yet (its sigmas on
-        the step), so a young calibration does not make the wheels look exact. The guess
-        is the corrected ``u`` either way; each registration that is ok teaches the
-        least-squares calibration with the raw ``u``."""
+        """``experimental.slam.fusion.model: pose``: register ``scan`` (the wheel
+        increment ``u`` over ``span`` frames its guess) and keep the increment with the
+        scan matcher's pose after it. Returns that and the wheel increment and
+        covariance the filter predicts with: ``u`` and ``q`` (also with the calibration
+        in the filter's state, :class:`WheelStates`, which corrects them itself), or
+        with ``experimental.slam.fusion.wheel_calibration_model: correction`` ``u`` with
+        the biases learned so far removed and ``q`` widened by what the calibration does
+        not know yet (its sigmas on the step), so a young calibration does not make the
+        wheels look exact. The guess is the corrected ``u`` either way; each
+        registration that is ok teaches the least-squares calibration with the raw
+        ``u``."""
         if self._wheel_states:  # the filter corrects the wheels with its own estimate
             guess, u_pred, q_pred = self.calibration.correct(u), u, q
         else:
@@ -428,7 +431,7 @@ class FrontEnd:
         if self.calibration is not None and inc.ok:
             self.calibration.update(u, q, inc.delta, span * np.asarray(inc.cov))
         shared = None
-        if self.cfg.deskew_icp and deskew_twist_prior(self.cfg) is not None:
+        if self.cfg.deskew.icp and self.cfg.deskew.twist_prior is not None:
             shared = pose_deskew_jacobian(scan, self.mount)
         pose = np.asarray(self.icp.pose, dtype=float).copy()
         return IcpPose(inc, pose, shared), u_pred, q_pred
@@ -437,7 +440,7 @@ class FrontEnd:
         """The wheel increment with the calibration's biases removed, and its covariance
         widened by what the calibration does not know yet (its sigmas on this step), so
         a young calibration does not make the wheels look exact (``u``, ``q`` unchanged
-        without ``slam.wheel_calibration``)."""
+        without ``experimental.slam.fusion.wheel_calibration``)."""
         if self.calibration is None:
             return u, q
         guess = self.calibration.correct(u)

@@ -7,7 +7,7 @@ frame of the schedule (:func:`~pcslam.slam.schedule.schedule`) through named ste
 
 - :meth:`~SlamRun.predict`: the front end's motion input (:class:`FrontEndResult`)
   moves the filter, with the auxiliary states it depends on (the deskew's sweep error,
-  the wheels' calibration) and the scan matcher's pose (``slam.icp_model: pose``);
+  the wheels' calibration) and the scan matcher's pose (``experimental.slam.fusion.model: pose``);
 - :meth:`~SlamRun.associate`: the step's observations meet the map
   (:mod:`pcslam.slam.data_association`);
 - :meth:`~SlamRun.update`: each decision applied, by one update path;
@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from pcslam import PcslamError
-from pcslam.config import PcslamConfig, SlamConfig
+from pcslam.config import PcslamConfig, SlamSettings
 from pcslam.ekf import Decision, EkfFilter
 from pcslam.ekf.layout import landmark_mean
 from pcslam.ekf.models import compound
@@ -57,12 +57,7 @@ from pcslam.slam.planes import VerticalPlanes
 from pcslam.slam.record import Recorder, StepStats, build_result
 from pcslam.slam.result import SlamResult
 from pcslam.slam.schedule import FrameStep, schedule
-from pcslam.slam.settings import (
-    calibration_in_state,
-    deskew_twist_prior,
-    horizontal_mount,
-    slam_workers,
-)
+from pcslam.slam.settings import horizontal_mount
 from pcslam.slam.states import DeskewTwist, PoseOdometry, WheelStates
 from pcslam.slam.workers import ParallelFrontEnd
 from pcslam.types import Frame
@@ -82,7 +77,7 @@ class SlamLoop:
 
     Parameters
     ----------
-    cfg : SlamConfig
+    cfg : SlamSettings
     front : FrontEnd — the front end (a run in worker processes sends them copies).
     planes : VerticalPlanes or None — the vertical scanner's wall planes.
     truth_lines : (l, 2) float or None — true world lines, only for ``association: known``.
@@ -91,17 +86,18 @@ class SlamLoop:
 
     def __init__(
         self,
-        cfg: SlamConfig,
+        cfg: SlamSettings,
         front: FrontEnd,
         *,
         planes: VerticalPlanes | None = None,
         truth_lines: np.ndarray | None = None,
         truth_points: np.ndarray | None = None,
     ) -> None:
-        if cfg.association == "known" and truth_lines is None:
+        if cfg.association.known and truth_lines is None:
             raise PcslamError(
-                "slam.association is 'known' but no true landmarks were given: known "
-                "association needs a simulated world (its true walls and pillars)."
+                "experimental.slam.association.known is set but no true landmarks were "
+                "given: known association needs a simulated world (its true walls and "
+                "pillars)."
             )
         self.cfg = cfg
         self.front = front
@@ -130,14 +126,16 @@ class SlamLoop:
                 "no extrinsic for %s in the dataset; assuming it sits at the base", frame_id
             )
         mount = horizontal_mount(cfg, extrinsics)
+        settings = SlamSettings.resolve(cfg)
+        features = cfg.experimental.features
         # One recipe for the scan matcher, here and in a front-end worker.
         icp_factory = (
             functools.partial(
                 IcpOdometry.from_config,
-                cfg.icp,
+                cfg.experimental.scan_matching,
                 mount=tuple(mount),
-                range_sigma=cfg.features.range_sigma,
-                filtered_guess=calibration_in_state(cfg.slam),
+                range_sigma=features.range_sigma,
+                filtered_guess=settings.calibration_in_state,
             )
             if cfg.slam.odometry in ("icp", "fused")
             else None
@@ -146,9 +144,9 @@ class SlamLoop:
         # frame are then the same whether or not the planes drew first (replay relies on it).
         line_rng, plane_rng = np.random.default_rng(cfg.seed).spawn(2)
         front = FrontEnd(
-            cfg.slam,
-            LineExtractor.from_config(cfg.features),
-            PillarDetector.from_config(cfg.features) if cfg.features.pillars else None,
+            settings,
+            LineExtractor.from_config(features),
+            PillarDetector.from_config(features) if cfg.features.pillars else None,
             mount,
             line_rng,
             icp=icp_factory() if icp_factory is not None else None,
@@ -158,15 +156,15 @@ class SlamLoop:
         planes = None
         if vertical is not None:
             planes = VerticalPlanes(
-                PlaneExtractor.from_config(cfg.features),
+                PlaneExtractor.from_config(features.planes),
                 vertical,
-                cfg.features.plane_window,
+                features.planes.window,
                 plane_rng,
                 front.line_floor,
-                cfg.slam.line_sides,
+                settings.association.line_sides,
             )
         return cls(
-            cfg.slam, front, planes=planes, truth_lines=truth_lines, truth_points=truth_points
+            settings, front, planes=planes, truth_lines=truth_lines, truth_points=truth_points
         )
 
     def run(
@@ -196,7 +194,7 @@ class SlamLoop:
         extraction run in worker processes ahead of the filter
         (:class:`pcslam.slam.workers.ParallelFrontEnd`), with the same result.
         """
-        if fixed_map is not None and self.cfg.association == "known":
+        if fixed_map is not None and self.cfg.association.known:
             raise PcslamError(
                 "localising against a fixed map needs association 'nn' or 'jcbb' (the "
                 "map's ids are not the world's)."
@@ -212,27 +210,27 @@ class SlamLoop:
         """Where the run's front end comes from: a replay of ``replay``, worker processes
         (``slam.workers``) or this process."""
         n = total if total is not None or not hasattr(frames, "__len__") else len(frames)
-        workers = slam_workers(self.cfg.workers, n)
+        workers = self.cfg.slam.processes(n)
         if replay is not None:
             return ReplayFrontEnd(replay, self.front)
         if workers > 1:
             if self.front.icp is not None and self.front.icp_factory is None:
-                if self.cfg.workers != "auto":
+                if self.cfg.slam.workers != "auto":
                     log.warning(
                         "slam.workers is %s but the scan matcher was given ready-made (no "
                         "icp_factory to build one in a worker): running serially",
-                        self.cfg.workers,
+                        self.cfg.slam.workers,
                     )
             else:
                 return ParallelFrontEnd(self.front, workers)
         return self.front
 
     def association(self, fixed_map: bool) -> Association:
-        """A run's association: by ground truth (``slam.association: known``) or through
-        the gates."""
-        if self.cfg.association == "known":
+        """A run's association: by ground truth (``experimental.slam.association.known``)
+        or through the gates."""
+        if self.cfg.association.known:
             return KnownAssociation(
-                self.truth_lines, self.truth_points, self.front.mount, self.cfg.gate_associate
+                self.truth_lines, self.truth_points, self.front.mount, self.cfg.association.gate
             )
         return GatedAssociation(self.cfg, fixed_map=fixed_map)
 
@@ -308,8 +306,8 @@ class SlamRun:
             before = self.filt.pose.copy()
             self.update(st, obs, self.associate(st, obs), stats)
             if self.planes is not None:
-                cfg = self.cfg
-                self.planes.step(st.k, st.frame, self.filt, cfg.gate_associate, cfg.gate_new)
+                gates = self.cfg.association
+                self.planes.step(st.k, st.frame, self.filt, gates.gate, gates.gate_new)
             stats.correction = self.filt.pose - before
             stats.correction[2] = wrap_angle(stats.correction[2])
         if self.odometry_frame is not None and self.odometry_frame.pending is not None:
@@ -318,22 +316,23 @@ class SlamRun:
         self.record(st, motion, obs, stats)
 
     def start(self, frame: Frame) -> None:
-        """The first frame: the filter at its odometry pose (``slam.initial_pose_sigma``)
-        with its auxiliary states and, localising, the fixed map."""
+        """The first frame: the filter at its odometry pose
+        (``experimental.slam.motion.initial_pose_sigma``) with its auxiliary states and,
+        localising, the fixed map."""
         cfg = self.cfg
         filt = (EkfFilter if self.fixed_map is None else FixedMapFilter)(
             frame.odom.pose,
-            np.diag(np.square(cfg.initial_pose_sigma)),
-            divergence_steps=cfg.divergence_steps,
+            np.diag(np.square(cfg.motion.initial_pose_sigma)),
+            divergence_steps=cfg.association.divergence_steps,
         )
         self.filt = filt
         if self.loop.front.pose_model:
             # The scan matcher's odometry frame starts at the first pose, exactly.
-            self.odometry_frame = PoseOdometry(cfg)
+            self.odometry_frame = PoseOdometry(cfg.fusion)
             self.odometry_frame.start(filt)
-        self.wheels = WheelStates(cfg, filt) if calibration_in_state(cfg) else None
-        if deskew_twist_prior(cfg) is not None:
-            self.deskew = DeskewTwist(cfg, filt, self.loop.front.mount)
+        self.wheels = WheelStates(cfg.fusion, filt) if cfg.calibration_in_state else None
+        if cfg.deskew.twist_prior is not None:
+            self.deskew = DeskewTwist(cfg.deskew, filt, self.loop.front.mount)
         for lm in self.fixed_map or ():
             filt.add_landmark(
                 landmark_mean(lm), np.asarray(lm["covariance"]), lm["type"], int(lm["id"])
@@ -364,9 +363,10 @@ class SlamRun:
             self.planes.add(st.frame, pose)
 
     def predict(self, st: FrameStep, motion: MotionInput) -> np.ndarray:
-        """The filter predicted with the step's motion input; with ``slam.icp_model:
-        pose`` the scan matcher's pose updates it (or waits for the landmarks,
-        ``slam.icp_pose_update``). Returns the scan's weight per axis, for the log."""
+        """The filter predicted with the step's motion input; with
+        ``experimental.slam.fusion.model: pose`` the scan matcher's pose updates it (or
+        waits for the landmarks, ``experimental.slam.fusion.pose_update``). Returns the
+        scan's weight per axis, for the log."""
         filt, rec = self.filt, self.rec
         rec.events.extend(motion.events)
         # (motion.u, .q are kept as the step's inputs: the raw wheels with WheelStates)
@@ -385,7 +385,7 @@ class SlamRun:
             st.span,
             st.k,
             rec.events,
-            defer=self.cfg.icp_pose_update == "after_landmarks",
+            defer=self.cfg.fusion.pose_update == "after_landmarks",
             deskew_cov=None if self.deskew is None else self.deskew.cov,
         )
 

@@ -22,11 +22,11 @@ class VerticalPlanes:
     ----------
     extractor : PlaneExtractor
     mount : (4, 4) float — the vertical laser's ``base_T_sensor``.
-    window : int — landmark steps per segmentation (``features.plane_window``).
+    window : int — landmark steps per segmentation (``experimental.features.planes.window``).
     rng : numpy Generator — the planes' own draws (the scan's lines stay the same
         whether or not the planes drew first: a replay relies on it).
     line_floor : (2, 2) float — the wall lines' covariance floor.
-    sided : bool — ``slam.line_sides``.
+    sided : bool — ``experimental.slam.association.line_sides``.
     """
 
     def __init__(

@@ -7,7 +7,7 @@ from collections.abc import Callable, Iterable
 import numpy as np
 
 from pcslam import PcslamError
-from pcslam.config import PcslamConfig
+from pcslam.config import PcslamConfig, override
 from pcslam.slam.loop import SlamLoop
 from pcslam.slam.result import SlamResult
 from pcslam.types import Frame
@@ -53,8 +53,9 @@ def relocalise(
     PcslamError
         When the frames are not those of ``result`` (other count or stamps).
     """
-    if cfg.slam.association == "known":
-        cfg = cfg.model_copy(update={"slam": cfg.slam.model_copy(update={"association": "nn"})})
+    if cfg.experimental.slam.association.known:
+        # the fixed map's ids are not the world's: by the gates (slam.association)
+        cfg = override(cfg, experimental={"slam": {"association": {"known": False}}})
     slam = SlamLoop.from_config(cfg, extrinsics)
     replay = result.inputs if result.inputs and len(result.inputs) == result.stamps.size else None
     second = slam.run(

@@ -32,9 +32,9 @@ class SlamResult:
     landmarks : list of dict — the final map (id, type, params, covariance, times_seen).
     log : dict of arrays — per-frame records for the report (landmark counts, association
         decisions, NIS, the correction applied to the pose and the robot gain, the scan
-        matching's weight, ``filter_step``: whether the filter stepped at that frame, see
-        ``slam.step_every``), and ``innovations`` (m, 5): frame, landmark id, innovation
-        (2), NIS of each update.
+        matching's weight, ``filter_step``: whether the filter stepped at that frame,
+        see ``experimental.slam.schedule.step_every``), and ``innovations`` (m, 5):
+        frame, landmark id, innovation (2), NIS of each update.
     events : list of dict — divergence and input events.
     planes : dict — planes from the vertical scanner: how many were segmented, how many
         wall planes updated a wall line, and the floor/ceiling planes (base frame).

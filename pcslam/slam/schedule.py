@@ -9,10 +9,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from pcslam import PcslamError
-from pcslam.config import SlamConfig
+from pcslam.config import SlamSettings
 from pcslam.ekf.models import compound, motion_noise
 from pcslam.geometry.se2 import relative
-from pcslam.slam.settings import alpha_trans, step_period
 from pcslam.types import Frame
 
 #: An odometry increment beyond these is a jump (a reset, a glitch), not motion.
@@ -23,7 +22,7 @@ JUMP_ROTATION = 0.7  # rad per frame
 
 
 def wheel_increment(
-    cfg: SlamConfig, prev_pose, pose
+    cfg: SlamSettings, prev_pose, pose
 ) -> tuple[np.ndarray, np.ndarray, str | None, bool]:
     """A frame's wheel increment ``u`` and its motion noise ``q``, with the jump handling.
 
@@ -32,16 +31,17 @@ def wheel_increment(
     ``note`` says which (None: neither), ``jump`` whether it was a jump.
     """
     u = relative(prev_pose, pose)
+    m = cfg.motion
     q = motion_noise(
         u,
-        alpha_trans(cfg),
-        cfg.alpha_rot,
-        cfg.alpha_trans_rot,
-        cfg.alpha_floor,
-        cfg.alpha_floor_rot,
-        cfg.heading_slip,
-        cfg.along_slip,
-        cfg.side_slip,
+        m.alpha_trans,
+        m.alpha_rot,
+        m.alpha_trans_rot,
+        m.alpha_floor,
+        m.alpha_floor_rot,
+        m.heading_slip,
+        m.along_slip,
+        m.side_slip,
     )
     if not np.all(np.isfinite(u)):
         return np.zeros(3), q, "non-finite odometry", False
@@ -58,16 +58,17 @@ class FrameStep:
     """Where a frame sits in the filter's schedule (see :func:`schedule`).
 
     ``deskew_u`` is the wheel increment over ``deskew_dt`` seconds that deskews the
-    frame's scan (``slam.deskew_motion``: the one that spans its sweep, to the next frame,
-    or the frame's own, to it; None: no motion known, the scan as it is); ``u``,
-    ``q`` the wheel motion since the last filter step, compounded with its covariance
-    (None for the first frame); ``note`` / ``jump`` as :func:`wheel_increment` gives them;
-    ``step`` whether the filter steps here, over ``span`` frames; ``landmarks`` whether
-    that step uses landmarks. ``deskew_q`` is the motion noise of ``deskew_u`` where it is
-    the sweep's own increment (``slam.deskew_motion: sweep``; else None), ``first_u`` /
-    ``first_q`` the first frame's own increment and noise of the motion since the last
-    step (``slam.sweep_slip`` carries the last step's sweep error into it).
-    """
+    frame's scan (``experimental.slam.deskew.motion``: the one that spans its sweep, to
+    the next frame, or the frame's own, to it; None: no motion known, the scan as it
+    is); ``u``, ``q`` the wheel motion since the last filter step, compounded with its
+    covariance (None for the first frame); ``note`` / ``jump`` as
+    :func:`wheel_increment` gives them; ``step`` whether the filter steps here, over
+    ``span`` frames; ``landmarks`` whether that step uses landmarks. ``deskew_q`` is the
+    motion noise of ``deskew_u`` where it is the sweep's own increment
+    (``experimental.slam.deskew.motion: sweep``; else None), ``first_u`` / ``first_q``
+    the first frame's own increment and noise of the motion since the last step
+    (``experimental.slam.deskew.sweep_slip`` carries the last step's sweep error into
+    it)."""
 
     k: int
     frame: Frame
@@ -86,7 +87,7 @@ class FrameStep:
     first_q: np.ndarray | None = None
 
 
-def schedule(cfg: SlamConfig, frames: Iterable[Frame]) -> Iterator[FrameStep]:
+def schedule(cfg: SlamSettings, frames: Iterable[Frame]) -> Iterator[FrameStep]:
     """The frames with their place in the filter's schedule: the filter steps at the
     first frame, then at the first frame at least ``step_every`` frames and, to the
     nearest frame, ``step_period`` seconds after its last step (at 40 Hz and 0.1 s every
@@ -94,7 +95,7 @@ def schedule(cfg: SlamConfig, frames: Iterable[Frame]) -> Iterator[FrameStep]:
     step; between steps the wheel increments are compounded. The one schedule of
     :meth:`SlamLoop.run` and of its front-end workers.
 
-    A frame is yielded once the next one is in: with ``slam.deskew_motion: sweep`` the
+    A frame is yielded once the next one is in: with ``experimental.slam.deskew.motion: sweep`` the
     wheel increment to the next frame, which spans the frame's sweep (a scan's stamp is
     its first beam's time), deskews it; the last frame's own increment does."""
     prev: Frame | None = None
@@ -103,8 +104,8 @@ def schedule(cfg: SlamConfig, frames: Iterable[Frame]) -> Iterator[FrameStep]:
     n_steps = 0
     span = 1  # frames the next step's input spans
     last_step = 0.0  # stamp of the last step
-    period = step_period(cfg)
-    sweep = cfg.deskew_motion == "sweep"
+    period = cfg.schedule.step_period
+    sweep = cfg.deskew.motion == "sweep"
     it = iter(frames)
     nxt = next(it, None)
     k = -1
@@ -131,14 +132,14 @@ def schedule(cfg: SlamConfig, frames: Iterable[Frame]) -> Iterator[FrameStep]:
             u, q = compound(acc_u, acc_q, u, q)
         # The step falls on the frame nearest the period's end: at most half a frame early.
         t = float(frame.stamp)
-        step = span >= cfg.step_every and t - last_step + 0.5 * (t - prev.stamp) >= period
+        step = span >= cfg.schedule.step_every and t - last_step + 0.5 * (t - prev.stamp) >= period
         if step:
             last_step = t
             n_steps += 1
             acc_u = acc_q = None
         else:
             acc_u, acc_q = u, q
-        landmarks = step and n_steps % cfg.update_every == 0
+        landmarks = step and n_steps % cfg.schedule.update_every == 0
         yield FrameStep(
             k,
             frame,
@@ -160,7 +161,7 @@ def schedule(cfg: SlamConfig, frames: Iterable[Frame]) -> Iterator[FrameStep]:
 
 
 def _sweep_increment(
-    cfg: SlamConfig, frame: Frame, nxt: Frame | None, fallback=(None, 0.0, None)
+    cfg: SlamSettings, frame: Frame, nxt: Frame | None, fallback=(None, 0.0, None)
 ) -> tuple[np.ndarray | None, float, np.ndarray | None]:
     """The wheel increment from ``frame`` to ``nxt``, its time and its motion noise,
     which deskew ``frame``'s sweep; ``fallback`` where there is no next frame, it is not

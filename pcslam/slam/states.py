@@ -8,7 +8,7 @@ from collections import deque
 
 import numpy as np
 
-from pcslam.config import SlamConfig
+from pcslam.config import DeskewConfig, FusionConfig
 from pcslam.ekf import EkfFilter, chi2_gate
 from pcslam.ekf.models import OdometryFrameModel, motion, motion_jacobians
 from pcslam.features.deskew import beam_times, deskew_offset_jacobian, line_deskew_jacobian
@@ -16,7 +16,6 @@ from pcslam.geometry.se2 import relative, wrap_scalar
 from pcslam.odometry.calibration import correct, correct_jacobian
 from pcslam.slam.frontend import IcpPose
 from pcslam.slam.schedule import FrameStep
-from pcslam.slam.settings import deskew_twist_prior
 from pcslam.types import Scan
 
 
@@ -37,7 +36,8 @@ STANDSTILL_DRIFT = 0.1
 
 
 class PoseOdometry:
-    """The filter's side of ``slam.icp_model: pose``: the scan matcher's odometry frame
+    """The filter's side of ``experimental.slam.fusion.model: pose``: the scan matcher's
+    odometry frame
     as three states of the EKF (:class:`~pcslam.ekf.OdometryFrameModel`, the named block
     ``odometry_frame``).
 
@@ -62,10 +62,10 @@ class PoseOdometry:
     #: The odometry frame's block in the filter's layout.
     BLOCK = "odometry_frame"
 
-    def __init__(self, cfg: SlamConfig) -> None:
+    def __init__(self, cfg: FusionConfig) -> None:
         self.cfg = cfg
         self.model = OdometryFrameModel()
-        self.jitter = JitterEstimate(cfg.icp_pose_jitter, cfg.icp_pose_adapt)
+        self.jitter = JitterEstimate(cfg.pose_jitter, cfg.pose_adapt)
         self.rejected = 0
         # (z, R, step, the Jacobian on DeskewTwist's states or None)
         self.pending: tuple[np.ndarray, np.ndarray, int, np.ndarray | None] | None = None
@@ -78,7 +78,7 @@ class PoseOdometry:
         map from its own estimate and so drifts. Per scan, the office's first seconds
         (the robot speeding up from rest) gave the map's rotation twice its spread over
         runs (README, Consistency). At a standstill a tenth is kept."""
-        per_frame = self.cfg.icp_pose_drift_travel
+        per_frame = self.cfg.pose_drift_travel
         if per_frame <= 0.0:
             return 1.0
         moved = math.hypot(float(delta[0]), float(delta[1])) / (per_frame * max(span, 1))
@@ -101,8 +101,8 @@ class PoseOdometry:
     ) -> np.ndarray:
         """Update the filter, predicted to this step by the wheels (``q`` their noise
         since the last step), with ``meas``; with ``defer``, the update waits for
-        :meth:`update` (``slam.icp_pose_update: after_landmarks``: the step's landmarks
-        update first). ``deskew_cov``: this step's deskew states' prior
+        :meth:`update` (``experimental.slam.fusion.pose_update: after_landmarks``: the
+        step's landmarks update first). ``deskew_cov``: this step's deskew states' prior
         (:attr:`DeskewTwist.cov`; None: no such states, the scan's share is left out).
 
         Returns
@@ -129,7 +129,7 @@ class PoseOdometry:
         # DeskewTwist's. Taken out of them, the heading at the filter's steps was
         # over-confident (README, Consistency).
         jitter = self.jitter.update(inc.delta, cov)
-        drift = span * np.asarray(cfg.icp_pose_drift) * self.travel_share(inc.delta, span)
+        drift = span * np.asarray(cfg.pose_drift) * self.travel_share(inc.delta, span)
         filt.diffuse(self.BLOCK, _mapped(jac, cov, drift))
         z = meas.pose
         rot = motion_jacobians(z, np.zeros(3))[1]  # the registered pose's frame -> odometry
@@ -146,9 +146,9 @@ class PoseOdometry:
         cfg = self.cfg
         depends = None if shared is None else (DeskewTwist.BLOCK, shared)
         inn = filt.innovation(self.BLOCK, z, R, self.model, depends)
-        if inn.d2 > chi2_gate(cfg.icp_gate, 3):
+        if inn.d2 > chi2_gate(cfg.gate, 3):
             self.rejected += 1
-            again = self.rejected >= cfg.icp_reanchor_after
+            again = self.rejected >= cfg.reanchor_after
             events.append(
                 {
                     "step": k,
@@ -172,15 +172,15 @@ class PoseOdometry:
 class WheelStates:
     """The wheels' calibration ``(scale, turn, bias)`` (see
     :mod:`pcslam.odometry.calibration`) as three states of the EKF (the named block
-    and kind ``wheels``; ``slam.wheel_calibration_model: state``).
+    and kind ``wheels``; ``experimental.slam.fusion.wheel_calibration_model: state``).
 
     Each wheel increment is corrected with their current mean, and the filter predicts
-    with the correction's Jacobian (:meth:`~pcslam.ekf.EkfFilter.predict`'s ``depends``),
-    so the error an unknown calibration puts into the pose stays correlated with it, and
-    with the landmarks mapped meanwhile. They start at zero with
-    ``slam.wheel_calibration_prior`` and no correlation, are constant (no process noise),
-    and are learned from every observation through those correlations: the scan
-    matcher's pose and the landmarks.
+    with the correction's Jacobian (:meth:`~pcslam.ekf.EkfFilter.predict`'s
+    ``depends``), so the error an unknown calibration puts into the pose stays
+    correlated with it, and with the landmarks mapped meanwhile. They start at zero with
+    ``experimental.slam.fusion.wheel_calibration_prior`` and no correlation, are
+    constant (no process noise), and are learned from every observation through those
+    correlations: the scan matcher's pose and the landmarks.
 
     Why not the least-squares estimate removed from the increments (``correction``):
     its uncertainty can only widen the increments' noise, as white noise, and a map
@@ -195,7 +195,7 @@ class WheelStates:
     #: A turn below this many of its own sigmas teaches no turn scale (see :meth:`input`).
     TURN_SIGMAS = 5.0
 
-    def __init__(self, cfg: SlamConfig, filt: EkfFilter) -> None:
+    def __init__(self, cfg: FusionConfig, filt: EkfFilter) -> None:
         prior = np.asarray(cfg.wheel_calibration_prior, dtype=float)
         filt.add_landmark(np.zeros(3), np.diag(prior**2), self.KIND, name=self.BLOCK)
 
@@ -224,15 +224,15 @@ class WheelStates:
 class DeskewTwist:
     """The error of the twist that deskewed a landmark step's scan, ``(e_v m/s, e_w
     rad/s)``, as two states of the EKF (the named block and kind ``deskew``;
-    ``slam.deskew_twist_sigma``).
+    ``experimental.slam.deskew.twist_sigma``).
 
     The scan is deskewed with a wheel twist (:meth:`SlamLoop.deskewed`; the last frame's
-    or, ``slam.deskew_motion: sweep``, the sweep's own); the sweep's true motion differs
-    from it by that frame's slip. Every beam of the scan
-    is then placed ``tau`` times that error off (``tau`` its time in the sweep), so all
-    of the scan's lines turn together, each by its own ``tau``: one error, not one per
-    line. Counted as independent, the scan's four or five lines (office) told the
-    heading up to 1.5 times more than they knew (README, *Consistency*).
+    or, ``experimental.slam.deskew.motion: sweep``, the sweep's own); the sweep's true
+    motion differs from it by that frame's slip. Every beam of the scan is then placed
+    ``tau`` times that error off (``tau`` its time in the sweep), so all of the scan's
+    lines turn together, each by its own ``tau``: one error, not one per line. Counted
+    as independent, the scan's four or five lines (office) told the heading up to 1.5
+    times more than they knew (README, *Consistency*).
 
     So each filter step starts the two states afresh (zero, the configured sigma, no
     correlation: :meth:`~pcslam.ekf.EkfFilter.renew`), every observation of the scan
@@ -242,7 +242,7 @@ class DeskewTwist:
     offset at its beam's time (its model's
     :meth:`~pcslam.ekf.models.MeasurementModel.sensor_jacobian` times
     :func:`~pcslam.features.deskew.deskew_offset_jacobian`), and with
-    ``slam.deskew_icp`` the scan matcher's pose of the same scan, from the rigid motion
+    ``experimental.slam.deskew.icp`` the scan matcher's pose of the same scan, from the rigid motion
     its registration makes of the beams' offsets
     (:func:`~pcslam.features.deskew.pose_deskew_jacobian`, :class:`PoseOdometry`).
     Without that last one the scan matcher's pose and the lines tell the heading the
@@ -256,21 +256,21 @@ class DeskewTwist:
     #: The increment's error per unit error of the twist (forward, turn), per second.
     _TWIST = np.array([[1.0, 0.0], [0.0, 0.0], [0.0, 1.0]])
 
-    def __init__(self, cfg: SlamConfig, filt: EkfFilter, mount) -> None:
-        self.configured = self.cov = deskew_twist_prior(cfg)
+    def __init__(self, cfg: DeskewConfig, filt: EkfFilter, mount) -> None:
+        self.configured = self.cov = cfg.twist_prior
         self.mount = mount
         self.sweep_slip = cfg.sweep_slip
         # (dt s) while the states hold the error of the sweep increment the robot moves
-        # by first after this step (slam.sweep_slip), else None
+        # by first after this step (experimental.slam.deskew.sweep_slip), else None
         self.carried: float | None = None
         filt.add_landmark(np.zeros(2), self.cov, self.KIND, name=self.BLOCK)
 
     def start(self, filt: EkfFilter, st: FrameStep | None = None) -> None:
         """A new scan (``st`` its place in the schedule): the error of its deskewing is
-        not yet known. With ``slam.sweep_slip`` and the sweep's own increment deskewing
-        it, that error is the increment's slip: its motion noise over its time squared
-        (forward and turn) is the prior, and :meth:`carry` takes it into the motion
-        after the step."""
+        not yet known. With ``experimental.slam.deskew.sweep_slip`` and the sweep's own
+        increment deskewing it, that error is the increment's slip: its motion noise
+        over its time squared (forward and turn) is the prior, and :meth:`carry` takes
+        it into the motion after the step."""
         self.cov, self.carried = self.configured, None
         if self.sweep_slip and st is not None and st.deskew_q is not None:
             dt = st.deskew_dt
@@ -332,30 +332,27 @@ class DeskewTwist:
 class JitterEstimate:
     """The scan matcher's registration error as factors on its increment covariance, one
     per axis of the robot frame (along, across, heading), learned online
-    (``slam.icp_model: pose``).
+    (``experimental.slam.fusion.model: pose``).
 
     A registration's error ``j`` against its local map is white from scan to scan, so
     the scan matcher's increment carries ``j_t - j_(t-1)``. The robot's own motion is
-    taken out by differencing the increments twice, ``e_t = s_t - 2 s_(t-1) +
-    s_(t-2)``, which leaves ``j_t - 3 j_(t-1) + 3 j_(t-2) - j_(t-3)``: variance ``20 J``
-    where ``J = S C S``, ``S = diag(sqrt(lambda))`` (``C`` the increment covariance;
-    :func:`_mapped` maps it).
-    Once, as first written, leaves the change of the robot's speed between registrations
-    in ``e``: nothing at 40 Hz, but with ``slam.step_every: 4`` (100 ms between
-    registrations) it took the office's factor to 29 where the truth gives 5.6 (twice:
-    7.0; README). (The change against the wheels' increment would add the wheels' error,
-    which is the larger in heading.) Each step gives ``e_i² / (20 C_ii)`` on each axis
-    ``C`` constrains (the others follow the wheel guess), an estimate of ``lambda_i``;
-    each factor is their running mean over about ``window`` steps, each sample clipped
-    at 10 times the current factor (a bad match does not throw it), and starts at
-    ``initial`` (worth a tenth of the window in samples). ``window`` 0 keeps
-    ``initial``.
+    taken out by differencing the increments twice, ``e_t = s_t - 2 s_(t-1) + s_(t-2)``,
+    which leaves ``j_t - 3 j_(t-1) + 3 j_(t-2) - j_(t-3)``: variance ``20 J`` where
+    ``J = S C S``, ``S = diag(sqrt(lambda))`` (``C`` the increment covariance;
+    :func:`_mapped` maps it). Once, as first written, leaves the change of the robot's
+    speed between registrations in ``e``: nothing at 40 Hz, but with
+    ``experimental.slam.schedule.step_every: 4`` (100 ms between registrations) it took
+    the factor several times above the truth's. (The change against the wheels'
+    increment would add the wheels' error, which is the larger in heading.) Each step
+    gives ``e_i² / (20 C_ii)`` on each axis ``C`` constrains (the others follow the
+    wheel guess), an estimate of ``lambda_i``; each factor is their running mean over
+    about ``window`` steps, each sample clipped at 10 times the current factor (a bad
+    match does not throw it), and starts at ``initial`` (worth a tenth of the window in
+    samples). ``window`` 0 keeps ``initial``.
 
-    Per axis, because the Hessian's shape is not the error's: office seed 0, 60 s, the
-    samples' means were 6.8 along, 1.4 across and 8.1 in heading. One factor for all
-    (4.13 on the office, the truth's increments 4.15) made the scan
-    matcher's poses 3x too uncertain across the track and 2x too certain in heading
-    (README, *Consistency*).
+    Per axis, because the Hessian's shape is not the error's: the samples' means differ
+    several-fold between the axes, and one factor for all made the scan matcher's poses
+    too uncertain across the track and too certain in heading.
     """
 
     #: Axes of ``C`` with a larger variance (m², m², rad² alike) follow the guess.

@@ -6,7 +6,7 @@ wheel slip), runs SLAM once per odometry mode and prints a markdown table: frame
 seconds and scans per second of the SLAM loop, RPE over 1 m and 10 m windows (translation
 RMSE and heading RMSE) and ATE after an SE(2) alignment, each also for the run smoothed
 afterwards (``pcslam.ekf.smoother``, with the scans' loop closures when the config's
-``loops.enabled``; its seconds include the SLAM's), all against the
+``experimental.loops.enabled``; its seconds include the SLAM's), all against the
 log's FLASER poses (GMapping's corrected path: a reference, not ground truth), with the
 corrupted odometry itself as the first row. With ``--occupancy``, the agreement of the
 occupancy grids built from the estimated and from the reference poses is added (5 cm
@@ -15,7 +15,7 @@ reference by SE(2) and by Sim(2) (a diagnostic of frame and scale; the target is
 with ``--sharpness`` also, for the reference and each smoothed path, the scale about its
 first pose at which the grid its poses build is sharpest (fewest occupied cells): the
 scale the scans themselves say the path has (1: the path is true to the scans' ranges).
-``--corrupt-scale`` sets the drift's distance error (``dataset.corrupt_scale_error``),
+``--corrupt-scale`` sets the drift's distance error (``dataset.corrupt.scale_error``),
 to see how much of the wheels' scale error reaches the map.
 
     python scripts/bench/carmen.py [--log PATH] [--config configs/carmen.yaml]
@@ -171,10 +171,10 @@ def main() -> None:
     )
     args = ap.parse_args()
 
-    drift = {"corrupt_odometry": True}
+    drift = {"enabled": True}
     if args.corrupt_scale is not None:
-        drift["corrupt_scale_error"] = args.corrupt_scale
-    cfg = override(load_config(args.config), dataset=drift, top={"seed": args.seed})
+        drift["scale_error"] = args.corrupt_scale
+    cfg = override(load_config(args.config), dataset={"corrupt": drift}, top={"seed": args.seed})
     ds = open_dataset(args.log, cfg.dataset, seed=cfg.seed)
     n = args.scans or ds.info.n_scans
     _, reference = ds.reference()
@@ -212,7 +212,7 @@ def main() -> None:
         fig = figures(reference, res.poses)
         print(row(f"pcslam ({mode})", len(res.poses), seconds, fig, agree), flush=True)
         # The batch smoother over the same run (its inputs and associations, and the
-        # scans' loop closures when loops.enabled): the poses the mapping step places
+        # scans' loop closures when experimental.loops.enabled): the poses the mapping step places
         # the scans with under mapping.poses: smoothed.
         t0 = time.perf_counter()
         listed = frames if frames is not None else list(itertools.islice(ds.frames(), n))
@@ -220,7 +220,7 @@ def main() -> None:
         s_seconds = seconds + time.perf_counter() - t0
         agree = occupancy_agreement(frames, ext, smoothed, ref_grid)
         fig = figures(reference, smoothed)
-        label = "smoothed + loops" if mcfg.loops.enabled else "smoothed"
+        label = "smoothed + loops" if mcfg.experimental.loops.enabled else "smoothed"
         print(row(f"pcslam ({mode}) {label}", len(smoothed), s_seconds, fig, agree), flush=True)
         if args.occupancy and args.aligned:
             for with_scale, name in ((False, "SE(2)"), (True, "Sim(2)")):

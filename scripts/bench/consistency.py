@@ -20,11 +20,17 @@ them loses. Last, how much of the error along, across and in heading all the run
 from __future__ import annotations
 
 import argparse
+import copy
 import multiprocessing as mp
+import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _settings import add_set_option, association_sections, set_sections  # noqa: E402  (the benches' --set, next to this file)
 
 #: The parts of the pose whose NEES is printed: name -> state indices.
 PARTS = {"pose": [0, 1, 2], "position": [0, 1], "heading": [2]}
@@ -42,7 +48,7 @@ def one_run(sections: dict, seed: int) -> tuple[dict[str, np.ndarray], float]:
     from pcslam.simulate import simulate
     from pcslam.worlds import get_world
 
-    base = override(PcslamConfig(), **sections)
+    base = override(PcslamConfig(), sections)
     world = get_world(base.world, base.world_seed)
     cfg = override(base, top={"seed": seed}, world={"seed": base.world_seed})
     sim = simulate(world, cfg)
@@ -118,30 +124,24 @@ def main() -> None:
     parser.add_argument(
         "--save", default=None, help="write the NEES curves (averaged and per run) to this .npz"
     )
-    parser.add_argument(
-        "--set",
-        nargs="*",
-        default=[],
-        metavar="SECTION.KEY=VALUE",
-        help="config overrides, e.g. slam.alpha_trans=0.05 wheels.track_error=0",
-    )
+    add_set_option(parser, "experimental.slam.motion.alpha_trans=0.05 wheels.track_error=0")
     args = parser.parse_args()
 
-    from pcslam.config import parse_assignments
+    from pcslam.config import merge
     from pcslam.evaluation import chi2_band, common_share
 
     sections: dict[str, dict] = {"world": {"name": args.world}}
     if args.duration:
         sections["simulate"] = {"duration": args.duration}
-    for sec, values in parse_assignments(args.set).items():
-        sections.setdefault(sec, {}).update(values)
+    merge(sections, set_sections(args.set))
     print(
         f"world {args.world}, {args.runs} runs from seed {args.first_seed}, "
         f"overrides {args.set or 'none'}"
     )
     curves = {}
     for assoc in args.association:
-        run_sections = {**sections, "slam": {**sections.get("slam", {}), "association": assoc}}
+        run_sections = copy.deepcopy(sections)
+        merge(run_sections, association_sections(assoc))
         t0 = time.perf_counter()
         results = []
         for nees_run, ate_run in _runs(run_sections, args.runs, args.jobs, args.first_seed):

@@ -12,15 +12,21 @@ near 0, while an end wall is in range it is not), the scan matches rejected, and
 wall time.
 
     python scripts/bench/fusion.py [--worlds office corridor_loop] [--duration 90] [--seed 0]
-                                   [--modes wheels icp fused] [--set icp.cov_scale=1]
+                                   [--modes wheels icp fused]
+                                   [--set experimental.scan_matching.cov_scale=1]
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _settings import add_set_option, set_sections  # noqa: E402  (the benches' --set, next to this file)
 
 HEADER = (
     "| world | s | mode | ATE RMSE m | DR ATE m | NEES | scan weight x / y / θ "
@@ -39,32 +45,25 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=None, help="robot s (default: route)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--modes", nargs="+", default=["wheels", "icp", "fused"])
-    ap.add_argument(
-        "--set",
-        nargs="*",
-        default=[],
-        metavar="SECTION.KEY=VALUE",
-        help="config overrides, e.g. icp.cov_scale=1",
-    )
+    add_set_option(ap, "experimental.scan_matching.cov_scale=1")
     args = ap.parse_args()
 
-    from pcslam.config import PcslamConfig, override, parse_assignments
+    from pcslam.config import PcslamConfig, override
     from pcslam.evaluation import ate, nees
     from pcslam.geometry.se2 import relative
     from pcslam.pipeline import slam_frames
     from pcslam.simulate import simulate
     from pcslam.worlds import get_world
 
-    extra = parse_assignments(args.set)
+    extra = set_sections(args.set)
     print(f"seed {args.seed}, overrides {args.set or 'none'}\n")
     print(HEADER)
     print("|" + "---|" * (HEADER.count("|") - 1))
     for name in args.worlds:
-        sections = {k: dict(v) for k, v in extra.items()}
-        sections.setdefault("world", {})["name"] = name
+        sections = {"world": {"name": name}}
         if args.duration:
-            sections.setdefault("simulate", {})["duration"] = args.duration
-        base = override(PcslamConfig(), top={"seed": args.seed}, **sections)
+            sections["simulate"] = {"duration": args.duration}
+        base = override(PcslamConfig(), extra, top={"seed": args.seed}, **sections)
         run = simulate(get_world(base.world, base.world_seed), base)
         odo = np.array([f.odom.pose for f in run.frames])
         turn = np.abs([relative(a, b)[2] for a, b in zip(odo[:-1], odo[1:], strict=True)])

@@ -14,18 +14,25 @@ along and across the true track, with its standard error, then the heading's mea
 the whole window.
 
     python scripts/bench/icp_noise_bias.py [--world office] [--duration 10] [--seeds 20]
-                                           [--jobs 2] [--set icp.source_means=true]
+                                           [--jobs 2]
+                                           [--set experimental.scan_matching.source_means=true]
 
-Example: ``--set icp.registration=point_to_point`` compares the point-to-point
-registration, ``--set icp.normal_neighbours=12`` wider line fits.
+Example: ``--set experimental.scan_matching.registration=point_to_point`` compares the
+point-to-point registration, ``--set experimental.scan_matching.normal_neighbours=12``
+wider line fits.
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import sys
+from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _settings import add_set_option, set_sections  # noqa: E402  (the benches' --set, next to this file)
 
 #: Times (s from the start) at which the mean errors are printed.
 TIMES = (0.5, 1.0, 1.5, 2.0, 3.0, 5.0, 7.5, 10.0, 15.0, 20.0, 30.0, 60.0)
@@ -42,7 +49,7 @@ def _errors(sections: dict, duration: float, seed: int) -> np.ndarray:
     from pcslam.slam import mount_2d
     from pcslam.worlds import get_world
 
-    cfg = override(PcslamConfig(), **sections)
+    cfg = override(PcslamConfig(), sections)
     cfg = override(cfg, simulate={"duration": duration, "vertical": False}, top={"seed": seed})
     laser = cfg.lasers.horizontal.model_dump(mode="json")
     clean = override(
@@ -54,7 +61,11 @@ def _errors(sections: dict, duration: float, seed: int) -> np.ndarray:
         run = simulate(world, run_cfg)
         frames = run.frames
         mount = mount_2d(run.extrinsics[cfg.lasers.horizontal.frame_id])
-        icp = IcpOdometry.from_config(cfg.icp, mount=mount, range_sigma=cfg.features.range_sigma)
+        icp = IcpOdometry.from_config(
+            cfg.experimental.scan_matching,
+            mount=mount,
+            range_sigma=cfg.experimental.features.range_sigma,
+        )
         path = [frames[0].truth.pose.copy()]
         icp.step(frames[0].scan_h)
         for prev, f in zip(frames[:-1], frames[1:], strict=True):
@@ -76,22 +87,20 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=10.0, help="robot s per run")
     ap.add_argument("--seeds", type=int, default=20, help="runs, seeds 0 .. N-1")
     ap.add_argument("--jobs", type=int, default=2, help="processes")
-    ap.add_argument(
-        "--set",
-        nargs="*",
-        default=[],
-        metavar="SECTION.KEY=VALUE",
-        help="config overrides, e.g. icp.source_means=true icp.normal_neighbours=12",
+    add_set_option(
+        ap,
+        "experimental.scan_matching.source_means=true "
+        "experimental.scan_matching.normal_neighbours=12",
     )
     args = ap.parse_args()
 
     from pcslam import ConfigError
-    from pcslam.config import PcslamConfig, override, parse_assignments
+    from pcslam.config import PcslamConfig, merge, override
 
     try:  # a bad override stops here, not in every worker
-        sections = parse_assignments(args.set)
-        sections["world"] = {"name": args.world, **sections.get("world", {})}
-        override(PcslamConfig(), **sections)
+        sections = {"world": {"name": args.world}}
+        merge(sections, set_sections(args.set))
+        override(PcslamConfig(), sections)
     except ConfigError as exc:
         raise SystemExit(f"error: {exc}") from None
 

@@ -87,11 +87,11 @@ def run_icp(frames, mount, settings: dict):
     Returns (ms per scan, path (k, 3), NEES per ok increment, NEES per 40-increment
     window of ok increments, ok fraction).
     """
-    from pcslam.config import IcpConfig
+    from pcslam.config import ScanMatchingConfig
     from pcslam.geometry.se2 import compose, relative, wrap_angle
     from pcslam.odometry import IcpOdometry
 
-    cfg = IcpConfig(**settings)
+    cfg = ScanMatchingConfig(**settings)
     icp = IcpOdometry.from_config(cfg, mount=mount)
     pose = frames[0].truth.pose.copy()
     path, ms, nees, n_ok = [pose], [], [], 0

@@ -5,8 +5,8 @@ mapping stage does, >= 1 M points); the reference for completeness is the same b
 noise-free hits on the world mesh (``pcslam.mapping.truth_hits``), accuracy is measured
 against the world mesh itself. Prints one row per method: seconds, accuracy (mean and
 median), completeness@5cm, F@5cm, F@10cm, Chamfer-L1, triangles, edge-manifold. Each
-method runs with the meshing section's defaults (``MeshingConfig``); wall time depends on
-what else the machine runs, CPU time (all threads) less so.
+method runs with the meshing sections' defaults (``MeshingConfig``, ``SurfaceConfig``);
+wall time depends on what else the machine runs, CPU time (all threads) less so.
 
     python scripts/bench/meshing.py [--methods tsdf poisson ...] [--poses truth|slam]
         [--cache /tmp/office_cloud.npz] [--voxel 0.03] [--samples 200000]
@@ -68,7 +68,7 @@ def make_cloud(poses: str, seed: int):
         stamps,
         sim.extrinsics,
         z=z,
-        horizontal=cfg.mapping.horizontal,
+        horizontal=cfg.experimental.mapping.horizontal,
         voxel_size=cfg.mapping.voxel_size,
     )
     observed = truth_hits(
@@ -78,7 +78,7 @@ def make_cloud(poses: str, seed: int):
         sim.frames,
         sim.extrinsics,
         z=z,
-        horizontal=cfg.mapping.horizontal,
+        horizontal=cfg.experimental.mapping.horizontal,
         echoes_only=True,
         voxel_size=cfg.mapping.voxel_size,
     )
@@ -131,7 +131,7 @@ def main() -> None:
                 world_triangles=wf,
             )
 
-    from pcslam.config import MeshingConfig
+    from pcslam.config import MeshingConfig, SurfaceConfig
     from pcslam.evaluation.mesh import TriangleIndex, mesh_metrics
     from pcslam.meshing import method_options, reconstruct
 
@@ -140,7 +140,7 @@ def main() -> None:
         key, _, value = item.partition("=")
         extra[key] = None if value == "None" else float(value) if "." in value else int(value)
 
-    defaults = MeshingConfig()
+    defaults, surface = MeshingConfig(), SurfaceConfig()
     TriangleIndex(wv, wf)  # warm the imports out of the first timing
     header = (
         f"{'method':14s} {'wall s':>7s} {'cpu s':>6s} {'acc mean':>9s} {'acc med':>8s} "
@@ -150,7 +150,7 @@ def main() -> None:
     print(f"\n{len(points)} points; accuracy/Chamfer in cm\n{header}\n{'-' * len(header)}")
     for method in args.methods:
         # The options a run would use: the meshing section's defaults.
-        opts = method_options(defaults, method)
+        opts = method_options(defaults, surface, method)
         if args.voxel is not None:
             opts["voxel_size"] = args.voxel
         opts.update(extra)

@@ -18,9 +18,14 @@ the second pass against the final map (``relocalise``) and the batch smoother
 from __future__ import annotations
 
 import argparse
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _settings import association_sections  # noqa: E402  (the benches' --set, next to this file)
 
 HEADER = (
     "| world | seed | assoc | frames | ATE slam m | ATE dead rec. m | ratio | lines | points "
@@ -45,7 +50,7 @@ def bench_world(
     )
     world = get_world(base.world, base.world_seed)
     run = simulate(world, base)
-    return [_row(override(base, slam={"association": a}), world, run) for a in associations]
+    return [_row(override(base, association_sections(a)), world, run) for a in associations]
 
 
 def _row(cfg, world, run) -> str:

@@ -54,7 +54,9 @@ def _pcslam_icp_alone(rec) -> float:
     from pcslam.odometry import IcpOdometry
 
     icp = IcpOdometry.from_config(
-        rec.cfg.icp, mount=tuple(rec.mount), range_sigma=rec.cfg.features.range_sigma
+        rec.cfg.experimental.scan_matching,
+        mount=tuple(rec.mount),
+        range_sigma=rec.cfg.experimental.features.range_sigma,
     )
     frames = rec.frames
     t0 = time.perf_counter()
@@ -85,7 +87,8 @@ def main() -> None:
         type=float,
         nargs="+",
         default=None,
-        help="slam.step_period values to time, s (default: the config's; 0: every scan)",
+        help="experimental.slam.schedule.step_period values to time, s (default: the "
+        "config's; 0: every scan)",
     )
     ap.add_argument(
         "--serial-only",
@@ -99,18 +102,20 @@ def main() -> None:
     n, secs = len(rec.frames), rec.robot_seconds
     _peers.log(f"{args.world} seed {args.seed}: {n} scans, {secs:.0f} s of robot time")
 
-    from pcslam.config import override
-    from pcslam.slam import step_period
+    from pcslam.config import SlamSettings, override
 
-    default_step = step_period(rec.cfg.slam)  # the fused default's period, s
+    # the fused default's period, s
+    default_step = SlamSettings.resolve(rec.cfg).schedule.step_period
     steps = args.step_period or [default_step]
     scans = _peers.prepare_scans(rec.frames)  # KISS-ICP's input, built outside the timing
     tracks: dict[str, object] = {}
 
     def slam(name: str, odometry: str, step: float, workers: int = 1):
         def fn() -> float:
-            settings = {"step_period": step, "step_every": 1, "workers": workers}
-            cfg = override(rec.cfg, slam=settings)
+            schedule = {"step_period": step, "step_every": 1}
+            cfg = override(
+                rec.cfg, slam={"workers": workers}, experimental={"slam": {"schedule": schedule}}
+            )
             stepped = dataclasses.replace(rec, cfg=cfg)
             track = _peers.run_pcslam(stepped, odometry)
             tracks[name] = track
@@ -135,7 +140,8 @@ def main() -> None:
             runs[name] = slam(name, "fused", step, workers=2)
             workers_name[step] = name
     if args.wheels:
-        wheels_step = step_period(override(rec.cfg, slam={"odometry": "wheels"}).slam)
+        wheels = override(rec.cfg, slam={"odometry": "wheels"})
+        wheels_step = SlamSettings.resolve(wheels).schedule.step_period
         name = f"pcslam wheels (whole SLAM, step_period {wheels_step:g} s, its default)"
         runs[name] = slam(name, "wheels", wheels_step)
     wall, cpu = {}, {}
