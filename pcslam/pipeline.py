@@ -417,9 +417,7 @@ def build_mesh(cfg: PcslamConfig, cloud, progress: Progress | None = None):
     from pcslam.meshing import Mesher
 
     with _ticked(progress, "mesh"):
-        return Mesher.from_config(cfg.meshing, cfg.experimental.meshing)(
-            cloud.points, cloud.origins
-        )
+        return Mesher(cfg.meshing, cfg.experimental.meshing)(cloud.points, cloud.origins)
 
 
 def evaluate_products(

@@ -10,7 +10,14 @@ import pytest
 
 from pcslam import ConfigError, PcslamError, WorldError
 from pcslam.cli import main
-from pcslam.config import PcslamConfig, config_from_dict, load_config, override
+from pcslam.config import (
+    FollowerConfig,
+    PcslamConfig,
+    RobotConfig,
+    config_from_dict,
+    load_config,
+    override,
+)
 from pcslam.simulate.robot import PurePursuit
 
 
@@ -71,20 +78,20 @@ def test_an_infinite_speed_in_a_config_file_exits_1(tmp_path, capsys):
 
 
 def test_drive_refuses_a_duration_beyond_its_limit():
-    robot = PurePursuit()
+    robot = PurePursuit(RobotConfig(), FollowerConfig())
     route = np.array([[5.0, 0.0], [5.0, 5.0], [0.0, 0.0]])
     with pytest.raises(PcslamError, match="not within"):
         robot.drive(np.zeros(3), route, dt=0.025, duration=1e10, max_duration=3600)
 
 
 def test_a_closed_route_without_length_is_an_error_not_a_billion_laps():
-    robot = PurePursuit()
+    robot = PurePursuit(RobotConfig(), FollowerConfig())
     with pytest.raises(WorldError, match="no lap to drive"):
         robot.drive(np.zeros(3), np.array([[0.01, 0.0]]), dt=0.025, duration=60)
 
 
 def test_a_duration_beyond_an_open_route_is_clamped_with_a_warning(caplog):
-    robot = PurePursuit()
+    robot = PurePursuit(RobotConfig(), FollowerConfig())
     with caplog.at_level(logging.WARNING, logger="pcslam.simulate.robot"):
         traj = robot.drive(np.zeros(3), np.array([[3.0, 0.0]]), dt=0.025, duration=60)
     assert traj.finished and traj.duration < 60

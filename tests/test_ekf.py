@@ -936,7 +936,7 @@ def test_a_thin_walls_far_face_is_another_landmark(sided):
 def test_tentatives_of_a_thin_walls_two_faces_stay_apart(sided):
     model = LineModel(sided=sided)
     f, _, far = _thin_wall(model, 0.1)
-    tl = TentativeList(promote_after=2, drop_after=5)
+    tl = TentativeList(promote_after=2, drop_after=5, gate=0.99)
     R = np.diag([0.005**2, 0.002**2])
     assert tl.step(np.zeros(3), np.eye(3) * 1e-6, [([1.925, 0.0], R, model)]) == []
     promoted = tl.step(f.pose, f.pose_cov, [far])
@@ -982,7 +982,7 @@ def test_tentative_promotion_after_n_and_drop_after_m():
 def test_tentative_gate_separates_distinct_landmarks():
     model = PointModel()
     R = np.diag([0.02**2, 0.003**2])
-    tl = TentativeList(promote_after=2, drop_after=5)
+    tl = TentativeList(promote_after=2, drop_after=5, gate=0.99)
     tl.step(np.zeros(3), np.eye(3) * 1e-6, [([4.0, 0.5], R, model)])
     # 0.5 m away: a different landmark, so no promotion and a second tentative.
     assert tl.step(np.zeros(3), np.eye(3) * 1e-6, [([4.5, 0.5], R, model)]) == []

@@ -17,8 +17,6 @@ from pcslam.features import (
     LineObservation,
     PillarDetector,
     PlaneExtractor,
-    detect_pillars,
-    extract_lines,
     fit_line,
     line_covariance,
     segment_planes,
@@ -42,6 +40,25 @@ from pcslam.worlds.raycast import RayCaster
 CFG = PcslamConfig()
 FEAT = FeatureExtractionConfig()
 LASER = Laser2D.from_config(CFG.lasers.horizontal)
+
+
+def _lines(scan, rng, range_sigma=None, max_range=None, **lines):
+    """The lines of ``scan`` by the default extraction, or with these
+    ``experimental.features.lines`` settings (and its shared ``range_sigma``,
+    ``max_range``)."""
+    shared = {"range_sigma": range_sigma, "max_range": max_range}
+    cfg = FeatureExtractionConfig(lines=lines, **{k: v for k, v in shared.items() if v})
+    return LineExtractor(cfg).extract(scan, rng)
+
+
+def _planes(points, **settings):
+    """:func:`segment_planes` with the tests' RANSAC (more iterations than a run's window
+    gets) and these settings."""
+    return segment_planes(
+        points, **{"max_planes": 6, "iterations": 1000, "level_tol_deg": 5.0, **settings}
+    )
+
+
 HX, HY = ROOM[0] / 2, ROOM[1] / 2
 #: The box room's walls as world lines n . p = d.
 WALLS = {
@@ -130,7 +147,7 @@ def match(obs, truth: dict[str, tuple[float, float]]) -> tuple[str, float, float
 
 
 def test_ransac_recovers_box_room_walls(room_caster):
-    extractor = LineExtractor.from_config(FEAT)
+    extractor = LineExtractor(FEAT)
     rng = np.random.default_rng(1)
     for pose in POSES:
         ranges, true = simulate(room_caster, pose, 5, rng)
@@ -164,7 +181,7 @@ def test_line_endpoints_lie_on_the_wall(room_caster):
     ranges, _ = simulate(room_caster, pose, 1, np.random.default_rng(2))
     sensor = sensor_pose(pose)
     c, s = math.cos(sensor[2]), math.sin(sensor[2])
-    lines = extract_lines(LASER.make_scan(0.0, ranges[0]), rng=np.random.default_rng(0))
+    lines = _lines(LASER.make_scan(0.0, ranges[0]), np.random.default_rng(0))
     assert lines
     for obs in lines:
         world = sensor[:2] + obs.endpoints @ np.array([[c, s], [-s, c]])
@@ -181,7 +198,7 @@ def test_line_covariance_matches_empirical_spread(room_caster):
     ranges, _ = simulate(room_caster, pose, k, np.random.default_rng(3))
     sensor = sensor_pose(pose)
     truth = {name: line_in_sensor(n, d, sensor) for name, (n, d) in WALLS.items()}
-    extractor = LineExtractor.from_config(FEAT)
+    extractor = LineExtractor(FEAT)
     rng = np.random.default_rng(4)
     seen: dict[str, list] = {}
     for i in range(k):
@@ -281,8 +298,8 @@ def test_line_covariance_is_data_driven():
 def test_ransac_is_deterministic_for_a_seed(room_caster):
     ranges, _ = simulate(room_caster, POSES[2], 1, np.random.default_rng(5))
     scan = LASER.make_scan(0.0, ranges[0])
-    a = extract_lines(scan, rng=np.random.default_rng(7))
-    b = extract_lines(scan, rng=np.random.default_rng(7))
+    a = _lines(scan, np.random.default_rng(7))
+    b = _lines(scan, np.random.default_rng(7))
     assert len(a) == len(b) > 0
     for x, y in zip(a, b, strict=True):
         assert (x.rho, x.alpha, x.n_points) == (y.rho, y.alpha, y.n_points)
@@ -297,7 +314,7 @@ def test_collinear_walls_split_at_a_door():
     r[front] = 3.0 / np.cos(angles[front])
     y = r * np.sin(angles)
     r[np.abs(y - 0.5) < 0.5] = np.inf
-    lines = extract_lines(make_scan(r), rng=np.random.default_rng(0), consensus=40)
+    lines = _lines(make_scan(r), np.random.default_rng(0), consensus=40)
     assert len(lines) == 2
     for obs in lines:
         assert obs.rho == pytest.approx(3.0, abs=1e-6)
@@ -340,9 +357,7 @@ def test_end_trim_takes_a_door_jambs_face_out_of_the_wall_line():
     for k in range(400):
         scan = make_scan(truth + sigma * rng.standard_normal(truth.shape))
         for trim in errors:
-            for obs in extract_lines(
-                scan, rng=np.random.default_rng(k), consensus=20, end_trim=trim
-            ):
+            for obs in _lines(scan, np.random.default_rng(k), consensus=20, end_trim=trim):
                 if (
                     abs(obs.alpha) < 0.05
                     and abs(obs.rho - 1.0) < 0.1
@@ -365,9 +380,9 @@ def test_end_trim_takes_a_door_jambs_face_out_of_the_wall_line():
 def test_invalid_scans_give_nothing(fill):
     ranges = np.zeros(0) if fill is None else np.full(LASER.n_beams, fill)
     scan = make_scan(ranges)
-    assert extract_lines(scan, rng=np.random.default_rng(0)) == []
-    assert detect_pillars(scan) == []
-    assert LineExtractor.from_config(FEAT).extract(scan, np.random.default_rng(0)) == []
+    assert _lines(scan, np.random.default_rng(0)) == []
+    assert PillarDetector(FEAT).detect(scan) == []
+    assert LineExtractor(FEAT).extract(scan, np.random.default_rng(0)) == []
 
 
 def test_lines_ignore_readings_beyond_max_range():
@@ -375,8 +390,8 @@ def test_lines_ignore_readings_beyond_max_range():
     r = np.full(angles.shape, np.inf)
     front = np.abs(angles) < math.radians(30)
     r[front] = 12.0 / np.cos(angles[front])
-    assert extract_lines(make_scan(r), rng=np.random.default_rng(0), max_range=10.0) == []
-    assert len(extract_lines(make_scan(r), rng=np.random.default_rng(0), max_range=20.0)) == 1
+    assert _lines(make_scan(r), np.random.default_rng(0), max_range=10.0) == []
+    assert len(_lines(make_scan(r), np.random.default_rng(0), max_range=20.0)) == 1
 
 
 def test_unbiased_lines_undo_rhos_pull_towards_the_sensor_on_a_far_wall():
@@ -394,9 +409,7 @@ def test_unbiased_lines_undo_rhos_pull_towards_the_sensor_on_a_far_wall():
     for _ in range(1000):
         r = r0 + 0.05 * rng.standard_normal(r0.size)
         for unbiased in errs:
-            lines = extract_lines(
-                make_scan(r), rng=np.random.default_rng(0), unbiased=unbiased, **params
-            )
+            lines = _lines(make_scan(r), np.random.default_rng(0), unbiased=unbiased, **params)
             assert len(lines) == 1
             errs[unbiased].append(lines[0].rho - 15.0)
     for unbiased, e in errs.items():
@@ -421,9 +434,7 @@ def test_a_tolerance_in_sigmas_keeps_a_far_walls_fit_inside_its_covariance():
     for _ in range(1000):
         r = r0 + sigma * rng.standard_normal(r0.size)
         for k in nees:
-            lines = extract_lines(
-                make_scan(r), rng=np.random.default_rng(0), tolerance_sigmas=k, **params
-            )
+            lines = _lines(make_scan(r), np.random.default_rng(0), tolerance_sigmas=k, **params)
             if len(lines) != 1:
                 nees[k].append(np.nan)
                 continue
@@ -453,7 +464,7 @@ def test_a_wrong_deskew_twist_moves_every_line_as_its_jacobian_says(room_caster)
     )
     mount = sensor_pose(np.zeros(3))
     err = np.array([0.05, 0.15])  # m/s, rad/s: the twist used minus the true one
-    extractor = LineExtractor.from_config(FEAT)
+    extractor = LineExtractor(FEAT)
     true = extractor.extract(deskew_scan(scan, v, w, mount), np.random.default_rng(3))
     off = extractor.extract(
         deskew_scan(scan, v + err[0], w + err[1], mount), np.random.default_rng(3)
@@ -508,7 +519,7 @@ def test_a_turn_starting_at_the_stamp_is_deskewed_by_the_sweeps_own_increment(ro
     st = list(schedule(slam_settings({"experimental.slam.deskew.motion": motion}), frames))[1]
     np.testing.assert_allclose(st.deskew_dt, dt)
     mount = sensor_pose(np.zeros(3))
-    lines = LineExtractor.from_config(FEAT).extract(
+    lines = LineExtractor(FEAT).extract(
         deskew_by_increment(scan, st.deskew_u, st.deskew_dt, mount), np.random.default_rng(0)
     )
     truth = {k: line_in_sensor(n, d, sensor_pose(p0)) for k, (n, d) in WALLS.items()}
@@ -539,7 +550,7 @@ PILLAR = (2.0, 1.0, 0.25)
 def test_pillar_found_at_its_centre():
     mesh = concatenate([box_room_mesh(), cylinder(*PILLAR, 0.0, 3.0, sections=96)])
     caster = RayCaster.from_mesh(mesh)
-    detector = PillarDetector.from_config(FEAT)
+    detector = PillarDetector(FEAT)
     rng = np.random.default_rng(8)
     for pose in (POSES[0], POSES[1], np.array([-0.5, -2.0, 1.0]), POSES[3]):
         sensor = sensor_pose(pose)
@@ -564,7 +575,7 @@ def test_no_pillar_on_walls_or_box_corners():
     small = trimesh.creation.box((0.4, 0.4, 2.0))
     small.apply_translation([1.5, 1.5, 1.0])
     caster = RayCaster.from_mesh(concatenate([box_room_mesh(), box, small]))
-    detector = PillarDetector.from_config(FEAT)
+    detector = PillarDetector(FEAT)
     rng = np.random.default_rng(9)
     for pose in POSES + [np.array([-0.5, -2.0, 1.0])]:
         ranges, _ = simulate(caster, pose, 5, rng)
@@ -609,7 +620,7 @@ def room_window(rng, yaw: float = 0.3, noise: float = 0.005):
 
 def test_planes_of_an_analytic_room():
     pts, truth = room_window(np.random.default_rng(10))
-    planes = segment_planes(pts, tolerance=0.03, min_points=200, seed=3)
+    planes = _planes(pts, tolerance=0.03, min_points=200, seed=3)
     assert sorted(p.kind for p in planes) == ["ceiling", "floor", "wall", "wall"]
     used = set()
     for p in planes:
@@ -633,15 +644,15 @@ def test_planes_of_an_analytic_room():
 
 def test_planes_deterministic_and_config():
     pts, _ = room_window(np.random.default_rng(11))
-    ext = PlaneExtractor.from_config(FEAT.planes)
+    ext = PlaneExtractor(FEAT.planes)
     a = ext.extract(pts, rng=np.random.default_rng(1))
     b = ext.extract(pts, rng=np.random.default_rng(1))
     assert len(a) == len(b) == 4
     for x, y in zip(a, b, strict=True):
         np.testing.assert_array_equal(x.normal, y.normal)
         assert x.d == y.d and x.kind == y.kind
-    assert segment_planes(np.zeros((0, 3)), tolerance=0.03, min_points=10) == []
-    assert segment_planes(np.full((500, 3), np.nan), tolerance=0.03, min_points=10) == []
+    assert _planes(np.zeros((0, 3)), tolerance=0.03, min_points=10) == []
+    assert _planes(np.full((500, 3), np.nan), tolerance=0.03, min_points=10) == []
 
 
 def test_wall_line_covariance_follows_the_plane():
@@ -651,7 +662,7 @@ def test_wall_line_covariance_follows_the_plane():
     sparse, _ = room_window(rng, noise=0.02)
     lines = []
     for pts in (dense, sparse):
-        walls = [p for p in segment_planes(pts, tolerance=0.08, min_points=200) if p.kind == "wall"]
+        walls = [p for p in _planes(pts, tolerance=0.08, min_points=200) if p.kind == "wall"]
         assert walls
         lines.append(min((wall_plane_to_line(p) for p in walls), key=lambda ln: ln.rho))
     assert lines[0].cov[0, 0] < lines[1].cov[0, 0]

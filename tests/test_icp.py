@@ -8,7 +8,13 @@ import functools
 import numpy as np
 import pytest
 
-from pcslam.config import PcslamConfig, ScanMatchingConfig, override
+from pcslam.config import (
+    FeatureExtractionConfig,
+    FusionConfig,
+    PcslamConfig,
+    ScanMatchingConfig,
+    override,
+)
 from pcslam.geometry.se2 import compose, relative
 from pcslam.odometry import IcpIncrement, IcpOdometry
 from pcslam.slam import mount_2d
@@ -28,9 +34,14 @@ def _run(world: str, duration: float):
     return run.frames, mount_2d(run.extrinsics[cfg.lasers.horizontal.frame_id])
 
 
+#: The wheel calibration's prior sigmas (scale, turn, bias), as a run has them.
+PRIOR = FusionConfig().wheel_calibration_prior
+
+
 def _icp(mount, **settings) -> IcpOdometry:
     """The scan matcher with the default config, or these ``ScanMatchingConfig`` settings."""
-    return IcpOdometry.from_config(ScanMatchingConfig(**settings), mount=mount)
+    range_sigma = FeatureExtractionConfig().range_sigma
+    return IcpOdometry(ScanMatchingConfig(**settings), mount=mount, range_sigma=range_sigma)
 
 
 def _integrate(frames, mount, wheel=None) -> tuple[np.ndarray, list[IcpIncrement]]:
@@ -269,7 +280,7 @@ def test_wheel_calibration_recovers_the_biases_and_removes_them():
     rng = np.random.default_rng(3)
     sigma = np.array([0.003, 0.003, np.radians(0.1)])
     true, wheels, scans, q = _calibration_steps(4000, rng, sigma)
-    cal = WheelCalibration()
+    cal = WheelCalibration(PRIOR)
     np.testing.assert_allclose(cal.correct(wheels[0]), wheels[0])  # young: no change
     for w, s, qw in zip(wheels, scans, q, strict=True):
         cal.update(w, qw, s, np.diag(sigma**2))
@@ -322,7 +333,7 @@ def test_wheel_calibration_misfit_tells_whether_its_covariances_are_real():
     true, wheels, scans, q = _calibration_steps(4000, rng, sigma)
     noise = [rng.multivariate_normal(np.zeros(3), qw) for qw in q]
     wheels = wheels + np.array(noise)
-    real, wide = WheelCalibration(), WheelCalibration()
+    real, wide = WheelCalibration(PRIOR), WheelCalibration(PRIOR)
     for w, s, qw in zip(wheels, scans, q, strict=True):
         real.update(w, qw, s, np.diag(sigma**2))
         wide.update(w, qw, s, 40.0 * np.diag(sigma**2))
@@ -330,11 +341,11 @@ def test_wheel_calibration_misfit_tells_whether_its_covariances_are_real():
     assert np.all(np.abs(real.params - [0.02, 0.03, np.radians(1.0)]) < 3.0 * real.sigma)
     assert np.all(wide.misfit < 0.2), wide.misfit
     assert np.all(wide.sigma > 2.0 * real.sigma)
-    assert np.all(np.isnan(WheelCalibration().misfit))
+    assert np.all(np.isnan(WheelCalibration(PRIOR).misfit))
 
 
 def test_wheel_calibration_learns_no_scale_where_the_scans_are_blind_along_the_axis():
-    from pcslam.odometry.calibration import PRIOR_SIGMA, WheelCalibration
+    from pcslam.odometry.calibration import WheelCalibration
 
     rng = np.random.default_rng(4)
     sigma = np.array([0.003, 0.003, np.radians(0.1)])
@@ -343,11 +354,11 @@ def test_wheel_calibration_learns_no_scale_where_the_scans_are_blind_along_the_a
     # the true one plus noise, must then not teach the scale); across the axis and in
     # heading it still measures.
     cov = np.diag([10.0**2, sigma[1] ** 2, sigma[2] ** 2])
-    cal = WheelCalibration()
+    cal = WheelCalibration(PRIOR)
     for w, s, qw in zip(wheels, scans, q, strict=True):
         cal.update(w, qw, s, cov)
     assert abs(cal.params[0]) < 1e-3
-    assert cal.sigma[0] > 0.5 * PRIOR_SIGMA[0]
+    assert cal.sigma[0] > 0.5 * PRIOR[0]
     assert cal.params[2] == pytest.approx(np.radians(1.0), abs=np.radians(0.15))
 
 

@@ -183,7 +183,7 @@ def test_facade_errors_and_config(room_scans):
         reconstruct(points, origins[:10], method="tsdf")
     with pytest.raises(PcslamError, match="bad option"):
         reconstruct(points, origins, method="tsdf", depth=3)
-    mesher = Mesher.from_config(MeshingConfig(), SurfaceConfig())
+    mesher = Mesher(MeshingConfig(), SurfaceConfig())
     assert mesher.method in METHODS
     assert set(METHODS) == {"poisson", "ball_pivoting", "alpha", "tsdf"}
 
@@ -194,7 +194,7 @@ def test_config_options_reach_the_method(method, room_scans):
     surface = SurfaceConfig(alpha_voxel_size=0.1)
     opts = method_options(cfg, surface)
     assert opts["voxel_size"] == 0.1
-    mesher = Mesher.from_config(cfg, surface)
+    mesher = Mesher(cfg, surface)
     assert mesher.method == method and mesher.options == opts
     if method == "tsdf":
         points, origins, _ = room_scans

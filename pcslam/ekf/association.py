@@ -491,7 +491,7 @@ class TentativeList:
     gate : float — χ² quantile of the association gate.
     """
 
-    def __init__(self, promote_after: int = 3, drop_after: int = 10, gate: float = 0.99):
+    def __init__(self, *, promote_after: int, drop_after: int, gate: float):
         if promote_after < 1 or drop_after < 1:
             raise EKFError(
                 f"promote_after and drop_after must be >= 1, got {promote_after}, {drop_after}"

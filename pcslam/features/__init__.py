@@ -1,8 +1,8 @@
 """Landmark extraction: RANSAC wall lines and round pillars from 2D scans, planes from 3D
 windows of points.
 
-``LineExtractor``, ``PillarDetector`` and ``PlaneExtractor`` take explicit keyword
-arguments and offer ``from_config(FeaturesConfig)``; the free functions do the work.
+``LineExtractor``, ``PillarDetector`` and ``PlaneExtractor`` are built from their
+configuration section (``experimental.features``); the free functions do the work.
 """
 
 from pcslam.features.landmarks import (

@@ -121,16 +121,17 @@ def _corner_rss(x: np.ndarray, y: np.ndarray) -> float:
 def detect_pillars(
     scan: Scan,
     *,
-    radius_min: float = 0.05,
-    radius_max: float = 0.6,
-    range_sigma: tuple[float, float] = (0.01, 0.0005),
-    min_points: int = 6,
-    max_rms: float = 2.0,
-    cluster_gap: float = 0.15,
-    max_range: float = 20.0,
+    radius_min: float,
+    radius_max: float,
+    range_sigma: tuple[float, float],
+    min_points: int,
+    max_rms: float,
+    cluster_gap: float,
+    max_range: float,
     evidence: float = 16.0,
 ) -> list[PointObservation]:
-    """Find round pillars in a 2D scan.
+    """Find round pillars in a 2D scan (the settings are ``experimental.features``':
+    :class:`PillarDetector` passes them).
 
     Parameters
     ----------
@@ -251,15 +252,12 @@ def _centre_covariance(
 
 
 class PillarDetector:
-    """Round-pillar detection with fixed parameters; see :func:`detect_pillars`."""
+    """Round-pillar detection with a configuration's settings (``experimental.features``:
+    its ``pillars``, ``max_range`` and ``range_sigma``); see :func:`detect_pillars`."""
 
-    def __init__(self, **params) -> None:
-        self.params = params
-
-    @classmethod
-    def from_config(cls, cfg: FeatureExtractionConfig) -> PillarDetector:
+    def __init__(self, cfg: FeatureExtractionConfig) -> None:
         pillars = cfg.pillars
-        return cls(
+        self.params = dict(
             radius_min=pillars.radius_min,
             radius_max=pillars.radius_max,
             range_sigma=cfg.range_sigma,

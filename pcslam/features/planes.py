@@ -122,17 +122,18 @@ def ransac_plane(
 def segment_planes(
     points: np.ndarray,
     *,
-    tolerance: float = 0.03,
-    min_points: int = 200,
-    max_planes: int = 6,
+    tolerance: float,
+    min_points: int,
+    max_planes: int,
+    iterations: int,
+    level_tol_deg: float,
     seed: int | None = None,
     rng: np.random.Generator | None = None,
-    iterations: int = 1000,
-    level_tol_deg: float = 5.0,
     viewpoint: np.ndarray | None = None,
     sigma_floor: float = 0.002,
 ) -> list[PlaneObservation]:
-    """Segment planes out of a point set, biggest first.
+    """Segment planes out of a point set, biggest first (the settings are
+    ``experimental.features.planes``': :class:`PlaneExtractor` passes them).
 
     Parameters
     ----------
@@ -243,14 +244,11 @@ def wall_plane_to_line(plane: PlaneObservation) -> LineObservation:
 
 
 class PlaneExtractor:
-    """Plane segmentation with fixed parameters; see :func:`segment_planes`."""
+    """Plane segmentation with a configuration's settings
+    (``experimental.features.planes``); see :func:`segment_planes`."""
 
-    def __init__(self, **params) -> None:
-        self.params = params
-
-    @classmethod
-    def from_config(cls, cfg: PlanesConfig) -> PlaneExtractor:
-        return cls(
+    def __init__(self, cfg: PlanesConfig) -> None:
+        self.params = dict(
             tolerance=cfg.tolerance,
             min_points=cfg.min_points,
             max_planes=cfg.max_planes,

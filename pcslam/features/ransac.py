@@ -199,23 +199,24 @@ def extract_lines(
     scan: Scan,
     *,
     rng: np.random.Generator,
-    trials: int = 400,
-    samples: int = 8,
-    window_deg: float = 5.0,
-    tolerance: float = 0.03,
-    consensus: int = 40,
-    max_gap: float = 0.5,
-    min_length: float = 0.8,
-    max_range: float = 20.0,
-    range_sigma: tuple[float, float] = (0.01, 0.0005),
-    batch: int = 16,
-    confidence: float = 0.999,
-    consensus_resolution_deg: float | None = None,
-    end_trim: float = 0.0,
-    unbiased: bool = False,
-    tolerance_sigmas: float = 0.0,
+    trials: int,
+    samples: int,
+    window_deg: float,
+    tolerance: float,
+    consensus: int,
+    max_gap: float,
+    min_length: float,
+    max_range: float,
+    range_sigma: tuple[float, float],
+    batch: int,
+    confidence: float,
+    consensus_resolution_deg: float | None,
+    end_trim: float,
+    unbiased: bool,
+    tolerance_sigmas: float,
 ) -> list[LineObservation]:
-    """Extract wall lines from a 2D scan with the tutorial's RANSAC.
+    """Extract wall lines from a 2D scan with the tutorial's RANSAC (the settings are
+    ``experimental.features.lines``': :class:`LineExtractor` passes them).
 
     Parameters
     ----------
@@ -401,49 +402,13 @@ def _pieces(
 
 
 class LineExtractor:
-    """RANSAC wall-line extraction with fixed parameters; see :func:`extract_lines`."""
+    """RANSAC wall-line extraction with a configuration's settings
+    (``experimental.features``: its ``lines``, ``max_range`` and ``range_sigma``); see
+    :func:`extract_lines`."""
 
-    def __init__(
-        self,
-        *,
-        trials: int = 400,
-        samples: int = 8,
-        window_deg: float = 5.0,
-        tolerance: float = 0.03,
-        consensus: int = 40,
-        max_gap: float = 0.5,
-        min_length: float = 0.8,
-        max_range: float = 20.0,
-        range_sigma: tuple[float, float] = (0.01, 0.0005),
-        batch: int = 16,
-        confidence: float = 0.999,
-        consensus_resolution_deg: float | None = None,
-        end_trim: float = 0.0,
-        unbiased: bool = False,
-        tolerance_sigmas: float = 0.0,
-    ) -> None:
-        self.params = dict(
-            trials=trials,
-            samples=samples,
-            window_deg=window_deg,
-            tolerance=tolerance,
-            consensus=consensus,
-            max_gap=max_gap,
-            min_length=min_length,
-            max_range=max_range,
-            range_sigma=tuple(range_sigma),
-            batch=batch,
-            confidence=confidence,
-            consensus_resolution_deg=consensus_resolution_deg,
-            end_trim=end_trim,
-            unbiased=unbiased,
-            tolerance_sigmas=tolerance_sigmas,
-        )
-
-    @classmethod
-    def from_config(cls, cfg: FeatureExtractionConfig) -> LineExtractor:
+    def __init__(self, cfg: FeatureExtractionConfig) -> None:
         lines = cfg.lines
-        return cls(
+        self.params = dict(
             trials=lines.trials,
             samples=lines.samples,
             window_deg=lines.window_deg,
@@ -452,7 +417,7 @@ class LineExtractor:
             max_gap=lines.max_gap,
             min_length=lines.min_length,
             max_range=cfg.max_range,
-            range_sigma=cfg.range_sigma,
+            range_sigma=tuple(cfg.range_sigma),
             batch=lines.batch,
             confidence=lines.confidence,
             consensus_resolution_deg=lines.consensus_resolution_deg,

@@ -130,35 +130,20 @@ class Mesher:
 
     Parameters
     ----------
-    method : a key of :data:`METHODS`.
-    min_component_triangles : clean-up threshold.
-    options : method options (see each method's function).
+    cfg : :class:`pcslam.config.MeshingConfig` — the method (a key of :data:`METHODS`)
+        and its voxel.
+    surface : :class:`pcslam.config.SurfaceConfig` — the methods' internals
+        (``experimental.meshing``: the clean-up threshold and each method's options).
     """
 
-    def __init__(
-        self,
-        *,
-        method: str = "tsdf",
-        min_component_triangles: int = 50,
-        options: dict[str, Any] | None = None,
-    ) -> None:
-        if method not in METHODS:
+    def __init__(self, cfg, surface) -> None:
+        if cfg.method not in METHODS:
             raise MeshingError(
-                f"unknown meshing method {method!r}; choose one of {', '.join(METHODS)}."
+                f"unknown meshing method {cfg.method!r}; choose one of {', '.join(METHODS)}."
             )
-        self.method = method
-        self.min_component_triangles = int(min_component_triangles)
-        self.options = dict(options or {})
-
-    @classmethod
-    def from_config(cls, cfg, surface) -> Mesher:
-        """From a :class:`pcslam.config.MeshingConfig` and the internals of
-        ``experimental.meshing`` (:class:`pcslam.config.SurfaceConfig`)."""
-        return cls(
-            method=cfg.method,
-            min_component_triangles=surface.min_component_triangles,
-            options=method_options(cfg, surface),
-        )
+        self.method = cfg.method
+        self.min_component_triangles = int(surface.min_component_triangles)
+        self.options = method_options(cfg, surface)
 
     def __call__(self, points: np.ndarray, origins: np.ndarray) -> SurfaceMesh:
         """Triangulate ``points (n, 3)`` seen from ``origins (n, 3)``; see :func:`reconstruct`."""

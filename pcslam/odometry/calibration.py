@@ -19,9 +19,8 @@ and each scan increment gives a linear measurement of ``(scale, turn, bias)`` wi
 scan's own variance along that axis (plus the wheels'): along a corridor the scan's
 forward variance is large and the step says nothing about the scale, across a room it
 says much. The estimate is the weighted least-squares solution over every step so far
-with a prior at zero (``PRIOR_SIGMA``, or
-``experimental.slam.fusion.wheel_calibration_prior``), so a young calibration changes
-nothing. No ground truth is used.
+with a prior at zero (``experimental.slam.fusion.wheel_calibration_prior``), so a young
+calibration changes nothing. No ground truth is used.
 
 With the scan matcher as a pose (``experimental.slam.fusion.model: pose``) the filter
 estimates the same three numbers in its own state by default
@@ -36,8 +35,6 @@ from pcslam.geometry.se2 import wrap_scalar
 
 __all__ = ["WheelCalibration", "correct", "correct_jacobian"]
 
-#: Prior standard deviations of (scale, turn, bias): 5 %, 5 %, 0.05 rad/m (~3 deg/m).
-PRIOR_SIGMA = np.array([0.05, 0.05, 0.05])
 #: Increments summed before they enter the estimate (see :meth:`WheelCalibration.update`).
 WINDOW = 20
 
@@ -72,7 +69,9 @@ def correct_jacobian(u, params) -> np.ndarray:
 
 
 class WheelCalibration:
-    """Weighted least-squares estimate of the wheels' ``(scale, turn, bias)``.
+    """Weighted least-squares estimate of the wheels' ``(scale, turn, bias)``, from a
+    prior at zero with sigmas ``prior_sigma``
+    (``experimental.slam.fusion.wheel_calibration_prior``).
 
     Attributes
     ----------
@@ -83,7 +82,7 @@ class WheelCalibration:
     steps : int — increments used (whole windows).
     """
 
-    def __init__(self, prior_sigma=PRIOR_SIGMA) -> None:
+    def __init__(self, prior_sigma) -> None:
         prior = np.asarray(prior_sigma, dtype=float).reshape(3)
         if not np.all(np.isfinite(prior) & (prior > 0)):
             raise ValueError(f"prior sigmas must be finite and > 0, got {prior.tolist()}")

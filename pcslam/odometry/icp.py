@@ -34,6 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from pcslam.config import ScanMatchingConfig
 from pcslam.features.deskew import deskew_by_increment
 from pcslam.geometry.registration import (
     align_point_to_line,
@@ -126,191 +127,95 @@ def _se2_exp_points(twist: np.ndarray, frac: np.ndarray, pts: np.ndarray) -> np.
     return np.column_stack([c * pts[:, 0] - s * pts[:, 1] + tx, s * pts[:, 0] + c * pts[:, 1] + ty])
 
 
-#: ``experimental.scan_matching.follow_guess_sigma: auto`` for a scan matcher whose pose
-#: is not a measurement of a filter predicting with the same wheels (m and rad alike).
-AUTO_FOLLOW_GUESS_SIGMA = 0.02
-
-
 class IcpOdometry:
     """KISS-ICP scan matching on a planar laser, one increment per scan.
 
     Parameters
     ----------
+    cfg : ScanMatchingConfig — the scan matcher's settings
+        (``experimental.scan_matching``, each described there).
     mount : (3,) float — the laser's planar pose ``(x, y, yaw)`` in the base frame.
-    voxel_size : float, m — local-map voxel.
-    map_voxel_factor, source_voxel_factor : float — the scan is voxelised at
-        ``voxel_size * map_voxel_factor`` for the map and ``voxel_size *
-        source_voxel_factor`` for registration (KISS-ICP: 0.5 and 1.5).
-    max_points_per_voxel : int
-    min_range, max_range : float, m — echoes kept (and map radius).
-    threshold : float or None, m — fixed kernel sigma (correspondences within 3 sigma);
-        None uses KISS-ICP's adaptive threshold (``initial_threshold``, ``min_motion_th``).
-    max_iterations, convergence : ICP stopping rule.
-    threads : int — KISS-ICP threads (0: all); 1 gives bitwise-repeatable increments.
-    deskew : "stamp", "kiss" or "off" — see the module docstring.
-    initial_guess : "wheels" or "constant_velocity" — the ICP start when :meth:`step`
-        is given a wheel increment (without one, always constant velocity).
-    line_kernel : float or None, m — the point-to-line registration's Geman-McClure scale
-        (None: the threshold's sigma, as KISS-ICP's). The gate stays at 3 threshold
-        sigmas; a narrower kernel leaves out what lies far off the map's lines, such as
-        the surfaces a scan is the first to see.
-    normal_neighbours : int — map points per line fitted for registration.
-    wide_neighbours, wide_max_rms : int, float m — registration fits a wider line where
-        ``wide_neighbours`` map points lie on one within ``wide_max_rms`` (0: off; see
-        :func:`pcslam.geometry.registration.point_to_line_terms`).
-    range_weighting : bool — weigh each point by its range noise relative to a point at
-        the laser, ``range_sigma = (s0, s1)``: ``(s0 + s1 r) / s0`` (the laser's noise
-        model, :class:`~pcslam.config.FeaturesConfig`), in the registration and the
-        covariance. Unweighted, a wall at the far end of a corridor (30 m, 2.5 times the
-        noise of the side walls) claims as much as a near one.
-    source_means : bool — register the mean of the scan's points in each source voxel
-        (:func:`pcslam.geometry.registration.voxel_means`) instead of the first point
-        in each, KISS-ICP's choice (the map keeps KISS-ICP's).
-    cov_neighbours : int — map points per line fitted for the covariance.
-    cov_tree_every : int — rebuild the k-d tree of the map (the registration's and the
-        covariance's) once it is this many frames old; a step over several frames
-        (``span``) ages it by all of them, since the map it misses grows with the motion.
-    follow_guess_sigma : float — where the increment's covariance (``cov``) leaves a
-        direction this unsure (standard deviation above it, m and rad alike; 0: never),
-        the registered pose keeps the guess's value along it. The registration's step
-        there comes from no wall but from the few points' lines scattering by degrees:
-        along corridor_loop's first corridor it lost 45 % of the motion, 7.6 mm a scan
-        with a spread of 26 mm, against the wheels' 0.2 mm (README, *Following the
-        guess*). The map is then placed by the guess along that direction too.
-    cov_stride : int — the covariance from every ``cov_stride``-th registered point, its
-        information scaled back up by the same factor (and so the correspondence count).
-    min_correspondences : int — fewer makes the increment not ok.
-    cov_scale : float — factor on the Hessian covariance for the filter. The increments'
-        errors are mostly the registration's error against the local map, which the next
-        increment takes back (consecutive errors are anti-correlated), so over a second
-        they add up to far less than independent per-step errors would: the factor is
-        measured on the error summed over 40 scans (``scripts/bench/icp_tuning.py``).
-    step_cov_scale : float — factor for :attr:`IcpIncrement.step_cov`, the error of one
-        increment alone (correlated residuals and map errors make the raw Hessian
-        optimistic per step).
-    sigma_floor : float, m — lower bound of the residual sigma.
-    failed_sigma : (float, float) — sigma (m, rad) of a not-ok increment.
+    range_sigma : (2,) float — the laser's range noise ``(s0, s1)``, sigma ``s0 + s1 r``
+        (``experimental.features.range_sigma``), for ``range_weighting``.
+    filtered_guess : bool — the registered pose is a measurement of a filter that
+        predicts with the same wheels itself (the wheel calibration in its state), which
+        resolves ``follow_guess_sigma: auto`` (:meth:`ScanMatchingConfig.guess_sigma`).
+
+    Notes
+    -----
+    ``range_weighting`` weighs each point by its range noise relative to a point at the
+    laser, ``(s0 + s1 r) / s0``: unweighted, a wall at the far end of a corridor claims
+    as much as a near one. ``follow_guess_sigma``: where the increment's covariance
+    leaves a direction that unsure, the registration's step along it comes from no wall
+    but from the few points' lines scattering by degrees (along a plain corridor it lost
+    much of the motion), so the registered pose keeps the guess's value there and the
+    map is placed by the guess along it too. ``cov_scale``: the increments' errors are
+    mostly the registration's error against the local map, which the next increment
+    takes back, so over a second they add up to far less than independent per-step
+    errors would; the factor is measured on the error summed over 40 scans
+    (``scripts/bench/icp_tuning.py``), and ``step_cov_scale`` is one increment's own.
     """
 
     def __init__(
         self,
+        cfg: ScanMatchingConfig,
         *,
-        mount=(0.0, 0.0, 0.0),
-        voxel_size: float = 0.1,
-        map_voxel_factor: float = 0.5,
-        source_voxel_factor: float = 0.5,
-        max_points_per_voxel: int = 3,
-        min_range: float = 0.1,
-        max_range: float = 30.0,
-        threshold: float | None = 0.3,
-        initial_threshold: float = 0.5,
-        min_motion_th: float = 0.01,
-        max_iterations: int = 500,
-        convergence: float = 1e-4,
-        threads: int = 1,
-        deskew: str = "stamp",
-        initial_guess: str = "wheels",
-        registration: str = "point_to_line",
-        line_iterations: int = 10,
-        line_kernel: float | None = None,
-        line_prior_sigma=(0.05, 0.05),
-        line_max_flatness: float = 0.1,
-        normal_neighbours: int = 6,
-        wide_neighbours: int = 0,
-        wide_max_rms: float = 0.0,
-        range_weighting: bool = False,
-        range_sigma=(0.01, 0.0005),
-        source_means: bool = False,
-        cov_neighbours: int = 20,
-        cov_tree_every: int = 5,
-        follow_guess_sigma: float = 0.02,
-        cov_stride: int = 2,
-        min_correspondences: int = 30,
-        cov_scale: float = 0.3,
-        step_cov_scale: float = 13.0,
-        sigma_floor: float = 0.005,
-        failed_sigma=(10.0, 3.0),
+        mount,
+        range_sigma,
+        filtered_guess: bool = False,
     ) -> None:
         from kiss_icp.config import KISSConfig
         from kiss_icp.kiss_icp import KissICP
         from kiss_icp.voxelization import voxel_down_sample
 
-        if deskew not in ("stamp", "kiss", "off"):
-            raise ValueError(f"deskew must be 'stamp', 'kiss' or 'off', not {deskew!r}")
-        if initial_guess not in ("wheels", "constant_velocity"):
-            raise ValueError(
-                f"initial_guess must be 'wheels' or 'constant_velocity', not {initial_guess!r}"
-            )
-        if registration not in ("point_to_line", "point_to_point"):
-            raise ValueError(
-                f"registration must be 'point_to_line' or 'point_to_point', not {registration!r}"
-            )
-        self.registration = registration
-        self.line_iterations = int(line_iterations)
-        self.line_kernel = None if line_kernel is None else float(line_kernel)
-        self._line_prior = np.array(
-            [line_prior_sigma[0] ** -2, line_prior_sigma[0] ** -2, line_prior_sigma[1] ** -2]
-        )
-        self.line_max_flatness = float(line_max_flatness)
-        self.convergence = float(convergence)
+        self.registration = cfg.registration
+        self.line_iterations = int(cfg.line_iterations)
+        self.line_kernel = None if cfg.line_kernel is None else float(cfg.line_kernel)
+        prior = cfg.line_prior_sigma
+        self._line_prior = np.array([prior[0] ** -2, prior[0] ** -2, prior[1] ** -2])
+        self.line_max_flatness = float(cfg.line_max_flatness)
+        self.convergence = float(cfg.convergence)
         self.mount = np.asarray(mount, dtype=float).reshape(3)
-        self.voxel_size = float(voxel_size)
-        self.map_voxel = self.voxel_size * float(map_voxel_factor)
-        self.source_voxel = self.voxel_size * float(source_voxel_factor)
-        self.threshold = threshold
-        self.deskew = deskew
-        self.initial_guess = initial_guess
-        self.normal_neighbours = int(normal_neighbours)
-        self.wide_neighbours = int(wide_neighbours)
-        self.wide_max_rms = float(wide_max_rms)
-        self.range_weighting = bool(range_weighting)
+        self.voxel_size = float(cfg.voxel_size)
+        self.map_voxel = self.voxel_size * float(cfg.map_voxel_factor)
+        self.source_voxel = self.voxel_size * float(cfg.source_voxel_factor)
+        self.threshold = cfg.threshold
+        self.deskew = cfg.deskew
+        self.initial_guess = cfg.initial_guess
+        self.normal_neighbours = int(cfg.normal_neighbours)
+        self.wide_neighbours = int(cfg.wide_neighbours)
+        self.wide_max_rms = float(cfg.wide_max_rms)
+        self.range_weighting = bool(cfg.range_weighting)
         self.range_sigma = (float(range_sigma[0]), float(range_sigma[1]))
-        self.source_means = bool(source_means)
-        self.cov_neighbours = int(cov_neighbours)
-        self.cov_tree_every = int(cov_tree_every)
-        self.follow_guess_sigma = float(follow_guess_sigma)
-        self.cov_stride = int(cov_stride)
-        self.min_correspondences = int(min_correspondences)
-        self.cov_scale = float(cov_scale)
-        self.step_cov_scale = float(step_cov_scale)
-        self.sigma_floor = float(sigma_floor)
-        self.failed_cov = np.diag(
-            [failed_sigma[0] ** 2, failed_sigma[0] ** 2, failed_sigma[1] ** 2]
-        ).astype(float)
-        cfg = KISSConfig()
-        cfg.data.max_range = float(max_range)
-        cfg.data.min_range = float(min_range)
-        cfg.data.deskew = deskew == "kiss"
-        cfg.mapping.voxel_size = self.voxel_size
-        cfg.mapping.max_points_per_voxel = int(max_points_per_voxel)
-        cfg.registration.max_num_iterations = int(max_iterations)
-        cfg.registration.convergence_criterion = float(convergence)
-        cfg.registration.max_num_threads = int(threads)
-        cfg.adaptive_threshold.fixed_threshold = None if threshold is None else float(threshold)
-        cfg.adaptive_threshold.initial_threshold = float(initial_threshold)
-        cfg.adaptive_threshold.min_motion_th = float(min_motion_th)
+        self.source_means = bool(cfg.source_means)
+        self.cov_neighbours = int(cfg.cov_neighbours)
+        self.cov_tree_every = int(cfg.cov_tree_every)
+        self.follow_guess_sigma = cfg.guess_sigma(filtered_guess)
+        self.cov_stride = int(cfg.cov_stride)
+        self.min_correspondences = int(cfg.min_correspondences)
+        self.cov_scale = float(cfg.cov_scale)
+        self.step_cov_scale = float(cfg.step_cov_scale)
+        self.sigma_floor = float(cfg.sigma_floor)
+        failed = cfg.failed_sigma
+        self.failed_cov = np.diag([failed[0] ** 2, failed[0] ** 2, failed[1] ** 2]).astype(float)
+        kiss = KISSConfig()
+        kiss.data.max_range = float(cfg.max_range)
+        kiss.data.min_range = float(cfg.min_range)
+        kiss.data.deskew = cfg.deskew == "kiss"
+        kiss.mapping.voxel_size = self.voxel_size
+        kiss.mapping.max_points_per_voxel = int(cfg.max_points_per_voxel)
+        kiss.registration.max_num_iterations = int(cfg.max_iterations)
+        kiss.registration.convergence_criterion = float(cfg.convergence)
+        kiss.registration.max_num_threads = int(cfg.threads)
+        threshold = None if cfg.threshold is None else float(cfg.threshold)
+        kiss.adaptive_threshold.fixed_threshold = threshold
+        kiss.adaptive_threshold.initial_threshold = float(cfg.initial_threshold)
+        kiss.adaptive_threshold.min_motion_th = float(cfg.min_motion_th)
         # KissICP holds the stages (preprocessor, registration, map, threshold); step()
         # runs its register_frame sequence with a choice of initial guess.
-        self._kiss = KissICP(cfg)
+        self._kiss = KissICP(kiss)
         self._voxel_down_sample = voxel_down_sample
         self.reset()
-
-    @classmethod
-    def from_config(
-        cls, cfg, mount=(0.0, 0.0, 0.0), range_sigma=None, *, filtered_guess: bool = False
-    ) -> IcpOdometry:
-        """Build from an :class:`~pcslam.config.IcpConfig`, the laser's planar mount and
-        its range noise ``(s0, s1)`` (``experimental.features.range_sigma``; None: the default).
-
-        ``filtered_guess``: the registered pose is a measurement of a filter that
-        predicts with the same wheels itself (the wheel calibration in its state), so
-        ``follow_guess_sigma: auto`` is 0 (along a blind direction the pose would be the
-        wheels again); otherwise ``AUTO_FOLLOW_GUESS_SIGMA``."""
-        extra = {} if range_sigma is None else {"range_sigma": tuple(range_sigma)}
-        settings = cfg.model_dump()
-        if settings["follow_guess_sigma"] == "auto":
-            settings["follow_guess_sigma"] = 0.0 if filtered_guess else AUTO_FOLLOW_GUESS_SIGMA
-        return cls(mount=mount, **settings, **extra)
 
     def reset(self) -> None:
         """Forget the map and the motion: the next scan starts a new odometry."""

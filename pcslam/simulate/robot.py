@@ -113,38 +113,20 @@ class PurePursuit:
 
     Parameters
     ----------
-    max_speed : m/s; max_accel : m/s^2; max_turn_rate : rad/s; max_turn_accel : rad/s^2.
-    lookahead : m — distance ahead along the path that the robot steers toward.
-    goal_tolerance : m — distance to the path's end that counts as arrived.
+    cfg : RobotConfig — the limits (``max_speed`` m/s, ``max_accel`` m/s^2,
+        ``max_turn_rate`` rad/s, ``max_turn_accel`` rad/s^2).
+    follower : FollowerConfig — ``lookahead``, the distance ahead along the path the
+        robot steers toward, and ``goal_tolerance``, the distance to the path's end that
+        counts as arrived (m; ``experimental.robot``).
     """
 
-    def __init__(
-        self,
-        *,
-        max_speed: float = 0.7,
-        max_accel: float = 0.5,
-        max_turn_rate: float = 1.0,
-        max_turn_accel: float = 3.0,
-        lookahead: float = 0.7,
-        goal_tolerance: float = 0.15,
-    ) -> None:
-        self.max_speed = max_speed
-        self.max_accel = max_accel
-        self.max_turn_rate = max_turn_rate
-        self.max_turn_accel = max_turn_accel
-        self.lookahead = lookahead
-        self.goal_tolerance = goal_tolerance
-
-    @classmethod
-    def from_config(cls, cfg: RobotConfig, follower: FollowerConfig) -> PurePursuit:
-        return cls(
-            max_speed=cfg.max_speed,
-            max_accel=cfg.max_accel,
-            max_turn_rate=cfg.max_turn_rate,
-            max_turn_accel=cfg.max_turn_accel,
-            lookahead=follower.lookahead,
-            goal_tolerance=follower.goal_tolerance,
-        )
+    def __init__(self, cfg: RobotConfig, follower: FollowerConfig) -> None:
+        self.max_speed = cfg.max_speed
+        self.max_accel = cfg.max_accel
+        self.max_turn_rate = cfg.max_turn_rate
+        self.max_turn_accel = cfg.max_turn_accel
+        self.lookahead = follower.lookahead
+        self.goal_tolerance = follower.goal_tolerance
 
     def drive(
         self,

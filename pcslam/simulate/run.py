@@ -119,7 +119,7 @@ def simulate(
     dt_ns = round(1e9 / lh_cfg.rate_hz)
     dt = dt_ns / 1e9
 
-    traj = PurePursuit.from_config(cfg.robot, cfg.experimental.robot).drive(
+    traj = PurePursuit(cfg.robot, cfg.experimental.robot).drive(
         world.start,
         world.route,
         dt=dt,

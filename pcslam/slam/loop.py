@@ -131,7 +131,7 @@ class SlamLoop:
         # One recipe for the scan matcher, here and in a front-end worker.
         icp_factory = (
             functools.partial(
-                IcpOdometry.from_config,
+                IcpOdometry,
                 cfg.experimental.scan_matching,
                 mount=tuple(mount),
                 range_sigma=features.range_sigma,
@@ -145,8 +145,8 @@ class SlamLoop:
         line_rng, plane_rng = np.random.default_rng(cfg.seed).spawn(2)
         front = FrontEnd(
             settings,
-            LineExtractor.from_config(features),
-            PillarDetector.from_config(features) if cfg.features.pillars else None,
+            LineExtractor(features),
+            PillarDetector(features) if cfg.features.pillars else None,
             mount,
             line_rng,
             icp=icp_factory() if icp_factory is not None else None,
@@ -156,7 +156,7 @@ class SlamLoop:
         planes = None
         if vertical is not None:
             planes = VerticalPlanes(
-                PlaneExtractor.from_config(features.planes),
+                PlaneExtractor(features.planes),
                 vertical,
                 features.planes.window,
                 plane_rng,

@@ -61,7 +61,7 @@ def _errors(sections: dict, duration: float, seed: int) -> np.ndarray:
         run = simulate(world, run_cfg)
         frames = run.frames
         mount = mount_2d(run.extrinsics[cfg.lasers.horizontal.frame_id])
-        icp = IcpOdometry.from_config(
+        icp = IcpOdometry(
             cfg.experimental.scan_matching,
             mount=mount,
             range_sigma=cfg.experimental.features.range_sigma,

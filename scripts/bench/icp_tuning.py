@@ -87,12 +87,12 @@ def run_icp(frames, mount, settings: dict):
     Returns (ms per scan, path (k, 3), NEES per ok increment, NEES per 40-increment
     window of ok increments, ok fraction).
     """
-    from pcslam.config import ScanMatchingConfig
+    from pcslam.config import FeatureExtractionConfig, ScanMatchingConfig
     from pcslam.geometry.se2 import compose, relative, wrap_angle
     from pcslam.odometry import IcpOdometry
 
     cfg = ScanMatchingConfig(**settings)
-    icp = IcpOdometry.from_config(cfg, mount=mount)
+    icp = IcpOdometry(cfg, mount=mount, range_sigma=FeatureExtractionConfig().range_sigma)
     pose = frames[0].truth.pose.copy()
     path, ms, nees, n_ok = [pose], [], [], 0
     errs, covs = [], []

@@ -53,7 +53,7 @@ def _pcslam_icp_alone(rec) -> float:
     from pcslam.geometry.se2 import relative
     from pcslam.odometry import IcpOdometry
 
-    icp = IcpOdometry.from_config(
+    icp = IcpOdometry(
         rec.cfg.experimental.scan_matching,
         mount=tuple(rec.mount),
         range_sigma=rec.cfg.experimental.features.range_sigma,
