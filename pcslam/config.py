@@ -1326,7 +1326,7 @@ def _number(v) -> str:
     return str(v) if isinstance(v, int) else f"{v:g}"
 
 
-def _valid_range(loc: tuple) -> str | None:
+def valid_range(loc: tuple) -> str | None:
     """``'> 0 and <= 10'`` for the number field at ``loc`` in :class:`PcslamConfig`, or
     None when it has no bounds (or ``loc`` is not such a field)."""
     model: Any = PcslamConfig
@@ -1376,7 +1376,7 @@ def _format_validation(exc: ValidationError, source: str) -> str:
         if err["type"] == "extra_forbidden":
             parts.append(f"{where}: {_unknown_key(err['loc'])}")
             continue
-        valid = _valid_range(err["loc"]) if err["type"] != "missing" else None
+        valid = valid_range(err["loc"]) if err["type"] != "missing" else None
         parts.append(f"{where}: {err['msg']}" + (f" (valid: {valid})" if valid else ""))
     return (
         f"{source}: invalid configuration: {'; '.join(parts)}. "
@@ -1484,7 +1484,7 @@ def override(
 _WIDTH = 88
 
 
-def _scalar(value: Any) -> str:
+def yaml_value(value: Any) -> str:
     """``value`` as one line of YAML (lists and mappings in flow style)."""
     text = yaml.safe_dump(value, default_flow_style=True, sort_keys=False, width=10**6)
     return text.removesuffix("\n...\n").strip()
@@ -1507,7 +1507,7 @@ def _dump_section(model: type[BaseModel], data: dict[str, Any], indent: str) -> 
             lines += _dump_section(ann, data[name], indent + "  ")
         else:
             lines += _comment(info.description or "", indent)
-            lines.append(f"{indent}{name}: {_scalar(data[name])}")
+            lines.append(f"{indent}{name}: {yaml_value(data[name])}")
     return lines
 
 

@@ -195,3 +195,20 @@ def test_dump_of_an_old_file_writes_it_in_the_new_keys(tmp_path, capsys):
     assert data["experimental"]["slam"]["fusion"]["model"] == "increment"
     assert data["dataset"]["corrupt"]["enabled"] is True
     assert load_config(out) == load_config(old)
+
+
+def test_the_configuration_reference_is_generated_from_the_models():
+    """docs/configuration.md is what scripts/make_config_docs.py writes from the models:
+    a description changed in pcslam/config.py without the docs regenerated fails here."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "make_config_docs", REPO / "scripts" / "make_config_docs.py"
+    )
+    docs = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(docs)
+    assert docs.main(["--check"]) == 0, "run python scripts/make_config_docs.py"
+    text = docs.render()
+    for key, description in _described(PcslamConfig):
+        described = " ".join(description.split()).replace("|", "\\|")
+        assert f"`{key.rsplit('.', 1)[-1]}`" in text and described in text
