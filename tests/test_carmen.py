@@ -615,11 +615,10 @@ def test_fr079_map_poses_agree_better_with_the_reference_map(fr079_agreement):
 
 @pytest.mark.slow
 @pytest.mark.xfail(
-    reason="the issue's target, unaligned; measured 92.4 / 89.6 / 87.2 % over seeds 0-2 "
-    "(2026-12-17, README, Real logs). It follows the map's scale: the reference is "
-    "~0.7 % longer than a path true to the scans, and about half of the corrupted "
-    "wheels' 2 % excess reaches the map, so the agreement rises with the wheels' error "
-    "(71.1 / 86.4 / 92.4 % at -2 / 0 / +2 %, seed 0)",
+    reason="the issue's target, unaligned, reached on some seeds only. It follows the "
+    "map's scale: the reference is ~0.7 % longer than a path true to the scans, and about "
+    "half of the corrupted wheels' 2 % excess reaches the map, so the agreement rises "
+    "with the wheels' error",
     strict=False,
 )
 def test_fr079_occupancy_agreement_reaches_90_percent(fr079_agreement):

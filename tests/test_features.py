@@ -349,7 +349,7 @@ def test_end_trim_takes_a_door_jambs_face_out_of_the_wall_line():
     """The jamb's first centimetres lie within the tolerance of the wall's line, all
     behind it at the piece's end: fitted with them, the piece beyond the door is biased
     away from the sensor and its errors exceed its covariance; without the readings
-    within 5 cm of its ends (``line_end_trim``) it is unbiased and its covariance holds."""
+    within 5 cm of its ends (``lines.end_trim``) it is unbiased and its covariance holds."""
     rng = np.random.default_rng(11)
     truth = _door_jamb_ranges()
     sigma = FEAT.range_sigma[0] + FEAT.range_sigma[1] * np.nan_to_num(truth, posinf=0.0)

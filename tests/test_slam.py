@@ -188,10 +188,8 @@ def test_relocalised_poses_are_causal_and_need_the_same_frames(small_loop):
 
 @pytest.mark.slow
 @pytest.mark.xfail(
-    reason="at the scan matcher's millimetre accuracy the second pass is not better: "
-    "first third 1.98 against 1.95 mm online (97bcf71), whole loop 3.51 against 3.09 mm "
-    "(c232550); with the wheels alone the whole loop is 12.4 against 5.6 mm (README, "
-    "Quick start)",
+    reason="at the scan matcher's millimetre accuracy the second pass is not better "
+    "than the online one where the map was young (with the wheels alone it is)",
     strict=False,
 )
 def test_relocalised_poses_not_worse_where_the_online_map_was_young(small_loop):
@@ -516,7 +514,7 @@ def test_sweep_slip_known_from_the_scan_corrects_the_motion_and_takes_its_noise_
 def test_the_sweep_increment_is_the_next_spans_first_and_only_it_is_carried():
     """The schedule: a step's sweep increment (``deskew_u``, ``deskew_q``) is the first
     frame's own increment of the motion to the next step (``first_u``, ``first_q``),
-    which :meth:`DeskewTwist.carry` takes it to be; with ``deskew_motion: last`` no
+    which :meth:`DeskewTwist.carry` takes it to be; with ``deskew.motion: last`` no
     step has a sweep increment, so ``sweep_slip`` has nothing to carry."""
     from conftest import slam_settings
 
@@ -769,8 +767,8 @@ def test_wheel_calibration_learns_the_simulated_wheels_errors(room_run, icp_mode
         assert est < ate(plain.truth, plain.poses)["rmse"]
     else:
         # As increments the scans carry the room's motion: the calibration moves the ATE
-        # by a few tenths of a millimetre either way (2.8 mm, 2.5 without). Until
-        # 2026-12-24 the step's covariance went negative here (0.27 m).
+        # by a few tenths of a millimetre either way; the bound is where a covariance
+        # gone negative (the sweep's slip taken out of the fused motion) lands far off.
         assert est < 0.005
     par = slam_frames(override(cfg2, slam={"workers": 2}), run.frames, run.extrinsics)
     np.testing.assert_array_equal(par.poses, res.poses)
@@ -860,9 +858,9 @@ def test_pose_model_drift_is_per_axis_of_the_robot_frame():
 
 def test_pose_model_drift_follows_the_distance_driven_when_asked():
     """experimental.slam.fusion.pose_drift_travel: the frame's random walk per step is
-    icp_pose_drift's
-    times the distance the scan matcher moved over the metres per frame given, at most
-    all of it and at a standstill a tenth; 0 (the default) keeps it per scan."""
+    pose_drift's times the distance the scan matcher moved over the metres per frame
+    given, at most all of it and at a standstill a tenth; 0 (the default) keeps it per
+    scan."""
     from pcslam.ekf import EkfFilter
     from pcslam.odometry.icp import IcpIncrement
     from pcslam.slam import STANDSTILL_DRIFT, IcpPose, PoseOdometry

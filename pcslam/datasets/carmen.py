@@ -209,7 +209,7 @@ class CarmenDataset:
     Parameters
     ----------
     path : a CARMEN text log, plain or gzip-compressed (detected from the content).
-    cfg : which laser (``carmen_laser``) and which odometry (``carmen_odometry``) to use,
+    cfg : which laser (``carmen.laser``) and which odometry (``carmen.odometry``) to use,
         the field of view and the no-echo range; default :class:`DatasetConfig`.
 
     Attributes
@@ -225,7 +225,7 @@ class CarmenDataset:
     DatasetError
         The file does not exist or is not readable; a line is malformed (the message names
         the file and the line number); the log has no lines of the chosen laser; with
-        ``carmen_odometry: odom``, it has no usable ODOM lines.
+        ``carmen.odometry: odom``, it has no usable ODOM lines.
     """
 
     def __init__(self, path: str | os.PathLike, cfg: DatasetConfig | None = None) -> None:
@@ -575,7 +575,7 @@ class CarmenDataset:
 
         ``scan_h`` holds the readings (``+inf`` at and beyond :attr:`range_max`),
         ``scan_v`` and ``truth`` are None. ``odom`` is the laser line's odometry triple
-        (``carmen_odometry: laser``) or the ODOM lines interpolated to the scan stamp
+        (``carmen.odometry: laser``) or the ODOM lines interpolated to the scan stamp
         (``odom``), with zero covariance (CARMEN logs none) and the ODOM lines' ``tv, rv``
         as twist.
         """

@@ -93,7 +93,7 @@ _COV_IDX = np.array([0, 1, 5])
 _TINY_VAR = 1e-9
 
 # rosbag2's "infinite" duration, as `ros2 bag record` writes it for default QoS.
-_QOS_INF = QosTime(9223372036, 854775807)
+_QOS_INF = QosTime(*divmod(2**63 - 1, 10**9))
 _TF_STATIC_QOS = Qos(
     QosHistory.KEEP_LAST,
     1,

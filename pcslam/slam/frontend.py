@@ -348,7 +348,7 @@ class FrontEnd:
         u_s)`` — along a featureless corridor the scan's variance is large on the
         corridor axis and the wheels dominate there, across it the scan does. A scan
         increment that is not ok, or that the wheels' contradict beyond the
-        ``icp_gate`` chi-square quantile of ``(u_s - u_w)ᵀ (S_s + Q_w)^-1 (u_s - u_w)``
+        ``fusion.gate`` chi-square quantile of ``(u_s - u_w)ᵀ (S_s + Q_w)^-1 (u_s - u_w)``
         (3 DoF, ``S_s`` the scan's one-step covariance), is a failed match: the wheels
         alone drive that step (an event says so).
 

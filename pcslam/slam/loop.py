@@ -276,7 +276,7 @@ class SlamRun:
         self.wheels: WheelStates | None = None
         self.deskew: DeskewTwist | None = None
         # The sweep's slip is carried into the motion only where the motion is the
-        # wheels' own: the scan matcher's increments fused into it (icp_model
+        # wheels' own: the scan matcher's increments fused into it (fusion.model
         # 'increment', or scan matching alone) are not the wheels' error, and taking the
         # wheels' first-frame noise out of their smaller covariance left it negative (the
         # room: 550 numerical events, the pose kilometres off).

@@ -37,26 +37,24 @@ STANDSTILL_DRIFT = 0.1
 
 class PoseOdometry:
     """The filter's side of ``experimental.slam.fusion.model: pose``: the scan matcher's
-    odometry frame
-    as three states of the EKF (:class:`~pcslam.ekf.OdometryFrameModel`, the named block
-    ``odometry_frame``).
+    odometry frame as three states of the EKF (:class:`~pcslam.ekf.OdometryFrameModel`,
+    the named block ``odometry_frame``; its settings are ``experimental.slam.fusion``).
 
-    Each step predicts with the wheels, lets the frame drift (``icp_pose_drift`` times
-    the increment covariance, per axis of the robot frame and per frame the step spans,
-    less while it moves slowly, ``icp_pose_drift_travel``: a random walk), then updates
-    with the scan matcher's pose, whose own error against its local map is the
-    observation noise (the factor :class:`JitterEstimate` gives, times the same
-    covariance, in the registered pose's frame). So a registration's
-    error counts once; fused as increments, it entered one increment and left with the
-    next, which the filter cannot represent once the gate rejects one of the two or the
-    weights change between them (corridor_loop, README). A pose the gate (``icp_gate``,
-    3 DoF) rejects is skipped; the ``icp_reanchor_after``-th in a row re-anchors the
-    frame at the current estimate (the scan matcher jumped). A re-anchoring keeps the
-    estimate's error of the moment for good, so it waits for a disagreement that lasts:
-    at the second rejection in a row, the mine's rough walls (heavy-tailed registration
-    errors) had it re-anchor every few seconds and its heading ratchet to 1 degree off
-    while the scan matcher's stayed within 0.03. A failed registration moved the scan
-    matcher by the wheels: the frame takes the wheels' noise.
+    Each step predicts with the wheels, lets the frame drift (``pose_drift`` times the
+    increment covariance, per axis of the robot frame and per frame the step spans, less
+    while it moves slowly, ``pose_drift_travel``: a random walk), then updates with the
+    scan matcher's pose, whose own error against its local map is the observation noise
+    (the factor :class:`JitterEstimate` gives, times the same covariance, in the
+    registered pose's frame). So a registration's error counts once; fused as
+    increments, it entered one increment and left with the next, which the filter cannot
+    represent once the gate rejects one of the two or the weights change between them. A
+    pose the gate (``gate``, 3 DoF) rejects is skipped; the ``reanchor_after``-th in a
+    row re-anchors the frame at the current estimate (the scan matcher jumped). A
+    re-anchoring keeps the estimate's error of the moment for good, so it waits for a
+    disagreement that lasts: re-anchoring at the second rejection in a row, rough walls
+    (heavy-tailed registration errors) made the heading ratchet away from the scan
+    matcher's. A failed registration moved the scan matcher by the wheels: the frame
+    takes the wheels' noise.
     """
 
     #: The odometry frame's block in the filter's layout.
@@ -72,12 +70,11 @@ class PoseOdometry:
         self.deskew_cov: np.ndarray | None = None  # the deskew states' prior at this step
 
     def travel_share(self, delta, span: int) -> float:
-        """The share of ``icp_pose_drift`` an increment ``delta`` over ``span`` frames
-        takes (``icp_pose_drift_travel``; 1 where it is 0). A standing scan matcher
-        registers against the map it has, which does not move; driving, it extends the
-        map from its own estimate and so drifts. Per scan, the office's first seconds
-        (the robot speeding up from rest) gave the map's rotation twice its spread over
-        runs (README, Consistency). At a standstill a tenth is kept."""
+        """The share of ``pose_drift`` an increment ``delta`` over ``span`` frames takes
+        (``pose_drift_travel``; 1 where it is 0). A standing scan matcher registers
+        against the map it has, which does not move; driving, it extends the map from
+        its own estimate and so drifts; per scan, the first seconds (the robot speeding
+        up from rest) would weigh too much. At a standstill a tenth is kept."""
         per_frame = self.cfg.pose_drift_travel
         if per_frame <= 0.0:
             return 1.0
@@ -127,7 +124,7 @@ class PoseOdometry:
         # The factors learned keep the deskew's share too (it is white from scan to scan,
         # so it is in the increments' second differences): counted twice, with
         # DeskewTwist's. Taken out of them, the heading at the filter's steps was
-        # over-confident (README, Consistency).
+        # over-confident.
         jitter = self.jitter.update(inc.delta, cov)
         drift = span * np.asarray(cfg.pose_drift) * self.travel_share(inc.delta, span)
         filt.diffuse(self.BLOCK, _mapped(jac, cov, drift))
@@ -184,11 +181,9 @@ class WheelStates:
 
     Why not the least-squares estimate removed from the increments (``correction``):
     its uncertainty can only widen the increments' noise, as white noise, and a map
-    built meanwhile keeps that width for good. Office, 10 runs (README, *Consistency*):
-    with the widening the position's NEES was 0.65 of 2 all along, without it (prior
-    sigmas of 0.2 %) 3.3 over the first tenth of the route, where the wheels' 0.5 %
-    error was not yet known; as states, 0.77 and flat (0.7-0.9 by tenth), at a mean ATE
-    of 0.0023 m against 0.0024 and 0.0029 m.
+    built meanwhile keeps that width for good: with the widening the position was
+    under-confident all along, without it over-confident while the wheels' error was
+    not yet known; as states it is consistent throughout.
     """
 
     BLOCK = KIND = "wheels"
@@ -231,8 +226,7 @@ class DeskewTwist:
     motion differs from it by that frame's slip. Every beam of the scan is then placed
     ``tau`` times that error off (``tau`` its time in the sweep), so all of the scan's
     lines turn together, each by its own ``tau``: one error, not one per line. Counted
-    as independent, the scan's four or five lines (office) told the heading up to 1.5
-    times more than they knew (README, *Consistency*).
+    as independent, the scan's lines told the heading more than they knew.
 
     So each filter step starts the two states afresh (zero, the configured sigma, no
     correlation: :meth:`~pcslam.ekf.EkfFilter.renew`), every observation of the scan

@@ -15,20 +15,9 @@ wall time depends on what else the machine runs, CPU time (all threads) less so.
 the methods alone; ``--poses slam`` runs EKF-SLAM first and uses its path, which is what
 a run delivers. A cache file keeps the cloud between invocations.
 
-Measured 2026-12-13 (office, seed 0, true poses, 3,267,575 points, 200 k samples per side;
-2-core machine under a load of ~10, so wall times are inflated; CPU time is what a quiet
-machine's wall time approaches for the single-threaded methods):
-
-    method         wall s  cpu s  acc mean  acc med  comp@5  F@5cm  F@10cm  chamfer  triangles mfd
-    tsdf            174.3   19.7      0.18     0.12   0.974  0.987   0.988     1.38    1053629  True
-    poisson         439.4  140.2      0.39     0.16   0.997  0.993   0.999     0.32    2500111  True
-    ball_pivoting   218.5   31.8      0.74     0.54   0.995  0.997   0.998     0.85    1205976  True
-    alpha           363.4   45.8      1.27     1.02   0.976  0.979   0.992     1.50     920984  True
-
-(accuracy and Chamfer in cm; mfd: edge-manifold; Poisson at depth 10, 3.3 cm cells.) The TSDF is the
-default: it meets every surface target (accuracy <= 3 cm, completeness@5cm >= 0.9,
-F@5cm and F@10cm >= 0.9) at a seventh of Poisson's CPU time. TSDF at 3 cm voxels: F@5cm
-0.979, completeness 0.959, 2.1 M triangles, more CPU; min_weight 0 instead of 0.3: +0.001.
+The TSDF is the default: it meets every surface target (accuracy <= 3 cm,
+completeness@5cm >= 0.9, F@5cm and F@10cm >= 0.9) at a fraction of Poisson's CPU time
+(docs/benchmarks.md has the figures).
 """
 
 from __future__ import annotations
