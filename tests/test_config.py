@@ -212,3 +212,17 @@ def test_the_configuration_reference_is_generated_from_the_models():
     for key, description in _described(PcslamConfig):
         described = " ".join(description.split()).replace("|", "\\|")
         assert f"`{key.rsplit('.', 1)[-1]}`" in text and described in text
+
+
+def test_the_association_option_sets_the_known_switch_or_the_method():
+    """``--association known`` is the experimental switch (a config's or the option's);
+    nn or jcbb sets the method and clears the switch a config file set."""
+    from pcslam.cli import _slam_overrides
+
+    known = _slam_overrides(PcslamConfig(), association="known")
+    assert known.experimental.slam.association.known and known.slam.association == "nn"
+    jcbb = _slam_overrides(known, association="jcbb")
+    assert jcbb.slam.association == "jcbb" and not jcbb.experimental.slam.association.known
+    assert _slam_overrides(known) == known
+    corrupt = _slam_overrides(PcslamConfig(), corrupt=True, odometry="wheels")
+    assert corrupt.dataset.corrupt.enabled and corrupt.slam.odometry == "wheels"
