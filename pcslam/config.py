@@ -399,8 +399,9 @@ class LinesConfig(_Model):
     # shared error larger.
     tolerance_sigmas: NonNegativeFloat = Field(
         0.0,
-        description="X grows to this many range-noise sigmas (features' range_sigma) where "
-        "that is wider: far readings are not cut off around a noisy hypothesis (0: X alone)",
+        description="X grows to this many range-noise sigmas "
+        "(experimental.features.range_sigma) where that is wider: far readings are not "
+        "cut off around a noisy hypothesis (0: X alone)",
     )
     # 20 readings (5 deg of arc at 0.25 deg): short end walls enter the map early, before
     # the error along the track grows unchecked.
@@ -479,7 +480,7 @@ class MotionConfig(_Model):
         "auto",
         description="translation sigma per metre driven; 'auto': "
         f"{AUTO_ALPHA_TRANS[0]:g} where the wheel calibration runs (slam.odometry fused with "
-        f"fusion.wheel_calibration), else {AUTO_ALPHA_TRANS[1]:g}",
+        f"experimental.slam.fusion.wheel_calibration), else {AUTO_ALPHA_TRANS[1]:g}",
     )
     # 0: the wheels' heading noise is heading_slip's random walk, the simulated wheels' law.
     alpha_rot: float = Field(0.0, ge=0, description="rotation sigma per radian turned")
@@ -560,8 +561,9 @@ class FusionConfig(_Model):
         4.0,
         gt=0,
         description="model 'pose': a registration's error against its map, as a factor on "
-        "the increment covariance (scan_matching.cov_scale times the Hessian's); the start "
-        "of the estimate, one per axis (along, across, heading), when pose_adapt > 0",
+        "the increment covariance (experimental.scan_matching.cov_scale times the "
+        "Hessian's); the start of the estimate, one per axis (along, across, heading), "
+        "when pose_adapt > 0",
     )
     pose_adapt: int = Field(
         400,
