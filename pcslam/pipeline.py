@@ -273,8 +273,12 @@ def build_map(
     frames = list(ds.frames()) if frames is None else frames
     ext = ds.info.extrinsics
     have_truth = slam.truth is not None and world is not None
-    wanted = {mcfg.poses}
-    if have_truth and grid.score_both:
+    # The graph back end's path already holds what was seen after each pose (its loop
+    # closures); a second pass against the filter's landmark map would place the scans
+    # in the filter's own, drifting frame again.
+    choice = "online" if cfg.slam.backend == "graph" else mcfg.poses
+    wanted = {choice}
+    if have_truth and grid.score_both and choice != "online":
         wanted |= {"online", "relocalised"}
     candidates = {"online": slam.poses}
 
@@ -300,7 +304,7 @@ def build_map(
         candidates["smoothed"] = smoothed_poses(cfg, frames, ext, slam, progress)
     if job is not None:
         candidates["relocalised"] = job()
-    poses = candidates[mcfg.poses]
+    poses = candidates[choice]
 
     def grid_of():
         with _ticked(progress, "occupancy"):
@@ -311,9 +315,9 @@ def build_map(
         clouds.update({name: cloud(name) for name in sorted(wanted - set(clouds))})
         grid = grid_job.result()
     return MapProducts(
-        cloud=clouds[mcfg.poses],
+        cloud=clouds[choice],
         poses=poses,
-        choice=mcfg.poses,
+        choice=choice,
         candidates=candidates,
         clouds=clouds,
         occupancy=grid,

@@ -1018,3 +1018,37 @@ def test_divergence_monitor_resets_on_success():
         m.observe(step, 2, 0 if step % 3 else 1)  # two failures, then a success
     m.observe(10, 0, 0)  # no observations: the streak neither grows nor resets
     assert m.events == [] and m.streak == 0
+
+
+def test_a_cloned_pose_gives_the_motion_since_with_its_covariance():
+    """Stochastic cloning: after the clone, predictions move the robot alone, and the
+    joint covariance of clone and robot gives the motion between them with the noise of
+    the inputs, compounded, whatever the robot's own uncertainty was (to first order)."""
+    from pcslam.ekf.models import compound
+    from pcslam.geometry.se2 import relative, relative_jacobians
+
+    f = EkfFilter([1.0, 2.0, 0.4], np.diag([0.03, 0.02, 0.01]) ** 2)
+    lm = f.augment([4.0, 0.3], np.diag([1e-4, 1e-5]), PointModel())
+    f.clone_robot("keyframe")
+    us = [np.array([0.5, 0.02, 0.1]), np.array([0.4, -0.01, -0.3])]
+    qs = [np.diag([1e-4, 4e-5, 2e-5]), np.diag([2e-4, 1e-5, 5e-5])]
+    for u, q in zip(us, qs, strict=True):
+        f.predict(u, q)
+    x, P = f.joint("keyframe", "robot")
+    j_a, j_b = relative_jacobians(x[:3], x[3:])
+    jac = np.hstack([j_a, j_b])
+    u, q = compound(us[0], qs[0], us[1], qs[1])
+    assert np.allclose(relative(x[:3], x[3:]), u, atol=1e-12)
+    assert np.allclose(jac @ P @ jac.T, q, atol=1e-12)
+    # a landmark seen from both poses tells the motion between: its uncertainty shrinks
+    f.update(lm, [3.5, 0.2], np.diag([1e-4, 1e-5]), PointModel())
+    x, P = f.joint("keyframe", "robot")
+    j_a, j_b = relative_jacobians(x[:3], x[3:])
+    jac = np.hstack([j_a, j_b])
+    assert np.trace(jac @ P @ jac.T) < 0.9 * np.trace(q)
+    # cloning again resets the block to the robot's pose and covariance
+    f.clone_robot("keyframe")
+    x, P = f.joint("keyframe", "robot")
+    assert np.allclose(x[:3], x[3:]) and np.allclose(P[:3, :3], P[3:, 3:])
+    assert np.allclose(P[:3, 3:], P[3:, 3:])
+    assert f.layout.contains("keyframe") and lm in f.landmark_ids

@@ -203,3 +203,26 @@ def test_se2_adjoint_maps_a_body_perturbation_into_the_outer_frame():
     delta = np.array([2e-6, -3e-6, 1.5e-6])
     seen = compose(compose(pose, delta), inverse(pose))
     np.testing.assert_allclose(seen, adjoint(pose) @ delta, atol=1e-11)
+
+
+def test_relative_jacobians_match_finite_differences():
+    from pcslam.geometry.se2 import relative, relative_jacobians
+
+    rng = np.random.default_rng(5)
+    for _ in range(5):
+        a = rng.uniform([-5, -5, -3], [5, 5, 3])
+        b = rng.uniform([-5, -5, -3], [5, 5, 3])
+        j_a, j_b = relative_jacobians(a, b)
+        for jac, which in ((j_a, 0), (j_b, 1)):
+            num = np.zeros((3, 3))
+            for k in range(3):
+                d = np.zeros(3)
+                d[k] = 1e-6
+                args_p = [a, b]
+                args_m = [a, b]
+                args_p[which] = args_p[which] + d
+                args_m[which] = args_m[which] - d
+                diff = relative(*args_p) - relative(*args_m)
+                diff[2] = wrap_angle(diff[2])
+                num[:, k] = diff / 2e-6
+            assert np.allclose(jac, num, atol=1e-6)

@@ -413,7 +413,9 @@ def test_a_differential_drive_slips_sideways_only_through_its_heading():
         err.append(e)
         for k in range(0, n, 7):
             for side_slip, cfg in models.items():
-                q_across[side_slip].append(wheel_increment(cfg, poses[k], poses[k + 1])[1][1, 1])
+                q_across[side_slip].append(
+                    wheel_increment(cfg, poses[k], poses[k + 1], dt)[1][1, 1]
+                )
     e = np.concatenate(err)
     travel = np.tile(np.hypot(true_inc[:, 0], true_inc[:, 1]), 40)
     across, half_turn = e[:, 1], 0.5 * travel * e[:, 2]
@@ -1085,3 +1087,34 @@ def test_wheel_states_learn_no_turn_scale_from_straight_driving(monkeypatch, tur
         assert abs(turn) < 0.01, (turn, sd)
     else:
         assert turn > 0.1, (turn, sd)  # what the deadband prevents
+
+
+def test_graph_back_end_closes_the_room_s_second_lap(room_run):
+    """slam.backend 'graph': the filter's keyframes in a pose graph; the second lap closes
+    loops onto the first, and the graph's path is as good as the filter's."""
+    _, cfg, run = room_run
+    ekf = slam_frames(override(cfg, slam={"workers": 1}), run.frames, run.extrinsics)
+    res = slam_frames(
+        override(cfg, slam={"workers": 1, "backend": "graph"}), run.frames, run.extrinsics
+    )
+    graph = [e for e in res.events if e["kind"] == "graph"]
+    assert len(graph) == 1 and "'loop_closures': 0" not in graph[0]["message"]
+    assert np.array_equal(res.log["filter_poses"], ekf.poses)  # the graph feeds nothing back
+    assert np.all(np.isfinite(res.poses))
+    graph_ate, ekf_ate = ate(res.truth, res.poses)["rmse"], ate(ekf.truth, ekf.poses)["rmse"]
+    assert graph_ate < max(1.5 * ekf_ate, 0.005)
+
+
+def test_a_metre_between_scans_is_motion_and_a_teleport_is_a_jump():
+    """The odometry-jump gate is by time: 1.5 m between scans a second apart is driving,
+    the same 1.5 m in 25 ms is not."""
+    from conftest import slam_settings
+
+    from pcslam.slam.schedule import wheel_increment
+
+    cfg = slam_settings()
+    step = np.array([1.5, 0.1, 0.4])
+    u, _, note, jump = wheel_increment(cfg, np.zeros(3), step, 1.0)
+    assert not jump and note is None and np.allclose(u, step)
+    u, _, note, jump = wheel_increment(cfg, np.zeros(3), step, 0.025)
+    assert jump and "jump" in note and np.allclose(u, 0.0)

@@ -825,6 +825,37 @@ class EkfFilter:
         self._x[n : n + m] = mean
         return new_id
 
+    def clone_robot(self, name: str) -> None:
+        """Hold a copy of the robot pose in the named block ``name`` (added on first use):
+        its mean, and the robot's rows and columns of ``P`` (stochastic cloning). The
+        copy then stays where the robot was while the robot moves on, correlated with it
+        through every later prediction and update, so the two blocks' joint covariance
+        is the filter's own uncertainty of the motion between. O(n)."""
+        if not self.layout.contains(name):
+            n = self.size
+            self.reserve(n + ROBOT_DIM)
+            self.layout.add_named(name, "pose", ROBOT_DIM)
+        sl = self.layout.slice_of(name)
+        n = self.size
+        P = self._P
+        P[sl, :n] = P[:3, :n]
+        P[:n, sl] = P[:n, :3]
+        P[sl, sl] = P[:3, :3]
+        self._x[sl] = self._x[:3]
+
+    def joint(self, *keys: BlockKey) -> tuple[np.ndarray, np.ndarray]:
+        """The mean and covariance of the robot pose (key ``"robot"``) and named or
+        landmark blocks, stacked in the order given."""
+        idx = np.concatenate(
+            [
+                np.arange(ROBOT_DIM)
+                if k == "robot"
+                else np.arange(self.layout.slice_of(k).start, self.layout.slice_of(k).stop)
+                for k in keys
+            ]
+        )
+        return self._x[idx].copy(), self._P[np.ix_(idx, idx)].copy()
+
     def _add_block(self, kind: str, dim: int, lm_id: int | None, name: str | None) -> BlockKey:
         """A new block in the layout: landmark ``lm_id`` (None: the next id), or the
         auxiliary block ``name``."""

@@ -84,6 +84,7 @@ def point_to_line_terms(
     wide_k: int = 0,
     wide_rms: float = 0.0,
     scale: np.ndarray | None = None,
+    min_k: int | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Point-to-line correspondences of ``source`` placed at ``pose``.
 
@@ -107,6 +108,9 @@ def point_to_line_terms(
         (e.g. growing with its range); its residual and Jacobian row are divided by it,
         so a noisier point weighs less in a solve and in the Hessian. The gates apply
         to the unscaled distances.
+    min_k : int or None — where fewer than ``k`` target points lie within ``radius`` (a
+        sparse scanner's map: its beams lie far apart at range), the line is fitted to
+        those that do, if there are at least ``min_k`` (>= 3); None: ``k`` are needed.
 
     Returns
     -------
@@ -121,11 +125,18 @@ def point_to_line_terms(
     rot = np.array([[c, -s], [s, c]])
     world = source @ rot.T + pose[:2]
     dist, idx = tree.query(world, k=kq, distance_upper_bound=radius)
-    keep = np.isfinite(dist[:, k - 1]) & (dist[:, 0] < gate)
+    least = k if min_k is None else max(3, min(int(min_k), k))
+    keep = np.isfinite(dist[:, least - 1]) & (dist[:, 0] < gate)
     if keep.sum() < 3:
         return np.zeros((0, 3)), np.zeros(0)
     idx = idx[keep]
-    centre, normal, flat, _ = scatter_lines(target[idx[:, :k]], max_flatness)
+    near = np.isfinite(dist[keep, :k])
+    if near.all():
+        centre, normal, flat, _ = scatter_lines(target[idx[:, :k]], max_flatness)
+    else:
+        # A missing neighbour's index is the tree's size: masked out of its line's fit.
+        nb = target[np.where(near, idx[:, :k], 0)]
+        centre, normal, flat, _ = scatter_lines(nb, max_flatness, near)
     if kq > k:
         full = np.flatnonzero(np.isfinite(dist[keep, -1]))
         if full.size:

@@ -103,6 +103,17 @@ def adjoint(pose) -> np.ndarray:
     return np.array([[c, -s, y], [s, c, -x], [0.0, 0.0, 1.0]])
 
 
+def relative_jacobians(a, b) -> tuple[np.ndarray, np.ndarray]:
+    """``(J_a, J_b)``, each (3, 3): the derivatives of :func:`relative` ``(a, b)`` with
+    respect to ``a`` and to ``b`` (perturbations added to the ``(x, y, theta)`` vectors)."""
+    ax, ay, at = float(a[0]), float(a[1]), float(a[2])
+    c, s = math.cos(at), math.sin(at)
+    dx, dy = float(b[0]) - ax, float(b[1]) - ay
+    j_b = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
+    j_a = np.array([[-c, -s, -s * dx + c * dy], [s, -c, -c * dx - s * dy], [0.0, 0.0, -1.0]])
+    return j_a, j_b
+
+
 def transform_points(pose, points):
     """Map 2D points from the frame of ``pose`` into its parent frame.
 

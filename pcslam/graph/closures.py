@@ -37,8 +37,9 @@ from pcslam.graph.posegraph import PoseGraph
 
 __all__ = ["Keyframe", "LoopCloser", "LoopStats"]
 
-#: The registration's residuals along one wall are not independent: its Hessian
-#: covariance is scaled by this to stand for the closure's error.
+#: The registration's residuals along one wall are not independent (its relief, the
+#: submap's own placement): its Hessian covariance is scaled by this to stand for the
+#: closure's error (the smoother's loop closures took the same).
 CORRELATED_RESIDUALS = 10.0
 #: A match must put at least this share of the scan's points on the submap's lines: a
 #: scan that mostly sees what the submap does not is not at the same place.
@@ -85,8 +86,10 @@ class LoopCloser:
     Parameters
     ----------
     resolution : float, m — the likelihood field's cells and the scans' thinning.
-    local_travel : float, m — keyframes closer than this along the path are the local
-        map's, not loops.
+    local_travel : float or None, m — keyframes closer than this along the path are the
+        local map's, not loops; None: the keyframes' typical reach (the median of their
+        scans' 90th-percentile ranges), beyond which the scans no longer see the same
+        place.
     gate : float — chi-square quantile (3 DoF) a closure must pass against the graph.
     cauchy : float — the closures' Cauchy kernel scale, as a share of the verification
         gate (in the innovation's standard deviations).
@@ -97,13 +100,13 @@ class LoopCloser:
         self,
         *,
         resolution: float,
-        local_travel: float,
+        local_travel: float | None = None,
         gate: float,
         cauchy: float,
         max_window: tuple[float, float, float],
     ) -> None:
         self.resolution = float(resolution)
-        self.local_travel = float(local_travel)
+        self.local_travel = None if local_travel is None else float(local_travel)
         self.gate = float(chi2.ppf(gate, 3))
         self.cauchy = float(cauchy)
         self.max_window = np.asarray(max_window, dtype=float)
@@ -122,10 +125,13 @@ class LoopCloser:
         """Earlier keyframes ``j`` may close a loop with, nearest first."""
         kj = self.keyframes[j]
         poses = graph.poses()
+        local = self.local_travel
+        if local is None:
+            local = float(np.median([k.reach for k in self.keyframes]))
         out = []
         for i in range(j):
             ki = self.keyframes[i]
-            if kj.travel - ki.travel < self.local_travel:
+            if kj.travel - ki.travel < local:
                 break  # (in travel order: the rest are nearer still)
             d = float(np.hypot(*(poses[i, :2] - poses[j, :2])))
             if d < min(ki.reach, kj.reach):

@@ -337,7 +337,11 @@ class IcpOdometry:
             new_pose = _vec(new)
         cov_body, n_corr, rms = self._covariance(source[:, :2], new_pose, 3.0 * sigma)
         if n_corr < self.min_correspondences:
-            return self._failed(guess, "too_few_correspondences", n_corr, rms, source.shape[0])
+            failed = self._failed(guess, "too_few_correspondences", n_corr, rms, source.shape[0])
+            # The scan still enters the map, where the guess puts it: kept out, the map
+            # would stay behind a robot that moves on, and every later scan fail as well.
+            kiss.local_map.update(map_pts, _mat(self.pose))
+            return failed
         if self.follow_guess_sigma > 0.0:
             new_pose = _follow_guess(
                 start, new_pose, self.cov_scale * cov_body, self.follow_guess_sigma
@@ -438,6 +442,9 @@ class IcpOdometry:
             radius=max(gate, 3.0 * self.voxel_size),
             max_flatness=self.line_max_flatness,
             scale=self._scale(source),
+            # A sparse scanner's map has fewer points within reach than a line fit for
+            # the covariance asks for: those there are fitted, down to a registration's.
+            min_k=self.normal_neighbours,
         )
 
     def _align_lines(

@@ -39,8 +39,8 @@ from pcslam.slam.loop import SlamLoop, SlamRun
 from pcslam.slam.relocalise import relocalise
 from pcslam.slam.result import SlamResult, landmark_geometry, save_slam
 from pcslam.slam.schedule import (
-    JUMP_ROTATION,
-    JUMP_TRANSLATION,
+    JUMP_SPEED,
+    JUMP_TURN_RATE,
     FrameStep,
     schedule,
     wheel_increment,
@@ -55,8 +55,8 @@ from pcslam.slam.states import (
 )
 
 __all__ = [
-    "JUMP_ROTATION",
-    "JUMP_TRANSLATION",
+    "JUMP_SPEED",
+    "JUMP_TURN_RATE",
     "MIN_LINE_RHO",
     "STANDSTILL_DRIFT",
     "DeskewTwist",

@@ -32,16 +32,17 @@ from typing import Any
 import numpy as np
 
 from pcslam import PcslamError
-from pcslam.config import PcslamConfig, SlamSettings
+from pcslam.config import GraphConfig, PcslamConfig, SlamSettings
 from pcslam.ekf import Decision, EkfFilter
 from pcslam.ekf.layout import landmark_mean
 from pcslam.ekf.models import compound
 from pcslam.features.pillars import PillarDetector
 from pcslam.features.planes import PlaneExtractor
 from pcslam.features.ransac import LineExtractor
-from pcslam.geometry.se2 import wrap_angle
+from pcslam.geometry.se2 import transform_points, wrap_angle
 from pcslam.odometry.icp import IcpOdometry
 from pcslam.parallel import one_blas_thread
+from pcslam.slam.backend import GraphBackend
 from pcslam.slam.data_association import Association, GatedAssociation, KnownAssociation
 from pcslam.slam.fixed_map import FixedMapFilter
 from pcslam.slam.frontend import (
@@ -82,6 +83,8 @@ class SlamLoop:
     planes : VerticalPlanes or None — the vertical scanner's wall planes.
     truth_lines : (l, 2) float or None — true world lines, only for ``association: known``.
     truth_points : (p, 2) float or None — true pillar centres, likewise.
+    graph : GraphConfig or None — the pose-graph back end's keyframes
+        (``slam.backend: graph``; default: the section's defaults).
     """
 
     def __init__(
@@ -92,6 +95,7 @@ class SlamLoop:
         planes: VerticalPlanes | None = None,
         truth_lines: np.ndarray | None = None,
         truth_points: np.ndarray | None = None,
+        graph: GraphConfig | None = None,
     ) -> None:
         if cfg.association.known and truth_lines is None:
             raise PcslamError(
@@ -104,6 +108,7 @@ class SlamLoop:
         self.planes = planes
         self.truth_lines = truth_lines
         self.truth_points = truth_points
+        self.graph = GraphConfig() if graph is None else graph
         # After a run with the wheels' calibration in the filter's state (WheelStates),
         # its estimate: ((3,) mean, (3, 3) covariance).
         self.wheel_estimate: tuple[np.ndarray, np.ndarray] | None = None
@@ -164,7 +169,12 @@ class SlamLoop:
                 settings.association.line_sides,
             )
         return cls(
-            settings, front, planes=planes, truth_lines=truth_lines, truth_points=truth_points
+            settings,
+            front,
+            planes=planes,
+            truth_lines=truth_lines,
+            truth_points=truth_points,
+            graph=cfg.graph,
         )
 
     def run(
@@ -275,6 +285,11 @@ class SlamRun:
         self.odometry_frame: PoseOdometry | None = None
         self.wheels: WheelStates | None = None
         self.deskew: DeskewTwist | None = None
+        # A localisation against a fixed map (the relocalisation) has no back end: the
+        # map it localises in is already the run's.
+        self.backend: GraphBackend | None = None
+        if self.cfg.slam.backend == "graph" and fixed_map is None:
+            self.backend = GraphBackend.from_config(loop.graph)
         # The sweep's slip is carried into the motion only where the motion is the
         # wheels' own: the scan matcher's increments fused into it (fusion.model
         # 'increment', or scan matching alone) are not the wheels' error, and taking the
@@ -292,6 +307,8 @@ class SlamRun:
         fe = self.front.result(st)
         if self.filt is None:
             self.start(st.frame)
+            if self.backend is not None:
+                self.backend.start(st.k, self.filt, self.keyframe_points(st, fe))
             motion, scan_weight = None, np.zeros(3)
         else:
             self.odometry_note(st)
@@ -314,6 +331,16 @@ class SlamRun:
             scan_weight = self.odometry_frame.update(self.filt, self.rec.events)
         stats.scan_weight = scan_weight
         self.record(st, motion, obs, stats)
+        if self.backend is not None and motion is not None:
+            self.backend.step(st.k, self.filt, lambda: self.keyframe_points(st, fe))
+
+    def keyframe_points(self, st: FrameStep, fe: FrontEndResult) -> np.ndarray:
+        """The step's horizontal scan as points (n, 2) in the base frame, deskewed where
+        the front end deskewed it."""
+        scan = fe.scan
+        if scan is None:
+            scan = self.loop.front.deskewed(st.frame, st.deskew_u, st.deskew_dt)
+        return transform_points(self.loop.front.mount, scan.points())
 
     def start(self, frame: Frame) -> None:
         """The first frame: the filter at its odometry pose
@@ -496,7 +523,16 @@ class SlamRun:
             log.info(message)
             rec.event(len(rec) - 1, "odometry", message)
         planes = self.planes.summary() if self.planes is not None else VerticalPlanes.counts()
-        return build_result(rec, filt, planes)
+        result = build_result(rec, filt, planes)
+        if self.backend is not None:
+            summary = self.backend.summary()
+            log.info("pose graph: %s", summary)
+            result.events.append(
+                {"step": len(rec) - 1, "kind": "graph", "message": f"pose graph: {summary}"}
+            )
+            result.log["filter_poses"] = result.poses
+            result.poses = self.backend.corrected(result.poses)
+        return result
 
     def calibration_message(self) -> str | None:
         """What the run learned of the wheels' calibration (None: nothing), the

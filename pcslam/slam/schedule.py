@@ -14,20 +14,22 @@ from pcslam.ekf.models import compound, motion_noise
 from pcslam.geometry.se2 import relative
 from pcslam.types import Frame
 
-#: An odometry increment beyond these is a jump (a reset, a glitch), not motion.
-JUMP_TRANSLATION = 1.0  # m per frame
-
-
-JUMP_ROTATION = 0.7  # rad per frame
+#: An odometry increment faster than these is a jump (a reset, a glitch), not motion:
+#: no ground robot drives or turns so fast (the speed is also the bound on
+#: ``robot.max_speed``). Judged by time, not per frame: a sparse log's scans lie a metre
+#: and tens of degrees apart, a 40 Hz scanner's a few millimetres.
+JUMP_SPEED = 10.0  # m/s
+JUMP_TURN_RATE = 2.0 * np.pi  # rad/s
 
 
 def wheel_increment(
-    cfg: SlamSettings, prev_pose, pose
+    cfg: SlamSettings, prev_pose, pose, dt: float
 ) -> tuple[np.ndarray, np.ndarray, str | None, bool]:
-    """A frame's wheel increment ``u`` and its motion noise ``q``, with the jump handling.
+    """A frame's wheel increment ``u`` over ``dt`` seconds and its motion noise ``q``,
+    with the jump handling.
 
-    Returns ``(u, q, note, jump)``: a non-finite increment is zero motion, a jump (beyond
-    ``JUMP_TRANSLATION`` / ``JUMP_ROTATION``) is zero motion with a wide covariance;
+    Returns ``(u, q, note, jump)``: a non-finite increment is zero motion, a jump (faster
+    than ``JUMP_SPEED`` / ``JUMP_TURN_RATE``) is zero motion with a wide covariance;
     ``note`` says which (None: neither), ``jump`` whether it was a jump.
     """
     u = relative(prev_pose, pose)
@@ -45,7 +47,8 @@ def wheel_increment(
     )
     if not np.all(np.isfinite(u)):
         return np.zeros(3), q, "non-finite odometry", False
-    if np.hypot(u[0], u[1]) > JUMP_TRANSLATION or abs(u[2]) > JUMP_ROTATION:
+    dt = max(float(dt), 1e-9)
+    if np.hypot(u[0], u[1]) > JUMP_SPEED * dt or abs(u[2]) > JUMP_TURN_RATE * dt:
         # A jump is not motion: keep the estimate, widen its uncertainty, and let the
         # landmarks relocate the robot.
         note = f"odometry jump of {np.hypot(u[0], u[1]):.2f} m / {np.degrees(u[2]):.1f} deg ignored"
@@ -122,7 +125,8 @@ def schedule(cfg: SlamSettings, frames: Iterable[Frame]) -> Iterator[FrameStep]:
                 f"frame {k}: time stamp {frame.stamp:.9f} s is not after the previous "
                 f"one ({prev.stamp:.9f} s): the dataset's scans are out of order."
             )
-        u, q, note, jump = wheel_increment(cfg, prev.odom.pose, frame.odom.pose)
+        dt = float(frame.stamp - prev.stamp)
+        u, q, note, jump = wheel_increment(cfg, prev.odom.pose, frame.odom.pose, dt)
         deskew = (u, float(frame.stamp - prev.stamp), None)
         if sweep:
             deskew = _sweep_increment(cfg, frame, nxt, fallback=deskew)
@@ -168,7 +172,8 @@ def _sweep_increment(
     later, or the wheels jumped or gave no number between the two."""
     if nxt is None or not nxt.stamp > frame.stamp:
         return fallback
-    u, q, note, _ = wheel_increment(cfg, frame.odom.pose, nxt.odom.pose)
+    dt = float(nxt.stamp - frame.stamp)
+    u, q, note, _ = wheel_increment(cfg, frame.odom.pose, nxt.odom.pose, dt)
     if note is not None:
         return fallback
     return u, float(nxt.stamp - frame.stamp), q
