@@ -1,16 +1,27 @@
-"""Configuration: one pydantic model per stage, nested in :class:`PcslamConfig`.
+"""Configuration: one pydantic model per concern, nested in :class:`PcslamConfig`.
 
-Every field has a default that runs out of the box; a YAML file overrides any subset.
-Classes take explicit keyword arguments and offer ``from_config`` to unpack these models,
-so tests can build them without a file.
+Every field has a default that runs out of the box and a description; a YAML file
+overrides any subset. The top-level sections are what a user sets (``pcslam config
+dump``); ``experimental`` holds the algorithms' internals, the off-by-default
+experiments and the ground-truth ablation (``pcslam config dump --all``). Classes are
+built from their section (``IcpOdometry(cfg.experimental.scan_matching, ...)``), so each
+default lives here once. The settings that are ``'auto'`` are resolved here too
+(:class:`SlamSettings`, :meth:`ScanMatchingConfig.guess_sigma`), and a file in the
+keys of an earlier version loads through :data:`MOVED` with a warning per key.
 """
 
 from __future__ import annotations
 
+import copy
+import difflib
+import logging
 import math
+import textwrap
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
+import numpy as np
 import yaml
 from pydantic import (
     AfterValidator,
@@ -27,6 +38,8 @@ from pydantic import (
 from pcslam import ConfigError
 from pcslam.io.atomic import write_text
 
+log = logging.getLogger(__name__)
+
 
 def _auto_or_at_least_0(value):
     if value != "auto" and value < 0:
@@ -34,13 +47,35 @@ def _auto_or_at_least_0(value):
     return value
 
 
-#: A setting that is a number >= 0 or ``"auto"`` (resolved where it is used).
+#: A setting that is a number >= 0 or ``"auto"`` (resolved by its section's model).
 AutoOrNonNegative = Annotated[float | Literal["auto"], AfterValidator(_auto_or_at_least_0)]
 
 
+#: Seeds are non-negative (numpy's generators take no others) and fit an int64, as they
+#: are stored with a run.
+SEED_RANGE = {"ge": 0, "le": 2**63 - 1}
+
+#: ``experimental.slam.schedule.step_period: auto`` with scan matching (s): the
+#: registrations it saves are the stage's cost; the wheels alone step at every frame.
+AUTO_STEP_PERIOD = 0.1
+#: ``experimental.slam.motion.alpha_trans: auto``: where the wheel calibration takes the
+#: wheels' scale error out of their increments, and where white noise must cover it.
+AUTO_ALPHA_TRANS = (0.004, 0.08)
+#: ``experimental.scan_matching.follow_guess_sigma: auto`` where the registered pose is
+#: not a measurement of a filter that predicts with the same wheels (m and rad alike).
+AUTO_FOLLOW_GUESS_SIGMA = 0.02
+#: ``slam.workers: auto``: frames a run needs before the SLAM stage starts a worker (its
+#: start must repay), and before the relocalisation and the exports get one each.
+AUTO_WORKERS_MIN_FRAMES = 400
+AUTO_SIDE_WORKERS_MIN_FRAMES = 1000
+
+
 class _Model(BaseModel):
-    # A misspelt key is an error, not a silently ignored default.
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # A misspelt key is an error, not a silently ignored default; no number is inf or nan.
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+# ======================================================================== user sections
 
 
 class WorldConfig(_Model):
@@ -52,7 +87,9 @@ class WorldConfig(_Model):
         "a world spec YAML or a mesh file (OBJ, PLY, STL, GLB/GLTF, OFF)",
     )
     params: dict[str, Any] = Field(default_factory=dict, description="generator parameters")
-    seed: int | None = Field(None, description="generator seed; default: the top-level seed")
+    seed: int | None = Field(
+        None, **SEED_RANGE, description="generator seed; default: the top-level seed"
+    )
     up: Literal["y", "z"] = Field("z", description="up axis of a mesh file")
     scale: float = Field(1.0, gt=0, description="factor from mesh units to metres")
     start: tuple[float, float, float] | None = Field(
@@ -64,16 +101,16 @@ class WorldConfig(_Model):
 
 
 class RobotConfig(_Model):
-    """Differential-drive base and its waypoint follower (pure pursuit)."""
+    """Differential-drive base: its wheels' nominal size and its motion limits."""
 
     wheel_radius: float = Field(0.1, gt=0, description="nominal wheel radius, m")
     track_width: float = Field(0.5, gt=0, description="nominal distance between wheels, m")
-    max_speed: float = Field(0.7, gt=0, description="m/s")
-    max_accel: float = Field(0.5, gt=0, description="m/s^2")
-    max_turn_rate: float = Field(1.0, gt=0, description="rad/s")
-    max_turn_accel: float = Field(3.0, gt=0, description="rad/s^2")
-    lookahead: float = Field(0.7, gt=0, description="pure-pursuit look-ahead distance, m")
-    goal_tolerance: float = Field(0.15, gt=0, description="distance that reaches the end, m")
+    # An indoor robot's range; the route is laid out for as many laps as the top speed
+    # could drive in the duration.
+    max_speed: float = Field(0.7, gt=0, le=10, description="top speed, m/s")
+    max_accel: float = Field(0.5, gt=0, description="acceleration limit, m/s^2")
+    max_turn_rate: float = Field(1.0, gt=0, description="turn-rate limit, rad/s")
+    max_turn_accel: float = Field(3.0, gt=0, description="turn acceleration limit, rad/s^2")
 
 
 class WheelOdometryConfig(_Model):
@@ -95,12 +132,14 @@ class WheelOdometryConfig(_Model):
 class LaserConfig(_Model):
     """A 2D scanning laser; defaults are a Hokuyo UTM-30LX."""
 
-    frame_id: str = "laser_h"
-    fov_deg: float = Field(270.0, gt=0, le=360)
-    resolution_deg: float = Field(0.25, gt=0)
-    range_min: float = Field(0.1, ge=0)
-    range_max: float = Field(30.0, gt=0)
-    rate_hz: float = Field(40.0, gt=0)
+    frame_id: str = Field(
+        "laser_h", description="sensor frame: the name of its extrinsic in the dataset's tf"
+    )
+    fov_deg: float = Field(270.0, gt=0, le=360, description="field of view, deg")
+    resolution_deg: float = Field(0.25, gt=0, description="angle between beams, deg")
+    range_min: float = Field(0.1, ge=0, description="closest echo, m")
+    range_max: float = Field(30.0, gt=0, description="farthest echo, m")
+    rate_hz: float = Field(40.0, ge=0.01, le=1000, description="scans per second")
     noise_sigma: float = Field(0.01, ge=0, description="range noise at 0 m, m")
     noise_sigma_per_m: float = Field(0.0005, ge=0, description="added range noise per metre")
     dropout_prob: float = Field(0.002, ge=0, le=1, description="chance a beam returns nothing")
@@ -125,6 +164,8 @@ def _vertical_default() -> LaserConfig:
 
 
 class LasersConfig(_Model):
+    """The two lasers: the horizontal one (the SLAM's) and the vertical one (the cloud's)."""
+
     horizontal: LaserConfig = Field(default_factory=LaserConfig)
     vertical: LaserConfig = Field(default_factory=_vertical_default)
 
@@ -133,223 +174,414 @@ class SimulateConfig(_Model):
     """Driving the route and recording."""
 
     duration: float | None = Field(
-        None, gt=0, description="robot seconds to record; default: until the route is done"
+        None,
+        gt=0,
+        description="robot seconds to record (at most max_duration); default: until the "
+        "route is done",
     )
-    laps: int = Field(1, ge=1, description="times to drive the closed route")
-    max_duration: float = Field(3600.0, gt=0, description="give up after this long, s")
+    laps: int = Field(1, ge=1, le=10_000, description="times to drive the closed route")
+    # The run is held in memory: the limit keeps a typo from allocating gigabytes.
+    max_duration: float = Field(
+        3600.0, gt=0, le=86_400, description="give up after this long, s (at most a day)"
+    )
     vertical: bool = Field(True, description="record the vertical scanner")
+
+    @model_validator(mode="after")
+    def _within_max_duration(self) -> SimulateConfig:
+        if self.duration is not None and self.duration > self.max_duration:
+            raise ValueError(
+                f"duration {self.duration:g} s is beyond max_duration "
+                f"{self.max_duration:g} s: shorten the duration or raise "
+                "simulate.max_duration (at most 86400 s)"
+            )
+        return self
+
+
+class TopicsConfig(_Model):
+    """A bag's topics (any bag with LaserScan + Odometry)."""
+
+    scan_horizontal: str = Field("/scan/horizontal", description="horizontal LaserScan topic")
+    scan_vertical: str = Field("/scan/vertical", description="vertical LaserScan topic")
+    odom: str = Field("/odom", description="wheel Odometry topic")
+    ground_truth: str = Field("/ground_truth", description="true-pose Odometry topic, if any")
+    tf_static: str = Field("/tf_static", description="static transforms (the extrinsics)")
+
+
+class FramesConfig(_Model):
+    """A bag's frame names."""
+
+    odom: str = Field("odom", description="frame of the wheel odometry's poses")
+    world: str = Field("world", description="frame of the true poses")
+    base: str = Field("base_link", description="the robot's base frame")
+
+
+class CarmenConfig(_Model):
+    """CARMEN text logs (.log, .log.gz, .clf): which laser and which odometry to use."""
+
+    laser: Literal["front", "rear"] = Field(
+        "front", description="FLASER (front) or RLASER (rear) lines as the scans"
+    )
+    odometry: Literal["laser", "odom"] = Field(
+        "laser",
+        description="the odometry pose logged on each laser line, or the ODOM lines "
+        "interpolated to the scan stamps",
+    )
+    fov_deg: float = Field(180.0, gt=0, le=360, description="field of view of FLASER/RLASER, deg")
+    max_range: float = Field(
+        80.0,
+        gt=0,
+        description="readings at or beyond are 'no echo' (+inf), m, unless the log's "
+        "robot_front_laser_max / robot_rear_laser_max says otherwise",
+    )
+    # No CARMEN PARAM states the scan period, and a corrected log keeps one scan in
+    # many: a nominal second per scan, which every step_period up to 1 s steps at.
+    scan_period: float = Field(
+        1.0,
+        gt=0,
+        le=3600,
+        allow_inf_nan=False,
+        description="s between scans where the log's stamps give no time (all equal or "
+        "0); the scans are then timed this far apart in line order",
+    )
+
+
+class CorruptConfig(_Model):
+    """A seeded drift applied to any dataset's odometry: the simulator's wheel-error model
+    run along the dataset's odometry as if it were the true motion."""
+
+    enabled: bool = Field(False, description="corrupt the odometry with a drift")
+    scale_error: float = Field(
+        0.02, gt=-0.5, lt=0.5, description="odometry distance / true distance - 1"
+    )
+    heading_bias_deg_per_m: float = Field(
+        1.0, description="heading drift while driving, deg per m (positive: to the left)"
+    )
+    slip_sigma: float = Field(0.002, ge=0, description="per-wheel slip, m/sqrt(m)")
+    turn_slip_sigma: float = Field(
+        0.002, ge=0, description="per-wheel slip when turning, m/sqrt(rad)"
+    )
+    seed: int | None = Field(None, **SEED_RANGE, description="drift seed; default: the run's seed")
 
 
 class DatasetConfig(_Model):
-    """Topic and frame names of a dataset (any bag with LaserScan + Odometry)."""
+    """Reading a recorded dataset: a bag's topics and frames, a CARMEN log's choices, and
+    an optional drift on its odometry."""
 
-    scan_horizontal: str = "/scan/horizontal"
-    scan_vertical: str = "/scan/vertical"
-    odom: str = "/odom"
-    ground_truth: str = "/ground_truth"
-    tf_static: str = "/tf_static"
-    odom_frame: str = "odom"
-    world_frame: str = "world"
-    base_frame: str = "base_link"
-    # CARMEN text logs (.log, .log.gz, .clf): which laser and which odometry to use.
-    carmen_laser: Literal["front", "rear"] = Field(
-        "front", description="CARMEN: FLASER (front) or RLASER (rear) lines as the scans"
-    )
-    carmen_odometry: Literal["laser", "odom"] = Field(
-        "laser",
-        description="CARMEN: the odometry pose logged on each laser line, or the ODOM "
-        "lines interpolated to the scan stamps",
-    )
-    carmen_fov_deg: float = Field(
-        180.0, gt=0, le=360, description="CARMEN: field of view of FLASER/RLASER, deg"
-    )
-    carmen_max_range: float = Field(
-        80.0,
-        gt=0,
-        description="CARMEN: readings at or beyond are 'no echo' (+inf), m, unless the "
-        "log's robot_front_laser_max / robot_rear_laser_max says otherwise",
-    )
-    # A seeded drift applied to any dataset's odometry: the simulator's wheel-error model
-    # run along the dataset's odometry as if it were the true motion.
-    corrupt_odometry: bool = Field(False, description="corrupt the odometry with a drift")
-    corrupt_scale_error: float = Field(
-        0.02, gt=-0.5, lt=0.5, description="odometry distance / true distance - 1"
-    )
-    corrupt_heading_bias_deg_per_m: float = Field(
-        1.0, description="heading drift while driving, deg per m (positive: to the left)"
-    )
-    corrupt_slip_sigma: float = Field(0.002, ge=0, description="per-wheel slip, m/sqrt(m)")
-    corrupt_turn_slip_sigma: float = Field(
-        0.002, ge=0, description="per-wheel slip when turning, m/sqrt(rad)"
-    )
-    corrupt_seed: int | None = Field(None, description="drift seed; default: the run's seed")
+    topics: TopicsConfig = Field(default_factory=TopicsConfig)
+    frames: FramesConfig = Field(default_factory=FramesConfig)
+    carmen: CarmenConfig = Field(default_factory=CarmenConfig)
+    corrupt: CorruptConfig = Field(default_factory=CorruptConfig)
 
 
 class FeaturesConfig(_Model):
-    """Landmark extraction from the scans (defaults for a 30 m / 0.25 deg scanner)."""
+    """Which landmarks besides the horizontal scan's wall lines."""
 
-    # RANSAC lines, the classic algorithm: N trials, S samples within D degrees,
-    # X metres to count as on the line, C readings of consensus.
-    ransac_trials: int = Field(400, ge=1, description="N: trials per scan")
-    ransac_samples: int = Field(8, ge=2, description="S: readings sampled around the seed")
-    ransac_window_deg: float = Field(5.0, gt=0, description="D: sampling window, degrees")
-    ransac_tolerance: float = Field(0.03, gt=0, description="X: distance to the line, m")
-    # Off (2026-12-24, README, Consistency): at 3 the office's far end walls' fits come
-    # inside their covariance, but 30 runs give 86.8 % (88.8 %) with more shared error.
-    ransac_tolerance_sigmas: NonNegativeFloat = Field(
-        0.0,
-        description="X grows to this many range-noise sigmas (range_sigma) where that is "
-        "wider: far readings are not cut off around a noisy hypothesis (0: X alone)",
-    )
-    # 20 since 2026-12-18 (40 before): 40 readings are 10 deg of arc at 0.25 deg, so the
-    # office's 2 m end walls entered the map only from 11 m (the south corridor's east
-    # end at 11 s of the route, 18.75 m away at the start) and the along-track error
-    # grew unchecked until then. Office, whole route, 6 runs (seeds 0-5 of the
-    # consistency bench), mean ATE: 40 0.0103, 25 0.0055, 20 0.0048, 15 0.0044 m.
-    ransac_consensus: int = Field(20, ge=3, description="C: readings to accept a line")
-    ransac_consensus_resolution_deg: float | None = Field(
-        0.25,
-        gt=0,
-        description="beam spacing C is meant for, deg: a scan with another spacing needs "
-        "C x this / its spacing readings (the same arc of wall); None: C readings always",
-    )
-    line_max_gap: float = Field(0.5, gt=0, description="split a line's readings at gaps, m")
-    line_min_length: float = Field(0.8, gt=0, description="shortest segment kept, m")
-    # Off by default (2026-12-22, README, Consistency). At 0.05 the office's line fits
-    # against the true walls (60 s, truth-deskewed scans) lose their bias: the corridor
-    # walls' pieces beyond a door sat 0.2-0.46 of their sigma behind the wall (their
-    # rho errors' mean square 1.4-1.6 of their variance, ~1.0 trimmed; all lines: rho
-    # 1.28 -> 0.99, angle 1.27 -> 0.97). But the filter's noise was set with the biased
-    # fits: 30 runs, known association, 85.3 % of steps in the band (88.8 % untrimmed).
-    # Trimmed, the floors can come down to what the fits need (line_sigma_floor (0.2 mm,
-    # 0.2 mrad)): the heading is then in its band (90.3 %, 0.91 at the filter's straight
-    # steps, 0.73 before), with along_slip's law and alpha_trans 0 the position along the
-    # track too (0.94 of 1); but across it the position is over-confident on the north
-    # corridor's first pass and under-confident elsewhere (84.0 %). The mine's 60 s seed
-    # 2 is on a knife edge at the defaults (0.009 m): the trim alone loses it (0.30 m),
-    # as do those floors alone, to a run of line pulls in its first 2 s.
-    line_end_trim: float = Field(
-        0.0,
-        ge=0,
-        description="m: a segment is fitted without its readings this close to its ends "
-        "(along the line), where a door jamb's or a corner's other face lies within "
-        "ransac_tolerance of it, all to one side",
-    )
-    # Off by default (2026-12-24, README, Consistency). It takes both biases out of the
-    # filter's observations (the walls 10-20 m ahead: -0.22 / -0.47 mm -> -0.02 / -0.03),
-    # but not the runs' shared error, which it and the trim make larger: 10 runs, known
-    # association, 92.5 % of steps in the band (93.0 % at the defaults), 82.0 % with
-    # line_end_trim 0.05 too (over-confident in position).
-    line_fit_unbiased: bool = Field(
-        False,
-        description="take the line fits' second-order biases out: the tilt plain TLS "
-        "takes from a wall seen obliquely from one side (the noise lies along the rays), "
-        "and rho's pull towards the sensor by rho var_alpha / 2 (far walls)",
-    )
-    line_max_range: float = Field(20.0, gt=0, description="ignore readings beyond, m")
     pillars: bool = Field(True, description="detect round pillars as point landmarks")
-    pillar_radius_min: float = Field(0.05, gt=0, description="m")
-    pillar_radius_max: float = Field(0.6, gt=0, description="m")
     planes: bool = Field(True, description="plane landmarks from the vertical scanner")
-    plane_window: int = Field(40, ge=2, description="vertical scans per plane window")
-    plane_tolerance: float = Field(0.03, gt=0, description="m")
-    plane_min_points: int = Field(200, ge=3)
-    range_sigma: tuple[float, float] = Field(
-        (0.01, 0.0005), description="range noise sigma for fit covariances: m, and m per m"
-    )
-    ransac_batch: int = Field(16, ge=1, description="RANSAC trials scored together")
-    ransac_confidence: float = Field(
-        0.999, gt=0, le=1, description="stop early when no line is likely left; 1: N trials"
-    )
-    pillar_min_points: int = Field(6, ge=4, description="readings on an arc to fit a pillar")
-    pillar_max_rms: float = Field(2.0, gt=0, description="circle fit RMS limit, in sigmas")
-    pillar_cluster_gap: float = Field(0.15, gt=0, description="split clusters at jumps, m")
-    plane_max: int = Field(6, ge=1, description="most planes per window")
-    plane_iterations: int = Field(300, ge=1, description="RANSAC iterations per plane")
-    plane_level_tol_deg: float = Field(5.0, gt=0, description="wall/floor tilt limit, deg")
 
 
 class SlamConfig(_Model):
-    """The EKF-SLAM stage: motion noise, gates, landmark life cycle."""
+    """The SLAM stage: its motion input, back end, association and processes."""
 
-    # Fused by default: it beat wheels on office (full route: 0.013 vs 0.019 m ATE) and
-    # corridor_loop (90 s: 0.050 vs 0.106 m), scripts/bench/fusion.py.
+    # Fused: more accurate than the wheels alone (scripts/bench/fusion.py).
     odometry: Literal["wheels", "icp", "fused"] = Field(
         "fused",
         description="control input: wheel odometry, KISS-ICP scan matching, or the two "
         "fused by their covariances (information-weighted)",
     )
-    icp_gate: float = Field(
+    backend: Literal["ekf", "graph"] = Field(
+        "ekf",
+        description="'ekf': the filter's estimate; 'graph': the filter's keyframes in a pose "
+        "graph with loop closures from the scans (GTSAM), the graph's path as the result",
+    )
+    association: Literal["nn", "jcbb"] = Field(
+        "nn",
+        description="data association: nearest neighbour or joint compatibility (JCBB)",
+    )
+    # 3: experimental.slam.association.line_sides keeps a thin wall's far face from
+    # merging into its near one.
+    promote_after: int = Field(3, ge=1, description="N sightings before a landmark enters")
+    # 'auto': a worker repays its start only on long runs.
+    workers: int | Literal["auto"] = Field(
+        "auto",
+        description="processes: 1 runs everything in this one; 2 runs the scan matching "
+        "in a worker process ahead of the filter (and a run's relocalisation and exports "
+        "in workers beside the map stage and the report), 3 or more the scan matching and "
+        "the feature extraction in one each; 'auto' is 2 on a machine with two or more "
+        f"usable CPUs for runs of at least {AUTO_WORKERS_MIN_FRAMES:,} frames "
+        f"({AUTO_SIDE_WORKERS_MIN_FRAMES:,} for the relocalisation and exports), else 1; "
+        "the results are the same",
+    )
+
+    def processes(self, frames: int | None) -> int:
+        """The SLAM stage's process count for a run of ``frames`` (when known):
+        ``workers``, or for ``auto`` 2 where a worker pays
+        (:data:`AUTO_WORKERS_MIN_FRAMES`, :func:`pcslam.parallel.can_spawn`), else 1."""
+        if self.workers != "auto":
+            return int(self.workers)
+        return 2 if self.side_worker(frames, "slam.workers auto", AUTO_WORKERS_MIN_FRAMES) else 1
+
+    def side_worker(
+        self, frames: int | None, why: str, min_frames: int = AUTO_SIDE_WORKERS_MIN_FRAMES
+    ) -> bool:
+        """Whether a stage beside the filter (the relocalisation, the exports) runs in a
+        worker process for a run of ``frames``: ``workers`` above 1, or ``auto`` with
+        at least ``min_frames`` where a worker would run (``why`` names it in the log)."""
+        from pcslam.parallel import wants_worker
+
+        return wants_worker(self.workers, frames, min_frames, why)
+
+
+class MappingConfig(_Model):
+    """Registered cloud and occupancy grid (``pcslam.mapping``)."""
+
+    voxel_size: float = Field(0.02, gt=0, description="cloud voxel-downsampling size, m")
+    poses: Literal["online", "relocalised", "smoothed"] = Field(
+        "relocalised",
+        description="poses that place the scans: the filter's online estimate, a second "
+        "pass against the final landmark map, or every pose re-solved with every "
+        "observation the filter associated (batch smoothing; with "
+        "experimental.loops.enabled, loop closures too)",
+    )
+    grid_resolution: float = Field(0.05, gt=0, description="occupancy cell size, m")
+
+
+class MeshingConfig(_Model):
+    """Surface reconstruction of the registered cloud (``pcslam.meshing``)."""
+
+    # TSDF: every surface target met at a fraction of Poisson's time (scripts/bench/meshing.py).
+    method: Literal["poisson", "ball_pivoting", "alpha", "tsdf"] = Field(
+        "tsdf", description="surface reconstruction method"
+    )
+    voxel_size: float = Field(
+        0.04,
+        gt=0,
+        description="TSDF voxel; Poisson's finest octree cell; ball pivoting thins the "
+        "cloud to one point per voxel first, m",
+    )
+
+
+class EvaluationConfig(_Model):
+    """Scoring the cloud and the mesh against the world (``pcslam.evaluation.mesh``)."""
+
+    taus: tuple[float, ...] = Field((0.05, 0.10), description="F-score thresholds, m")
+
+
+class GraphConfig(_Model):
+    """The pose-graph back end (``slam.backend: graph``)."""
+
+    keyframe_distance: float = Field(
+        0.5, gt=0, description="travel between the graph's keyframes, m"
+    )
+    keyframe_angle: float = Field(0.35, gt=0, description="or turn between keyframes, rad")
+
+
+# ================================================================ experimental sections
+
+
+class FollowerConfig(_Model):
+    """The simulated robot's waypoint follower (pure pursuit)."""
+
+    lookahead: float = Field(0.7, gt=0, description="pure-pursuit look-ahead distance, m")
+    goal_tolerance: float = Field(0.15, gt=0, description="distance that reaches the end, m")
+
+
+class LinesConfig(_Model):
+    """RANSAC wall lines, the classic algorithm: N trials, S samples within D degrees,
+    X metres to count as on the line, C readings of consensus; then the pieces a line's
+    readings split into, each fitted by total least squares."""
+
+    trials: int = Field(400, ge=1, description="N: trials per scan")
+    samples: int = Field(8, ge=2, description="S: readings sampled around the seed")
+    window_deg: float = Field(5.0, gt=0, description="D: sampling window, degrees")
+    tolerance: float = Field(0.03, gt=0, description="X: distance to the line, m")
+    # Off: a wider tolerance fits far walls inside their covariance but makes the runs'
+    # shared error larger.
+    tolerance_sigmas: NonNegativeFloat = Field(
+        0.0,
+        description="X grows to this many range-noise sigmas "
+        "(experimental.features.range_sigma) where that is wider: far readings are not "
+        "cut off around a noisy hypothesis (0: X alone)",
+    )
+    # 20 readings (5 deg of arc at 0.25 deg): short end walls enter the map early, before
+    # the error along the track grows unchecked.
+    consensus: int = Field(20, ge=3, description="C: readings to accept a line")
+    consensus_resolution_deg: float | None = Field(
+        0.25,
+        gt=0,
+        description="beam spacing C is meant for, deg: a scan with another spacing needs "
+        "C x this / its spacing readings (the same arc of wall); None: C readings always",
+    )
+    batch: int = Field(16, ge=1, description="RANSAC trials scored together")
+    confidence: float = Field(
+        0.999, gt=0, le=1, description="stop early when no line is likely left; 1: N trials"
+    )
+    max_gap: float = Field(0.5, gt=0, description="split a line's readings at gaps, m")
+    min_length: float = Field(0.8, gt=0, description="shortest segment kept, m")
+    # Off: trimmed fits lose their bias, but the filter's noise is set for untrimmed ones.
+    end_trim: float = Field(
+        0.0,
+        ge=0,
+        description="m: a segment is fitted without its readings this close to its ends "
+        "(along the line), where a door jamb's or a corner's other face lies within "
+        "tolerance of it, all to one side",
+    )
+    # Off: it takes the fits' biases out but not the runs' shared error, which it makes larger.
+    unbiased: bool = Field(
+        False,
+        description="take the line fits' second-order biases out: the tilt plain TLS "
+        "takes from a wall seen obliquely from one side (the noise lies along the rays), "
+        "and rho's pull towards the sensor by rho var_alpha / 2 (far walls)",
+    )
+
+
+class PillarsConfig(_Model):
+    """Round pillars: clusters of readings on an arc, fitted by a circle."""
+
+    radius_min: float = Field(0.05, gt=0, description="smallest pillar radius, m")
+    radius_max: float = Field(0.6, gt=0, description="largest pillar radius, m")
+    min_points: int = Field(6, ge=4, description="readings on an arc to fit a pillar")
+    max_rms: float = Field(2.0, gt=0, description="circle fit RMS limit, in sigmas")
+    cluster_gap: float = Field(0.15, gt=0, description="split clusters at jumps, m")
+
+
+class PlanesConfig(_Model):
+    """Planes (walls, floor) in windows of the vertical scanner's points, by RANSAC."""
+
+    window: int = Field(40, ge=2, description="vertical scans per plane window")
+    tolerance: float = Field(0.03, gt=0, description="distance that counts on a plane, m")
+    min_points: int = Field(200, ge=3, description="points on a plane to accept it")
+    max_planes: int = Field(6, ge=1, description="most planes per window")
+    iterations: int = Field(300, ge=1, description="RANSAC iterations per plane")
+    level_tol_deg: float = Field(5.0, gt=0, description="wall/floor tilt limit, deg")
+
+
+class FeatureExtractionConfig(_Model):
+    """Landmark extraction from the scans (defaults for a 30 m / 0.25 deg scanner)."""
+
+    max_range: float = Field(20.0, gt=0, description="lines and pillars: ignore readings beyond, m")
+    range_sigma: tuple[float, float] = Field(
+        (0.01, 0.0005),
+        description="range noise sigma for the fits' covariances (and the scan matcher's "
+        "range_weighting): m, and m per m",
+    )
+    lines: LinesConfig = Field(default_factory=LinesConfig)
+    pillars: PillarsConfig = Field(default_factory=PillarsConfig)
+    planes: PlanesConfig = Field(default_factory=PlanesConfig)
+
+
+class MotionConfig(_Model):
+    """The wheels' motion noise per step, the classic odometry model (variances grow with
+    the distance and the turn of each increment) with the simulated wheels' slip laws."""
+
+    # The defaults cover the simulated robot's calibration errors as well as its slip
+    # (scripts/bench/consistency.py).
+    alpha_trans: AutoOrNonNegative = Field(
+        "auto",
+        description="translation sigma per metre driven; 'auto': "
+        f"{AUTO_ALPHA_TRANS[0]:g} where the wheel calibration runs (slam.odometry fused with "
+        f"experimental.slam.fusion.wheel_calibration), else {AUTO_ALPHA_TRANS[1]:g}",
+    )
+    # 0: the wheels' heading noise is heading_slip's random walk, the simulated wheels' law.
+    alpha_rot: float = Field(0.0, ge=0, description="rotation sigma per radian turned")
+    # 0: see alpha_rot.
+    alpha_trans_rot: float = Field(0.0, ge=0, description="rotation sigma per metre, rad/m")
+    # Low: the floor adds to each frame's sigma, and higher it would double the wheels' own
+    # position noise at full speed.
+    alpha_floor: float = Field(5e-5, ge=0, description="position sigma floor per step, m")
+    alpha_floor_rot: float = Field(1e-4, ge=0, description="heading sigma floor per step, rad")
+    # The simulated wheels' law (wheels.slip_sigma and turn_slip_sigma on the 0.5 m track);
+    # on a real robot, its own slip's variances.
+    heading_slip: tuple[NonNegativeFloat, NonNegativeFloat] = Field(
+        (3.1e-5, 3.3e-5),
+        description="the wheels' heading slip as a random walk: variance per metre driven "
+        "and per radian turned (rad^2/m, rad^2/rad), added to alpha_rot's and "
+        "alpha_trans_rot's linear sigma; a differential drive's 2 slip^2 / track^2",
+    )
+    # The simulated wheels' law per radian turned; per metre, alpha_trans covers it.
+    along_slip: tuple[NonNegativeFloat, NonNegativeFloat] = Field(
+        (0.0, 2.1e-6),
+        description="the wheels' common slip along the track as a random walk: variance "
+        "per metre driven and per radian turned (m^2/m, m^2/rad), added to alpha_trans's "
+        "linear sigma; a differential drive's track^2 / 4 times heading_slip's",
+    )
+    # False: the simulated wheels slip only along their rolling direction; a real robot
+    # that skids sideways wants True.
+    side_slip: bool = Field(
+        False,
+        description="the wheel increment's error across the track: the classic model's "
+        "alpha_trans * d + alpha_floor, as along (True), or a differential drive's, whose "
+        "wheels do not slide sideways (False): the heading's slip at half the step's travel",
+    )
+    # Near zero: the map's frame is the first pose's, so the first pose is exact.
+    initial_pose_sigma: tuple[PositiveFloat, PositiveFloat, PositiveFloat] = Field(
+        (1e-5, 1e-5, 1e-6),
+        description="sigma of the first pose (x m, y m, heading rad), which defines the "
+        "map's frame: near zero, as the trajectory is evaluated in that frame",
+    )
+
+    def translation_sigma(self, calibrated: bool) -> float:
+        """``alpha_trans``, ``auto`` resolved for a run that does (``calibrated``) or does
+        not calibrate its wheels (:data:`AUTO_ALPHA_TRANS`)."""
+        if self.alpha_trans == "auto":
+            return AUTO_ALPHA_TRANS[0] if calibrated else AUTO_ALPHA_TRANS[1]
+        return float(self.alpha_trans)
+
+
+class FusionConfig(_Model):
+    """How ``slam.odometry: fused`` joins the scan matcher to the wheels, and the wheels'
+    calibration from the scan matches."""
+
+    gate: float = Field(
         0.9999,
         gt=0,
         lt=1,
-        description="fused: chi2 quantile (3 DoF) of the scan increment's distance from "
-        "the wheels' beyond which the scan match counts as failed",
+        description="chi2 quantile (3 DoF) of the scan increment's distance from the "
+        "wheels' beyond which the scan match counts as failed",
     )
-    # Off: measured 2026-12-17 (README, "corridor_loop beyond seeds 0 and 1") it takes
-    # the corridor's seed 2 from 0.163 to 0.080 m but its seed 0 from 0.036 to 0.118 m
-    # and the mine's seed 1 from 0.035 to 0.127 m.
-    icp_reject_resets: bool = Field(
+    # Off: it helped some runs and hurt others as much.
+    reject_resets: bool = Field(
         False,
-        description="fused: a rejected scan match's pose is replaced by the wheels' step, "
-        "so the next scan increment does not carry its error back (if that one is "
-        "rejected too, it is retried from the last registration)",
+        description="a rejected scan match's pose is replaced by the wheels' step, so the "
+        "next scan increment does not carry its error back (if that one is rejected too, "
+        "it is retried from the last registration)",
     )
-    # "pose" since 2026-12-17 (README, "The scan matcher as a pose"): office whole
-    # route seed 0 0.0055 m against 0.0148 m as increments, the mine's seeds 0-3 mean
-    # 0.041 against 0.071 m, corridor_loop's 0.101 against 0.084 m (wheels 0.105 m).
-    icp_model: Literal["increment", "pose"] = Field(
+    # 'pose': a registration's error against its map then counts once, not in every
+    # increment.
+    model: Literal["increment", "pose"] = Field(
         "pose",
-        description="fused: how the filter takes the scan matcher: 'pose' predicts with "
-        "the wheels and updates with the scan matcher's pose in its own odometry frame, "
-        "whose offset from the world (3 states) drifts as a random walk, so a "
-        "registration's error against its map counts once; 'increment' fuses its "
-        "increments with the wheels' as the motion input (the error then enters one "
-        "increment and leaves with the next)",
+        description="how the filter takes the scan matcher: 'pose' predicts with the "
+        "wheels and updates with the scan matcher's pose in its own odometry frame, whose "
+        "offset from the world (3 states) drifts as a random walk, so a registration's "
+        "error against its map counts once; 'increment' fuses its increments with the "
+        "wheels' as the motion input (the error then enters one increment and leaves "
+        "with the next)",
     )
-    icp_pose_jitter: float = Field(
+    pose_jitter: float = Field(
         4.0,
         gt=0,
-        description="icp_model 'pose': a registration's error against its map, as a "
-        "factor on the increment covariance (icp.cov_scale times the Hessian's); the "
-        "start of the estimate, one per axis (along, across, heading), when "
-        "icp_pose_adapt > 0",
+        description="model 'pose': a registration's error against its map, as a factor on "
+        "the increment covariance (experimental.scan_matching.cov_scale times the "
+        "Hessian's); the start of the estimate, one per axis (along, across, heading), "
+        "when pose_adapt > 0",
     )
-    icp_pose_adapt: int = Field(
+    pose_adapt: int = Field(
         400,
         ge=0,
-        description="icp_model 'pose': learn icp_pose_jitter per axis online over about this many "
+        description="model 'pose': learn pose_jitter per axis online over about this many "
         "scans (0: keep it fixed) from the scan matcher's increments differenced twice "
         "(its registration errors show there, the robot's motion barely does)",
     )
-    # 0.05 was tried at the 0.1 s step period (2026-12-17, late; README, Consistency): with
-    # alpha_trans_rot 0.02 the mine's 60 s seeds 0-3 were 0.010 / 0.016 / 0.016 / 0.010 m
-    # against 0.016 / 0.015 / 0.040 / 0.008 m at 0.1 (one-off runs), but 30 office runs put
-    # 29.5 % of steps in the band against 49.8 % at 0.1 (position over-confident on the
-    # 2nd-3rd and 8th-9th tenths; 27.1 % against 49.5 % with promote_after 5).
-    # Per axis since 2026-12-21 (README, Consistency): across the track 0.018 (the truth
-    # gives 0.006-0.014 over 1,000 scans), in heading 0.03 (see alpha_trans_rot). Along
-    # it stays 0.1: at 0.01 the filter followed the scan matcher's 55 mm wander in the
-    # office's north corridor (seed 5, position NEES ~100 for 35 s).
-    # (0.1, 0.004, 0.002) since 2026-12-21, late, with the wheel calibration as states:
-    # office, 10 runs, 18.8 % of steps in the 30-run band at (0.1, 0.018, 0.03), 38.1 % at
-    # (0.1, 0.004, 0.006), 54.5 % at (0.1, 0.004, 0.002); (0.1, 0.003, 0.003) 49.3 %,
-    # (0.1, 0.001, 0.004) 48.0 %, (0.03, 0.004, 0.006) 37.5 %. Below the truth's drift:
-    # they make up for a map that is better than its covariance (README, Consistency).
-    # (0.1, 0.008, 0.01) since 2026-12-21, later, inside the truth's range again: what
-    # the map's covariance had too much was the first pose's 1 mm (initial_pose_sigma)
-    # and the line angles' floor. 10 runs with those two: 65.4 % at (0.1, 0.008, 0.01),
-    # 64.8 % at (0.1, 0.006, 0.01), 58.6 % at (0.1, 0.006, 0.015), 53.9 % at (0.1, 0.01,
-    # 0.03); 28.2 % at (0.1, 0.004, 0.002), over-confident (mean NEES 9.4). Over 30 runs
-    # it needs icp_pose_update 'after_landmarks' (45.1 % without, 79.0 % with).
-    icp_pose_drift: tuple[float, float, float] = Field(
+    # Within the scan matcher's own drift per scan; along the track larger, so the filter
+    # does not follow its wander along a blind corridor.
+    pose_drift: tuple[float, float, float] = Field(
         (0.1, 0.008, 0.01),
-        description="icp_model 'pose': the odometry frame's random walk per scan, as "
-        "factors on the increment covariance along the robot's x (the direction of "
-        "travel), across it and in heading; one number: the same on all three",
+        description="model 'pose': the odometry frame's random walk per scan, as factors "
+        "on the increment covariance along the robot's x (the direction of travel), "
+        "across it and in heading; one number: the same on all three",
     )
 
-    @field_validator("icp_pose_drift", mode="before")
+    @field_validator("pose_drift", mode="before")
     @classmethod
     def _drift_per_axis(cls, value):
         if isinstance(value, (int, float)):
@@ -360,169 +592,108 @@ class SlamConfig(_Model):
             raise ValueError("must be a positive number or three (along, across, heading)")
         return value
 
-    # Off (2026-12-24, README, Consistency): with icp.source_means at 0.0175 the main
-    # walls' angle sigma comes to 119 urad against their 77 urad spread (142 against 66
-    # per scan), but 30 office runs give 87.3 % (the position over-confident).
-    icp_pose_drift_travel: NonNegativeFloat = Field(
+    # Off: it made the position over-confident.
+    pose_drift_travel: NonNegativeFloat = Field(
         0.0,
-        description="icp_model 'pose': the scan matcher drifts as its map grows, with "
-        "the distance driven, not the scans: below this many metres per frame (0.0175: "
-        "0.7 m/s at 40 Hz) icp_pose_drift shrinks in proportion, to a tenth at a "
-        "standstill (0: per scan, whatever the motion)",
+        description="model 'pose': the scan matcher drifts as its map grows, with the "
+        "distance driven, not the scans: below this many metres per frame (0.0175: 0.7 "
+        "m/s at 40 Hz) pose_drift shrinks in proportion, to a tenth at a standstill (0: "
+        "per scan, whatever the motion)",
     )
-
-    # "after_landmarks" since 2026-12-21, late (README, Consistency): the scan matcher's
-    # heading can run several mrad off in a few steps where the scene changes (the
-    # office's south corridor's end, seed 13: -5 mrad in three steps, each inside its
-    # gate), and the filter followed it against the walls it saw; gated against the
-    # walls' estimate, such a pose is skipped. Office, 30 runs: see README. The mine
-    # pays: 60 s, seeds 0 / 1 (accuracy.py), 0.018 / 0.028 m, 0.005 / 0.007 m before.
-    icp_pose_update: Literal["after_landmarks", "before_landmarks"] = Field(
+    # After the landmarks: a pose that jumps where the scene changes is then gated against
+    # the walls' estimate (where walls are rough, before is better).
+    pose_update: Literal["after_landmarks", "before_landmarks"] = Field(
         "after_landmarks",
-        description="icp_model 'pose': when in a filter step the scan matcher's pose "
-        "updates: after the step's landmarks (its gate then tests it against the map's "
-        "estimate) or before them (better where walls are rough and their lines poor, "
-        "e.g. the mine)",
+        description="model 'pose': when in a filter step the scan matcher's pose updates: "
+        "after the step's landmarks (its gate then tests it against the map's estimate) or "
+        "before them (better where walls are rough and their lines poor, e.g. the mine)",
     )
-    # 10 since 2026-12-17 (README, "The scan matcher as a pose"): re-anchoring at the
-    # second rejection in a row locked the estimate's error of the moment into the frame
-    # each time, a ratchet (the mine's seed 1, 60 s: 0.076 -> 0.028 m; its scan matcher
-    # alone 0.019 m).
-    icp_reanchor_after: int = Field(
+    # Re-anchoring after a rejection or two locked the estimate's error of the moment into
+    # the frame each time, a ratchet.
+    reanchor_after: int = Field(
         10,
         ge=1,
-        description="icp_model 'pose': scan poses the gate rejects in a row before the "
+        description="model 'pose': scan poses the gate rejects in a row before the "
         "odometry frame is re-anchored at the current estimate (the scan matcher jumped); "
         "fewer are skipped",
     )
-    # Motion noise per step, the classic odometry model: variances grow with the
-    # distance and the turn of each increment.
-    # Defaults measured on the office route (scripts/bench/consistency.py): they cover the
-    # simulated robot's calibration errors as well as its slip, which white noise
-    # calibrated on slip alone would leave the filter overconfident about.
-    # alpha_trans 'auto' since 2026-12-21 (0.08 before; README, Consistency): 0.006 with
-    # the wheel calibration running. The wheels' sigma along the track sets the office
-    # position's NEES level, and it could not come down while the wheels' 0.5 % scale
-    # error was left in them (not white noise: along corridor_loop, where only the
-    # wheels see along the track, 0.012 without the calibration doubled the error); so
-    # without the calibration (the wheels alone, or it switched off) it stays 0.08.
-    # 0.004 with the calibration since 2026-12-22, the day's very last, with along_slip.
-    alpha_trans: AutoOrNonNegative = Field(
-        "auto",
-        description="translation sigma per metre driven; 'auto': 0.004 where the wheel "
-        "calibration runs (odometry fused with wheel_calibration), else 0.08",
-    )
-
-    # 0 since 2026-12-22, the day's very last (0.08 before; README, Consistency): the
-    # wheels' heading noise is heading_slip's random walk now, the simulated wheels' own
-    # law; alpha_rot's linear sigma, cut into 40 Hz frames, could not be right both in
-    # turns and between them.
-    alpha_rot: float = Field(0.0, ge=0, description="rotation sigma per radian turned")
-    # 0.02 since 2026-12-17, late (0.015 before): at the 0.1 s step period the office's
-    # heading NEES was 1.28 of 1 all along the route, 1.02 at 0.02 (30 runs; the pose's
-    # share of steps in the band 50.0 -> 49.8 %, ATE 0.0103 m both).
-    # 0.028 since 2026-12-21, with the odometry frame's heading drift 0.1 -> 0.03 (README,
-    # Consistency): the simulated slip turns the heading by 0.7 mrad a 25 ms frame, 0.02
-    # gave 0.5; the heading's NEES ran 0.60 at the filter's steps and 1.44 on the third
-    # frame after them, 0.77 and 1.08 with both (10 office runs; ATE 4.5 -> 3.9 mm).
-    # 0 since 2026-12-22, the day's very last, with alpha_rot (see there and heading_slip).
-    alpha_trans_rot: float = Field(0.0, ge=0, description="rotation sigma per metre, rad/m")
-    # 5e-5 since 2026-12-22 (README, Consistency): the floor adds to each frame's sigma
-    # (40 Hz), and at 1e-4 it doubled the wheels' own position noise at full speed
-    # (0.105 mm a frame): with the deskew's error in the state the position's NEES was
-    # 1.55 of 2 (office, 30 runs, known association), 1.86 at 5e-5. The heading's floor
-    # stays 1e-4: at 5e-5 the heading was over-confident between the filter's steps and
-    # corridor_loop's 90 s seed 3 went from 0.025 to 0.069 m (the wheels: 0.061 m).
-    alpha_floor: float = Field(5e-5, ge=0, description="position sigma floor per step, m")
-    alpha_floor_rot: float = Field(1e-4, ge=0, description="heading sigma floor per step, rad")
-    # (3.1e-5, 3.3e-5) since 2026-12-22, the day's very last (off before), with alpha_rot
-    # and alpha_trans_rot 0, the sweep deskew, deskew_icp and sweep_slip (README,
-    # Consistency): the simulated wheels' law (2 slip^2 / track^2, wheels.slip_sigma and
-    # turn_slip_sigma 0.002 on the 0.5 m track, per robot metre and radian). Alone (with
-    # deskew_motion "last") it put the heading in its band between the steps but not the
-    # pose (30 runs, known: 84.6 -> 83.9 %), and corridor_loop's 90 s seed 3 went 0.025 ->
-    # 0.082 m; with the sweep's slip carried into the motion (sweep_slip) the office is
-    # 86.2 % and corridor_loop's 8 seeds 0.034 m (0.044 before). On a real robot: its own
-    # slip's variances (configs/carmen.yaml keeps the linear sigmas it was measured with).
-    heading_slip: tuple[NonNegativeFloat, NonNegativeFloat] = Field(
-        (3.1e-5, 3.3e-5),
-        description="the wheels' heading slip as a random walk: variance per metre driven "
-        "and per radian turned (rad^2/m, rad^2/rad), added to alpha_rot's and "
-        "alpha_trans_rot's linear sigma; a differential drive's 2 slip^2 / track^2",
-    )
-    # (0, 2.1e-6) since 2026-12-22, the day's very last (README, Consistency), with
-    # alpha_trans 'auto' 0.006 -> 0.004: the simulated wheels' law per radian turned (the
-    # turning wheels' common slip), which the linear sigma per metre missed: the office's
-    # position in turns was 1.22-1.23 of 1 per DoF, 1.11-1.12 with it (30 runs, known:
-    # 86.2 -> 88.2 %). Per metre it stays 0 and alpha_trans covers it, though a 40 Hz
-    # frame's along-track error is 2.7x that variance: the law's 1.94e-6 with alpha_trans
-    # 0 put the office's position under-confident (30 runs: 77.4 %; README, Consistency).
-    along_slip: tuple[NonNegativeFloat, NonNegativeFloat] = Field(
-        (0.0, 2.1e-6),
-        description="the wheels' common slip along the track as a random walk: variance "
-        "per metre driven and per radian turned (m^2/m, m^2/rad), added to alpha_trans's "
-        "linear sigma; a differential drive's track^2 / 4 times heading_slip's",
-    )
-    # False since 2026-12-24, evening (README, Consistency): the simulated wheels slip
-    # only along their rolling direction (a 40 Hz frame's across-track error 7.3 um rms
-    # at full speed), and the classic sigma there (0.12 mm) kept the filter's position
-    # under-confident across the track on the office's first corridor. Office, 30 runs:
-    # known association 88.8 -> 91.6 %, nearest neighbour 87.5 -> 92.2 %. On a real robot
-    # that skids sideways: True (configs/carmen.yaml keeps the classic model it was
-    # measured with).
-    side_slip: bool = Field(
-        False,
-        description="the wheel increment's error across the track: the classic model's "
-        "alpha_trans * d + alpha_floor, as along (True), or a differential drive's, whose "
-        "wheels do not slide sideways (False): the heading's slip at half the step's travel",
-    )
-    # On since 2026-12-21 (README, Consistency): with the scan matcher as a pose too, it
-    # takes the wheels' scale error out of the prediction (office whole route, 30 runs:
-    # mean ATE 0.0041 -> 0.0028 m with the noise of that day).
+    # On: it takes the wheels' scale error out of the prediction.
     wheel_calibration: bool = Field(
         True,
-        description="fused: estimate the wheels' distance scale, turn scale and heading "
-        "bias per metre from the scan matches (pcslam.odometry.calibration) and remove "
-        "them from the wheel increments",
+        description="estimate the wheels' distance scale, turn scale and heading bias per "
+        "metre from the scan matches (pcslam.odometry.calibration) and remove them from "
+        "the wheel increments",
     )
     wheel_calibration_model: Literal["state", "correction"] = Field(
         "state",
-        description="wheel_calibration with icp_model 'pose': 'state' estimates the "
-        "wheels' (scale, turn, bias) in the filter's state, correlated with the pose and "
-        "the map, the scan matcher's guess corrected by the least-squares estimate; "
-        "'correction' removes that estimate from the wheel increments and widens their "
-        "noise by its sigmas (what icp_model 'increment' always does)",
+        description="wheel_calibration with model 'pose': 'state' estimates the wheels' "
+        "(scale, turn, bias) in the filter's state, correlated with the pose and the map, "
+        "the scan matcher's guess corrected by the least-squares estimate; 'correction' "
+        "removes that estimate from the wheel increments and widens their noise by its "
+        "sigmas (what model 'increment' always does)",
     )
-    # Distance scale 0.02 since 2026-12-22, late (0.05 before; README, Consistency): along
-    # corridor_loop's first corridor only the wheels see the motion, and at 5 % the scale
-    # state took the scan matcher's blind along-track steps for a measurement (seed 6:
-    # -7.6 % by 4 s, the wheels 0.5 % off). corridor_loop 90 s, seeds 0-7, fused: mean
-    # 0.068 -> 0.044 m, behind the wheels on 1 of 8 by 1 % (on 2 by up to 1.9x before);
-    # the mine's 60 s seeds 0 / 1 0.018 / 0.008 m (0.017 / 0.009); the office's 30 runs
-    # 84.7 % (84.6 %). The slow calibration test (the wheels 3 % long) passes.
-    # Heading bias 0.02 rad/m since 2026-12-22, later (0.05 before; README, Consistency):
-    # 1.1 deg/m, still above the 1 deg/m that corrupt_odometry gives by default. The
-    # office's 30 runs, known: 88.8 % (88.2 %), nn 87.5 % (87.4 %); corridor_loop's 8
-    # seeds 0.034 m (0.035), each ahead of the wheels; the mine's 4 seeds alike (0.009 m).
-    # 0.01 gave the office 89.4 % but corridor_loop's seed 2 0.071 m, behind the wheels.
+    # Tight enough that the scale state does not take the scan matcher's blind steps along
+    # a corridor for a measurement.
     wheel_calibration_prior: tuple[PositiveFloat, PositiveFloat, PositiveFloat] = Field(
         (0.02, 0.05, 0.02),
         description="how far the wheels may be off before a scan has measured them: the "
         "prior sigmas of distance scale, turn scale (-) and heading bias (rad/m)",
     )
-    # 1e-5 m / 1e-6 rad since 2026-12-21, late (1 mm / 0.1 mrad before): the map's frame
-    # is the first pose's, so the first pose is exact. 1 mm was a third of the robot's
-    # whole-route position sigma on the office, and every wall mapped from the start
-    # kept it (README, Consistency).
-    initial_pose_sigma: tuple[PositiveFloat, PositiveFloat, PositiveFloat] = Field(
-        (1e-5, 1e-5, 1e-6),
-        description="sigma of the first pose (x m, y m, heading rad), which defines the "
-        "map's frame: near zero, as the trajectory is evaluated in that frame",
+
+
+class DeskewConfig(_Model):
+    """The wheel motion that deskews each scan, and its error as states of the filter."""
+
+    # 'sweep' takes out the heading's bias at the entries of turns (with icp, sweep_slip
+    # and the wheels' slip law).
+    motion: Literal["sweep", "last"] = Field(
+        "sweep",
+        description="the wheel motion that deskews a scan: 'sweep', the increment from its "
+        "stamp (the first beam) to the next frame's, which spans the sweep (a frame's "
+        "latency); 'last', the increment that ended at its stamp (constant velocity)",
     )
-    association: Literal["nn", "jcbb", "known"] = Field(
-        "nn",
-        description="nn / jcbb, or 'known': ground-truth identities (an ablation; needs "
-        "the world's true features and the dataset's ground truth)",
+    twist_sigma: tuple[NonNegativeFloat, NonNegativeFloat] = Field(
+        (0.01, 0.035),
+        description="sigma of the error of the twist that deskews a scan (forward m/s, "
+        "turn rad/s): two states of the filter each step, shared by the scan's "
+        "observations (with icp its scan matcher's pose too), dropped after it; (0, 0) "
+        "leaves them out",
+    )
+    # On, with motion 'sweep'.
+    icp: bool = Field(
+        True,
+        description="the scan matcher's pose carries its share of the deskew's error too "
+        "(with the scan's landmarks, through twist_sigma's two states): its registration's "
+        "rigid answer to the beams' offsets",
+    )
+    # On: the sweep's slip and the next increment's are one error, not two independent ones.
+    sweep_slip: bool = Field(
+        True,
+        description="with motion 'sweep': the sweep's wheel increment is also the first "
+        "increment the robot moves by after the step, so its slip is one error: the deskew "
+        "states start from that increment's motion noise (not twist_sigma), the scan's "
+        "observations update them, and the prediction to the next step (and the frames "
+        "between) takes the increment corrected by their estimate, with their covariance "
+        "in place of its own noise along the track and in heading; no effect with motion "
+        "'last' or without the deskew states",
+    )
+
+    @property
+    def twist_prior(self) -> np.ndarray | None:
+        """The covariance the deskew's two states start each step with (``twist_sigma``
+        squared); None when both sigmas are 0 (no states)."""
+        sigma = np.asarray(self.twist_sigma, dtype=float)
+        return np.diag(sigma**2) if np.any(sigma) else None
+
+
+class AssociationConfig(_Model):
+    """The gates between observations and the map, the landmarks' life cycle, and the
+    ground-truth ablation."""
+
+    known: bool = Field(
+        False,
+        description="an ablation: ground-truth identities instead of slam.association "
+        "(needs the world's true features and the dataset's ground truth)",
     )
     line_sides: bool = Field(
         True,
@@ -530,70 +701,13 @@ class SlamConfig(_Model):
         "(walls are opaque: the far side of a thin wall is another face, another "
         "landmark); false: from both sides",
     )
-    gate_associate: float = Field(0.99, gt=0, lt=1, description="chi2 quantile to match")
+    gate: float = Field(0.99, gt=0, lt=1, description="chi2 quantile to match")
     gate_new: float = Field(0.9999, gt=0, lt=1, description="chi2 quantile beyond which new")
-    # 3, the issue's default, again since 2026-12-18. It was 5 from 2026-12-17, late: at
-    # the 0.1 s step, 3 sightings let a glimpse of one face of the office's 15 cm wall at
-    # x = 18 m into the map, and its other face, seen from the far side 40 s later, was
-    # merged into it on every seed tried (the slow
-    # test_whole_office_route_never_merges_two_walls failed). The side test (line_sides)
-    # ends that merge, and with RANSAC consensus 20 the two are equally accurate: whole
-    # office route, seeds 0 1 5 12 25 27, ATE at 3 / 5 0.0047 / 0.0047, 0.0084 / 0.0081,
-    # 0.0058 / 0.0059, 0.0163 / 0.0162, 0.0029 / 0.0033, 0.0038 / 0.0035 m (mean 0.0070
-    # both); no merge at 3, one at 5 (seed 27: the lines y = 0.5 and 0.8 m, 16
-    # sightings). At consensus 40, 5 was the more accurate (mean 0.0121 / 0.0140 m).
-    promote_after: int = Field(3, ge=1, description="N sightings before a landmark enters")
     tentative_drop_after: int = Field(
         10, ge=1, description="landmark-using filter steps unseen before dropping"
     )
     divergence_steps: int = Field(20, ge=1, description="K: gate failures in a row to log")
-    step_every: int = Field(
-        1,
-        ge=1,
-        description="filter step (scan matching, prediction, landmarks) at most every k-th "
-        "frame (and step_period); the frames between get the last estimate moved by the "
-        "wheels",
-    )
-    # "auto": 0.1 s with scan matching (fused, icp), every scan with the wheels alone.
-    # 0.1 s is every 4th scan at 40 Hz, every scan of a log at 10 Hz or slower (FR079: ~4
-    # Hz). Measured 2026-12-17 (README, Throughput): at 40 Hz, against every scan, fused on
-    # the office's whole route 0.0094 / 0.0067 / 0.0087 m (0.0055 / 0.0087 / 0.0156),
-    # corridor_loop 90 s 0.092 / 0.059 / 0.033 / 0.052 m (0.095 / 0.054 / 0.067 / 0.068),
-    # at 1/4 of the time; the wheels alone 0.042 / 0.126 / 0.130 m (0.019 / 0.021 / 0.019).
-    step_period: float | Literal["auto"] = Field(
-        "auto",
-        description="s: the filter steps at the first frame at least this long after its "
-        "last step (to the nearest frame; 0: at every step_every-th frame); 'auto': 0.1 "
-        "with scan matching (odometry fused or icp), 0 with the wheels alone",
-    )
-
-    update_every: int = Field(1, ge=1, description="use landmarks every k-th filter step")
-    # "auto": two processes where this one may use two CPUs and the run is long enough
-    # to repay a worker's start (~1.5 s). Office, 60 s, seed 0, idle 2-core machine, BLAS
-    # on one thread: 13.8 ms wall per frame serially, 8.9 ms with the scan matching in a
-    # worker (the two processes then take ~8 and ~7 ms per frame); 200 frames: a tie.
-    workers: int | Literal["auto"] = Field(
-        "auto",
-        description="processes: 1 runs everything in this one; 2 runs the scan matching "
-        "in a worker process ahead of the filter (and a run's relocalisation and exports "
-        "in workers beside the map stage and the report), 3 or more the scan matching and "
-        "the feature extraction in one each; 'auto' is 2 on a machine with two or more "
-        "usable CPUs for runs of at least 400 frames (1,000 for the relocalisation and "
-        "exports), else 1; the results are the same",
-    )
-    # rho 0.9 mm and range 1.8 mm since 2026-12-21 (5 mm and 1 cm before; README,
-    # Consistency): the fits' own rho errors are about what their covariance says, the
-    # 5 mm floor made a wall ~10x noisier than it is. The angles kept theirs then: their
-    # errors repeat from scan to scan (the deskew's); both floors at a tenth took the
-    # heading's NEES over the office's first 20 s from 1.00 to 1.64 (one run).
-    # The angle's floor 0.5 mrad since 2026-12-21, later (2 mrad before): the fits' own
-    # sigmas are larger (median 1.5 mrad; their angle errors' mean square 0.77 of theirs,
-    # 0.52 at 2 mrad; office 12 s against the true walls). A wall's angle sigma puts
-    # millimetres into the position 10 m from its foot point: at 0.5 mrad the office's
-    # position sigma was 15 % lower (seed 0), and its heading's NEES 1.13 against 0.92 of
-    # 1 (10 runs, mean ATE 0.0023 -> 0.0019 m; README, Consistency). rho 0.6 mm since
-    # then too: the fits' rho errors' mean square 0.95 of their sigma (0.85 at 0.9 mm);
-    # office, 30 runs: 81.7 % of steps in the band against 79.0 % at 0.9 mm.
+    # Near the line fits' own sigmas: a higher floor makes a wall noisier than it is.
     line_sigma_floor: tuple[float, float] = Field(
         (0.0006, 0.0005), description="floor on line observation sigma (rho m, alpha rad)"
     )
@@ -601,55 +715,46 @@ class SlamConfig(_Model):
         (0.0018, math.radians(0.2)),
         description="floor on pillar observation sigma (range m, bearing rad)",
     )
-    # Measured against the truth (office, 80 s): the wheel twist that deskews a sweep is
-    # off the sweep's true one by 0.009 m/s and 0.033 rad/s rms, mostly the last frame's
-    # slip. A line then turns by tau * 0.033 rad (tau its beams' mean time in the 18.75
-    # ms sweep): 0.5 of its own sigma rms, the same error in every line of the scan.
-    # "last" (2026-12-22, README, Consistency): "sweep" takes out the heading's bias at
-    # the office's turn entries (0.24 mrad per rad/s^2, the same in every run) and, with
-    # deskew_icp, the filter steps' heading over-confidence (30 runs: 85.4 % inside, 69 ->
-    # 83 % at the steps), but it lost corridor_loop's 90 s seed 2 (0.18 m, 0.046 before).
-    # "sweep" again since 2026-12-22, the day's very last, with deskew_icp, sweep_slip and
-    # the wheels' slip law (heading_slip): corridor_loop's seed 2 0.062 m, the wheels'
-    # 0.068 (README, Consistency).
-    deskew_motion: Literal["sweep", "last"] = Field(
-        "sweep",
-        description="the wheel motion that deskews a scan: 'sweep', the increment from its "
-        "stamp (the first beam) to the next frame's, which spans the sweep (a frame's "
-        "latency); 'last', the increment that ended at its stamp (constant velocity)",
-    )
-    deskew_twist_sigma: tuple[NonNegativeFloat, NonNegativeFloat] = Field(
-        (0.01, 0.035),
-        description="sigma of the error of the twist that deskews a scan (forward m/s, "
-        "turn rad/s): two states of the filter each step, shared by the scan's "
-        "observations (with deskew_icp its scan matcher's pose too), dropped after it; "
-        "(0, 0) leaves them out",
-    )
-    # Off (2026-12-22, README, Consistency): with deskew_motion "last" it left the office
-    # where it was (30 runs, known: 84.4 %, 84.6 % without).
-    # On since 2026-12-22, the day's very last, with deskew_motion "sweep" (see there).
-    deskew_icp: bool = Field(
-        True,
-        description="the scan matcher's pose carries its share of the deskew's error too "
-        "(with the scan's landmarks, through deskew_twist_sigma's two states): its "
-        "registration's rigid answer to the beams' offsets",
-    )
-    # On since 2026-12-22, the day's very last (README, Consistency): with the sweep deskew
-    # a step's heading error ran against the next frame's wheel increment error (rho
-    # -0.56, office), the same slip counted twice as independent.
-    sweep_slip: bool = Field(
-        True,
-        description="with deskew_motion 'sweep': the sweep's wheel increment is also the "
-        "first increment the robot moves by after the step, so its slip is one error: the "
-        "deskew states start from that increment's motion noise (not deskew_twist_sigma), "
-        "the scan's observations update them, and the prediction to the next step (and "
-        "the frames between) takes the increment corrected by their estimate, with their "
-        "covariance in place of its own noise along the track and in heading; no effect "
-        "with deskew_motion 'last' or without the deskew states",
-    )
 
 
-class IcpConfig(_Model):
+class ScheduleConfig(_Model):
+    """Which frames the filter steps at, and which of its steps use landmarks."""
+
+    step_every: int = Field(
+        1,
+        ge=1,
+        description="filter step (scan matching, prediction, landmarks) at most every k-th "
+        "frame (and step_period); the frames between get the last estimate moved by the "
+        "wheels",
+    )
+    step_period: float | Literal["auto"] = Field(
+        "auto",
+        description="s: the filter steps at the first frame at least this long after its "
+        "last step (to the nearest frame; 0: at every step_every-th frame); 'auto': "
+        f"{AUTO_STEP_PERIOD:g} with scan matching (slam.odometry fused or icp), 0 with the "
+        "wheels alone",
+    )
+    update_every: int = Field(1, ge=1, description="use landmarks every k-th filter step")
+
+    def period(self, odometry: str) -> float:
+        """``step_period`` in seconds, ``auto`` resolved for ``slam.odometry``
+        (:data:`AUTO_STEP_PERIOD`)."""
+        if self.step_period == "auto":
+            return 0.0 if odometry == "wheels" else AUTO_STEP_PERIOD
+        return float(self.step_period)
+
+
+class ExperimentalSlamConfig(_Model):
+    """The SLAM stage's internals, by concern."""
+
+    motion: MotionConfig = Field(default_factory=MotionConfig)
+    fusion: FusionConfig = Field(default_factory=FusionConfig)
+    deskew: DeskewConfig = Field(default_factory=DeskewConfig)
+    association: AssociationConfig = Field(default_factory=AssociationConfig)
+    schedule: ScheduleConfig = Field(default_factory=ScheduleConfig)
+
+
+class ScanMatchingConfig(_Model):
     """Scan-matching odometry: KISS-ICP on the horizontal scans as planar points (z = 0).
 
     Defaults measured on the office route for a 30 m / 0.25 deg / 40 Hz scanner
@@ -661,15 +766,17 @@ class IcpConfig(_Model):
     source_voxel_factor: float = Field(
         0.5, gt=0, description="registered points: voxel x this (KISS-ICP: 1.5), m"
     )
-    max_points_per_voxel: int = Field(3, ge=1, description="KISS-ICP: 20")
-    min_range: float = Field(0.1, ge=0, description="m")
-    max_range: float = Field(30.0, gt=0, description="m")
+    max_points_per_voxel: int = Field(
+        3, ge=1, description="map points kept per voxel (KISS-ICP: 20)"
+    )
+    min_range: float = Field(0.1, ge=0, description="closest echo used, m")
+    max_range: float = Field(30.0, gt=0, description="farthest echo used (and map radius), m")
     threshold: float | None = Field(
         0.3, gt=0, description="fixed correspondence kernel sigma, m; None: KISS adaptive"
     )
     initial_threshold: float = Field(0.5, gt=0, description="adaptive threshold start, m")
     min_motion_th: float = Field(0.01, ge=0, description="adaptive threshold: motion, m")
-    max_iterations: int = Field(500, ge=1)
+    max_iterations: int = Field(500, ge=1, description="most ICP iterations per scan")
     convergence: float = Field(1e-4, gt=0, description="ICP stops below this update")
     threads: int = Field(1, ge=0, description="KISS-ICP threads; 1 keeps runs bitwise equal")
     deskew: Literal["stamp", "kiss", "off"] = Field(
@@ -686,10 +793,7 @@ class IcpConfig(_Model):
         "(no pull along walls); point_to_point: KISS-ICP's own registration",
     )
     line_iterations: int = Field(10, ge=1, description="point-to-line Gauss-Newton iterations")
-    # None kept (2026-12-22, late; README, Consistency): 0.05 cuts the office's noise-free
-    # registration error 5x and its noisy heading error by half, and the filter's figures
-    # stay where they were; corridor_loop's 90 s seeds 0-3 go 0.040 / 0.045 / 0.046 /
-    # 0.025 -> 0.069 / 0.121 / 0.067 / 0.040 m.
+    # None: a narrower kernel lost accuracy on corridor_loop.
     line_kernel: float | None = Field(
         None,
         gt=0,
@@ -703,8 +807,8 @@ class IcpConfig(_Model):
         0.1, gt=0, le=1, description="minor / major scatter of a neighbourhood to be a line"
     )
     normal_neighbours: int = Field(6, ge=3, description="map points per local line fit")
-    # wide_* and range_weighting: off, measured 2026-12-17 on corridor_loop, the office
-    # and the mine, none better on all three (README, "corridor_loop beyond seeds 0 and 1").
+    # wide_* and range_weighting: off, none better on all of the office, corridor_loop and
+    # the mine.
     wide_neighbours: int = Field(
         0, ge=0, description="map points per wide line fit, used where straight (0: off)"
     )
@@ -713,15 +817,10 @@ class IcpConfig(_Model):
     )
     range_weighting: bool = Field(
         False,
-        description="weigh points by their range noise (features.range_sigma) in the "
-        "registration and its covariance",
+        description="weigh points by their range noise (experimental.features.range_sigma) "
+        "in the registration and its covariance",
     )
-    # Off (2026-12-24, README, Consistency): it takes the noise-made turn of the office's
-    # map out (the main walls' mean angle +64 -> -26 urad, seeds 0-9; the runs' shared
-    # error along / across 25 / 32 -> 14 / 16 %) and the office's 30-run ATE from 0.0020
-    # to 0.0017 m, but its NEES falls to 87.1 % (88.8 %), under-confident where the noise
-    # had been set to cover that turn; corridor_loop's 8 seeds 0.038 m (0.034) and the
-    # mine's 4 0.0105 m (0.0092).
+    # Off: it straightens the map, but the filter's noise was set to cover that error.
     source_means: bool = Field(
         False,
         description="register the mean of the scan's points in each source voxel, not "
@@ -736,66 +835,52 @@ class IcpConfig(_Model):
         description="rebuild the map k-d tree once it is n frames old (not scans "
         "registered: a registration k frames after the last ages it by k)",
     )
-    # Measured 2026-12-17 (README, "Following the guess"): corridor_loop 90 s seeds 0-3
-    # 0.095 / 0.054 / 0.067 / 0.068 m at 0.02 (0: 0.108 / 0.107 / 0.142 / 0.069; 0.03:
-    # 0.131 / 0.079 / 0.064 / 0.109); 0.01 drops 4 office registrations with a real step
-    # of 1-8 mm along x and costs the office 60 s seed 0 0.0083 -> 0.0157 m.
-    # 'auto' since 2026-12-21, late (README, Consistency): with the wheel calibration in
-    # the filter's state the registered pose along a blind corridor was the wheels' guess,
-    # a second copy of the wheels the filter took for a measurement (corridor_loop 90 s
-    # seeds 0-3 fused 0.052 / 0.023 / 0.068 / 0.041 m at 0.02, 0.029 / 0.045 / 0.032 /
-    # 0.023 m at 0; the office never reaches the threshold: the same to the digit).
+    # Along a blind corridor the registration's step comes from no wall: keep the guess
+    # there, except where the filter predicts with the same wheels itself.
     follow_guess_sigma: AutoOrNonNegative = Field(
         "auto",
         description="keep the guess along directions whose increment sigma exceeds this, "
         "m and rad alike (0: never); 'auto': 0 where the filter holds the wheel "
-        "calibration in its state (slam.wheel_calibration_model 'state'), else 0.02",
+        "calibration in its state (experimental.slam.fusion.wheel_calibration_model "
+        f"'state'), else {AUTO_FOLLOW_GUESS_SIGMA:g}",
     )
-
-    # 2 halves the covariance's line fits (the scan matcher 7.6 -> 6.9 ms per scan, office
-    # 60 s) at no measured cost: ATE with 1 / 2, whole office route seeds 0-2: 1.31 / 1.48,
-    # 0.98 / 0.94, 1.01 / 1.11 cm; corridor_loop 90 s seeds 0-1: 4.9 / 3.6, 4.5 / 2.7 cm.
-    # 3 broke the corridor's seed 0 (12.6 cm).
+    # 2 halves the covariance's line fits at no measured cost.
     cov_stride: int = Field(
         2, ge=1, description="covariance from every k-th registered point (information x k)"
     )
     min_correspondences: int = Field(30, ge=3, description="fewer: increment not ok")
-    # 0.1 (with a halved line floor) centred the pose NEES over the office's first 60 s
-    # (mean 3.0 of 3) but not over its whole route (30 runs: mean 7.5, 44 % of steps in the
-    # band) and it lost the corridor to the wheels (60 s: 0.13-0.16 m vs 0.10 m): kept at
-    # the 1 s summed-error calibration. See README, Consistency.
+    # Calibrated on the error summed over a second of increments.
     cov_scale: float = Field(
         0.3,
         gt=0,
         description="factor on the Hessian covariance given to the filter (errors summed "
         "over 1 s: consecutive increments' errors cancel in part)",
     )
-    step_cov_scale: float = Field(
-        13.0, gt=0, description="factor for one increment's own error (office NEES 39 / 3)"
-    )
+    step_cov_scale: float = Field(13.0, gt=0, description="factor for one increment's own error")
     sigma_floor: float = Field(0.005, ge=0, description="residual sigma floor, m")
     failed_sigma: tuple[float, float] = Field(
         (10.0, 3.0), description="sigma of a failed increment: m, rad"
     )
 
+    def guess_sigma(self, filtered_guess: bool) -> float:
+        """``follow_guess_sigma``, ``auto`` resolved: 0 where the registered pose is a
+        measurement of a filter that predicts with the same wheels (``filtered_guess``:
+        along a blind direction the pose would be the wheels again), else
+        :data:`AUTO_FOLLOW_GUESS_SIGMA`."""
+        if self.follow_guess_sigma == "auto":
+            return 0.0 if filtered_guess else AUTO_FOLLOW_GUESS_SIGMA
+        return float(self.follow_guess_sigma)
 
-class MappingConfig(_Model):
-    """Registered cloud and occupancy grid (``pcslam.mapping``)."""
 
-    voxel_size: float = Field(0.02, gt=0, description="cloud voxel-downsampling size, m")
+class CloudGridConfig(_Model):
+    """The registered cloud's and the occupancy grid's internals."""
+
     horizontal: bool = Field(True, description="add the horizontal scanner's points")
-    poses: Literal["online", "relocalised", "smoothed"] = Field(
-        "relocalised",
-        description="poses that place the scans: the filter's online estimate, a second "
-        "pass against the final landmark map, or every pose re-solved with every "
-        "observation the filter associated (batch smoothing) (see README)",
-    )
     score_both: bool = Field(
         True,
         description="with ground truth, also build and score the online and relocalised "
         "clouds beside the configured one",
     )
-    grid_resolution: float = Field(0.05, gt=0, description="occupancy cell size, m")
     grid_margin: float = Field(1.0, ge=0, description="grid border around the hits, m")
     log_odds_hit: float = Field(0.85, gt=0, description="log-odds added at an echo")
     log_odds_miss: float = Field(0.4, gt=0, description="log-odds removed along a beam")
@@ -872,23 +957,11 @@ class LoopsConfig(_Model):
     )
 
 
-class MeshingConfig(_Model):
-    """Surface reconstruction of the registered cloud (``pcslam.meshing``)."""
+class SurfaceConfig(_Model):
+    """The meshing methods' internals (``pcslam.meshing``)."""
 
-    # Default measured on the office (scripts/bench/meshing.py): the TSDF meets every
-    # surface target in ~15 CPU s on 3.3 M points; Poisson scores a little higher but
-    # takes ~9x as long.
-    method: Literal["poisson", "ball_pivoting", "alpha", "tsdf"] = Field(
-        "tsdf", description="surface reconstruction method"
-    )
     min_component_triangles: int = Field(
         50, ge=0, description="clean-up: drop connected pieces smaller than this"
-    )
-    voxel_size: float = Field(
-        0.04,
-        gt=0,
-        description="TSDF voxel; Poisson's finest octree cell; ball pivoting thins the "
-        "cloud to one point per voxel first, m",
     )
     truncation: float | None = Field(
         None, gt=0, description="TSDF band half-width, m (default: 3 voxels)"
@@ -916,22 +989,35 @@ class MeshingConfig(_Model):
     )
 
 
-class EvaluationConfig(_Model):
-    """Scoring the cloud and the mesh against the world (``pcslam.evaluation.mesh``)."""
+class ScoringConfig(_Model):
+    """The evaluation's sampling and its report view."""
 
     samples: int = Field(
         50_000, ge=1000, description="points sampled on each reconstruction to score it"
     )
-    taus: tuple[float, ...] = Field((0.05, 0.10), description="F-score thresholds, m")
     view_triangles: int = Field(
         50_000, ge=100, description="triangles of the report's error-coloured mesh view"
     )
 
 
+class ExperimentalConfig(_Model):
+    """The algorithms' internals, the off-by-default experiments and the ground-truth
+    ablation: what the benches tune, not what a run needs set."""
+
+    robot: FollowerConfig = Field(default_factory=FollowerConfig)
+    features: FeatureExtractionConfig = Field(default_factory=FeatureExtractionConfig)
+    slam: ExperimentalSlamConfig = Field(default_factory=ExperimentalSlamConfig)
+    scan_matching: ScanMatchingConfig = Field(default_factory=ScanMatchingConfig)
+    mapping: CloudGridConfig = Field(default_factory=CloudGridConfig)
+    loops: LoopsConfig = Field(default_factory=LoopsConfig)
+    meshing: SurfaceConfig = Field(default_factory=SurfaceConfig)
+    evaluation: ScoringConfig = Field(default_factory=ScoringConfig)
+
+
 class PcslamConfig(_Model):
     """Everything a run needs. ``seed`` drives every random draw."""
 
-    seed: int = 0
+    seed: int = Field(0, **SEED_RANGE, description="seed of every random draw")
     world: WorldConfig = Field(default_factory=WorldConfig)
     robot: RobotConfig = Field(default_factory=RobotConfig)
     wheels: WheelOdometryConfig = Field(default_factory=WheelOdometryConfig)
@@ -940,30 +1026,373 @@ class PcslamConfig(_Model):
     dataset: DatasetConfig = Field(default_factory=DatasetConfig)
     features: FeaturesConfig = Field(default_factory=FeaturesConfig)
     slam: SlamConfig = Field(default_factory=SlamConfig)
-    icp: IcpConfig = Field(default_factory=IcpConfig)
     mapping: MappingConfig = Field(default_factory=MappingConfig)
-    loops: LoopsConfig = Field(default_factory=LoopsConfig)
     meshing: MeshingConfig = Field(default_factory=MeshingConfig)
     evaluation: EvaluationConfig = Field(default_factory=EvaluationConfig)
+    graph: GraphConfig = Field(default_factory=GraphConfig)
+    experimental: ExperimentalConfig = Field(default_factory=ExperimentalConfig)
 
     @property
     def world_seed(self) -> int:
         return self.seed if self.world.seed is None else self.world.seed
 
 
+@dataclass(frozen=True)
+class SlamSettings:
+    """What the SLAM stage runs with: the ``slam`` section and ``experimental.slam``'s
+    sections of one configuration, each ``auto`` among them resolved (:meth:`resolve`:
+    ``motion.alpha_trans`` and ``schedule.step_period`` hold numbers here)."""
+
+    slam: SlamConfig
+    motion: MotionConfig
+    fusion: FusionConfig
+    deskew: DeskewConfig
+    association: AssociationConfig
+    schedule: ScheduleConfig
+
+    @classmethod
+    def resolve(cls, cfg: PcslamConfig) -> SlamSettings:
+        """The settings of a run of ``cfg``."""
+        x = cfg.experimental.slam
+        plain = cls(cfg.slam, x.motion, x.fusion, x.deskew, x.association, x.schedule)
+        motion = x.motion.model_copy(
+            update={"alpha_trans": x.motion.translation_sigma(plain.calibrates_wheels)}
+        )
+        schedule = x.schedule.model_copy(
+            update={"step_period": x.schedule.period(cfg.slam.odometry)}
+        )
+        return cls(cfg.slam, motion, x.fusion, x.deskew, x.association, schedule)
+
+    @property
+    def calibrates_wheels(self) -> bool:
+        """Whether the run calibrates its wheels (``fusion.wheel_calibration`` with fused
+        odometry: the scan matches teach it)."""
+        return self.fusion.wheel_calibration and self.slam.odometry == "fused"
+
+    @property
+    def pose_model(self) -> bool:
+        """Whether the filter takes the scan matcher as a pose (fused, ``fusion.model:
+        pose``)."""
+        return self.slam.odometry == "fused" and self.fusion.model == "pose"
+
+    @property
+    def calibration_in_state(self) -> bool:
+        """Whether the run holds the wheels' calibration in the filter's state
+        (:class:`~pcslam.slam.states.WheelStates`: calibrated, the scan matcher as a pose,
+        ``fusion.wheel_calibration_model: state``)."""
+        state = self.fusion.wheel_calibration_model == "state"
+        return self.calibrates_wheels and self.fusion.model == "pose" and state
+
+
+# ============================================================ keys of earlier versions
+
+
+def _moved(old_section: str, new_section: str, names: str) -> dict[str, str]:
+    """``old_section.OLD -> new_section.NEW`` for each ``OLD`` or ``OLD:NEW`` in
+    ``names``."""
+    out = {}
+    for item in names.split():
+        old, _, new = item.partition(":")
+        out[f"{old_section}.{old}"] = f"{new_section}.{new or old}"
+    return out
+
+
+#: Where each key of an earlier version lives now (old dotted key -> new dotted key; a
+#: section moves with every key in it). A file or an override with an old key loads
+#: with a warning naming both.
+MOVED: dict[str, str] = {
+    **_moved("robot", "experimental.robot", "lookahead goal_tolerance"),
+    **_moved(
+        "dataset",
+        "dataset.topics",
+        "scan_horizontal scan_vertical odom ground_truth tf_static",
+    ),
+    **_moved("dataset", "dataset.frames", "odom_frame:odom world_frame:world base_frame:base"),
+    **_moved(
+        "dataset",
+        "dataset.carmen",
+        "carmen_laser:laser carmen_odometry:odometry carmen_fov_deg:fov_deg "
+        "carmen_max_range:max_range carmen_scan_period:scan_period",
+    ),
+    **_moved(
+        "dataset",
+        "dataset.corrupt",
+        "corrupt_odometry:enabled corrupt_scale_error:scale_error "
+        "corrupt_heading_bias_deg_per_m:heading_bias_deg_per_m corrupt_slip_sigma:slip_sigma "
+        "corrupt_turn_slip_sigma:turn_slip_sigma corrupt_seed:seed",
+    ),
+    **_moved("features", "experimental.features", "line_max_range:max_range range_sigma"),
+    **_moved(
+        "features",
+        "experimental.features.lines",
+        "ransac_trials:trials ransac_samples:samples ransac_window_deg:window_deg "
+        "ransac_tolerance:tolerance ransac_tolerance_sigmas:tolerance_sigmas "
+        "ransac_consensus:consensus ransac_consensus_resolution_deg:consensus_resolution_deg "
+        "ransac_batch:batch ransac_confidence:confidence line_max_gap:max_gap "
+        "line_min_length:min_length line_end_trim:end_trim line_fit_unbiased:unbiased",
+    ),
+    **_moved(
+        "features",
+        "experimental.features.pillars",
+        "pillar_radius_min:radius_min pillar_radius_max:radius_max "
+        "pillar_min_points:min_points pillar_max_rms:max_rms pillar_cluster_gap:cluster_gap",
+    ),
+    **_moved(
+        "features",
+        "experimental.features.planes",
+        "plane_window:window plane_tolerance:tolerance plane_min_points:min_points "
+        "plane_max:max_planes plane_iterations:iterations plane_level_tol_deg:level_tol_deg",
+    ),
+    **_moved(
+        "slam",
+        "experimental.slam.motion",
+        "alpha_trans alpha_rot alpha_trans_rot alpha_floor alpha_floor_rot heading_slip "
+        "along_slip side_slip initial_pose_sigma",
+    ),
+    **_moved(
+        "slam",
+        "experimental.slam.fusion",
+        "icp_gate:gate icp_reject_resets:reject_resets icp_model:model "
+        "icp_pose_jitter:pose_jitter icp_pose_adapt:pose_adapt icp_pose_drift:pose_drift "
+        "icp_pose_drift_travel:pose_drift_travel icp_pose_update:pose_update "
+        "icp_reanchor_after:reanchor_after wheel_calibration wheel_calibration_model "
+        "wheel_calibration_prior",
+    ),
+    **_moved(
+        "slam",
+        "experimental.slam.deskew",
+        "deskew_motion:motion deskew_twist_sigma:twist_sigma deskew_icp:icp sweep_slip",
+    ),
+    **_moved(
+        "slam",
+        "experimental.slam.association",
+        "line_sides gate_associate:gate gate_new tentative_drop_after divergence_steps "
+        "line_sigma_floor point_sigma_floor",
+    ),
+    **_moved("slam", "experimental.slam.schedule", "step_every step_period update_every"),
+    "icp": "experimental.scan_matching",
+    **_moved(
+        "mapping",
+        "experimental.mapping",
+        "horizontal score_both grid_margin log_odds_hit log_odds_miss log_odds_clamp "
+        "max_range occupied_thresh free_thresh",
+    ),
+    "loops": "experimental.loops",
+    **_moved(
+        "meshing",
+        "experimental.meshing",
+        "min_component_triangles truncation min_weight poisson_depth density_quantile "
+        "trim_distance alpha alpha_voxel_size",
+    ),
+    **_moved("evaluation", "experimental.evaluation", "samples view_triangles"),
+}
+
+#: Old settings whose value moved to another key: ``(old key, value) -> (new key, value)``.
+MOVED_VALUES: dict[tuple[str, Any], tuple[str, Any]] = {
+    ("slam.association", "known"): ("experimental.slam.association.known", True),
+}
+
+#: Moved keys named one by one in the warnings; the rest of a file's are counted.
+_MOVES_SHOWN = 10
+
+
+def _field_at(path: str):
+    """The pydantic field at dotted ``path`` of :class:`PcslamConfig`, or None."""
+    model: Any = PcslamConfig
+    info = None
+    for part in path.split("."):
+        fields = getattr(model, "model_fields", None)
+        if fields is None or part not in fields:
+            return None
+        info = fields[part]
+        model = info.annotation
+    return info
+
+
+def _is_section(path: str) -> bool:
+    """Whether dotted ``path`` names a section (a nested model) of the configuration."""
+    if not path:
+        return True
+    info = _field_at(path)
+    return (
+        info is not None
+        and isinstance(info.annotation, type)
+        and issubclass(info.annotation, BaseModel)
+    )
+
+
+def _leaf_keys(model: type[BaseModel] = None, prefix: str = "") -> list[str]:
+    """Every leaf key of ``model`` (default :class:`PcslamConfig`), dotted."""
+    model = PcslamConfig if model is None else model
+    out = []
+    for name, info in model.model_fields.items():
+        ann = info.annotation
+        if isinstance(ann, type) and issubclass(ann, BaseModel):
+            out += _leaf_keys(ann, f"{prefix}{name}.")
+        else:
+            out.append(f"{prefix}{name}")
+    return out
+
+
+def _pop(data: dict, path: str) -> tuple[bool, Any]:
+    """Remove dotted ``path`` from nested ``data``: ``(found, value)``."""
+    *parents, key = path.split(".")
+    node = data
+    for part in parents:
+        node = node.get(part) if isinstance(node, dict) else None
+        if not isinstance(node, dict):
+            return False, None
+    if key not in node:
+        return False, None
+    return True, node.pop(key)
+
+
+def _put(data: dict, path: str, value: Any, old: str, source: str) -> None:
+    """Set dotted ``path`` in nested ``data`` to ``value`` (moved from ``old``)."""
+    *parents, key = path.split(".")
+    node = data
+    for i, part in enumerate(parents):
+        nxt = node.setdefault(part, {})
+        if nxt is None:
+            nxt = node[part] = {}
+        if not isinstance(nxt, dict):
+            where = ".".join(parents[: i + 1])
+            raise ConfigError(f"{source}: {old} is now {path}, but {where} is not a section there.")
+        node = nxt
+    if key in node:
+        raise ConfigError(
+            f"{source}: {old} is now {path}, and both are given: keep {path} only (delete {old})."
+        )
+    node[key] = value
+
+
+def migrate(
+    data: dict[str, Any] | None, source: str, what: str = "file", *, warn: bool = True
+) -> dict[str, Any]:
+    """``data`` (nested sections, as read from YAML) with every key of an earlier version
+    (:data:`MOVED`, :data:`MOVED_VALUES`) moved to its new place, each move logged as a
+    warning naming both keys (unless not ``warn``); ``what`` the user should update (the
+    file, the option). Raises :class:`ConfigError` where an old key and its new one are
+    both given."""
+    if not isinstance(data, dict):
+        return data
+    out = copy.deepcopy(data)
+    moves = []
+    for (old, value), (new, new_value) in MOVED_VALUES.items():
+        found, got = _pop(out, old)
+        if not found:
+            continue
+        if got != value:
+            _put(out, old, got, old, source)  # the key itself has not moved
+            continue
+        _put(out, new, new_value, old, source)
+        moves.append(f"{old}: {value} is now {new}: {str(new_value).lower()}")
+    for old, new in MOVED.items():
+        found, value = _pop(out, old)
+        if not found:
+            continue
+        if _is_section(new) and isinstance(value, dict):
+            for key, v in value.items():
+                _put(out, f"{new}.{key}", v, f"{old}.{key}", source)
+                moves.append(f"{old}.{key} is now {new}.{key}")
+        else:
+            _put(out, new, value, old, source)
+            moves.append(f"{old} is now {new}")
+    if not warn:
+        return out
+    for note in moves[:_MOVES_SHOWN]:
+        log.warning("%s: %s: read it there; update the %s", source, note, what)
+    if len(moves) > _MOVES_SHOWN:
+        log.warning(
+            "%s: %d more keys of an earlier version moved; `pcslam config dump --all -c "
+            "FILE -o NEW.yaml` writes a file in the new keys",
+            source,
+            len(moves) - _MOVES_SHOWN,
+        )
+    return out
+
+
+# ====================================================================== reading files
+
+
+def yaml_problem(exc: Exception) -> str:
+    """A YAML parser's error as one line (``line L, column C: problem``): PyYAML's own
+    text spans several, quoting the input around the problem."""
+    mark = getattr(exc, "problem_mark", None)
+    problem = getattr(exc, "problem", None) or str(exc)
+    where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
+    return " ".join(f"{where}{problem}".split())
+
+
+def _number(v) -> str:
+    return str(v) if isinstance(v, int) else f"{v:g}"
+
+
+def valid_range(loc: tuple) -> str | None:
+    """``'> 0 and <= 10'`` for the number field at ``loc`` in :class:`PcslamConfig`, or
+    None when it has no bounds (or ``loc`` is not such a field)."""
+    model: Any = PcslamConfig
+    info = None
+    for part in loc:
+        fields = getattr(model, "model_fields", None)
+        if fields is None or part not in fields:
+            break
+        info = fields[part]
+        model = info.annotation
+    if info is None:
+        return None
+    ops = {"gt": ">", "ge": ">=", "lt": "<", "le": "<="}
+    bounds = [
+        f"{sign} {_number(getattr(m, op))}"
+        for m in info.metadata
+        for op, sign in ops.items()
+        if getattr(m, op, None) is not None
+    ]
+    return " and ".join(bounds) or None
+
+
+def _unknown_key(loc: tuple) -> str:
+    """What to say of a key at ``loc`` that is neither a setting nor an old one: the
+    section's keys, and the setting its name is closest to."""
+    section = ".".join(str(p) for p in loc[:-1])
+    model: Any = PcslamConfig
+    for part in loc[:-1]:
+        model = model.model_fields[part].annotation
+    keys = ", ".join(model.model_fields)
+    where = f"{section}'s" if section else "the top level's"
+    text = f"not a setting ({where} keys: {keys})"
+    name = str(loc[-1])
+    leaves = _leaf_keys()
+    close = difflib.get_close_matches(name, [k.rsplit(".", 1)[-1] for k in leaves], n=1)
+    if close:
+        full = [k for k in leaves if k.rsplit(".", 1)[-1] == close[0]]
+        text += f"; did you mean {' or '.join(full[:2])}?"
+    return text
+
+
 def _format_validation(exc: ValidationError, source: str) -> str:
-    lines = [f"{source}: invalid configuration:"]
+    # One line, as the command line prints it: each bad field with its valid range.
+    parts = []
     for err in exc.errors():
         where = ".".join(str(p) for p in err["loc"]) or "(top level)"
-        lines.append(f"  {where}: {err['msg']}")
-    lines.append("Run `pcslam config dump` to see every field with its default.")
-    return "\n".join(lines)
+        if err["type"] == "extra_forbidden":
+            parts.append(f"{where}: {_unknown_key(err['loc'])}")
+            continue
+        valid = valid_range(err["loc"]) if err["type"] != "missing" else None
+        parts.append(f"{where}: {err['msg']}" + (f" (valid: {valid})" if valid else ""))
+    return (
+        f"{source}: invalid configuration: {'; '.join(parts)}. "
+        "Run `pcslam config dump --all` to see every field with its default."
+    )
 
 
-def config_from_dict(data: dict[str, Any] | None, source: str = "config") -> PcslamConfig:
-    """Validate a plain dict into a :class:`PcslamConfig`, raising :class:`ConfigError`."""
+def config_from_dict(
+    data: dict[str, Any] | None, source: str = "config", what: str = "file"
+) -> PcslamConfig:
+    """Validate a plain dict (nested sections) into a :class:`PcslamConfig`, keys of an
+    earlier version moved first (:func:`migrate`); raises :class:`ConfigError`."""
     try:
-        return PcslamConfig.model_validate(data or {})
+        return PcslamConfig.model_validate(migrate(data, source, what) or {})
     except ValidationError as exc:
         raise ConfigError(_format_validation(exc, source)) from None
 
@@ -978,48 +1407,127 @@ def load_config(path: str | Path | None) -> PcslamConfig:
     try:
         data = yaml.safe_load(path.read_text(encoding="utf-8"))
     except (yaml.YAMLError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{path}: not valid YAML ({exc}).") from None
+        raise ConfigError(f"{path}: not valid YAML ({yaml_problem(exc)}).") from None
     if data is not None and not isinstance(data, dict):
         raise ConfigError(f"{path}: expected a mapping of sections at the top level.")
     return config_from_dict(data, str(path))
 
 
-def parse_assignments(items: list[str]) -> dict[str, dict[str, Any]]:
-    """``["slam.alpha_trans=0.05", "icp.source_means=true"]`` as the sections
-    :func:`override` takes (each value read as YAML: numbers, lists, booleans)."""
-    sections: dict[str, dict[str, Any]] = {}
+def parse_assignments(items: list[str]) -> dict[str, Any]:
+    """``["experimental.slam.motion.alpha_trans=0.05", "slam.odometry=wheels"]`` as the
+    nested sections :func:`override` takes (each value read as YAML: numbers, lists,
+    booleans)."""
+    out: dict[str, Any] = {}
     for item in items:
         key, eq, value = item.partition("=")
-        sec, dot, field = key.partition(".")
-        if not eq or not dot or not sec or not field:
-            raise ConfigError(f"{item!r}: expected SECTION.KEY=VALUE, e.g. slam.alpha_trans=0.05")
+        parts = key.split(".")
+        if not eq or not all(parts):
+            raise ConfigError(
+                f"{item!r}: expected KEY=VALUE with a dotted key, e.g. "
+                "slam.odometry=wheels or experimental.slam.motion.alpha_trans=0.05"
+            )
         try:
-            sections.setdefault(sec, {})[field] = yaml.safe_load(value)
+            parsed = yaml.safe_load(value)
         except yaml.YAMLError as exc:
-            raise ConfigError(f"{item!r}: the value is not valid YAML ({exc}).") from None
-    return sections
+            raise ConfigError(
+                f"{item!r}: the value is not valid YAML ({yaml_problem(exc)})."
+            ) from None
+        node = out
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise ConfigError(f"{item!r}: {part} is given a value and keys.")
+        node[parts[-1]] = parsed
+    return out
 
 
-def override(cfg: PcslamConfig, **sections: dict[str, Any]) -> PcslamConfig:
-    """Return ``cfg`` with fields of the named sections replaced (validated again).
+def merge(into: dict[str, Any], changes: dict[str, Any], prefix: str = "") -> None:
+    """Merge nested ``changes`` into ``into``, section by section (a value that is not a
+    section, such as ``world.params``, is replaced whole)."""
+    for key, value in changes.items():
+        path = f"{prefix}{key}"
+        if isinstance(value, dict) and isinstance(into.get(key), dict) and _is_section(path):
+            merge(into[key], value, f"{path}.")
+        else:
+            into[key] = copy.deepcopy(value)
 
-    Example: ``override(cfg, world={"name": "mine"}, simulate={"duration": 60})``.
+
+def override(
+    cfg: PcslamConfig, changes: dict[str, Any] | None = None, /, **sections: Any
+) -> PcslamConfig:
+    """Return ``cfg`` with the given fields replaced (validated again; keys of an earlier
+    version moved as in a file, with a warning).
+
+    Example: ``override(cfg, world={"name": "mine"}, simulate={"duration": 60})``, or
+    ``changes`` as one dict of nested sections or dotted keys,
+    ``override(cfg, {"slam.odometry": "icp", "experimental.slam.fusion.gate": 0.99})``.
     Top-level scalars go in as ``override(cfg, top={"seed": 3})``.
     """
+    patch: dict[str, Any] = {}
+    for key, value in (changes or {}).items():
+        *parents, name = key.split(".")
+        for part in reversed(parents):
+            value = {name: value}
+            name = part
+        merge(patch, {name: value})
+    for name, values in sections.items():
+        merge(patch, values if name == "top" else {name: values})
+    patch = migrate(patch, "command-line options", "option")
     data = cfg.model_dump(mode="json")
-    for section, values in sections.items():
-        if section == "top":
-            data.update(values)
+    merge(data, patch)
+    try:
+        return PcslamConfig.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(_format_validation(exc, "command-line options")) from None
+
+
+# ====================================================================== writing files
+
+_WIDTH = 88
+
+
+def yaml_value(value: Any) -> str:
+    """``value`` as one line of YAML (lists and mappings in flow style)."""
+    text = yaml.safe_dump(value, default_flow_style=True, sort_keys=False, width=10**6)
+    return text.removesuffix("\n...\n").strip()
+
+
+def _comment(text: str, indent: str) -> list[str]:
+    width = max(_WIDTH - len(indent) - 2, 40)
+    return [f"{indent}# {line}" for line in textwrap.wrap(" ".join(text.split()), width)]
+
+
+def _dump_section(model: type[BaseModel], data: dict[str, Any], indent: str) -> list[str]:
+    lines = []
+    for name, info in model.model_fields.items():
+        ann = info.annotation
+        if isinstance(ann, type) and issubclass(ann, BaseModel):
+            if not indent:
+                lines.append("")
+            lines += _comment((ann.__doc__ or "").strip().split("\n\n")[0], indent)
+            lines.append(f"{indent}{name}:")
+            lines += _dump_section(ann, data[name], indent + "  ")
         else:
-            data.setdefault(section, {}).update(values)
-    return config_from_dict(data, "command-line options")
+            lines += _comment(info.description or "", indent)
+            lines.append(f"{indent}{name}: {yaml_value(data[name])}")
+    return lines
 
 
-def dump_config(cfg: PcslamConfig) -> str:
-    """The full config as YAML text (every field, defaults included)."""
-    return yaml.safe_dump(cfg.model_dump(mode="json"), sort_keys=False)
+def dump_config(cfg: PcslamConfig, *, experimental: bool = False) -> str:
+    """The config as YAML text, each field with its value and its description as a
+    comment: the user-facing sections, with ``experimental`` the internals too."""
+    data = cfg.model_dump(mode="json")
+    if not experimental:
+        del data["experimental"]
+    fields = {k: v for k, v in PcslamConfig.model_fields.items() if k in data}
+    model = type("PcslamConfig", (), {"model_fields": fields})
+    head = [
+        "# pcslam configuration: any subset of these keys overrides the defaults.",
+        "# `pcslam config dump --all` adds the experimental section: the internals.",
+    ]
+    return "\n".join(head + _dump_section(model, data, "")) + "\n"
 
 
 def save_config(cfg: PcslamConfig, path: str | Path) -> Path:
-    """Write the full config to ``path`` atomically."""
-    return write_text(path, dump_config(cfg))
+    """Write the whole config (``experimental`` too) to ``path`` atomically."""
+    return write_text(path, dump_config(cfg, experimental=True))

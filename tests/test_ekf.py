@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from pcslam.ekf import (
-    EKFSLAM,
     DivergenceMonitor,
     EKFError,
+    EkfFilter,
     LineModel,
     MeasurementModel,
     OdometryFrameModel,
@@ -68,6 +68,35 @@ def test_layout_slices_and_indices():
         layout.add("point", 2, lm_id=10)
     with pytest.raises(EKFError):
         layout.slice_of(99)
+
+
+def test_named_blocks_are_states_but_no_landmarks():
+    """An auxiliary state (a scan matcher's odometry frame, say) is a named block: it has
+    its rows in the state, in the order added, but it is not among the landmarks the
+    association searches or the map reports, and it takes no landmark id."""
+    f = EkfFilter([0.0, 0.0, 0.0], np.eye(3) * 1e-4)
+    frame = f.augment(np.zeros(3), np.eye(3) * 1e-6, OdometryFrameModel(), name="frame")
+    wall = f.add_landmark([2.0, 0.0], np.eye(2) * 1e-4, "line")
+    f.add_landmark(np.zeros(2), np.eye(2), "deskew", name="deskew")
+    point = f.augment([1.0, 0.2], np.eye(2) * 1e-4, PointModel())
+    assert frame == "frame" and (wall, point) == (0, 1)
+    assert f.landmark_ids == [0, 1] and f.n_landmarks == 2
+    assert f.layout.names == ["frame", "deskew"]
+    assert f.layout.slice_of("frame") == slice(3, 6) and f.layout.slice_of(1) == slice(10, 12)
+    assert "deskew" in f.layout and f.layout.kind_of("deskew") == "deskew"
+    np.testing.assert_array_equal(f.landmark("deskew")[1], np.eye(2))
+    with pytest.raises(EKFError, match="already"):
+        f.add_landmark(np.zeros(2), np.eye(2), "deskew", name="deskew")
+    with pytest.raises(EKFError, match="not in the state"):
+        f.layout.slice_of("wheels")
+    with pytest.raises(EKFError, match="not both"):
+        f.add_landmark(np.zeros(2), np.eye(2), "line", 7, name="line")
+    # a prediction may depend on a named block, given as one (name, B) pair: the robot
+    # becomes correlated with it
+    rows = f.layout.slice_of("deskew")
+    assert not np.any(f.P[:3, rows])
+    f.predict([0.1, 0.0, 0.0], np.eye(3) * 1e-6, ("deskew", np.ones((3, 2))))
+    assert np.all(f.P[:2, rows] != 0.0)
 
 
 # --------------------------------------------------------------------------- models
@@ -244,10 +273,10 @@ def test_line_residual_is_continuous_across_charts():
 # --------------------------------------------------------------------------- filter
 
 
-def random_filter(n_points: int, n_lines: int, seed: int) -> EKFSLAM:
+def random_filter(n_points: int, n_lines: int, seed: int) -> EkfFilter:
     """A filter with a dense, correlated covariance built by driving and augmenting."""
     rng = np.random.default_rng(seed)
-    f = EKFSLAM([0.5, -0.3, 0.2], np.diag([0.01, 0.02, 0.003]), capacity=8)
+    f = EkfFilter([0.5, -0.3, 0.2], np.diag([0.01, 0.02, 0.003]), capacity=8)
     point, line = PointModel(MOUNT), LineModel(MOUNT)
     kinds = [point] * n_points + [line] * n_lines
     rng.shuffle(kinds)
@@ -264,7 +293,7 @@ def random_filter(n_points: int, n_lines: int, seed: int) -> EKFSLAM:
     return f
 
 
-def dense_h(f: EKFSLAM, lm_id, model):
+def dense_h(f: EkfFilter, lm_id, model):
     h_r, h_l = model.jacobians(f.pose, f.landmark(lm_id)[0])
     H = np.zeros((model.dim, f.size))
     H[:, :3] = h_r
@@ -473,8 +502,8 @@ def test_sensor_jacobian_is_the_observation_moving_with_the_sensor(model):
         np.testing.assert_allclose(model.sensor_jacobian(z), num, atol=1e-7)
 
 
-def _copy_filter(f: EKFSLAM) -> EKFSLAM:
-    g = EKFSLAM(f.pose, f.pose_cov, capacity=f.capacity)
+def _copy_filter(f: EkfFilter) -> EkfFilter:
+    g = EkfFilter(f.pose, f.pose_cov, capacity=f.capacity)
     for lm_id in f.landmark_ids:
         g.add_landmark(*f.landmark(lm_id), f.layout.kind_of(lm_id), lm_id=lm_id)
     g._P[: f.size, : f.size] = f.P  # the cross-covariances too
@@ -484,7 +513,7 @@ def _copy_filter(f: EKFSLAM) -> EKFSLAM:
 def test_covariance_stays_symmetric_psd_over_1e5_steps():
     rng = np.random.default_rng(0)
     model = PointModel()
-    f = EKFSLAM([0, 0, 0], np.diag([1e-4, 1e-4, 1e-5]))
+    f = EkfFilter([0, 0, 0], np.diag([1e-4, 1e-4, 1e-5]))
     landmarks = np.array([[3.0, 0.0], [0.0, 3.0], [-3.0, 0.0], [0.0, -3.0], [2.0, 2.0]])
     R = np.diag([0.01**2, 0.005**2])
     for lm in landmarks:
@@ -529,7 +558,7 @@ def test_augment_matches_dense_augmentation():
 
 def test_reanchor_equals_a_fresh_augment_and_diffuse_adds_to_the_block():
     model = OdometryFrameModel()
-    f = EKFSLAM([1.0, 2.0, 0.3], np.diag([0.01, 0.02, 0.003]))
+    f = EkfFilter([1.0, 2.0, 0.3], np.diag([0.01, 0.02, 0.003]))
     lm = f.augment([4.0, 0.2], np.diag([0.01, 0.001]), PointModel())
     frame = f.augment([0.5, -0.2, 0.1], np.eye(3) * 1e-4, model)
     f.predict([0.3, 0.0, 0.05], np.diag([1e-3, 1e-3, 1e-4]))
@@ -542,7 +571,7 @@ def test_reanchor_equals_a_fresh_augment_and_diffuse_adds_to_the_block():
     np.testing.assert_array_equal(f.P[:5, :5], before[:5, :5])
     # Re-anchoring forgets the block: the same as adding it anew from this observation.
     z, R = np.array([1.1, 0.2, 0.5]), np.eye(3) * 2e-4
-    ref = EKFSLAM(f.pose, f.pose_cov)
+    ref = EkfFilter(f.pose, f.pose_cov)
     ref_lm = ref.add_landmark(*f.landmark(lm), "point")
     ref._P[:3, 3:5] = f.P[:3, 3:5]
     ref._P[3:5, :3] = f.P[3:5, :3]
@@ -572,7 +601,7 @@ def test_nees_with_a_drifting_odometry_frame_is_consistent():
         rng = np.random.default_rng(1000 + run)
         truth = np.array([1.0, -2.0, 0.4])
         frame_true = inverse(truth)  # the scan matcher starts at zero
-        f = EKFSLAM(truth, np.diag([1e-8, 1e-8, 1e-10]))
+        f = EkfFilter(truth, np.diag([1e-8, 1e-8, 1e-10]))
         fid = f.augment(np.zeros(3), np.eye(3) * 1e-12, model)
         for k in range(n_steps):
             truth = compose(truth, u_true)
@@ -637,7 +666,7 @@ def test_predict_with_an_input_depending_on_a_block_matches_dense_propagation():
 
 def test_predict_with_an_input_depending_on_two_blocks_matches_dense_propagation():
     """``depends`` as a list of ``(id, B)``: each block enters as an input of its own
-    (the wheels' calibration and the deskew's error, ``slam.sweep_slip``), their
+    (the wheels' calibration and the deskew's error, ``experimental.slam.deskew.sweep_slip``), their
     cross-covariance included; the dense propagation with both ``G B`` in ``F``."""
     f = random_filter(2, 2, seed=9)
     a = f.add_landmark([0.01, -0.02, 0.005], np.diag([0.02, 0.03, 0.01]) ** 2, "wheels", -2)
@@ -696,7 +725,7 @@ def test_wheel_calibration_as_states_is_consistent_and_learned():
         scale, turn, bias = rng.normal(0.0, prior)
         truth = np.zeros(3)
         frame_true = np.zeros(3)
-        f = EKFSLAM(truth, np.diag([1e-8, 1e-8, 1e-10]))
+        f = EkfFilter(truth, np.diag([1e-8, 1e-8, 1e-10]))
         fid = f.augment(np.zeros(3), np.eye(3) * 1e-12, model)
         cid = f.add_landmark(np.zeros(3), np.diag(prior**2), "wheels", -2)
         for k in range(n_steps):
@@ -735,7 +764,7 @@ def test_wheel_calibration_as_states_is_consistent_and_learned():
 
 
 def test_capacity_doubles_and_keeps_contents():
-    f = EKFSLAM([0, 0, 0], np.eye(3) * 0.01, capacity=4)
+    f = EkfFilter([0, 0, 0], np.eye(3) * 0.01, capacity=4)
     model = PointModel()
     caps = set()
     for k in range(40):
@@ -748,7 +777,7 @@ def test_capacity_doubles_and_keeps_contents():
 
 
 def test_bad_numbers_are_recorded_not_raised(caplog):
-    f = EKFSLAM([0, 0, 0], np.eye(3) * 1e-3)
+    f = EkfFilter([0, 0, 0], np.eye(3) * 1e-3)
     model = PointModel()
     lm = f.augment([3.0, 0.0], np.eye(2) * 1e-3, model)
     x0 = f.x.copy()
@@ -782,7 +811,7 @@ def test_nees_of_simulated_point_world_is_consistent():
     for run in range(n_runs):
         rng = np.random.default_rng(run)
         truth = np.array([0.0, -radius, 0.0])
-        f = EKFSLAM(truth, np.diag([1e-8, 1e-8, 1e-10]))
+        f = EkfFilter(truth, np.diag([1e-8, 1e-8, 1e-10]))
         ids: dict[int, int] = {}
         for k in range(n_steps):
             truth = compose(truth, u_true)
@@ -827,7 +856,7 @@ def two_close_landmarks():
     """Two pillars 1 m apart; the pose estimate is 0.7 m off in y (with a large y sigma)."""
     model = PointModel()
     truth = np.array([0.0, 0.0, 0.0])
-    f = EKFSLAM([0.0, 0.7, 0.0], np.diag([0.01, 1.0, 1e-4]))
+    f = EkfFilter([0.0, 0.7, 0.0], np.diag([0.01, 1.0, 1e-4]))
     a = f.add_landmark([5.0, 0.0], np.eye(2) * 0.05**2, "point")
     b = f.add_landmark([5.0, 1.0], np.eye(2) * 0.05**2, "point")
     R = np.diag([0.05**2, 0.005**2])
@@ -851,7 +880,7 @@ def test_nearest_neighbour_swaps_and_jcbb_does_not():
 
 def test_nearest_neighbour_new_ambiguous_and_conflicts():
     model = PointModel()
-    f = EKFSLAM([0, 0, 0], np.eye(3) * 1e-6)
+    f = EkfFilter([0, 0, 0], np.eye(3) * 1e-6)
     a = f.add_landmark([5.0, 0.0], np.eye(2) * 1e-4, "point")
     R = np.diag([0.01**2, 0.002**2])
     z_a = model.h(f.pose, [5.0, 0.0])
@@ -872,7 +901,7 @@ def _thin_wall(model, pose_sigma):
     """A 15 cm wall at x = 2: its near face (x = 1.925) in the map, seen from the origin;
     the robot now at x = 3 facing -x (past its end, a long stretch later: ``pose_sigma``
     m) sees the far face, x = 2.075, 0.925 m ahead."""
-    f = EKFSLAM([3.0, 0.0, np.pi], np.diag([pose_sigma**2, pose_sigma**2, 1e-6]))
+    f = EkfFilter([3.0, 0.0, np.pi], np.diag([pose_sigma**2, pose_sigma**2, 1e-6]))
     near = f.add_landmark([1.925, 0.0], np.diag([1e-6, 1e-8]), "line")
     far = ([0.925, 0.0], np.diag([0.005**2, 0.002**2]), model)
     return f, near, far
@@ -907,7 +936,7 @@ def test_a_thin_walls_far_face_is_another_landmark(sided):
 def test_tentatives_of_a_thin_walls_two_faces_stay_apart(sided):
     model = LineModel(sided=sided)
     f, _, far = _thin_wall(model, 0.1)
-    tl = TentativeList(promote_after=2, drop_after=5)
+    tl = TentativeList(promote_after=2, drop_after=5, gate=0.99)
     R = np.diag([0.005**2, 0.002**2])
     assert tl.step(np.zeros(3), np.eye(3) * 1e-6, [([1.925, 0.0], R, model)]) == []
     promoted = tl.step(f.pose, f.pose_cov, [far])
@@ -917,7 +946,7 @@ def test_tentatives_of_a_thin_walls_two_faces_stay_apart(sided):
 def test_jcbb_scan_of_ten_is_fast_and_correct():
     rng = np.random.default_rng(4)
     model = PointModel()
-    f = EKFSLAM([0.0, 0.0, 0.0], np.diag([0.04, 0.04, 0.002]))
+    f = EkfFilter([0.0, 0.0, 0.0], np.diag([0.04, 0.04, 0.002]))
     # Pillars on a tight grid, so that many pairings are individually compatible.
     pts = np.array([[3 + 0.6 * (k % 5), -0.6 + 0.6 * (k // 5)] for k in range(10)])
     ids = [f.add_landmark(p, np.eye(2) * 0.02**2, "point") for p in pts]
@@ -953,7 +982,7 @@ def test_tentative_promotion_after_n_and_drop_after_m():
 def test_tentative_gate_separates_distinct_landmarks():
     model = PointModel()
     R = np.diag([0.02**2, 0.003**2])
-    tl = TentativeList(promote_after=2, drop_after=5)
+    tl = TentativeList(promote_after=2, drop_after=5, gate=0.99)
     tl.step(np.zeros(3), np.eye(3) * 1e-6, [([4.0, 0.5], R, model)])
     # 0.5 m away: a different landmark, so no promotion and a second tentative.
     assert tl.step(np.zeros(3), np.eye(3) * 1e-6, [([4.5, 0.5], R, model)]) == []
@@ -962,7 +991,7 @@ def test_tentative_gate_separates_distinct_landmarks():
 
 def test_divergence_event_after_k_gated_out_steps(caplog):
     model = PointModel()
-    f = EKFSLAM([0, 0, 0], np.eye(3) * 1e-6, divergence_steps=5)
+    f = EkfFilter([0, 0, 0], np.eye(3) * 1e-6, divergence_steps=5)
     a = f.add_landmark([5.0, 0.0], np.eye(2) * 1e-4, "point")
     R = np.diag([0.01**2, 0.002**2])
     far = [(np.array([7.0, 1.0]), R, model)]  # far outside any gate
@@ -989,3 +1018,37 @@ def test_divergence_monitor_resets_on_success():
         m.observe(step, 2, 0 if step % 3 else 1)  # two failures, then a success
     m.observe(10, 0, 0)  # no observations: the streak neither grows nor resets
     assert m.events == [] and m.streak == 0
+
+
+def test_a_cloned_pose_gives_the_motion_since_with_its_covariance():
+    """Stochastic cloning: after the clone, predictions move the robot alone, and the
+    joint covariance of clone and robot gives the motion between them with the noise of
+    the inputs, compounded, whatever the robot's own uncertainty was (to first order)."""
+    from pcslam.ekf.models import compound
+    from pcslam.geometry.se2 import relative, relative_jacobians
+
+    f = EkfFilter([1.0, 2.0, 0.4], np.diag([0.03, 0.02, 0.01]) ** 2)
+    lm = f.augment([4.0, 0.3], np.diag([1e-4, 1e-5]), PointModel())
+    f.clone_robot("keyframe")
+    us = [np.array([0.5, 0.02, 0.1]), np.array([0.4, -0.01, -0.3])]
+    qs = [np.diag([1e-4, 4e-5, 2e-5]), np.diag([2e-4, 1e-5, 5e-5])]
+    for u, q in zip(us, qs, strict=True):
+        f.predict(u, q)
+    x, P = f.joint("keyframe", "robot")
+    j_a, j_b = relative_jacobians(x[:3], x[3:])
+    jac = np.hstack([j_a, j_b])
+    u, q = compound(us[0], qs[0], us[1], qs[1])
+    assert np.allclose(relative(x[:3], x[3:]), u, atol=1e-12)
+    assert np.allclose(jac @ P @ jac.T, q, atol=1e-12)
+    # a landmark seen from both poses tells the motion between: its uncertainty shrinks
+    f.update(lm, [3.5, 0.2], np.diag([1e-4, 1e-5]), PointModel())
+    x, P = f.joint("keyframe", "robot")
+    j_a, j_b = relative_jacobians(x[:3], x[3:])
+    jac = np.hstack([j_a, j_b])
+    assert np.trace(jac @ P @ jac.T) < 0.9 * np.trace(q)
+    # cloning again resets the block to the robot's pose and covariance
+    f.clone_robot("keyframe")
+    x, P = f.joint("keyframe", "robot")
+    assert np.allclose(x[:3], x[3:]) and np.allclose(P[:3, :3], P[3:, 3:])
+    assert np.allclose(P[:3, 3:], P[3:, 3:])
+    assert f.layout.contains("keyframe") and lm in f.landmark_ids

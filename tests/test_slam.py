@@ -6,7 +6,14 @@ import numpy as np
 import pytest
 
 from pcslam import PcslamError
-from pcslam.config import PcslamConfig, SlamConfig, override
+from pcslam.config import (
+    DeskewConfig,
+    FusionConfig,
+    MotionConfig,
+    PcslamConfig,
+    SlamConfig,
+    override,
+)
 from pcslam.evaluation import ate
 from pcslam.geometry.lines import unique_lines
 from pcslam.geometry.se2 import wrap_angle
@@ -181,10 +188,8 @@ def test_relocalised_poses_are_causal_and_need_the_same_frames(small_loop):
 
 @pytest.mark.slow
 @pytest.mark.xfail(
-    reason="at the scan matcher's millimetre accuracy the second pass is not better: "
-    "first third 1.98 against 1.95 mm online (97bcf71), whole loop 3.51 against 3.09 mm "
-    "(c232550); with the wheels alone the whole loop is 12.4 against 5.6 mm (README, "
-    "Quick start)",
+    reason="at the scan matcher's millimetre accuracy the second pass is not better "
+    "than the online one where the map was young (with the wheels alone it is)",
     strict=False,
 )
 def test_relocalised_poses_not_worse_where_the_online_map_was_young(small_loop):
@@ -219,17 +224,17 @@ def test_relocalise_replays_the_online_inputs_exactly(room_run):
 
 
 def test_known_association_replays_through_another_filter_exactly(room_run):
-    """Kept inputs carry the models of the run that made them: a second EkfSlam (the
+    """Kept inputs carry the models of the run that made them: a second SlamLoop (the
     consistency study replays so) must still tell its walls from its pillars."""
-    from pcslam.slam import EkfSlam
+    from pcslam.slam import SlamLoop
 
     world, cfg, run = room_run
-    cfg = override(cfg, slam={"association": "known", "workers": 1})
+    cfg = override(cfg, {"experimental.slam.association.known": True, "slam.workers": 1})
     frames = run.frames[:120]
     lines, points = unique_lines(world.section(0.3)), np.zeros((0, 2))
 
     def fresh():
-        return EkfSlam.from_config(cfg, run.extrinsics, truth_lines=lines, truth_points=points)
+        return SlamLoop.from_config(cfg, run.extrinsics, truth_lines=lines, truth_points=points)
 
     res = fresh().run(frames)
     again = fresh().run(frames, replay=res.inputs)
@@ -242,26 +247,27 @@ def test_known_association_still_gates_outlying_observations(room_run, monkeypat
     """Known association gives the identities, not a licence: observations handed
     another wall's id for ten filter steps fail the validation gate and are not
     applied, so the estimate stays on the truth (without the gate it leaves it)."""
-    from pcslam.slam import EkfSlam
+    from pcslam.slam import SlamLoop
+    from pcslam.slam.data_association import KnownAssociation
 
     world, cfg, run = room_run
-    cfg = override(cfg, slam={"association": "known", "workers": 1})
-    truth = EkfSlam._known_decisions
+    cfg = override(cfg, {"experimental.slam.association.known": True, "slam.workers": 1})
+    truth = KnownAssociation.identities
     steps = {"n": 0, "swapped": 0}
 
-    def swapped(self, filt, obs, truth_pose):
-        out = truth(self, filt, obs, truth_pose)
+    def swapped(self, obs, truth_pose):
+        out = truth(self, obs, truth_pose)
         steps["n"] += 1
-        known = sorted(k for k in self._known if k[0] == "line")
+        known = sorted(k for k in self.ids if k[0] == "line")
         if not 30 <= steps["n"] < 40 or len(known) < 2:
             return out
         steps["swapped"] += 1
         other = {key: next(k for k in known if k != key) for key in known}
         return [(i, other.get(key, key)) for i, key in out]
 
-    monkeypatch.setattr(EkfSlam, "_known_decisions", swapped)
+    monkeypatch.setattr(KnownAssociation, "identities", swapped)
     lines, points = unique_lines(world.section(0.3)), np.zeros((0, 2))
-    slam = EkfSlam.from_config(cfg, run.extrinsics, truth_lines=lines, truth_points=points)
+    slam = SlamLoop.from_config(cfg, run.extrinsics, truth_lines=lines, truth_points=points)
     res = slam.run(run.frames[:240])
     assert steps["swapped"] >= 5
     err = np.hypot(*(res.poses[100:, :2] - res.truth[100:, :2]).T)
@@ -269,29 +275,33 @@ def test_known_association_still_gates_outlying_observations(room_run, monkeypat
 
 
 @pytest.mark.parametrize(
-    ("settings", "n"), [({"step_every": 2, "step_period": 0.0}, 2), ({}, 4)], ids=["2", "default"]
+    ("settings", "n"),
+    [({"step_every": 2, "step_period": 0.0}, 2), ({}, 4)],
+    ids=["2", "default"],
 )
 def test_frames_between_filter_steps_are_predicted_by_the_wheels(room_run, settings, n):
-    """slam.step_every = 2 (the filter steps at every other frame) and the default
-    step_period 0.1 s (every 4th frame at 40 Hz): the frames between get the last estimate
-    moved by the wheel increment since it, with a grown covariance: exactly the raw one
-    with the wheels' calibration as a correction (its estimate is removed only from the
-    filter's inputs), corrected by the filter's estimate with the calibration as states.
-    With ``slam.sweep_slip`` (the default) the first frame after a step is also corrected
-    by the deskew states' estimate of its slip (a frame's, a few mm or mrad); the raw run
-    checked exactly has it off."""
+    """experimental.slam.schedule.step_every = 2 (the filter steps at every other frame)
+    and the default step_period 0.1 s (every 4th frame at 40 Hz): the frames between get
+    the last estimate moved by the wheel increment since it, with a grown covariance:
+    exactly the raw one with the wheels' calibration as a correction (its estimate is
+    removed only from the filter's inputs), corrected by the filter's estimate with the
+    calibration as states. With ``experimental.slam.deskew.sweep_slip`` (the default)
+    the first frame after a step is also corrected by the deskew states' estimate of its
+    slip (a frame's, a few mm or mrad); the raw run checked exactly has it off."""
     from pcslam.ekf.models import motion
     from pcslam.geometry.se2 import relative
 
     _, cfg, run = room_run
     frames = run.frames[:400]
-    cfg2 = override(cfg, slam=settings)
+    cfg2 = override(cfg, experimental={"slam": {"schedule": settings}})
     res = slam_frames(cfg2, frames, run.extrinsics)
     assert res.poses.shape == (len(frames), 3)
     stepped = np.asarray(res.log["filter_step"], dtype=bool)
     np.testing.assert_array_equal(np.flatnonzero(stepped), np.arange(0, len(frames), n))
-    raw_cfg = override(cfg2, slam={"wheel_calibration_model": "correction"})
-    raw = slam_frames(override(raw_cfg, slam={"sweep_slip": False}), frames, run.extrinsics)
+    raw_cfg = override(cfg2, {"experimental.slam.fusion.wheel_calibration_model": "correction"})
+    raw = slam_frames(
+        override(raw_cfg, {"experimental.slam.deskew.sweep_slip": False}), frames, run.extrinsics
+    )
     carried = slam_frames(raw_cfg, frames, run.extrinsics)
     first = np.zeros(len(frames), dtype=bool)
     first[1:] = stepped[:-1] & ~stepped[1:]
@@ -322,7 +332,15 @@ def test_frames_between_filter_steps_are_predicted_by_the_wheels(room_run, setti
         assert np.linalg.eigvalsh(res.covs[k]).min() > 0
     assert corrected > 20  # once the filter has learned something
     full = slam_frames(
-        override(cfg, slam={"step_every": 1, "step_period": 0.0}), frames, run.extrinsics
+        override(
+            cfg,
+            {
+                "experimental.slam.schedule.step_every": 1,
+                "experimental.slam.schedule.step_period": 0.0,
+            },
+        ),
+        frames,
+        run.extrinsics,
     )
     assert np.asarray(full.log["filter_step"], dtype=bool).all()
     est, dr = ate(res.truth, res.poses)["rmse"], ate(res.truth, res.odometry)["rmse"]
@@ -337,12 +355,15 @@ def test_frames_between_filter_steps_are_predicted_by_the_wheels(room_run, setti
 
 
 def test_schedule_steps_by_time_to_the_nearest_frame():
-    from pcslam.config import SlamConfig
+    from conftest import slam_settings
+
     from pcslam.slam import schedule
     from pcslam.types import Frame, OdomSample
 
-    def steps(stamps, **settings):
-        cfg = SlamConfig(**settings)
+    def steps(stamps, odometry="fused", **schedule_settings):
+        cfg = slam_settings(
+            slam={"odometry": odometry}, experimental={"slam": {"schedule": schedule_settings}}
+        )
         still = [OdomSample(float(t), np.zeros(3)) for t in stamps]
         frames = [Frame(o.stamp, None, None, o) for o in still]
         return [st.k for st in schedule(cfg, frames) if st.step]
@@ -361,7 +382,8 @@ def test_schedule_steps_by_time_to_the_nearest_frame():
 
 
 def test_a_differential_drive_slips_sideways_only_through_its_heading():
-    """``slam.side_slip`` False: the simulated wheels slip along their rolling direction
+    """``experimental.slam.motion.side_slip`` False: the simulated wheels slip along
+    their rolling direction
     only, so a 40 Hz frame's across-track error is its heading's slip at half the
     frame's travel, and its variance is what the filter's motion noise says; the
     classic model's isotropic sigma there is hundreds of times too large."""
@@ -378,7 +400,11 @@ def test_a_differential_drive_slips_sideways_only_through_its_heading():
     for k, w in enumerate(turn_rate):
         truth[k + 1] = arc(truth[k], 0.7, w, dt)
     true_inc = relative(truth[:-1], truth[1:])
-    models = {False: SlamConfig(side_slip=False), True: SlamConfig(side_slip=True)}
+    from conftest import slam_settings
+
+    models = {
+        side: slam_settings({"experimental.slam.motion.side_slip": side}) for side in (False, True)
+    }
     err, q_across = [], {False: [], True: []}
     for seed in range(40):
         poses = odo.simulate(truth, np.random.default_rng(seed)).poses
@@ -387,7 +413,9 @@ def test_a_differential_drive_slips_sideways_only_through_its_heading():
         err.append(e)
         for k in range(0, n, 7):
             for side_slip, cfg in models.items():
-                q_across[side_slip].append(wheel_increment(cfg, poses[k], poses[k + 1])[1][1, 1])
+                q_across[side_slip].append(
+                    wheel_increment(cfg, poses[k], poses[k + 1], dt)[1][1, 1]
+                )
     e = np.concatenate(err)
     travel = np.tile(np.hypot(true_inc[:, 0], true_inc[:, 1]), 40)
     across, half_turn = e[:, 1], 0.5 * travel * e[:, 2]
@@ -402,13 +430,15 @@ def test_a_differential_drive_slips_sideways_only_through_its_heading():
 
 
 def test_scan_matcher_as_increments_keeps_the_covariance_a_covariance(room_run):
-    """``slam.icp_model: increment`` with the sweep's deskew: the step's motion is the
-    fused one, not the wheels', so the sweep's slip (``slam.sweep_slip``) is not taken
-    out of it. Taken out, the wheels' first-frame noise left the smaller fused
-    covariance negative: hundreds of numerical events and the pose kilometres off."""
+    """``experimental.slam.fusion.model: increment`` with the sweep's deskew: the step's
+    motion is the fused one, not the wheels', so the sweep's slip
+    (``experimental.slam.deskew.sweep_slip``) is not taken out of it. Taken out, the
+    wheels' first-frame noise left the smaller fused covariance negative: hundreds of
+    numerical events and the pose kilometres off."""
     _, cfg, run = room_run
-    cfg = override(cfg, slam={"icp_model": "increment", "workers": 1})
-    assert cfg.slam.sweep_slip and cfg.slam.deskew_motion == "sweep"
+    cfg = override(cfg, {"experimental.slam.fusion.model": "increment", "slam.workers": 1})
+    deskew = cfg.experimental.slam.deskew
+    assert deskew.sweep_slip and deskew.motion == "sweep"
     res = slam_frames(cfg, run.frames[:600], run.extrinsics)
     assert not [e for e in res.events if e["kind"] == "numerical"]
     assert np.all(np.linalg.eigvalsh(np.asarray(res.covs)) > 0)
@@ -420,12 +450,12 @@ def _sweep_slip_setup(info: float | None):
     ``u1`` (noise ``q1``, over ``dt``) is the first of the motion to the next step,
     ``u1`` then ``rest``; ``info``: the states then known to this sigma (None: as
     started)."""
-    from pcslam.ekf import EKFSLAM
+    from pcslam.ekf import EkfFilter
     from pcslam.ekf.models import compound, motion_noise
     from pcslam.slam import DeskewTwist, FrameStep
 
-    cfg = SlamConfig(deskew_motion="sweep", sweep_slip=True)
-    filt = EKFSLAM([1.0, 2.0, 0.3], np.diag([1e-4, 2e-4, 1e-6]))
+    cfg = DeskewConfig(motion="sweep", sweep_slip=True)
+    filt = EkfFilter([1.0, 2.0, 0.3], np.diag([1e-4, 2e-4, 1e-6]))
     twist = DeskewTwist(cfg, filt, np.zeros(3))
     dt = 0.025
     u1, rest = np.array([0.0175, 0.0002, 0.012]), np.array([0.0524, 0.001, 0.035])
@@ -436,12 +466,13 @@ def _sweep_slip_setup(info: float | None):
     twist.start(filt, st)
     np.testing.assert_allclose(twist.cov, np.diag([q1[0, 0], q1[2, 2]]) / dt**2)
     if info is not None:
-        filt.renew(DeskewTwist.ID, np.array([0.004, -0.03]), np.eye(2) * info**2)
+        filt.renew(DeskewTwist.BLOCK, np.array([0.004, -0.03]), np.eye(2) * info**2)
     return filt, twist, (u1, q1, rest, q_rest, u, q, dt)
 
 
 def test_sweep_slip_carried_into_the_motion_changes_nothing_while_the_scan_told_nothing():
-    """``slam.sweep_slip``: the states start from the sweep increment's own noise, so
+    """``experimental.slam.deskew.sweep_slip``: the states start from the sweep
+    increment's own noise, so
     before any observation the prediction through them (the first frame's along-track
     and heading noise out of ``q``, the states in through ``depends``) equals the plain
     compounding of the wheels', pose and covariance."""
@@ -467,7 +498,7 @@ def test_sweep_slip_known_from_the_scan_corrects_the_motion_and_takes_its_noise_
 
     filt, twist, (u1, q1, rest, q_rest, u, q, dt) = _sweep_slip_setup(1e-9)
     u_c, q_c, dep = twist.carry(filt, u, q, u1, q1)
-    e = filt.x[filt.layout.slice_of(twist.ID)]
+    e = filt.x[filt.layout.slice_of(twist.BLOCK)]
     np.testing.assert_allclose(
         u_c, compose(u1 - dt * np.array([e[0], 0.0, e[1]]), rest), atol=1e-15
     )
@@ -485,8 +516,10 @@ def test_sweep_slip_known_from_the_scan_corrects_the_motion_and_takes_its_noise_
 def test_the_sweep_increment_is_the_next_spans_first_and_only_it_is_carried():
     """The schedule: a step's sweep increment (``deskew_u``, ``deskew_q``) is the first
     frame's own increment of the motion to the next step (``first_u``, ``first_q``),
-    which :meth:`DeskewTwist.carry` takes it to be; with ``deskew_motion: last`` no
+    which :meth:`DeskewTwist.carry` takes it to be; with ``deskew.motion: last`` no
     step has a sweep increment, so ``sweep_slip`` has nothing to carry."""
+    from conftest import slam_settings
+
     from pcslam.slam import schedule
     from pcslam.types import Frame, OdomSample
 
@@ -498,7 +531,9 @@ def test_the_sweep_increment_is_the_next_spans_first_and_only_it_is_carried():
         Frame(float(t), None, None, OdomSample(float(t), p))
         for t, p in zip(stamps, poses, strict=True)
     ]
-    sts = list(schedule(SlamConfig(deskew_motion="sweep", sweep_slip=True), frames))
+    sts = list(
+        schedule(slam_settings(experimental={"slam": {"deskew": {"motion": "sweep"}}}), frames)
+    )
     steps = [st for st in sts if st.step]
     assert len(steps) == 6
     for st in steps[1:-1]:
@@ -507,7 +542,7 @@ def test_the_sweep_increment_is_the_next_spans_first_and_only_it_is_carried():
         np.testing.assert_array_equal(st.deskew_q, after.first_q)
         assert all(sts[j].first_u is after.first_u for j in range(st.k + 1, st.k + 5))
     assert steps[-1].deskew_q is None  # the last frame: no next one, its own increment
-    last = SlamConfig(deskew_motion="last", sweep_slip=True)
+    last = slam_settings(experimental={"slam": {"deskew": {"motion": "last", "sweep_slip": True}}})
     assert all(st.deskew_q is None for st in schedule(last, frames))
 
 
@@ -561,9 +596,13 @@ def test_parallel_front_end_on_a_corridor_with_fused_odometry_and_skipped_steps(
 
     cfg = override(
         PcslamConfig(),
+        {
+            "slam.odometry": "fused",
+            "experimental.slam.schedule.step_every": 2,
+            "experimental.slam.schedule.update_every": 2,
+        },
         world={"name": "corridor_loop"},
         simulate={"duration": 6},
-        slam={"odometry": "fused", "step_every": 2, "update_every": 2},
     )
     run = simulate(get_world(cfg.world, 0), cfg)
     serial = slam_frames(override(cfg, slam={"workers": 1}), run.frames, run.extrinsics)
@@ -576,7 +615,10 @@ def test_parallel_front_end_on_a_corridor_with_fused_odometry_and_skipped_steps(
 def test_auto_workers_follow_the_cpus_and_the_run_length(monkeypatch):
     import os
 
-    from pcslam.slam import AUTO_WORKERS_MIN_FRAMES, slam_workers
+    from pcslam.config import AUTO_WORKERS_MIN_FRAMES
+
+    def slam_workers(setting, frames):
+        return SlamConfig(workers=setting).processes(frames)
 
     assert slam_workers(3, 10) == 3 and slam_workers(1, None) == 1
     from pcslam import parallel
@@ -609,6 +651,20 @@ def test_auto_workers_stay_serial_under_an_unguarded_main_script(monkeypatch, tm
     assert not main_is_guarded()
 
 
+def test_front_end_parts_from_two_workers_make_one_result():
+    """With slam.workers 3 one worker matches the scans and one extracts the features:
+    the frame's result has the parts each made, and results of two frames never mix."""
+    from pcslam.slam.frontend import FrontEndResult, MotionInput
+
+    motion = MotionInput(np.ones(3), np.eye(3), np.zeros(3))
+    obs = [(np.array([2.0, 0.1]), np.eye(2), None)]
+    both = FrontEndResult(4, motion=motion).merged(FrontEndResult(4, obs=obs, extents=[None]))
+    assert both.motion is motion and both.obs is obs and both.scan is None
+    assert FrontEndResult(4, obs=obs).merged(FrontEndResult(4)).obs is obs  # nothing made
+    with pytest.raises(PcslamError, match="frames 4 and 5"):
+        FrontEndResult(4).merged(FrontEndResult(5))
+
+
 def test_parallel_front_end_worker_failure_is_a_clear_error(room_run):
     import multiprocessing
 
@@ -629,7 +685,7 @@ def test_office_observations_are_calibrated_against_the_true_walls():
     # seen again and again from nearly the same pose: its errors are not independent).
     from pcslam.geometry.se2 import relative
     from pcslam.pipeline import truth_features
-    from pcslam.slam import EkfSlam
+    from pcslam.slam import SlamLoop
     from pcslam.worlds import get_world
 
     cfg = override(
@@ -637,14 +693,14 @@ def test_office_observations_are_calibrated_against_the_true_walls():
     )
     world = get_world(cfg.world, cfg.world_seed)
     run = simulate(world, cfg)
-    slam = EkfSlam.from_config(cfg, run.extrinsics)
+    slam = SlamLoop.from_config(cfg, run.extrinsics)
     lines, points = truth_features(world)
     nees = {"line": [], "point": []}
     for prev, frame in zip(run.frames[:-1:4], run.frames[1::4], strict=True):
         u = relative(prev.truth.pose, frame.truth.pose)
-        scan = slam.deskewed(frame, u, frame.stamp - prev.stamp)
-        for z, R, model in slam.observe(scan):
-            truths = lines if model is slam.line_model else points
+        scan = slam.front.deskewed(frame, u, frame.stamp - prev.stamp)
+        for z, R, model in slam.front.observe(scan)[0]:
+            truths = lines if model is slam.front.line_model else points
             res = [model.residual(z, model.linearize(frame.truth.pose, t)[0]) for t in truths]
             r = min(res, key=lambda v: abs(v[0]) + 5.0 * abs(v[1]))
             if abs(r[0]) + 5.0 * abs(r[1]) < 0.3:
@@ -667,7 +723,7 @@ def test_wheel_calibration_learns_the_simulated_wheels_errors(room_run, icp_mode
     teaches with the fused step) and as a pose (the filter predicts with the corrected
     wheels)."""
     from pcslam.sensors.odometry import WheelOdometry
-    from pcslam.slam import EkfSlam
+    from pcslam.slam import SlamLoop
 
     world, cfg, _ = room_run
     scale, bias = 0.03, np.radians(1.0)
@@ -676,20 +732,24 @@ def test_wheel_calibration_learns_the_simulated_wheels_errors(room_run, icp_mode
     )
     cfg2 = override(
         cfg,
+        {
+            "experimental.slam.fusion.wheel_calibration": True,
+            "experimental.slam.fusion.model": icp_model,
+            "slam.workers": 1,
+        },
         wheels={
             "left_radius_error": drift.left_radius_error,
             "right_radius_error": drift.right_radius_error,
             "track_error": 0.0,
         },
-        slam={"wheel_calibration": True, "icp_model": icp_model, "workers": 1},
         simulate={"laps": 1},
     )
     run = simulate(world, cfg2)
-    slam = EkfSlam.from_config(cfg2, run.extrinsics)
+    slam = SlamLoop.from_config(cfg2, run.extrinsics)
     res = slam.run(run.frames)
     # The least-squares estimate (the scan matcher's guess) and, with the scan matcher as
     # a pose, the filter's own, the calibration in its state.
-    estimates = [slam.calibration.params]
+    estimates = [slam.front.calibration.params]
     if icp_model == "pose":
         assert slam.wheel_estimate is not None
         estimates.append(slam.wheel_estimate[0])
@@ -700,15 +760,17 @@ def test_wheel_calibration_learns_the_simulated_wheels_errors(room_run, icp_mode
         assert got_turn == pytest.approx(scale, abs=0.01)
     assert any("wheel calibration" in ev["message"] for ev in res.events)
     plain = slam_frames(
-        override(cfg2, slam={"wheel_calibration": False}), run.frames, run.extrinsics
+        override(cfg2, {"experimental.slam.fusion.wheel_calibration": False}),
+        run.frames,
+        run.extrinsics,
     )
     est = ate(res.truth, res.poses)["rmse"]
     if icp_model == "pose":
         assert est < ate(plain.truth, plain.poses)["rmse"]
     else:
         # As increments the scans carry the room's motion: the calibration moves the ATE
-        # by a few tenths of a millimetre either way (2.8 mm, 2.5 without). Until
-        # 2026-12-24 the step's covariance went negative here (0.27 m).
+        # by a few tenths of a millimetre either way; the bound is where a covariance
+        # gone negative (the sweep's slip taken out of the fused motion) lands far off.
         assert est < 0.005
     par = slam_frames(override(cfg2, slam={"workers": 2}), run.frames, run.extrinsics)
     np.testing.assert_array_equal(par.poses, res.poses)
@@ -722,7 +784,7 @@ def test_jitter_estimate_recovers_a_white_registration_error():
     own motion changing from one registration to the next (here a sway across of 5 cm per
     step at its fastest, as registrations 100 ms apart see it: differenced once, it alone
     would add ~50 % at lambda = 2)."""
-    from pcslam.slam import JitterEstimate, _mapped
+    from pcslam.slam.states import JitterEstimate, _mapped
 
     rng = np.random.default_rng(3)
     cov = np.diag([1.0, 2e-6, 1e-7])  # x unconstrained (1 m sd per step): left out
@@ -748,11 +810,11 @@ def _pose_odometry_run(cfg, offsets):
     """A robot standing still at the origin, the scan matcher's pose there plus
     ``offsets[k]`` (m along x) at step k; returns the odometry frame's x offset and the
     robot's x estimate after each step, and the re-anchoring events."""
-    from pcslam.ekf import EKFSLAM
+    from pcslam.ekf import EkfFilter
     from pcslam.odometry.icp import IcpIncrement
     from pcslam.slam import IcpPose, PoseOdometry
 
-    filt = EKFSLAM(np.zeros(3), np.diag([1e-6, 1e-6, 1e-8]))
+    filt = EkfFilter(np.zeros(3), np.diag([1e-6, 1e-6, 1e-8]))
     odo = PoseOdometry(cfg)
     odo.start(filt)
     cov = np.diag([1e-6, 1e-6, 1e-8])
@@ -762,25 +824,26 @@ def _pose_odometry_run(cfg, offsets):
         inc = IcpIncrement(np.zeros(3), cov, 500, 0.01, 1.0, "ok", np.zeros(3))
         filt.predict(np.zeros(3), q)
         odo.step(filt, IcpPose(inc, np.array([off, 0.0, 0.0])), q, 1, k, events)
-        frames.append(float(filt.x[filt.layout.slice_of(PoseOdometry.ID)][0]))
+        frames.append(float(filt.x[filt.layout.slice_of(PoseOdometry.BLOCK)][0]))
         robots.append(float(filt.pose[0]))
     return np.array(frames), np.array(robots), [e for e in events if "re-anchored" in e["message"]]
 
 
 def test_pose_model_drift_is_per_axis_of_the_robot_frame():
-    """slam.icp_pose_drift (along x, across, heading): the odometry frame's random walk
+    """experimental.slam.fusion.pose_drift (along x, across, heading): the odometry
+    frame's random walk
     is the increment covariance scaled per axis of the robot frame, so with the robot
     turned a quarter from where the scan matcher started, the frame's x takes the
     across factor and its y the along one; one number scales all three alike."""
-    from pcslam.ekf import EKFSLAM
+    from pcslam.ekf import EkfFilter
     from pcslam.odometry.icp import IcpIncrement
     from pcslam.slam import IcpPose, PoseOdometry
 
     cov = np.diag([4e-6, 1e-6, 1e-8])
     seen = {}
     for drift in ((0.2, 0.01, 0.1), 0.1):
-        filt = EKFSLAM(np.zeros(3), np.diag([1e-6, 1e-6, 1e-8]))
-        odo = PoseOdometry(SlamConfig(icp_pose_drift=drift, icp_pose_adapt=0))
+        filt = EkfFilter(np.zeros(3), np.diag([1e-6, 1e-6, 1e-8]))
+        odo = PoseOdometry(FusionConfig(pose_drift=drift, pose_adapt=0))
         odo.start(filt)
         diffused = []
         filt.diffuse = lambda lm_id, Q, d=diffused: d.append(np.array(Q))
@@ -796,18 +859,19 @@ def test_pose_model_drift_is_per_axis_of_the_robot_frame():
 
 
 def test_pose_model_drift_follows_the_distance_driven_when_asked():
-    """slam.icp_pose_drift_travel: the frame's random walk per step is icp_pose_drift's
-    times the distance the scan matcher moved over the metres per frame given, at most
-    all of it and at a standstill a tenth; 0 (the default) keeps it per scan."""
-    from pcslam.ekf import EKFSLAM
+    """experimental.slam.fusion.pose_drift_travel: the frame's random walk per step is
+    pose_drift's times the distance the scan matcher moved over the metres per frame
+    given, at most all of it and at a standstill a tenth; 0 (the default) keeps it per
+    scan."""
+    from pcslam.ekf import EkfFilter
     from pcslam.odometry.icp import IcpIncrement
     from pcslam.slam import STANDSTILL_DRIFT, IcpPose, PoseOdometry
 
     cov = np.diag([4e-6, 1e-6, 1e-8])
 
     def diffused(travel: float, moved: float) -> np.ndarray:
-        filt = EKFSLAM(np.zeros(3), np.diag([1e-6, 1e-6, 1e-8]))
-        odo = PoseOdometry(SlamConfig(icp_pose_drift_travel=travel, icp_pose_adapt=0))
+        filt = EkfFilter(np.zeros(3), np.diag([1e-6, 1e-6, 1e-8]))
+        odo = PoseOdometry(FusionConfig(pose_drift_travel=travel, pose_adapt=0))
         odo.start(filt)
         out = []
         filt.diffuse = lambda lm_id, Q: out.append(np.diag(Q))
@@ -823,23 +887,24 @@ def test_pose_model_drift_follows_the_distance_driven_when_asked():
     rest = STANDSTILL_DRIFT
     for moved, share in ((0.2, 1.0), (0.08, 1.0), (0.04, 0.5), (0.004, rest), (0.0, rest)):
         np.testing.assert_allclose(diffused(0.02, moved), share * diffused(0.0, moved))
-    with pytest.raises(Exception, match="icp_pose_drift_travel"):
-        SlamConfig(icp_pose_drift_travel=-0.01)
+    with pytest.raises(Exception, match="pose_drift_travel"):
+        FusionConfig(pose_drift_travel=-0.01)
 
 
 @pytest.mark.parametrize("order", ["after_landmarks", "before_landmarks"])
 def test_scan_pose_is_gated_against_the_walls_when_it_updates_after_them(order):
-    """slam.icp_pose_update: the scan matcher's pose, 6 mrad off in heading, enters a
+    """experimental.slam.fusion.pose_update: the scan matcher's pose, 6 mrad off in
+    heading, enters a
     step whose heading the wheels leave 3 mrad uncertain, beside a wall the map knows
     well. Gated before the wall's update it passes (d2 ~ 4 on 3 DoF) and pulls the
     heading off; after it, the wall has pinned the heading and the gate skips the pose."""
-    from pcslam.ekf import EKFSLAM
+    from pcslam.ekf import EkfFilter
     from pcslam.ekf.models import LineModel
     from pcslam.odometry.icp import IcpIncrement
     from pcslam.slam import IcpPose, PoseOdometry
 
-    cfg = SlamConfig(icp_pose_update=order, icp_pose_adapt=0, icp_pose_jitter=1.0)
-    filt = EKFSLAM(np.zeros(3), np.diag([1e-10, 1e-10, 1e-12]))
+    cfg = FusionConfig(pose_update=order, pose_adapt=0, pose_jitter=1.0)
+    filt = EkfFilter(np.zeros(3), np.diag([1e-10, 1e-10, 1e-12]))
     odo = PoseOdometry(cfg)
     odo.start(filt)
     wall = filt.add_landmark([2.0, 0.0], np.diag([1e-8, 1e-10]), "line")  # x = 2
@@ -863,11 +928,12 @@ def test_scan_pose_is_gated_against_the_walls_when_it_updates_after_them(order):
 
 def test_pose_model_reanchors_only_on_a_lasting_disagreement():
     """Scan poses the gate rejects are skipped; the frame is re-anchored (the estimate's
-    error of the moment kept for good) only at slam.icp_reanchor_after rejections in a
-    row: outliers in twos and threes, as rough walls give, leave it where it was, and a
-    real jump of the scan matcher (1 m, from then on) is taken up once it lasts."""
-    cfg = SlamConfig(icp_pose_adapt=0, icp_pose_jitter=1.0)
-    assert cfg.icp_reanchor_after == 10
+    error of the moment kept for good) only at experimental.slam.fusion.reanchor_after
+    rejections in a row: outliers in twos and threes, as rough walls give, leave it
+    where it was, and a real jump of the scan matcher (1 m, from then on) is taken up
+    once it lasts."""
+    cfg = FusionConfig(pose_adapt=0, pose_jitter=1.0)
+    assert cfg.reanchor_after == 10
     blips = np.zeros(60)
     blips[[10, 11, 12, 30, 31]] = 0.5  # outliers, three and two in a row
     frame, robot, anchored = _pose_odometry_run(cfg, blips)
@@ -876,24 +942,27 @@ def test_pose_model_reanchors_only_on_a_lasting_disagreement():
     # The old rule (the second rejection in a row) took the first pair in: the frame
     # jumped by the outlier and the robot stayed, so the next good poses disagree.
     frame2, _, anchored2 = _pose_odometry_run(
-        SlamConfig(icp_pose_adapt=0, icp_pose_jitter=1.0, icp_reanchor_after=2), blips
+        FusionConfig(pose_adapt=0, pose_jitter=1.0, reanchor_after=2), blips
     )
     assert anchored2 and abs(frame2[11] - 0.5) < 1e-3
     jump = np.where(np.arange(60) >= 20, 1.0, 0.0)
     frame, robot, anchored = _pose_odometry_run(cfg, jump)
-    # the jump starts at step 20; its icp_reanchor_after-th rejection re-anchors
-    assert len(anchored) == 1 and anchored[0]["step"] == 20 + cfg.icp_reanchor_after - 1
+    # the jump starts at step 20; its reanchor_after-th rejection re-anchors
+    assert len(anchored) == 1 and anchored[0]["step"] == 20 + cfg.reanchor_after - 1
     assert abs(frame[-1] - 1.0) < 1e-3 and np.abs(robot).max() < 1e-3
 
 
 def test_pose_model_runs_the_same_serially_in_workers_and_in_relocalisation(room_run):
-    """slam.icp_model 'pose': the scan matcher's odometry frame is three states of the
+    """experimental.slam.fusion.model 'pose': the scan matcher's odometry frame is three
+    states of the
     filter, never a landmark; a worker process gives the same result; the relocalisation
     estimates the frame with the robot against the fixed map."""
     from pcslam.slam import relocalise
 
     _, cfg, run = room_run
-    cfg = override(cfg, slam={"icp_model": "pose", "icp_pose_adapt": 200})
+    cfg = override(
+        cfg, {"experimental.slam.fusion.model": "pose", "experimental.slam.fusion.pose_adapt": 200}
+    )
     frames = run.frames[:500]
     serial = slam_frames(override(cfg, slam={"workers": 1}), frames, run.extrinsics)
     par = slam_frames(override(cfg, slam={"workers": 2}), frames, run.extrinsics)
@@ -915,57 +984,66 @@ def test_pose_model_runs_the_same_serially_in_workers_and_in_relocalisation(room
 
 
 def test_follow_guess_auto_is_off_only_where_the_filter_holds_the_calibration():
-    """icp.follow_guess_sigma 'auto': where the filter predicts with the wheels and holds
+    """experimental.scan_matching.follow_guess_sigma 'auto': where the filter predicts
+    with the wheels and holds
     their calibration in its state, a registered pose that follows the wheel guess along
     a blind direction would be the wheels counted twice, so the scan matcher does not;
     elsewhere (the scan matcher alone, the calibration as a correction) it does; a
     number is kept."""
-    from pcslam.odometry.icp import AUTO_FOLLOW_GUESS_SIGMA
-    from pcslam.slam import EkfSlam
+    from pcslam.config import AUTO_FOLLOW_GUESS_SIGMA
+    from pcslam.slam import SlamLoop
 
-    def sigma(**sections):
-        slam = EkfSlam.from_config(override(PcslamConfig(), **sections), {})
-        return slam.icp_factory().follow_guess_sigma
+    def sigma(changes=None):
+        slam = SlamLoop.from_config(override(PcslamConfig(), changes), {})
+        return slam.front.icp_factory().follow_guess_sigma
 
+    fusion = "experimental.slam.fusion."
     assert sigma() == 0.0
-    assert sigma(slam={"wheel_calibration_model": "correction"}) == AUTO_FOLLOW_GUESS_SIGMA
-    assert sigma(slam={"icp_model": "increment"}) == AUTO_FOLLOW_GUESS_SIGMA
-    assert sigma(slam={"odometry": "icp"}) == AUTO_FOLLOW_GUESS_SIGMA
-    assert sigma(icp={"follow_guess_sigma": 0.05}) == 0.05
+    assert sigma({fusion + "wheel_calibration_model": "correction"}) == AUTO_FOLLOW_GUESS_SIGMA
+    assert sigma({fusion + "model": "increment"}) == AUTO_FOLLOW_GUESS_SIGMA
+    assert sigma({"slam.odometry": "icp"}) == AUTO_FOLLOW_GUESS_SIGMA
+    assert sigma({"experimental.scan_matching.follow_guess_sigma": 0.05}) == 0.05
     with pytest.raises(PcslamError):
-        override(PcslamConfig(), icp={"follow_guess_sigma": -1.0})
+        override(PcslamConfig(), {"experimental.scan_matching.follow_guess_sigma": -1.0})
 
 
 @pytest.mark.parametrize("sigma", [None, (0.02, 0.03, 0.004)], ids=["default", "set"])
 def test_first_pose_covariance_is_the_configured_initial_sigma(room_run, sigma):
-    """slam.initial_pose_sigma is the first pose's sigma: near zero by default (the map's
+    """experimental.slam.motion.initial_pose_sigma is the first pose's sigma: near zero
+    by default (the map's
     frame is the first pose's), and what a config sets otherwise."""
     world, cfg, run = room_run
     if sigma is not None:
-        cfg = override(cfg, slam={"initial_pose_sigma": list(sigma)})
-    want = np.square(cfg.slam.initial_pose_sigma)
+        cfg = override(cfg, {"experimental.slam.motion.initial_pose_sigma": list(sigma)})
+    want = np.square(cfg.experimental.slam.motion.initial_pose_sigma)
     res = slam_frames(cfg, run.frames[:3], run.extrinsics)
     np.testing.assert_allclose(np.diag(res.covs[0]), want, rtol=1e-12)
     np.testing.assert_allclose(res.covs[0] - np.diag(want), 0.0, atol=1e-18)
     assert np.all(np.sqrt(want) < 1e-4) == (sigma is None)
     with pytest.raises(ValueError):
-        SlamConfig(initial_pose_sigma=(0.0, 0.01, 0.01))
+        MotionConfig(initial_pose_sigma=(0.0, 0.01, 0.01))
 
 
 def test_alpha_trans_auto_is_small_only_where_the_wheels_are_calibrated():
-    """slam.alpha_trans 'auto': the wheels' white noise is small only where the wheel
+    """experimental.slam.motion.alpha_trans 'auto': the wheels' white noise is small
+    only where the wheel
     calibration takes their scale error out (fused with wheel_calibration); with the
     wheels alone, or the calibration off, it must cover that error; a number is kept."""
-    from pcslam.slam import AUTO_ALPHA_TRANS, alpha_trans
+    from conftest import slam_settings
+
+    from pcslam.config import AUTO_ALPHA_TRANS
+
+    def alpha_trans(changes=None):
+        return slam_settings(changes).motion.alpha_trans
 
     small, large = AUTO_ALPHA_TRANS
     assert small < large
-    assert alpha_trans(SlamConfig()) == small
-    assert alpha_trans(SlamConfig(odometry="wheels")) == large
-    assert alpha_trans(SlamConfig(wheel_calibration=False)) == large
-    assert alpha_trans(SlamConfig(alpha_trans=0.015)) == 0.015
+    assert alpha_trans() == small
+    assert alpha_trans({"slam.odometry": "wheels"}) == large
+    assert alpha_trans({"experimental.slam.fusion.wheel_calibration": False}) == large
+    assert alpha_trans({"experimental.slam.motion.alpha_trans": 0.015}) == 0.015
     with pytest.raises(ValueError):
-        SlamConfig(alpha_trans=-0.1)
+        MotionConfig(alpha_trans=-0.1)
 
 
 @pytest.mark.parametrize("turn_sigmas", [None, 0.0], ids=["default", "no-deadband"])
@@ -976,7 +1054,7 @@ def test_wheel_states_learn_no_turn_scale_from_straight_driving(monkeypatch, tur
     estimate towards shrinking that noise and it runs away (errors in the regressor)."""
     import math
 
-    from pcslam.ekf import EKFSLAM, OdometryFrameModel
+    from pcslam.ekf import EkfFilter, OdometryFrameModel
     from pcslam.ekf.models import motion_noise
     from pcslam.geometry.se2 import compose
     from pcslam.slam import WheelStates
@@ -984,9 +1062,9 @@ def test_wheel_states_learn_no_turn_scale_from_straight_driving(monkeypatch, tur
     if turn_sigmas is not None:
         monkeypatch.setattr(WheelStates, "TURN_SIGMAS", turn_sigmas)
     rng = np.random.default_rng(11)
-    cfg = SlamConfig()
+    cfg = FusionConfig()
     model = OdometryFrameModel()
-    f = EKFSLAM(np.zeros(3), np.diag([1e-8, 1e-8, 1e-10]))
+    f = EkfFilter(np.zeros(3), np.diag([1e-8, 1e-8, 1e-10]))
     fid = f.augment(np.zeros(3), np.eye(3) * 1e-12, model)
     wheels = WheelStates(cfg, f)
     truth = np.zeros(3)
@@ -1009,3 +1087,34 @@ def test_wheel_states_learn_no_turn_scale_from_straight_driving(monkeypatch, tur
         assert abs(turn) < 0.01, (turn, sd)
     else:
         assert turn > 0.1, (turn, sd)  # what the deadband prevents
+
+
+def test_graph_back_end_closes_the_room_s_second_lap(room_run):
+    """slam.backend 'graph': the filter's keyframes in a pose graph; the second lap closes
+    loops onto the first, and the graph's path is as good as the filter's."""
+    _, cfg, run = room_run
+    ekf = slam_frames(override(cfg, slam={"workers": 1}), run.frames, run.extrinsics)
+    res = slam_frames(
+        override(cfg, slam={"workers": 1, "backend": "graph"}), run.frames, run.extrinsics
+    )
+    graph = [e for e in res.events if e["kind"] == "graph"]
+    assert len(graph) == 1 and "'loop_closures': 0" not in graph[0]["message"]
+    assert np.array_equal(res.log["filter_poses"], ekf.poses)  # the graph feeds nothing back
+    assert np.all(np.isfinite(res.poses))
+    graph_ate, ekf_ate = ate(res.truth, res.poses)["rmse"], ate(ekf.truth, ekf.poses)["rmse"]
+    assert graph_ate < max(1.5 * ekf_ate, 0.005)
+
+
+def test_a_metre_between_scans_is_motion_and_a_teleport_is_a_jump():
+    """The odometry-jump gate is by time: 1.5 m between scans a second apart is driving,
+    the same 1.5 m in 25 ms is not."""
+    from conftest import slam_settings
+
+    from pcslam.slam.schedule import wheel_increment
+
+    cfg = slam_settings()
+    step = np.array([1.5, 0.1, 0.4])
+    u, _, note, jump = wheel_increment(cfg, np.zeros(3), step, 1.0)
+    assert not jump and note is None and np.allclose(u, step)
+    u, _, note, jump = wheel_increment(cfg, np.zeros(3), step, 0.025)
+    assert jump and "jump" in note and np.allclose(u, 0.0)

@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from pcslam.config import FeaturesConfig
+from pcslam.config import FeatureExtractionConfig
 from pcslam.features.landmarks import PointObservation
 from pcslam.features.ransac import fit_line, scan_readings
 from pcslam.types import Scan
@@ -121,16 +121,17 @@ def _corner_rss(x: np.ndarray, y: np.ndarray) -> float:
 def detect_pillars(
     scan: Scan,
     *,
-    radius_min: float = 0.05,
-    radius_max: float = 0.6,
-    range_sigma: tuple[float, float] = (0.01, 0.0005),
-    min_points: int = 6,
-    max_rms: float = 2.0,
-    cluster_gap: float = 0.15,
-    max_range: float = 20.0,
+    radius_min: float,
+    radius_max: float,
+    range_sigma: tuple[float, float],
+    min_points: int,
+    max_rms: float,
+    cluster_gap: float,
+    max_range: float,
     evidence: float = 16.0,
 ) -> list[PointObservation]:
-    """Find round pillars in a 2D scan.
+    """Find round pillars in a 2D scan (the settings are ``experimental.features``':
+    :class:`PillarDetector` passes them).
 
     Parameters
     ----------
@@ -251,21 +252,19 @@ def _centre_covariance(
 
 
 class PillarDetector:
-    """Round-pillar detection with fixed parameters; see :func:`detect_pillars`."""
+    """Round-pillar detection with a configuration's settings (``experimental.features``:
+    its ``pillars``, ``max_range`` and ``range_sigma``); see :func:`detect_pillars`."""
 
-    def __init__(self, **params) -> None:
-        self.params = params
-
-    @classmethod
-    def from_config(cls, cfg: FeaturesConfig) -> PillarDetector:
-        return cls(
-            radius_min=cfg.pillar_radius_min,
-            radius_max=cfg.pillar_radius_max,
+    def __init__(self, cfg: FeatureExtractionConfig) -> None:
+        pillars = cfg.pillars
+        self.params = dict(
+            radius_min=pillars.radius_min,
+            radius_max=pillars.radius_max,
             range_sigma=cfg.range_sigma,
-            min_points=cfg.pillar_min_points,
-            max_rms=cfg.pillar_max_rms,
-            cluster_gap=cfg.pillar_cluster_gap,
-            max_range=cfg.line_max_range,
+            min_points=pillars.min_points,
+            max_rms=pillars.max_rms,
+            cluster_gap=pillars.cluster_gap,
+            max_range=cfg.max_range,
         )
 
     def detect(self, scan: Scan) -> list[PointObservation]:

@@ -28,7 +28,7 @@ import math
 
 import numpy as np
 
-from pcslam.config import FeaturesConfig
+from pcslam.config import FeatureExtractionConfig
 from pcslam.features.landmarks import LineObservation
 from pcslam.geometry import wrap_scalar
 from pcslam.types import Scan
@@ -199,23 +199,24 @@ def extract_lines(
     scan: Scan,
     *,
     rng: np.random.Generator,
-    trials: int = 400,
-    samples: int = 8,
-    window_deg: float = 5.0,
-    tolerance: float = 0.03,
-    consensus: int = 40,
-    max_gap: float = 0.5,
-    min_length: float = 0.8,
-    max_range: float = 20.0,
-    range_sigma: tuple[float, float] = (0.01, 0.0005),
-    batch: int = 16,
-    confidence: float = 0.999,
-    consensus_resolution_deg: float | None = None,
-    end_trim: float = 0.0,
-    unbiased: bool = False,
-    tolerance_sigmas: float = 0.0,
+    trials: int,
+    samples: int,
+    window_deg: float,
+    tolerance: float,
+    consensus: int,
+    max_gap: float,
+    min_length: float,
+    max_range: float,
+    range_sigma: tuple[float, float],
+    batch: int,
+    confidence: float,
+    consensus_resolution_deg: float | None,
+    end_trim: float,
+    unbiased: bool,
+    tolerance_sigmas: float,
 ) -> list[LineObservation]:
-    """Extract wall lines from a 2D scan with the tutorial's RANSAC.
+    """Extract wall lines from a 2D scan with the tutorial's RANSAC (the settings are
+    ``experimental.features.lines``': :class:`LineExtractor` passes them).
 
     Parameters
     ----------
@@ -401,63 +402,28 @@ def _pieces(
 
 
 class LineExtractor:
-    """RANSAC wall-line extraction with fixed parameters; see :func:`extract_lines`."""
+    """RANSAC wall-line extraction with a configuration's settings
+    (``experimental.features``: its ``lines``, ``max_range`` and ``range_sigma``); see
+    :func:`extract_lines`."""
 
-    def __init__(
-        self,
-        *,
-        trials: int = 400,
-        samples: int = 8,
-        window_deg: float = 5.0,
-        tolerance: float = 0.03,
-        consensus: int = 40,
-        max_gap: float = 0.5,
-        min_length: float = 0.8,
-        max_range: float = 20.0,
-        range_sigma: tuple[float, float] = (0.01, 0.0005),
-        batch: int = 16,
-        confidence: float = 0.999,
-        consensus_resolution_deg: float | None = None,
-        end_trim: float = 0.0,
-        unbiased: bool = False,
-        tolerance_sigmas: float = 0.0,
-    ) -> None:
+    def __init__(self, cfg: FeatureExtractionConfig) -> None:
+        lines = cfg.lines
         self.params = dict(
-            trials=trials,
-            samples=samples,
-            window_deg=window_deg,
-            tolerance=tolerance,
-            consensus=consensus,
-            max_gap=max_gap,
-            min_length=min_length,
-            max_range=max_range,
-            range_sigma=tuple(range_sigma),
-            batch=batch,
-            confidence=confidence,
-            consensus_resolution_deg=consensus_resolution_deg,
-            end_trim=end_trim,
-            unbiased=unbiased,
-            tolerance_sigmas=tolerance_sigmas,
-        )
-
-    @classmethod
-    def from_config(cls, cfg: FeaturesConfig) -> LineExtractor:
-        return cls(
-            trials=cfg.ransac_trials,
-            samples=cfg.ransac_samples,
-            window_deg=cfg.ransac_window_deg,
-            tolerance=cfg.ransac_tolerance,
-            consensus=cfg.ransac_consensus,
-            max_gap=cfg.line_max_gap,
-            min_length=cfg.line_min_length,
-            max_range=cfg.line_max_range,
-            range_sigma=cfg.range_sigma,
-            batch=cfg.ransac_batch,
-            confidence=cfg.ransac_confidence,
-            consensus_resolution_deg=cfg.ransac_consensus_resolution_deg,
-            end_trim=cfg.line_end_trim,
-            unbiased=cfg.line_fit_unbiased,
-            tolerance_sigmas=cfg.ransac_tolerance_sigmas,
+            trials=lines.trials,
+            samples=lines.samples,
+            window_deg=lines.window_deg,
+            tolerance=lines.tolerance,
+            consensus=lines.consensus,
+            max_gap=lines.max_gap,
+            min_length=lines.min_length,
+            max_range=cfg.max_range,
+            range_sigma=tuple(cfg.range_sigma),
+            batch=lines.batch,
+            confidence=lines.confidence,
+            consensus_resolution_deg=lines.consensus_resolution_deg,
+            end_trim=lines.end_trim,
+            unbiased=lines.unbiased,
+            tolerance_sigmas=lines.tolerance_sigmas,
         )
 
     def extract(self, scan: Scan, rng: np.random.Generator) -> list[LineObservation]:

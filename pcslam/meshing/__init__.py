@@ -130,34 +130,20 @@ class Mesher:
 
     Parameters
     ----------
-    method : a key of :data:`METHODS`.
-    min_component_triangles : clean-up threshold.
-    options : method options (see each method's function).
+    cfg : :class:`pcslam.config.MeshingConfig` — the method (a key of :data:`METHODS`)
+        and its voxel.
+    surface : :class:`pcslam.config.SurfaceConfig` — the methods' internals
+        (``experimental.meshing``: the clean-up threshold and each method's options).
     """
 
-    def __init__(
-        self,
-        *,
-        method: str = "tsdf",
-        min_component_triangles: int = 50,
-        options: dict[str, Any] | None = None,
-    ) -> None:
-        if method not in METHODS:
+    def __init__(self, cfg, surface) -> None:
+        if cfg.method not in METHODS:
             raise MeshingError(
-                f"unknown meshing method {method!r}; choose one of {', '.join(METHODS)}."
+                f"unknown meshing method {cfg.method!r}; choose one of {', '.join(METHODS)}."
             )
-        self.method = method
-        self.min_component_triangles = int(min_component_triangles)
-        self.options = dict(options or {})
-
-    @classmethod
-    def from_config(cls, cfg) -> Mesher:
-        """From a :class:`pcslam.config.MeshingConfig`."""
-        return cls(
-            method=cfg.method,
-            min_component_triangles=cfg.min_component_triangles,
-            options=method_options(cfg),
-        )
+        self.method = cfg.method
+        self.min_component_triangles = int(surface.min_component_triangles)
+        self.options = method_options(cfg, surface)
 
     def __call__(self, points: np.ndarray, origins: np.ndarray) -> SurfaceMesh:
         """Triangulate ``points (n, 3)`` seen from ``origins (n, 3)``; see :func:`reconstruct`."""
@@ -170,12 +156,14 @@ class Mesher:
         )
 
 
-def method_options(cfg, method: str | None = None) -> dict[str, Any]:
-    """The options of ``method`` (default ``cfg.method``) from a ``MeshingConfig``.
+def method_options(cfg, surface, method: str | None = None) -> dict[str, Any]:
+    """The options of ``method`` (default ``cfg.method``) from a ``MeshingConfig`` and
+    the ``experimental.meshing`` internals.
 
     Parameters
     ----------
     cfg : :class:`pcslam.config.MeshingConfig`
+    surface : :class:`pcslam.config.SurfaceConfig`
     method : a key of :data:`METHODS`, or None for ``cfg.method``.
 
     Returns
@@ -186,18 +174,18 @@ def method_options(cfg, method: str | None = None) -> dict[str, Any]:
     if method == "tsdf":
         return {
             "voxel_size": cfg.voxel_size,
-            "truncation": cfg.truncation,
-            "min_weight": cfg.min_weight,
+            "truncation": surface.truncation,
+            "min_weight": surface.min_weight,
         }
     if method == "poisson":
         return {
             "voxel_size": cfg.voxel_size,
-            "depth": cfg.poisson_depth,
-            "density_quantile": cfg.density_quantile,
-            "trim_distance": cfg.trim_distance,
+            "depth": surface.poisson_depth,
+            "density_quantile": surface.density_quantile,
+            "trim_distance": surface.trim_distance,
         }
     if method == "ball_pivoting":
         return {"voxel_size": cfg.voxel_size}
     if method == "alpha":
-        return {"voxel_size": cfg.alpha_voxel_size, "alpha": cfg.alpha}
+        return {"voxel_size": surface.alpha_voxel_size, "alpha": surface.alpha}
     raise MeshingError(f"unknown meshing method {method!r}; choose one of {', '.join(METHODS)}.")

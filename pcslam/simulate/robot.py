@@ -8,14 +8,17 @@ true pose is known in closed form at any instant — each laser beam's time incl
 from __future__ import annotations
 
 import bisect
+import logging
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from pcslam import PcslamError
-from pcslam.config import RobotConfig
+from pcslam import PcslamError, WorldError
+from pcslam.config import FollowerConfig, RobotConfig
 from pcslam.geometry.se2 import arc, wrap_scalar
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True, eq=False)
@@ -110,38 +113,20 @@ class PurePursuit:
 
     Parameters
     ----------
-    max_speed : m/s; max_accel : m/s^2; max_turn_rate : rad/s; max_turn_accel : rad/s^2.
-    lookahead : m — distance ahead along the path that the robot steers toward.
-    goal_tolerance : m — distance to the path's end that counts as arrived.
+    cfg : RobotConfig — the limits (``max_speed`` m/s, ``max_accel`` m/s^2,
+        ``max_turn_rate`` rad/s, ``max_turn_accel`` rad/s^2).
+    follower : FollowerConfig — ``lookahead``, the distance ahead along the path the
+        robot steers toward, and ``goal_tolerance``, the distance to the path's end that
+        counts as arrived (m; ``experimental.robot``).
     """
 
-    def __init__(
-        self,
-        *,
-        max_speed: float = 0.7,
-        max_accel: float = 0.5,
-        max_turn_rate: float = 1.0,
-        max_turn_accel: float = 3.0,
-        lookahead: float = 0.7,
-        goal_tolerance: float = 0.15,
-    ) -> None:
-        self.max_speed = max_speed
-        self.max_accel = max_accel
-        self.max_turn_rate = max_turn_rate
-        self.max_turn_accel = max_turn_accel
-        self.lookahead = lookahead
-        self.goal_tolerance = goal_tolerance
-
-    @classmethod
-    def from_config(cls, cfg: RobotConfig) -> PurePursuit:
-        return cls(
-            max_speed=cfg.max_speed,
-            max_accel=cfg.max_accel,
-            max_turn_rate=cfg.max_turn_rate,
-            max_turn_accel=cfg.max_turn_accel,
-            lookahead=cfg.lookahead,
-            goal_tolerance=cfg.goal_tolerance,
-        )
+    def __init__(self, cfg: RobotConfig, follower: FollowerConfig) -> None:
+        self.max_speed = cfg.max_speed
+        self.max_accel = cfg.max_accel
+        self.max_turn_rate = cfg.max_turn_rate
+        self.max_turn_accel = cfg.max_turn_accel
+        self.lookahead = follower.lookahead
+        self.goal_tolerance = follower.goal_tolerance
 
     def drive(
         self,
@@ -168,10 +153,22 @@ class PurePursuit:
         route = np.asarray(route, dtype=float).reshape(-1, 2)
         if route.shape[0] == 0:
             raise PcslamError("the route has no waypoints: give world.route in the config.")
+        # Decided before anything is allocated: the laps laid out below grow with it.
+        if duration is not None and not 0 < duration <= max_duration:
+            raise PcslamError(
+                f"simulate.duration {duration:g} s is not within (0, {max_duration:g}] s "
+                "(simulate.max_duration): shorten it or raise simulate.max_duration."
+            )
         closed = np.linalg.norm(route[-1] - start[:2]) < max(self.goal_tolerance, 0.5)
         if duration is not None and closed:
             per_lap = _polyline_length(np.vstack([start[:2], route]))
-            laps = max(laps, int(math.ceil(duration * self.max_speed / max(per_lap, 1e-6))) + 1)
+            if per_lap < self.goal_tolerance:
+                raise WorldError(
+                    f"the closed route is {per_lap:.3g} m long, shorter than the goal "
+                    f"tolerance ({self.goal_tolerance:g} m): there is no lap to drive for "
+                    f"{duration:g} s; give world.route waypoints away from the start."
+                )
+            laps = max(laps, int(math.ceil(duration * self.max_speed / per_lap)) + 1)
         path = np.vstack([start[None, :2]] + [route] * (laps if closed else 1))
         seg = np.diff(path, axis=0)
         seg_len = np.linalg.norm(seg, axis=1)
@@ -255,6 +252,14 @@ class PurePursuit:
                 )
         if not controls:
             raise PcslamError("the route is empty: the start is already at its end.")
+        if finished and duration is not None:
+            log.warning(
+                "the route ends after %.3f s, before simulate.duration (%g s): "
+                "recorded the %.3f s to its end",
+                len(controls) * dt,
+                duration,
+                len(controls) * dt,
+            )
         return Trajectory(
             dt=dt, poses=np.array(poses), controls=np.array(controls), finished=finished
         )

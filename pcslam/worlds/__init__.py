@@ -6,6 +6,7 @@ name (a spec YAML, a mesh file, a bundled world under ``meshes/`` or a generator
 validated :class:`World`.
 """
 
+from pcslam.worlds.cave import cave, cave_layout
 from pcslam.worlds.corridor import corridor_loop
 from pcslam.worlds.hall import random_hall
 from pcslam.worlds.loading import (
@@ -17,6 +18,7 @@ from pcslam.worlds.loading import (
 )
 from pcslam.worlds.mine import mine
 from pcslam.worlds.office import office
+from pcslam.worlds.subt import cave_3way, cave_3way_route, tunnel_tiles
 from pcslam.worlds.validate import validate_world
 from pcslam.worlds.world import World
 
@@ -25,6 +27,7 @@ WORLDS = {
     "corridor_loop": corridor_loop,
     "mine": mine,
     "random": random_hall,
+    "cave": cave,
 }
 
 DESCRIPTIONS = {
@@ -32,6 +35,7 @@ DESCRIPTIONS = {
     "corridor_loop": "80 x 12 m plain corridor ring, 2 m wide: degenerate for scan matching",
     "mine": "room-and-pillar mine: 4 x 3 rough rock pillars, 4.5 m drifts (175 m loop)",
     "random": "20 x 20 m hall with 15 random boxes and cylinders around a rounded loop",
+    "cave": "natural rock: curved drifts 2-6 m wide, two loops, junctions, spurs (~350 m)",
 }
 
 __all__ = [
@@ -39,6 +43,10 @@ __all__ = [
     "WORLDS",
     "World",
     "bundled_dir",
+    "cave",
+    "cave_3way",
+    "cave_3way_route",
+    "cave_layout",
     "corridor_loop",
     "get_world",
     "list_worlds",
@@ -47,5 +55,6 @@ __all__ = [
     "mine",
     "office",
     "random_hall",
+    "tunnel_tiles",
     "validate_world",
 ]

@@ -5,8 +5,8 @@ mapping stage does, >= 1 M points); the reference for completeness is the same b
 noise-free hits on the world mesh (``pcslam.mapping.truth_hits``), accuracy is measured
 against the world mesh itself. Prints one row per method: seconds, accuracy (mean and
 median), completeness@5cm, F@5cm, F@10cm, Chamfer-L1, triangles, edge-manifold. Each
-method runs with the meshing section's defaults (``MeshingConfig``); wall time depends on
-what else the machine runs, CPU time (all threads) less so.
+method runs with the meshing sections' defaults (``MeshingConfig``, ``SurfaceConfig``);
+wall time depends on what else the machine runs, CPU time (all threads) less so.
 
     python scripts/bench/meshing.py [--methods tsdf poisson ...] [--poses truth|slam]
         [--cache /tmp/office_cloud.npz] [--voxel 0.03] [--samples 200000]
@@ -15,20 +15,9 @@ what else the machine runs, CPU time (all threads) less so.
 the methods alone; ``--poses slam`` runs EKF-SLAM first and uses its path, which is what
 a run delivers. A cache file keeps the cloud between invocations.
 
-Measured 2026-12-13 (office, seed 0, true poses, 3,267,575 points, 200 k samples per side;
-2-core machine under a load of ~10, so wall times are inflated; CPU time is what a quiet
-machine's wall time approaches for the single-threaded methods):
-
-    method         wall s  cpu s  acc mean  acc med  comp@5  F@5cm  F@10cm  chamfer  triangles mfd
-    tsdf            174.3   19.7      0.18     0.12   0.974  0.987   0.988     1.38    1053629  True
-    poisson         439.4  140.2      0.39     0.16   0.997  0.993   0.999     0.32    2500111  True
-    ball_pivoting   218.5   31.8      0.74     0.54   0.995  0.997   0.998     0.85    1205976  True
-    alpha           363.4   45.8      1.27     1.02   0.976  0.979   0.992     1.50     920984  True
-
-(accuracy and Chamfer in cm; mfd: edge-manifold; Poisson at depth 10, 3.3 cm cells.) The TSDF is the
-default: it meets every surface target (accuracy <= 3 cm, completeness@5cm >= 0.9,
-F@5cm and F@10cm >= 0.9) at a seventh of Poisson's CPU time. TSDF at 3 cm voxels: F@5cm
-0.979, completeness 0.959, 2.1 M triangles, more CPU; min_weight 0 instead of 0.3: +0.001.
+The TSDF is the default: it meets every surface target (accuracy <= 3 cm,
+completeness@5cm >= 0.9, F@5cm and F@10cm >= 0.9) at a fraction of Poisson's CPU time
+(docs/benchmarks.md has the figures).
 """
 
 from __future__ import annotations
@@ -68,7 +57,7 @@ def make_cloud(poses: str, seed: int):
         stamps,
         sim.extrinsics,
         z=z,
-        horizontal=cfg.mapping.horizontal,
+        horizontal=cfg.experimental.mapping.horizontal,
         voxel_size=cfg.mapping.voxel_size,
     )
     observed = truth_hits(
@@ -78,7 +67,7 @@ def make_cloud(poses: str, seed: int):
         sim.frames,
         sim.extrinsics,
         z=z,
-        horizontal=cfg.mapping.horizontal,
+        horizontal=cfg.experimental.mapping.horizontal,
         echoes_only=True,
         voxel_size=cfg.mapping.voxel_size,
     )
@@ -131,7 +120,7 @@ def main() -> None:
                 world_triangles=wf,
             )
 
-    from pcslam.config import MeshingConfig
+    from pcslam.config import MeshingConfig, SurfaceConfig
     from pcslam.evaluation.mesh import TriangleIndex, mesh_metrics
     from pcslam.meshing import method_options, reconstruct
 
@@ -140,7 +129,7 @@ def main() -> None:
         key, _, value = item.partition("=")
         extra[key] = None if value == "None" else float(value) if "." in value else int(value)
 
-    defaults = MeshingConfig()
+    defaults, surface = MeshingConfig(), SurfaceConfig()
     TriangleIndex(wv, wf)  # warm the imports out of the first timing
     header = (
         f"{'method':14s} {'wall s':>7s} {'cpu s':>6s} {'acc mean':>9s} {'acc med':>8s} "
@@ -150,7 +139,7 @@ def main() -> None:
     print(f"\n{len(points)} points; accuracy/Chamfer in cm\n{header}\n{'-' * len(header)}")
     for method in args.methods:
         # The options a run would use: the meshing section's defaults.
-        opts = method_options(defaults, method)
+        opts = method_options(defaults, surface, method)
         if args.voxel is not None:
             opts["voxel_size"] = args.voxel
         opts.update(extra)
