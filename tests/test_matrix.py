@@ -121,7 +121,7 @@ def test_the_bench_refuses_to_replace_a_table_and_bad_overrides(bench, tmp_path,
         bench.main(["--out", str(tmp_path / "x.md"), "--set", "slam.no_such_key=1"])
     assert err.value.code == 2 and "no_such_key" in capsys.readouterr().err
     with pytest.raises(SystemExit) as err:
-        bench.main(["--out", str(tmp_path / "x.md"), "--set", "dataset.corrupt_odometry=true"])
+        bench.main(["--out", str(tmp_path / "x.md"), "--set", "dataset.corrupt.enabled=true"])
     assert err.value.code == 2 and "drifts the logs' odometry itself" in capsys.readouterr().err
     assert not (tmp_path / "x.md").exists() and not (tmp_path / "x.json").exists()
 

@@ -113,33 +113,18 @@ def generator(name: str) -> Callable[[Path, int], Any]:
     return build
 
 
-#: The free route of the SubT cave junction, a fact about that mesh (the data README):
-#: from (-9, 0) east through (-4, 0.2) to the junction at (0, 1.8), up the north branch
-#: to (0, 9) and back, out the east branch to (9, 0) and back to the start.
-CAVE_3WAY_START = (-9.0, 0.0, 0.0)
-CAVE_3WAY_ROUTE = (
-    (-4.0, 0.2),
-    (0.0, 1.8),
-    (0.0, 9.0),
-    (0.0, 1.8),
-    (9.0, 0.0),
-    (0.0, 1.8),
-    (-4.0, 0.2),
-    (-9.0, 0.0),
-)
-
-
 def cave_3way(data: Path, seed: int):
-    """The DARPA SubT cave junction mesh (Z-up, metres) on its free route."""
-    from pcslam.config import WorldConfig
-    from pcslam.worlds import get_world
+    """The DARPA SubT cave junction on its free route (:func:`pcslam.worlds.subt.cave_3way`)."""
+    from pcslam.worlds.subt import cave_3way as build
 
-    cfg = WorldConfig(
-        name=str(data / "meshes" / "cave_3way_20m.ply"),
-        start=CAVE_3WAY_START,
-        route=[list(p) for p in CAVE_3WAY_ROUTE],
-    )
-    return get_world(cfg, seed)
+    return build(data / "meshes")
+
+
+def tunnel_tiles(data: Path, seed: int):
+    """The SubT tunnel tiles as a lattice of loops (:func:`pcslam.worlds.subt.tunnel_tiles`)."""
+    from pcslam.worlds.subt import tunnel_tiles as build
+
+    return build(data / "meshes", seed=seed)
 
 
 LOGS: dict[str, LogInput] = {
@@ -159,7 +144,9 @@ WORLDS: dict[str, WorldInput] = {
     "mine": WorldInput(generator("mine")),
     "corridor_loop": WorldInput(generator("corridor_loop")),
     "random": WorldInput(generator("random")),
+    "cave": WorldInput(generator("cave"), mesh=True),
     "cave_3way_20m": WorldInput(cave_3way, mesh=True, data_file="meshes/cave_3way_20m.ply"),
+    "tunnel_tiles": WorldInput(tunnel_tiles, mesh=True, data_file="meshes/Tunnel_Intersection.obj"),
 }
 
 INPUTS: dict[str, LogInput | WorldInput] = {**LOGS, **WORLDS}
@@ -851,11 +838,13 @@ def main(argv: list[str] | None = None) -> int:
             ap.exit(2, f"error: {path} exists; pass --overwrite to replace it or another --out\n")
     try:  # a bad override stops here, not in every run
         sections = parse_assignments(args.set)
-        override(PcslamConfig(), **sections)
+        checked = override(PcslamConfig(), **sections)
     except ConfigError as exc:
         ap.exit(2, f"error: {exc}\n")
-    if sections.get("dataset", {}).get("corrupt_odometry"):
-        ap.exit(2, "error: the bench drifts the logs' odometry itself; drop dataset.corrupt_*\n")
+    if checked.dataset.corrupt.enabled:
+        ap.exit(
+            2, "error: the bench drifts the logs' odometry itself; drop dataset.corrupt.enabled\n"
+        )
     seeds = args.seeds[:1] if args.quick else args.seeds
     levels = sorted(set(args.levels))[:1] if args.quick else sorted(set(args.levels))
     inputs = []
