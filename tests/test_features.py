@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 import trimesh
-from conftest import ROOM, box_room_mesh, slam_settings
+from helpers import ROOM, box_room_mesh, slam_settings
 
 from pcslam.config import FeatureExtractionConfig, PcslamConfig
 from pcslam.ekf import LineModel

@@ -7,7 +7,7 @@ import dataclasses
 
 import numpy as np
 import pytest
-from conftest import ROOM, box_room_mesh
+from helpers import ROOM, box_room_mesh
 
 from pcslam import PcslamError
 from pcslam.config import LaserConfig, PcslamConfig, override

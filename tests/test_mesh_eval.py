@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import trimesh
+from helpers import box_room_mesh
 
 from pcslam import PcslamError
 from pcslam.evaluation.mesh import (
@@ -16,7 +17,6 @@ from pcslam.evaluation.mesh import (
     sample_surface,
     thin_points,
 )
-from tests.conftest import box_room_mesh
 
 TRI = np.array([[0.0, 0.0, 0.0], [2.0, 0.0, 0.0], [0.0, 2.0, 0.0]])
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import trimesh
+from helpers import box_room_mesh
 
 from pcslam import PcslamError
 from pcslam.config import MeshingConfig, SurfaceConfig
@@ -18,7 +19,6 @@ from pcslam.meshing.cleanup import (
 )
 from pcslam.meshing.normals import estimate_normals
 from pcslam.meshing.tsdf import integrate
-from tests.conftest import box_room_mesh
 
 SIZE = (4.0, 3.0, 2.5)
 LO = np.array([-2.0, -1.5, 0.0])

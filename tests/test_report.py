@@ -22,9 +22,9 @@ PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 @pytest.fixture(scope="module")
 def short_run():
     """A few seconds of driving in the box room: a real SlamResult, cheaply."""
-    import conftest
+    import helpers
 
-    world = conftest.box_room_world(route=[[-1.5, -1.5], [-1.5, -0.5]])
+    world = helpers.box_room_world(route=[[-1.5, -1.5], [-1.5, -0.5]])
     cfg = override(
         PcslamConfig(),
         simulate={"laps": 1},

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 import trimesh
-from conftest import ROOM, box_room_mesh
+from helpers import ROOM, box_room_mesh
 
 from pcslam import SensorError
 from pcslam.config import LasersConfig

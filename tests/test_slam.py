@@ -23,9 +23,9 @@ from pcslam.simulate import simulate
 
 @pytest.fixture(scope="module")
 def room_run():
-    import conftest
+    import helpers
 
-    world = conftest.box_room_world()
+    world = helpers.box_room_world()
     cfg = override(PcslamConfig(), simulate={"laps": 2})
     return world, cfg, simulate(world, cfg)
 
@@ -355,7 +355,7 @@ def test_frames_between_filter_steps_are_predicted_by_the_wheels(room_run, setti
 
 
 def test_schedule_steps_by_time_to_the_nearest_frame():
-    from conftest import slam_settings
+    from helpers import slam_settings
 
     from pcslam.slam import schedule
     from pcslam.types import Frame, OdomSample
@@ -400,7 +400,7 @@ def test_a_differential_drive_slips_sideways_only_through_its_heading():
     for k, w in enumerate(turn_rate):
         truth[k + 1] = arc(truth[k], 0.7, w, dt)
     true_inc = relative(truth[:-1], truth[1:])
-    from conftest import slam_settings
+    from helpers import slam_settings
 
     models = {
         side: slam_settings({"experimental.slam.motion.side_slip": side}) for side in (False, True)
@@ -518,7 +518,7 @@ def test_the_sweep_increment_is_the_next_spans_first_and_only_it_is_carried():
     frame's own increment of the motion to the next step (``first_u``, ``first_q``),
     which :meth:`DeskewTwist.carry` takes it to be; with ``deskew.motion: last`` no
     step has a sweep increment, so ``sweep_slip`` has nothing to carry."""
-    from conftest import slam_settings
+    from helpers import slam_settings
 
     from pcslam.slam import schedule
     from pcslam.types import Frame, OdomSample
@@ -1029,7 +1029,7 @@ def test_alpha_trans_auto_is_small_only_where_the_wheels_are_calibrated():
     only where the wheel
     calibration takes their scale error out (fused with wheel_calibration); with the
     wheels alone, or the calibration off, it must cover that error; a number is kept."""
-    from conftest import slam_settings
+    from helpers import slam_settings
 
     from pcslam.config import AUTO_ALPHA_TRANS
 
@@ -1108,7 +1108,7 @@ def test_graph_back_end_closes_the_room_s_second_lap(room_run):
 def test_a_metre_between_scans_is_motion_and_a_teleport_is_a_jump():
     """The odometry-jump gate is by time: 1.5 m between scans a second apart is driving,
     the same 1.5 m in 25 ms is not."""
-    from conftest import slam_settings
+    from helpers import slam_settings
 
     from pcslam.slam.schedule import wheel_increment
 

@@ -130,13 +130,13 @@ def test_frames_between_steps_follow_the_steps_around_them():
 
 @pytest.fixture(scope="module")
 def room_slam():
-    import conftest
+    import helpers
 
     from pcslam.config import PcslamConfig, override
     from pcslam.pipeline import slam_frames
     from pcslam.simulate import simulate
 
-    world = conftest.box_room_world()
+    world = helpers.box_room_world()
     cfg = override(PcslamConfig(), simulate={"laps": 2})
     run = simulate(world, cfg)
     out = {}
