@@ -92,6 +92,152 @@ def _regularised_inverses(cov: np.ndarray, floor: np.ndarray) -> np.ndarray:
     return np.linalg.inv(c)
 
 
+@dataclass
+class _FactorGraph:
+    """A run's factors as arrays over the variables: the poses of ``frames`` (slot order),
+    then the landmarks ``landmark_ids`` (2 parameters each)."""
+
+    frames: np.ndarray  # (n_p,) frame of each pose variable
+    landmark_ids: list[int]
+    is_line: np.ndarray  # (n_l,) bool: the landmark's angle wraps
+    # Relative-pose factors (motion inputs, then loop closures): slots, measurement, info.
+    ma: np.ndarray
+    mb: np.ndarray
+    mz: np.ndarray
+    minfo: np.ndarray
+    is_loop: np.ndarray
+    loop_cauchy: float
+    # Observation factors: pose slot, landmark slot, observation, info; grouped by model.
+    of: np.ndarray
+    ol: np.ndarray
+    oz: np.ndarray
+    oinfo: np.ndarray
+    groups: list[tuple[np.ndarray, Any]]
+    cauchy: float
+
+    @property
+    def n_p(self) -> int:
+        return len(self.frames)
+
+    @property
+    def n_var(self) -> int:
+        return 3 * self.n_p + 2 * len(self.landmark_ids)
+
+
+def _factor_graph(poses, motions, observations, landmarks, loops, cauchy, loop_cauchy):
+    """The factor graph of :func:`smooth`'s inputs and its starting point ``(x, lm)``."""
+    # Variables: the frames that some factor touches, then the observed landmarks.
+    used = {0}
+    for a, b, _, _ in (*motions, *loops):
+        used.update((a, b))
+    for f, *_ in observations:
+        used.add(f)
+    var_frames = np.array(sorted(used), dtype=int)
+    slot = {int(f): i for i, f in enumerate(var_frames)}
+    lm_ids = sorted({lm for _, lm, *_ in observations})
+    lslot = {lm: i for i, lm in enumerate(lm_ids)}
+    x = poses[var_frames].copy()
+    lm = np.array([np.asarray(landmarks[i], float) for i in lm_ids]).reshape(-1, 2)
+    is_line = np.zeros(len(lm_ids), dtype=bool)
+    for _, i, _, _, model in observations:
+        is_line[lslot[i]] = model.kind == "line"
+
+    # Relative-pose factors: the motion inputs, then the loop closures (robust).
+    rel = [*motions, *loops]
+    minfo = _regularised_inverses(
+        np.array([q for *_, q in rel], dtype=float).reshape(-1, 3, 3),
+        np.diag([1e-8, 1e-8, 1e-10]),
+    )
+    oinfo = _regularised_inverses(
+        np.array([r for _, _, _, r, _ in observations], dtype=float).reshape(-1, 2, 2),
+        1e-12 * np.eye(2),
+    )
+    by_model: dict[int, list[int]] = {}
+    models: dict[int, Any] = {}
+    for n, (*_, model) in enumerate(observations):
+        by_model.setdefault(id(model), []).append(n)
+        models[id(model)] = model
+    graph = _FactorGraph(
+        frames=var_frames,
+        landmark_ids=lm_ids,
+        is_line=is_line,
+        ma=np.array([slot[a] for a, _, _, _ in rel], dtype=int),
+        mb=np.array([slot[b] for _, b, _, _ in rel], dtype=int),
+        mz=np.array([u for _, _, u, _ in rel], dtype=float).reshape(-1, 3),
+        minfo=minfo,
+        is_loop=np.arange(len(rel)) >= len(motions),
+        loop_cauchy=cauchy if loop_cauchy is None else loop_cauchy,
+        of=np.array([slot[f] for f, *_ in observations], dtype=int),
+        ol=np.array([lslot[i] for _, i, *_ in observations], dtype=int),
+        oz=np.array([z for _, _, z, _, _ in observations], dtype=float).reshape(-1, 2),
+        oinfo=oinfo,
+        groups=[(np.array(ix, dtype=int), models[key]) for key, ix in by_model.items()],
+        cauchy=cauchy,
+    )
+    return graph, x, lm
+
+
+def _relative_terms(g: _FactorGraph, x, rows, cols, vals, grad) -> tuple[float, np.ndarray]:
+    """Add the relative-pose factors (motion inputs; loop closures Cauchy-weighted) to the
+    normal equations; their cost and weights."""
+    e, ja, jb = _motion_errors(x, g.ma, g.mb, g.mz)
+    chi2 = np.einsum("mi,mij,mj->m", e, g.minfo, e)
+    cost = 0.0 + float(chi2.sum())
+    rel_w = np.where(g.is_loop, 1.0 / (1.0 + chi2 / g.loop_cauchy**2), 1.0)
+    winfo = g.minfo * rel_w[:, None, None]
+    idx = np.stack([3 * g.ma[:, None] + np.arange(3), 3 * g.mb[:, None] + np.arange(3)], 1)
+    blocks = np.stack([ja, jb], axis=1)
+    h = np.einsum("maki,mkl,mblj->mabij", blocks, winfo, blocks)
+    gr = np.einsum("maki,mkl,ml->mai", blocks, winfo, e)
+    rows.append(np.broadcast_to(idx[:, :, None, :, None], h.shape).ravel())
+    cols.append(np.broadcast_to(idx[:, None, :, None, :], h.shape).ravel())
+    vals.append(h.ravel())
+    np.add.at(grad, idx.ravel(), gr.ravel())
+    return cost, rel_w
+
+
+def _observation_terms(g: _FactorGraph, x, lm, rows, cols, vals, grad, cost):
+    """Add the observation factors (2-D: lines and points), Cauchy-weighted, a model at a
+    time, to the normal equations; ``cost`` plus theirs, and their weights."""
+    weights = np.ones(len(g.of))
+    for ix, model in g.groups:
+        p, li = g.of[ix], g.ol[ix]
+        z_hat, h_r, h_l = model.linearize_pairs(x[p], lm[li])
+        r = model.residual_pairs(g.oz[ix], z_hat)  # z - h(x)
+        info = g.oinfo[ix]
+        chi2 = np.einsum("ni,nij,nj->n", r, info, r)
+        w = 1.0 / (1.0 + chi2 / g.cauchy**2)
+        weights[ix] = w
+        cost += float(chi2.sum())
+        wi = info * w[:, None, None]
+        jr, jl = -h_r, -h_l  # d(z - h)/dx
+        pi = 3 * p[:, None] + np.arange(3)
+        lj = 3 * g.n_p + 2 * li[:, None] + np.arange(2)
+        for ia, ja_ in ((pi, jr), (lj, jl)):
+            for ib, jb_ in ((pi, jr), (lj, jl)):
+                blk = np.einsum("nki,nkl,nlj->nij", ja_, wi, jb_)
+                rows.append(np.broadcast_to(ia[:, :, None], blk.shape).ravel())
+                cols.append(np.broadcast_to(ib[:, None, :], blk.shape).ravel())
+                vals.append(blk.ravel())
+        np.add.at(grad, pi.ravel(), np.einsum("nki,nkl,nl->ni", jr, wi, r).ravel())
+        np.add.at(grad, lj.ravel(), np.einsum("nki,nkl,nl->ni", jl, wi, r).ravel())
+    return cost, weights
+
+
+def _linearise(g: _FactorGraph, x, lm):
+    """Normal equations (sparse Hessian, gradient) of every factor at ``(x, lm)``, the
+    total cost, and the observation and loop-closure weights."""
+    rows, cols, vals = [], [], []
+    grad = np.zeros(g.n_var)
+    cost, rel_w = _relative_terms(g, x, rows, cols, vals, grad)
+    cost, weights = _observation_terms(g, x, lm, rows, cols, vals, grad, cost)
+    hess = sparse.coo_matrix(
+        (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+        shape=(g.n_var, g.n_var),
+    ).tocsc()
+    return hess, grad, cost, (weights, rel_w[g.is_loop])
+
+
 def smooth(
     poses: np.ndarray,
     motions: Sequence[tuple[int, int, np.ndarray, np.ndarray]],
@@ -126,116 +272,27 @@ def smooth(
     SmoothedRun
     """
     poses = np.asarray(poses, dtype=float)
-    # Variables: the frames that some factor touches, then the observed landmarks.
-    used = {0}
-    for a, b, _, _ in (*motions, *loops):
-        used.update((a, b))
-    for f, *_ in observations:
-        used.add(f)
-    var_frames = np.array(sorted(used), dtype=int)
-    slot = {int(f): i for i, f in enumerate(var_frames)}
-    lm_ids = sorted({lm for _, lm, *_ in observations})
-    lslot = {lm: i for i, lm in enumerate(lm_ids)}
-    n_p = len(var_frames)
-    x = poses[var_frames].copy()
-    lm = np.array([np.asarray(landmarks[i], float) for i in lm_ids]).reshape(-1, 2)
-    is_line = np.zeros(len(lm_ids), dtype=bool)
-    for _, i, _, _, model in observations:
-        is_line[lslot[i]] = model.kind == "line"
-
-    # Relative-pose factors: the motion inputs, then the loop closures (robust).
-    rel = [*motions, *loops]
-    ma = np.array([slot[a] for a, _, _, _ in rel], dtype=int)
-    mb = np.array([slot[b] for _, b, _, _ in rel], dtype=int)
-    mz = np.array([u for _, _, u, _ in rel], dtype=float).reshape(-1, 3)
-    minfo = _regularised_inverses(
-        np.array([q for *_, q in rel], dtype=float).reshape(-1, 3, 3),
-        np.diag([1e-8, 1e-8, 1e-10]),
-    )
-    is_loop = np.arange(len(rel)) >= len(motions)
-    c_loop = cauchy if loop_cauchy is None else loop_cauchy
-    of = np.array([slot[f] for f, *_ in observations], dtype=int)
-    ol = np.array([lslot[i] for _, i, *_ in observations], dtype=int)
-    oz = np.array([z for _, _, z, _, _ in observations], dtype=float).reshape(-1, 2)
-    oinfo = _regularised_inverses(
-        np.array([r for _, _, _, r, _ in observations], dtype=float).reshape(-1, 2, 2),
-        1e-12 * np.eye(2),
-    )
-    by_model: dict[int, list[int]] = {}
-    models: dict[int, Any] = {}
-    for n, (*_, model) in enumerate(observations):
-        by_model.setdefault(id(model), []).append(n)
-        models[id(model)] = model
-    groups = [(np.array(ix, dtype=int), models[key]) for key, ix in by_model.items()]
-    n_var = 3 * n_p + 2 * len(lm_ids)
-
-    def linearise(x, lm):
-        """Error vectors, Jacobian blocks and information of every factor."""
-        rows, cols, vals = [], [], []
-        grad = np.zeros(n_var)
-        cost = 0.0
-        # Relative-pose factors (motion inputs; loop closures Cauchy-weighted).
-        e, ja, jb = _motion_errors(x, ma, mb, mz)
-        chi2 = np.einsum("mi,mij,mj->m", e, minfo, e)
-        cost += float(chi2.sum())
-        rel_w = np.where(is_loop, 1.0 / (1.0 + chi2 / c_loop**2), 1.0)
-        winfo = minfo * rel_w[:, None, None]
-        idx = np.stack([3 * ma[:, None] + np.arange(3), 3 * mb[:, None] + np.arange(3)], 1)
-        blocks = np.stack([ja, jb], axis=1)
-        h = np.einsum("maki,mkl,mblj->mabij", blocks, winfo, blocks)
-        g = np.einsum("maki,mkl,ml->mai", blocks, winfo, e)
-        rows.append(np.broadcast_to(idx[:, :, None, :, None], h.shape).ravel())
-        cols.append(np.broadcast_to(idx[:, None, :, None, :], h.shape).ravel())
-        vals.append(h.ravel())
-        np.add.at(grad, idx.ravel(), g.ravel())
-        # Observation factors (2-D: lines and points), Cauchy-weighted, a model at a time.
-        weights = np.ones(len(observations))
-        for ix, model in groups:
-            p, li = of[ix], ol[ix]
-            z_hat, h_r, h_l = model.linearize_pairs(x[p], lm[li])
-            r = model.residual_pairs(oz[ix], z_hat)  # z - h(x)
-            info = oinfo[ix]
-            chi2 = np.einsum("ni,nij,nj->n", r, info, r)
-            w = 1.0 / (1.0 + chi2 / cauchy**2)
-            weights[ix] = w
-            cost += float(chi2.sum())
-            wi = info * w[:, None, None]
-            jr, jl = -h_r, -h_l  # d(z - h)/dx
-            pi = 3 * p[:, None] + np.arange(3)
-            lj = 3 * n_p + 2 * li[:, None] + np.arange(2)
-            for ia, ja_ in ((pi, jr), (lj, jl)):
-                for ib, jb_ in ((pi, jr), (lj, jl)):
-                    blk = np.einsum("nki,nkl,nlj->nij", ja_, wi, jb_)
-                    rows.append(np.broadcast_to(ia[:, :, None], blk.shape).ravel())
-                    cols.append(np.broadcast_to(ib[:, None, :], blk.shape).ravel())
-                    vals.append(blk.ravel())
-            np.add.at(grad, pi.ravel(), np.einsum("nki,nkl,nl->ni", jr, wi, r).ravel())
-            np.add.at(grad, lj.ravel(), np.einsum("nki,nkl,nl->ni", jl, wi, r).ravel())
-        hess = sparse.coo_matrix(
-            (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-            shape=(n_var, n_var),
-        ).tocsc()
-        return hess, grad, cost, (weights, rel_w[is_loop])
-
+    g, x, lm = _factor_graph(poses, motions, observations, landmarks, loops, cauchy, loop_cauchy)
+    n_p = g.n_p
     cost0 = None
     n_it = 0
     for n_it in range(1, iterations + 1):  # noqa: B007 (the count is reported)
-        hess, grad, cost, _ = linearise(x, lm)
+        hess, grad, cost, _ = _linearise(g, x, lm)
         if cost0 is None:
             cost0 = cost
-        step = np.zeros(n_var)
+        step = np.zeros(g.n_var)
         step[3:] = _solve(hess[3:, 3:], -grad[3:], 3 * n_p - 3)  # frame 0: the known start
         x = x + step[: 3 * n_p].reshape(n_p, 3)
         x[:, 2] = wrap_angle(x[:, 2])
         lm = lm + step[3 * n_p :].reshape(-1, 2)
-        lm[is_line, 1] = wrap_angle(lm[is_line, 1])
+        lm[g.is_line, 1] = wrap_angle(lm[g.is_line, 1])
         if np.max(np.abs(step)) < tolerance:
             break
-    _, _, cost1, (weights, loop_w) = linearise(x, lm)
-    out = _spread(poses, var_frames, poses[var_frames], x)
+    _, _, cost1, (weights, loop_w) = _linearise(g, x, lm)
+    out = _spread(poses, g.frames, poses[g.frames], x)
     return SmoothedRun(
         poses=out,
-        landmarks={lid: lm[i].copy() for i, lid in enumerate(lm_ids)},
+        landmarks={lid: lm[i].copy() for i, lid in enumerate(g.landmark_ids)},
         iterations=n_it,
         cost=(float(cost0 or 0.0), float(cost1)),
         downweighted=int((weights < 0.5).sum()),
@@ -249,12 +306,9 @@ def _solve(hess, rhs: np.ndarray, n_pose: int) -> np.ndarray:
 
     The landmarks are eliminated through the Schur complement of the pose block ``A``
     (``A^-1 B`` for the landmark columns ``B``), so the cost stays linear in the poses
-    whatever sees what. Measured on one normal matrix of FR079's first 2,500 frames (81
-    landmarks; a loaded machine): 0.41 s, against 1.6 s for SuperLU on the whole matrix
-    with its default COLAMD ordering and 0.06 s with MMD_AT_PLUS_A; on a synthetic run
-    whose 6 landmarks are seen from all 5,000 poses, 0.03 s against 1.0 s with
-    MMD_AT_PLUS_A. A chain of motion factors makes ``A`` banded (banded Cholesky); loop
-    closures add entries off the band (sparse LU).
+    whatever sees what: a sparse LU of the whole matrix fills in when a few landmarks are
+    seen from many poses. A chain of motion factors makes ``A`` banded (banded Cholesky);
+    loop closures add entries off the band (sparse LU).
     """
     from scipy.linalg import cho_factor, cho_solve, solveh_banded
     from scipy.sparse.linalg import splu
