@@ -150,6 +150,50 @@ class PurePursuit:
         max_duration : float, s — an error if the end is not reached by then.
         """
         start = np.asarray(start, dtype=float)
+        path = _Path(self._laid_out(start, route, laps, duration, max_duration))
+        limit = duration if duration is not None else max_duration
+        n_max = int(math.ceil(limit / dt - 1e-9))
+        poses = [start.copy()]
+        controls = []
+        x, y, th = (float(c) for c in start)
+        v = w = 0.0
+        progress = 0.0
+        finished = False
+        for _ in range(n_max):
+            progress = path.closest(x, y, progress, 2.0 * self.lookahead)
+            remaining = path.total - progress
+            if remaining < self.goal_tolerance and abs(v) < 0.05:
+                finished = True
+                break
+            target = path.point_at(progress + self.lookahead)
+            v, w = self._rate_limited(v, w, *self._steer(x, y, th, target, remaining), dt)
+            x, y, th = _arc(x, y, th, v, w, dt)
+            poses.append((x, y, th))
+            controls.append((v, w))
+        else:
+            if duration is None:
+                raise PcslamError(
+                    f"the robot did not reach the route's end within {max_duration:g} s "
+                    f"({progress:.1f} of {path.total:.1f} m done): the route may be blocked "
+                    "or too long; raise simulate.max_duration or check world.route."
+                )
+        if not controls:
+            raise PcslamError("the route is empty: the start is already at its end.")
+        if finished and duration is not None:
+            log.warning(
+                "the route ends after %.3f s, before simulate.duration (%g s): "
+                "recorded the %.3f s to its end",
+                len(controls) * dt,
+                duration,
+                len(controls) * dt,
+            )
+        return Trajectory(
+            dt=dt, poses=np.array(poses), controls=np.array(controls), finished=finished
+        )
+
+    def _laid_out(self, start, route, laps, duration, max_duration) -> np.ndarray:
+        """The polyline to drive, start first: the route once, or ``laps`` times when it
+        is closed (more when ``duration`` outlasts them)."""
         route = np.asarray(route, dtype=float).reshape(-1, 2)
         if route.shape[0] == 0:
             raise PcslamError("the route has no waypoints: give world.route in the config.")
@@ -169,100 +213,76 @@ class PurePursuit:
                     f"{duration:g} s; give world.route waypoints away from the start."
                 )
             laps = max(laps, int(math.ceil(duration * self.max_speed / per_lap)) + 1)
-        path = np.vstack([start[None, :2]] + [route] * (laps if closed else 1))
+        return np.vstack([start[None, :2]] + [route] * (laps if closed else 1))
+
+    def _steer(self, x, y, th, target, remaining) -> tuple[float, float]:
+        """Pure pursuit: the ``(v, omega)`` wanted toward ``target``, braking so as to stop
+        at the path's end (``remaining`` m away), not overshoot it."""
+        dx, dy = target[0] - x, target[1] - y
+        c, s = math.cos(th), math.sin(th)
+        lx, ly = c * dx + s * dy, -s * dx + c * dy
+        dist = math.hypot(lx, ly)
+        alpha = math.atan2(ly, lx)
+        if dist < 1e-6:
+            return 0.0, 0.0
+        if abs(alpha) > math.radians(60):
+            return 0.0, math.copysign(self.max_turn_rate, alpha)
+        kappa = 2.0 * math.sin(alpha) / max(dist, 1e-6)
+        v_des = self.max_speed
+        if abs(kappa) > 1e-9:
+            v_des = min(v_des, self.max_turn_rate / abs(kappa))
+        v_des = min(v_des, math.sqrt(2.0 * self.max_accel * max(remaining - 0.05, 0.0)))
+        return v_des, v_des * kappa
+
+    def _rate_limited(self, v, w, v_des, w_des, dt) -> tuple[float, float]:
+        """The controls one step of the acceleration and turn-rate limits away."""
+        dv, dw = self.max_accel * dt, self.max_turn_accel * dt
+        v = min(max(v_des, v - dv), v + dv)
+        w_des = min(max(w_des, -self.max_turn_rate), self.max_turn_rate)
+        return v, min(max(w_des, w - dw), w + dw)
+
+
+class _Path:
+    """The polyline to follow, arc-length parametrised, in plain lists: the control loop
+    runs per step, where numpy's call overhead dominates."""
+
+    def __init__(self, path: np.ndarray) -> None:
         seg = np.diff(path, axis=0)
         seg_len = np.linalg.norm(seg, axis=1)
         keep = seg_len > 1e-9
         path = np.vstack([path[:1], path[1:][keep]])
         seg, seg_len = seg[keep], seg_len[keep]
         cum = np.concatenate([[0.0], np.cumsum(seg_len)])
-        total = cum[-1]
+        self.total = cum[-1]
+        self.points, self.seg = path.tolist(), seg.tolist()
+        self.seg_len, self.cum, self.n_seg = seg_len.tolist(), cum.tolist(), len(seg)
 
-        # Plain lists: the loop below runs per step, where numpy's call overhead dominates.
-        path_l, seg_l = path.tolist(), seg.tolist()
-        seg_len_l, cum_l, n_seg = seg_len.tolist(), cum.tolist(), len(seg)
+    def point_at(self, s: float) -> tuple[float, float]:
+        """The point ``s`` m along the path (clamped to its ends)."""
+        s = min(max(s, 0.0), self.total)
+        i = min(bisect.bisect_right(self.cum, s) - 1, self.n_seg - 1)
+        f = (s - self.cum[i]) / self.seg_len[i]
+        return self.points[i][0] + self.seg[i][0] * f, self.points[i][1] + self.seg[i][1] * f
 
-        def point_at(s: float) -> tuple[float, float]:
-            s = min(max(s, 0.0), total)
-            i = min(bisect.bisect_right(cum_l, s) - 1, n_seg - 1)
-            f = (s - cum_l[i]) / seg_len_l[i]
-            return path_l[i][0] + seg_l[i][0] * f, path_l[i][1] + seg_l[i][1] * f
-
-        limit = duration if duration is not None else max_duration
-        n_max = int(math.ceil(limit / dt - 1e-9))
-        poses = [start.copy()]
-        controls = []
-        x, y, th = (float(c) for c in start)
-        v = w = 0.0
-        progress = 0.0
-        finished = False
-        for _ in range(n_max):
-            # Progress: the closest path point in a window ahead, so a loop that passes
-            # its own start does not jump laps.
-            hi = min(progress + 2.0 * self.lookahead, total)
-            best_d, best_s = math.inf, progress
-            i = bisect.bisect_right(cum_l, progress) - 1
-            while i < n_seg and cum_l[i] <= hi:
-                i = max(i, 0)
-                px, py = path_l[i]
-                sx, sy = seg_l[i]
-                u = ((x - px) * sx + (y - py) * sy) / seg_len_l[i]
-                sc = min(max(cum_l[i] + min(max(u, 0.0), seg_len_l[i]), progress), hi)
-                f = (sc - cum_l[i]) / seg_len_l[i]
-                d = math.hypot(px + sx * f - x, py + sy * f - y)
-                if d < best_d:
-                    best_d, best_s = d, sc
-                i += 1
-            progress = best_s
-            remaining = total - progress
-            if remaining < self.goal_tolerance and abs(v) < 0.05:
-                finished = True
-                break
-            target = point_at(progress + self.lookahead)
-            dx, dy = target[0] - x, target[1] - y
-            c, s = math.cos(th), math.sin(th)
-            lx, ly = c * dx + s * dy, -s * dx + c * dy
-            dist = math.hypot(lx, ly)
-            alpha = math.atan2(ly, lx)
-            if dist < 1e-6:
-                v_des, w_des = 0.0, 0.0
-            elif abs(alpha) > math.radians(60):
-                v_des, w_des = 0.0, math.copysign(self.max_turn_rate, alpha)
-            else:
-                kappa = 2.0 * math.sin(alpha) / max(dist, 1e-6)
-                v_des = self.max_speed
-                if abs(kappa) > 1e-9:
-                    v_des = min(v_des, self.max_turn_rate / abs(kappa))
-                # Brake so as to stop at the path's end, not overshoot it.
-                v_des = min(v_des, math.sqrt(2.0 * self.max_accel * max(remaining - 0.05, 0.0)))
-                w_des = v_des * kappa
-            dv, dw = self.max_accel * dt, self.max_turn_accel * dt
-            v = min(max(v_des, v - dv), v + dv)
-            w_des = min(max(w_des, -self.max_turn_rate), self.max_turn_rate)
-            w = min(max(w_des, w - dw), w + dw)
-            x, y, th = _arc(x, y, th, v, w, dt)
-            poses.append((x, y, th))
-            controls.append((v, w))
-        else:
-            if duration is None:
-                raise PcslamError(
-                    f"the robot did not reach the route's end within {max_duration:g} s "
-                    f"({progress:.1f} of {total:.1f} m done): the route may be blocked or too "
-                    "long; raise simulate.max_duration or check world.route."
-                )
-        if not controls:
-            raise PcslamError("the route is empty: the start is already at its end.")
-        if finished and duration is not None:
-            log.warning(
-                "the route ends after %.3f s, before simulate.duration (%g s): "
-                "recorded the %.3f s to its end",
-                len(controls) * dt,
-                duration,
-                len(controls) * dt,
-            )
-        return Trajectory(
-            dt=dt, poses=np.array(poses), controls=np.array(controls), finished=finished
-        )
+    def closest(self, x: float, y: float, progress: float, window: float) -> float:
+        """Arc length of the path point closest to ``(x, y)`` within ``window`` m ahead of
+        ``progress``: a window, so a loop that passes its own start does not jump laps."""
+        cum, seg_len = self.cum, self.seg_len
+        hi = min(progress + window, self.total)
+        best_d, best_s = math.inf, progress
+        i = bisect.bisect_right(cum, progress) - 1
+        while i < self.n_seg and cum[i] <= hi:
+            i = max(i, 0)
+            px, py = self.points[i]
+            sx, sy = self.seg[i]
+            u = ((x - px) * sx + (y - py) * sy) / seg_len[i]
+            sc = min(max(cum[i] + min(max(u, 0.0), seg_len[i]), progress), hi)
+            f = (sc - cum[i]) / seg_len[i]
+            d = math.hypot(px + sx * f - x, py + sy * f - y)
+            if d < best_d:
+                best_d, best_s = d, sc
+            i += 1
+        return best_s
 
 
 def _arc(x: float, y: float, th: float, v: float, w: float, tau: float):

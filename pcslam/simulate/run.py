@@ -139,6 +139,41 @@ def simulate(
 
     n = traj.n_steps  # one sweep starts at every step boundary but the last
     stamps = np.array([stamp_from_ns(k * dt_ns) for k in range(n)])
+    ranges = _cast_sweeps(traj, caster, base_z, lasers, dt, progress)
+    frames = [
+        _frame(k, float(stamps[k]), [laser for laser, _ in lasers], ranges, odo, traj, base_z)
+        for k in range(n)
+    ]
+    extrinsics = {laser.frame_id: laser.base_T_sensor.copy() for laser, _ in lasers}
+    metadata = {
+        "pcslam_version": pcslam.__version__,
+        "world": {"name": world.name, **world.source},
+        "seed": cfg.seed,
+        "config": cfg.model_dump(mode="json"),
+    }
+    return SimulatedRun(
+        world=world,
+        trajectory=traj,
+        stamps=stamps,
+        base_z=base_z,
+        odometry=odo,
+        frames=frames,
+        extrinsics=extrinsics,
+        metadata=metadata,
+    )
+
+
+def _cast_sweeps(
+    traj: Trajectory,
+    caster: RayCaster,
+    base_z: np.ndarray,
+    lasers: list[tuple[Laser2D, np.random.Generator]],
+    dt: float,
+    progress: Callable[[int, int], None] | None,
+) -> list[np.ndarray]:
+    """Each laser's ranges, ``(steps, beams)``: one sweep from every step boundary but the
+    last, cast in chunks on two threads."""
+    n = traj.n_steps
     ranges = [np.empty((n, laser.n_beams), dtype=np.float32) for laser, _ in lasers]
     for laser, _ in lasers:
         if laser.beam_offsets[-1] >= dt:
@@ -170,46 +205,27 @@ def simulate(
             done = max(done, hi)
             if progress is not None:
                 progress(done, n)
+    return ranges
 
-    frames = []
-    for k in range(n):
-        scans = [
-            laser.make_scan(float(stamps[k]), ranges[j][k]) for j, (laser, _) in enumerate(lasers)
-        ]
-        frames.append(
-            Frame(
-                stamp=float(stamps[k]),
-                scan_h=scans[0],
-                scan_v=scans[1] if len(scans) > 1 else None,
-                odom=OdomSample(
-                    stamp=float(stamps[k]),
-                    pose=odo.poses[k].copy(),
-                    covariance=odo.covariance[k].copy(),
-                    twist=odo.twist[k].copy(),
-                    z=float(base_z[k]),
-                ),
-                truth=OdomSample(
-                    stamp=float(stamps[k]),
-                    pose=traj.poses[k].copy(),
-                    twist=traj.controls[max(k - 1, 0)].copy() if k else np.zeros(2),
-                    z=float(base_z[k]),
-                ),
-            )
-        )
-    extrinsics = {laser.frame_id: laser.base_T_sensor.copy() for laser, _ in lasers}
-    metadata = {
-        "pcslam_version": pcslam.__version__,
-        "world": {"name": world.name, **world.source},
-        "seed": cfg.seed,
-        "config": cfg.model_dump(mode="json"),
-    }
-    return SimulatedRun(
-        world=world,
-        trajectory=traj,
-        stamps=stamps,
-        base_z=base_z,
-        odometry=odo,
-        frames=frames,
-        extrinsics=extrinsics,
-        metadata=metadata,
+
+def _frame(k, stamp, lasers, ranges, odo: OdometryTrack, traj: Trajectory, base_z) -> Frame:
+    """Frame ``k``: its scans (horizontal, then vertical if cast), odometry and truth."""
+    scans = [laser.make_scan(stamp, ranges[j][k]) for j, laser in enumerate(lasers)]
+    return Frame(
+        stamp=stamp,
+        scan_h=scans[0],
+        scan_v=scans[1] if len(scans) > 1 else None,
+        odom=OdomSample(
+            stamp=stamp,
+            pose=odo.poses[k].copy(),
+            covariance=odo.covariance[k].copy(),
+            twist=odo.twist[k].copy(),
+            z=float(base_z[k]),
+        ),
+        truth=OdomSample(
+            stamp=stamp,
+            pose=traj.poses[k].copy(),
+            twist=traj.controls[max(k - 1, 0)].copy() if k else np.zeros(2),
+            z=float(base_z[k]),
+        ),
     )
