@@ -259,8 +259,7 @@ def extract_lines(
         tolerance_sigmas * sigma)`` of it (0: ``tolerance`` alone). Where the range
         noise nears ``tolerance`` (1.9 cm at 18 m against 3 cm), the readings kept are
         those within 1.6 sigma of a hypothesis line that is itself noisy, and the refit
-        leans towards it: the office's far end walls came out with 1.4 times the
-        variance their covariance gives.
+        leans towards it: far walls then vary more than their covariance says.
 
     Returns
     -------
@@ -291,39 +290,11 @@ def extract_lines(
         b = min(batch, trials - done)
         done += b
         failed += b
-        th_f = theta[fidx]
-        seeds = rng.integers(nf, size=b)
-        lo = np.searchsorted(th_f, th_f[seeds] - window, side="left")
-        hi = np.searchsorted(th_f, th_f[seeds] + window, side="right")
-        count = hi - lo
-        wmax = int(count.max())
-        if wmax < samples:
-            continue
-        # S distinct readings per trial from its window: the S smallest of random keys,
-        # with keys beyond the window's end pushed out of reach.
-        keys = rng.random((b, wmax))
-        keys[np.arange(wmax)[None, :] >= count[:, None]] = 2.0
-        pick = np.argpartition(keys, samples - 1, axis=1)[:, :samples]
-        pos = fidx[np.minimum(lo[:, None] + pick, nf - 1)]
-        c, s, rho = _batch_fit(x[pos], y[pos])
-        fx, fy = x[fidx], y[fidx]
-        inl = np.abs(fx[None, :] * c[:, None] + fy[None, :] * s[:, None] - rho[:, None])
-        inl = inl <= tol[fidx][None, :]
-        votes = inl.sum(axis=1)
-        votes[count < samples] = 0
-        best = int(np.argmax(votes))
-        if votes[best] <= consensus:
+        trial = _best_of_batch(rng, x, y, theta, tol, fidx, b, samples, window)
+        if trial is None or trial[1] <= consensus:
             continue
         failed = 0
-        members = fidx[inl[best]]
-        rho1, alpha1 = fit_line(x[members], y[members], weight[members])
-        res = np.abs(fx * math.cos(alpha1) + fy * math.sin(alpha1) - rho1)
-        on = res <= tol[fidx]
-        members = fidx[on]
-        free[members] = False
-        # The pieces are fitted on the readings within 3 sigma too, where that is tighter
-        # than X: a stray reading of a crossing wall then cannot tilt a piece.
-        core = members[res[on] <= np.minimum(tol[members], 3.0 * sigma[members])]
+        core = _claim(fidx[trial[0]], fidx, x, y, tol, sigma, weight, free)
         lines.extend(
             _pieces(
                 core, x, y, r, theta, sigma, weight,
@@ -332,6 +303,49 @@ def extract_lines(
             )
         )  # fmt: skip
     return lines
+
+
+def _best_of_batch(rng, x, y, theta, tol, fidx, b, samples, window):
+    """``b`` trials on the free readings ``fidx``: the inlier mask (over ``fidx``) and
+    vote count of the trial with the most votes, or None when no trial's window holds
+    ``samples`` readings."""
+    nf = fidx.size
+    th_f = theta[fidx]
+    seeds = rng.integers(nf, size=b)
+    lo = np.searchsorted(th_f, th_f[seeds] - window, side="left")
+    hi = np.searchsorted(th_f, th_f[seeds] + window, side="right")
+    count = hi - lo
+    wmax = int(count.max())
+    if wmax < samples:
+        return None
+    # S distinct readings per trial from its window: the S smallest of random keys,
+    # with keys beyond the window's end pushed out of reach.
+    keys = rng.random((b, wmax))
+    keys[np.arange(wmax)[None, :] >= count[:, None]] = 2.0
+    pick = np.argpartition(keys, samples - 1, axis=1)[:, :samples]
+    pos = fidx[np.minimum(lo[:, None] + pick, nf - 1)]
+    c, s, rho = _batch_fit(x[pos], y[pos])
+    fx, fy = x[fidx], y[fidx]
+    inl = np.abs(fx[None, :] * c[:, None] + fy[None, :] * s[:, None] - rho[:, None])
+    inl = inl <= tol[fidx][None, :]
+    votes = inl.sum(axis=1)
+    votes[count < samples] = 0
+    best = int(np.argmax(votes))
+    return inl[best], votes[best]
+
+
+def _claim(members, fidx, x, y, tol, sigma, weight, free) -> np.ndarray:
+    """Refit a winning trial's ``members``, take the free readings ``fidx`` on the refit
+    line out of ``free``, and return those to fit its pieces on."""
+    rho1, alpha1 = fit_line(x[members], y[members], weight[members])
+    fx, fy = x[fidx], y[fidx]
+    res = np.abs(fx * math.cos(alpha1) + fy * math.sin(alpha1) - rho1)
+    on = res <= tol[fidx]
+    members = fidx[on]
+    free[members] = False
+    # The pieces are fitted on the readings within 3 sigma too, where that is tighter
+    # than X: a stray reading of a crossing wall then cannot tilt a piece.
+    return members[res[on] <= np.minimum(tol[members], 3.0 * sigma[members])]
 
 
 def scaled_consensus(
