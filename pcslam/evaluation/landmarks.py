@@ -248,10 +248,38 @@ def merged_landmarks(
     for i in range(len(s)):
         world_ext[i] = transform_points(sensor[i], ext[i])
     is_point = np.hypot(*(ext[:, 1] - ext[:, 0]).T) < 1e-9
+    assign, compatible, max_res = _assign_sightings(
+        world_ext, is_point, lines, pts, line_tol, point_tol
+    )
+    out: dict[str, Any] = {
+        "merges": [],
+        "near_merges": [],
+        "assignment": assign,
+        "max_residual_m": max_res,
+    }
+    for kind, mask, off in (("line", ~is_point, 0), ("point", is_point, len(lines))):
+        merges, near = _merges(kind, mask, off, s[:, 1], frames, assign, compatible)
+        out["merges"] += merges
+        out["near_merges"] += near
+        out[kind + "s"] = {
+            "landmarks": len(np.unique(s[mask, 1])),
+            "sightings": int(mask.sum()),
+            "unassigned": int((mask & (assign < 0)).sum()),
+            "merged": len(merges),
+            "near_merged": len(near),
+        }
+    out["merged"] = len(out["merges"])
+    return out
 
-    assign = np.full(len(s), -1, dtype=int)
+
+def _assign_sightings(world_ext, is_point, lines, pts, line_tol, point_tol):
+    """Each sighting's true feature (an index into ``lines`` for a line sighting, into
+    ``pts`` for a point; -1: none), the true features (lines, then pillars) each sighting
+    is within tolerance of, and the largest residual of an assigned line sighting."""
+    n = len(world_ext)
+    assign = np.full(n, -1, dtype=int)
     # (s, l + p): which true features each sighting is within tolerance of
-    compatible = np.zeros((len(s), len(lines) + len(pts)), dtype=bool)
+    compatible = np.zeros((n, len(lines) + len(pts)), dtype=bool)
     max_res = 0.0
     if len(lines):
         normals = np.column_stack([np.cos(lines[:, 1]), np.sin(lines[:, 1])])
@@ -260,53 +288,40 @@ def merged_landmarks(
         worst = dist.max(axis=1)
         compatible[:, : len(lines)] = ~is_point[:, None] & (worst < line_tol)
         j = np.argmin(worst, axis=1)
-        ok = ~is_point & (worst[np.arange(len(s)), j] < line_tol)
+        ok = ~is_point & (worst[np.arange(n), j] < line_tol)
         assign[ok] = j[ok]
         if ok.any():
-            max_res = float(worst[np.arange(len(s)), j][ok].max())
+            max_res = float(worst[np.arange(n), j][ok].max())
     if len(pts) and is_point.any():
         d = np.hypot(*(world_ext[:, 0, None, :] - pts[None]).transpose(2, 0, 1))
         compatible[:, len(lines) :] = is_point[:, None] & (d < point_tol)
         j = np.argmin(d, axis=1)
-        ok = is_point & (d[np.arange(len(s)), j] < point_tol)
+        ok = is_point & (d[np.arange(n), j] < point_tol)
         assign[ok] = j[ok]
+    return assign, compatible, max_res
 
-    out: dict[str, Any] = {
-        "merges": [],
-        "near_merges": [],
-        "assignment": assign,
-        "max_residual_m": max_res,
-    }
-    for kind, mask, off in (("line", ~is_point, 0), ("point", is_point, len(lines))):
-        ids = np.unique(s[mask, 1]).astype(int)
-        n_merged = n_near = 0
-        for lm in ids:
-            sel = mask & (s[:, 1] == lm) & (assign >= 0)
-            src, cnt = np.unique(assign[sel], return_counts=True)
-            if len(src) < 2:
-                continue
-            # Nearest features differ; if one true feature still fits every sighting, the
-            # features are too close to tell apart (a near merge), not a merge.
-            common = np.flatnonzero(compatible[sel].all(axis=0))
-            entry = {
-                "id": int(lm),
-                "type": kind,
-                "sources": {int(a): int(c) for a, c in zip(src, cnt, strict=True)},
-                "frames": {int(a): int(frames[sel][assign[sel] == a].min()) for a in src},
-            }
-            if len(common):
-                entry["common"] = [int(c) - off for c in common]
-                out["near_merges"].append(entry)
-                n_near += 1
-            else:
-                out["merges"].append(entry)
-                n_merged += 1
-        out[kind + "s"] = {
-            "landmarks": len(ids),
-            "sightings": int(mask.sum()),
-            "unassigned": int((mask & (assign < 0)).sum()),
-            "merged": n_merged,
-            "near_merged": n_near,
+
+def _merges(kind, mask, off, ids_of, frames, assign, compatible):
+    """The merges and near merges among the landmarks of one kind (sightings ``mask``;
+    ``off``: where its true features start among ``compatible``'s columns)."""
+    merges, near = [], []
+    for lm in np.unique(ids_of[mask]).astype(int):
+        sel = mask & (ids_of == lm) & (assign >= 0)
+        src, cnt = np.unique(assign[sel], return_counts=True)
+        if len(src) < 2:
+            continue
+        # Nearest features differ; if one true feature still fits every sighting, the
+        # features are too close to tell apart (a near merge), not a merge.
+        common = np.flatnonzero(compatible[sel].all(axis=0))
+        entry = {
+            "id": int(lm),
+            "type": kind,
+            "sources": {int(a): int(c) for a, c in zip(src, cnt, strict=True)},
+            "frames": {int(a): int(frames[sel][assign[sel] == a].min()) for a in src},
         }
-    out["merged"] = len(out["merges"])
-    return out
+        if len(common):
+            entry["common"] = [int(c) - off for c in common]
+            near.append(entry)
+        else:
+            merges.append(entry)
+    return merges, near
