@@ -200,11 +200,26 @@ class _Laser:
     lines: np.ndarray  # (k,) int, 1-based line numbers
 
 
+def _stored_laser(d: dict[str, list]) -> _Laser:
+    """A laser's parsed lines as arrays."""
+    return _Laser(
+        stamps=np.asarray(d["stamps"], dtype=float),
+        ranges=(
+            np.vstack(d["ranges"]).astype(np.float32)
+            if d["ranges"]
+            else np.zeros((0, 0), np.float32)
+        ),
+        poses=np.asarray(d["poses"], dtype=float).reshape(-1, 3),
+        odom=np.asarray(d["odom"], dtype=float).reshape(-1, 3),
+        lines=np.asarray(d["lines"], dtype=int),
+    )
+
+
 class CarmenDataset:
     """A CARMEN log as a :class:`~pcslam.datasets.Dataset`: one frame per laser line.
 
-    The whole log is parsed when the dataset is opened (a 20k-line log takes about a
-    second); :meth:`frames` then builds the frames from memory.
+    The whole log is parsed when the dataset is opened; :meth:`frames` then builds the
+    frames from memory.
 
     Parameters
     ----------
@@ -266,13 +281,7 @@ class CarmenDataset:
         }
         odom_rows: list[tuple[float, ...]] = []
         odom_lines: list[int] = []
-        try:
-            with self._open_text() as fh:
-                lines = fh.read().split("\n")
-        except (OSError, EOFError, zlib.error, gzip.BadGzipFile) as exc:
-            raise DatasetError(
-                f"{self.path}: cannot read the log ({exc}); is it a complete CARMEN log?"
-            ) from None
+        lines = self._read_lines()
         # A file that ends with a newline splits into a last empty string.
         unterminated = bool(lines) and lines[-1] != ""
         last = len(lines)
@@ -286,26 +295,11 @@ class CarmenDataset:
                 self.ignored[kind] = self.ignored.get(kind, 0) + 1
                 continue
             try:
-                if kind == "PARAM":
-                    if len(tok) < 3:
-                        raise ValueError("a PARAM line needs a name and a value")
-                    self.params[tok[1]] = tok[2]
-                elif kind == "ODOM":
+                if kind == "ODOM":
                     odom_rows.append(self._odom_line(tok))
                     odom_lines.append(lineno)
                 else:
-                    n, ranges, tail = self._laser_line(tok)
-                    store = lasers[kind]
-                    if store["ranges"] and n != store["ranges"][0].size:
-                        raise ValueError(
-                            f"{n} readings where the first {kind} line had "
-                            f"{store['ranges'][0].size}"
-                        )
-                    store["stamps"].append(tail[6])
-                    store["ranges"].append(ranges)
-                    store["poses"].append(tail[0:3])
-                    store["odom"].append(tail[3:6])
-                    store["lines"].append(lineno)
+                    self._record(kind, tok, lineno, lasers)
             except ValueError as exc:
                 if unterminated and lineno == last:
                     self._counts[kind] -= 1
@@ -320,25 +314,41 @@ class CarmenDataset:
             )
         if self.skipped.get("truncated_last_line"):
             log.warning("%s: dropped the last line, cut short (an interrupted logger)", self.path)
-        self._lasers = {
-            kind: _Laser(
-                stamps=np.asarray(d["stamps"], dtype=float),
-                ranges=(
-                    np.vstack(d["ranges"]).astype(np.float32)
-                    if d["ranges"]
-                    else np.zeros((0, 0), np.float32)
-                ),
-                poses=np.asarray(d["poses"], dtype=float).reshape(-1, 3),
-                odom=np.asarray(d["odom"], dtype=float).reshape(-1, 3),
-                lines=np.asarray(d["lines"], dtype=int),
-            )
-            for kind, d in lasers.items()
-        }
+        self._lasers = {kind: _stored_laser(d) for kind, d in lasers.items()}
         rows = np.asarray(odom_rows, dtype=float).reshape(-1, 7)
         rows, stamps = self._time_records(rows, np.asarray(odom_lines, dtype=int))
         self._odom_stamps = stamps
         self._odom_poses = rows[:, 0:3].copy()
         self._odom_twist = rows[:, 3:5].copy()
+
+    def _read_lines(self) -> list[str]:
+        """The log's lines (a gzip file uncompressed), or a DatasetError naming it."""
+        try:
+            with self._open_text() as fh:
+                return fh.read().split("\n")
+        except (OSError, EOFError, zlib.error, gzip.BadGzipFile) as exc:
+            raise DatasetError(
+                f"{self.path}: cannot read the log ({exc}); is it a complete CARMEN log?"
+            ) from None
+
+    def _record(self, kind: str, tok: list[str], lineno: int, lasers) -> None:
+        """File a PARAM or laser line (ValueError when malformed)."""
+        if kind == "PARAM":
+            if len(tok) < 3:
+                raise ValueError("a PARAM line needs a name and a value")
+            self.params[tok[1]] = tok[2]
+            return
+        n, ranges, tail = self._laser_line(tok)
+        store = lasers[kind]
+        if store["ranges"] and n != store["ranges"][0].size:
+            raise ValueError(
+                f"{n} readings where the first {kind} line had {store['ranges'][0].size}"
+            )
+        store["stamps"].append(tail[6])
+        store["ranges"].append(ranges)
+        store["poses"].append(tail[0:3])
+        store["odom"].append(tail[3:6])
+        store["lines"].append(lineno)
 
     def _time_records(self, odom: np.ndarray, odom_lines: np.ndarray):
         """Settle the chosen laser's stamps and the ODOM lines' (see the module docstring).
