@@ -64,7 +64,7 @@ def chi2_gate(quantile: float, dof: int) -> float:
     """
     if not 0.0 < quantile < 1.0:
         raise EKFError(f"a gate is a chi2 quantile in (0, 1), got {quantile}")
-    # chi2.ppf(q, k) is 2 * gammaincinv(k / 2, q), without importing scipy.stats (0.7 s).
+    # chi2.ppf(q, k) is 2 * gammaincinv(k / 2, q), without importing scipy.stats (slow).
     return float(2.0 * gammaincinv(0.5 * int(dof), quantile))
 
 
@@ -99,8 +99,8 @@ PREGATE = (1.0, 0.35)
 
 #: Candidates past the pre-gate from which their gating distances are computed in one
 #: vectorised call (:meth:`EkfFilter.gate_distances`) instead of pair by pair: below it the
-#: fixed cost of the batch is more than the pairs' (measured on the office, where an
-#: observation has 2-3 candidates; the mine's rock walls give ~200).
+#: fixed cost of the batch is more than the pairs' (a wall in a building has a few
+#: candidates, a rough rock wall can have hundreds).
 BATCH_GATE_MIN = 8
 
 

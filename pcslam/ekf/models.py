@@ -127,8 +127,7 @@ def motion_noise(
     slip at half the step's travel (the midpoint integration of the wheels), variance
     ``(d / 2)² var_theta``, plus :data:`LATERAL_FLOOR`. The classic ``sigma_xy`` there
     (40 Hz frames at 0.7 m/s: 0.12 mm a frame) is sixteen times that: noise the wheels
-    do not have, which kept the filter's position under-confident across the track
-    (README, *Consistency*).
+    do not have, which kept the filter's position under-confident across the track.
 
     Parameters
     ----------

@@ -70,7 +70,7 @@ def fit_circle(
             return None
         c = c + step[:2]
         radius += step[2]
-        # 10 micrometres: far below the range noise, and 1-2 steps sooner than 1 um.
+        # 10 micrometres: far below the range noise; a tighter stop only adds steps.
         if abs(step).max() < 1e-5 or not 0.0 < radius < 2.0 * max_radius:
             break
     if not (np.isfinite(radius) and 0 < radius <= max_radius):

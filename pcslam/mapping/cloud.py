@@ -6,7 +6,7 @@ stamps, which is exactly how a differential-drive base moves over a short interv
 270° sweep lasts 19 ms at 40 Hz; turning at 1 rad/s, placing a whole sweep at its stamp
 would smear a wall 10 m away by 19 cm.
 
-The office route yields ~15 M echoes. Frames are streamed in chunks, and with a voxel size
+A building's route yields millions of echoes. Frames are streamed in chunks, and with a voxel size
 each chunk is reduced to per-voxel sums at once, so memory follows the size of the output
 cloud, not of the input.
 """
@@ -30,8 +30,7 @@ if TYPE_CHECKING:
 HORIZONTAL, VERTICAL = 0, 1
 
 #: Frames placed together: enough beams (~70 k per sensor at 1,081 beams) for numpy's
-#: per-call overhead to vanish, few enough for the working arrays to stay in cache
-#: (measured on the office route: 64 beats 32 and 256).
+#: per-call overhead to vanish, few enough for the working arrays to stay in cache.
 CHUNK_FRAMES = 64
 
 #: Voxel indices are packed into one int64 key: 21 bits per axis.

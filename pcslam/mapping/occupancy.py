@@ -13,7 +13,6 @@ starts tracing at the distance where beams ``2**(k+1)`` apart are one cell apart
 in, the beams of the coarser levels alone are less than a cell apart). Every cell a full
 scan crosses is still crossed by about one beam per scan — the classic inverse sensor
 model's "one update per cell per scan" — and each beam still traces its whole far part.
-On the office route this cuts the samples to a third (21 k instead of 61 k per scan).
 
 Beams without an echo (``+inf``) do not clear free space by default: a dropout or a dark
 or glass surface also returns nothing, and clearing to the maximum range through a wall

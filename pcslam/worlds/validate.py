@@ -1,8 +1,8 @@
 """Checks that a world can be driven: a floor under the start, free space around it, and a
 route that does not pass through geometry.
 
-All checks cast rays with :class:`~pcslam.worlds.raycast.RayCaster`; validating an office
-of a few thousand faces takes a few milliseconds.
+All checks cast rays with :class:`~pcslam.worlds.raycast.RayCaster`: a few per check or
+route segment, so validating a world costs little next to simulating it.
 """
 
 from __future__ import annotations
