@@ -29,6 +29,7 @@ test-slow: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check pcslam tests scripts
 	$(BIN)/ruff format --check pcslam tests scripts
+	$(BIN)/python scripts/check_function_length.py
 
 bench: $(STAMP)
 	$(BIN)/python scripts/bench/simulate.py
