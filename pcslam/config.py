@@ -1000,6 +1000,30 @@ class ScoringConfig(_Model):
     )
 
 
+#: Latest ``experimental.recording.start_time``: ROS 2 stamps keep seconds in an int32,
+#: and a day-long run (``simulate.max_duration``) must still fit.
+MAX_START_TIME = 2**31 - 1 - 86_400
+
+
+class RecordingConfig(_Model):
+    """The bags pcslam writes: the simulated run's and a run's results.mcap."""
+
+    # A fixed time, not the clock: the same config and seed write the same bag, byte for
+    # byte; a real date keeps ROS tools from showing 1970.
+    start_time: int = Field(
+        1_700_000_000,
+        ge=0,
+        le=MAX_START_TIME,
+        description="Unix time, s, of a simulated run's first message: every stamp of its "
+        "bag (and of the run's files) is the simulated time plus this",
+    )
+    compression: Literal["zstd", "none"] = Field(
+        "zstd",
+        description="compression of the bags' MCAP chunks (zstd, as ros2 bag record's "
+        "zstd presets write them, read by Foxglove and rosbag2; none: larger, faster)",
+    )
+
+
 class ExperimentalConfig(_Model):
     """The algorithms' internals, the off-by-default experiments and the ground-truth
     ablation: what the benches tune, not what a run needs set."""
@@ -1012,6 +1036,7 @@ class ExperimentalConfig(_Model):
     loops: LoopsConfig = Field(default_factory=LoopsConfig)
     meshing: SurfaceConfig = Field(default_factory=SurfaceConfig)
     evaluation: ScoringConfig = Field(default_factory=ScoringConfig)
+    recording: RecordingConfig = Field(default_factory=RecordingConfig)
 
 
 class PcslamConfig(_Model):

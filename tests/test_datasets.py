@@ -163,6 +163,7 @@ def test_info_extrinsics_and_metadata(bag):
         "/odom": 12,
         "/scan/horizontal": 12,
         "/scan/vertical": 12,
+        "/tf": 12,
         "/tf_static": 1,
     }
     assert info.topics["/odom"] == "nav_msgs/msg/Odometry"
@@ -188,7 +189,7 @@ def test_same_frames_give_identical_messages(tmp_path):
     a = write_bag(tmp_path / "a", make_frames(), extrinsics=EXTRINSICS, cfg=CFG)
     b = write_bag(tmp_path / "b", make_frames(), extrinsics=EXTRINSICS, cfg=CFG)
     ma, mb = messages(a), messages(b)
-    assert len(ma) == 12 * 4 + 1
+    assert len(ma) == 12 * 5 + 1  # scans, odometry, /tf, truth; /tf_static
     assert ma == mb
     # Log times are the header stamps.
     first = open_dataset(a).info.start
@@ -202,7 +203,10 @@ def test_overwrite_replaces_and_progress_reports(tmp_path):
     write_bag(path, make_frames(8), extrinsics={}, cfg=CFG, total=8, progress=done.append)
     assert done[-1] == 8 and done == sorted(done)
     info = open_dataset(path).info
-    assert info.n_scans == 8 and info.extrinsics == {} and info.metadata is None
+    assert info.n_scans == 8 and info.metadata is None
+    # No /tf_static: the lasers are taken to sit at the base (with a warning).
+    assert set(info.extrinsics) == {"laser_h", "laser_v"}
+    assert all(np.array_equal(m, np.eye(4)) for m in info.extrinsics.values())
 
 
 def test_optional_streams_absent(tmp_path):
@@ -602,13 +606,16 @@ def test_written_bags_carry_crcs_that_an_independent_reader_accepts(tmp_path):
 
 
 @pytest.mark.parametrize("where", [1 / 3, 1 / 2, 2 / 3])
-def test_a_bag_overwritten_mid_file_is_an_error(tmp_path, where):
+def test_a_bag_overwritten_mid_chunk_is_an_error(tmp_path, where):
     path, mcap = long_bag(tmp_path)
     data = bytearray(mcap.read_bytes())
-    at = int(len(data) * where)
-    data[at : at + 4096] = np.random.default_rng(0).bytes(4096)
+    chunks = [r for r in mcap_records(bytes(data)) if r[0] == 0x06]
+    _, at, length = chunks[int(len(chunks) * where)]
+    at += 9 + length // 2  # inside the chunk's (compressed) records
+    data[at : at + 256] = np.random.default_rng(0).bytes(256)
     mcap.write_bytes(bytes(data))
-    with pytest.raises(DatasetError, match="checksum") as err:
+    # A CRC that does not match, or a zstd chunk that no longer decompresses.
+    with pytest.raises(DatasetError, match="checksum|corrupt") as err:
         list(open_dataset(path).frames())
     assert str(path) in str(err.value)
     _clean(str(err.value))
@@ -642,7 +649,7 @@ def test_bags_without_crcs_still_read(tmp_path):
 
 def test_scans_outside_the_odometry_are_counted_and_warned(tmp_path, caplog):
     frames = make_frames(20, t0=100.0, odom_dt=0.0093)
-    path = write_bag(tmp_path / "late", frames, extrinsics={}, cfg=CFG)
+    path = write_bag(tmp_path / "late", frames, extrinsics=EXTRINSICS, cfg=CFG)
     ds = open_dataset(path)
     with caplog.at_level("WARNING", logger="pcslam.datasets.rosbag"):
         assert len(list(ds.frames())) == 19
@@ -721,7 +728,15 @@ def test_a_damaged_length_that_asks_for_terabytes_is_an_error(tmp_path, monkeypa
     # Found by tests/test_fuzz.py: rosbags allocates what a length field says; without
     # CRCs (as other writers leave them) nothing else notices the damage first.
     monkeypatch.setattr(rb, "write_mcap_crcs", lambda path: None)
-    path = write_bag(tmp_path / "run", make_frames(20), extrinsics=EXTRINSICS, cfg=CFG)
+    # Uncompressed and without /tf, so the chunk index is laid out as counted below.
+    path = write_bag(
+        tmp_path / "run",
+        make_frames(20),
+        extrinsics=EXTRINSICS,
+        cfg=CFG,
+        compression="none",
+        tf=False,
+    )
     mcap = path / "run.mcap"
     data = bytearray(mcap.read_bytes())
     (_, at, _), *_ = [r for r in mcap_records(bytes(data)) if r[0] == 0x08]  # chunk index

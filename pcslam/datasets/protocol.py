@@ -36,6 +36,11 @@ class DatasetInfo:
     extrinsics : dict[str, (4, 4) float] — sensor frame id -> ``base_T_sensor`` (m).
     metadata : dict or None — what the producer stored with the dataset (the world spec,
         the seed, the config), ``None`` when there is none.
+    has_odometry : bool — the dataset carries odometry; without it (a scan-only bag) each
+        frame's ``odom`` is the origin, standing still, and only scan matching
+        (``slam.odometry: icp``) can tell the motion.
+    scan_frames : dict[str, str] — ``"horizontal"`` (and ``"vertical"``) -> the frame id
+        the scans are stamped in, the key of their mount in ``extrinsics``.
     """
 
     path: Path
@@ -50,6 +55,8 @@ class DatasetInfo:
     has_vertical: bool
     extrinsics: dict[str, np.ndarray] = field(default_factory=dict)
     metadata: dict[str, Any] | None = None
+    has_odometry: bool = True
+    scan_frames: dict[str, str] = field(default_factory=dict)
 
 
 @runtime_checkable

@@ -31,6 +31,7 @@ import contextlib
 import logging
 import math
 import os
+import shutil
 import struct
 import zlib
 from collections import deque
@@ -38,6 +39,7 @@ from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
+import lz4.frame as lz4_frame
 import numpy as np
 import yaml
 from rosbags.highlevel import AnyReader, AnyReaderError
@@ -50,12 +52,17 @@ from rosbags.interfaces import (
     QosTime,
 )
 from rosbags.rosbag1 import ReaderError as Reader1Error
+from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer, WriterError
 from rosbags.rosbag2 import ReaderError as Reader2Error
-from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
 from rosbags.serde import SerdeError
 from rosbags.typesys import Stores, TypesysError, get_typestore
 
 from pcslam import DatasetError
+
+try:  # (the zstd rosbags reads with: the standard library's from Python 3.14)
+    from compression import zstd
+except ImportError:  # pragma: no cover - depends on the Python version
+    from backports import zstd
 from pcslam.config import DatasetConfig, yaml_problem
 from pcslam.datasets.protocol import DatasetInfo
 from pcslam.geometry import wrap_angle, yaw_from_quaternion
@@ -78,6 +85,10 @@ LASERSCAN = "sensor_msgs/msg/LaserScan"
 ODOMETRY = "nav_msgs/msg/Odometry"
 TFMESSAGE = "tf2_msgs/msg/TFMessage"
 
+#: The topic of the moving transforms (tf2's fixed name; the static ones go to
+#: ``dataset.topics.tf_static``).
+TF_TOPIC = "/tf"
+
 #: Sidecar file with the producer's metadata, inside the bag folder.
 METADATA_FILE = "pcslam.yaml"
 _CUSTOM_KEY = "pcslam"
@@ -94,7 +105,8 @@ _TINY_VAR = 1e-9
 
 # rosbag2's "infinite" duration, as `ros2 bag record` writes it for default QoS.
 _QOS_INF = QosTime(*divmod(2**63 - 1, 10**9))
-_TF_STATIC_QOS = Qos(
+#: Latched, as a real ``/tf_static`` (and ``/map``) is offered.
+TRANSIENT_LOCAL_QOS = Qos(
     QosHistory.KEEP_LAST,
     1,
     QosReliability.RELIABLE,
@@ -123,6 +135,9 @@ _READ_ERRORS = (
     TypeError,
     AssertionError,
     UnicodeDecodeError,
+    # A damaged compressed chunk fails to decompress before its CRC is compared.
+    zstd.ZstdError,
+    RuntimeError,  # (lz4's)
 )
 
 log = logging.getLogger(__name__)
@@ -173,7 +188,7 @@ def _split_ns(ns: int) -> tuple[int, int]:
     return sec, nsec
 
 
-def cdr_laserscan(scan: Scan) -> bytes:
+def cdr_laserscan(scan: Scan, ns: int | None = None) -> bytes:
     """Serialize a scan as a ``sensor_msgs/msg/LaserScan`` in little-endian CDR.
 
     Byte-identical to rosbags' ``serialize_cdr``. ``angle_max`` is
@@ -183,6 +198,7 @@ def cdr_laserscan(scan: Scan) -> bytes:
     ----------
     scan : Scan — ``ranges`` (n,) are stored as float32 (m), the angles (rad) and times
         (s) as float32, the stamp as integer ns.
+    ns : the header stamp, ns; default the scan's own stamp.
 
     Returns
     -------
@@ -191,7 +207,8 @@ def cdr_laserscan(scan: Scan) -> bytes:
     ranges = np.ascontiguousarray(scan.ranges, dtype="<f4")
     n = ranges.size
     # Alignment counts from the end of the 4-byte CDR header.
-    head = _STAMP.pack(*_split_ns(ns_from_stamp(scan.stamp))) + _cdr_string(scan.frame_id)
+    ns = ns_from_stamp(scan.stamp) if ns is None else ns
+    head = _STAMP.pack(*_split_ns(ns)) + _cdr_string(scan.frame_id)
     angle_max = scan.angle_min + (n - 1) * scan.angle_increment if n else scan.angle_min
     return b"".join(
         (
@@ -221,7 +238,9 @@ _BODY_TEMPLATE[[7 + 14, 7 + 21, 7 + 28]] = _TINY_VAR
 _BODY_COV = 7 + (6 * _COV_IDX[:, None] + _COV_IDX[None, :]).ravel()
 
 
-def cdr_odometry(sample: OdomSample, frame_id: str, child_frame_id: str) -> bytes:
+def cdr_odometry(
+    sample: OdomSample, frame_id: str, child_frame_id: str, ns: int | None = None
+) -> bytes:
     """Serialize an odometry sample as a ``nav_msgs/msg/Odometry`` in little-endian CDR.
 
     Byte-identical to rosbags' ``serialize_cdr``.
@@ -234,12 +253,14 @@ def cdr_odometry(sample: OdomSample, frame_id: str, child_frame_id: str) -> byte
         and ``angular.z`` (m/s, rad/s), with zero twist covariance.
     frame_id : the pose's frame (``odom`` or ``world``).
     child_frame_id : the robot's base frame.
+    ns : the header stamp, ns; default the sample's own stamp.
 
     Returns
     -------
     bytes
     """
-    head = _STAMP.pack(*_split_ns(ns_from_stamp(sample.stamp))) + _cdr_string(frame_id)
+    ns = ns_from_stamp(sample.stamp) if ns is None else ns
+    head = _STAMP.pack(*_split_ns(ns)) + _cdr_string(frame_id)
     head += _pad(len(head), 4) + _cdr_string(child_frame_id)
     x, y, th = sample.pose
     # As pcslam.geometry.quaternion_from_yaw, in scalar math: this runs per message.
@@ -252,32 +273,54 @@ def cdr_odometry(sample: OdomSample, frame_id: str, child_frame_id: str) -> byte
     return b"".join((_CDR_LE, head, _pad(len(head), 8), body.astype("<f8", copy=False).tobytes()))
 
 
-def _tf_message(extrinsics: dict[str, np.ndarray], parent: str, ns: int) -> bytes:
-    ts = _ros2_typestore()
-    t = ts.types
-    sec, nsec = _split_ns(ns)
-    transforms = []
-    for child, m in extrinsics.items():
-        q = quaternion_from_matrix(m[:3, :3])
-        transforms.append(
-            t["geometry_msgs/msg/TransformStamped"](
-                header=t["std_msgs/msg/Header"](
-                    stamp=t["builtin_interfaces/msg/Time"](sec=sec, nanosec=nsec),
-                    frame_id=parent,
-                ),
-                child_frame_id=child,
-                transform=t["geometry_msgs/msg/Transform"](
-                    translation=t["geometry_msgs/msg/Vector3"](
-                        x=float(m[0, 3]), y=float(m[1, 3]), z=float(m[2, 3])
-                    ),
-                    rotation=t["geometry_msgs/msg/Quaternion"](
-                        x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])
-                    ),
-                ),
-            )
-        )
-    msg = t[TFMESSAGE](transforms=transforms)
-    return bytes(ts.serialize_cdr(msg, TFMESSAGE))
+_TRANSFORM = struct.Struct("<7d")
+
+#: One transform of a ``tf2_msgs/msg/TFMessage``: stamp (ns), parent frame, child frame,
+#: translation ``(x, y, z)`` (m), rotation quaternion ``(x, y, z, w)``.
+Transform = tuple[int, str, str, tuple[float, float, float], tuple[float, float, float, float]]
+
+
+def cdr_tf_message(transforms: Iterable[Transform]) -> bytes:
+    """Serialize transforms as a ``tf2_msgs/msg/TFMessage`` in little-endian CDR.
+
+    Byte-identical to rosbags' ``serialize_cdr`` (a simulated run writes one message
+    per frame on ``/tf``; rosbags' generic serializer would cost more than the scans).
+    """
+    parts = []
+    off = 4  # after the sequence length; alignment counts from the end of the CDR header
+    for ns, parent, child, xyz, quat in transforms:
+        part = _STAMP.pack(*_split_ns(ns)) + _cdr_string(parent)
+        part += _pad(off + len(part), 4) + _cdr_string(child)
+        part += _pad(off + len(part), 8) + _TRANSFORM.pack(*xyz, *quat)
+        parts.append(part)
+        off += len(part)
+    return b"".join((_CDR_LE, _U32.pack(len(parts)), *parts))
+
+
+def transform_of(ns: int, parent: str, child: str, m: np.ndarray) -> Transform:
+    """The transform ``parent_T_child`` (a 4x4 matrix) as a :data:`Transform`."""
+    q = quaternion_from_matrix(m[:3, :3])
+    return (
+        int(ns),
+        parent,
+        child,
+        (float(m[0, 3]), float(m[1, 3]), float(m[2, 3])),
+        (float(q[0]), float(q[1]), float(q[2]), float(q[3])),
+    )
+
+
+def planar_transform(ns: int, parent: str, child: str, pose, z: float = 0.0) -> Transform:
+    """The transform of a planar pose ``(x, y, theta)`` at height ``z`` as a
+    :data:`Transform` (scalar math: it runs per frame)."""
+    x, y, th = pose
+    half = 0.5 * float(th)
+    return (
+        int(ns),
+        parent,
+        child,
+        (float(x), float(y), float(z)),
+        (0.0, 0.0, math.sin(half), math.cos(half)),
+    )
 
 
 # --------------------------------------------------------------------------------------
@@ -295,27 +338,97 @@ def _dump_metadata(metadata: dict, where: Path) -> str:
         ) from None
 
 
-def _check_extrinsics(extrinsics: dict[str, np.ndarray], where: Path) -> dict[str, np.ndarray]:
+def _check_extrinsics(
+    extrinsics: dict, base: str, where: Path
+) -> dict[str, tuple[str, np.ndarray]]:
+    """``child -> (parent, parent_T_child)`` from a mapping whose values are a matrix (the
+    parent is the base frame) or a ``(parent, matrix)`` pair."""
     out = {}
-    for frame_id, m in extrinsics.items():
+    for frame_id, value in extrinsics.items():
+        parent, m = value if isinstance(value, tuple) else (base, value)
         m = np.asarray(m, dtype=float)
         if m.shape != (4, 4) or not np.all(np.isfinite(m)):
             raise DatasetError(
                 f"{where}: extrinsic {frame_id!r} must be a finite 4x4 matrix, got shape {m.shape}."
             )
-        out[str(frame_id)] = m
+        out[str(frame_id)] = (str(parent), m)
     return out
+
+
+#: ``compression`` of :func:`write_bag`: rosbag2's, chunk by chunk inside the MCAP file.
+COMPRESSIONS = ("zstd", "none")
+
+
+@contextlib.contextmanager
+def mcap_writer(
+    final: Path,
+    *,
+    folder: bool = True,
+    compression: str = "zstd",
+    custom_data: dict[str, str] | None = None,
+    extra: dict[str, str] | None = None,
+) -> Iterator[Writer]:
+    """A rosbags ``Writer`` (MCAP storage) whose output appears at ``final`` atomically,
+    with its CRCs filled in (:func:`write_mcap_crcs`).
+
+    ``folder``: ``final`` is a rosbag2 folder (``metadata.yaml``, ``<name>.mcap`` and
+    the ``extra`` files: name -> text), else the one ``.mcap`` file (its rosbag2
+    metadata is inside it, as in every MCAP bag). ``custom_data`` goes to the bag's
+    metadata (``metadata.yaml`` and the MCAP file's own).
+    An exception leaves nothing at ``final`` (an existing entry is kept).
+    """
+    if compression not in COMPRESSIONS:
+        raise DatasetError(
+            f"{final}: unknown bag compression {compression!r}; use one of {COMPRESSIONS}."
+        )
+    if not folder and final.suffix != ".mcap":
+        raise DatasetError(f"{final}: an MCAP file's name must end in .mcap.")
+    try:
+        with atomic_path(final, kind=None if folder else "file") as tmp:
+            # rosbags names the storage file after the bag folder; writing into a folder
+            # of the final name (inside the temporary entry) gives `<name>/<name>.mcap`,
+            # with consistent metadata, not a file named after the temporary folder.
+            if folder:
+                tmp.mkdir()
+                inner = tmp / final.name
+            else:
+                inner = tmp.parent / final.stem
+            writer = Writer(inner, version=_BAG_VERSION, storage_plugin=StoragePlugin.MCAP)
+            if compression == "zstd":
+                writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+            for key, text in (custom_data or {}).items():
+                writer.set_custom_data(key, text)
+            with writer:
+                yield writer
+            mcap = inner / f"{inner.name}.mcap"
+            write_mcap_crcs(mcap)
+            if not folder:
+                os.replace(mcap, tmp)
+                shutil.rmtree(inner)
+                return
+            for child in inner.iterdir():
+                os.replace(child, tmp / child.name)
+            inner.rmdir()
+            for name, text in (extra or {}).items():
+                (tmp / name).write_text(text, encoding="utf-8")
+    except WriterError as exc:
+        raise DatasetError(f"{final}: cannot write bag: {exc}") from None
+    except OSError as exc:
+        raise DatasetError(f"{final}: cannot write bag: {exc.strerror or exc}") from exc
 
 
 def write_bag(
     path: str | os.PathLike,
     frames: Iterable[Frame],
     *,
-    extrinsics: dict[str, np.ndarray],
+    extrinsics: dict,
     cfg: DatasetConfig,
     metadata: dict | None = None,
     total: int | None = None,
     progress: Callable[[int], Any] | None = None,
+    stamp_offset_ns: int = 0,
+    compression: str = "zstd",
+    tf: bool = True,
 ) -> Path:
     """Write frames as a ROS 2 bag (MCAP storage), atomically.
 
@@ -329,13 +442,20 @@ def write_bag(
     path : the bag folder to create (replaced if it exists).
     frames : the run, in time order. Vertical scans and ground truth are optional per frame;
         their topics exist only if some frame has them.
-    extrinsics : sensor frame id -> (4, 4) ``base_T_sensor`` (m), written to
-        ``cfg.topics.tf_static`` at the first frame's stamp.
+    extrinsics : sensor frame id -> (4, 4) ``base_T_sensor`` (m), or -> ``(parent,
+        parent_T_sensor)`` for a chain of mounts (a real robot's ``base_footprint ->
+        base_link -> base_scan``); written to ``cfg.topics.tf_static`` at the first
+        frame's stamp.
     cfg : topic and frame names.
     metadata : plain YAML data stored with the bag (world spec, seed, config).
     total : number of frames expected, if known; only used to call ``progress`` about
         200 times instead of once per frame.
     progress : called as ``progress(n_done)`` with the number of frames written.
+    stamp_offset_ns : added to every stamp (a simulated run's time starts at 0; its bag
+        at ``experimental.recording.start_time``), exactly, in integer ns.
+    compression : ``"zstd"`` (each MCAP chunk compressed) or ``"none"``.
+    tf : also write the wheel odometry as ``cfg.frames.odom -> cfg.frames.base`` on
+        :data:`TF_TOPIC`, one transform per frame, as a robot's driver does.
 
     Returns
     -------
@@ -348,33 +468,18 @@ def write_bag(
     """
     final = Path(path)
     meta_text = _dump_metadata(metadata, final) if metadata is not None else None
-    ext = _check_extrinsics(extrinsics, final)
-    try:
-        with atomic_path(final) as tmp:
-            tmp.mkdir()
-            # rosbags names the storage file after the bag folder; writing into a subfolder
-            # of the final name and moving its files up gives `<name>/<name>.mcap`, with
-            # consistent metadata, instead of a file named after the temporary folder.
-            inner = tmp / final.name
-            writer = Writer(inner, version=_BAG_VERSION, storage_plugin=StoragePlugin.MCAP)
-            if meta_text is not None:
-                writer.set_custom_data(_CUSTOM_KEY, meta_text)
-            with writer:
-                _write_frames(writer, frames, ext, cfg, total, progress)
-            write_mcap_crcs(inner / f"{final.name}.mcap")
-            for child in inner.iterdir():
-                os.replace(child, tmp / child.name)
-            inner.rmdir()
-            if meta_text is not None:
-                (tmp / METADATA_FILE).write_text(meta_text, encoding="utf-8")
-    except WriterError as exc:
-        raise DatasetError(f"{final}: cannot write bag: {exc}") from None
-    except OSError as exc:
-        raise DatasetError(f"{final}: cannot write bag: {exc.strerror or exc}") from exc
+    ext = _check_extrinsics(extrinsics, cfg.frames.base, final)
+    custom = extra = None
+    if meta_text is not None:
+        custom, extra = {_CUSTOM_KEY: meta_text}, {METADATA_FILE: meta_text}
+    with mcap_writer(final, compression=compression, custom_data=custom, extra=extra) as writer:
+        _write_frames(writer, frames, ext, cfg, total, progress, int(stamp_offset_ns), tf)
     return final
 
 
-def _write_frames(writer, frames, ext, cfg, total, progress) -> int:
+def connections(writer: Writer) -> Callable[..., Any]:
+    """``conn(topic, msgtype, qos=())``: the writer's connection for a topic, added on
+    first use (so topics without messages are not in the bag)."""
     ts = _ros2_typestore()
     conns: dict[tuple[str, str], Any] = {}
 
@@ -386,37 +491,46 @@ def _write_frames(writer, frames, ext, cfg, total, progress) -> int:
             )
         return c
 
+    return conn
+
+
+def _write_frames(writer, frames, ext, cfg, total, progress, offset, tf) -> int:
+    conn = connections(writer)
     every = max(1, total // 200) if total else 1
+    odom_frame, base = cfg.frames.odom, cfg.frames.base
     n = 0
     for frame in frames:
         if n == 0 and ext:
-            ns0 = ns_from_stamp(frame.stamp)
+            ns0 = ns_from_stamp(frame.stamp) + offset
+            static = [transform_of(ns0, parent, child, m) for child, (parent, m) in ext.items()]
             writer.write(
-                conn(cfg.topics.tf_static, TFMESSAGE, [_TF_STATIC_QOS]),
+                conn(cfg.topics.tf_static, TFMESSAGE, [TRANSIENT_LOCAL_QOS]),
                 ns0,
-                _tf_message(ext, cfg.frames.base, ns0),
+                cdr_tf_message(static),
             )
         h = frame.scan_h
-        writer.write(
-            conn(cfg.topics.scan_horizontal, LASERSCAN), ns_from_stamp(h.stamp), cdr_laserscan(h)
-        )
+        ns = ns_from_stamp(h.stamp) + offset
+        writer.write(conn(cfg.topics.scan_horizontal, LASERSCAN), ns, cdr_laserscan(h, ns))
         v = frame.scan_v
         if v is not None:
-            writer.write(
-                conn(cfg.topics.scan_vertical, LASERSCAN), ns_from_stamp(v.stamp), cdr_laserscan(v)
-            )
+            ns = ns_from_stamp(v.stamp) + offset
+            writer.write(conn(cfg.topics.scan_vertical, LASERSCAN), ns, cdr_laserscan(v, ns))
         o = frame.odom
-        writer.write(
-            conn(cfg.topics.odom, ODOMETRY),
-            ns_from_stamp(o.stamp),
-            cdr_odometry(o, cfg.frames.odom, cfg.frames.base),
-        )
+        ns = ns_from_stamp(o.stamp) + offset
+        writer.write(conn(cfg.topics.odom, ODOMETRY), ns, cdr_odometry(o, odom_frame, base, ns))
+        if tf:
+            writer.write(
+                conn(TF_TOPIC, TFMESSAGE),
+                ns,
+                cdr_tf_message([planar_transform(ns, odom_frame, base, o.pose, o.z)]),
+            )
         g = frame.truth
         if g is not None:
+            ns = ns_from_stamp(g.stamp) + offset
             writer.write(
                 conn(cfg.topics.ground_truth, ODOMETRY),
-                ns_from_stamp(g.stamp),
-                cdr_odometry(g, cfg.frames.world, cfg.frames.base),
+                ns,
+                cdr_odometry(g, cfg.frames.world, base, ns),
             )
         n += 1
         if progress is not None and n % every == 0:
@@ -439,14 +553,22 @@ _CHUNK_CRC_AT = 24
 _FOOTER = struct.Struct("<QQI")  # summary_start, summary_offset_start, summary_crc
 
 
+_DECOMPRESS: dict[bytes, Callable[[bytes], bytes]] = {
+    b"": bytes,
+    b"zstd": zstd.decompress,
+    b"lz4": lz4_frame.decompress,
+}
+
+
 def write_mcap_crcs(path: str | os.PathLike) -> None:
     """Fill in the CRC32s an MCAP file written without them leaves 0: each chunk's (of
     its uncompressed records), the data section's and the summary's (MCAP spec).
 
     rosbags' writer has no option for them, and without them a damaged chunk reads
     as valid messages (a scan's beams turned to 0 or NaN); with them, rosbags' reader
-    (and the MCAP tools) refuse it. Only uncompressed chunks, as :func:`write_bag`
-    writes them, get a chunk CRC; the others keep 0 ("not available").
+    (and the MCAP tools) refuse it. A compressed chunk (zstd, lz4) is decompressed for
+    its CRC, which covers the uncompressed records; a chunk of another compression keeps
+    0 ("not available").
     """
     with open(path, "r+b") as fh:
         if fh.read(len(_MAGIC)) != _MAGIC:
@@ -466,8 +588,9 @@ def write_mcap_crcs(path: str | os.PathLike) -> None:
                 (clen,) = _U32.unpack_from(body, _CHUNK_CRC_AT + 4)
                 compression = bytes(body[_CHUNK_CRC_AT + 8 : _CHUNK_CRC_AT + 8 + clen])
                 start = _CHUNK_CRC_AT + 8 + clen + 8
-                if compression == b"":
-                    _U32.pack_into(body, _CHUNK_CRC_AT, zlib.crc32(body[start:]))
+                records = _DECOMPRESS.get(compression, lambda _: None)(body[start:])
+                if records is not None:
+                    _U32.pack_into(body, _CHUNK_CRC_AT, zlib.crc32(records))
                     fh.seek(pos + _REC_HEAD.size + _CHUNK_CRC_AT)
                     fh.write(body[_CHUNK_CRC_AT : _CHUNK_CRC_AT + 4])
                     fh.seek(pos + _REC_HEAD.size + length)
@@ -634,6 +757,65 @@ class _Track:
         )
 
 
+class _StandingStill:
+    """The odometry of a scan-only bag: the origin at every stamp, not moving (scan
+    matching alone tells the motion; :attr:`DatasetInfo.has_odometry` says so)."""
+
+    def sample(self, ns: int) -> OdomSample:
+        return OdomSample(stamp=stamp_from_ns(ns), pose=np.zeros(3))
+
+
+def _rigid_inverse(m: np.ndarray) -> np.ndarray:
+    out = np.eye(4)
+    out[:3, :3] = m[:3, :3].T
+    out[:3, 3] = -m[:3, :3].T @ m[:3, 3]
+    return out
+
+
+class _TfTree:
+    """Static transforms as tf2 keeps them: ``edges`` child -> (parent, parent_T_child)."""
+
+    def __init__(self, edges: dict[str, tuple[str, np.ndarray]]):
+        self.edges = edges
+
+    def _up(self, node: str, stop: str | None = None) -> tuple[str, np.ndarray]:
+        """Walk from ``node`` towards the root, to ``stop`` if it is on the way:
+        ``(where the walk ended, that frame's T node)``."""
+        m, seen = np.eye(4), set()
+        while node in self.edges and node not in seen and node != stop:
+            seen.add(node)
+            parent, pm = self.edges[node]
+            m = pm @ m
+            node = parent
+        return node, m
+
+    def root(self, node: str) -> str:
+        return self._up(node)[0]
+
+    def all_to(self, base: str) -> dict[str, np.ndarray]:
+        """``child -> base_T_child`` of every frame below ``base`` (a real robot's
+        base -> mount -> laser chains, composed)."""
+        out = {}
+        for child in self.edges:
+            end, m = self._up(child, base)
+            if end == base:
+                out[child] = m
+        return out
+
+    def lookup(self, target: str, source: str) -> np.ndarray | None:
+        """``target_T_source``, through their common ancestor if ``target`` is not above
+        ``source`` (a base frame that is a child of ``base_link``); None when the two are
+        not linked."""
+        end, m = self._up(source, target)
+        if end == target:
+            return m
+        r_source, m_source = self._up(source)
+        r_target, m_target = self._up(target)
+        if r_source != r_target:
+            return None
+        return _rigid_inverse(m_target) @ m_source
+
+
 def _matrix_from_quaternion(q) -> np.ndarray:
     x, y, z, w = (float(v) for v in q)
     n = x * x + y * y + z * z + w * w
@@ -774,26 +956,40 @@ class BagDataset:
         counts = {name: int(t.msgcount) for name, t in topics.items()}
         if reader.message_count == 0:
             raise DatasetError(f"{self.path}: the bag is empty (no messages).")
-        for topic, msgtype, key in (
-            (cfg.topics.scan_horizontal, LASERSCAN, "dataset.topics.scan_horizontal"),
-            (cfg.topics.odom, ODOMETRY, "dataset.topics.odom"),
-        ):
-            if topic not in topics:
-                raise DatasetError(self._missing(topic, key, types, counts))
-            if types[topic] != msgtype:
-                raise DatasetError(
-                    f"{self.path}: topic {topic} has type {types[topic]}, expected {msgtype}. "
-                    f"{self._available(types, counts)}"
-                )
-            if counts[topic] == 0:
-                raise DatasetError(f"{self.path}: the bag has no messages on {topic}.")
+        self._check_topic(cfg.topics.scan_horizontal, LASERSCAN, "scan_horizontal", types, counts)
+        # A bag with no odometry at all is a scan-only recording (scan matching gives the
+        # motion); one with odometry under other names is a misnamed topic.
+        odometry = [t for t, m in types.items() if m == ODOMETRY and t != cfg.topics.ground_truth]
+        self._has_odom = cfg.topics.odom in types or bool(odometry)
+        if self._has_odom:
+            self._check_topic(cfg.topics.odom, ODOMETRY, "odom", types, counts)
         self._has_vertical = types.get(cfg.topics.scan_vertical) == LASERSCAN and bool(
             counts.get(cfg.topics.scan_vertical)
         )
         self._has_truth = types.get(cfg.topics.ground_truth) == ODOMETRY and bool(
             counts.get(cfg.topics.ground_truth)
         )
-        extrinsics = self._read_tf_static(reader, types)
+        others = sorted(
+            t
+            for t, m in types.items()
+            if m == LASERSCAN and t != cfg.topics.scan_horizontal and counts.get(t)
+        )
+        if not self._has_vertical and others:
+            log.warning(
+                "%s: no scans on %s (dataset.topics.scan_vertical), so the map is the "
+                "horizontal scanner's alone; the bag has LaserScan topics %s too: if one is "
+                "a vertical scanner, name it with --vertical-topic.",
+                self.path,
+                cfg.topics.scan_vertical,
+                ", ".join(others),
+            )
+        scan_frames = {"horizontal": self._first_scan_frame(reader, cfg.topics.scan_horizontal)}
+        if self._has_vertical:
+            scan_frames["vertical"] = self._first_scan_frame(reader, cfg.topics.scan_vertical)
+        tree = _TfTree(self._read_tf_static(reader, types))
+        extrinsics = self._mounts(tree, scan_frames)
+        if self._has_odom:
+            self._check_odometry_frame(reader, tree)
         start_ns, end_ns = reader.start_time, reader.end_time - 1
         try:
             metadata = read_metadata(self.path)
@@ -813,7 +1009,20 @@ class BagDataset:
             has_vertical=self._has_vertical,
             extrinsics=extrinsics,
             metadata=metadata,
+            has_odometry=self._has_odom,
+            scan_frames=scan_frames,
         )
+
+    def _check_topic(self, topic, msgtype, key, types, counts) -> None:
+        if topic not in types:
+            raise DatasetError(self._missing(topic, f"dataset.topics.{key}", types, counts))
+        if types[topic] != msgtype:
+            raise DatasetError(
+                f"{self.path}: topic {topic} has type {types[topic]}, expected {msgtype}. "
+                f"{self._available(types, counts)}"
+            )
+        if counts[topic] == 0:
+            raise DatasetError(f"{self.path}: the bag has no messages on {topic}.")
 
     def _available(self, types: dict[str, str], counts: dict[str, int]) -> str:
         def listing(msgtype: str) -> str:
@@ -828,11 +1037,23 @@ class BagDataset:
     def _missing(self, topic, key, types, counts) -> str:
         return (
             f"{self.path}: no topic {topic} (config key {key}). "
-            f"{self._available(types, counts)} Set dataset.topics.scan_horizontal / "
-            "dataset.topics.odom to the bag's topic names."
+            f"{self._available(types, counts)} Name the bag's topics with --scan-topic / "
+            "--odom-topic (dataset.topics.scan_horizontal / dataset.topics.odom in a "
+            "config file)."
         )
 
-    def _read_tf_static(self, reader: AnyReader, types: dict[str, str]) -> dict[str, np.ndarray]:
+    def _first_scan_frame(self, reader: AnyReader, topic: str) -> str:
+        """The frame id of the first scan on ``topic`` (where its mount is looked up)."""
+        conns = [c for c in reader.connections if c.topic == topic]
+        for conn, _, raw in reader.messages(connections=conns):
+            return self._decode_scan(reader, conn, raw)[1].frame_id
+        return ""
+
+    def _read_tf_static(
+        self, reader: AnyReader, types: dict[str, str]
+    ) -> dict[str, tuple[str, np.ndarray]]:
+        """``child -> (parent, parent_T_child)`` of every transform on the static topic
+        (a later one for a child replaces an earlier one, as in tf2)."""
         topic = self.cfg.topics.tf_static
         if types.get(topic) != TFMESSAGE:
             return {}
@@ -846,19 +1067,78 @@ class BagDataset:
                 m[:3, :3] = _matrix_from_quaternion((rot.x, rot.y, rot.z, rot.w))
                 m[:3, 3] = (tr.x, tr.y, tr.z)
                 edges[tf.child_frame_id.lstrip("/")] = (tf.header.frame_id.lstrip("/"), m)
-        # Real robots often chain base -> mount -> laser; compose every chain to the base.
-        base = self.cfg.frames.base.lstrip("/")
-        out: dict[str, np.ndarray] = {}
-        for child in edges:
-            m, node, seen = np.eye(4), child, set()
-            while node in edges and node not in seen and node != base:
-                seen.add(node)
-                parent, pm = edges[node]
-                m = pm @ m
-                node = parent
-            if node == base:
-                out[child] = m
+        return edges
+
+    def _mounts(self, tree: _TfTree, scan_frames: dict[str, str]) -> dict[str, np.ndarray]:
+        """``frame -> base_T_frame`` of every frame the static transforms link to the base
+        frame, and of each scanner's frame (looked up by the scans' own ``frame_id``).
+
+        A scanner whose frame the transforms link elsewhere is an error (the base frame
+        is misnamed); one whose frame they do not name at all is taken to sit at the base
+        origin, with a warning.
+        """
+        cfg = self.cfg
+        base = cfg.frames.base.lstrip("/")
+        out = tree.all_to(base)
+        topics = {"horizontal": cfg.topics.scan_horizontal, "vertical": cfg.topics.scan_vertical}
+        for role, frame in scan_frames.items():
+            key = frame.lstrip("/")
+            m = out.get(key)
+            if m is None:
+                m = tree.lookup(base, key)
+            if m is None and key in tree.edges:
+                raise DatasetError(
+                    f"{self.path}: the scans on {topics[role]} are in frame {frame!r}, which "
+                    f"{cfg.topics.tf_static} links to {tree.root(key)!r}, not to the base "
+                    f"frame {base!r} (dataset.frames.base). Name the robot's base frame with "
+                    f"--base-frame (e.g. --base-frame {tree.root(key)})."
+                )
+            if m is None:
+                known = ", ".join(sorted(tree.edges)) or "none"
+                log.warning(
+                    "%s: no transform from the base frame %s to frame %r of the scans on %s "
+                    "in %s (frames there: %s); the laser is taken to sit at the base "
+                    "origin, facing forward, so the map is off by its real mount. Record "
+                    "the mount in %s (a robot's robot_state_publisher does), or name the "
+                    "base frame with --base-frame.",
+                    self.path,
+                    base,
+                    frame,
+                    topics[role],
+                    cfg.topics.tf_static,
+                    known,
+                    cfg.topics.tf_static,
+                )
+                m = np.eye(4)
+            out[key] = out[frame] = m
         return out
+
+    def _check_odometry_frame(self, reader: AnyReader, tree: _TfTree) -> None:
+        """Warn when the odometry is of another frame than the base the mounts are
+        relative to (unless the transforms say the two coincide)."""
+        cfg = self.cfg
+        conns = [c for c in reader.connections if c.topic == cfg.topics.odom]
+        child = None
+        for conn, _, raw in reader.messages(connections=conns):
+            child = reader.deserialize(raw, conn.msgtype).child_frame_id.lstrip("/")
+            break
+        base = cfg.frames.base.lstrip("/")
+        if not child or child == base:
+            return
+        m = tree.lookup(base, child)
+        if m is not None and np.allclose(m, np.eye(4), atol=1e-9):
+            return
+        log.warning(
+            "%s: the odometry on %s is of frame %r, but the laser mounts are taken relative "
+            "to the base frame %r (dataset.frames.base)%s; pass --base-frame %s so the "
+            "mounts and the odometry describe the same frame.",
+            self.path,
+            cfg.topics.odom,
+            child,
+            base,
+            " and the two differ" if m is not None else "",
+            child,
+        )
 
     # -- the protocol --------------------------------------------------------------------
 
@@ -893,7 +1173,7 @@ class BagDataset:
         """
         cfg = self.cfg
         with self._reader() as reader:
-            odom = self._read_track(reader, cfg.topics.odom)
+            odom = self._read_track(reader, cfg.topics.odom) if self._has_odom else _StandingStill()
             truth = self._read_track(reader, cfg.topics.ground_truth) if self._has_truth else None
             topics = {cfg.topics.scan_horizontal}
             if self._has_vertical:
@@ -919,8 +1199,9 @@ class BagDataset:
                 return frame
 
             for conn, _, raw in reader.messages(connections=conns):
-                scan = self._decode_scan(reader, conn, raw)
-                ns = ns_from_stamp(scan.stamp)
+                # The stamp as the message's integer ns: seconds of a real date in a
+                # float do not round-trip to the nanosecond the odometry is stamped at.
+                ns, scan = self._decode_scan(reader, conn, raw)
                 if conn.topic == cfg.topics.scan_horizontal:
                     if pending and ns < pending[-1][0]:
                         counts["scan_reordered"] += 1
@@ -1003,10 +1284,14 @@ class BagDataset:
     def _fast(reader: AnyReader, raw) -> bool:
         return getattr(reader, "is2", True) and bytes(raw[:2]) == b"\x00\x01"
 
-    def _decode_scan(self, reader: AnyReader, conn, raw) -> Scan:
+    def _decode_scan(self, reader: AnyReader, conn, raw) -> tuple[int, Scan]:
+        """``(header stamp in ns, scan)`` of a LaserScan message."""
         if self._fast(reader, raw):
-            return _scan_from_cdr(raw)
-        return _scan_from_msg(reader.deserialize(raw, conn.msgtype))
+            sec, nsec = _STAMP.unpack_from(raw, 4)
+            return sec * 1_000_000_000 + nsec, _scan_from_cdr(raw)
+        msg = reader.deserialize(raw, conn.msgtype)
+        st = msg.header.stamp
+        return st.sec * 1_000_000_000 + st.nanosec, _scan_from_msg(msg)
 
     def _read_track(self, reader: AnyReader, topic: str) -> _Track:
         conns = [c for c in reader.connections if c.topic == topic]
