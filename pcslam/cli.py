@@ -290,6 +290,53 @@ CorruptOpt = Annotated[
 ]
 
 
+ScanTopicOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--scan-topic",
+        help="the bag's horizontal LaserScan topic (e.g. /scan); default: the config's "
+        "dataset.topics.scan_horizontal.",
+    ),
+]
+VerticalTopicOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--vertical-topic",
+        help="the bag's vertical LaserScan topic, if it has one (dataset.topics.scan_vertical).",
+    ),
+]
+OdomTopicOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--odom-topic",
+        help="the bag's wheel Odometry topic (e.g. /odom, /wheel/odometry; "
+        "dataset.topics.odom). A bag with no Odometry topic at all runs with --odometry icp.",
+    ),
+]
+BaseFrameOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--base-frame",
+        help="the robot's base frame: the one its odometry describes, to which the lasers' "
+        "mounts in /tf_static are chained (e.g. base_footprint; dataset.frames.base).",
+    ),
+]
+
+
+def _dataset_overrides(cfg, *, scan_topic=None, vertical_topic=None, odom_topic=None, base=None):
+    """A bag's names from the command line: its topics and its base frame."""
+    from pcslam.config import override
+
+    changes = {
+        "dataset.topics.scan_horizontal": scan_topic,
+        "dataset.topics.scan_vertical": vertical_topic,
+        "dataset.topics.odom": odom_topic,
+        "dataset.frames.base": base,
+    }
+    changes = {k: v for k, v in changes.items() if v is not None}
+    return override(cfg, changes) if changes else cfg
+
+
 def _slam_overrides(cfg, *, odometry=None, association=None, corrupt=False):
     from pcslam.config import override
 
@@ -368,6 +415,10 @@ def run_cmd(
     ] = None,
     odometry: OdometryOpt = None,
     corrupt_odometry: CorruptOpt = False,
+    scan_topic: ScanTopicOpt = None,
+    vertical_topic: VerticalTopicOpt = None,
+    odom_topic: OdomTopicOpt = None,
+    base_frame: BaseFrameOpt = None,
     overwrite: OverwriteOpt = False,
     config: ConfigOpt = None,
     seed: SeedOpt = None,
@@ -378,7 +429,8 @@ def run_cmd(
 
     Writes config.yaml, run.mcap (the simulated bag), trajectory.tum/.kitti,
     landmarks.json/.csv, cloud.ply/.pcd/.las, mesh.ply/.obj/.glb/.stl, map.pgm + map.yaml,
-    metrics.json, figures/, report.html and, last, run.json (the manifest: status, files
+    results.mcap (path, /tf, map, cloud, landmarks for Foxglove or RViz), metrics.json,
+    figures/, report.html and, last, run.json (the manifest: status, files
     with their hashes). With no -o the run goes to runs/<timestamp>/ and runs/latest
     points at it.
 
@@ -396,6 +448,8 @@ def run_cmd(
       pcslam run --dataset run.mcap -o runs/replay
 
       pcslam run --dataset fr079-corrected.log.gz --corrupt-odometry -o runs/fr079
+
+      pcslam run --dataset tb3_bag --scan-topic /scan --base-frame base_footprint
     """
     from pcslam.pipeline import run
 
@@ -409,6 +463,13 @@ def run_cmd(
     sim = {"duration": duration} if duration is not None else None
     cfg = _config(config, world=world, seed=seed, up=up, scale=scale, sim=sim)
     cfg = _slam_overrides(cfg, odometry=odometry, corrupt=corrupt_odometry)
+    cfg = _dataset_overrides(
+        cfg,
+        scan_topic=scan_topic,
+        vertical_topic=vertical_topic,
+        odom_topic=odom_topic,
+        base=base_frame,
+    )
     output, link = _run_folder(output)
     with progress_bars() as cb:
         result = run(
@@ -531,11 +592,20 @@ def slam_cmd(
         typer.Option("--association", help="nn | jcbb | known (ground truth: an ablation)."),
     ] = None,
     corrupt_odometry: CorruptOpt = False,
+    scan_topic: ScanTopicOpt = None,
+    vertical_topic: VerticalTopicOpt = None,
+    odom_topic: OdomTopicOpt = None,
+    base_frame: BaseFrameOpt = None,
     overwrite: OverwriteOpt = False,
     config: ConfigOpt = None,
     seed: SeedOpt = None,
 ) -> None:
-    """EKF-SLAM on a dataset: trajectory (TUM, KITTI), landmarks.json, per-step log.
+    """EKF-SLAM on a dataset: trajectory (TUM, KITTI), landmarks.json, per-step log,
+    results.mcap (the path, /tf and the landmarks for Foxglove or RViz).
+
+    A real robot's bag: name its topics and base frame (--scan-topic, --odom-topic,
+    --vertical-topic, --base-frame); the lasers' mounts come from its /tf_static, looked
+    up by each scan's frame_id. A bag with scans only runs with --odometry icp.
 
     The output folder is written as `pcslam run`'s is: whole, with run.json, and an
     existing one only replaced with --overwrite when pcslam wrote it.
@@ -547,6 +617,10 @@ def slam_cmd(
       pcslam slam run.mcap -o out_jcbb/ --association jcbb
 
       pcslam slam fr079-corrected.log.gz --corrupt-odometry -o out_fr079/
+
+      pcslam slam tb3_bag --scan-topic /scan --base-frame base_footprint -o out_tb3/
+
+      pcslam slam scans_only.mcap --scan-topic /scan --odometry icp -o out_icp/
     """
     from pcslam.pipeline import run_slam
 
@@ -555,6 +629,13 @@ def slam_cmd(
         odometry=odometry,
         association=association,
         corrupt=corrupt_odometry,
+    )
+    cfg = _dataset_overrides(
+        cfg,
+        scan_topic=scan_topic,
+        vertical_topic=vertical_topic,
+        odom_topic=odom_topic,
+        base=base_frame,
     )
     with progress_bars() as cb:
         result, files = run_slam(cfg, dataset, output, cb, overwrite=overwrite, command=_command())

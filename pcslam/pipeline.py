@@ -34,6 +34,7 @@ from pcslam.io.runfolder import MANIFEST, RunFolder, updating
 from pcslam.io.trajectory import write_tum
 from pcslam.simulate import SimulatedRun, simulate
 from pcslam.slam import SlamLoop, SlamResult, save_slam
+from pcslam.types import ns_from_stamp, stamp_from_ns
 from pcslam.worlds import get_world
 
 log = logging.getLogger(__name__)
@@ -100,9 +101,11 @@ def check_bag_target(bag: Path) -> Path:
 def record(
     sim: SimulatedRun, cfg: PcslamConfig, bag: Path, progress: Progress | None = None
 ) -> Path:
-    """Write a simulated run as a ROS 2 bag (:func:`check_bag_target` says where)."""
+    """Write a simulated run as a ROS 2 bag (:func:`check_bag_target` says where), its
+    stamps from ``experimental.recording.start_time`` on."""
     check_bag_target(bag)
     cb = None if progress is None else (lambda d: progress("record", d, len(sim.frames)))
+    rec = cfg.experimental.recording
     return write_bag(
         bag,
         sim.frames,
@@ -111,7 +114,62 @@ def record(
         metadata=sim.metadata,
         total=len(sim.frames),
         progress=cb,
+        stamp_offset_ns=rec.start_time * 1_000_000_000,
+        compression=rec.compression,
     )
+
+
+def recorded_stamps(stamps, cfg: PcslamConfig) -> np.ndarray:
+    """Simulated stamps (s from 0) as :func:`record` writes them and a dataset reads them
+    back: from ``experimental.recording.start_time`` on, through integer ns."""
+    offset = cfg.experimental.recording.start_time * 1_000_000_000
+    return np.array([stamp_from_ns(ns_from_stamp(t) + offset) for t in stamps], dtype=float)
+
+
+def for_dataset(cfg: PcslamConfig, ds) -> PcslamConfig:
+    """The configuration a dataset runs with: the lasers' frames named as its scans are
+    stamped (the SLAM stage looks their mounts up under those names), after a check that
+    the dataset has the motion input the configuration asks for; without odometry, the
+    scan matcher's guess is its own last motion (there are no wheels to guess from).
+
+    Raises
+    ------
+    PcslamError — a dataset without odometry (a scan-only bag) with ``slam.odometry``
+    other than ``icp``, or with ``dataset.corrupt`` (no odometry to drift).
+    """
+    from pcslam.config import override
+
+    info = ds.info
+    if not info.has_odometry:
+        what = (
+            f"{info.path}: the bag has no odometry (no Odometry topic; "
+            f"dataset.topics.odom is {cfg.dataset.topics.odom})"
+        )
+        if cfg.dataset.corrupt.enabled:
+            raise PcslamError(f"{what}, so there is none to corrupt; drop --corrupt-odometry.")
+        if cfg.slam.odometry != "icp":
+            raise PcslamError(
+                f"{what}: only scan matching can tell its motion. Run it with --odometry "
+                "icp (slam.odometry: icp), or name its odometry topic with --odom-topic."
+            )
+    changes: dict = {}
+    if not info.has_odometry:  # each registration starts from the last one's motion
+        changes["experimental.scan_matching.initial_guess"] = "constant_velocity"
+    for role in ("horizontal", "vertical"):
+        frame = info.scan_frames.get(role)
+        ours = getattr(cfg.lasers, role).frame_id
+        if frame is not None and frame != ours:
+            log.info(
+                "%s: the %s scans are in frame %r: their mount is looked up under that name "
+                "(lasers.%s.frame_id was %r)",
+                info.path,
+                role,
+                frame,
+                role,
+                ours,
+            )
+            changes[f"lasers.{role}.frame_id"] = frame
+    return override(cfg, changes) if changes else cfg
 
 
 def truth_features(world) -> tuple[np.ndarray, np.ndarray]:
@@ -178,6 +236,7 @@ def run_slam(
     replaces an earlier one of pcslam). Returns the result and the files by role.
     """
     ds = open_dataset(dataset, cfg.dataset, seed=cfg.seed)
+    cfg = for_dataset(cfg, ds)
     world = None
     if cfg.experimental.slam.association.known:
         world = dataset_world(ds, cfg)
@@ -199,6 +258,7 @@ def run_slam(
             progress=progress,
         )
         files = save_slam(result, folder.path, cfg)
+        files["results"] = write_results(folder.path, result, cfg, ds)
         if result.truth is None and hasattr(ds, "reference"):
             ref_stamps, ref_poses = ds.reference()
             files["reference"] = write_tum(folder.path / "reference.tum", ref_stamps, ref_poses)
@@ -206,6 +266,14 @@ def run_slam(
     files["manifest"] = folder.final / MANIFEST
     result.summary = slam_summary(result)
     return result, files
+
+
+def write_results(out: Path, slam: SlamResult, cfg: PcslamConfig, ds, maps=None) -> Path:
+    """``results.mcap`` in a run folder: the estimate, its map, cloud and landmarks as
+    ROS 2 messages (:func:`pcslam.io.results_bag.write_results_bag`)."""
+    from pcslam.io.results_bag import write_results_bag
+
+    return write_results_bag(out / "results.mcap", slam, cfg, ds.info.extrinsics, maps=maps)
 
 
 def dataset_world(ds, cfg: PcslamConfig):
@@ -719,6 +787,7 @@ def run(
     ds = None
     if dataset is not None:  # a dataset that cannot be read stops the run before a write
         ds = open_dataset(dataset, cfg.dataset, seed=cfg.seed)
+        cfg = for_dataset(cfg, ds)
     with RunFolder(out, overwrite=overwrite, unique=unique, command=command) as folder:
         result = _run_into(folder, cfg, progress, dataset, ds)
     result.out = folder.final
@@ -743,16 +812,18 @@ def _run_into(folder: RunFolder, cfg: PcslamConfig, progress, dataset, ds) -> Ru
         with clock("record", report=False):
             result.files["bag"] = record(sim, cfg, out / "run.mcap", progress)
         n = len(sim.frames)
+        stamps = recorded_stamps(sim.stamps, cfg)  # as the bag has them
         result.files["ground_truth"] = write_tum(
-            out / "ground_truth.tum", sim.stamps, sim.trajectory.poses[:n], sim.base_z[:n]
+            out / "ground_truth.tum", stamps, sim.trajectory.poses[:n], sim.base_z[:n]
         )
         result.files["odometry"] = write_tum(
-            out / "odometry.tum", sim.stamps, sim.odometry.poses[:n], sim.base_z[:n]
+            out / "odometry.tum", stamps, sim.odometry.poses[:n], sim.base_z[:n]
         )
         dataset = result.files["bag"]
         summary = sim.summary()
         del sim.frames[:]  # SLAM reads the bag, exactly as it would a real robot's.
         ds = open_dataset(dataset, cfg.dataset, seed=cfg.seed)
+        cfg = for_dataset(cfg, ds)
         folder.info["dataset"] = "run.mcap"
     else:
         folder.info["dataset"] = str(dataset)
@@ -826,6 +897,8 @@ def _run_into(folder: RunFolder, cfg: PcslamConfig, progress, dataset, ds) -> Ru
             extrinsics=ds.info.extrinsics,
         )
     folder.info["report"] = {"title": f"pcslam run: {name}", "figures": figures}
+    with clock("results"):  # (while a worker may still be exporting)
+        result.files["results"] = write_results(out, slam, cfg, ds, maps)
     with clock("export"):  # (the wait for a worker's exports, reported as a step)
         files, seconds = exported()
     result.files.update(files)

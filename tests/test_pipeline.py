@@ -103,6 +103,7 @@ def test_worker_processes_give_the_same_products(run_dir, tmp_path, light_config
         args = ["run", "--dataset", str(run_dir / "run.mcap"), "-o", str(out), "--seed", "1"]
         assert main([*args, "--config", str(c)]) == 0
     names = ["trajectory.tum", "trajectory_relocalised.tum", "map.pgm", "landmarks.csv"]
+    names += ["results.mcap"]
     names += ["cloud.ply", "cloud.las", "mesh.ply", "mesh.obj"]  # exported by a worker
     for name in names:
         assert (serial / name).read_bytes() == (par / name).read_bytes(), name
