@@ -1,27 +1,36 @@
 """ROS bags: write a run as a ROS 2 bag (MCAP storage), read any ROS 1 / ROS 2 bag as Frames.
 
-Layout of a bag written here (see DESIGN.md, "Files"):
+Layout of a bag written here (docs/formats.md): a rosbag2 folder (``metadata.yaml`` and
+``<name>.mcap``, zstd-compressed chunks) with
 
 - ``sensor_msgs/msg/LaserScan`` on ``cfg.topics.scan_horizontal`` and ``cfg.topics.scan_vertical``;
 - ``nav_msgs/msg/Odometry`` on ``cfg.topics.odom`` (wheels, in ``cfg.frames.odom``) and on
   ``cfg.topics.ground_truth`` (in ``cfg.frames.world``) when the run has ground truth;
-- ``tf2_msgs/msg/TFMessage`` on ``cfg.topics.tf_static``: one message with ``base_T_laser`` per
-  scanner, offered with transient-local durability like a real ``/tf_static``;
+- ``tf2_msgs/msg/TFMessage`` on :data:`TF_TOPIC`: ``odom -> base`` of the wheel odometry at
+  every frame, as a robot's driver publishes it;
+- ``tf2_msgs/msg/TFMessage`` on ``cfg.topics.tf_static``: one message with the scanners'
+  mounts, offered with transient-local durability like a real ``/tf_static``;
 - ``pcslam.yaml`` next to ``metadata.yaml``: the producer's metadata (world spec, seed,
   config), also stored as the bag's ``custom_data["pcslam"]``.
 
-The MCAP file carries CRC32s of its chunks, its data section and its summary (rosbags
-writes them as 0; :func:`write_mcap_crcs` fills them in before the bag gets its name), so
-damage to a written bag is an error on reading, not scans quietly changed: rosbags' reader
-checks each chunk's CRC as it reads it, :func:`check_mcap_summary` the summary's on
-opening. Bags without CRCs (0: "not available") read as before.
+The MCAP file carries CRC32s of its chunks (of their uncompressed records), its data
+section and its summary (rosbags writes them as 0; :func:`write_mcap_crcs` fills them in
+before the bag gets its name), so damage to a written bag is an error on reading, not
+scans quietly changed: rosbags' reader checks each chunk's CRC as it reads it,
+:func:`check_mcap_summary` the summary's on opening. Bags without CRCs (0: "not
+available") read as before.
 
-Message log times are the header stamps. LaserScan and Odometry are serialized to CDR by
-hand (numpy/struct): rosbags' generic serializer costs ~20-40 us a message, which alone
-would exceed the writing budget of a simulated run (~29k messages in about a second).
-The hand serializers are checked byte for byte against rosbags' in the tests; reading
-has the matching fast path and falls back to rosbags for anything else (ROS 1,
-big-endian CDR).
+Reading: the scanners' mounts are looked up in ``/tf_static`` by each scan topic's own
+``frame_id``, through any chain of transforms to ``cfg.frames.base``; a bag without any
+Odometry topic is a scan-only recording (:attr:`DatasetInfo.has_odometry`).
+
+Message log times are the header stamps, kept as integer ns from message to message (a
+float's seconds of a real date do not hold the nanosecond). LaserScan, Odometry and
+TFMessage are serialized to CDR by hand (numpy/struct): rosbags' generic serializer
+costs ~20-40 us a message, which alone would exceed the writing budget of a simulated
+run (~36k messages in about a second). The hand serializers are checked byte for byte
+against rosbags' in the tests; reading has the matching fast path and falls back to
+rosbags for anything else (ROS 1, big-endian CDR).
 """
 
 from __future__ import annotations
@@ -73,8 +82,11 @@ from pcslam.types import Frame, OdomSample, Scan, ns_from_stamp, stamp_from_ns
 __all__ = [
     "BagDataset",
     "METADATA_FILE",
+    "COMPRESSIONS",
+    "TF_TOPIC",
     "cdr_laserscan",
     "cdr_odometry",
+    "cdr_tf_message",
     "check_mcap_summary",
     "read_metadata",
     "write_mcap_crcs",
