@@ -19,18 +19,19 @@ Examples
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
 from pathlib import Path
 
 from pcslam import PcslamError
-from pcslam.cli import progress_bars
+from pcslam.cli import _setup_logging, progress_bars
 from pcslam.config import load_config, override
 from pcslam.datasets import open_dataset
 from pcslam.io.atomic import check_target
 from pcslam.io.cloud import write_registered_cloud
 from pcslam.io.mesh import write_mesh
 from pcslam.io.trajectory import write_tum
-from pcslam.pipeline import build_map, build_mesh, slam_frames
+from pcslam.pipeline import build_map, build_mesh, for_dataset, slam_frames
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -48,6 +49,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("-c", "--config", type=Path, help="pcslam YAML config")
     ap.add_argument("--seed", type=int, help="seed of every random draw")
     args = ap.parse_args(argv)
+    _setup_logging(logging.WARNING)  # (a missing laser mount is a warning: it must be seen)
     try:
         if not args.dataset.exists():
             raise PcslamError(f"{args.dataset}: dataset not found.")
@@ -66,6 +68,7 @@ def main(argv: list[str] | None = None) -> int:
         cfg = override(cfg, **sections) if sections else cfg
         with progress_bars() as cb:
             ds = open_dataset(args.dataset, cfg.dataset, seed=cfg.seed)
+            cfg = for_dataset(cfg, ds)  # the lasers' frames as the bag names them
             if not ds.info.has_vertical:
                 raise PcslamError(
                     f"{args.dataset}: no vertical scanner topic "
