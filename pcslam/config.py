@@ -1022,6 +1022,14 @@ class RecordingConfig(_Model):
         description="compression of the bags' MCAP chunks (zstd, as ros2 bag record's "
         "zstd presets write them, read by Foxglove and rosbag2; none: larger, faster)",
     )
+    # None: results.mcap's /cloud is the cloud of cloud.ply; a viewer rarely needs the
+    # mapping's voxel, and the cloud is most of the file's size.
+    cloud_voxel: float | None = Field(
+        None,
+        gt=0,
+        description="results.mcap's /cloud thinned to one point per voxel of this size, m "
+        "(None: the registered cloud as it is)",
+    )
 
 
 class ExperimentalConfig(_Model):

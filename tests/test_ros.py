@@ -432,3 +432,72 @@ def test_results_bag_holds_the_runs_estimate_map_cloud_and_landmarks(run_dir):
         axes = 2 * math.sqrt(-2 * math.log(0.05)) * np.sqrt(np.linalg.eigvalsh(lm["covariance"]))
         assert sorted([ell.scale.x, ell.scale.y]) == pytest.approx(sorted(axes), rel=1e-6)
         assert (ell.pose.position.x, ell.pose.position.y) == (lm["params"]["x"], lm["params"]["y"])
+
+
+def test_results_bag_of_a_small_map_draws_the_landmarks_uncertainty(tmp_path):
+    """A wall line y = 2 seen from x = -1 to 3 and a pillar: the wall's marker spans what
+    was seen, its 95 % band is 1.96 sigma of rho wide at the line's foot and widens with
+    the heading's variance away from it; experimental.recording.cloud_voxel thins /cloud."""
+    from pcslam.io.results_bag import write_results_bag
+    from pcslam.mapping.cloud import RegisteredCloud
+    from pcslam.mapping.occupancy import OccupancyGrid
+    from pcslam.pipeline import MapProducts
+    from pcslam.slam import SlamResult
+
+    k = 5
+    stamps = 1_700_000_000 + 0.1 * np.arange(k)
+    poses = np.column_stack([np.zeros(k), np.zeros(k), np.zeros(k)])
+    cov_line = np.array([[0.01**2, 0.0], [0.0, 0.02**2]])
+    wall = {"rho": 2.0, "alpha": math.pi / 2}
+    pillar = {"x": 1.0, "y": -1.0}
+    lms = [
+        {"id": 3, "type": "line", "params": wall, "covariance": cov_line.tolist()},
+        {"id": 7, "type": "point", "params": pillar, "covariance": [[0.04, 0.01], [0.01, 0.01]]},
+    ]
+    # Sightings of the wall from the base (the laser at the base): its ends x = -1 and 3.
+    sightings = np.array([[0, 3, -1.0, 2.0, 3.0, 2.0]])
+    slam = SlamResult(
+        stamps,
+        poses,
+        np.zeros((k, 3, 3)),
+        poses.copy(),
+        None,
+        np.zeros(k),
+        lms,
+        {},
+        sightings=sightings,
+    )
+    rng = np.random.default_rng(0)
+    pts = rng.uniform(-1, 1, (5000, 3))
+    cloud = RegisteredCloud(pts, np.zeros_like(pts), np.zeros(5000), rng.integers(0, k, 5000))
+    grid = OccupancyGrid(np.zeros((4, 6), np.float32), 0.5, (-1.0, -1.0, 0.0))
+    maps = MapProducts(cloud, poses, "online", {}, {}, grid)
+    cfg = override(PcslamConfig(), {"experimental.recording.cloud_voxel": 0.5})
+    path = write_results_bag(tmp_path / "r.mcap", slam, cfg, {}, maps=maps)
+    msgs = _messages(path)
+    assert "/path/online" not in msgs
+    n = sum(m.width for _, m in msgs["/cloud"])
+    assert n == len(cloud.voxel_down(0.5)) < len(cloud)
+    ((_, arr),) = msgs["/landmarks"]
+    mk = {(m.ns, m.id): m for m in arr.markers[1:]}
+    seen = [(p.x, p.y) for p in mk["walls", 3].points]
+    assert np.allclose(sorted(seen), [(-1.0, 2.0), (3.0, 2.0)], atol=1e-12)
+    band = np.array([(p.x, p.y) for p in mk["wall_bands", 3].points])
+    # At s along the wall from its foot (0, 2) the band is 1.96 sqrt(s_rho^2 + s^2 s_a^2).
+    half = 1.959963984540054 * np.sqrt(0.01**2 + band[:, 0] ** 2 * 0.02**2)
+    assert np.allclose(np.abs(band[:, 1] - 2.0), half, atol=1e-12)
+    assert {round(v, 9) for v in band[:, 0]} == {-1.0, 3.0}
+    ell = mk["pillar_ellipses", 7]
+    evals, evecs = np.linalg.eigh(np.array(lms[1]["covariance"]))
+    assert ell.scale.x == pytest.approx(2 * math.sqrt(-2 * math.log(0.05) * evals[1]))
+    yaw = yaw_from_quaternion(
+        np.array(
+            [
+                ell.pose.orientation.x,
+                ell.pose.orientation.y,
+                ell.pose.orientation.z,
+                ell.pose.orientation.w,
+            ]
+        )
+    )
+    assert abs(math.sin(yaw - math.atan2(evecs[1, 1], evecs[0, 1]))) < 1e-9

@@ -12,8 +12,9 @@ metadata inside), in the run's time, the frames ROS's REP 105 names:
 - ``/map`` (``nav_msgs/msg/OccupancyGrid``): the occupancy grid as ``map_server`` would
   publish ``map.pgm`` (100 occupied, 0 free, -1 unknown), latched;
 - ``/cloud`` (``sensor_msgs/msg/PointCloud2``, ``x y z`` float32): the registered cloud
-  in chunks of :data:`CLOUD_CHUNK` points in the order the scans first saw them, each
-  stamped at the last frame it holds, so a player's decay time shows the map growing;
+  (thinned to ``experimental.recording.cloud_voxel`` if set) in chunks of
+  :data:`CLOUD_CHUNK` points in the order the scans first saw them, each stamped at the
+  last frame it holds, so a player's decay time shows the map growing;
 - ``/landmarks`` (``visualization_msgs/msg/MarkerArray``): the wall lines as far as they
   were seen with their 95 % bands (the offset of the line along its normal, at both
   ends), the pillars with their 95 % covariance ellipses.
@@ -75,7 +76,7 @@ def write_results_bag(
     path : the file to write (replaced if it exists).
     slam : SlamResult — the estimate (stamps, poses, odometry, z, landmarks, sightings).
     cfg : PcslamConfig — frame names (``dataset.frames``), the laser frames, the grid's
-        thresholds, ``experimental.recording.compression``.
+        thresholds, ``experimental.recording`` (compression, the cloud's voxel).
     extrinsics : sensor frame -> (4, 4) ``base_T_sensor`` (the dataset's).
     maps : MapProducts or None — the map stage's products (``pcslam slam`` has none):
         the grid, the cloud and the poses that placed them.
@@ -135,8 +136,11 @@ def write_results_bag(
             )
             writer.write(tf, t, message)
         if maps is not None:
-            for name, part in _cloud_messages(ts, maps.cloud, ns):
-                writer.write(conn(TOPICS["cloud"], CLOUD), name, part)
+            cloud, voxel = maps.cloud, cfg.experimental.recording.cloud_voxel
+            if voxel is not None and len(cloud):
+                cloud = cloud.voxel_down(voxel)
+            for stamp, part in _cloud_messages(ts, cloud, ns):
+                writer.write(conn(TOPICS["cloud"], CLOUD), stamp, part)
             grid = _grid_message(ts, maps.occupancy, end, cfg)
             writer.write(conn(TOPICS["map"], GRID, [TRANSIENT_LOCAL_QOS]), end, grid)
         writer.write(
