@@ -181,3 +181,30 @@ def test_bad_inputs_raise_pcslam_errors():
         point_mesh_distance(wv, wv, wf + 1000)
     with pytest.raises(PcslamError, match="empty"):
         cloud_metrics(wv, wv, wf, np.zeros((0, 3)))
+
+
+@pytest.mark.parametrize("kind", ["sphere", "room", "office"])
+def test_open3d_distance_agrees_with_the_exact_index(kind):
+    # Open3D's float32 query, long triangles split first, against the exact float64
+    # index on random points, far and near the surface.
+    from pcslam.scoring import point_mesh_distance as open3d_distance
+
+    rng = np.random.default_rng(11)
+    if kind == "sphere":
+        mesh = trimesh.creation.icosphere(4, radius=2.0)
+        mesh.apply_translation((30.0, 40.0, 2.0))  # off the origin: float32 has less room
+    elif kind == "room":
+        mesh = trimesh.util.concatenate(
+            [box_room_mesh((30.0, 20.0, 3.0)), trimesh.creation.icosphere(3, radius=0.5)]
+        )
+    else:
+        from pcslam.config import PcslamConfig
+        from pcslam.worlds import get_world
+
+        mesh = get_world(PcslamConfig().world, 0).mesh
+    v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces)
+    lo, hi = v.min(axis=0) - 1.0, v.max(axis=0) + 1.0
+    near = mesh.sample(3000, seed=2) + rng.normal(0.0, 0.05, (3000, 3))
+    q = np.vstack([rng.uniform(lo, hi, (3000, 3)), near])
+    exact = TriangleIndex(v, f).query(q)[0]
+    np.testing.assert_allclose(open3d_distance(q, v, f), exact, rtol=0, atol=1e-5)

@@ -64,7 +64,7 @@ class MeshEvaluationError(PcslamError):
     """A mesh or point set given to the evaluation is unusable."""
 
 
-def _as_mesh(vertices, triangles, what: str) -> tuple[np.ndarray, np.ndarray]:
+def check_mesh(vertices, triangles, what: str) -> tuple[np.ndarray, np.ndarray]:
     v = np.asarray(vertices, dtype=np.float64)
     t = np.asarray(triangles)
     if v.ndim != 2 or v.shape[1] != 3:
@@ -85,7 +85,7 @@ def _as_mesh(vertices, triangles, what: str) -> tuple[np.ndarray, np.ndarray]:
     return v, t
 
 
-def _as_points(points, what: str) -> np.ndarray:
+def check_points(points, what: str) -> np.ndarray:
     p = np.asarray(points, dtype=np.float64)
     if p.ndim != 2 or p.shape[1] != 3:
         raise MeshEvaluationError(f"{what}: points must be (n, 3), got shape {p.shape}.")
@@ -188,7 +188,7 @@ class TriangleIndex:
     """
 
     def __init__(self, vertices: np.ndarray, triangles: np.ndarray) -> None:
-        v, t = _as_mesh(vertices, triangles, "mesh")
+        v, t = check_mesh(vertices, triangles, "mesh")
         self.vertices, self.triangles = v, t
         self._a, self._b, self._c = v[t[:, 0]], v[t[:, 1]], v[t[:, 2]]
         centroids = (self._a + self._b + self._c) / 3.0
@@ -255,7 +255,7 @@ class TriangleIndex:
         closest : (n, 3) float, m — the nearest point on the surface.
         triangle : (n,) int64 — the triangle it lies on.
         """
-        p = _as_points(points, "query")
+        p = check_points(points, "query")
         n = len(p)
         best = np.full(n, np.inf)
         best_tri = np.zeros(n, dtype=np.int64)
@@ -423,7 +423,7 @@ def point_mesh_distance(points: np.ndarray, vertices: np.ndarray, triangles: np.
 
 def triangle_areas(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
     """(t,) float, m² — area of each triangle."""
-    v, t = _as_mesh(vertices, triangles, "mesh")
+    v, t = check_mesh(vertices, triangles, "mesh")
     a, b, c = v[t[:, 0]], v[t[:, 1]], v[t[:, 2]]
     return 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
 
@@ -444,7 +444,7 @@ def sample_surface(
     -------
     (n, 3) float, m
     """
-    v, t = _as_mesh(vertices, triangles, "mesh")
+    v, t = check_mesh(vertices, triangles, "mesh")
     area = triangle_areas(v, t)
     total = float(area.sum())
     if not total > 0:
@@ -474,7 +474,7 @@ def thin_points(points: np.ndarray, voxel: float | None) -> np.ndarray:
     -------
     (k, 3) float, m — in input order.
     """
-    p = _as_points(points, "points")
+    p = check_points(points, "points")
     if voxel is None or voxel <= 0 or len(p) == 0:
         return p
     ijk = np.floor((p - p.min(axis=0)) / voxel).astype(np.int64)
@@ -490,7 +490,7 @@ def _subsample(points: np.ndarray, n: int | None, rng: np.random.Generator) -> n
     return points[np.sort(rng.choice(len(points), size=n, replace=False))]
 
 
-def _scores(acc: np.ndarray, comp: np.ndarray, taus: Sequence[float]) -> dict:
+def surface_scores(acc: np.ndarray, comp: np.ndarray, taus: Sequence[float]) -> dict:
     out: dict = {
         "accuracy_mean_m": float(acc.mean()),
         "accuracy_median_m": float(np.median(acc)),
@@ -509,6 +509,54 @@ def _scores(acc: np.ndarray, comp: np.ndarray, taus: Sequence[float]) -> dict:
         out[f"completeness@{key}"] = r
         out[f"fscore@{key}"] = 0.0 if p + r == 0 else 2 * p * r / (p + r)
     return out
+
+
+def mesh_score_points(
+    rec_vertices: np.ndarray,
+    rec_triangles: np.ndarray,
+    observed_points: np.ndarray,
+    *,
+    n_samples: int = 200_000,
+    observed_voxel: float | None = 0.02,
+    seed: int = 0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The points a mesh is scored by: ``n_samples`` drawn on the reconstruction (their
+    distance to the true surface is its accuracy) and the observed true surface, thinned
+    to ``observed_voxel`` and at most ``n_samples`` of it (their distance to the
+    reconstruction is its completeness). Seeded by ``seed``; see ``pcslam.scoring``."""
+    rec_v, rec_t = check_mesh(rec_vertices, rec_triangles, "reconstruction")
+    obs = thin_points(check_points(observed_points, "observed_points"), observed_voxel)
+    if len(obs) == 0:
+        raise MeshEvaluationError("observed_points is empty: no surface to be complete about.")
+    rng_sample, rng_obs = np.random.default_rng(seed).spawn(2)
+    samples = sample_surface(rec_v, rec_t, n_samples, seed=int(rng_sample.integers(2**63)))
+    return samples, _subsample(obs, n_samples, rng_obs)
+
+
+def cloud_score_points(
+    points: np.ndarray,
+    observed_points: np.ndarray,
+    *,
+    n_samples: int = 200_000,
+    voxel: float | None = 0.02,
+    seed: int = 0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The points a cloud is scored by: its own, thinned to ``voxel`` and at most
+    ``n_samples`` (accuracy), and the observed true surface likewise (completeness)."""
+    cloud = check_points(points, "points")
+    if len(cloud) == 0:
+        raise MeshEvaluationError("points is empty: no cloud to score.")
+    obs = thin_points(check_points(observed_points, "observed_points"), voxel)
+    if len(obs) == 0:
+        raise MeshEvaluationError("observed_points is empty: no surface to be complete about.")
+    rng_cloud, rng_obs = np.random.default_rng(seed).spawn(2)
+    samples = _subsample(thin_points(cloud, voxel), n_samples, rng_cloud)
+    return samples, _subsample(obs, n_samples, rng_obs)
+
+
+def cloud_completeness(cloud: np.ndarray, observed: np.ndarray) -> np.ndarray:
+    """(k,) float, m — distance from each observed point to its nearest cloud point."""
+    return _tree(check_points(cloud, "points")).query(check_points(observed, "observed"), k=1)[0]
 
 
 def mesh_metrics(
@@ -547,9 +595,9 @@ def mesh_metrics(
     ``precision@…``, ``recall@…`` (= ``completeness@…``) and ``fscore@…``; plus
     ``n_accuracy_samples``, ``n_completeness_samples``.
     """
-    rec_v, rec_t = _as_mesh(rec_vertices, rec_triangles, "reconstruction")
+    rec_v, rec_t = check_mesh(rec_vertices, rec_triangles, "reconstruction")
     world = TriangleIndex(world_vertices, world_triangles)
-    obs = thin_points(_as_points(observed_points, "observed_points"), observed_voxel)
+    obs = thin_points(check_points(observed_points, "observed_points"), observed_voxel)
     if len(obs) == 0:
         raise MeshEvaluationError("observed_points is empty: no surface to be complete about.")
     rng_sample, rng_obs = np.random.default_rng(seed).spawn(2)
@@ -557,7 +605,7 @@ def mesh_metrics(
     obs = _subsample(obs, n_samples, rng_obs)
     acc = world.query(samples)[0]
     comp = TriangleIndex(rec_v, rec_t).query(obs)[0]
-    return _scores(acc, comp, taus)
+    return surface_scores(acc, comp, taus)
 
 
 def cloud_metrics(
@@ -589,11 +637,11 @@ def cloud_metrics(
     -------
     dict — the keys of :func:`mesh_metrics`.
     """
-    cloud = _as_points(points, "points")
+    cloud = check_points(points, "points")
     if len(cloud) == 0:
         raise MeshEvaluationError("points is empty: no cloud to score.")
     world = TriangleIndex(world_vertices, world_triangles)
-    obs = thin_points(_as_points(observed_points, "observed_points"), voxel)
+    obs = thin_points(check_points(observed_points, "observed_points"), voxel)
     if len(obs) == 0:
         raise MeshEvaluationError("observed_points is empty: no surface to be complete about.")
     rng_cloud, rng_obs = np.random.default_rng(seed).spawn(2)
@@ -601,4 +649,4 @@ def cloud_metrics(
     obs = _subsample(obs, n_samples, rng_obs)
     acc = world.query(samples)[0]
     comp = _tree(cloud).query(obs, k=1)[0]
-    return _scores(acc, comp, taus)
+    return surface_scores(acc, comp, taus)
