@@ -362,7 +362,7 @@ class MeshingConfig(_Model):
 
 
 class EvaluationConfig(_Model):
-    """Scoring the cloud and the mesh against the world (``pcslam.evaluation.mesh``)."""
+    """Scoring the cloud and the mesh against the world (``pcslam.scoring``)."""
 
     taus: tuple[float, ...] = Field((0.05, 0.10), description="F-score thresholds, m")
 

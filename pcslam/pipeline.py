@@ -442,7 +442,7 @@ def evaluate_products(
     the folder's name in the metrics (its final one, when ``out`` is temporary).
     """
     from pcslam.evaluation.landmarks import map_error
-    from pcslam.evaluation.mesh import cloud_metrics, mesh_metrics
+    from pcslam.scoring import cloud_metrics, mesh_metrics
 
     ecfg = cfg.evaluation
     samples = cfg.experimental.evaluation.samples
@@ -493,8 +493,8 @@ def mesh_view(mesh, world, max_triangles: int):
     """
     if mesh is None or world is None:
         return None
-    from pcslam.evaluation.mesh import point_mesh_distance
     from pcslam.report.figures import decimate_mesh
+    from pcslam.scoring import point_mesh_distance
 
     v, f, _ = decimate_mesh(mesh.vertices, mesh.triangles, np.zeros(mesh.n_vertices), max_triangles)
     return v, f, point_mesh_distance(v, *_world_arrays(world))
@@ -978,7 +978,7 @@ def _redraw_mesh_figure(run_dir: Path, cfg: PcslamConfig, mesh, world) -> Path |
 def _rescore_mesh(run_dir: Path, cfg: PcslamConfig, mesh) -> tuple[dict[str, Any], Any]:
     """Mesh scores for a simulated run folder (its bag has truth and names its world),
     and the world; ``({}, None)`` for any other."""
-    from pcslam.evaluation.mesh import mesh_metrics
+    from pcslam.scoring import mesh_metrics
 
     bag = run_dir / "run.mcap"
     if not bag.exists():

@@ -8,7 +8,7 @@ import trimesh
 
 from pcslam import PcslamError
 from pcslam.config import MeshingConfig, SurfaceConfig
-from pcslam.evaluation.mesh import mesh_metrics, point_mesh_distance, sample_surface
+from pcslam.evaluation.mesh import sample_surface
 from pcslam.meshing import METHODS, Mesher, SurfaceMesh, method_options, reconstruct
 from pcslam.meshing.cleanup import (
     clean_mesh,
@@ -18,6 +18,7 @@ from pcslam.meshing.cleanup import (
 )
 from pcslam.meshing.normals import estimate_normals
 from pcslam.meshing.tsdf import integrate
+from pcslam.scoring import mesh_metrics, point_mesh_distance
 from tests.conftest import box_room_mesh
 
 SIZE = (4.0, 3.0, 2.5)

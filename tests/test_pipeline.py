@@ -146,7 +146,7 @@ def test_scan_to_mesh_script_meshes_the_bag_without_truth(run_dir, tmp_path, lig
     import trimesh
 
     from pcslam.config import WorldConfig
-    from pcslam.evaluation.mesh import point_mesh_distance
+    from pcslam.scoring import point_mesh_distance
     from pcslam.worlds import get_world
 
     script = Path(__file__).resolve().parents[1] / "scripts" / "scan_to_mesh.py"

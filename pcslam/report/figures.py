@@ -845,14 +845,14 @@ def plot_mesh_error(
 
 def vertex_errors(vertices: np.ndarray, world_mesh) -> np.ndarray:
     """Distance of each vertex to a reference mesh, ``(v,)`` m — the evaluation's exact
-    point-to-mesh distance (:func:`pcslam.evaluation.mesh.point_mesh_distance`).
+    point-to-mesh distance (:func:`pcslam.scoring.point_mesh_distance`).
 
     Parameters
     ----------
     vertices : (v, 3) float, m
     world_mesh : trimesh.Trimesh (or anything with ``vertices`` and ``faces``).
     """
-    from pcslam.evaluation.mesh import point_mesh_distance
+    from pcslam.scoring import point_mesh_distance
 
     return point_mesh_distance(
         np.asarray(vertices, dtype=float),

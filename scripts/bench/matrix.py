@@ -451,8 +451,8 @@ def _mesh_fscore(cfg, ds, slam, world, frames) -> float:
     ``mapping.poses``; the other pose sets' clouds, which only its report scores, are not
     built), against the observed true surface."""
     from pcslam.config import override
-    from pcslam.evaluation.mesh import mesh_metrics
     from pcslam.pipeline import build_map, build_mesh
+    from pcslam.scoring import mesh_metrics
 
     mcfg = override(cfg, mapping={"score_both": False})
     maps = build_map(mcfg, ds, slam, world=world, frames=frames)

@@ -121,8 +121,8 @@ def main() -> None:
             )
 
     from pcslam.config import MeshingConfig, SurfaceConfig
-    from pcslam.evaluation.mesh import TriangleIndex, mesh_metrics
     from pcslam.meshing import method_options, reconstruct
+    from pcslam.scoring import MeshDistance, mesh_metrics
 
     extra = {}
     for item in args.option:
@@ -130,7 +130,7 @@ def main() -> None:
         extra[key] = None if value == "None" else float(value) if "." in value else int(value)
 
     defaults, surface = MeshingConfig(), SurfaceConfig()
-    TriangleIndex(wv, wf)  # warm the imports out of the first timing
+    MeshDistance(wv, wf)  # warm the imports out of the first timing
     header = (
         f"{'method':14s} {'wall s':>7s} {'cpu s':>6s} {'acc mean':>9s} {'acc med':>8s} "
         f"{'comp@5':>7s} {'F@5cm':>6s} {'F@10cm':>6s} {'chamfer':>8s} {'triangles':>10s} "
