@@ -219,7 +219,7 @@ def world_export(
     up: UpOpt = None,
     scale: ScaleOpt = None,
 ) -> None:
-    """Write a world's mesh (z up, metres) to a file.
+    """Write a world's mesh (metres; z up, a glTF file +Y up) to a file.
 
     Example: pcslam world export office -o office.glb
     """
@@ -232,8 +232,14 @@ def world_export(
     cfg = _config(config, world=name, seed=seed, up=up, scale=scale)
     check_target(output, kind="file", what="world export")
     world = get_world(cfg.world, cfg.world_seed)
+    mesh = world.mesh
+    if suffix in ("glb", "gltf"):  # glTF is +Y up
+        from pcslam.io.mesh import Z_UP_TO_Y_UP
+
+        mesh = mesh.copy()
+        mesh.vertices = mesh.vertices @ Z_UP_TO_Y_UP.T
     with atomic_path(output, kind="file", what="world export") as tmp:
-        world.mesh.export(tmp, file_type=suffix)
+        mesh.export(tmp, file_type=suffix)
     out.print(f"{world.name}: {len(world.mesh.faces)} faces -> {output}")
 
 
@@ -368,6 +374,15 @@ def run_cmd(
     ] = None,
     odometry: OdometryOpt = None,
     corrupt_odometry: CorruptOpt = False,
+    formats: Annotated[
+        str | None,
+        typer.Option(
+            "--formats",
+            help="result files to write, comma-separated (export.formats): mesh_ply, "
+            "mesh_glb, mesh_obj, mesh_stl, cloud_laz, cloud_ply, cloud_las, cloud_pcd, map, "
+            "landmarks_csv, results_mcap.",
+        ),
+    ] = None,
     overwrite: OverwriteOpt = False,
     config: ConfigOpt = None,
     seed: SeedOpt = None,
@@ -377,10 +392,10 @@ def run_cmd(
     """The whole pipeline: simulate -> slam -> map -> mesh -> evaluate -> export -> report.
 
     Writes config.yaml, run.mcap (the simulated bag), trajectory.tum/.kitti,
-    landmarks.json/.csv, cloud.ply/.pcd/.las, mesh.ply/.obj/.glb/.stl, map.pgm + map.yaml,
-    metrics.json, figures/, report.html and, last, run.json (the manifest: status, files
-    with their hashes). With no -o the run goes to runs/<timestamp>/ and runs/latest
-    points at it.
+    landmarks.json, metrics.json, figures/, report.html, the result files export.formats
+    (or --formats) names (by default mesh.ply, mesh.glb, cloud.laz, cloud.ply, map.pgm +
+    map.yaml, landmarks.csv) and, last, run.json (the manifest: status, files with their
+    hashes). With no -o the run goes to runs/<timestamp>/ and runs/latest points at it.
 
     The folder is filled under a temporary name and appears when complete: a failed run
     leaves nothing, a killed one a hidden .NAME.pcslam-tmp-* folder (its run.json says
@@ -409,6 +424,10 @@ def run_cmd(
     sim = {"duration": duration} if duration is not None else None
     cfg = _config(config, world=world, seed=seed, up=up, scale=scale, sim=sim)
     cfg = _slam_overrides(cfg, odometry=odometry, corrupt=corrupt_odometry)
+    if formats is not None:
+        from pcslam.config import override
+
+        cfg = override(cfg, export={"formats": formats})
     output, link = _run_folder(output)
     with progress_bars() as cb:
         result = run(

@@ -110,7 +110,6 @@ class RobotConfig(_Model):
     max_speed: float = Field(0.7, gt=0, le=10, description="top speed, m/s")
     max_accel: float = Field(0.5, gt=0, description="acceleration limit, m/s^2")
     max_turn_rate: float = Field(1.0, gt=0, description="turn-rate limit, rad/s")
-    max_turn_accel: float = Field(3.0, gt=0, description="turn acceleration limit, rad/s^2")
 
 
 class WheelOdometryConfig(_Model):
@@ -367,6 +366,57 @@ class EvaluationConfig(_Model):
     taus: tuple[float, ...] = Field((0.05, 0.10), description="F-score thresholds, m")
 
 
+#: What ``export.formats`` may name, and the files each writes into a run folder.
+#: ``results_mcap`` is written by the ROS results writer where that is installed.
+EXPORT_FORMATS: dict[str, str] = {
+    "mesh_ply": "mesh.ply",
+    "mesh_glb": "mesh.glb (glTF, +Y up, normals, colours by error or height)",
+    "mesh_obj": "mesh.obj",
+    "mesh_stl": "mesh.stl",
+    "cloud_laz": "cloud.laz (compressed LAS, with each point's sensor origin)",
+    "cloud_ply": "cloud.ply (float32)",
+    "cloud_las": "cloud.las",
+    "cloud_pcd": "cloud.pcd",
+    "map": "map.pgm + map.yaml",
+    "landmarks_csv": "landmarks.csv",
+    "results_mcap": "results.mcap",
+}
+
+
+def _format_list(value):
+    # One string (a `--formats` or `key=value` option) is a comma-separated list.
+    if isinstance(value, str):
+        return [part.strip() for part in value.split(",") if part.strip()]
+    return value
+
+
+class ExportConfig(_Model):
+    """The result files a run writes beside its record (the trajectories in TUM and
+    KITTI, landmarks.json, metrics.json, report.html: always written)."""
+
+    formats: tuple[str, ...] = Field(
+        ("mesh_ply", "mesh_glb", "cloud_laz", "cloud_ply", "map", "landmarks_csv", "results_mcap"),
+        description="result files to write: any of " + ", ".join(EXPORT_FORMATS),
+    )
+
+    @field_validator("formats", mode="before")
+    @classmethod
+    def _split(cls, value):
+        return _format_list(value)
+
+    @field_validator("formats")
+    @classmethod
+    def _known(cls, value: tuple[str, ...]) -> tuple[str, ...]:
+        unknown = [name for name in value if name not in EXPORT_FORMATS]
+        if unknown:
+            raise ValueError(
+                f"unknown format {', '.join(map(repr, unknown))}; choose from "
+                f"{', '.join(EXPORT_FORMATS)} (the trajectories, landmarks.json, metrics and "
+                "report are always written)"
+            )
+        return tuple(dict.fromkeys(value))  # each once, in the order given
+
+
 class GraphConfig(_Model):
     """The pose-graph back end (``slam.backend: graph``)."""
 
@@ -384,6 +434,7 @@ class FollowerConfig(_Model):
 
     lookahead: float = Field(0.7, gt=0, description="pure-pursuit look-ahead distance, m")
     goal_tolerance: float = Field(0.15, gt=0, description="distance that reaches the end, m")
+    max_turn_accel: float = Field(3.0, gt=0, description="turn acceleration limit, rad/s^2")
 
 
 class LinesConfig(_Model):
@@ -1029,6 +1080,7 @@ class PcslamConfig(_Model):
     mapping: MappingConfig = Field(default_factory=MappingConfig)
     meshing: MeshingConfig = Field(default_factory=MeshingConfig)
     evaluation: EvaluationConfig = Field(default_factory=EvaluationConfig)
+    export: ExportConfig = Field(default_factory=ExportConfig)
     graph: GraphConfig = Field(default_factory=GraphConfig)
     experimental: ExperimentalConfig = Field(default_factory=ExperimentalConfig)
 
@@ -1101,7 +1153,7 @@ def _moved(old_section: str, new_section: str, names: str) -> dict[str, str]:
 #: section moves with every key in it). A file or an override with an old key loads
 #: with a warning naming both.
 MOVED: dict[str, str] = {
-    **_moved("robot", "experimental.robot", "lookahead goal_tolerance"),
+    **_moved("robot", "experimental.robot", "lookahead goal_tolerance max_turn_accel"),
     **_moved(
         "dataset",
         "dataset.topics",

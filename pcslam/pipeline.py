@@ -500,58 +500,163 @@ def mesh_view(mesh, world, max_triangles: int):
     return v, f, point_mesh_distance(v, *_world_arrays(world))
 
 
-def export_products(
-    out: Path, slam: SlamResult, maps: MapProducts | None, mesh, cfg: PcslamConfig
-) -> dict[str, Path]:
-    """The export step: cloud (PLY, PCD, LAS), mesh (PLY, OBJ, GLB, STL), ROS map, CSV."""
-    from pcslam.io.cloud import write_registered_cloud
-    from pcslam.io.landmarks import write_landmarks_csv
-    from pcslam.io.mesh import write_mesh
+@dataclass
+class ExportInputs:
+    """What the export writers read: the run's products and, to colour the mesh by its
+    error, the true surface (``(vertices, triangles)``, or None without one)."""
+
+    out: Path
+    slam: SlamResult
+    maps: MapProducts | None
+    mesh: Any
+    cfg: PcslamConfig
+    truth_mesh: tuple[np.ndarray, np.ndarray] | None = None
+
+
+def mesh_colours(
+    vertices: np.ndarray, truth_mesh: tuple[np.ndarray, np.ndarray] | None
+) -> tuple[np.ndarray, dict[str, Any]]:
+    """Vertex colours for a mesh file, ``((v, 3) uint8, what they mean)``: viridis over
+    each vertex's distance to the true surface where there is one (0 to its 95th
+    percentile, the scale of the report's mesh figure), else over its height (2nd to
+    98th percentile)."""
+    import matplotlib
+
+    v = np.asarray(vertices, dtype=float)
+    if truth_mesh is not None:
+        from pcslam.scoring import point_mesh_distance
+
+        value = point_mesh_distance(v, *truth_mesh)
+        lo, hi = 0.0, float(np.quantile(value, 0.95)) if len(value) else 1.0
+        what = "distance to the true surface, m"
+    else:
+        value = v[:, 2]
+        lo, hi = (float(x) for x in np.quantile(value, [0.02, 0.98])) if len(v) else (0, 1)
+        what = "height (z), m"
+    t = np.clip((value - lo) / max(hi - lo, 1e-9), 0.0, 1.0)
+    rgb = matplotlib.colormaps["viridis"](t)[:, :3]
+    extras = {"colour": what, "colour_map": "viridis", "colour_range": [lo, hi]}
+    return np.round(rgb * 255.0).astype(np.uint8), extras
+
+
+def _mesh_file(ext: str) -> Callable[[ExportInputs], dict[str, Path]]:
+    def write(job: ExportInputs) -> dict[str, Path]:
+        from pcslam.io.mesh import write_mesh
+
+        if job.mesh is None:
+            return {}
+        colours = extras = None
+        if ext == "glb":  # the format people look at: coloured, and told what by
+            colours, extras = mesh_colours(job.mesh.vertices, job.truth_mesh)
+        path = write_mesh(
+            job.out / f"mesh.{ext}",
+            job.mesh.vertices,
+            job.mesh.triangles,
+            vertex_colors=colours,
+            extras=extras,
+        )
+        return {f"mesh_{ext}": path}
+
+    return write
+
+
+def _cloud_file(ext: str) -> Callable[[ExportInputs], dict[str, Path]]:
+    def write(job: ExportInputs) -> dict[str, Path]:
+        from pcslam.io.cloud import write_registered_cloud
+
+        if job.maps is None:
+            return {}
+        return {f"cloud_{ext}": write_registered_cloud(job.out / f"cloud.{ext}", job.maps.cloud)}
+
+    return write
+
+
+def _map_files(job: ExportInputs) -> dict[str, Path]:
     from pcslam.io.rosmap import write_ros_map
 
+    if job.maps is None:
+        return {}
+    pgm, yml = write_ros_map(
+        job.out / "map.pgm",
+        job.maps.occupancy,
+        occupied_thresh=job.cfg.experimental.mapping.occupied_thresh,
+        free_thresh=job.cfg.experimental.mapping.free_thresh,
+    )
+    return {"map_pgm": pgm, "map_yaml": yml}
+
+
+def _mesh_name(name: str) -> str:
+    """``mesh_glb`` -> ``mesh.glb``."""
+    return name.replace("_", ".", 1)
+
+
+def _landmarks_csv(job: ExportInputs) -> dict[str, Path]:
+    from pcslam.io.landmarks import write_landmarks_csv
+
+    return {"landmarks_csv": write_landmarks_csv(job.out / "landmarks.csv", job.slam.landmarks)}
+
+
+#: The writer of each name of ``export.formats`` (:data:`pcslam.config.EXPORT_FORMATS`):
+#: ``writer(ExportInputs) -> {role: path}``. A format named in the config with no writer
+#: here (``results_mcap`` where the ROS results writer is not installed) is skipped.
+EXPORTERS: dict[str, Callable[[ExportInputs], dict[str, Path]]] = {
+    **{f"mesh_{ext}": _mesh_file(ext) for ext in ("ply", "glb", "obj", "stl")},
+    **{f"cloud_{ext}": _cloud_file(ext) for ext in ("laz", "ply", "las", "pcd")},
+    "map": _map_files,
+    "landmarks_csv": _landmarks_csv,
+}
+
+
+def export_products(
+    out: Path,
+    slam: SlamResult,
+    maps: MapProducts | None,
+    mesh,
+    cfg: PcslamConfig,
+    truth_mesh: tuple[np.ndarray, np.ndarray] | None = None,
+) -> dict[str, Path]:
+    """The export step: the files ``cfg.export.formats`` names, each by its writer in
+    :data:`EXPORTERS`; ``truth_mesh`` colours the GLB by error. Returns them by role."""
+    job = ExportInputs(out, slam, maps, mesh, cfg, truth_mesh)
     files: dict[str, Path] = {}
-    files["landmarks_csv"] = write_landmarks_csv(out / "landmarks.csv", slam.landmarks)
-    if maps is not None:
-        for ext in ("ply", "pcd", "las"):
-            files[f"cloud_{ext}"] = write_registered_cloud(out / f"cloud.{ext}", maps.cloud)
-        pgm, yml = write_ros_map(
-            out / "map.pgm",
-            maps.occupancy,
-            occupied_thresh=cfg.experimental.mapping.occupied_thresh,
-            free_thresh=cfg.experimental.mapping.free_thresh,
-        )
-        files["map_pgm"], files["map_yaml"] = pgm, yml
-    if mesh is not None:
-        for ext in ("ply", "obj", "glb", "stl"):
-            files[f"mesh_{ext}"] = write_mesh(out / f"mesh.{ext}", mesh.vertices, mesh.triangles)
+    for name in cfg.export.formats:
+        writer = EXPORTERS.get(name)
+        if writer is None:
+            log.debug("export format %s has no writer in this installation; skipped", name)
+            continue
+        files.update(writer(job))
     return files
 
 
-def _timed_export(out, slam, maps, mesh, cfg) -> tuple[dict[str, Path], float]:
+def _timed_export(out, slam, maps, mesh, cfg, truth_mesh) -> tuple[dict[str, Path], float]:
     """:func:`export_products` and its duration, s (a worker process's job)."""
     start = time.perf_counter()
-    files = export_products(out, slam, maps, mesh, cfg)
+    files = export_products(out, slam, maps, mesh, cfg, truth_mesh)
     return files, time.perf_counter() - start
 
 
-def _start_export(out, slam: SlamResult, maps, mesh, cfg: PcslamConfig):
+def _start_export(out, slam: SlamResult, maps, mesh, cfg: PcslamConfig, world=None):
     """Start the exports; returns a function giving ``(files, seconds)``.
 
     They need nothing the evaluation and the report make, and neither of those reads
     them, so on a long run they go to a worker process (numpy, trimesh and laspy writers:
     Python-bound in part, so a thread would wait for the report's matplotlib) while this
     process evaluates and reports; otherwise they run here when the function is called.
+    ``world``: the true world the mesh is coloured against, or None.
     """
     from pcslam.parallel import ProcessJob
 
+    truth_mesh = None if world is None else _world_arrays(world)
     if not cfg.slam.side_worker(slam.stamps.size, "exports"):
-        return lambda: _timed_export(out, slam, maps, mesh, cfg)
+        return lambda: _timed_export(out, slam, maps, mesh, cfg, truth_mesh)
     # What export_products reads: the map, the landmarks, the mesh.
     lean_slam = _lean_result(slam, inputs=False)
     lean_maps = None
     if maps is not None:
         lean_maps = dataclasses.replace(maps, candidates={}, clouds={}, observed=None)
-    return ProcessJob(_timed_export, out, lean_slam, lean_maps, mesh, cfg, name="export").result
+    return ProcessJob(
+        _timed_export, out, lean_slam, lean_maps, mesh, cfg, truth_mesh, name="export"
+    ).result
 
 
 def write_run_report(
@@ -794,7 +899,7 @@ def _run_into(folder: RunFolder, cfg: PcslamConfig, progress, dataset, ds) -> Ru
         with clock("mesh", report=False):
             mesh = build_mesh(cfg, maps.cloud, progress)
     scored_world = world if slam.truth is not None else None
-    exported = _start_export(out, slam, maps, mesh, cfg)
+    exported = _start_export(out, slam, maps, mesh, cfg, scored_world)
     with clock("evaluate"):
         metrics = evaluate_products(
             cfg,
@@ -887,25 +992,28 @@ def remesh(
 
     Parameters
     ----------
-    run_dir : a folder ``pcslam run`` wrote (``config.yaml``, ``cloud.ply``).
+    run_dir : a folder ``pcslam run`` wrote (``config.yaml``, a cloud with its sensor
+        origins: ``cloud.laz`` or ``cloud.las``, or an earlier version's ``cloud.ply``).
     method : meshing method overriding the config's.
     config : YAML whose sections override the run's own config (e.g. ``meshing:``).
-    output : one mesh file to write; default: replace the run's ``mesh.*`` files and
-        the mesh scores in ``metrics.json`` (scored again when the run was simulated), and
-        draw its report again; its ``run.json`` says ``running`` meanwhile.
+    output : one mesh file to write; default: replace the run's mesh files (those
+        ``export.formats`` names and any ``mesh.*`` already there) and the mesh scores in
+        ``metrics.json`` (scored again when the run was simulated), and draw its report
+        again; its ``run.json`` says ``running`` meanwhile.
     """
     import yaml
 
     from pcslam.config import load_config, migrate, override
     from pcslam.io.atomic import check_target
     from pcslam.io.cloud import read_cloud
-    from pcslam.io.mesh import write_mesh
 
     run_dir = Path(run_dir)
-    cloud_file = run_dir / "cloud.ply"
-    if not cloud_file.is_file():
+    clouds = [run_dir / f"cloud.{ext}" for ext in ("laz", "las", "ply")]
+    cloud_file = next((c for c in clouds if c.is_file()), None)
+    if cloud_file is None:
         raise PcslamError(
-            f"{run_dir}: no cloud.ply in the folder; re-mesh the folder of a `pcslam run`."
+            f"{run_dir}: no cloud.laz, cloud.las or cloud.ply in the folder; re-mesh the "
+            "folder of a `pcslam run` (with cloud_laz in export.formats)."
         )
     if output is not None:  # before the work: a place the mesh cannot go fails now
         check_target(output, kind="file", what="pcslam mesh")
@@ -920,8 +1028,8 @@ def remesh(
     cloud = read_cloud(cloud_file)
     if cloud.get("origins") is None:
         raise PcslamError(
-            f"{cloud_file}: the cloud has no sensor origins (origin_x/y/z); it was not "
-            "written by pcslam, so it cannot be re-meshed here."
+            f"{cloud_file}: the cloud has no sensor origins (origin_x/y/z), which meshing "
+            "needs: a run keeps them in cloud.laz (export.formats: cloud_laz)."
         )
     mesh = build_mesh(cfg, SimpleNamespace(points=cloud["points"], origins=cloud["origins"]))
     result = RunResult(out=run_dir)
@@ -933,16 +1041,21 @@ def remesh(
         "edge_manifold": mesh.info.get("edge_manifold"),
     }
     if output is not None:
+        from pcslam.io.mesh import write_mesh
+
         result.files["mesh"] = write_mesh(output, mesh.vertices, mesh.triangles)
         return result
     metrics = report_metrics(run_dir)  # (a damaged metrics.json stops it before a write)
     metrics.pop("evaluation", None)
+    # The mesh files the config asks for, and any other left by the run: none stale.
+    names = [n for n in EXPORTERS if n.startswith("mesh_")]
+    kinds = [n for n in names if n in cfg.export.formats or (run_dir / _mesh_name(n)).is_file()]
     with updating(run_dir, "mesh") as written:
-        for ext in ("ply", "obj", "glb", "stl"):
-            result.files[f"mesh_{ext}"] = write_mesh(
-                run_dir / f"mesh.{ext}", mesh.vertices, mesh.triangles
-            )
         scores, world = _rescore_mesh(run_dir, cfg, mesh)
+        truth = None if world is None else _world_arrays(world)
+        job = ExportInputs(run_dir, None, None, mesh, cfg, truth)
+        for name in kinds:
+            result.files.update(EXPORTERS[name](job))
         timeless = {k: v for k, v in result.summary.items() if k != "seconds"}
         metrics["mesh"] = {**scores, **timeless}
         result.summary.update({k: round(float(v), 4) for k, v in scores.items() if "@" in k})

@@ -47,7 +47,7 @@ def test_ply_and_pcd_read_back_with_open3d(tmp_path, cloud, suffix):
     o3d = open3d()
     path = write_cloud(tmp_path / f"cloud{suffix}", **cloud)
     pc = o3d.io.read_point_cloud(str(path))
-    tol = 1e-12 if suffix == ".ply" else 1e-5  # PLY doubles, PCD 4-byte floats
+    tol = 1e-5  # 4-byte floats in both
     assert np.abs(np.asarray(pc.points) - cloud["points"]).max() < tol
     assert np.abs(np.asarray(pc.normals) - cloud["normals"]).max() < 1e-6
     want = np.round(cloud["colors"] * 255) / 255
@@ -62,7 +62,7 @@ def test_ply_and_pcd_read_back_with_open3d(tmp_path, cloud, suffix):
 def test_points_only_ply(tmp_path, cloud):
     path = write_cloud(tmp_path / "plain.PLY", cloud["points"])
     pc = open3d().io.read_point_cloud(str(path))
-    assert np.array_equal(np.asarray(pc.points), cloud["points"])
+    assert np.array_equal(np.asarray(pc.points), cloud["points"].astype(np.float32))
     assert not pc.has_normals() and not pc.has_colors()
 
 
@@ -77,7 +77,7 @@ def test_las_and_laz_read_back_with_laspy(tmp_path, cloud, suffix):
     assert np.array_equal(np.asarray(las.point_source_id), cloud["sensor"])
     rgb = np.column_stack([las.red, las.green, las.blue]) // 257
     assert np.array_equal(rgb, np.round(cloud["colors"] * 255))
-    assert np.allclose(np.asarray(las.origin_y), cloud["origins"][:, 1], atol=1e-5)
+    assert np.abs(np.asarray(las.origin_y) - cloud["origins"][:, 1]).max() <= 0.0005 + 1e-9
     assert np.allclose(np.asarray(las.normal_z), cloud["normals"][:, 2], atol=1e-6)
 
 
@@ -85,6 +85,26 @@ def test_registered_cloud_writes_origins_and_sensor(tmp_path, cloud):
     rc = RegisteredCloud(cloud["points"], cloud["origins"], cloud["sensor"], np.arange(500))
     las = laspy.read(write_registered_cloud(tmp_path / "rc.las", rc))
     assert np.array_equal(np.asarray(las.point_source_id), rc.sensor)
+    # The PLY is the viewers' cloud: positions and sensor, no origins (half the bytes).
+    tp = open3d().t.io.read_point_cloud(str(write_registered_cloud(tmp_path / "rc.ply", rc)))
+    assert "origin_x" not in tp.point and tp.point["positions"].dtype == open3d().core.float32
+    assert np.array_equal(tp.point["sensor"].numpy().ravel(), rc.sensor)
+
+
+@pytest.mark.parametrize("suffix", [".ply", ".laz"])
+def test_read_cloud_gives_back_points_origins_and_sensor(tmp_path, cloud, suffix):
+    from pcslam.io.cloud import read_cloud
+
+    path = write_cloud(tmp_path / f"c{suffix}", cloud["points"], origins=cloud["origins"],
+                       sensor=cloud["sensor"])  # fmt: skip
+    back = read_cloud(path)
+    tol = 1e-5 if suffix == ".ply" else 0.0005 + 1e-9  # float32, or the 1 mm grid
+    assert np.abs(back["points"] - cloud["points"]).max() <= tol
+    assert np.abs(back["origins"] - cloud["origins"]).max() <= tol
+    assert np.array_equal(back["sensor"], cloud["sensor"])
+    (tmp_path / "bad.laz").write_bytes(b"LASF but not really")
+    with pytest.raises(PcslamError, match="bad.laz"):
+        read_cloud(tmp_path / "bad.laz")
 
 
 def test_bad_suffix_names_the_file_and_the_formats(tmp_path, cloud):

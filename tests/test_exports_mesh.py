@@ -8,7 +8,7 @@ import trimesh
 
 from pcslam import PcslamError
 from pcslam.io import mesh as mesh_io
-from pcslam.io.mesh import MESH_FORMATS, read_mesh, write_mesh
+from pcslam.io.mesh import MESH_FORMATS, Z_UP_TO_Y_UP, read_mesh, write_mesh
 
 
 @pytest.fixture
@@ -32,7 +32,8 @@ def test_round_trip_through_trimesh(tmp_path, shape, suffix):
         want = np.sort(v[f].reshape(-1, 3), axis=0)
         np.testing.assert_allclose(got, want, atol=tol)
     else:
-        np.testing.assert_allclose(back.vertices, v, atol=tol)
+        stored = v @ Z_UP_TO_Y_UP.T if suffix == ".glb" else v  # glTF is +Y up
+        np.testing.assert_allclose(back.vertices, stored, atol=tol)
         np.testing.assert_array_equal(back.faces, f)
         rv, rf = read_mesh(path)
         np.testing.assert_allclose(rv, v, atol=tol)

@@ -15,6 +15,8 @@ LIGHT = """
 mapping: {voxel_size: 0.05}
 meshing: {voxel_size: 0.06}
 evaluation: {samples: 5000, view_triangles: 2000}
+export: {formats: [mesh_ply, mesh_glb, mesh_obj, mesh_stl, cloud_laz, cloud_ply, cloud_las,
+                   cloud_pcd, map, landmarks_csv, results_mcap]}
 """
 
 
@@ -37,7 +39,8 @@ def test_run_folder_has_every_product(run_dir):
     for name in (
         "config.yaml", "run.mcap", "ground_truth.tum", "odometry.tum", "trajectory.tum",
         "trajectory.kitti", "landmarks.json", "landmarks.csv", "cloud.ply", "cloud.pcd",
-        "cloud.las", "mesh.ply", "mesh.obj", "mesh.glb", "mesh.stl", "map.pgm", "map.yaml",
+        "cloud.las", "cloud.laz", "mesh.ply", "mesh.obj", "mesh.glb", "mesh.stl", "map.pgm",
+        "map.yaml",
         "metrics.json", "report.html", "summary.json", "figures/topdown.png",
         "figures/occupancy.png", "figures/mesh_error.png",
     ):  # fmt: skip
@@ -103,7 +106,7 @@ def test_worker_processes_give_the_same_products(run_dir, tmp_path, light_config
         args = ["run", "--dataset", str(run_dir / "run.mcap"), "-o", str(out), "--seed", "1"]
         assert main([*args, "--config", str(c)]) == 0
     names = ["trajectory.tum", "trajectory_relocalised.tum", "map.pgm", "landmarks.csv"]
-    names += ["cloud.ply", "cloud.las", "mesh.ply", "mesh.obj"]  # exported by a worker
+    names += ["cloud.ply", "cloud.laz", "mesh.ply", "mesh.glb"]  # exported by a worker
     for name in names:
         assert (serial / name).read_bytes() == (par / name).read_bytes(), name
 
@@ -131,7 +134,10 @@ def test_cloud_ply_reads_back_with_origins(tmp_path):
     sensor = rng.integers(0, 2, 50)
     write_cloud(tmp_path / "c.ply", pts, origins=org, sensor=sensor)
     back = read_cloud(tmp_path / "c.ply")
-    assert np.array_equal(back["points"], pts) and np.array_equal(back["origins"], org)
+    f32 = np.float32  # the PLY's positions and origins
+    assert np.array_equal(back["points"], pts.astype(f32)) and np.array_equal(
+        back["origins"], org.astype(f32)
+    )
     assert np.array_equal(back["sensor"], sensor)
     (tmp_path / "bad.ply").write_bytes(b"ply\nformat ascii 1.0\nend_header\n")
     with pytest.raises(PcslamError, match="binary little-endian"):

@@ -5,17 +5,22 @@ Every file is written under a temporary name and renamed into place
 
 What each format carries:
 
-- **PLY** (binary little-endian): ``x y z`` as double, optional ``nx ny nz`` (float),
-  ``red green blue`` (uchar), the sensor origin ``origin_x origin_y origin_z`` (double)
-  and ``sensor`` (uchar: 0 horizontal, 1 vertical scanner). Open3D, CloudCompare and
-  MeshLab read it; the extra properties are ignored by readers that do not know them.
+- **PLY** (binary little-endian): ``x y z`` as float (float32 keeps 2 µm within 30 m of
+  the origin, 0.1 mm within 1 km, well under the 2 cm voxels), optional ``nx ny nz``
+  (float), ``red green blue`` (uchar), the sensor origin ``origin_x origin_y origin_z``
+  (float) and ``sensor`` (uchar: 0 horizontal, 1 vertical scanner). Open3D, CloudCompare
+  and MeshLab read it; the extra properties are ignored by readers that do not know them.
 - **PCD** (v0.7, binary): the same fields under PCL's names (``normal_x``..., a packed
   ``rgb``), origins and sensor as extra fields; every float is 4 bytes (``F 4``), as PCL
-  and Open3D's legacy reader require (float32 keeps 0.1 mm within 1 km of the origin).
+  and Open3D's legacy reader require.
 - **LAS / LAZ** (1.2, point format 0, or 2 with colours): coordinates at 1 mm scale with
   the offset at the cloud's minimum corner; the sensor id in ``point_source_id`` (0
-  horizontal, 1 vertical); normals and origins as float32 extra-bytes dimensions
-  (``normal_x``... , ``origin_x``...). LAZ is compressed with lazrs.
+  horizontal, 1 vertical); normals as float32 extra-bytes dimensions (``normal_x``...),
+  origins as extra bytes of the points' own 1 mm scale and offset (``origin_x``...:
+  integers compress to 60 % of the floats' size in LAZ). LAZ is compressed with lazrs.
+
+:func:`write_registered_cloud` leaves the origins out of a PLY: it is the cloud for
+viewers, and they would double its size; the LAZ (or LAS, PCD) keeps them for re-meshing.
 """
 
 from __future__ import annotations
@@ -124,10 +129,11 @@ def write_registered_cloud(
     colors: np.ndarray | None = None,
     normals: np.ndarray | None = None,
 ) -> Path:
-    """Write a :class:`~pcslam.mapping.cloud.RegisteredCloud` with its origins and sensor
-    ids (see :func:`write_cloud`)."""
+    """Write a :class:`~pcslam.mapping.cloud.RegisteredCloud` with its sensor ids, and its
+    origins except in a PLY (see the module notes; :func:`write_cloud`)."""
+    origins = None if Path(path).suffix.lower() == ".ply" else cloud.origins
     return write_cloud(
-        path, cloud.points, origins=cloud.origins, colors=colors, normals=normals,
+        path, cloud.points, origins=origins, colors=colors, normals=normals,
         sensor=cloud.sensor,
     )  # fmt: skip
 
@@ -169,7 +175,7 @@ def _write_ply(tmp: Path, pts, *, origins, colors, normals, sensor, compress) ->
         "rgb_dtype": [("red", "u1"), ("green", "u1"), ("blue", "u1")],
         "set_rgb": set_rgb,
     }
-    rec = _record(pts, origins, colors, normals, sensor, names)
+    rec = _record(pts, origins, colors, normals, sensor, {**names, "real": "<f4"})
     ply_type = {"<f8": "double", "<f4": "float", "|u1": "uchar"}
     lines = [
         "ply",
@@ -237,7 +243,20 @@ def _write_las(tmp: Path, pts, *, origins, colors, normals, sensor, compress) ->
     if normals is not None:
         extra += [laspy.ExtraBytesParams(name=f"normal_{a}", type=np.float32) for a in "xyz"]
     if origins is not None:
-        extra += [laspy.ExtraBytesParams(name=f"origin_{a}", type=np.float32) for a in "xyz"]
+        if len(pts) and np.abs(origins - lo).max() / LAS_SCALE >= 2**31 - 1:
+            raise ExportError(
+                f"{tmp.name}: the sensor origins lie farther from the cloud than LAS stores "
+                "at 1 mm; write PLY or PCD instead."
+            )
+        extra += [
+            laspy.ExtraBytesParams(
+                name=f"origin_{a}",
+                type=np.int32,
+                scales=np.array([LAS_SCALE]),
+                offsets=np.array([lo[i]]),
+            )
+            for i, a in enumerate("xyz")
+        ]
     if extra:
         las.add_extra_dims(extra)
     las.x, las.y, las.z = pts[:, 0], pts[:, 1], pts[:, 2]
@@ -251,7 +270,7 @@ def _write_las(tmp: Path, pts, *, origins, colors, normals, sensor, compress) ->
         if normals is not None:
             las[f"normal_{a}"] = normals[:, i].astype(np.float32)
         if origins is not None:
-            las[f"origin_{a}"] = origins[:, i].astype(np.float32)
+            las[f"origin_{a}"] = origins[:, i]
     with open(tmp, "wb") as fh:
         las.write(fh, do_compress=compress)
 
@@ -269,14 +288,17 @@ _PLY_DTYPES = {
 
 
 def read_cloud(path: str | os.PathLike) -> dict[str, np.ndarray | None]:
-    """Read a binary little-endian PLY cloud with its pcslam fields (as written here).
+    """Read a cloud with its pcslam fields (as written here): a binary little-endian PLY,
+    or a LAS/LAZ file.
 
     Other readers (Open3D, CloudCompare) drop the sensor origins; re-meshing needs them.
 
     Parameters
     ----------
     path : a ``.ply`` file with one ``vertex`` element (``x y z`` and optionally
-        ``origin_x origin_y origin_z``, ``sensor``, normals, colours).
+        ``origin_x origin_y origin_z``, ``sensor``, normals, colours), or a ``.las`` /
+        ``.laz`` file (origins in ``origin_x``... extra bytes, the sensor in
+        ``point_source_id``).
 
     Returns
     -------
@@ -285,11 +307,14 @@ def read_cloud(path: str | os.PathLike) -> dict[str, np.ndarray | None]:
 
     Raises
     ------
-    ExportError — not a binary little-endian PLY with a vertex element and x, y, z.
+    ExportError — missing, or not a binary little-endian PLY with a vertex element and
+    x, y, z, or not a LAS file laspy reads.
     """
     path = Path(path)
     if not path.is_file():
         raise ExportError(f"{path}: cloud file not found.")
+    if path.suffix.lower() in (".las", ".laz"):
+        return _read_las(path)
     with open(path, "rb") as fh:
         if fh.readline().strip() != b"ply":
             raise ExportError(f"{path}: not a PLY file (no 'ply' magic line).")
@@ -336,4 +361,20 @@ def read_cloud(path: str | os.PathLike) -> dict[str, np.ndarray | None]:
     if {"origin_x", "origin_y", "origin_z"} <= set(names):
         origins = np.column_stack([rec["origin_x"], rec["origin_y"], rec["origin_z"]]).astype(float)
     sensor = np.array(rec["sensor"], dtype=np.uint8) if "sensor" in names else None
+    return {"points": points, "origins": origins, "sensor": sensor}
+
+
+def _read_las(path: Path) -> dict[str, np.ndarray | None]:
+    import laspy
+
+    try:
+        las = laspy.read(path)
+    except Exception as exc:  # laspy raises several kinds on a bad file
+        raise ExportError(f"{path}: cannot read as LAS/LAZ ({exc}).") from None
+    points = np.column_stack([las.x, las.y, las.z]).astype(float)
+    dims = set(las.point_format.extra_dimension_names)
+    origins = None
+    if {"origin_x", "origin_y", "origin_z"} <= dims:
+        origins = np.column_stack([np.asarray(las[f"origin_{a}"]) for a in "xyz"]).astype(float)
+    sensor = np.asarray(las.point_source_id).astype(np.uint8)
     return {"points": points, "origins": origins, "sensor": sensor}

@@ -1,4 +1,9 @@
-"""Mesh files: PLY, OBJ, GLB and STL, chosen by the file's suffix, written atomically."""
+"""Mesh files: PLY, OBJ, GLB and STL, chosen by the file's suffix, written atomically.
+
+pcslam's frame is z up; glTF's is +Y up, so a GLB is written turned -90° about x
+(x -> x, z -> y, y -> -z: a rotation, nothing mirrored) with unit vertex normals, and read
+back turned up again. The other formats keep z up.
+"""
 
 from __future__ import annotations
 
@@ -9,12 +14,15 @@ import numpy as np
 from pcslam import PcslamError
 from pcslam.io.atomic import atomic_path
 
-__all__ = ["MESH_FORMATS", "MeshFileError", "read_mesh", "write_mesh"]
+__all__ = ["MESH_FORMATS", "Z_UP_TO_Y_UP", "MeshFileError", "read_mesh", "write_mesh"]
 
 #: suffix -> trimesh file type. PLY (binary), GLB and STL store float32 positions (a
 #: micrometre at building scale), OBJ the shortest decimals that read back exactly; STL
 #: keeps no shared vertices and no colours.
 MESH_FORMATS: dict[str, str] = {".ply": "ply", ".obj": "obj", ".glb": "glb", ".stl": "stl"}
+
+#: pcslam's z-up frame to glTF's +Y up (rows: the glTF axes in pcslam's).
+Z_UP_TO_Y_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
 
 
 class MeshFileError(PcslamError):
@@ -95,18 +103,21 @@ def write_mesh(
     triangles: np.ndarray,
     *,
     vertex_colors: np.ndarray | None = None,
+    extras: dict | None = None,
 ) -> Path:
     """Write a triangle mesh; the format follows the suffix (.ply, .obj, .glb, .stl).
 
     The file is produced under a temporary name and renamed, so a failed write leaves
-    no file under ``path``.
+    no file under ``path``. A GLB is turned to glTF's +Y up and carries vertex normals.
 
     Parameters
     ----------
     path : file to write.
-    vertices : (v, 3) float, m
+    vertices : (v, 3) float, m, z up.
     triangles : (t, 3) int
     vertex_colors : (v, 3|4) uint8, or float in [0, 1]; optional (not kept by STL).
+    extras : JSON-able facts for a GLB's mesh ``extras`` (what the colours mean); other
+        formats ignore them.
 
     Returns
     -------
@@ -124,9 +135,13 @@ def write_mesh(
         )
     if t.size and (t.min() < 0 or t.max() >= len(v)):
         raise MeshFileError(f"{path}: triangle indices out of range for {len(v)} vertices.")
+    if kind == "glb":
+        v = v @ Z_UP_TO_Y_UP.T
     mesh = trimesh.Trimesh(
         vertices=v, faces=t, vertex_colors=_colors(vertex_colors, len(v)), process=False
     )
+    if kind == "glb":
+        mesh.metadata.update(extras or {})
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as fh:
             if kind == "obj" and vertex_colors is None:
@@ -142,15 +157,28 @@ def write_mesh(
                     digits=17,
                 )
                 fh.write(data.encode("utf-8"))
+            elif kind == "glb":
+                _with_normals(mesh)
+                mesh.export(file_obj=fh, file_type=kind, include_normals=True)
             else:
                 mesh.export(file_obj=fh, file_type=kind)
     return path
 
 
+def _with_normals(mesh) -> None:
+    """Give ``mesh`` its vertex normals (area-weighted, unit length); a vertex no triangle
+    uses gets +Y, as glTF wants every normal of unit length."""
+    normals = np.array(mesh.vertex_normals, dtype=np.float64)
+    unset = ~(np.linalg.norm(normals, axis=1) > 0.5)
+    normals[unset] = (0.0, 1.0, 0.0)
+    mesh.vertex_normals = normals
+
+
 def read_mesh(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     """Read a mesh file's vertices ``(v, 3) float64`` and triangles ``(t, 3) int64``.
 
-    Any format trimesh reads; a scene's geometries are concatenated.
+    Any format trimesh reads; a scene's geometries are concatenated. A glTF file (.glb,
+    .gltf) is turned from its +Y up to z up.
     """
     import trimesh
 
@@ -161,4 +189,7 @@ def read_mesh(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
         mesh = trimesh.load(path, force="mesh", process=False)
     except Exception as exc:  # trimesh raises many kinds on a bad file
         raise MeshFileError(f"{path}: cannot read as a mesh ({exc}).") from None
-    return np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64)
+    v = np.asarray(mesh.vertices, dtype=np.float64)
+    if path.suffix.lower() in (".glb", ".gltf"):
+        v = v @ Z_UP_TO_Y_UP  # the inverse of a rotation: its transpose
+    return v, np.asarray(mesh.faces, dtype=np.int64)
