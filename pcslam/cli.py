@@ -502,7 +502,7 @@ def demo_main(argv: list[str] | None, *, doc: str, world: dict, output: Path, ex
 
 @app.command("mesh")
 def mesh_cmd(
-    run_dir: Annotated[Path, typer.Argument(help="a run folder (with cloud.ply).")],
+    run_dir: Annotated[Path, typer.Argument(help="a run folder (with cloud.laz).")],
     method: Annotated[
         str | None,
         typer.Option("--method", "-m", help="poisson | ball_pivoting | alpha | tsdf."),
@@ -510,7 +510,7 @@ def mesh_cmd(
     output: Annotated[
         Path | None,
         typer.Option(
-            "-o", "--output", help="mesh file (.ply .obj .glb .stl); default: the run's mesh.*"
+            "-o", "--output", help="mesh file (.ply .obj .glb .stl); default: the run's mesh files"
         ),
     ] = None,
     config: ConfigOpt = None,

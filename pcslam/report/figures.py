@@ -844,7 +844,7 @@ def plot_mesh_error(
 
 
 def vertex_errors(vertices: np.ndarray, world_mesh) -> np.ndarray:
-    """Distance of each vertex to a reference mesh, ``(v,)`` m — the evaluation's exact
+    """Distance of each vertex to a reference mesh, ``(v,)`` m — the evaluation's
     point-to-mesh distance (:func:`pcslam.scoring.point_mesh_distance`).
 
     Parameters
