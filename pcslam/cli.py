@@ -219,7 +219,7 @@ def world_export(
     up: UpOpt = None,
     scale: ScaleOpt = None,
 ) -> None:
-    """Write a world's mesh (z up, metres) to a file.
+    """Write a world's mesh (metres; z up, a glTF file +Y up) to a file.
 
     Example: pcslam world export office -o office.glb
     """
@@ -232,8 +232,14 @@ def world_export(
     cfg = _config(config, world=name, seed=seed, up=up, scale=scale)
     check_target(output, kind="file", what="world export")
     world = get_world(cfg.world, cfg.world_seed)
+    mesh = world.mesh
+    if suffix in ("glb", "gltf"):  # glTF is +Y up
+        from pcslam.io.mesh import Z_UP_TO_Y_UP
+
+        mesh = mesh.copy()
+        mesh.vertices = mesh.vertices @ Z_UP_TO_Y_UP.T
     with atomic_path(output, kind="file", what="world export") as tmp:
-        world.mesh.export(tmp, file_type=suffix)
+        mesh.export(tmp, file_type=suffix)
     out.print(f"{world.name}: {len(world.mesh.faces)} faces -> {output}")
 
 
@@ -419,6 +425,15 @@ def run_cmd(
     vertical_topic: VerticalTopicOpt = None,
     odom_topic: OdomTopicOpt = None,
     base_frame: BaseFrameOpt = None,
+    formats: Annotated[
+        str | None,
+        typer.Option(
+            "--formats",
+            help="result files to write, comma-separated (export.formats): mesh_ply, "
+            "mesh_glb, mesh_obj, mesh_stl, cloud_laz, cloud_ply, cloud_las, cloud_pcd, map, "
+            "landmarks_csv, results_mcap.",
+        ),
+    ] = None,
     overwrite: OverwriteOpt = False,
     config: ConfigOpt = None,
     seed: SeedOpt = None,
@@ -428,11 +443,11 @@ def run_cmd(
     """The whole pipeline: simulate -> slam -> map -> mesh -> evaluate -> export -> report.
 
     Writes config.yaml, run.mcap (the simulated bag), trajectory.tum/.kitti,
-    landmarks.json/.csv, cloud.ply/.pcd/.las, mesh.ply/.obj/.glb/.stl, map.pgm + map.yaml,
-    results.mcap (path, /tf, map, cloud, landmarks for Foxglove or RViz), metrics.json,
-    figures/, report.html and, last, run.json (the manifest: status, files
-    with their hashes). With no -o the run goes to runs/<timestamp>/ and runs/latest
-    points at it.
+    landmarks.json, metrics.json, figures/, report.html, the result files export.formats
+    (or --formats) names (by default mesh.ply, mesh.glb, cloud.laz, cloud.ply, map.pgm +
+    map.yaml, landmarks.csv, results.mcap: path, /tf, map, cloud, landmarks for Foxglove
+    or RViz) and, last, run.json (the manifest: status, files with their hashes). With no
+    -o the run goes to runs/<timestamp>/ and runs/latest points at it.
 
     The folder is filled under a temporary name and appears when complete: a failed run
     leaves nothing, a killed one a hidden .NAME.pcslam-tmp-* folder (its run.json says
@@ -470,6 +485,10 @@ def run_cmd(
         odom_topic=odom_topic,
         base=base_frame,
     )
+    if formats is not None:
+        from pcslam.config import override
+
+        cfg = override(cfg, export={"formats": formats})
     output, link = _run_folder(output)
     with progress_bars() as cb:
         result = run(
@@ -544,7 +563,7 @@ def demo_main(argv: list[str] | None, *, doc: str, world: dict, output: Path, ex
 
 @app.command("mesh")
 def mesh_cmd(
-    run_dir: Annotated[Path, typer.Argument(help="a run folder (with cloud.ply).")],
+    run_dir: Annotated[Path, typer.Argument(help="a run folder (with cloud.laz).")],
     method: Annotated[
         str | None,
         typer.Option("--method", "-m", help="poisson | ball_pivoting | alpha | tsdf."),
@@ -552,7 +571,7 @@ def mesh_cmd(
     output: Annotated[
         Path | None,
         typer.Option(
-            "-o", "--output", help="mesh file (.ply .obj .glb .stl); default: the run's mesh.*"
+            "-o", "--output", help="mesh file (.ply .obj .glb .stl); default: the run's mesh files"
         ),
     ] = None,
     config: ConfigOpt = None,

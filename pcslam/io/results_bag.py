@@ -269,19 +269,39 @@ def _landmark_markers(ts, slam, cfg, extrinsics, ns: int, height: float) -> byte
     their 95 % band, per point a pillar and its 95 % ellipse (ids: the landmarks')."""
     from pcslam.slam.result import landmark_geometry
 
-    t = ts.types
-    marker_t = t["visualization_msgs/msg/Marker"]
-    point_t = t["geometry_msgs/msg/Point"]
+    mk = _Markers(ts, ns, height)
+    # Replayed, the array replaces whatever markers an earlier one left.
+    out = [dataclasses.replace(mk.marker("", 0, mk.m.ARROW), action=mk.m.DELETEALL)]
+    for lm in slam.landmarks:
+        if lm["type"] == "point":
+            out += mk.pillar(lm)
+            continue
+        segs, _ = landmark_geometry(dataclasses.replace(slam, landmarks=[lm]), extrinsics, cfg)
+        if len(segs):
+            out += mk.wall(lm, segs)
+    msg = ts.types[MARKERS](markers=out)
+    return bytes(ts.serialize_cdr(msg, MARKERS))
 
-    def marker(ns_name: str, lm_id: int, kind: int, **kw) -> Any:
+
+class _Markers:
+    """visualization_msgs/Marker builders for one MarkerArray at stamp ``ns``, drawn at
+    ``height`` above the map plane."""
+
+    def __init__(self, ts, ns: int, height: float) -> None:
+        self.ts, self.ns, self.height = ts, ns, height
+        self.t = ts.types
+        self.m = self.t["visualization_msgs/msg/Marker"]
+
+    def marker(self, ns_name: str, lm_id: int, kind: int, **kw) -> Any:
+        t, ts, ns = self.t, self.ts, self.ns
         scale = kw.pop("scale", (1.0, 1.0, 1.0))
         color = kw.pop("color", _LINE)
-        return marker_t(
+        return self.m(
             header=_header(ts, ns),
             ns=ns_name,
             id=int(lm_id),
             type=kind,
-            action=marker_t.ADD,
+            action=self.m.ADD,
             pose=kw.pop("pose", _pose(ts, 0.0, 0.0, 0.0, 0.0)),
             scale=t["geometry_msgs/msg/Vector3"](x=scale[0], y=scale[1], z=scale[2]),
             color=t["std_msgs/msg/ColorRGBA"](r=color[0], g=color[1], b=color[2], a=color[3]),
@@ -302,51 +322,39 @@ def _landmark_markers(ts, slam, cfg, extrinsics, ns: int, height: float) -> byte
             mesh_use_embedded_materials=False,
         )
 
-    def pt(xy) -> Any:
-        return point_t(x=float(xy[0]), y=float(xy[1]), z=height)
+    def pt(self, xy) -> Any:
+        return self.t["geometry_msgs/msg/Point"](x=float(xy[0]), y=float(xy[1]), z=self.height)
 
-    # Replayed, the array replaces whatever markers an earlier one left.
-    out = [dataclasses.replace(marker("", 0, marker_t.ARROW), action=marker_t.DELETEALL)]
-    for lm in slam.landmarks:
+    def pillar(self, lm) -> list:
+        """A pillar and its 95 % ellipse."""
         lm_id, cov = int(lm["id"]), np.asarray(lm["covariance"], dtype=float)
-        if lm["type"] == "point":
-            x, y = lm["params"]["x"], lm["params"]["y"]
-            out.append(
-                marker(
-                    "pillars",
-                    lm_id,
-                    marker_t.CYLINDER,
-                    pose=_pose(ts, x, y, 0.5 * height, 0.0),
-                    scale=(0.1, 0.1, max(height, 0.1)),
-                    color=_POINT,
-                )
-            )
-            vals, vecs = np.linalg.eigh(0.5 * (cov + cov.T))
-            a, b = (_K2 * math.sqrt(max(v, 0.0)) for v in vals[::-1])
-            yaw = math.atan2(vecs[1, -1], vecs[0, -1])
-            out.append(
-                marker(
-                    "pillar_ellipses",
-                    lm_id,
-                    marker_t.CYLINDER,
-                    pose=_pose(ts, x, y, height, yaw),
-                    scale=(max(2 * a, 1e-4), max(2 * b, 1e-4), 0.005),
-                    color=_SIGMA,
-                )
-            )
-            continue
-        segs, _ = landmark_geometry(dataclasses.replace(slam, landmarks=[lm]), extrinsics, cfg)
-        if not len(segs):
-            continue
-        out.append(
-            marker(
-                "walls",
+        x, y = lm["params"]["x"], lm["params"]["y"]
+        h = self.height
+        vals, vecs = np.linalg.eigh(0.5 * (cov + cov.T))
+        a, b = (_K2 * math.sqrt(max(v, 0.0)) for v in vals[::-1])
+        yaw = math.atan2(vecs[1, -1], vecs[0, -1])
+        return [
+            self.marker(
+                "pillars",
                 lm_id,
-                marker_t.LINE_LIST,
-                scale=(0.03, 0.0, 0.0),
-                points=[pt(p) for seg in segs for p in seg],
-            )
-        )
+                self.m.CYLINDER,
+                pose=_pose(self.ts, x, y, 0.5 * h, 0.0),
+                scale=(0.1, 0.1, max(h, 0.1)),
+                color=_POINT,
+            ),
+            self.marker(
+                "pillar_ellipses",
+                lm_id,
+                self.m.CYLINDER,
+                pose=_pose(self.ts, x, y, h, yaw),
+                scale=(max(2 * a, 1e-4), max(2 * b, 1e-4), 0.005),
+                color=_SIGMA,
+            ),
+        ]
+
+    def wall(self, lm, segs) -> list:
+        """A wall's seen stretches ``segs`` and their 95 % band."""
+        lm_id, cov = int(lm["id"]), np.asarray(lm["covariance"], dtype=float)
         # The line n(alpha) . p = rho moved by (d rho, d alpha) shifts along its normal by
         # d rho - s d alpha at the point s along d = dn/d alpha from its foot: a variance
         # of J C J^T with J = (1, -s), so the band widens away from the foot.
@@ -362,16 +370,16 @@ def _landmark_markers(ts, slam, cfg, extrinsics, ns: int, height: float) -> byte
                     jac = np.array([1.0, -s])
                     sigma = math.sqrt(max(float(jac @ cov @ jac), 0.0))
                     ends.append(rho * n + s * d + sign * _K1 * sigma * n)
-                band += [pt(ends[0]), pt(ends[1])]
-        out.append(
-            marker(
+                band += [self.pt(ends[0]), self.pt(ends[1])]
+        points = [self.pt(p) for seg in segs for p in seg]
+        return [
+            self.marker("walls", lm_id, self.m.LINE_LIST, scale=(0.03, 0.0, 0.0), points=points),
+            self.marker(
                 "wall_bands",
                 lm_id,
-                marker_t.LINE_LIST,
+                self.m.LINE_LIST,
                 scale=(0.01, 0.0, 0.0),
                 points=band,
                 color=_SIGMA,
-            )
-        )
-    msg = t[MARKERS](markers=out)
-    return bytes(ts.serialize_cdr(msg, MARKERS))
+            ),
+        ]
