@@ -8,6 +8,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 import trimesh
+from helpers import box_room_mesh
 
 from pcslam import ConfigError
 from pcslam.cli import main
@@ -15,7 +16,6 @@ from pcslam.config import EXPORT_FORMATS, PcslamConfig, load_config, override
 from pcslam.mapping import RegisteredCloud
 from pcslam.mapping.occupancy import OccupancyGrid
 from pcslam.meshing import SurfaceMesh
-from tests.conftest import box_room_mesh
 
 DEFAULT_FILES = {
     "mesh.ply", "mesh.glb", "cloud.laz", "cloud.ply", "map.pgm", "map.yaml", "landmarks.csv",
