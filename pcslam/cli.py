@@ -570,34 +570,17 @@ def _fmt(value, digits: int = 4) -> str:
 
 
 def _print_metrics(metrics: dict) -> None:
+    from pcslam.evaluation.report import headline_table
+
     ref = metrics["reference"]
     out.print(
         f"reference: {ref['source']} ({ref['matched']} of {ref['poses']} poses matched, "
         f"path {_fmt(ref['path_length_m'], 1)} m)"
     )
-    sources = [s for s in ("slam", "dead_reckoning") if s in metrics]
-    table = Table("metric", *[s.replace("_", " ") for s in sources])
-    rows = [("ATE rmse (m)", "ate", "rmse"), ("ATE mean (m)", "ate", "mean")]
-    rows += [("ATE max (m)", "ate", "max"), ("ATE heading rmse (deg)", "ate", "rot_rmse_deg")]
-    rows += [("ATE aligned rmse (m)", "ate_aligned", "rmse")]
-    for key in ("rpe_1m", "rpe_10m"):
-        d = key[4:]
-        rows += [
-            (f"RPE {d} rmse (m)", key, "rmse"),
-            (f"RPE {d} heading rmse (deg)", key, "rot_rmse_deg"),
-        ]
-        rows += [(f"RPE {d} drift (%)", key, "drift_pct"), (f"RPE {d} pairs", key, "pairs")]
-    for label, group, key in rows:
-        table.add_row(label, *[_fmt(metrics[s].get(group, {}).get(key)) for s in sources])
-    for label, group, key in (
-        ("NEES mean (3 dof)", "nees", "mean"),
-        ("NEES inside 95% band (%)", "nees", "inside_pct"),
-        ("NIS mean (2 dof)", "nis", "mean"),
-        ("NIS inside 95% band (%)", "nis", "inside_pct"),
-    ):
-        if group in metrics["slam"]:
-            vals = [_fmt(metrics["slam"][group].get(key), 2)] + [""] * (len(sources) - 1)
-            table.add_row(label, *vals)
+    columns, rows = headline_table(metrics)
+    table = Table("metric", *columns)
+    for label, values, digits in rows:
+        table.add_row(label, *[_fmt(v, digits) for v in values])
     out.print(table)
 
 

@@ -339,3 +339,55 @@ def evaluate_run(
             if len(o_stamps) == len(stamps):
                 result[name] = _trajectory_metrics(ref, o_poses[idx_est])
     return json_ready(result)
+
+
+#: The estimates a headline table compares, in column order, with their column titles.
+HEADLINE_SOURCES = (("slam", "slam"), ("dead_reckoning", "dead reckoning"))
+
+
+def _headline_specs() -> list[tuple[str, str, str, int, bool]]:
+    """``(label with unit, group, key, digits, slam only)`` of each headline row."""
+    rows = [("ATE rmse (m)", "ate", "rmse"), ("ATE mean (m)", "ate", "mean")]
+    rows += [("ATE max (m)", "ate", "max"), ("ATE heading rmse (deg)", "ate", "rot_rmse_deg")]
+    rows += [("ATE aligned rmse (m)", "ate_aligned", "rmse")]
+    for d in RPE_DELTAS:
+        key = f"rpe_{d:g}m"
+        rows += [
+            (f"RPE {d:g}m rmse (m)", key, "rmse"),
+            (f"RPE {d:g}m heading rmse (deg)", key, "rot_rmse_deg"),
+            (f"RPE {d:g}m drift (%)", key, "drift_pct"),
+            (f"RPE {d:g}m pairs", key, "pairs"),
+        ]
+    specs = [(label, group, key, 4, False) for label, group, key in rows]
+    specs += [
+        ("NEES mean (3 dof)", "nees", "mean", 2, True),
+        ("NEES inside 95% band (%)", "nees", "inside_pct", 2, True),
+        ("NIS mean (2 dof)", "nis", "mean", 2, True),
+        ("NIS inside 95% band (%)", "nis", "inside_pct", 2, True),
+    ]
+    return specs
+
+
+def headline_table(evaluation: dict[str, Any]) -> tuple[list[str], list[tuple[str, list, int]]]:
+    """The figures a person reads first of an evaluation (:func:`evaluate_run`'s result):
+    what ``pcslam evaluate`` prints and the report's headline shows, from this one place.
+
+    Returns
+    -------
+    columns : list of str — the estimates compared (``slam``, ``dead reckoning`` when the
+        log had the odometry).
+    rows : list of ``(label, values, digits)`` — the label names the unit; ``values`` has
+        one entry per column (a number, or None where that estimate lacks the figure,
+        e.g. NEES of dead reckoning); ``digits`` after the point to show.
+    """
+    sources = [(key, title) for key, title in HEADLINE_SOURCES if key in evaluation]
+    rows = []
+    for label, group, key, digits, slam_only in _headline_specs():
+        if slam_only and group not in evaluation.get("slam", {}):
+            continue
+        values = [
+            None if slam_only and s != "slam" else (evaluation[s].get(group) or {}).get(key)
+            for s, _ in sources
+        ]
+        rows.append((label, values, digits))
+    return [title for _, title in sources], rows
