@@ -576,6 +576,8 @@ def write_run_report(
     from pcslam.report.html import write_report
 
     view = mesh_view(mesh, world, cfg.experimental.evaluation.view_triangles)
+    if view is None and mesh is not None:  # no world to score it: the 3D view shows it
+        view = (mesh.vertices, mesh.triangles)
     names: list[str] = []
 
     def figures():
@@ -584,6 +586,7 @@ def write_run_report(
             world=world,
             occupancy=None if maps is None else maps.occupancy,
             mesh=view,
+            cloud=None if maps is None else maps.cloud.points,
             extrinsics=extrinsics,
             cfg=cfg,
         )
@@ -657,23 +660,20 @@ def refresh_report(folder: Path) -> Path | None:
     figures' PNGs, config.yaml), after a command changed them; returns its path, or None
     when the folder has no report to refresh (or its manifest does not say how)."""
     from pcslam.io.runfolder import read_manifest
-    from pcslam.report.html import render_html
+    from pcslam.report.html import read_report_figures, render_html
 
     folder = Path(folder)
     page = folder / "report.html"
     info = (read_manifest(folder) or {}).get("report")
     if not page.is_file() or not isinstance(info, dict):
         return None
-    images = {}
-    for name in info.get("figures") or []:
-        png = folder / "figures" / f"{name}.png"
-        if png.is_file():
-            images[name] = png.read_bytes()
+    images, views = read_report_figures(folder, [str(n) for n in info.get("figures") or []])
     config = folder / "config.yaml"
     text = render_html(
         title=str(info.get("title", "pcslam run")),
         metrics=report_metrics(folder),
         images=images,
+        views=views,
         config_text=config.read_text(encoding="utf-8") if config.is_file() else None,
     )
     return write_text(page, text)
@@ -952,6 +952,9 @@ def remesh(
         figure = _redraw_mesh_figure(run_dir, cfg, mesh, world)
         if figure is not None:
             result.files["mesh_figure"] = figure
+        view = _redraw_view3d(run_dir, cfg, mesh, world)
+        if view is not None:
+            result.files["view3d"] = view
         page = refresh_report(run_dir)
         if page is not None:
             result.files["report"] = page
@@ -973,6 +976,22 @@ def _redraw_mesh_figure(run_dir: Path, cfg: PcslamConfig, mesh, world) -> Path |
     if fig is None or not png.is_file():
         return None
     return save_figure(fig, png)
+
+
+def _redraw_view3d(run_dir: Path, cfg: PcslamConfig, mesh, world) -> Path | None:
+    """Put a new mesh into the report's 3D view of a run folder (when it has one)."""
+    from pcslam.report.view3d import replace_view_mesh
+
+    path = run_dir / "figures" / "view3d.json"
+    if not path.is_file():
+        return None
+    view = mesh_view(mesh, world, cfg.experimental.evaluation.view_triangles)
+    spec = replace_view_mesh(
+        path.read_text(encoding="utf-8"),
+        view if view is not None else (mesh.vertices, mesh.triangles, None),
+        tolerance=float(min(cfg.evaluation.taus)),
+    )
+    return write_text(path, spec)
 
 
 def _rescore_mesh(run_dir: Path, cfg: PcslamConfig, mesh) -> tuple[dict[str, Any], Any]:

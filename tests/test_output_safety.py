@@ -473,14 +473,19 @@ def test_remesh_updates_the_manifest_and_refuses_a_folder_as_output(run_copy, ca
     _one_error_line(capsys)
     assert _intact(folder)
     before = read_manifest(run_copy)["files"]["mesh.ply"]
-    row = '<td>method</td><td class="v">alpha</td>'
+    row = '<th>method</th><td class="s">alpha</td>'
     assert row not in (run_copy / "report.html").read_text()
+    view_before = json.loads((run_copy / "figures" / "view3d.json").read_text())["data"]
     assert main(["mesh", str(run_copy), "--method", "alpha"]) == 0
     m = read_manifest(run_copy)
     assert verify(run_copy) == [] and m["files"]["mesh.ply"] != before
     metrics = json.loads((run_copy / "metrics.json").read_text())
     assert metrics["mesh"]["method"] == "alpha" and "cloud" in metrics
     assert row in (run_copy / "report.html").read_text()
+    # the 3D view shows the new mesh; its cloud and paths stay
+    view = json.loads((run_copy / "figures" / "view3d.json").read_text())["data"]
+    assert view[0]["type"] == "mesh3d" and view[0]["i"] != view_before[0]["i"]
+    assert view[1:] == view_before[1:]
 
 
 # --------------------------------------------------------------------------------------

@@ -2,6 +2,7 @@
 
 import base64
 import dataclasses
+import json
 from html.parser import HTMLParser
 
 import matplotlib.pyplot as plt
@@ -12,8 +13,16 @@ from pcslam.config import PcslamConfig, override
 from pcslam.evaluation import nees
 from pcslam.pipeline import slam_frames
 from pcslam.report import build_figures, plot_mesh_error, plot_occupancy, write_report
-from pcslam.report.figures import decimate_mesh, line_band, plot_topdown, vertex_errors
-from pcslam.report.html import format_value
+from pcslam.report.figures import (
+    close_figures,
+    decimate_mesh,
+    length_label,
+    line_band,
+    plot_position_error,
+    plot_topdown,
+    vertex_errors,
+)
+from pcslam.report.html import format_value, read_report_figures, render_html
 from pcslam.simulate import simulate
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -43,17 +52,43 @@ class _Page(HTMLParser):
         self.scripts = 0
         self.text: list[str] = []
         self.details = 0
+        self.depth = self.max_depth = 0  # tables inside tables
+        self.ids: list[str] = []  # the id attributes, in page order
+        self.tables: list[list[list[str]]] = []  # each table's rows of cell texts
+        self._open: list[list[list[str]]] = []
+        self._in_cell = False
 
     def handle_starttag(self, tag, attrs):
+        attrs = dict(attrs)
+        if "id" in attrs:
+            self.ids.append(attrs["id"])
         if tag == "img":
-            self.imgs.append(dict(attrs))
+            self.imgs.append(attrs)
         elif tag == "script":
             self.scripts += 1
         elif tag == "details":
             self.details += 1
+        elif tag == "table":
+            self.depth += 1
+            self.max_depth = max(self.max_depth, self.depth)
+            self._open.append([])
+        elif tag == "tr" and self._open:
+            self._open[-1].append([])
+        elif tag in ("td", "th") and self._open and self._open[-1]:
+            self._open[-1][-1].append("")
+            self._in_cell = True
+
+    def handle_endtag(self, tag):
+        if tag in ("td", "th"):
+            self._in_cell = False
+        elif tag == "table":
+            self.depth -= 1
+            self.tables.append(self._open.pop())
 
     def handle_data(self, data):
         self.text.append(data)
+        if self._in_cell and self._open and self._open[-1] and self._open[-1][-1]:
+            self._open[-1][-1][-1] += data.strip()
 
 
 def _parse(path) -> _Page:
@@ -93,8 +128,7 @@ def test_figures_with_and_without_truth(short_run):
             nl.get_ydata(), np.clip(nees(res.truth, res.poses, res.covs), 1e-3, None)
         )
     finally:
-        for f in figs.values():
-            plt.close(f)
+        close_figures(figs)
 
     # no truth (a real robot's bag): no error figures, the map still drawn; scan
     # weights present: their figure appears
@@ -115,11 +149,14 @@ def test_figures_with_and_without_truth(short_run):
         blind, occupancy=occ, mesh=(mesh.vertices, mesh.faces, np.zeros(len(mesh.vertices)))
     )
     try:
-        assert {"topdown", "scan_weight", "occupancy", "mesh_error"} <= set(figs)
+        assert {"topdown", "scan_weight", "occupancy", "mesh_error", "view3d"} <= set(figs)
         assert not {"position_error", "error_bands", "nees"} & set(figs)
+        # the 3D view: the mesh coloured by the errors given, and the paths
+        kinds = [t.type for t in figs["view3d"].data]
+        assert kinds == ["mesh3d", "scatter3d", "scatter3d"]
+        assert [t.name for t in figs["view3d"].data[1:]] == ["wheel odometry", "EKF-SLAM"]
     finally:
-        for f in figs.values():
-            plt.close(f)
+        close_figures(figs)
 
 
 def test_report_html_is_self_contained_and_escaped(tmp_path):
@@ -145,7 +182,7 @@ def test_report_html_is_self_contained_and_escaped(tmp_path):
     text = path.read_text(encoding="utf-8")
     assert "<script" not in text
     page = _parse(path)
-    assert page.scripts == 0 and page.details == 1
+    assert page.scripts == 0 and page.details == 2  # every metric, the configuration
     assert len(page.imgs) == 2
     for img in page.imgs:
         head, data = img["src"].split(",", 1)
@@ -156,7 +193,11 @@ def test_report_html_is_self_contained_and_escaped(tmp_path):
     for value in ("123", "0.0123", "0.5", "7.25", "n/a", "[1.5, 2.5]"):
         assert value in shown
     assert "<script>alert(1)</script>" in shown  # the text survives, escaped
-    assert "ate.deep.value" not in shown and "deep.value" in shown
+    # nested sections are tables in their parent's cell, not dotted names
+    assert "deep.value" not in shown and page.max_depth == 2
+    cells = [[c.strip() for c in sum(rows, [])] for rows in page.tables]
+    assert ["value", "7.25"] in cells  # (the inner table closes first)
+    assert ["rmse", "0.0123", "max", "0.5", "deep", ""] in cells
     # the PNGs beside the report are the embedded ones
     files = sorted(p.name for p in (tmp_path / "figures").iterdir())
     assert files == ["one.png", "two_b_.png"]
@@ -269,3 +310,358 @@ def test_mesh_view_decimates_large_meshes():
 def test_vertex_errors_are_distances_to_the_world(box_room):
     v = np.array([[0.0, 0.0, 0.05], [4.9, 0.0, 1.0], [0.0, 0.0, 1.5]])
     np.testing.assert_allclose(vertex_errors(v, box_room.mesh), [0.05, 0.1, 1.5], atol=1e-5)
+
+
+# ---------------------------------------------------------------------- the headline
+
+
+@pytest.fixture(scope="module")
+def evaluation(short_run, tmp_path_factory):
+    """The evaluation of the short run, as `pcslam evaluate` scores its folder."""
+    from pcslam.evaluation.report import evaluate_run
+    from pcslam.slam import save_slam
+
+    _, cfg, _, res = short_run
+    folder = tmp_path_factory.mktemp("evaluated") / "out"
+    save_slam(res, folder, cfg)
+    return evaluate_run(folder)
+
+
+def test_headline_is_what_evaluate_prints_and_comes_first(evaluation, tmp_path, capsys):
+    from pcslam.cli import _print_metrics
+    from pcslam.evaluation.report import headline_table
+
+    columns, rows = headline_table(evaluation)
+    assert columns == ["slam", "dead reckoning"]
+    assert all(label.endswith(")") or label.endswith("pairs") for label, _, _ in rows)
+    _print_metrics(evaluation)
+    printed = capsys.readouterr().out
+    metrics = {
+        "trajectory": evaluation,
+        "mesh": {"accuracy_mean_m": 0.0123, "fscore@5cm": 0.9, "triangles": 7},
+    }
+    path = write_report(tmp_path, title="t", metrics=metrics, figures={"a": _tiny_figure()})
+    page = _parse(path)
+    # the page's order: headline, figures, every metric (collapsed)
+    ids = page.ids
+    assert ids.index("headline") < ids.index("fig-a") < ids.index("metrics")
+    trajectory, reconstruction = page.tables[:2]
+    assert [c.strip() for c in trajectory[0]] == ["trajectory", *columns]
+    assert len(trajectory) == len(rows) + 1
+    ate = evaluation["slam"]["ate"]["rmse"]
+    for (label, values, digits), shown in zip(rows, trajectory[1:], strict=True):
+        assert shown[0] == label and label in printed  # the same rows as the terminal's
+        v = values[0]
+        assert shown[1] == (
+            "–" if v is None else f"{v:.{digits}f}" if isinstance(v, float) else str(v)
+        )
+    assert ["ATE rmse (m)", f"{ate:.4f}"] == trajectory[1][:2]
+    assert f"{ate:.4f}" in printed
+    # the reconstruction in cm and %
+    recon = {r[0]: r[1:] for r in reconstruction[1:]}
+    assert recon["accuracy mean (cm)"] == ["1.23"]
+    assert recon["F-score at 5cm (%)"] == ["90.0"]
+    assert recon["triangles"] == ["7"]
+    # the latest `pcslam evaluate` wins over the run's own scores
+    later = json.loads(json.dumps(evaluation))
+    later["slam"]["ate"]["rmse"] = 12.5
+    text = render_html(title="t", metrics={**metrics, "evaluation": later}, images={})
+    assert "12.5000" in text and "latest pcslam evaluate" in text
+    blind = render_html(title="t", metrics={"mesh": {"triangles": 7}}, images={})
+    assert "No ground truth" in blind
+
+
+def test_sections_alike_are_side_by_side(tmp_path):
+    metrics = {
+        "trajectory": {
+            "slam": {"ate": {"rmse": 0.25, "max": 0.5}, "nees": {"mean": 3.5}},
+            "dead_reckoning": {"ate": {"rmse": 8.25, "max": 9.5}},
+        },
+        "landmarks": {"rows": [{"id": i, "type": "line", "x": i / 4} for i in range(12)]},
+    }
+    page = _parse(write_report(tmp_path, title="t", metrics=metrics, figures={}))
+    side = next(
+        t for t in page.tables if t and [c.strip() for c in t[0]][1:] == ["slam", "dead_reckoning"]
+    )
+    rows = [[c.strip() for c in r] for r in side[1:]]
+    assert rows == [
+        ["ate"],
+        ["rmse", "0.25", "8.25"],
+        ["max", "0.5", "9.5"],
+        ["nees"],
+        ["mean", "3.5", ""],
+    ]
+    records = next(t for t in page.tables if t and [c.strip() for c in t[0]] == ["id", "type", "x"])
+    assert len(records) == 13 and [c.strip() for c in records[-1]] == ["11", "line", "2.75"]
+    assert page.details == 2  # every metric; the long record list inside it
+
+
+# ---------------------------------------------------------------------- the figures
+
+
+def test_position_error_is_readable_when_slam_is_far_better():
+    t = np.linspace(0, 20, 401)
+    truth = np.column_stack([t, np.zeros_like(t), np.zeros_like(t)])
+    slam = truth + np.column_stack([1e-3 * np.abs(np.sin(t)), 0 * t, 0 * t])
+    odom = truth + np.column_stack([0 * t, 0.01 * t, 0 * t])  # 100x worse, growing
+    fig = plot_position_error(t, truth, {"EKF-SLAM": slam, "dead reckoning": odom})
+    ax = fig.axes[0]
+    assert ax.get_yscale() == "log"
+    lo, hi = ax.get_ylim()
+    lines = {ln.get_label().split(" (")[0]: ln for ln in ax.lines}
+    s = lines["EKF-SLAM"].get_ydata()
+    # both curves span visible decades: SLAM's millimetres are not squashed onto zero
+    assert lo <= np.quantile(s, 0.05) and s.max() < 1e-2 * hi * 10
+    assert np.log10(hi / lo) >= np.log10(odom[:, 1].max() / np.quantile(s[s > 0], 0.05))
+    assert np.all(s >= lo)  # a zero error (the start) sits on the floor, not off the axis
+    labels = [tk.get_text() for tk in ax.get_yticklabels()]
+    assert "1 mm" in labels and "1 cm" in labels
+    assert "RMSE" in lines["EKF-SLAM"].get_label()
+    plt.close(fig)
+
+
+def test_length_label():
+    assert length_label(0.0123) == "1.23 cm"
+    assert length_label(1.5) == "1.5 m"
+    assert length_label(2e-4) == "200 µm"
+    assert length_label(0.0) == "0 m"
+    assert length_label(float("nan")) == "n/a"
+
+
+def _grid_mesh(n=151, size=3.0):
+    x, y = np.meshgrid(np.linspace(0, size, n), np.linspace(0, size, n))
+    v = np.column_stack([x.ravel(), y.ravel(), 0.01 * np.sin(x.ravel())])
+    idx = np.arange(n * n).reshape(n, n)
+    a, b, c, d = (
+        idx[:-1, :-1].ravel(),
+        idx[:-1, 1:].ravel(),
+        idx[1:, :-1].ravel(),
+        idx[1:, 1:].ravel(),
+    )
+    return v, np.vstack([np.column_stack([a, b, d]), np.column_stack([a, d, c])])
+
+
+def _plotly_array(a) -> np.ndarray:
+    """An array of a figure read back: Plotly keeps numpy arrays as base64 typed arrays."""
+    if isinstance(a, dict) and "bdata" in a:
+        return np.frombuffer(base64.b64decode(a["bdata"]), dtype=np.dtype(a["dtype"]))
+    return np.asarray(a)
+
+
+def test_view3d_is_decimated_and_read_back_by_plotly(tmp_path):
+    import plotly.io as pio
+
+    from pcslam.report.view3d import VIEW_POINTS, plot_view3d
+
+    v, f = _grid_mesh()  # 45 000 triangles
+    rng = np.random.default_rng(3)
+    cloud = rng.uniform(0, 3, size=(3 * VIEW_POINTS, 3))
+    path = np.column_stack([np.linspace(0, 3, 50), np.full(50, 1.5), np.zeros(50)])
+    fig = plot_view3d(
+        mesh=(v, f, np.abs(v[:, 2])),
+        cloud=cloud,
+        paths={"EKF-SLAM </script>": path},
+        max_triangles=5000,
+    )
+    mesh, pts, line = fig.data
+    assert mesh.type == "mesh3d" and 500 < len(mesh.i) <= 5000
+    assert max(mesh.i.max(), mesh.j.max(), mesh.k.max()) < len(mesh.x)
+    assert pts.type == "scatter3d" and len(pts.x) == VIEW_POINTS
+    assert pts.visible == "legendonly"  # the mesh is shown first; the cloud one click away
+    assert line.mode == "lines" and len(line.x) == 50
+    path_html = write_report(tmp_path, title="t", metrics={}, figures={"view3d": fig})
+    text = path_html.read_text(encoding="utf-8")
+    # the one script of plotly.js, the view's data, and the line that draws it
+    assert text.count("<script") == 3 and text.count("</script>") == 3
+    back = pio.read_json(tmp_path / "figures" / "view3d.json")
+    assert [t.type for t in back.data] == ["mesh3d", "scatter3d", "scatter3d"]
+    np.testing.assert_allclose(_plotly_array(back.data[0].x), np.asarray(mesh.x))
+    assert back.data[2].name == "EKF-SLAM </script>"
+    # drawn again from the folder's files, the page carries the same view
+    images, views = read_report_figures(tmp_path, ["view3d", "missing"])
+    assert images == {} and list(views) == ["view3d"]
+    again = render_html(title="t", metrics={}, images=images, views=views)
+    assert again == text
+
+
+def test_view3d_json_that_is_damaged_is_named(tmp_path):
+    from pcslam import PcslamError
+
+    (tmp_path / "figures").mkdir()
+    (tmp_path / "figures" / "view3d.json").write_text("{not json")
+    with pytest.raises(PcslamError, match="view3d.json"):
+        read_report_figures(tmp_path, ["view3d"])
+
+
+# ---------------------------------------------------------------------- in a browser
+
+
+class _Chromium:
+    """Headless Chromium driven over the DevTools protocol: what the page logs, throws
+    and requests is recorded; the process is ended when done (ours, by its handle)."""
+
+    FLAGS = [
+        "--headless",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-quic",
+        "--no-first-run",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        # WebGL in software (SwiftShader) on a machine without a GPU: trusted local pages
+        "--enable-unsafe-swiftshader",
+        "--hide-scrollbars",
+        "--remote-debugging-port=0",
+    ]
+
+    def __init__(self, binary: str, user_dir, websocket):
+        import subprocess
+        import time
+        import urllib.request
+
+        self.proc = subprocess.Popen(
+            [binary, *self.FLAGS, f"--user-data-dir={user_dir}", "--window-size=900,700"]
+            + ["about:blank"],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+        port_file = user_dir / "DevToolsActivePort"
+        deadline = time.monotonic() + 30
+        while not (port_file.is_file() and len(port_file.read_text().split()) >= 2):
+            if self.proc.poll() is not None or time.monotonic() > deadline:
+                self.close()
+                pytest.skip(f"{binary} did not start a DevTools endpoint")
+            time.sleep(0.05)
+        port = port_file.read_text().split()[0]
+        with urllib.request.urlopen(f"http://127.0.0.1:{port}/json/list", timeout=10) as r:
+            pages = json.load(r)
+        url = next(p["webSocketDebuggerUrl"] for p in pages if p["type"] == "page")
+        self.ws = websocket.create_connection(url, timeout=60, suppress_origin=True)
+        self.n, self.events = 0, []
+        for domain in ("Runtime", "Log", "Page", "Network"):
+            self.call(f"{domain}.enable")
+
+    def call(self, method: str, **params):
+        self.n += 1
+        self.ws.send(json.dumps({"id": self.n, "method": method, "params": params}))
+        while True:
+            msg = json.loads(self.ws.recv())
+            if msg.get("id") == self.n:
+                assert "error" not in msg, msg
+                return msg.get("result", {})
+            self.events.append(msg)
+
+    def evaluate(self, expression: str):
+        result = self.call("Runtime.evaluate", expression=expression, returnByValue=True)
+        return result.get("result", {}).get("value")
+
+    def wait_for(self, expression: str, seconds: float = 60.0):
+        import time
+
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            value = self.evaluate(expression)
+            if value:
+                return value
+            time.sleep(0.1)
+        return None
+
+    def errors(self) -> list[str]:
+        """Exceptions, console errors and error log entries (a failed request too)."""
+        out = []
+        for e in self.events:
+            method, p = e.get("method"), e.get("params", {})
+            if method == "Runtime.exceptionThrown":
+                d = p["exceptionDetails"]
+                out.append(d.get("exception", {}).get("description") or d.get("text", ""))
+            elif method == "Runtime.consoleAPICalled" and p.get("type") in ("error", "assert"):
+                out.append(" ".join(str(a.get("value", a.get("description"))) for a in p["args"]))
+            elif method == "Log.entryAdded" and p["entry"].get("level") == "error":
+                out.append(p["entry"].get("text", ""))
+        return out
+
+    def requested(self) -> list[str]:
+        return [
+            e["params"]["request"]["url"]
+            for e in self.events
+            if e.get("method") == "Network.requestWillBeSent"
+        ]
+
+    def screenshot(self, clip: dict) -> bytes:
+        shot = self.call("Page.captureScreenshot", format="png", clip={**clip, "scale": 1})
+        return base64.b64decode(shot["data"])
+
+    def close(self):
+        import subprocess
+
+        if getattr(self, "ws", None) is not None:
+            self.ws.close()
+        self.proc.terminate()
+        try:
+            self.proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait(timeout=10)
+
+
+@pytest.fixture
+def chromium(tmp_path):
+    import shutil
+
+    binary = shutil.which("chromium") or shutil.which("chromium-browser")
+    if binary is None:
+        pytest.skip("Chromium is not installed (Debian: apt-get install chromium)")
+    websocket = pytest.importorskip(
+        "websocket", reason="websocket-client is not installed (pip install -e '.[test]')"
+    )
+    user_dir = tmp_path / "chromium-profile"
+    user_dir.mkdir()
+    browser = _Chromium(binary, user_dir, websocket)
+    yield browser
+    browser.close()
+
+
+def test_report_in_chromium_draws_the_3d_view_offline(short_run, box_room, tmp_path, chromium):
+    """The report of a short run, opened from its file: plotly.js (inline) draws the 3D
+    view on a WebGL canvas, nothing is fetched from elsewhere, and nothing is logged as
+    an error."""
+    from PIL import Image
+
+    world, cfg, run, res = short_run
+    mesh = world.mesh.subdivide()
+    rng = np.random.default_rng(0)
+    cloud = rng.uniform(world.bounds[0], world.bounds[1], size=(5000, 3))
+
+    def figures():
+        return build_figures(
+            res, world=world, mesh=(mesh.vertices, mesh.faces), cloud=cloud, cfg=cfg
+        )
+
+    page = write_report(tmp_path / "run", title="browser", metrics={}, figures=figures)
+    chromium.events.clear()
+    chromium.call("Page.navigate", url=page.resolve().as_uri())
+    drawn = chromium.wait_for(
+        "(() => { const el = document.querySelector('#view-view3d');"
+        " const c = el && el.querySelector('canvas');"
+        " return c && c.width > 0 && el.data && el._fullLayout ? el.data.length : 0; })()"
+    )
+    assert drawn == 5, "the 3D view was not drawn: " + repr(
+        chromium.errors()
+    )  # mesh, cloud, 3 paths
+    assert chromium.evaluate("typeof Plotly") == "object"
+    assert not chromium.evaluate("document.body.innerText.includes('WebGL is not supported')")
+    assert chromium.evaluate("document.querySelectorAll('figure img').length") >= 4
+    chromium.wait_for("document.readyState === 'complete'")
+    assert chromium.errors() == []
+    assert all(u.startswith(("file:", "data:")) for u in chromium.requested()), chromium.requested()
+    # the canvas shows the scene: many colours, not a blank box
+    box = chromium.evaluate(
+        "(() => { const r = document.querySelector('#view-view3d').getBoundingClientRect();"
+        " return {x: r.x + window.scrollX, y: r.y + window.scrollY,"
+        " width: r.width, height: r.height}; })()"
+    )
+    png = tmp_path / "view3d.png"
+    png.write_bytes(chromium.screenshot(box))
+    colours = Image.open(png).convert("RGB").getcolors(maxcolors=1 << 20)
+    assert colours is not None and len(colours) > 50

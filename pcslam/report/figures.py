@@ -39,6 +39,7 @@ FIGURE_TITLES = {
     "topdown": "Top-down map",
     "occupancy": "Occupancy grid",
     "mesh_error": "Mesh coloured by its distance to the world",
+    "view3d": "3D view: mesh, cloud and paths",
 }
 
 _PATH_COLORS = ("tab:green", "tab:red", "tab:purple", "tab:orange", "tab:cyan")
@@ -186,6 +187,141 @@ def _sigma_label(n_sigma: float, scale: float) -> str:
 # ---------------------------------------------------------------------- the map
 
 
+def _topdown_extent(world, drawn: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Corners ``lo, hi`` (m) of the top-down picture: the world's bounds, else what is
+    drawn with half a metre around it."""
+    if world is not None:
+        return world.bounds[0, :2].astype(float), world.bounds[1, :2].astype(float)
+    if not drawn:
+        return np.zeros(2), np.ones(2)
+    allp = np.vstack(drawn)
+    allp = allp[np.all(np.isfinite(allp), axis=1)]
+    if not len(allp):
+        return np.zeros(2), np.ones(2)
+    return allp.min(axis=0) - 0.5, allp.max(axis=0) + 0.5
+
+
+def _draw_world(ax, world, height: float) -> None:
+    """The true walls cut at ``height``, the pillars and the route's waypoints."""
+    segs = world.section(world.floor_z + height)
+    ax.add_collection(LineCollection(segs, colors="0.15", linewidths=1.0, label="walls"))
+    for x, y, r in world.pillars if len(world.pillars) else ():
+        ax.add_patch(plt.Circle((x, y), r, fill=False, color="tab:brown", lw=1.0))
+    route = np.vstack([world.start[None, :2], world.route])
+    ax.plot(route[:, 0], route[:, 1], "--", color="tab:blue", lw=1.0, label="route")
+    ax.plot(world.route[:, 0], world.route[:, 1], ".", color="tab:blue", ms=5)
+
+
+def _draw_start(ax, world) -> None:
+    """The start pose as a dot and an arrow along its heading."""
+    x, y, th = world.start
+    ax.annotate(
+        "",
+        xy=(x + 0.8 * np.cos(th), y + 0.8 * np.sin(th)),
+        xytext=(x, y),
+        arrowprops={"arrowstyle": "->", "color": "tab:red", "lw": 2},
+    )
+    ax.plot([x], [y], "o", color="tab:red", ms=6, label="start")
+
+
+def _line_bands(
+    ax, lm_lines: list[dict], segments, lo, hi, n_sigma: float, scale: float
+) -> list[np.ndarray]:
+    """The polygons of the line landmarks' bands: along each drawn segment's stretch of its
+    line when there are segments, else across the picture (the line drawn too)."""
+    bands = []
+    if segments is not None and len(segments):
+        for seg in np.asarray(segments, dtype=float):
+            lm = _segment_landmark(seg, lm_lines)
+            if lm is None:
+                continue
+            rho, alpha = lm["params"]["rho"], lm["params"]["alpha"]
+            t = seg @ np.array([-math.sin(alpha), math.cos(alpha)])
+            bands.append(line_band(rho, alpha, lm["covariance"], t.min(), t.max(), n_sigma, scale))
+        return bands
+    for lm in lm_lines:
+        rho, alpha = lm["params"]["rho"], lm["params"]["alpha"]
+        ts = _clip_line(rho, alpha, lo, hi)
+        if ts is None:
+            continue
+        band = line_band(rho, alpha, lm["covariance"], *ts, n_sigma, scale)
+        bands.append(band)
+        k = len(band) // 2
+        mid = 0.5 * (band[:k] + band[::-1][:k])
+        ax.plot(mid[:, 0], mid[:, 1], "-", color="tab:orange", lw=0.8, alpha=0.7)
+    return bands
+
+
+def _draw_landmarks(ax, landmarks, segments, points, lo, hi, n_sigma: float, scale: float) -> None:
+    """The landmark map: wall segments with their bands, points with their ellipses."""
+    slabel = _sigma_label(n_sigma, scale)
+    lm_lines = [lm for lm in landmarks or [] if lm["type"] == "line"]
+    lm_points = [lm for lm in landmarks or [] if lm["type"] == "point"]
+    bands = _line_bands(ax, lm_lines, segments, lo, hi, n_sigma, scale) if lm_lines else []
+    if bands:
+        polys = [Polygon(b, closed=True) for b in bands]
+        ax.add_collection(
+            PatchCollection(
+                polys,
+                facecolor="tab:orange",
+                edgecolor="none",
+                alpha=0.35,
+                label=f"line {slabel} band",
+            )
+        )
+    if segments is not None and len(segments):
+        ax.add_collection(
+            LineCollection(
+                segments, colors="tab:orange", linewidths=2.5, alpha=0.7, label="line landmarks"
+            )
+        )
+    if points is None and lm_points:
+        points = np.array([[lm["params"]["x"], lm["params"]["y"]] for lm in lm_points])
+    if points is not None and len(points):
+        ax.plot(
+            points[:, 0],
+            points[:, 1],
+            "x",
+            color="tab:orange",
+            ms=8,
+            mew=2,
+            label="point landmarks",
+        )
+    ellipses = []
+    for lm in lm_points:
+        w, h, ang = covariance_ellipse(np.asarray(lm["covariance"])[:2, :2], n_sigma)
+        xy = (lm["params"]["x"], lm["params"]["y"])
+        ellipses.append(Ellipse(xy, scale * w, scale * h, angle=ang))
+    if ellipses:
+        ax.add_collection(
+            PatchCollection(
+                ellipses,
+                facecolor="none",
+                edgecolor="tab:orange",
+                linewidth=1.2,
+                label=f"point {slabel} ellipse",
+            )
+        )
+
+
+def _draw_pose_ellipses(ax, poses, covs, n_sigma: float, scale: float) -> None:
+    """The position ellipses of some poses of the path."""
+    pe = []
+    for p, c in zip(np.asarray(poses, dtype=float), np.asarray(covs, dtype=float), strict=True):
+        w, h, ang = covariance_ellipse(c[:2, :2], n_sigma)
+        pe.append(Ellipse(tuple(p[:2]), scale * w, scale * h, angle=ang))
+    ax.add_collection(
+        PatchCollection(
+            pe,
+            facecolor="none",
+            edgecolor="tab:purple",
+            linewidth=0.8,
+            alpha=0.8,
+            label=f"pose {_sigma_label(n_sigma, scale)} ellipse",
+        )
+    )
+
+
 def plot_topdown(
     world=None,
     *,
@@ -225,137 +361,24 @@ def plot_topdown(
     -------
     matplotlib.figure.Figure
     """
-    drawn: list[np.ndarray] = []
-    for p in (paths or {}).values():
-        drawn.append(np.asarray(p, dtype=float)[:, :2])
-    if landmark_lines is not None and len(landmark_lines):
-        drawn.append(np.asarray(landmark_lines, dtype=float).reshape(-1, 2))
-    if landmark_points is not None and len(landmark_points):
-        drawn.append(np.asarray(landmark_points, dtype=float).reshape(-1, 2))
-    if world is not None:
-        lo, hi = world.bounds[0, :2].astype(float), world.bounds[1, :2].astype(float)
-    elif drawn:
-        allp = np.vstack(drawn)
-        allp = allp[np.all(np.isfinite(allp), axis=1)]
-        lo, hi = (allp.min(axis=0), allp.max(axis=0)) if len(allp) else (np.zeros(2), np.ones(2))
-        lo, hi = lo - 0.5, hi + 0.5
-    else:
-        lo, hi = np.zeros(2), np.ones(2)
-    span = np.maximum(hi - lo, 1.0)
-    width = 10.0
-    fig, ax = plt.subplots(figsize=(width, max(3.0, min(14.0, width * span[1] / span[0]))))
-    if world is not None:
-        segs = world.section(world.floor_z + height)
-        ax.add_collection(LineCollection(segs, colors="0.15", linewidths=1.0, label="walls"))
-        if len(world.pillars):
-            for x, y, r in world.pillars:
-                ax.add_patch(plt.Circle((x, y), r, fill=False, color="tab:brown", lw=1.0))
-        route = np.vstack([world.start[None, :2], world.route])
-        ax.plot(route[:, 0], route[:, 1], "--", color="tab:blue", lw=1.0, label="route")
-        ax.plot(world.route[:, 0], world.route[:, 1], ".", color="tab:blue", ms=5)
     paths = paths or {}
-    for (label, p), color in zip(paths.items(), _path_colors(paths), strict=True):
-        p = np.asarray(p)
-        ax.plot(p[:, 0], p[:, 1], "-", lw=1.2, color=color, label=label)
-    slabel = _sigma_label(n_sigma, sigma_scale)
-    lm_lines = [lm for lm in landmarks or [] if lm["type"] == "line"]
-    lm_points = [lm for lm in landmarks or [] if lm["type"] == "point"]
-    bands = []
-    if lm_lines and landmark_lines is not None and len(landmark_lines):
-        for seg in np.asarray(landmark_lines, dtype=float):
-            lm = _segment_landmark(seg, lm_lines)
-            if lm is None:
-                continue
-            rho, alpha = lm["params"]["rho"], lm["params"]["alpha"]
-            dirn = np.array([-math.sin(alpha), math.cos(alpha)])
-            t = seg @ dirn
-            bands.append(
-                line_band(rho, alpha, lm["covariance"], t.min(), t.max(), n_sigma, sigma_scale)
-            )
-    elif lm_lines:
-        for lm in lm_lines:
-            rho, alpha = lm["params"]["rho"], lm["params"]["alpha"]
-            ts = _clip_line(rho, alpha, lo, hi)
-            if ts is None:
-                continue
-            band = line_band(rho, alpha, lm["covariance"], *ts, n_sigma, sigma_scale)
-            bands.append(band)
-            k = len(band) // 2
-            mid = 0.5 * (band[:k] + band[::-1][:k])
-            ax.plot(mid[:, 0], mid[:, 1], "-", color="tab:orange", lw=0.8, alpha=0.7)
-    if bands:
-        ax.add_collection(
-            PatchCollection(
-                [Polygon(b, closed=True) for b in bands],
-                facecolor="tab:orange",
-                edgecolor="none",
-                alpha=0.35,
-                label=f"line {slabel} band",
-            )
-        )
-    if landmark_lines is not None and len(landmark_lines):
-        ax.add_collection(
-            LineCollection(
-                landmark_lines,
-                colors="tab:orange",
-                linewidths=2.5,
-                alpha=0.7,
-                label="line landmarks",
-            )
-        )
-    if landmark_points is None and lm_points:
-        landmark_points = np.array([[lm["params"]["x"], lm["params"]["y"]] for lm in lm_points])
-    if landmark_points is not None and len(landmark_points):
-        ax.plot(
-            landmark_points[:, 0],
-            landmark_points[:, 1],
-            "x",
-            color="tab:orange",
-            ms=8,
-            mew=2,
-            label="point landmarks",
-        )
-    ellipses = []
-    for lm in lm_points:
-        w, h, ang = covariance_ellipse(np.asarray(lm["covariance"])[:2, :2], n_sigma)
-        xy = (lm["params"]["x"], lm["params"]["y"])
-        ellipses.append(Ellipse(xy, sigma_scale * w, sigma_scale * h, angle=ang))
-    if ellipses:
-        ax.add_collection(
-            PatchCollection(
-                ellipses,
-                facecolor="none",
-                edgecolor="tab:orange",
-                linewidth=1.2,
-                label=f"point {slabel} ellipse",
-            )
-        )
-    if pose_ellipses is not None and len(pose_ellipses[0]):
-        ps, cs = (np.asarray(a, dtype=float) for a in pose_ellipses)
-        pscale = sigma_scale if pose_sigma_scale is None else pose_sigma_scale
-        pe = []
-        for p, c in zip(ps, cs, strict=True):
-            w, h, ang = covariance_ellipse(c[:2, :2], n_sigma)
-            pe.append(Ellipse(tuple(p[:2]), pscale * w, pscale * h, angle=ang))
-        ax.add_collection(
-            PatchCollection(
-                pe,
-                facecolor="none",
-                edgecolor="tab:purple",
-                linewidth=0.8,
-                alpha=0.8,
-                label=f"pose {_sigma_label(n_sigma, pscale)} ellipse",
-            )
-        )
+    drawn = [np.asarray(p, dtype=float)[:, :2] for p in paths.values()]
+    for extra in (landmark_lines, landmark_points):
+        if extra is not None and len(extra):
+            drawn.append(np.asarray(extra, dtype=float).reshape(-1, 2))
+    lo, hi = _topdown_extent(world, drawn)
+    span = np.maximum(hi - lo, 1.0)
+    fig, ax = plt.subplots(figsize=(10.0, max(3.0, min(14.0, 10.0 * span[1] / span[0]))))
     if world is not None:
-        x, y, th = world.start
-        ax.annotate(
-            "",
-            xy=(x + 0.8 * np.cos(th), y + 0.8 * np.sin(th)),
-            xytext=(x, y),
-            arrowprops={"arrowstyle": "->", "color": "tab:red", "lw": 2},
-        )
-        ax.plot([x], [y], "o", color="tab:red", ms=6, label="start")
+        _draw_world(ax, world, height)
+    for (label, p), color in zip(paths.items(), _path_colors(paths), strict=True):
+        ax.plot(np.asarray(p)[:, 0], np.asarray(p)[:, 1], "-", lw=1.2, color=color, label=label)
+    _draw_landmarks(ax, landmarks, landmark_lines, landmark_points, lo, hi, n_sigma, sigma_scale)
+    if pose_ellipses is not None and len(pose_ellipses[0]):
+        pscale = sigma_scale if pose_sigma_scale is None else pose_sigma_scale
+        _draw_pose_ellipses(ax, *pose_ellipses, n_sigma, pscale)
+    if world is not None:
+        _draw_start(ax, world)
     ax.set_aspect("equal")
     pad = 0.03 * span
     ax.set_xlim(lo[0] - pad[0], hi[0] + pad[0])
@@ -389,8 +412,41 @@ def position_errors(truth: np.ndarray, estimate: np.ndarray) -> np.ndarray:
     return np.hypot(d[:, 0], d[:, 1])
 
 
+def length_label(metres: float) -> str:
+    """A length as a person reads it on an axis: ``0.5 mm``, ``2 cm``, ``1.5 m``."""
+    m = float(metres)
+    if not math.isfinite(m):
+        return "n/a"
+    if m <= 0:
+        return "0 m"
+    for unit, f in (("m", 1.0), ("cm", 1e-2), ("mm", 1e-3), ("µm", 1e-6)):
+        if m >= f * (1 - 1e-9):
+            return f"{m / f:.3g} {unit}"
+    return f"{m / 1e-6:.3g} µm"
+
+
+def _log_length_axis(ax, values: list[np.ndarray]) -> float:
+    """Put ``ax``'s y axis on a log scale of lengths (ticks in mm / cm / m), its floor the
+    decade under the smallest errors that matter (the 5th percentile of each curve's
+    non-zero values: a path starts at its true pose, error 0, and the first steps' errors
+    would stretch the axis over decades no one reads). Returns the floor, m."""
+    from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
+
+    lows = [float(np.quantile(v[v > 0], 0.05)) for v in values if np.any(v > 0)]
+    floor = 10.0 ** math.floor(math.log10(min(lows))) if lows else 1e-3
+    top = max((float(np.max(v)) for v in values if len(v)), default=1.0)
+    ax.set_yscale("log")
+    ax.set_ylim(floor, max(top * 1.5, floor * 10))
+    ax.yaxis.set_major_locator(LogLocator(base=10.0))
+    ax.yaxis.set_major_formatter(FuncFormatter(lambda y, _pos: length_label(y)))
+    ax.yaxis.set_minor_formatter(NullFormatter())
+    return floor
+
+
 def plot_position_error(stamps: np.ndarray, truth: np.ndarray, estimates: Mapping[str, np.ndarray]):
-    """Position error over time of several estimates of the same path.
+    """Position error over time of several estimates of the same path, on a log scale:
+    SLAM is often a hundred times closer to the truth than dead reckoning, and on a linear
+    axis its curve would lie flat on zero.
 
     Parameters
     ----------
@@ -401,20 +457,23 @@ def plot_position_error(stamps: np.ndarray, truth: np.ndarray, estimates: Mappin
 
     Returns
     -------
-    matplotlib.figure.Figure — one line per estimate, labelled with its RMSE.
+    matplotlib.figure.Figure — one line per estimate, labelled with its RMSE; errors
+    below the axis's floor (a decade under the smallest that matter) are drawn on it.
     """
     t = _time(stamps)
+    errors = {label: position_errors(truth, est) for label, est in estimates.items()}
     fig, ax = plt.subplots(figsize=(10, 4))
-    for (label, est), color in zip(estimates.items(), _path_colors(estimates), strict=True):
-        e = position_errors(truth, est)
+    floor = _log_length_axis(ax, list(errors.values()))
+    for (label, e), color in zip(errors.items(), _path_colors(errors), strict=True):
         rmse = float(np.sqrt(np.mean(e**2))) if len(e) else float("nan")
-        ax.plot(t, e, lw=1.0, color=color, label=f"{label} (RMSE {rmse:.3f} m)")
+        shown = np.clip(e, floor, None)
+        ax.plot(t, shown, lw=1.0, color=color, label=f"{label} (RMSE {length_label(rmse)})")
     ax.set_xlabel("time [s]")
-    ax.set_ylabel("position error [m]")
+    ax.set_ylabel("position error (log scale)")
     ax.set_title(FIGURE_TITLES["position_error"])
-    ax.set_ylim(bottom=0)
-    ax.legend(loc="upper left", fontsize=8)
-    ax.grid(True, lw=0.3, alpha=0.5)
+    ax.legend(loc="lower right", fontsize=8, framealpha=0.8)
+    ax.grid(True, which="major", lw=0.4, alpha=0.6)
+    ax.grid(True, which="minor", lw=0.2, alpha=0.3)
     fig.tight_layout()
     return fig
 
@@ -913,12 +972,92 @@ def _nees_or_nan(truth: np.ndarray, poses: np.ndarray, covs: np.ndarray) -> np.n
     return out
 
 
+def _error_figures(slam, stamps: np.ndarray, scan_matching, n_sigma: float) -> dict[str, Any]:
+    """The figures of the filter's errors and consistency the result allows."""
+    figs: dict[str, Any] = {}
+    truth = slam.truth
+    if truth is not None:
+        est = {"EKF-SLAM": slam.poses, "dead reckoning": slam.odometry}
+        if scan_matching is not None:
+            est["scan matching"] = scan_matching
+        figs["position_error"] = plot_position_error(stamps, truth, est)
+        figs["error_bands"] = plot_error_bands(
+            stamps, truth, slam.poses, slam.covs, n_sigma=n_sigma
+        )
+        figs["nees"] = plot_nees(stamps, _nees_or_nan(truth, slam.poses, slam.covs))
+    weight = np.asarray(slam.log.get("scan_weight", np.zeros((0, 3))), dtype=float)
+    if weight.size and len(weight) == len(stamps) and np.any(weight != 0):
+        figs["scan_weight"] = plot_scan_weight(stamps, weight)
+    inn = np.asarray(slam.log.get("innovations", np.zeros((0, 5))), dtype=float)
+    if len(inn):
+        frames = inn[:, 0].astype(int)
+        figs["nis"] = plot_nis(inn[:, 4], dof=2, times=_time(stamps)[frames])
+    return figs
+
+
+def _run_paths(slam, scan_matching) -> dict[str, np.ndarray]:
+    """The paths a run's maps draw, by label (truth first, the estimate last on top)."""
+    paths = {}
+    if slam.truth is not None:
+        paths["ground truth"] = slam.truth
+    paths["wheel odometry"] = slam.odometry
+    paths["EKF-SLAM"] = slam.poses
+    if scan_matching is not None:
+        paths["scan matching"] = scan_matching
+    return paths
+
+
+def _topdown_figure(slam, world, paths, segs, pts, height, n_sigma, sigma_scale):
+    """The top-down map of a run, its uncertainty drawings exaggerated to be seen
+    (:func:`auto_sigma_scale`) unless ``sigma_scale`` is given."""
+    stamps = np.asarray(slam.stamps, dtype=float)
+    pick = np.arange(0, len(stamps), max(1, len(stamps) // 25))
+    if world is not None:
+        span = float(np.max(world.bounds[1, :2] - world.bounds[0, :2]))
+    else:
+        xy = np.asarray(slam.poses, dtype=float)[:, :2]
+        span = float(np.max(np.ptp(xy, axis=0))) if len(xy) else 1.0
+    covs = np.asarray(slam.covs, dtype=float)[pick]
+    pose_scale = sigma_scale
+    if sigma_scale is None:
+        sizes = [
+            n_sigma * math.sqrt(max(float(np.asarray(lm["covariance"])[0, 0]), 0.0))
+            for lm in slam.landmarks
+        ]
+        sigma_scale = auto_sigma_scale(np.array(sizes), span)
+        pose_scale = auto_sigma_scale(
+            n_sigma * np.sqrt(np.clip(covs[:, [0, 1], [0, 1]].max(axis=1), 0, None)), span
+        )
+    return plot_topdown(
+        world,
+        height=height,
+        paths=paths,
+        landmark_lines=segs,
+        landmark_points=pts,
+        landmarks=slam.landmarks,
+        n_sigma=n_sigma,
+        sigma_scale=sigma_scale,
+        pose_ellipses=(np.asarray(slam.poses)[pick], covs),
+        pose_sigma_scale=pose_scale,
+    )
+
+
+def close_figures(figs: Mapping[str, Any]) -> None:
+    """Close the matplotlib figures among ``figs`` (a Plotly figure holds no window)."""
+    from matplotlib.figure import Figure
+
+    for fig in figs.values():
+        if isinstance(fig, Figure):
+            plt.close(fig)
+
+
 def build_figures(
     slam,
     *,
     world=None,
     occupancy=None,
     mesh=None,
+    cloud: np.ndarray | None = None,
     extrinsics: dict[str, np.ndarray] | None = None,
     cfg=None,
     scan_matching: np.ndarray | None = None,
@@ -939,7 +1078,9 @@ def build_figures(
         and ``origin`` — a :class:`pcslam.mapping.OccupancyGrid` — or None.
     mesh : ``(vertices (v, 3), triangles (t, 3)[, errors (v,) m])`` or an object / dict
         with ``vertices``, ``triangles`` (or ``faces``) and ``errors``, or None. Without
-        errors and without a world the mesh is not drawn.
+        errors and without a world the error figure is not drawn (the 3D view colours
+        the mesh by height).
+    cloud : (n, 3) float, m, or None — the registered cloud, for the 3D view.
     extrinsics : sensor frame -> (4, 4) base_T_sensor — places the sightings that give
         each wall's drawn extent (the horizontal laser is taken at the base without it).
     cfg : PcslamConfig or None — the run's config (laser frame names and height).
@@ -949,16 +1090,19 @@ def build_figures(
     n_sigma : float — size of the bands and ellipses.
     sigma_scale : float or None — exaggeration of the map's uncertainty drawings;
         default :func:`auto_sigma_scale` (1, 10 or 100, stated in the legend).
-    mesh_max_triangles : int — drawing budget of the mesh view.
+    mesh_max_triangles : int — drawing budget of the mesh views.
 
     Returns
     -------
     dict name -> Figure: ``position_error``, ``error_bands`` and ``nees`` when the result
     has ground truth; ``scan_weight`` when scan matching fed the motion input; ``nis``
     when there were updates; ``topdown`` always; ``occupancy`` and ``mesh_error`` when
-    given. The caller closes them (:func:`pcslam.report.write_report` does).
+    given; ``view3d`` (a Plotly figure, :func:`pcslam.report.view3d.plot_view3d`) when a
+    mesh or a cloud is given. The caller closes them (:func:`close_figures`;
+    :func:`pcslam.report.write_report` does).
     """
     from pcslam.config import PcslamConfig
+    from pcslam.report.view3d import plot_view3d
     from pcslam.slam import landmark_geometry
 
     cfg = cfg if cfg is not None else PcslamConfig()
@@ -966,94 +1110,67 @@ def build_figures(
         height = float(cfg.lasers.horizontal.xyz[2])
     figs: dict[str, Any] = {}
     try:
-        stamps = np.asarray(slam.stamps, dtype=float)
-        truth = slam.truth
-        if truth is not None:
-            est = {"EKF-SLAM": slam.poses, "dead reckoning": slam.odometry}
-            if scan_matching is not None:
-                est["scan matching"] = scan_matching
-            figs["position_error"] = plot_position_error(stamps, truth, est)
-            figs["error_bands"] = plot_error_bands(
-                stamps, truth, slam.poses, slam.covs, n_sigma=n_sigma
-            )
-            figs["nees"] = plot_nees(stamps, _nees_or_nan(truth, slam.poses, slam.covs))
-        weight = np.asarray(slam.log.get("scan_weight", np.zeros((0, 3))), dtype=float)
-        if weight.size and len(weight) == len(stamps) and np.any(weight != 0):
-            figs["scan_weight"] = plot_scan_weight(stamps, weight)
-        inn = np.asarray(slam.log.get("innovations", np.zeros((0, 5))), dtype=float)
-        if len(inn):
-            frames = inn[:, 0].astype(int)
-            figs["nis"] = plot_nis(inn[:, 4], dof=2, times=_time(stamps)[frames])
-
+        figs.update(_error_figures(slam, np.asarray(slam.stamps, float), scan_matching, n_sigma))
         segs, pts = landmark_geometry(slam, extrinsics or {}, cfg)
-        paths = {}
-        if truth is not None:
-            paths["ground truth"] = truth
-        paths["wheel odometry"] = slam.odometry
-        paths["EKF-SLAM"] = slam.poses
-        if scan_matching is not None:
-            paths["scan matching"] = scan_matching
-        every = max(1, len(stamps) // 25)
-        pick = np.arange(0, len(stamps), every)
-        if world is not None:
-            span = float(np.max(world.bounds[1, :2] - world.bounds[0, :2]))
-        else:
-            xy = np.asarray(slam.poses, dtype=float)[:, :2]
-            span = float(np.max(np.ptp(xy, axis=0))) if len(xy) else 1.0
-        covs = np.asarray(slam.covs, dtype=float)[pick]
-        pose_scale = sigma_scale
-        if sigma_scale is None:
-            sizes = [
-                n_sigma * math.sqrt(max(float(np.asarray(lm["covariance"])[0, 0]), 0.0))
-                for lm in slam.landmarks
-            ]
-            sigma_scale = auto_sigma_scale(np.array(sizes), span)
-            pose_scale = auto_sigma_scale(
-                n_sigma * np.sqrt(np.clip(covs[:, [0, 1], [0, 1]].max(axis=1), 0, None)), span
-            )
-        figs["topdown"] = plot_topdown(
-            world,
-            height=height,
-            paths=paths,
-            landmark_lines=segs,
-            landmark_points=pts,
-            landmarks=slam.landmarks,
-            n_sigma=n_sigma,
-            sigma_scale=sigma_scale,
-            pose_ellipses=(np.asarray(slam.poses)[pick], covs),
-            pose_sigma_scale=pose_scale,
+        paths = _run_paths(slam, scan_matching)
+        figs["topdown"] = _topdown_figure(
+            slam, world, paths, segs, pts, height, n_sigma, sigma_scale
         )
         if occupancy is not None:
             prob, res, origin = _unpack_occupancy(occupancy)
             figs["occupancy"] = plot_occupancy(prob, res, origin, paths={"EKF-SLAM": slam.poses})
-        if mesh is not None:
-            fig = mesh_error_figure(mesh, world, max_triangles=mesh_max_triangles)
-            if fig is not None:
-                figs["mesh_error"] = fig
+        scored = None if mesh is None else scored_mesh(mesh, world)
+        if scored is not None and scored[2] is not None:
+            figs["mesh_error"] = _mesh_error_plot(*scored, max_triangles=mesh_max_triangles)
+        if scored is not None or cloud is not None:
+            floor = float(world.floor_z) if world is not None else 0.0
+            figs["view3d"] = plot_view3d(
+                mesh=scored,
+                cloud=cloud,
+                paths=paths,
+                path_z=floor + height,
+                tolerance=float(min(cfg.evaluation.taus)),
+                max_triangles=mesh_max_triangles,
+            )
     except BaseException:
-        for fig in figs.values():
-            plt.close(fig)
+        close_figures(figs)
         raise
     return figs
+
+
+def scored_mesh(mesh, world=None) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """``(vertices, triangles, errors)`` of ``mesh`` as :func:`build_figures` takes it,
+    the errors scored against ``world`` when the mesh comes without them (None when
+    neither gives them)."""
+    v, f, err = _unpack_mesh(mesh)
+    if err is None and world is not None:
+        err = vertex_errors(v, world.mesh)
+    return v, f, None if err is None else np.asarray(err, dtype=float)
+
+
+def ceiling_cut(z: np.ndarray) -> float | None:
+    """Height above which a view from above drops what it draws: the top 15 % of
+    something over 1 m tall (an interior's ceiling would hide the rest), else None."""
+    z = np.asarray(z, dtype=float)
+    z = z[np.isfinite(z)]
+    if not len(z):
+        return None
+    z0, z1 = float(z.min()), float(z.max())
+    return z0 + 0.85 * (z1 - z0) if z1 - z0 > 1.0 else None
+
+
+def _mesh_error_plot(v, f, err, *, max_triangles: int):
+    zc = ceiling_cut(v[:, 2]) if len(v) else None
+    return plot_mesh_error(v, f, err, z_clip=zc, max_triangles=max_triangles)
 
 
 def mesh_error_figure(mesh, world=None, *, max_triangles: int = 50_000):
     """The report's ``mesh_error`` figure: ``mesh`` as :func:`build_figures` takes it,
     scored against ``world`` when it comes without errors; None when neither gives them.
-    A mesh over 1 m tall is drawn without its top 15 % (the ceiling would hide the rest).
+    A mesh over 1 m tall is drawn without its top 15 % (:func:`ceiling_cut`).
     """
-    v, f, err = _unpack_mesh(mesh)
-    if err is None and world is not None:
-        err = vertex_errors(v, world.mesh)
-    if err is None:
-        return None
-    zc = None
-    if len(v):
-        z0, z1 = float(np.min(v[:, 2])), float(np.max(v[:, 2]))
-        zc = z0 + 0.85 * (z1 - z0) if z1 - z0 > 1.0 else None
-    return plot_mesh_error(
-        v, f, np.asarray(err, dtype=float), z_clip=zc, max_triangles=max_triangles
-    )
+    v, f, err = scored_mesh(mesh, world)
+    return None if err is None else _mesh_error_plot(v, f, err, max_triangles=max_triangles)
 
 
 def save_figure(fig, path: str | Path, dpi: int = 120) -> Path:
