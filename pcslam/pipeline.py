@@ -488,16 +488,18 @@ def _world_arrays(world) -> tuple[np.ndarray, np.ndarray]:
 
 
 def mesh_view(mesh, world, max_triangles: int):
-    """The mesh as the report draws it: decimated, each vertex coloured by its exact
-    distance to the world mesh. ``(vertices, triangles, errors)``, or None without a world.
+    """The mesh as the report draws it: decimated, each vertex coloured by the mean exact
+    distance to the world mesh of the vertices merged into it (the distance of a merged
+    vertex itself would show where decimation cut corners, not where the mesh is wrong).
+    ``(vertices, triangles, errors)``, or None without a world.
     """
     if mesh is None or world is None:
         return None
     from pcslam.evaluation.mesh import point_mesh_distance
     from pcslam.report.figures import decimate_mesh
 
-    v, f, _ = decimate_mesh(mesh.vertices, mesh.triangles, np.zeros(mesh.n_vertices), max_triangles)
-    return v, f, point_mesh_distance(v, *_world_arrays(world))
+    err = point_mesh_distance(np.asarray(mesh.vertices, dtype=float), *_world_arrays(world))
+    return decimate_mesh(mesh.vertices, mesh.triangles, err, max_triangles)
 
 
 def export_products(

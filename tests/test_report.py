@@ -464,6 +464,13 @@ def test_view3d_is_decimated_and_read_back_by_plotly(tmp_path):
         max_triangles=5000,
     )
     mesh, pts, line = fig.data
+    again = plot_view3d(
+        mesh=(v, f, np.abs(v[:, 2])),
+        cloud=cloud,
+        paths={"EKF-SLAM </script>": path},
+        max_triangles=5000,
+    )
+    assert again.to_json() == fig.to_json()  # same inputs, same bytes
     assert mesh.type == "mesh3d" and 500 < len(mesh.i) <= 5000
     assert max(mesh.i.max(), mesh.j.max(), mesh.k.max()) < len(mesh.x)
     assert pts.type == "scatter3d" and len(pts.x) == VIEW_POINTS
@@ -665,3 +672,19 @@ def test_report_in_chromium_draws_the_3d_view_offline(short_run, box_room, tmp_p
     png.write_bytes(chromium.screenshot(box))
     colours = Image.open(png).convert("RGB").getcolors(maxcolors=1 << 20)
     assert colours is not None and len(colours) > 50
+
+
+def test_view3d_cuts_the_ceiling_of_a_tall_interior(box_room):
+    from pcslam.report.view3d import plot_view3d
+
+    m = box_room.mesh.subdivide().subdivide()
+    v = np.asarray(m.vertices)
+    fig = plot_view3d(mesh=(v, m.faces, None), cloud=v)
+    mesh, cloud = fig.data[:2]
+    top = v[:, 2].min() + 0.85 * np.ptp(v[:, 2])
+    zs, tri = np.asarray(mesh.z), np.column_stack([mesh.i, mesh.j, mesh.k])
+    assert np.all(zs[tri].min(axis=1) <= top)  # no triangle wholly above the cut: no ceiling
+    assert np.array_equal(np.unique(tri), np.arange(len(zs)))  # every vertex drawn is used
+    assert zs.max() > top - 0.5  # the walls keep their height
+    assert np.asarray(cloud.z).max() <= top
+    assert mesh.colorbar.title.text == "height [m]"  # no errors: coloured by height

@@ -42,6 +42,11 @@ def _mesh_trace(
 
     if z_clip is not None:
         f = f[~np.all(v[f, 2] > z_clip, axis=1)]
+        used = np.unique(f)  # the page carries only the vertices still drawn
+        remap = np.zeros(len(v), dtype=np.int64)
+        remap[used] = np.arange(len(used))
+        v, f = v[used], remap[f]
+        err = None if err is None else err[used]
     if err is not None:
         colour = np.nan_to_num(100.0 * err, nan=0.0)
         # Pale where the mesh is right, so its shading shows the shape; red from the
