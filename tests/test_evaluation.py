@@ -196,17 +196,19 @@ def test_rpe_rejects_bad_arguments():
 
 @pytest.fixture(scope="module")
 def slam_run(tmp_path_factory):
-    """A 5 s SLAM run on the random world: its folder, the result, and its bag."""
+    """A 5 s SLAM run on the random world from its bag (as ``pcslam run`` reads it: the
+    bag's real-date stamps): its folder, the result, and the bag."""
     from pcslam.config import PcslamConfig, override
+    from pcslam.datasets import open_dataset
     from pcslam.pipeline import record, simulate_world, slam_frames
     from pcslam.slam import save_slam
 
     root = tmp_path_factory.mktemp("evalrun")
     cfg = override(PcslamConfig(), world={"name": "random"}, simulate={"duration": 5.0})
-    sim = simulate_world(cfg)
-    res = slam_frames(cfg, sim.frames, sim.extrinsics)
+    bag = record(simulate_world(cfg), cfg, root / "run.mcap")
+    ds = open_dataset(bag, cfg.dataset)
+    res = slam_frames(cfg, ds.frames(), ds.info.extrinsics)
     save_slam(res, root / "out", cfg)
-    bag = record(sim, cfg, root / "run.mcap")
     return root / "out", res, bag
 
 
