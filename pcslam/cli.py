@@ -663,6 +663,101 @@ def slam_cmd(
         out.print(f"  {role:>11}: {path}")
 
 
+@app.command("batch")
+def batch_cmd(
+    spec: Annotated[
+        Path, typer.Argument(help="batch spec YAML: inputs, seeds, variants (docs/batch.md).")
+    ],
+    output: Annotated[
+        Path | None,
+        typer.Option(
+            "-o", "--output", help="folder of the run folders and the tables; default runs/SPEC/"
+        ),
+    ] = None,
+    scheduler: Annotated[
+        str | None,
+        typer.Option(
+            "--scheduler",
+            help="a Dask scheduler's address (tcp://HOST:PORT) to run on; default: a local "
+            "cluster of worker processes.",
+        ),
+    ] = None,
+    workers: Annotated[
+        int | None,
+        typer.Option("--workers", min=1, help="local worker processes; default: the usable CPUs."),
+    ] = None,
+    retries: Annotated[
+        int | None,
+        typer.Option("--retries", min=0, help="tries again of a failed run; default: the spec's."),
+    ] = None,
+    resume: Annotated[
+        bool,
+        typer.Option(
+            "--resume",
+            help="keep the complete run folders of the same config from an earlier batch "
+            "and run only the others.",
+        ),
+    ] = False,
+    overwrite: OverwriteOpt = False,
+) -> None:
+    """Run a grid of worlds/datasets x seeds x config variants on Dask, one run folder
+    each, and one table of them all (batch.csv, batch.json: inputs, seed, overrides,
+    headline metrics, status and error per run).
+
+    Each run is what `pcslam run` makes with the same config and seed. A run that fails
+    is tried again (--retries; not when its input is bad), then recorded as failed with
+    its error; the others go on, and the command exits 1. On a cluster, the workers need
+    pcslam installed and the spec's datasets at the same paths.
+
+    Examples:
+
+      pcslam batch configs/batch_example.yaml
+
+      pcslam batch grid.yaml -o runs/grid --workers 2
+
+      pcslam batch grid.yaml --scheduler tcp://10.0.0.5:8786 --resume
+    """
+    from pcslam.batch import run_batch
+
+    output = output if output is not None else Path("runs") / spec.stem
+
+    def finished(row: dict) -> None:
+        for text in row.get("warnings") or []:
+            log.warning("%s: %s", row["run"], text)
+        if row["status"] == "failed":
+            _print_error(f"{row['run']} failed: {row['error']}")
+
+    with progress_bars() as cb:
+        result = run_batch(
+            spec,
+            output,
+            scheduler=scheduler,
+            workers=workers,
+            retries=retries,
+            overwrite=overwrite,
+            resume=resume,
+            command=_command(),
+            progress=lambda done, total: cb("runs", done, total),
+            on_row=finished,
+        )
+    table = Table("run", "status", "ATE rmse (m)", "RPE 1 m rmse (m)", "mesh F@10cm", "wall s")
+    for row in result.rows:
+        table.add_row(
+            row["run"],
+            row["status"],
+            *(_fmt(row.get(k)) for k in ("ate_rmse_m", "rpe_1m_rmse_m", "mesh_fscore@10cm")),
+            _fmt(row.get("wall_s"), 1),
+        )
+    out.print(table)
+    out.print(f"table -> {result.csv}, {result.json}", soft_wrap=True)
+    if result.failed:
+        raise PcslamError(
+            f"{len(result.failed)} of {len(result.rows)} runs failed (their errors are in "
+            f"{result.csv.name}); the others are complete. Fix their input and run again "
+            "with --resume to run only those."
+        )
+
+
 def _fmt(value, digits: int = 4) -> str:
     if value is None:
         return "-"
