@@ -318,3 +318,48 @@ def test_the_example_spec_is_valid():
         "wheels",
         "fused",
     }
+
+
+# ------------------------------------------------------------------ the benches on it
+
+
+def load_script(name):
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "bench" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(f"bench_{name}_batch", path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # dataclasses look their module up
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_matrix_bench_runs_its_jobs_on_dask_workers(tmp_path):
+    """Its jobs go to two worker processes (the bench file loaded there by path); a job
+    whose log is not there is a failed run with its error, not the end of the bench."""
+    bench = load_script("matrix")
+    job = {"input": "seattle", "kind": "log", "level": list(bench.DRIFTS)[0], "model": "wheels",
+           "sections": {}, "data": str(tmp_path), "scans": 10}  # fmt: skip
+    runs, failed = bench.run_all([{**job, "seed": 0}, {**job, "seed": 1}], 2)
+    assert runs == []
+    assert [f["seed"] for f in failed] == [0, 1]
+    assert all(f["error"].startswith("DatasetError: ") for f in failed)
+    assert all("seattle-corrected.log.gz" in f["error"] for f in failed)
+
+
+@pytest.mark.slow
+def test_the_consistency_bench_gives_the_same_runs_on_two_workers():
+    import numpy as np
+
+    bench = load_script("consistency")
+    sections = {"world": {"name": "random"}, "simulate": {"duration": 1.0}}
+    here = list(bench._runs(sections, 2, 1))
+    there = list(bench._runs(sections, 2, 2))
+    assert [a for _, a in here] == [a for _, a in there]
+    for (a, _), (b, _) in zip(here, there, strict=True):
+        assert set(a) == set(b)
+        for key in a:
+            np.testing.assert_array_equal(a[key], b[key])
+    assert here[0][1] != here[1][1]  # the seeds differ

@@ -14,6 +14,7 @@ them loses. Last, how much of the error along, across and in heading all the run
     python scripts/bench/consistency.py                       # 30 runs, office, nn and known
     python scripts/bench/consistency.py --runs 10 --duration 60 --association known
     python scripts/bench/consistency.py --jobs 2              # two runs at a time
+    python scripts/bench/consistency.py --scheduler tcp://10.0.0.5:8786   # on a Dask cluster
     python scripts/bench/consistency.py --runs 10 --first-seed 10   # seeds 10-19
 """
 
@@ -21,10 +22,8 @@ from __future__ import annotations
 
 import argparse
 import copy
-import multiprocessing as mp
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -63,16 +62,28 @@ def one_run(sections: dict, seed: int) -> tuple[dict[str, np.ndarray], float]:
     return out, float(ate(res.truth, res.poses)["rmse"])
 
 
-def _runs(sections: dict, runs: int, jobs: int, first: int = 0):
+def _one(task: tuple[dict, int]) -> tuple[dict[str, np.ndarray], float]:
+    """:func:`one_run` of one ``(sections, seed)``: a task as the Dask layer hands it."""
+    return one_run(*task)
+
+
+def _runs(sections: dict, runs: int, jobs: int, first: int = 0, scheduler: str | None = None):
     """:func:`one_run` for seeds ``first .. first + runs - 1``, yielded in seed order as
-    they finish (``jobs`` at a time in spawned worker processes when ``jobs`` > 1)."""
-    seeds = range(first, first + runs)
-    if jobs > 1:
-        with ProcessPoolExecutor(jobs, mp_context=mp.get_context("spawn")) as ex:
-            yield from ex.map(one_run, [sections] * runs, seeds)
-    else:
-        for seed in seeds:
-            yield one_run(sections, seed)
+    they finish: ``jobs`` at a time on a local Dask cluster when ``jobs`` > 1, on the
+    cluster of ``scheduler`` when given (:func:`pcslam.batch.map_tasks`), else here. A
+    run's error ends the bench, as a run here would."""
+    from pcslam.batch import ScriptTask, map_tasks
+
+    tasks = [(sections, seed) for seed in range(first, first + runs)]
+    here = jobs <= 1 and scheduler is None
+    # On workers, this file's function, loaded by path (no module they could import).
+    fn = _one if here else ScriptTask(__file__, "_one")
+    for outcome in map_tasks(
+        fn, tasks, scheduler=scheduler, workers=max(jobs, 1), ordered=True, label="consistency"
+    ):
+        if not outcome.ok:
+            raise outcome.exception
+        yield outcome.value
 
 
 #: True turn rates (rad/s) that split the breakdown: straight, slow turns, turns.
@@ -115,6 +126,13 @@ def main() -> None:
         "--jobs", type=int, default=1, help="runs at a time, in worker processes (default 1)"
     )
     parser.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="tcp://HOST:PORT",
+        help="run on the Dask cluster of this scheduler instead of --jobs local processes "
+        "(its workers need this checkout at the same path)",
+    )
+    parser.add_argument(
         "--first-seed",
         type=int,
         default=0,
@@ -144,7 +162,9 @@ def main() -> None:
         merge(run_sections, association_sections(assoc))
         t0 = time.perf_counter()
         results = []
-        for nees_run, ate_run in _runs(run_sections, args.runs, args.jobs, args.first_seed):
+        for nees_run, ate_run in _runs(
+            run_sections, args.runs, args.jobs, args.first_seed, args.scheduler
+        ):
             # A line per finished run: the whole route takes minutes a run.
             results.append((nees_run, ate_run))
             print(

@@ -37,6 +37,7 @@ examples:
     python scripts/bench/matrix.py --quick                       # a few minutes
     python scripts/bench/matrix.py --inputs seattle office --seeds 0
     nice -n 10 python scripts/bench/matrix.py --jobs 2 --out runs/bench/matrix.md
+    python scripts/bench/matrix.py --scheduler tcp://10.0.0.5:8786   # on a Dask cluster
     python scripts/bench/matrix.py --quick --set slam.odometry=wheels
 """
 
@@ -742,12 +743,18 @@ def _drift_specs(models: list[str], levels: list[int]) -> dict:
     }
 
 
-def run_all(todo: list[dict], n_jobs: int) -> tuple[list[dict], list[dict]]:
-    """Every job, in a process pool of ``n_jobs`` (here, one after the other, for 1).
+def run_all(
+    todo: list[dict], n_jobs: int, scheduler: str | None = None
+) -> tuple[list[dict], list[dict]]:
+    """Every job, on a local Dask cluster of ``n_jobs`` worker processes or on the cluster
+    of ``scheduler`` (:func:`pcslam.batch.run_tasks`; here, one after the other, for one
+    job and no scheduler).
 
     Returns the runs that finished, in the order of ``todo``, and the jobs that raised
     (each with its error): one broken run costs its row, not the hours of the others.
     """
+    from pcslam.batch import ScriptTask, run_tasks
+
     results: list[dict | None] = [None] * len(todo)
     failed: dict[int, dict] = {}
     t0 = time.perf_counter()
@@ -765,28 +772,24 @@ def run_all(todo: list[dict], n_jobs: int) -> tuple[list[dict], list[dict]]:
             f"{time.perf_counter() - t0:.0f} s so far)"
         )
 
-    def broke(i: int, exc: BaseException) -> None:
+    def finished(outcome) -> None:
+        i = outcome.index
+        if outcome.ok:
+            done(i, outcome.value)
+            return
+        # A worker's error, a dead worker, or (one job) this process's: reported, and the
+        # bench goes on.
         job = {k: todo[i][k] for k in ("input", "level", "model", "seed")}
-        failed[i] = {**job, "error": f"{type(exc).__name__}: {exc}"}
-        _peers.log(f"FAILED {job}: {''.join(traceback.format_exception(exc)).strip()}")
+        failed[i] = {**job, "error": outcome.error}
+        _peers.log(f"FAILED {job}: {(outcome.traceback or outcome.error).strip()}")
 
-    if n_jobs <= 1:
-        for i, job in enumerate(todo):
-            try:
-                done(i, run_job(job))
-            except Exception as exc:  # reported, and the bench goes on
-                broke(i, exc)
-    else:
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor, as_completed
-
-        with ProcessPoolExecutor(n_jobs, mp_context=mp.get_context("spawn")) as pool:
-            futures = {pool.submit(run_job, job): i for i, job in enumerate(todo)}
-            for fut in as_completed(futures):
-                try:
-                    done(futures[fut], fut.result())
-                except Exception as exc:  # a worker's error, or a dead worker
-                    broke(futures[fut], exc)
+    # Run here, the job function is this module's (as a test may have replaced it); on
+    # workers, this file's, loaded by path (it is no module they could import).
+    here = n_jobs <= 1 and scheduler is None
+    fn = run_job if here else ScriptTask(__file__, "run_job")
+    run_tasks(
+        fn, todo, scheduler=scheduler, workers=max(n_jobs, 1), on_done=finished, label="matrix"
+    )
     return [r for r in results if r is not None], [failed[i] for i in sorted(failed)]
 
 
@@ -815,6 +818,11 @@ def main(argv: list[str] | None = None) -> int:
         "worlds' first seconds: a few minutes",
     )  # fmt: skip
     ap.add_argument("--jobs", type=int, default=1, help="runs at a time, in worker processes")
+    ap.add_argument(
+        "--scheduler", default=None, metavar="tcp://HOST:PORT",
+        help="run on the Dask cluster of this scheduler instead of --jobs local processes "
+        "(its workers need this checkout at the same path, and --data)",
+    )  # fmt: skip
     ap.add_argument(
         "--out", type=Path, default=REPO / "runs" / "bench" / "matrix.md",
         help="the table (.md; default runs/bench/matrix.md)",
@@ -861,12 +869,13 @@ def main(argv: list[str] | None = None) -> int:
         f"{' '.join(map(str, seeds))}; overrides {' '.join(args.set) or 'none'}; commit {head}; "
         f"{_peers.machine()}; --jobs {args.jobs}"
         + (" (the runs' timings share the cores)" if args.jobs > 1 else "")
+        + (f"; on the Dask cluster at {args.scheduler}" if args.scheduler else "")
         + ". Each row: the mean over its seeds (min–max). RPE: translation RMSE over 1 m and "
         "10 m; ATE al.: after an SE(2) alignment; real logs against their corrected poses."
     )
     _peers.log(f"{len(todo)} runs: {', '.join(inputs)}")
     load0 = os.getloadavg()[1]
-    runs, failed = run_all(todo, args.jobs)
+    runs, failed = run_all(todo, args.jobs, args.scheduler)
     caption += (
         f" Load average (5 min) {load0:.1f} at the start, {os.getloadavg()[1]:.1f} at the end "
         f"on {os.cpu_count()} cores."
