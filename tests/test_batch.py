@@ -363,3 +363,18 @@ def test_the_consistency_bench_gives_the_same_runs_on_two_workers():
         for key in a:
             np.testing.assert_array_equal(a[key], b[key])
     assert here[0][1] != here[1][1]  # the seeds differ
+
+
+def test_the_docs_name_every_spec_field_and_column():
+    from pathlib import Path
+
+    from pcslam.batch.runner import COLUMNS
+    from pcslam.batch.spec import BatchSpec, InputSpec
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "batch.md").read_text()
+    for name in BatchSpec.model_fields:
+        assert f"| `{name}` |" in text, name
+    for name in InputSpec.model_fields:
+        assert f"| `inputs[].{name}` |" in text, name
+    for name in COLUMNS:
+        assert f"`{name}`" in text, name

@@ -138,6 +138,10 @@ def dask_client(scheduler: str | None = None, workers: int | None = None) -> Ite
             threads_per_worker=1,
             processes=True,
             dashboard_address=None,
+            # A run's memory is its own (arrays, not data Dask could spill): Dask's limit
+            # per worker (the machine's memory / workers) would kill a long run that the
+            # machine has room for, as one run at a time would not be.
+            memory_limit=0,
             # Every task's error comes back as its outcome: the workers' own report of
             # it would only repeat it, out of order.
             silence_logs=logging.CRITICAL,
