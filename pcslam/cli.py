@@ -717,6 +717,8 @@ def batch_cmd(
 
       pcslam batch grid.yaml --scheduler tcp://10.0.0.5:8786 --resume
     """
+    from rich.table import Column
+
     from pcslam.batch import run_batch
 
     output = output if output is not None else Path("runs") / spec.stem
@@ -740,7 +742,8 @@ def batch_cmd(
             progress=lambda done, total: cb("runs", done, total),
             on_row=finished,
         )
-    table = Table("run", "status", "ATE rmse (m)", "RPE 1 m rmse (m)", "mesh F@10cm", "wall s")
+    table = Table("status", "ATE rmse (m)", "RPE 1 m rmse (m)", "mesh F@10cm", "wall s")
+    table.columns.insert(0, Column("run", overflow="fold"))  # names are long: never cut
     for row in result.rows:
         table.add_row(
             row["run"],
@@ -751,10 +754,11 @@ def batch_cmd(
     out.print(table)
     out.print(f"table -> {result.csv}, {result.json}", soft_wrap=True)
     if result.failed:
+        n, total = len(result.failed), len(result.rows)
+        others = f"; the other {total - n} are complete" if total > n else ""
         raise PcslamError(
-            f"{len(result.failed)} of {len(result.rows)} runs failed (their errors are in "
-            f"{result.csv.name}); the others are complete. Fix their input and run again "
-            "with --resume to run only those."
+            f"{n} of {total} runs failed (their errors are in {result.csv.name}){others}. "
+            "Fix their input and run the batch again with --resume to run only those."
         )
 
 

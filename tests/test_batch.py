@@ -189,6 +189,18 @@ def test_one_worker_runs_here_with_the_same_outcomes(script, tmp_path):
     assert flaky.value == 2 and bad.error == "PcslamError: task 1: bad input"
 
 
+def test_tasks_go_to_a_scheduler_by_its_address(script):
+    from distributed import LocalCluster
+
+    with LocalCluster(n_workers=2, threads_per_worker=1, dashboard_address=None) as cluster:
+        outs = run_tasks(ScriptTask(script, "square"), [2, 3], scheduler=cluster.scheduler_address)
+        workers = set(cluster.scheduler_info["workers"])
+    import os
+
+    assert [o.value[0] for o in outs] == [4, 9]
+    assert len(workers) == 2 and os.getpid() not in {o.value[1] for o in outs}
+
+
 def test_an_unreachable_scheduler_is_a_clear_error(script, monkeypatch):
     from pcslam.batch import cluster
 
@@ -246,7 +258,8 @@ def test_a_batch_keeps_every_finished_run_and_records_the_failed(batch):
         assert j["worker"].startswith("tcp://")  # ran on a Dask worker
         metrics = json.loads((out / r["folder"] / "metrics.json").read_text())
         assert j["ate_rmse_m"] == metrics["trajectory"]["slam"]["ate"]["rmse"]
-    for r in table[2:]:
+    for r, j in zip(table[2:], doc["rows"][2:], strict=True):
+        assert set(j) == set(table[0]) and j["ate_rmse_m"] is None
         assert r["status"] == "failed" and r["kind"] == "dataset"
         assert r["error"].startswith("DatasetError: ") and "broken.mcap" in r["error"]
         assert not (out / r["folder"]).exists()

@@ -225,12 +225,15 @@ class BatchResult:
 
 
 def _row(task: RunTask, out: Path, result: dict[str, Any] | None, error: str | None) -> dict:
-    row = {k: getattr(task, k) for k in INPUT_COLUMNS}
+    """A row of every column (None where it has no value)."""
+    row: dict[str, Any] = dict.fromkeys(COLUMNS)
+    row.update({k: getattr(task, k) for k in INPUT_COLUMNS})
     row["duration"] = task.duration
     row["folder"] = str(Path(task.folder).relative_to(out))
+    row["warnings"] = []
     if error is not None:
-        return {**row, "status": "failed", "error": error, "warnings": []}
-    return {**row, "error": None, **(result or {})}
+        return {**row, "status": "failed", "error": error}
+    return {**row, **(result or {})}
 
 
 def _write_tables(result: BatchResult) -> None:
