@@ -721,6 +721,11 @@ def batch_cmd(
 
     from pcslam.batch import run_batch
 
+    if scheduler is not None and workers is not None:
+        raise PcslamError(
+            "give --workers (a local cluster) or --scheduler (a cluster's), not both: a "
+            "cluster's workers are its own."
+        )
     output = output if output is not None else Path("runs") / spec.stem
 
     def finished(row: dict) -> None:

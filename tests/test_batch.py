@@ -107,6 +107,8 @@ def test_a_bad_override_stops_the_batch_before_any_run(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "run random-typo-seed0" in err and "slam.odometryy" in err and "did you mean" in err
     assert not out.exists()
+    args = ["batch", str(spec), "--workers", "2", "--scheduler", "tcp://127.0.0.1:9"]
+    assert main(args) == 1 and "not both" in capsys.readouterr().err
     spec = write(tmp_path / "w.yaml", "inputs: [random]\nvariants: {two: {slam.workers: 2}}\n")
     with pytest.raises(ConfigError, match="slam.workers"):
         expand(read_spec(spec), spec, out)
