@@ -54,6 +54,7 @@ from pcslam.slam.frontend import (
     Observation,
     ReplayFrontEnd,
 )
+from pcslam.slam.observe import FrameObserver, FrameView
 from pcslam.slam.planes import VerticalPlanes
 from pcslam.slam.record import Recorder, StepStats, build_result
 from pcslam.slam.result import SlamResult
@@ -185,6 +186,7 @@ class SlamLoop:
         progress: Callable[[int, int], None] | None = None,
         fixed_map: list[dict[str, Any]] | None = None,
         replay: list[FrameInputs] | None = None,
+        observer: FrameObserver | None = None,
     ) -> SlamResult:
         """Run the filter over a sequence of frames (time-ordered).
 
@@ -199,6 +201,8 @@ class SlamLoop:
         replay : list of FrameInputs, optional — a previous run's :attr:`SlamResult.inputs`
             over the same frames: its motion inputs and observations are used instead of
             scan matching and feature extraction again.
+        observer : callable ``(FrameView)``, optional — called after each frame with a
+            read-only view of it (:mod:`pcslam.slam.observe`), e.g. a live viewer.
 
         With ``slam.workers`` > 1 (and no ``replay``) the scan matching and the feature
         extraction run in worker processes ahead of the filter
@@ -214,6 +218,8 @@ class SlamLoop:
             run = SlamRun(self, front, Recorder(total, progress), fixed_map)
             for st in schedule(self.cfg, front.feed(frames)):
                 run.step(st)
+                if observer is not None:
+                    observer(FrameView(st.k, st.frame, run))
             return run.finish()
 
     def _front_end(self, frames, total: int | None, replay: list[FrameInputs] | None):
