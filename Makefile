@@ -6,7 +6,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: setup demo test test-slow lint bench clean
+.PHONY: setup demo test test-slow lint bench viz clean
 
 $(STAMP): pyproject.toml
 	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else "pcslam needs Python >= 3.11; set PYTHON=python3.11")'
@@ -30,6 +30,10 @@ lint: $(STAMP)
 	$(BIN)/ruff check pcslam tests scripts
 	$(BIN)/ruff format --check pcslam tests scripts
 	$(BIN)/python scripts/check_function_length.py
+
+# The live view's extra (rerun-sdk, large): then `pcslam run --viz` or --viz-save FILE.rrd.
+viz: $(STAMP)
+	$(BIN)/python -m pip install --quiet -e '.[viz]'
 
 bench: $(STAMP)
 	$(BIN)/python scripts/bench/simulate.py

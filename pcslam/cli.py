@@ -329,6 +329,40 @@ BaseFrameOpt = Annotated[
 ]
 
 
+VizOpt = Annotated[
+    bool,
+    typer.Option(
+        "--viz",
+        help="show the run live in the Rerun viewer (spawned, or the one already open): "
+        "scans, poses, landmarks with their ellipses, then the cloud and the map. Needs "
+        "pip install 'pcslam[viz]'.",
+    ),
+]
+VizUrlOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--viz-url",
+        help="stream the live view to the Rerun viewer or relay at this gRPC URL instead "
+        "of spawning one (e.g. rerun+http://HOST:9876/proxy).",
+    ),
+]
+VizSaveOpt = Annotated[
+    Path | None,
+    typer.Option(
+        "--viz-save",
+        help="write the live view to this .rrd file (open it with `rerun FILE.rrd`); "
+        "with or without --viz.",
+    ),
+]
+
+
+def _viz(live: bool, url: str | None, save: Path | None):
+    """The run's live view (a context; None inside when none is asked for)."""
+    from pcslam.viz import open_viz
+
+    return open_viz(live=live, url=url, save=save)
+
+
 def _dataset_overrides(cfg, *, scan_topic=None, vertical_topic=None, odom_topic=None, base=None):
     """A bag's names from the command line: its topics and its base frame."""
     from pcslam.config import override
@@ -435,6 +469,9 @@ def run_cmd(
         ),
     ] = None,
     overwrite: OverwriteOpt = False,
+    viz: VizOpt = False,
+    viz_url: VizUrlOpt = None,
+    viz_save: VizSaveOpt = None,
     config: ConfigOpt = None,
     seed: SeedOpt = None,
     up: UpOpt = None,
@@ -490,7 +527,7 @@ def run_cmd(
 
         cfg = override(cfg, export={"formats": formats})
     output, link = _run_folder(output)
-    with progress_bars() as cb:
+    with _viz(viz, viz_url, viz_save) as view, progress_bars() as cb:
         result = run(
             cfg,
             output,
@@ -499,6 +536,7 @@ def run_cmd(
             overwrite=overwrite,
             unique=link is not None,
             command=_command(),
+            viz=view,
         )
     _link_latest(link, result.out)
     print_run(result)
@@ -616,6 +654,9 @@ def slam_cmd(
     odom_topic: OdomTopicOpt = None,
     base_frame: BaseFrameOpt = None,
     overwrite: OverwriteOpt = False,
+    viz: VizOpt = False,
+    viz_url: VizUrlOpt = None,
+    viz_save: VizSaveOpt = None,
     config: ConfigOpt = None,
     seed: SeedOpt = None,
 ) -> None:
@@ -656,8 +697,10 @@ def slam_cmd(
         odom_topic=odom_topic,
         base=base_frame,
     )
-    with progress_bars() as cb:
-        result, files = run_slam(cfg, dataset, output, cb, overwrite=overwrite, command=_command())
+    with _viz(viz, viz_url, viz_save) as view, progress_bars() as cb:
+        result, files = run_slam(
+            cfg, dataset, output, cb, overwrite=overwrite, command=_command(), viz=view
+        )
     _print_summary(result.summary)
     for role, path in files.items():
         out.print(f"  {role:>11}: {path}")

@@ -185,9 +185,11 @@ def slam_frames(
     world=None,
     total: int | None = None,
     progress: Progress | None = None,
+    observer=None,
 ) -> SlamResult:
     """Run the EKF-SLAM stage on frames. ``world`` only feeds the known association
-    (``experimental.slam.association.known``)."""
+    (``experimental.slam.association.known``); ``observer`` is handed each frame once
+    estimated (:mod:`pcslam.slam.observe`: a live view)."""
     lines = points = None
     if cfg.experimental.slam.association.known:
         if world is None:
@@ -198,7 +200,7 @@ def slam_frames(
         lines, points = truth_features(world)
     slam = SlamLoop.from_config(cfg, extrinsics, truth_lines=lines, truth_points=points)
     cb = None if progress is None else (lambda d, t: progress("slam", d, t))
-    return slam.run(frames, total=total, progress=cb)
+    return slam.run(frames, total=total, progress=cb, observer=observer)
 
 
 def slam_summary(result: SlamResult) -> dict[str, Any]:
@@ -227,13 +229,15 @@ def run_slam(
     *,
     overwrite: bool = False,
     command: list[str] | None = None,
+    viz=None,
 ):
     """``pcslam slam``: open a dataset, run SLAM, write the results into the folder ``out``.
 
     A dataset with a reference trajectory (a CARMEN log's laser poses) also gets
     ``reference.tum`` beside the estimate, for ``pcslam evaluate OUT -r OUT/reference.tum``.
     The folder is written as :func:`run`'s is (whole, with ``run.json``; ``overwrite``
-    replaces an earlier one of pcslam). Returns the result and the files by role.
+    replaces an earlier one of pcslam). ``viz`` (:class:`pcslam.viz.Viz`) is shown the
+    run as it goes. Returns the result and the files by role.
     """
     ds = open_dataset(dataset, cfg.dataset, seed=cfg.seed)
     cfg = for_dataset(cfg, ds)
@@ -256,7 +260,10 @@ def run_slam(
             world=world,
             total=ds.info.n_scans,
             progress=progress,
+            observer=None if viz is None else viz.attach(cfg, ds.info.extrinsics),
         )
+        if viz is not None:
+            viz.products(result)
         files = save_slam(result, folder.path, cfg)
         if "results_mcap" in cfg.export.formats:
             files["results"] = write_results(folder.path, result, cfg, ds)
@@ -863,6 +870,7 @@ def run(
     overwrite: bool = False,
     unique: bool = False,
     command: list[str] | None = None,
+    viz=None,
 ) -> RunResult:
     """Run the whole pipeline into the folder ``out``.
 
@@ -884,6 +892,8 @@ def run(
     overwrite : replace an existing run folder of pcslam at ``out``.
     unique : ``out`` is a default name; a free variant is used if it is taken.
     command : the command line, recorded in ``run.json``.
+    viz : a live view (:class:`pcslam.viz.Viz`) shown the SLAM stage as it goes and the
+        map, cloud and final estimate at the end; None for none.
 
     Returns
     -------
@@ -896,14 +906,14 @@ def run(
         ds = open_dataset(dataset, cfg.dataset, seed=cfg.seed)
         cfg = for_dataset(cfg, ds)
     with RunFolder(out, overwrite=overwrite, unique=unique, command=command) as folder:
-        result = _run_into(folder, cfg, progress, dataset, ds)
+        result = _run_into(folder, cfg, progress, dataset, ds, viz)
     result.out = folder.final
     result.files = {k: folder.final_path(v) for k, v in result.files.items()}
     result.files["manifest"] = folder.final / MANIFEST
     return result
 
 
-def _run_into(folder: RunFolder, cfg: PcslamConfig, progress, dataset, ds) -> RunResult:
+def _run_into(folder: RunFolder, cfg: PcslamConfig, progress, dataset, ds, viz=None) -> RunResult:
     """The steps of :func:`run`, writing into ``folder.path``."""
     out = folder.path
     result = RunResult(out=out)
@@ -951,6 +961,7 @@ def _run_into(folder: RunFolder, cfg: PcslamConfig, progress, dataset, ds) -> Ru
             world=world,
             total=ds.info.n_scans,
             progress=progress,
+            observer=None if viz is None else viz.attach(cfg, ds.info.extrinsics),
         )
     result.files.update(save_slam(slam, out, cfg))
 
@@ -963,6 +974,8 @@ def _run_into(folder: RunFolder, cfg: PcslamConfig, progress, dataset, ds) -> Ru
     with clock("map", report=False):
         maps = build_map(cfg, ds, slam, world=world, progress=progress, frames=read)
     read.clear()  # the frames are not needed past the map stage
+    if viz is not None:
+        viz.products(slam, maps)
     if maps.choice != "online":  # the poses that placed the map, scored beside the online
         result.files[f"trajectory_{maps.choice}"] = write_tum(
             out / f"trajectory_{maps.choice}.tum", slam.stamps, maps.poses, slam.z
