@@ -18,7 +18,8 @@ dataset's time (so the cost is bounded whatever the scan rate):
   entity per :data:`CHUNK` logged frames;
 - ``world/landmarks/walls`` (as far as seen) with ``wall_bands`` (95 % of the offset
   along the normal, at both ends), ``world/landmarks/pillars`` with ``pillar_ellipses``
-  (95 %); ``stats/landmarks`` and ``stats/pose_sigma_m``: counts and the pose's 1-sigma;
+  (95 %), every :data:`LANDMARKS_EVERY` logged frames; ``stats/landmarks`` (their
+  count, as often) and ``stats/pose_sigma_m`` (the position's 1-sigma);
 - at the last frame, what the run made: ``world/estimate`` (the final poses, after the
   back end), ``world/landmarks/*`` (the final map), ``world/cloud`` (the registered
   cloud, thinned to :data:`CLOUD_VOXEL`) and ``world/map`` (the occupancy grid as a
@@ -48,14 +49,26 @@ from pcslam.geometry.se2 import compose
 
 log = logging.getLogger(__name__)
 
-__all__ = ["APP_ID", "CHUNK", "CLOUD_VOXEL", "PERIOD", "Viz", "import_rerun", "open_viz"]
+__all__ = [
+    "APP_ID",
+    "CHUNK",
+    "CLOUD_VOXEL",
+    "LANDMARKS_EVERY",
+    "PERIOD",
+    "Viz",
+    "import_rerun",
+    "open_viz",
+]
 
 #: The recordings' application id (the viewer groups them under it).
 APP_ID = "pcslam"
 #: Seconds of the dataset's time between two logged frames.
-PERIOD = 0.1
+PERIOD = 0.2
 #: Logged frames per ``world/path/NNNN`` and ``world/cloud_live/NNNN`` entity.
 CHUNK = 20
+#: The landmark map is drawn at every this many logged frames: it moves only at the
+#: filter's landmark steps, and drawing it is most of a logged frame's cost.
+LANDMARKS_EVERY = 5
 #: Voxel edge (m) the registered cloud is thinned to for the view.
 CLOUD_VOXEL = 0.05
 #: The oldest Rerun SDK whose API this module is written against.
@@ -155,7 +168,10 @@ def open_viz(
         else atomic_path(save, kind="file", what="pcslam --viz-save")
     )
     with target as tmp:
-        rec = rr.RecordingStream(APP_ID, recording_id=uuid.uuid4())
+        # Batches of a quarter of a second: a viewer still sees the run as it goes, and
+        # the logging costs the loop a fraction of what Rerun's default small batches do.
+        batches = rr.ChunkBatcherConfig(flush_tick=0.25, flush_num_bytes=4 << 20)
+        rec = rr.RecordingStream(APP_ID, recording_id=uuid.uuid4(), batcher_config=batches)
         sinks: list[Any] = []
         if url is not None:
             sinks.append(rr.GrpcSink(url))
@@ -323,9 +339,10 @@ class Viz:
         rec.log("stats/pose_sigma_m", rr.Scalars(math.sqrt(max(np.trace(cov[:2, :2]), 0.0))))
         self._scans(view, pose, z)
         self._path(view, z)
-        landmarks = view.landmarks()
-        self._sightings(view)
-        self._landmarks(landmarks, self._live_segments(landmarks), z + self.height)
+        if (self.logged - 1) % LANDMARKS_EVERY == 0:
+            landmarks = view.landmarks()
+            self._sightings(view)
+            self._landmarks(landmarks, self._live_segments(landmarks), z + self.height)
 
     def _scans(self, view, pose: np.ndarray, z: float) -> None:
         """The frame's scans in their lasers' frames; the vertical one kept for the live

@@ -109,7 +109,7 @@ def test_slam_view_reads_back_and_leaves_the_outputs_alone(bag, tmp_path):
     from pcslam.config import DatasetConfig
     from pcslam.datasets import BagDataset
     from pcslam.io import read_tum
-    from pcslam.viz import APP_ID, PERIOD
+    from pcslam.viz import APP_ID, LANDMARKS_EVERY, PERIOD
 
     rrd = tmp_path / "view.rrd"
     assert main(["slam", str(bag), "-o", str(tmp_path / "a"), "--viz-save", str(rrd)]) == 0
@@ -150,6 +150,8 @@ def test_slam_view_reads_back_and_leaves_the_outputs_alone(bag, tmp_path):
         assert got.shape == (len(want), 3) and np.allclose(got[:, :2], want, atol=1e-4)
     assert len(rows["/world/robot/laser_v/scan"]) == len(robot)
     assert len(rows["/world/pose_ellipse"]) == len(robot)
+    drawn = [r["frame"] for r in rows["/world/landmarks/walls"][:-1]]  # (the last: the end's)
+    assert drawn == list(frames[::LANDMARKS_EVERY])
 
     # The path drawn so far and, at the end, the estimate and the final map.
     # Each chunk's last drawing holds its frames; the next chunk starts where it ends.
