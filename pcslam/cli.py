@@ -356,10 +356,16 @@ VizSaveOpt = Annotated[
 ]
 
 
-def _viz(live: bool, url: str | None, save: Path | None):
-    """The run's live view (a context; None inside when none is asked for)."""
+def _viz(live: bool, url: str | None, save: Path | None, output: Path):
+    """The run's live view (a context; None inside when none is asked for). Its file may
+    not go into the run folder, which is written whole and then renamed into place."""
     from pcslam.viz import open_viz
 
+    if save is not None and output.resolve() in save.resolve().parents:
+        raise PcslamError(
+            f"--viz-save {save}: inside the output folder {output}, which is written whole "
+            f"and renamed into place; save the view beside it (e.g. {output.name}.rrd)."
+        )
     return open_viz(live=live, url=url, save=save)
 
 
@@ -527,7 +533,7 @@ def run_cmd(
 
         cfg = override(cfg, export={"formats": formats})
     output, link = _run_folder(output)
-    with _viz(viz, viz_url, viz_save) as view, progress_bars() as cb:
+    with _viz(viz, viz_url, viz_save, output) as view, progress_bars() as cb:
         result = run(
             cfg,
             output,
@@ -697,7 +703,7 @@ def slam_cmd(
         odom_topic=odom_topic,
         base=base_frame,
     )
-    with _viz(viz, viz_url, viz_save) as view, progress_bars() as cb:
+    with _viz(viz, viz_url, viz_save, output) as view, progress_bars() as cb:
         result, files = run_slam(
             cfg, dataset, output, cb, overwrite=overwrite, command=_command(), viz=view
         )

@@ -82,6 +82,15 @@ def test_asking_for_the_view_without_rerun_is_one_line(
     assert not out.exists() and not (tmp_path / "v.rrd").exists()
 
 
+def test_the_view_file_may_not_go_into_the_run_folder(tmp_path, capsys):
+    out = tmp_path / "out"
+    argv = ["slam", str(tmp_path / "nope.mcap"), "-o", str(out)]
+    assert main([*argv, "--viz-save", str(out / "view.rrd")]) == 1
+    err = capsys.readouterr().err
+    assert "--viz-save" in err and "beside" in err and len(err.strip().splitlines()) == 1
+    assert not out.exists()
+
+
 def test_a_wall_band_is_its_95_percent_offset_along_the_normal():
     from pcslam.viz import wall_drawing
 
