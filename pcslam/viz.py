@@ -123,6 +123,30 @@ def _viewer_executable() -> str:
     return found
 
 
+def _grpc_sink(rr, url: str):
+    """A sink streaming to ``url``, checked first: a URL Rerun refuses, or one where
+    nothing listens, is an error now rather than a silent loss at the run's end."""
+    import socket
+    from urllib.parse import urlsplit
+
+    try:
+        sink = rr.GrpcSink(url)
+    except RuntimeError as exc:
+        raise PcslamError(
+            f"--viz-url {url}: {exc}. A Rerun URL looks like rerun+http://HOST:9876/proxy."
+        ) from None
+    parts = urlsplit(url)
+    if parts.hostname and parts.port:
+        try:
+            socket.create_connection((parts.hostname, parts.port), timeout=3.0).close()
+        except OSError as exc:
+            raise PcslamError(
+                f"--viz-url {url}: nothing answers there ({exc.strerror or exc}); start a "
+                "Rerun viewer (`rerun`) or relay (`rerun --serve-relay`) there first."
+            ) from None
+    return sink
+
+
 @contextlib.contextmanager
 def open_viz(
     *,
@@ -145,8 +169,9 @@ def open_viz(
 
     Raises
     ------
-    PcslamError — rerun-sdk missing or too old, no display to open a viewer on, or
-    ``save`` not a ``.rrd`` path that can be written.
+    PcslamError — rerun-sdk missing or too old, no display to open a viewer on, a
+    ``url`` that is not Rerun's or where nothing listens, or ``save`` not a ``.rrd``
+    path that can be written.
     """
     if not (live or url or save):
         yield None
@@ -174,13 +199,13 @@ def open_viz(
         rec = rr.RecordingStream(APP_ID, recording_id=uuid.uuid4(), batcher_config=batches)
         sinks: list[Any] = []
         if url is not None:
-            sinks.append(rr.GrpcSink(url))
+            sinks.append(_grpc_sink(rr, url))
         elif live:
             rr.spawn(connect=False, executable_path=_viewer_executable(), recording=rec)
             sinks.append(rr.GrpcSink())
         if tmp is not None:
             sinks.append(rr.FileSink(str(tmp)))
-        rec.set_sinks(*sinks, default_blueprint=_blueprint(rr))
+        rec.set_sinks(*sinks, default_blueprint=_blueprint())
         viz = Viz(rr, rec, period, url=url or ("the spawned viewer" if live else None))
         try:
             yield viz
@@ -188,7 +213,7 @@ def open_viz(
             viz.close()
 
 
-def _blueprint(rr):
+def _blueprint():
     """The default layout: the 3-D view beside the figures over time."""
     import rerun.blueprint as rrb
 

@@ -281,12 +281,16 @@ def test_the_live_stream_reaches_a_relay(bag, tmp_path):
     assert rows["/world/robot"][0]["stamp"] == _ns(stamps)[0]
 
 
-def test_a_view_file_is_a_rrd_and_needs_a_display_to_spawn(tmp_path, monkeypatch, capsys):
+def test_bad_view_targets_are_refused_in_one_line(tmp_path, monkeypatch, capsys):
     pytest.importorskip("rerun")
     out = tmp_path / "out"
     argv = ["slam", str(tmp_path / "nope.mcap"), "-o", str(out)]
     assert main([*argv, "--viz-save", str(tmp_path / "view.txt")]) == 1
     assert ".rrd" in capsys.readouterr().err
+    for url in ("http://127.0.0.1:9876", f"rerun+http://127.0.0.1:{_free_port()}/proxy"):
+        assert main([*argv, "--viz-url", url]) == 1
+        err = capsys.readouterr().err
+        assert url in err and "rerun+http://" in err and len(err.strip().splitlines()) == 1
     if sys.platform.startswith("linux"):
         monkeypatch.delenv("DISPLAY", raising=False)
         monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
