@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import signal
 import socket
 import subprocess
 import sys
@@ -251,13 +253,14 @@ def test_the_live_stream_reaches_a_relay(bag, tmp_path):
     from pcslam.io import read_tum
 
     exe = Path(sys.executable).with_name("rerun")
-    if not exe.is_file():
-        pytest.skip("the rerun command is not installed beside this Python")
+    if not exe.is_file() or not hasattr(os, "killpg"):
+        pytest.skip("no rerun command beside this Python, or no process groups to end it")
     port, saved = _free_port(), tmp_path / "relay.rrd"
     relay = subprocess.Popen(
         [str(exe), "--serve-relay", "--port", str(port), "--save", str(saved)],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
+        start_new_session=True,  # the rerun command runs the relay as its child: end both
     )
     try:
         for _ in range(200):  # until it listens
@@ -273,7 +276,7 @@ def test_the_live_stream_reaches_a_relay(bag, tmp_path):
                 break
             time.sleep(0.05)
     finally:
-        relay.terminate()
+        os.killpg(relay.pid, signal.SIGTERM)
         relay.wait(timeout=20)
     rows = _read(saved)
     (estimate,) = rows["/world/estimate"]
