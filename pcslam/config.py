@@ -570,7 +570,9 @@ class FusionConfig(_Model):
         ge=0,
         description="model 'pose': learn pose_jitter per axis online over about this many "
         "scans (0: keep it fixed) from the scan matcher's increments differenced twice "
-        "(its registration errors show there, the robot's motion barely does)",
+        "(its registration errors show there, the robot's motion barely does); and, over "
+        "as many steps, how much noisier the wheels are than experimental.slam.motion "
+        "says, from their disagreement with the scan matcher",
     )
     # Within the scan matcher's own drift per scan; along the track larger, so the filter
     # does not follow its wander along a blind corridor.

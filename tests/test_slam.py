@@ -1118,3 +1118,28 @@ def test_a_metre_between_scans_is_motion_and_a_teleport_is_a_jump():
     assert not jump and note is None and np.allclose(u, step)
     u, _, note, jump = wheel_increment(cfg, np.zeros(3), step, 0.025)
     assert jump and "jump" in note and np.allclose(u, 0.0)
+
+
+def test_wheel_noise_learns_how_much_noisier_the_wheels_are():
+    """The wheels slip three times the model's sigma along the track and in heading, as
+    modelled across it: the scan matcher's increments tell, axis by axis; an axis the
+    scans leave blind teaches nothing."""
+    from pcslam.slam.states import WheelNoise
+
+    rng = np.random.default_rng(3)
+    q = np.diag([4e-6, 1e-8, 2e-6])  # the model's noise of one step
+    c = np.diag([1e-8, 1e-10, 1e-8])  # the registration's
+    truth = np.array([9.0, 1.0, 9.0])
+    noise = WheelNoise(400)
+    for _ in range(3000):
+        scan = rng.normal(size=3) * 0.01
+        wheels = scan + rng.normal(size=3) * np.sqrt(truth * np.diag(q) + np.diag(c))
+        noise.update(wheels, q, scan, c)
+    assert np.allclose(noise.value[[0, 2]], 9.0, rtol=0.25), noise.value
+    assert 1.0 <= noise.value[1] < 1.3, noise.value
+    widened = noise.scaled(q)
+    assert np.allclose(np.diag(widened), np.diag(q) * noise.value)
+    blind = WheelNoise(400)
+    for _ in range(200):
+        blind.update(np.array([0.1, 0.0, 0.0]), q, np.zeros(3), np.diag([1.0, 1e-10, 1.0]))
+    assert blind.value[0] == 1.0 and blind.value[2] == 1.0

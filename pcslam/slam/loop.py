@@ -59,7 +59,7 @@ from pcslam.slam.record import Recorder, StepStats, build_result
 from pcslam.slam.result import SlamResult
 from pcslam.slam.schedule import FrameStep, schedule
 from pcslam.slam.settings import horizontal_mount
-from pcslam.slam.states import DeskewTwist, PoseOdometry, WheelStates
+from pcslam.slam.states import DeskewTwist, PoseOdometry, WheelNoise, WheelStates
 from pcslam.slam.workers import ParallelFrontEnd
 from pcslam.types import Frame
 
@@ -285,6 +285,11 @@ class SlamRun:
         self.odometry_frame: PoseOdometry | None = None
         self.wheels: WheelStates | None = None
         self.deskew: DeskewTwist | None = None
+        # Where the filter predicts with the wheels and the scan matcher registers every
+        # step, the two tell how noisy the wheels really are.
+        self.wheel_noise: WheelNoise | None = None
+        if loop.front.pose_model:
+            self.wheel_noise = WheelNoise(self.cfg.fusion.pose_adapt)
         # A localisation against a fixed map (the relocalisation) has no back end: the
         # map it localises in is already the run's.
         self.backend: GraphBackend | None = None
@@ -399,6 +404,9 @@ class SlamRun:
         # (motion.u, .q are kept as the step's inputs: the raw wheels with WheelStates)
         u, q, depends = self.motion_input(motion.u, motion.q, st)
         filt.predict(u, q, depends)
+        icp = motion.icp
+        if self.wheel_noise is not None and icp is not None and icp.inc.ok:
+            self.wheel_noise.update(u, motion.q, icp.inc.delta, icp.inc.step_cov)
         if self.deskew is not None:
             # This scan's deskew error, shared by its scan matcher's pose and its
             # landmarks, is not yet known.
@@ -421,8 +429,14 @@ class SlamRun:
         with the last step's sweep error (:meth:`DeskewTwist.carry`) and the wheels'
         calibration (:class:`WheelStates`) where they are states."""
         deps = []
+        first_q = st.first_q
+        if self.wheel_noise is not None:
+            # (also what the calibration's turn test takes the wheels' noise to be; the
+            # sweep's slip, carried out of q below, stays the model's: the factor is
+            # learned over whole steps, and widening both ends left q indefinite)
+            q = self.wheel_noise.scaled(q)
         if self.deskew is not None and self.wheels_motion:
-            u, q_moved, dep = self.deskew.carry(self.filt, u, q, st.first_u, st.first_q)
+            u, q_moved, dep = self.deskew.carry(self.filt, u, q, st.first_u, first_q)
             if dep is not None:
                 deps.append(dep)
         else:

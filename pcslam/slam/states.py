@@ -259,16 +259,21 @@ class DeskewTwist:
         self.carried: float | None = None
         filt.add_landmark(np.zeros(2), self.cov, self.KIND, name=self.BLOCK)
 
-    def start(self, filt: EkfFilter, st: FrameStep | None = None) -> None:
+    def start(
+        self, filt: EkfFilter, st: FrameStep | None = None, noise: WheelNoise | None = None
+    ) -> None:
         """A new scan (``st`` its place in the schedule): the error of its deskewing is
         not yet known. With ``experimental.slam.deskew.sweep_slip`` and the sweep's own
         increment deskewing it, that error is the increment's slip: its motion noise
-        over its time squared (forward and turn) is the prior, and :meth:`carry` takes
-        it into the motion after the step."""
+        over its time squared (forward and turn; widened as ``noise`` finds the wheels,
+        as for the motion it is carried into) is the prior, and :meth:`carry` takes it
+        into the motion after the step."""
         self.cov, self.carried = self.configured, None
         if self.sweep_slip and st is not None and st.deskew_q is not None:
             dt = st.deskew_dt
             q = np.asarray(st.deskew_q, dtype=float)
+            if noise is not None:
+                q = noise.scaled(q)
             self.cov = np.diag([q[0, 0], q[2, 2]]) / dt**2
             self.carried = dt
         filt.renew(self.BLOCK, np.zeros(2), self.cov)
@@ -321,6 +326,56 @@ class DeskewTwist:
         """``R + B cov Bᵀ``: an observation's covariance with its share ``B`` of the
         deskew's error."""
         return np.asarray(R, dtype=float) + B @ cov @ B.T
+
+
+class WheelNoise:
+    """How much noisier the wheels are than the motion model says, per axis of the robot
+    frame (along, across, heading), learned online from the scan matcher.
+
+    The model's noise (``experimental.slam.motion``) is a fair guess for good wheels; worse
+    ones (worn tyres, a slippery floor, a skid-steer) slip several times more, and a filter
+    that believes its wheels too much rejects the scans that would correct them and
+    drifts with them. Between two registrations the wheels' increment, corrected by the
+    filter's calibration, and the scan matcher's differ by the wheels' slip and the
+    registration's own error: ``e = u_w - u_s`` with variance ``lambda Q + C`` per axis.
+    Each step gives ``(e_i² - C_ii) / Q_ii``, an estimate of ``lambda_i``; the factor is
+    their running mean over about ``window`` steps (each sample clipped at 10 times the
+    current factor, so a bad match does not throw it), and never below 1: the model is
+    the least noise the wheels have. Axes the scan matcher leaves unconstrained teach
+    nothing.
+    """
+
+    #: As :data:`JitterEstimate.UNCONSTRAINED`: an axis with a larger variance is blind.
+    UNCONSTRAINED = 0.01**2
+
+    def __init__(self, window: int) -> None:
+        self.value = np.ones(3)
+        self.window = int(window)
+        # No weight on the start: where the wheels are bad the filter must learn it
+        # within a few steps, before it has rejected the scans that say so.
+        self._n = np.zeros(3, dtype=int)
+
+    def scaled(self, q: np.ndarray) -> np.ndarray:
+        """``q`` (3, 3), in the increment's frame, widened by the factors."""
+        s = np.sqrt(self.value)
+        return q * np.outer(s, s)
+
+    def update(self, u_wheels, q_wheels, scan_delta, scan_cov) -> None:
+        """Take one step's calibrated wheel increment and noise and the scan matcher's
+        increment over the same frames with its covariance (of that increment alone)."""
+        if self.window <= 0:
+            return
+        e = np.asarray(u_wheels, dtype=float) - np.asarray(scan_delta, dtype=float)
+        e[2] = wrap_scalar(float(e[2]))
+        q = np.diag(np.asarray(q_wheels, dtype=float))
+        c = np.diag(np.asarray(scan_cov, dtype=float))
+        use = (q > 0.0) & (c < self.UNCONSTRAINED)
+        if not use.any():
+            return
+        sample = np.minimum((e[use] ** 2 - c[use]) / q[use], 10.0 * self.value[use])
+        n = np.minimum(self._n[use] + 1, self.window)
+        self.value[use] = np.maximum(self.value[use] + (sample - self.value[use]) / n, 1.0)
+        self._n[use] = n
 
 
 class JitterEstimate:
