@@ -272,33 +272,11 @@ class IcpOdometry:
         -------
         IcpIncrement — never raises on a bad scan; such increments are flagged not ok.
         """
-        dt = None if self._last_stamp is None else float(scan.stamp) - self._last_stamp
-        if dt is None or dt <= 0.0:
-            dt = float(scan.scan_time) if scan.scan_time > 0 else 1.0
-        cv = self.last_delta
-        if self._last_dt and self._last_dt > 0 and abs(dt - self._last_dt) > 1e-9:
-            cv = _se2_scale(cv, dt / self._last_dt)
-        wheel = None if wheel_increment is None else np.asarray(wheel_increment, float).ravel()
-        guess = wheel if (wheel is not None and self.initial_guess == "wheels") else cv
-        first = self._last_stamp is None
-        self._last_stamp = float(scan.stamp)
-        self._last_dt = dt
-
-        # Deskewing by the ICP's own previous increment feeds its error back through the
-        # map along weakly constrained directions (measured in the office: 1 m over 6.5 m
-        # at a 0.3 m kernel); only an independent motion (the wheels) deskews.
-        if self.deskew == "stamp" and wheel is not None and scan.bearings is None:
-            scan = deskew_by_increment(scan, wheel, dt, self.mount)
-        pts, tau = self.scan_points(scan)
-        frame = np.column_stack([pts, np.zeros(pts.shape[0])])
-        kiss = self._kiss
-        if self.deskew == "kiss" and frame.shape[0]:
-            frame = kiss.preprocessor.preprocess(frame, tau, _mat(self.last_delta))
-        else:
-            frame = kiss.preprocessor.preprocess(frame, np.empty(0), np.eye(4))
+        guess, wheel, dt, first = self._guess(scan, wheel_increment)
+        frame = self._frame(scan, wheel, dt)
         if frame.shape[0] < self.min_correspondences:
             return self._failed(guess, "too_few_points")
-
+        kiss = self._kiss
         map_pts = self._voxel_down_sample(frame, self.map_voxel)
         if self.source_means:
             source = voxel_means(frame, self.source_voxel)
@@ -320,21 +298,8 @@ class IcpOdometry:
 
         sigma = kiss.adaptive_threshold.get_threshold()
         start = compose(self.pose, guess)
-        init = _mat(start)
         self._refresh_tree(span)
-        if self.registration == "point_to_line":
-            kernel = sigma if self.line_kernel is None else self.line_kernel
-            new_pose = self._align_lines(source[:, :2], start, 3.0 * sigma, kernel)
-        else:
-            new = kiss.registration.align_points_to_map(
-                points=source,
-                voxel_map=kiss.local_map,
-                initial_guess=init,
-                max_correspondance_distance=3.0 * sigma,
-                kernel=sigma,
-            )
-            # Planar by construction: drop the numerical roll, pitch and z of the 6-DoF ICP.
-            new_pose = _vec(new)
+        new_pose = self._register(source, start, sigma)
         cov_body, n_corr, rms = self._covariance(source[:, :2], new_pose, 3.0 * sigma)
         if n_corr < self.min_correspondences:
             failed = self._failed(guess, "too_few_correspondences", n_corr, rms, source.shape[0])
@@ -346,10 +311,59 @@ class IcpOdometry:
             new_pose = _follow_guess(
                 start, new_pose, self.cov_scale * cov_body, self.follow_guess_sigma
             )
+        kiss.adaptive_threshold.update_model_deviation(np.linalg.inv(_mat(start)) @ _mat(new_pose))
+        kiss.local_map.update(map_pts, _mat(new_pose))
+        return self._accept(new_pose, cov_body, n_corr, rms, source.shape[0], guess)
 
-        new_mat = _mat(new_pose)
-        kiss.adaptive_threshold.update_model_deviation(np.linalg.inv(init) @ new_mat)
-        kiss.local_map.update(map_pts, new_mat)
+    def _guess(self, scan: Scan, wheel_increment):
+        """The scan's time since the last (``dt``), the registration's initial guess (the
+        wheels' increment or the constant-velocity one), the wheels' increment (or None)
+        and whether this is the first scan; the scan's stamp becomes the last."""
+        dt = None if self._last_stamp is None else float(scan.stamp) - self._last_stamp
+        if dt is None or dt <= 0.0:
+            dt = float(scan.scan_time) if scan.scan_time > 0 else 1.0
+        cv = self.last_delta
+        if self._last_dt and self._last_dt > 0 and abs(dt - self._last_dt) > 1e-9:
+            cv = _se2_scale(cv, dt / self._last_dt)
+        wheel = None if wheel_increment is None else np.asarray(wheel_increment, float).ravel()
+        guess = wheel if (wheel is not None and self.initial_guess == "wheels") else cv
+        first = self._last_stamp is None
+        self._last_stamp = float(scan.stamp)
+        self._last_dt = dt
+        return guess, wheel, dt, first
+
+    def _frame(self, scan: Scan, wheel, dt: float) -> np.ndarray:
+        """The scan's points (n, 3) in the base frame, deskewed and preprocessed."""
+        # Deskewing by the ICP's own previous increment feeds its error back through the
+        # map along weakly constrained directions (measured in the office: 1 m over 6.5 m
+        # at a 0.3 m kernel); only an independent motion (the wheels) deskews.
+        if self.deskew == "stamp" and wheel is not None and scan.bearings is None:
+            scan = deskew_by_increment(scan, wheel, dt, self.mount)
+        pts, tau = self.scan_points(scan)
+        frame = np.column_stack([pts, np.zeros(pts.shape[0])])
+        kiss = self._kiss
+        if self.deskew == "kiss" and frame.shape[0]:
+            return kiss.preprocessor.preprocess(frame, tau, _mat(self.last_delta))
+        return kiss.preprocessor.preprocess(frame, np.empty(0), np.eye(4))
+
+    def _register(self, source: np.ndarray, start: np.ndarray, sigma: float) -> np.ndarray:
+        """The scan's pose in the map frame, registered from ``start`` within ``3 sigma``."""
+        if self.registration == "point_to_line":
+            kernel = sigma if self.line_kernel is None else self.line_kernel
+            return self._align_lines(source[:, :2], start, 3.0 * sigma, kernel)
+        new = self._kiss.registration.align_points_to_map(
+            points=source,
+            voxel_map=self._kiss.local_map,
+            initial_guess=_mat(start),
+            max_correspondance_distance=3.0 * sigma,
+            kernel=sigma,
+        )
+        # Planar by construction: drop the numerical roll, pitch and z of the 6-DoF ICP.
+        return _vec(new)
+
+    def _accept(self, new_pose, cov_body, n_corr: int, rms: float, n_source: int, guess):
+        """The registered increment to ``new_pose`` (now the scan matcher's pose), with
+        its covariance moved from the new pose's body frame onto the increment."""
         delta = relative(self.pose, new_pose)
         retry = None if self._registered is None else relative(self._registered, new_pose)
         self._registered = None
@@ -366,7 +380,7 @@ class IcpOdometry:
             cov=_cap(self.cov_scale * raw, self.failed_cov),
             n_correspondences=n_corr,
             rms=rms,
-            inlier_fraction=n_corr / max(source.shape[0], 1),
+            inlier_fraction=n_corr / max(n_source, 1),
             status=_STATUS_OK,
             guess=np.asarray(guess, float).copy(),
             step_cov=_cap(self.step_cov_scale * raw, self.failed_cov),
