@@ -31,7 +31,7 @@ app = typer.Typer(
         "  pcslam world show office -o office.png\n\n"
         "  pcslam simulate office -o run.mcap --duration 60\n\n"
         "  pcslam run office -o runs/office\n\n"
-        "  pcslam run --dataset fr079.log.gz --corrupt-odometry -c configs/carmen.yaml\n\n"
+        "  pcslam run --dataset fr079.log.gz --corrupt-odometry\n\n"
         "  pcslam mesh runs/office --method poisson\n\n"
         "  pcslam slam run.mcap -o out/\n\n"
         "  pcslam evaluate out/ --reference run.mcap\n\n"

@@ -289,8 +289,10 @@ class SlamConfig(_Model):
         description="control input: wheel odometry, KISS-ICP scan matching, or the two "
         "fused by their covariances (information-weighted)",
     )
+    # The graph: on the real logs' sparse scans it holds where the filter alone drifts
+    # (scripts/bench/matrix.py), and on the simulated worlds it is as good.
     backend: Literal["ekf", "graph"] = Field(
-        "ekf",
+        "graph",
         description="'ekf': the filter's estimate; 'graph': the filter's keyframes in a pose "
         "graph with loop closures from the scans (GTSAM), the graph's path as the result",
     )
@@ -850,7 +852,12 @@ class ScanMatchingConfig(_Model):
     cov_stride: int = Field(
         2, ge=1, description="covariance from every k-th registered point (information x k)"
     )
-    min_correspondences: int = Field(30, ge=3, description="fewer: increment not ok")
+    # The fewest that estimate a pose and its residual variance: a match of a few
+    # correspondences is weak, and its covariance says so; refusing it outright lost the
+    # cluttered rooms of sparse real logs, where few neighbourhoods are lines.
+    min_correspondences: int = Field(
+        4, ge=4, description="fewer: increment not ok (3 DoF and one for the residuals)"
+    )
     # Calibrated on the error summed over a second of increments.
     cov_scale: float = Field(
         0.3,

@@ -483,16 +483,14 @@ def test_real_logs_read_every_scan_in_line_order(name, odometry, caplog):
 
 
 def fr079_config():
-    """The CARMEN preset with the default odometry corruption."""
-    from pcslam.config import load_config, override
+    """The defaults with the default odometry corruption."""
+    from pcslam.config import PcslamConfig, override
 
-    return override(
-        load_config(REPO / "configs" / "carmen.yaml"), {"dataset.corrupt.enabled": True}
-    )
+    return override(PcslamConfig(), {"dataset.corrupt.enabled": True})
 
 
 def run_fr079(n_scans: int | None):
-    """SLAM with the CARMEN preset on FR079's first ``n_scans`` (all: None), odometry
+    """SLAM with the defaults on FR079's first ``n_scans`` (all: None), odometry
     corrupted by the default drift (2 % of distance, 1 deg/m, slip); RPE/ATE figures."""
     from pcslam.ekf.smoother import smooth_run
     from pcslam.evaluation.trajectory import ate, rpe
@@ -544,7 +542,7 @@ def fr079_whole(fr079_whole_run):
 @pytest.fixture(scope="module")
 def fr079_agreement(fr079_whole_run):
     """Occupancy agreement with the reference's grid (5 cm, one cell) of the online path,
-    of the preset's map poses (smoothed, with loop closures), and of those map poses
+    of the map poses (the graph's), and of those map poses
     moved and scaled onto the reference (Sim(2)): the map's shape alone."""
     from pcslam.evaluation.maps import occupancy_agreement
     from pcslam.evaluation.trajectory import align_poses
@@ -579,9 +577,8 @@ def check_fr079(figs) -> None:
     # Over 1 m the translation stays within 1.5x the floor the reference itself sets.
     assert figs["slam", 1.0]["rmse"] < 1.5 * REFERENCE_FLOOR_1M
     assert figs["slam", "ate"] < 0.1 * figs["odometry", "ate"]
-    # The smoothed run (every pose revised by every association; the preset's map poses
-    # add loop closures to it) beats the corrupted odometry over both windows, in
-    # translation and heading.
+    # The smoothed run (every pose revised by every association) beats the corrupted
+    # odometry over both windows, in translation and heading.
     for delta in (1.0, 10.0):
         sm, odo = figs["smoothed", delta], figs["odometry", delta]
         assert sm["rmse"] < odo["rmse"], (delta, sm, odo)

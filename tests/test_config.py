@@ -177,12 +177,14 @@ def test_value_moves_land_on_a_setting():
         assert _get(config_from_dict(_nested(old, value)).model_dump(), new) == new_value
 
 
-def test_the_carmen_preset_is_in_the_new_keys(caplog):
+def test_the_example_configs_load_in_the_current_keys(caplog):
+    """Every file in configs/ loads without a migration warning."""
+    files = sorted((REPO / "configs").glob("*.yaml"))
+    assert files
     with caplog.at_level(logging.WARNING, logger="pcslam"):
-        cfg = load_config(REPO / "configs" / "carmen.yaml")
+        for f in files:
+            load_config(f)
     assert not caplog.records
-    assert cfg.experimental.slam.fusion.model == "increment"
-    assert cfg.experimental.loops.enabled
 
 
 def test_dump_of_an_old_file_writes_it_in_the_new_keys(tmp_path, capsys):

@@ -338,7 +338,7 @@ def test_fuzz_bag_reader_long(bag_seeds, data):
 
 CONFIG_SEEDS = [
     dump_config(PcslamConfig(), experimental=True).encode(),
-    (REPO / "configs" / "carmen.yaml").read_bytes(),
+    (REPO / "configs" / "turtlebot3.yaml").read_bytes(),
     b"seed: 3\nsimulate:\n  duration: 60\nrobot:\n  max_speed: 0.5\n",
 ]
 

@@ -18,7 +18,7 @@ scale the scans themselves say the path has (1: the path is true to the scans' r
 ``--corrupt-scale`` sets the drift's distance error (``dataset.corrupt.scale_error``),
 to see how much of the wheels' scale error reaches the map.
 
-    python scripts/bench/carmen.py [--log PATH] [--config configs/carmen.yaml]
+    python scripts/bench/carmen.py [--log PATH] [--config FILE]
                                    [--modes wheels fused icp] [--scans N] [--seed 0]
                                    [--occupancy [--ceiling] [--aligned] [--sharpness]]
                                    [--corrupt-scale 0.02]
@@ -36,7 +36,6 @@ import numpy as np
 FR079 = (
     Path(__file__).resolve().parents[3] / "shared" / "data" / "carmen" / "fr079-corrected.log.gz"
 )
-PRESET = Path(__file__).resolve().parents[2] / "configs" / "carmen.yaml"
 
 HEADER = (
     "| input | frames | s | scans/s | RPE 1 m | RPE 1 m deg | RPE 10 m | RPE 10 m deg "
@@ -140,7 +139,7 @@ def main() -> None:
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--log", type=Path, default=FR079)
-    ap.add_argument("--config", type=Path, default=PRESET if PRESET.is_file() else None)
+    ap.add_argument("--config", type=Path, default=None, help="default: the defaults")
     ap.add_argument("--modes", nargs="+", default=["wheels", "fused", "icp"])
     ap.add_argument("--scans", type=int, default=None, help="first N scans (default: all)")
     ap.add_argument("--seed", type=int, default=0)
