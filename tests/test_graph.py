@@ -177,3 +177,40 @@ def test_a_wrong_closure_moves_the_graph_less_behind_the_robust_kernel():
         g.update(5)
         moved[cauchy] = np.linalg.norm(g.poses()[:, :2] - ref[:, :2], axis=1).max()
     assert moved[1.0] < 0.5 * moved[1e9]
+
+
+def test_scan_matching_alone_on_a_sparse_log_keeps_the_graph_solvable():
+    """Seattle's first scans, scan matching alone, wheel drift with slip bursts: the
+    graph's chain of tight scan-matched factors was called indeterminate by a Cholesky
+    iSAM2 (and the run raised); the QR factorisation solves it."""
+    import dataclasses
+    import itertools
+
+    from helpers import SHARED_DATA
+
+    from pcslam.config import PcslamConfig, override
+    from pcslam.datasets import open_dataset
+    from pcslam.datasets.corrupt import SlipBursts, WheelDrift, corrupt_with
+    from pcslam.pipeline import slam_frames
+
+    log = SHARED_DATA / "carmen" / "seattle-corrected.log.gz"
+    if not log.is_file():
+        pytest.skip(f"{log} absent (the shared real-data folder)")
+    cfg = override(PcslamConfig(), slam={"odometry": "icp", "backend": "graph", "workers": 1})
+    raw = open_dataset(log, cfg.dataset)
+    models = [
+        WheelDrift.from_drift(scale_error=0.02, heading_bias_deg_per_m=1.0),
+        SlipBursts(per_100m=4.0, length=0.5, spin=0.05),
+    ]
+
+    class First:  # the log's first scans, drifted as a log of their own
+        info = dataclasses.replace(raw.info, n_scans=150)
+
+        def frames(self):
+            return itertools.islice(raw.frames(), 150)
+
+    ds = corrupt_with(First(), models, seed=0)
+    frames = list(ds.frames())
+    res = slam_frames(cfg, frames, ds.info.extrinsics, total=len(frames))
+    assert np.all(np.isfinite(res.poses))
+    assert [e for e in res.events if e["kind"] == "graph"]

@@ -53,6 +53,9 @@ class PoseGraph:
     def __init__(self, first, first_cov, *, relinearize: float = 0.01) -> None:
         params = gtsam.ISAM2Params()
         params.setRelinearizeThreshold(relinearize)
+        # QR, not Cholesky: a chain of millimetre-tight scan-matched factors under a
+        # fixed first pose squares into a system Cholesky calls indeterminate.
+        params.setFactorization("QR")
         self._isam = gtsam.ISAM2(params)
         self._graph = gtsam.NonlinearFactorGraph()
         self._values = gtsam.Values()
