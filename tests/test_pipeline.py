@@ -14,7 +14,7 @@ from pcslam.cli import main
 LIGHT = """
 mapping: {voxel_size: 0.05}
 meshing: {voxel_size: 0.06}
-evaluation: {samples: 5000, view_triangles: 2000}
+experimental: {evaluation: {samples: 5000, view_triangles: 2000}}
 export: {formats: [mesh_ply, mesh_glb, mesh_obj, mesh_stl, cloud_laz, cloud_ply, cloud_las,
                    cloud_pcd, map, landmarks_csv, results_mcap]}
 """
