@@ -178,12 +178,18 @@ def test_value_moves_land_on_a_setting():
 
 
 def test_the_example_configs_load_in_the_current_keys(caplog):
-    """Every file in configs/ loads without a migration warning."""
+    """Every file in configs/ loads without a migration warning: a configuration, or a
+    batch spec (its runs' configurations built)."""
+    from pcslam.batch.spec import expand, read_spec
+
     files = sorted((REPO / "configs").glob("*.yaml"))
     assert files
     with caplog.at_level(logging.WARNING, logger="pcslam"):
         for f in files:
-            load_config(f)
+            if "inputs" in yaml.safe_load(f.read_text()):
+                assert expand(read_spec(f), f, REPO / "runs" / "never-written")
+            else:
+                load_config(f)
     assert not caplog.records
 
 

@@ -390,7 +390,7 @@ def run_copy(clean_run, tmp_path) -> Path:
 def test_evaluate_keeps_every_section_and_refreshes_the_report(run_copy, capsys):
     metrics_before = (run_copy / "metrics.json").read_bytes()
     sections = set(json.loads(metrics_before))
-    assert {"trajectory", "cloud", "landmarks", "mesh", "relocalised_ate"} <= sections
+    assert {"trajectory", "cloud", "landmarks", "mesh"} <= sections
     page_before = (run_copy / "report.html").read_text()
     assert main(["evaluate", str(run_copy), "-r", str(run_copy / "run.mcap")]) == 0
     assert (run_copy / "metrics.json").read_bytes() == metrics_before

@@ -96,16 +96,22 @@ def test_replaying_the_bag_gives_the_same_trajectory(run_dir, tmp_path, light_co
     assert "mesh" in json.loads((out / "metrics.json").read_text())
 
 
-def test_worker_processes_give_the_same_products(run_dir, tmp_path, light_config):
-    """slam.workers: 2 (the scan matching, the relocalisation and the exports each in a
-    worker process): every product as the serial run's, byte for byte."""
-    cfg = tmp_path / "workers.yaml"
-    cfg.write_text(light_config.read_text() + "slam: {workers: 2}\n")
+@pytest.mark.parametrize("backend", ["graph", "ekf"])
+def test_worker_processes_give_the_same_products(run_dir, tmp_path, light_config, backend):
+    """slam.workers: 2 (the scan matching, the exports and, with the filter's map, the
+    relocalisation each in a worker process): every product as the serial run's, byte
+    for byte."""
+    serial_cfg, cfg = tmp_path / "serial.yaml", tmp_path / "workers.yaml"
+    serial_cfg.write_text(light_config.read_text() + f"slam: {{backend: {backend}}}\n")
+    cfg.write_text(light_config.read_text() + f"slam: {{workers: 2, backend: {backend}}}\n")
     serial, par = tmp_path / "serial", tmp_path / "par"
-    for out, c in ((serial, light_config), (par, cfg)):
+    for out, c in ((serial, serial_cfg), (par, cfg)):
         args = ["run", "--dataset", str(run_dir / "run.mcap"), "-o", str(out), "--seed", "1"]
         assert main([*args, "--config", str(c)]) == 0
-    names = ["trajectory.tum", "trajectory_relocalised.tum", "map.pgm", "landmarks.csv"]
+    placed = sorted(p.name for p in serial.glob("trajectory_*.tum"))
+    assert placed == sorted(p.name for p in par.glob("trajectory_*.tum"))
+    assert (backend == "ekf") == ("trajectory_relocalised.tum" in placed)
+    names = ["trajectory.tum", *placed, "map.pgm", "landmarks.csv"]
     names += ["results.mcap"]
     names += ["cloud.ply", "cloud.laz", "mesh.ply", "mesh.glb"]  # exported by a worker
     for name in names:

@@ -341,15 +341,17 @@ def test_results_bag_reads_back_with_the_mcap_library(run_dir):
     assert chunks == {"zstd"}
     assert {s.encoding for s in schemas.values()} == {"ros2msg"}
     assert "geometry_msgs/PoseStamped[] poses" in schemas["nav_msgs/msg/Path"].data.decode()
-    assert dict(topics.values()) == {
+    expected = {
         "/tf": "tf2_msgs/msg/TFMessage",
         "/tf_static": "tf2_msgs/msg/TFMessage",
         "/path": "nav_msgs/msg/Path",
-        "/path/relocalised": "nav_msgs/msg/Path",
         "/map": "nav_msgs/msg/OccupancyGrid",
         "/cloud": "sensor_msgs/msg/PointCloud2",
         "/landmarks": "visualization_msgs/msg/MarkerArray",
     }
+    if (run_dir / "trajectory_relocalised.tum").exists():  # (the poses that placed the map)
+        expected["/path/relocalised"] = "nav_msgs/msg/Path"
+    assert dict(topics.values()) == expected
     stamps, _ = read_tum(run_dir / "trajectory.tum")
     from pcslam.io.cloud import read_cloud
 
@@ -390,9 +392,13 @@ def test_results_bag_holds_the_runs_estimate_map_cloud_and_landmarks(run_dir):
     got_t = np.array([p.header.stamp.sec + p.header.stamp.nanosec / 1e9 for p in path.poses])
     assert path.header.frame_id == "map" and np.array_equal(got, poses[:, :2])
     assert np.allclose(got_t, stamps, atol=1e-6, rtol=0)
-    ((_, reloc),) = msgs["/path/relocalised"]
-    _, rel = read_tum(run_dir / "trajectory_relocalised.tum")
-    assert np.array_equal([(p.pose.position.x, p.pose.position.y) for p in reloc.poses], rel[:, :2])
+    if (run_dir / "trajectory_relocalised.tum").exists():
+        ((_, reloc),) = msgs["/path/relocalised"]
+        _, rel = read_tum(run_dir / "trajectory_relocalised.tum")
+        placed = [(p.pose.position.x, p.pose.position.y) for p in reloc.poses]
+        assert np.array_equal(placed, rel[:, :2])
+    else:
+        assert "/path/relocalised" not in msgs
     # /map: map.pgm's cells (its rows flipped: the image's top row is the highest y).
     ((_, grid),) = msgs["/map"]
     meta = yaml.safe_load((run_dir / "map.yaml").read_text())

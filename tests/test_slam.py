@@ -293,7 +293,7 @@ def test_frames_between_filter_steps_are_predicted_by_the_wheels(room_run, setti
 
     _, cfg, run = room_run
     frames = run.frames[:400]
-    cfg2 = override(cfg, experimental={"slam": {"schedule": settings}})
+    cfg2 = override(cfg, slam={"backend": "ekf"}, experimental={"slam": {"schedule": settings}})
     res = slam_frames(cfg2, frames, run.extrinsics)
     assert res.poses.shape == (len(frames), 3)
     stepped = np.asarray(res.log["filter_step"], dtype=bool)
@@ -1093,7 +1093,9 @@ def test_graph_back_end_closes_the_room_s_second_lap(room_run):
     """slam.backend 'graph': the filter's keyframes in a pose graph; the second lap closes
     loops onto the first, and the graph's path is as good as the filter's."""
     _, cfg, run = room_run
-    ekf = slam_frames(override(cfg, slam={"workers": 1}), run.frames, run.extrinsics)
+    ekf = slam_frames(
+        override(cfg, slam={"workers": 1, "backend": "ekf"}), run.frames, run.extrinsics
+    )
     res = slam_frames(
         override(cfg, slam={"workers": 1, "backend": "graph"}), run.frames, run.extrinsics
     )

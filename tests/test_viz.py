@@ -137,6 +137,12 @@ def test_slam_view_reads_back_and_leaves_the_outputs_alone(bag, tmp_path):
     rows = _read(rrd)
     stamps, poses = read_tum(tmp_path / "a" / "trajectory.tum")
     ns = _ns(stamps)
+    final = poses
+    # Live, the view shows the filter's estimate; the graph back end's path (the
+    # trajectory) comes at the end.
+    log = np.load(tmp_path / "a" / "slam_log.npz")
+    if "log_filter_poses" in log.files:
+        poses = log["log_filter_poses"]
 
     robot = rows["/world/robot"]
     frames = np.array([r["frame"] for r in robot])
@@ -172,7 +178,7 @@ def test_slam_view_reads_back_and_leaves_the_outputs_alone(bag, tmp_path):
     assert np.allclose(joined, poses[: len(joined), :2], atol=1e-4)
     assert len(joined) == frames[-1] + 1
     (estimate,) = rows["/world/estimate"]
-    assert np.allclose(np.array(estimate["LineStrips3D:strips"][0])[:, :2], poses[:, :2], atol=1e-4)
+    assert np.allclose(np.array(estimate["LineStrips3D:strips"][0])[:, :2], final[:, :2], atol=1e-4)
     lms = json.loads((tmp_path / "a" / "landmarks.json").read_text())["landmarks"]
     pillars = [lm for lm in lms if lm["type"] == "point"]
     last = rows["/world/landmarks/pillars"][-1]
