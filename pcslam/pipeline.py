@@ -926,24 +926,8 @@ def _run_into(folder: RunFolder, cfg: PcslamConfig, progress, dataset, ds, viz=N
     sim = None
     summary: dict[str, Any] = {"dataset": str(dataset)}
     if dataset is None:
-        with clock("simulate", report=False):
-            sim = simulate_world(cfg, progress)
-        with clock("record", report=False):
-            result.files["bag"] = record(sim, cfg, out / "run.mcap", progress)
-        n = len(sim.frames)
-        stamps = recorded_stamps(sim.stamps, cfg)  # as the bag has them
-        result.files["ground_truth"] = write_tum(
-            out / "ground_truth.tum", stamps, sim.trajectory.poses[:n], sim.base_z[:n]
-        )
-        result.files["odometry"] = write_tum(
-            out / "odometry.tum", stamps, sim.odometry.poses[:n], sim.base_z[:n]
-        )
-        dataset = result.files["bag"]
-        summary = sim.summary()
-        del sim.frames[:]  # SLAM reads the bag, exactly as it would a real robot's.
-        ds = open_dataset(dataset, cfg.dataset, seed=cfg.seed)
-        cfg = for_dataset(cfg, ds)
-        folder.info["dataset"] = "run.mcap"
+        sim, ds, cfg = _simulated_dataset(folder, cfg, result, clock, progress)
+        dataset, summary = result.files["bag"], sim.summary()
     else:
         folder.info["dataset"] = str(dataset)
     world = sim.world if sim is not None else dataset_world(ds, cfg)
@@ -988,37 +972,11 @@ def _run_into(folder: RunFolder, cfg: PcslamConfig, progress, dataset, ds, viz=N
             mesh = build_mesh(cfg, maps.cloud, progress)
     scored_world = world if slam.truth is not None else None
     exported = _start_export(out, slam, maps, mesh, cfg, scored_world)
-    with clock("evaluate"):
-        metrics = evaluate_products(
-            cfg,
-            out,
-            slam,
-            maps,
-            mesh,
-            world=scored_world,
-            reference=reference,
-            shown_as=folder.final,
-        )
-    result.files["metrics"] = write_text(
-        out / "metrics.json", json.dumps(json_ready(metrics), indent=1) + "\n"
-    )
-    result.summary = summary
-    result.summary.update(slam_summary(slam))
-    result.summary.update(_headline(metrics))
     name = sim.world.name if sim is not None else Path(dataset).name
-    with clock("report"):
-        result.files["report"], figures = write_run_report(
-            out,
-            cfg,
-            slam,
-            metrics,
-            title=f"pcslam run: {name}",
-            world=scored_world,
-            maps=maps,
-            mesh=mesh,
-            extrinsics=ds.info.extrinsics,
-        )
-    folder.info["report"] = {"title": f"pcslam run: {name}", "figures": figures}
+    _evaluate_and_report(
+        folder, cfg, result, clock, slam, maps, mesh, ds, scored_world, reference, name
+    )
+    result.summary = {**summary, **result.summary}
     if "results_mcap" in cfg.export.formats:
         with clock("results"):  # (while a worker may still be exporting)
             result.files["results"] = write_results(out, slam, cfg, ds, maps)
@@ -1032,6 +990,58 @@ def _run_into(folder: RunFolder, cfg: PcslamConfig, progress, dataset, ds, viz=N
         out / "summary.json", json.dumps(json_ready(result.summary), indent=2) + "\n"
     )
     return result
+
+
+def _simulated_dataset(folder: RunFolder, cfg: PcslamConfig, result: RunResult, clock, progress):
+    """A run's simulate and record steps: the bag, its truth and odometry as TUM, and the
+    bag opened as the run's dataset (SLAM reads it exactly as it would a real robot's).
+    Returns ``(sim, ds, cfg)``, the config as it reads that dataset."""
+    out = folder.path
+    with clock("simulate", report=False):
+        sim = simulate_world(cfg, progress)
+    with clock("record", report=False):
+        result.files["bag"] = record(sim, cfg, out / "run.mcap", progress)
+    n = len(sim.frames)
+    stamps = recorded_stamps(sim.stamps, cfg)  # as the bag has them
+    result.files["ground_truth"] = write_tum(
+        out / "ground_truth.tum", stamps, sim.trajectory.poses[:n], sim.base_z[:n]
+    )
+    result.files["odometry"] = write_tum(
+        out / "odometry.tum", stamps, sim.odometry.poses[:n], sim.base_z[:n]
+    )
+    del sim.frames[:]
+    ds = open_dataset(result.files["bag"], cfg.dataset, seed=cfg.seed)
+    folder.info["dataset"] = "run.mcap"
+    return sim, ds, for_dataset(cfg, ds)
+
+
+def _evaluate_and_report(
+    folder: RunFolder, cfg, result: RunResult, clock, slam, maps, mesh, ds, world, reference, name
+) -> None:
+    """A run's evaluate and report steps: metrics.json, the summary's headline figures
+    (into ``result.summary``), report.html."""
+    out = folder.path
+    with clock("evaluate"):
+        metrics = evaluate_products(
+            cfg, out, slam, maps, mesh, world=world, reference=reference, shown_as=folder.final
+        )
+    result.files["metrics"] = write_text(
+        out / "metrics.json", json.dumps(json_ready(metrics), indent=1) + "\n"
+    )
+    result.summary = {**slam_summary(slam), **_headline(metrics)}
+    with clock("report"):
+        result.files["report"], figures = write_run_report(
+            out,
+            cfg,
+            slam,
+            metrics,
+            title=f"pcslam run: {name}",
+            world=world,
+            maps=maps,
+            mesh=mesh,
+            extrinsics=ds.info.extrinsics,
+        )
+    folder.info["report"] = {"title": f"pcslam run: {name}", "figures": figures}
 
 
 class _Clock:
