@@ -903,11 +903,12 @@ class ScanMatchingConfig(_Model):
     cov_stride: int = Field(
         2, ge=1, description="covariance from every k-th registered point (information x k)"
     )
-    # The fewest that estimate a pose and its residual variance: a match of a few
-    # correspondences is weak, and its covariance says so; refusing it outright lost the
-    # cluttered rooms of sparse real logs, where few neighbourhoods are lines.
     min_correspondences: int = Field(
-        4, ge=4, description="fewer: increment not ok (3 DoF and one for the residuals)"
+        30,
+        ge=4,
+        description="fewer: increment not ok, where scan matching stands alone "
+        "(slam.odometry icp); fused, the filter's gate against the wheels judges a weak "
+        "match and takes down to 4",
     )
     # Calibrated on the error summed over a second of increments.
     cov_scale: float = Field(

@@ -127,6 +127,10 @@ def _se2_exp_points(twist: np.ndarray, frac: np.ndarray, pts: np.ndarray) -> np.
     return np.column_stack([c * pts[:, 0] - s * pts[:, 1] + tx, s * pts[:, 0] + c * pts[:, 1] + ty])
 
 
+#: The fewest correspondences of a registration a gated filter takes (``gated``).
+GATED_MIN_CORRESPONDENCES = 4
+
+
 class IcpOdometry:
     """KISS-ICP scan matching on a planar laser, one increment per scan.
 
@@ -140,6 +144,10 @@ class IcpOdometry:
     filtered_guess : bool — the registered pose is a measurement of a filter that
         predicts with the same wheels itself (the wheel calibration in its state), which
         resolves ``follow_guess_sigma: auto`` (:meth:`ScanMatchingConfig.guess_sigma`).
+    gated : bool — each increment is checked against an independent motion (the fused
+        odometry's chi-square gate against the wheels): a registration of few
+        correspondences is then used, down to :data:`GATED_MIN_CORRESPONDENCES`; in
+        the cluttered rooms of sparse real logs few neighbourhoods are lines.
 
     Notes
     -----
@@ -163,6 +171,7 @@ class IcpOdometry:
         mount,
         range_sigma,
         filtered_guess: bool = False,
+        gated: bool = False,
     ) -> None:
         from kiss_icp.config import KISSConfig
         from kiss_icp.kiss_icp import KissICP
@@ -192,7 +201,12 @@ class IcpOdometry:
         self.cov_tree_every = int(cfg.cov_tree_every)
         self.follow_guess_sigma = cfg.guess_sigma(filtered_guess)
         self.cov_stride = int(cfg.cov_stride)
-        self.min_correspondences = int(cfg.min_correspondences)
+        # A filter that gates each match against the wheels takes a weak one (its
+        # covariance says how weak; a wrong one fails the gate): three DoF and one for
+        # the residuals. A match that stands alone needs the configured support.
+        self.min_correspondences = (
+            GATED_MIN_CORRESPONDENCES if gated else int(cfg.min_correspondences)
+        )
         self.cov_scale = float(cfg.cov_scale)
         self.step_cov_scale = float(cfg.step_cov_scale)
         self.sigma_floor = float(cfg.sigma_floor)

@@ -142,6 +142,7 @@ class SlamLoop:
                 mount=tuple(mount),
                 range_sigma=features.range_sigma,
                 filtered_guess=settings.calibration_in_state,
+                gated=cfg.slam.odometry == "fused",
             )
             if cfg.slam.odometry in ("icp", "fused")
             else None
