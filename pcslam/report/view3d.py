@@ -13,7 +13,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from pcslam.report.figures import _path_colors, ceiling_cut, decimate_mesh
+from pcslam.report.drawing import _path_colors, ceiling_cut, decimate_mesh
 
 #: Points of the registered cloud drawn, at most.
 VIEW_POINTS = 40_000
@@ -153,7 +153,7 @@ def plot_view3d(
     ----------
     mesh : ``(vertices (v, 3) m, triangles (t, 3), errors (v,) m or None)`` or None —
         coloured by its error (each vertex's distance to the world) when given, else by
-        height; decimated to ``max_triangles`` (:func:`~pcslam.report.figures.decimate_mesh`).
+        height; decimated to ``max_triangles`` (:func:`~pcslam.report.drawing.decimate_mesh`).
     cloud : (n, 3) float, m, or None — the registered cloud; thinned to ``max_points``.
         Hidden at first when there is a mesh (one click on its legend entry shows it).
     paths : mapping label -> (k, 2+) float, m — e.g. ground truth, EKF-SLAM, dead

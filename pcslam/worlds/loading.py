@@ -28,6 +28,7 @@ import pcslam
 from pcslam import WorldError
 from pcslam.config import yaml_problem
 from pcslam.worlds.raycast import RayCaster
+from pcslam.worlds.registry import DESCRIPTIONS, WORLDS
 from pcslam.worlds.validate import floor_below, validate_world
 from pcslam.worlds.world import World
 
@@ -246,7 +247,6 @@ def load_world_spec(
     ------
     WorldError — missing or malformed spec, unknown keys, missing start/route for a mesh.
     """
-    from pcslam.worlds import WORLDS  # the registry imports this module
 
     path = Path(path)
     data = _read_spec(path)
@@ -307,7 +307,6 @@ def load_world_spec(
 def generate(name: str, seed: int, params: dict[str, Any], where: str) -> World:
     """``WORLDS[name](seed=seed, **params)``, a generator's complaint about its parameters
     (an unknown name, a wrong type or value) as a :class:`WorldError` naming ``where``."""
-    from pcslam.worlds import WORLDS  # the registry imports this module
 
     try:
         return WORLDS[name](seed=seed, **params)
@@ -356,7 +355,6 @@ def get_world(cfg, seed: int) -> World:
     WorldError — unknown name, unreadable file, or a world that fails
         :func:`~pcslam.worlds.validate.validate_world`.
     """
-    from pcslam.worlds import WORLDS
 
     name = str(cfg.name)
     path = Path(name)
@@ -408,7 +406,6 @@ def list_worlds() -> list[tuple[str, str, str]]:
     list of ``(name, kind, description)`` — kind is ``"bundled"`` (``meshes/NAME.yaml``)
     or ``"generator"``; bundled first, each group sorted as shown.
     """
-    from pcslam.worlds import DESCRIPTIONS, WORLDS
 
     out = []
     folder = bundled_dir()
