@@ -27,6 +27,7 @@ from pcslam.ekf import (
     nearest_neighbour,
     sensor_pose,
 )
+from pcslam.ekf import filter as filter_module
 from pcslam.ekf.models import compound
 from pcslam.geometry.se2 import compose, inverse, wrap_angle
 
@@ -508,6 +509,30 @@ def _copy_filter(f: EkfFilter) -> EkfFilter:
         g.add_landmark(*f.landmark(lm_id), f.layout.kind_of(lm_id), lm_id=lm_id)
     g._P[: f.size, : f.size] = f.P  # the cross-covariances too
     return g
+
+
+def test_strip_update_equals_adding_both_halves():
+    """The strip update copies the increment below the diagonal strips from above them:
+    on a symmetric P the very bits of adding the mirrored increment there."""
+    rng = np.random.default_rng(5)
+    n, m = 3 * filter_module._STRIP + 17, 2
+    P = rng.normal(size=(n, n))
+    P = P + P.T
+    A, B = rng.normal(size=(n, m)) * 1e-3, rng.normal(size=(n, m))
+    ab, ba = np.hstack([A, B]), np.hstack([B, A])
+    expected = P.copy()
+    step = filter_module._STRIP
+    for i in range(0, n, step):
+        j = min(i + step, n)
+        V = A[i:j] @ B[i:j].T
+        expected[i:j, i:j] += V + V.T
+        if j < n:
+            W = ab[i:j] @ ba[j:].T
+            expected[i:j, j:] += W
+            expected[j:, i:j] += W.T
+    EkfFilter._add_sym_rank(P, A, B)
+    assert np.array_equal(P, expected)
+    assert np.array_equal(P, P.T)
 
 
 def test_covariance_stays_symmetric_psd_over_1e5_steps():

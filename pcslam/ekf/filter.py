@@ -659,7 +659,10 @@ class EkfFilter:
         """``P += A Bᵀ + B Aᵀ`` in place, keeping ``P`` exactly symmetric.
 
         Mirrored entries receive bit-identical increments, so a symmetric ``P`` stays
-        symmetric without a separate (transposing) symmetrisation pass.
+        symmetric without a separate (transposing) symmetrisation pass. Every write to
+        the filter's ``P`` is symmetric, so below the diagonal strips the sum is not
+        formed again but copied from above it: the same bits, and the transposed
+        read-add-write (most of this update's time on a large map) becomes a copy.
         """
         n = P.shape[0]
         if n <= _STRIP:
@@ -675,9 +678,9 @@ class EkfFilter:
             V += V.T
             P[i:j, i:j] += V
             if j < n:
-                U = ab[i:j] @ ba[j:].T  # (A Bᵀ + B Aᵀ)[i:j, j:]
-                P[i:j, j:] += U
-                P[j:, i:j] += U.T
+                upper = P[i:j, j:]
+                upper += ab[i:j] @ ba[j:].T  # (A Bᵀ + B Aᵀ)[i:j, j:]
+                P[j:, i:j] = upper.T
 
     def _canonical(self, block, model: MeasurementModel) -> None:
         sl = block.slice
