@@ -122,6 +122,17 @@ def _predict_all(r: np.ndarray, model: MeasurementModel, means: np.ndarray) -> n
     return np.column_stack([np.hypot(dx, dy), np.arctan2(dy, dx) - ths])
 
 
+def _means(x: np.ndarray, starts: np.ndarray, dims: np.ndarray) -> np.ndarray:
+    """The blocks' means stacked ``(C, m)``, for blocks of one dim (an empty array for
+    none, as ``np.array([])`` gives)."""
+    if starts.size == 0:
+        return np.array([], dtype=float)
+    m = int(dims[0])
+    if not (dims == m).all():
+        return np.array([x[a : a + d] for a, d in zip(starts, dims, strict=True)], dtype=float)
+    return x[starts[:, None] + np.arange(m)]
+
+
 def _individual(
     filt: EkfFilter,
     observations: Sequence[Observation],
@@ -136,7 +147,7 @@ def _individual(
     d2 = np.full((len(observations), len(cands)), np.inf)
     innovations: dict[tuple[int, int], Innovation] = {}
     layout = filt.layout
-    kinds = np.array([layout.kind_of(i) for i in cands])
+    kinds, starts, dims = layout.landmark_rows(cands)
     # Per model (kind and mount: the scan's lines and the wall planes' share a kind):
     # the candidates of its kind the sensor can see at all, and their predictions.
     predicted: dict[tuple, tuple[np.ndarray, np.ndarray | None]] = {}
@@ -145,7 +156,7 @@ def _individual(
         key = (model.kind, model.mount)
         if key not in predicted:
             cols = np.flatnonzero(kinds == model.kind)
-            means = np.array([x[layout.slice_of(cands[j])] for j in cols], dtype=float)
+            means = _means(x, starts[cols], dims[cols])
             if cols.size:
                 seen = model.facing(x[:3], means)
                 cols, means = cols[seen], means[seen]

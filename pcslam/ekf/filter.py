@@ -452,7 +452,7 @@ class EkfFilter:
             return np.zeros(0)
         if model.dim != 2:
             raise EKFError(f"gate_distances needs a 2-D model, got {model!r}")
-        starts = np.array([self.layout.block(i).start for i in ids])
+        starts = self.layout.landmark_rows(ids)[1]
         rows = starts[:, None] + np.arange(2)  # (C, 2)
         x, P = self._x, self._P
         z_hat, h_r, h_l = model.linearize_many(x[:3], x[rows])

@@ -33,6 +33,10 @@ def landmark_mean(lm: dict) -> np.ndarray:
     return np.array([par["x"], par["y"]], dtype=float)
 
 
+#: Landmark ids up to this are indexed in arrays (:meth:`StateLayout.landmark_rows`);
+#: larger ones (a prior map's own numbering) are looked up one by one.
+_MAX_INDEXED_ID = 1 << 20
+
 #: A block's key: a landmark's id, or a named auxiliary block's name.
 BlockKey = int | str
 
@@ -86,6 +90,13 @@ class StateLayout:
         self._ids: list[int] = []
         self._size = ROBOT_DIM
         self._next_id = 0
+        # Per landmark id (-1: none), for looking many up at once (the association asks
+        # for every landmark at every step): first row, dim and kind (an index into
+        # _kinds).
+        self._id_start = np.full(0, -1, dtype=np.intp)
+        self._id_dim = np.zeros(0, dtype=np.intp)
+        self._id_kind = np.zeros(0, dtype=np.intp)
+        self._kinds: list[str] = []
 
     def add(self, kind: str, dim: int, lm_id: int | None = None) -> int:
         """Append a landmark block and return its id.
@@ -114,7 +125,24 @@ class StateLayout:
         self._append(lm_id, kind, dim)
         self._ids.append(lm_id)
         self._next_id = max(self._next_id, lm_id + 1)
+        self._index_id(self._blocks[lm_id])
         return lm_id
+
+    def _index_id(self, block: StateBlock) -> None:
+        lm_id = block.key
+        if lm_id < 0 or lm_id > _MAX_INDEXED_ID:
+            return  # looked up one by one (landmark_rows falls back)
+        if lm_id >= self._id_start.size:
+            size = max(2 * self._id_start.size, lm_id + 1, 64)
+            grow = size - self._id_start.size
+            self._id_start = np.concatenate([self._id_start, np.full(grow, -1, dtype=np.intp)])
+            self._id_dim = np.concatenate([self._id_dim, np.zeros(grow, dtype=np.intp)])
+            self._id_kind = np.concatenate([self._id_kind, np.zeros(grow, dtype=np.intp)])
+        if block.kind not in self._kinds:
+            self._kinds.append(block.kind)
+        self._id_start[lm_id] = block.start
+        self._id_dim[lm_id] = block.dim
+        self._id_kind[lm_id] = self._kinds.index(block.kind)
 
     def add_named(self, name: str, kind: str, dim: int) -> str:
         """Append an auxiliary block (no landmark: not among :attr:`ids`) and return its
@@ -162,6 +190,26 @@ class StateLayout:
 
     def dim_of(self, key: BlockKey) -> int:
         return self.block(key).dim
+
+    def landmark_rows(self, lm_ids) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Kinds ``(k,)`` str, first rows ``(k,)`` int and dims ``(k,)`` int of the
+        blocks ``lm_ids``, looked up at once (raises :class:`EKFError` for an unknown
+        one, as :meth:`block` does)."""
+        keys = list(lm_ids)
+        ids = np.array(keys) if keys else np.zeros(0, dtype=np.intp)
+        if ids.dtype.kind in "iu" and ids.size:
+            inside = (ids >= 0) & (ids < self._id_start.size)
+            if inside.all():
+                starts = self._id_start[ids]
+                if (starts >= 0).all():
+                    kinds = np.array(self._kinds)[self._id_kind[ids]]
+                    return kinds, starts, self._id_dim[ids]
+        blocks = [self.block(k) for k in keys]
+        return (
+            np.array([b.kind for b in blocks]),
+            np.array([b.start for b in blocks], dtype=np.intp),
+            np.array([b.dim for b in blocks], dtype=np.intp),
+        )
 
     def indices(self, lm_ids: Iterable[BlockKey], robot: bool = False) -> np.ndarray:
         """State rows of several blocks, concatenated in the order given.
