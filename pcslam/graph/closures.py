@@ -111,6 +111,9 @@ class LoopCloser:
         self.cauchy = float(cauchy)
         self.max_window = np.asarray(max_window, dtype=float)
         self.keyframes: list[Keyframe] = []
+        # The keyframes' travel and reach as arrays, for the candidates' search.
+        self._travel = np.zeros(0)
+        self._reach = np.zeros(0)
         self.stats = LoopStats()
 
     def add(self, frame: int, points: np.ndarray, travel: float) -> Keyframe:
@@ -119,6 +122,8 @@ class LoopCloser:
         reach = float(np.percentile(np.hypot(pts[:, 0], pts[:, 1]), 90)) if len(pts) else 0.0
         kf = Keyframe(int(frame), pts, float(travel), reach)
         self.keyframes.append(kf)
+        self._travel = np.append(self._travel, kf.travel)
+        self._reach = np.append(self._reach, kf.reach)
         return kf
 
     def candidates(self, graph: PoseGraph, j: int) -> list[int]:
@@ -128,15 +133,15 @@ class LoopCloser:
         local = self.local_travel
         if local is None:
             local = float(np.median([k.reach for k in self.keyframes]))
-        out = []
-        for i in range(j):
-            ki = self.keyframes[i]
-            if kj.travel - ki.travel < local:
-                break  # (in travel order: the rest are nearer still)
-            d = float(np.hypot(*(poses[i, :2] - poses[j, :2])))
-            if d < min(ki.reach, kj.reach):
-                out.append((d, i))
-        return [i for _, i in sorted(out)]
+        # Keyframes are in travel order: those before the first within ``local`` of j.
+        travel = self._travel[:j]
+        near = np.flatnonzero(kj.travel - travel < local)
+        n = int(near[0]) if near.size else j
+        diff = poses[:n, :2] - poses[j, :2]
+        d = np.hypot(diff[:, 0], diff[:, 1])
+        ok = np.flatnonzero(d < np.minimum(self._reach[:n], kj.reach))
+        # nearest first, ties by index (as sorting (d, i) pairs)
+        return [int(i) for i in ok[np.lexsort((ok, d[ok]))]]
 
     def _submap(self, graph: PoseGraph, i: int) -> np.ndarray:
         poses = graph.poses()

@@ -97,7 +97,9 @@ class PoseGraph:
         self._graph = gtsam.NonlinearFactorGraph()
         self._values = gtsam.Values()
         self._estimate = est = self._isam.calculateEstimate()
-        self._poses = np.array([_vec(est.atPose2(i)) for i in range(est.size())]).reshape(-1, 3)
+        # All at once in C++ (the same x, y, theta() as each atPose2's, in key order): read
+        # one by one, every keyframe cost as much as the whole path so far.
+        self._poses = np.ascontiguousarray(gtsam.utilities.extractPose2(est)).reshape(-1, 3)
 
     def pose(self, i: int) -> np.ndarray:
         """Keyframe ``i``'s estimated pose (3,) (as of the last :meth:`update`; its guess
