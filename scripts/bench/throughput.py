@@ -20,18 +20,28 @@ the CPU ratio to KISS-ICP alone and the real-time factors (robot seconds / wall 
 seconds; 40 Hz scans: 25 ms of robot time each). The serial rows are single-threaded
 (numpy's BLAS on one thread), so on a shared, loaded machine their CPU time is the figure
 an idle machine's wall clock would show; the targets are judged on the serial default's
-CPU time. Issue 4's target: pcslam fused >= 10x real time and <= 1.5x KISS-ICP's time.
+CPU time. Issue 4's target: pcslam fused >= 10x real time and <= 1.5x KISS-ICP's time; issue 40's:
+the office >= 10x and the real logs >= 20x their real time.
+
+``--log`` times a recorded log instead (a CARMEN log read as ``pcslam run --dataset LOG
+--corrupt-odometry`` reads it; ``--scans`` its first scans): its real time is the span of
+its time stamps, and it has no ground truth, so no ATE. ``--json`` also writes the figures
+(per method: ms per scan, frames per second, real-time factors, ratio to KISS-ICP) to a
+JSON file, for comparing runs.
 
 examples:
     python scripts/bench/throughput.py
     python scripts/bench/throughput.py --world office --duration 180 --repeat 3 --wheels
     python scripts/bench/throughput.py --step-period 0 0.05 0.1 0.2
+    python scripts/bench/throughput.py --log ../shared/data/carmen/seattle-corrected.log.gz \\
+        --scans 300 --serial-only --json /tmp/throughput_seattle.json
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import os
 import resource
 import sys
@@ -43,9 +53,32 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _peers  # noqa: E402  (the benches' shared runners, next to this file)
 
 HEADER = (
-    "| method | wall ms / scan | CPU ms / scan | × KISS-ICP (CPU) | × real time (wall) "
-    "| × real time (CPU) | ATE RMSE m |"
+    "| method | wall ms / scan | CPU ms / scan | frames / s (CPU) | × KISS-ICP (CPU) "
+    "| × real time (wall) | × real time (CPU) | ATE RMSE m |"
 )
+KISS = "KISS-ICP alone (register_frame)"
+
+
+def _log_recording(path: Path, seed: int, scans: int | None) -> tuple[_peers.Recording, float]:
+    """A recorded log's frames (its odometry drifted as ``--corrupt-odometry`` drifts it)
+    as a Recording, and its real time: the span of its time stamps."""
+    from pcslam.config import PcslamConfig, override
+    from pcslam.datasets import open_dataset
+    from pcslam.slam import mount_2d
+
+    cfg = override(PcslamConfig(), dataset={"corrupt": {"enabled": True}}, top={"seed": seed})
+    ds = open_dataset(path, cfg.dataset, seed=seed)
+    frames = list(ds.frames())[: scans or None]
+    fid = cfg.lasers.horizontal.frame_id
+    rec = _peers.Recording(
+        cfg=cfg,
+        world=None,
+        frames=frames,
+        extrinsics=ds.info.extrinsics,
+        mount=mount_2d(ds.info.extrinsics[fid], fid),
+        bag=Path(path),
+    )
+    return rec, float(frames[-1].stamp - frames[0].stamp)
 
 
 def _pcslam_icp_alone(rec) -> float:
@@ -78,6 +111,9 @@ def main() -> None:
         epilog="\n".join(__doc__.splitlines()[2:]),
     )
     ap.add_argument("--world", default="office")
+    ap.add_argument("--log", type=Path, help="time this recorded log instead of a world")
+    ap.add_argument("--scans", type=int, default=None, help="with --log: its first scans only")
+    ap.add_argument("--json", type=Path, help="also write the figures to this JSON file")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--duration", type=float, default=60.0, help="robot seconds (default 60)")
     ap.add_argument("--repeat", type=int, default=1, help="runs per method; the fastest counts")
@@ -97,10 +133,16 @@ def main() -> None:
     )
     args = ap.parse_args()
 
-    with tempfile.TemporaryDirectory(prefix="pcslam-throughput-") as tmp:
-        rec = _peers.record_run(args.world, args.seed, args.duration, Path(tmp))
-    n, secs = len(rec.frames), rec.robot_seconds
-    _peers.log(f"{args.world} seed {args.seed}: {n} scans, {secs:.0f} s of robot time")
+    if args.log is not None:
+        rec, secs = _log_recording(args.log, args.seed, args.scans)
+        source = args.log.name
+    else:
+        with tempfile.TemporaryDirectory(prefix="pcslam-throughput-") as tmp:
+            rec = _peers.record_run(args.world, args.seed, args.duration, Path(tmp))
+        secs = rec.robot_seconds
+        source = args.world
+    n = len(rec.frames)
+    _peers.log(f"{source} seed {args.seed}: {n} scans, {secs:.0f} s of robot time")
 
     from pcslam.config import SlamSettings, override
 
@@ -124,7 +166,7 @@ def main() -> None:
         return fn
 
     runs = {
-        "KISS-ICP alone (register_frame)": lambda: _peers.run_kiss_icp(rec, scans).wall_s,
+        KISS: lambda: _peers.kiss_icp_laser(scans)[1],
         "pcslam ICP adapter alone (IcpOdometry.step)": lambda: _pcslam_icp_alone(rec),
     }
     fused_name = {}
@@ -157,34 +199,72 @@ def main() -> None:
             )
         wall[name], cpu[name] = min(times), min(cpus)
 
-    kiss = cpu["KISS-ICP alone (register_frame)"]
+    kiss = cpu[KISS]
     print(
-        f"{args.world}, seed {args.seed}, {secs:g} s ({n} scans at "
-        f"{n / secs:.0f} Hz), fastest of {max(args.repeat, 1)}. Commit {_peers.commit()}; "
+        f"{source}, seed {args.seed}, {secs:g} s ({n} scans at "
+        f"{n / secs:.1f} Hz), fastest of {max(args.repeat, 1)}. Commit {_peers.commit()}; "
         f"{_peers.machine()}.\n"
     )
     print(HEADER)
     print("|" + "---|" * (HEADER.count("|") - 1))
+    figures = {}
     for name, w in wall.items():
         c = cpu[name]
-        err = f"{_peers.score(tracks[name])['ate']:.4f}" if name in tracks else "–"
+        track = tracks.get(name)
+        ate = None
+        if track is not None and track.reference is not None:
+            ate = _peers.score(track)["ate"]
+        figures[name] = {
+            "wall_ms_per_scan": 1e3 * w / n,
+            "cpu_ms_per_scan": 1e3 * c / n,
+            "frames_per_s_cpu": n / c,
+            "frames_per_s_wall": n / w,
+            "x_kiss_icp_cpu": c / kiss,
+            "x_real_time_wall": secs / w,
+            "x_real_time_cpu": secs / c,
+            "ate_rmse_m": ate,
+        }
+        err = "–" if ate is None else f"{ate:.4f}"
         print(
-            f"| {name} | {1e3 * w / n:.2f} | {1e3 * c / n:.2f} | {c / kiss:.2f} "
+            f"| {name} | {1e3 * w / n:.2f} | {1e3 * c / n:.2f} | {n / c:.0f} | {c / kiss:.2f} "
             f"| {secs / w:.1f}× | {secs / c:.1f}× | {err} |"
         )
-    print("\nTarget (issue 4): pcslam fused >= 10× real time and <= 1.5× KISS-ICP alone.")
+    target = 20.0 if args.log is not None else 10.0
+    print(
+        f"\nTargets: pcslam fused >= {target:g}× real time (issue 40), "
+        "<= 1.5× KISS-ICP alone (issue 4)."
+    )
     for step in steps:
         mark = " (default)" if step == default_step else ""
         fused = cpu[fused_name[step]]
         line = (
             f"- step_period {step:g} s{mark}, serial CPU time: {secs / fused:.1f}× real time "
-            f"({'met' if secs / fused >= 10.0 else 'not met'}), {fused / kiss:.2f}× KISS-ICP "
+            f"({'met' if secs / fused >= target else 'not met'}), {fused / kiss:.2f}× KISS-ICP "
             f"({'met' if fused / kiss <= 1.5 else 'not met'})"
         )
         if step in workers_name:
             line += f"; workers 2, wall clock: {secs / wall[workers_name[step]]:.1f}× real time"
         print(line)
-    print(f"Load average at the end: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores.")
+    load = os.getloadavg()[0]
+    print(f"Load average at the end: {load:.1f} on {os.cpu_count()} cores.")
+    if args.json is not None:
+        from pcslam.io.atomic import write_text
+
+        doc = {
+            "input": source,
+            "seed": args.seed,
+            "scans": n,
+            "robot_seconds": secs,
+            "repeat": max(args.repeat, 1),
+            "default_step_period": default_step,
+            "methods": figures,
+            "target_x_real_time": target,
+            "commit": _peers.commit(),
+            "machine": _peers.machine(),
+            "load_average": load,
+        }
+        write_text(args.json, json.dumps(doc, indent=1) + "\n")
+        _peers.log(f"figures written to {args.json}")
 
 
 if __name__ == "__main__":
