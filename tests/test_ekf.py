@@ -511,6 +511,28 @@ def _copy_filter(f: EkfFilter) -> EkfFilter:
     return g
 
 
+def test_landmark_rows_are_each_blocks():
+    """The association's batched look-up gives each block's own kind, first row and dim,
+    ids added in any order and beyond the indexed range included; an unknown id raises
+    as block() does."""
+    from pcslam.ekf.layout import StateLayout
+
+    layout = StateLayout()
+    layout.add("line", 2)
+    layout.add_named("calibration", "wheels", 3)
+    layout.add("point", 2, lm_id=7)
+    layout.add("plane", 3, lm_id=3)
+    layout.add("line", 2, lm_id=1 << 21)  # a prior map's own numbering
+    for ids in ([0, 7, 3], [3, 0], [0, 1 << 21, 7], [7]):
+        kinds, starts, dims = layout.landmark_rows(ids)
+        blocks = [layout.block(i) for i in ids]
+        assert kinds.tolist() == [b.kind for b in blocks]
+        assert starts.tolist() == [b.start for b in blocks]
+        assert dims.tolist() == [b.dim for b in blocks]
+    with pytest.raises(EKFError, match="landmark id 5"):
+        layout.landmark_rows([0, 5])
+
+
 def test_strip_update_equals_adding_both_halves():
     """The strip update copies the increment below the diagonal strips from above them:
     on a symmetric P the very bits of adding the mirrored increment there."""

@@ -177,3 +177,40 @@ def test_a_wrong_closure_moves_the_graph_less_behind_the_robust_kernel():
         g.update(5)
         moved[cauchy] = np.linalg.norm(g.poses()[:, :2] - ref[:, :2], axis=1).max()
     assert moved[1.0] < 0.5 * moved[1e9]
+
+
+def test_loop_candidates_are_the_earlier_keyframes_in_reach_nearest_first():
+    """Candidates: every keyframe before the first one within the local travel of ``j``
+    whose distance to it is below both reaches, nearest first (ties by index), as a
+    walk over the keyframes finds them."""
+    from pcslam.graph import PoseGraph
+    from pcslam.graph.closures import LoopCloser
+
+    rng = np.random.default_rng(4)
+    closer = LoopCloser(resolution=0.05, gate=0.999, cauchy=1.0, max_window=(2.0, 2.0, 0.5))
+    graph = PoseGraph(np.zeros(3), np.eye(3) * 1e-6)
+    travel = 0.0
+    for k in range(60):
+        pts = rng.uniform(-rng.uniform(2.0, 8.0), 8.0, size=(200, 2))
+        closer.add(k, pts, travel)
+        if k:
+            graph.add(rng.uniform(-6.0, 6.0, 3), np.zeros(3), np.eye(3) * 1e-4)
+        travel += rng.uniform(0.0, 1.0)
+    graph.update()
+    poses = graph.poses()
+    local = float(np.median([kf.reach for kf in closer.keyframes]))
+    seen = 0
+    for j in range(len(closer.keyframes)):
+        kj = closer.keyframes[j]
+        expected = []
+        for i in range(j):
+            ki = closer.keyframes[i]
+            if kj.travel - ki.travel < local:
+                break
+            d = float(np.hypot(*(poses[i, :2] - poses[j, :2])))
+            if d < min(ki.reach, kj.reach):
+                expected.append((d, i))
+        want = [i for _, i in sorted(expected)]
+        assert closer.candidates(graph, j) == want
+        seen += len(want)
+    assert seen > 20  # the walk found some: the comparison is not of empty lists
