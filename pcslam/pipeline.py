@@ -926,8 +926,8 @@ def _run_into(folder: RunFolder, cfg: PcslamConfig, progress, dataset, ds, viz=N
     sim = None
     summary: dict[str, Any] = {"dataset": str(dataset)}
     if dataset is None:
-        sim, ds, cfg = _simulated_dataset(folder, cfg, result, clock, progress)
-        dataset, summary = result.files["bag"], sim.summary()
+        sim, ds, cfg, summary = _simulated_dataset(folder, cfg, result, clock, progress)
+        dataset = result.files["bag"]
     else:
         folder.info["dataset"] = str(dataset)
     world = sim.world if sim is not None else dataset_world(ds, cfg)
@@ -995,7 +995,8 @@ def _run_into(folder: RunFolder, cfg: PcslamConfig, progress, dataset, ds, viz=N
 def _simulated_dataset(folder: RunFolder, cfg: PcslamConfig, result: RunResult, clock, progress):
     """A run's simulate and record steps: the bag, its truth and odometry as TUM, and the
     bag opened as the run's dataset (SLAM reads it exactly as it would a real robot's).
-    Returns ``(sim, ds, cfg)``, the config as it reads that dataset."""
+    Returns ``(sim, ds, cfg, summary)``: the config as it reads that dataset, and the
+    simulation's summary (taken before its frames are let go)."""
     out = folder.path
     with clock("simulate", report=False):
         sim = simulate_world(cfg, progress)
@@ -1009,10 +1010,11 @@ def _simulated_dataset(folder: RunFolder, cfg: PcslamConfig, result: RunResult, 
     result.files["odometry"] = write_tum(
         out / "odometry.tum", stamps, sim.odometry.poses[:n], sim.base_z[:n]
     )
+    summary = sim.summary()
     del sim.frames[:]
     ds = open_dataset(result.files["bag"], cfg.dataset, seed=cfg.seed)
     folder.info["dataset"] = "run.mcap"
-    return sim, ds, for_dataset(cfg, ds)
+    return sim, ds, for_dataset(cfg, ds), summary
 
 
 def _evaluate_and_report(

@@ -35,6 +35,14 @@ def run_dir(tmp_path_factory, light_config):
     return out
 
 
+def test_summary_holds_the_simulation_s_figures(run_dir):
+    """The simulation's summary is taken before its frames are let go (SLAM reads the
+    bag): the lasers' valid share is that of the scans, not of none."""
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["frames"] > 0 and summary["distance_m"] > 0
+    assert 0.3 < summary["horizontal_valid_fraction"] <= 1.0
+
+
 def test_run_folder_has_every_product(run_dir):
     for name in (
         "config.yaml", "run.mcap", "ground_truth.tum", "odometry.tum", "trajectory.tum",
