@@ -14,6 +14,7 @@ from __future__ import annotations
 import contextlib
 import gzip
 import math
+import shutil
 import signal
 import tempfile
 from pathlib import Path
@@ -438,3 +439,15 @@ def test_fuzz_world_spec_loader(world_dir, data):
 @given(data=SPEC_CASES)
 def test_fuzz_world_spec_loader_long(world_dir, data):
     check_world_spec(world_dir, data)
+
+
+def test_a_bag_whose_qos_profile_lost_a_value_is_a_clear_error(bag_seeds, tmp_path):
+    """Found by the long fuzz run: a damaged channel QoS profile (a field left empty)
+    made rosbags raise AttributeError on None; it is a DatasetError naming the bag."""
+    path, seed, _ = bag_seeds["plain"]
+    assert b"reliability: 1" in seed
+    bag = tmp_path / path.name
+    shutil.copytree(path, bag)
+    (bag / f"{path.name}.mcap").write_bytes(seed.replace(b"reliability: 1", b"reliability:  "))
+    with pytest.raises(DatasetError, match=str(bag.name)):
+        open_dataset(bag)

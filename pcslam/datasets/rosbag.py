@@ -146,6 +146,8 @@ _READ_ERRORS = (
     IndexError,
     TypeError,
     AssertionError,
+    # (a channel's QoS profile with an empty field: rosbags calls .upper() on None)
+    AttributeError,
     UnicodeDecodeError,
     # A damaged compressed chunk fails to decompress before its CRC is compared.
     zstd.ZstdError,
