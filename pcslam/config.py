@@ -1419,6 +1419,25 @@ def yaml_problem(exc: Exception) -> str:
     return " ".join(f"{where}{problem}".split())
 
 
+def read_yaml_mapping(
+    path: Path, error: type[Exception], *, missing: str, expected: str, empty_ok: bool = False
+) -> dict | None:
+    """A YAML file that must hold a mapping, with errors of class ``error`` naming the
+    file: ``missing`` when it is not there, ``expected`` when it holds no mapping (an
+    empty file is None with ``empty_ok``), a parser's error as one line."""
+    if not path.is_file():
+        raise error(f"{path}: {missing}")
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except (yaml.YAMLError, UnicodeDecodeError) as exc:
+        raise error(f"{path}: not valid YAML ({yaml_problem(exc)}).") from None
+    if data is None and empty_ok:
+        return None
+    if not isinstance(data, dict):
+        raise error(f"{path}: {expected}")
+    return data
+
+
 def _number(v) -> str:
     return str(v) if isinstance(v, int) else f"{v:g}"
 
@@ -1497,14 +1516,13 @@ def load_config(path: str | Path | None) -> PcslamConfig:
     if path is None:
         return PcslamConfig()
     path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"{path}: config file not found. Write one with `pcslam config dump`.")
-    try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except (yaml.YAMLError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{path}: not valid YAML ({yaml_problem(exc)}).") from None
-    if data is not None and not isinstance(data, dict):
-        raise ConfigError(f"{path}: expected a mapping of sections at the top level.")
+    data = read_yaml_mapping(
+        path,
+        ConfigError,
+        missing="config file not found. Write one with `pcslam config dump`.",
+        expected="expected a mapping of sections at the top level.",
+        empty_ok=True,
+    )
     return config_from_dict(data, str(path))
 
 

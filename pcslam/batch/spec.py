@@ -20,7 +20,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from pcslam import ConfigError
-from pcslam.config import SEED_RANGE, config_from_dict, load_config, merge, yaml_problem
+from pcslam.config import SEED_RANGE, config_from_dict, load_config, merge, read_yaml_mapping
 
 #: What a run's, an input's and a variant's names may hold: they name folders.
 NAME_RE = re.compile(r"^[A-Za-z0-9_.][A-Za-z0-9_.-]*$")
@@ -183,14 +183,12 @@ def _format(exc: ValidationError, source: str) -> str:
 def read_spec(path: str | Path) -> BatchSpec:
     """Load and validate a spec file; :class:`ConfigError` naming the file and field."""
     path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"{path}: batch spec not found (see configs/batch_example.yaml).")
-    try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except (yaml.YAMLError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{path}: not valid YAML ({yaml_problem(exc)}).") from None
-    if not isinstance(data, dict):
-        raise ConfigError(f"{path}: expected a mapping (inputs:, seeds:, ...) at the top level.")
+    data = read_yaml_mapping(
+        path,
+        ConfigError,
+        missing="batch spec not found (see configs/batch_example.yaml).",
+        expected="expected a mapping (inputs:, seeds:, ...) at the top level.",
+    )
     try:
         return BatchSpec.model_validate(data)
     except ValidationError as exc:

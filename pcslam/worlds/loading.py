@@ -26,7 +26,7 @@ import yaml
 
 import pcslam
 from pcslam import WorldError
-from pcslam.config import yaml_problem
+from pcslam.config import read_yaml_mapping
 from pcslam.worlds.raycast import RayCaster
 from pcslam.worlds.registry import DESCRIPTIONS, WORLDS
 from pcslam.worlds.validate import floor_below, validate_world
@@ -213,14 +213,12 @@ def world_from_mesh(
 
 
 def _read_spec(path: Path) -> dict[str, Any]:
-    if not path.is_file():
-        raise WorldError(f"{path}: world spec not found. Check the path.")
-    try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except (yaml.YAMLError, UnicodeDecodeError) as exc:
-        raise WorldError(f"{path}: not valid YAML ({yaml_problem(exc)}).") from None
-    if not isinstance(data, dict):
-        raise WorldError(f"{path}: a world spec must be a mapping of keys (mesh, start, ...).")
+    data = read_yaml_mapping(
+        path,
+        WorldError,
+        missing="world spec not found. Check the path.",
+        expected="a world spec must be a mapping of keys (mesh, start, ...).",
+    )
     unknown = sorted(str(k) for k in data if k not in SPEC_KEYS)
     if unknown:
         raise WorldError(

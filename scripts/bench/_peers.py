@@ -388,3 +388,15 @@ def machine() -> str:
         f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
         f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}"
     )
+
+
+def write_figures(path, doc: dict, load: float) -> None:
+    """A bench's figures as JSON at ``path`` (atomically), with the commit, the machine
+    and the load average they were measured at."""
+    import json
+
+    from pcslam.io.atomic import write_text
+
+    doc = {**doc, "commit": commit(), "machine": machine(), "load_average": load}
+    write_text(path, json.dumps(doc, indent=1) + "\n")
+    log(f"figures written to {path}")

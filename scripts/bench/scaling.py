@@ -202,18 +202,12 @@ def main() -> None:
     load = os.getloadavg()[0]
     print(f"Load average at the end: {load:.1f} on {os.cpu_count()} cores.")
     if args.json is not None:
-        from pcslam.io.atomic import write_text
-
         doc = {
             "seed": args.seed,
             "vertical": vertical,
             "rows": rows,
-            "commit": _peers.commit(),
-            "machine": _peers.machine(),
-            "load_average": load,
         }
-        write_text(args.json, json.dumps(doc, indent=1) + "\n")
-        _peers.log(f"figures written to {args.json}")
+        _peers.write_figures(args.json, doc, load)
 
 
 if __name__ == "__main__":

@@ -41,7 +41,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import os
 import resource
 import sys
@@ -248,8 +247,6 @@ def main() -> None:
     load = os.getloadavg()[0]
     print(f"Load average at the end: {load:.1f} on {os.cpu_count()} cores.")
     if args.json is not None:
-        from pcslam.io.atomic import write_text
-
         doc = {
             "input": source,
             "seed": args.seed,
@@ -259,12 +256,8 @@ def main() -> None:
             "default_step_period": default_step,
             "methods": figures,
             "target_x_real_time": target,
-            "commit": _peers.commit(),
-            "machine": _peers.machine(),
-            "load_average": load,
         }
-        write_text(args.json, json.dumps(doc, indent=1) + "\n")
-        _peers.log(f"figures written to {args.json}")
+        _peers.write_figures(args.json, doc, load)
 
 
 if __name__ == "__main__":
