@@ -132,7 +132,7 @@ class LoopCloser:
         poses = graph.poses()
         local = self.local_travel
         if local is None:
-            local = float(np.median([k.reach for k in self.keyframes]))
+            local = float(np.median(self._reach))
         # Keyframes are in travel order: those before the first within ``local`` of j.
         travel = self._travel[:j]
         near = np.flatnonzero(kj.travel - travel < local)
