@@ -252,7 +252,9 @@ def test_quick_matrix_odometry_rows_agree_with_a_direct_computation(quick):
 
 @pytest.mark.slow
 @needs_data
-@pytest.mark.xfail(strict=False, reason="the estimator misses issue 40's targets today")
+# strict: a non-strict xfail passes whatever the rows say; once the targets are met
+# the XPASS fails the suite, so that the marker comes off and the check guards them.
+@pytest.mark.xfail(strict=True, reason="the estimator misses issue 40's targets today")
 def test_quick_matrix_targets(quick):
     doc, _ = quick
     assert all(r["targets_met"] for r in doc["rows"])
@@ -260,7 +262,7 @@ def test_quick_matrix_targets(quick):
 
 @pytest.mark.slow
 @needs_data
-@pytest.mark.xfail(strict=False, reason="today the estimate is worse than its inputs on some rows")
+@pytest.mark.xfail(strict=True, reason="today the estimate is worse than its inputs on some rows")
 def test_quick_matrix_never_worse_than_its_inputs(quick):
     doc, _ = quick
     assert all(r["never_worse"] for r in doc["rows"])
