@@ -108,7 +108,6 @@ class RobotConfig(_Model):
     # An indoor robot's range; the route is laid out for as many laps as the top speed
     # could drive in the duration.
     max_speed: float = Field(0.7, gt=0, le=10, description="top speed, m/s")
-    max_accel: float = Field(0.5, gt=0, description="acceleration limit, m/s^2")
     max_turn_rate: float = Field(1.0, gt=0, description="turn-rate limit, rad/s")
 
 
@@ -436,6 +435,7 @@ class FollowerConfig(_Model):
 
     lookahead: float = Field(0.7, gt=0, description="pure-pursuit look-ahead distance, m")
     goal_tolerance: float = Field(0.15, gt=0, description="distance that reaches the end, m")
+    max_accel: float = Field(0.5, gt=0, description="acceleration limit, m/s^2")
     max_turn_accel: float = Field(3.0, gt=0, description="turn acceleration limit, rad/s^2")
 
 
@@ -1196,7 +1196,7 @@ def _moved(old_section: str, new_section: str, names: str) -> dict[str, str]:
 #: section moves with every key in it). A file or an override with an old key loads
 #: with a warning naming both.
 MOVED: dict[str, str] = {
-    **_moved("robot", "experimental.robot", "lookahead goal_tolerance max_turn_accel"),
+    **_moved("robot", "experimental.robot", "lookahead goal_tolerance max_accel max_turn_accel"),
     **_moved(
         "dataset",
         "dataset.topics",

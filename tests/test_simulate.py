@@ -27,7 +27,7 @@ def test_route_is_followed_within_limits(box_room):
     v, w = traj.controls.T
     assert v.max() <= cfg.robot.max_speed + 1e-9
     assert np.abs(w).max() <= cfg.robot.max_turn_rate + 1e-9
-    assert np.abs(np.diff(v)).max() <= cfg.robot.max_accel * traj.dt + 1e-9
+    assert np.abs(np.diff(v)).max() <= cfg.experimental.robot.max_accel * traj.dt + 1e-9
     # the path passes close to every waypoint
     for wp in box_room.route:
         assert np.hypot(*(traj.poses[:, :2] - wp).T).min() < 0.5

@@ -113,16 +113,16 @@ class PurePursuit:
 
     Parameters
     ----------
-    cfg : RobotConfig — the limits (``max_speed`` m/s, ``max_accel`` m/s^2,
-        ``max_turn_rate`` rad/s).
+    cfg : RobotConfig — the limits (``max_speed`` m/s, ``max_turn_rate`` rad/s).
     follower : FollowerConfig — ``lookahead``, the distance ahead along the path the
         robot steers toward, and ``goal_tolerance``, the distance to the path's end that
-        counts as arrived (m), and ``max_turn_accel`` (rad/s^2; ``experimental.robot``).
+        counts as arrived (m), and ``max_accel`` (m/s^2) and ``max_turn_accel`` (rad/s^2;
+        ``experimental.robot``).
     """
 
     def __init__(self, cfg: RobotConfig, follower: FollowerConfig) -> None:
         self.max_speed = cfg.max_speed
-        self.max_accel = cfg.max_accel
+        self.max_accel = follower.max_accel
         self.max_turn_rate = cfg.max_turn_rate
         self.max_turn_accel = follower.max_turn_accel
         self.lookahead = follower.lookahead
