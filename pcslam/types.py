@@ -82,6 +82,12 @@ class OdomSample:
     covariance : (3, 3) float — covariance of ``pose`` over ``(x, y, theta)``.
     twist : (2,) float — ``(v, omega)`` in the base frame, m/s and rad/s.
     z : float, m — height of the base frame (0 for planar robots).
+    heading_var : float or None, rad^2 — where the heading is a gyro's (gyrodometry,
+        :mod:`pcslam.datasets.gyro`): the gyro's heading variance accumulated since the
+        odometry's first sample, so an increment's is the difference of its ends'; None:
+        the heading is the wheels' (their noise is the motion model's).
+    wheel_time : float, s — with ``heading_var``: the time since the first sample over
+        which the heading was the wheels' after all (the gyro had no samples there).
     """
 
     stamp: float
@@ -89,6 +95,8 @@ class OdomSample:
     covariance: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))
     twist: np.ndarray = field(default_factory=lambda: np.zeros(2))
     z: float = 0.0
+    heading_var: float | None = None
+    wheel_time: float = 0.0
 
 
 @dataclass(frozen=True, eq=False)

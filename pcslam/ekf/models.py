@@ -101,6 +101,7 @@ def motion_noise(
     heading_slip: tuple[float, float] = (0.0, 0.0),
     along_slip: tuple[float, float] = (0.0, 0.0),
     side_slip: bool = True,
+    heading_var: float | None = None,
 ) -> np.ndarray:
     """Covariance of an odometry increment, in the robot frame at the start of the step.
 
@@ -129,6 +130,12 @@ def motion_noise(
     (40 Hz frames at 0.7 m/s: 0.12 mm a frame) is sixteen times that: noise the wheels
     do not have, which kept the filter's position under-confident across the track.
 
+    ``heading_var`` (rad²), when given, is the heading's variance of an increment whose
+    heading a gyro measured (gyrodometry, :mod:`pcslam.datasets.gyro`): it replaces the
+    wheels' heading model (``alpha_rot``, ``alpha_trans_rot``, ``heading_slip``), the
+    heading floor still added; the translation keeps the wheels' model, and across the
+    track (without ``side_slip``) the gyro's heading error at half the step's travel.
+
     Parameters
     ----------
     u : (3,) float, (m, m, rad)
@@ -140,6 +147,7 @@ def motion_noise(
     along_slip : (float, float), m²/m and m²/rad
     side_slip : bool — the classic isotropic sigma across the track (True) or a
         differential drive's (False).
+    heading_var : float or None, rad² — a gyro's heading variance over the increment.
 
     Returns
     -------
@@ -153,7 +161,11 @@ def motion_noise(
         + (floor if floor_rot is None else floor_rot)
     )
     k_d, k_th = heading_slip
-    var_th = s_th * s_th + float(k_d) * d + float(k_th) * abs(float(u[2]))
+    if heading_var is None:
+        var_th = s_th * s_th + float(k_d) * d + float(k_th) * abs(float(u[2]))
+    else:
+        floor_th = floor if floor_rot is None else floor_rot
+        var_th = float(heading_var) + floor_th * floor_th
     a_d, a_th = along_slip
     var_x = s_xy * s_xy + float(a_d) * d + float(a_th) * abs(float(u[2]))
     if side_slip:

@@ -12,7 +12,7 @@ from pcslam import PcslamError
 from pcslam.config import SlamSettings
 from pcslam.ekf.models import compound, motion_noise
 from pcslam.geometry.se2 import relative
-from pcslam.types import Frame
+from pcslam.types import Frame, OdomSample
 
 #: An odometry increment faster than these is a jump (a reset, a glitch), not motion:
 #: no ground robot drives or turns so fast (the speed is also the bound on
@@ -22,11 +22,24 @@ JUMP_SPEED = 10.0  # m/s
 JUMP_TURN_RATE = 2.0 * np.pi  # rad/s
 
 
+def gyro_heading_var(prev: OdomSample, odom: OdomSample) -> float | None:
+    """The gyro's heading variance over the odometry increment from ``prev`` to ``odom``
+    (rad²), or None where the wheels' heading model applies: the heading is not a
+    gyro's, or over some of the increment the gyro had no samples and the wheels turned
+    it (:attr:`OdomSample.wheel_time`)."""
+    if prev.heading_var is None or odom.heading_var is None:
+        return None
+    if odom.wheel_time - prev.wheel_time > 0.0:
+        return None
+    return max(float(odom.heading_var - prev.heading_var), 0.0)
+
+
 def wheel_increment(
-    cfg: SlamSettings, prev_pose, pose, dt: float
+    cfg: SlamSettings, prev_pose, pose, dt: float, heading_var: float | None = None
 ) -> tuple[np.ndarray, np.ndarray, str | None, bool]:
     """A frame's wheel increment ``u`` over ``dt`` seconds and its motion noise ``q``,
-    with the jump handling.
+    with the jump handling; ``heading_var`` is a gyro's heading variance over it
+    (:func:`gyro_heading_var`), which replaces the wheels' heading noise.
 
     Returns ``(u, q, note, jump)``: a non-finite increment is zero motion, a jump (faster
     than ``JUMP_SPEED`` / ``JUMP_TURN_RATE``) is zero motion with a wide covariance;
@@ -44,6 +57,7 @@ def wheel_increment(
         m.heading_slip,
         m.along_slip,
         m.side_slip,
+        heading_var,
     )
     if not np.all(np.isfinite(u)):
         return np.zeros(3), q, "non-finite odometry", False
@@ -126,7 +140,9 @@ def schedule(cfg: SlamSettings, frames: Iterable[Frame]) -> Iterator[FrameStep]:
                 f"one ({prev.stamp:.9f} s): the dataset's scans are out of order."
             )
         dt = float(frame.stamp - prev.stamp)
-        u, q, note, jump = wheel_increment(cfg, prev.odom.pose, frame.odom.pose, dt)
+        u, q, note, jump = wheel_increment(
+            cfg, prev.odom.pose, frame.odom.pose, dt, gyro_heading_var(prev.odom, frame.odom)
+        )
         deskew = (u, float(frame.stamp - prev.stamp), None)
         if sweep:
             deskew = _sweep_increment(cfg, frame, nxt, fallback=deskew)
@@ -173,7 +189,9 @@ def _sweep_increment(
     if nxt is None or not nxt.stamp > frame.stamp:
         return fallback
     dt = float(nxt.stamp - frame.stamp)
-    u, q, note, _ = wheel_increment(cfg, frame.odom.pose, nxt.odom.pose, dt)
+    u, q, note, _ = wheel_increment(
+        cfg, frame.odom.pose, nxt.odom.pose, dt, gyro_heading_var(frame.odom, nxt.odom)
+    )
     if note is not None:
         return fallback
     return u, float(nxt.stamp - frame.stamp), q
