@@ -319,6 +319,15 @@ OdomTopicOpt = Annotated[
         "dataset.topics.odom). A bag with no Odometry topic at all runs with --odometry icp.",
     ),
 ]
+ImuTopicOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--imu-topic",
+        help="the bag's sensor_msgs/Imu topic (e.g. /imu; dataset.topics.imu): its gyro "
+        "gives the odometry's heading, the wheels the translation. With scans and an IMU "
+        "only (--odometry icp), the scan matcher's turn guess.",
+    ),
+]
 BaseFrameOpt = Annotated[
     str | None,
     typer.Option(
@@ -369,7 +378,9 @@ def _viz(live: bool, url: str | None, save: Path | None, output: Path):
     return open_viz(live=live, url=url, save=save)
 
 
-def _dataset_overrides(cfg, *, scan_topic=None, vertical_topic=None, odom_topic=None, base=None):
+def _dataset_overrides(
+    cfg, *, scan_topic=None, vertical_topic=None, odom_topic=None, imu_topic=None, base=None
+):
     """A bag's names from the command line: its topics and its base frame."""
     from pcslam.config import override
 
@@ -377,6 +388,7 @@ def _dataset_overrides(cfg, *, scan_topic=None, vertical_topic=None, odom_topic=
         "dataset.topics.scan_horizontal": scan_topic,
         "dataset.topics.scan_vertical": vertical_topic,
         "dataset.topics.odom": odom_topic,
+        "dataset.topics.imu": imu_topic,
         "dataset.frames.base": base,
     }
     changes = {k: v for k, v in changes.items() if v is not None}
@@ -464,6 +476,7 @@ def run_cmd(
     scan_topic: ScanTopicOpt = None,
     vertical_topic: VerticalTopicOpt = None,
     odom_topic: OdomTopicOpt = None,
+    imu_topic: ImuTopicOpt = None,
     base_frame: BaseFrameOpt = None,
     formats: Annotated[
         str | None,
@@ -508,6 +521,8 @@ def run_cmd(
       pcslam run --dataset fr079-corrected.log.gz --corrupt-odometry -o runs/fr079
 
       pcslam run --dataset tb3_bag --scan-topic /scan --base-frame base_footprint
+
+      pcslam run --dataset tb3_bag --scan-topic /scan --imu-topic /imu
     """
     from pcslam.pipeline import run
 
@@ -526,6 +541,7 @@ def run_cmd(
         scan_topic=scan_topic,
         vertical_topic=vertical_topic,
         odom_topic=odom_topic,
+        imu_topic=imu_topic,
         base=base_frame,
     )
     if formats is not None:
@@ -658,6 +674,7 @@ def slam_cmd(
     scan_topic: ScanTopicOpt = None,
     vertical_topic: VerticalTopicOpt = None,
     odom_topic: OdomTopicOpt = None,
+    imu_topic: ImuTopicOpt = None,
     base_frame: BaseFrameOpt = None,
     overwrite: OverwriteOpt = False,
     viz: VizOpt = False,
@@ -670,8 +687,9 @@ def slam_cmd(
     results.mcap (the path, /tf and the landmarks for Foxglove or RViz).
 
     A real robot's bag: name its topics and base frame (--scan-topic, --odom-topic,
-    --vertical-topic, --base-frame); the lasers' mounts come from its /tf_static, looked
-    up by each scan's frame_id. A bag with scans only runs with --odometry icp.
+    --vertical-topic, --imu-topic, --base-frame); the lasers' and the IMU's mounts come
+    from its /tf_static, looked up by each message's frame_id. A bag with scans only (or
+    scans and an IMU) runs with --odometry icp.
 
     The output folder is written as `pcslam run`'s is: whole, with run.json, and an
     existing one only replaced with --overwrite when pcslam wrote it.
@@ -701,6 +719,7 @@ def slam_cmd(
         scan_topic=scan_topic,
         vertical_topic=vertical_topic,
         odom_topic=odom_topic,
+        imu_topic=imu_topic,
         base=base_frame,
     )
     with _viz(viz, viz_url, viz_save, output) as view, progress_bars() as cb:

@@ -201,6 +201,13 @@ class TopicsConfig(_Model):
     scan_horizontal: str = Field("/scan/horizontal", description="horizontal LaserScan topic")
     scan_vertical: str = Field("/scan/vertical", description="vertical LaserScan topic")
     odom: str = Field("/odom", description="wheel Odometry topic")
+    # None: a gyro is used only when named (a bag's IMU may be mounted or calibrated in
+    # ways the user knows and the bag does not say).
+    imu: str | None = Field(
+        None,
+        description="sensor_msgs/Imu topic whose gyro gives the odometry's heading, the "
+        "wheels' translation turned by it (gyrodometry); none: not used",
+    )
     ground_truth: str = Field("/ground_truth", description="true-pose Odometry topic, if any")
     tf_static: str = Field("/tf_static", description="static transforms (the extrinsics)")
 
@@ -839,8 +846,11 @@ class ScanMatchingConfig(_Model):
         description="stamp: every beam moved to the scan stamp by the predicted motion; "
         "kiss: KISS-ICP's own (to the end of the sweep, over a whole frame period)",
     )
-    initial_guess: Literal["wheels", "constant_velocity"] = Field(
-        "wheels", description="ICP start when a wheel increment is given"
+    initial_guess: Literal["wheels", "constant_velocity", "gyro"] = Field(
+        "wheels",
+        description="ICP start when a wheel increment is given: the wheels' increment, "
+        "the last registration's motion, or its translation with the given increment's "
+        "rotation (a gyro without wheels; a bag with scans and an IMU sets it)",
     )
     registration: Literal["point_to_line", "point_to_point"] = Field(
         "point_to_line",

@@ -130,7 +130,8 @@ def for_dataset(cfg: PcslamConfig, ds) -> PcslamConfig:
     """The configuration a dataset runs with: the lasers' frames named as its scans are
     stamped (the SLAM stage looks their mounts up under those names), after a check that
     the dataset has the motion input the configuration asks for; without odometry, the
-    scan matcher's guess is its own last motion (there are no wheels to guess from).
+    scan matcher's guess is its own last motion (there are no wheels to guess from),
+    turned by the gyro's rotation where the dataset has one.
 
     Raises
     ------
@@ -154,7 +155,8 @@ def for_dataset(cfg: PcslamConfig, ds) -> PcslamConfig:
             )
     changes: dict = {}
     if not info.has_odometry:  # each registration starts from the last one's motion
-        changes["experimental.scan_matching.initial_guess"] = "constant_velocity"
+        guess = "gyro" if info.gyro else "constant_velocity"  # turned by a gyro's rotation
+        changes["experimental.scan_matching.initial_guess"] = guess
     for role in ("horizontal", "vertical"):
         frame = info.scan_frames.get(role)
         ours = getattr(cfg.lasers, role).frame_id

@@ -41,6 +41,9 @@ class DatasetInfo:
         (``slam.odometry: icp``) can tell the motion.
     scan_frames : dict[str, str] — ``"horizontal"`` (and ``"vertical"``) -> the frame id
         the scans are stamped in, the key of their mount in ``extrinsics``.
+    gyro : str or None — the IMU topic whose gyro gives the odometry's heading
+        (``dataset.topics.imu``; with no odometry, the heading alone, the translation
+        zero); None: the heading is the wheels'.
     """
 
     path: Path
@@ -57,6 +60,7 @@ class DatasetInfo:
     metadata: dict[str, Any] | None = None
     has_odometry: bool = True
     scan_frames: dict[str, str] = field(default_factory=dict)
+    gyro: str | None = None
 
 
 @runtime_checkable

@@ -22,7 +22,12 @@ available") read as before.
 
 Reading: the scanners' mounts are looked up in ``/tf_static`` by each scan topic's own
 ``frame_id``, through any chain of transforms to ``cfg.frames.base``; a bag without any
-Odometry topic is a scan-only recording (:attr:`DatasetInfo.has_odometry`).
+Odometry topic is a scan-only recording (:attr:`DatasetInfo.has_odometry`). With
+``cfg.topics.imu`` named, the ``sensor_msgs/msg/Imu`` gyro's yaw rate (its angular
+velocity turned into the base frame by the IMU's mount, looked up by its ``frame_id``
+as the scans' are) gives the odometry's heading (:mod:`pcslam.datasets.gyro`); its rate
+variance is ``angular_velocity_covariance[8]`` where the message gives one (> 0), else
+:data:`DEFAULT_GYRO_RATE_VAR`.
 
 Message log times are the header stamps, kept as integer ns from message to message (a
 float's seconds of a real date do not hold the nanosecond). LaserScan, Odometry and
@@ -73,6 +78,7 @@ try:  # (the zstd rosbags reads with: the standard library's from Python 3.14)
 except ImportError:  # pragma: no cover - depends on the Python version
     from backports import zstd
 from pcslam.config import DatasetConfig, yaml_problem
+from pcslam.datasets.gyro import GAP_PERIODS, Gyro, gyrodometry
 from pcslam.datasets.protocol import DatasetInfo
 from pcslam.geometry import wrap_angle, yaw_from_quaternion
 from pcslam.geometry.se3 import quaternion_from_matrix
@@ -96,6 +102,13 @@ __all__ = [
 LASERSCAN = "sensor_msgs/msg/LaserScan"
 ODOMETRY = "nav_msgs/msg/Odometry"
 TFMESSAGE = "tf2_msgs/msg/TFMessage"
+IMU = "sensor_msgs/msg/Imu"
+
+#: The variance of a gyro's yaw-rate sample, (rad/s)^2, where the Imu message gives none
+#: (``angular_velocity_covariance`` all zeros: "unknown" in sensor_msgs): a consumer MEMS
+#: gyro's white noise at the 100-200 Hz a robot's driver publishes, (0.005 rad/s)^2. Its
+#: bias is not in it (a driver that calibrates the gyro at start leaves little).
+DEFAULT_GYRO_RATE_VAR = 0.005**2
 
 #: The topic of the moving transforms (tf2's fixed name; the static ones go to
 #: ``dataset.topics.tf_static``).
@@ -724,8 +737,54 @@ def _odom_from_msg(msg) -> tuple[int, np.ndarray]:
     return st.sec * 1_000_000_000 + st.nanosec, body
 
 
+# Imu body = 37 float64: orientation (4), its covariance (9), angular velocity (3), its
+# covariance (9), linear acceleration (3), its covariance (9).
+_IMU_BODY = 37
+_GYRO = slice(13, 16)
+_GYRO_COV = slice(16, 25)
+
+
+def _imu_from_cdr(raw: bytes | memoryview) -> tuple[int, str, np.ndarray]:
+    """Fast path: ``(stamp ns, frame_id, (37,) float64 body)`` of a little-endian CDR
+    Imu."""
+    sec, nsec = _STAMP.unpack_from(raw, 4)
+    (slen,) = _U32.unpack_from(raw, 12)
+    frame_id = bytes(raw[16 : 16 + slen - 1]).decode("utf-8")
+    rel = 12 + slen
+    rel += -rel % 8
+    return sec * 1_000_000_000 + nsec, frame_id, np.frombuffer(raw, "<f8", _IMU_BODY, 4 + rel)
+
+
+def _imu_from_msg(msg) -> tuple[int, str, np.ndarray]:
+    st = msg.header.stamp
+    body = np.zeros(_IMU_BODY)
+    o, w = msg.orientation, msg.angular_velocity
+    body[0:4] = (o.x, o.y, o.z, o.w)
+    body[4:13] = np.asarray(msg.orientation_covariance, dtype=float).ravel()
+    body[_GYRO] = (w.x, w.y, w.z)
+    body[_GYRO_COV] = np.asarray(msg.angular_velocity_covariance, dtype=float).ravel()
+    a = msg.linear_acceleration
+    body[25:28] = (a.x, a.y, a.z)
+    body[28:37] = np.asarray(msg.linear_acceleration_covariance, dtype=float).ravel()
+    return st.sec * 1_000_000_000 + st.nanosec, msg.header.frame_id, body
+
+
+def _yaw_rates(bodies: np.ndarray, base_r_imu: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The base frame's yaw rate (rad/s) and its variance ((rad/s)^2) of each Imu body
+    ``(m, 37)``: the angular velocity turned into the base frame (its z row), and the
+    covariance likewise where the message gives the z variance (> 0), else
+    :data:`DEFAULT_GYRO_RATE_VAR`."""
+    r = np.asarray(base_r_imu, dtype=float)[2]
+    rate = bodies[:, _GYRO] @ r
+    cov = bodies[:, _GYRO_COV].reshape(-1, 3, 3)
+    var = np.einsum("i,kij,j->k", r, cov, r)
+    given = (cov[:, 2, 2] > 0) & np.isfinite(var) & (var > 0)
+    return rate, np.where(given, var, DEFAULT_GYRO_RATE_VAR)
+
+
 class _Track:
-    """A pose stream (wheel odometry or ground truth), sampled at arbitrary stamps."""
+    """A pose stream (wheel odometry or ground truth), sampled at arbitrary stamps; with
+    :meth:`with_gyro`, the wheels' with a gyro's heading."""
 
     def __init__(self, stamps_ns: list[int], bodies: list[np.ndarray]):
         order = np.argsort(np.asarray(stamps_ns, dtype=np.int64), kind="stable")
@@ -736,9 +795,41 @@ class _Track:
         self.yaw = yaw_from_quaternion(b[:, 3:7])
         self.cov = b[:, 7:43].reshape(-1, 6, 6)[:, _COV_IDX][:, :, _COV_IDX]
         self.twist = b[:, [43, 48]]
+        self.heading_var: np.ndarray | None = None
+        self.wheel_time = np.zeros(self.ns.size)
+
+    @classmethod
+    def still(cls, stamps_ns: np.ndarray) -> _Track:
+        """A robot standing at the origin at each stamp (a gyro's stamps, without wheels)."""
+        bodies = np.zeros((len(stamps_ns), 85))
+        bodies[:, 6] = 1.0
+        return cls(list(stamps_ns), bodies)
+
+    def with_gyro(self, gyro: Gyro) -> tuple[_Track, int]:
+        """This track with its heading from ``gyro`` (:func:`gyrodometry`; the pose
+        covariance stays the wheels' own) and the number of steps where the gyro had no
+        samples."""
+        g = gyrodometry(self.ns, self.xy, self.yaw, self.twist[:, 1], gyro)
+        out = object.__new__(_Track)
+        out.__dict__.update(self.__dict__)
+        out.xy, out.yaw = g.xy, g.yaw
+        out.twist = np.column_stack([self.twist[:, 0], g.rate])
+        out.heading_var, out.wheel_time = g.heading_var, g.wheel_time
+        return out, g.uncovered
 
     def __len__(self) -> int:
         return self.ns.size
+
+    def _gyro_at(self, i: int, j: int | None = None, f: float = 0.0) -> dict:
+        """The gyro's fields of the sample at ``i`` (or ``f`` of the way to ``j``): both
+        accumulate over time, so they interpolate linearly."""
+        if self.heading_var is None:
+            return {}
+        j = i if j is None else j
+        return {
+            "heading_var": float((1 - f) * self.heading_var[i] + f * self.heading_var[j]),
+            "wheel_time": float((1 - f) * self.wheel_time[i] + f * self.wheel_time[j]),
+        }
 
     def sample(self, ns: int) -> OdomSample | None:
         """The sample at ``ns``: exact if a reading has that stamp, else interpolated
@@ -754,6 +845,7 @@ class _Track:
                 covariance=self.cov[i].copy(),
                 twist=self.twist[i].copy(),
                 z=float(self.z[i]),
+                **self._gyro_at(i),
             )
         if i + 1 >= self.ns.size:
             return None
@@ -768,6 +860,7 @@ class _Track:
             covariance=(1 - f) * self.cov[i] + f * self.cov[j],
             twist=(1 - f) * self.twist[i] + f * self.twist[j],
             z=float((1 - f) * self.z[i] + f * self.z[j]),
+            **self._gyro_at(i, j, f),
         )
 
 
@@ -916,7 +1009,8 @@ class BagDataset:
         The path does not exist; the file is not a bag, or truncated or corrupt (an MCAP
         file's summary checksum is checked on opening); the bag is
         empty; the horizontal-scan or odometry topic is missing (the message lists the
-        LaserScan and Odometry topics the bag has).
+        LaserScan and Odometry topics the bag has); the IMU topic named is missing, not
+        an Imu or gives no angular velocity (the message lists the Imu topics).
     """
 
     def __init__(self, path: str | os.PathLike, cfg: DatasetConfig | None = None):
@@ -1004,6 +1098,8 @@ class BagDataset:
         extrinsics = self._mounts(tree, scan_frames)
         if self._has_odom:
             self._check_odometry_frame(reader, tree)
+        # base_R_imu of the gyro whose yaw rate turns the odometry (None: the wheels').
+        self._gyro_r = self._check_imu(reader, types, counts, tree, extrinsics)
         start_ns, end_ns = reader.start_time, reader.end_time - 1
         try:
             metadata = read_metadata(self.path)
@@ -1025,6 +1121,7 @@ class BagDataset:
             metadata=metadata,
             has_odometry=self._has_odom,
             scan_frames=scan_frames,
+            gyro=cfg.topics.imu if self._gyro_r is not None else None,
         )
 
     def _check_topic(self, topic, msgtype, key, types, counts) -> None:
@@ -1038,15 +1135,60 @@ class BagDataset:
         if counts[topic] == 0:
             raise DatasetError(f"{self.path}: the bag has no messages on {topic}.")
 
-    def _available(self, types: dict[str, str], counts: dict[str, int]) -> str:
-        def listing(msgtype: str) -> str:
-            names = [f"{t} ({counts[t]} msgs)" for t, m in sorted(types.items()) if m == msgtype]
-            return ", ".join(names) if names else "none"
+    @staticmethod
+    def _listing(types: dict[str, str], counts: dict[str, int], msgtype: str) -> str:
+        names = [f"{t} ({counts[t]} msgs)" for t, m in sorted(types.items()) if m == msgtype]
+        return ", ".join(names) if names else "none"
 
+    def _available(self, types: dict[str, str], counts: dict[str, int]) -> str:
         return (
-            f"The bag has LaserScan topics: {listing(LASERSCAN)}; "
-            f"Odometry topics: {listing(ODOMETRY)}."
+            f"The bag has LaserScan topics: {self._listing(types, counts, LASERSCAN)}; "
+            f"Odometry topics: {self._listing(types, counts, ODOMETRY)}."
         )
+
+    def _check_imu(self, reader, types, counts, tree: _TfTree, extrinsics) -> np.ndarray | None:
+        """``base_R_imu`` of the IMU on ``dataset.topics.imu`` (its mount looked up by its
+        messages' ``frame_id``, as the scans' are, and added to ``extrinsics``); None when
+        no IMU topic is named (an Imu topic the bag has anyway is said, not guessed)."""
+        topic = self.cfg.topics.imu
+        if not topic:
+            unused = [t for t, m in sorted(types.items()) if m == IMU and counts.get(t)]
+            if unused:
+                log.warning(
+                    "%s: the bag has Imu topics (%s), not used: the odometry's heading is "
+                    "the wheels'. To take it from the gyro, name the topic with --imu-topic "
+                    "%s (dataset.topics.imu).",
+                    self.path,
+                    self._listing(types, counts, IMU),
+                    unused[0],
+                )
+            return None
+        where = f"{topic} (--imu-topic, config key dataset.topics.imu)"
+        imus = f"The bag has Imu topics: {self._listing(types, counts, IMU)}."
+        if topic not in types:
+            raise DatasetError(f"{self.path}: no topic {where}. {imus}")
+        if types[topic] != IMU:
+            raise DatasetError(
+                f"{self.path}: topic {where} has type {types[topic]}, expected {IMU}. {imus}"
+            )
+        if counts[topic] == 0:
+            raise DatasetError(f"{self.path}: the bag has no messages on {topic}. {imus}")
+        conns = [c for c in reader.connections if c.topic == topic]
+        for conn, _, raw in reader.messages(connections=conns):
+            _, frame, body = self._decode_imu(reader, conn, raw)
+            break
+        if body[_GYRO_COV][0] == -1:
+            raise DatasetError(
+                f"{self.path}: the Imu messages on {topic} carry no angular velocity "
+                "(angular_velocity_covariance[0] is -1, sensor_msgs' 'no estimate'), so "
+                "there is no gyro to take the heading from; drop --imu-topic."
+            )
+        what = f"the IMU messages on {topic}"
+        assumed = (
+            "the IMU is taken to be aligned with the base (its z up), so a turned or "
+            "upside-down mount turns the heading wrong"
+        )
+        return self._mount(tree, extrinsics, frame, what, assumed)[:3, :3]
 
     def _missing(self, topic, key, types, counts) -> str:
         return (
@@ -1092,40 +1234,51 @@ class BagDataset:
         origin, with a warning.
         """
         cfg = self.cfg
-        base = cfg.frames.base.lstrip("/")
-        out = tree.all_to(base)
+        out = tree.all_to(cfg.frames.base.lstrip("/"))
         topics = {"horizontal": cfg.topics.scan_horizontal, "vertical": cfg.topics.scan_vertical}
+        assumed = (
+            "the laser is taken to sit at the base origin, facing forward, so the map is "
+            "off by its real mount"
+        )
         for role, frame in scan_frames.items():
-            key = frame.lstrip("/")
-            m = out.get(key)
-            if m is None:
-                m = tree.lookup(base, key)
-            if m is None and key in tree.edges:
-                raise DatasetError(
-                    f"{self.path}: the scans on {topics[role]} are in frame {frame!r}, which "
-                    f"{cfg.topics.tf_static} links to {tree.root(key)!r}, not to the base "
-                    f"frame {base!r} (dataset.frames.base). Name the robot's base frame with "
-                    f"--base-frame (e.g. --base-frame {tree.root(key)})."
-                )
-            if m is None:
-                known = ", ".join(sorted(tree.edges)) or "none"
-                log.warning(
-                    "%s: no transform from the base frame %s to frame %r of the scans on %s "
-                    "in %s (frames there: %s); the laser is taken to sit at the base "
-                    "origin, facing forward, so the map is off by its real mount. Record "
-                    "the mount in %s (a robot's robot_state_publisher does), or name the "
-                    "base frame with --base-frame.",
-                    self.path,
-                    base,
-                    frame,
-                    topics[role],
-                    cfg.topics.tf_static,
-                    known,
-                    cfg.topics.tf_static,
-                )
-                m = np.eye(4)
-            out[key] = out[frame] = m
+            self._mount(tree, out, frame, f"the scans on {topics[role]}", assumed)
         return out
+
+    def _mount(self, tree: _TfTree, out: dict, frame: str, what: str, assumed: str) -> np.ndarray:
+        """``base_T_frame`` of the sensor frame ``frame`` of ``what`` (added to ``out``):
+        an error when the transforms link it elsewhere than the base frame, the identity
+        with a warning (saying what is ``assumed``) when they do not name it at all."""
+        cfg = self.cfg
+        base = cfg.frames.base.lstrip("/")
+        key = frame.lstrip("/")
+        m = out.get(key)
+        if m is None:
+            m = tree.lookup(base, key)
+        if m is None and key in tree.edges:
+            raise DatasetError(
+                f"{self.path}: {what} are in frame {frame!r}, which "
+                f"{cfg.topics.tf_static} links to {tree.root(key)!r}, not to the base "
+                f"frame {base!r} (dataset.frames.base). Name the robot's base frame with "
+                f"--base-frame (e.g. --base-frame {tree.root(key)})."
+            )
+        if m is None:
+            known = ", ".join(sorted(tree.edges)) or "none"
+            log.warning(
+                "%s: no transform from the base frame %s to frame %r of %s in %s (frames "
+                "there: %s); %s. Record the mount in %s (a robot's robot_state_publisher "
+                "does), or name the base frame with --base-frame.",
+                self.path,
+                base,
+                frame,
+                what,
+                cfg.topics.tf_static,
+                known,
+                assumed,
+                cfg.topics.tf_static,
+            )
+            m = np.eye(4)
+        out[key] = out[frame] = m
+        return m
 
     def _check_odometry_frame(self, reader: AnyReader, tree: _TfTree) -> None:
         """Warn when the odometry is of another frame than the base the mounts are
@@ -1177,17 +1330,21 @@ class BagDataset:
         half a scan period (``scan_time``, or the mean horizontal interval), else None.
         Scans that arrive after a later-stamped one are put back in stamp order within
         that window. A pass that reaches the end leaves its counts in :attr:`skipped` and
-        :attr:`reordered`, and logs a warning with each count.
+        :attr:`reordered`, and logs a warning with each count. With an IMU
+        (:attr:`DatasetInfo.gyro`) the odometry's heading is the gyro's
+        (:mod:`pcslam.datasets.gyro`; without wheels, at the origin over the gyro's
+        span), and ``odom.heading_var`` / ``odom.wheel_time`` carry its noise.
 
         Raises
         ------
         DatasetError
             The bag turns out to be corrupt while reading (with chunk CRCs, as the bags
-            :func:`write_bag` writes carry them: any damaged chunk).
+            :func:`write_bag` writes carry them: any damaged chunk); the IMU has fewer
+            than two usable samples.
         """
         cfg = self.cfg
         with self._reader() as reader:
-            odom = self._read_track(reader, cfg.topics.odom) if self._has_odom else _StandingStill()
+            odom = self._odometry(reader)
             truth = self._read_track(reader, cfg.topics.ground_truth) if self._has_truth else None
             topics = {cfg.topics.scan_horizontal}
             if self._has_vertical:
@@ -1306,6 +1463,59 @@ class BagDataset:
         msg = reader.deserialize(raw, conn.msgtype)
         st = msg.header.stamp
         return st.sec * 1_000_000_000 + st.nanosec, _scan_from_msg(msg)
+
+    def _decode_imu(self, reader: AnyReader, conn, raw) -> tuple[int, str, np.ndarray]:
+        """``(header stamp in ns, frame_id, (37,) body)`` of an Imu message."""
+        if self._fast(reader, raw):
+            return _imu_from_cdr(raw)
+        return _imu_from_msg(reader.deserialize(raw, conn.msgtype))
+
+    def _read_gyro(self, reader: AnyReader) -> Gyro:
+        """The yaw rates of the IMU on ``dataset.topics.imu``, in the base frame."""
+        topic = self.cfg.topics.imu
+        conns = [c for c in reader.connections if c.topic == topic]
+        stamps, bodies = [], []
+        for conn, _, raw in reader.messages(connections=conns):
+            ns, _, body = self._decode_imu(reader, conn, raw)
+            stamps.append(ns)
+            bodies.append(body)
+        rate, var = _yaw_rates(np.array(bodies).reshape(-1, _IMU_BODY), self._gyro_r)
+        gyro = Gyro.of(stamps, rate, var)
+        if gyro.ns.size < 2:
+            raise DatasetError(
+                f"{self.path}: the IMU on {topic} has {gyro.ns.size} usable gyro sample(s) "
+                "(finite, one per stamp); the heading needs at least two. Drop --imu-topic."
+            )
+        return gyro
+
+    def _odometry(self, reader: AnyReader):
+        """What the frames' ``odom`` is sampled from: the wheels, with the gyro's heading
+        where an IMU is named (without wheels, the gyro's heading at the origin), or,
+        with neither, the origin standing still."""
+        cfg = self.cfg
+        track = self._read_track(reader, cfg.topics.odom) if self._has_odom else None
+        if self._gyro_r is None:
+            return track if track is not None else _StandingStill()
+        gyro = self._read_gyro(reader)
+        base = track if track is not None else _Track.still(gyro.ns)
+        out, uncovered = base.with_gyro(gyro)
+        if uncovered:
+            span = (int(base.ns[-1]) - int(base.ns[0])) / 1e9
+            log.warning(
+                "%s: the gyro on %s has no samples over %d of %d %s steps (%.3g s of %.3g s: "
+                "before its first sample, after its last, or in gaps of more than %g sample "
+                "periods); there the heading is %s.",
+                self.path,
+                cfg.topics.imu,
+                uncovered,
+                len(base) - 1,
+                "odometry" if track is not None else "gyro",
+                float(out.wheel_time[-1]),
+                span,
+                GAP_PERIODS,
+                "the wheels'" if track is not None else "held (there are no wheels)",
+            )
+        return out
 
     def _read_track(self, reader: AnyReader, topic: str) -> _Track:
         conns = [c for c in reader.connections if c.topic == topic]

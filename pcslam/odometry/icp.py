@@ -7,7 +7,9 @@ threshold and point-to-point ICP), driven here step by step rather than through
 ``KissICP.register_frame`` for three reasons:
 
 - ``register_frame`` always starts ICP from its constant-velocity guess; here the wheel
-  increment can be the initial guess instead (``initial_guess="wheels"``).
+  increment can be the initial guess instead (``initial_guess="wheels"``), or, from a gyro
+  without wheels, the constant-velocity translation with the gyro's rotation
+  (``initial_guess="gyro"``).
 - Its deskewing normalises the per-point time stamps to [0, 1] (min to max) and moves every
   point to the *last* point's time by the whole previous frame increment, i.e. it assumes
   a sweep lasts one frame period and references the pose to the end of the sweep. A
@@ -341,6 +343,9 @@ class IcpOdometry:
             cv = _se2_scale(cv, dt / self._last_dt)
         wheel = None if wheel_increment is None else np.asarray(wheel_increment, float).ravel()
         guess = wheel if (wheel is not None and self.initial_guess == "wheels") else cv
+        if wheel is not None and self.initial_guess == "gyro":
+            # The gyro knows the turn, not the travel: the last motion's translation.
+            guess = np.array([cv[0], cv[1], wheel[2]])
         first = self._last_stamp is None
         self._last_stamp = float(scan.stamp)
         self._last_dt = dt
