@@ -749,6 +749,30 @@ def test_predict_with_an_input_depending_on_two_blocks_matches_dense_propagation
         f.predict(u, Q, [(a, Ba), (b, Ba)])
 
 
+def test_preview_joint_is_the_joint_a_predict_would_leave():
+    """``preview_joint(key, ...)``: a block's mean and covariance with the robot's as
+    :meth:`predict` with the same input (and its ``depends``) would leave them, the
+    cross-covariance included (a clone of the robot: the back end's relative motion)."""
+    f = random_filter(2, 2, seed=10)
+    a = f.add_landmark([0.01, -0.02, 0.005], np.diag([0.02, 0.03, 0.01]) ** 2, "wheels", -2)
+    f.clone_robot("kf")
+    f.predict([0.1, 0.0, 0.05], np.eye(3) * 1e-4)
+    lm = next(i for i in f.landmark_ids if f.layout.kind_of(i) == "point")
+    model = PointModel(MOUNT)
+    f.update(lm, model.h(f.pose, f.landmark(lm)[0]) + 0.01, np.diag([0.02, 0.001]), model)
+    u = np.array([0.2, 0.01, -0.1])
+    Q = motion_noise(u, 0.05, 0.05, 0.01, 1e-3)
+    B = np.arange(9.0).reshape(3, 3) * 0.01
+    P0 = f.P.copy()
+    x, cov = f.preview_joint("kf", u, Q, (a, B))
+    np.testing.assert_array_equal(f.P, P0)
+    f.predict(u, Q, (a, B))
+    want_x, want_cov = f.joint("kf", "robot")
+    np.testing.assert_allclose(x, want_x, atol=1e-15)
+    np.testing.assert_allclose(cov, want_cov, atol=1e-15)
+    assert np.abs(cov[:3, 3:]).max() > 1e-6  # the cross term is not zero
+
+
 def test_wheel_calibration_as_states_is_consistent_and_learned():
     """Wheels with a scale, turn and heading-bias error drawn from the prior (40 runs):
     the filter predicts with them corrected by its own estimate and the correction's

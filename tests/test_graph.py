@@ -251,3 +251,76 @@ def test_loop_candidates_are_the_earlier_keyframes_in_reach_nearest_first():
         assert closer.candidates(graph, j) == want
         seen += len(want)
     assert seen > 20  # the walk found some: the comparison is not of empty lists
+
+
+def _dead_reckoning_run(rng, n_frames: int = 240, every: int = 4):
+    """A filter on wheels alone, stepping every ``every``-th frame (the frames between
+    previewed, as the loop records them), with the graph back end beside it: the true
+    poses, the filter's recorded poses and the back end."""
+    from pcslam.ekf import EkfFilter
+    from pcslam.ekf.models import compound, motion_noise
+    from pcslam.slam.backend import GraphBackend
+
+    filt = EkfFilter(np.zeros(3), np.diag([1e-8, 1e-8, 1e-10]))
+    # A few points round the robot: no keyframe is in another's reach, so no loop.
+    ring = 0.05 * np.column_stack([np.cos(np.arange(8)), np.sin(np.arange(8))])
+    backend = GraphBackend(keyframe_distance=0.5, keyframe_angle=0.35)
+    backend.start(0, filt, ring)
+    truth, recorded = [np.zeros(3)], [filt.pose.copy()]
+    u_acc, q_acc = np.zeros(3), np.zeros((3, 3))
+    for k in range(1, n_frames):
+        u_true = np.array([0.04, 0.0, 0.03 * math.sin(k / 30.0)])
+        q = motion_noise(u_true, 0.05, 0.05, 0.05, 1e-4, 1e-4)
+        truth.append(compose(truth[-1], u_true))
+        u_acc, q_acc = compound(u_acc, q_acc, u_true + rng.multivariate_normal(np.zeros(3), q), q)
+        if k % every:
+            pose, _ = filt.preview(u_acc, q_acc)
+            recorded.append(pose)
+            backend.between(filt, u_acc, q_acc, None)
+            continue
+        filt.predict(u_acc, q_acc)
+        recorded.append(filt.pose.copy())
+        backend.step(k, filt, lambda: ring)
+        u_acc, q_acc = np.zeros(3), np.zeros((3, 3))
+    return np.array(truth), np.array(recorded), backend
+
+
+def test_graph_covariances_are_consistent_where_its_factors_are_independent():
+    """Dead reckoning: the filter's motions between keyframes are independent, as the
+    graph takes its factors to be, so the keyframes' marginals composed with the motion
+    since them (:meth:`GraphBackend.covariances`) describe the graph's poses' errors: the
+    NEES averaged over runs stays in its band. The heading wanders, so a marginal moved
+    from GTSAM's tangent space to the world at the wrong heading puts the long axis of
+    the uncertainty the wrong way."""
+    from scipy.stats import chi2
+
+    from pcslam.evaluation.consistency import nees
+
+    rng = np.random.default_rng(12)
+    n_runs, values = 40, []
+    for _ in range(n_runs):
+        truth, recorded, backend = _dead_reckoning_run(rng)
+        assert len(backend.frames) >= 10 and not backend.graph.loops
+        poses = backend.corrected(recorded)
+        values.append(nees(truth[1:], poses[1:], backend.covariances(recorded)[1:]))
+    mean = np.mean(values, axis=0)
+    lo, hi = chi2.ppf([0.025, 0.975], 3 * n_runs) / n_runs
+    inside = np.mean((mean >= lo) & (mean <= hi))
+    assert inside >= 0.9, f"mean NEES inside its 95 % band at {inside:.0%} of frames"
+
+
+def test_graph_covariance_of_a_frame_is_its_keyframe_marginal_and_motion_since():
+    """Keyframe frames get the keyframe's marginal (moved to the world), the frames after
+    it that composed with the clone's covariance of the motion since: larger, and the
+    same at the keyframe as GTSAM's marginal rotated by the pose's heading."""
+    rng = np.random.default_rng(13)
+    truth, recorded, backend = _dead_reckoning_run(rng, n_frames=120)
+    covs = backend.covariances(recorded)
+    graph_poses = backend.graph.poses()
+    for i, f in enumerate(backend.frames):
+        c, s = math.cos(graph_poses[i, 2]), math.sin(graph_poses[i, 2])
+        rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        assert np.allclose(covs[f], rot @ backend.graph.marginal(i) @ rot.T, rtol=1e-9, atol=1e-15)
+    a, b = backend.frames[2], backend.frames[3]
+    grow = [np.trace(covs[f][:2, :2]) for f in range(a, b)]
+    assert np.all(np.diff(grow) > 0)

@@ -1102,7 +1102,12 @@ def test_graph_back_end_closes_the_room_s_second_lap(room_run):
     graph = [e for e in res.events if e["kind"] == "graph"]
     assert len(graph) == 1 and "'loop_closures': 0" not in graph[0]["message"]
     assert np.array_equal(res.log["filter_poses"], ekf.poses)  # the graph feeds nothing back
+    assert np.array_equal(res.log["filter_covs"], ekf.covs)
     assert np.all(np.isfinite(res.poses))
+    # The run's covariances are the graph's own (the keyframes' marginals composed with
+    # the motion since them), not the filter's.
+    assert res.covs.shape == ekf.covs.shape and not np.allclose(res.covs, ekf.covs)
+    assert np.all(np.linalg.eigvalsh(res.covs) > 0)
     graph_ate, ekf_ate = ate(res.truth, res.poses)["rmse"], ate(ekf.truth, ekf.poses)["rmse"]
     assert graph_ate < max(1.5 * ekf_ate, 0.005)
 

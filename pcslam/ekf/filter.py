@@ -350,6 +350,23 @@ class EkfFilter:
         F, G = motion_jacobians(self._x[:3], u)
         return motion(self._x[:3], u), self._predicted_robot_cov(F, G, Q, depends)
 
+    def preview_joint(self, key: BlockKey, u, Q, depends: Depends = None):
+        """Block ``key``'s mean and the robot pose :meth:`preview` gives, stacked ``(m + 3,)``,
+        and their joint covariance: the cross-covariance is what :meth:`predict` would
+        leave between them (``P_k· Fᵀ`` plus the ``depends`` blocks' share). The state is
+        not changed. O(m²)."""
+        u, Q, depends = self._predict_args(u, Q, depends)
+        F, G = motion_jacobians(self._x[:3], u)
+        sl = self.layout.slice_of(key)
+        P = self._P
+        cross = P[sl, :3] @ F.T
+        if depends is not None:
+            idx, B = depends
+            cross = cross + P[sl, idx] @ (G @ B).T
+        prr = self._predicted_robot_cov(F, G, Q, depends)
+        cov = np.block([[P[sl, sl], cross], [cross.T, prr]])
+        return np.concatenate([self._x[sl], motion(self._x[:3], u)]), 0.5 * (cov + cov.T)
+
     def _predicted_robot_cov(self, F, G, Q, depends) -> np.ndarray:
         """``P_rr`` after a prediction (symmetrised), from the current ``P``:
         ``F P_rr Fᵀ + G Q Gᵀ``, with ``depends`` plus the block's terms (``F_c = G B``)."""

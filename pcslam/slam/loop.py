@@ -398,6 +398,8 @@ class SlamRun:
         stats = StepStats(filt.n_landmarks, filter_step=False)
         inputs = FrameInputs(None, None, np.zeros(3), None, None)
         self.rec.frame(st.frame, pose, 0.5 * (cov + cov.T), inputs, stats)
+        if self.backend is not None:
+            self.backend.between(filt, u, q, depends)
         if self.planes is not None:
             self.planes.add(st.frame, pose)
 
@@ -552,6 +554,8 @@ class SlamRun:
                 {"step": len(rec) - 1, "kind": "graph", "message": f"pose graph: {summary}"}
             )
             result.log["filter_poses"] = result.poses
+            result.log["filter_covs"] = result.covs
+            result.covs = self.backend.covariances(result.poses)
             result.poses = self.backend.corrected(result.poses)
         return result
 

@@ -85,8 +85,9 @@ def layout_for(length: float) -> tuple[int, int]:
     return best[3], best[4]
 
 
-def run_one(length: float, seed: int, vertical: bool) -> dict:
-    """One length, in this process: simulate, then time the SLAM stage."""
+def run_one(length: float, seed: int, vertical: bool, backend: str | None = None) -> dict:
+    """One length, in this process: simulate, then time the SLAM stage (``slam.backend``
+    as configured, or ``backend``)."""
     from pcslam.config import PcslamConfig, WorldConfig, override
     from pcslam.pipeline import slam_frames
     from pcslam.simulate import simulate
@@ -103,7 +104,7 @@ def run_one(length: float, seed: int, vertical: bool) -> dict:
     cfg = override(
         PcslamConfig(),
         simulate={"vertical": vertical, "max_duration": 86400.0},
-        slam={"workers": 1},
+        slam={"workers": 1, **({} if backend is None else {"backend": backend})},
         top={"seed": seed},
     )
     _peers.log(f"{route_length(route):.0f} m: simulating a {nx} x {ny} pillar mine")
@@ -145,6 +146,7 @@ def run_one(length: float, seed: int, vertical: bool) -> dict:
         "rss_after_simulation_mb": rss_sim,
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
         "vertical": vertical,
+        "backend": cfg.slam.backend,
     }
 
 
