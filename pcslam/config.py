@@ -1024,6 +1024,12 @@ class SurfaceConfig(_Model):
     min_component_triangles: int = Field(
         50, ge=0, description="clean-up: drop connected pieces smaller than this"
     )
+    simplify: bool = Field(
+        True,
+        description="decimate the mesh by quadric edge collapses, none moving the surface "
+        "by more than the RMS scatter of the cloud's points about it (off: every voxel's "
+        "triangles, for ablation)",
+    )
     truncation: float | None = Field(
         None, gt=0, description="TSDF band half-width, m (default: 3 voxels)"
     )

@@ -549,6 +549,12 @@ def evaluate_products(
             triangles=mesh.n_triangles,
             edge_manifold=info.get("edge_manifold"),
         )
+        if "simplify" in info:  # what it was decimated from, and within what
+            simp = info["simplify"]
+            metrics["mesh"]["simplify"] = {
+                "input_triangles": simp["input_triangles"],
+                "scatter_rms_m": simp["scatter_rms_m"],
+            }
     if maps is not None and slam.truth is not None:
         for name in ("relocalised", "smoothed"):
             if name in maps.candidates:

@@ -18,6 +18,7 @@ from pcslam.meshing.cleanup import (
     remove_non_manifold_edges,
 )
 from pcslam.meshing.normals import estimate_normals
+from pcslam.meshing.simplify import cloud_scatter, first_collapse_planes
 from pcslam.meshing.tsdf import integrate
 from pcslam.scoring import mesh_metrics, point_mesh_distance
 
@@ -123,10 +124,11 @@ def test_tsdf_signs_and_weights():
     assert np.all(vol.weight > 0) and np.all(np.abs(vol.sdf) <= 0.15 + 1e-6)
 
 
-def test_reconstruction_is_deterministic(room_scans):
+@pytest.mark.parametrize("simplify", [False, True])
+def test_reconstruction_is_deterministic(room_scans, simplify):
     points, origins, _ = room_scans
-    a = reconstruct(points, origins, method="tsdf", voxel_size=0.08)
-    b = reconstruct(points, origins, method="tsdf", voxel_size=0.08)
+    a = reconstruct(points, origins, method="tsdf", voxel_size=0.08, simplify=simplify)
+    b = reconstruct(points, origins, method="tsdf", voxel_size=0.08, simplify=simplify)
     np.testing.assert_array_equal(a.vertices, b.vertices)
     np.testing.assert_array_equal(a.triangles, b.triangles)
 
@@ -201,6 +203,10 @@ def test_config_options_reach_the_method(method, room_scans):
         points, origins, _ = room_scans
         mesh = mesher(points, origins)
         assert mesh.info["voxel_size_m"] == 0.1 and mesh.info["method"] == "tsdf"
+        assert mesh.info["simplify"]["input_triangles"] > mesh.n_triangles  # on by default
+        full = Mesher(cfg, SurfaceConfig(alpha_voxel_size=0.1, simplify=False))(points, origins)
+        assert "simplify" not in full.info
+        assert full.n_triangles == mesh.info["simplify"]["input_triangles"]
 
 
 def test_grid_normals_face_the_sensor(room_scans):
@@ -248,3 +254,57 @@ def test_key_grouping_matches_unique(spread):
     s_uniq, s_w = group_sums(keys, w)
     np.testing.assert_array_equal(s_uniq, uniq)
     np.testing.assert_array_equal(s_w, np.bincount(inv.ravel(), w))
+
+
+@pytest.fixture(scope="module")
+def closed_room():
+    # Beams enough for every wall cube to be seen whole: a closed mesh of six planes.
+    parts = [scan_room(o, 20000, seed=10 + i) for i, o in enumerate(ORIGINS)]
+    return tuple(np.concatenate([p[k] for p in parts]) for k in range(2))
+
+
+def test_simplified_mesh_stays_within_the_cloud_scatter_of_the_full_one(closed_room):
+    points, origins = closed_room
+    full = reconstruct(points, origins, method="tsdf", voxel_size=0.1)
+    simple = reconstruct(points, origins, method="tsdf", voxel_size=0.1, simplify=True)
+    info = simple.info["simplify"]
+    bound = info["scatter_rms_m"]
+    assert 0.0 < bound < 0.1 and info["input_triangles"] == full.n_triangles
+    assert simple.n_triangles < full.n_triangles / 3  # planes need far fewer triangles
+    # Each surface, sampled, against the other (Open3D's distance query): within the bound.
+    for a, b in ((simple, full), (full, simple)):
+        samples = sample_surface(a.vertices, a.triangles, 20000, seed=1)
+        d = point_mesh_distance(samples, b.vertices, b.triangles)
+        assert np.sqrt(np.mean(d**2)) <= bound
+        assert np.quantile(d, 0.99) <= bound
+    assert simple.info["edge_manifold"] and simple.info["oriented"]
+    centroid = simple.vertices[simple.triangles].mean(axis=1)
+    facing = np.einsum("ij,ij->i", simple.face_normals, _inward_normal(centroid))
+    assert np.mean(facing > 0.5) > 0.95
+
+
+def test_cloud_scatter_keeps_the_points_the_surface_was_fitted_through():
+    floor = (
+        np.array([[-5, -5, 0], [5, -5, 0], [5, 5, 0], [-5, 5, 0]], float),
+        [[0, 1, 2], [0, 2, 3]],
+    )
+    rng = np.random.default_rng(4)
+    xy = rng.uniform(-4, 4, (1100, 2))
+    z = np.r_[np.tile([0.005, -0.005], 500), np.full(50, 0.03), np.full(50, 1.0)]
+    scatter = cloud_scatter(*floor, np.c_[xy, z], reach=0.04)
+    # The 1 m points lie beyond the voxel (no surface was made for them); the 3 cm ones
+    # beyond three robust sigmas of the 5 mm scatter.
+    assert scatter["rms_m"] == pytest.approx(0.005, rel=1e-5)
+    assert scatter["near"] == pytest.approx(1050 / 1100)
+    assert scatter["clipped"] == pytest.approx(50 / 1050)
+
+
+def test_first_collapse_counts_both_ends_planes():
+    # A grid of quads cut along one diagonal: each inner vertex has six triangles, so an
+    # inner edge's first collapse sums twelve planes.
+    k = 12
+    i, j = np.meshgrid(np.arange(k - 1), np.arange(k - 1), indexing="ij")
+    a = (i * k + j).ravel()
+    quads = np.c_[a, a + k, a + k + 1, a + 1]
+    triangles = np.vstack([quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]])
+    assert first_collapse_planes(triangles, k * k) == 12

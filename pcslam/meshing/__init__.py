@@ -1,5 +1,6 @@
 """Surface meshes from the registered cloud: Poisson, ball pivoting, alpha shapes and a
-ray-based TSDF, each followed by the same clean-up.
+ray-based TSDF, each followed by the same clean-up and, in the meshing stage, a
+decimation within the cloud's scatter (:mod:`pcslam.meshing.simplify`).
 
 The input is plain arrays: echoes ``points (n, 3)`` in the world frame and the sensor
 ``origins (n, 3)`` each was measured from (normals are turned toward them, the TSDF
@@ -24,6 +25,7 @@ from pcslam.meshing.cleanup import clean_mesh, edge_report
 from pcslam.meshing.mesh import MeshingError, SurfaceMesh
 from pcslam.meshing.normals import as_cloud
 from pcslam.meshing.poisson import poisson
+from pcslam.meshing.simplify import simplify_within_scatter
 from pcslam.meshing.tsdf import tsdf
 
 __all__ = [
@@ -57,6 +59,20 @@ _ORIENT = {
 }
 
 
+#: The counts of what the clean-up removed: after a simplification they describe that
+#: pass, not the reconstruction, and are kept apart.
+_REMOVED = (
+    "input_triangles",
+    "degenerate_removed",
+    "duplicates_removed",
+    "non_manifold_removed",
+    "small_components_removed",
+    "small_component_triangles_removed",
+    "flipped",
+    "unreferenced_vertices_removed",
+)
+
+
 def reconstruct(
     points: np.ndarray,
     origins: np.ndarray,
@@ -65,6 +81,7 @@ def reconstruct(
     cleanup: bool = True,
     min_component_triangles: int = 50,
     make_manifold: bool = True,
+    simplify: bool = False,
     **options: Any,
 ) -> SurfaceMesh:
     """Triangulate a registered cloud.
@@ -77,12 +94,16 @@ def reconstruct(
     cleanup : run :func:`~pcslam.meshing.cleanup.clean_mesh` on the result.
     min_component_triangles : clean-up: drop connected pieces smaller than this.
     make_manifold : clean-up: keep at most two triangles on an edge.
+    simplify : after the clean-up, decimate within the cloud's scatter about the mesh
+        (:func:`~pcslam.meshing.simplify.simplify_within_scatter`), then clean up again
+        (keeping small pieces: a flat one decimates to a handful of triangles).
     **options : passed to the method (e.g. ``voxel_size``, ``depth``).
 
     Returns
     -------
     SurfaceMesh — ``info`` holds the method, its options, ``seconds``, the method's own
-    figures and the clean-up report (``edge_manifold`` etc.).
+    figures, the clean-up report (``edge_manifold`` etc.) and, when simplified, what the
+    decimation did (``simplify``: its bound, the triangles before).
     """
     if method not in METHODS:
         raise MeshingError(
@@ -91,7 +112,7 @@ def reconstruct(
     p, o = as_cloud(points, origins)
     fn = METHODS[method]
     try:
-        inspect.signature(fn).bind(p, o, **options)
+        bound = inspect.signature(fn).bind(p, o, **options)
     except TypeError as exc:
         known = [k for k in inspect.signature(fn).parameters if k not in ("points", "origins")]
         raise MeshingError(
@@ -116,6 +137,14 @@ def reconstruct(
 
         normals = vertex_normals(v, t)
         info.update(edge_report(t))
+    if simplify and len(t):
+        bound.apply_defaults()  # the method's voxel, given or its default
+        v, t, info["simplify"] = simplify_within_scatter(v, t, p, bound.arguments.get("voxel_size"))
+        v, t, normals, report = clean_mesh(
+            v, t, min_component_triangles=0, make_manifold=make_manifold, orient="none"
+        )
+        info["simplify"]["cleanup"] = {k: report[k] for k in _REMOVED}
+        info.update({k: val for k, val in report.items() if k not in _REMOVED})
     info["seconds"] = time.perf_counter() - start
     if not len(t):
         raise MeshingError(
@@ -143,6 +172,7 @@ class Mesher:
             )
         self.method = cfg.method
         self.min_component_triangles = int(surface.min_component_triangles)
+        self.simplify = bool(surface.simplify)
         self.options = method_options(cfg, surface)
 
     def __call__(self, points: np.ndarray, origins: np.ndarray) -> SurfaceMesh:
@@ -152,6 +182,7 @@ class Mesher:
             origins,
             method=self.method,
             min_component_triangles=self.min_component_triangles,
+            simplify=self.simplify,
             **self.options,
         )
 
