@@ -1089,13 +1089,14 @@ class RecordingConfig(_Model):
         description="compression of the bags' MCAP chunks (zstd, as ros2 bag record's "
         "zstd presets write them, read by Foxglove and rosbag2; none: larger, faster)",
     )
-    # None: results.mcap's /cloud is the cloud of cloud.ply; a viewer rarely needs the
-    # mapping's voxel, and the cloud is most of the file's size.
+    # The cloud is most of results.mcap's size, and a viewer's copy needs no finer points
+    # than the surface the run made of them keeps.
     cloud_voxel: float | None = Field(
         None,
         gt=0,
-        description="results.mcap's /cloud thinned to one point per voxel of this size, m "
-        "(None: the registered cloud as it is)",
+        description="results.mcap's /cloud, a viewer's copy, thinned to one point per voxel "
+        "of this size, m (None: meshing.voxel_size, the finest detail the run's own surface "
+        "keeps; mapping.voxel_size keeps every point). The full cloud is cloud.laz",
     )
 
 

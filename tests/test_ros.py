@@ -355,9 +355,9 @@ def test_results_bag_reads_back_with_the_mcap_library(run_dir):
     stamps, _ = read_tum(run_dir / "trajectory.tum")
     from pcslam.io.cloud import read_cloud
 
-    n_points = len(read_cloud(run_dir / "cloud.ply")["points"])
+    n_points = len(read_cloud(run_dir / "cloud.laz")["points"])
     assert counts["/tf"] == stamps.size
-    assert counts["/cloud"] == math.ceil(n_points / CLOUD_CHUNK)
+    assert counts["/cloud"] <= math.ceil(n_points / CLOUD_CHUNK)
     assert all(counts[t] == 1 for t in ("/path", "/map", "/landmarks", "/tf_static"))
     # rosbags reads the same messages at the same times.
     with AnyReader([path]) as r:
@@ -410,15 +410,21 @@ def test_results_bag_holds_the_runs_estimate_map_cloud_and_landmarks(run_dir):
     assert np.array_equal(cells == -1, img == 205)
     assert grid.info.resolution == pytest.approx(meta["resolution"])
     assert (grid.info.origin.position.x, grid.info.origin.position.y) == tuple(meta["origin"][:2])
-    # /cloud: the registered cloud, x y z float32, in chunks stamped in time order.
+    # /cloud: the registered cloud thinned to the meshing voxel, x y z float32, in chunks
+    # stamped in time order: one point per voxel, each the mean of cloud.laz's points there.
+    from scipy.spatial import cKDTree
+
     from pcslam.io.cloud import read_cloud
 
     parts = [m for _, m in msgs["/cloud"]]
     assert [f.name for f in parts[0].fields] == ["x", "y", "z"] and parts[0].point_step == 12
     pts = np.concatenate([np.frombuffer(bytes(m.data), dtype="<f4").reshape(-1, 3) for m in parts])
-    want = read_cloud(run_dir / "cloud.ply")["points"].astype(np.float32)
-    assert pts.shape == want.shape
-    assert np.array_equal(pts[np.lexsort(pts.T)], want[np.lexsort(want.T)])
+    full = read_cloud(run_dir / "cloud.laz")["points"]
+    voxel = yaml.safe_load((run_dir / "config.yaml").read_text())["meshing"]["voxel_size"]
+    cells = np.unique(np.floor(full / voxel).astype(np.int64), axis=0)
+    # (cloud.laz is at 1 mm: a point that close to a voxel's face may sit in the next one)
+    assert len(pts) == pytest.approx(len(cells), rel=0.02) and len(pts) < 0.8 * len(full)
+    assert cKDTree(full).query(pts)[0].max() < voxel * math.sqrt(3)
     t_cloud = [t for t, _ in msgs["/cloud"]]
     assert t_cloud == sorted(t_cloud) and stamps[0] * 1e9 <= t_cloud[0] <= t_cloud[-1]
     # /landmarks: each pillar with its 95 % ellipse, each wall line as seen with its band.
@@ -440,10 +446,14 @@ def test_results_bag_holds_the_runs_estimate_map_cloud_and_landmarks(run_dir):
         assert (ell.pose.position.x, ell.pose.position.y) == (lm["params"]["x"], lm["params"]["y"])
 
 
+CLOUD_VOXEL = {"meshing.voxel_size": 0.25, "experimental.recording.cloud_voxel": 0.5}
+
+
 def test_results_bag_of_a_small_map_draws_the_landmarks_uncertainty(tmp_path):
     """A wall line y = 2 seen from x = -1 to 3 and a pillar: the wall's marker spans what
     was seen, its 95 % band is 1.96 sigma of rho wide at the line's foot and widens with
-    the heading's variance away from it; experimental.recording.cloud_voxel thins /cloud."""
+    the heading's variance away from it; /cloud is thinned to the meshing voxel, or to
+    experimental.recording.cloud_voxel."""
     from pcslam.io.results_bag import write_results_bag
     from pcslam.mapping.cloud import RegisteredCloud
     from pcslam.mapping.occupancy import OccupancyGrid
@@ -478,12 +488,14 @@ def test_results_bag_of_a_small_map_draws_the_landmarks_uncertainty(tmp_path):
     cloud = RegisteredCloud(pts, np.zeros_like(pts), np.zeros(5000), rng.integers(0, k, 5000))
     grid = OccupancyGrid(np.zeros((4, 6), np.float32), 0.5, (-1.0, -1.0, 0.0))
     maps = MapProducts(cloud, poses, "online", {}, {}, grid)
-    cfg = override(PcslamConfig(), {"experimental.recording.cloud_voxel": 0.5})
-    path = write_results_bag(tmp_path / "r.mcap", slam, cfg, {}, maps=maps)
-    msgs = _messages(path)
+    # By default /cloud is thinned to the meshing voxel; cloud_voxel sets another.
+    for changes, voxel in (({"meshing.voxel_size": 0.25}, 0.25), (CLOUD_VOXEL, 0.5)):
+        cfg = override(PcslamConfig(), changes)
+        path = write_results_bag(tmp_path / f"r{voxel}.mcap", slam, cfg, {}, maps=maps)
+        msgs = _messages(path)
+        n = sum(m.width for _, m in msgs["/cloud"])
+        assert n == len(cloud.voxel_down(voxel)) < len(cloud)
     assert "/path/online" not in msgs
-    n = sum(m.width for _, m in msgs["/cloud"])
-    assert n == len(cloud.voxel_down(0.5)) < len(cloud)
     ((_, arr),) = msgs["/landmarks"]
     mk = {(m.ns, m.id): m for m in arr.markers[1:]}
     seen = [(p.x, p.y) for p in mk["walls", 3].points]

@@ -12,7 +12,8 @@ metadata inside), in the run's time, the frames ROS's REP 105 names:
 - ``/map`` (``nav_msgs/msg/OccupancyGrid``): the occupancy grid as ``map_server`` would
   publish ``map.pgm`` (100 occupied, 0 free, -1 unknown), latched;
 - ``/cloud`` (``sensor_msgs/msg/PointCloud2``, ``x y z`` float32): the registered cloud
-  (thinned to ``experimental.recording.cloud_voxel`` if set) in chunks of
+  thinned for a viewer (to ``experimental.recording.cloud_voxel``, by default the
+  meshing voxel; the full cloud is ``cloud.laz``) in chunks of
   :data:`CLOUD_CHUNK` points in the order the scans first saw them, each stamped at the
   last frame it holds, so a player's decay time shows the map growing;
 - ``/landmarks`` (``visualization_msgs/msg/MarkerArray``): the wall lines as far as they
@@ -36,7 +37,7 @@ import numpy as np
 from pcslam.geometry.se2 import compose, inverse
 from pcslam.types import ns_from_stamp
 
-__all__ = ["CLOUD_CHUNK", "MAP_FRAME", "TOPICS", "write_results_bag"]
+__all__ = ["CLOUD_CHUNK", "MAP_FRAME", "TOPICS", "cloud_voxel", "write_results_bag"]
 
 #: The frame of the estimate (REP 105's ``map``).
 MAP_FRAME = "map"
@@ -59,6 +60,13 @@ PATH = "nav_msgs/msg/Path"
 GRID = "nav_msgs/msg/OccupancyGrid"
 CLOUD = "sensor_msgs/msg/PointCloud2"
 MARKERS = "visualization_msgs/msg/MarkerArray"
+
+
+def cloud_voxel(cfg) -> float:
+    """The voxel /cloud is thinned to, m: ``experimental.recording.cloud_voxel``, or the
+    meshing voxel when that is None."""
+    voxel = cfg.experimental.recording.cloud_voxel
+    return float(cfg.meshing.voxel_size if voxel is None else voxel)
 
 
 def write_results_bag(
@@ -136,9 +144,9 @@ def write_results_bag(
             )
             writer.write(tf, t, message)
         if maps is not None:
-            cloud, voxel = maps.cloud, cfg.experimental.recording.cloud_voxel
-            if voxel is not None and len(cloud):
-                cloud = cloud.voxel_down(voxel)
+            cloud = maps.cloud
+            if len(cloud):
+                cloud = cloud.voxel_down(cloud_voxel(cfg))
             for stamp, part in _cloud_messages(ts, cloud, ns):
                 writer.write(conn(TOPICS["cloud"], CLOUD), stamp, part)
             grid = _grid_message(ts, maps.occupancy, end, cfg)
