@@ -487,10 +487,10 @@ def run_cmd(
 
     Writes config.yaml, run.mcap (the simulated bag), trajectory.tum/.kitti,
     landmarks.json, metrics.json, figures/, report.html, the result files export.formats
-    (or --formats) names (by default mesh.ply, mesh.glb, cloud.laz, cloud.ply, map.pgm +
-    map.yaml, landmarks.csv, results.mcap: path, /tf, map, cloud, landmarks for Foxglove
-    or RViz) and, last, run.json (the manifest: status, files with their hashes). With no
-    -o the run goes to runs/<timestamp>/ and runs/latest points at it.
+    (or --formats) names (by default mesh.ply, mesh.glb, cloud.laz, map.pgm + map.yaml,
+    landmarks.csv, results.mcap: path, /tf, map, cloud, landmarks for Foxglove or RViz;
+    cloud_ply adds cloud.ply) and, last, run.json (the manifest: status, files with their
+    hashes). With no -o the run goes to runs/<timestamp>/ and runs/latest points at it.
 
     The folder is filled under a temporary name and appears when complete: a failed run
     leaves nothing, a killed one a hidden .NAME.pcslam-tmp-* folder (its run.json says

@@ -396,8 +396,10 @@ class ExportConfig(_Model):
     """The result files a run writes beside its record (the trajectories in TUM and
     KITTI, landmarks.json, metrics.json, report.html: always written)."""
 
+    # No cloud_ply by default: cloud.laz holds the same points (to half its 1 mm scale)
+    # in a fraction of the bytes, with their sensor origins.
     formats: tuple[str, ...] = Field(
-        ("mesh_ply", "mesh_glb", "cloud_laz", "cloud_ply", "map", "landmarks_csv", "results_mcap"),
+        ("mesh_ply", "mesh_glb", "cloud_laz", "map", "landmarks_csv", "results_mcap"),
         description="result files to write: any of " + ", ".join(EXPORT_FORMATS),
     )
 

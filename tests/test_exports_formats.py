@@ -18,9 +18,9 @@ from pcslam.mapping.occupancy import OccupancyGrid
 from pcslam.meshing import SurfaceMesh
 
 DEFAULT_FILES = {
-    "mesh.ply", "mesh.glb", "cloud.laz", "cloud.ply", "map.pgm", "map.yaml", "landmarks.csv",
+    "mesh.ply", "mesh.glb", "cloud.laz", "map.pgm", "map.yaml", "landmarks.csv",
 }  # fmt: skip
-EVERY_FILE = DEFAULT_FILES | {"mesh.obj", "mesh.stl", "cloud.las", "cloud.pcd"}
+EVERY_FILE = DEFAULT_FILES | {"mesh.obj", "mesh.stl", "cloud.ply", "cloud.las", "cloud.pcd"}
 
 LIGHT = """
 mapping: {voxel_size: 0.05}
@@ -70,6 +70,8 @@ def test_default_formats_and_their_names():
     assert set(cfg.export.formats) <= set(EXPORT_FORMATS)
     assert "results_mcap" in cfg.export.formats  # written where its writer is installed
     assert {"mesh_obj", "mesh_stl", "cloud_las", "cloud_pcd"}.isdisjoint(cfg.export.formats)
+    # cloud.laz holds the cloud's points (and their origins); cloud.ply only when asked.
+    assert "cloud_laz" in cfg.export.formats and "cloud_ply" not in cfg.export.formats
 
 
 def test_formats_from_a_file_a_comma_list_and_unknown_names(tmp_path):

@@ -86,6 +86,15 @@ def test_exports_agree_with_each_other(run_dir):
     pcd = np.asarray(o3d.io.read_point_cloud(str(run_dir / "cloud.pcd")).points)
     assert len(ply) == len(pcd) > 1000
     assert np.allclose(ply, pcd, atol=1e-4)
+    # cloud.laz (the default cloud file) holds the same points, in the same order, to
+    # within half its scale: what leaving cloud.ply out of the defaults loses.
+    import laspy
+
+    las = laspy.read(run_dir / "cloud.laz")
+    assert np.all(las.header.scales == 0.001)
+    laz = np.column_stack([las.x, las.y, las.z])
+    assert laz.shape == ply.shape
+    assert np.abs(laz - ply).max() <= 0.0005 + 1e-5  # (+ the PLY's float32 rounding)
     meshes = [trimesh.load(run_dir / f"mesh.{e}", force="mesh") for e in ("ply", "obj", "glb")]
     assert len({len(m.faces) for m in meshes}) == 1
     assert np.allclose(meshes[0].bounds, meshes[1].bounds, atol=1e-5)
