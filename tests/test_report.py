@@ -151,10 +151,12 @@ def test_figures_with_and_without_truth(short_run):
     try:
         assert {"topdown", "scan_weight", "occupancy", "mesh_error", "view3d"} <= set(figs)
         assert not {"position_error", "error_bands", "nees"} & set(figs)
-        # the 3D view: the mesh coloured by the errors given, and the paths
-        kinds = [t.type for t in figs["view3d"].data]
-        assert kinds == ["mesh3d", "scatter3d", "scatter3d"]
-        assert [t.name for t in figs["view3d"].data[1:]] == ["wheel odometry", "EKF-SLAM"]
+        # the 3D view: the mesh coloured by the errors given, the paths, then the landmarks
+        data = figs["view3d"].data
+        plain = [t for t in data if t.legendgroup != "landmarks"]
+        assert [t.type for t in plain] == ["mesh3d", "scatter3d", "scatter3d"]
+        assert [t.name for t in plain[1:]] == ["wheel odometry", "EKF-SLAM"]
+        assert list(data[: len(plain)]) == plain and 1 <= len(data) - len(plain) <= 2
     finally:
         close_figures(figs)
 
@@ -457,31 +459,39 @@ def test_view3d_is_decimated_and_read_back_by_plotly(tmp_path):
     rng = np.random.default_rng(3)
     cloud = rng.uniform(0, 3, size=(3 * VIEW_POINTS, 3))
     path = np.column_stack([np.linspace(0, 3, 50), np.full(50, 1.5), np.zeros(50)])
-    fig = plot_view3d(
-        mesh=(v, f, np.abs(v[:, 2])),
-        cloud=cloud,
-        paths={"EKF-SLAM </script>": path},
-        max_triangles=5000,
-    )
-    mesh, pts, line = fig.data
-    again = plot_view3d(
-        mesh=(v, f, np.abs(v[:, 2])),
-        cloud=cloud,
-        paths={"EKF-SLAM </script>": path},
-        max_triangles=5000,
-    )
+    walls = np.array([[[0.0, 0.0], [3.0, 0.0]], [[0.0, 3.0], [1.0, 3.0]]])
+    pillars = np.array([[1.5, 2.0]])
+    view = {
+        "mesh": (v, f, np.abs(v[:, 2])),
+        "cloud": cloud,
+        "paths": {"EKF-SLAM </script>": path},
+        "landmarks": (walls, pillars),
+        "path_z": 0.4,
+        "max_triangles": 5000,
+    }
+    fig = plot_view3d(**view)
+    mesh, pts, line, lines, marks = fig.data
+    again = plot_view3d(**view)
     assert again.to_json() == fig.to_json()  # same inputs, same bytes
     assert mesh.type == "mesh3d" and 500 < len(mesh.i) <= 5000
     assert max(mesh.i.max(), mesh.j.max(), mesh.k.max()) < len(mesh.x)
     assert pts.type == "scatter3d" and len(pts.x) == VIEW_POINTS
     assert pts.visible == "legendonly"  # the mesh is shown first; the cloud one click away
     assert line.mode == "lines" and len(line.x) == 50
+    # The landmarks, in one legend group: each wall a stretch of its own, the pillars.
+    assert {lines.legendgroup, marks.legendgroup} == {"landmarks"}
+    assert fig.layout.legend.groupclick == "togglegroup"
+    assert list(lines.x) == [0.0, 3.0, None, 0.0, 1.0, None]
+    assert list(lines.y) == [0.0, 0.0, None, 3.0, 3.0, None] and lines.connectgaps is False
+    assert set(lines.z) == {0.4, None}
+    assert marks.mode == "markers" and (marks.x[0], marks.y[0], marks.z[0]) == (1.5, 2.0, 0.4)
+    assert fig.layout.scene.aspectratio.x > 0  # the gaps left the box finite
     path_html = write_report(tmp_path, title="t", metrics={}, figures={"view3d": fig})
     text = path_html.read_text(encoding="utf-8")
     # the one script of plotly.js, the view's data, and the line that draws it
     assert text.count("<script") == 3 and text.count("</script>") == 3
     back = pio.read_json(tmp_path / "figures" / "view3d.json")
-    assert [t.type for t in back.data] == ["mesh3d", "scatter3d", "scatter3d"]
+    assert [t.type for t in back.data] == ["mesh3d"] + ["scatter3d"] * 4
     np.testing.assert_allclose(_plotly_array(back.data[0].x), np.asarray(mesh.x))
     assert back.data[2].name == "EKF-SLAM </script>"
     # drawn again from the folder's files, the page carries the same view
@@ -640,10 +650,13 @@ def test_report_in_chromium_draws_the_3d_view_offline(short_run, box_room, tmp_p
     rng = np.random.default_rng(0)
     cloud = rng.uniform(world.bounds[0], world.bounds[1], size=(5000, 3))
 
+    built = {}
+
     def figures():
-        return build_figures(
-            res, world=world, mesh=(mesh.vertices, mesh.faces), cloud=cloud, cfg=cfg
+        built.update(
+            build_figures(res, world=world, mesh=(mesh.vertices, mesh.faces), cloud=cloud, cfg=cfg)
         )
+        return built
 
     page = write_report(tmp_path / "run", title="browser", metrics={}, figures=figures)
     chromium.events.clear()
@@ -653,9 +666,13 @@ def test_report_in_chromium_draws_the_3d_view_offline(short_run, box_room, tmp_p
         " const c = el && el.querySelector('canvas');"
         " return c && c.width > 0 && el.data && el._fullLayout ? el.data.length : 0; })()"
     )
-    assert drawn == 5, "the 3D view was not drawn: " + repr(
-        chromium.errors()
-    )  # mesh, cloud, 3 paths
+    # mesh, cloud, 3 paths and the landmarks (wall lines, pillars: the run's)
+    landmarks = [t for t in built["view3d"].data if t.legendgroup == "landmarks"]
+    assert 1 <= len(landmarks) <= 2 and drawn == 5 + len(landmarks), (
+        "the 3D view was not drawn: " + repr(chromium.errors())
+    )
+    grouped = "document.querySelector('#view-view3d').data.filter(t => t.legendgroup"
+    assert chromium.evaluate(grouped + " === 'landmarks').length") == len(landmarks)
     assert chromium.evaluate("typeof Plotly") == "object"
     assert not chromium.evaluate("document.body.innerText.includes('WebGL is not supported')")
     assert chromium.evaluate("document.querySelectorAll('figure img').length") >= 4

@@ -40,7 +40,7 @@ FIGURE_TITLES = {
     "topdown": "Top-down map",
     "occupancy": "Occupancy grid",
     "mesh_error": "Mesh coloured by its distance to the world",
-    "view3d": "3D view: mesh, cloud and paths",
+    "view3d": "3D view: mesh, cloud, paths and landmarks",
 }
 
 # ---------------------------------------------------------------------- geometry helpers
@@ -1046,6 +1046,7 @@ def build_figures(
                 cloud=cloud,
                 paths=paths,
                 path_z=floor + height,
+                landmarks=(segs, pts),
                 tolerance=float(min(cfg.evaluation.taus)),
                 max_triangles=mesh_max_triangles,
             )

@@ -1,5 +1,6 @@
-"""The report's interactive 3D view: the mesh, the registered cloud and the paths in one
-Plotly figure, to turn and zoom in a browser with nothing but the report file.
+"""The report's interactive 3D view: the mesh, the registered cloud, the paths and the
+landmark map in one Plotly figure, to turn and zoom in a browser with nothing but the
+report file.
 
 Everything is decimated to a drawing budget (a browser's WebGL turns a few hundred
 thousand triangles smoothly, but the page carries every coordinate as text), stored as
@@ -121,6 +122,56 @@ def _path_traces(paths: Mapping[str, np.ndarray], z: float):
     return traces
 
 
+#: Landmarks share one legend group: a click on any of its entries hides them all.
+LANDMARK_GROUP = "landmarks"
+#: The landmarks' colour: dark orange, apart from the mesh's greys and reds and the paths.
+LANDMARK_COLOUR = "#d95f02"
+
+
+def _landmark_traces(segments: np.ndarray, points: np.ndarray, z: float):
+    """Wall lines as the stretches their sightings covered, pillars as markers, at the
+    laser's height ``z``, in one legend group."""
+    import plotly.graph_objects as go
+
+    segments = np.asarray(segments, dtype=float).reshape(-1, 2, 2)
+    points = np.asarray(points, dtype=float).reshape(-1, 2)
+    group = {"legendgroup": LANDMARK_GROUP, "legendgrouptitle": {"text": "landmarks"}}
+    traces = []
+    if len(segments):
+        # One trace for every wall: the segments apart by a gap (None) in the lists.
+        xs, ys = [], []
+        for (x0, y0), (x1, y1) in segments.round(4).tolist():
+            xs += [x0, x1, None]
+            ys += [y0, y1, None]
+        traces.append(
+            go.Scatter3d(
+                x=xs,
+                y=ys,
+                z=[None if x is None else z for x in xs],
+                mode="lines",
+                connectgaps=False,
+                line={"color": LANDMARK_COLOUR, "width": 7},
+                name=f"wall lines ({len(segments)} stretches)",
+                hoverinfo="skip",
+                **group,
+            )
+        )
+    if len(points):
+        traces.append(
+            go.Scatter3d(
+                x=points[:, 0].astype(np.float32),
+                y=points[:, 1].astype(np.float32),
+                z=np.full(len(points), z, dtype=np.float32),
+                mode="markers",
+                marker={"size": 6, "symbol": "diamond", "color": LANDMARK_COLOUR},
+                name=f"pillars ({len(points)})",
+                hovertemplate="pillar x %{x:.2f} m, y %{y:.2f} m<extra></extra>",
+                **group,
+            )
+        )
+    return traces
+
+
 def _scene_box(traces) -> dict:
     """True proportions (a metre is a metre on every axis), the box a little smaller
     than Plotly's own fit so that its corners stay in the frame at the opening angle."""
@@ -128,6 +179,7 @@ def _scene_box(traces) -> dict:
     hi = np.full(3, -np.inf)
     for t in traces:
         xyz = np.column_stack([np.asarray(t[a], dtype=float) for a in "xyz"])
+        xyz = xyz[np.all(np.isfinite(xyz), axis=1)]  # (a line's gaps)
         if len(xyz):
             lo, hi = np.minimum(lo, xyz.min(axis=0)), np.maximum(hi, xyz.max(axis=0))
     if not np.all(np.isfinite(lo)):
@@ -143,6 +195,7 @@ def plot_view3d(
     cloud: np.ndarray | None = None,
     paths: Mapping[str, np.ndarray] | None = None,
     path_z: float = 0.3,
+    landmarks: tuple[np.ndarray, np.ndarray] | None = None,
     tolerance: float = 0.05,
     max_points: int = VIEW_POINTS,
     max_triangles: int = VIEW_TRIANGLES,
@@ -159,6 +212,10 @@ def plot_view3d(
     paths : mapping label -> (k, 2+) float, m — e.g. ground truth, EKF-SLAM, dead
         reckoning; drawn as lines at height ``path_z``.
     path_z : float, m — the height of the path lines (the laser's, above the floor).
+    landmarks : ``(segments (l, 2, 2) m, points (p, 2) m)`` or None — the wall lines as
+        far as they were seen and the pillars
+        (:func:`~pcslam.slam.result.landmark_geometry`), drawn at ``path_z`` in one
+        legend group (one click hides them).
     tolerance : float, m — the error the mesh's colour scale saturates at (the F-score's
         first threshold, ``evaluation.taus[0]``: red is what the score counts as wrong).
 
@@ -190,13 +247,20 @@ def plot_view3d(
     if cloud is not None and len(cloud):
         traces.append(_cloud_trace(cloud, z_clip, max_points, visible=mesh is None))
     traces.extend(_path_traces(paths or {}, path_z))
+    if landmarks is not None:
+        traces.extend(_landmark_traces(*landmarks, path_z))
     fig = go.Figure(traces)
     axis = {"showbackground": False, "gridcolor": "#ddd", "zerolinecolor": "#bbb"}
     fig.update_layout(
         template="plotly_white",
         height=640,
         margin={"l": 0, "r": 0, "t": 10, "b": 0},
-        legend={"x": 0.01, "y": 0.99, "bgcolor": "rgba(255,255,255,0.75)"},
+        legend={
+            "x": 0.01,
+            "y": 0.99,
+            "bgcolor": "rgba(255,255,255,0.75)",
+            "groupclick": "togglegroup",
+        },
         scene={
             **_scene_box(traces),
             "xaxis": {**axis, "title": {"text": "x [m]"}},
