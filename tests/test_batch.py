@@ -194,13 +194,43 @@ def test_one_worker_runs_here_with_the_same_outcomes(script, tmp_path):
 def test_tasks_go_to_a_scheduler_by_its_address(script):
     from distributed import LocalCluster
 
-    with LocalCluster(n_workers=2, threads_per_worker=1, dashboard_address=None) as cluster:
+    quiet = {"dashboard_address": "127.0.0.1:0"}  # (as pcslam's own: no port 8787 wanted)
+    with LocalCluster(
+        n_workers=2, threads_per_worker=1, dashboard_address=None, scheduler_kwargs=quiet
+    ) as cluster:
         outs = run_tasks(ScriptTask(script, "square"), [2, 3], scheduler=cluster.scheduler_address)
         workers = set(cluster.scheduler_info["workers"])
     import os
 
     assert [o.value[0] for o in outs] == [4, 9]
     assert len(workers) == 2 and os.getpid() not in {o.value[1] for o in outs}
+
+
+def test_a_second_local_cluster_does_not_ask_for_a_taken_port():
+    """The scheduler's HTTP server (there even without a dashboard) took Dask's port 8787,
+    so a second cluster on the machine (two `pcslam batch` at once) warned that it was in
+    use; each now takes a free port of its own."""
+    import socket
+    import warnings
+
+    from pcslam.batch.cluster import dask_client
+
+    holder = socket.socket()
+    try:
+        holder.bind(("127.0.0.1", 8787))  # as a first cluster would hold it
+        holder.listen()
+    except OSError:
+        pass  # someone holds it already: the same test
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            with dask_client(workers=1) as first, dask_client(workers=1) as second:
+                assert first.submit(abs, -2).result() == second.submit(abs, -3).result() - 1
+                ports = {c.cluster.scheduler.http_server.port for c in (first, second)}
+    finally:
+        holder.close()
+    assert not [w for w in caught if "already in use" in str(w.message)]
+    assert len(ports) == 2 and 8787 not in ports
 
 
 def test_an_unreachable_scheduler_is_a_clear_error(script, monkeypatch):

@@ -138,6 +138,10 @@ def dask_client(scheduler: str | None = None, workers: int | None = None) -> Ite
             threads_per_worker=1,
             processes=True,
             dashboard_address=None,
+            # No dashboard, but the scheduler still serves its HTTP routes (health,
+            # metrics), at dashboard_address or else port 8787: a second cluster on the
+            # machine found it taken and warned. Any free port on loopback instead.
+            scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
             # A run's memory is its own (arrays, not data Dask could spill): Dask's limit
             # per worker (the machine's memory / workers) would kill a long run that the
             # machine has room for, as one run at a time would not be.
