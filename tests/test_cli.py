@@ -17,6 +17,23 @@ def test_help_lists_commands_with_examples(capsys):
     assert "pcslam simulate office -o run.mcap" in text
 
 
+def test_python_dash_m_pcslam_is_the_command():
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    import pcslam
+
+    root = str(Path(pcslam.__file__).resolve().parents[1])
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([root, os.environ.get("PYTHONPATH", "")])}
+    done = subprocess.run(
+        [sys.executable, "-m", "pcslam", "run", "--help"], capture_output=True, text=True, env=env
+    )
+    assert done.returncode == 0, done.stderr
+    assert "--formats" in done.stdout and "export.formats" in done.stdout
+
+
 def test_import_open3d_through_pcslam():
     from pcslam._open3d import open3d
 
