@@ -402,8 +402,10 @@ class ExportConfig(_Model):
     """The result files a run writes beside its record (the trajectories in TUM and
     KITTI, landmarks.json, metrics.json, report.html: always written)."""
 
+    # No cloud_ply by default: cloud.laz holds the same points (to half its 1 mm scale)
+    # in a fraction of the bytes, with their sensor origins.
     formats: tuple[str, ...] = Field(
-        ("mesh_ply", "mesh_glb", "cloud_laz", "cloud_ply", "map", "landmarks_csv", "results_mcap"),
+        ("mesh_ply", "mesh_glb", "cloud_laz", "map", "landmarks_csv", "results_mcap"),
         description="result files to write: any of " + ", ".join(EXPORT_FORMATS),
     )
 
@@ -1034,6 +1036,12 @@ class SurfaceConfig(_Model):
     min_component_triangles: int = Field(
         50, ge=0, description="clean-up: drop connected pieces smaller than this"
     )
+    simplify: bool = Field(
+        True,
+        description="decimate the mesh by quadric edge collapses, none moving the surface "
+        "by more than the RMS scatter of the cloud's points about it (off: every voxel's "
+        "triangles, for ablation)",
+    )
     truncation: float | None = Field(
         None, gt=0, description="TSDF band half-width, m (default: 3 voxels)"
     )
@@ -1093,13 +1101,14 @@ class RecordingConfig(_Model):
         description="compression of the bags' MCAP chunks (zstd, as ros2 bag record's "
         "zstd presets write them, read by Foxglove and rosbag2; none: larger, faster)",
     )
-    # None: results.mcap's /cloud is the cloud of cloud.ply; a viewer rarely needs the
-    # mapping's voxel, and the cloud is most of the file's size.
+    # The cloud is most of results.mcap's size, and a viewer's copy needs no finer points
+    # than the surface the run made of them keeps.
     cloud_voxel: float | None = Field(
         None,
         gt=0,
-        description="results.mcap's /cloud thinned to one point per voxel of this size, m "
-        "(None: the registered cloud as it is)",
+        description="results.mcap's /cloud, a viewer's copy, thinned to one point per voxel "
+        "of this size, m (None: meshing.voxel_size, the finest detail the run's own surface "
+        "keeps; mapping.voxel_size keeps every point). The full cloud is cloud.laz",
     )
 
 
