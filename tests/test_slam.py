@@ -19,6 +19,7 @@ from pcslam.geometry.lines import unique_lines
 from pcslam.geometry.se2 import wrap_angle
 from pcslam.pipeline import slam_frames
 from pcslam.simulate import simulate
+from pcslam.slam.backend import PRIOR_WIDENING
 
 
 @pytest.fixture(scope="module")
@@ -1017,6 +1018,8 @@ def test_first_pose_covariance_is_the_configured_initial_sigma(room_run, sigma):
         cfg = override(cfg, {"experimental.slam.motion.initial_pose_sigma": list(sigma)})
     want = np.square(cfg.experimental.slam.motion.initial_pose_sigma)
     res = slam_frames(cfg, run.frames[:3], run.extrinsics)
+    if cfg.slam.backend == "graph":  # the graph's poses: its prior on the first
+        want = want + np.diag(PRIOR_WIDENING)
     np.testing.assert_allclose(np.diag(res.covs[0]), want, rtol=1e-12)
     np.testing.assert_allclose(res.covs[0] - np.diag(want), 0.0, atol=1e-18)
     assert np.all(np.sqrt(want) < 1e-4) == (sigma is None)

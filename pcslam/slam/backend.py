@@ -46,6 +46,9 @@ CLOSURE_ITERATIONS = 3
 #: make the graph's linear systems too ill-conditioned to solve; a millimetre is far
 #: below anything the graph corrects.
 FACTOR_FLOOR = np.diag([1e-6, 1e-6, 1e-8])
+#: What the first pose's prior adds to the filter's covariance (which may be exact), m²,
+#: m², rad²: it keeps the graph's system well posed.
+PRIOR_WIDENING = np.diag([1e-12, 1e-12, 1e-14])
 
 
 def _tangent(z: np.ndarray, cov: np.ndarray) -> np.ndarray:
@@ -118,8 +121,8 @@ class GraphBackend:
         filt.clone_robot(self.BLOCK)
         cov = filt.pose_cov
         # The first pose defines the map's frame: a prior a little wider than the
-        # filter's own (which may be exact) keeps the graph's system well posed.
-        self.graph = PoseGraph(filt.pose, cov + np.diag([1e-12, 1e-12, 1e-14]))
+        # filter's own.
+        self.graph = PoseGraph(filt.pose, cov + PRIOR_WIDENING)
         self.closer = LoopCloser(
             resolution=RESOLUTION,
             gate=GATE,
