@@ -18,6 +18,11 @@ from pcslam.geometry.se3 import matrix_from_xyz_rpy
 from pcslam.types import Scan
 from pcslam.worlds.raycast import RayCaster
 
+#: The range step a simulated scanner reports in, m: Hokuyo's and SICK's scanners send
+#: whole millimetres. Noisy ranges carried at float32's full precision are also noise in
+#: their low bits, which no compression takes out of a recorded bag (a fifth larger).
+RANGE_STEP = 0.001
+
 
 def _f32(x: float) -> float:
     # LaserScan stores these fields as float32; holding the float32 value from the start
@@ -168,6 +173,8 @@ class Laser2D:
             hit = np.isfinite(r)
             sigma = self.noise_sigma + self.noise_sigma_per_m * np.where(hit, r, 0.0)
             r = r + sigma * rng.standard_normal(r.shape, dtype=np.float32)
+            # What the scanner reports: whole range steps (below the noise by far).
+            r = np.round(r / RANGE_STEP) * RANGE_STEP
             if self.dropout_prob > 0:
                 r[rng.random(r.shape) < self.dropout_prob] = np.inf
         r[r > self.range_max] = np.inf
