@@ -338,16 +338,21 @@ def test_pcslam_run_on_a_bag_with_an_imu(bags, tmp_path, capsys):
     assert _ate(out, bags["gt"]) < 0.05
 
 
-def test_wheels_only_slam_is_better_with_the_gyro(bags, tmp_path):
-    """The filter predicting with the wheels alone: their turn error is the path's error,
-    unless the gyro turns them."""
+def test_wheels_only_slam_predicts_with_the_gyros_turn(bags, tmp_path):
+    """The filter predicting with the wheels alone: with the gyro, the motion it predicts
+    with (its dead reckoning) loses the wheels' turn error; the estimate holds either way,
+    the walls correcting the heading the wheels get wrong."""
     runs = {}
     for name, extra in (("wheels", []), ("gyro", ["--imu-topic", "/imu"])):
         out = tmp_path / name
         args = ["slam", bags["imu"], "-o", out, "--seed", SEED, "--odometry", "wheels"]
         assert cli(*args, *TB3_FLAGS, *extra) == 0
-        runs[name] = _ate(out, bags["gt"])
-    assert runs["gyro"] < 0.5 * runs["wheels"]
+        assert cli("evaluate", out, "-r", bags["gt"]) == 0
+        runs[name] = json.loads((out / "evaluation.json").read_text())
+    dead = {k: v["dead_reckoning"]["ate"]["rmse"] for k, v in runs.items()}
+    assert dead["gyro"] < 0.5 * dead["wheels"]
+    for run in runs.values():
+        assert run["slam"]["ate"]["rmse"] < 0.1 * dead["wheels"]
 
 
 def test_a_bag_of_scans_and_an_imu_runs_with_icp_turned_by_the_gyro(sim_run, bags, tmp_path):
