@@ -126,6 +126,35 @@ def test_the_bench_refuses_to_replace_a_table_and_bad_overrides(bench, tmp_path,
     assert not (tmp_path / "x.md").exists() and not (tmp_path / "x.json").exists()
 
 
+def test_merge_makes_one_table_of_runs_made_apart(bench, tmp_path, capsys):
+    """Seeds run apart (two --json files) give the table one run would: each row the mean
+    over all its seeds, the short table the mean over a log's models too; a file that is
+    not the bench's is refused by name."""
+    import json
+
+    a = [fake_run(bench, seed=0, pcslam=(0.02, 0.06, 0.1))]
+    b = [fake_run(bench, seed=1, pcslam=(0.04, 0.10, 0.3))]
+    b.append({**fake_run(bench, seed=1, pcslam=(0.06, 0.20, 0.5)), "model": "N"})
+    paths = []
+    for name, runs in (("a", a), ("b", b)):
+        paths.append(tmp_path / f"{name}.json")
+        paths[-1].write_text(json.dumps({"schema": bench.SCHEMA, "commit": name, "runs": runs}))
+    out = tmp_path / "merged.md"
+    assert bench.main(["--merge", *map(str, paths), "--out", str(out)]) == 0
+    doc = json.loads(out.with_suffix(".json").read_text())
+    rows = {r["model"]: r for r in doc["rows"]}
+    assert rows["M"]["seeds"] == [0, 1] and rows["N"]["seeds"] == [1]
+    assert rows["M"]["metrics"]["pcslam"]["rpe10"]["mean"] == pytest.approx(0.08)
+    # The short table: seattle at level L, the mean of the rows of M and N.
+    assert "| seattle | L | 2 | 0.900 | 3.000 | 0.045 | 0.140 | 0.350 |" in out.read_text()
+    assert "commits a b" in out.read_text()
+    bad = tmp_path / "other.json"
+    bad.write_text("{}")
+    with pytest.raises(SystemExit) as err:
+        bench.main(["--merge", str(bad), "--out", str(tmp_path / "x.md")])
+    assert err.value.code == 2 and "other.json" in capsys.readouterr().err
+
+
 def test_every_drift_model_builds_at_every_level(bench):
     from pcslam.datasets.corrupt import WheelDrift
 
@@ -193,6 +222,7 @@ def test_quick_matrix_json_schema(bench, quick):
     assert set(log["verdicts"]) == {"rpe1", "rpe10", "ate", "speed", "inputs"}
     assert set(cave["verdicts"]) == {"ate", "mesh", "inputs"}
     assert 0 <= cave["mesh_fscore_10cm"]["mean"] <= 1
+    assert not any("failed" in note for run in doc["runs"] for note in run["notes"])
     run = doc["runs"][-1]
     assert run["ate_limit"] == pytest.approx(
         min(0.01 * run["path_m"], 0.5 * run["methods"]["odometry"]["ate"])

@@ -466,7 +466,7 @@ def _mesh_fscore(cfg, ds, slam, world, frames) -> float:
         np.asarray(world.mesh.faces, dtype=np.int64),
         maps.observed.points,
         taus=tuple(sorted({*ecfg.taus, 0.10})),
-        n_samples=ecfg.samples,
+        n_samples=cfg.experimental.evaluation.samples,
         seed=cfg.seed,
     )
     return float(m["fscore@10cm"])
@@ -733,6 +733,84 @@ def table_md(rows: list[dict], caption: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _mean_of(rows: list[dict], method: str, key: str) -> float:
+    vals = [r["metrics"][method][key]["mean"] for r in rows]
+    vals = [v for v in vals if v is not None and math.isfinite(v)]
+    return float(np.mean(vals)) if vals else math.nan
+
+
+def summary_md(rows: list[dict]) -> str:
+    """The short tables (the README's): per real log and drift level the mean over its
+    error models and seeds; per world and wheels the row itself. Odometry, scan matching
+    alone and pcslam side by side; the wide table has every method, spread and verdict."""
+    logs: dict[tuple[str, str], list[dict]] = {}
+    worlds = []
+    for r in rows:
+        if r["kind"] == "log":
+            logs.setdefault((r["input"], r["level"]), []).append(r)
+        else:
+            worlds.append(r)
+    out = []
+    if logs:
+        out += [
+            "| log | drift | seeds | odometry RPE 10 m | scan matching RPE 10 m "
+            "| pcslam RPE 1 m | pcslam RPE 10 m | pcslam ATE al. |",
+            "|---|---|---|---|---|---|---|---|",
+        ]
+        for (name, level), rs in logs.items():
+            cells = [
+                _mean_of(rs, "odometry", "rpe10"),
+                _mean_of(rs, "scan_matching", "rpe10"),
+                *(_mean_of(rs, "pcslam", k) for k in METRICS),
+            ]
+            seeds = len(rs[0]["seeds"])
+            out.append(
+                f"| {name} | {level} | {seeds} | " + " | ".join(f"{c:.3f}" for c in cells) + " |"
+            )
+    if worlds:
+        out += ["", "| world | wheels | seeds | dead reckoning ATE | scan matching RPE 10 m "]
+        out[-1] += "| pcslam RPE 10 m | pcslam ATE | ATE target | mesh F@10cm |"
+        out.append("|---|---|---|---|---|---|---|---|---|")
+        for r in worlds:
+            mesh = "–" if r["mesh_fscore_10cm"] is None else f"{r['mesh_fscore_10cm']['mean']:.3f}"
+            cells = [
+                _mean_of([r], "odometry", "ate"),
+                _mean_of([r], "scan_matching", "rpe10"),
+                _mean_of([r], "pcslam", "rpe10"),
+                _mean_of([r], "pcslam", "ate"),
+                r["ate_limit"]["mean"] if r["ate_limit"]["mean"] is not None else math.nan,
+            ]
+            out.append(
+                f"| {r['input']} | {r['level']} | {len(r['seeds'])} | "
+                + " | ".join(f"{c:.3f}" for c in cells)
+                + f" | {mesh} |"
+            )
+    return "\n".join(out).lstrip("\n") + "\n"
+
+
+def merged_runs(paths: list[Path]) -> tuple[list[dict], list[str]]:
+    """The runs of earlier JSON files of this bench (seeds or inputs run apart, on other
+    machines), one per (input, level, model, seed): a later file's run replaces an
+    earlier's. Returns them and the files' commits."""
+    import json
+
+    from pcslam import PcslamError
+
+    runs: dict[tuple, dict] = {}
+    commits = []
+    for path in paths:
+        try:
+            doc = json.loads(Path(path).read_text())
+        except (OSError, ValueError) as exc:
+            raise PcslamError(f"{path}: cannot read a matrix JSON ({exc})") from exc
+        if not isinstance(doc, dict) or doc.get("schema") != SCHEMA:
+            raise PcslamError(f"{path}: not a {SCHEMA} file (written by matrix.py --json)")
+        commits.append(str(doc.get("commit")))
+        for r in doc["runs"]:
+            runs[(r["input"], r["level"], r["model"], r["seed"])] = r
+    return list(runs.values()), commits
+
+
 # --------------------------------------------------------------------------- main
 
 
@@ -834,9 +912,14 @@ def main(argv: list[str] | None = None) -> int:
         help="config overrides for every run, e.g. slam.wheel_calibration=false",
     )  # fmt: skip
     ap.add_argument("--data", type=Path, default=DATA, help=f"real data folder (default {DATA})")
+    ap.add_argument(
+        "--merge", nargs="+", type=Path, default=None, metavar="JSON",
+        help="run nothing: the tables of the runs in these earlier --json files (e.g. seeds "
+        "run apart or on other machines); --inputs, --seeds, ... are then ignored",
+    )  # fmt: skip
     args = ap.parse_args(argv)
 
-    from pcslam import ConfigError
+    from pcslam import ConfigError, PcslamError
     from pcslam.config import PcslamConfig, override, parse_assignments
     from pcslam.io.atomic import write_text
 
@@ -873,15 +956,29 @@ def main(argv: list[str] | None = None) -> int:
         + ". Each row: the mean over its seeds (min–max). RPE: translation RMSE over 1 m and "
         "10 m; ATE al.: after an SE(2) alignment; real logs against their corrected poses."
     )
-    _peers.log(f"{len(todo)} runs: {', '.join(inputs)}")
-    load0 = os.getloadavg()[1]
-    runs, failed = run_all(todo, args.jobs, args.scheduler)
-    caption += (
-        f" Load average (5 min) {load0:.1f} at the start, {os.getloadavg()[1]:.1f} at the end "
-        f"on {os.cpu_count()} cores."
-    )
+    if args.merge:
+        try:
+            runs, commits = merged_runs(args.merge)
+        except PcslamError as exc:
+            ap.exit(2, f"error: {exc}\n")
+        failed = []
+        seeds = sorted({r["seed"] for r in runs})
+        caption = (
+            f"Benchmark matrix, merged from {' '.join(map(str, args.merge))} (commits "
+            f"{' '.join(dict.fromkeys(commits))}): seeds {' '.join(map(str, seeds))}. Each "
+            "row: the mean over its seeds (min–max). RPE: translation RMSE over 1 m and 10 m; "
+            "ATE al.: after an SE(2) alignment; real logs against their corrected poses."
+        )
+    else:
+        _peers.log(f"{len(todo)} runs: {', '.join(inputs)}")
+        load0 = os.getloadavg()[1]
+        runs, failed = run_all(todo, args.jobs, args.scheduler)
+        caption += (
+            f" Load average (5 min) {load0:.1f} at the start, {os.getloadavg()[1]:.1f} at the "
+            f"end on {os.cpu_count()} cores."
+        )
     rows = aggregate(runs)
-    table = table_md(rows, caption)
+    table = table_md(rows, caption) + "\nIn short:\n\n" + summary_md(rows)
     if failed:
         table += (
             "\nFailed runs (no figures): "
