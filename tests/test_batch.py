@@ -8,6 +8,7 @@ import csv
 import json
 import textwrap
 
+import helpers
 import pytest
 
 from pcslam import ConfigError, OutputError, PcslamError
@@ -17,12 +18,12 @@ from pcslam.cli import main
 from pcslam.io.runfolder import read_manifest, verify
 
 #: Coarse and short, so that a run takes seconds (as tests/test_pipeline.py's).
-LIGHT = """
-mapping: {voxel_size: 0.05}
-meshing: {voxel_size: 0.06}
-experimental: {evaluation: {samples: 5000, view_triangles: 2000}}
+LIGHT = (
+    helpers.LIGHT
+    + """\
 export: {formats: [mesh_ply, cloud_laz]}
 """
+)
 
 
 def write(path, text):

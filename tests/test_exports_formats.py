@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from types import SimpleNamespace
 
+import helpers
 import numpy as np
 import pytest
 import trimesh
@@ -22,11 +23,7 @@ DEFAULT_FILES = {
 }  # fmt: skip
 EVERY_FILE = DEFAULT_FILES | {"mesh.obj", "mesh.stl", "cloud.ply", "cloud.las", "cloud.pcd"}
 
-LIGHT = """
-mapping: {voxel_size: 0.05}
-meshing: {voxel_size: 0.06}
-evaluation: {samples: 5000, view_triangles: 2000}
-"""
+LIGHT = helpers.LIGHT
 
 
 def read_glb(path):

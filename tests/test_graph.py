@@ -292,9 +292,7 @@ def test_graph_covariances_are_consistent_where_its_factors_are_independent():
     NEES averaged over runs stays in its band. The heading wanders, so a marginal moved
     from GTSAM's tangent space to the world at the wrong heading puts the long axis of
     the uncertainty the wrong way."""
-    from scipy.stats import chi2
-
-    from pcslam.evaluation.consistency import nees
+    from pcslam.evaluation.consistency import nees, nees_fraction_inside
 
     rng = np.random.default_rng(12)
     n_runs, values = 40, []
@@ -303,9 +301,7 @@ def test_graph_covariances_are_consistent_where_its_factors_are_independent():
         assert len(backend.frames) >= 10 and not backend.graph.loops
         poses = backend.corrected(recorded)
         values.append(nees(truth[1:], poses[1:], backend.covariances(recorded)[1:]))
-    mean = np.mean(values, axis=0)
-    lo, hi = chi2.ppf([0.025, 0.975], 3 * n_runs) / n_runs
-    inside = np.mean((mean >= lo) & (mean <= hi))
+    inside, _ = nees_fraction_inside(np.array(values), dof=3)
     assert inside >= 0.9, f"mean NEES inside its 95 % band at {inside:.0%} of frames"
 
 

@@ -18,19 +18,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from rosbags.highlevel import AnyReader
-from rosbags.rosbag2 import StoragePlugin, Writer
+from helpers import LIGHT, bag_offset_ns, rewrite_bag, robot_bag, truth_tum
 
 from pcslam import DatasetError
 from pcslam.cli import main
 from pcslam.config import DatasetConfig, PcslamConfig, SlamSettings, override
 from pcslam.datasets import BagDataset
 from pcslam.datasets import rosbag as rb
-from pcslam.datasets.gyro import Gyro, gyrodometry, wrap
+from pcslam.datasets.gyro import Gyro, gyrodometry
 from pcslam.ekf.models import motion_noise
-from pcslam.geometry import matrix_from_xyz_rpy
-from pcslam.io import write_tum
-from pcslam.pipeline import recorded_stamps, simulate_world
+from pcslam.geometry import matrix_from_xyz_rpy, wrap_angle
+from pcslam.pipeline import simulate_world
 from pcslam.slam.schedule import gyro_heading_var, wheel_increment
 from pcslam.types import OdomSample
 
@@ -46,11 +44,6 @@ IMU_MOUNT = matrix_from_xyz_rpy((-0.032, 0.0, 0.068), (math.pi, 0.0, math.pi / 2
 TB3 = {"scan_horizontal": "/scan", "scan_vertical": "/scan_vertical", "odom": "/odom"}
 TB3_FLAGS = ["--scan-topic", "/scan", "--vertical-topic", "/scan_vertical"]
 TB3_FLAGS += ["--odom-topic", "/odom", "--base-frame", "base_footprint"]
-LIGHT = """
-mapping: {voxel_size: 0.05}
-meshing: {voxel_size: 0.06}
-experimental: {evaluation: {samples: 5000, view_triangles: 2000}}
-"""
 
 
 def cli(*args: str | Path) -> int:
@@ -120,18 +113,8 @@ def imu_messages(sim, offset_ns: int, *, start=-0.02, end=None, covariance=True,
 def with_imu(src: Path, dst: Path, imu, *, topic="/imu", drop=()) -> Path:
     """``src``'s messages (without the topics ``drop``) and ``imu`` on ``topic``, in time
     order, as another recorder writes them."""
-    ts = rb._ros2_typestore()
-    with AnyReader([src]) as reader, Writer(dst, version=8, storage_plugin=StoragePlugin.MCAP) as w:
-        msgs = [(t, c.topic, c.msgtype, bytes(raw)) for c, t, raw in reader.messages()]
-        msgs += [(ns, topic, "sensor_msgs/msg/Imu", raw) for ns, raw in imu]
-        conns = {}
-        for t, name, msgtype, raw in sorted(msgs, key=lambda m: m[0]):
-            if name in drop:
-                continue
-            if name not in conns:
-                conns[name] = w.add_connection(name, msgtype, typestore=ts)
-            w.write(conns[name], t, raw)
-    return dst
+    add = [(ns, topic, "sensor_msgs/msg/Imu", raw) for ns, raw in imu]
+    return rewrite_bag(src, dst, drop=drop, add=add)
 
 
 @pytest.fixture(scope="module")
@@ -139,32 +122,14 @@ def bags(sim_run, tmp_path_factory):
     """The run as a TurtleBot3 records it: without and with /imu, the truth as TUM."""
     cfg, sim = sim_run
     root = tmp_path_factory.mktemp("imu")
-    n = len(sim.frames)
-    gt = write_tum(
-        root / "gt.tum", recorded_stamps(sim.stamps, cfg), sim.trajectory.poses[:n], sim.base_z[:n]
-    )
+    gt = truth_tum(sim, cfg, root / "gt.tum")
     ext = {
         "base_scan": ("base_footprint", sim.extrinsics["laser_h"]),
         "vertical_scan": ("base_footprint", sim.extrinsics["laser_v"]),
         "imu_link": ("base_footprint", IMU_MOUNT),
     }
-
-    def renamed(f):
-        return dataclasses.replace(
-            f,
-            scan_h=dataclasses.replace(f.scan_h, frame_id="base_scan"),
-            scan_v=dataclasses.replace(f.scan_v, frame_id="vertical_scan"),
-            truth=None,
-        )
-
-    offset = cfg.experimental.recording.start_time * 1_000_000_000
-    wheels = rb.write_bag(
-        root / "wheels",
-        [renamed(f) for f in sim.frames],
-        extrinsics=ext,
-        cfg=tb3(),
-        stamp_offset_ns=offset,
-    )
+    wheels = robot_bag(sim, cfg, root / "wheels", ("base_scan", "vertical_scan"), ext, tb3())
+    offset = bag_offset_ns(cfg)
     imu = imu_messages(sim, offset)
     return {
         "wheels": wheels,
@@ -177,7 +142,7 @@ def bags(sim_run, tmp_path_factory):
 
 def heading_errors(frames, sim) -> np.ndarray:
     truth = sim.trajectory.poses[: len(frames), 2]
-    return np.abs(wrap(np.array([f.odom.pose[2] for f in frames]) - truth))
+    return np.abs(wrap_angle(np.array([f.odom.pose[2] for f in frames]) - truth))
 
 
 # --------------------------------------------------------------------------------------
@@ -366,7 +331,7 @@ def test_a_bag_of_scans_and_an_imu_runs_with_icp_turned_by_the_gyro(sim_run, bag
     start = sim.trajectory.poses[0, 2]
     truth = sim.trajectory.poses[: len(frames), 2] - start
     got = np.array([f.odom.pose[2] for f in frames])
-    assert np.abs(wrap(got - truth)).max() < 0.01
+    assert np.abs(wrap_angle(got - truth)).max() < 0.01
     assert all(np.array_equal(f.odom.pose[:2], [0.0, 0.0]) for f in frames)
     out = tmp_path / "icp"
     flags = ["--scan-topic", "/scan", "--vertical-topic", "/scan_vertical"]

@@ -10,6 +10,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import helpers
 import numpy as np
 import pytest
 
@@ -18,11 +19,7 @@ from pcslam.cli import main
 from pcslam.io.atomic import TEMP_TAG, atomic_path, clean_stale, temp_entry, write_text
 from pcslam.io.runfolder import MANIFEST, RunFolder, read_manifest, verify
 
-LIGHT = """
-mapping: {voxel_size: 0.05}
-meshing: {voxel_size: 0.06}
-evaluation: {samples: 5000, view_triangles: 2000}
-"""
+LIGHT = helpers.LIGHT
 #: The short office run of these tests: `pcslam run` with these arguments and LIGHT.
 RUN_ARGS = ["run", "office", "--duration", "4", "--seed", "0"]
 

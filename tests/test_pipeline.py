@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import helpers
 import numpy as np
 import pytest
 
@@ -11,13 +12,13 @@ from pcslam.cli import main
 
 #: Coarser than the defaults so the whole chain runs in seconds; the defaults are
 #: measured by scripts/bench/ (meshing.py, the demos).
-LIGHT = """
-mapping: {voxel_size: 0.05}
-meshing: {voxel_size: 0.06}
-experimental: {evaluation: {samples: 5000, view_triangles: 2000}}
+LIGHT = (
+    helpers.LIGHT
+    + """\
 export: {formats: [mesh_ply, mesh_glb, mesh_obj, mesh_stl, cloud_laz, cloud_ply, cloud_las,
                    cloud_pcd, map, landmarks_csv, results_mcap]}
 """
+)
 
 
 @pytest.fixture(scope="module")

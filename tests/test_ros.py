@@ -5,7 +5,6 @@ CRCs), results.mcap read back by rosbags and by the mcap library, and a real rob
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 from pathlib import Path
@@ -13,8 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from helpers import LIGHT, rewrite_bag, robot_bag, truth_tum
 from rosbags.highlevel import AnyReader
-from rosbags.rosbag2 import StoragePlugin, Writer
 
 from pcslam.cli import main
 from pcslam.config import DatasetConfig, PcslamConfig, override
@@ -22,7 +21,7 @@ from pcslam.datasets import BagDataset
 from pcslam.datasets import rosbag as rb
 from pcslam.geometry import matrix_from_xyz_rpy, yaw_from_quaternion
 from pcslam.geometry.se2 import compose
-from pcslam.io import read_tum, write_tum
+from pcslam.io import read_tum
 from pcslam.pipeline import record, recorded_stamps, simulate_world
 from pcslam.types import ns_from_stamp
 
@@ -30,12 +29,6 @@ mcap_reader = pytest.importorskip("mcap.reader")
 mcap_stream = pytest.importorskip("mcap.stream_reader")
 mcap_records = pytest.importorskip("mcap.records")
 
-#: Coarser than the defaults, so a whole run takes seconds (as tests/test_pipeline.py).
-LIGHT = """
-mapping: {voxel_size: 0.05}
-meshing: {voxel_size: 0.06}
-experimental: {evaluation: {samples: 5000, view_triangles: 2000}}
-"""
 SEED = 1
 #: A TurtleBot3 as its ROS 2 driver and robot_state_publisher name things.
 TB3 = DatasetConfig(
@@ -70,51 +63,16 @@ def bags(sim_run, tmp_path_factory):
     cfg, sim = sim_run
     root = tmp_path_factory.mktemp("bags")
     ours = record(sim, cfg, root / "ours")
-    n = len(sim.frames)
-    gt = write_tum(
-        root / "gt.tum", recorded_stamps(sim.stamps, cfg), sim.trajectory.poses[:n], sim.base_z[:n]
-    )
+    gt = truth_tum(sim, cfg, root / "gt.tum")
     ext = {"base_link": ("base_footprint", FOOTPRINT_T_LINK)}
     for ours_frame, theirs in TB3_LASERS.items():
         m = sim.extrinsics[ours_frame].copy()
         m[:3, 3] -= FOOTPRINT_T_LINK[:3, 3]
         ext[theirs] = ("base_link", m)
-
-    def renamed(f):
-        return dataclasses.replace(
-            f,
-            scan_h=dataclasses.replace(f.scan_h, frame_id=TB3_LASERS["laser_h"]),
-            scan_v=dataclasses.replace(f.scan_v, frame_id=TB3_LASERS["laser_v"]),
-            truth=None,
-        )
-
-    offset = cfg.experimental.recording.start_time * 1_000_000_000
-    tb3 = rb.write_bag(
-        root / "tb3",
-        [renamed(f) for f in sim.frames],
-        extrinsics=ext,
-        cfg=TB3,
-        stamp_offset_ns=offset,
-    )
-    scans = copy_bag(tb3, root / "scans", drop={"/odom", "/tf"})
+    lasers = (TB3_LASERS["laser_h"], TB3_LASERS["laser_v"])
+    tb3 = robot_bag(sim, cfg, root / "tb3", lasers, ext, TB3)
+    scans = rewrite_bag(tb3, root / "scans", drop={"/odom", "/tf"})
     return {"ours": ours, "tb3": tb3, "scans": scans, "gt": gt}
-
-
-def copy_bag(src: Path, dst: Path, *, drop=(), frames: int | None = None) -> Path:
-    """A bag of ``src``'s messages, without the topics ``drop`` (and, with ``frames``,
-    only the messages of the first that many scans' time), as another writer makes it."""
-    ts = rb._ros2_typestore()
-    with AnyReader([src]) as reader, Writer(dst, version=8, storage_plugin=StoragePlugin.MCAP) as w:
-        scans = [t for c, t, _ in reader.messages() if c.topic == "/scan"]
-        stop = scans[frames - 1] if frames else None
-        conns = {}
-        for c, t, raw in reader.messages():
-            if c.topic in drop or (stop is not None and t > stop and c.topic != "/tf_static"):
-                continue
-            if c.topic not in conns:
-                conns[c.topic] = w.add_connection(c.topic, c.msgtype, typestore=ts)
-            w.write(conns[c.topic], t, raw)
-    return dst
 
 
 def evaluate(run: Path, gt: Path) -> dict:
@@ -268,7 +226,7 @@ def test_mount_and_frame_mistakes_are_said_on_the_terminal(bags, tmp_path, capsy
     # No mount for the laser at all (no /tf_static), and odometry of another frame than
     # the default base_link: warnings on stderr through the CLI's log handler (-q hides
     # them), and the laser placed at the base as they say.
-    short = copy_bag(bags["tb3"], tmp_path / "short", drop={"/tf_static"}, frames=40)
+    short = rewrite_bag(bags["tb3"], tmp_path / "short", drop={"/tf_static"}, frames=40)
     assert cli("slam", short, "-o", tmp_path / "b", *args) == 0
     err = " ".join(capsys.readouterr().err.split())
     assert (

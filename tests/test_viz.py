@@ -13,18 +13,19 @@ import sys
 import time
 from pathlib import Path
 
+import helpers
 import numpy as np
 import pytest
 import yaml
 
 from pcslam.cli import main
 
-LIGHT = """
-mapping: {voxel_size: 0.05}
-meshing: {voxel_size: 0.06}
-evaluation: {samples: 5000, view_triangles: 2000}
+LIGHT = (
+    helpers.LIGHT
+    + """\
 export: {formats: [cloud_ply, map]}
 """
+)
 
 
 @pytest.fixture(scope="module")

@@ -21,7 +21,7 @@ more than :data:`GAP_PERIODS` sample periods) the heading increment is the wheel
 :attr:`Gyrodometry.wheel_time` counts those seconds (the filter's motion noise then keeps
 the wheels' heading model for an increment that spans them).
 
-Only numpy: this is arithmetic on arrays of stamps, poses and rates.
+Only numpy (and :mod:`pcslam.geometry`): arithmetic on arrays of stamps, poses and rates.
 """
 
 from __future__ import annotations
@@ -30,16 +30,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["GAP_PERIODS", "Gyro", "Gyrodometry", "gyrodometry", "wrap"]
+from pcslam.geometry.se2 import wrap_angle
+
+__all__ = ["GAP_PERIODS", "Gyro", "Gyrodometry", "gyrodometry"]
 
 #: A step between gyro samples longer than this many median sample periods is a gap
 #: (a dropped stream, a paused driver): the rate is not interpolated across it.
 GAP_PERIODS = 5.0
-
-
-def wrap(a):
-    """Angles wrapped to [-pi, pi)."""
-    return (np.asarray(a, dtype=float) + np.pi) % (2.0 * np.pi) - np.pi
 
 
 @dataclass(frozen=True, eq=False)
@@ -188,7 +185,7 @@ def gyrodometry(ns, xy, yaw, wheel_rate, gyro: Gyro) -> Gyrodometry:
     gi = _Integral(gyro, ref)
     angle, var, rate = gi.at(t)
     covered = gi.covers(t[:-1], t[1:])
-    d_wheel = wrap(np.diff(yaw))
+    d_wheel = wrap_angle(np.diff(yaw))
     d_gyro = np.diff(angle)
     d_th = np.where(covered, d_gyro, d_wheel)
     heading = yaw[0] + np.concatenate([[0.0], np.cumsum(d_th)])
@@ -213,7 +210,7 @@ def gyrodometry(ns, xy, yaw, wheel_rate, gyro: Gyro) -> Gyrodometry:
         has_gyro[0] = bool(gi.covers(t, t)[0])
     return Gyrodometry(
         xy=out_xy,
-        yaw=wrap(heading),
+        yaw=wrap_angle(heading),
         rate=np.where(has_gyro, rate, np.asarray(wheel_rate, dtype=float)),
         heading_var=np.concatenate([[0.0], np.cumsum(d_var)]),
         wheel_time=np.concatenate([[0.0], np.cumsum(d_time)]),

@@ -1124,13 +1124,18 @@ class BagDataset:
             gyro=cfg.topics.imu if self._gyro_r is not None else None,
         )
 
-    def _check_topic(self, topic, msgtype, key, types, counts) -> None:
+    def _check_topic(self, topic, msgtype, key, types, counts, *, missing=None, have=None):
+        """The topic is in the bag, of ``msgtype``, with messages; else a DatasetError
+        saying so (``missing``: the whole message when it is not there) and what the bag
+        has (``have``; by default its LaserScan and Odometry topics)."""
         if topic not in types:
-            raise DatasetError(self._missing(topic, f"dataset.topics.{key}", types, counts))
+            raise DatasetError(
+                missing or self._missing(topic, f"dataset.topics.{key}", types, counts)
+            )
+        have = self._available(types, counts) if have is None else have
         if types[topic] != msgtype:
             raise DatasetError(
-                f"{self.path}: topic {topic} has type {types[topic]}, expected {msgtype}. "
-                f"{self._available(types, counts)}"
+                f"{self.path}: topic {topic} has type {types[topic]}, expected {msgtype}. {have}"
             )
         if counts[topic] == 0:
             raise DatasetError(f"{self.path}: the bag has no messages on {topic}.")
@@ -1163,16 +1168,9 @@ class BagDataset:
                     unused[0],
                 )
             return None
-        where = f"{topic} (--imu-topic, config key dataset.topics.imu)"
         imus = f"The bag has Imu topics: {self._listing(types, counts, IMU)}."
-        if topic not in types:
-            raise DatasetError(f"{self.path}: no topic {where}. {imus}")
-        if types[topic] != IMU:
-            raise DatasetError(
-                f"{self.path}: topic {where} has type {types[topic]}, expected {IMU}. {imus}"
-            )
-        if counts[topic] == 0:
-            raise DatasetError(f"{self.path}: the bag has no messages on {topic}. {imus}")
+        missing = f"{self.path}: no topic {topic} (--imu-topic, dataset.topics.imu). {imus}"
+        self._check_topic(topic, IMU, "imu", types, counts, missing=missing, have=imus)
         conns = [c for c in reader.connections if c.topic == topic]
         for conn, _, raw in reader.messages(connections=conns):
             _, frame, body = self._decode_imu(reader, conn, raw)

@@ -155,16 +155,12 @@ def motion_noise(
     """
     d = math.hypot(float(u[0]), float(u[1]))
     s_xy = alpha_trans * d + floor
-    s_th = (
-        alpha_rot * abs(float(u[2]))
-        + alpha_trans_rot * d
-        + (floor if floor_rot is None else floor_rot)
-    )
-    k_d, k_th = heading_slip
+    floor_th = floor if floor_rot is None else floor_rot
     if heading_var is None:
+        s_th = alpha_rot * abs(float(u[2])) + alpha_trans_rot * d + floor_th
+        k_d, k_th = heading_slip
         var_th = s_th * s_th + float(k_d) * d + float(k_th) * abs(float(u[2]))
     else:
-        floor_th = floor if floor_rot is None else floor_rot
         var_th = float(heading_var) + floor_th * floor_th
     a_d, a_th = along_slip
     var_x = s_xy * s_xy + float(a_d) * d + float(a_th) * abs(float(u[2]))

@@ -51,23 +51,25 @@ FACTOR_FLOOR = np.diag([1e-6, 1e-6, 1e-8])
 PRIOR_WIDENING = np.diag([1e-12, 1e-12, 1e-14])
 
 
+def _turned(cov: np.ndarray, angle: float) -> np.ndarray:
+    """A pose covariance with its translation turned by ``angle``: ``T cov Tᵀ``."""
+    c, s = math.cos(float(angle)), math.sin(float(angle))
+    t = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    out = t @ cov @ t.T
+    return 0.5 * (out + out.T)
+
+
 def _tangent(z: np.ndarray, cov: np.ndarray) -> np.ndarray:
     """A relative pose's covariance moved from additive ``(x, y, theta)`` perturbations
     in the start frame to the end pose's tangent space (GTSAM's)."""
-    c, s = math.cos(float(z[2])), math.sin(float(z[2]))
-    t = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
-    out = t @ cov @ t.T
-    return 0.5 * (out + out.T)
+    return _turned(cov, -float(z[2]))
 
 
 def _world(pose: np.ndarray, cov: np.ndarray) -> np.ndarray:
     """A pose's covariance moved from its tangent space (GTSAM's right perturbation, in
     the pose's own frame) to additive ``(x, y, theta)`` perturbations in the world: the
     reverse of :func:`_tangent`'s map, at the pose's heading."""
-    c, s = math.cos(float(pose[2])), math.sin(float(pose[2]))
-    t = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    out = t @ cov @ t.T
-    return 0.5 * (out + out.T)
+    return _turned(cov, float(pose[2]))
 
 
 def _relative(x: np.ndarray, cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

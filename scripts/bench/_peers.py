@@ -400,3 +400,28 @@ def write_figures(path, doc: dict, load: float) -> None:
     doc = {**doc, "commit": commit(), "machine": machine(), "load_average": load}
     write_text(path, json.dumps(doc, indent=1) + "\n")
     log(f"figures written to {path}")
+
+
+def parser(doc: str):
+    """A bench's argument parser: its docstring's first line the description, the rest
+    (the method and its examples) the epilog, as written."""
+    import argparse
+
+    lines = doc.splitlines()
+    return argparse.ArgumentParser(
+        description=lines[0],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="\n".join(lines[2:]),
+    )
+
+
+def child_json(script, args: list[str]) -> dict:
+    """Run ``python script args`` in a process of its own (its peak memory its own) and
+    return the JSON of the last line it prints."""
+    import json
+    import subprocess
+    import sys
+
+    cmd = [sys.executable, str(script), *args]
+    out = subprocess.run(cmd, check=True, stdout=subprocess.PIPE, text=True).stdout
+    return json.loads(out.strip().splitlines()[-1])

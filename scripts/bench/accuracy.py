@@ -26,7 +26,6 @@ examples:
 
 from __future__ import annotations
 
-import argparse
 import math
 import shutil
 import sys
@@ -145,11 +144,7 @@ def summary_md(rows: list[dict], methods) -> list[str]:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(
-        description=__doc__.splitlines()[0],
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-        epilog="\n".join(__doc__.splitlines()[2:]),
-    )
+    ap = _peers.parser(__doc__)
     ap.add_argument("--worlds", nargs="+", default=WORLDS, help=f"default: {' '.join(WORLDS)}")
     ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2], help="default: 0 1 2")
     ap.add_argument(

@@ -43,7 +43,6 @@ examples:
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import itertools
 import math
@@ -871,12 +870,48 @@ def run_all(
     return [r for r in results if r is not None], [failed[i] for i in sorted(failed)]
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(
-        description=__doc__.splitlines()[0],
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-        epilog="\n".join(__doc__.splitlines()[2:]),
+def present(names: list[str], data: Path) -> list[str]:
+    """The inputs of ``names`` whose data is in ``data`` (the worlds need none); each left
+    out is said."""
+    out = []
+    for name in names:
+        need = INPUTS[name].needs()
+        if need is not None and not (data / need).is_file():
+            _peers.log(f"{name}: {data / need} absent, left out")
+            continue
+        out.append(name)
+    return out
+
+
+#: What a row of the table is, in its caption.
+ROWS_ARE = (
+    "Each row: the mean over its seeds (min–max). RPE: translation RMSE over 1 m and 10 m; "
+    "ATE al.: after an SE(2) alignment; real logs against their corrected poses."
+)
+
+
+def _run(args, sections: dict, seeds: list[int], levels: list[int], head: str):
+    """The runs ``args`` ask for (the inputs whose data is present): ``(runs, failed,
+    caption)``."""
+    inputs = present(args.inputs, args.data)
+    todo = jobs(inputs, seeds, levels, args.models, args.quick, sections, args.data)
+    _peers.log(f"{len(todo)} runs: {', '.join(inputs)}")
+    load0 = os.getloadavg()[1]
+    runs, failed = run_all(todo, args.jobs, args.scheduler)
+    caption = (
+        f"Benchmark matrix{' (--quick)' if args.quick else ''}: seeds "
+        f"{' '.join(map(str, seeds))}; overrides {' '.join(args.set) or 'none'}; commit {head}; "
+        f"{_peers.machine()}; --jobs {args.jobs}"
+        + (" (the runs' timings share the cores)" if args.jobs > 1 else "")
+        + (f"; on the Dask cluster at {args.scheduler}" if args.scheduler else "")
+        + f". {ROWS_ARE} Load average (5 min) {load0:.1f} at the start, "
+        f"{os.getloadavg()[1]:.1f} at the end on {os.cpu_count()} cores."
     )
+    return runs, failed, caption
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = _peers.parser(__doc__)
     ap.add_argument(
         "--inputs", nargs="+", default=list(INPUTS), choices=list(INPUTS), metavar="NAME",
         help=f"a subset of: {' '.join(INPUTS)} (default: all)",
@@ -936,26 +971,8 @@ def main(argv: list[str] | None = None) -> int:
         ap.exit(
             2, "error: the bench drifts the logs' odometry itself; drop dataset.corrupt.enabled\n"
         )
-    seeds = args.seeds[:1] if args.quick else args.seeds
     levels = sorted(set(args.levels))[:1] if args.quick else sorted(set(args.levels))
-    inputs = []
-    for name in args.inputs:
-        need = INPUTS[name].needs()
-        if need is not None and not (args.data / need).is_file():
-            _peers.log(f"{name}: {args.data / need} absent, left out")
-            continue
-        inputs.append(name)
-    todo = jobs(inputs, seeds, levels, args.models, args.quick, sections, args.data)
     head = _peers.commit()
-    caption = (
-        f"Benchmark matrix{' (--quick)' if args.quick else ''}: seeds "
-        f"{' '.join(map(str, seeds))}; overrides {' '.join(args.set) or 'none'}; commit {head}; "
-        f"{_peers.machine()}; --jobs {args.jobs}"
-        + (" (the runs' timings share the cores)" if args.jobs > 1 else "")
-        + (f"; on the Dask cluster at {args.scheduler}" if args.scheduler else "")
-        + ". Each row: the mean over its seeds (min–max). RPE: translation RMSE over 1 m and "
-        "10 m; ATE al.: after an SE(2) alignment; real logs against their corrected poses."
-    )
     if args.merge:
         try:
             runs, commits = merged_runs(args.merge)
@@ -965,18 +982,11 @@ def main(argv: list[str] | None = None) -> int:
         seeds = sorted({r["seed"] for r in runs})
         caption = (
             f"Benchmark matrix, merged from {' '.join(map(str, args.merge))} (commits "
-            f"{' '.join(dict.fromkeys(commits))}): seeds {' '.join(map(str, seeds))}. Each "
-            "row: the mean over its seeds (min–max). RPE: translation RMSE over 1 m and 10 m; "
-            "ATE al.: after an SE(2) alignment; real logs against their corrected poses."
+            f"{' '.join(dict.fromkeys(commits))}): seeds {' '.join(map(str, seeds))}. " + ROWS_ARE
         )
     else:
-        _peers.log(f"{len(todo)} runs: {', '.join(inputs)}")
-        load0 = os.getloadavg()[1]
-        runs, failed = run_all(todo, args.jobs, args.scheduler)
-        caption += (
-            f" Load average (5 min) {load0:.1f} at the start, {os.getloadavg()[1]:.1f} at the "
-            f"end on {os.cpu_count()} cores."
-        )
+        seeds = args.seeds[:1] if args.quick else args.seeds
+        runs, failed, caption = _run(args, sections, seeds, levels, head)
     rows = aggregate(runs)
     table = table_md(rows, caption) + "\nIn short:\n\n" + summary_md(rows)
     if failed:

@@ -33,7 +33,6 @@ import ast
 import json
 import os
 import resource
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -150,16 +149,20 @@ def run_one(length: float, seed: int, vertical: bool, backend: str | None = None
     }
 
 
+def child(length: float, seed: int, vertical: bool, backend: str | None = None) -> dict:
+    """:func:`run_one` in a process of its own: its peak memory is that length's."""
+    args = ["--one", str(length), "--seed", str(seed)]
+    args += [] if vertical else ["--no-vertical"]
+    args += [] if backend is None else ["--backend", backend]
+    return _peers.child_json(__file__, args)
+
+
 def _fmt(v, spec: str) -> str:
     return "–" if v is None else format(v, spec)
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(
-        description=__doc__.splitlines()[0],
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-        epilog="\n".join(__doc__.splitlines()[2:]),
-    )
+    ap = _peers.parser(__doc__)
     ap.add_argument(
         "--lengths", type=float, nargs="+", default=[100.0, 300.0, 1000.0], help="route m"
     )
@@ -167,19 +170,16 @@ def main() -> None:
     ap.add_argument("--no-vertical", action="store_true", help="leave the vertical scanner out")
     ap.add_argument("--json", type=Path, help="also write the figures to this JSON file")
     ap.add_argument("--one", type=float, help=argparse.SUPPRESS)  # a child's length
+    ap.add_argument("--backend", help=argparse.SUPPRESS)  # a child's slam.backend
     args = ap.parse_args()
     vertical = not args.no_vertical
     if args.one is not None:
-        print(json.dumps(run_one(args.one, args.seed, vertical)))
+        print(json.dumps(run_one(args.one, args.seed, vertical, args.backend)))
         return
 
     rows = []
     for length in args.lengths:
-        cmd = [sys.executable, __file__, "--one", str(length), "--seed", str(args.seed)]
-        if not vertical:
-            cmd.append("--no-vertical")
-        out = subprocess.run(cmd, check=True, stdout=subprocess.PIPE, text=True).stdout
-        rows.append(json.loads(out.strip().splitlines()[-1]))
+        rows.append(child(length, args.seed, vertical))
         r = rows[-1]
         _peers.log(
             f"{r['route_m']:.0f} m: {r['cpu_ms_per_frame']:.2f} ms/frame, "

@@ -17,7 +17,6 @@ the second pass against the final map (``relocalise``) and the batch smoother
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from pathlib import Path
@@ -25,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+import _peers  # noqa: E402  (the benches' shared helpers, next to this file)
 from _settings import association_sections  # noqa: E402  (the benches' --set, next to this file)
 
 HEADER = (
@@ -105,11 +105,7 @@ def _row(cfg, world, run) -> str:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(
-        description=__doc__.splitlines()[0],
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-        epilog="\n".join(__doc__.splitlines()[2:]),
-    )
+    parser = _peers.parser(__doc__)
     parser.add_argument(
         "--worlds", nargs="+", default=["office", "random", "mine"], help="world names"
     )

@@ -41,7 +41,6 @@ import json
 import math
 import os
 import resource
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -81,13 +80,11 @@ def parse_input(spec: str) -> tuple[str, float | None]:
 
 def nees_stats(truth: np.ndarray, poses: np.ndarray, covs: np.ndarray) -> dict[str, float]:
     """Mean NEES and the share of frames inside its 95 % band."""
-    from scipy.stats import chi2
-
-    from pcslam.evaluation.consistency import nees
+    from pcslam.evaluation.consistency import nees, nees_fraction_inside
 
     e = nees(truth, poses, covs)
-    lo, hi = chi2.ppf([(1 - BAND) / 2, (1 + BAND) / 2], DOF)
-    return {"mean": float(e.mean()), "inside": float(np.mean((e >= lo) & (e <= hi)))}
+    inside, _ = nees_fraction_inside(e[None, :], DOF, BAND)
+    return {"mean": float(e.mean()), "inside": inside}
 
 
 def _rss_mb() -> float:
@@ -156,13 +153,6 @@ def run_one(job: dict) -> dict:
     return out
 
 
-def child(args: list[str]) -> dict:
-    """Run ``sys.executable this-file args`` and return the JSON its last line prints."""
-    cmd = [sys.executable, __file__, *args]
-    out = subprocess.run(cmd, check=True, stdout=subprocess.PIPE, text=True).stdout
-    return json.loads(out.strip().splitlines()[-1])
-
-
 # --------------------------------------------------------------------------- tables
 
 
@@ -171,14 +161,6 @@ def _stats(values) -> dict[str, float] | None:
     if not v or not all(math.isfinite(x) for x in v):
         return None
     return {"mean": float(np.mean(v)), "min": float(min(v)), "max": float(max(v))}
-
-
-def _cell(s: dict | None, spec: str = ".3g") -> str:
-    """Mean, and (min–max) when the seeds differ at the digits shown."""
-    if s is None:
-        return "–"
-    text, lo, hi = (format(s[k], spec) for k in ("mean", "min", "max"))
-    return text if lo == hi else f"{text} ({lo}–{hi})"
 
 
 def _nees_of(rs: list[dict], key: str, part: str) -> dict | None:
@@ -276,18 +258,15 @@ def scaling_md(ladder: list[dict]) -> list[str]:
     def pair(rs: dict, fn) -> str:
         return " / ".join("–" if b not in rs else fn(rs[b]) for b in BACKENDS)
 
-    def num(v, spec: str) -> str:
-        return "–" if v is None else format(v, spec)
-
     lines = [SCALING_HEADER, "|" + "---|" * (SCALING_HEADER.count("|") - 1)]
     for length, rs in by_length.items():
         cells = [
             str(length),
             str(next(iter(rs.values()))["frames"]),
             pair(rs, lambda r: f"{r['cpu_ms_per_frame']:.2f}"),
-            pair(rs, lambda r: num(r["last_tenth_ms_per_frame"], ".2f")),
+            pair(rs, lambda r: scaling._fmt(r["last_tenth_ms_per_frame"], ".2f")),
             pair(rs, lambda r: str(r["landmarks"])),
-            pair(rs, lambda r: num(r["keyframes"], "d")),
+            pair(rs, lambda r: scaling._fmt(r["keyframes"], "d")),
             pair(rs, lambda r: f"{r['peak_rss_mb']:.0f}"),
             pair(rs, lambda r: f"{r['peak_rss_mb'] - r['rss_after_simulation_mb']:.0f}"),
         ]
@@ -310,11 +289,7 @@ def print_tables(doc: dict) -> None:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(
-        description=__doc__.splitlines()[0],
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-        epilog="\n".join(__doc__.splitlines()[2:]),
-    )
+    ap = _peers.parser(__doc__)
     ap.add_argument(
         "--inputs", nargs="*", default=list(DEFAULT_INPUTS), metavar="NAME[:N]",
         help="matrix inputs, N: a world's first robot seconds or a log's first scans "
@@ -335,7 +310,6 @@ def main() -> None:
         "--tables", type=Path, help="print the tables of an earlier --json, run nothing"
     )
     ap.add_argument("--child", help=argparse.SUPPRESS)  # one run's job, as JSON
-    ap.add_argument("--scale", nargs=3, help=argparse.SUPPRESS)  # one ladder run
     args = ap.parse_args()
     if args.tables is not None:
         print_tables(json.loads(args.tables.read_text()))
@@ -343,23 +317,17 @@ def main() -> None:
     if args.child is not None:
         print(json.dumps(run_one(json.loads(args.child))))
         return
-    if args.scale is not None:
-        length, seed, backend = args.scale
-        print(json.dumps(scaling.run_one(float(length), int(seed), not args.no_vertical, backend)))
-        return
 
     runs = []
     for spec in args.inputs:
         name, limit = parse_input(spec)
-        need = matrix.INPUTS[name].needs()
-        if need is not None and not (args.data / need).is_file():
-            _peers.log(f"{name}: {args.data / need} absent, left out")
+        if not matrix.present([name], args.data):
             continue
         for seed in args.seeds:
             for backend in args.backends:
                 job = {"spec": spec, "input": name, "limit": limit, "seed": seed,
                        "backend": backend, "data": str(args.data)}  # fmt: skip
-                r = child(["--child", json.dumps(job)])
+                r = _peers.child_json(__file__, ["--child", json.dumps(job)])
                 runs.append(r)
                 nees = "" if r["nees"] is None else f", NEES {r['nees']['mean']:.2f}"
                 _peers.log(
@@ -369,8 +337,7 @@ def main() -> None:
     ladder = []
     for length in args.lengths:
         for backend in args.backends:
-            extra = ["--no-vertical"] if args.no_vertical else []
-            r = child(["--scale", str(length), str(args.seeds[0]), backend, *extra])
+            r = scaling.child(length, args.seeds[0], not args.no_vertical, backend)
             ladder.append(r)
             _peers.log(
                 f"{r['route_m']:.0f} m {backend}: {r['cpu_ms_per_frame']:.2f} ms/frame, "

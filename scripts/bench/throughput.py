@@ -39,7 +39,6 @@ examples:
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import os
 import resource
@@ -104,11 +103,7 @@ def _cpu_seconds() -> float:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(
-        description=__doc__.splitlines()[0],
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-        epilog="\n".join(__doc__.splitlines()[2:]),
-    )
+    ap = _peers.parser(__doc__)
     ap.add_argument("--world", default="office")
     ap.add_argument("--log", type=Path, help="time this recorded log instead of a world")
     ap.add_argument("--scans", type=int, default=None, help="with --log: its first scans only")
