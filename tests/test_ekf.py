@@ -330,6 +330,42 @@ def test_joseph_update_equals_dense_textbook(n_points, n_lines):
         assert np.array_equal(f.P, f.P.T), "P must stay exactly symmetric"
 
 
+def test_held_back_updates_read_and_end_as_updates_applied_one_by_one():
+    """A step's updates are added to P together (one pass over it): until then every
+    read that does not pass over P (pose, landmark and joint covariances, innovations,
+    gating distances) sees them, and the end is the updates applied one at a time."""
+    import pcslam.ekf.filter as filter_module
+
+    held, each = random_filter(40, 40, seed=3), random_filter(40, 40, seed=3)
+    assert held.size > filter_module._STRIP  # the strip pass as well
+    rng = np.random.default_rng(5)
+    # More update columns than are held back at once: a pass happens mid-way too.
+    ids = rng.choice(held.landmark_ids, filter_module._PENDING_RANK // 2 + 8)
+    for lm_id in ids:
+        model = PointModel(MOUNT) if held.layout.kind_of(lm_id) == "point" else LineModel(MOUNT)
+        z = model.h(held.pose, held.landmark(lm_id)[0]) + rng.normal(0, 0.02, 2)
+        R = np.diag([0.01, 0.002])
+        a, b = held.update(lm_id, z, R, model), each.update(lm_id, z, R, model)
+        assert np.isfinite(each.P).all()  # a full read: the update is added to P now
+        assert a.applied and b.applied
+        np.testing.assert_allclose(a.S, b.S, rtol=1e-10, atol=1e-15)
+        np.testing.assert_allclose(held.pose_cov, each.pose_cov, rtol=1e-10, atol=1e-15)
+        other = held.landmark_ids[int(rng.integers(held.n_landmarks))]
+        np.testing.assert_allclose(
+            held.joint("robot", other)[1], each.joint("robot", other)[1], rtol=1e-9, atol=1e-15
+        )
+        lines = [i for i in held.landmark_ids if held.layout.kind_of(i) == "line"]
+        z_line, r_line = [2.0, 0.3], np.diag([0.01, 0.002])
+        np.testing.assert_allclose(
+            held.gate_distances(lines, z_line, r_line, LineModel(MOUNT)),
+            each.gate_distances(lines, z_line, r_line, LineModel(MOUNT)),
+            rtol=1e-9,
+        )
+    np.testing.assert_allclose(held.P, each.P, rtol=1e-9, atol=1e-14)
+    np.testing.assert_allclose(held.x, each.x, rtol=1e-12, atol=1e-14)
+    assert np.array_equal(held.P, held.P.T)
+
+
 def test_gate_distances_equal_each_innovation():
     """The association's vectorised gating distances are each pair's innovation d2: lines
     on both sides of the sensor and in both charts, points all around."""

@@ -1104,8 +1104,10 @@ def test_graph_back_end_closes_the_room_s_second_lap(room_run):
     )
     graph = [e for e in res.events if e["kind"] == "graph"]
     assert len(graph) == 1 and "'loop_closures': 0" not in graph[0]["message"]
-    assert np.array_equal(res.log["filter_poses"], ekf.poses)  # the graph feeds nothing back
-    assert np.array_equal(res.log["filter_covs"], ekf.covs)
+    # The graph feeds nothing back: the filter's estimate is the filter alone's, to the
+    # rounding of its covariance passes (whose sums the clone's rows regroup).
+    np.testing.assert_allclose(res.log["filter_poses"], ekf.poses, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(res.log["filter_covs"], ekf.covs, rtol=1e-9, atol=1e-18)
     assert np.all(np.isfinite(res.poses))
     # The run's covariances are the graph's own (the keyframes' marginals composed with
     # the motion since them), not the filter's.

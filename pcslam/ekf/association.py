@@ -267,7 +267,7 @@ def joint_mahalanobis(
         nu[r : r + m] = inn.nu
         R_all[r : r + m, r : r + m] = R
         r += m
-    S = H @ filt.P[np.ix_(idx, idx)] @ H.T + R_all
+    S = H @ filt.cov_block(idx) @ H.T + R_all
     try:
         chol = np.linalg.cholesky(0.5 * (S + S.T))
     except np.linalg.LinAlgError:
@@ -334,7 +334,7 @@ class _JCBB:
             self.nu.append(inn.nu)
             self.R.append(np.asarray(observations[i][1], dtype=float))
         # Gram matrix of every pairing against every other: HP Hᵀ without R.
-        self.G = H @ filt.P[np.ix_(idx, idx)] @ H.T
+        self.G = H @ filt.cov_block(idx) @ H.T
 
     def extend(self, chosen_rows, L, w, p):
         rp = self.rows[p]

@@ -47,6 +47,8 @@ logger = logging.getLogger(__name__)
 #: Above this state size the rank-2m covariance update runs in row strips, which keeps
 #: the temporaries small and the transposed writes in cache.
 _STRIP = 64
+#: Columns of held-back updates that trigger their pass over P (see _joseph).
+_PENDING_RANK = 64
 
 
 @dataclass(frozen=True)
@@ -233,7 +235,12 @@ class EkfFilter:
             )
         cap = max(int(capacity), ROBOT_DIM)
         self._x = np.zeros(cap)
-        self._P = np.zeros((cap, cap))
+        self._Ps = np.zeros((cap, cap))
+        # Updates not yet added to the stored P: P = _Ps + U Wᵀ + W Uᵀ with U, W the
+        # first _pending_rank columns of _pu, _pw (see _joseph).
+        self._pu = np.zeros((0, _PENDING_RANK))
+        self._pw = np.zeros((0, _PENDING_RANK))
+        self._pending_rank = self._pending_n = 0
         self._x[:3] = pose
         self._x[2] = wrap_scalar(float(pose[2]))
         self._P[:3, :3] = 0.5 * (cov + cov.T)
@@ -243,6 +250,67 @@ class EkfFilter:
         self._idx_cache: dict[int, np.ndarray] = {}
 
     # ------------------------------------------------------------------ accessors
+
+    @property
+    def _P(self) -> np.ndarray:
+        """The covariance, the held-back updates added first (see :meth:`_hold`). Every
+        method reads and writes ``P`` through this but the update itself and the reads
+        that take the held-back updates into account on their own rows."""
+        if self._pending_rank:
+            self._flush()
+        return self._Ps
+
+    @_P.setter
+    def _P(self, value: np.ndarray) -> None:
+        self._flush()
+        self._Ps = value
+
+    def _flush(self) -> None:
+        """Add the pending updates to the stored ``P``: one pass over it for all of them."""
+        if not self._pending_rank:
+            return
+        u, w = self._pending()
+        self._pending_rank = 0
+        n = u.shape[0]
+        self._add_sym_rank(self._Ps[:n, :n], u, w)
+
+    def _pending(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """The held-back updates as ``(U, W)``, each (n, r) (views); None when none."""
+        r = self._pending_rank
+        if not r:
+            return None
+        n = self._pending_n  # the state grows only after a pass (augment reads P first)
+        return self._pu[:n, :r], self._pw[:n, :r]
+
+    def _hold(self, u: np.ndarray, w: np.ndarray) -> None:
+        """Hold back the update ``P += u wᵀ + w uᵀ`` (each (n, m)), passing over ``P``
+        with those held before once they are :data:`_PENDING_RANK` columns."""
+        n, m = u.shape
+        if self._pending_rank + m > _PENDING_RANK:
+            self._flush()
+        if m > _PENDING_RANK:
+            self._add_sym_rank(self._Ps[:n, :n], u, w)
+            return
+        if self._pu.shape[0] < n:
+            cap = self._Ps.shape[0]
+            self._pu, self._pw = np.zeros((cap, _PENDING_RANK)), np.zeros((cap, _PENDING_RANK))
+        r = self._pending_rank
+        self._pending_n = n
+        self._pu[:n, r : r + m] = u
+        self._pw[:n, r : r + m] = w
+        self._pending_rank = r + m
+
+    def cov_block(self, idx) -> np.ndarray:
+        """The covariance of state rows ``idx`` (a copy, ``(k, k)``), without a pass over
+        the whole of ``P``."""
+        idx = np.asarray(idx, dtype=np.intp)
+        out = self._Ps[np.ix_(idx, idx)]
+        pending = self._pending()
+        if pending is not None:
+            u, w = pending[0][idx], pending[1][idx]
+            t = u @ w.T
+            out += t + t.T
+        return out
 
     @property
     def size(self) -> int:
@@ -277,13 +345,13 @@ class EkfFilter:
     @property
     def pose_cov(self) -> np.ndarray:
         """Robot pose covariance ``(3, 3)`` (a copy)."""
-        return self._P[:3, :3].copy()
+        return self.cov_block(np.arange(ROBOT_DIM))
 
     def landmark(self, lm_id: BlockKey) -> tuple[np.ndarray, np.ndarray]:
         """Mean ``(m,)`` and covariance ``(m, m)`` of one landmark, or of a named block
         (copies)."""
         sl = self.layout.slice_of(lm_id)
-        return self._x[sl].copy(), self._P[sl, sl].copy()
+        return self._x[sl].copy(), self.cov_block(np.arange(sl.start, sl.stop))
 
     @property
     def landmark_ids(self) -> list[int]:
@@ -450,7 +518,7 @@ class EkfFilter:
         if depends is None:
             return self._innovation(block, z, R, model)
         idx, H, nu, h_r, h_l = self._linearized(block, z, model, depends)
-        S = H @ self._P[np.ix_(idx, idx)] @ H.T + R
+        S = H @ self.cov_block(idx) @ H.T + R
         return Innovation(nu, 0.5 * (S + S.T), h_r, h_l)
 
     def gate_distances(self, lm_ids, z, R, model: MeasurementModel) -> np.ndarray:
@@ -471,14 +539,24 @@ class EkfFilter:
             raise EKFError(f"gate_distances needs a 2-D model, got {model!r}")
         starts = self.layout.landmark_rows(ids)[1]
         rows = starts[:, None] + np.arange(2)  # (C, 2)
-        x, P = self._x, self._P
+        x, P = self._x, self._Ps
         z_hat, h_r, h_l = model.linearize_many(x[:3], x[rows])
         nu = model.residual_many(np.asarray(z, dtype=float), z_hat)
         p_rl = np.moveaxis(P[:3][:, rows], 0, 1)  # (C, 3, 2)
         p_ll = P[rows[:, :, None], rows[:, None, :]]  # (C, 2, 2)
+        p_rr = P[:3, :3]
+        pending = self._pending()
+        if pending is not None:  # the held-back updates, on these blocks only: O(C r)
+            u, w = pending
+            ur, wr, ul, wl = u[:3], w[:3], u[rows], w[rows]  # (3, r), (C, 2, r)
+            p_rl = p_rl + np.einsum("ir,cjr->cij", ur, wl) + np.einsum("ir,cjr->cij", wr, ul)
+            t = np.einsum("cir,cjr->cij", ul, wl)
+            p_ll = p_ll + t + np.swapaxes(t, 1, 2)
+            t = ur @ wr.T
+            p_rr = p_rr + t + t.T
         cross = np.einsum("cij,cjk,clk->cil", h_r, p_rl, h_l)
         S = (
-            np.einsum("cij,jk,clk->cil", h_r, P[:3, :3], h_r)
+            np.einsum("cij,jk,clk->cil", h_r, p_rr, h_r)
             + cross
             + np.swapaxes(cross, 1, 2)
             + np.einsum("cij,cjk,clk->cil", h_l, p_ll, h_l)
@@ -496,11 +574,10 @@ class EkfFilter:
 
     def _innovation(self, block, z, R, model: MeasurementModel) -> Innovation:
         sl = block.slice
-        P = self._P
         z_hat, h_r, h_l = model.linearize(self._x[:3], self._x[sl])
         nu = model.residual(z, z_hat)
-        cross = h_r @ P[:3, sl] @ h_l.T
-        S = h_r @ P[:3, :3] @ h_r.T + cross + cross.T + h_l @ P[sl, sl] @ h_l.T + R
+        H = np.concatenate([h_r, h_l], axis=1)
+        S = H @ self.cov_block(self._robot_and(block)) @ H.T + R
         return Innovation(nu, 0.5 * (S + S.T), h_r, h_l)
 
     def update(
@@ -615,7 +692,7 @@ class EkfFilter:
             R_all[r : r + m, r : r + m] = R
             r += m
         idx = self.layout.indices(cols, robot=True)
-        S = H @ self._P[np.ix_(idx, idx)] @ H.T + R_all
+        S = H @ self.cov_block(idx) @ H.T + R_all
         result = self._joseph(
             idx, H, nu, 0.5 * (S + S.T), np.concatenate([c[1] for c in checked]), R_all
         )
@@ -642,8 +719,13 @@ class EkfFilter:
         """
         m = nu.shape[0]
         n = self.size
-        P = self._P[:n, :n]
+        P = self._Ps[:n, :n]
         pht = P[:, idx] @ H.T  # P Hᵀ, (n, m): only the observed columns of P take part
+        pending = self._pending()
+        if pending is not None:
+            # The updates since the last pass over P, on the observed columns only: O(n r m).
+            u, w = pending
+            pht += u @ (w[idx].T @ H.T) + w @ (u[idx].T @ H.T)
         if S is None:
             S = H @ pht[idx] + R
             S = 0.5 * (S + S.T)
@@ -664,8 +746,11 @@ class EkfFilter:
         self._x[:n] += gain @ nu
         self._x[2] = wrap_scalar(float(self._x[2]))
         # Joseph: P - K PHtᵀ - PHt Kᵀ + K S Kᵀ = P + K Bᵀ + B Kᵀ with B = K S / 2 - PHt.
-        self._add_sym_rank(P, gain, 0.5 * (gain @ S) - pht)
-        if not (P[0, 0] >= 0.0 and P[1, 1] >= 0.0 and P[2, 2] >= 0.0):
+        # Held back and added with the next ones in one pass over P: a step's updates
+        # each touch all of P, and on a large map reading and writing it is their cost.
+        self._hold(gain, 0.5 * (gain @ S) - pht)
+        robot = self.cov_block(np.arange(ROBOT_DIM))
+        if not (robot[0, 0] >= 0.0 and robot[1, 1] >= 0.0 and robot[2, 2] >= 0.0):
             self.monitor.record(
                 self.step, "numerical", "robot pose variance became negative or NaN"
             )
@@ -874,7 +959,7 @@ class EkfFilter:
                 for k in keys
             ]
         )
-        return self._x[idx].copy(), self._P[np.ix_(idx, idx)].copy()
+        return self._x[idx].copy(), self.cov_block(idx)
 
     def _add_block(self, kind: str, dim: int, lm_id: int | None, name: str | None) -> BlockKey:
         """A new block in the layout: landmark ``lm_id`` (None: the next id), or the
