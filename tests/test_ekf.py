@@ -366,6 +366,30 @@ def test_held_back_updates_read_and_end_as_updates_applied_one_by_one():
     assert np.array_equal(held.P, held.P.T)
 
 
+def test_marginalising_blocks_out_leaves_the_joint_of_the_rest():
+    f = random_filter(10, 10, seed=4)
+    f.clone_robot("clone")
+    ids = f.landmark_ids
+    gone = [ids[0], ids[7], ids[-1]]
+    kept = [k for k in [*ids, "clone"] if k not in gone]
+    x0, p0 = f.joint("robot", *kept)
+    f.marginalise(gone)
+    assert f.landmark_ids == [i for i in ids if i not in gone]
+    assert f.size == 3 + sum(f.layout.dim_of(k) for k in kept)
+    x1, p1 = f.joint("robot", *kept)
+    np.testing.assert_array_equal(x1, x0)
+    np.testing.assert_array_equal(p1, p0)
+    np.testing.assert_array_equal(f.P, f.P.T)
+    with pytest.raises(EKFError):
+        f.landmark(gone[0])
+    # It goes on as a filter: a landmark added after is a new block at the end.
+    model = PointModel(MOUNT)
+    new = f.augment([2.0, 0.1], np.diag([0.01, 0.001]), model)
+    assert new not in gone and f.layout.slice_of(new).stop == f.size
+    z = model.h(f.pose, f.landmark(new)[0])
+    assert f.update(new, z, np.diag([0.01, 0.001]), model).applied
+
+
 def test_gate_distances_equal_each_innovation():
     """The association's vectorised gating distances are each pair's innovation d2: lines
     on both sides of the sensor and in both charts, points all around."""

@@ -1117,6 +1117,34 @@ def test_graph_back_end_closes_the_room_s_second_lap(room_run):
     assert graph_ate < max(1.5 * ekf_ate, 0.005)
 
 
+def test_graph_back_end_lets_landmarks_out_of_reach_go(room_run):
+    """Beside the graph the filter is local: a wall seen nowhere within the features'
+    reach of the robot leaves the filter for the map, and is mapped again when the robot
+    comes back; the map keeps both, each where the wall is, and the path stays good."""
+    import ast
+
+    world, cfg, run = room_run
+    near = override(cfg, slam={"workers": 1}, experimental={"features": {"max_range": 3.5}})
+    res = slam_frames(override(near, slam={"backend": "graph"}), run.frames, run.extrinsics)
+    ekf = slam_frames(override(near, slam={"backend": "ekf"}), run.frames, run.extrinsics)
+    (graph,) = [e["message"] for e in res.events if e["kind"] == "graph"]
+    retired = ast.literal_eval(graph[len("pose graph: ") :])["landmarks_retired"]
+    # The room's end walls are 8 m from the far end of the route: gone on each lap.
+    assert retired >= 2
+    ids = [lm["id"] for lm in res.landmarks]
+    assert len(ids) == len(set(ids)) and len(ids) > len(ekf.landmarks)
+    truth = unique_lines(world.section(0.3))
+    for lm in res.landmarks:
+        assert lm["type"] == "line"
+        rho, alpha = lm["params"]["rho"], lm["params"]["alpha"]
+        d = np.abs(truth[:, 0] - rho) + np.abs(wrap_angle(truth[:, 1] - alpha))
+        j = int(np.argmin(d))
+        assert abs(truth[j, 0] - rho) < 0.05 and abs(wrap_angle(truth[j, 1] - alpha)) < 0.02
+    graph_ate, ekf_ate = ate(res.truth, res.poses)["rmse"], ate(ekf.truth, ekf.poses)["rmse"]
+    assert graph_ate < max(1.5 * ekf_ate, 0.005)
+    assert not any("retired" in e["message"] for e in ekf.events if e["kind"] == "graph")
+
+
 def test_a_metre_between_scans_is_motion_and_a_teleport_is_a_jump():
     """The odometry-jump gate is by time: 1.5 m between scans a second apart is driving,
     the same 1.5 m in 25 ms is not."""

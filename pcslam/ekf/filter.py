@@ -32,7 +32,7 @@ from pcslam.geometry.se2 import wrap_scalar
 Depends = tuple[BlockKey, np.ndarray] | list[tuple[BlockKey, np.ndarray]] | None
 
 if TYPE_CHECKING:
-    from collections.abc import Sequence
+    from collections.abc import Iterable, Sequence
 
 __all__ = [
     "DivergenceMonitor",
@@ -929,6 +929,28 @@ class EkfFilter:
         self._P[n : n + m, n : n + m] = 0.5 * (cov + cov.T)
         self._x[n : n + m] = mean
         return new_id
+
+    def marginalise(self, keys: Iterable[BlockKey]) -> None:
+        """Take blocks ``keys`` out of the state: for a Gaussian, marginalising a block
+        out is dropping its rows and columns, so what remains is exactly the joint of
+        the rest. The blocks after them move up (their keys stay). O(n²)."""
+        keys = list(keys)
+        if not keys:
+            return
+        n = self.size
+        drop = np.zeros(n, dtype=bool)
+        for key in keys:
+            drop[self.layout.slice_of(key)] = True
+        keep = np.flatnonzero(~drop)
+        P = self._P
+        m = keep.size
+        self._x[:m] = self._x[keep]
+        P[:m, :m] = P[np.ix_(keep, keep)]
+        self._x[m:n] = 0.0
+        P[m:n, :n] = 0.0
+        P[:m, m:n] = 0.0
+        self.layout.remove(keys)
+        self._idx_cache.clear()
 
     def clone_robot(self, name: str) -> None:
         """Hold a copy of the robot pose in the named block ``name`` (added on first use):

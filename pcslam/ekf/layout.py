@@ -159,6 +159,22 @@ class StateLayout:
         self._append(name, kind, dim)
         return name
 
+    def remove(self, keys: Iterable[BlockKey]) -> None:
+        """Take blocks ``keys`` out; the blocks after them move up to close the gaps
+        (their order kept). Raises :class:`EKFError` for an unknown key."""
+        gone = {self.block(k).key for k in keys}
+        if not gone:
+            return
+        blocks = [b for b in self._blocks.values() if b.key not in gone]
+        self._blocks = {}
+        self._size = ROBOT_DIM
+        self._id_start[:] = -1
+        for b in blocks:
+            self._append(b.key, b.kind, b.dim)
+            if not isinstance(b.key, str):
+                self._index_id(self._blocks[b.key])
+        self._ids = [i for i in self._ids if i not in gone]
+
     def _append(self, key: BlockKey, kind: str, dim: int) -> None:
         self._blocks[key] = StateBlock(key, kind, self._size, int(dim))
         self._size += int(dim)

@@ -243,6 +243,11 @@ class FrontEnd:
         self.calibration: WheelCalibration | None = None
         self.reset()
 
+    @property
+    def feature_range(self) -> float:
+        """m: the farthest reading lines and pillars are extracted from."""
+        return float(self.lines.params["max_range"])
+
     def reset(self) -> None:
         """A run starts: a fresh wheel calibration
         (``experimental.slam.fusion.wheel_calibration``, fused only), before any worker

@@ -56,7 +56,8 @@ from pcslam.slam.frontend import (
 )
 from pcslam.slam.observe import FrameObserver, FrameView
 from pcslam.slam.planes import VerticalPlanes
-from pcslam.slam.record import Recorder, StepStats, build_result
+from pcslam.slam.reach import Reach
+from pcslam.slam.record import Recorder, StepStats, build_result, map_landmarks
 from pcslam.slam.result import SlamResult
 from pcslam.slam.schedule import FrameStep, schedule
 from pcslam.slam.settings import horizontal_mount
@@ -302,6 +303,12 @@ class SlamRun:
         self.backend: GraphBackend | None = None
         if self.cfg.slam.backend == "graph" and fixed_map is None:
             self.backend = GraphBackend.from_config(loop.graph)
+        # Beside the graph the filter is local: landmarks out of the laser's reach leave
+        # it (their estimates then are in the map), where sightings say where they are.
+        self.reach: Reach | None = None
+        if self.backend is not None and self.association.logs_sightings:
+            self.reach = Reach(loop.front.mount)
+        self.retired: list[dict[str, Any]] = []
         # The sweep's slip is carried into the motion only where the motion is the
         # wheels' own: the scan matcher's increments fused into it (fusion.model
         # 'increment', or scan matching alone) are not the wheels' error, and taking the
@@ -344,7 +351,20 @@ class SlamRun:
         stats.scan_weight = scan_weight
         self.record(st, motion, obs, stats)
         if self.backend is not None and motion is not None:
-            self.backend.step(st.k, self.filt, lambda: self.keyframe_points(st, fe))
+            if self.backend.step(st.k, self.filt, lambda: self.keyframe_points(st, fe)):
+                self.retire(min(st.frame.scan_h.range_max, self.loop.front.feature_range))
+
+    def retire(self, reach: float) -> None:
+        """At a keyframe: the landmarks seen nowhere within ``reach`` (m: the laser's,
+        or the features' if shorter) of the laser leave the filter for the map
+        (:mod:`pcslam.slam.reach`)."""
+        if self.reach is None:
+            return
+        gone = self.reach.beyond(self.filt.pose, reach)
+        if gone:
+            self.retired.extend(map_landmarks(self.filt, self.rec.times_seen, gone))
+            self.filt.marginalise(gone)
+            self.reach.forget(gone)
 
     def keyframe_points(self, st: FrameStep, fe: FrontEndResult) -> np.ndarray:
         """The step's horizontal scan as points (n, 2) in the base frame, deskewed where
@@ -505,6 +525,8 @@ class SlamRun:
             if not res.applied:
                 return
             rec.innovation(k, d.lm_id, res)
+            if self.reach is not None:
+                self.reach.seen(d.lm_id, self.filt.pose, obs.extents[d.obs])
         stats.add_update(res, model.dim)
         rec.seen(d.lm_id)
 
@@ -547,8 +569,11 @@ class SlamRun:
             rec.event(len(rec) - 1, "odometry", message)
         planes = self.planes.summary() if self.planes is not None else VerticalPlanes.counts()
         result = build_result(rec, filt, planes)
+        result.landmarks = self.retired + result.landmarks
         if self.backend is not None:
             summary = self.backend.summary()
+            if self.reach is not None:
+                summary["landmarks_retired"] = len(self.retired)
             log.info("pose graph: %s", summary)
             result.events.append(
                 {"step": len(rec) - 1, "kind": "graph", "message": f"pose graph: {summary}"}

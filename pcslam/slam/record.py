@@ -124,11 +124,13 @@ class Recorder:
         return columns | {"innovations": np.array(self.innovations, dtype=float).reshape(-1, 5)}
 
 
-def map_landmarks(filt: EkfFilter, times_seen: dict[int, int]) -> list[dict[str, Any]]:
-    """The filter's landmarks as :attr:`SlamResult.landmarks` (lines in Hessian form:
-    ``rho >= 0``)."""
+def map_landmarks(
+    filt: EkfFilter, times_seen: dict[int, int], ids: list[int] | None = None
+) -> list[dict[str, Any]]:
+    """The filter's landmarks (or those of ``ids``) as :attr:`SlamResult.landmarks`
+    (lines in Hessian form: ``rho >= 0``)."""
     landmarks = []
-    for lm_id in filt.landmark_ids:
+    for lm_id in filt.landmark_ids if ids is None else ids:
         mean, cov = filt.landmark(lm_id)
         kind = filt.layout.kind_of(lm_id)
         if kind == "line":

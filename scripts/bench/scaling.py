@@ -10,10 +10,12 @@ timed), then ``pcslam.pipeline.slam_frames`` with the default config and ``slam.
 
 Printed per length: frames, robot seconds, the SLAM stage's CPU ms per frame over the
 whole run and over its last tenth (the cost once the map is large), its real-time factor
-(40 Hz scans: 25 ms of robot time each) and frames per second, the landmarks and
-keyframes at the end, and memory: the peak resident set of the process after the
-simulation (the simulated frames held in memory, the SLAM stage's input) and at the end
-(``ru_maxrss``), and the SLAM stage's own growth of the peak (the second less the first).
+(40 Hz scans: 25 ms of robot time each) and frames per second, the ATE against the
+truth (the price of the speed), the landmarks mapped (in brackets those the filter let
+go of out of the laser's reach, :mod:`pcslam.slam.reach`) and the keyframes, and
+memory: the peak resident set of the process after the simulation (the simulated frames
+held in memory, the SLAM stage's input) and at the end (``ru_maxrss``), and the SLAM
+stage's own growth of the peak (the second less the first).
 The targets (issue 40): the SLAM stage >= 10x real time, peak memory <= 2 GB.
 
 The simulated frames are held in memory (about 100 kB each with the vertical scanner, 40
@@ -46,8 +48,8 @@ PITCH = PILLAR + DRIFT
 
 HEADER = (
     "| route m | pillars | frames | robot s | CPU ms / frame | last tenth ms / frame "
-    "| × real time | frames / s | landmarks | keyframes | RSS after simulation MB "
-    "| peak RSS MB | SLAM growth MB |"
+    "| × real time | frames / s | ATE m | landmarks (retired) | keyframes "
+    "| RSS after simulation MB | peak RSS MB | SLAM growth MB |"
 )
 
 
@@ -88,6 +90,7 @@ def run_one(length: float, seed: int, vertical: bool, backend: str | None = None
     """One length, in this process: simulate, then time the SLAM stage (``slam.backend``
     as configured, or ``backend``)."""
     from pcslam.config import PcslamConfig, WorldConfig, override
+    from pcslam.evaluation import ate
     from pcslam.pipeline import slam_frames
     from pcslam.simulate import simulate
     from pcslam.worlds import get_world
@@ -125,10 +128,12 @@ def run_one(length: float, seed: int, vertical: bool, backend: str | None = None
     last = None
     if len(tail) >= 2 and tail[-1][0] > tail[0][0]:
         last = 1e3 * (tail[-1][1] - tail[0][1]) / (tail[-1][0] - tail[0][0])
-    keyframes = None
+    keyframes, retired = None, 0
     for e in res.events:  # the back end's closing event: "pose graph: {...}"
         if e.get("kind") == "graph" and e["message"].startswith("pose graph: "):
-            keyframes = ast.literal_eval(e["message"][len("pose graph: ") :]).get("keyframes")
+            summary = ast.literal_eval(e["message"][len("pose graph: ") :])
+            keyframes = summary.get("keyframes")
+            retired = summary.get("landmarks_retired", 0)
     return {
         "route_m": route_length(route),
         "pillars": [nx, ny],
@@ -140,7 +145,9 @@ def run_one(length: float, seed: int, vertical: bool, backend: str | None = None
         "last_tenth_ms_per_frame": last,
         "x_real_time_cpu": robot / cpu,
         "frames_per_s_cpu": n / cpu,
+        "ate_m": ate(res.truth, res.poses)["rmse"],
         "landmarks": len(res.landmarks),
+        "landmarks_retired": retired,
         "keyframes": keyframes,
         "rss_after_simulation_mb": rss_sim,
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
@@ -197,7 +204,8 @@ def main() -> None:
             f"| {r['route_m']:.0f} | {r['pillars'][0]} x {r['pillars'][1]} | {r['frames']} "
             f"| {r['robot_seconds']:.0f} | {r['cpu_ms_per_frame']:.2f} "
             f"| {_fmt(r['last_tenth_ms_per_frame'], '.2f')} | {r['x_real_time_cpu']:.1f}× "
-            f"| {r['frames_per_s_cpu']:.0f} | {r['landmarks']} | {_fmt(r['keyframes'], 'd')} "
+            f"| {r['frames_per_s_cpu']:.0f} | {r['ate_m']:.3f} "
+            f"| {r['landmarks']} ({r.get('landmarks_retired', 0)}) | {_fmt(r['keyframes'], 'd')} "
             f"| {r['rss_after_simulation_mb']:.0f} | {r['peak_rss_mb']:.0f} | {growth:.0f} |"
         )
     print("\nTargets (issue 40): SLAM >= 10× real time; peak memory <= 2 GB.")
