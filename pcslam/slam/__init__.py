@@ -19,6 +19,8 @@ The modules, in the order a frame meets them:
   (:mod:`~pcslam.slam.record`), with the filter's auxiliary states
   (:mod:`~pcslam.slam.states`) and the vertical scanner's planes
   (:mod:`~pcslam.slam.planes`);
+- :mod:`~pcslam.slam.backend`: the pose graph beside the filter (``slam.backend:
+  graph``), which lets go of the landmarks out of reach (:mod:`~pcslam.slam.reach`);
 - :mod:`~pcslam.slam.result`: :class:`SlamResult` and its files;
 - :mod:`~pcslam.slam.relocalise`: the second pass against the fixed map
   (:mod:`~pcslam.slam.fixed_map`).
