@@ -1117,6 +1117,25 @@ def test_graph_back_end_closes_the_room_s_second_lap(room_run):
     assert graph_ate < max(1.5 * ekf_ate, 0.005)
 
 
+def test_reach_is_the_distance_from_the_laser_to_all_a_landmark_was_seen_over():
+    from pcslam.slam.reach import Reach
+
+    reach = Reach(mount=(0.5, 0.0, np.pi / 2))  # the laser 0.5 m ahead, facing left
+    # The laser's (2, -1)..(2, 1) is the base's x 1.5 ... -0.5 at y 2: seen from x = 0
+    # and from x = 10, the wall's box spans x -0.5 ... 11.5.
+    reach.seen(7, np.zeros(3), np.array([[2.0, -1.0], [2.0, 1.0]]))
+    reach.seen(7, np.array([10.0, 0.0, 0.0]), np.array([[2.0, -1.0], [2.0, 1.0]]))
+    reach.seen(8, np.zeros(3), np.array([[1.0, 0.0], [1.0, 0.5]]))  # x 0 ... 0.5 at y 1
+    # From the base at (5, 0) the laser is 2 m from the wall's nearest part.
+    assert reach.beyond(np.array([5.0, 0.0, 0.0]), 2.0) == [8]
+    assert reach.beyond(np.array([5.0, 0.0, 0.0]), 1.9) == [7, 8]
+    # The laser, not the base, must be within reach: the base at (-1.5, 0) is 1.8 m from
+    # landmark 8, its laser 1.41 m.
+    assert 8 not in reach.beyond(np.array([-1.5, 0.0, 0.0]), 1.5)
+    reach.forget([7])
+    assert reach.beyond(np.array([100.0, 0.0, 0.0]), 1.0) == [8]
+
+
 def test_graph_back_end_lets_landmarks_out_of_reach_go(room_run):
     """Beside the graph the filter is local: a wall seen nowhere within the features'
     reach of the robot leaves the filter for the map, and is mapped again when the robot
