@@ -705,7 +705,7 @@ class EkfFilter:
         return result
 
     def _robot_and(self, block) -> np.ndarray:
-        """State rows ``[0, 1, 2, block...]`` (cached: blocks never move)."""
+        """State rows ``[0, 1, 2, block...]`` (cached until :meth:`marginalise` moves blocks)."""
         idx = self._idx_cache.get(block.key)
         if idx is None:
             idx = np.concatenate([np.arange(ROBOT_DIM), np.arange(block.start, block.stop)])

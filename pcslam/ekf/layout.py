@@ -2,7 +2,8 @@
 
 The state is ``[x, y, theta, block_1, block_2, ...]``: the robot pose in rows ``0:3``,
 then one contiguous block per landmark or auxiliary state in the order they were added.
-Blocks are never moved, so a block's slice is fixed for its whole life in the filter.
+A block's slice is fixed until blocks before it are taken out (:meth:`StateLayout.remove`,
+the filter's marginalisation); look it up by key, never keep it.
 
 A block's key is a landmark's id (an int) or, for a state estimated beside the robot
 and the landmarks that is no landmark (a scan matcher's odometry frame, the wheels'
