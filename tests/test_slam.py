@@ -1161,7 +1161,8 @@ def test_graph_back_end_lets_landmarks_out_of_reach_go(room_run):
         assert abs(truth[j, 0] - rho) < 0.05 and abs(wrap_angle(truth[j, 1] - alpha)) < 0.02
     graph_ate, ekf_ate = ate(res.truth, res.poses)["rmse"], ate(ekf.truth, ekf.poses)["rmse"]
     assert graph_ate < max(1.5 * ekf_ate, 0.005)
-    assert not any("retired" in e["message"] for e in ekf.events if e["kind"] == "graph")
+    # The filter alone keeps every landmark: each wall once.
+    assert len(ekf.landmarks) == len(truth)
 
 
 def test_a_metre_between_scans_is_motion_and_a_teleport_is_a_jump():

@@ -49,6 +49,8 @@ logger = logging.getLogger(__name__)
 _STRIP = 64
 #: Columns of held-back updates that trigger their pass over P (see _joseph).
 _PENDING_RANK = 64
+#: The robot pose's rows of the state.
+_ROBOT_ROWS = np.arange(ROBOT_DIM)
 
 
 @dataclass(frozen=True)
@@ -260,11 +262,6 @@ class EkfFilter:
             self._flush()
         return self._Ps
 
-    @_P.setter
-    def _P(self, value: np.ndarray) -> None:
-        self._flush()
-        self._Ps = value
-
     def _flush(self) -> None:
         """Add the pending updates to the stored ``P``: one pass over it for all of them."""
         if not self._pending_rank:
@@ -345,7 +342,7 @@ class EkfFilter:
     @property
     def pose_cov(self) -> np.ndarray:
         """Robot pose covariance ``(3, 3)`` (a copy)."""
-        return self.cov_block(np.arange(ROBOT_DIM))
+        return self.cov_block(_ROBOT_ROWS)
 
     def landmark(self, lm_id: BlockKey) -> tuple[np.ndarray, np.ndarray]:
         """Mean ``(m,)`` and covariance ``(m, m)`` of one landmark, or of a named block
@@ -749,7 +746,7 @@ class EkfFilter:
         # Held back and added with the next ones in one pass over P: a step's updates
         # each touch all of P, and on a large map reading and writing it is their cost.
         self._hold(gain, 0.5 * (gain @ S) - pht)
-        robot = self.cov_block(np.arange(ROBOT_DIM))
+        robot = self.cov_block(_ROBOT_ROWS)
         if not (robot[0, 0] >= 0.0 and robot[1, 1] >= 0.0 and robot[2, 2] >= 0.0):
             self.monitor.record(
                 self.step, "numerical", "robot pose variance became negative or NaN"
@@ -851,8 +848,8 @@ class EkfFilter:
         x = np.zeros(cap)
         x[:n] = self._x[:n]
         P = np.zeros((cap, cap))
-        P[:n, :n] = self._P[:n, :n]
-        self._x, self._P = x, P
+        P[:n, :n] = self._P[:n, :n]  # the held-back updates added first
+        self._x, self._Ps = x, P
 
     def augment(
         self, z, R, model: MeasurementModel, lm_id: int | None = None, *, name: str | None = None
